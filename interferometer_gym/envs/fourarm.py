@@ -1,0 +1,93 @@
+"""``FourArm-v0``: adaptive three-phase estimation with a two-photon four-arm interferometer."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs
+
+__all__ = ["FourArmEnv", "FourArmVectorEnv"]
+
+
+class FourArmEnv(InterferometerEnv):
+    """
+    ## Description
+    Simultaneous Bayesian estimation of three phases ``phi = (phi1, phi2, phi3)`` of a four-arm
+    interferometer (two cascaded balanced 4x4 splitters) seeded with two indistinguishable photons
+    in modes 2 and 3 (Cimini et al., Figs. 3-6). Before each probe the agent sets control phases
+    ``c in [-pi, 0]^3``; the device sees ``theta = phi + c`` and returns one of ten outcomes, the
+    unordered pair of output modes ``(k, l)``, ``k <= l``, in lexicographic order. A particle filter
+    tracks the posterior over the box ``(0, pi]^3``; the estimate is the posterior mean. The
+    quantum Cramér-Rao bound is ``sum_i Var(phi_i) >= 2.5 / N``; random controls reach about
+    ``4.13 / N`` at best, a good policy approaches ``2.5 / N``.
+
+    ## Observation Space
+    ``Box(float32, (10,))``
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0-2 | estimate (posterior mean of phi1, phi2, phi3) | 0 | pi |
+    | 3 | probes used / n_probes | 0 | 1 |
+    | 4, 7, 9 | posterior variances Cov[1,1], Cov[2,2], Cov[3,3] | 0 | pi^2 / 4 |
+    | 5, 6, 8 | posterior covariances Cov[1,2], Cov[1,3], Cov[2,3] | -pi^2 / 4 | pi^2 / 4 |
+
+    (indices 4-9 are the upper triangle of the covariance, row by row). Values are rounded to float32
+    and kept within these bounds (a float32 rounding over a bound is clipped back to it).
+
+    ## Action Space
+    ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,
+    action +1 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+
+    ## Rewards
+    ``Tr Cov_before - Tr Cov_after``: the undiscounted return of an episode is ``Tr Cov_0 - Tr Cov_N``.
+
+    ## Starting State
+    The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
+    ``reset(options={"true_phase": [phi1, phi2, phi3]})``. The belief starts from the uniform prior.
+
+    ## Episode End
+    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
+
+    ## Info
+    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
+    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
+    (True when the last outcome had zero likelihood at every particle and was ignored).
+
+    ## Arguments
+    - ``n_probes`` (100): probes per episode.
+    - ``update`` (``"likelihood"``): how the belief is updated (see ``interferometer_gym.envs.variants``).
+    - ``device`` (``"ideal"``): where outcomes come from: a device name or a device object.
+    - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
+      grid of cell centres, ``n_particles`` a cube), ``resample`` (None: Liu-West for random
+      particles, off for a grid).
+    - ``update_options``: extra options of the update variant.
+    - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
+
+    ## Version History
+    - v0: initial version.
+    """
+
+    family_name = "FourArm"
+
+    def __init__(self, *, n_probes: int = 100, update: str = "likelihood", device: Any = "ideal",
+                 n_particles: int = 1000, particles: str = "random", resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        super().__init__(n_probes=n_probes, render_mode=render_mode, phase_range="half", update=update,
+                         device=device, n_particles=n_particles, particles=particles, resample=resample,
+                         update_options=update_options)
+
+
+class FourArmVectorEnv(InterferometerVectorEnv):
+    """Native vector version of :class:`FourArmEnv` (same kwargs plus ``num_envs``); see its env card."""
+
+    family_name = "FourArm"
+
+    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, update: str = "likelihood",
+                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        super().__init__(num_envs, n_probes=n_probes, render_mode=render_mode, phase_range="half", update=update,
+                         device=device, n_particles=n_particles, particles=particles, resample=resample,
+                         update_options=update_options)

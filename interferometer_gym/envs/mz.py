@@ -1,0 +1,93 @@
+"""``MZ-v0``: adaptive single-phase estimation with a Mach-Zehnder interferometer."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs
+
+__all__ = ["MZEnv", "MZVectorEnv"]
+
+
+class MZEnv(InterferometerEnv):
+    """
+    ## Description
+    Bayesian estimation of one unknown phase ``phi`` of a Mach-Zehnder interferometer from single
+    photons (Cimini et al., Fig. 2). Before each probe the agent sets a control phase ``c``; the
+    device sees ``theta = phi + c`` and returns outcome ``d`` with ``P(0|theta) = (1 + V cos theta)/2``.
+    A particle filter tracks the posterior of ``phi``; the estimate is the posterior mean. On
+    ``[0, 2 pi)`` (default) the likelihood is not monotonic and feedback is needed to tell ``phi``
+    from ``2 pi - phi``; on ``[0, pi]`` ``c = 0`` is enough. The bound is the shot-noise limit ``1/N``.
+
+    ## Observation Space
+    ``Box(float32, (3,))``
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0 | estimate (posterior mean of phi) | box low | box high |
+    | 1 | probes used / n_probes | 0 | 1 |
+    | 2 | posterior variance of phi | 0 | width^2 / 4 |
+
+    Values are rounded to float32 and kept within these bounds (a float32 rounding over a bound is
+    clipped back to it; the float64 posterior itself always satisfies them).
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``
+    (action 0 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+
+    ## Rewards
+    ``Tr Cov_before - Tr Cov_after`` (here the posterior variance): the undiscounted return of an
+    episode is ``Var_0 - Var_N``.
+
+    ## Starting State
+    The truth ``phi`` is drawn uniformly from the box with ``self.np_random``, or fixed by
+    ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior.
+
+    ## Episode End
+    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
+
+    ## Info
+    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
+    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
+    (True when the last outcome had zero likelihood at every particle and was ignored).
+
+    ## Arguments
+    - ``n_probes`` (100): probes per episode.
+    - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)``, ``"half"`` = ``[0, pi]``.
+    - ``update`` (``"likelihood"``): how the belief is updated (see ``interferometer_gym.envs.variants``).
+    - ``device`` (``"ideal"``): where outcomes come from: a device name or a device object.
+    - ``visibility`` (1.0): fringe visibility ``V`` of the ideal device and model.
+    - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
+      grid of cell centres), ``resample`` (None: Liu-West for random particles, off for a grid).
+    - ``update_options``: extra options of the update variant.
+    - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginal, estimate and truth).
+
+    ## Version History
+    - v0: initial version.
+    """
+
+    family_name = "MZ"
+
+    def __init__(self, *, n_probes: int = 100, phase_range: str = "full", update: str = "likelihood",
+                 device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        super().__init__(n_probes=n_probes, render_mode=render_mode, phase_range=phase_range, update=update,
+                         device=device, visibility=visibility, n_particles=n_particles, particles=particles,
+                         resample=resample, update_options=update_options)
+
+
+class MZVectorEnv(InterferometerVectorEnv):
+    """Native vector version of :class:`MZEnv` (same kwargs plus ``num_envs``); see its env card."""
+
+    family_name = "MZ"
+
+    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, phase_range: str = "full",
+                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        super().__init__(num_envs, n_probes=n_probes, render_mode=render_mode, phase_range=phase_range,
+                         update=update, device=device, visibility=visibility, n_particles=n_particles,
+                         particles=particles, resample=resample, update_options=update_options)

@@ -1,0 +1,258 @@
+"""Pure, vectorised physics of the two interferometers (DESIGN.md §3).
+
+Every function takes device settings ``theta = phi + c`` of shape ``(..., k)`` (k phases) and is
+free of state and randomness. Outcome probabilities come in the outcome order of DESIGN.md §3.
+
+- :class:`MachZehnder`: one phase, outcomes ``d in {0, 1}``, ``P(0|theta) = (1 + V cos theta) / 2``.
+- :class:`FourArmInterferometer`: three phases, two photons in modes 2 and 3, ten outcomes
+  (unordered output pairs ``k <= l`` in lexicographic order).
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+
+__all__ = [
+    "InterferometerModel",
+    "MachZehnder",
+    "FourArmInterferometer",
+    "FOURARM_OUTCOME_PAIRS",
+    "balanced_quarter",
+    "fourarm_unitary",
+]
+
+#: Output mode pairs ``(k, l)``, ``k <= l``, in outcome order ``d = 0..9``.
+FOURARM_OUTCOME_PAIRS: tuple[tuple[int, int], ...] = tuple(
+    (k, l) for k in range(4) for l in range(k, 4)
+)
+#: Mode pairs ``(j, j')``, ``j <= j'``, of the ten phasor products ``e_j e_j'`` (``e_0 = 1``).
+FOURARM_PHASOR_PAIRS: tuple[tuple[int, int], ...] = FOURARM_OUTCOME_PAIRS
+
+
+def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.ndarray:
+    """Return ``theta`` as a float array of shape ``(..., n_phases)``, or raise ``ValueError``."""
+    theta = np.asarray(theta, dtype=float)
+    if theta.ndim == 0 or theta.shape[-1] != n_phases:
+        raise ValueError(
+            f"{name} must have shape (..., {n_phases}) (one value per phase), got shape {theta.shape}"
+        )
+    if not np.all(np.isfinite(theta)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return theta
+
+
+class InterferometerModel:
+    """Shared interface of the physical models: probabilities, gradients, Fisher information.
+
+    Subclasses set ``n_phases``, ``n_outcomes``, ``outcome_labels`` and implement
+    :meth:`probabilities`, :meth:`probability_gradients` and :meth:`quantum_fisher_information`.
+    """
+
+    name: str
+    n_phases: int
+    n_outcomes: int
+    outcome_labels: tuple[str, ...]
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        """Outcome probabilities ``P(d | theta)``, shape ``(..., n_outcomes)``."""
+        raise NotImplementedError
+
+    def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
+        """Analytic ``dP(d | theta) / dtheta_m``, shape ``(..., n_outcomes, n_phases)``."""
+        raise NotImplementedError
+
+    def quantum_fisher_information(self) -> np.ndarray:
+        """Quantum Fisher information matrix of one probe, shape ``(n_phases, n_phases)``."""
+        raise NotImplementedError
+
+    def likelihood(self, theta: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+        """``P(outcome | theta)`` for one outcome per batch row.
+
+        ``theta`` has shape ``(..., k)``; ``outcome`` is an integer array broadcastable to
+        ``theta.shape[:-1]``. Returns an array of the broadcast shape.
+        """
+        probs = self.probabilities(theta)
+        outcome = self.check_outcomes(outcome)
+        outcome = np.broadcast_to(outcome, probs.shape[:-1])
+        return np.take_along_axis(probs, outcome[..., None], axis=-1)[..., 0]
+
+    def check_outcomes(self, outcome: np.ndarray) -> np.ndarray:
+        """Return ``outcome`` as an integer array, or raise ``ValueError`` naming the problem."""
+        arr = np.asarray(outcome)
+        if arr.dtype.kind not in "iu":
+            if arr.dtype.kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)):
+                arr = arr.astype(np.int64)
+            else:
+                raise ValueError(f"outcomes must be integers in 0..{self.n_outcomes - 1}, got {outcome!r}")
+        if np.any(arr < 0) or np.any(arr >= self.n_outcomes):
+            raise ValueError(f"outcomes must lie in 0..{self.n_outcomes - 1}, got {outcome!r}")
+        return arr.astype(np.int64)
+
+    def fisher_information(self, theta: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+        """Classical Fisher information ``F_C(theta)`` of one probe, shape ``(..., k, k)``.
+
+        ``F_mn = sum_d dP_d/dtheta_m dP_d/dtheta_n / P_d``; outcomes with ``P_d < eps`` are left out
+        (their contribution vanishes in the limit for these smooth models).
+        """
+        probs = self.probabilities(theta)
+        grads = self.probability_gradients(theta)
+        inv = np.where(probs > eps, 1.0 / np.maximum(probs, eps), 0.0)
+        return np.einsum("...dm,...dn,...d->...mn", grads, grads, inv)
+
+    def qcrb(self) -> float:
+        """Quantum Cramér-Rao bound per probe: ``Tr F_Q^-1`` (the bound on the summed variances is this / N)."""
+        return float(np.trace(np.linalg.inv(self.quantum_fisher_information())))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+class MachZehnder(InterferometerModel):
+    """Mach-Zehnder interferometer with visibility ``V``: ``P(0|theta) = (1 + V cos theta) / 2``.
+
+    The single-photon probe has quantum Fisher information 1 (shot-noise limit ``1/N``); for
+    ``V = 1`` the classical Fisher information is 1 at every ``theta``.
+    """
+
+    name = "MZ"
+    n_phases = 1
+    n_outcomes = 2
+    outcome_labels = ("0", "1")
+
+    def __init__(self, visibility: float = 1.0):
+        visibility = float(visibility)
+        if not 0.0 <= visibility <= 1.0 or not np.isfinite(visibility):
+            raise ValueError(f"visibility must lie in [0, 1], got {visibility}")
+        self.visibility = visibility
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, 1)[..., 0]
+        p0 = 0.5 * (1.0 + self.visibility * np.cos(theta))
+        return np.stack([p0, 1.0 - p0], axis=-1)
+
+    def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, 1)[..., 0]
+        dp0 = -0.5 * self.visibility * np.sin(theta)
+        return np.stack([dp0, -dp0], axis=-1)[..., None]
+
+    def fisher_information(self, theta: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+        # Closed form V^2 sin^2 / (1 - V^2 cos^2); at V = 1 and sin = 0 it is 0/0 with limit 1.
+        theta = as_settings(theta, 1)[..., 0]
+        v2 = self.visibility**2
+        num = v2 * np.sin(theta) ** 2
+        den = 1.0 - v2 * np.cos(theta) ** 2
+        safe = den > eps
+        fisher = np.where(safe, num / np.where(safe, den, 1.0), v2)
+        return fisher[..., None, None]
+
+    def quantum_fisher_information(self) -> np.ndarray:
+        return np.ones((1, 1))
+
+    def __repr__(self) -> str:
+        return f"MachZehnder(visibility={self.visibility})"
+
+
+def balanced_quarter() -> np.ndarray:
+    """The ideal 4x4 balanced splitter ``Q = B (x) B``, ``B = [[1, i], [i, 1]] / sqrt(2)``."""
+    b = np.array([[1.0, 1.0j], [1.0j, 1.0]]) / np.sqrt(2.0)
+    return np.kron(b, b)
+
+
+def fourarm_unitary(theta: np.ndarray) -> np.ndarray:
+    """``U(theta) = Q diag(exp(i (0, theta_1, theta_2, theta_3))) Q``, shape ``(..., 4, 4)``."""
+    theta = as_settings(theta, 3)
+    phases = np.concatenate([np.zeros(theta.shape[:-1] + (1,)), theta], axis=-1)
+    q = balanced_quarter()
+    return np.einsum("kj,...j,jm->...km", q, np.exp(1j * phases), q)
+
+
+class FourArmInterferometer(InterferometerModel):
+    """Ideal four-arm interferometer seeded with two indistinguishable photons in modes 2 and 3.
+
+    ``P(k, l | theta) = |U[k,2] U[l,3] + U[k,3] U[l,2]|^2 / (1 + [k == l])``. The amplitude is a fixed
+    linear combination of the ten phasor products ``e_j e_j'`` (``e_0 = 1``, ``e_j = exp(i theta_j)``):
+    ``A_d = sum_p C[d, p] E_p`` with ``C`` in :attr:`amplitude_coefficients` (the factor
+    ``1 / sqrt(1 + [k == l])`` folded in), so an outcome costs three phasors and a few flops.
+    """
+
+    name = "FourArm"
+    n_phases = 3
+    n_outcomes = 10
+    outcome_labels = tuple(f"({k},{l})" for k, l in FOURARM_OUTCOME_PAIRS)
+
+    @cached_property
+    def amplitude_coefficients(self) -> np.ndarray:
+        """``C[d, p]``, complex, shape ``(10, 10)``: outcome ``d``, phasor pair ``p``."""
+        q = balanced_quarter()
+        coef = np.zeros((10, 10), dtype=complex)
+        for d, (k, l) in enumerate(FOURARM_OUTCOME_PAIRS):
+            for p, (j, jp) in enumerate(FOURARM_PHASOR_PAIRS):
+                terms = [(j, jp)] if j == jp else [(j, jp), (jp, j)]
+                for a, b in terms:
+                    coef[d, p] += q[k, a] * q[a, 2] * q[l, b] * q[b, 3]
+                    coef[d, p] += q[k, a] * q[a, 3] * q[l, b] * q[b, 2]
+            coef[d] /= np.sqrt(2.0) if k == l else 1.0
+        return coef
+
+    @cached_property
+    def phasor_pair_counts(self) -> np.ndarray:
+        """``n[p, m]``: how often phase ``m`` (1..3) appears in pair ``p`` (``dE_p/dtheta_m = i n E_p``)."""
+        counts = np.zeros((10, 3))
+        for p, pair in enumerate(FOURARM_PHASOR_PAIRS):
+            for j in pair:
+                if j > 0:
+                    counts[p, j - 1] += 1
+        return counts
+
+    def _phasor_products(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, 3)
+        e = np.concatenate([np.ones(theta.shape[:-1] + (1,)), np.exp(1j * theta)], axis=-1)
+        return np.stack([e[..., j] * e[..., jp] for j, jp in FOURARM_PHASOR_PAIRS], axis=-1)
+
+    def amplitudes(self, theta: np.ndarray) -> np.ndarray:
+        """Complex outcome amplitudes ``A_d(theta)`` with ``P_d = |A_d|^2``, shape ``(..., 10)``."""
+        return self._phasor_products(theta) @ self.amplitude_coefficients.T
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        amp = self.amplitudes(theta)
+        return amp.real**2 + amp.imag**2
+
+    def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
+        prods = self._phasor_products(theta)
+        amp = prods @ self.amplitude_coefficients.T
+        # dA_d/dtheta_m = i sum_p C[d,p] n[p,m] E_p
+        damp = 1j * np.einsum("dp,pm,...p->...dm", self.amplitude_coefficients, self.phasor_pair_counts, prods)
+        return 2.0 * np.real(np.conj(amp)[..., None] * damp)
+
+    def probe_state(self) -> np.ndarray:
+        """Two-photon probe after the first quarter in the Fock basis ``|j j'>``, ``j <= j'`` (10 amplitudes)."""
+        q = balanced_quarter()
+        state = np.array(
+            [
+                (q[j, 2] * q[jp, 3] + q[jp, 2] * q[j, 3]) if j != jp else np.sqrt(2.0) * q[j, 2] * q[j, 3]
+                for j, jp in FOURARM_PHASOR_PAIRS
+            ]
+        )
+        return state
+
+    def quantum_fisher_information(self) -> np.ndarray:
+        # Pure state, commuting generators n_1..n_3: F_Q = 4 Cov(n_a, n_b).
+        state = self.probe_state()
+        pops = np.abs(state) ** 2
+        occupation = np.array(
+            [[sum(1 for j in pair if j == mode) for mode in (1, 2, 3)] for pair in FOURARM_PHASOR_PAIRS], float
+        )
+        mean = pops @ occupation
+        second = np.einsum("s,sa,sb->ab", pops, occupation, occupation)
+        return 4.0 * (second - np.outer(mean, mean))
+
+
+def model_for(name: str) -> InterferometerModel:
+    """The ideal model of a device family by name (``"MZ"`` or ``"FourArm"``)."""
+    models = {"MZ": MachZehnder, "FourArm": FourArmInterferometer}
+    if name not in models:
+        raise ValueError(f"unknown interferometer {name!r}; valid: {sorted(models)}")
+    return models[name]()
+
