@@ -126,6 +126,14 @@ class ModelLikelihood(LikelihoodProxy):
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         return self.model.likelihood(theta, np.asarray(outcomes)[:, None])
 
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        """All outcome probabilities of the model, shape ``(..., n_outcomes)``."""
+        return self.model.probabilities(theta)
+
+    def fisher_information(self, theta: np.ndarray) -> np.ndarray:
+        """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``."""
+        return self.model.fisher_information(theta)
+
     @property
     def compiled(self) -> bool:
         return isinstance(self.model, (FourArmInterferometer, MachZehnder))
