@@ -1,0 +1,263 @@
+"""The agent interface shared by every baseline, and the simple agents (random, zero control).
+
+Every agent answers ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
+as a stable-baselines3 policy does, for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``,
+so SB3's ``evaluate_policy`` and ``interferometer_gym.evaluation`` take any of them. Every agent
+carries ``metadata`` (the env it was made for, seed, training budget, package version) and is
+saved by one mechanism, :meth:`Agent.save`: an ``.npz`` file of its arrays next to a ``.json`` file
+of its metadata. :func:`baselines.load_agent` reads them back.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+import interferometer_gym
+from interferometer_gym.envs.variants import FAMILIES, Variant
+
+__all__ = ["Agent", "RandomAgent", "ZeroAgent", "AGENT_CLASSES", "env_metadata", "native_env", "observation_dim",
+           "metadata_path", "check_variant"]
+
+#: Agent classes by their saved name; :meth:`Agent.load` looks the class up here.
+AGENT_CLASSES: dict[str, type[Agent]] = {}
+
+#: Metadata keys that say which env variant an agent was made for; loading checks them.
+VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
+
+
+def native_env(env: Any) -> Any:
+    """The interferometer env (single or native vector) under any wrappers; ``TypeError`` otherwise."""
+    inner = getattr(env, "unwrapped", env)
+    if not hasattr(inner, "variant") or not isinstance(inner.variant, Variant):
+        raise TypeError(f"expected an interferometer_gym env (MZ-v0 or FourArm-v0), got {env!r}")
+    return inner
+
+
+def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
+    """Metadata naming the env variant of ``env``: env id, update, device, phase range, spaces.
+
+    ``extra`` entries (seed, budget, ...) are added. The phase range is recorded for every family
+    (FourArm has only ``"half"``), so the identity check in :func:`check_variant` is uniform.
+    """
+    inner = native_env(env)
+    variant = inner.variant
+    phase_range = next(r for (name, r), fam in FAMILIES.items() if fam is variant.family)
+    spec = getattr(inner, "spec", None) or getattr(env, "spec", None)
+    if spec is None:
+        raise TypeError(f"{env!r} has no spec; make it with gymnasium.make or gymnasium.make_vec")
+    meta = {
+        "env_id": spec.id,
+        "update": variant.update,
+        "device": variant.device_name,
+        "phase_range": phase_range,
+        "n_particles": variant.n_particles,
+        "n_probes": inner.n_probes,
+        "package_version": interferometer_gym.__version__,
+    }
+    meta.update(extra)
+    return meta
+
+
+def observation_dim(env: Any) -> int:
+    """Length of one observation of ``env`` (single or vector env)."""
+    inner = native_env(env)
+    space = getattr(inner, "single_observation_space", inner.observation_space)
+    return int(space.shape[0])
+
+
+def metadata_path(path: str | Path) -> Path:
+    """The metadata file that belongs to the array file ``path`` (``agent.npz`` -> ``agent.json``)."""
+    return Path(path).with_suffix(".json")
+
+
+def _jsonable(value: Any) -> Any:
+    """Metadata values as JSON types (numpy scalars and arrays included)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class Agent:
+    """Base class: the SB3-style ``predict``, metadata, and saving/loading.
+
+    Subclasses set ``name`` (the key in :data:`AGENT_CLASSES`), implement :meth:`act` on a batch,
+    :meth:`arrays` (what to save) and :meth:`from_arrays` (how to rebuild from it).
+    """
+
+    name: ClassVar[str]
+
+    def __init__(self, obs_dim: int, action_dim: int, metadata: dict[str, Any]):
+        self.obs_dim = int(obs_dim)
+        self.action_dim = int(action_dim)
+        self.metadata = {"agent": self.name, "obs_dim": self.obs_dim, "action_dim": self.action_dim,
+                         "package_version": interferometer_gym.__version__, **metadata}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "name" in cls.__dict__:
+            AGENT_CLASSES[cls.name] = cls
+
+    # -- acting -----------------------------------------------------------------------------------
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions in ``[-1, 1]^k`` (float32) for one observation or a batch; ``state`` is passed through."""
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
+            raise ValueError(
+                f"{type(self).__name__} expects observations of shape ({self.obs_dim},) or (n, {self.obs_dim}), "
+                f"got {obs.shape}"
+            )
+        actions = np.asarray(self.act(batch, deterministic), dtype=np.float32)
+        return (actions[0] if single else actions), state
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        """Actions ``(n, k)`` in ``[-1, 1]`` for observations ``(n, obs_dim)``."""
+        raise NotImplementedError
+
+    # -- saving -----------------------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays that, with the metadata, rebuild this agent."""
+        raise NotImplementedError
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> Agent:
+        """Rebuild an agent from saved arrays and metadata (``env`` for agents that need the env's model)."""
+        raise NotImplementedError
+
+    def save(self, path: str | Path, overwrite: bool = False) -> Path:
+        """Write ``path`` (``.npz``, arrays) and its ``.json`` metadata file; returns the ``.npz`` path."""
+        path = Path(path).with_suffix(".npz")
+        meta_path = metadata_path(path)
+        for p in (path, meta_path):
+            if p.exists() and not overwrite:
+                raise FileExistsError(f"{p} exists; pass overwrite=True to replace it")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **self.arrays())
+        meta_path.write_text(json.dumps(_jsonable(self.metadata), indent=2, sort_keys=True) + "\n")
+        return path
+
+    @staticmethod
+    def load(path: str | Path, env: Any = None) -> Agent:
+        """Read an agent saved by :meth:`save`; ``FileNotFoundError``/``ValueError`` name what is wrong."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        meta_path = metadata_path(path)
+        for p in (path, meta_path):
+            if not p.is_file():
+                raise FileNotFoundError(f"agent file {p} does not exist (an agent is a .npz file and a .json file)")
+        metadata = json.loads(meta_path.read_text())
+        name = metadata.get("agent")
+        if name not in AGENT_CLASSES:
+            raise ValueError(f"{meta_path} names unknown agent {name!r}; known agents: {sorted(AGENT_CLASSES)}")
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        return AGENT_CLASSES[name].from_arrays(metadata, arrays, env=env)
+
+    def __repr__(self) -> str:
+        where = "/".join(str(self.metadata.get(k)) for k in VARIANT_KEYS if self.metadata.get(k) is not None)
+        return f"{type(self).__name__}({where or 'any env'})"
+
+
+def check_variant(metadata: dict[str, Any], expected: dict[str, Any], what: str = "agent") -> None:
+    """Raise ``ValueError`` when ``metadata`` was made for another env variant than ``expected``."""
+    for key in VARIANT_KEYS:
+        want, have = expected.get(key), metadata.get(key)
+        if want is not None and have is not None and want != have:
+            raise ValueError(f"{what} was made for {key}={have!r}, not {key}={want!r} (metadata: "
+                             + ", ".join(f"{k}={metadata.get(k)!r}" for k in VARIANT_KEYS) + ")")
+
+
+def _action_space_dims(action_space: gym.spaces.Space) -> int:
+    if not (isinstance(action_space, gym.spaces.Box) and action_space.shape and len(action_space.shape) == 1
+            and np.all(action_space.low == -1.0) and np.all(action_space.high == 1.0)):
+        raise TypeError(f"expected the action space Box(-1, 1, (k,)), got {action_space!r}")
+    return action_space.shape[0]
+
+
+class RandomAgent(Agent):
+    """Random feedback: actions uniform in ``[-1, 1]^k`` (controls uniform in the control range).
+
+    Draws from its own generator seeded by ``seed``; ``deterministic`` is ignored (the policy is the
+    randomness). Saving records the generator state, so a loaded agent continues the same stream.
+    Not tied to an env: any env with this action space (pass ``obs_dim`` to check observations).
+    """
+
+    name = "random"
+
+    def __init__(self, action_space: gym.spaces.Space, seed: int | None = None, obs_dim: int | None = None,
+                 metadata: dict[str, Any] | None = None):
+        k = _action_space_dims(action_space)
+        if obs_dim is None:  # estimate (k), probes used (1), covariance upper triangle
+            obs_dim = k + 1 + k * (k + 1) // 2
+        super().__init__(obs_dim, k, {"seed": seed, "budget": 0, **(metadata or {})})
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=(obs.shape[0], self.action_dim))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"rng_state": np.array(json.dumps(self.rng.bit_generator.state))}
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> RandomAgent:
+        k = int(metadata["action_dim"])
+        agent = cls(gym.spaces.Box(-1.0, 1.0, (k,), dtype=np.float32), metadata.get("seed"),
+                    obs_dim=int(metadata["obs_dim"]), metadata=metadata)
+        agent.rng.bit_generator.state = json.loads(str(arrays["rng_state"]))
+        return agent
+
+
+class ZeroAgent(Agent):
+    """Zero control: always the action that maps to ``c = 0`` (FourArm: action +1, MZ: action 0).
+
+    Without feedback MZ-v0 on ``[0, 2 pi)`` cannot tell ``phi`` from ``2 pi - phi``; on ``[0, pi]``
+    (``phase_range="half"``) ``c = 0`` is fine.
+    """
+
+    name = "zero"
+
+    def __init__(self, env: Any = None, *, action: np.ndarray | None = None, metadata: dict[str, Any] | None = None):
+        if env is not None:
+            inner = native_env(env)
+            fam = inner.variant.family
+            # invert c = low + (a + 1) / 2 (high - low) at c = 0
+            action = 2.0 * (0.0 - fam.control_low) / (fam.control_high - fam.control_low) - 1.0
+            metadata = {**env_metadata(env), "seed": None, "budget": 0, **(metadata or {})}
+            obs_dim = observation_dim(env)
+        elif action is None or metadata is None:
+            raise TypeError("ZeroAgent needs an env (or, when loading, the saved action and metadata)")
+        else:
+            obs_dim = int(metadata["obs_dim"])
+        self.action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if np.any(np.abs(self.action) > 1.0):
+            raise ValueError(f"c = 0 lies outside the control range (action {self.action})")
+        super().__init__(obs_dim, self.action.size, metadata)
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        return np.broadcast_to(self.action, (obs.shape[0], self.action_dim)).copy()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"action": self.action}
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> ZeroAgent:
+        return cls(action=arrays["action"], metadata=metadata)
