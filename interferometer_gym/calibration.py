@@ -1,0 +1,496 @@
+"""Calibration data: a grid of settings x outcome counts, its file formats and its collection (DESIGN.md §4).
+
+A calibration data set is what an experimentalist records on a device: at each setting ``theta_j``
+of a regular grid, the device is probed ``r`` times and the outcome counts ``counts[j, d]`` are kept.
+Learned updates (NN posterior, frequencies, surrogate) and the recorded-data device are built from it.
+
+The grid is regular, the same on every axis, and stored in a fixed order (the LAST axis varies
+fastest, as :func:`regular_grid` makes it):
+
+- periodic grids cover one full period ``[low, low + 2 pi)`` without endpoint (``high = low + 2 pi``);
+- non-periodic grids run from ``low`` to ``high`` with both ends included.
+
+File formats (``.npz`` and CSV) are documented in ``docs/calibration-format.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .physics import model_for
+
+if TYPE_CHECKING:
+    from .devices import Device
+
+__all__ = ["CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "FORMAT_VERSION", "REQUIRED_METADATA"]
+
+#: Version of the ``.npz`` schema written by :meth:`CalibrationData.save`.
+FORMAT_VERSION = 1
+#: Keys every calibration data set's metadata carries.
+REQUIRED_METADATA = ("family", "low", "high", "points_per_axis", "periodic", "repetitions", "device", "seed")
+#: Keys of the ``.npz`` file.
+NPZ_KEYS = ("settings", "counts", "outcome_labels", "metadata_json", "format_version")
+#: Settings may differ from the exact grid by this fraction of the grid spacing (lab values are rounded).
+GRID_TOLERANCE = 1e-3
+#: Prefix of the optional metadata line of a CSV file.
+CSV_METADATA_PREFIX = "# metadata:"
+TWO_PI = 2.0 * np.pi
+
+
+def regular_grid(points_per_axis: int, low: float, high: float, n_phases: int, endpoint: bool) -> np.ndarray:
+    """Settings of a regular grid, shape ``(points_per_axis ** n_phases, n_phases)``, the LAST axis fastest.
+
+    Each axis is ``np.linspace(low, high, points_per_axis, endpoint=endpoint)``. Paper grids:
+    FourArm ``regular_grid(20, -pi, pi, 3, endpoint=False)`` (8000 points), MZ Fig. 2a
+    ``regular_grid(100, 0, pi, 1, endpoint=True)`` (spacing pi / 99), MZ full period
+    ``regular_grid(200, 0, 2 pi, 1, endpoint=False)``.
+    """
+    if not isinstance(points_per_axis, (int, np.integer)) or points_per_axis < 1:
+        raise ValueError(f"points_per_axis must be an integer >= 1, got {points_per_axis!r}")
+    if not isinstance(n_phases, (int, np.integer)) or n_phases < 1:
+        raise ValueError(f"n_phases must be an integer >= 1, got {n_phases!r}")
+    if not (np.isfinite(low) and np.isfinite(high) and high > low):
+        raise ValueError(f"the grid needs finite low < high, got low={low}, high={high}")
+    axis = np.linspace(float(low), float(high), int(points_per_axis), endpoint=bool(endpoint))
+    mesh = np.meshgrid(*([axis] * int(n_phases)), indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=-1)
+
+
+def infer_grid(settings: np.ndarray) -> dict[str, Any]:
+    """Grid metadata (``low``, ``high``, ``points_per_axis``, ``periodic``) of settings that form a regular grid.
+
+    The grid is periodic when ``points_per_axis`` steps span 2 pi (within :data:`GRID_TOLERANCE` of a
+    step). The row order is not used; :meth:`CalibrationData.validate` checks the result.
+    """
+    settings = np.asarray(settings, dtype=float)
+    if settings.ndim != 2 or settings.shape[0] < 2:
+        raise ValueError(f"settings must have shape (M, k) with M >= 2, got {settings.shape}")
+    if not np.all(np.isfinite(settings)):
+        raise ValueError("settings contain NaN or infinite values")
+    n_settings, k = settings.shape
+    points = int(round(n_settings ** (1.0 / k)))
+    if points**k != n_settings:
+        raise ValueError(f"{n_settings} settings of {k} phases cannot be a regular grid (not a {k}-th power)")
+    low, last = float(settings.min()), float(settings.max())
+    step = (last - low) / (points - 1)
+    periodic = bool(abs(points * step - TWO_PI) <= GRID_TOLERANCE * step)
+    return {"low": low, "high": low + TWO_PI if periodic else last, "points_per_axis": points, "periodic": periodic}
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A regular grid, equal on every axis: the lookup shared by calibration data and everything built on it.
+
+    Periodic grids cover ``[low, low + 2 pi)`` (``high = low + 2 pi``, no endpoint); non-periodic grids
+    run from ``low`` to ``high`` inclusive.
+    """
+
+    n_phases: int
+    points_per_axis: int
+    low: float
+    high: float
+    periodic: bool
+
+    @classmethod
+    def from_metadata(cls, metadata: dict[str, Any], n_phases: int) -> GridSpec:
+        return cls(int(n_phases), int(metadata["points_per_axis"]), float(metadata["low"]),
+                   float(metadata["high"]), bool(metadata["periodic"]))
+
+    @property
+    def step(self) -> float:
+        """Grid spacing."""
+        n = self.points_per_axis
+        return (self.high - self.low) / (n if self.periodic else n - 1)
+
+    @property
+    def axis(self) -> np.ndarray:
+        """The 1-D axis (the same for every phase)."""
+        return np.linspace(self.low, self.high, self.points_per_axis, endpoint=not self.periodic)
+
+    def settings(self) -> np.ndarray:
+        """All grid points in grid order (last axis fastest), shape ``(points_per_axis ** n_phases, n_phases)``."""
+        return regular_grid(self.points_per_axis, self.low, self.high, self.n_phases, endpoint=not self.periodic)
+
+    def axis_indices(self, theta: np.ndarray) -> np.ndarray:
+        """Nearest grid index on each axis, shape ``(..., k)``: periodic grids wrap ``theta`` modulo 2 pi,
+        non-periodic grids take the nearest point within ``[low, high]`` (outside maps to the end points)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.ndim == 0 or theta.shape[-1] != self.n_phases:
+            raise ValueError(f"theta must have shape (..., {self.n_phases}), got {theta.shape}")
+        if not np.all(np.isfinite(theta)):
+            raise ValueError("theta contains NaN or infinite values")
+        n = self.points_per_axis
+        index = np.rint((theta - self.low) / self.step).astype(np.int64)
+        return np.mod(index, n) if self.periodic else np.clip(index, 0, n - 1)
+
+    def nearest_index(self, theta: np.ndarray) -> np.ndarray:
+        """Flat index (grid order) of the grid point nearest to each setting in ``theta``, shape ``(...)``."""
+        strides = self.points_per_axis ** np.arange(self.n_phases - 1, -1, -1)
+        return self.axis_indices(theta) @ strides
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"metadata value {value!r} of type {type(value).__name__} is not JSON-serialisable")
+
+
+def _open_new(path: Path, overwrite: bool, binary: bool):
+    """Open ``path`` for writing; refuse an existing file unless ``overwrite``."""
+    mode = ("w" if overwrite else "x") + ("b" if binary else "")
+    try:
+        return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
+    except FileExistsError:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+
+
+class CalibrationData:
+    """A calibration grid: ``settings`` (M, k), ``counts`` (M, D) int64, ``outcome_labels`` (D), ``metadata``.
+
+    ``metadata`` holds at least :data:`REQUIRED_METADATA`: ``family`` ("MZ" | "FourArm"), the grid
+    (``low``, ``high``, ``points_per_axis``, ``periodic``; see the module docstring), ``repetitions``
+    (probes per setting, or None when rows differ), ``device`` (a description) and ``seed`` (or None).
+    Any further JSON-serialisable keys are kept. Construction validates everything (:meth:`validate`)
+    and raises ``ValueError`` naming the problem.
+    """
+
+    def __init__(self, settings: Any, counts: Any, outcome_labels: Sequence[str], metadata: dict[str, Any]):
+        if not isinstance(metadata, dict):
+            raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
+        self.settings = np.array(settings, dtype=float)
+        self.counts = _as_counts(counts)
+        self.outcome_labels = tuple(str(label) for label in outcome_labels)
+        self.metadata = dict(metadata)
+        self.validate()
+
+    # -- shape ------------------------------------------------------------------------------------
+    @property
+    def n_settings(self) -> int:
+        return self.settings.shape[0]
+
+    @property
+    def n_phases(self) -> int:
+        return self.settings.shape[1]
+
+    @property
+    def n_outcomes(self) -> int:
+        return self.counts.shape[1]
+
+    @property
+    def family(self) -> str:
+        return self.metadata["family"]
+
+    @property
+    def periodic(self) -> bool:
+        return bool(self.metadata["periodic"])
+
+    @property
+    def points_per_axis(self) -> int:
+        return int(self.metadata["points_per_axis"])
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        """Relative frequencies ``counts / row totals``, shape (M, D)."""
+        return self.counts / self.counts.sum(axis=1, keepdims=True)
+
+    @property
+    def grid(self) -> GridSpec:
+        """The grid the metadata describes (axes, spacing, nearest-point lookup)."""
+        return GridSpec.from_metadata(self.metadata, self.n_phases)
+
+    @property
+    def axes(self) -> list[np.ndarray]:
+        """The k 1-D grid axes (equal for every phase)."""
+        axis = self.grid.axis
+        return [axis.copy() for _ in range(self.n_phases)]
+
+    def axis_indices(self, theta: np.ndarray) -> np.ndarray:
+        """Nearest grid index on each axis, shape ``(..., k)`` (see :meth:`GridSpec.axis_indices`)."""
+        return self.grid.axis_indices(theta)
+
+    def nearest_index(self, theta: np.ndarray) -> np.ndarray:
+        """Row of :attr:`settings` nearest to each setting in ``theta`` (shape ``(..., k)``), shape ``(...)``.
+
+        Periodic grids wrap ``theta`` modulo 2 pi; non-periodic grids take the nearest point within range.
+        """
+        return self.grid.nearest_index(theta)
+
+    # -- validation -------------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Check shapes, counts, labels, metadata and that the settings are the grid the metadata describes."""
+        missing = [key for key in REQUIRED_METADATA if key not in self.metadata]
+        if missing:
+            raise ValueError(f"metadata lacks required keys {missing}; required: {list(REQUIRED_METADATA)}")
+        meta = self.metadata
+        try:
+            model = model_for(meta["family"])
+        except ValueError:
+            raise ValueError(f"metadata family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
+        settings, counts = self.settings, self.counts
+        if settings.ndim != 2 or settings.shape[1] != model.n_phases:
+            raise ValueError(
+                f"settings must have shape (M, {model.n_phases}) for family {model.name}, got {settings.shape}"
+            )
+        if not np.all(np.isfinite(settings)):
+            rows = np.flatnonzero(~np.all(np.isfinite(settings), axis=1))
+            raise ValueError(f"settings contain NaN or infinite values (rows {rows[:5].tolist()})")
+        if counts.shape[0] != settings.shape[0]:
+            raise ValueError(f"counts has {counts.shape[0]} rows but settings has {settings.shape[0]} (shape mismatch)")
+        if counts.shape[1] != model.n_outcomes:
+            raise ValueError(
+                f"family {model.name} has {model.n_outcomes} outcomes, but counts has {counts.shape[1]} columns"
+            )
+        if len(self.outcome_labels) != counts.shape[1]:
+            raise ValueError(f"{len(self.outcome_labels)} outcome labels for {counts.shape[1]} count columns")
+        totals = counts.sum(axis=1)
+        if np.any(totals == 0):
+            rows = np.flatnonzero(totals == 0)
+            raise ValueError(f"{rows.size} settings have no counts at all (rows {rows[:5].tolist()})")
+        self._normalise_metadata(totals)
+        grid = self.grid
+        expected = grid.settings()
+        if expected.shape != settings.shape:
+            raise ValueError(
+                f"metadata describes {expected.shape[0]} grid points ({self.points_per_axis} per axis), "
+                f"but there are {settings.shape[0]} settings"
+            )
+        error = np.abs(settings - expected).max()
+        if error > GRID_TOLERANCE * grid.step:
+            raise ValueError(
+                f"settings are not the regular grid of the metadata in order (last axis fastest): max deviation "
+                f"{error:.3g} rad > {GRID_TOLERANCE} x spacing {grid.step:.3g}"
+            )
+
+    def _normalise_metadata(self, totals: np.ndarray) -> None:
+        meta = self.metadata
+        try:
+            meta["low"], meta["high"] = float(meta["low"]), float(meta["high"])
+            meta["periodic"] = bool(meta["periodic"])
+            points = meta["points_per_axis"]
+            if isinstance(points, bool) or int(points) != points or points < 2:
+                raise ValueError
+            meta["points_per_axis"] = int(points)
+        except (TypeError, ValueError):
+            raise ValueError(
+                "metadata low/high must be numbers, points_per_axis an integer >= 2 and periodic a bool; got "
+                f"low={meta['low']!r}, high={meta['high']!r}, points_per_axis={meta['points_per_axis']!r}, "
+                f"periodic={meta['periodic']!r}"
+            ) from None
+        if not (np.isfinite(meta["low"]) and np.isfinite(meta["high"]) and meta["high"] > meta["low"]):
+            raise ValueError(f"metadata needs finite low < high, got low={meta['low']}, high={meta['high']}")
+        if meta["periodic"] and not np.isclose(meta["high"] - meta["low"], TWO_PI):
+            raise ValueError(f"a periodic grid spans 2 pi (high = low + 2 pi), got low={meta['low']}, high={meta['high']}")
+        reps = meta["repetitions"]
+        if reps is not None:
+            if isinstance(reps, bool) or int(reps) != reps or reps < 1:
+                raise ValueError(f"metadata repetitions must be a positive integer or None, got {reps!r}")
+            meta["repetitions"] = int(reps)
+            if np.any(totals != reps):
+                raise ValueError(
+                    f"metadata says {reps} repetitions per setting, but row totals range "
+                    f"{totals.min()}..{totals.max()} (set repetitions=None for unequal rows)"
+                )
+
+    # -- files ------------------------------------------------------------------------------------
+    def save(self, path: str | Path, overwrite: bool = False) -> Path:
+        """Write the ``.npz`` schema (see ``docs/calibration-format.md``); refuse to replace a file unless ``overwrite``."""
+        path = Path(path)
+        arrays = {
+            "settings": self.settings,
+            "counts": self.counts,
+            "outcome_labels": np.array(self.outcome_labels, dtype=str),
+            "metadata_json": np.array(json.dumps(self.metadata, default=_json_default, sort_keys=True)),
+            "format_version": np.array(FORMAT_VERSION),
+        }
+        with _open_new(path, overwrite, binary=True) as handle:
+            np.savez_compressed(handle, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> CalibrationData:
+        """Read and validate a ``.npz`` file written by :meth:`save` (or by hand, following the schema)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no calibration file at {path}")
+        try:
+            archive = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as err:
+            raise ValueError(f"{path} is not a readable .npz file: {err}") from None
+        with archive:
+            missing = [key for key in NPZ_KEYS if key not in archive.files]
+            if missing:
+                raise ValueError(f"{path} lacks keys {missing}; a calibration file holds {list(NPZ_KEYS)}")
+            version = int(archive["format_version"])
+            if version != FORMAT_VERSION:
+                raise ValueError(f"{path} has format_version {version}; this package reads version {FORMAT_VERSION}")
+            try:
+                metadata = json.loads(str(archive["metadata_json"]))
+            except json.JSONDecodeError as err:
+                raise ValueError(f"{path}: metadata_json is not valid JSON ({err})") from None
+            return cls(archive["settings"], archive["counts"], archive["outcome_labels"].tolist(), metadata)
+
+    def to_csv(self, path: str | Path, overwrite: bool = False, setting_names: Sequence[str] | None = None) -> Path:
+        """Write the CSV import format, with the metadata on a leading ``# metadata: {json}`` line."""
+        path = Path(path)
+        names = list(setting_names or [f"theta{i + 1}" for i in range(self.n_phases)])
+        if len(names) != self.n_phases:
+            raise ValueError(f"need {self.n_phases} setting column names, got {names}")
+        with _open_new(path, overwrite, binary=False) as handle:
+            handle.write(f"{CSV_METADATA_PREFIX} {json.dumps(self.metadata, default=_json_default, sort_keys=True)}\n")
+            writer = csv.writer(handle)
+            writer.writerow(names + list(self.outcome_labels))
+            for setting, count in zip(self.settings, self.counts):
+                writer.writerow([repr(float(v)) for v in setting] + [int(c) for c in count])
+        return path
+
+    @classmethod
+    def from_csv(cls, path: str | Path, family: str | None = None, metadata: dict[str, Any] | None = None) -> CalibrationData:
+        """Import lab data: one row per setting, k setting columns then D count columns, a header naming them.
+
+        ``family`` ("MZ" | "FourArm") fixes k and D (it may also come from ``metadata`` or a
+        ``# metadata: {json}`` line). The count column names become the outcome labels; the columns
+        must be in the family's outcome order. Grid metadata not given is inferred from the settings
+        (:func:`infer_grid`); rows may come in any order and are sorted onto the grid. Missing
+        ``repetitions`` is the common row total (None when rows differ); missing ``device`` and ``seed``
+        are recorded as ``"imported from <file name>"`` and None.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no CSV file at {path}")
+        text = path.read_text(encoding="utf-8")
+        lines = text.splitlines()
+        file_meta: dict[str, Any] = {}
+        for line in lines:
+            if line.startswith(CSV_METADATA_PREFIX):
+                try:
+                    file_meta = json.loads(line[len(CSV_METADATA_PREFIX):])
+                except json.JSONDecodeError as err:
+                    raise ValueError(f"{path}: the metadata line is not valid JSON ({err})") from None
+        meta = {**file_meta, **(metadata or {})}
+        if family is not None:
+            meta["family"] = family
+        if "family" not in meta:
+            raise ValueError("from_csv needs family='MZ' or 'FourArm' (or a family in the metadata)")
+        try:
+            model = model_for(meta["family"])
+        except ValueError:
+            raise ValueError(f"family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
+        k, d = model.n_phases, model.n_outcomes
+        rows = list(csv.reader(io.StringIO("\n".join(line for line in lines if not line.startswith("#")))))
+        rows = [row for row in rows if row]
+        if len(rows) < 2:
+            raise ValueError(f"{path} needs a header row and at least one data row")
+        header, body = rows[0], rows[1:]
+        if len(header) != k + d:
+            raise ValueError(
+                f"family {model.name} needs {k} setting columns then {d} count columns ({k + d}); "
+                f"the header of {path} has {len(header)}: {header}"
+            )
+        table = np.full((len(body), k + d), np.nan)
+        for i, row in enumerate(body):
+            if len(row) != k + d:
+                raise ValueError(f"{path} data row {i + 1} has {len(row)} values, expected {k + d}")
+            for j, cell in enumerate(row):
+                try:
+                    table[i, j] = float(cell) if cell.strip() else np.nan
+                except ValueError:
+                    raise ValueError(f"{path} data row {i + 1}, column {header[j]!r}: {cell!r} is not a number") from None
+        settings, counts = table[:, :k], _as_counts(table[:, k:])
+        if not np.all(np.isfinite(settings)):
+            bad = np.flatnonzero(~np.all(np.isfinite(settings), axis=1))
+            raise ValueError(f"{path}: settings contain NaN or missing values (data rows {(bad[:5] + 1).tolist()})")
+        for key, value in infer_grid(settings).items():
+            meta.setdefault(key, value)
+        totals = counts.sum(axis=1)
+        meta.setdefault("repetitions", int(totals[0]) if np.all(totals == totals[0]) else None)
+        meta.setdefault("device", f"imported from {path.name}")
+        meta.setdefault("seed", None)
+        order = _grid_order(settings, meta)
+        return cls(settings[order], counts[order], header[k:], meta)
+
+    def __repr__(self) -> str:
+        meta = self.metadata
+        return (
+            f"CalibrationData(family={meta['family']!r}, settings={self.n_settings}, outcomes={self.n_outcomes}, "
+            f"repetitions={meta['repetitions']!r}, device={meta['device']!r})"
+        )
+
+
+def _as_counts(counts: Any) -> np.ndarray:
+    """Counts as int64, or ``ValueError`` for non-integer, non-finite or negative values."""
+    arr = np.asarray(counts)
+    if arr.ndim != 2:
+        raise ValueError(f"counts must have shape (M, D), got {arr.shape}")
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"counts must be integers, got dtype {arr.dtype}")
+    if arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("counts contain NaN or infinite values")
+        if np.any(arr != np.round(arr)):
+            raise ValueError("counts must be whole numbers (non-integer values found)")
+    if np.any(arr < 0):
+        raise ValueError(f"counts must be non-negative (minimum {arr.min()})")
+    return arr.astype(np.int64)
+
+
+def _grid_order(settings: np.ndarray, metadata: dict[str, Any]) -> np.ndarray:
+    """Row permutation that puts ``settings`` in grid order (last axis fastest); error on repeated points."""
+    index = GridSpec.from_metadata(metadata, settings.shape[1]).nearest_index(settings)
+    if np.unique(index).size != index.size:
+        raise ValueError("settings repeat grid points (or are not a regular grid): each grid point needs one row")
+    return np.argsort(index)
+
+
+def collect(
+    device: Device,
+    settings: np.ndarray,
+    repetitions: int,
+    rng: np.random.Generator,
+    progress: bool = True,
+    metadata: dict[str, Any] | None = None,
+    chunk_size: int = 1000,
+) -> CalibrationData:
+    """Probe ``device`` ``repetitions`` times at each grid setting; multinomial counts drawn with ``rng``.
+
+    ``settings`` must be a regular grid (e.g. from :func:`regular_grid`) in grid order. Grid metadata
+    is inferred from it; ``metadata`` adds or overrides keys (e.g. ``seed``, the integer that made
+    ``rng``). ``progress`` shows a tqdm bar over chunks of ``chunk_size`` settings.
+    """
+    if not callable(getattr(device, "probabilities", None)) or not hasattr(device, "n_outcomes"):
+        raise TypeError(f"device must be a Device (with probabilities() and n_outcomes), got {type(device).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
+    if isinstance(repetitions, bool) or not isinstance(repetitions, (int, np.integer)) or repetitions < 1:
+        raise ValueError(f"repetitions must be a positive integer, got {repetitions!r}")
+    settings = np.asarray(settings, dtype=float)
+    if settings.ndim != 2 or settings.shape[1] != device.n_phases:
+        raise ValueError(f"settings must have shape (M, {device.n_phases}) for this device, got {settings.shape}")
+    meta = {
+        **infer_grid(settings),
+        "family": device.family,
+        "repetitions": int(repetitions),
+        "device": repr(device),
+        "seed": None,
+        **(metadata or {}),
+    }
+    counts = np.empty((settings.shape[0], device.n_outcomes), dtype=np.int64)
+    with tqdm(total=settings.shape[0], disable=not progress, desc="collecting", unit="settings") as bar:
+        for start in range(0, settings.shape[0], chunk_size):
+            stop = min(start + chunk_size, settings.shape[0])
+            probs = np.asarray(device.probabilities(settings[start:stop]), dtype=float)
+            probs = probs / probs.sum(axis=1, keepdims=True)  # rounding: multinomial wants sums <= 1
+            counts[start:stop] = rng.multinomial(int(repetitions), probs)
+            bar.update(stop - start)
+    labels = getattr(device, "outcome_labels", None) or model_for(device.family).outcome_labels
+    return CalibrationData(settings, counts, labels, meta)
