@@ -11,10 +11,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .calibration import CalibrationData
 from .likelihoods import LikelihoodProxy
-from .physics import InterferometerModel, as_settings
+from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
-__all__ = ["Device", "IdealDevice", "DeviceLikelihood"]
+__all__ = [
+    "Device", "IdealDevice", "DeviceLikelihood", "ImperfectChip", "ImperfectMZ", "RecordedDevice", "make_chip",
+    "coupler", "quarter_unitary", "CHIP_SEED",
+]
 
 
 class Device:
@@ -72,3 +76,218 @@ class DeviceLikelihood(LikelihoodProxy):
         probs = self.device.probabilities(theta)
         idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
+
+
+# -- imperfect chips (DESIGN.md §3): stand-ins for real hardware -----------------------------------
+
+#: Seed of the project's one published imperfect chip (``device="imperfect"``).
+CHIP_SEED = 2024
+
+
+def coupler(eta: float) -> np.ndarray:
+    """2x2 directional coupler with splitting ratio ``eta``: ``[[sqrt(eta), i sqrt(1-eta)], [i sqrt(1-eta), sqrt(eta)]]``."""
+    t, r = np.sqrt(eta), np.sqrt(1.0 - eta)
+    return np.array([[t, 1j * r], [1j * r, t]])
+
+
+def quarter_unitary(etas: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """A 4x4 quarter built as ``B (x) B`` is: two layers of 2x2 couplers, phase offsets in between.
+
+    Mode ``j = 2a + b``. Layer 1 (``I (x) B``) couples modes (0,1) and (2,3) with ``etas[0]``, ``etas[1]``;
+    then ``diag(exp(i offsets))``; layer 2 (``B (x) I``) couples (0,2) and (1,3) with ``etas[2]``, ``etas[3]``.
+    With ``etas = 0.5`` and ``offsets = 0`` this is exactly :func:`physics.balanced_quarter`.
+    """
+    first, second = np.zeros((4, 4), complex), np.zeros((4, 4), complex)
+    for layer, pairs, layer_etas in ((first, ((0, 1), (2, 3)), etas[:2]), (second, ((0, 2), (1, 3)), etas[2:])):
+        for pair, eta in zip(pairs, layer_etas):
+            layer[np.ix_(pair, pair)] = coupler(eta)
+    return second @ np.diag(np.exp(1j * np.asarray(offsets, float))) @ first
+
+
+def _check_range(name: str, value: np.ndarray, low: float, high: float, closed_low: bool = False) -> np.ndarray:
+    value = np.asarray(value, dtype=float)
+    above_low = value >= low if closed_low else value > low
+    if not np.all(np.isfinite(value)) or not np.all(above_low & (value <= high)):
+        bracket = "[" if closed_low else "("
+        raise ValueError(f"{name} must lie in {bracket}{low}, {high}], got {value}")
+    return value
+
+
+def _check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    value = np.asarray(value, dtype=float)
+    if value.shape != shape or not np.all(np.isfinite(value)):
+        raise ValueError(f"{name} must be a finite array of shape {shape}, got {value!r}")
+    return value
+
+
+class ImperfectChip(Device):
+    """A four-arm chip whose true likelihood differs from the ideal model (DESIGN.md §3).
+
+    ``U(theta) = Q2 diag(exp(i (0, theta_eff))) Q1`` with each quarter from :func:`quarter_unitary`
+    and ``theta_eff = crosstalk @ theta + arm_offsets``. The settings ``theta = phi + c`` are all set
+    by the same heaters, so heater crosstalk mixes the whole ``theta``. Knobs (ideal values in brackets):
+
+    - ``etas`` (2, 4) [0.5]: splitting ratio of each coupler, quarter by quarter (layer 1 then layer 2);
+    - ``quarter_offsets`` (2, 4) [0]: static phases between the two coupler layers of each quarter;
+    - ``arm_offsets`` (3,) [0]: static phases of arms 1-3 (arm 0 is the reference);
+    - ``indistinguishability`` x [1]: ``P = x P_bosonic + (1 - x) P_distinguishable``, the second adding
+      the probabilities of two independent photons (unordered pair);
+    - ``crosstalk`` (3, 3) [identity]: ``M = I + small off-diagonal``;
+    - ``bunched_efficiency`` [1]: probability that a bunched event ``k == l`` is detected (threshold
+      detectors with probabilistic photon-number resolution: 0.5); probabilities are renormalised over
+      detected events.
+    """
+
+    family = "FourArm"
+    n_phases = 3
+    n_outcomes = 10
+    outcome_labels = FourArmInterferometer.outcome_labels
+
+    def __init__(self, etas: np.ndarray | None = None, quarter_offsets: np.ndarray | None = None,
+                 arm_offsets: np.ndarray | None = None, indistinguishability: float = 1.0,
+                 crosstalk: np.ndarray | None = None, bunched_efficiency: float = 1.0, seed: int | None = None,
+                 name: str = "imperfect"):
+        """Knobs left None take their ideal values."""
+        etas = np.full((2, 4), 0.5) if etas is None else etas
+        self.etas = _check_range("etas", _check_shape("etas", etas, (2, 4)), 0.0, 1.0).copy()
+        self.quarter_offsets = _check_shape("quarter_offsets", np.zeros((2, 4)) if quarter_offsets is None
+                                            else quarter_offsets, (2, 4)).copy()
+        self.arm_offsets = _check_shape("arm_offsets", np.zeros(3) if arm_offsets is None else arm_offsets, (3,)).copy()
+        self.indistinguishability = float(_check_range("indistinguishability", indistinguishability, 0.0, 1.0, True))
+        self.crosstalk = _check_shape("crosstalk", np.eye(3) if crosstalk is None else crosstalk, (3, 3)).copy()
+        self.bunched_efficiency = float(_check_range("bunched_efficiency", bunched_efficiency, 0.0, 1.0))
+        self.seed, self.name = seed, name
+        self.quarters = [quarter_unitary(self.etas[q], self.quarter_offsets[q]) for q in range(2)]
+        pairs = np.array(FOURARM_OUTCOME_PAIRS)
+        self._k, self._l = pairs[:, 0], pairs[:, 1]
+        self._bunched = self._k == self._l
+
+    @property
+    def params(self) -> dict:
+        """The knobs, JSON-serialisable (the estimator never sees them)."""
+        return {
+            "family": self.family, "seed": self.seed, "etas": self.etas.tolist(),
+            "quarter_offsets": self.quarter_offsets.tolist(), "arm_offsets": self.arm_offsets.tolist(),
+            "indistinguishability": self.indistinguishability, "crosstalk": self.crosstalk.tolist(),
+            "bunched_efficiency": self.bunched_efficiency,
+        }
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, 3)
+        effective = theta @ self.crosstalk.T + self.arm_offsets
+        phasors = np.exp(1j * np.concatenate([np.zeros(theta.shape[:-1] + (1,)), effective], axis=-1))
+        first, second = self.quarters
+        # Output amplitudes of a photon entering mode 2 and of one entering mode 3: columns of U.
+        u2 = (phasors * first[:, 2]) @ second.T
+        u3 = (phasors * first[:, 3]) @ second.T
+        k, l = self._k, self._l
+        symmetry = np.where(self._bunched, 0.5, 1.0)
+        amp = u2[..., k] * u3[..., l] + u3[..., k] * u2[..., l]
+        bosonic = np.abs(amp) ** 2 * symmetry
+        w2, w3 = np.abs(u2) ** 2, np.abs(u3) ** 2
+        distinguishable = (w2[..., k] * w3[..., l] + w3[..., k] * w2[..., l]) * symmetry
+        x = self.indistinguishability
+        probs = x * bosonic + (1.0 - x) * distinguishable
+        probs = probs * np.where(self._bunched, self.bunched_efficiency, 1.0)
+        return probs / probs.sum(axis=-1, keepdims=True)
+
+    def __repr__(self) -> str:
+        return f"ImperfectChip(seed={self.seed})" if self.seed is not None else "ImperfectChip(custom knobs)"
+
+
+class ImperfectMZ(Device):
+    """A Mach-Zehnder chip: ``P(0 | theta) = (1 + V cos(gain theta + offset)) / 2`` (ideal V = 1, gain 1, offset 0).
+
+    ``gain`` is a heater calibration error (the one-phase analogue of crosstalk).
+    """
+
+    family = "MZ"
+    n_phases = 1
+    n_outcomes = 2
+    outcome_labels = MachZehnder.outcome_labels
+
+    def __init__(self, visibility: float = 1.0, phase_offset: float = 0.0, control_gain: float = 1.0,
+                 seed: int | None = None, name: str = "imperfect"):
+        self.visibility = float(_check_range("visibility", visibility, 0.0, 1.0, True))
+        self.phase_offset = float(_check_shape("phase_offset", phase_offset, ()))
+        self.control_gain = float(_check_shape("control_gain", control_gain, ()))
+        self.seed, self.name = seed, name
+
+    @property
+    def params(self) -> dict:
+        """The knobs, JSON-serialisable."""
+        return {"family": self.family, "seed": self.seed, "visibility": self.visibility,
+                "phase_offset": self.phase_offset, "control_gain": self.control_gain}
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, 1)[..., 0]
+        p0 = 0.5 * (1.0 + self.visibility * np.cos(self.control_gain * theta + self.phase_offset))
+        return np.stack([p0, 1.0 - p0], axis=-1)
+
+    def __repr__(self) -> str:
+        return f"ImperfectMZ(seed={self.seed})" if self.seed is not None else "ImperfectMZ(custom knobs)"
+
+
+def _draw_fourarm_knobs(rng: np.random.Generator) -> dict:
+    off_diagonal = rng.normal(0.0, 0.03, (3, 3))
+    np.fill_diagonal(off_diagonal, 0.0)
+    return {
+        "etas": 0.5 + rng.normal(0.0, 0.03, (2, 4)),
+        "quarter_offsets": rng.normal(0.0, 0.1, (2, 4)),
+        "arm_offsets": rng.normal(0.0, 0.1, 3),
+        "indistinguishability": rng.uniform(0.9, 0.97),
+        "crosstalk": np.eye(3) + off_diagonal,
+        "bunched_efficiency": 0.5,
+    }
+
+
+def _draw_mz_knobs(rng: np.random.Generator) -> dict:
+    return {
+        "visibility": rng.uniform(0.9, 0.97),
+        "phase_offset": rng.normal(0.0, 0.1),
+        "control_gain": 1.0 + rng.normal(0.0, 0.03),
+    }
+
+
+def make_chip(seed: int, family: str = "FourArm", **overrides) -> ImperfectChip | ImperfectMZ:
+    """An imperfect chip with every knob drawn reproducibly from ``np.random.default_rng(seed)``.
+
+    FourArm: ``etas ~ 0.5 + N(0, 0.03)`` (8 couplers), ``quarter_offsets ~ N(0, 0.1)`` (2 x 4),
+    ``arm_offsets ~ N(0, 0.1)`` (3), ``indistinguishability ~ U(0.9, 0.97)``, ``crosstalk = I + N(0, 0.03)``
+    off the diagonal, ``bunched_efficiency = 0.5``. MZ: ``visibility ~ U(0.9, 0.97)``,
+    ``phase_offset ~ N(0, 0.1)``, ``control_gain ~ 1 + N(0, 0.03)``. All knobs are drawn in this
+    order whatever the overrides, so ``overrides`` (knob name -> value) change only the knobs named.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an integer, got {seed!r}")
+    draws = {"FourArm": (_draw_fourarm_knobs, ImperfectChip), "MZ": (_draw_mz_knobs, ImperfectMZ)}
+    if family not in draws:
+        raise ValueError(f"unknown family {family!r}; valid: {sorted(draws)}")
+    draw, chip_class = draws[family]
+    knobs = draw(np.random.default_rng(seed))
+    unknown = sorted(set(overrides) - set(knobs))
+    if unknown:
+        raise ValueError(f"unknown {family} chip knobs {unknown}; valid: {sorted(knobs)}")
+    return chip_class(**{**knobs, **overrides}, seed=int(seed))
+
+
+class RecordedDevice(Device):
+    """Outcomes from recorded data (the paper's offline protocol): the frequencies of a (high-statistics)
+    calibration grid at the grid point nearest to ``theta`` (periodic wrap on periodic grids)."""
+
+    def __init__(self, data: CalibrationData, name: str = "recorded"):
+        if not isinstance(data, CalibrationData):
+            raise TypeError(f"RecordedDevice needs CalibrationData, got {type(data).__name__}")
+        self.data = data
+        self.family = data.family
+        self.n_phases, self.n_outcomes = data.n_phases, data.n_outcomes
+        self.outcome_labels = data.outcome_labels
+        self.name = name
+        self._frequencies = data.frequencies
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, self.n_phases)
+        return self._frequencies[self.data.nearest_index(theta)]
+
+    def __repr__(self) -> str:
+        return f"RecordedDevice({self.data!r})"

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from ..devices import Device, IdealDevice
+from ..calibration import CalibrationData
+from ..devices import CHIP_SEED, Device, IdealDevice, RecordedDevice, make_chip
 from ..likelihoods import LikelihoodProxy, ModelLikelihood
 from ..physics import FourArmInterferometer, InterferometerModel, MachZehnder
 
@@ -74,12 +75,25 @@ def build_ideal_device(family: Family, visibility: float) -> Device:
     return IdealDevice(family.ideal_model(visibility))
 
 
+def build_imperfect_device(family: Family, visibility: float) -> Device:
+    """The project's published imperfect chip, ``make_chip(CHIP_SEED, family)``.
+
+    It has its own visibility; ``visibility`` stays the ideal model's (the mismatched likelihood update).
+    """
+    return make_chip(CHIP_SEED, family=family.name)
+
+
 #: Named devices: name -> builder(family, visibility) -> Device.
-DEVICE_BUILDERS: dict[str, Callable[..., Device]] = {"ideal": build_ideal_device}
+DEVICE_BUILDERS: dict[str, Callable[..., Device]] = {"ideal": build_ideal_device, "imperfect": build_imperfect_device}
 
 
 def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str, Device]:
-    """``device`` is a name from :data:`DEVICE_BUILDERS` or a :class:`Device` object."""
+    """``device`` is a name from :data:`DEVICE_BUILDERS`, a :class:`Device` object, or :class:`CalibrationData`
+    (outcomes from its frequencies at the nearest grid point: a :class:`RecordedDevice`)."""
+    if isinstance(device, CalibrationData):
+        if device.family != family.name:
+            raise ValueError(f"calibration data of family {device.family!r} cannot drive a {family.name} env")
+        device = RecordedDevice(device)
     if isinstance(device, Device):
         if device.n_phases != family.n_phases or device.n_outcomes != family.n_outcomes:
             raise ValueError(
