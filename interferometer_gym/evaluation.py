@@ -1,0 +1,494 @@
+"""The evaluation protocol: shipped truths, batched rollouts, metrics and the results JSON.
+
+Protocols (DESIGN.md section 7, documented in ``docs/protocol.md``):
+
+- ``core``: 100 truths, 30 repetitions each, N = 100 probes. FourArm truths uniform in
+  ``[0.3, pi - 0.3]^3``; MZ truths uniform in ``[0.3, pi - 0.3]`` (``phase_range="half"``) or
+  ``[0.3, 2 pi - 0.3]`` (``phase_range="full"``).
+- ``paper``: the same sizes with truths uniform in ``(0, pi]^3`` (MZ half: ``(0, pi]``; MZ full keeps the
+  paper's Fig. 2c range ``[0.3, 2 pi - 0.3]``).
+
+The truths are drawn once from :data:`TRUTHS_SEED` by :func:`generate_truths` and shipped in
+``interferometer_gym/data/truths/truths.json`` (written by ``scripts/make_truths.py``). Evaluation
+episodes are seeded from :data:`EVALUATION_SEED` upwards (episode ``e`` gets ``seed + e``); training
+code uses seeds below ``10**6``, so evaluation never replays a training episode.
+
+Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any object with
+``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)`` and an optional
+``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import jsonschema
+import numpy as np
+
+from . import __version__
+from .envs.variants import FAMILIES
+
+__all__ = [
+    "TRUTHS_SEED",
+    "EVALUATION_SEED",
+    "PROTOCOLS",
+    "SUMMARY_PROBES",
+    "OUTLIER_FACTOR",
+    "RESULTS_SCHEMA",
+    "TRUTH_SETS",
+    "TruthSet",
+    "truth_set_key",
+    "generate_truths",
+    "protocol_truths",
+    "rollout_qloss",
+    "summarise_curves",
+    "jsonable",
+    "describe_variant",
+    "check_agent_variant",
+    "evaluate",
+    "validate_results",
+    "save_results",
+    "load_results",
+]
+
+#: Published seed of the shipped truths.
+TRUTHS_SEED = 20_240_531
+#: First evaluation seed; training seeds stay below it.
+EVALUATION_SEED = 10**6
+#: Protocol sizes: truths, repetitions per truth, probes per episode.
+PROTOCOLS: dict[str, dict[str, int]] = {
+    "core": {"n_truths": 100, "repetitions": 30, "n_probes": 100},
+    "paper": {"n_truths": 100, "repetitions": 30, "n_probes": 100},
+}
+#: Probe counts at which the results summarise the curves.
+SUMMARY_PROBES = (10, 30, 100)
+#: A run is an outlier when its Qloss exceeds this many times the bound.
+OUTLIER_FACTOR = 10.0
+#: Default phase range of each env id (FourArm has only the half box (0, pi]^3).
+DEFAULT_PHASE_RANGE = {"MZ-v0": "full", "FourArm-v0": "half"}
+FAMILY_OF_ENV = {"MZ-v0": "MZ", "FourArm-v0": "FourArm"}
+
+TRUTHS_FILE = "truths.json"
+METRICS = ("paper_metric", "strict_mean", "paper_metric_over_bound", "strict_mean_over_bound", "outlier_rate")
+
+
+# -- truths ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TruthSet:
+    """How one shipped truth set is drawn: ``n`` points uniform per axis in an interval.
+
+    ``interval="[)"`` draws ``low + (high - low) u``; ``"(]"`` draws ``high - (high - low) u`` with
+    ``u`` uniform in ``[0, 1)``, so the paper's box ``(0, pi]`` excludes 0 exactly. ``stream`` picks the
+    generator ``np.random.default_rng([TRUTHS_SEED, stream])``, so each set is reproducible on its own.
+    """
+
+    env_id: str
+    phase_range: str
+    protocol: str
+    low: float
+    high: float
+    interval: str
+    stream: int
+    n_truths: int = 100
+
+    @property
+    def n_phases(self) -> int:
+        return FAMILIES[(FAMILY_OF_ENV[self.env_id], self.phase_range)].n_phases
+
+
+def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) -> str:
+    """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range."""
+    if env_id not in DEFAULT_PHASE_RANGE:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(DEFAULT_PHASE_RANGE)}")
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
+    phase_range = DEFAULT_PHASE_RANGE[env_id] if phase_range is None else phase_range
+    valid = sorted(r for f, r in FAMILIES if f == FAMILY_OF_ENV[env_id])
+    if phase_range not in valid:
+        raise ValueError(f"unknown phase_range {phase_range!r} for {env_id}; valid: {valid}")
+    return f"{env_id}/{phase_range}/{protocol}"
+
+
+def _truth_sets() -> dict[str, TruthSet]:
+    margin, pi = 0.3, math.pi
+    sets = [
+        TruthSet("FourArm-v0", "half", "core", margin, pi - margin, "[)", 0),
+        TruthSet("FourArm-v0", "half", "paper", 0.0, pi, "(]", 1),
+        TruthSet("MZ-v0", "half", "core", margin, pi - margin, "[)", 2),
+        TruthSet("MZ-v0", "half", "paper", 0.0, pi, "(]", 3),
+        TruthSet("MZ-v0", "full", "core", margin, 2 * pi - margin, "[)", 4),
+        TruthSet("MZ-v0", "full", "paper", margin, 2 * pi - margin, "[)", 5),  # the paper's Fig. 2c range
+    ]
+    return {truth_set_key(s.env_id, s.protocol, s.phase_range): s for s in sets}
+
+
+#: Every shipped truth set by key.
+TRUTH_SETS: dict[str, TruthSet] = _truth_sets()
+
+
+def generate_truths(key: str, seed: int = TRUTHS_SEED) -> np.ndarray:
+    """Draw the truth set ``key`` (see :data:`TRUTH_SETS`) from ``seed``: shape ``(n_truths, k)``."""
+    if key not in TRUTH_SETS:
+        raise ValueError(f"unknown truth set {key!r}; valid: {sorted(TRUTH_SETS)}")
+    spec = TRUTH_SETS[key]
+    u = np.random.default_rng([seed, spec.stream]).random((spec.n_truths, spec.n_phases))
+    width = spec.high - spec.low
+    return spec.low + width * u if spec.interval == "[)" else spec.high - width * u
+
+
+def truths_path() -> Path:
+    """Path of the shipped truths file."""
+    return Path(str(resources.files("interferometer_gym") / "data" / "truths" / TRUTHS_FILE))
+
+
+@lru_cache(maxsize=1)
+def _shipped_truths() -> dict[str, Any]:
+    path = truths_path()
+    if not path.exists():
+        raise FileNotFoundError(f"shipped truths {path} are missing; run scripts/make_truths.py")
+    return json.loads(path.read_text())
+
+
+def protocol_truths(env_id: str, protocol: str, phase_range: str | None = None) -> np.ndarray:
+    """The shipped truths of a protocol, shape ``(100, k)`` (a fresh copy)."""
+    key = truth_set_key(env_id, protocol, phase_range)
+    data = _shipped_truths()
+    if key not in data["sets"]:
+        raise ValueError(f"truth set {key!r} is not in the shipped file {truths_path()}")
+    return np.array(data["sets"][key]["truths"], dtype=float)
+
+
+# -- rollouts -------------------------------------------------------------------------------------
+def _make_vector_env(env_id: str, num_envs: int, n_probes: int, env_kwargs: dict[str, Any]) -> gym.vector.VectorEnv:
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        n_probes=n_probes, **env_kwargs)
+
+
+def rollout_qloss(
+    agent: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None,
+    truths: np.ndarray,
+    repetitions: int,
+    seed: int,
+    n_probes: int = 100,
+    batch_size: int = 500,
+    progress: bool = False,
+) -> np.ndarray:
+    """Run ``repetitions`` episodes per truth with the agent; return Qloss of shape ``(n_truths, repetitions, n_probes)``.
+
+    Episode ``e = truth_index * repetitions + repetition`` is seeded ``seed + e``, so the result does
+    not depend on ``batch_size`` (the native vector env steps rows independently). ``qloss[..., t]``
+    is ``info["qloss"]`` after probe ``t + 1``.
+    """
+    env_kwargs = dict(env_kwargs or {})
+    for reserved in ("n_probes", "render_mode"):
+        if reserved in env_kwargs:
+            raise ValueError(f"env_kwargs must not set {reserved!r}; the evaluator sets it (use n_probes=)")
+    truths = np.asarray(truths, dtype=float)
+    if truths.ndim == 1:
+        truths = truths[:, None]
+    if truths.ndim != 2 or truths.shape[0] == 0:
+        raise ValueError(f"truths must have shape (n_truths, k) with n_truths >= 1, got {truths.shape}")
+    for name, value in (("repetitions", repetitions), ("n_probes", n_probes), ("batch_size", batch_size)):
+        if not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+
+    n_truths = truths.shape[0]
+    n_episodes = n_truths * repetitions
+    qloss = np.empty((n_episodes, n_probes))
+    envs: dict[int, gym.vector.VectorEnv] = {}  # one env per batch size (the last batch may be smaller)
+    starts = range(0, n_episodes, batch_size)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_episodes * n_probes, unit="probe", unit_scale=True, desc=f"{env_id} rollouts")
+    try:
+        for start in starts:
+            episodes = np.arange(start, min(start + batch_size, n_episodes))
+            size = episodes.size
+            if size not in envs:
+                envs[size] = _make_vector_env(env_id, size, n_probes, env_kwargs)
+            env = envs[size]
+            obs, _ = env.reset(seed=[int(seed + e) for e in episodes],
+                               options={"true_phase": truths[episodes // repetitions]})
+            state, episode_start = None, np.ones(size, dtype=bool)
+            for t in range(n_probes):
+                actions, state = agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+                obs, _, terminated, _, info = env.step(np.asarray(actions))
+                qloss[episodes, t] = info["qloss"]
+                episode_start = np.zeros(size, dtype=bool)
+                if bar is not None:
+                    bar.update(size)
+            if not np.all(terminated):
+                raise RuntimeError("episodes did not terminate after n_probes probes")
+    finally:
+        for env in envs.values():
+            env.close()
+        if bar is not None:
+            bar.close()
+    return qloss.reshape(n_truths, repetitions, n_probes)
+
+
+# -- metrics --------------------------------------------------------------------------------------
+def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
+    """Per-N metrics of a Qloss array ``(n_truths, repetitions, n_probes)``; ``bound`` is ``Tr F_Q^-1``.
+
+    Returns arrays of length ``n_probes`` (index ``t`` is N = t + 1): ``paper_metric`` (mean over truths
+    of the median over repetitions), ``strict_mean`` (mean over all runs), both divided by the bound
+    ``bound / N`` (``*_over_bound``), and ``outlier_rate`` (fraction of runs with Qloss > 10 x bound / N).
+    """
+    qloss = np.asarray(qloss, dtype=float)
+    if qloss.ndim != 3 or 0 in qloss.shape:
+        raise ValueError(f"qloss must have shape (n_truths, repetitions, n_probes), all >= 1; got {qloss.shape}")
+    if not np.all(np.isfinite(qloss)):
+        raise ValueError("qloss contains NaN or infinite values")
+    if not (isinstance(bound, (int, float, np.floating)) and bound > 0):
+        raise ValueError(f"bound must be a positive number, got {bound!r}")
+    n = np.arange(1, qloss.shape[2] + 1)
+    bound_n = bound / n
+    paper = np.median(qloss, axis=1).mean(axis=0)
+    strict = qloss.mean(axis=(0, 1))
+    return {
+        "n": n,
+        "paper_metric": paper,
+        "strict_mean": strict,
+        "paper_metric_over_bound": paper / bound_n,
+        "strict_mean_over_bound": strict / bound_n,
+        "outlier_rate": (qloss > OUTLIER_FACTOR * bound_n).mean(axis=(0, 1)),
+    }
+
+
+# -- variants and agents --------------------------------------------------------------------------
+def jsonable(value: Any) -> Any:
+    """A JSON-serialisable, deterministic copy: numpy values become Python ones, objects their names."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return getattr(value, "name", None) or type(value).__name__
+
+
+def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound``, ``env_kwargs``."""
+    env_kwargs = dict(env_kwargs or {})
+    env = gym.make(env_id, **env_kwargs).unwrapped
+    try:
+        variant = env.variant
+        phase_range = next(r for (f, r), fam in FAMILIES.items() if fam is variant.family)
+        return {
+            "update": variant.update,
+            "device": variant.device_name,
+            "phase_range": phase_range,
+            "bound": float(variant.family.bound),
+            "env_kwargs": jsonable(env_kwargs),
+        }
+    finally:
+        env.close()
+
+
+def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> None:
+    """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device or phase range.
+
+    Keys missing from the metadata (or set to None) are not checked: such an agent claims no training variant.
+    """
+    metadata = getattr(agent, "metadata", None) or {}
+    expected = {"env_id": env_id, **{k: variant[k] for k in ("update", "device", "phase_range")}}
+    mismatches = [
+        f"{key}: trained for {metadata[key]!r}, evaluated on {value!r}"
+        for key, value in expected.items()
+        if metadata.get(key) is not None and metadata[key] != value
+    ]
+    if mismatches:
+        raise ValueError("agent was trained for a different env or variant (" + "; ".join(mismatches) + ")")
+
+
+# -- the protocol ---------------------------------------------------------------------------------
+def evaluate(
+    agent: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    protocol: str = "core",
+    *,
+    agent_name: str | None = None,
+    seed: int = EVALUATION_SEED,
+    n_truths: int | None = None,
+    repetitions: int | None = None,
+    n_probes: int | None = None,
+    batch_size: int = 500,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Evaluate an agent with a protocol and return the results dict (schema :data:`RESULTS_SCHEMA`).
+
+    ``n_truths`` (the first truths of the shipped set), ``repetitions`` and ``n_probes`` shrink the
+    protocol for quick checks; the results record the sizes used and the leaderboard shows them.
+    ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...).
+    """
+    if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
+        raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
+    sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None
+    if sizes is None:
+        raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
+    for name, value in (("n_truths", n_truths), ("repetitions", repetitions), ("n_probes", n_probes)):
+        if value is not None:
+            if not isinstance(value, (int, np.integer)) or not 1 <= value <= sizes[name]:
+                raise ValueError(f"{name} must be an integer in [1, {sizes[name]}], got {value!r}")
+            sizes[name] = int(value)
+    env_kwargs = dict(env_kwargs or {})
+    variant = describe_variant(env_id, env_kwargs)
+    check_agent_variant(agent, env_id, variant)
+    truths = protocol_truths(env_id, protocol, variant["phase_range"])[: sizes["n_truths"]]
+
+    start = time.perf_counter()
+    qloss = rollout_qloss(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed,
+                          n_probes=sizes["n_probes"], batch_size=batch_size, progress=progress)
+    wall_time = time.perf_counter() - start
+
+    curves = summarise_curves(qloss, variant["bound"])
+    summary = {str(n): {m: float(curves[m][n - 1]) for m in METRICS} for n in SUMMARY_PROBES if n <= sizes["n_probes"]}
+    metadata = jsonable(getattr(agent, "metadata", None) or {})
+    name = agent_name or metadata.get("name") or type(agent).__name__
+    return {
+        "schema_version": 1,
+        "env": env_id,
+        "variant": {k: variant[k] for k in ("update", "device", "phase_range", "env_kwargs")},
+        "agent": {"name": str(name), "metadata": metadata},
+        "protocol": protocol,
+        "seeds": {"truths": TRUTHS_SEED, "evaluation": int(seed)},
+        **sizes,
+        "bound": variant["bound"],
+        "outlier_factor": OUTLIER_FACTOR,
+        "curves": {key: value.tolist() for key, value in curves.items()},
+        "summary": summary,
+        "wall_time_s": wall_time,
+        "package_version": __version__,
+    }
+
+
+# -- results files --------------------------------------------------------------------------------
+_NUMBERS = {"type": "array", "items": {"type": "number"}, "minItems": 1}
+_POSITIVE_INT = {"type": "integer", "minimum": 1}
+_SUMMARY_ENTRY = {
+    "type": "object",
+    "required": list(METRICS),
+    "properties": {m: {"type": "number", "minimum": 0} for m in METRICS},
+    "additionalProperties": False,
+}
+
+#: JSON schema of a results file (documented in docs/protocol.md).
+RESULTS_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "interferometer_gym evaluation results",
+    "type": "object",
+    "required": ["schema_version", "env", "variant", "agent", "protocol", "seeds", "n_truths", "repetitions",
+                 "n_probes", "bound", "outlier_factor", "curves", "summary", "wall_time_s", "package_version"],
+    "additionalProperties": False,
+    "properties": {
+        "schema_version": {"const": 1},
+        "env": {"enum": sorted(DEFAULT_PHASE_RANGE)},
+        "variant": {
+            "type": "object",
+            "required": ["update", "device", "phase_range", "env_kwargs"],
+            "additionalProperties": False,
+            "properties": {
+                "update": {"type": "string", "minLength": 1},
+                "device": {"type": "string", "minLength": 1},
+                "phase_range": {"enum": ["half", "full"]},
+                "env_kwargs": {"type": "object"},
+            },
+        },
+        "agent": {
+            "type": "object",
+            "required": ["name", "metadata"],
+            "additionalProperties": False,
+            "properties": {"name": {"type": "string", "minLength": 1}, "metadata": {"type": "object"}},
+        },
+        "protocol": {"enum": sorted(PROTOCOLS)},
+        "seeds": {
+            "type": "object",
+            "required": ["truths", "evaluation"],
+            "additionalProperties": False,
+            "properties": {"truths": {"type": "integer"}, "evaluation": {"type": "integer", "minimum": EVALUATION_SEED}},
+        },
+        "n_truths": _POSITIVE_INT,
+        "repetitions": _POSITIVE_INT,
+        "n_probes": _POSITIVE_INT,
+        "bound": {"type": "number", "exclusiveMinimum": 0},
+        "outlier_factor": {"type": "number", "exclusiveMinimum": 0},
+        "curves": {
+            "type": "object",
+            "required": ["n", *METRICS],
+            "additionalProperties": False,
+            "properties": {"n": {"type": "array", "items": _POSITIVE_INT, "minItems": 1},
+                           **{m: _NUMBERS for m in METRICS}},
+        },
+        "summary": {
+            "type": "object",
+            "propertyNames": {"enum": [str(n) for n in SUMMARY_PROBES]},
+            "additionalProperties": _SUMMARY_ENTRY,
+        },
+        "wall_time_s": {"type": "number", "minimum": 0},
+        "package_version": {"type": "string"},
+    },
+}
+
+
+def validate_results(results: Any, source: str = "results") -> None:
+    """Raise ``ValueError`` naming the first problem when ``results`` does not follow :data:`RESULTS_SCHEMA`.
+
+    Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes`` and the
+    summary holds exactly the probe counts of :data:`SUMMARY_PROBES` up to ``n_probes``.
+    """
+    validator = jsonschema.Draft202012Validator(RESULTS_SCHEMA)
+    error = jsonschema.exceptions.best_match(validator.iter_errors(results))
+    if error is not None:
+        where = "/".join(str(p) for p in error.absolute_path) or "(top level)"
+        raise ValueError(f"{source} is not a valid results file: at {where}: {error.message}")
+    n_probes = results["n_probes"]
+    for key, curve in results["curves"].items():
+        if len(curve) != n_probes:
+            raise ValueError(f"{source}: curves/{key} has {len(curve)} entries, expected n_probes = {n_probes}")
+    if results["curves"]["n"] != list(range(1, n_probes + 1)):
+        raise ValueError(f"{source}: curves/n must be 1..{n_probes}")
+    expected = sorted(str(n) for n in SUMMARY_PROBES if n <= n_probes)
+    if sorted(results["summary"]) != expected:
+        raise ValueError(f"{source}: summary must hold N = {expected}, got {sorted(results['summary'])}")
+
+
+def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = False) -> Path:
+    """Validate and write a results file; refuses to replace an existing file unless ``overwrite``."""
+    path = Path(path)
+    validate_results(results, source="results to save")
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=1) + "\n")
+    return path
+
+
+def load_results(path: str | Path) -> dict[str, Any]:
+    """Read and validate a results file."""
+    path = Path(path)
+    try:
+        results = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON: {err}") from err
+    validate_results(results, source=str(path))
+    return results
