@@ -9,13 +9,13 @@ from interferometer_gym.physics import FourArmInterferometer, InterferometerMode
 
 
 @pytest.fixture(params=["MZ", "FourArm"])
-def model(request) -> InterferometerModel:
+def ideal_model(request) -> InterferometerModel:
     """Each ideal model in turn (MZ with visibility 0.9, so that no outcome is impossible)."""
     return MachZehnder(0.9) if request.param == "MZ" else FourArmInterferometer()
 
 
 @pytest.fixture
-def observations():
+def draw_observations():
     """``draw(model, truths (B, k), n_steps, rng) -> (controls (T, B, k), outcomes (T, B))``.
 
     Controls are uniform in [-pi, 0]; outcomes are sampled from ``model`` at ``truth + control``.

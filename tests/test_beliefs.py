@@ -36,16 +36,16 @@ def weighted_moments(weights: np.ndarray, particles: np.ndarray) -> tuple[np.nda
 
 
 @pytest.mark.parametrize("n_envs", [1, 3])
-def test_posterior_equals_brute_force(model, observations, n_envs):
+def test_posterior_equals_brute_force(ideal_model, draw_observations, n_envs):
     """Rows with different particles, truths, controls and outcomes; row 1 restarts half way (B > 1)."""
     rng = np.random.default_rng(n_envs)
-    low, high = box_of(model)
-    per_axis = 64 if model.n_phases == 1 else 8
+    low, high = box_of(ideal_model)
+    per_axis = 64 if ideal_model.n_phases == 1 else 8
     grid = grid_particles(low, high, per_axis)
     particles = np.stack([grid] + [uniform_particles(rng, low, high, len(grid)) for _ in range(n_envs - 1)])
     truths = uniform_particles(rng, low, high, n_envs)
-    controls, outcomes = observations(model, truths, 30, rng)
-    pf = ParticleFilter(ModelLikelihood(model), low, high, n_envs, len(grid), resample=False)
+    controls, outcomes = draw_observations(ideal_model, truths, 30, rng)
+    pf = ParticleFilter(ModelLikelihood(ideal_model), low, high, n_envs, len(grid), resample=False)
     pf.reset(range(n_envs), particles)
     restart = 12
     for t in range(len(outcomes)):
@@ -56,7 +56,7 @@ def test_posterior_equals_brute_force(model, observations, n_envs):
         assert not fallback.any()
     for b in range(n_envs):
         first = restart if (n_envs > 1 and b == 1) else 0
-        expected = brute_force_posterior(model, particles[b], controls[first:, b], outcomes[first:, b])
+        expected = brute_force_posterior(ideal_model, particles[b], controls[first:, b], outcomes[first:, b])
         np.testing.assert_allclose(pf.weights[b], expected, rtol=1e-9, atol=1e-15)
         mean, cov = weighted_moments(expected, particles[b])
         np.testing.assert_allclose(pf.mean[b], mean, rtol=1e-9, atol=1e-12)
@@ -165,13 +165,13 @@ def test_fallback_examples():
 
 
 @pytest.mark.parametrize("model", [MachZehnder(1.0), FourArmInterferometer()], ids=repr)
-def test_liu_west_keeps_particles_in_box_and_mean_within_noise(model, observations):
+def test_liu_west_keeps_particles_in_box_and_mean_within_noise(model, draw_observations):
     """Each resampling is compared with a copy of the filter that skipped it (same weights before)."""
     n_envs, n_particles = 4, 1000
     rng = np.random.default_rng(17)
     low, high = box_of(model)
     truths = np.concatenate([np.full((1, model.n_phases), 0.05), uniform_particles(rng, low, high, n_envs - 1)])
-    controls, outcomes = observations(model, truths, 60, rng)
+    controls, outcomes = draw_observations(model, truths, 60, rng)
     pf = ParticleFilter(ModelLikelihood(model), low, high, n_envs, n_particles, resample=True)
     pf.reset(range(n_envs), np.stack([uniform_particles(rng, low, high, n_particles) for _ in range(n_envs)]))
     rngs = [np.random.default_rng(100 + b) for b in range(n_envs)]

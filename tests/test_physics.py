@@ -86,37 +86,37 @@ def test_fourarm_agrees_with_permanent_formula():
         np.testing.assert_allclose(FOURARM.probabilities(theta), expected, atol=1e-14)
 
 
-def test_likelihood_picks_one_outcome_per_row(model):
+def test_likelihood_picks_one_outcome_per_row(ideal_model):
     rng = np.random.default_rng(3)
-    theta = rng.uniform(-np.pi, np.pi, (4, 7, model.n_phases))
-    outcomes = rng.integers(0, model.n_outcomes, (4, 7))
-    probs = model.probabilities(theta)
+    theta = rng.uniform(-np.pi, np.pi, (4, 7, ideal_model.n_phases))
+    outcomes = rng.integers(0, ideal_model.n_outcomes, (4, 7))
+    probs = ideal_model.probabilities(theta)
     expected = np.array([[probs[i, j, outcomes[i, j]] for j in range(7)] for i in range(4)])
-    np.testing.assert_array_equal(model.likelihood(theta, outcomes), expected)
+    np.testing.assert_array_equal(ideal_model.likelihood(theta, outcomes), expected)
     # One outcome per batch row, broadcast over the particles of that row.
-    np.testing.assert_array_equal(model.likelihood(theta, outcomes[:, :1]), probs[np.arange(4), :, outcomes[:, 0]])
+    np.testing.assert_array_equal(ideal_model.likelihood(theta, outcomes[:, :1]), probs[np.arange(4), :, outcomes[:, 0]])
 
 
 # --- bad input -----------------------------------------------------------------------------------
 
 
-def test_bad_input_raises_naming_the_problem(model):
-    k = model.n_phases
+def test_bad_input_raises_naming_the_problem(ideal_model):
+    k = ideal_model.n_phases
     with pytest.raises(ValueError, match=rf"shape \(\.\.\., {k}\)"):
-        model.probabilities(np.zeros((5, k + 1)))
+        ideal_model.probabilities(np.zeros((5, k + 1)))
     with pytest.raises(ValueError, match=rf"shape \(\.\.\., {k}\)"):
-        model.probabilities(0.3)
+        ideal_model.probabilities(0.3)
     theta = np.zeros((2, k))
     theta[1, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        model.probabilities(theta)
+        ideal_model.probabilities(theta)
     with pytest.raises(ValueError, match="NaN"):
-        model.fisher_information(np.full(k, np.inf))
-    for outcome in (-1, model.n_outcomes):
-        with pytest.raises(ValueError, match=rf"outcomes must lie in 0\.\.{model.n_outcomes - 1}"):
-            model.likelihood(np.zeros((1, k)), np.array([outcome]))
+        ideal_model.fisher_information(np.full(k, np.inf))
+    for outcome in (-1, ideal_model.n_outcomes):
+        with pytest.raises(ValueError, match=rf"outcomes must lie in 0\.\.{ideal_model.n_outcomes - 1}"):
+            ideal_model.likelihood(np.zeros((1, k)), np.array([outcome]))
     with pytest.raises(ValueError, match="outcomes must be integers"):
-        model.likelihood(np.zeros((1, k)), np.array([0.5]))
+        ideal_model.likelihood(np.zeros((1, k)), np.array([0.5]))
 
 
 def test_bad_visibility_raises():

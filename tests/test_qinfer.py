@@ -87,16 +87,16 @@ def test_models_valid_in_the_box():
         QInferMZModel(phase_range="quarter")
 
 
-def test_native_filter_equals_smc_updater(model, observations):
+def test_native_filter_equals_smc_updater(ideal_model, draw_observations):
     """Batch of 3 rows with their own particles and outcomes against one SMCUpdater per row (no resampling)."""
     n_envs, n_particles = 3, 400
     rng = np.random.default_rng(21)
-    qmodel = qinfer_model_for(model)
+    qmodel = qinfer_model_for(ideal_model)
     low, high = qmodel.family.low, qmodel.family.high
     particles = np.stack([uniform_particles(rng, low, high, n_particles) for _ in range(n_envs)])
     truths = uniform_particles(rng, low, high, n_envs)
-    controls, outcomes = observations(model, truths, 40, rng)
-    pf = ParticleFilter(ModelLikelihood(model), low, high, n_envs, n_particles, resample=False)
+    controls, outcomes = draw_observations(ideal_model, truths, 40, rng)
+    pf = ParticleFilter(ModelLikelihood(ideal_model), low, high, n_envs, n_particles, resample=False)
     pf.reset(range(n_envs), particles)
     updaters = [qinfer_updater(qmodel, particles[b]) for b in range(n_envs)]
     with warnings.catch_warnings():
