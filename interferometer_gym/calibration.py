@@ -31,7 +31,10 @@ from .physics import model_for
 if TYPE_CHECKING:
     from .devices import Device
 
-__all__ = ["CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "FORMAT_VERSION", "REQUIRED_METADATA"]
+__all__ = [
+    "CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "open_for_writing",
+    "FORMAT_VERSION", "REQUIRED_METADATA",
+]
 
 #: Version of the ``.npz`` schema written by :meth:`CalibrationData.save`.
 FORMAT_VERSION = 1
@@ -77,10 +80,12 @@ def infer_grid(settings: np.ndarray) -> dict[str, Any]:
     if not np.all(np.isfinite(settings)):
         raise ValueError("settings contain NaN or infinite values")
     n_settings, k = settings.shape
-    points = int(round(n_settings ** (1.0 / k)))
+    points = round(n_settings ** (1.0 / k))
     if points**k != n_settings:
         raise ValueError(f"{n_settings} settings of {k} phases cannot be a regular grid (not a {k}-th power)")
     low, last = float(settings.min()), float(settings.max())
+    if last <= low:
+        raise ValueError(f"settings do not span a range (all equal to {low}): not a grid")
     step = (last - low) / (points - 1)
     periodic = bool(abs(points * step - TWO_PI) <= GRID_TOLERANCE * step)
     return {"low": low, "high": low + TWO_PI if periodic else last, "points_per_axis": points, "periodic": periodic}
@@ -146,8 +151,8 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"metadata value {value!r} of type {type(value).__name__} is not JSON-serialisable")
 
 
-def _open_new(path: Path, overwrite: bool, binary: bool):
-    """Open ``path`` for writing; refuse an existing file unless ``overwrite``."""
+def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
+    """Open ``path`` for writing, refusing (``FileExistsError``) to replace an existing file unless ``overwrite``."""
     mode = ("w" if overwrite else "x") + ("b" if binary else "")
     try:
         return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
@@ -313,7 +318,7 @@ class CalibrationData:
             "metadata_json": np.array(json.dumps(self.metadata, default=_json_default, sort_keys=True)),
             "format_version": np.array(FORMAT_VERSION),
         }
-        with _open_new(path, overwrite, binary=True) as handle:
+        with open_for_writing(path, overwrite, binary=True) as handle:
             np.savez_compressed(handle, **arrays)
         return path
 
@@ -346,7 +351,7 @@ class CalibrationData:
         names = list(setting_names or [f"theta{i + 1}" for i in range(self.n_phases)])
         if len(names) != self.n_phases:
             raise ValueError(f"need {self.n_phases} setting column names, got {names}")
-        with _open_new(path, overwrite, binary=False) as handle:
+        with open_for_writing(path, overwrite, binary=False) as handle:
             handle.write(f"{CSV_METADATA_PREFIX} {json.dumps(self.metadata, default=_json_default, sort_keys=True)}\n")
             writer = csv.writer(handle)
             writer.writerow(names + list(self.outcome_labels))
@@ -467,8 +472,10 @@ def collect(
     is inferred from it; ``metadata`` adds or overrides keys (e.g. ``seed``, the integer that made
     ``rng``). ``progress`` shows a tqdm bar over chunks of ``chunk_size`` settings.
     """
-    if not callable(getattr(device, "probabilities", None)) or not hasattr(device, "n_outcomes"):
-        raise TypeError(f"device must be a Device (with probabilities() and n_outcomes), got {type(device).__name__}")
+    from .devices import Device  # devices build on calibration data, so import at call time
+
+    if not isinstance(device, Device):
+        raise TypeError(f"device must be a Device (wrap a model in IdealDevice), got {type(device).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
     if isinstance(repetitions, bool) or not isinstance(repetitions, (int, np.integer)) or repetitions < 1:
