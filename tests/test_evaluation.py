@@ -1,0 +1,248 @@
+"""Evaluation protocol: shipped truths, rollouts, metrics, results schema, leaderboard."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from interferometer_gym.evaluation import (
+    EVALUATION_SEED,
+    TRUTH_SETS,
+    TRUTHS_SEED,
+    evaluate,
+    generate_truths,
+    load_results,
+    protocol_truths,
+    rollout_qloss,
+    save_results,
+    summarise_curves,
+    truths_path,
+    validate_results,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = Path(__file__).parent / "fixtures"
+TINY = {"n_truths": 2, "repetitions": 3, "n_probes": 12}
+
+
+def load_script(relative: str):
+    """Import a script file (scripts are not a package) as a module."""
+    path = ROOT / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class TrackingAgent:
+    """A deterministic, observation-dependent policy: control ``c = -estimate / 2`` (FourArm)."""
+
+    metadata = {"env_id": "FourArm-v0", "update": "likelihood", "device": "ideal"}
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        control = -0.5 * np.asarray(obs)[..., :3]  # in [-pi/2, 0]
+        return (2.0 * (control + np.pi) / np.pi - 1.0).astype(np.float32), state
+
+
+class MetadataAgent(TrackingAgent):
+    def __init__(self, **metadata):
+        self.metadata = metadata
+
+
+# -- truths ---------------------------------------------------------------------------------------
+def test_shipped_truths_equal_regeneration_from_published_seed():
+    make_truths = load_script("scripts/make_truths.py")
+    shipped = json.loads(truths_path().read_text())
+    assert shipped["seed"] == TRUTHS_SEED
+    assert shipped == json.loads(json.dumps(make_truths.build()))
+    for key in TRUTH_SETS:
+        env_id, phase_range, protocol = key.split("/")
+        assert np.array_equal(protocol_truths(env_id, protocol, phase_range), generate_truths(key))
+
+
+def test_truths_lie_in_the_protocol_boxes():
+    core = protocol_truths("FourArm-v0", "core")
+    assert core.shape == (100, 3) and core.min() >= 0.3 and core.max() <= math.pi - 0.3
+    paper = protocol_truths("FourArm-v0", "paper")
+    assert paper.shape == (100, 3) and paper.min() > 0.0 and paper.max() <= math.pi
+    mz_full = protocol_truths("MZ-v0", "core")  # MZ default phase range is full
+    assert mz_full.shape == (100, 1) and mz_full.min() >= 0.3 and mz_full.max() <= 2 * math.pi - 0.3
+    assert mz_full.max() > math.pi  # really uses the full range
+    mz_half = protocol_truths("MZ-v0", "core", "half")
+    assert mz_half.min() >= 0.3 and mz_half.max() <= math.pi - 0.3
+    assert not np.array_equal(generate_truths("MZ-v0/half/core", seed=TRUTHS_SEED + 1), mz_half)
+
+
+@pytest.mark.parametrize("args", [("CartPole-v1", "core"), ("FourArm-v0", "fast"), ("FourArm-v0", "core", "full")])
+def test_protocol_truths_rejects_unknown_names(args):
+    with pytest.raises(ValueError, match="unknown"):
+        protocol_truths(*args)
+
+
+# -- metrics --------------------------------------------------------------------------------------
+def test_summarise_curves_matches_direct_computation():
+    qloss = np.array([[[4.0, 1.0], [1.0, 0.5], [2.0, 30.0]],
+                      [[1.0, 0.25], [3.0, 0.5], [8.0, 0.1]]])  # (2 truths, 3 reps, 2 probes)
+    bound = 2.0
+    curves = summarise_curves(qloss, bound)
+    np.testing.assert_array_equal(curves["n"], [1, 2])
+    paper = np.array([(2.0 + 3.0) / 2, (1.0 + 0.25) / 2])  # medians per truth, then mean
+    strict = np.array([19.0 / 6, 32.35 / 6])
+    np.testing.assert_allclose(curves["paper_metric"], paper)
+    np.testing.assert_allclose(curves["strict_mean"], strict)
+    np.testing.assert_allclose(curves["paper_metric_over_bound"], paper / np.array([2.0, 1.0]))
+    np.testing.assert_allclose(curves["strict_mean_over_bound"], strict / np.array([2.0, 1.0]))
+    # outliers: Qloss > 10 x bound / N = 20 (N = 1), 10 (N = 2)
+    np.testing.assert_allclose(curves["outlier_rate"], [0.0, 1.0 / 6])
+
+
+@settings(max_examples=25, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 4), st.integers(1, 5), st.integers(1, 6)),
+              elements=st.floats(0.0, 100.0)), st.floats(0.1, 10.0))
+def test_summarise_curves_properties(qloss, bound):
+    curves = summarise_curves(qloss, bound)
+    n = np.arange(1, qloss.shape[2] + 1)
+    np.testing.assert_allclose(curves["strict_mean"], qloss.reshape(-1, qloss.shape[2]).mean(axis=0))
+    np.testing.assert_allclose(curves["strict_mean_over_bound"] * bound / n, curves["strict_mean"])
+    assert np.all((curves["outlier_rate"] >= 0) & (curves["outlier_rate"] <= 1))
+    assert np.all(curves["paper_metric"] <= qloss.max(axis=(0, 1)) + 1e-12)
+
+
+def test_summarise_curves_rejects_bad_input():
+    with pytest.raises(ValueError, match="shape"):
+        summarise_curves(np.ones((3, 4)), 1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        summarise_curves(np.full((1, 1, 2), np.nan), 1.0)
+    with pytest.raises(ValueError, match="bound"):
+        summarise_curves(np.ones((1, 1, 2)), 0.0)
+
+
+# -- rollouts and the protocol --------------------------------------------------------------------
+def test_rollout_is_batch_independent_and_equals_single_envs():
+    truths = protocol_truths("FourArm-v0", "core")[:2]
+    kwargs = {"n_particles": 64}
+    agent = TrackingAgent()
+    a = rollout_qloss(agent, "FourArm-v0", kwargs, truths, 2, EVALUATION_SEED, n_probes=6, batch_size=4)
+    b = rollout_qloss(agent, "FourArm-v0", kwargs, truths, 2, EVALUATION_SEED, n_probes=6, batch_size=3)
+    assert a.shape == (2, 2, 6)
+    np.testing.assert_array_equal(a, b)
+    # episode e = truth * repetitions + repetition is a single env seeded EVALUATION_SEED + e
+    env = gym.make("FourArm-v0", n_probes=6, **kwargs)
+    obs, _ = env.reset(seed=EVALUATION_SEED + 3, options={"true_phase": truths[1]})
+    single = []
+    for _ in range(6):
+        obs, _, _, _, info = env.step(agent.predict(obs)[0])
+        single.append(info["qloss"])
+    np.testing.assert_array_equal(a[1, 1], single)
+
+
+def test_same_evaluation_twice_gives_identical_json():
+    runs = [evaluate(TrackingAgent(), "FourArm-v0", {"n_particles": 64}, "core", **TINY) for _ in range(2)]
+    for run in runs:
+        validate_results(run)
+        assert run.pop("wall_time_s") >= 0
+    assert json.dumps(runs[0], sort_keys=True) == json.dumps(runs[1], sort_keys=True)
+    assert runs[0]["seeds"] == {"truths": TRUTHS_SEED, "evaluation": EVALUATION_SEED}
+    assert runs[0]["variant"] == {"update": "likelihood", "device": "ideal", "phase_range": "half",
+                                  "env_kwargs": {"n_particles": 64}}
+    assert sorted(runs[0]["summary"]) == ["10"] and len(runs[0]["curves"]["strict_mean"]) == 12
+
+
+def test_evaluation_seeds_are_disjoint_from_training_seeds():
+    with pytest.raises(ValueError, match="10\\*\\*6|1000000"):
+        evaluate(TrackingAgent(), "FourArm-v0", {"n_particles": 64}, "core", seed=123, **TINY)
+
+
+@pytest.mark.parametrize("env_id, env_kwargs, metadata, field", [
+    ("FourArm-v0", {}, {"env_id": "MZ-v0"}, "env_id"),
+    ("FourArm-v0", {}, {"env_id": "FourArm-v0", "update": "learned"}, "update"),
+    ("FourArm-v0", {}, {"env_id": "FourArm-v0", "device": "imperfect"}, "device"),
+    ("MZ-v0", {"phase_range": "half"}, {"env_id": "MZ-v0", "phase_range": "full"}, "phase_range"),
+])
+def test_evaluator_refuses_agent_trained_for_another_variant(env_id, env_kwargs, metadata, field):
+    with pytest.raises(ValueError, match=f"trained for a different env or variant.*{field}"):
+        evaluate(MetadataAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
+
+
+def test_evaluate_rejects_bad_protocol_sizes():
+    with pytest.raises(ValueError, match="unknown protocol"):
+        evaluate(TrackingAgent(), "FourArm-v0", protocol="quick")
+    with pytest.raises(ValueError, match="repetitions"):
+        evaluate(TrackingAgent(), "FourArm-v0", repetitions=31)
+    with pytest.raises(ValueError, match="n_probes"):
+        rollout_qloss(TrackingAgent(), "FourArm-v0", {"n_probes": 5}, np.ones((1, 3)), 1, EVALUATION_SEED)
+
+
+# -- results files --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def fixture_results():
+    return load_results(FIXTURES / "fourarm_zero.json")
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda r: r.pop("curves"), "'curves' is a required property"),
+    (lambda r: r["summary"]["100"].update(strict_mean="low"), "summary/100/strict_mean"),
+    (lambda r: r.update(protocol="fast"), "at protocol"),
+    (lambda r: r["seeds"].update(evaluation=5), "seeds/evaluation"),
+    (lambda r: r["curves"]["paper_metric"].pop(), "curves/paper_metric has 99 entries"),
+    (lambda r: r["summary"].pop("30"), "summary must hold"),
+])
+def test_schema_rejects_malformed_results(fixture_results, mutate, message):
+    broken = copy.deepcopy(fixture_results)
+    mutate(broken)
+    with pytest.raises(ValueError, match=message):
+        validate_results(broken)
+
+
+def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
+    path = save_results(fixture_results, tmp_path / "ok.json")
+    assert load_results(path) == fixture_results
+    with pytest.raises(FileExistsError, match="overwrite"):
+        save_results(fixture_results, path)
+    broken = dict(fixture_results, env="CartPole-v1")
+    with pytest.raises(ValueError, match="results to save"):
+        save_results(broken, tmp_path / "broken.json")
+    (tmp_path / "bad.json").write_text(json.dumps(broken))
+    with pytest.raises(ValueError, match="bad.json is not a valid results file: at env"):
+        load_results(tmp_path / "bad.json")
+    (tmp_path / "garbage.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_results(tmp_path / "garbage.json")
+
+
+# -- leaderboard ----------------------------------------------------------------------------------
+def test_leaderboard_builds_from_fixture_results(tmp_path):
+    leaderboard = load_script("scripts/leaderboard.py")
+    out, figure = tmp_path / "docs" / "leaderboard.md", tmp_path / "docs" / "figures" / "leaderboard.png"
+    text = leaderboard.build(FIXTURES, out, figure)
+    assert out.read_text() == text
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "## FourArm-v0: update `likelihood`, device `ideal`, phase range `half`, protocol `core`" in text
+    assert "## MZ-v0: update `likelihood`, device `ideal`, phase range `half`" in text
+    assert "## How to submit an entry" in text
+    rows = [line for line in text.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")]
+    fourarm = {name: load_results(FIXTURES / f"fourarm_{name}.json") for name in ("zero", "half")}
+    best = min(fourarm, key=lambda n: fourarm[n]["summary"]["100"]["strict_mean_over_bound"])
+    assert f"fourarm_{best}.json" in rows[0]
+    assert f"{fourarm[best]['summary']['100']['strict_mean_over_bound']:.3f}" in rows[0]
+
+
+def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
+    leaderboard = load_script("scripts/leaderboard.py")
+    results = tmp_path / "results"
+    results.mkdir()
+    data = json.loads((FIXTURES / "mz_zero.json").read_text())
+    del data["agent"]
+    (results / "entry.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="entry.json is not a valid results file"):
+        leaderboard.build(results, tmp_path / "lb.md", tmp_path / "lb.png")
