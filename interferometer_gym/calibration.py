@@ -295,7 +295,9 @@ class CalibrationData:
         if not (np.isfinite(meta["low"]) and np.isfinite(meta["high"]) and meta["high"] > meta["low"]):
             raise ValueError(f"metadata needs finite low < high, got low={meta['low']}, high={meta['high']}")
         if meta["periodic"] and not np.isclose(meta["high"] - meta["low"], TWO_PI):
-            raise ValueError(f"a periodic grid spans 2 pi (high = low + 2 pi), got low={meta['low']}, high={meta['high']}")
+            raise ValueError(
+                f"a periodic grid spans 2 pi (high = low + 2 pi), got low={meta['low']}, high={meta['high']}"
+            )
         reps = meta["repetitions"]
         if reps is not None:
             if isinstance(reps, bool) or int(reps) != reps or reps < 1:
@@ -309,7 +311,7 @@ class CalibrationData:
 
     # -- files ------------------------------------------------------------------------------------
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
-        """Write the ``.npz`` schema (see ``docs/calibration-format.md``); refuse to replace a file unless ``overwrite``."""
+        """Write the ``.npz`` schema (``docs/calibration-format.md``); refuse to replace a file unless ``overwrite``."""
         path = Path(path)
         arrays = {
             "settings": self.settings,
@@ -360,7 +362,9 @@ class CalibrationData:
         return path
 
     @classmethod
-    def from_csv(cls, path: str | Path, family: str | None = None, metadata: dict[str, Any] | None = None) -> CalibrationData:
+    def from_csv(
+        cls, path: str | Path, family: str | None = None, metadata: dict[str, Any] | None = None
+    ) -> CalibrationData:
         """Import lab data: one row per setting, k setting columns then D count columns, a header naming them.
 
         ``family`` ("MZ" | "FourArm") fixes k and D (it may also come from ``metadata`` or a
@@ -410,7 +414,9 @@ class CalibrationData:
                 try:
                     table[i, j] = float(cell) if cell.strip() else np.nan
                 except ValueError:
-                    raise ValueError(f"{path} data row {i + 1}, column {header[j]!r}: {cell!r} is not a number") from None
+                    raise ValueError(
+                        f"{path} data row {i + 1}, column {header[j]!r}: {cell!r} is not a number"
+                    ) from None
         settings, counts = table[:, :k], _as_counts(table[:, k:])
         if not np.all(np.isfinite(settings)):
             bad = np.flatnonzero(~np.all(np.isfinite(settings), axis=1))

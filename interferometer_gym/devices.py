@@ -85,7 +85,7 @@ CHIP_SEED = 2024
 
 
 def coupler(eta: float) -> np.ndarray:
-    """2x2 directional coupler with splitting ratio ``eta``: ``[[sqrt(eta), i sqrt(1-eta)], [i sqrt(1-eta), sqrt(eta)]]``."""
+    """2x2 directional coupler, splitting ratio ``eta``: ``[[sqrt(eta), i sqrt(1-eta)], [i sqrt(1-eta), sqrt(eta)]]``."""
     t, r = np.sqrt(eta), np.sqrt(1.0 - eta)
     return np.array([[t, 1j * r], [1j * r, t]])
 
@@ -159,8 +159,8 @@ class ImperfectChip(Device):
         self.seed, self.name = seed, name
         self.quarters = [quarter_unitary(self.etas[q], self.quarter_offsets[q]) for q in range(2)]
         pairs = np.array(FOURARM_OUTCOME_PAIRS)
-        self._k, self._l = pairs[:, 0], pairs[:, 1]
-        self._bunched = self._k == self._l
+        self._first_mode, self._second_mode = pairs[:, 0], pairs[:, 1]
+        self._bunched = self._first_mode == self._second_mode
 
     @property
     def params(self) -> dict:
@@ -180,12 +180,12 @@ class ImperfectChip(Device):
         # Output amplitudes of a photon entering mode 2 and of one entering mode 3: columns of U.
         u2 = (phasors * first[:, 2]) @ second.T
         u3 = (phasors * first[:, 3]) @ second.T
-        k, l = self._k, self._l
+        k, m = self._first_mode, self._second_mode  # outcome d is the output pair (k, m)
         symmetry = np.where(self._bunched, 0.5, 1.0)
-        amp = u2[..., k] * u3[..., l] + u3[..., k] * u2[..., l]
+        amp = u2[..., k] * u3[..., m] + u3[..., k] * u2[..., m]
         bosonic = np.abs(amp) ** 2 * symmetry
         w2, w3 = np.abs(u2) ** 2, np.abs(u3) ** 2
-        distinguishable = (w2[..., k] * w3[..., l] + w3[..., k] * w2[..., l]) * symmetry
+        distinguishable = (w2[..., k] * w3[..., m] + w3[..., k] * w2[..., m]) * symmetry
         x = self.indistinguishability
         probs = x * bosonic + (1.0 - x) * distinguishable
         probs = probs * np.where(self._bunched, self.bunched_efficiency, 1.0)

@@ -20,7 +20,7 @@ from interferometer_gym.calibration import (
     regular_grid,
 )
 from interferometer_gym.devices import IdealDevice
-from interferometer_gym.physics import FourArmInterferometer, MachZehnder
+from interferometer_gym.physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, MachZehnder
 
 PI = np.pi
 
@@ -126,8 +126,7 @@ def test_csv_import_of_lab_data(tmp_path):
     """A plain lab file: header, rounded settings, rows in any order, no metadata line."""
     data = small_fourarm()
     order = np.random.default_rng(2).permutation(data.n_settings)
-    lines = ["phi1,phi2,phi3," + ",".join(f"c{k}{l}" for k, l in [(0, 0), (0, 1), (0, 2), (0, 3), (1, 1),
-                                                                   (1, 2), (1, 3), (2, 2), (2, 3), (3, 3)])]
+    lines = ["phi1,phi2,phi3," + ",".join(f"c{a}{b}" for a, b in FOURARM_OUTCOME_PAIRS)]
     for j in order:
         lines.append(",".join([f"{v:.5f}" for v in data.settings[j]] + [str(c) for c in data.counts[j]]))
     path = tmp_path / "lab.csv"

@@ -40,12 +40,12 @@ def reference_probabilities(chip: ImperfectChip, theta: np.ndarray) -> np.ndarra
     probs = np.empty(theta.shape[:-1] + (10,))
     for b, phases in enumerate(effective):
         u = second @ np.diag(np.exp(1j * np.r_[0.0, phases])) @ first
-        for d, (k, l) in enumerate(FOURARM_OUTCOME_PAIRS):
-            sym = 2.0 if k == l else 1.0
-            bosonic = abs(u[k, 2] * u[l, 3] + u[k, 3] * u[l, 2]) ** 2 / sym
-            classical = (abs(u[k, 2] * u[l, 3]) ** 2 + abs(u[k, 3] * u[l, 2]) ** 2) / sym
+        for d, (k, m) in enumerate(FOURARM_OUTCOME_PAIRS):
+            sym = 2.0 if k == m else 1.0
+            bosonic = abs(u[k, 2] * u[m, 3] + u[k, 3] * u[m, 2]) ** 2 / sym
+            classical = (abs(u[k, 2] * u[m, 3]) ** 2 + abs(u[k, 3] * u[m, 2]) ** 2) / sym
             x = chip.indistinguishability
-            probs[b, d] = (x * bosonic + (1 - x) * classical) * (chip.bunched_efficiency if k == l else 1.0)
+            probs[b, d] = (x * bosonic + (1 - x) * classical) * (chip.bunched_efficiency if k == m else 1.0)
     return probs / probs.sum(axis=-1, keepdims=True)
 
 
@@ -128,7 +128,7 @@ def test_single_knobs_act_as_documented(settings):
     offsets = np.array([0.1, -0.2, 0.3])
     np.testing.assert_allclose(ImperfectChip(arm_offsets=offsets).probabilities(settings),
                                ideal.probabilities(settings + offsets), atol=1e-12)
-    bunched = np.array([k == l for k, l in FOURARM_OUTCOME_PAIRS])
+    bunched = np.array([k == m for k, m in FOURARM_OUTCOME_PAIRS])
     weighted = ideal.probabilities(settings) * np.where(bunched, 0.5, 1.0)
     np.testing.assert_allclose(ImperfectChip(bunched_efficiency=0.5).probabilities(settings),
                                weighted / weighted.sum(axis=-1, keepdims=True), atol=1e-12)
