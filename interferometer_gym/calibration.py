@@ -111,6 +111,11 @@ class GridSpec:
                    float(metadata["high"]), bool(metadata["periodic"]))
 
     @property
+    def n_points(self) -> int:
+        """Number of grid points, ``points_per_axis ** n_phases``."""
+        return self.points_per_axis**self.n_phases
+
+    @property
     def step(self) -> float:
         """Grid spacing."""
         n = self.points_per_axis
@@ -475,7 +480,8 @@ def collect(
     """Probe ``device`` ``repetitions`` times at each grid setting; multinomial counts drawn with ``rng``.
 
     ``settings`` must be a regular grid (e.g. from :func:`regular_grid`) in grid order. Grid metadata
-    is inferred from it; ``metadata`` adds or overrides keys (e.g. ``seed``, the integer that made
+    is inferred from it, and a device with a ``params`` dict (the simulated chips) records it as
+    ``device_params``; ``metadata`` adds or overrides keys (e.g. ``seed``, the integer that made
     ``rng``). ``progress`` shows a tqdm bar over chunks of ``chunk_size`` settings.
     """
     from .devices import Device  # devices build on calibration data, so import at call time
@@ -486,6 +492,8 @@ def collect(
         raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
     if isinstance(repetitions, bool) or not isinstance(repetitions, (int, np.integer)) or repetitions < 1:
         raise ValueError(f"repetitions must be a positive integer, got {repetitions!r}")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     settings = np.asarray(settings, dtype=float)
     if settings.ndim != 2 or settings.shape[1] != device.n_phases:
         raise ValueError(f"settings must have shape (M, {device.n_phases}) for this device, got {settings.shape}")
@@ -495,6 +503,7 @@ def collect(
         "repetitions": int(repetitions),
         "device": repr(device),
         "seed": None,
+        **({"device_params": device.params} if isinstance(getattr(device, "params", None), dict) else {}),
         **(metadata or {}),
     }
     counts = np.empty((settings.shape[0], device.n_outcomes), dtype=np.int64)

@@ -175,6 +175,7 @@ def recorded_fourarm() -> CalibrationData:
 
 def test_recorded_device_returns_nearest_grid_frequencies(recorded_fourarm):
     data, device = recorded_fourarm, RecordedDevice(recorded_fourarm)
+    assert data.metadata["device_params"] == make_chip(CHIP_SEED).params  # the truth travels with the data
     assert (device.family, device.n_phases, device.n_outcomes) == ("FourArm", 3, 10)
     rng = np.random.default_rng(2)
     rows = rng.integers(0, data.n_settings, 300)
