@@ -246,3 +246,29 @@ def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
     (results / "entry.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="entry.json is not a valid results file"):
         leaderboard.build(results, tmp_path / "lb.md", tmp_path / "lb.png")
+
+
+# -- command line ---------------------------------------------------------------------------------
+def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path, monkeypatch, capsys):
+    import baselines
+
+    requests = []
+
+    def fake_load_agent(name, env_id=None, **variant):
+        requests.append((name, env_id, variant))
+        return TrackingAgent()
+
+    monkeypatch.setattr(baselines, "load_agent", fake_load_agent, raising=False)
+    evaluate_script = load_script("scripts/evaluate.py")
+    out = tmp_path / "entry.json"
+    argv = ["--agent", "tracking", "--env", "FourArm-v0", "--n-truths", "2", "--repetitions", "2",
+            "--n-probes", "10", "--env-kwargs", '{"n_particles": 32}', "--out", str(out), "--no-progress"]
+    evaluate_script.main(argv)
+    assert requests == [("tracking", "FourArm-v0", {"update": "likelihood", "device": "ideal"})]
+    results = load_results(out)
+    assert results["agent"]["name"] == "tracking" and results["variant"]["env_kwargs"]["n_particles"] == 32
+    assert "paper/bound" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="exists"):
+        evaluate_script.main(argv)
+    with pytest.raises(SystemExit, match="MZ-v0 only"):
+        evaluate_script.main(argv[:4] + ["--phase-range", "half", "--out", str(tmp_path / "x.json")])

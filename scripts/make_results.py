@@ -1,0 +1,80 @@
+"""Evaluate every shipped agent and baseline on every leaderboard variant, then rebuild the leaderboard.
+
+Usage: ``python scripts/make_results.py [--overwrite] [--only SUBSTRING] [--protocol core]``.
+Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the same code path
+as ``scripts/evaluate.py``) and then runs ``scripts/leaderboard.py``. Existing results files are kept
+(so the driver can be rerun to fill in agents that became available) unless ``--overwrite``. An agent
+that ``baselines.load_agent`` cannot provide for a variant (not trained yet, or not applicable, e.g.
+Fisher-greedy without a Fisher information) is listed as unavailable with the reason, and skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import evaluate as evaluate_cli  # scripts/evaluate.py, the one evaluation command line
+import leaderboard
+
+from interferometer_gym.evaluation import PROTOCOLS, evaluate, save_results
+
+#: The leaderboard variants: (env id, variant kwargs as passed to the env and to load_agent).
+VARIANTS = [
+    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}),
+    ("FourArm-v0", {"update": "learned", "device": "ideal"}),
+    ("FourArm-v0", {"update": "learned", "device": "imperfect"}),  # the paper's "experiment": NN update on a chip
+    ("FourArm-v0", {"update": "likelihood", "device": "imperfect"}),  # the ideal model, mismatched to the chip
+    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}),
+    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "half"}),
+]
+#: Agent names resolved by baselines.load_agent (baselines and shipped trained agents).
+AGENTS = ["random", "zero", "fisher-greedy", "cem", "ppo"]
+
+
+def main(argv: list[str] | None = None) -> None:
+    import baselines
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
+    parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
+    parser.add_argument("--overwrite", action="store_true", help="re-run entries whose results file exists")
+    parser.add_argument("--results", type=Path, default=Path("results"))
+    args = parser.parse_args(argv)
+
+    unavailable, written = [], []
+    for env_id, entry in VARIANTS:
+        for name in AGENTS:
+            cli_args = evaluate_cli.parse_args(["--agent", name, "--env", env_id, "--protocol", args.protocol,
+                                                "--update", entry["update"], "--device", entry["device"]]
+                                               + (["--phase-range", entry["phase_range"]]
+                                                  if "phase_range" in entry else []))
+            variant = evaluate_cli.variant_kwargs(cli_args)
+            out = args.results / evaluate_cli.default_out(cli_args, variant, name).name
+            if args.only and args.only not in out.name:
+                continue
+            if out.exists() and not args.overwrite:
+                print(f"keep {out}")
+                continue
+            try:
+                agent = baselines.load_agent(name, env_id=env_id, **variant)
+            except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
+                unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
+                print(f"unavailable {out.name}: {err}")
+                continue
+            start = time.perf_counter()
+            results = evaluate(agent, env_id, variant, args.protocol, agent_name=name, progress=sys.stderr.isatty())
+            save_results(results, out, overwrite=args.overwrite)
+            evaluate_cli.print_table(results)
+            print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
+            written.append(out)
+
+    leaderboard.main(["--results", str(args.results)])
+    print(f"{len(written)} results written; {len(unavailable)} unavailable:")
+    for line in unavailable:
+        print("  " + line)
+
+
+if __name__ == "__main__":
+    main()
