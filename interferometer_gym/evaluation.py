@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -55,6 +56,7 @@ __all__ = [
     "check_agent_variant",
     "evaluate",
     "validate_results",
+    "results_to_json",
     "save_results",
     "load_results",
 ]
@@ -383,6 +385,7 @@ def evaluate(
 
 
 # -- results files --------------------------------------------------------------------------------
+_NUMBER_LIST = re.compile(r"\[\s*((?:-?[0-9][0-9.eE+-]*,?\s*)+)\]")
 _NUMBERS = {"type": "array", "items": {"type": "number"}, "minItems": 1}
 _POSITIVE_INT = {"type": "integer", "minimum": 1}
 _SUMMARY_ENTRY = {
@@ -472,6 +475,12 @@ def validate_results(results: Any, source: str = "results") -> None:
         raise ValueError(f"{source}: summary must hold N = {expected}, got {sorted(results['summary'])}")
 
 
+def results_to_json(results: dict[str, Any]) -> str:
+    """The results as indented JSON text, each list of numbers (a curve) on one line."""
+    text = json.dumps(results, indent=1)
+    return _NUMBER_LIST.sub(lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", text) + "\n"
+
+
 def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = False) -> Path:
     """Validate and write a results file; refuses to replace an existing file unless ``overwrite``."""
     path = Path(path)
@@ -479,7 +488,7 @@ def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = Fa
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(results, indent=1) + "\n")
+    path.write_text(results_to_json(results))
     return path
 
 

@@ -29,7 +29,8 @@ from interferometer_gym.evaluation import (
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent", required=True, help="agent name (random, zero, fisher-greedy, cem, ppo) or path")
-    parser.add_argument("--name", default=None, help="agent name shown on the leaderboard (default: --agent)")
+    parser.add_argument("--name", default=None,
+                        help="agent name shown on the leaderboard (default: --agent, or its file stem for a path)")
     parser.add_argument("--env", default="FourArm-v0", choices=sorted(DEFAULT_PHASE_RANGE))
     parser.add_argument("--update", default="likelihood", help="update variant (likelihood, learned, frequency, ...)")
     parser.add_argument("--device", default="ideal", help="device name (ideal, imperfect, ...)")
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"--env-kwargs is not valid JSON: {err}") from err
     if not isinstance(extra, dict) or set(extra) & set(variant):
         raise SystemExit("--env-kwargs must be a JSON object without update/device/phase_range (use the flags)")
-    name = args.name or args.agent
+    name = args.name or (Path(args.agent).stem if Path(args.agent).exists() else args.agent)
     out = Path(args.out) if args.out else default_out(args, variant, name)
     if out.exists() and not args.overwrite:
         raise SystemExit(f"{out} exists; pass --overwrite to replace it")

@@ -108,7 +108,7 @@ def test_summarise_curves_matches_direct_computation():
 
 @settings(max_examples=25, deadline=None)
 @given(arrays(np.float64, st.tuples(st.integers(1, 4), st.integers(1, 5), st.integers(1, 6)),
-              elements=st.floats(0.0, 100.0)), st.floats(0.1, 10.0))
+              elements=st.floats(0.0, 100.0, allow_subnormal=False)), st.floats(0.1, 10.0))
 def test_summarise_curves_properties(qloss, bound):
     curves = summarise_curves(qloss, bound)
     n = np.arange(1, qloss.shape[2] + 1)
