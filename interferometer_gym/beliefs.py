@@ -23,14 +23,51 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from .likelihoods import LikelihoodProxy
+from .likelihoods import LikelihoodProxy, use_parallel
 
 __all__ = ["ParticleFilter", "uniform_particles", "grid_particles"]
 
 
 @numba.njit(cache=True)
 def _row_moments(w, x, mean, cov):  # pragma: no cover
+    """Weighted mean and covariance of one cloud.
+
+    Two passes (mean, then centred products) keep the covariance free of cancellation. The two
+    families (k = 3 and k = 1) get scalar accumulators, several times faster than the generic loop
+    whose accumulators live in memory that might alias ``x``.
+    """
     n_particles, k = x.shape
+    if k == 3:
+        m0 = m1 = m2 = 0.0
+        for m in range(n_particles):
+            m0 += w[m] * x[m, 0]
+            m1 += w[m] * x[m, 1]
+            m2 += w[m] * x[m, 2]
+        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+        for m in range(n_particles):
+            d0, d1, d2 = x[m, 0] - m0, x[m, 1] - m1, x[m, 2] - m2
+            wd0, wd1, wd2 = w[m] * d0, w[m] * d1, w[m] * d2
+            c00 += wd0 * d0
+            c01 += wd0 * d1
+            c02 += wd0 * d2
+            c11 += wd1 * d1
+            c12 += wd1 * d2
+            c22 += wd2 * d2
+        mean[0], mean[1], mean[2] = m0, m1, m2
+        cov[0, 0], cov[0, 1], cov[0, 2] = c00, c01, c02
+        cov[1, 0], cov[1, 1], cov[1, 2] = c01, c11, c12
+        cov[2, 0], cov[2, 1], cov[2, 2] = c02, c12, c22
+        return
+    if k == 1:
+        m0 = 0.0
+        for m in range(n_particles):
+            m0 += w[m] * x[m, 0]
+        c00 = 0.0
+        for m in range(n_particles):
+            d0 = x[m, 0] - m0
+            c00 += w[m] * d0 * d0
+        mean[0], cov[0, 0] = m0, c00
+        return
     for i in range(k):
         mean[i] = 0.0
         for j in range(k):
@@ -40,45 +77,121 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
             mean[i] += w[m] * x[m, i]
     for m in range(n_particles):
         for i in range(k):
-            di = x[m, i] - mean[i]
+            wdi = w[m] * (x[m, i] - mean[i])
             for j in range(i, k):
-                cov[i, j] += w[m] * di * (x[m, j] - mean[j])
+                cov[i, j] += wdi * (x[m, j] - mean[j])
     for i in range(k):
         for j in range(i):
             cov[i, j] = cov[j, i]
 
 
-@numba.njit(parallel=True, cache=True)
-def _bayes_update(weights, likelihood, particles, mean, cov, ess, fallback, active):  # pragma: no cover
-    n_envs, n_particles = weights.shape
-    for b in numba.prange(n_envs):
-        if not active[b]:
-            continue
-        total = 0.0
+@numba.njit(cache=True)
+def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
+    """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS)."""
+    n_particles = w.shape[0]
+    total = 0.0
+    for m in range(n_particles):
+        total += w[m] * likelihood[m]
+    fallback = not (total > 0.0 and np.isfinite(total))
+    sq = 0.0
+    if fallback:
         for m in range(n_particles):
-            total += weights[b, m] * likelihood[b, m]
-        if total > 0.0 and np.isfinite(total):
-            fallback[b] = False
-            inv = 1.0 / total
-            for m in range(n_particles):
-                weights[b, m] = weights[b, m] * likelihood[b, m] * inv
-        else:
-            fallback[b] = True
-        sq = 0.0
+            sq += w[m] * w[m]
+    else:
+        inv = 1.0 / total
         for m in range(n_particles):
-            sq += weights[b, m] * weights[b, m]
-        ess[b] = 1.0 / sq
-        _row_moments(weights[b], particles[b], mean[b], cov[b])
+            w[m] = w[m] * likelihood[m] * inv
+            sq += w[m] * w[m]
+    _row_moments(w, x, mean, cov)
+    return fallback, 1.0 / sq
+
+
+# Serial and threaded loops over rows around the same row function (see likelihoods.use_parallel).
+@numba.njit(cache=True)
+def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, active):  # pragma: no cover
+    for b in range(weights.shape[0]):
+        if active[b]:
+            fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
 
 
 @numba.njit(parallel=True, cache=True)
-def _moments(weights, particles, mean, cov, ess):  # pragma: no cover
+def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, active):  # pragma: no cover
     for b in numba.prange(weights.shape[0]):
+        if active[b]:
+            fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
+
+
+@numba.njit(cache=True)
+def _moments(weights, particles, rows, mean, cov, ess):  # pragma: no cover
+    for b in rows:
         sq = 0.0
         for m in range(weights.shape[1]):
             sq += weights[b, m] * weights[b, m]
         ess[b] = 1.0 / sq
         _row_moments(weights[b], particles[b], mean[b], cov[b])
+
+
+@numba.njit(cache=True)
+def _liu_west_row(rng, w, x, mean, root, a, low, high, max_redraws, out):  # pragma: no cover
+    """Liu-West resample-and-move of one cloud into ``out``, drawing from the row's own generator.
+
+    Multinomial resampling in O(M): ``M`` sorted uniforms from the normalised partial sums of
+    ``M + 1`` exponentials (the order statistics of ``M`` uniforms), merged with the weights' CDF.
+    Draw order (fixed, so a vector env and single envs draw alike): ``M + 1`` exponentials, ``M x k``
+    normals for the moves, then ``k`` normals per redraw of a particle that left the box, round by
+    round in particle order. ``out`` may be ``x``: every ancestor is read before a particle is written.
+    """
+    n_particles, k = x.shape
+    spacings = np.empty(n_particles + 1)
+    for m in range(n_particles + 1):
+        spacings[m] = rng.standard_exponential()
+    scale = 1.0 / np.sum(spacings)
+    total_weight = 0.0  # summed in the same order as the CDF below
+    for m in range(n_particles):
+        total_weight += w[m]
+    ancestor = np.empty(n_particles, dtype=np.int64)
+    cdf, pick, u = w[0], 0, 0.0
+    for m in range(n_particles):
+        u += spacings[m] * scale
+        # first particle whose CDF exceeds u (as searchsorted(..., side="right"))
+        while cdf <= u * total_weight and pick < n_particles - 1:
+            pick += 1
+            cdf += w[pick]
+        ancestor[m] = pick
+    h = np.sqrt(1.0 - a * a)
+    centre = np.empty((n_particles, k))
+    for m in range(n_particles):
+        for i in range(k):
+            centre[m, i] = a * x[ancestor[m], i] + (1.0 - a) * mean[i]
+    # move every particle, then redraw the moves that left the box; indices, not row views, in
+    # these loops (a view per particle costs more than the move)
+    todo = np.arange(n_particles)
+    n_todo = n_particles
+    z = np.empty(k)
+    for _ in range(max_redraws + 1):
+        if n_todo == 0:
+            break
+        still = 0
+        for n in range(n_todo):
+            m = todo[n]
+            for j in range(k):
+                z[j] = rng.standard_normal()
+            left = False
+            for i in range(k):
+                v = centre[m, i]
+                for j in range(k):
+                    v += h * root[i, j] * z[j]
+                out[m, i] = v
+                left = left or v < low[i] or v > high[i]
+            if left:
+                todo[still] = m
+                still += 1
+        n_todo = still
+    # the shrunk point a x + (1 - a) mean lies in the convex box
+    for n in range(n_todo):
+        m = todo[n]
+        for i in range(k):
+            out[m, i] = centre[m, i]
 
 
 def uniform_particles(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
@@ -161,18 +274,8 @@ class ParticleFilter:
         self._refresh(idx)
 
     def _refresh(self, idx: np.ndarray) -> None:
-        if idx.size == self.n_envs:
-            self._prepared = self.proxy.prepare(self.particles)
-        else:
-            rows = self.proxy.prepare(self.particles[idx])
-            if isinstance(self._prepared, tuple):
-                for whole, part in zip(self._prepared, rows):
-                    whole[idx] = part
-            else:
-                self._prepared[idx] = rows
-        mean, cov, ess = self.mean[idx], self.covariance[idx], self.ess[idx]
-        _moments(np.ascontiguousarray(self.weights[idx]), np.ascontiguousarray(self.particles[idx]), mean, cov, ess)
-        self.mean[idx], self.covariance[idx], self.ess[idx] = mean, cov, ess
+        self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
+        _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess)
 
     def update(
         self,
@@ -190,36 +293,23 @@ class ParticleFilter:
         active = np.ones(self.n_envs, dtype=bool) if active is None else np.ascontiguousarray(active, dtype=bool)
         likelihood = self.proxy.evaluate(self._prepared, controls, outcomes)
         fallback = np.zeros(self.n_envs, dtype=bool)
-        _bayes_update(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback, active)
+        kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
+        kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback, active)
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
-            low = np.flatnonzero(active & (self.ess < self.resample_threshold * self.n_particles))
-            for b in low:
-                self._liu_west(b, rngs[b])
-            if low.size:
-                self._refresh(low)
+            rows = np.flatnonzero(active & (self.ess < self.resample_threshold * self.n_particles))
+            if rows.size:
+                self._liu_west(rows, rngs)
         return fallback
 
-    def _liu_west(self, b: int, rng: np.random.Generator) -> None:
-        a = self.liu_west_a
-        w, x = self.weights[b], self.particles[b]
-        mean, cov = self.mean[b], self.covariance[b]
-        cdf = np.cumsum(w)
-        idx = np.minimum(np.searchsorted(cdf, rng.random(self.n_particles) * cdf[-1], side="right"), self.n_particles - 1)
-        # Square root of the covariance by eigendecomposition: robust to a singular cloud.
-        evals, evecs = np.linalg.eigh(cov)
-        root = evecs * np.sqrt(np.clip(evals, 0.0, None))
-        centre = a * x[idx] + (1.0 - a) * mean
-        h = np.sqrt(1.0 - a * a)
-        moved = centre + h * rng.standard_normal(centre.shape) @ root.T
-        outside = np.flatnonzero(np.any((moved < self.low) | (moved > self.high), axis=1))
-        for _ in range(self.max_redraws):
-            if outside.size == 0:
-                break
-            moved[outside] = centre[outside] + h * rng.standard_normal((outside.size, self.n_phases)) @ root.T
-            still = np.any((moved[outside] < self.low) | (moved[outside] > self.high), axis=1)
-            outside = outside[still]
-        moved[outside] = centre[outside]
-        self.particles[b] = moved
-        self.weights[b] = 1.0 / self.n_particles
+    def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        # Square root of each covariance by eigendecomposition: robust to a singular cloud.
+        evals, evecs = np.linalg.eigh(self.covariance[rows])
+        roots = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
+        for root, b in zip(roots, rows):
+            # in place: the kernel reads every ancestor before it writes a moved particle
+            _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], root, self.liu_west_a,
+                          self.low, self.high, self.max_redraws, self.particles[b])
+        self.weights[rows] = 1.0 / self.n_particles
+        self._refresh(rows)

@@ -4,7 +4,8 @@ A proxy is a batched function ``(theta of shape (B, M, k), outcomes of shape (B,
 returning values proportional to ``P(d_b | theta_bm)`` (DESIGN.md §2). Beliefs call it through two
 hooks so that a proxy can cache per-particle work while particles stay put:
 
-- ``prepare(particles)`` once per particle move (reset, resampling),
+- ``prepare(particles)`` once per particle move (reset, resampling), or ``prepare_rows`` for the
+  rows that moved,
 - ``evaluate(prepared, controls, outcomes)`` once per probe, with ``theta = particles + controls``.
 
 The defaults route both through ``__call__``; :class:`ModelLikelihood` overrides them with compiled
@@ -38,72 +39,129 @@ class LikelihoodProxy:
         """Per-particle precomputation for :meth:`evaluate`; particles have shape ``(B, M, k)``."""
         return particles
 
+    def prepare_rows(self, prepared: Any, particles: np.ndarray, rows: np.ndarray) -> Any:
+        """Refresh ``prepared`` after the particles of ``rows`` moved (``particles`` is the whole ``(B, M, k)``).
+
+        Returns the refreshed preparation (updated in place where possible).
+        """
+        if rows.size == particles.shape[0]:
+            return self.prepare(particles)
+        part = self.prepare(particles[rows])
+        if isinstance(prepared, tuple):
+            for whole, new in zip(prepared, part):
+                whole[rows] = new
+        else:
+            prepared[rows] = part
+        return prepared
+
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         """Likelihood of ``outcomes`` (B,) at ``theta = particles + controls[:, None, :]``."""
         return self(prepared + controls[:, None, :], outcomes)
 
 
-@numba.njit(parallel=True, cache=True)
-def _fourarm_likelihood(cos_p, sin_p, controls, outcomes, coef_re, coef_im, out):  # pragma: no cover
-    n_envs, n_particles = out.shape
-    for b in numba.prange(n_envs):
-        d = outcomes[b]
-        cc1, sc1 = np.cos(controls[b, 0]), np.sin(controls[b, 0])
-        cc2, sc2 = np.cos(controls[b, 1]), np.sin(controls[b, 1])
-        cc3, sc3 = np.cos(controls[b, 2]), np.sin(controls[b, 2])
-        c = coef_re[d]
-        s = coef_im[d]
+#: Batches with fewer particles (B x M) than this run the serial kernels: starting numba's
+#: worker threads costs more than it saves on a single env of 1000 particles.
+PARALLEL_MIN_PARTICLES = 262144
+
+
+def use_parallel(n_particles_total: int) -> bool:
+    """Whether a batch of ``n_particles_total`` particle evaluations should use the threaded kernels."""
+    return n_particles_total >= PARALLEL_MIN_PARTICLES
+
+
+@numba.njit(cache=True)
+def _phasors_into(particles, rows, cos_out, sin_out):  # pragma: no cover
+    """``cos``/``sin`` of the particles of ``rows``, phase-major: ``cos_out[b, i, m] = cos(particles[b, m, i])``."""
+    n_particles, k = particles.shape[1], particles.shape[2]
+    for b in rows:
         for m in range(n_particles):
-            # e_j = exp(i (phi_j + c_j)) by angle addition
-            r1 = cos_p[b, m, 0] * cc1 - sin_p[b, m, 0] * sc1
-            i1 = sin_p[b, m, 0] * cc1 + cos_p[b, m, 0] * sc1
-            r2 = cos_p[b, m, 1] * cc2 - sin_p[b, m, 1] * sc2
-            i2 = sin_p[b, m, 1] * cc2 + cos_p[b, m, 1] * sc2
-            r3 = cos_p[b, m, 2] * cc3 - sin_p[b, m, 2] * sc3
-            i3 = sin_p[b, m, 2] * cc3 + cos_p[b, m, 2] * sc3
-            # the ten products e_j e_j' in FOURARM_PHASOR_PAIRS order
-            r11, i11 = r1 * r1 - i1 * i1, 2.0 * r1 * i1
-            r12, i12 = r1 * r2 - i1 * i2, r1 * i2 + i1 * r2
-            r13, i13 = r1 * r3 - i1 * i3, r1 * i3 + i1 * r3
-            r22, i22 = r2 * r2 - i2 * i2, 2.0 * r2 * i2
-            r23, i23 = r2 * r3 - i2 * i3, r2 * i3 + i2 * r3
-            r33, i33 = r3 * r3 - i3 * i3, 2.0 * r3 * i3
-            re = (
-                c[0]
-                + c[1] * r1 - s[1] * i1
-                + c[2] * r2 - s[2] * i2
-                + c[3] * r3 - s[3] * i3
-                + c[4] * r11 - s[4] * i11
-                + c[5] * r12 - s[5] * i12
-                + c[6] * r13 - s[6] * i13
-                + c[7] * r22 - s[7] * i22
-                + c[8] * r23 - s[8] * i23
-                + c[9] * r33 - s[9] * i33
-            )
-            im = (
-                s[0]
-                + c[1] * i1 + s[1] * r1
-                + c[2] * i2 + s[2] * r2
-                + c[3] * i3 + s[3] * r3
-                + c[4] * i11 + s[4] * r11
-                + c[5] * i12 + s[5] * r12
-                + c[6] * i13 + s[6] * r13
-                + c[7] * i22 + s[7] * r22
-                + c[8] * i23 + s[8] * r23
-                + c[9] * i33 + s[9] * r33
-            )
-            out[b, m] = re * re + im * im
+            for i in range(k):
+                cos_out[b, i, m] = np.cos(particles[b, m, i])
+                sin_out[b, i, m] = np.sin(particles[b, m, i])
+
+
+@numba.njit(cache=True)
+def _fourarm_row(cos_p, sin_p, control, c, s, out):  # pragma: no cover
+    # Coefficients in locals: loaded once, and the loop then vectorises (``out`` might alias ``c``).
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9 = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+    s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9]
+    cc1, sc1 = np.cos(control[0]), np.sin(control[0])
+    cc2, sc2 = np.cos(control[1]), np.sin(control[1])
+    cc3, sc3 = np.cos(control[2]), np.sin(control[2])
+    for m in range(out.shape[0]):
+        # e_j = exp(i (phi_j + c_j)) by angle addition
+        r1 = cos_p[0, m] * cc1 - sin_p[0, m] * sc1
+        i1 = sin_p[0, m] * cc1 + cos_p[0, m] * sc1
+        r2 = cos_p[1, m] * cc2 - sin_p[1, m] * sc2
+        i2 = sin_p[1, m] * cc2 + cos_p[1, m] * sc2
+        r3 = cos_p[2, m] * cc3 - sin_p[2, m] * sc3
+        i3 = sin_p[2, m] * cc3 + cos_p[2, m] * sc3
+        # the ten products e_j e_j' in FOURARM_PHASOR_PAIRS order
+        r11, i11 = r1 * r1 - i1 * i1, 2.0 * r1 * i1
+        r12, i12 = r1 * r2 - i1 * i2, r1 * i2 + i1 * r2
+        r13, i13 = r1 * r3 - i1 * i3, r1 * i3 + i1 * r3
+        r22, i22 = r2 * r2 - i2 * i2, 2.0 * r2 * i2
+        r23, i23 = r2 * r3 - i2 * i3, r2 * i3 + i2 * r3
+        r33, i33 = r3 * r3 - i3 * i3, 2.0 * r3 * i3
+        re = (
+            c0
+            + c1 * r1 - s1 * i1
+            + c2 * r2 - s2 * i2
+            + c3 * r3 - s3 * i3
+            + c4 * r11 - s4 * i11
+            + c5 * r12 - s5 * i12
+            + c6 * r13 - s6 * i13
+            + c7 * r22 - s7 * i22
+            + c8 * r23 - s8 * i23
+            + c9 * r33 - s9 * i33
+        )
+        im = (
+            s0
+            + c1 * i1 + s1 * r1
+            + c2 * i2 + s2 * r2
+            + c3 * i3 + s3 * r3
+            + c4 * i11 + s4 * r11
+            + c5 * i12 + s5 * r12
+            + c6 * i13 + s6 * r13
+            + c7 * i22 + s7 * r22
+            + c8 * i23 + s8 * r23
+            + c9 * i33 + s9 * r33
+        )
+        out[m] = re * re + im * im
+
+
+@numba.njit(cache=True)
+def _mz_row(cos_p, sin_p, control, outcome, visibility, out):  # pragma: no cover
+    cc, sc = np.cos(control[0]), np.sin(control[0])
+    sign = 1.0 if outcome == 0 else -1.0
+    for m in range(out.shape[0]):
+        cos_theta = cos_p[0, m] * cc - sin_p[0, m] * sc
+        out[m] = 0.5 * (1.0 + sign * visibility * cos_theta)
+
+
+# Each kernel comes as a serial and a threaded loop over rows around the same row function.
+@numba.njit(cache=True)
+def _fourarm_serial(cos_p, sin_p, controls, outcomes, coef_re, coef_im, out):  # pragma: no cover
+    for b in range(out.shape[0]):
+        _fourarm_row(cos_p[b], sin_p[b], controls[b], coef_re[outcomes[b]], coef_im[outcomes[b]], out[b])
 
 
 @numba.njit(parallel=True, cache=True)
-def _mz_likelihood(cos_p, sin_p, controls, outcomes, visibility, out):  # pragma: no cover
-    n_envs, n_particles = out.shape
-    for b in numba.prange(n_envs):
-        cc, sc = np.cos(controls[b, 0]), np.sin(controls[b, 0])
-        sign = 1.0 if outcomes[b] == 0 else -1.0
-        for m in range(n_particles):
-            cos_theta = cos_p[b, m, 0] * cc - sin_p[b, m, 0] * sc
-            out[b, m] = 0.5 * (1.0 + sign * visibility * cos_theta)
+def _fourarm_parallel(cos_p, sin_p, controls, outcomes, coef_re, coef_im, out):  # pragma: no cover
+    for b in numba.prange(out.shape[0]):
+        _fourarm_row(cos_p[b], sin_p[b], controls[b], coef_re[outcomes[b]], coef_im[outcomes[b]], out[b])
+
+
+@numba.njit(cache=True)
+def _mz_serial(cos_p, sin_p, controls, outcomes, visibility, out):  # pragma: no cover
+    for b in range(out.shape[0]):
+        _mz_row(cos_p[b], sin_p[b], controls[b], outcomes[b], visibility, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _mz_parallel(cos_p, sin_p, controls, outcomes, visibility, out):  # pragma: no cover
+    for b in numba.prange(out.shape[0]):
+        _mz_row(cos_p[b], sin_p[b], controls[b], outcomes[b], visibility, out[b])
 
 
 class ModelLikelihood(LikelihoodProxy):
@@ -141,19 +199,33 @@ class ModelLikelihood(LikelihoodProxy):
     def prepare(self, particles: np.ndarray) -> Any:
         if not self.compiled:
             return particles
-        return np.ascontiguousarray(np.cos(particles)), np.ascontiguousarray(np.sin(particles))
+        # phase-major (B, k, M) so that the kernels read consecutive particles (and vectorise)
+        particles = np.ascontiguousarray(particles, dtype=float)
+        n_envs, n_particles, k = particles.shape
+        cos_p, sin_p = np.empty((n_envs, k, n_particles)), np.empty((n_envs, k, n_particles))
+        _phasors_into(particles, np.arange(n_envs), cos_p, sin_p)
+        return cos_p, sin_p
+
+    def prepare_rows(self, prepared: Any, particles: np.ndarray, rows: np.ndarray) -> Any:
+        if not self.compiled:
+            return super().prepare_rows(prepared, particles, rows)
+        _phasors_into(np.ascontiguousarray(particles, dtype=float), np.asarray(rows, dtype=np.int64), *prepared)
+        return prepared
 
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         if not self.compiled:
             return super().evaluate(prepared, controls, outcomes)
         cos_p, sin_p = prepared
-        out = np.empty(cos_p.shape[:2])
+        out = np.empty((cos_p.shape[0], cos_p.shape[2]))
         controls = np.ascontiguousarray(controls, dtype=float)
         outcomes = np.ascontiguousarray(outcomes, dtype=np.int64)
+        parallel = use_parallel(out.size)
         if isinstance(self.model, FourArmInterferometer):
-            _fourarm_likelihood(cos_p, sin_p, controls, outcomes, self._coef_re, self._coef_im, out)
+            kernel = _fourarm_parallel if parallel else _fourarm_serial
+            kernel(cos_p, sin_p, controls, outcomes, self._coef_re, self._coef_im, out)
         else:
-            _mz_likelihood(cos_p, sin_p, controls, outcomes, self.model.visibility, out)
+            kernel = _mz_parallel if parallel else _mz_serial
+            kernel(cos_p, sin_p, controls, outcomes, self.model.visibility, out)
         return out
 
     def __repr__(self) -> str:
