@@ -29,6 +29,7 @@ FOURARM_OUTCOME_PAIRS: tuple[tuple[int, int], ...] = tuple(
 )
 #: Mode pairs ``(j, j')``, ``j <= j'``, of the ten phasor products ``e_j e_j'`` (``e_0 = 1``).
 FOURARM_PHASOR_PAIRS: tuple[tuple[int, int], ...] = FOURARM_OUTCOME_PAIRS
+_PAIR_FIRST, _PAIR_SECOND = (np.array(modes) for modes in zip(*FOURARM_PHASOR_PAIRS))
 
 
 def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.ndarray:
@@ -209,7 +210,8 @@ class FourArmInterferometer(InterferometerModel):
     def _phasor_products(self, theta: np.ndarray) -> np.ndarray:
         theta = as_settings(theta, 3)
         e = np.concatenate([np.ones(theta.shape[:-1] + (1,)), np.exp(1j * theta)], axis=-1)
-        return np.stack([e[..., j] * e[..., jp] for j, jp in FOURARM_PHASOR_PAIRS], axis=-1)
+        # one gather per factor instead of ten slices: the same products, less overhead per call
+        return e[..., _PAIR_FIRST] * e[..., _PAIR_SECOND]
 
     def amplitudes(self, theta: np.ndarray) -> np.ndarray:
         """Complex outcome amplitudes ``A_d(theta)`` with ``P_d = |A_d|^2``, shape ``(..., 10)``."""

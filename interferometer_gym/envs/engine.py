@@ -53,6 +53,12 @@ class EstimationEngine:
         self.control = np.zeros((n_envs, fam.n_phases))
         self._iu = np.triu_indices(fam.n_phases)
         self._obs_low, self._obs_high = observation_bounds(variant)
+        self._obs = np.zeros((self.n_envs, self._obs_low.size))
+        self._action_shape = (self.n_envs, fam.n_phases)
+        self._control_low = fam.control_low
+        self._control_half_range = 0.5 * (fam.control_high - fam.control_low)
+        self._all_active = np.ones(self.n_envs, dtype=bool)
+        self._all_rows = np.arange(self.n_envs)
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phase(self, true_phase: Any) -> np.ndarray:
@@ -70,20 +76,19 @@ class EstimationEngine:
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:
         """Map actions in ``[-1, 1]^k`` affinely onto the control range; raise on bad input."""
-        fam = self.variant.family
-        arr = np.asarray(actions, dtype=float) if not isinstance(actions, np.ndarray) else actions.astype(float)
-        expected = (self.n_envs, fam.n_phases)
-        if arr.shape != expected:
-            if self.n_envs == 1 and arr.shape == (fam.n_phases,):
+        arr = np.asarray(actions, dtype=float)
+        if arr.shape != self._action_shape:
+            if self.n_envs == 1 and arr.shape == (self.n_phases,):
                 arr = arr[None]
             else:
-                shape = (fam.n_phases,) if self.n_envs == 1 else expected
+                shape = (self.n_phases,) if self.n_envs == 1 else self._action_shape
                 raise ValueError(f"action must have shape {shape}, got {np.shape(actions)}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"action contains NaN or infinite values: {actions}")
-        if np.any(np.abs(arr) > 1.0):
+        # one comparison on the hot path: NaN fails it too, then the message says which problem
+        if not (np.abs(arr) <= 1.0).all():
+            if not np.isfinite(arr).all():
+                raise ValueError(f"action contains NaN or infinite values: {actions}")
             raise ValueError(f"action must lie in [-1, 1] (the action space), got {actions}")
-        return fam.control_low + (arr + 1.0) * 0.5 * (fam.control_high - fam.control_low)
+        return self._control_low + (arr + 1.0) * self._control_half_range
 
     # -- episode ----------------------------------------------------------------------------------
     def reset_rows(
@@ -122,16 +127,20 @@ class EstimationEngine:
         Inactive rows draw nothing, keep their belief and get reward 0.
         """
         controls = actions if validated else self.controls_from_actions(actions)
-        active = np.ones(self.n_envs, dtype=bool) if active is None else np.asarray(active, dtype=bool)
-        if np.any(self.probes_used[active] >= self.n_probes):
+        if active is None:
+            active, rows = self._all_active, self._all_rows
+        else:
+            active = np.asarray(active, dtype=bool)
+            rows = np.flatnonzero(active)
+        if self.probes_used[rows].max(initial=0) >= self.n_probes:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        rows = np.flatnonzero(active)
         outcomes = np.zeros(self.n_envs, dtype=np.int64)
         if rows.size:
             outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], [rngs[b] for b in rows])
-        trace_before = np.trace(self.belief.covariance, axis1=1, axis2=2)
-        fallback = self.belief.update(controls, outcomes, rngs, active=active)
-        rewards = np.where(active, trace_before - np.trace(self.belief.covariance, axis1=1, axis2=2), 0.0)
+        belief = self.belief
+        trace_before = belief.covariance.trace(axis1=1, axis2=2)
+        fallback = belief.update(controls, outcomes, rngs, active=active)
+        rewards = np.where(active, trace_before - belief.covariance.trace(axis1=1, axis2=2), 0.0)
         self.probes_used[rows] += 1
         self.last_outcome[rows] = outcomes[rows]
         self.last_fallback[rows] = fallback[rows]
@@ -141,11 +150,14 @@ class EstimationEngine:
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
         """``[estimate (k), probes used / n_probes (1), covariance upper triangle]`` per row, float32."""
-        belief = self.belief
-        cov = belief.covariance[:, self._iu[0], self._iu[1]]
-        obs = np.concatenate([belief.mean, (self.probes_used / self.n_probes)[:, None], cov], axis=1)
+        k, obs = self.n_phases, self._obs
+        obs[:, :k] = self.belief.mean
+        np.divide(self.probes_used, self.n_probes, out=obs[:, k])
+        obs[:, k + 1:] = self.belief.covariance[:, self._iu[0], self._iu[1]]
         # float32 rounding may step a hair over a bound that the float64 value respects.
-        return np.clip(obs.astype(np.float32), self._obs_low, self._obs_high)
+        out = obs.astype(np.float32)
+        np.maximum(out, self._obs_low, out=out)
+        return np.minimum(out, self._obs_high, out=out)
 
     def qloss(self) -> np.ndarray:
         """Quadratic loss ``sum_i (estimate_i - true_i)^2`` per row."""
