@@ -6,8 +6,9 @@ Examples::
     python scripts/evaluate.py --agent ppo --env FourArm-v0 --update learned
     python scripts/evaluate.py --agent path/to/agent.zip --env MZ-v0 --phase-range full --protocol paper
 
-``--agent`` is a name or a path resolved by ``baselines.load_agent`` (random, zero, fisher-greedy, cem,
-ppo, or a saved agent). The agent must have been trained for the env and variant evaluated on, or the
+``--agent`` is a simple agent built for the env by ``baselines.make_agent`` (random, zero,
+fisher-greedy), a shipped trained agent (cem, ppo) or a saved agent's path, both resolved by
+``baselines.load_agent``. The agent must have been trained for the env and variant evaluated on, or the
 evaluator refuses it. The protocol is documented in docs/protocol.md.
 """
 
@@ -16,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+import gymnasium as gym
 
 from interferometer_gym.evaluation import (
     DEFAULT_PHASE_RANGE,
@@ -38,6 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="MZ only: 'full' [0, 2 pi) (the env default) or 'half' [0, pi]")
     parser.add_argument("--env-kwargs", default="{}", help='extra env kwargs as JSON, e.g. \'{"n_particles": 2000}\'')
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
+    parser.add_argument("--agent-seed", type=int, default=0, help="seed of a simple agent's own generator")
     parser.add_argument("--seed", type=int, default=EVALUATION_SEED, help=f"first evaluation seed (>= {EVALUATION_SEED})")
     parser.add_argument("--n-truths", type=int, default=None, help="use only the first truths (quick check)")
     parser.add_argument("--repetitions", type=int, default=None, help="fewer repetitions (quick check)")
@@ -59,6 +63,18 @@ def variant_kwargs(args: argparse.Namespace) -> dict:
     return variant
 
 
+def resolve_agent(name_or_path: str, env_id: str, variant: dict, env_kwargs: dict, agent_seed: int):
+    """A simple agent (random, zero, fisher-greedy) made for the env variant, or a trained/saved one."""
+    import baselines  # scripts may import baselines; the library never does
+    from baselines.registry import SIMPLE_AGENTS
+
+    simple = name_or_path.replace("-", "_")
+    if simple in SIMPLE_AGENTS:
+        env = gym.make(env_id, **variant, **env_kwargs)
+        return baselines.make_agent(simple, env, seed=agent_seed)
+    return baselines.load_agent(name_or_path, env_id=env_id, **variant)
+
+
 def default_out(args: argparse.Namespace, variant: dict, agent_name: str) -> Path:
     parts = [args.env.removesuffix("-v0"), *variant.values(), Path(agent_name).stem, args.protocol]
     return Path("results") / ("_".join(str(p) for p in parts).lower().replace("-", "") + ".json")
@@ -75,8 +91,6 @@ def print_table(results: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import baselines  # scripts may import baselines; the library never does
-
     args = parse_args(argv)
     variant = variant_kwargs(args)
     try:
@@ -90,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
     if out.exists() and not args.overwrite:
         raise SystemExit(f"{out} exists; pass --overwrite to replace it")
 
-    agent = baselines.load_agent(args.agent, env_id=args.env, **variant)
+    agent = resolve_agent(args.agent, args.env, variant, extra, args.agent_seed)
     results = evaluate(
         agent, args.env, {**variant, **extra}, args.protocol, agent_name=name, seed=args.seed,
         n_truths=args.n_truths, repetitions=args.repetitions, n_probes=args.n_probes,

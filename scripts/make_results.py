@@ -4,7 +4,7 @@ Usage: ``python scripts/make_results.py [--overwrite] [--only SUBSTRING] [--prot
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the same code path
 as ``scripts/evaluate.py``) and then runs ``scripts/leaderboard.py``. Existing results files are kept
 (so the driver can be rerun to fill in agents that became available) unless ``--overwrite``. An agent
-that ``baselines.load_agent`` cannot provide for a variant (not trained yet, or not applicable, e.g.
+that ``baselines`` cannot provide for a variant (not trained yet, or not applicable, e.g.
 Fisher-greedy without a Fisher information) is listed as unavailable with the reason, and skipped.
 """
 
@@ -29,13 +29,11 @@ VARIANTS = [
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}),
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "half"}),
 ]
-#: Agent names resolved by baselines.load_agent (baselines and shipped trained agents).
+#: Agent names resolved by scripts/evaluate.py (simple baselines and shipped trained agents).
 AGENTS = ["random", "zero", "fisher-greedy", "cem", "ppo"]
 
 
 def main(argv: list[str] | None = None) -> None:
-    import baselines
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
@@ -58,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"keep {out}")
                 continue
             try:
-                agent = baselines.load_agent(name, env_id=env_id, **variant)
+                agent = evaluate_cli.resolve_agent(name, env_id, variant, {}, agent_seed=0)
             except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
                 unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
                 print(f"unavailable {out.name}: {err}")
