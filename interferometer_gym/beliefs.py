@@ -298,9 +298,9 @@ class ParticleFilter:
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
-            rows = np.flatnonzero(active & (self.ess < self.resample_threshold * self.n_particles))
-            if rows.size:
-                self._liu_west(rows, rngs)
+            degenerate = active & (self.ess < self.resample_threshold * self.n_particles)
+            if degenerate.any():
+                self._liu_west(np.flatnonzero(degenerate), rngs)
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:

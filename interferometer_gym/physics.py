@@ -39,7 +39,7 @@ def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.nda
         raise ValueError(
             f"{name} must have shape (..., {n_phases}) (one value per phase), got shape {theta.shape}"
         )
-    if not np.all(np.isfinite(theta)):
+    if not np.isfinite(theta).all():
         raise ValueError(f"{name} contains NaN or infinite values")
     return theta
 

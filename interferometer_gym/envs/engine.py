@@ -58,7 +58,6 @@ class EstimationEngine:
         self._control_low = fam.control_low
         self._control_half_range = 0.5 * (fam.control_high - fam.control_low)
         self._all_active = np.ones(self.n_envs, dtype=bool)
-        self._all_rows = np.arange(self.n_envs)
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phase(self, true_phase: Any) -> np.ndarray:
@@ -127,16 +126,17 @@ class EstimationEngine:
         Inactive rows draw nothing, keep their belief and get reward 0.
         """
         controls = actions if validated else self.controls_from_actions(actions)
-        if active is None:
-            active, rows = self._all_active, self._all_rows
+        if active is None:  # every row: slices instead of index arrays (cheaper for a single env)
+            active, rows, row_rngs = self._all_active, slice(None), rngs
         else:
             active = np.asarray(active, dtype=bool)
             rows = np.flatnonzero(active)
+            row_rngs = [rngs[b] for b in rows]
         if self.probes_used[rows].max(initial=0) >= self.n_probes:
             raise RuntimeError("step() called on a finished episode; call reset() first")
         outcomes = np.zeros(self.n_envs, dtype=np.int64)
-        if rows.size:
-            outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], [rngs[b] for b in rows])
+        if len(row_rngs):
+            outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], row_rngs)
         belief = self.belief
         trace_before = belief.covariance.trace(axis1=1, axis2=2)
         fallback = belief.update(controls, outcomes, rngs, active=active)
@@ -167,7 +167,7 @@ class EstimationEngine:
         return {
             "true_phase": self.true_phase[b].copy(),
             "estimate": self.belief.mean[b].copy(),
-            "qloss": float(np.sum((self.belief.mean[b] - self.true_phase[b]) ** 2)),
+            "qloss": float(((self.belief.mean[b] - self.true_phase[b]) ** 2).sum()),
             "outcome": int(self.last_outcome[b]),
             "probes_used": int(self.probes_used[b]),
             "control": self.control[b].copy(),
