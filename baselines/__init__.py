@@ -5,5 +5,14 @@ All agents share one interface (:class:`baselines.agents.Agent`): SB3-style ``pr
 """
 
 from .agents import AGENT_CLASSES, Agent, RandomAgent, ZeroAgent
+from .cem import CEMAgent, CEMConfig, train_cem
+from .greedy import FisherGreedyAgent
+from .ppo import PPOAgent, PPOConfig, train_ppo
+from .registry import list_pretrained, load_agent, make_agent
+from .sb3_vec import SB3VecEnv, make_sb3_vec_env
 
-__all__ = ["Agent", "RandomAgent", "ZeroAgent", "AGENT_CLASSES"]
+__version__ = "0.1.0"
+
+__all__ = ["Agent", "RandomAgent", "ZeroAgent", "FisherGreedyAgent", "CEMAgent", "PPOAgent", "AGENT_CLASSES",
+           "CEMConfig", "PPOConfig", "train_cem", "train_ppo", "load_agent", "make_agent", "list_pretrained",
+           "SB3VecEnv", "make_sb3_vec_env"]

@@ -18,10 +18,10 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
-from interferometer_gym.envs.variants import FAMILIES, Variant
+from interferometer_gym.envs.variants import FAMILIES, Family, Variant
 
-__all__ = ["Agent", "RandomAgent", "ZeroAgent", "AGENT_CLASSES", "env_metadata", "native_env", "observation_dim",
-           "metadata_path", "check_variant"]
+__all__ = ["Agent", "RandomAgent", "ZeroAgent", "AGENT_CLASSES", "env_metadata", "native_env", "observation_dim", "variant_kwargs",
+           "metadata_path", "check_variant", "controls_from_actions", "rng_state_array", "restore_rng"]
 
 #: Agent classes by their saved name; :meth:`Agent.load` looks the class up here.
 AGENT_CLASSES: dict[str, type[Agent]] = {}
@@ -52,6 +52,7 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
         raise TypeError(f"{env!r} has no spec; make it with gymnasium.make or gymnasium.make_vec")
     meta = {
         "env_id": spec.id,
+        "family": variant.family.name,
         "update": variant.update,
         "device": variant.device_name,
         "phase_range": phase_range,
@@ -63,11 +64,34 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
     return meta
 
 
+def variant_kwargs(metadata: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs that rebuild the variant named in ``metadata`` (update, device, phase range)."""
+    kwargs = {"update": metadata["update"], "device": metadata["device"]}
+    if sum(1 for name, _ in FAMILIES if name == metadata["family"]) > 1:  # only MZ has a phase_range kwarg
+        kwargs["phase_range"] = metadata["phase_range"]
+    return kwargs
+
+
 def observation_dim(env: Any) -> int:
     """Length of one observation of ``env`` (single or vector env)."""
     inner = native_env(env)
     space = getattr(inner, "single_observation_space", inner.observation_space)
     return int(space.shape[0])
+
+
+def controls_from_actions(family: Family, actions: np.ndarray) -> np.ndarray:
+    """The env's affine map of actions in ``[-1, 1]^k`` onto the family's control range."""
+    return family.control_low + (np.asarray(actions) + 1.0) * 0.5 * (family.control_high - family.control_low)
+
+
+def rng_state_array(rng: np.random.Generator) -> np.ndarray:
+    """A generator's state as a 0-d string array, for saving with an agent's arrays."""
+    return np.array(json.dumps(rng.bit_generator.state))
+
+
+def restore_rng(rng: np.random.Generator, state: np.ndarray) -> None:
+    """Set ``rng`` to a state saved by :func:`rng_state_array`."""
+    rng.bit_generator.state = json.loads(str(state))
 
 
 def metadata_path(path: str | Path) -> Path:
@@ -168,6 +192,8 @@ class Agent:
         name = metadata.get("agent")
         if name not in AGENT_CLASSES:
             raise ValueError(f"{meta_path} names unknown agent {name!r}; known agents: {sorted(AGENT_CLASSES)}")
+        if env is not None:
+            check_variant(metadata, env_metadata(env), what=f"agent {path}")
         with np.load(path) as data:
             arrays = {k: data[k] for k in data.files}
         return AGENT_CLASSES[name].from_arrays(metadata, arrays, env=env)
@@ -215,14 +241,14 @@ class RandomAgent(Agent):
         return self.rng.uniform(-1.0, 1.0, size=(obs.shape[0], self.action_dim))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"rng_state": np.array(json.dumps(self.rng.bit_generator.state))}
+        return {"rng_state": rng_state_array(self.rng)}
 
     @classmethod
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> RandomAgent:
         k = int(metadata["action_dim"])
         agent = cls(gym.spaces.Box(-1.0, 1.0, (k,), dtype=np.float32), metadata.get("seed"),
                     obs_dim=int(metadata["obs_dim"]), metadata=metadata)
-        agent.rng.bit_generator.state = json.loads(str(arrays["rng_state"]))
+        restore_rng(agent.rng, arrays["rng_state"])
         return agent
 
 
@@ -239,7 +265,7 @@ class ZeroAgent(Agent):
         if env is not None:
             inner = native_env(env)
             fam = inner.variant.family
-            # invert c = low + (a + 1) / 2 (high - low) at c = 0
+            # invert c = low + (a + 1) / 2 (high - low) (controls_from_actions) at c = 0
             action = 2.0 * (0.0 - fam.control_low) / (fam.control_high - fam.control_low) - 1.0
             metadata = {**env_metadata(env), "seed": None, "budget": 0, **(metadata or {})}
             obs_dim = observation_dim(env)

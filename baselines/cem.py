@@ -1,0 +1,184 @@
+"""Cross-entropy method (CEM), as in Cimini et al. (Methods and Supplementary).
+
+Policy: an MLP ``obs -> 16 ReLU -> k sigmoid``; the sigmoid output ``s`` in ``(0, 1)`` is mapped onto
+the action box as ``action = 2 s - 1``. Weights are sampled from ``N(mu, sigma^2)`` (diagonal,
+``mu_0 = 0``, ``sigma_0 = 0.5``), a population of 100 is scored by episode return (the telescoped
+reward ``Tr Cov_0 - Tr Cov_N``), and the best 10% (the elite) give the next ``mu`` and ``sigma``.
+
+The whole population is scored in one batch of the native vector env
+(``gymnasium.make_vec(id, num_envs=population * episodes, vectorization_mode="vector_entry_point")``),
+with a NumPy forward pass for all candidates at once. Within an iteration every candidate plays
+the same ``episodes`` seeds (common random numbers: the same truths and prior particles), so the
+ranking compares policies, not luck; the seeds change every iteration.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .agents import Agent, env_metadata, observation_dim
+
+__all__ = ["MLPPolicy", "CEMAgent", "CEMConfig", "train_cem", "TRAINING_SEED_LIMIT", "check_training_seed"]
+
+#: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
+TRAINING_SEED_LIMIT = 10**6
+
+
+def check_training_seed(seed: int) -> int:
+    """``seed`` as an int, or ``ValueError`` when it is outside ``[0, TRAINING_SEED_LIMIT)``."""
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < TRAINING_SEED_LIMIT:
+        raise ValueError(f"training seed must be an integer in [0, {TRAINING_SEED_LIMIT}) "
+                         f"(evaluation seeds are >= {TRAINING_SEED_LIMIT}), got {seed!r}")
+    return int(seed)
+
+
+class MLPPolicy:
+    """Shapes of the paper's policy network and its batched forward pass over many weight vectors."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16):
+        self.obs_dim, self.action_dim, self.hidden = int(obs_dim), int(action_dim), int(hidden)
+        self.shapes = [(self.obs_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
+        self.n_params = sum(int(np.prod(s)) for s in self.shapes)
+
+    def unpack(self, params: np.ndarray) -> list[np.ndarray]:
+        """Split ``params`` of shape ``(P, n_params)`` into ``W1 (P,i,h), b1 (P,h), W2 (P,h,k), b2 (P,k)``."""
+        out, start = [], 0
+        for shape in self.shapes:
+            size = int(np.prod(shape))
+            out.append(params[:, start:start + size].reshape(params.shape[0], *shape))
+            start += size
+        return out
+
+    def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``."""
+        w1, b1, w2, b2 = self.unpack(params)
+        hidden = np.maximum(np.einsum("pei,pih->peh", obs, w1) + b1[:, None, :], 0.0)
+        logits = np.einsum("peh,phk->pek", hidden, w2) + b2[:, None, :]
+        return 2.0 / (1.0 + np.exp(-logits)) - 1.0  # 2 sigmoid - 1
+
+
+class CEMAgent(Agent):
+    """The trained CEM policy: the elite mean ``mu`` of the last iteration."""
+
+    name = "cem"
+
+    def __init__(self, params: np.ndarray, metadata: dict[str, Any]):
+        self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16))
+        self.params = np.asarray(params, dtype=np.float64).reshape(-1)
+        if self.params.size != self.policy.n_params:
+            raise ValueError(f"CEM policy needs {self.policy.n_params} parameters, got {self.params.size}")
+        super().__init__(self.policy.obs_dim, self.policy.action_dim, {"hidden": self.policy.hidden, **metadata})
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        return self.policy.actions(self.params[None], obs[None])[0]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"params": self.params}
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> CEMAgent:
+        return cls(arrays["params"], metadata)
+
+
+@dataclass
+class CEMConfig:
+    """CEM hyperparameters (paper values as defaults, except ``episodes`` and ``iterations``)."""
+
+    population: int = 100
+    elite_fraction: float = 0.1
+    sigma0: float = 0.5
+    hidden: int = 16
+    episodes: int = 8  # episodes per candidate and iteration (common seeds across the population)
+    iterations: int = 100
+    extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
+
+    def validate(self) -> None:
+        for name in ("population", "hidden", "episodes", "iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"CEM {name} must be an integer >= 1, got {value!r}")
+        n_elite = int(round(self.population * self.elite_fraction))
+        if not 0 < self.elite_fraction <= 1 or n_elite < 2:
+            raise ValueError(f"elite_fraction {self.elite_fraction} of population {self.population} "
+                             "must leave at least 2 elite candidates")
+        if not self.sigma0 > 0 or not self.extra_std >= 0:
+            raise ValueError(f"sigma0 must be > 0 and extra_std >= 0, got {self.sigma0}, {self.extra_std}")
+
+
+def episode_returns(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) -> np.ndarray:
+    """Mean episode return of each weight vector ``(P, n_params)`` over the episodes ``seeds``.
+
+    ``env`` is a native vector env with ``P * len(seeds)`` rows; row ``p * E + e`` is candidate ``p``
+    playing episode seed ``seeds[e]``.
+    """
+    n_cand, n_ep = params.shape[0], len(seeds)
+    obs, _ = env.reset(seed=[s for _ in range(n_cand) for s in seeds])
+    total = np.zeros(n_cand * n_ep)
+    done = np.zeros(n_cand * n_ep, dtype=bool)
+    while not done.all():
+        actions = policy.actions(params, obs.reshape(n_cand, n_ep, -1).astype(np.float64))
+        obs, rewards, terminated, truncated, _ = env.step(actions.reshape(n_cand * n_ep, -1))
+        total += rewards
+        done |= terminated | truncated
+    return total.reshape(n_cand, n_ep).mean(axis=1)
+
+
+def train_cem(
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    config: CEMConfig | None = None,
+    seed: int = 0,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+    checkpoint: Callable[[CEMAgent], None] | None = None,
+) -> CEMAgent:
+    """Train a CEM policy on ``env_id`` with ``env_kwargs``; ``callback`` gets one log row per iteration.
+
+    ``checkpoint``, when given, gets the current policy (the elite mean) after every iteration.
+
+    Everything is drawn from ``numpy.random.default_rng(seed)``; episode seeds stay below
+    :data:`TRAINING_SEED_LIMIT`, disjoint from the evaluation seeds.
+    """
+    config = config or CEMConfig()
+    config.validate()
+    seed = check_training_seed(seed)
+    env_kwargs = dict(env_kwargs or {})
+    env = gym.make_vec(env_id, num_envs=config.population * config.episodes,
+                       vectorization_mode="vector_entry_point", **env_kwargs)
+    policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden)
+    rng = np.random.default_rng(seed)
+    mu = np.zeros(policy.n_params)
+    sigma = np.full(policy.n_params, config.sigma0)
+    n_elite = int(round(config.population * config.elite_fraction))
+    start = time.perf_counter()
+
+    def current_agent(iterations_done: int) -> CEMAgent:
+        budget = iterations_done * config.population * config.episodes
+        metadata = env_metadata(env, seed=seed, budget={"episodes": budget, "env_steps": budget * env.unwrapped.n_probes},
+                                env_kwargs=env_kwargs, config=asdict(config),
+                                wall_s=round(time.perf_counter() - start, 1))
+        metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim)
+        return CEMAgent(mu, metadata)
+
+    for iteration in range(config.iterations):
+        params = mu + sigma * rng.standard_normal((config.population, policy.n_params))
+        first = int(rng.integers(0, TRAINING_SEED_LIMIT - config.episodes))
+        fitness = episode_returns(policy, params, env, list(range(first, first + config.episodes)))
+        elite = params[np.argsort(fitness)[::-1][:n_elite]]
+        mu = elite.mean(axis=0)
+        sigma = elite.std(axis=0) + config.extra_std
+        if callback is not None:
+            callback({"iteration": iteration, "episodes": (iteration + 1) * config.population * config.episodes,
+                      "return_mean": float(fitness.mean()), "return_elite": float(np.sort(fitness)[-n_elite:].mean()),
+                      "return_best": float(fitness.max()), "sigma_mean": float(sigma.mean()),
+                      "wall_s": time.perf_counter() - start})
+        if checkpoint is not None:
+            checkpoint(current_agent(iteration + 1))
+    agent = current_agent(config.iterations)
+    env.close()
+    return agent

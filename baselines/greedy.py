@@ -1,0 +1,84 @@
+"""Fisher-greedy: a myopic heuristic that picks the control maximising the next probe's information.
+
+Among ``K`` candidate controls ``c``, drawn afresh for every probe from a generator seeded by
+``seed``, it picks the one minimising
+``Tr[(Cov^-1 + F_C(estimate + c))^-1]``, the posterior variance expected after one more probe in the
+Gaussian approximation, with ``estimate`` and ``Cov`` read from the observation and ``F_C`` from the
+env's likelihood proxy (the model for ``update="likelihood"``, the surrogate network in the learned
+variants). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
+finite when the posterior collapses.
+
+Why fresh candidates: with one fixed candidate set the greedy choice repeats the same control
+while the estimate is steady, and probes at a single setting cannot resolve the ambiguous
+(bimodal) posteriors of the four-arm device; the strict mean then grows with N. Redrawing them
+reproduces the reference figures of DESIGN.md §8.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .agents import (Agent, controls_from_actions, env_metadata, native_env, observation_dim, restore_rng,
+                     rng_state_array, variant_kwargs)
+
+__all__ = ["FisherGreedyAgent", "observation_moments", "expected_variance"]
+
+
+def expected_variance(cov: np.ndarray, fisher: np.ndarray) -> np.ndarray:
+    """``Tr[(Cov^-1 + F)^-1]`` computed as ``Tr[(I + Cov F)^-1 Cov]`` (no ``Cov^-1``); shapes broadcast."""
+    cov, fisher = np.broadcast_arrays(cov, fisher)
+    k = cov.shape[-1]
+    return np.trace(np.linalg.solve(np.eye(k) + cov @ fisher, cov), axis1=-2, axis2=-1)
+
+
+def observation_moments(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Estimate ``(n, k)`` and covariance ``(n, k, k)`` from observations ``[estimate, probes used, Cov triu]``."""
+    iu = np.triu_indices(k)
+    cov = np.zeros((obs.shape[0], k, k))
+    cov[:, iu[0], iu[1]] = obs[:, k + 1:]
+    cov[:, iu[1], iu[0]] = obs[:, k + 1:]
+    return obs[:, :k], cov
+
+
+class FisherGreedyAgent(Agent):
+    """Greedy in the expected posterior variance after the next probe (see the module docstring)."""
+
+    name = "fisher_greedy"
+
+    def __init__(self, env: Any, n_candidates: int = 128, seed: int = 0, *, metadata: dict[str, Any] | None = None):
+        inner = native_env(env)
+        proxy = inner.variant.proxy
+        if not callable(getattr(proxy, "fisher_information", None)):
+            raise TypeError(f"Fisher-greedy needs a likelihood proxy with fisher_information(theta); "
+                            f"{proxy!r} of update={inner.variant.update!r} has none")
+        self.fisher_information = proxy.fisher_information
+        if not isinstance(n_candidates, (int, np.integer)) or n_candidates < 1:
+            raise ValueError(f"n_candidates must be an integer >= 1, got {n_candidates!r}")
+        self.n_candidates = int(n_candidates)
+        self.family = inner.variant.family
+        self.rng = np.random.default_rng(seed)
+        meta = {**env_metadata(env), "seed": seed, "budget": 0, "n_candidates": self.n_candidates}
+        super().__init__(observation_dim(env), self.family.n_phases, {**meta, **(metadata or {})})
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        k = self.action_dim
+        candidates = self.rng.uniform(-1.0, 1.0, (obs.shape[0], self.n_candidates, k))
+        controls = controls_from_actions(self.family, candidates)
+        estimate, cov = observation_moments(obs, k)
+        fisher = self.fisher_information(estimate[:, None, :] + controls)  # (n, K, k, k)
+        score = expected_variance(cov[:, None], fisher)  # (n, K)
+        return candidates[np.arange(obs.shape[0]), np.argmin(score, axis=1)]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"rng_state": rng_state_array(self.rng)}
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> FisherGreedyAgent:
+        if env is None:  # the Fisher information comes from the env's proxy: rebuild the variant
+            env = gym.make(metadata["env_id"], **variant_kwargs(metadata))
+        agent = cls(env, int(metadata["n_candidates"]), metadata.get("seed", 0), metadata=metadata)
+        restore_rng(agent.rng, arrays["rng_state"])
+        return agent

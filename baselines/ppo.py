@@ -1,0 +1,129 @@
+"""PPO from stable-baselines3 on the native vector env (through :class:`~baselines.sb3_vec.SB3VecEnv`).
+
+``gamma = 1``: the undiscounted return telescopes to ``Tr Cov_0 - Tr Cov_N``, the quantity the
+episode should minimise at its end. The trained SB3 policy is kept inside a :class:`PPOAgent`,
+saved with the common mechanism (its ``state_dict`` as arrays, its architecture in the metadata).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.vec_env import VecMonitor
+
+from .agents import Agent, env_metadata
+from .cem import check_training_seed
+from .sb3_vec import make_sb3_vec_env
+
+__all__ = ["PPOAgent", "PPOConfig", "train_ppo"]
+
+
+class PPOAgent(Agent):
+    """A trained SB3 actor-critic policy; ``deterministic=True`` acts with the mean action."""
+
+    name = "ppo"
+
+    def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any]):
+        self.policy = policy.to("cpu")
+        self.policy.set_training_mode(False)
+        obs_dim = policy.observation_space.shape[0]
+        meta = {"net_arch": list(metadata.get("net_arch", [])), **metadata}
+        super().__init__(obs_dim, policy.action_space.shape[0], meta)
+
+    def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        actions, _ = self.policy.predict(obs.astype(np.float32), deterministic=deterministic)
+        return actions
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        state = {f"policy.{k}": v.detach().cpu().numpy() for k, v in self.policy.state_dict().items()}
+        space = self.policy.observation_space
+        return {"observation_low": space.low, "observation_high": space.high, **state}
+
+    @classmethod
+    def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> PPOAgent:
+        obs_space = spaces.Box(arrays["observation_low"], arrays["observation_high"], dtype=np.float32)
+        action_space = spaces.Box(-1.0, 1.0, (int(metadata["action_dim"]),), dtype=np.float32)
+        policy = ActorCriticPolicy(obs_space, action_space, lambda _: 0.0, net_arch=list(metadata["net_arch"]))
+        prefix = "policy."
+        policy.load_state_dict({k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                                if k.startswith(prefix)})
+        return cls(policy, metadata)
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyperparameters (SB3 defaults except ``gamma = 1`` and rollouts of whole episodes)."""
+
+    num_envs: int = 16
+    n_steps: int = 100  # one 100-probe episode per env and rollout
+    batch_size: int = 400
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 1.0
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    total_timesteps: int = 200_000
+
+
+class _LogCallback(BaseCallback):
+    """Hands one log row per rollout to ``callback`` (mean episode return and Qloss of finished episodes)."""
+
+    def __init__(self, callback: Callable[[dict[str, Any]], None] | None):
+        super().__init__()
+        self.user_callback = callback
+        self.returns: list[float] = []
+        self.qloss: list[float] = []
+        self.start = time.perf_counter()
+        self.rollout = 0
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if "episode" in info:
+                self.returns.append(float(info["episode"]["r"]))
+                self.qloss.append(float(info["qloss"]))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.user_callback is not None and self.returns:
+            self.user_callback({"iteration": self.rollout, "env_steps": int(self.num_timesteps),
+                                "return_mean": float(np.mean(self.returns)), "qloss_mean": float(np.mean(self.qloss)),
+                                "wall_s": time.perf_counter() - self.start})
+        self.rollout += 1
+        self.returns, self.qloss = [], []
+
+
+def train_ppo(
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    config: PPOConfig | None = None,
+    seed: int = 0,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> PPOAgent:
+    """Train SB3 PPO on ``num_envs`` rows of the native vector env; ``callback`` gets one row per rollout."""
+    config = config or PPOConfig()
+    seed = check_training_seed(seed)
+    if seed + config.num_envs > 10**6:
+        raise ValueError(f"seed + num_envs must stay below 10**6 (the evaluation seeds), got {seed + config.num_envs}")
+    env_kwargs = dict(env_kwargs or {})
+    vec_env = make_sb3_vec_env(env_id, config.num_envs, **env_kwargs)
+    model = PPO("MlpPolicy", VecMonitor(vec_env), n_steps=config.n_steps, batch_size=config.batch_size,
+                n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
+                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, policy_kwargs={"net_arch": config.net_arch},
+                seed=seed, device="cpu", verbose=0)
+    start = time.perf_counter()
+    model.learn(total_timesteps=config.total_timesteps, callback=_LogCallback(callback))
+    metadata = env_metadata(vec_env.env, seed=seed, budget={"env_steps": int(model.num_timesteps)},
+                            env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
+                            wall_s=round(time.perf_counter() - start, 1))
+    vec_env.close()
+    return PPOAgent(model.policy, metadata)

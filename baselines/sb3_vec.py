@@ -1,0 +1,86 @@
+"""A stable-baselines3 ``VecEnv`` over the native batched env of interferometer_gym.
+
+SB3 expects its own vector semantics: a finished env resets within the same ``step`` call, the
+returned observation is the first of the new episode, and the last one of the old episode is in
+``infos[i]["terminal_observation"]``. The native Gymnasium vector env resets on the *next* step
+instead (``NEXT_STEP``), so this adapter drives the native env's :class:`EstimationEngine` itself:
+one ``engine.step`` for all rows, then ``engine.reset_rows`` for the rows that finished, each row
+drawing from its own generator ``env.rngs[i]`` (seeded ``seed + i`` by ``reset(seed=...)``) in the
+same order as the native env does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from interferometer_gym.envs import InterferometerVectorEnv
+
+__all__ = ["SB3VecEnv", "make_sb3_vec_env"]
+
+
+class SB3VecEnv(VecEnv):
+    """SB3 view of an :class:`~interferometer_gym.envs.InterferometerVectorEnv` (SB3 auto-reset semantics)."""
+
+    def __init__(self, env: InterferometerVectorEnv):
+        if not isinstance(env, InterferometerVectorEnv):
+            raise TypeError(f"SB3VecEnv wraps a native interferometer_gym vector env, got {env!r}")
+        self.env = env
+        super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
+        self._actions: np.ndarray | None = None
+
+    def reset(self) -> VecEnvObs:
+        # SB3 seeds with VecEnv.seed(s) -> [s, s + 1, ...], the same per-row seeds as the native env.
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.env.reset(seed=seeds)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        engine, rngs = self.env.engine, self.env.rngs
+        rewards, terminated = engine.step(self._actions, rngs)
+        done_rows = np.flatnonzero(terminated)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if done_rows.size:
+            final_obs = engine.observations()
+            final_qloss = engine.qloss()
+            for b in done_rows:
+                infos[b] = {"terminal_observation": final_obs[b], "TimeLimit.truncated": False,
+                            "qloss": float(final_qloss[b])}
+            engine.reset_rows(done_rows, rngs, [None] * done_rows.size)
+        return engine.observations(), rewards.astype(np.float32), terminated.copy(), infos
+
+    def close(self) -> None:
+        self.env.close()
+
+    # -- SB3's attribute plumbing: every row is the same env, so attributes come from the native env --
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.env, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"SB3VecEnv rows share one native env; cannot set {attr_name!r} per row")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        raise AttributeError(f"SB3VecEnv rows share one native env; cannot call {method_name!r} per row")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+
+def make_sb3_vec_env(env_id: str, num_envs: int, **env_kwargs: Any) -> SB3VecEnv:
+    """``gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **env_kwargs)`` for SB3."""
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
+    return SB3VecEnv(env.unwrapped)

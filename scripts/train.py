@@ -1,0 +1,171 @@
+"""Train a CEM (paper) or PPO (stable-baselines3) agent on an interferometer_gym env.
+
+    python scripts/train.py --agent cem --env FourArm-v0 --seed 1 --budget 2000000 --out runs/cem-fourarm/
+    python scripts/train.py --agent ppo --env FourArm-v0 --budget 300000 --out runs/ppo-fourarm/
+    python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
+
+Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
+iteration: CEM generation or PPO rollout), ``checkpoint.npz`` (CEM: the policy after the latest
+iteration), ``agent.npz`` + ``agent.json`` (the trained agent with
+its metadata) and TensorBoard event files when ``tensorboard`` is installed. ``--budget`` counts
+env steps (probes) for both agents. Training seeds stay below 10**6; evaluation uses seeds >= 10**6.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+import interferometer_gym  # noqa: F401  (registers the env ids)
+from baselines.cem import TRAINING_SEED_LIMIT, CEMConfig, train_cem
+from baselines.ppo import PPOConfig, train_ppo
+
+
+@dataclass
+class Args:
+    agent: str
+    out: Path
+    env: str = "FourArm-v0"
+    update: str = "likelihood"
+    device: str = "ideal"
+    phase_range: str | None = None  # MZ only: "full" [0, 2 pi) or "half" [0, pi]
+    seed: int = 1
+    budget: int = 2_000_000  # env steps (probes)
+    n_probes: int = 100
+    quick: bool = False
+    overwrite: bool = False
+    # CEM (paper values as defaults)
+    population: int = 100
+    elite_fraction: float = 0.1
+    sigma0: float = 0.5
+    episodes: int = 8
+    extra_std: float = 0.0
+    # PPO
+    num_envs: int = 16
+    learning_rate: float = 3e-4
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    defaults = Args(agent="cem", out=Path("runs/run"))
+    parser.add_argument("--agent", required=True, choices=["cem", "ppo"])
+    parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
+    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.ENV_IDS))
+    parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
+    parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
+    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help=f"training seed in [0, {TRAINING_SEED_LIMIT})")
+    parser.add_argument("--budget", type=int, default=defaults.budget, help="env steps (probes) to train for")
+    parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
+    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate"):
+        value = getattr(defaults, name)
+        parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
+    ns = parser.parse_args(argv)
+    args = Args(**{k: v for k, v in vars(ns).items()})
+    if args.quick:  # a few seconds: the smallest run that exercises every step
+        args.budget, args.n_probes, args.population, args.episodes, args.num_envs = 4_000, 10, 20, 2, 4
+    if not 0 <= args.seed < TRAINING_SEED_LIMIT:
+        parser.error(f"--seed must be in [0, {TRAINING_SEED_LIMIT}) (evaluation uses seeds >= {TRAINING_SEED_LIMIT})")
+    if args.budget < 1:
+        parser.error("--budget must be >= 1")
+    if args.phase_range is not None and args.env != "MZ-v0":
+        parser.error("--phase-range applies to MZ-v0 only")
+    return args
+
+
+def env_kwargs(args: Args) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {"n_probes": args.n_probes, "update": args.update, "device": args.device}
+    if args.phase_range is not None:
+        kwargs["phase_range"] = args.phase_range
+    return kwargs
+
+
+class RunLog:
+    """``log.csv`` rows, a tqdm bar over env steps and, when installed, TensorBoard scalars."""
+
+    def __init__(self, out: Path, total_steps: int, steps_per_row: int | None):
+        self.path = out / "log.csv"
+        self.file = self.path.open("w", newline="")
+        self.writer: csv.DictWriter | None = None
+        self.bar = tqdm(total=total_steps, unit="step", unit_scale=True, desc="training")
+        self.steps_per_row = steps_per_row
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tensorboard = SummaryWriter(str(out / "tensorboard"))
+        except ImportError:  # tensorboard is optional
+            self.tensorboard = None
+
+    def __call__(self, row: dict[str, Any]) -> None:
+        if self.writer is None:
+            self.writer = csv.DictWriter(self.file, fieldnames=list(row))
+            self.writer.writeheader()
+        self.writer.writerow(row)
+        self.file.flush()
+        steps = row.get("env_steps", (row["iteration"] + 1) * (self.steps_per_row or 0))
+        self.bar.update(steps - self.bar.n)
+        self.bar.set_postfix(return_mean=f"{row['return_mean']:.4f}")
+        if self.tensorboard is not None:
+            for key, value in row.items():
+                if key not in ("iteration", "env_steps"):
+                    self.tensorboard.add_scalar(key, value, steps)
+
+    def close(self) -> None:
+        self.bar.close()
+        self.file.close()
+        if self.tensorboard is not None:
+            self.tensorboard.close()
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = parse_args(argv)
+    out = args.out
+    if (out / "agent.npz").exists() and not args.overwrite:
+        sys.exit(f"error: {out / 'agent.npz'} exists; pass --overwrite to replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    kwargs = env_kwargs(args)
+
+    if args.agent == "cem":
+        steps_per_iteration = args.population * args.episodes * args.n_probes
+        iterations = max(1, args.budget // steps_per_iteration)
+        config: Any = CEMConfig(population=args.population, elite_fraction=args.elite_fraction, sigma0=args.sigma0,
+                                episodes=args.episodes, iterations=iterations, extra_std=args.extra_std)
+        total = iterations * steps_per_iteration
+    else:
+        steps_per_iteration = None
+        config = PPOConfig(num_envs=args.num_envs, n_steps=args.n_probes, batch_size=args.num_envs * args.n_probes // 4,
+                           learning_rate=args.learning_rate, total_timesteps=args.budget)
+        total = args.budget
+    (out / "config.json").write_text(json.dumps(
+        {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
+         "env_kwargs": kwargs, "agent_config": asdict(config), "command": " ".join(sys.argv)}, indent=2) + "\n")
+
+    log = RunLog(out, total, steps_per_iteration)
+    start = time.perf_counter()
+    try:
+        if args.agent == "cem":
+            agent = train_cem(args.env, kwargs, config, seed=args.seed, callback=log,
+                              checkpoint=lambda current: current.save(out / "checkpoint.npz", overwrite=True))
+        else:
+            agent = train_ppo(args.env, kwargs, config, seed=args.seed, callback=log)
+    finally:
+        log.close()
+    agent.metadata["train_wall_s"] = round(time.perf_counter() - start, 1)
+    path = agent.save(out / "agent.npz", overwrite=args.overwrite)
+    print(f"saved {path} ({agent.metadata['train_wall_s']} s)")
+    return path
+
+
+if __name__ == "__main__":
+    main()
