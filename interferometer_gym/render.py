@@ -13,7 +13,7 @@ import numpy as np
 if TYPE_CHECKING:
     from .envs.engine import EstimationEngine
 
-__all__ = ["RENDER_SHAPE", "render_belief", "marginal_histogram"]
+__all__ = ["RENDER_SHAPE", "marginal_histogram", "render_belief"]
 
 #: Height, width and channels of every rendered frame.
 RENDER_SHAPE = (240, 720, 3)

@@ -142,8 +142,8 @@ def build(results_dir: Path, out: Path, figure: Path) -> str:
         lines += ["No results yet.", ""]
     for key, entries in groups.items():
         env, update, device, phase_range, protocol = key
-        lines += [f"## {env}: update `{update}`, device `{device}`, phase range `{phase_range}`, "
-                  f"protocol `{protocol}`", ""]
+        title = f"## {env}: update `{update}`, device `{device}`, phase range `{phase_range}`, protocol `{protocol}`"
+        lines += [title, ""]
         lines += table(entries, out.parent) + [""]
     lines.append(SUBMIT)
     text = "\n".join(lines)

@@ -47,16 +47,12 @@ def load_script(relative: str):
 class TrackingAgent:
     """A deterministic, observation-dependent policy: control ``c = -estimate / 2`` (FourArm)."""
 
-    metadata = {"env_id": "FourArm-v0", "update": "likelihood", "device": "ideal"}
+    def __init__(self, **metadata):
+        self.metadata = metadata or {"env_id": "FourArm-v0", "update": "likelihood", "device": "ideal"}
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         control = -0.5 * np.asarray(obs)[..., :3]  # in [-pi/2, 0]
         return (2.0 * (control + np.pi) / np.pi - 1.0).astype(np.float32), state
-
-
-class MetadataAgent(TrackingAgent):
-    def __init__(self, **metadata):
-        self.metadata = metadata
 
 
 # -- truths ---------------------------------------------------------------------------------------
@@ -171,7 +167,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
 ])
 def test_evaluator_refuses_agent_trained_for_another_variant(env_id, env_kwargs, metadata, field):
     with pytest.raises(ValueError, match=f"trained for a different env or variant.*{field}"):
-        evaluate(MetadataAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
+        evaluate(TrackingAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
 
 
 def test_evaluate_rejects_bad_protocol_sizes():
@@ -230,7 +226,7 @@ def test_leaderboard_builds_from_fixture_results(tmp_path):
     assert "## FourArm-v0: update `likelihood`, device `ideal`, phase range `half`, protocol `core`" in text
     assert "## MZ-v0: update `likelihood`, device `ideal`, phase range `half`" in text
     assert "## How to submit an entry" in text
-    rows = [line for line in text.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")]
+    rows = [line for line in text.splitlines() if line.startswith(("| 1 ", "| 2 "))]
     fourarm = {name: load_results(FIXTURES / f"fourarm_{name}.json") for name in ("zero", "half")}
     best = min(fourarm, key=lambda n: fourarm[n]["summary"]["100"]["strict_mean_over_bound"])
     assert f"fourarm_{best}.json" in rows[0]
