@@ -70,7 +70,10 @@ class InterferometerEnv(_Spaces, gym.Env):
     def step(self, action: Any):
         if self._needs_reset:
             raise RuntimeError("call reset() before step(), and again after an episode ends")
-        rewards, terminated = self.engine.step(action, [self.np_random])
+        action = np.asarray(action, dtype=float)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        rewards, terminated = self.engine.step(action[None], [self.np_random])
         self._needs_reset = bool(terminated[0])
         return self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False, self.engine.row_info(0)
 

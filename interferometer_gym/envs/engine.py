@@ -74,14 +74,10 @@ class EstimationEngine:
         return arr
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:
-        """Map actions in ``[-1, 1]^k`` affinely onto the control range; raise on bad input."""
+        """Map actions (shape ``(B, k)``, in ``[-1, 1]``) affinely onto the control range; raise on bad input."""
         arr = np.asarray(actions, dtype=float)
         if arr.shape != self._action_shape:
-            if self.n_envs == 1 and arr.shape == (self.n_phases,):
-                arr = arr[None]
-            else:
-                shape = (self.n_phases,) if self.n_envs == 1 else self._action_shape
-                raise ValueError(f"action must have shape {shape}, got {np.shape(actions)}")
+            raise ValueError(f"actions must have shape {self._action_shape}, got {arr.shape}")
         # one comparison on the hot path: NaN fails it too, then the message says which problem
         if not (np.abs(arr) <= 1.0).all():
             if not np.isfinite(arr).all():

@@ -1,0 +1,386 @@
+"""The env contract of MZ-v0 and FourArm-v0 (DESIGN.md §6, issue 2): checkers, seeding, pickling,
+vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
+and a short estimation run against the bound.
+
+Engineers adding a variant append ``(env id, kwargs)`` to :data:`ENV_CASES`; every test below that
+takes ``case`` then covers it.
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import interferometer_gym
+
+#: (registered id, kwargs) of every configuration the contract tests cover.
+ENV_CASES: list[tuple[str, dict]] = [
+    ("MZ-v0", {}),
+    ("MZ-v0", {"phase_range": "half"}),
+    ("FourArm-v0", {}),
+    ("FourArm-v0", {"particles": "grid", "n_particles": 512}),
+]
+
+CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]
+cases = pytest.mark.parametrize("case", ENV_CASES, ids=CASE_IDS)
+
+#: A short episode keeps the rollout tests fast; resampling still happens within it.
+SHORT = 12
+
+
+def make(case: tuple[str, dict], **extra) -> gym.Env:
+    env_id, kwargs = case
+    return gym.make(env_id, **{**kwargs, **extra})
+
+
+def random_actions(env_space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.0, 1.0, (n,) + env_space.shape).astype(np.float32)
+
+
+def rollout(env: gym.Env, actions: np.ndarray, seed: int | None) -> list:
+    """Observations, rewards, flags and infos of one reset + steps; resets again after an episode ends."""
+    obs, info = env.reset(seed=seed)
+    record = [(obs, info)]
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        record.append((obs, reward, terminated, truncated, info))
+        if terminated:
+            record.append(env.reset())
+    return record
+
+
+def assert_same(a, b) -> None:
+    """Exact equality of nested tuples/dicts/arrays (bit for bit for floats)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert_same(a[key], b[key])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_same(x, y)
+    else:
+        np.testing.assert_array_equal(a, b)
+
+
+def card_info_keys(env: gym.Env) -> set[str]:
+    """The ``info`` keys named in the ``## Info`` section of the env card (class docstring)."""
+    doc = type(env.unwrapped).__doc__
+    section = doc.split("## Info", 1)[1].split("##", 1)[0]
+    return set(re.findall(r"``(\w+)``", section))
+
+
+# -- registration and checkers ----------------------------------------------------------------------
+def test_every_registered_id_is_covered():
+    ours = {env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("interferometer_gym")}
+    assert ours == set(interferometer_gym.ENV_IDS)
+    assert ours <= {env_id for env_id, _ in ENV_CASES}
+
+
+def test_make_with_module_prefix_and_vector_entry_point():
+    env = gym.make("interferometer_gym:FourArm-v0")
+    assert env.unwrapped.bound == pytest.approx(2.5)
+    envs = gym.make_vec("interferometer_gym:MZ-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(envs.unwrapped, interferometer_gym.envs.MZVectorEnv)
+    assert envs.unwrapped.bound == pytest.approx(1.0)
+
+
+@cases
+def test_gymnasium_check_env_without_warnings(case):
+    env = make(case).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env)
+
+
+@cases
+def test_sb3_check_env_without_warnings(case):
+    env = make(case).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(env, warn=True)
+
+
+@cases
+def test_full_episode_through_make_wrappers_without_warnings(case):
+    env = make(case, n_probes=SHORT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        record = rollout(env, random_actions(env.action_space, SHORT, 0), seed=3)
+    assert record[SHORT][2] is True  # terminated after n_probes outcomes
+    assert all(step[3] is False for step in record[1:SHORT + 1])  # never truncated
+
+
+# -- seeding, pickling, vector == single -------------------------------------------------------------
+@cases
+def test_same_seed_same_rollout(case):
+    env_a, env_b = make(case, n_probes=SHORT), make(case, n_probes=SHORT)
+    actions = random_actions(env_a.action_space, SHORT + 3, 1)
+    assert_same(rollout(env_a, actions, seed=7), rollout(env_b, actions, seed=7))
+
+
+@cases
+def test_different_seeds_differ(case):
+    env = make(case, n_probes=SHORT)
+    (_, info_a), (_, info_b) = env.reset(seed=1), env.reset(seed=2)
+    assert not np.array_equal(info_a["true_phase"], info_b["true_phase"])
+
+
+@cases
+def test_pickle_mid_episode_continues_identically(case):
+    env = make(case, n_probes=SHORT)
+    actions = random_actions(env.action_space, SHORT + 1, 2)
+    env.reset(seed=11)
+    for action in actions[:5]:
+        env.step(action)
+    copy = pickle.loads(pickle.dumps(env))
+    rest = actions[5:SHORT]  # to the end of the episode, then an unseeded reset and one more step
+    original = [env.step(a) for a in rest] + [env.reset(), env.step(actions[-1])]
+    restored = [copy.step(a) for a in rest] + [copy.reset(), copy.step(actions[-1])]
+    assert_same(original, restored)
+
+
+@cases
+def test_vector_env_equals_single_envs_bit_for_bit(case):
+    """A full episode, then the autoreset step and a few steps of the next episode."""
+    env_id, kwargs = case
+    n_envs, seed, n_steps = 3, 20, SHORT + 4
+    envs = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", n_probes=SHORT, **kwargs)
+    singles = [make(case, n_probes=SHORT) for _ in range(n_envs)]
+    actions = random_actions(envs.single_action_space, n_steps * n_envs, 3).reshape(n_steps, n_envs, -1)
+
+    obs, info = envs.reset(seed=seed)
+    for i, env in enumerate(singles):
+        single_obs, single_info = env.reset(seed=seed + i)
+        assert_same(obs[i], single_obs)
+        assert_same({k: v[i] for k, v in info.items()}, single_info)
+    needs_reset = [False] * n_envs
+    for t in range(n_steps):
+        obs, rewards, terminated, truncated, info = envs.step(actions[t])
+        for i, env in enumerate(singles):
+            if needs_reset[i]:  # the vector env resets this row now (NEXT_STEP autoreset)
+                single_obs, single_info = env.reset()
+                single_reward, single_terminated = 0.0, False
+            else:
+                single_obs, single_reward, single_terminated, _, single_info = env.step(actions[t, i])
+            needs_reset[i] = single_terminated
+            assert_same(obs[i], single_obs)
+            assert rewards[i] == single_reward
+            assert terminated[i] == single_terminated and not truncated[i]
+            assert_same({k: v[i] for k, v in info.items()}, single_info)
+        if t == SHORT - 1:
+            assert terminated.all()
+        if t == SHORT:  # the autoreset step: fresh episodes
+            assert (info["probes_used"] == 0).all() and (rewards == 0).all()
+
+
+def test_vector_env_seed_list_and_true_phase_options():
+    envs = gym.make_vec("FourArm-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    truths = np.array([[0.5, 1.0, 1.5], [2.0, 2.5, 3.0]])
+    _, info = envs.reset(seed=[4, 9], options={"true_phase": truths})
+    np.testing.assert_array_equal(info["true_phase"], truths)
+    single = gym.make("FourArm-v0")
+    _, single_info = single.reset(seed=9, options={"true_phase": truths[1]})
+    np.testing.assert_array_equal(info["estimate"][1], single_info["estimate"])
+    with pytest.raises(ValueError, match="expected 2 seeds"):
+        envs.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="true_phase must have shape"):
+        envs.reset(options={"true_phase": np.ones((3, 3))})
+
+
+# -- reward and observation --------------------------------------------------------------------------
+@cases
+def test_return_equals_trace_drop(case):
+    env = make(case, n_probes=SHORT)
+    belief = env.unwrapped.engine.belief
+    env.reset(seed=5)
+    trace_0 = np.trace(belief.covariance[0])
+    total = 0.0
+    for action in random_actions(env.action_space, SHORT, 4):
+        _, reward, terminated, _, _ = env.step(action)
+        total += reward
+    assert terminated
+    assert total == pytest.approx(trace_0 - np.trace(belief.covariance[0]), abs=1e-12)
+
+
+@cases
+def test_observation_layout_matches_belief(case):
+    env = make(case, n_probes=SHORT)
+    belief = env.unwrapped.engine.belief
+    k = env.unwrapped.variant.family.n_phases
+    iu = np.triu_indices(k)
+    obs, info = env.reset(seed=6)
+    for step, action in enumerate(random_actions(env.action_space, SHORT, 5), start=1):
+        obs, _, _, _, info = env.step(action)
+        assert obs.dtype == np.float32 and obs.shape == (2 * k + 1 + k * (k - 1) // 2,)
+        assert env.observation_space.contains(obs)
+        np.testing.assert_allclose(obs[:k], belief.mean[0], rtol=1e-6, atol=1e-6)
+        assert obs[k] == np.float32(step / SHORT)
+        np.testing.assert_allclose(obs[k + 1:], belief.covariance[0][iu], rtol=1e-6, atol=1e-9)
+        np.testing.assert_array_equal(info["estimate"], belief.mean[0])
+
+
+@cases
+def test_info_has_the_keys_of_the_env_card(case):
+    env = make(case, n_probes=SHORT)
+    _, info = env.reset(seed=8)
+    card_keys = card_info_keys(env)
+    assert {"true_phase", "estimate", "qloss", "outcome", "probes_used"} <= card_keys
+    assert set(info) == card_keys
+    assert info["outcome"] == -1 and info["probes_used"] == 0
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert set(info) == card_keys
+    assert info["qloss"] == pytest.approx(np.sum((info["estimate"] - info["true_phase"]) ** 2))
+    assert 0 <= info["outcome"] < env.unwrapped.variant.family.n_outcomes
+    assert info["probes_used"] == 1 and info["belief_fallback"] is False
+
+
+# -- input validation --------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ["MZ-v0", "FourArm-v0"])
+def test_bad_actions_raise_value_error_naming_the_problem(env_id):
+    env = gym.make(env_id).unwrapped
+    k = env.action_space.shape[0]
+    env.reset(seed=0)
+    bad = {
+        "NaN": np.full(k, np.nan),
+        "infinite": np.full(k, np.inf),
+        r"\[-1, 1\]": np.full(k, 1.5),
+        "shape": np.zeros(k + 1),
+    }
+    for message, action in bad.items():
+        with pytest.raises(ValueError, match=message):
+            env.step(action)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((1, k)))
+    # nothing was consumed by the rejected actions
+    assert env.engine.probes_used[0] == 0
+
+
+def test_bad_vector_actions_raise_before_any_state_changes():
+    envs = gym.make_vec("FourArm-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    before = envs.unwrapped.engine.belief.weights.copy()
+    for message, action in {"NaN": np.full((2, 3), np.nan), "shape": np.zeros(3), r"\[-1, 1\]": -np.full((2, 3), 2.0)}.items():
+        with pytest.raises(ValueError, match=message):
+            envs.step(action)
+    np.testing.assert_array_equal(envs.unwrapped.engine.belief.weights, before)
+    assert envs.unwrapped.engine.probes_used.tolist() == [0, 0]
+
+
+def test_step_before_reset_and_after_the_end_raise():
+    env = gym.make("MZ-v0", n_probes=1).unwrapped
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(1))
+    env.reset(seed=0)
+    env.step(np.zeros(1))
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(1))
+
+
+@pytest.mark.parametrize("env_id", ["MZ-v0", "FourArm-v0"])
+def test_unknown_kwarg_lists_the_valid_ones(env_id):
+    with pytest.raises(TypeError, match=r"unknown kwarg.*n_probes.*update.*device"):
+        gym.make(env_id, n_prob=10)
+    with pytest.raises(TypeError, match=r"unknown kwarg.*n_particles"):
+        gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", particle=10)
+
+
+def test_fourarm_has_no_phase_range():
+    with pytest.raises(TypeError, match="phase_range"):
+        gym.make("FourArm-v0", phase_range="full")
+
+
+@pytest.mark.parametrize(
+    "env_id, kwarg, value, listed",
+    [
+        ("FourArm-v0", "update", "magic", "likelihood"),
+        ("MZ-v0", "update", "magic", "likelihood"),
+        ("FourArm-v0", "device", "perfect", "ideal"),
+        ("MZ-v0", "device", 3, "ideal"),
+        ("FourArm-v0", "particles", "sobol", "grid"),
+        ("MZ-v0", "particles", "sobol", "random"),
+        ("MZ-v0", "phase_range", "quarter", "full"),
+    ],
+)
+def test_unknown_variant_value_lists_the_valid_ones(env_id, kwarg, value, listed):
+    with pytest.raises(ValueError, match=rf"{kwarg}.*valid.*{listed}"):
+        gym.make(env_id, **{kwarg: value})
+
+
+def test_unknown_render_mode_lists_the_valid_ones():
+    # constructed directly: gym.make would warn about the mode (or wrap "human") before the env sees it
+    with pytest.raises(ValueError, match=r"render_mode.*valid.*rgb_array"):
+        interferometer_gym.envs.MZEnv(render_mode="ansi")
+    with pytest.raises(ValueError, match=r"render_mode.*valid.*rgb_array"):
+        interferometer_gym.envs.FourArmVectorEnv(2, render_mode="human")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"n_particles": 1}, "n_particles"),
+    ({"n_particles": 100.5}, "n_particles"),
+    ({"particles": "grid", "n_particles": 1001}, "n_particles"),
+    ({"n_probes": 0}, "n_probes"),
+    ({"update_options": {"smoothing": 1}}, "options"),
+])
+def test_bad_numeric_kwargs_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make("FourArm-v0", **kwargs)
+
+
+# -- the truth ----------------------------------------------------------------------------------------
+@cases
+def test_true_phase_option_fixes_the_truth(case):
+    env = make(case, n_probes=SHORT)
+    k = env.action_space.shape[0]
+    truth = np.linspace(0.4, 1.2, k)
+    _, info = env.reset(seed=1, options={"true_phase": truth})
+    np.testing.assert_array_equal(info["true_phase"], truth)
+    for action in random_actions(env.action_space, 3, 0):
+        _, _, _, _, info = env.step(action)
+        np.testing.assert_array_equal(info["true_phase"], truth)
+    _, info = env.reset(seed=1)  # without the option the truth is drawn again
+    assert not np.array_equal(info["true_phase"], truth)
+
+
+@pytest.mark.parametrize("env_id", ["MZ-v0", "FourArm-v0"])
+def test_bad_true_phase_raises(env_id):
+    env = gym.make(env_id)
+    k = env.action_space.shape[0]
+    for truth, message in [(np.full(k, -0.1), "outside"), (np.full(k, 7.0), "outside"),
+                           (np.full(k, np.nan), "finite"), (np.zeros(k + 1), "shape")]:
+        with pytest.raises(ValueError, match=message):
+            env.reset(options={"true_phase": truth})
+    with pytest.raises(ValueError, match="true_phase"):
+        env.reset(options={"truth": np.zeros(k)})
+
+
+def test_mz_scalar_true_phase():
+    env = gym.make("MZ-v0")
+    _, info = env.reset(seed=0, options={"true_phase": 1.25})
+    np.testing.assert_array_equal(info["true_phase"], [1.25])
+
+
+# -- estimation works ---------------------------------------------------------------------------------
+def test_fourarm_random_feedback_strict_mean_qloss_near_the_bound():
+    """48 truths in [0.3, pi - 0.3]^3, random controls, likelihood update: strict-mean Qloss at
+    N = 100 below 3 x 2.5 / N (random feedback reaches about 1.8 x the bound)."""
+    n_truths, n_probes = 48, 100
+    envs = gym.make_vec("FourArm-v0", num_envs=n_truths, vectorization_mode="vector_entry_point")
+    rng = np.random.default_rng(2024)
+    truths = rng.uniform(0.3, np.pi - 0.3, (n_truths, 3))
+    envs.reset(seed=100, options={"true_phase": truths})
+    for _ in range(n_probes):
+        _, _, terminated, _, info = envs.step(rng.uniform(-1.0, 1.0, (n_truths, 3)))
+    assert terminated.all()
+    np.testing.assert_array_equal(info["true_phase"], truths)
+    bound = envs.unwrapped.bound / n_probes
+    strict_mean = info["qloss"].mean()
+    assert strict_mean < 3 * bound, f"strict-mean Qloss {strict_mean:.4f} = {strict_mean / bound:.2f} x bound"
