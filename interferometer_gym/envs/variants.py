@@ -112,13 +112,15 @@ def grid_points_per_axis(n_particles: int, k: int) -> int:
     return per_axis
 
 
-def build_likelihood_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                            resample: bool | None, **options: Any) -> Variant:
-    """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
+def particle_layout(family: Family, particles: str, n_particles: int,
+                    resample: bool | None) -> tuple[int, np.ndarray | None, bool]:
+    """``(n_particles, fixed grid or None, resample)`` of a proxy that can be read anywhere in the box.
+
+    ``particles="random"``: drawn from the prior at reset, Liu-West resampling by default;
+    ``"grid"``: a fixed grid of cell centres, no resampling by default.
+    """
     from ..beliefs import grid_particles
 
-    if options:
-        raise ValueError(f"update='likelihood' takes no options, got {sorted(options)}")
     _check_choice("particles", particles, ["grid", "random"])
     if not isinstance(n_particles, (int, np.integer)) or n_particles < 2:
         raise ValueError(f"n_particles must be an integer >= 2, got {n_particles!r}")
@@ -126,12 +128,33 @@ def build_likelihood_update(family: Family, device: Device, visibility: float, p
     if particles == "grid":
         fixed = grid_particles(family.low, family.high, grid_points_per_axis(int(n_particles), family.n_phases))
     resample = (particles == "random") if resample is None else bool(resample)
+    return int(n_particles), fixed, resample
+
+
+def build_likelihood_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
+                            resample: bool | None, **options: Any) -> Variant:
+    """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
+    if options:
+        raise ValueError(f"update='likelihood' takes no options, got {sorted(options)}")
+    n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
     proxy = ModelLikelihood(family.ideal_model(visibility))
-    return Variant(family, "likelihood", "", device, proxy, int(n_particles), fixed, resample)
+    return Variant(family, "likelihood", "", device, proxy, n_particles, fixed, resample)
 
 
 #: Update variants: name -> builder(family, device, visibility, particles, n_particles, resample, **options).
 UPDATE_BUILDERS: dict[str, Callable[..., Variant]] = {"likelihood": build_likelihood_update}
+
+# Learned updates (interferometer_gym.learned): "learned" (the paper's NN posterior), "frequency"
+# (the paper's "approx"), "surrogate" (a smooth network P(d | theta)) and "device" (the device's own
+# likelihood, an oracle reference for simulated devices).
+from ..learned import builders as _learned  # (at the end: the builders import this module lazily)
+
+UPDATE_BUILDERS.update({
+    "learned": _learned.build_learned_update,
+    "frequency": _learned.build_frequency_update,
+    "surrogate": _learned.build_surrogate_update,
+    "device": _learned.build_device_update,
+})
 
 
 def make_variant(

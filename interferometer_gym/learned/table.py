@@ -1,0 +1,168 @@
+"""Table proxies: a table ``T[d, j]`` over a regular calibration grid, read at ``theta = phi + c``.
+
+The paper's NN posterior and its frequency baseline are both this proxy with different tables
+(DESIGN.md §2): ``P_NN(theta_j | d) / p(theta_j)`` and ``f[d, j]``. The table is read by one
+lookup per particle:
+
+- ``"nearest"`` (the paper): the grid point nearest to ``theta``;
+- ``"linear"``: multilinear interpolation between the ``2^k`` surrounding grid points.
+
+Periodic grids (one full period ``[low, low + 2 pi)``) wrap ``theta`` modulo 2 pi. Non-periodic grids
+(``[low, high]`` with both ends) read a setting outside the grid at the nearest end point: the
+table is constant beyond its ends (documented clamping; keep ``theta`` inside such a grid, e.g. with
+``c = 0`` on the MZ ``[0, pi]`` grid, as in the paper's Fig. 2a).
+
+Speed: :meth:`TableLikelihood.prepare` stores each particle's position in grid units, so a probe
+costs one addition of the control (also in grid units), one rounding (or floor) per axis and one
+table read (``2^k`` for ``"linear"``) per particle. For particles on grid points this is exactly
+"the particle's index plus the control's nearest index offset" (up to ties, which have measure
+zero for continuous controls); for particles anywhere else it is still the direct lookup of
+``phi + c``, so no special case is needed.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from ..calibration import GridSpec
+from ..likelihoods import LikelihoodProxy
+
+__all__ = ["INTERPOLATIONS", "TableLikelihood", "grid_points_in_box"]
+
+INTERPOLATIONS = ("nearest", "linear")
+TWO_PI = 2.0 * np.pi
+
+
+def grid_points_in_box(grid: GridSpec, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Grid points inside an estimation box, in box coordinates, shape ``(n, k)``, last axis fastest.
+
+    Periodic grids: each grid point once, at its representative in the half-open box ``(low, high]``
+    (the paper's ``(0, pi]^3`` holds ``(N_phi / 2)^3`` points of the ``[-pi, pi)^3`` grid).
+    Non-periodic grids: the points in the closed box ``[low, high]``. Raises ``ValueError`` when an
+    axis gets no point.
+    """
+    k = grid.n_phases
+    low = np.broadcast_to(np.asarray(low, dtype=float), (k,))
+    high = np.broadcast_to(np.asarray(high, dtype=float), (k,))
+    axis, tol = grid.axis, 1e-9 * grid.step
+    axes = []
+    for lo, hi in zip(low, high):
+        if grid.periodic:
+            rep = lo + np.mod(axis - lo, TWO_PI)  # in [lo, lo + 2 pi)
+            rep = np.where(rep <= lo + tol, rep + TWO_PI, rep)  # in (lo, lo + 2 pi]
+            inside = np.sort(rep[rep <= hi + tol])
+        else:
+            inside = axis[(axis >= lo - tol) & (axis <= hi + tol)]
+        if inside.size == 0:
+            raise ValueError(f"the calibration grid {grid} has no point inside the box [{lo}, {hi}]")
+        axes.append(inside)
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=-1)
+
+
+@numba.njit(parallel=True, cache=True)
+def _nearest(pos, shift, outcomes, table, n, periodic, out):  # pragma: no cover
+    n_envs, n_particles, k = pos.shape
+    for b in numba.prange(n_envs):
+        row = table[outcomes[b]]
+        for m in range(n_particles):
+            flat = 0
+            for a in range(k):
+                i = int(np.floor(pos[b, m, a] + shift[b, a] + 0.5))
+                if periodic:
+                    i = i % n
+                else:
+                    i = min(max(i, 0), n - 1)
+                flat = flat * n + i
+            out[b, m] = row[flat]
+
+
+@numba.njit(parallel=True, cache=True)
+def _linear(pos, shift, outcomes, table, n, periodic, out):  # pragma: no cover
+    n_envs, n_particles, k = pos.shape
+    for b in numba.prange(n_envs):
+        row = table[outcomes[b]]
+        base = np.empty(k, dtype=np.int64)
+        frac = np.empty(k)
+        for m in range(n_particles):
+            for a in range(k):
+                u = pos[b, m, a] + shift[b, a]
+                if not periodic:
+                    u = min(max(u, 0.0), n - 1.0)
+                f = np.floor(u)
+                i = int(f)
+                if not periodic and i > n - 2:
+                    i = n - 2
+                base[a] = i
+                frac[a] = u - i
+            value = 0.0
+            for corner in range(1 << k):
+                weight = 1.0
+                flat = 0
+                for a in range(k):
+                    bit = (corner >> (k - 1 - a)) & 1
+                    i = base[a] + bit
+                    if periodic:
+                        i = i % n
+                    weight *= frac[a] if bit else 1.0 - frac[a]
+                    flat = flat * n + i
+                value += weight * row[flat]
+            out[b, m] = value
+
+
+class TableLikelihood(LikelihoodProxy):
+    """A likelihood proxy read from a table ``T[d, j]`` over a regular grid (see the module docstring).
+
+    Args:
+        table: shape ``(D, M)``, non-negative and finite, ``M = grid.n_points`` in grid order.
+        grid: the :class:`~interferometer_gym.calibration.GridSpec` of the table's columns.
+        interpolation: ``"nearest"`` (paper) or ``"linear"`` (periodic multilinear).
+        name: a label for ``repr`` (e.g. ``"NN posterior"``, ``"frequencies"``).
+    """
+
+    def __init__(self, table: np.ndarray, grid: GridSpec, interpolation: str = "nearest", name: str = "table"):
+        table = np.ascontiguousarray(table, dtype=float)
+        if not isinstance(grid, GridSpec):
+            raise TypeError(f"grid must be a GridSpec, got {type(grid).__name__}")
+        if table.ndim != 2 or table.shape[1] != grid.n_points:
+            raise ValueError(f"table must have shape (D, {grid.n_points}) for grid {grid}, got {table.shape}")
+        if not np.all(np.isfinite(table)) or np.any(table < 0):
+            raise ValueError("table values must be finite and non-negative")
+        if interpolation not in INTERPOLATIONS:
+            raise ValueError(f"unknown interpolation {interpolation!r}; valid: {list(INTERPOLATIONS)}")
+        if interpolation == "linear" and grid.points_per_axis < 2:
+            raise ValueError("linear interpolation needs at least 2 grid points per axis")
+        self.table, self.grid, self.interpolation, self.name = table, grid, interpolation, name
+        self.n_phases, self.n_outcomes = grid.n_phases, table.shape[0]
+        self._kernel = _nearest if interpolation == "nearest" else _linear
+
+    def prepare(self, particles: np.ndarray) -> np.ndarray:
+        """Particle positions in grid units ``(phi - low) / step``, shape ``(B, M, k)``."""
+        particles = np.asarray(particles, dtype=float)
+        if particles.ndim != 3 or particles.shape[2] != self.n_phases:
+            raise ValueError(f"theta must have shape (B, M, {self.n_phases}), got {particles.shape}")
+        if not np.all(np.isfinite(particles)):
+            raise ValueError("theta must be finite")
+        return np.ascontiguousarray((particles - self.grid.low) / self.grid.step)
+
+    def evaluate(self, prepared: np.ndarray, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        shift = np.ascontiguousarray(np.asarray(controls, dtype=float) / self.grid.step)
+        return self._read(prepared, shift, outcomes)
+
+    def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta, dtype=float)
+        return self._read(self.prepare(theta), np.zeros((theta.shape[0], self.n_phases)), outcomes)
+
+    def _read(self, pos: np.ndarray, shift: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        if shift.shape != (pos.shape[0], self.n_phases) or not np.all(np.isfinite(shift)):
+            raise ValueError(f"controls must be finite with shape ({pos.shape[0]}, {self.n_phases}), got {shift.shape}")
+        outcomes = np.ascontiguousarray(outcomes, dtype=np.int64)
+        if outcomes.shape != (pos.shape[0],) or np.any((outcomes < 0) | (outcomes >= self.n_outcomes)):
+            raise ValueError(f"outcomes must be {pos.shape[0]} integers in [0, {self.n_outcomes}), got {outcomes}")
+        out = np.empty(pos.shape[:2])
+        self._kernel(pos, shift, outcomes, self.table, self.grid.points_per_axis, self.grid.periodic, out)
+        return out
+
+    def __repr__(self) -> str:
+        return f"TableLikelihood({self.name}, {self.interpolation}, grid={self.grid})"

@@ -1,0 +1,142 @@
+"""Calibrate a device: collect (or load) a calibration grid, train the NN posterior and the surrogate, save.
+
+    python scripts/calibrate.py --device imperfect --family FourArm --out calib/        # the paper's grid
+    python scripts/calibrate.py --data lab.npz --out calib/                             # recorded data
+    python scripts/calibrate.py --device ideal --family MZ --phase-range half --quick --out /tmp/c
+
+A named device (``ideal`` | ``imperfect``) is probed on a regular grid (defaults: the shipped grid of
+that family and phase range, ``interferometer_gym.learned.builders.SHIPPED_SETS``) with
+``np.random.default_rng(seed)``. The script prints what it trained and how well:
+
+- the mean cross-entropy (nats per event) of the NN posterior on the training data and on a second,
+  independently drawn data set (seed + 1; for ``--data``, give one with ``--held-out``), next to
+  that of the exact posterior where the truth is known (a named device);
+- where the truth is known, the total-variation distance to the true likelihood ``P(. | theta)`` of
+  the surrogate and of the raw frequencies (on the grid, and for the surrogate also at random
+  off-grid settings), and of the NN posterior to the exact posterior ``P(theta | d)``.
+
+Files: ``OUT/NAME.calibration.npz``, ``OUT/NAME.nn.npz``, ``OUT/NAME.surrogate.npz`` (load them with
+``CalibrationData.load``, ``NNPosterior.load``, ``SurrogateLikelihood.load``; pass them to the envs as
+``update_options``). Existing files are kept unless ``--overwrite``. ``--quick``: a tiny grid and a
+few training steps (for tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from interferometer_gym.calibration import CalibrationData, GridSpec, collect
+from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
+from interferometer_gym.learned.builders import SHIPPED_SETS
+from interferometer_gym.learned.nn_posterior import cross_entropy
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--device", choices=sorted(DEVICE_BUILDERS), help="collect from this simulated device")
+    source.add_argument("--data", type=Path, help="a calibration .npz file (or .csv with --family)")
+    parser.add_argument("--family", choices=["MZ", "FourArm"], default="FourArm")
+    parser.add_argument("--phase-range", choices=["half", "full"], default=None,
+                        help="MZ grid: half = [0, pi] (N_phi 100, r 10), full = [0, 2 pi) (N_phi 200, r 1000)")
+    parser.add_argument("--points", type=int, help="grid points per axis (default: the shipped grid)")
+    parser.add_argument("--repetitions", type=int, help="probes per grid point (default: the shipped grid)")
+    parser.add_argument("--seed", type=int, default=0, help="collection and training seed")
+    parser.add_argument("--held-out", type=Path, help="with --data: a second recording over the same grid")
+    parser.add_argument("--no-surrogate", action="store_true", help="train only the NN posterior")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    parser.add_argument("--quick", action="store_true", help="tiny grid and short training (tests)")
+    return parser.parse_args(argv)
+
+
+def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:
+    """The grid, the repetitions and the phase range of a named-device run."""
+    phase_range = args.phase_range or ("half" if args.family == "FourArm" else "full")
+    if args.family == "FourArm" and phase_range != "half":
+        raise SystemExit("FourArm has only phase_range 'half' (estimation box (0, pi]^3)")
+    spec = next(s for s in SHIPPED_SETS if s.family == args.family and s.phase_range == phase_range)
+    grid, reps = spec.grid, spec.repetitions
+    if args.quick:
+        grid = GridSpec(grid.n_phases, 6 if args.family == "FourArm" else 20, grid.low, grid.high, grid.periodic)
+        reps = 200
+    if args.points:
+        grid = GridSpec(grid.n_phases, args.points, grid.low, grid.high, grid.periodic)
+    return grid, args.repetitions or reps, phase_range
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    device, held_out = None, None
+    if args.device:
+        grid, reps, phase_range = grid_for(args)
+        device = DEVICE_BUILDERS[args.device](FAMILIES[(args.family, phase_range)], 1.0)
+        data = collect(device, grid.settings(), reps, np.random.default_rng(args.seed), metadata={"seed": args.seed})
+        held_out = collect(device, grid.settings(), reps, np.random.default_rng(args.seed + 1), progress=False,
+                           metadata={"seed": args.seed + 1})
+        name = args.name or f"{args.family.lower()}-{phase_range}-{args.device}"
+    else:
+        load = CalibrationData.from_csv if args.data.suffix == ".csv" else CalibrationData.load
+        data = load(args.data, family=args.family) if args.data.suffix == ".csv" else load(args.data)
+        held_out = CalibrationData.load(args.held_out) if args.held_out else None
+        name = args.name or args.data.stem
+    paths = {kind: args.out / f"{name}.{kind}.npz" for kind in ("calibration", "nn", "surrogate")}
+    if args.no_surrogate:
+        del paths["surrogate"]
+    existing = [str(p) for p in paths.values() if p.exists()]
+    if existing and not args.overwrite:
+        raise SystemExit(f"{existing} exist; pass --overwrite to replace them")
+    print(f"calibration data: {data!r}, grid {data.grid}")
+
+    epochs, steps = (1, 50) if args.quick else (60, 6000)
+    start = time.perf_counter()
+    posterior = NNPosterior.train(data, seed=args.seed, epochs=epochs)
+    print(f"NN posterior: {epochs} epochs x 256 minibatches of {int(data.counts.sum()) // 256} events, "
+          f"{data.grid.n_points} classes, trained in {time.perf_counter() - start:.1f} s")
+    print(f"  cross-entropy (nats/event): training {posterior.cross_entropy(data):.4f}", end="")
+    if held_out is not None:
+        print(f", held-out {posterior.cross_entropy(held_out):.4f}", end="")
+    truth = device.probabilities(data.settings) if device is not None else None
+    if truth is not None:
+        exact = exact_posterior(truth)
+        print(f"; exact posterior: training {cross_entropy(exact, data.counts):.4f}, "
+              f"held-out {cross_entropy(exact, held_out.counts):.4f}")
+        weights = (data.counts.sum(axis=0) / data.counts.sum())
+        tv = total_variation(posterior.posterior(), exact)
+        print(f"  TV(P_NN(. | d), exact posterior), mean over outcomes weighted by P(d): {np.dot(weights, tv):.4f}")
+        print(f"  prior / uniform: min {posterior.prior.min() * data.grid.n_points:.3f}, "
+              f"max {posterior.prior.max() * data.grid.n_points:.3f}")
+    else:
+        print()
+
+    surrogate = None
+    if not args.no_surrogate:
+        start = time.perf_counter()
+        surrogate = SurrogateLikelihood.train(data, seed=args.seed, steps=steps)
+        print(f"surrogate: {steps} steps, trained in {time.perf_counter() - start:.1f} s")
+        if truth is not None:
+            rng = np.random.default_rng(args.seed + 2)
+            grid = data.grid
+            off_grid = grid.low + (grid.high - grid.low) * rng.random((20000, grid.n_phases))
+            tv_grid = total_variation(surrogate.probabilities(data.settings), truth).mean()
+            tv_off = total_variation(surrogate.probabilities(off_grid), device.probabilities(off_grid)).mean()
+            tv_freq = total_variation(data.frequencies, truth).mean()
+            print(f"  mean TV to the true likelihood: surrogate {tv_grid:.4f} on the grid, {tv_off:.4f} at 20000 "
+                  f"random settings; raw frequencies {tv_freq:.4f} on the grid")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    saved = [data.save(paths["calibration"], overwrite=args.overwrite),
+             posterior.save(paths["nn"], overwrite=args.overwrite)]
+    if surrogate is not None:
+        saved.append(surrogate.save(paths["surrogate"], overwrite=args.overwrite))
+    print("saved " + ", ".join(str(p) for p in saved))
+
+
+if __name__ == "__main__":
+    main()

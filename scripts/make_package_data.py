@@ -1,0 +1,58 @@
+"""Regenerate the learned-update data shipped in ``interferometer_gym/data/learned/`` from fixed seeds.
+
+For every set in ``interferometer_gym.learned.builders.SHIPPED_SETS``: collect the calibration grid
+from the named device (``np.random.default_rng(set.seed)``), train the NN posterior and the surrogate
+likelihood on it (seed ``set.seed``), and save the three files. Existing files are kept unless
+``--overwrite`` is given.
+
+    python scripts/make_package_data.py [--only fourarm-ideal ...] [--overwrite]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from interferometer_gym.calibration import collect
+from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
+from interferometer_gym.learned.builders import DATA_DIR, SHIPPED_SETS, shipped_file
+
+
+def main() -> None:
+    names = [s.name for s in SHIPPED_SETS]
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", nargs="+", choices=names, default=names, help="sets to build (default: all)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    args = parser.parse_args()
+    DATA_DIR.mkdir(parents=True, exist_ok=True)
+    for spec in SHIPPED_SETS:
+        if spec.name not in args.only:
+            continue
+        paths = {kind: shipped_file(spec.name, kind) for kind in ("calibration", "nn", "surrogate")}
+        existing = [str(p) for p in paths.values() if p.exists()]
+        if existing and not args.overwrite:
+            raise SystemExit(f"{existing} exist; pass --overwrite to replace them")
+        family = FAMILIES[(spec.family, spec.phase_range)]
+        device = DEVICE_BUILDERS[spec.device](family, 1.0)
+        data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
+                       progress=False, metadata={"seed": spec.seed})
+        data.save(paths["calibration"], overwrite=args.overwrite)
+        start = time.perf_counter()
+        posterior = NNPosterior.train(data, seed=spec.seed)
+        posterior.save(paths["nn"], overwrite=args.overwrite)
+        nn_seconds = time.perf_counter() - start
+        start = time.perf_counter()
+        surrogate = SurrogateLikelihood.train(data, seed=spec.seed)
+        surrogate.save(paths["surrogate"], overwrite=args.overwrite)
+        sizes = ", ".join(f"{kind} {p.stat().st_size / 1e6:.2f} MB" for kind, p in paths.items())
+        print(f"{spec.name}: {data!r}; NN trained in {nn_seconds:.1f} s, surrogate in "
+              f"{time.perf_counter() - start:.1f} s; {sizes}")
+    total = sum(p.stat().st_size for p in DATA_DIR.glob("*.npz"))
+    print(f"total shipped learned data: {total / 1e6:.2f} MB in {DATA_DIR}")
+
+
+if __name__ == "__main__":
+    main()
