@@ -148,14 +148,13 @@ def test_pickle_mid_episode_continues_identically(case):
     assert_same(original, restored)
 
 
-@cases
-def test_vector_env_equals_single_envs_bit_for_bit(case):
+def assert_vector_equals_single(case: tuple[str, dict], n_envs: int, n_probes: int, seed: int) -> None:
     """A full episode, then the autoreset step and a few steps of the next episode."""
     env_id, kwargs = case
-    n_envs, seed, n_steps = 3, 20, SHORT + 4
-    envs = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", n_probes=SHORT, **kwargs)
-    singles = [make(case, n_probes=SHORT) for _ in range(n_envs)]
-    actions = random_actions(envs.single_action_space, n_steps * n_envs, 3).reshape(n_steps, n_envs, -1)
+    n_steps = n_probes + 4
+    envs = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", n_probes=n_probes, **kwargs)
+    singles = [make(case, n_probes=n_probes) for _ in range(n_envs)]
+    actions = random_actions(envs.single_action_space, n_steps * n_envs, seed).reshape(n_steps, n_envs, -1)
 
     obs, info = envs.reset(seed=seed)
     for i, env in enumerate(singles):
@@ -176,10 +175,20 @@ def test_vector_env_equals_single_envs_bit_for_bit(case):
             assert rewards[i] == single_reward
             assert terminated[i] == single_terminated and not truncated[i]
             assert_same({k: v[i] for k, v in info.items()}, single_info)
-        if t == SHORT - 1:
+        if t == n_probes - 1:
             assert terminated.all()
-        if t == SHORT:  # the autoreset step: fresh episodes
+        if t == n_probes:  # the autoreset step: fresh episodes
             assert (info["probes_used"] == 0).all() and (rewards == 0).all()
+
+
+@cases
+def test_vector_env_equals_single_envs_bit_for_bit(case):
+    assert_vector_equals_single(case, n_envs=3, n_probes=SHORT, seed=20)
+
+
+def test_vector_env_equals_single_envs_over_a_default_fourarm_episode():
+    """100 probes, 1000 particles, Liu-West resampling many times in every row."""
+    assert_vector_equals_single(("FourArm-v0", {}), n_envs=4, n_probes=100, seed=31)
 
 
 def test_vector_env_seed_list_and_true_phase_options():
@@ -384,3 +393,12 @@ def test_fourarm_random_feedback_strict_mean_qloss_near_the_bound():
     bound = envs.unwrapped.bound / n_probes
     strict_mean = info["qloss"].mean()
     assert strict_mean < 3 * bound, f"strict-mean Qloss {strict_mean:.4f} = {strict_mean / bound:.2f} x bound"
+
+
+def test_threaded_kernels_of_a_large_batch_equal_the_serial_ones(monkeypatch):
+    """Big batches run the threaded kernels (``likelihoods.PARALLEL_MIN_PARTICLES``): still bit for bit."""
+    from interferometer_gym import likelihoods
+
+    monkeypatch.setattr(likelihoods, "PARALLEL_MIN_PARTICLES", 2000)  # the vector env threads, single envs do not
+    assert_vector_equals_single(("FourArm-v0", {}), n_envs=3, n_probes=SHORT, seed=40)
+    assert_vector_equals_single(("MZ-v0", {}), n_envs=3, n_probes=SHORT, seed=41)
