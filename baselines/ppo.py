@@ -73,6 +73,7 @@ class PPOConfig:
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     total_timesteps: int = 200_000
+    torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
 
 
 class _LogCallback(BaseCallback):
@@ -115,6 +116,7 @@ def train_ppo(
     if seed + config.num_envs > 10**6:
         raise ValueError(f"seed + num_envs must stay below 10**6 (the evaluation seeds), got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
+    torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
     vec_env = make_sb3_vec_env(env_id, config.num_envs, **env_kwargs)
     model = PPO("MlpPolicy", VecMonitor(vec_env), n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,

@@ -1,0 +1,228 @@
+"""Baselines: the agent interface, every agent through SB3's evaluate_policy, save/load, training, errors."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.evaluation import evaluate_policy
+
+import interferometer_gym  # noqa: F401
+from baselines import (Agent, CEMAgent, CEMConfig, FisherGreedyAgent, PPOConfig, RandomAgent, ZeroAgent, load_agent,
+                       make_agent, make_sb3_vec_env, train_cem, train_ppo)
+from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy
+from baselines.greedy import expected_variance, observation_moments
+
+SMALL = {"n_probes": 10, "n_particles": 200}
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture(scope="module")
+def fourarm():
+    return gym.make("FourArm-v0", **SMALL)
+
+
+@pytest.fixture(scope="module")
+def cem_agent():
+    return train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
+
+
+@pytest.fixture(scope="module")
+def ppo_agent():
+    return train_ppo("FourArm-v0", SMALL, PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200), seed=0)
+
+
+def all_agents(env, cem_agent, ppo_agent):
+    return {"random": RandomAgent(env.action_space, seed=0), "zero": ZeroAgent(env),
+            "fisher_greedy": FisherGreedyAgent(env, n_candidates=16), "cem": cem_agent, "ppo": ppo_agent}
+
+
+def test_every_agent_runs_through_sb3_evaluate_policy(fourarm, cem_agent, ppo_agent):
+    for name, agent in all_agents(fourarm, cem_agent, ppo_agent).items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # no Monitor wrapper: fine for this env
+            returns, lengths = evaluate_policy(agent, fourarm, n_eval_episodes=2, return_episode_rewards=True)
+        assert lengths == [SMALL["n_probes"]] * 2, name
+        assert all(np.isfinite(returns)), name
+
+
+def test_predict_single_and_batch_shapes(fourarm, cem_agent, ppo_agent):
+    obs, _ = fourarm.reset(seed=0)
+    for name, agent in all_agents(fourarm, cem_agent, ppo_agent).items():
+        action, state = agent.predict(obs)
+        assert action.shape == (3,) and action.dtype == np.float32 and state is None, name
+        batch, _ = agent.predict(np.stack([obs] * 4))
+        assert batch.shape == (4, 3) and np.all(np.abs(batch) <= 1.0), name
+        with pytest.raises(ValueError, match="observations of shape"):
+            agent.predict(np.zeros(7))
+
+
+def test_zero_agent_sets_zero_control():
+    for env_id, kwargs in (("FourArm-v0", SMALL), ("MZ-v0", {"n_probes": 3, "phase_range": "half"})):
+        env = gym.make(env_id, **kwargs)
+        obs, _ = env.reset(seed=1)
+        _, _, _, _, info = env.step(ZeroAgent(env).predict(obs)[0])
+        np.testing.assert_allclose(info["control"], 0.0, atol=1e-12)
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path, fourarm, cem_agent, ppo_agent):
+    obs = np.stack([fourarm.reset(seed=s)[0] for s in range(5)])
+    for name, agent in all_agents(fourarm, cem_agent, ppo_agent).items():
+        path = agent.save(tmp_path / name)
+        loaded = Agent.load(path)
+        assert type(loaded) is type(agent) and loaded.metadata == json.loads(json.dumps(agent.metadata)), name
+        # stochastic agents continue the same random stream after loading
+        np.testing.assert_array_equal(loaded.predict(obs)[0], agent.predict(obs)[0], err_msg=name)
+        with pytest.raises(FileExistsError, match="overwrite=True"):
+            agent.save(path)
+
+
+def test_metadata_names_the_env_variant(cem_agent, ppo_agent):
+    for agent in (cem_agent, ppo_agent):
+        meta = agent.metadata
+        assert (meta["env_id"], meta["update"], meta["device"], meta["phase_range"]) == \
+            ("FourArm-v0", "likelihood", "ideal", "half")
+        assert meta["seed"] == 0 and meta["budget"]["env_steps"] > 0 and meta["package_version"]
+    assert cem_agent.metadata["budget"]["env_steps"] == 2 * 20 * 2 * SMALL["n_probes"]
+
+
+def test_cem_policy_is_the_paper_network():
+    policy = MLPPolicy(obs_dim=10, action_dim=3)
+    assert policy.n_params == 10 * 16 + 16 + 16 * 3 + 3
+    params = np.random.default_rng(0).normal(0, 5, (2, policy.n_params))
+    obs = np.random.default_rng(1).uniform(0, 1, (2, 4, 10))
+    w1, b1, w2, b2 = policy.unpack(params)
+    manual = 2 / (1 + np.exp(-(np.maximum(obs[0] @ w1[0] + b1[0], 0) @ w2[0] + b2[0]))) - 1
+    np.testing.assert_allclose(policy.actions(params, obs)[0], manual)
+
+
+def vector_mean_return(agent, kwargs, n_envs=200, seed=5000):
+    env = gym.make_vec("FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point", **kwargs)
+    obs, _ = env.reset(seed=seed)
+    total = np.zeros(n_envs)
+    for _ in range(kwargs["n_probes"]):
+        obs, rewards, *_ = env.step(agent.predict(obs)[0])
+        total += rewards
+    return total.mean()
+
+
+def test_a_few_cem_iterations_beat_random_feedback():
+    # Two probes: short enough for a few iterations; random feedback is a strong baseline on
+    # longer episodes (diverse controls resolve the bimodal posteriors), see docs/agents.md.
+    kwargs = {"n_probes": 2, "n_particles": 200}
+    agent = train_cem("FourArm-v0", kwargs, CEMConfig(population=30, episodes=40, iterations=10), seed=1)
+    random_return = vector_mean_return(RandomAgent(gym.spaces.Box(-1, 1, (3,)), seed=0), kwargs, n_envs=400)
+    assert vector_mean_return(agent, kwargs, n_envs=400) > 1.05 * random_return
+
+
+def test_cem_training_is_reproducible(cem_agent):
+    again = train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
+    np.testing.assert_array_equal(again.params, cem_agent.params)
+    other = train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=1)
+    assert not np.array_equal(other.params, cem_agent.params)
+
+
+def test_ppo_training_is_reproducible(ppo_agent):
+    again = train_ppo("FourArm-v0", SMALL, PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200), seed=0)
+    for key, value in ppo_agent.arrays().items():
+        np.testing.assert_array_equal(again.arrays()[key], value, err_msg=key)
+
+
+def test_sb3_adapter_resets_in_the_same_step_and_matches_the_native_env():
+    n, probes = 3, 4
+    adapter = make_sb3_vec_env("FourArm-v0", n, n_probes=probes, n_particles=100)
+    native = gym.make_vec("FourArm-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                          n_probes=probes, n_particles=100)
+    adapter.seed(7)
+    np.testing.assert_array_equal(adapter.reset(), native.reset(seed=7)[0])
+    rng = np.random.default_rng(0)
+    for t in range(probes):
+        actions = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+        obs, rewards, dones, infos = adapter.step(actions)
+        native_obs, native_rewards, terminated, _, _ = native.step(actions)
+        np.testing.assert_array_equal(rewards, native_rewards.astype(np.float32))
+        np.testing.assert_array_equal(dones, terminated)
+        if t < probes - 1:
+            np.testing.assert_array_equal(obs, native_obs)
+    for b in range(n):  # finished: the terminal observation is the native one, the new episode has begun
+        np.testing.assert_array_equal(infos[b]["terminal_observation"], native_obs[b])
+    assert np.all(obs[:, 3] == 0.0)  # probes used / n_probes of the fresh episodes
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3))
+def test_expected_variance_equals_the_inverse_formula(seed, k):
+    rng = np.random.default_rng(seed)
+    a, b = rng.normal(size=(k, k)), rng.normal(size=(k, k))
+    cov, fisher = a @ a.T + 0.1 * np.eye(k), b @ b.T
+    direct = np.trace(np.linalg.inv(np.linalg.inv(cov) + fisher))
+    np.testing.assert_allclose(expected_variance(cov, fisher), direct, rtol=1e-8)
+
+
+def test_fisher_greedy_picks_the_best_candidate(fourarm):
+    env = gym.make("FourArm-v0", **SMALL)
+    obs, _ = env.reset(seed=3)
+    for _ in range(3):
+        obs, *_ = env.step(env.action_space.sample())
+    agent = FisherGreedyAgent(env, n_candidates=32, seed=4)
+    twin = np.random.default_rng(4).uniform(-1, 1, (1, 32, 3))  # the candidates the agent draws
+    action, _ = agent.predict(obs)
+    estimate, cov = observation_moments(obs[None].astype(float), 3)
+    proxy = env.unwrapped.variant.proxy
+    controls = -np.pi + (twin + 1) * 0.5 * np.pi
+    scores = expected_variance(cov[:, None], proxy.fisher_information(estimate[:, None] + controls))[0]
+    np.testing.assert_allclose(action, twin[0, np.argmin(scores)], rtol=1e-6)
+
+
+def test_bad_arguments_give_clear_errors(tmp_path, cem_agent):
+    with pytest.raises(ValueError, match="unknown agent 'dqn'"):
+        load_agent("dqn", "FourArm-v0")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_agent(tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match="needs an env id"):
+        load_agent("cem")
+    with pytest.raises(ValueError, match="unknown env id"):
+        load_agent("cem", "CartPole-v1")
+    path = cem_agent.save(tmp_path / "cem")
+    with pytest.raises(ValueError, match="env_id='FourArm-v0', not env_id='MZ-v0'"):
+        load_agent(path, "MZ-v0")
+    with pytest.raises(ValueError, match="update='likelihood', not update='frequency'"):
+        load_agent(path, "FourArm-v0", update="frequency")
+    with pytest.raises(ValueError, match="made for env_id='FourArm-v0'"):
+        Agent.load(path, env=gym.make("MZ-v0"))
+    with pytest.raises(ValueError, match="unknown agent"):
+        make_agent("dqn", gym.make("MZ-v0"))
+    with pytest.raises(TypeError, match="interferometer_gym env"):
+        ZeroAgent(gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match="training seed"):
+        train_cem("FourArm-v0", SMALL, CEMConfig(iterations=1), seed=TRAINING_SEED_LIMIT)
+    with pytest.raises(ValueError, match="elite"):
+        train_cem("FourArm-v0", SMALL, CEMConfig(population=10), seed=0)
+
+
+def test_train_script_quick_run(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    import train  # scripts/train.py
+
+    out = tmp_path / "run"
+    path = train.main(["--agent", "cem", "--quick", "--seed", "3", "--out", str(out)])
+    assert path == out / "agent.npz" and (out / "config.json").is_file()
+    config = json.loads((out / "config.json").read_text())
+    assert config["args"]["seed"] == 3 and config["env_kwargs"]["update"] == "likelihood"
+    rows = (out / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("iteration,") and len(rows) == 1 + config["agent_config"]["iterations"]
+    assert isinstance(load_agent(path, "FourArm-v0"), CEMAgent)
+    with pytest.raises(SystemExit):  # the folder holds an agent: no silent overwrite
+        train.main(["--agent", "cem", "--quick", "--out", str(out)])
+    with pytest.raises(SystemExit):
+        train.main(["--agent", "cem", "--quick", "--seed", str(TRAINING_SEED_LIMIT), "--out", str(out)])
+    with pytest.raises(SystemExit):
+        train.main(["--agent", "sac", "--out", str(out)])
+    sys.modules.pop("train", None)
