@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .calibration import CalibrationData
-from .likelihoods import LikelihoodProxy
+from .likelihoods import LikelihoodProxy, ModelLikelihood
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = [
@@ -56,9 +56,10 @@ class IdealDevice(Device):
         self.name = "ideal"
         self.n_phases = model.n_phases
         self.n_outcomes = model.n_outcomes
+        self._likelihood = ModelLikelihood(model)  # the model's probabilities, compiled where available
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        return self.model.probabilities(theta)
+        return self._likelihood.probabilities(theta)
 
     def __repr__(self) -> str:
         return f"IdealDevice({self.model!r})"

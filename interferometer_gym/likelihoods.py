@@ -20,7 +20,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
+from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = ["LikelihoodProxy", "ModelLikelihood"]
 
@@ -139,6 +139,34 @@ def _mz_row(cos_p, sin_p, control, outcome, visibility, out):  # pragma: no cove
         out[m] = 0.5 * (1.0 + sign * visibility * cos_theta)
 
 
+@numba.njit(cache=True)
+def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
+    """All ten outcome probabilities at each setting ``theta[n]`` (the same sums as ``_fourarm_row``)."""
+    n_outcomes = coef_re.shape[0]
+    pr, pi = np.empty(10), np.empty(10)
+    for n in range(theta.shape[0]):
+        r1, i1 = np.cos(theta[n, 0]), np.sin(theta[n, 0])
+        r2, i2 = np.cos(theta[n, 1]), np.sin(theta[n, 1])
+        r3, i3 = np.cos(theta[n, 2]), np.sin(theta[n, 2])
+        # the ten products e_j e_j' in FOURARM_PHASOR_PAIRS order
+        pr[0], pi[0] = 1.0, 0.0
+        pr[1], pi[1] = r1, i1
+        pr[2], pi[2] = r2, i2
+        pr[3], pi[3] = r3, i3
+        pr[4], pi[4] = r1 * r1 - i1 * i1, 2.0 * r1 * i1
+        pr[5], pi[5] = r1 * r2 - i1 * i2, r1 * i2 + i1 * r2
+        pr[6], pi[6] = r1 * r3 - i1 * i3, r1 * i3 + i1 * r3
+        pr[7], pi[7] = r2 * r2 - i2 * i2, 2.0 * r2 * i2
+        pr[8], pi[8] = r2 * r3 - i2 * i3, r2 * i3 + i2 * r3
+        pr[9], pi[9] = r3 * r3 - i3 * i3, 2.0 * r3 * i3
+        for d in range(n_outcomes):
+            re, im = 0.0, 0.0
+            for p in range(10):
+                re += coef_re[d, p] * pr[p] - coef_im[d, p] * pi[p]
+                im += coef_re[d, p] * pi[p] + coef_im[d, p] * pr[p]
+            out[n, d] = re * re + im * im
+
+
 # Each kernel comes as a serial and a threaded loop over rows around the same row function.
 @numba.njit(cache=True)
 def _fourarm_serial(cos_p, sin_p, controls, outcomes, coef_re, coef_im, out):  # pragma: no cover
@@ -185,8 +213,18 @@ class ModelLikelihood(LikelihoodProxy):
         return self.model.likelihood(theta, np.asarray(outcomes)[:, None])
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        """All outcome probabilities of the model, shape ``(..., n_outcomes)``."""
-        return self.model.probabilities(theta)
+        """All outcome probabilities of the model, shape ``(..., n_outcomes)``.
+
+        The four-arm model uses a compiled kernel (equal to the NumPy model to rounding, and several
+        times cheaper per call, which is what sampling one outcome per env step needs).
+        """
+        if not isinstance(self.model, FourArmInterferometer):
+            return self.model.probabilities(theta)
+        theta = as_settings(theta, 3)
+        flat = np.ascontiguousarray(theta.reshape(-1, 3))
+        out = np.empty((flat.shape[0], self.n_outcomes))
+        _fourarm_probabilities(flat, self._coef_re, self._coef_im, out)
+        return out.reshape(theta.shape[:-1] + (self.n_outcomes,))
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
         """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``."""
