@@ -174,40 +174,46 @@ def check_same_posterior(work: UpdateWorkload) -> float:
                      np.abs(belief.covariance - cov).max()))
 
 
-def env_steps_per_second(n_steps: int, repeats: int, seed: int) -> float:
-    """``FourArm-v0`` via ``gymnasium.make``, random actions, resets at episode ends."""
+def env_steps_per_second(n_steps: int, repeats: int, seed: int) -> tuple[float, float]:
+    """``FourArm-v0`` via ``gymnasium.make``, random actions, resets at episode ends.
+
+    Returns steps per second of wall time and of this process's CPU time (the gap shows how much
+    the other jobs on the machine took).
+    """
     env = gym.make("interferometer_gym:FourArm-v0")
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1.0, 1.0, (n_steps, 3)).astype(np.float32)
     env.reset(seed=seed)
-    rates = []
+    wall, cpu = [], []
     for i in range(repeats + 1):  # the first pass is warm-up
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for action in actions:
             _, _, terminated, _, _ = env.step(action)
             if terminated:
                 env.reset()
         if i:
-            rates.append(n_steps / (time.perf_counter() - start))
+            wall.append(n_steps / (time.perf_counter() - start))
+            cpu.append(n_steps / (time.process_time() - start_cpu))
     env.close()
-    return float(np.median(rates))
+    return float(np.median(wall)), float(np.median(cpu))
 
 
-def vector_steps_per_second(n_envs: int, n_steps: int, repeats: int, seed: int) -> float:
-    """Native vector env via ``gymnasium.make_vec``; env-steps per second (``n_envs`` per call)."""
+def vector_steps_per_second(n_envs: int, n_steps: int, repeats: int, seed: int) -> tuple[float, float]:
+    """Native vector env via ``gymnasium.make_vec``; env-steps per second (wall, CPU), ``n_envs`` per call."""
     envs = gym.make_vec("interferometer_gym:FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1.0, 1.0, (n_steps, n_envs, 3)).astype(np.float32)
     envs.reset(seed=seed)
-    rates = []
+    wall, cpu = [], []
     for i in range(repeats + 1):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         for action in actions:
             envs.step(action)
         if i:
-            rates.append(n_steps * n_envs / (time.perf_counter() - start))
+            wall.append(n_steps * n_envs / (time.perf_counter() - start))
+            cpu.append(n_steps * n_envs / (time.process_time() - start_cpu))
     envs.close()
-    return float(np.median(rates))
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 # -- one measurement run --------------------------------------------------------------------------
@@ -224,8 +230,8 @@ def measure(quick: bool, seed: int) -> dict[str, float]:
     r["numpy_batch_s"] = numpy_seconds(batch, max(3, reps // 3))
     r["qinfer_single_s"] = qinfer_seconds(small, reps)
     r["qinfer_batch_s"] = qinfer_seconds(batch, 1 if quick else 3)
-    r["single_rate"] = env_steps_per_second(1000 if quick else 10_000, 1 if quick else 3, seed)
-    r["vector_rate"] = vector_steps_per_second(64, 30 if quick else 300, 1 if quick else 3, seed)
+    r["single_rate"], r["single_cpu_rate"] = env_steps_per_second(1000 if quick else 10_000, 1 if quick else 3, seed)
+    r["vector_rate"], r["vector_cpu_rate"] = vector_steps_per_second(64, 30 if quick else 300, 1 if quick else 3, seed)
     return r
 
 
@@ -287,10 +293,12 @@ def results_table(s: dict[str, float]) -> str:
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     lines += [
         "",
-        "| env | unit | measured |",
-        "|---|---|---|",
-        f"| `FourArm-v0` single env (`gymnasium.make`, 1000 particles, Liu-West) | steps/s | {rate(s['single_rate'])} |",
-        f"| `FourArm-v0` native vector env, 64 x 1000 particles | env-steps/s | {rate(s['vector_rate'])} |",
+        "| env | unit | per second of wall time | per second of CPU time |",
+        "|---|---|---|---|",
+        (f"| `FourArm-v0` single env (`gymnasium.make`, 1000 particles, Liu-West) | steps/s "
+         f"| {rate(s['single_rate'])} | {rate(s['single_cpu_rate'])} |"),
+        (f"| `FourArm-v0` native vector env, 64 x 1000 particles | env-steps/s "
+         f"| {rate(s['vector_rate'])} | {rate(s['vector_cpu_rate'])} |"),
         "",
         "| kernel variant, 64 x 1000 particles | particle-updates/s |",
         "|---|---|",
@@ -326,7 +334,9 @@ writes nothing, `--out PATH` to write elsewhere).
 
 The machine is shared with other jobs, so timings are noisy: the whole measurement was run
 {n_runs} times and each number is the median over those runs of the median over repeats within a run.
-Ratios compare workloads measured side by side in the same runs.
+Ratios compare workloads measured side by side in the same runs. Targets are judged on wall time;
+the env table also gives the rate per second of this process's CPU time, which the other jobs do
+not dilute (the closer the two columns, the quieter the machine was).
 
 ## Targets (issue 2)
 
