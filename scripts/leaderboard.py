@@ -98,9 +98,11 @@ def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
     fig = Figure(figsize=(6.0 * cols, 4.0 * rows), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    names = sorted({res["agent"]["name"] for entries in groups.values() for _, res in entries})
+    colors = {name: f"C{i % 10}" for i, name in enumerate(names)}  # one colour per agent in every panel
     for ax, (key, entries) in zip(axes, groups.items()):
-        for i, (_, res) in enumerate(sorted(entries, key=lambda e: rank_key(e[1]))):
-            color = f"C{i % 10}"
+        for _, res in sorted(entries, key=lambda e: rank_key(e[1])):
+            color = colors[res["agent"]["name"]]
             n = res["curves"]["n"]
             ax.plot(n, res["curves"]["strict_mean_over_bound"], color=color, label=res["agent"]["name"])
             ax.plot(n, res["curves"]["paper_metric_over_bound"], color=color, linestyle="--")
