@@ -197,7 +197,8 @@ class ModelLikelihood(LikelihoodProxy):
 
     ``__call__`` evaluates the NumPy model; ``prepare``/``evaluate`` use compiled kernels for the
     ideal Mach-Zehnder and four-arm models (cached particle phasors, control by angle addition)
-    and fall back to ``__call__`` for any other model.
+    and fall back to ``__call__`` for any other model, subclasses of those two included (the
+    kernels know only the ideal formulas).
     """
 
     def __init__(self, model: InterferometerModel):
@@ -218,7 +219,7 @@ class ModelLikelihood(LikelihoodProxy):
         The four-arm model uses a compiled kernel (equal to the NumPy model to rounding, and several
         times cheaper per call, which is what sampling one outcome per env step needs).
         """
-        if not isinstance(self.model, FourArmInterferometer):
+        if type(self.model) is not FourArmInterferometer:
             return self.model.probabilities(theta)
         theta = as_settings(theta, 3)
         flat = np.ascontiguousarray(theta.reshape(-1, 3))
@@ -232,7 +233,8 @@ class ModelLikelihood(LikelihoodProxy):
 
     @property
     def compiled(self) -> bool:
-        return isinstance(self.model, (FourArmInterferometer, MachZehnder))
+        """Whether the compiled kernels apply (exactly the ideal models, not subclasses)."""
+        return type(self.model) in (FourArmInterferometer, MachZehnder)
 
     def prepare(self, particles: np.ndarray) -> Any:
         if not self.compiled:
