@@ -59,8 +59,11 @@ class LikelihoodProxy:
         return self(prepared + controls[:, None, :], outcomes)
 
 
-#: Batches with fewer particles (B x M) than this run the serial kernels: starting numba's
-#: worker threads costs more than it saves on a single env of 1000 particles.
+#: Batches with fewer particles (B x M) than this run the serial kernels. A threaded call costs a
+#: thread wake-up, and on a busy machine it also waits for a scheduler time slice whenever a worker
+#: is descheduled; scripts/benchmark.py times both variants at 64 x 1000 particles
+#: (docs/performance.md): on the shared 2-core machine the threads help a little when it is quiet
+#: and cost far more than they save when it is busy.
 PARALLEL_MIN_PARTICLES = 262144
 
 
