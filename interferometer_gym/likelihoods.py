@@ -77,10 +77,11 @@ def _phasors_into(particles, rows, cos_out, sin_out):  # pragma: no cover
     """``cos``/``sin`` of the particles of ``rows``, phase-major: ``cos_out[b, i, m] = cos(particles[b, m, i])``."""
     n_particles, k = particles.shape[1], particles.shape[2]
     for b in rows:
-        for m in range(n_particles):
-            for i in range(k):
-                cos_out[b, i, m] = np.cos(particles[b, m, i])
-                sin_out[b, i, m] = np.sin(particles[b, m, i])
+        for i in range(k):  # phase-outer: consecutive writes
+            for m in range(n_particles):
+                x = particles[b, m, i]
+                cos_out[b, i, m] = np.cos(x)
+                sin_out[b, i, m] = np.sin(x)
 
 
 @numba.njit(cache=True)
