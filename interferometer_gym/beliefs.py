@@ -13,7 +13,8 @@ NN posterior, frequencies, surrogate) uses the same filter.
   then each particle moves to ``a x + (1 - a) mean + sqrt(1 - a^2) L z`` with ``L L^T`` the weighted
   covariance. A move that leaves the box is redrawn up to ``max_redraws`` times, then the particle
   takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so particles never
-  leave it and nothing is clipped.
+  leave it and nothing is clipped. A compiled kernel does this per row with that env's own
+  generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
 """
 
 from __future__ import annotations
