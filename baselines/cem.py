@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from .agents import Agent, env_metadata, observation_dim
+from .features import FEATURES, policy_features
 
 __all__ = ["MLPPolicy", "CEMAgent", "CEMConfig", "train_cem", "TRAINING_SEED_LIMIT", "check_training_seed"]
 
@@ -41,7 +42,10 @@ def check_training_seed(seed: int) -> int:
 class MLPPolicy:
     """Shapes of the paper's policy network and its batched forward pass over many weight vectors."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16):
+    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16, features: str = "raw"):
+        if features not in FEATURES:
+            raise ValueError(f"unknown features {features!r}; valid: {list(FEATURES)}")
+        self.features = features
         self.obs_dim, self.action_dim, self.hidden = int(obs_dim), int(action_dim), int(hidden)
         self.shapes = [(self.obs_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
         self.n_params = sum(int(np.prod(s)) for s in self.shapes)
@@ -58,7 +62,8 @@ class MLPPolicy:
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``."""
         w1, b1, w2, b2 = self.unpack(params)
-        hidden = np.maximum(np.einsum("pei,pih->peh", obs, w1) + b1[:, None, :], 0.0)
+        inputs = policy_features(obs, self.action_dim, self.features)
+        hidden = np.maximum(np.einsum("pei,pih->peh", inputs, w1) + b1[:, None, :], 0.0)
         logits = np.einsum("peh,phk->pek", hidden, w2) + b2[:, None, :]
         return 2.0 / (1.0 + np.exp(-logits)) - 1.0  # 2 sigmoid - 1
 
@@ -69,11 +74,13 @@ class CEMAgent(Agent):
     name = "cem"
 
     def __init__(self, params: np.ndarray, metadata: dict[str, Any]):
-        self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16))
+        self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16),
+                                metadata.get("features", "raw"))
         self.params = np.asarray(params, dtype=np.float64).reshape(-1)
         if self.params.size != self.policy.n_params:
             raise ValueError(f"CEM policy needs {self.policy.n_params} parameters, got {self.params.size}")
-        super().__init__(self.policy.obs_dim, self.policy.action_dim, {"hidden": self.policy.hidden, **metadata})
+        super().__init__(self.policy.obs_dim, self.policy.action_dim,
+                         {"hidden": self.policy.hidden, "features": self.policy.features, **metadata})
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         return self.policy.actions(self.params[None], obs[None])[0]
@@ -94,6 +101,7 @@ class CEMConfig:
     elite_fraction: float = 0.1
     sigma0: float = 0.5
     hidden: int = 16
+    features: str = "raw"  # see FEATURES
     episodes: int = 8  # episodes per candidate and iteration (common seeds across the population)
     iterations: int = 100
     extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
@@ -150,7 +158,7 @@ def train_cem(
     env_kwargs = dict(env_kwargs or {})
     env = gym.make_vec(env_id, num_envs=config.population * config.episodes,
                        vectorization_mode="vector_entry_point", **env_kwargs)
-    policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden)
+    policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features)
     rng = np.random.default_rng(seed)
     mu = np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)
@@ -162,7 +170,7 @@ def train_cem(
         metadata = env_metadata(env, seed=seed, budget={"episodes": budget, "env_steps": budget * env.unwrapped.n_probes},
                                 env_kwargs=env_kwargs, config=asdict(config),
                                 wall_s=round(time.perf_counter() - start, 1))
-        metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim)
+        metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim, features=policy.features)
         return CEMAgent(mu, metadata)
 
     for iteration in range(config.iterations):

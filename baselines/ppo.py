@@ -20,33 +20,53 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
-from .agents import Agent, env_metadata
+from .agents import Agent, env_metadata, restore_rng, rng_state_array
 from .cem import check_training_seed
+from .features import policy_features
 from .sb3_vec import make_sb3_vec_env
 
 __all__ = ["PPOAgent", "PPOConfig", "train_ppo"]
 
 
 class PPOAgent(Agent):
-    """A trained SB3 actor-critic policy; ``deterministic=True`` acts with the mean action."""
+    """A trained SB3 actor-critic (Gaussian) policy.
+
+    ``stochastic=True`` (the default for trained agents, recorded in the metadata): the agent always
+    samples its actions, ``clip(mean + std * noise, -1, 1)`` with noise from its own generator
+    (seeded by ``seed``, state saved with the agent), also when called with ``deterministic=True``:
+    the randomness is part of the strategy PPO learned (diverse controls resolve the four-arm
+    device's ambiguous posteriors), and its mean action alone is a much weaker, untrained policy.
+    ``stochastic=False`` gives SB3's behaviour (``deterministic=True`` acts with the mean).
+    """
 
     name = "ppo"
 
-    def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any]):
+    def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any], stochastic: bool | None = None):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
         obs_dim = policy.observation_space.shape[0]
-        meta = {"net_arch": list(metadata.get("net_arch", [])), **metadata}
+        stochastic = metadata.get("stochastic", True) if stochastic is None else bool(stochastic)
+        meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
+                **metadata, "stochastic": stochastic}
         super().__init__(obs_dim, policy.action_space.shape[0], meta)
+        self.features = self.metadata["features"]
+        self.stochastic = stochastic
+        self.rng = np.random.default_rng(self.metadata.get("seed"))
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        actions, _ = self.policy.predict(obs.astype(np.float32), deterministic=deterministic)
-        return actions
+        inputs = torch.as_tensor(policy_features(obs, self.action_dim, self.features), dtype=torch.float32)
+        with torch.no_grad():
+            distribution = self.policy.get_distribution(inputs).distribution
+            mean, std = distribution.mean.numpy(), distribution.stddev.numpy()
+        if deterministic and not self.stochastic:
+            return np.clip(mean, -1.0, 1.0)
+        return np.clip(mean + std * self.rng.standard_normal(mean.shape), -1.0, 1.0)
 
     def arrays(self) -> dict[str, np.ndarray]:
         state = {f"policy.{k}": v.detach().cpu().numpy() for k, v in self.policy.state_dict().items()}
         space = self.policy.observation_space
-        return {"observation_low": space.low, "observation_high": space.high, **state}
+        return {"observation_low": space.low, "observation_high": space.high, "rng_state": rng_state_array(self.rng),
+                **state}
 
     @classmethod
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> PPOAgent:
@@ -56,7 +76,9 @@ class PPOAgent(Agent):
         prefix = "policy."
         policy.load_state_dict({k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
                                 if k.startswith(prefix)})
-        return cls(policy, metadata)
+        agent = cls(policy, metadata)
+        restore_rng(agent.rng, arrays["rng_state"])
+        return agent
 
 
 @dataclass
@@ -72,6 +94,7 @@ class PPOConfig:
     gae_lambda: float = 0.95
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    features: str = "raw"  # policy input, see baselines.features
     total_timesteps: int = 200_000
     torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
 
@@ -117,7 +140,7 @@ def train_ppo(
         raise ValueError(f"seed + num_envs must stay below 10**6 (the evaluation seeds), got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
     torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
-    vec_env = make_sb3_vec_env(env_id, config.num_envs, **env_kwargs)
+    vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, **env_kwargs)
     model = PPO("MlpPolicy", VecMonitor(vec_env), n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, policy_kwargs={"net_arch": config.net_arch},
@@ -126,6 +149,7 @@ def train_ppo(
     model.learn(total_timesteps=config.total_timesteps, callback=_LogCallback(callback))
     metadata = env_metadata(vec_env.env, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
+                            features=config.features,
                             wall_s=round(time.perf_counter() - start, 1))
     vec_env.close()
     return PPOAgent(model.policy, metadata)

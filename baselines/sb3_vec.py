@@ -7,6 +7,9 @@ instead (``NEXT_STEP``), so this adapter drives the native env's :class:`Estimat
 one ``engine.step`` for all rows, then ``engine.reset_rows`` for the rows that finished, each row
 drawing from its own generator ``env.rngs[i]`` (seeded ``seed + i`` by ``reset(seed=...)``) in the
 same order as the native env does.
+
+``features`` (see :mod:`baselines.features`) transforms the observations the learner sees; ``raw``
+passes them through.
 """
 
 from __future__ import annotations
@@ -16,9 +19,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from interferometer_gym.envs import InterferometerVectorEnv
+
+from .features import FEATURES, policy_features
 
 __all__ = ["SB3VecEnv", "make_sb3_vec_env"]
 
@@ -26,11 +32,17 @@ __all__ = ["SB3VecEnv", "make_sb3_vec_env"]
 class SB3VecEnv(VecEnv):
     """SB3 view of an :class:`~interferometer_gym.envs.InterferometerVectorEnv` (SB3 auto-reset semantics)."""
 
-    def __init__(self, env: InterferometerVectorEnv):
+    def __init__(self, env: InterferometerVectorEnv, features: str = "raw"):
         if not isinstance(env, InterferometerVectorEnv):
             raise TypeError(f"SB3VecEnv wraps a native interferometer_gym vector env, got {env!r}")
+        if features not in FEATURES:
+            raise ValueError(f"unknown features {features!r}; valid: {list(FEATURES)}")
         self.env = env
-        super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
+        self.features = features
+        space = env.single_observation_space
+        if features != "raw":  # log-variances and correlations: no tight bounds
+            space = spaces.Box(-np.inf, np.inf, space.shape, dtype=np.float32)
+        super().__init__(env.num_envs, space, env.single_action_space)
         self._actions: np.ndarray | None = None
 
     def reset(self) -> VecEnvObs:
@@ -40,7 +52,10 @@ class SB3VecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return obs
+        return self._features(obs)
+
+    def _features(self, obs: np.ndarray) -> np.ndarray:
+        return policy_features(obs, self.env.variant.family.n_phases, self.features).astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -51,13 +66,13 @@ class SB3VecEnv(VecEnv):
         done_rows = np.flatnonzero(terminated)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done_rows.size:
-            final_obs = engine.observations()
+            final_obs = self._features(engine.observations())
             final_qloss = engine.qloss()
             for b in done_rows:
                 infos[b] = {"terminal_observation": final_obs[b], "TimeLimit.truncated": False,
                             "qloss": float(final_qloss[b])}
             engine.reset_rows(done_rows, rngs, [None] * done_rows.size)
-        return engine.observations(), rewards.astype(np.float32), terminated.copy(), infos
+        return self._features(engine.observations()), rewards.astype(np.float32), terminated.copy(), infos
 
     def close(self) -> None:
         self.env.close()
@@ -80,7 +95,7 @@ class SB3VecEnv(VecEnv):
         return [None for _ in range(self.num_envs)]
 
 
-def make_sb3_vec_env(env_id: str, num_envs: int, **env_kwargs: Any) -> SB3VecEnv:
+def make_sb3_vec_env(env_id: str, num_envs: int, features: str = "raw", **env_kwargs: Any) -> SB3VecEnv:
     """``gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", **env_kwargs)`` for SB3."""
     env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **env_kwargs)
-    return SB3VecEnv(env.unwrapped)
+    return SB3VecEnv(env.unwrapped, features)

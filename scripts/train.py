@@ -48,6 +48,7 @@ class Args:
     sigma0: float = 0.5
     episodes: int = 8
     extra_std: float = 0.0
+    features: str = "raw"
     # PPO
     num_envs: int = 16
     learning_rate: float = 3e-4
@@ -68,7 +69,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
-    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate"):
+    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "features", "num_envs",
+                 "learning_rate"):
         value = getattr(defaults, name)
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
     ns = parser.parse_args(argv)
@@ -140,12 +142,13 @@ def main(argv: list[str] | None = None) -> Path:
         steps_per_iteration = args.population * args.episodes * args.n_probes
         iterations = max(1, args.budget // steps_per_iteration)
         config: Any = CEMConfig(population=args.population, elite_fraction=args.elite_fraction, sigma0=args.sigma0,
-                                episodes=args.episodes, iterations=iterations, extra_std=args.extra_std)
+                                episodes=args.episodes, iterations=iterations, extra_std=args.extra_std,
+                                features=args.features)
         total = iterations * steps_per_iteration
     else:
         steps_per_iteration = None
         config = PPOConfig(num_envs=args.num_envs, n_steps=args.n_probes, batch_size=args.num_envs * args.n_probes // 4,
-                           learning_rate=args.learning_rate, total_timesteps=args.budget)
+                           learning_rate=args.learning_rate, total_timesteps=args.budget, features=args.features)
         total = args.budget
     (out / "config.json").write_text(json.dumps(
         {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},

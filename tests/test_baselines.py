@@ -18,6 +18,7 @@ import interferometer_gym  # noqa: F401
 from baselines import (Agent, CEMAgent, CEMConfig, FisherGreedyAgent, PPOConfig, RandomAgent, ZeroAgent, load_agent,
                        make_agent, make_sb3_vec_env, train_cem, train_ppo)
 from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy
+from baselines.features import policy_features
 from baselines.greedy import expected_variance, observation_moments
 
 SMALL = {"n_probes": 10, "n_particles": 200}
@@ -31,12 +32,14 @@ def fourarm():
 
 @pytest.fixture(scope="module")
 def cem_agent():
-    return train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
+    return train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2, features="log_cov"),
+                     seed=0)
 
 
 @pytest.fixture(scope="module")
 def ppo_agent():
-    return train_ppo("FourArm-v0", SMALL, PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200), seed=0)
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov")
+    return train_ppo("FourArm-v0", SMALL, config, seed=0)
 
 
 def all_agents(env, cem_agent, ppo_agent):
@@ -103,6 +106,31 @@ def test_cem_policy_is_the_paper_network():
     np.testing.assert_allclose(policy.actions(params, obs)[0], manual)
 
 
+def test_log_cov_features_are_log_variances_and_correlations():
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T
+    iu = np.triu_indices(3)
+    obs = np.concatenate([[1.0, 2.0, 3.0, 0.4], cov[iu]])
+    features = policy_features(obs[None], 3, "log_cov")[0]
+    corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+    expected = np.where(iu[0] == iu[1], np.log10(np.diag(cov))[iu[0]], corr[iu])
+    np.testing.assert_allclose(features, np.concatenate([obs[:4], expected]))
+    np.testing.assert_array_equal(policy_features(obs, 3, "raw"), obs)
+    with pytest.raises(ValueError, match="unknown features"):
+        MLPPolicy(10, 3, features="whitened")
+
+
+def test_ppo_agent_samples_from_its_own_generator(ppo_agent, fourarm):
+    obs = np.stack([fourarm.reset(seed=s)[0] for s in range(4)])
+    assert ppo_agent.stochastic and ppo_agent.metadata["stochastic"]
+    first, _ = ppo_agent.predict(obs, deterministic=True)
+    second, _ = ppo_agent.predict(obs, deterministic=True)
+    assert not np.array_equal(first, second)  # a stochastic policy samples even when asked for the mode
+    mean_agent = type(ppo_agent)(ppo_agent.policy, ppo_agent.metadata, stochastic=False)
+    np.testing.assert_array_equal(mean_agent.predict(obs)[0], mean_agent.predict(obs)[0])
+
+
 def vector_mean_return(agent, kwargs, n_envs=200, seed=5000):
     env = gym.make_vec("FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point", **kwargs)
     obs, _ = env.reset(seed=seed)
@@ -123,15 +151,19 @@ def test_a_few_cem_iterations_beat_random_feedback():
 
 
 def test_cem_training_is_reproducible(cem_agent):
-    again = train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
+    config = CEMConfig(population=20, episodes=2, iterations=2, features="log_cov")
+    again = train_cem("FourArm-v0", SMALL, config, seed=0)
     np.testing.assert_array_equal(again.params, cem_agent.params)
-    other = train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=1)
+    other = train_cem("FourArm-v0", SMALL, config, seed=1)
     assert not np.array_equal(other.params, cem_agent.params)
 
 
 def test_ppo_training_is_reproducible(ppo_agent):
-    again = train_ppo("FourArm-v0", SMALL, PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200), seed=0)
-    for key, value in ppo_agent.arrays().items():
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov")
+    again = train_ppo("FourArm-v0", SMALL, config, seed=0)
+    weights = {k: v for k, v in ppo_agent.arrays().items() if k.startswith("policy.")}
+    assert weights
+    for key, value in weights.items():
         np.testing.assert_array_equal(again.arrays()[key], value, err_msg=key)
 
 
