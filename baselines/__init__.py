@@ -13,6 +13,21 @@ from .sb3_vec import SB3VecEnv, make_sb3_vec_env
 
 __version__ = "0.1.0"
 
-__all__ = ["Agent", "RandomAgent", "ZeroAgent", "FisherGreedyAgent", "CEMAgent", "PPOAgent", "AGENT_CLASSES",
-           "CEMConfig", "PPOConfig", "train_cem", "train_ppo", "load_agent", "make_agent", "list_pretrained",
-           "SB3VecEnv", "make_sb3_vec_env"]
+__all__ = [
+           "AGENT_CLASSES",
+           "Agent",
+           "CEMAgent",
+           "CEMConfig",
+           "FisherGreedyAgent",
+           "PPOAgent",
+           "PPOConfig",
+           "RandomAgent",
+           "SB3VecEnv",
+           "ZeroAgent",
+           "list_pretrained",
+           "load_agent",
+           "make_agent",
+           "make_sb3_vec_env",
+           "train_cem",
+           "train_ppo",
+]

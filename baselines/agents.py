@@ -20,8 +20,21 @@ import numpy as np
 import interferometer_gym
 from interferometer_gym.envs.variants import FAMILIES, Family, Variant
 
-__all__ = ["Agent", "RandomAgent", "ZeroAgent", "AGENT_CLASSES", "env_metadata", "native_env", "observation_dim", "variant_kwargs",
-           "metadata_path", "check_variant", "controls_from_actions", "rng_state_array", "restore_rng"]
+__all__ = [
+    "AGENT_CLASSES",
+    "Agent",
+    "RandomAgent",
+    "ZeroAgent",
+    "check_variant",
+    "controls_from_actions",
+    "env_metadata",
+    "metadata_path",
+    "native_env",
+    "observation_dim",
+    "restore_rng",
+    "rng_state_array",
+    "variant_kwargs",
+]
 
 #: Agent classes by their saved name; :meth:`Agent.load` looks the class up here.
 AGENT_CLASSES: dict[str, type[Agent]] = {}

@@ -25,7 +25,7 @@ import numpy as np
 from .agents import Agent, env_metadata, observation_dim
 from .features import FEATURES, policy_features
 
-__all__ = ["MLPPolicy", "CEMAgent", "CEMConfig", "train_cem", "TRAINING_SEED_LIMIT", "check_training_seed"]
+__all__ = ["TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "check_training_seed", "train_cem"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
 TRAINING_SEED_LIMIT = 10**6
@@ -106,13 +106,17 @@ class CEMConfig:
     iterations: int = 100
     extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
 
+    @property
+    def n_elite(self) -> int:
+        """Number of elite candidates per iteration."""
+        return round(self.population * self.elite_fraction)
+
     def validate(self) -> None:
         for name in ("population", "hidden", "episodes", "iterations"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"CEM {name} must be an integer >= 1, got {value!r}")
-        n_elite = int(round(self.population * self.elite_fraction))
-        if not 0 < self.elite_fraction <= 1 or n_elite < 2:
+        if not 0 < self.elite_fraction <= 1 or self.n_elite < 2:
             raise ValueError(f"elite_fraction {self.elite_fraction} of population {self.population} "
                              "must leave at least 2 elite candidates")
         if not self.sigma0 > 0 or not self.extra_std >= 0:
@@ -162,7 +166,7 @@ def train_cem(
     rng = np.random.default_rng(seed)
     mu = np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)
-    n_elite = int(round(config.population * config.elite_fraction))
+    n_elite = config.n_elite
     start = time.perf_counter()
 
     def current_agent(iterations_done: int) -> CEMAgent:

@@ -21,10 +21,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from .agents import (Agent, controls_from_actions, env_metadata, native_env, observation_dim, restore_rng,
-                     rng_state_array, variant_kwargs)
+from .agents import (
+    Agent,
+    controls_from_actions,
+    env_metadata,
+    native_env,
+    observation_dim,
+    restore_rng,
+    rng_state_array,
+    variant_kwargs,
+)
 
-__all__ = ["FisherGreedyAgent", "observation_moments", "expected_variance"]
+__all__ = ["FisherGreedyAgent", "expected_variance", "observation_moments"]
 
 
 def expected_variance(cov: np.ndarray, fisher: np.ndarray) -> np.ndarray:

@@ -20,8 +20,16 @@ from interferometer_gym.envs.variants import FAMILIES
 from .agents import Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
 from .greedy import FisherGreedyAgent
 
-__all__ = ["PRETRAINED_DIR", "TRAINED_AGENTS", "SIMPLE_AGENTS", "load_agent", "make_agent", "pretrained_path",
-           "list_pretrained", "resolve_variant"]
+__all__ = [
+    "PRETRAINED_DIR",
+    "SIMPLE_AGENTS",
+    "TRAINED_AGENTS",
+    "list_pretrained",
+    "load_agent",
+    "make_agent",
+    "pretrained_path",
+    "resolve_variant",
+]
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 

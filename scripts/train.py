@@ -24,7 +24,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-import interferometer_gym  # noqa: F401  (registers the env ids)
+import interferometer_gym
 from baselines.cem import TRAINING_SEED_LIMIT, CEMConfig, train_cem
 from baselines.ppo import PPOConfig, train_ppo
 

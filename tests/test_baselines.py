@@ -15,8 +15,20 @@ from hypothesis import strategies as st
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import interferometer_gym  # noqa: F401
-from baselines import (Agent, CEMAgent, CEMConfig, FisherGreedyAgent, PPOConfig, RandomAgent, ZeroAgent, load_agent,
-                       make_agent, make_sb3_vec_env, train_cem, train_ppo)
+from baselines import (
+    Agent,
+    CEMAgent,
+    CEMConfig,
+    FisherGreedyAgent,
+    PPOConfig,
+    RandomAgent,
+    ZeroAgent,
+    load_agent,
+    make_agent,
+    make_sb3_vec_env,
+    train_cem,
+    train_ppo,
+)
 from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy
 from baselines.features import policy_features
 from baselines.greedy import expected_variance, observation_moments
