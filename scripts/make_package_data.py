@@ -5,7 +5,7 @@ from the named device (``np.random.default_rng(set.seed)``), train the NN poster
 likelihood on it (seed ``set.seed``), and save the three files. Existing files are kept unless
 ``--overwrite`` is given.
 
-    python scripts/make_package_data.py [--only fourarm-ideal ...] [--overwrite]
+    python scripts/make_package_data.py [--only fourarm-ideal ...] [--parts calibration nn surrogate] [--overwrite]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from interferometer_gym.calibration import collect
+from interferometer_gym.calibration import CalibrationData, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
 from interferometer_gym.learned.builders import DATA_DIR, SHIPPED_SETS, shipped_file
@@ -25,31 +25,35 @@ def main() -> None:
     names = [s.name for s in SHIPPED_SETS]
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", nargs="+", choices=names, default=names, help="sets to build (default: all)")
+    parser.add_argument("--parts", nargs="+", choices=["calibration", "nn", "surrogate"],
+                        default=["calibration", "nn", "surrogate"],
+                        help="files to build (default: all; the others must exist and are read)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     args = parser.parse_args()
     DATA_DIR.mkdir(parents=True, exist_ok=True)
     for spec in SHIPPED_SETS:
         if spec.name not in args.only:
             continue
-        paths = {kind: shipped_file(spec.name, kind) for kind in ("calibration", "nn", "surrogate")}
+        paths = {kind: shipped_file(spec.name, kind) for kind in args.parts}
         existing = [str(p) for p in paths.values() if p.exists()]
         if existing and not args.overwrite:
             raise SystemExit(f"{existing} exist; pass --overwrite to replace them")
-        family = FAMILIES[(spec.family, spec.phase_range)]
-        device = DEVICE_BUILDERS[spec.device](family, 1.0)
-        data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
-                       progress=False, metadata={"seed": spec.seed})
-        data.save(paths["calibration"], overwrite=args.overwrite)
-        start = time.perf_counter()
-        posterior = NNPosterior.train(data, seed=spec.seed)
-        posterior.save(paths["nn"], overwrite=args.overwrite)
-        nn_seconds = time.perf_counter() - start
-        start = time.perf_counter()
-        surrogate = SurrogateLikelihood.train(data, seed=spec.seed)
-        surrogate.save(paths["surrogate"], overwrite=args.overwrite)
+        if "calibration" in paths:
+            family = FAMILIES[(spec.family, spec.phase_range)]
+            device = DEVICE_BUILDERS[spec.device](family, 1.0)
+            data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
+                           progress=False, metadata={"seed": spec.seed})
+            data.save(paths["calibration"], overwrite=args.overwrite)
+        else:
+            data = CalibrationData.load(shipped_file(spec.name, "calibration"))
+        report = [f"{spec.name}: {data!r}"]
+        for kind, model in (("nn", NNPosterior), ("surrogate", SurrogateLikelihood)):
+            if kind in paths:
+                start = time.perf_counter()
+                model.train(data, seed=spec.seed).save(paths[kind], overwrite=args.overwrite)
+                report.append(f"{kind} trained in {time.perf_counter() - start:.1f} s")
         sizes = ", ".join(f"{kind} {p.stat().st_size / 1e6:.2f} MB" for kind, p in paths.items())
-        print(f"{spec.name}: {data!r}; NN trained in {nn_seconds:.1f} s, surrogate in "
-              f"{time.perf_counter() - start:.1f} s; {sizes}")
+        print("; ".join(report) + f"; {sizes}")
     total = sum(p.stat().st_size for p in DATA_DIR.glob("*.npz"))
     print(f"total shipped learned data: {total / 1e6:.2f} MB in {DATA_DIR}")
 

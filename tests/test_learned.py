@@ -334,3 +334,17 @@ def test_calibrate_script_quick(tmp_path):
     again = subprocess.run([sys.executable, str(script), "--device", "imperfect", "--family", "MZ", "--quick",
                             "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, check=False)
     assert again.returncode != 0 and "overwrite" in again.stderr
+
+
+@pytest.mark.slow
+def test_learned_report_quick(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "learned_report.py"
+    result = subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)], capture_output=True,
+                            text=True, timeout=600, check=False)
+    assert result.returncode == 0, result.stderr
+    page = (tmp_path / "learned-updates.md").read_text()
+    assert "## Targets" in page and (tmp_path / "figures" / "learned-updates.png").is_file()

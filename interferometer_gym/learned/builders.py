@@ -18,7 +18,8 @@ them, and ``resample=True`` is an error. ``surrogate`` and ``device`` take the p
 1. ``update_options={"posterior": NNPosterior}`` (learned) / ``{"surrogate": SurrogateLikelihood}``;
 2. ``update_options={"data": CalibrationData}``: the frequencies of that grid; the NN posterior and
    the surrogate are trained on it at construction (seed ``update_options["seed"]``, default 0;
-   FourArm: about a minute; cached per process, so further envs on the same data are cheap);
+   FourArm: one to two minutes each on 2 cores; cached per process, so further envs on the same
+   data are cheap);
 3. ``device=<CalibrationData>`` (a :class:`~interferometer_gym.devices.RecordedDevice`): as 2. with
    the recorded data themselves, so the outcomes and the update come from the same recording. The
    paper's offline protocol uses two recordings: pass the training recording as
