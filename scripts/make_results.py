@@ -3,7 +3,8 @@
 Usage: ``python scripts/make_results.py [--overwrite] [--only SUBSTRING] [--protocol core]``.
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the same code path
 as ``scripts/evaluate.py``) and then runs ``scripts/leaderboard.py``. Existing results files are kept
-(so the driver can be rerun to fill in agents that became available) unless ``--overwrite``. An agent
+(so the driver can be rerun to fill in agents that became available) unless ``--overwrite`` or the
+agent's metadata changed (a retrained agent). An agent
 that ``baselines`` cannot provide for a variant (not trained yet, or not applicable, e.g.
 Fisher-greedy without a Fisher information) is listed as unavailable with the reason, and skipped.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import evaluate as evaluate_cli  # scripts/evaluate.py, the one evaluation command line
 import leaderboard
 
-from interferometer_gym.evaluation import PROTOCOLS, evaluate, save_results
+from interferometer_gym.evaluation import PROTOCOLS, evaluate, jsonable, load_results, save_results
 
 #: The leaderboard variants: (env id, variant kwargs as passed to the env and to load_agent).
 VARIANTS = [
@@ -52,18 +53,20 @@ def main(argv: list[str] | None = None) -> None:
             out = args.results / evaluate_cli.default_out(cli_args, variant, name).name
             if args.only and args.only not in out.name:
                 continue
-            if out.exists() and not args.overwrite:
-                print(f"keep {out}")
-                continue
             try:
                 agent = evaluate_cli.resolve_agent(name, env_id, variant, {}, agent_seed=0)
             except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
                 unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
                 print(f"unavailable {out.name}: {err}")
                 continue
+            # a retrained agent (new metadata) is evaluated again even without --overwrite
+            stale = out.exists() and load_results(out)["agent"]["metadata"] != jsonable(agent.metadata)
+            if out.exists() and not (args.overwrite or stale):
+                print(f"keep {out}")
+                continue
             start = time.perf_counter()
             results = evaluate(agent, env_id, variant, args.protocol, agent_name=name, progress=sys.stderr.isatty())
-            save_results(results, out, overwrite=args.overwrite)
+            save_results(results, out, overwrite=True)
             evaluate_cli.print_table(results)
             print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
             written.append(out)
