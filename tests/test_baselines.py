@@ -270,3 +270,20 @@ def test_train_script_quick_run(tmp_path, monkeypatch):
     with pytest.raises(SystemExit):
         train.main(["--agent", "sac", "--out", str(out)])
     sys.modules.pop("train", None)
+
+
+def test_shipped_pretrained_agents_load_by_name_and_act():
+    from baselines.registry import PRETRAINED_DIR, list_pretrained, pretrained_path
+
+    shipped = list_pretrained()
+    assert "cem-MZ-v0-likelihood-ideal-full" in shipped
+    for stem in shipped:
+        meta = json.loads((PRETRAINED_DIR / f"{stem}.json").read_text())
+        agent = load_agent(meta["agent"], meta["env_id"], update=meta["update"], device=meta["device"],
+                           phase_range=meta["phase_range"])
+        assert pretrained_path(meta["agent"], meta["env_id"], update=meta["update"], device=meta["device"],
+                               phase_range=meta["phase_range"]).stem == stem
+        assert meta["seed"] < TRAINING_SEED_LIMIT and meta["budget"]["env_steps"] > 0
+        action, _ = agent.predict(np.zeros((2, agent.obs_dim), dtype=np.float32) + 0.1)
+        assert action.shape == (2, agent.action_dim)
+    assert isinstance(load_agent("cem", "MZ-v0"), CEMAgent)  # MZ's default phase range is "full"
