@@ -113,7 +113,11 @@ def metadata_path(path: str | Path) -> Path:
 
 
 def _jsonable(value: Any) -> Any:
-    """Metadata values as JSON types (numpy scalars and arrays included)."""
+    """Metadata values as JSON types (numpy scalars and arrays included).
+
+    Other objects (a calibration data set or a trained posterior passed as an env kwarg) are recorded
+    by their ``repr``: the metadata describes them, the agent file does not hold them.
+    """
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -122,7 +126,9 @@ def _jsonable(value: Any) -> Any:
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
-    return value
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return repr(value)
 
 
 class Agent:
