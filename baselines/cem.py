@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from .agents import Agent, env_metadata, observation_dim
-from .features import FEATURES, policy_features
+from .features import feature_dim, policy_features
 
 __all__ = ["TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "check_training_seed", "train_cem"]
 
@@ -42,12 +42,12 @@ def check_training_seed(seed: int) -> int:
 class MLPPolicy:
     """Shapes of the paper's policy network and its batched forward pass over many weight vectors."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16, features: str = "raw"):
-        if features not in FEATURES:
-            raise ValueError(f"unknown features {features!r}; valid: {list(FEATURES)}")
-        self.features = features
+    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16, features: str = "raw",
+                 n_probes: int | None = None):
+        self.features, self.n_probes = features, n_probes
         self.obs_dim, self.action_dim, self.hidden = int(obs_dim), int(action_dim), int(hidden)
-        self.shapes = [(self.obs_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
+        self.input_dim = feature_dim(self.obs_dim, features)
+        self.shapes = [(self.input_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
         self.n_params = sum(int(np.prod(s)) for s in self.shapes)
 
     def unpack(self, params: np.ndarray) -> list[np.ndarray]:
@@ -62,7 +62,7 @@ class MLPPolicy:
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``."""
         w1, b1, w2, b2 = self.unpack(params)
-        inputs = policy_features(obs, self.action_dim, self.features)
+        inputs = policy_features(obs, self.action_dim, self.features, self.n_probes)
         hidden = np.maximum(np.einsum("pei,pih->peh", inputs, w1) + b1[:, None, :], 0.0)
         logits = np.einsum("peh,phk->pek", hidden, w2) + b2[:, None, :]
         return 2.0 / (1.0 + np.exp(-logits)) - 1.0  # 2 sigmoid - 1
@@ -75,7 +75,7 @@ class CEMAgent(Agent):
 
     def __init__(self, params: np.ndarray, metadata: dict[str, Any]):
         self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16),
-                                metadata.get("features", "raw"))
+                                metadata.get("features", "raw"), metadata.get("n_probes"))
         self.params = np.asarray(params, dtype=np.float64).reshape(-1)
         if self.params.size != self.policy.n_params:
             raise ValueError(f"CEM policy needs {self.policy.n_params} parameters, got {self.params.size}")
@@ -101,7 +101,7 @@ class CEMConfig:
     elite_fraction: float = 0.1
     sigma0: float = 0.5
     hidden: int = 16
-    features: str = "raw"  # see FEATURES
+    features: str = "raw"  # see baselines.features.FEATURES
     episodes: int = 8  # episodes per candidate and iteration (common seeds across the population)
     iterations: int = 100
     extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
@@ -162,7 +162,8 @@ def train_cem(
     env_kwargs = dict(env_kwargs or {})
     env = gym.make_vec(env_id, num_envs=config.population * config.episodes,
                        vectorization_mode="vector_entry_point", **env_kwargs)
-    policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features)
+    policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features,
+                       env.unwrapped.n_probes)
     rng = np.random.default_rng(seed)
     mu = np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)

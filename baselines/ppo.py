@@ -20,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
-from .agents import Agent, env_metadata, restore_rng, rng_state_array
+from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
 from .cem import check_training_seed
 from .features import policy_features
 from .sb3_vec import make_sb3_vec_env
@@ -44,7 +44,7 @@ class PPOAgent(Agent):
     def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any], stochastic: bool | None = None):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
-        obs_dim = policy.observation_space.shape[0]
+        obs_dim = int(metadata["obs_dim"])  # the env's; the policy's input may hold extra features
         stochastic = metadata.get("stochastic", True) if stochastic is None else bool(stochastic)
         meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
                 **metadata, "stochastic": stochastic}
@@ -54,7 +54,8 @@ class PPOAgent(Agent):
         self.rng = np.random.default_rng(self.metadata.get("seed"))
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        inputs = torch.as_tensor(policy_features(obs, self.action_dim, self.features), dtype=torch.float32)
+        features = policy_features(obs, self.action_dim, self.features, self.metadata.get("n_probes"))
+        inputs = torch.as_tensor(features, dtype=torch.float32)
         with torch.no_grad():
             distribution = self.policy.get_distribution(inputs).distribution
             mean, std = distribution.mean.numpy(), distribution.stddev.numpy()
@@ -149,7 +150,7 @@ def train_ppo(
     model.learn(total_timesteps=config.total_timesteps, callback=_LogCallback(callback))
     metadata = env_metadata(vec_env.env, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
-                            features=config.features,
+                            features=config.features, obs_dim=observation_dim(vec_env.env),
                             wall_s=round(time.perf_counter() - start, 1))
     vec_env.close()
     return PPOAgent(model.policy, metadata)

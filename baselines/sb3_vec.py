@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from interferometer_gym.envs import InterferometerVectorEnv
 
-from .features import FEATURES, policy_features
+from .features import feature_dim, policy_features
 
 __all__ = ["SB3VecEnv", "make_sb3_vec_env"]
 
@@ -35,13 +35,11 @@ class SB3VecEnv(VecEnv):
     def __init__(self, env: InterferometerVectorEnv, features: str = "raw"):
         if not isinstance(env, InterferometerVectorEnv):
             raise TypeError(f"SB3VecEnv wraps a native interferometer_gym vector env, got {env!r}")
-        if features not in FEATURES:
-            raise ValueError(f"unknown features {features!r}; valid: {list(FEATURES)}")
         self.env = env
         self.features = features
         space = env.single_observation_space
-        if features != "raw":  # log-variances and correlations: no tight bounds
-            space = spaces.Box(-np.inf, np.inf, space.shape, dtype=np.float32)
+        if features != "raw":  # log-variances, correlations, clock: no tight bounds
+            space = spaces.Box(-np.inf, np.inf, (feature_dim(space.shape[0], features),), dtype=np.float32)
         super().__init__(env.num_envs, space, env.single_action_space)
         self._actions: np.ndarray | None = None
 
@@ -55,7 +53,8 @@ class SB3VecEnv(VecEnv):
         return self._features(obs)
 
     def _features(self, obs: np.ndarray) -> np.ndarray:
-        return policy_features(obs, self.env.variant.family.n_phases, self.features).astype(np.float32)
+        k = self.env.variant.family.n_phases
+        return policy_features(obs, k, self.features, self.env.n_probes).astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)

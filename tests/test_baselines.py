@@ -129,6 +129,9 @@ def test_log_cov_features_are_log_variances_and_correlations():
     expected = np.where(iu[0] == iu[1], np.log10(np.diag(cov))[iu[0]], corr[iu])
     np.testing.assert_allclose(features, np.concatenate([obs[:4], expected]))
     np.testing.assert_array_equal(policy_features(obs, 3, "raw"), obs)
+    clock = policy_features(obs[None], 3, "log_cov_clock", n_probes=10)[0]  # probe index 4
+    np.testing.assert_allclose(clock[:10], features)
+    np.testing.assert_allclose(clock[10:], [1, 1, -1, 0, 0, 0], atol=1e-12)  # cos, sin of 2 pi 4 / (2, 4, 8)
     with pytest.raises(ValueError, match="unknown features"):
         MLPPolicy(10, 3, features="whitened")
 
