@@ -145,10 +145,12 @@ def training_benchmark(name: str) -> tuple[float, bool]:
 
 def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.5), squeeze=False)
+    labels = list(dict.fromkeys(label for _, results, _ in panels for label in results))
+    colours = {label: plt.cm.tab10(i % 10) for i, label in enumerate(labels)}  # one colour per update everywhere
     for ax, (title, results, bound) in zip(axes[0], panels):
         n = next(iter(results.values()))["n"]
         for label, res in results.items():
-            ax.loglog(n, res["strict_mean"], label=label)
+            ax.loglog(n, res["strict_mean"], label=label, color=colours[label])
         ax.loglog(n, bound / n, "k--", label=f"bound {bound:g}/N")
         ax.set_title(title)
         ax.set_xlabel("probes N")
@@ -162,7 +164,7 @@ def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path) -> None
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repetitions", type=int, default=5, help="repetitions per truth (protocol: 30)")
+    parser.add_argument("--repetitions", type=int, default=10, help="repetitions per truth (protocol: 30)")
     parser.add_argument("--quick", action="store_true", help="10 truths, 2 repetitions, 30 probes, MZ accuracy only")
     parser.add_argument("--out", type=Path, default=ROOT / "docs", help="folder of the page (figure in figures/)")
     args = parser.parse_args()
