@@ -19,7 +19,10 @@ class FourArmEnv(InterferometerEnv):
     unordered pair of output modes ``(k, l)``, ``k <= l``, in lexicographic order. A particle filter
     tracks the posterior over the box ``(0, pi]^3``; the estimate is the posterior mean. The
     quantum Cramér-Rao bound is ``sum_i Var(phi_i) >= 2.5 / N``; random controls reach about
-    ``4.13 / N`` at best, a good policy approaches ``2.5 / N``.
+    ``4.13 / N`` at best, a good policy approaches ``2.5 / N``. Two exact symmetries shape the
+    posteriors: ``P(d | theta) = P(d | theta + (pi, 0, pi))`` (a twin just outside the box for truths
+    near its corners) and ``P(d | theta) = P(d | -theta)`` (for a control ``c`` the truth ``phi`` has the
+    twin ``-phi - 2c``, so a policy that holds ``theta`` close to a fixed point keeps a nearby twin).
 
     ## Observation Space
     ``Box(float32, (10,))``
@@ -55,8 +58,17 @@ class FourArmEnv(InterferometerEnv):
 
     ## Arguments
     - ``n_probes`` (100): probes per episode.
-    - ``update`` (``"likelihood"``): how the belief is updated (see ``interferometer_gym.envs.variants``).
-    - ``device`` (``"ideal"``): where outcomes come from: a device name or a device object.
+    - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
+      likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
+      trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
+      "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
+      smooth network ``P(d | theta)`` trained on the grid; ``"device"``: the device's own likelihood
+      (an oracle for simulated devices). ``learned`` and ``frequency`` use the calibration grid points
+      in the box as fixed particles (the particle kwargs do not apply). Defaults come from the
+      calibration data and networks shipped in the package; see ``interferometer_gym.learned.builders``.
+    - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
+      simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
+      ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
     - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
       grid of cell centres, ``n_particles`` a cube), ``resample`` (None: Liu-West for random
       particles, off for a grid).

@@ -54,8 +54,17 @@ class MZEnv(InterferometerEnv):
     ## Arguments
     - ``n_probes`` (100): probes per episode.
     - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)``, ``"half"`` = ``[0, pi]``.
-    - ``update`` (``"likelihood"``): how the belief is updated (see ``interferometer_gym.envs.variants``).
-    - ``device`` (``"ideal"``): where outcomes come from: a device name or a device object.
+    - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
+      likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
+      trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
+      "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
+      smooth network ``P(d | theta)`` trained on the grid; ``"device"``: the device's own likelihood
+      (an oracle for simulated devices). ``learned`` and ``frequency`` use the calibration grid points
+      in the box as fixed particles (the particle kwargs do not apply). Defaults come from the
+      calibration data and networks shipped in the package; see ``interferometer_gym.learned.builders``.
+    - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
+      simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
+      ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
     - ``visibility`` (1.0): fringe visibility ``V`` of the ideal device and model.
     - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
       grid of cell centres), ``resample`` (None: Liu-West for random particles, off for a grid).
