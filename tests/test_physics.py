@@ -58,6 +58,13 @@ def test_fourarm_exact_symmetry(theta, shift):
     np.testing.assert_allclose(FOURARM.probabilities(twin), FOURARM.probabilities(theta), atol=1e-12)
 
 
+@settings(max_examples=40, deadline=None)
+@given(theta=settings_batch(3))
+def test_fourarm_reflection_symmetry(theta):
+    """P(d | theta) = P(d | -theta): with control c, phi and -phi - 2c are indistinguishable (env card)."""
+    np.testing.assert_allclose(FOURARM.probabilities(-theta), FOURARM.probabilities(theta), atol=1e-12)
+
+
 def permanent(matrix: np.ndarray) -> complex:
     """Permanent by its definition: a sum over all permutations."""
     n = matrix.shape[0]
