@@ -263,6 +263,14 @@ class ModelLikelihood(LikelihoodProxy):
         out = np.empty((cos_p.shape[0], cos_p.shape[2]))
         controls = np.ascontiguousarray(controls, dtype=float)
         outcomes = np.ascontiguousarray(outcomes, dtype=np.int64)
+        # The compiled kernels index without bounds checks: refuse what would read past the tables.
+        if controls.shape != (out.shape[0], self.n_phases) or outcomes.shape != (out.shape[0],):
+            raise ValueError(
+                f"controls must have shape {(out.shape[0], self.n_phases)} and outcomes {(out.shape[0],)}; "
+                f"got {controls.shape} and {outcomes.shape}"
+            )
+        if outcomes.size and (outcomes.min() < 0 or outcomes.max() >= self.n_outcomes):
+            raise ValueError(f"outcomes must lie in 0..{self.n_outcomes - 1}, got {outcomes}")
         parallel = use_parallel(out.size)
         if isinstance(self.model, FourArmInterferometer):
             kernel = _fourarm_parallel if parallel else _fourarm_serial

@@ -206,3 +206,17 @@ def test_compiled_kernel_equals_numpy(model, n_envs, n_particles):
         outcomes = rng.integers(0, model.n_outcomes, n_envs)
         expected = proxy(particles + controls[:, None, :], outcomes)
         np.testing.assert_allclose(proxy.evaluate(prepared, controls, outcomes), expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", [MachZehnder(), FourArmInterferometer()], ids=repr)
+def test_compiled_kernel_rejects_bad_outcomes_and_shapes(model):
+    """The kernels index without bounds checks, so evaluate() must refuse what would read past its tables."""
+    proxy = ModelLikelihood(model)
+    prepared = proxy.prepare(np.zeros((2, 5, model.n_phases)))
+    controls = np.zeros((2, model.n_phases))
+    with pytest.raises(ValueError, match="outcomes must lie"):
+        proxy.evaluate(prepared, controls, np.array([0, model.n_outcomes]))
+    with pytest.raises(ValueError, match="outcomes must lie"):
+        proxy.evaluate(prepared, controls, np.array([-1, 0]))
+    with pytest.raises(ValueError, match="controls must have shape"):
+        proxy.evaluate(prepared, np.zeros((3, model.n_phases)), np.array([0, 1]))
