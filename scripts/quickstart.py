@@ -6,7 +6,7 @@
 3. A plot of ``N x Qloss / bound`` against ``N`` (1 is the quantum Cramér-Rao bound), written to
    ``quickstart.png`` (replaced if it exists; ``--out`` picks another path).
 
-Usage: ``python scripts/quickstart.py [--truths 20] [--repetitions 5] [--agent cem] [--out quickstart.png]``
+Usage: ``python scripts/quickstart.py [--truths 50] [--repetitions 10] [--agent cem] [--out quickstart.png]``
 """
 
 from __future__ import annotations
@@ -84,8 +84,8 @@ def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="cem", help="shipped agent name for load_agent (default: cem)")
-    parser.add_argument("--truths", type=int, default=20, help="first core truths to use (default: 20, at most 100)")
-    parser.add_argument("--repetitions", type=int, default=5, help="episodes per truth (default: 5, at most 30)")
+    parser.add_argument("--truths", type=int, default=50, help="first core truths to use (default: 50, at most 100)")
+    parser.add_argument("--repetitions", type=int, default=10, help="episodes per truth (default: 10, at most 30)")
     parser.add_argument("--seed", type=int, default=EVALUATION_SEED, help="evaluation seed (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=Path("quickstart.png"), help="plot path (replaced if it exists)")
     args = parser.parse_args(argv)

@@ -64,8 +64,7 @@ class Scale:
 
     name: str
     n_truths: int
-    repetitions: int  # FourArm episodes per truth
-    mz_repetitions: int  # MZ episodes per truth (MZ is cheap: the paper's 30)
+    repetitions: int  # episodes per truth
     n_probes: int
     grid_points: tuple[int, ...]  # N_phi per axis of the FourArm NN grids (Fig. 6c, Supp. 1a)
     grid_repetitions: tuple[int, ...]  # r per grid point (Supp. 1b)
@@ -75,9 +74,9 @@ class Scale:
 
 
 SCALES = {
-    "full": Scale("full", n_truths=100, repetitions=10, mz_repetitions=30, n_probes=100, grid_points=(10, 15, 20),
+    "full": Scale("full", n_truths=100, repetitions=30, n_probes=100, grid_points=(10, 15, 20),
                   grid_repetitions=(10, 100, 1000), reference_repetitions=1000, nn_epochs=None),
-    "quick": Scale("quick", n_truths=3, repetitions=2, mz_repetitions=2, n_probes=12, grid_points=(4, 6),
+    "quick": Scale("quick", n_truths=3, repetitions=2, n_probes=12, grid_points=(4, 6),
                    grid_repetitions=(10, 100), reference_repetitions=100, nn_epochs=2, batch_size=64),
 }
 
@@ -182,8 +181,7 @@ class Reproduction:
             bound = describe_variant(run.env_id, env_kwargs)["bound"]
             truths = protocol_truths(run.env_id, run.protocol, run.phase_range)[: self.scale.n_truths]
             agent = run.agent(self, run.env_id, env_kwargs)
-            repetitions = self.scale.mz_repetitions if run.env_id == "MZ-v0" else self.scale.repetitions
-            qloss = rollout_qloss(agent, run.env_id, env_kwargs, truths, repetitions, self.seed,
+            qloss = rollout_qloss(agent, run.env_id, env_kwargs, truths, self.scale.repetitions, self.seed,
                                   n_probes=self.scale.n_probes, batch_size=self.scale.batch_size)
             self.metrics[run.key] = summarise_curves(qloss, bound)
             # Each truth's own metrics: their spread over truths gives the standard error of the average.
@@ -275,6 +273,9 @@ def fourarm_run(key: str, env_kwargs: Callable[[Reproduction], dict[str, Any]], 
     return Run(key, "FourArm-v0", env_kwargs, agent, protocol, None, description)
 
 
+#: The shipped CEM agent trained on the imperfect chip with its NN update (the paper trained on the device's grid).
+CHIP_AGENT = shipped_agent("cem", update="learned", device="imperfect")
+
 RUNS = {
     run.key: run
     for run in [
@@ -306,19 +307,20 @@ RUNS = {
         fourarm_run("fa-learned-random-paper-truths", fixed(update="learned"), random_agent,
                     "FourArm-v0, NN posterior from the shipped ideal grid, random feedback, truths uniform in "
                     "(0, pi]^3 (the paper's range, the `paper` protocol)", protocol="paper"),
-        fourarm_run("chip-learned-cem", fixed(update="learned", device="imperfect"),
-                    shipped_agent("cem", update="learned"),
-                    "FourArm-v0 on the imperfect chip, NN posterior from the chip's shipped grid, shipped CEM agent"),
+        fourarm_run("chip-learned-cem", fixed(update="learned", device="imperfect"), CHIP_AGENT,
+                    "FourArm-v0 on the imperfect chip, NN posterior from the chip's shipped grid, the shipped CEM agent "
+                    "trained on that NN update and the chip"),
         fourarm_run("chip-learned-random", fixed(update="learned", device="imperfect"), random_agent,
                     "FourArm-v0 on the imperfect chip, NN posterior from the chip's grid, random feedback"),
-        fourarm_run("chip-frequency-cem", fixed(update="frequency", device="imperfect"),
-                    shipped_agent("cem", update="learned"),
-                    "FourArm-v0 on the imperfect chip, raw frequencies of the chip's grid ('approx'), shipped CEM agent"),
+        fourarm_run("chip-frequency-cem", fixed(update="frequency", device="imperfect"), CHIP_AGENT,
+                    "FourArm-v0 on the imperfect chip, raw frequencies of the chip's grid ('approx'), the same CEM "
+                    "agent as the NN + RL run"),
         fourarm_run("chip-device-cem", fixed(update="device", device="imperfect"), shipped_agent("cem"),
-                    "FourArm-v0 on the imperfect chip, the chip's own likelihood (an oracle: infinite calibration), "
-                    "shipped CEM agent"),
+                    f"FourArm-v0 on the imperfect chip, the chip's own likelihood (an oracle: infinite calibration; "
+                    f"{DEFAULT_PARTICLES} particles, Liu-West), the shipped CEM agent of the likelihood update"),
         fourarm_run("chip-likelihood-cem", fixed(device="imperfect"), shipped_agent("cem"),
-                    "FourArm-v0 on the imperfect chip, the ideal model's likelihood (mismatched), shipped CEM agent"),
+                    "FourArm-v0 on the imperfect chip, the ideal model's likelihood (mismatched), the shipped CEM agent "
+                    "of the likelihood update"),
     ]
 }
 
@@ -508,7 +510,7 @@ def claims_6d(repro: Reproduction, fig: Figure) -> list[Claim]:
     return [
         comparison("6d", "On the device, NN update + RL beats random feedback with the same NN update.",
                    repro, {"NN + RL": nn_rl, "NN + random": nn_rand}, "NN + RL", "NN + random", "paper_metric", n, note=
-                   "Our CEM agent was trained on the ideal device's NN posterior, not on the chip's data as in the paper."),
+                   "The shipped CEM agent is a small policy trained on a limited budget (see [agents](agents.md))."),
         comparison("6d", "On the device, the NN update beats the frequency approximation of the same grid.",
                    repro, {"NN + RL": nn_rl, "approx + RL": approx}, "NN + RL", "approx + RL", "paper_metric", n, note=
                    f"With r = {SHIPPED['fourarm-imperfect'].repetitions} per grid point the frequencies are already "
@@ -594,8 +596,8 @@ def figures(scale: Scale) -> dict[str, Figure]:
                    "phase offsets, partial distinguishability, crosstalk, probabilistic number resolution); the "
                    f"NN and the frequencies are built from its shipped calibration grid ({grid_text('fourarm-imperfect')}), "
                    "outcomes are sampled from the chip itself. The RL agent is the shipped CEM agent trained on "
-                   "the ideal device's NN update (the paper trained on the experimental grid). The mismatched "
-                   "ideal-model line is ours, not the paper's.")),
+                   "the chip with its NN update (as the paper trained on the experimental grid). The "
+                   "mismatched ideal-model line is ours, not the paper's.")),
         Figure("supp1a", "Supplementary Fig. 1a: effect of the training-set size N_phi", (
             "Qloss against N for NN updates trained on grids of different size (N_phi = 10, 15, 20)."),
             [Curve(f"NN, N_phi = {points}", run, "strict_mean") for points, run in by_points.items()]
@@ -652,9 +654,8 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     scale = repro.scale
     intro = (
         f"Command: `{command}`. Scale `{scale.name}`: the first {scale.n_truths} of the "
-        f"{PROTOCOLS['paper']['n_truths']} shipped protocol truths, {scale.mz_repetitions} repetitions each for MZ "
-        f"and {scale.repetitions} for FourArm, {scale.n_probes} probes per episode (the paper: 100 truths x 30 "
-        f"repetitions); evaluation seed {repro.seed} (episode e seeded seed + e, disjoint from training seeds). "
+        f"{PROTOCOLS['paper']['n_truths']} shipped protocol truths, {scale.repetitions} repetitions each, "
+        f"{scale.n_probes} probes per episode (the paper: 100 truths x 30 repetitions); evaluation seed {repro.seed} (episode e seeded seed + e, disjoint from training seeds). "
         "NN posteriors trained here (Fig. 6c, Supp. Fig. 1) use ideal grids drawn with "
         f"`np.random.default_rng([seed, N_phi, r])` and training seed {repro.seed}. Wall time "
         f"{wall_time / 60:.1f} min on this machine (2 shared CPU cores). MZ truths: Fig. 2a uniform in (0, pi], "
@@ -685,7 +686,7 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
                          f"(tested: {claim.test}) | {verdict} |")
     for fig in figs:
         image = figure_path(Path("."), fig).as_posix()
-        lines += ["", f"## {fig.title}", "", f"![{fig.title}]({image})", "",
+        lines += ["", f"## {fig.title}", "", f"![{fig.title.split(':')[0]}]({image})", "",
                   f"**The paper:** {fig.paper_caption}", ""]
         if fig.notes:
             lines += [f"**Here:** {fig.notes}", ""]
