@@ -615,12 +615,15 @@ def figures(scale: Scale) -> dict[str, Figure]:
 
 # -- output ----------------------------------------------------------------------------------------
 def plot_figure(repro: Reproduction, fig: Figure, path: Path) -> None:
-    """Qloss against N (log-log) for every curve, with the bound ``bound / N`` dashed."""
+    """Qloss against N (log-log) for every curve, ± one standard error shaded, with the bound ``bound / N`` dashed."""
     fig_, ax = plt.subplots(figsize=(5.6, 4.0), dpi=110)
     bound = None
     for curve in fig.curves:
         metrics = repro.evaluate(curve.run)
-        ax.loglog(metrics["n"], metrics[curve.statistic], label=curve.label, lw=1.6)
+        value, error = metrics[curve.statistic], repro.errors[curve.run.key][curve.statistic]
+        line, = ax.loglog(metrics["n"], value, label=curve.label, lw=1.6)
+        ax.fill_between(metrics["n"], np.maximum(value - error, value * 1e-3), value + error,
+                        color=line.get_color(), alpha=0.15, lw=0)
         bound = repro.bounds[curve.run.key]
     n = np.arange(1, repro.last_n + 1)
     ax.loglog(n, bound / n, "k--", lw=1.2, label=f"bound {bound:g}/N")
