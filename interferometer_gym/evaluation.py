@@ -46,6 +46,7 @@ __all__ = [
     "SUMMARY_PROBES",
     "TRUTHS_SEED",
     "TRUTH_SETS",
+    "VARIANT_FIELDS",
     "TruthSet",
     "check_agent_variant",
     "describe_variant",
@@ -81,6 +82,7 @@ DEFAULT_PHASE_RANGE = {"MZ-v0": "full", "FourArm-v0": "half"}
 FAMILY_OF_ENV = {"MZ-v0": "MZ", "FourArm-v0": "FourArm"}
 
 TRUTHS_FILE = "truths.json"
+VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
 METRICS = ("paper_metric", "strict_mean", "paper_metric_over_bound", "strict_mean_over_bound", "outlier_rate")
 
 
@@ -291,7 +293,8 @@ def jsonable(value: Any) -> Any:
 
 
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound``, ``env_kwargs``."""
+    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound``, ``env_kwargs``
+    and ``info`` (what the variant says about itself, e.g. which learned model it loaded)."""
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
     try:
@@ -303,6 +306,7 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
             "phase_range": phase_range,
             "bound": float(variant.family.bound),
             "env_kwargs": jsonable(env_kwargs),
+            "info": jsonable(variant.info),
         }
     finally:
         env.close()
@@ -372,7 +376,7 @@ def evaluate(
     return {
         "schema_version": 1,
         "env": env_id,
-        "variant": {k: variant[k] for k in ("update", "device", "phase_range", "env_kwargs")},
+        "variant": {k: variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
         "protocol": protocol,
         "seeds": {"truths": TRUTHS_SEED, "evaluation": int(seed)},
@@ -410,13 +414,14 @@ RESULTS_SCHEMA: dict[str, Any] = {
         "env": {"enum": sorted(DEFAULT_PHASE_RANGE)},
         "variant": {
             "type": "object",
-            "required": ["update", "device", "phase_range", "env_kwargs"],
+            "required": list(VARIANT_FIELDS),
             "additionalProperties": False,
             "properties": {
                 "update": {"type": "string", "minLength": 1},
                 "device": {"type": "string", "minLength": 1},
                 "phase_range": {"enum": ["half", "full"]},
                 "env_kwargs": {"type": "object"},
+                "info": {"type": "object"},
             },
         },
         "agent": {

@@ -4,7 +4,7 @@ Usage: ``python scripts/make_results.py [--overwrite] [--only SUBSTRING] [--prot
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the same code path
 as ``scripts/evaluate.py``) and then runs ``scripts/leaderboard.py``. Existing results files are kept
 (so the driver can be rerun to fill in agents that became available) unless ``--overwrite`` or the
-agent's metadata changed (a retrained agent). An agent
+agent's metadata or the variant's description changed (a retrained agent, a new learned model). An agent
 that ``baselines`` cannot provide for a variant (not trained yet, or not applicable, e.g.
 Fisher-greedy without a Fisher information) is listed as unavailable with the reason, and skipped.
 """
@@ -19,7 +19,15 @@ from pathlib import Path
 import evaluate as evaluate_cli  # scripts/evaluate.py, the one evaluation command line
 import leaderboard
 
-from interferometer_gym.evaluation import PROTOCOLS, evaluate, jsonable, load_results, save_results
+from interferometer_gym.evaluation import (
+    PROTOCOLS,
+    VARIANT_FIELDS,
+    describe_variant,
+    evaluate,
+    jsonable,
+    load_results,
+    save_results,
+)
 
 #: The leaderboard variants: (env id, variant kwargs as passed to the env and to load_agent).
 VARIANTS = [
@@ -32,6 +40,18 @@ VARIANTS = [
 ]
 #: Agent names resolved by scripts/evaluate.py (simple baselines and shipped trained agents).
 AGENTS = ["random", "zero", "fisher-greedy", "cem", "ppo"]
+
+
+def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
+    """Whether a results file is invalid, or was made with another agent (metadata) or build of the variant."""
+    try:
+        results = load_results(path)
+    except ValueError as err:
+        print(f"re-evaluate: {err}")
+        return True
+    described = describe_variant(env_id, variant)
+    return (results["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {})
+            or any(results["variant"][k] != described[k] for k in VARIANT_FIELDS))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -59,9 +79,8 @@ def main(argv: list[str] | None = None) -> None:
                 unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
                 print(f"unavailable {out.name}: {err}")
                 continue
-            # a retrained agent (new metadata) is evaluated again even without --overwrite
-            stale = out.exists() and load_results(out)["agent"]["metadata"] != jsonable(agent.metadata)
-            if out.exists() and not (args.overwrite or stale):
+            # a retrained agent or a changed variant (e.g. a new learned model) is evaluated again
+            if out.exists() and not args.overwrite and not is_stale(out, agent, env_id, variant):
                 print(f"keep {out}")
                 continue
             start = time.perf_counter()

@@ -150,7 +150,7 @@ def test_same_evaluation_twice_gives_identical_json():
     assert json.dumps(runs[0], sort_keys=True) == json.dumps(runs[1], sort_keys=True)
     assert runs[0]["seeds"] == {"truths": TRUTHS_SEED, "evaluation": EVALUATION_SEED}
     assert runs[0]["variant"] == {"update": "likelihood", "device": "ideal", "phase_range": "half",
-                                  "env_kwargs": {"n_particles": 64}}
+                                  "env_kwargs": {"n_particles": 64}, "info": {}}
     assert sorted(runs[0]["summary"]) == ["10"] and len(runs[0]["curves"]["strict_mean"]) == 12
 
 
