@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 import interferometer_gym
 from baselines.cem import TRAINING_SEED_LIMIT, CEMConfig, train_cem
+from baselines.features import FEATURES
 from baselines.ppo import PPOConfig, train_ppo
 
 
@@ -69,8 +70,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
-    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "features", "num_envs",
-                 "learning_rate"):
+    parser.add_argument("--features", default=defaults.features, choices=list(FEATURES),
+                        help="policy input (baselines.features)")
+    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate"):
         value = getattr(defaults, name)
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
     ns = parser.parse_args(argv)
