@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FEATURES", "CLOCK_PERIODS", "feature_dim", "policy_features"]
+__all__ = ["CLOCK_PERIODS", "FEATURES", "feature_dim", "policy_features"]
 
 #: Input features of the policy network: ``raw`` = the observation as it is (the paper); ``log_cov``
 #: = estimate, probes used, ``log10`` of the posterior variances and the correlation coefficients;
