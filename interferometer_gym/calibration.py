@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from .devices import Device
 
 __all__ = [
-    "CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "open_for_writing",
+    "CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "open_for_writing", "open_npz",
     "FORMAT_VERSION", "REQUIRED_METADATA",
 ]
 
@@ -163,6 +163,17 @@ def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
         return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
     except FileExistsError:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+
+
+def open_npz(path: str | Path, what: str):
+    """Open an existing ``.npz`` archive without pickles; clear errors for a missing or unreadable file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no {what} file at {path}")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as err:
+        raise ValueError(f"{path} is not a readable .npz file: {err}") from None
 
 
 class CalibrationData:
@@ -333,13 +344,7 @@ class CalibrationData:
     def load(cls, path: str | Path) -> CalibrationData:
         """Read and validate a ``.npz`` file written by :meth:`save` (or by hand, following the schema)."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no calibration file at {path}")
-        try:
-            archive = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as err:
-            raise ValueError(f"{path} is not a readable .npz file: {err}") from None
-        with archive:
+        with open_npz(path, "calibration") as archive:
             missing = [key for key in NPZ_KEYS if key not in archive.files]
             if missing:
                 raise ValueError(f"{path} lacks keys {missing}; a calibration file holds {list(NPZ_KEYS)}")

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration import open_for_writing
+from ..calibration import open_for_writing, open_npz
 
 __all__ = ["load_network", "save_network"]
 
@@ -38,13 +38,7 @@ def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases:
 def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = ()) -> tuple[list, list, dict, dict]:
     """``(weights, biases, extra arrays, metadata)`` of a file written by :func:`save_network` for ``kind``."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no {kind} file at {path}")
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise ValueError(f"{path} is not a readable .npz file: {err}") from None
-    with archive:
+    with open_npz(path, kind) as archive:
         if "metadata_json" not in archive.files:
             raise ValueError(f"{path} is not a {kind} file (no metadata_json)")
         meta = json.loads(str(archive["metadata_json"]))
