@@ -400,6 +400,11 @@ def comparison(figure: str, paper: str, repro: Reproduction, runs: dict[str, Run
                  f"{first} < {scaled} ({STAT_NAMES[statistic]})", note)
 
 
+#: Why a trained policy may not beat random feedback here.
+RL_NOTE = ("Random controls are already informative on this device, the fixed grid of the NN update sets a floor "
+           "that no feedback removes, and the shipped CEM policy is small and trained on a limited budget (see "
+           "[agents](agents.md) and the [leaderboard](leaderboard.md)).")
+
 #: "Close to": within this factor. "Approaches the bound": below this many times the bound. A fix
 #: (feedback) must at least divide the error by FIX_FACTOR.
 CLOSE_FACTOR = 1.5
@@ -433,8 +438,9 @@ def claims_2c(repro: Reproduction, fig: Figure) -> list[Claim]:
     return [
         comparison("2c", "With random feedback, the NN update performs close to the likelihood update on [0, 2 pi).",
                    repro, {"likelihood": lhd_r, "NN": nn_r}, "NN", "likelihood", "strict_mean", n, CLOSE_FACTOR, note=
-                   f"The NN grid has spacing {SHIPPED['mz-full-ideal'].grid.step:.3f} rad; at large N the posterior is "
-              "narrower than a grid cell and the fixed grid limits the error."),
+                   "A few outlier runs dominate a mean (see the outlier rates below), and the fixed NN grid (spacing "
+                   f"{SHIPPED['mz-full-ideal'].grid.step:.3f} rad) limits the error once the posterior is narrower "
+                   "than a grid cell."),
         Claim("2c", "Without feedback the estimate on [0, 2 pi) does not converge (phi and 2 pi - phi give the same "
               "outcomes); random feedback fixes it.",
               fmt_ratios(repro, {"likelihood, c = 0": lhd_0, "NN, c = 0": nn_0, "likelihood, random": lhd_r,
@@ -481,13 +487,13 @@ def claims_6b(repro: Reproduction, fig: Figure) -> list[Claim]:
               "; ".join(fmt_ratios(repro, {"NN + RL": nn, "NN + random": nn_rand}, "paper_metric", m)
                         for m in SUMMARY_N if m <= n),
               better(repro, nn, nn_rand, "paper_metric", n), f"NN + RL < NN + random at N = {n}",
-              "The shipped CEM agent is a small policy trained on a limited budget (see [agents](agents.md) and "
-              "the [leaderboard](leaderboard.md))."),
+              RL_NOTE),
         comparison("6b", "(ours) Truths near the edges of the box are hard for the fixed-grid NN update: the "
                    "paper's range (0, pi]^3 gives a larger Qloss than the core range [0.3, pi - 0.3]^3.",
                    repro, {"core truths": nn_rand, "(0, pi]^3 truths": edge}, "core truths", "(0, pi]^3 truths",
                    "paper_metric", n, note=
-                   "Edge effects are smaller than the spread between truths at this sample size."),
+                   "A few truths near the edges have a very large Qloss: they dominate the average and its standard "
+                   "error."),
     ]
 
 
@@ -510,7 +516,7 @@ def claims_6d(repro: Reproduction, fig: Figure) -> list[Claim]:
     return [
         comparison("6d", "On the device, NN update + RL beats random feedback with the same NN update.",
                    repro, {"NN + RL": nn_rl, "NN + random": nn_rand}, "NN + RL", "NN + random", "paper_metric", n, note=
-                   "The shipped CEM agent is a small policy trained on a limited budget (see [agents](agents.md))."),
+                   RL_NOTE),
         comparison("6d", "On the device, the NN update beats the frequency approximation of the same grid.",
                    repro, {"NN + RL": nn_rl, "approx + RL": approx}, "NN + RL", "approx + RL", "paper_metric", n, note=
                    f"With r = {SHIPPED['fourarm-imperfect'].repetitions} per grid point the frequencies are already "
@@ -640,7 +646,7 @@ def plot_figure(repro: Reproduction, fig: Figure, path: Path) -> None:
 def metrics_table(repro: Reproduction, fig: Figure) -> list[str]:
     """Markdown rows: each curve's metrics over the bound at N = 10, 30, 100 and its outlier rate."""
     ns = [n for n in SUMMARY_N if n <= repro.last_n] or [repro.last_n]
-    head = " | ".join(f"N = {n}" for n in ns)
+    head = ", ".join(f"N = {n}" for n in ns)
     lines = [f"| curve | shown | median / bound ({head}) | mean / bound ({head}) | outliers at N = {ns[-1]} |",
              "|---|---|---|---|---|"]
     for curve in fig.curves:
@@ -656,7 +662,7 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     """Write ``reproduction.md``: the claims table, then each figure with its runs and metrics."""
     scale = repro.scale
     intro = (
-        f"Command: `{command}`. Scale `{scale.name}`: the first {scale.n_truths} of the "
+        f"Command: `{command}`. Scale `{scale.name}`: {scale.n_truths} of the "
         f"{PROTOCOLS['paper']['n_truths']} shipped protocol truths, {scale.repetitions} repetitions each, "
         f"{scale.n_probes} probes per episode (the paper: 100 truths x 30 repetitions); evaluation seed {repro.seed} (episode e seeded seed + e, disjoint from training seeds). "
         "NN posteriors trained here (Fig. 6c, Supp. Fig. 1) use ideal grids drawn with "
@@ -671,7 +677,8 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     verdicts = (
         "Values are given ± one standard error over truths (the spread of the per-truth metric). A claim "
         "*agrees* when our numbers support it by more than two standard errors, *differs* when they contradict "
-        "it by as much, and is *inconclusive* otherwise; where they differ, a likely cause is named."
+        "it by as much, and is *not confirmed* when the difference is within two standard errors; where it is not "
+        "an agreement, a likely cause is named."
     )
     generated = ("*Generated by `scripts/reproduce_paper.py`; do not edit by hand. Regenerate with "
                  "`python scripts/reproduce_paper.py --overwrite`.*")
@@ -683,8 +690,9 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     ]
     for fig in figs:
         for claim in fig.results:
-            verdict = {"agrees": "agrees", "inconclusive": "inconclusive (within two standard errors)"}.get(
-                claim.verdict, "**differs**" + (f"; a likely cause: {claim.note}" if claim.note else ""))
+            cause = f"; a likely cause: {claim.note}" if claim.note else ""
+            verdict = {"agrees": "agrees", "inconclusive": f"**not confirmed** (within two standard errors){cause}"}.get(
+                claim.verdict, f"**differs**{cause}")
             lines.append(f"| [{claim.figure}](#{anchor(fig)}) | {claim.paper} | {claim.measured} "
                          f"(tested: {claim.test}) | {verdict} |")
     for fig in figs:

@@ -29,7 +29,7 @@ def test_quick_mode_writes_figures_and_page(tmp_path: Path):
     # the claims table: one row per claim, each with a computed measurement and a verdict
     rows = [ln for ln in page.splitlines() if re.match(r"^\| \[(2a|2c|6a|6b|6c|6d|supp1a|supp1b)\]", ln)]
     assert len(rows) >= 8
-    assert all(re.search(r"\d\.\d\d ± \d\.\d\d", row) and re.search(r"agrees|differs|inconclusive", row)
+    assert all(re.search(r"\d\.\d\d ± \d\.\d\d", row) and re.search(r"agrees|differs|not confirmed", row)
                for row in rows)
     assert "Scale `quick`" in page
 
