@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "reproduce_paper.py"
@@ -34,10 +37,22 @@ def test_quick_mode_writes_figures_and_page(tmp_path: Path):
     assert "Scale `quick`" in page
 
 
-def test_refuses_to_replace_page_and_rejects_unknown_figures(tmp_path: Path):
+def load_script():
+    """The script as a module (argument errors are checked in-process, without a subprocess start-up)."""
+    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up here
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_refuses_to_replace_page_and_rejects_unknown_figures(tmp_path: Path, capsys):
+    script = load_script()
     (tmp_path / "reproduction.md").write_text("keep me\n")
-    result = run_script("--quick", "--out-dir", str(tmp_path), "--figures", "2a")
-    assert result.returncode != 0 and "--overwrite" in result.stderr
+    with pytest.raises(SystemExit):
+        script.main(["--quick", "--out-dir", str(tmp_path), "--figures", "2a"])
+    assert "--overwrite" in capsys.readouterr().err
     assert (tmp_path / "reproduction.md").read_text() == "keep me\n"
-    result = run_script("--quick", "--out-dir", str(tmp_path / "new"), "--figures", "7z")
-    assert result.returncode != 0 and "unknown figure" in result.stderr
+    with pytest.raises(SystemExit):
+        script.main(["--quick", "--out-dir", str(tmp_path / "new"), "--figures", "7z"])
+    assert "unknown figure" in capsys.readouterr().err
