@@ -25,7 +25,8 @@ import numpy as np
 from .agents import Agent, env_metadata, observation_dim
 from .features import feature_dim, policy_features
 
-__all__ = ["TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "check_training_seed", "train_cem"]
+__all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
+           "check_training_seed", "train_cem"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
 TRAINING_SEED_LIMIT = 10**6
@@ -93,6 +94,31 @@ class CEMAgent(Agent):
         return cls(arrays["params"], metadata)
 
 
+#: Initial elite means of CEM: ``zero`` (the paper's ``mu_0 = 0``) or ``anchor`` (:func:`anchor_weights`).
+CEM_INITS = ("anchor", "zero")
+
+
+def anchor_weights(policy: MLPPolicy) -> np.ndarray:
+    """Weights of ``policy`` (features ``log_cov_clock_anchor``) whose action is the control ``c = -estimate``.
+
+    Hidden units ``2 i`` and ``2 i + 1`` carry ``relu(z_i)`` and ``relu(-z_i)`` of the anchor logit
+    ``z_i`` (the last ``k`` inputs), and output ``i`` is their difference, ``z_i``; every other weight
+    is zero. CEM started here (``init="anchor"``) searches for offsets around the estimate (the clock
+    inputs can make them cycle) instead of first having to learn to follow the estimate.
+    """
+    if policy.features != "log_cov_clock_anchor":
+        raise ValueError(f"anchor weights need features='log_cov_clock_anchor', not {policy.features!r}")
+    k = policy.action_dim
+    if policy.hidden < 2 * k:
+        raise ValueError(f"anchor weights need at least {2 * k} hidden units, got {policy.hidden}")
+    params = np.zeros((1, policy.n_params))
+    w1, _, w2, _ = policy.unpack(params)  # views into params
+    for i in range(k):
+        w1[0, policy.input_dim - k + i, 2 * i], w1[0, policy.input_dim - k + i, 2 * i + 1] = 1.0, -1.0
+        w2[0, 2 * i, i], w2[0, 2 * i + 1, i] = 1.0, -1.0
+    return params[0]
+
+
 @dataclass
 class CEMConfig:
     """CEM hyperparameters (paper values as defaults, except ``episodes`` and ``iterations``)."""
@@ -105,6 +131,7 @@ class CEMConfig:
     episodes: int = 8  # episodes per candidate and iteration (common seeds across the population)
     iterations: int = 100
     extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
+    init: str = "zero"  # mu_0: "zero" (the paper) or "anchor" (see anchor_weights)
 
     @property
     def n_elite(self) -> int:
@@ -119,6 +146,10 @@ class CEMConfig:
         if not 0 < self.elite_fraction <= 1 or self.n_elite < 2:
             raise ValueError(f"elite_fraction {self.elite_fraction} of population {self.population} "
                              "must leave at least 2 elite candidates")
+        if self.init not in CEM_INITS:
+            raise ValueError(f"unknown CEM init {self.init!r}; valid: {list(CEM_INITS)}")
+        if self.init == "anchor" and self.features != "log_cov_clock_anchor":
+            raise ValueError(f"CEM init 'anchor' needs features='log_cov_clock_anchor', not {self.features!r}")
         if not self.sigma0 > 0 or not self.extra_std >= 0:
             raise ValueError(f"sigma0 must be > 0 and extra_std >= 0, got {self.sigma0}, {self.extra_std}")
 
@@ -165,7 +196,7 @@ def train_cem(
     policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features,
                        env.unwrapped.n_probes)
     rng = np.random.default_rng(seed)
-    mu = np.zeros(policy.n_params)
+    mu = anchor_weights(policy) if config.init == "anchor" else np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)
     n_elite = config.n_elite
     start = time.perf_counter()

@@ -25,7 +25,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 import interferometer_gym
-from baselines.cem import TRAINING_SEED_LIMIT, CEMConfig, train_cem
+from baselines.cem import CEM_INITS, TRAINING_SEED_LIMIT, CEMConfig, train_cem
 from baselines.features import FEATURES
 from baselines.ppo import PPOConfig, train_ppo
 
@@ -50,6 +50,7 @@ class Args:
     episodes: int = 8
     extra_std: float = 0.0
     features: str = "raw"
+    init: str = "zero"
     # PPO
     num_envs: int = 16
     learning_rate: float = 3e-4
@@ -72,6 +73,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
     parser.add_argument("--features", default=defaults.features, choices=list(FEATURES),
                         help="policy input (baselines.features)")
+    parser.add_argument("--init", default=defaults.init, choices=list(CEM_INITS),
+                        help="CEM initial mean (baselines.cem.CEM_INITS)")
     for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate"):
         value = getattr(defaults, name)
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
@@ -145,7 +148,7 @@ def main(argv: list[str] | None = None) -> Path:
         iterations = max(1, args.budget // steps_per_iteration)
         config: Any = CEMConfig(population=args.population, elite_fraction=args.elite_fraction, sigma0=args.sigma0,
                                 episodes=args.episodes, iterations=iterations, extra_std=args.extra_std,
-                                features=args.features)
+                                features=args.features, init=args.init)
         total = iterations * steps_per_iteration
     else:
         steps_per_iteration = None

@@ -29,8 +29,8 @@ from baselines import (
     train_cem,
     train_ppo,
 )
-from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy
-from baselines.features import policy_features
+from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy, anchor_weights
+from baselines.features import ANCHOR_MARGIN, feature_dim, policy_features
 from baselines.greedy import expected_variance, observation_moments
 
 SMALL = {"n_probes": 10, "n_particles": 200}
@@ -134,6 +134,27 @@ def test_log_cov_features_are_log_variances_and_correlations():
     np.testing.assert_allclose(clock[10:], [1, 1, -1, 0, 0, 0], atol=1e-12)  # cos, sin of 2 pi 4 / (2, 4, 8)
     with pytest.raises(ValueError, match="unknown features"):
         MLPPolicy(10, 3, features="whitened")
+
+
+def test_anchor_features_give_the_action_of_minus_the_estimate():
+    obs = np.concatenate([[0.5, 1.5, 3.0, 0.4], np.eye(3)[np.triu_indices(3)]])
+    features = policy_features(obs[None], 3, "log_cov_clock_anchor", n_probes=10)[0]
+    np.testing.assert_allclose(features[:16], policy_features(obs[None], 3, "log_cov_clock", n_probes=10)[0])
+    assert features.size == feature_dim(10, "log_cov_clock_anchor") == 19 and feature_dim(3, "log_cov_clock_anchor") == 10
+    action = 2 / (1 + np.exp(-features[16:])) - 1  # the network's output map, 2 sigmoid - 1
+    controls = (action - 1) * np.pi / 2  # FourArm's affine action -> control map onto [-pi, 0]
+    np.testing.assert_allclose(controls, -np.clip(obs[:3], ANCHOR_MARGIN, np.pi - ANCHOR_MARGIN))
+
+
+def test_anchor_init_starts_cem_at_minus_the_estimate():
+    policy = MLPPolicy(10, 3, features="log_cov_clock_anchor", n_probes=10)
+    obs = np.random.default_rng(3).uniform(0.2, 2.9, (1, 5, 10))
+    controls = (policy.actions(anchor_weights(policy)[None], obs)[0] - 1) * np.pi / 2
+    np.testing.assert_allclose(controls, -obs[0, :, :3])
+    with pytest.raises(ValueError, match="needs features='log_cov_clock_anchor'"):
+        CEMConfig(init="anchor", features="log_cov_clock").validate()
+    with pytest.raises(ValueError, match="unknown CEM init"):
+        CEMConfig(init="ones").validate()
 
 
 def test_ppo_agent_samples_from_its_own_generator(ppo_agent, fourarm):
