@@ -4,8 +4,9 @@ Among ``K`` candidate controls ``c``, drawn afresh for every probe from a genera
 ``seed``, it picks the one minimising
 ``Tr[(Cov^-1 + F_C(estimate + c))^-1]``, the posterior variance expected after one more probe in the
 Gaussian approximation, with ``estimate`` and ``Cov`` read from the observation and ``F_C`` from the
-env's likelihood proxy (the model for ``update="likelihood"``, the surrogate network in the learned
-variants). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
+env variant's ``fisher_information`` (the model for ``update="likelihood"``, the surrogate network for
+``"surrogate"``, and for the table updates ``"learned"``/``"frequency"`` the surrogate trained on the same
+calibration data). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
 finite when the posterior collapses.
 
 Why fresh candidates: with one fixed candidate set the greedy choice repeats the same control
@@ -58,11 +59,7 @@ class FisherGreedyAgent(Agent):
 
     def __init__(self, env: Any, n_candidates: int = 128, seed: int = 0, *, metadata: dict[str, Any] | None = None):
         inner = native_env(env)
-        proxy = inner.variant.proxy
-        if not callable(getattr(proxy, "fisher_information", None)):
-            raise TypeError(f"Fisher-greedy needs a likelihood proxy with fisher_information(theta); "
-                            f"{proxy!r} of update={inner.variant.update!r} has none")
-        self.fisher_information = proxy.fisher_information
+        self.fisher_information = inner.variant.fisher_information
         if not isinstance(n_candidates, (int, np.integer)) or n_candidates < 1:
             raise ValueError(f"n_candidates must be an integer >= 1, got {n_candidates!r}")
         self.n_candidates = int(n_candidates)
@@ -78,7 +75,10 @@ class FisherGreedyAgent(Agent):
         estimate, cov = observation_moments(obs, k)
         fisher = self.fisher_information(estimate[:, None, :] + controls)  # (n, K, k, k)
         score = expected_variance(cov[:, None], fisher)  # (n, K)
-        return candidates[np.arange(obs.shape[0]), np.argmin(score, axis=1)]
+        # Scores equal up to rounding are ties (ideal MZ: F = 1 at every setting); candidates come in random
+        # order, so taking the first tied one breaks ties at random instead of by rounding noise.
+        tied = score <= score.min(axis=1, keepdims=True) * (1.0 + 1e-9)
+        return candidates[np.arange(obs.shape[0]), np.argmax(tied, axis=1)]
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {"rng_state": rng_state_array(self.rng)}

@@ -64,6 +64,22 @@ class Variant:
     fixed_particles: np.ndarray | None  # (M, k) fixed grid, or None for particles drawn from the prior
     resample: bool
     info: dict[str, Any] = field(default_factory=dict)
+    #: For updates whose proxy has no Fisher information (the grid tables): builds the smooth model
+    #: agents should use instead, on first use (e.g. the surrogate trained on the same calibration data).
+    fisher_source: Callable[[], Any] | None = None
+
+    def fisher_information(self, theta: np.ndarray) -> np.ndarray:
+        """Classical Fisher information ``(..., k, k)`` at ``theta`` for agents (e.g. Fisher-greedy).
+
+        The proxy's own where it has one (model, surrogate); otherwise that of :attr:`fisher_source`.
+        """
+        model = getattr(self, "_fisher_model", None)
+        if model is None:
+            model = self.proxy if self.fisher_source is None else self.fisher_source()
+            if not callable(getattr(model, "fisher_information", None)):
+                raise TypeError(f"update={self.update!r} offers no Fisher information ({model!r} has none)")
+            self._fisher_model = model
+        return model.fisher_information(theta)
 
 
 def _check_choice(kind: str, value: Any, valid: list[str]) -> None:

@@ -240,6 +240,13 @@ def _grid_particles(family: Family, grid: GridSpec) -> np.ndarray:
     return grid_points_in_box(grid, family.low, family.high)
 
 
+def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> Any:
+    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update."""
+    data_options = {key: options[key] for key in ("data", "seed") if key in options}
+    return lambda: _network(family, device, data_options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
+                            "surrogate")[1]
+
+
 def _check_fixed_particles(update: str, resample: bool | None) -> None:
     if resample:
         raise ValueError(f"update={update!r} uses the fixed calibration grid as particles; resample=True does not "
@@ -258,7 +265,8 @@ def build_learned_update(family: Family, device: Device, visibility: float, part
     interpolation = options.get("interpolation", "nearest")
     fixed = _grid_particles(family, posterior.grid)
     info = {"source": source, "interpolation": interpolation, "posterior": repr(posterior)}
-    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, False, info)
+    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, False, info,
+                   fisher_source=_surrogate_source(family, device, options))
 
 
 def build_frequency_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
@@ -274,7 +282,8 @@ def build_frequency_update(family: Family, device: Device, visibility: float, pa
     proxy = frequency_likelihood(data, smoothing, interpolation)
     fixed = _grid_particles(family, data.grid)
     info = {"source": source, "interpolation": interpolation, "smoothing": float(smoothing), "data": repr(data)}
-    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, False, info)
+    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, False, info,
+                   fisher_source=_surrogate_source(family, device, options))
 
 
 def build_surrogate_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
