@@ -223,12 +223,19 @@ class SurrogateLikelihood(LikelihoodProxy):
     def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
         """``dP(d | theta) / dtheta_i``, shape ``(..., D, k)`` (analytic, forward mode)."""
         theta = self._check(theta)
-        x, jac = self.features(theta), self.features.jacobian(theta)
+        x = self.features(theta)
+        # Forward mode with the phase index before the unit index, (..., k, units), so every layer's
+        # Jacobian product is one matrix product over all settings and phases.
+        jac_t = np.swapaxes(self.features.jacobian(theta), -1, -2)
+
+        def times(jac: np.ndarray, w_t: np.ndarray) -> np.ndarray:
+            return (jac.reshape(-1, w_t.shape[0]) @ w_t).reshape(jac.shape[:-1] + (w_t.shape[1],))
+
         for w_t, b in zip(self._weights_t[:-1], self.biases[:-1]):
             x = np.tanh(x @ w_t + b)
-            jac = (1.0 - x * x)[..., :, None] * np.einsum("oi,...ik->...ok", w_t.T, jac)
+            jac_t = times(jac_t, w_t) * (1.0 - x * x)[..., None, :]
         logits = x @ self._weights_t[-1] + self.biases[-1]
-        jac = np.einsum("oi,...ik->...ok", self.weights[-1], jac)
+        jac = np.swapaxes(times(jac_t, self._weights_t[-1]), -1, -2)  # (..., D, k)
         probs = np.exp(logits - logits.max(axis=-1, keepdims=True))
         probs /= probs.sum(axis=-1, keepdims=True)
         # softmax Jacobian: dP_d = P_d (dz_d - sum_e P_e dz_e)
