@@ -1,7 +1,9 @@
 """Cross-entropy method (CEM), as in Cimini et al. (Methods and Supplementary).
 
 Policy: an MLP ``obs -> 16 ReLU -> k sigmoid``; the sigmoid output ``s`` in ``(0, 1)`` is mapped onto
-the action box as ``action = 2 s - 1``. Weights are sampled from ``N(mu, sigma^2)`` (diagonal,
+``u = 2 s - 1`` in the action box: the action itself (``action_map="absolute"``, the paper) or the
+control's offset from ``-estimate`` in posterior standard deviations (``"relative"``, see
+:func:`baselines.features.relative_actions`). Weights are sampled from ``N(mu, sigma^2)`` (diagonal,
 ``mu_0 = 0``, ``sigma_0 = 0.5``), a population of 100 is scored by episode return (the telescoped
 reward ``Tr Cov_0 - Tr Cov_N``), and the best 10% (the elite) give the next ``mu`` and ``sigma``.
 
@@ -22,11 +24,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from interferometer_gym.envs.variants import FAMILIES, Family
+
 from .agents import Agent, env_metadata, observation_dim
-from .features import feature_dim, policy_features
+from .features import check_action_map, env_actions, feature_dim, policy_features
 
 __all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
-           "check_training_seed", "train_cem"]
+           "check_training_seed", "check_truth_margin", "train_cem", "training_truths"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
 TRAINING_SEED_LIMIT = 10**6
@@ -40,12 +44,34 @@ def check_training_seed(seed: int) -> int:
     return int(seed)
 
 
+def check_truth_margin(margin: float) -> float:
+    """``margin`` as a float, or ``ValueError`` unless ``0 <= margin < pi / 2`` (the box must stay non-empty)."""
+    if not isinstance(margin, (int, float, np.floating, np.integer)) or isinstance(margin, bool) \
+            or not 0 <= margin < np.pi / 2:
+        raise ValueError(f"truth_margin must be a number in [0, pi/2), got {margin!r}")
+    return float(margin)
+
+
+def training_truths(family: Any, rng: np.random.Generator, n: int, margin: float) -> np.ndarray | None:
+    """``n`` training truths uniform in the family's box shrunk by ``margin``; ``None`` (the prior) for 0.
+
+    The ``core`` evaluation protocol keeps truths 0.3 rad inside the box, away from the corners whose
+    near-twins give bimodal posteriors; training with the same margin spends the episodes (and the
+    fitness's signal) where the agent is judged. The filter's prior stays the whole box either way.
+    """
+    if check_truth_margin(margin) == 0.0:
+        return None
+    return rng.uniform(family.low + margin, family.high - margin, (n, family.n_phases))
+
+
 class MLPPolicy:
     """Shapes of the paper's policy network and its batched forward pass over many weight vectors."""
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: int = 16, features: str = "raw",
-                 n_probes: int | None = None):
-        self.features, self.n_probes = features, n_probes
+                 n_probes: int | None = None, action_map: str = "absolute", family: Family | None = None):
+        if check_action_map(action_map) == "relative" and family is None:
+            raise ValueError("action_map='relative' needs the env's family (its control range)")
+        self.features, self.n_probes, self.action_map, self.family = features, n_probes, action_map, family
         self.obs_dim, self.action_dim, self.hidden = int(obs_dim), int(action_dim), int(hidden)
         self.input_dim = feature_dim(self.obs_dim, features)
         self.shapes = [(self.input_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
@@ -66,7 +92,8 @@ class MLPPolicy:
         inputs = policy_features(obs, self.action_dim, self.features, self.n_probes)
         hidden = np.maximum(np.einsum("pei,pih->peh", inputs, w1) + b1[:, None, :], 0.0)
         logits = np.einsum("peh,phk->pek", hidden, w2) + b2[:, None, :]
-        return 2.0 / (1.0 + np.exp(-logits)) - 1.0  # 2 sigmoid - 1
+        return env_actions(obs, 2.0 / (1.0 + np.exp(-logits)) - 1.0, self.action_map, self.family,
+                           self.n_probes)  # 2 sigmoid - 1
 
 
 class CEMAgent(Agent):
@@ -75,13 +102,16 @@ class CEMAgent(Agent):
     name = "cem"
 
     def __init__(self, params: np.ndarray, metadata: dict[str, Any]):
+        action_map = metadata.get("action_map", "absolute")
+        family = FAMILIES[(metadata["family"], metadata["phase_range"])] if action_map != "absolute" else None
         self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16),
-                                metadata.get("features", "raw"), metadata.get("n_probes"))
+                                metadata.get("features", "raw"), metadata.get("n_probes"), action_map, family)
         self.params = np.asarray(params, dtype=np.float64).reshape(-1)
         if self.params.size != self.policy.n_params:
             raise ValueError(f"CEM policy needs {self.policy.n_params} parameters, got {self.params.size}")
         super().__init__(self.policy.obs_dim, self.policy.action_dim,
-                         {"hidden": self.policy.hidden, "features": self.policy.features, **metadata})
+                         {"hidden": self.policy.hidden, "features": self.policy.features, "action_map": action_map,
+                          **metadata})
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         return self.policy.actions(self.params[None], obs[None])[0]
@@ -132,6 +162,8 @@ class CEMConfig:
     iterations: int = 100
     extra_std: float = 0.0  # added to the elite std each iteration (0: plain CEM)
     init: str = "zero"  # mu_0: "zero" (the paper) or "anchor" (see anchor_weights)
+    action_map: str = "absolute"  # "absolute" (the paper) or "relative" (see baselines.features.ACTION_MAPS)
+    truth_margin: float = 0.0  # training truths uniform this far inside the box (0: the prior, the paper)
 
     @property
     def n_elite(self) -> int:
@@ -150,18 +182,24 @@ class CEMConfig:
             raise ValueError(f"unknown CEM init {self.init!r}; valid: {list(CEM_INITS)}")
         if self.init == "anchor" and self.features != "log_cov_clock_anchor":
             raise ValueError(f"CEM init 'anchor' needs features='log_cov_clock_anchor', not {self.features!r}")
+        check_truth_margin(self.truth_margin)
+        check_action_map(self.action_map)
+        if self.init == "anchor" and self.action_map != "absolute":
+            raise ValueError("CEM init 'anchor' is for absolute actions; relative actions start at -estimate with mu_0 = 0")
         if not self.sigma0 > 0 or not self.extra_std >= 0:
             raise ValueError(f"sigma0 must be > 0 and extra_std >= 0, got {self.sigma0}, {self.extra_std}")
 
 
-def episode_returns(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) -> np.ndarray:
+def episode_returns(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int],
+                    truths: np.ndarray | None = None) -> np.ndarray:
     """Mean episode return of each weight vector ``(P, n_params)`` over the episodes ``seeds``.
 
     ``env`` is a native vector env with ``P * len(seeds)`` rows; row ``p * E + e`` is candidate ``p``
-    playing episode seed ``seeds[e]``.
+    playing episode seed ``seeds[e]`` (with true phase ``truths[e]`` when given, else drawn from the prior).
     """
     n_cand, n_ep = params.shape[0], len(seeds)
-    obs, _ = env.reset(seed=[s for _ in range(n_cand) for s in seeds])
+    options = None if truths is None else {"true_phase": np.tile(truths, (n_cand, 1))}
+    obs, _ = env.reset(seed=[s for _ in range(n_cand) for s in seeds], options=options)
     total = np.zeros(n_cand * n_ep)
     done = np.zeros(n_cand * n_ep, dtype=bool)
     while not done.all():
@@ -194,7 +232,7 @@ def train_cem(
     env = gym.make_vec(env_id, num_envs=config.population * config.episodes,
                        vectorization_mode="vector_entry_point", **env_kwargs)
     policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features,
-                       env.unwrapped.n_probes)
+                       env.unwrapped.n_probes, config.action_map, env.unwrapped.variant.family)
     rng = np.random.default_rng(seed)
     mu = anchor_weights(policy) if config.init == "anchor" else np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)
@@ -206,13 +244,15 @@ def train_cem(
         metadata = env_metadata(env, seed=seed, budget={"episodes": budget, "env_steps": budget * env.unwrapped.n_probes},
                                 env_kwargs=env_kwargs, config=asdict(config),
                                 wall_s=round(time.perf_counter() - start, 1))
-        metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim, features=policy.features)
+        metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim, features=policy.features,
+                        action_map=policy.action_map)
         return CEMAgent(mu, metadata)
 
     for iteration in range(config.iterations):
         params = mu + sigma * rng.standard_normal((config.population, policy.n_params))
         first = int(rng.integers(0, TRAINING_SEED_LIMIT - config.episodes))
-        fitness = episode_returns(policy, params, env, list(range(first, first + config.episodes)))
+        truths = training_truths(env.unwrapped.variant.family, rng, config.episodes, config.truth_margin)
+        fitness = episode_returns(policy, params, env, list(range(first, first + config.episodes)), truths)
         elite = params[np.argsort(fitness)[::-1][:n_elite]]
         mu = elite.mean(axis=0)
         sigma = elite.std(axis=0) + config.extra_std

@@ -1,10 +1,15 @@
-"""Input features of the policy networks (CEM and PPO), computed from the env's observation."""
+"""Inputs and outputs of the policy networks (CEM and PPO): features of the env's observation, and
+the map from the network's output to the env's action."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-__all__ = ["ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "anchor_logits", "feature_dim", "policy_features"]
+__all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
+           "anchor_logits", "check_action_map", "env_actions", "feature_dim", "policy_features", "posterior_std",
+           "relative_actions"]
 
 #: Input features of the policy network: ``raw`` = the observation as it is (the paper); ``log_cov``
 #: = estimate, probes used, ``log10`` of the posterior variances and the correlation coefficients;
@@ -72,3 +77,67 @@ def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None
     if features == "log_cov_clock_anchor":
         parts.append(anchor_logits(obs[..., :k]))
     return np.concatenate(parts, axis=-1)
+
+
+#: How the network's output ``u`` in ``[-1, 1]^k`` becomes the env's action: ``absolute`` = ``u`` is the
+#: action (the paper); ``relative`` = ``u`` sets the control's offset from ``-estimate`` in units of the
+#: posterior standard deviation, with a sign that alternates from probe to probe (:func:`relative_actions`).
+ACTION_MAPS = ("absolute", "relative")
+
+#: ``relative`` actions: an output of 1 offsets the control by this many posterior standard deviations ...
+RELATIVE_SCALE = 4.0
+#: ... and by at most this many radians.
+RELATIVE_CAP = 1.0
+
+
+def check_action_map(action_map: str) -> str:
+    """``action_map`` itself, or ``ValueError`` naming the valid ones."""
+    if action_map not in ACTION_MAPS:
+        raise ValueError(f"unknown action map {action_map!r}; valid: {list(ACTION_MAPS)}")
+    return action_map
+
+
+def posterior_std(obs: np.ndarray, k: int) -> np.ndarray:
+    """Posterior standard deviations ``(..., k)`` from observations ``(..., obs_dim)`` (the covariance diagonal)."""
+    iu = np.triu_indices(k)
+    diagonal = np.flatnonzero(iu[0] == iu[1])
+    return np.sqrt(np.maximum(obs[..., k + 1 + diagonal], 0.0))
+
+
+def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int) -> np.ndarray:
+    """Env actions with controls ``c = -estimate + (-1)^m clip(RELATIVE_SCALE * std * u, +-RELATIVE_CAP)``.
+
+    ``m`` is the number of probes used (from the observation and ``n_probes``), ``std`` the posterior
+    standard deviations. Why this form:
+
+    - ``c = -estimate`` probes every phase at ``theta = phi + c`` near zero, where the Fisher
+      information is largest; ``u = 0`` gives it, so the paper's ``mu_0 = 0`` starts CEM there.
+    - A probe's likelihood is symmetric about ``phi = -c`` (``P(d | theta) = P(d | -theta)``), so at
+      ``c = -estimate`` it cannot move the estimate: the offset must be comparable to the posterior
+      width, hence its unit, the posterior standard deviation.
+    - The same symmetry leaves a mirror image ``-phi - 2c`` of the truth in every probe's likelihood.
+      Alternating the offset's sign moves it by several standard deviations every probe, so no mirror
+      collects the evidence of a whole run (a steady offset lets the posterior lock onto one).
+
+    Controls are wrapped onto a control range that spans the whole circle (MZ) and clipped onto a
+    shorter one (FourArm's ``[-pi, 0]`` holds ``-estimate`` for every estimate in the box).
+    """
+    k = family.n_phases
+    probes_used = np.rint(obs[..., k:k + 1] * n_probes)
+    sign = np.where(probes_used % 2 == 0, 1.0, -1.0)
+    offset = sign * np.clip(RELATIVE_SCALE * posterior_std(obs, k) * u, -RELATIVE_CAP, RELATIVE_CAP)
+    controls = -obs[..., :k] + offset
+    low, high = family.control_low, family.control_high
+    if np.all(high - low >= 2 * np.pi - 1e-9):
+        controls = low + np.mod(controls - low, 2 * np.pi)
+    controls = np.clip(controls, low, high)
+    return np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
+
+
+def env_actions(obs: np.ndarray, u: np.ndarray, action_map: str, family: Any, n_probes: int | None) -> np.ndarray:
+    """The env's actions for network outputs ``u`` in ``[-1, 1]^k`` under ``action_map`` (:data:`ACTION_MAPS`)."""
+    if check_action_map(action_map) == "absolute":
+        return u
+    if n_probes is None:
+        raise ValueError("relative actions need n_probes (the sign alternates with the probe index)")
+    return relative_actions(obs, u, family, n_probes)

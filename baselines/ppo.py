@@ -20,9 +20,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
+from interferometer_gym.envs.variants import FAMILIES
+
 from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
 from .cem import check_training_seed
-from .features import policy_features
+from .features import env_actions, policy_features
 from .sb3_vec import make_sb3_vec_env
 
 __all__ = ["PPOAgent", "PPOConfig", "train_ppo"]
@@ -50,6 +52,8 @@ class PPOAgent(Agent):
                 **metadata, "stochastic": stochastic}
         super().__init__(obs_dim, policy.action_space.shape[0], meta)
         self.features = self.metadata["features"]
+        self.action_map = self.metadata.get("action_map", "absolute")
+        self.family = FAMILIES[(self.metadata["family"], self.metadata["phase_range"])]
         self.stochastic = stochastic
         self.rng = np.random.default_rng(self.metadata.get("seed"))
 
@@ -60,8 +64,11 @@ class PPOAgent(Agent):
             distribution = self.policy.get_distribution(inputs).distribution
             mean, std = distribution.mean.numpy(), distribution.stddev.numpy()
         if deterministic and not self.stochastic:
-            return np.clip(mean, -1.0, 1.0)
-        return np.clip(mean + std * self.rng.standard_normal(mean.shape), -1.0, 1.0)
+            outputs = np.clip(mean, -1.0, 1.0)
+        else:
+            outputs = np.clip(mean + std * self.rng.standard_normal(mean.shape), -1.0, 1.0)
+        return env_actions(np.asarray(obs, dtype=np.float64), outputs, self.action_map, self.family,
+                           self.metadata.get("n_probes"))
 
     def arrays(self) -> dict[str, np.ndarray]:
         state = {f"policy.{k}": v.detach().cpu().numpy() for k, v in self.policy.state_dict().items()}
@@ -73,7 +80,8 @@ class PPOAgent(Agent):
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> PPOAgent:
         obs_space = spaces.Box(arrays["observation_low"], arrays["observation_high"], dtype=np.float32)
         action_space = spaces.Box(-1.0, 1.0, (int(metadata["action_dim"]),), dtype=np.float32)
-        policy = ActorCriticPolicy(obs_space, action_space, lambda _: 0.0, net_arch=list(metadata["net_arch"]))
+        policy = ActorCriticPolicy(obs_space, action_space, lambda _: 0.0, net_arch=list(metadata["net_arch"]),
+                                   use_sde=bool(metadata.get("use_sde", False)))
         prefix = "policy."
         policy.load_state_dict({k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
                                 if k.startswith(prefix)})
@@ -96,6 +104,11 @@ class PPOConfig:
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
     features: str = "raw"  # policy input, see baselines.features
+    action_map: str = "absolute"  # "absolute" or "relative" (offsets from -estimate), see baselines.features
+    reward: str = "env"  # what the learner is paid: "env" or "log_cov", see baselines.sb3_vec
+    truth_margin: float = 0.0  # training truths this far inside the box (0: the prior), see baselines.cem
+    log_std_init: float = 0.0  # SB3's initial log standard deviation of the Gaussian policy
+    use_sde: bool = False  # generalised state-dependent exploration, noise drawn once per rollout (see below)
     total_timesteps: int = 200_000
     torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
 
@@ -141,16 +154,19 @@ def train_ppo(
         raise ValueError(f"seed + num_envs must stay below 10**6 (the evaluation seeds), got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
     torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
-    vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, **env_kwargs)
+    vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, config.action_map, config.truth_margin,
+                               config.reward, **env_kwargs)
     model = PPO("MlpPolicy", VecMonitor(vec_env), n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
-                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, policy_kwargs={"net_arch": config.net_arch},
-                seed=seed, device="cpu", verbose=0)
+                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
+                policy_kwargs={"net_arch": config.net_arch, "log_std_init": config.log_std_init},
+                use_sde=config.use_sde, sde_sample_freq=-1, seed=seed, device="cpu", verbose=0)
     start = time.perf_counter()
     model.learn(total_timesteps=config.total_timesteps, callback=_LogCallback(callback))
     metadata = env_metadata(vec_env.env, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
-                            features=config.features, obs_dim=observation_dim(vec_env.env),
+                            features=config.features, action_map=config.action_map, use_sde=config.use_sde,
+                            obs_dim=observation_dim(vec_env.env),
                             wall_s=round(time.perf_counter() - start, 1))
     vec_env.close()
     return PPOAgent(model.policy, metadata)

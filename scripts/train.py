@@ -26,8 +26,9 @@ from tqdm.auto import tqdm
 
 import interferometer_gym
 from baselines.cem import CEM_INITS, TRAINING_SEED_LIMIT, CEMConfig, train_cem
-from baselines.features import FEATURES
+from baselines.features import ACTION_MAPS, FEATURES
 from baselines.ppo import PPOConfig, train_ppo
+from baselines.sb3_vec import REWARDS
 
 
 @dataclass
@@ -51,9 +52,15 @@ class Args:
     extra_std: float = 0.0
     features: str = "raw"
     init: str = "zero"
+    # both
+    action_map: str = "absolute"
+    truth_margin: float = 0.0
     # PPO
     num_envs: int = 16
     learning_rate: float = 3e-4
+    reward: str = "env"
+    log_std_init: float = 0.0
+    use_sde: bool = False
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -75,7 +82,16 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         help="policy input (baselines.features)")
     parser.add_argument("--init", default=defaults.init, choices=list(CEM_INITS),
                         help="CEM initial mean (baselines.cem.CEM_INITS)")
-    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate"):
+    parser.add_argument("--action-map", default=defaults.action_map, choices=list(ACTION_MAPS),
+                        help="what the network's output is: the action, or an offset from -estimate")
+    parser.add_argument("--truth-margin", type=float, default=defaults.truth_margin,
+                        help="training truths this far inside the box (0: the prior; the core protocol uses 0.3)")
+    parser.add_argument("--reward", default=defaults.reward, choices=list(REWARDS),
+                        help="PPO: the env's reward or the change of log Tr Cov (baselines.sb3_vec)")
+    parser.add_argument("--use-sde", action="store_true",
+                        help="PPO: state-dependent exploration noise, drawn once per rollout (whole episodes)")
+    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate",
+                 "log_std_init"):
         value = getattr(defaults, name)
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
     ns = parser.parse_args(argv)
@@ -148,12 +164,15 @@ def main(argv: list[str] | None = None) -> Path:
         iterations = max(1, args.budget // steps_per_iteration)
         config: Any = CEMConfig(population=args.population, elite_fraction=args.elite_fraction, sigma0=args.sigma0,
                                 episodes=args.episodes, iterations=iterations, extra_std=args.extra_std,
-                                features=args.features, init=args.init)
+                                features=args.features, init=args.init, action_map=args.action_map,
+                                truth_margin=args.truth_margin)
         total = iterations * steps_per_iteration
     else:
         steps_per_iteration = None
         config = PPOConfig(num_envs=args.num_envs, n_steps=args.n_probes, batch_size=args.num_envs * args.n_probes // 4,
-                           learning_rate=args.learning_rate, total_timesteps=args.budget, features=args.features)
+                           learning_rate=args.learning_rate, total_timesteps=args.budget, features=args.features,
+                           action_map=args.action_map, truth_margin=args.truth_margin, reward=args.reward,
+                           log_std_init=args.log_std_init, use_sde=args.use_sde)
         total = args.budget
     (out / "config.json").write_text(json.dumps(
         {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},

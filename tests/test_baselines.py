@@ -10,6 +10,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -29,8 +30,16 @@ from baselines import (
     train_cem,
     train_ppo,
 )
-from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy, anchor_weights
-from baselines.features import ANCHOR_MARGIN, feature_dim, policy_features
+from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy, anchor_weights, training_truths
+from baselines.features import (
+    ANCHOR_MARGIN,
+    RELATIVE_CAP,
+    RELATIVE_SCALE,
+    feature_dim,
+    policy_features,
+    relative_actions,
+)
+from interferometer_gym.envs.variants import FAMILIES
 from baselines.greedy import expected_variance, observation_moments
 
 SMALL = {"n_probes": 10, "n_particles": 200}
@@ -311,3 +320,117 @@ def test_shipped_pretrained_agents_load_by_name_and_act():
         action, _ = agent.predict(np.zeros((2, agent.obs_dim), dtype=np.float32) + 0.1)
         assert action.shape == (2, agent.action_dim)
     assert isinstance(load_agent("cem", "MZ-v0"), CEMAgent)  # MZ's default phase range is "full"
+
+
+# -- relative actions, training truths, the adapter's reward ------------------------------------------
+FOURARM = FAMILIES[("FourArm", "half")]
+
+
+def observation(estimate, variances, probes_used, n_probes=10):
+    """A FourArm observation with a diagonal covariance."""
+    cov = np.diag(variances)[np.triu_indices(3)]
+    return np.concatenate([estimate, [probes_used / n_probes], cov])[None]
+
+
+def controls_of(actions, family=FOURARM):
+    return family.control_low + (actions + 1) * 0.5 * (family.control_high - family.control_low)
+
+
+def test_relative_actions_offset_minus_the_estimate_in_posterior_stds_with_alternating_sign():
+    est, var = np.array([0.4, 1.5, 2.7]), np.array([0.01, 0.04, 0.0025])
+    for probes_used, sign in ((0, 1.0), (1, -1.0), (6, 1.0)):
+        obs = observation(est, var, probes_used)
+        np.testing.assert_allclose(controls_of(relative_actions(obs, np.zeros((1, 3)), FOURARM, 10))[0], -est)
+        u = np.array([[0.5, -0.25, 1.0]])
+        expected = -est + sign * RELATIVE_SCALE * np.sqrt(var) * u[0]
+        np.testing.assert_allclose(controls_of(relative_actions(obs, u, FOURARM, 10))[0], expected)
+    wide = observation(est, [1.0, 1.0, 1.0], 0)  # 4 std = 4 rad: capped at RELATIVE_CAP
+    np.testing.assert_allclose(controls_of(relative_actions(wide, np.array([[1.0, -1.0, 0.0]]), FOURARM, 10))[0],
+                               np.clip(-est + [RELATIVE_CAP, -RELATIVE_CAP, 0.0], -np.pi, 0.0))
+    mz = FAMILIES[("MZ", "full")]  # a control range of the whole circle: -estimate is wrapped onto it
+    obs = np.array([[5.0, 0.0, 1e-4]])
+    np.testing.assert_allclose(controls_of(relative_actions(obs, np.zeros((1, 1)), mz, 10), mz)[0], [2 * np.pi - 5.0])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0.0, np.pi), min_size=3, max_size=3), st.lists(st.floats(0.0, 3.0), min_size=3, max_size=3),
+       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.integers(0, 10))
+def test_relative_actions_stay_in_the_action_box(estimate, variances, u, probes_used):
+    actions = relative_actions(observation(estimate, variances, probes_used), np.array([u]), FOURARM, 10)
+    assert np.all(np.abs(actions) <= 1.0)
+
+
+def test_relative_cem_starts_at_minus_the_estimate():
+    policy = MLPPolicy(10, 3, features="log_cov_clock", n_probes=10, action_map="relative", family=FOURARM)
+    obs = observation([0.3, 1.0, 2.5], [0.1, 0.2, 0.3], 4)[None]
+    actions = policy.actions(np.zeros((1, policy.n_params)), obs)  # mu_0 = 0: sigmoid 1/2, u = 0
+    np.testing.assert_allclose(controls_of(actions[0, 0]), [-0.3, -1.0, -2.5])
+    with pytest.raises(ValueError, match="needs the env's family"):
+        MLPPolicy(10, 3, action_map="relative")
+    with pytest.raises(ValueError, match="unknown action map"):
+        CEMConfig(action_map="polar").validate()
+    with pytest.raises(ValueError, match="is for absolute actions"):
+        CEMConfig(init="anchor", features="log_cov_clock_anchor", action_map="relative").validate()
+
+
+def test_training_truths_stay_inside_the_margin():
+    rng = np.random.default_rng(0)
+    assert training_truths(FOURARM, rng, 5, 0.0) is None  # the prior
+    truths = training_truths(FOURARM, rng, 500, 0.3)
+    assert truths.shape == (500, 3) and truths.min() >= 0.3 and truths.max() <= np.pi - 0.3
+    for bad in (-0.1, np.pi / 2, "0.3", True):
+        with pytest.raises(ValueError, match="truth_margin"):
+            CEMConfig(truth_margin=bad).validate()
+
+
+def test_sb3_adapter_draws_truths_in_the_margin_maps_relative_actions_and_pays_log_cov():
+    n, probes = 4, 3
+    adapter = make_sb3_vec_env("FourArm-v0", n, action_map="relative", truth_margin=0.5, reward="log_cov",
+                               n_probes=probes, n_particles=100)
+    adapter.seed(11)
+    adapter.reset()
+    engine = adapter.env.engine
+    rng = np.random.default_rng(1)
+    for _ in range(2 * probes):  # two episodes per row: the autoreset draws inside the margin too
+        assert np.all((engine.true_phase >= 0.5) & (engine.true_phase <= np.pi - 0.5))
+        before = engine.observations().astype(np.float64)
+        u = rng.uniform(-1, 1, (n, 3))
+        expected_actions = relative_actions(before, u, FOURARM, probes)
+        trace_before = np.trace(engine.belief.covariance, axis1=1, axis2=2)
+        adapter.step_async(u)
+        np.testing.assert_array_equal(adapter._actions, expected_actions)
+        _, rewards, dones, infos = adapter.step_wait()
+        for b in np.flatnonzero(~dones):  # finished rows have already started their next episode
+            trace_after = np.trace(engine.belief.covariance[b])
+            np.testing.assert_allclose(rewards[b], np.log(trace_before[b]) - np.log(trace_after), rtol=1e-5)
+    with pytest.raises(ValueError, match="unknown reward"):
+        make_sb3_vec_env("FourArm-v0", 1, reward="qloss", n_probes=2, n_particles=10)
+
+
+def test_relative_ppo_with_state_dependent_exploration_round_trips(tmp_path, fourarm):
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov_clock",
+                       action_map="relative", reward="log_cov", truth_margin=0.3, use_sde=True, log_std_init=-1.0)
+    agent = train_ppo("FourArm-v0", SMALL, config, seed=0)
+    assert agent.metadata["use_sde"] and agent.metadata["action_map"] == "relative"
+    loaded = load_agent(agent.save(tmp_path / "ppo"), "FourArm-v0")
+    obs = np.stack([fourarm.reset(seed=s)[0] for s in range(3)])
+    np.testing.assert_array_equal(loaded.predict(obs)[0], agent.predict(obs)[0])
+    mean_agent = type(agent)(agent.policy, agent.metadata, stochastic=False)
+    u = mean_agent.policy.get_distribution(torch.as_tensor(
+        policy_features(obs, 3, "log_cov_clock", 10), dtype=torch.float32)).distribution.mean.detach().numpy()
+    np.testing.assert_allclose(mean_agent.predict(obs)[0], relative_actions(obs.astype(float), np.clip(u, -1, 1),
+                                                                         FOURARM, 10), rtol=1e-6)
+
+
+def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_path, monkeypatch, cem_agent):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    import validate_agents  # scripts/validate_agents.py
+
+    path = str(cem_agent.save(tmp_path / "cem"))
+    results = validate_agents.main(["FourArm-v0", path, "--truths", "3", "--repetitions", "2"])
+    again = validate_agents.main(["FourArm-v0", path, "--truths", "3", "--repetitions", "2"])
+    assert results == again and len(results[path]) == 1  # N = 10, the last probe of SMALL's episodes
+    assert all(np.isfinite(v) and v > 0 for v in results[path])
+    with pytest.raises(SystemExit):  # validation must not touch the evaluation seeds
+        validate_agents.main(["FourArm-v0", path, "--seed", str(TRAINING_SEED_LIMIT - 1)])
+    sys.modules.pop("validate_agents", None)

@@ -1,0 +1,59 @@
+"""Compare trained agents on validation episodes from the training range (never the evaluation seeds).
+
+    python scripts/validate_agents.py FourArm-v0 runs/ppo-*/agent.npz
+    python scripts/validate_agents.py MZ-v0 --phase-range full runs/cem-MZ-*/agent.npz
+
+Every agent plays the same episodes: ``--truths`` truths uniform in the ``core`` box (the estimation
+box shrunk by 0.3 rad; generator seed ``--truth-seed``), ``--repetitions`` each, episode seeds from
+``--seed`` (below 10**6, the evaluation seeds' floor). Prints the strict mean Qloss / bound at N = 10,
+30 and the last N. This is how the shipped agent is chosen among several training runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from baselines import load_agent
+from baselines.agents import variant_kwargs
+from interferometer_gym.evaluation import EVALUATION_SEED, rollout_qloss, summarise_curves
+from interferometer_gym.envs.variants import FAMILIES
+
+CORE_MARGIN = 0.3
+
+
+def main(argv: list[str] | None = None) -> dict[str, list[float]]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("env", help="env id, e.g. FourArm-v0")
+    parser.add_argument("agents", nargs="+", help="saved agents (agent.npz)")
+    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
+    parser.add_argument("--truths", type=int, default=300)
+    parser.add_argument("--repetitions", type=int, default=10)
+    parser.add_argument("--truth-seed", type=int, default=123)
+    parser.add_argument("--seed", type=int, default=900_000)
+    args = parser.parse_args(argv)
+    if not 0 <= args.seed or args.seed + args.truths * args.repetitions > EVALUATION_SEED:
+        parser.error(f"validation episode seeds must stay below {EVALUATION_SEED} (the evaluation seeds)")
+    results = {}
+    for path in args.agents:
+        agent = load_agent(path)
+        meta = agent.metadata
+        family = FAMILIES[(meta["family"], meta["phase_range"])]
+        truths = np.random.default_rng(args.truth_seed).uniform(family.low + CORE_MARGIN, family.high - CORE_MARGIN,
+                                                                 (args.truths, family.n_phases))
+        kwargs = variant_kwargs(meta)
+        if args.phase_range is not None and kwargs.get("phase_range", args.phase_range) != args.phase_range:
+            parser.error(f"{path} was trained for phase range {kwargs['phase_range']!r}")
+        qloss = rollout_qloss(load_agent(path, args.env, **kwargs), args.env, kwargs, truths, args.repetitions,
+                              seed=args.seed, n_probes=int(meta["n_probes"]))
+        strict = summarise_curves(qloss, family.bound)["strict_mean_over_bound"]
+        picks = sorted({i for i in (9, 29) if i < strict.size} | {strict.size - 1})
+        results[path] = [round(float(strict[i]), 3) for i in picks]
+        print(f"{path}: strict mean / bound at N = {[i + 1 for i in picks]}: {results[path]}", flush=True)
+    return results
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(), indent=2))
