@@ -18,8 +18,8 @@ import numpy as np
 
 from baselines import load_agent
 from baselines.agents import variant_kwargs
-from interferometer_gym.evaluation import EVALUATION_SEED, rollout_qloss, summarise_curves
 from interferometer_gym.envs.variants import FAMILIES
+from interferometer_gym.evaluation import EVALUATION_SEED, rollout_qloss, summarise_curves
 
 CORE_MARGIN = 0.3
 

@@ -39,8 +39,8 @@ from baselines.features import (
     policy_features,
     relative_actions,
 )
-from interferometer_gym.envs.variants import FAMILIES
 from baselines.greedy import expected_variance, observation_moments
+from interferometer_gym.envs.variants import FAMILIES
 
 SMALL = {"n_probes": 10, "n_particles": 200}
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -399,7 +399,7 @@ def test_sb3_adapter_draws_truths_in_the_margin_maps_relative_actions_and_pays_l
         trace_before = np.trace(engine.belief.covariance, axis1=1, axis2=2)
         adapter.step_async(u)
         np.testing.assert_array_equal(adapter._actions, expected_actions)
-        _, rewards, dones, infos = adapter.step_wait()
+        _, rewards, dones, _ = adapter.step_wait()
         for b in np.flatnonzero(~dones):  # finished rows have already started their next episode
             trace_after = np.trace(engine.belief.covariance[b])
             np.testing.assert_allclose(rewards[b], np.log(trace_before[b]) - np.log(trace_after), rtol=1e-5)
