@@ -401,8 +401,8 @@ def comparison(figure: str, paper: str, repro: Reproduction, runs: dict[str, Run
 
 
 #: Why a trained policy may not beat random feedback here.
-RL_NOTE = ("Random controls are already informative on this device, the fixed grid of the NN update sets a floor "
-           "that no feedback removes, and the shipped CEM policy is small and trained on a limited budget (see "
+RL_NOTE = ("Random controls are already informative on this device, and the fixed grid of the NN update (10 points "
+           "per axis in the box) limits how narrow the posterior can get, a floor that no feedback removes (see "
            "[agents](agents.md) and the [leaderboard](leaderboard.md)).")
 
 #: "Close to": within this factor. "Approaches the bound": below this many times the bound. A fix
@@ -450,8 +450,9 @@ def claims_2c(repro: Reproduction, fig: Figure) -> list[Claim]:
               f"random < c = 0 / {FIX_FACTOR:g}, for both updates"),
         comparison("2c", "(ours) A trained feedback policy does better than random feedback (likelihood update).",
                    repro, {"CEM": cem, "random": lhd_r}, "CEM", "random", "strict_mean", n, note=
-                   "On one phase, random feedback already disambiguates phi from 2 pi - phi; the shipped CEM policy "
-              "was trained on a limited budget (see [agents](agents.md))."),
+                   "On one phase, random feedback already disambiguates phi from 2 pi - phi, which leaves a trained "
+                   "policy little to gain; a few outlier runs dominate the random-feedback mean and its standard "
+                   "error (see the outlier rates below)."),
     ]
 
 
@@ -463,7 +464,7 @@ def claims_6a(repro: Reproduction, fig: Figure) -> list[Claim]:
         Claim("6a", "With the exact likelihood, the RL agent's median Qloss approaches the QCRB 2.5/N.",
               fmt_ratios(repro, {"RL": rl}, "paper_metric", n),
               below(repro, rl, "paper_metric", n, CLOSE_FACTOR), f"median < {CLOSE_FACTOR} x bound",
-              "Our agent is a small CEM policy trained on a limited budget (see [agents](agents.md))."),
+              "What limits the trained policies is in [agents](agents.md)."),
         Claim("6a", "The mean lies above the median: the error distribution has fat tails (outlier runs).",
               fmt_ratios(repro, {"RL": rl}, "strict_mean", n)
               + f"; runs over {OUTLIER_FACTOR:g} x bound: {100 * rate:.1f} %",
