@@ -58,6 +58,7 @@ class SB3VecEnv(VecEnv):
             space = spaces.Box(-np.inf, np.inf, (feature_dim(space.shape[0], features),), dtype=np.float32)
         super().__init__(env.num_envs, space, env.single_action_space)
         self._actions: np.ndarray | None = None
+        self._obs: np.ndarray | None = None  # the env's observations last handed out (before features)
 
     def reset(self) -> VecEnvObs:
         # SB3 seeds with VecEnv.seed(s) -> [s, s + 1, ...], the same per-row seeds as the native env.
@@ -70,7 +71,7 @@ class SB3VecEnv(VecEnv):
             rows = np.arange(self.num_envs)
             self.env.engine.reset_rows(rows, self.env.rngs, self._truths(rows))
             obs = self.env.engine.observations()
-        return self._features(obs)
+        return self._observe(obs)
 
     def _truths(self, rows: np.ndarray) -> list[np.ndarray | None]:
         """Truths for new episodes in ``rows``: ``None`` (the prior) or drawn inside the margin, row by row."""
@@ -86,10 +87,16 @@ class SB3VecEnv(VecEnv):
         k = self.env.variant.family.n_phases
         return policy_features(obs, k, self.features, self.env.n_probes).astype(np.float32)
 
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        """Keep the env's observations (relative actions are taken from them) and return their features."""
+        self._obs = obs
+        return self._features(obs)
+
     def step_async(self, actions: np.ndarray) -> None:
-        obs = self.env.engine.observations().astype(np.float64)
-        self._actions = env_actions(obs, np.asarray(actions), self.action_map, self.env.variant.family,
-                                    self.env.n_probes)
+        if self._obs is None:
+            raise RuntimeError("SB3VecEnv.reset() must be called before step()")
+        self._actions = env_actions(self._obs.astype(np.float64), np.asarray(actions), self.action_map,
+                                    self.env.variant.family, self.env.n_probes)
 
     def step_wait(self) -> VecEnvStepReturn:
         engine, rngs = self.env.engine, self.env.rngs
@@ -106,7 +113,7 @@ class SB3VecEnv(VecEnv):
                 infos[b] = {"terminal_observation": final_obs[b], "TimeLimit.truncated": False,
                             "qloss": float(final_qloss[b])}
             engine.reset_rows(done_rows, rngs, self._truths(done_rows))
-        return self._features(engine.observations()), rewards.astype(np.float32), terminated.copy(), infos
+        return self._observe(engine.observations()), rewards.astype(np.float32), terminated.copy(), infos
 
     def close(self) -> None:
         self.env.close()

@@ -38,6 +38,7 @@ from . import __version__
 from .envs.variants import FAMILIES
 
 __all__ = [
+    "CORE_MARGIN",
     "DEFAULT_PHASE_RANGE",
     "EVALUATION_SEED",
     "OUTLIER_FACTOR",
@@ -68,6 +69,8 @@ __all__ = [
 TRUTHS_SEED = 20_240_531
 #: First evaluation seed; training seeds stay below it.
 EVALUATION_SEED = 10**6
+#: The ``core`` protocol keeps its truths this far (rad) inside the estimation box.
+CORE_MARGIN = 0.3
 #: Protocol sizes: truths, repetitions per truth, probes per episode.
 PROTOCOLS: dict[str, dict[str, int]] = {
     "core": {"n_truths": 100, "repetitions": 30, "n_probes": 100},
@@ -124,7 +127,7 @@ def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) ->
 
 
 def _truth_sets() -> dict[str, TruthSet]:
-    margin, pi = 0.3, math.pi
+    margin, pi = CORE_MARGIN, math.pi
     sets = [
         TruthSet("FourArm-v0", "half", "core", margin, pi - margin, "[)", 0),
         TruthSet("FourArm-v0", "half", "paper", 0.0, pi, "(]", 1),

@@ -18,10 +18,9 @@ import numpy as np
 
 from baselines import load_agent
 from baselines.agents import variant_kwargs
+from baselines.cem import training_truths
 from interferometer_gym.envs.variants import FAMILIES
-from interferometer_gym.evaluation import EVALUATION_SEED, rollout_qloss, summarise_curves
-
-CORE_MARGIN = 0.3
+from interferometer_gym.evaluation import CORE_MARGIN, EVALUATION_SEED, rollout_qloss, summarise_curves
 
 
 def main(argv: list[str] | None = None) -> dict[str, list[float]]:
@@ -40,14 +39,13 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
     for path in args.agents:
         agent = load_agent(path)
         meta = agent.metadata
+        if meta["env_id"] != args.env or args.phase_range not in (None, meta["phase_range"]):
+            parser.error(f"{path} was made for {meta['env_id']} (phase range {meta['phase_range']!r})")
         family = FAMILIES[(meta["family"], meta["phase_range"])]
-        truths = np.random.default_rng(args.truth_seed).uniform(family.low + CORE_MARGIN, family.high - CORE_MARGIN,
-                                                                 (args.truths, family.n_phases))
+        truths = training_truths(family, np.random.default_rng(args.truth_seed), args.truths, CORE_MARGIN)
         kwargs = variant_kwargs(meta)
-        if args.phase_range is not None and kwargs.get("phase_range", args.phase_range) != args.phase_range:
-            parser.error(f"{path} was trained for phase range {kwargs['phase_range']!r}")
-        qloss = rollout_qloss(load_agent(path, args.env, **kwargs), args.env, kwargs, truths, args.repetitions,
-                              seed=args.seed, n_probes=int(meta["n_probes"]))
+        qloss = rollout_qloss(agent, args.env, kwargs, truths, args.repetitions, seed=args.seed,
+                              n_probes=int(meta["n_probes"]))
         strict = summarise_curves(qloss, family.bound)["strict_mean_over_bound"]
         picks = sorted({i for i in (9, 29) if i < strict.size} | {strict.size - 1})
         results[path] = [round(float(strict[i]), 3) for i in picks]
