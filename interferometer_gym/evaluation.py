@@ -24,6 +24,7 @@ import json
 import math
 import re
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -57,6 +58,7 @@ __all__ = [
     "load_results",
     "protocol_truths",
     "results_to_json",
+    "rollout_info",
     "rollout_qloss",
     "save_results",
     "summarise_curves",
@@ -196,7 +198,28 @@ def rollout_qloss(
 
     Episode ``e = truth_index * repetitions + repetition`` is seeded ``seed + e``, so the result does
     not depend on ``batch_size`` (the native vector env steps rows independently). ``qloss[..., t]``
-    is ``info["qloss"]`` after probe ``t + 1``.
+    is ``info["qloss"]`` after probe ``t + 1``. :func:`rollout_info` records other ``info`` keys too.
+    """
+    return rollout_info(agent, env_id, env_kwargs, truths, repetitions, seed, n_probes=n_probes,
+                        batch_size=batch_size, progress=progress)["qloss"]
+
+
+def rollout_info(
+    agent: Any,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None,
+    truths: np.ndarray,
+    repetitions: int,
+    seed: int,
+    n_probes: int = 100,
+    batch_size: int = 500,
+    progress: bool = False,
+    keys: Sequence[str] = ("qloss",),
+) -> dict[str, np.ndarray]:
+    """The episodes of :func:`rollout_qloss`, recording the step ``info`` entries named in ``keys``.
+
+    Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
+    ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
     """
     env_kwargs = dict(env_kwargs or {})
     for reserved in ("n_probes", "render_mode"):
@@ -212,10 +235,13 @@ def rollout_qloss(
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    keys = tuple(keys)
+    if not keys or not all(isinstance(key, str) for key in keys):
+        raise ValueError(f"keys must be a non-empty sequence of info key names, got {keys!r}")
 
     n_truths = truths.shape[0]
     n_episodes = n_truths * repetitions
-    qloss = np.empty((n_episodes, n_probes))
+    records: dict[str, np.ndarray] = {}  # allocated at the first step, when the entries' shapes are known
     envs: dict[int, gym.vector.VectorEnv] = {}  # one env per batch size (the last batch may be smaller)
     starts = range(0, n_episodes, batch_size)
     bar = None
@@ -236,7 +262,13 @@ def rollout_qloss(
             for t in range(n_probes):
                 actions, state = agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)
                 obs, _, terminated, _, info = env.step(np.asarray(actions))
-                qloss[episodes, t] = info["qloss"]
+                for key in keys:
+                    if key not in info:
+                        raise ValueError(f"unknown info key {key!r}; the env's step info has {sorted(info)}")
+                    value = np.asarray(info[key])
+                    if key not in records:
+                        records[key] = np.empty((n_episodes, n_probes, *value.shape[1:]), dtype=value.dtype)
+                    records[key][episodes, t] = value
                 episode_start = np.zeros(size, dtype=bool)
                 if bar is not None:
                     bar.update(size)
@@ -247,7 +279,7 @@ def rollout_qloss(
             env.close()
         if bar is not None:
             bar.close()
-    return qloss.reshape(n_truths, repetitions, n_probes)
+    return {key: value.reshape(n_truths, repetitions, *value.shape[1:]) for key, value in records.items()}
 
 
 # -- metrics --------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from interferometer_gym.evaluation import (
     generate_truths,
     load_results,
     protocol_truths,
+    rollout_info,
     rollout_qloss,
     save_results,
     summarise_curves,
@@ -140,6 +141,21 @@ def test_rollout_is_batch_independent_and_equals_single_envs():
         obs, _, _, _, info = env.step(agent.predict(obs)[0])
         single.append(info["qloss"])
     np.testing.assert_array_equal(a[1, 1], single)
+
+
+def test_rollout_info_records_the_step_info_of_the_same_episodes():
+    truths = protocol_truths("FourArm-v0", "core")[:2]
+    kwargs = {"n_particles": 64}
+    rec = rollout_info(TrackingAgent(), "FourArm-v0", kwargs, truths, 2, EVALUATION_SEED, n_probes=5,
+                       batch_size=3, keys=("qloss", "control", "outcome", "estimate"))
+    assert rec["control"].shape == rec["estimate"].shape == (2, 2, 5, 3) and rec["outcome"].shape == (2, 2, 5)
+    np.testing.assert_array_equal(rec["qloss"], rollout_qloss(TrackingAgent(), "FourArm-v0", kwargs, truths, 2,
+                                                              EVALUATION_SEED, n_probes=5))
+    np.testing.assert_allclose(rec["qloss"], ((rec["estimate"] - truths[:, None, None]) ** 2).sum(-1))
+    assert rec["outcome"].dtype.kind == "i" and rec["outcome"].min() >= 0 and rec["outcome"].max() <= 9
+    assert np.all((rec["control"] >= -np.pi) & (rec["control"] <= 0))
+    with pytest.raises(ValueError, match="unknown info key 'posterior'"):
+        rollout_info(TrackingAgent(), "FourArm-v0", kwargs, truths, 1, EVALUATION_SEED, n_probes=2, keys=("posterior",))
 
 
 def test_same_evaluation_twice_gives_identical_json():
