@@ -26,7 +26,7 @@ import numpy as np
 
 from .likelihoods import LikelihoodProxy, use_parallel
 
-__all__ = ["ParticleFilter", "uniform_particles", "grid_particles"]
+__all__ = ["ParticleFilter", "grid_particles", "uniform_particles"]
 
 
 @numba.njit(cache=True)

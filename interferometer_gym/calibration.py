@@ -32,8 +32,15 @@ if TYPE_CHECKING:
     from .devices import Device
 
 __all__ = [
-    "CalibrationData", "GridSpec", "regular_grid", "infer_grid", "collect", "open_for_writing", "open_npz",
-    "FORMAT_VERSION", "REQUIRED_METADATA",
+    "FORMAT_VERSION",
+    "REQUIRED_METADATA",
+    "CalibrationData",
+    "GridSpec",
+    "collect",
+    "infer_grid",
+    "open_for_writing",
+    "open_npz",
+    "regular_grid",
 ]
 
 #: Version of the ``.npz`` schema written by :meth:`CalibrationData.save`.

@@ -16,8 +16,16 @@ from .likelihoods import LikelihoodProxy, ModelLikelihood
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = [
-    "Device", "IdealDevice", "DeviceLikelihood", "ImperfectChip", "ImperfectMZ", "RecordedDevice", "make_chip",
-    "coupler", "quarter_unitary", "CHIP_SEED",
+    "CHIP_SEED",
+    "Device",
+    "DeviceLikelihood",
+    "IdealDevice",
+    "ImperfectChip",
+    "ImperfectMZ",
+    "RecordedDevice",
+    "coupler",
+    "make_chip",
+    "quarter_unitary",
 ]
 
 

@@ -15,10 +15,10 @@ from functools import cached_property
 import numpy as np
 
 __all__ = [
+    "FOURARM_OUTCOME_PAIRS",
+    "FourArmInterferometer",
     "InterferometerModel",
     "MachZehnder",
-    "FourArmInterferometer",
-    "FOURARM_OUTCOME_PAIRS",
     "balanced_quarter",
     "fourarm_unitary",
 ]

@@ -4,4 +4,4 @@ from .base import InterferometerEnv, InterferometerVectorEnv
 from .fourarm import FourArmEnv, FourArmVectorEnv
 from .mz import MZEnv, MZVectorEnv
 
-__all__ = ["InterferometerEnv", "InterferometerVectorEnv", "FourArmEnv", "FourArmVectorEnv", "MZEnv", "MZVectorEnv"]
+__all__ = ["FourArmEnv", "FourArmVectorEnv", "InterferometerEnv", "InterferometerVectorEnv", "MZEnv", "MZVectorEnv"]

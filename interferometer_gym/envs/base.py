@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +28,7 @@ class _Spaces:
     """Spaces and variant construction common to the single and vector classes."""
 
     family_name: str
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def _setup(self, n_envs: int, n_probes: int, render_mode: str | None, variant_kwargs: dict[str, Any]) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -93,7 +93,7 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
     reset on the next ``step`` (autoreset mode ``NEXT_STEP``); that step returns reward 0.
     """
 
-    metadata = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100, render_mode: str | None = None,
                  **variant_kwargs: Any):

@@ -19,7 +19,7 @@ from ..devices import CHIP_SEED, Device, IdealDevice, RecordedDevice, make_chip
 from ..likelihoods import LikelihoodProxy, ModelLikelihood
 from ..physics import FourArmInterferometer, InterferometerModel, MachZehnder
 
-__all__ = ["Family", "Variant", "make_variant", "FAMILIES", "UPDATE_BUILDERS", "DEVICE_BUILDERS"]
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "Family", "Variant", "make_variant"]
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str,
 
 
 def grid_points_per_axis(n_particles: int, k: int) -> int:
-    per_axis = int(round(n_particles ** (1.0 / k)))
+    per_axis = round(n_particles ** (1.0 / k))
     if per_axis**k != n_particles:
         raise ValueError(f"a fixed grid needs n_particles = n ** {k}; got {n_particles}")
     return per_axis
