@@ -176,6 +176,9 @@ class FourArmInterferometer(InterferometerModel):
     linear combination of the ten phasor products ``e_j e_j'`` (``e_0 = 1``, ``e_j = exp(i theta_j)``):
     ``A_d = sum_p C[d, p] E_p`` with ``C`` in :attr:`amplitude_coefficients` (the factor
     ``1 / sqrt(1 + [k == l])`` folded in), so an outcome costs three phasors and a few flops.
+
+    ``F_C(theta)`` is singular on the surface ``theta_3 = theta_1 + theta_2``, which holds ``theta = 0``
+    where ``Tr F_C^-1`` approaches the QCRB 2.5: the best probes sit just off that surface.
     """
 
     name = "FourArm"

@@ -206,3 +206,15 @@ def test_mean_fisher_of_random_settings():
     theta = np.random.default_rng(2024).uniform(-np.pi, np.pi, (60000, 3))
     mean_fisher = FOURARM.fisher_information(theta).mean(axis=0)
     assert np.trace(np.linalg.inv(mean_fisher)) == pytest.approx(4.13, abs=0.05)
+
+
+@settings(max_examples=50, deadline=None)
+@given(theta12=arrays(float, 2, elements=st.floats(-np.pi, np.pi)), delta=st.floats(0.05, 1.0))
+def test_fourarm_fisher_is_singular_where_theta3_is_theta1_plus_theta2(theta12, delta):
+    """F_C is singular on the surface theta_3 = theta_1 + theta_2, which holds the optimum theta -> 0:
+    probing exactly at -estimate stalls, and a good probe sits slightly off the surface."""
+    on = np.array([*theta12, theta12.sum()])
+    evals = np.linalg.eigvalsh(FOURARM.fisher_information(on))
+    assert evals[0] <= 1e-9 * evals[-1]
+    off = np.linalg.eigvalsh(FOURARM.fisher_information(delta * np.ones(3)))  # off the surface by -delta
+    assert off[0] > 1e-3 * off[-1]
