@@ -45,6 +45,7 @@ __all__ = [
     "OUTLIER_FACTOR",
     "PROTOCOLS",
     "RESULTS_SCHEMA",
+    "SCHEMA_VERSION",
     "SUMMARY_PROBES",
     "TRUTHS_SEED",
     "TRUTH_SETS",
@@ -88,7 +89,10 @@ FAMILY_OF_ENV = {"MZ-v0": "MZ", "FourArm-v0": "FourArm"}
 
 TRUTHS_FILE = "truths.json"
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
-METRICS = ("paper_metric", "strict_mean", "paper_metric_over_bound", "strict_mean_over_bound", "outlier_rate")
+METRICS = ("paper_metric", "strict_mean", "paper_metric_over_bound", "strict_mean_over_bound", "outlier_rate",
+           "strict_mean_se", "strict_mean_over_bound_se")
+#: Version of the results JSON layout; 2 added the standard errors of the strict mean.
+SCHEMA_VERSION = 2
 
 
 # -- truths ---------------------------------------------------------------------------------------
@@ -288,7 +292,16 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
 
     Returns arrays of length ``n_probes`` (index ``t`` is N = t + 1): ``paper_metric`` (mean over truths
     of the median over repetitions), ``strict_mean`` (mean over all runs), both divided by the bound
-    ``bound / N`` (``*_over_bound``), and ``outlier_rate`` (fraction of runs with Qloss > 10 x bound / N).
+    ``bound / N`` (``*_over_bound``), ``outlier_rate`` (fraction of runs with Qloss > 10 x bound / N), and
+    ``strict_mean_se``, ``strict_mean_over_bound_se``: the standard error of the strict mean with the
+    truths held fixed (they are a shipped set; the evaluation seed varies only the repetitions),
+    ``sqrt(sum_i s_i^2 / R) / T`` with ``s_i^2`` the sample variance (ddof=1) over the ``R`` repetitions
+    of truth ``i`` and ``T`` the number of truths.
+
+    With one repetition (``R = 1``) the spread within a truth cannot be told apart from the spread
+    over truths, so the SE is pooled over all runs, ``std(runs, ddof=1) / sqrt(T)``: conservative, as it
+    also counts the truth-to-truth variance. With a single run in all (``T = R = 1``) the SE is
+    undefined and is NaN; :func:`evaluate` refuses such a protocol, so results files never hold it.
     """
     qloss = np.asarray(qloss, dtype=float)
     if qloss.ndim != 3 or 0 in qloss.shape:
@@ -301,6 +314,7 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
     bound_n = bound / n
     paper = np.median(qloss, axis=1).mean(axis=0)
     strict = qloss.mean(axis=(0, 1))
+    strict_se = _strict_mean_se(qloss)
     return {
         "n": n,
         "paper_metric": paper,
@@ -308,7 +322,19 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
         "paper_metric_over_bound": paper / bound_n,
         "strict_mean_over_bound": strict / bound_n,
         "outlier_rate": (qloss > OUTLIER_FACTOR * bound_n).mean(axis=(0, 1)),
+        "strict_mean_se": strict_se,
+        "strict_mean_over_bound_se": strict_se / bound_n,
     }
+
+
+def _strict_mean_se(qloss: np.ndarray) -> np.ndarray:
+    """Standard error of ``qloss.mean(axis=(0, 1))`` per N, truths fixed (the rule is in :func:`summarise_curves`)."""
+    n_truths, repetitions = qloss.shape[:2]
+    if repetitions > 1:
+        return np.sqrt(qloss.var(axis=1, ddof=1).sum(axis=0) / repetitions) / n_truths
+    if n_truths > 1:  # one run per truth: pooled over all runs, which also counts the spread over truths
+        return qloss[:, 0].std(axis=0, ddof=1) / np.sqrt(n_truths)
+    return np.full(qloss.shape[2], np.nan)  # one run: no spread to estimate (np.std would warn and give NaN)
 
 
 # -- variants and agents --------------------------------------------------------------------------
@@ -394,6 +420,9 @@ def evaluate(
             if not isinstance(value, (int, np.integer)) or not 1 <= value <= sizes[name]:
                 raise ValueError(f"{name} must be an integer in [1, {sizes[name]}], got {value!r}")
             sizes[name] = int(value)
+    if sizes["n_truths"] * sizes["repetitions"] < 2:
+        raise ValueError("the protocol needs at least two runs (n_truths x repetitions >= 2): "
+                         "a single run has no standard error to report")
     env_kwargs = dict(env_kwargs or {})
     variant = describe_variant(env_id, env_kwargs)
     check_agent_variant(agent, env_id, variant)
@@ -409,7 +438,7 @@ def evaluate(
     metadata = jsonable(getattr(agent, "metadata", None) or {})
     name = agent_name or metadata.get("name") or type(agent).__name__
     return {
-        "schema_version": 1,
+        "schema_version": SCHEMA_VERSION,
         "env": env_id,
         "variant": {k: variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
@@ -445,7 +474,7 @@ RESULTS_SCHEMA: dict[str, Any] = {
                  "n_probes", "bound", "outlier_factor", "curves", "summary", "wall_time_s", "package_version"],
     "additionalProperties": False,
     "properties": {
-        "schema_version": {"const": 1},
+        "schema_version": {"const": SCHEMA_VERSION},
         "env": {"enum": sorted(DEFAULT_PHASE_RANGE)},
         "variant": {
             "type": "object",
@@ -501,6 +530,12 @@ def validate_results(results: Any, source: str = "results") -> None:
     Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes`` and the
     summary holds exactly the probe counts of :data:`SUMMARY_PROBES` up to ``n_probes``.
     """
+    version = results.get("schema_version", SCHEMA_VERSION) if isinstance(results, dict) else SCHEMA_VERSION
+    if version != SCHEMA_VERSION:
+        # checked first: an older file fails many fields, and its version says why
+        raise ValueError(f"{source} is not a valid results file: schema_version is {version!r}, this version of "
+                         f"interferometer_gym reads schema_version {SCHEMA_VERSION}; evaluate the agent again "
+                         "(scripts/make_results.py re-evaluates invalid files)")
     validator = jsonschema.Draft202012Validator(RESULTS_SCHEMA)
     error = jsonschema.exceptions.best_match(validator.iter_errors(results))
     if error is not None:

@@ -84,10 +84,10 @@ def print_table(results: dict) -> None:
     print(f"{results['agent']['name']} on {results['env']} {results['variant']['update']}/"
           f"{results['variant']['device']}/{results['variant']['phase_range']}, protocol {results['protocol']} "
           f"({results['n_truths']} truths x {results['repetitions']} reps), {results['wall_time_s']:.1f} s")
-    print(f"{'N':>5} {'paper/bound':>12} {'strict/bound':>13} {'outliers':>9}")
+    print(f"{'N':>5} {'paper/bound':>12} {'strict/bound':>13} {'± SE':>7} {'outliers':>9}")
     for n, row in results["summary"].items():
         print(f"{n:>5} {row['paper_metric_over_bound']:12.3f} {row['strict_mean_over_bound']:13.3f} "
-              f"{row['outlier_rate']:9.3f}")
+              f"{row['strict_mean_over_bound_se']:7.3f} {row['outlier_rate']:9.3f}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -67,20 +67,23 @@ def protocol_size(results: dict) -> str:
     return size + (" (reduced)" if reduced else "")
 
 
-def fmt(row: dict | None, metric: str) -> str:
-    return "-" if row is None else f"{row[metric]:.3f}"
+def fmt(row: dict | None, metric: str, with_se: bool = False) -> str:
+    """A summary value; ``with_se`` appends ``± <standard error>`` (the summary's ``<metric>_se``)."""
+    if row is None:
+        return "-"
+    return f"{row[metric]:.3f}" + (f" ± {row[metric + '_se']:.3f}" if with_se else "")
 
 
 def table(entries: list[tuple[Path, dict]], out_dir: Path) -> list[str]:
     header = ["rank", "agent", "settings"]
-    header += [f"paper/bound N={n}" for n in SUMMARY_PROBES] + [f"strict/bound N={n}" for n in SUMMARY_PROBES]
+    header += [f"paper/bound N={n}" for n in SUMMARY_PROBES] + [f"strict/bound ± SE N={n}" for n in SUMMARY_PROBES]
     header += ["outliers N=max", "truths x reps x probes", "wall time (s)", "results"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for rank, (path, res) in enumerate(sorted(entries, key=lambda e: rank_key(e[1])), start=1):
         summary = res["summary"]
         cells = [str(rank), res["agent"]["name"], extra_settings(res)]
         cells += [fmt(summary.get(str(n)), "paper_metric_over_bound") for n in SUMMARY_PROBES]
-        cells += [fmt(summary.get(str(n)), "strict_mean_over_bound") for n in SUMMARY_PROBES]
+        cells += [fmt(summary.get(str(n)), "strict_mean_over_bound", with_se=True) for n in SUMMARY_PROBES]
         cells += [fmt(summary[largest_n(res)], "outlier_rate"), protocol_size(res), f"{res['wall_time_s']:.1f}",
                   f"[{path.name}]({Path(os.path.relpath(path, out_dir)).as_posix()})"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -134,8 +137,9 @@ def build(results_dir: Path, out: Path, figure: Path) -> str:
         "do not edit by hand. Columns: Qloss summed over the phases, divided by the quantum Cramér-Rao bound",
         "(`2.5 / N` for FourArm, `1 / N` for MZ) at N = 10, 30, 100 probes. *paper* is the paper's figure of merit",
         "(mean over truths of the median over repetitions), *strict* the mean over all runs; tables are ranked by",
-        "the strict figure at the largest N. *outliers*: fraction of runs with Qloss > 10 x bound. See",
-        "[the protocol](protocol.md).",
+        "the strict figure at the largest N. *outliers*: fraction of runs with Qloss > 10 x bound. The ± after the",
+        "strict figure is its standard error over the repetitions with the truths held fixed; differences smaller",
+        "than about two standard errors are not resolved. See [the protocol](protocol.md).",
         "",
     ]
     if groups:

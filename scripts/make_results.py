@@ -7,11 +7,15 @@ as ``scripts/evaluate.py``) and then runs ``scripts/leaderboard.py``. Existing r
 agent's metadata or the variant's description changed (a retrained agent, a new learned model). An agent
 that ``baselines`` cannot provide for a variant (not trained yet, or not applicable, e.g.
 Fisher-greedy without a Fisher information) is listed as unavailable with the reason, and skipped.
+A stale entry is re-evaluated at the sizes its file recorded, so an entry deliberately run reduced (a slow
+agent at fewer repetitions, marked "(reduced)" on the leaderboard) stays so; ``--overwrite`` runs the full
+protocol.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -54,11 +58,23 @@ def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
             or any(results["variant"][k] != described[k] for k in VARIANT_FIELDS))
 
 
+def recorded_sizes(path: Path) -> dict[str, int]:
+    """``n_truths``, ``repetitions``, ``n_probes`` of a results file of any schema version ({} if unreadable)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    if not isinstance(data, dict):
+        return {}
+    return {k: data[k] for k in ("n_truths", "repetitions", "n_probes") if isinstance(data.get(k), int)}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
-    parser.add_argument("--overwrite", action="store_true", help="re-run entries whose results file exists")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="re-run entries whose results file exists, with the full protocol")
     parser.add_argument("--results", type=Path, default=Path("results"))
     args = parser.parse_args(argv)
 
@@ -83,8 +99,10 @@ def main(argv: list[str] | None = None) -> None:
             if out.exists() and not args.overwrite and not is_stale(out, agent, env_id, variant):
                 print(f"keep {out}")
                 continue
+            sizes = {} if args.overwrite else recorded_sizes(out)  # a reduced entry stays reduced
             start = time.perf_counter()
-            results = evaluate(agent, env_id, variant, args.protocol, agent_name=name, progress=sys.stderr.isatty())
+            results = evaluate(agent, env_id, variant, args.protocol, agent_name=name, progress=sys.stderr.isatty(),
+                               **sizes)
             save_results(results, out, overwrite=True)
             evaluate_cli.print_table(results)
             print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")

@@ -6,6 +6,7 @@ import copy
 import importlib.util
 import json
 import math
+import statistics
 from pathlib import Path
 
 import gymnasium as gym
@@ -17,6 +18,7 @@ from hypothesis.extra.numpy import arrays
 
 from interferometer_gym.evaluation import (
     EVALUATION_SEED,
+    SCHEMA_VERSION,
     TRUTH_SETS,
     TRUTHS_SEED,
     evaluate,
@@ -115,6 +117,49 @@ def test_summarise_curves_properties(qloss, bound):
     assert np.all(curves["paper_metric"] <= qloss.max(axis=(0, 1)) + 1e-12)
 
 
+def test_strict_mean_se_matches_direct_computation():
+    """SE with the truths fixed: sqrt(sum_i s_i^2 / R) / T, s_i^2 the sample variance of truth i's repetitions."""
+    qloss = np.random.default_rng(7).exponential(size=(5, 4, 3)) ** 2  # heavy-tailed, like Qloss
+    bound = 2.5
+    curves = summarise_curves(qloss, bound)
+    n_truths, repetitions, n_probes = qloss.shape
+    for t in range(n_probes):
+        variances = [statistics.variance(qloss[i, :, t]) for i in range(n_truths)]
+        expected = math.sqrt(sum(variances) / repetitions) / n_truths
+        assert curves["strict_mean_se"][t] == pytest.approx(expected, rel=1e-12)
+        assert curves["strict_mean_over_bound_se"][t] == pytest.approx(expected * (t + 1) / bound, rel=1e-12)
+
+
+def test_strict_mean_se_with_one_repetition_pools_all_runs_and_is_nan_for_a_single_run():
+    qloss = np.random.default_rng(8).random((4, 1, 3))
+    pooled = summarise_curves(qloss, 1.0)["strict_mean_se"]
+    expected = [statistics.stdev(qloss[:, 0, t]) / math.sqrt(4) for t in range(3)]
+    np.testing.assert_allclose(pooled, expected, rtol=1e-12)
+    single = summarise_curves(qloss[:1], 1.0)
+    assert np.all(np.isnan(single["strict_mean_se"])) and np.all(np.isnan(single["strict_mean_over_bound_se"]))
+    np.testing.assert_array_equal(single["strict_mean"], qloss[0, 0])  # the other metrics stay defined
+    with pytest.raises(ValueError, match="at least two runs"):
+        evaluate(TrackingAgent(), "FourArm-v0", {"n_particles": 16}, "core", n_truths=1, repetitions=1, n_probes=2)
+
+
+@settings(max_examples=25, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 4), st.integers(2, 5), st.integers(1, 4)),
+              elements=st.floats(0.0, 100.0, allow_subnormal=False)), st.floats(0.1, 10.0), st.integers(0, 2**32 - 1))
+def test_strict_mean_se_properties(qloss, scale, seed):
+    se = summarise_curves(qloss, 1.0)["strict_mean_se"]
+    assert np.all(se >= 0)
+    # permuting the repetitions of each truth (the evaluation seed's part) changes nothing
+    rng = np.random.default_rng(seed)
+    permuted = np.stack([qloss[i, rng.permutation(qloss.shape[1])] for i in range(qloss.shape[0])])
+    np.testing.assert_allclose(summarise_curves(permuted, 1.0)["strict_mean_se"], se, rtol=1e-9, atol=1e-12)
+    # the SE has the units of Qloss
+    np.testing.assert_allclose(summarise_curves(scale * qloss, 1.0)["strict_mean_se"], scale * se,
+                               rtol=1e-9, atol=1e-12)
+    # repetitions that all agree leave no uncertainty, however different the truths are
+    same = np.repeat(qloss[:, :1], qloss.shape[1], axis=1)
+    np.testing.assert_allclose(summarise_curves(same, 1.0)["strict_mean_se"], 0.0, atol=1e-9)  # mean's rounding
+
+
 def test_summarise_curves_rejects_bad_input():
     with pytest.raises(ValueError, match="shape"):
         summarise_curves(np.ones((3, 4)), 1.0)
@@ -168,6 +213,7 @@ def test_same_evaluation_twice_gives_identical_json():
     assert runs[0]["variant"] == {"update": "likelihood", "device": "ideal", "phase_range": "half",
                                   "env_kwargs": {"n_particles": 64}, "info": {}}
     assert sorted(runs[0]["summary"]) == ["10"] and len(runs[0]["curves"]["strict_mean"]) == 12
+    assert runs[0]["schema_version"] == SCHEMA_VERSION and runs[0]["summary"]["10"]["strict_mean_over_bound_se"] > 0
 
 
 def test_evaluation_seeds_are_disjoint_from_training_seeds():
@@ -208,12 +254,37 @@ def fixture_results():
     (lambda r: r["seeds"].update(evaluation=5), "seeds/evaluation"),
     (lambda r: r["curves"]["paper_metric"].pop(), "curves/paper_metric has 99 entries"),
     (lambda r: r["summary"].pop("30"), "summary must hold"),
+    (lambda r: r["summary"]["10"].pop("strict_mean_se"), "'strict_mean_se' is a required property"),
+    (lambda r: r["curves"]["strict_mean_over_bound_se"].pop(), "curves/strict_mean_over_bound_se has 99 entries"),
 ])
 def test_schema_rejects_malformed_results(fixture_results, mutate, message):
     broken = copy.deepcopy(fixture_results)
     mutate(broken)
     with pytest.raises(ValueError, match=message):
         validate_results(broken)
+
+
+def test_schema_version_1_files_are_rejected_naming_the_version(tmp_path, fixture_results):
+    old = copy.deepcopy(fixture_results)  # a version 1 file: no standard errors
+    old["schema_version"] = 1
+    for entry in (old["curves"], *old["summary"].values()):
+        del entry["strict_mean_se"], entry["strict_mean_over_bound_se"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match=f"old.json is not a valid results file: schema_version is 1, .*"
+                                         f"reads schema_version {SCHEMA_VERSION}"):
+        load_results(tmp_path / "old.json")
+
+
+def test_make_results_reruns_a_stale_entry_at_its_recorded_sizes(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))  # make_results imports its sibling scripts
+    make_results = load_script("scripts/make_results.py")
+    data = json.loads((FIXTURES / "mz_zero.json").read_text())
+    data["schema_version"] = 1
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert make_results.recorded_sizes(tmp_path / "old.json") == {"n_truths": 2, "repetitions": 2, "n_probes": 100}
+    (tmp_path / "garbage.json").write_text("{not json")
+    assert make_results.recorded_sizes(tmp_path / "garbage.json") == {}
+    assert make_results.recorded_sizes(tmp_path / "missing.json") == {}
 
 
 def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
@@ -246,7 +317,11 @@ def test_leaderboard_builds_from_fixture_results(tmp_path):
     fourarm = {name: load_results(FIXTURES / f"fourarm_{name}.json") for name in ("zero", "half")}
     best = min(fourarm, key=lambda n: fourarm[n]["summary"]["100"]["strict_mean_over_bound"])
     assert f"fourarm_{best}.json" in rows[0]
-    assert f"{fourarm[best]['summary']['100']['strict_mean_over_bound']:.3f}" in rows[0]
+    for n in ("10", "30", "100"):  # the strict figure with its standard error at every N shown
+        row = fourarm[best]["summary"][n]
+        assert f"{row['strict_mean_over_bound']:.3f} ± {row['strict_mean_over_bound_se']:.3f}" in rows[0]
+    assert "standard error over the repetitions with the truths held fixed" in text
+    assert "two standard errors are not resolved" in text
 
 
 def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
