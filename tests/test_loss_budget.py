@@ -1,0 +1,145 @@
+"""scripts/loss_budget.py: the probes' information, the reference filter, the page."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from baselines import make_agent
+from interferometer_gym.physics import FourArmInterferometer, MachZehnder
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture(scope="module")
+def budget():
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import loss_budget  # scripts/loss_budget.py
+
+        yield loss_budget
+    finally:
+        sys.path.remove(str(SCRIPTS))
+        sys.modules.pop("loss_budget", None)
+
+
+def test_probe_information_of_a_constant_probe_is_the_inverse_fisher_trace_over_n(budget):
+    model = FourArmInterferometer()
+    truths = np.array([[1.0, 2.0, 0.5], [0.4, 0.4, 2.9]])
+    theta = np.array([0.3, -0.2, 0.15])
+    controls = np.broadcast_to(theta - truths[:, None, :], (2, 6, 3))
+    expected = np.trace(np.linalg.inv(model.fisher_information(theta))) / np.arange(1, 7)
+    np.testing.assert_allclose(budget.probe_information_bound(model, truths, controls), np.tile(expected, (2, 1)))
+    # the MZ probe carries unit information at every phase: 1 / t exactly
+    mz = budget.probe_information_bound(MachZehnder(), np.array([[1.0]]), np.linspace(-3, 3, 5)[None, :, None])
+    np.testing.assert_allclose(mz[0], 1.0 / np.arange(1, 6))
+
+
+def test_probe_information_is_infinite_while_singular(budget):
+    # F_C is singular where theta_3 = theta_1 + theta_2: repeating such a probe never informs all phases
+    truth = np.array([[1.0, 1.0, 1.0]])
+    controls = np.broadcast_to(np.array([0.2, 0.1, 0.3]) - truth, (1, 4, 3))
+    bound = budget.probe_information_bound(FourArmInterferometer(), truth, controls)
+    assert np.all(np.isinf(bound))
+    with pytest.raises(ValueError, match="do not match"):
+        budget.probe_information_bound(FourArmInterferometer(), np.ones((2, 3)), np.zeros((1, 4, 3)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(controls=arrays(float, (7, 3), elements=st.floats(-np.pi, 0.0)), seed=st.integers(0, 1000))
+def test_probe_information_depends_on_the_set_of_probes_and_never_grows(budget, controls, seed):
+    model, truth = FourArmInterferometer(), np.array([[1.1, 0.7, 2.2]])
+    bound = budget.probe_information_bound(model, truth, controls[None])
+    shuffled = budget.probe_information_bound(model, truth, np.random.default_rng(seed).permutation(controls)[None])
+    np.testing.assert_allclose(bound[0, -1], shuffled[0, -1], rtol=1e-8)
+    finite = bound[0][np.isfinite(bound[0])]
+    assert np.all(np.diff(finite) <= 1e-9 * finite[:-1])
+
+
+@pytest.mark.parametrize("resample, rtol", [(False, 0.03), (True, 0.25)])
+def test_reference_filter_matches_the_exact_grid_posterior(budget, resample, rtol):
+    # MZ on [0, pi] probed near c = 0, truths away from the edges: unimodal posteriors. Importance
+    # sampling has only Monte Carlo error; Liu-West resampling also reshapes the posterior (a Gaussian
+    # kernel), by up to about 15% in variance here, and recovers at its next resampling.
+    rng = np.random.default_rng(3)
+    n_runs, n_probes = 4, 30
+    truths = rng.uniform(1.2, 1.9, (n_runs, 1))
+    controls = rng.uniform(-0.3, 0.3, (n_runs, n_probes, 1))
+    p0_true = np.cos((truths[:, None, :] + controls)[..., 0] / 2) ** 2
+    outcomes = (rng.random((n_runs, n_probes)) >= p0_true).astype(np.int64)
+    qloss, trace = budget.reference_filter("MZ-v0", {"phase_range": "half"}, 100_000, truths, controls, outcomes,
+                                           seed=7, resample=resample)
+    # exact posterior on a fine grid over [0, pi] with P(0 | theta) = cos^2(theta / 2)
+    grid = np.linspace(0, np.pi, 20_001)
+    p0 = np.cos((grid[None, None, :] + controls) / 2) ** 2
+    likelihood = np.where(outcomes[..., None] == 0, p0, 1 - p0)
+    for t in range(n_probes):
+        post = likelihood[:, : t + 1].prod(axis=1)
+        post /= post.sum(axis=1, keepdims=True)
+        mean = post @ grid
+        var = post @ grid ** 2 - mean ** 2
+        np.testing.assert_allclose(trace[:, t], var, rtol=rtol)
+        # the mean, through |mean - truth| = sqrt(Qloss), to a fraction of the posterior width
+        assert np.all(np.abs(np.sqrt(qloss[:, t]) - np.abs(mean - truths[:, 0])) <= rtol * np.sqrt(var)), t
+
+
+def test_loss_budget_small_run_and_its_page(budget, tmp_path):
+    import gymnasium as gym
+
+    agent = make_agent("random", gym.make("FourArm-v0"), seed=0)
+    result = budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"},
+                                {"n_particles": 200}, n_truths=3, repetitions=2, reference_particles=500)
+    assert list(result["budget"]) == ["10", "30", "100"] and result["n_truths"] == 3
+    for row in result["budget"].values():
+        assert sorted(row) == sorted(budget.COLUMNS) and all(np.isfinite(v) and v > 0 for v in row.values())
+    # random probes are far from optimal: their information bound is well above the QCRB
+    assert result["budget"]["100"]["probe_information"] > 1.2
+    text = budget.page([("random", result)], "python scripts/loss_budget.py --page x.md")
+    assert "| random | 100 |" in text and "do not edit by hand" in text
+    json.dumps(result)  # JSON-serialisable as written by --out
+
+
+def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):
+    import gymnasium as gym
+
+    agent = make_agent("random", gym.make("FourArm-v0"), seed=0)
+    with pytest.raises(ValueError, match="known model.*imperfect"):
+        budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "imperfect"})
+    with pytest.raises(ValueError, match="reference_particles"):
+        budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"}, reference_particles=0)
+    out = tmp_path / "budget.json"
+    out.write_text("{}")
+    with pytest.raises(SystemExit, match="--overwrite"):
+        budget.main(["--agent", "random", "--out", str(out)])
+    assert out.read_text() == "{}"
+
+
+def test_loss_budget_page_agrees_with_the_shipped_results():
+    """The page's env-filter column replays the evaluator's episodes, so it must equal the results
+    files' strict mean / bound: a stale page (agent retrained, protocol changed) fails here."""
+    import re
+
+    from interferometer_gym.evaluation import load_results
+
+    root = SCRIPTS.parent
+    text = (root / "docs" / "loss-budget.md").read_text()
+    heading = re.compile(r"^## (\w+)-v0, update=(\w+), device=(\w+), phase range (\w+)$")
+    checked, variant = 0, None
+    for line in text.splitlines():
+        if match := heading.match(line):
+            env, update, device, phase_range = match.groups()
+            variant = [env.lower(), update, device] + ([phase_range] if env == "MZ" else [])
+        elif variant and re.match(r"^\| [a-z-]+ \| \d+ \|", line):
+            agent, n, env_filter = (cell.strip() for cell in line.strip("|").split("|")[:3])
+            name = "_".join([*variant, agent.replace("-", ""), "core"]) + ".json"
+            results = load_results(root / "results" / name)
+            assert float(env_filter) == pytest.approx(results["summary"][n]["strict_mean_over_bound"], abs=0.0051), name
+            checked += 1
+    assert checked >= 20
