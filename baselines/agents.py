@@ -19,6 +19,7 @@ import numpy as np
 
 import interferometer_gym
 from interferometer_gym.envs.variants import FAMILIES, Family, Variant
+from interferometer_gym.evaluation import jsonable
 
 __all__ = [
     "AGENT_CLASSES",
@@ -112,25 +113,6 @@ def metadata_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def _jsonable(value: Any) -> Any:
-    """Metadata values as JSON types (numpy scalars and arrays included).
-
-    Other objects (a calibration data set or a trained posterior passed as an env kwarg) are recorded
-    by their ``repr``: the metadata describes them, the agent file does not hold them.
-    """
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return repr(value)
-
-
 class Agent:
     """Base class: the SB3-style ``predict``, metadata, and saving/loading.
 
@@ -194,7 +176,7 @@ class Agent:
                 raise FileExistsError(f"{p} exists; pass overwrite=True to replace it")
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **self.arrays())
-        meta_path.write_text(json.dumps(_jsonable(self.metadata), indent=2, sort_keys=True) + "\n")
+        meta_path.write_text(json.dumps(jsonable(self.metadata), indent=2, sort_keys=True) + "\n")
         return path
 
     @staticmethod
