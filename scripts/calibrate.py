@@ -47,7 +47,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--points", type=int, help="grid points per axis (default: the shipped grid)")
     parser.add_argument("--repetitions", type=int, help="probes per grid point (default: the shipped grid)")
     parser.add_argument("--seed", type=int, default=0, help="collection and training seed")
-    parser.add_argument("--held-out", type=Path, help="with --data: a second recording over the same grid")
+    parser.add_argument("--held-out", type=Path,
+                        help="with --data: a second recording over the same grid (.npz, or .csv with --family)")
     parser.add_argument("--no-surrogate", action="store_true", help="train only the NN posterior")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
@@ -71,6 +72,11 @@ def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:
     return grid, args.repetitions or reps, phase_range
 
 
+def load_recording(path: Path, family: str | None) -> CalibrationData:
+    """A calibration recording from ``.npz``, or from ``.csv`` (which needs ``--family``)."""
+    return CalibrationData.from_csv(path, family=family) if path.suffix == ".csv" else CalibrationData.load(path)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     device, held_out = None, None
@@ -82,9 +88,8 @@ def main(argv: list[str] | None = None) -> None:
                            metadata={"seed": args.seed + 1})
         name = args.name or f"{args.family.lower()}-{phase_range}-{args.device}"
     else:
-        load = CalibrationData.from_csv if args.data.suffix == ".csv" else CalibrationData.load
-        data = load(args.data, family=args.family) if args.data.suffix == ".csv" else load(args.data)
-        held_out = CalibrationData.load(args.held_out) if args.held_out else None
+        data = load_recording(args.data, args.family)
+        held_out = load_recording(args.held_out, args.family) if args.held_out else None
         name = args.name or args.data.stem
     paths = {kind: args.out / f"{name}.{kind}.npz" for kind in ("calibration", "nn", "surrogate")}
     if args.no_surrogate:

@@ -334,6 +334,13 @@ def test_calibrate_script_quick(tmp_path):
     again = subprocess.run([sys.executable, str(script), "--device", "imperfect", "--family", "MZ", "--quick",
                             "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, check=False)
     assert again.returncode != 0 and "overwrite" in again.stderr
+    # lab data as CSV, with a CSV held-out recording
+    csv = data.to_csv(tmp_path / "lab.csv")
+    lab = subprocess.run([sys.executable, str(script), "--data", str(csv), "--held-out", str(csv), "--family", "MZ",
+                          "--quick", "--no-surrogate", "--out", str(tmp_path / "lab")],
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert lab.returncode == 0, lab.stderr
+    assert "held-out" in lab.stdout and (tmp_path / "lab" / "lab.nn.npz").exists()
 
 
 @pytest.mark.slow
