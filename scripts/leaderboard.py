@@ -107,7 +107,10 @@ def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
         for _, res in sorted(entries, key=lambda e: rank_key(e[1])):
             color = colors[res["agent"]["name"]]
             n = res["curves"]["n"]
-            ax.plot(n, res["curves"]["strict_mean_over_bound"], color=color, label=res["agent"]["name"])
+            strict = np.asarray(res["curves"]["strict_mean_over_bound"])
+            se = np.asarray(res["curves"]["strict_mean_over_bound_se"])
+            ax.plot(n, strict, color=color, label=res["agent"]["name"])
+            ax.fill_between(n, np.maximum(strict - 2 * se, 1e-3), strict + 2 * se, color=color, alpha=0.15, linewidth=0)
             ax.plot(n, res["curves"]["paper_metric_over_bound"], color=color, linestyle="--")
         ax.axhline(1.0, color="black", linewidth=0.8)
         ax.set_yscale("log")
@@ -117,8 +120,8 @@ def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
         ax.legend(fontsize=7)
     for ax in axes[len(groups):]:
         ax.set_axis_off()
-    fig.text(0.5, 0.005, "solid: strict mean over all runs; dashed: paper metric (mean over truths of the median); "
-             "black line: the quantum Cramér-Rao bound", ha="center", fontsize=8)
+    fig.text(0.5, 0.005, "solid: strict mean over all runs, band +- 2 standard errors; dashed: paper metric (mean over "
+             "truths of the median); black line: the quantum Cramér-Rao bound", ha="center", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure)
