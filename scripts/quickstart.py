@@ -53,12 +53,14 @@ def print_table(results: dict[str, dict[str, Any]]) -> None:
     print(f"\nQloss / bound (2.5/N) on {ENV_ID}, first {next(iter(results.values()))['n_truths']} core truths "
           f"x {next(iter(results.values()))['repetitions']} repetitions:")
     print(f"  {'agent':<16}" + "".join(f"{'median N=' + str(n):>14}" for n in ns)
-          + "".join(f"{'mean N=' + str(n):>12}" for n in ns))
+          + "".join(f"{'mean N=' + str(n):>16}" for n in ns))
     for name, res in results.items():
         s = res["summary"]
         print(f"  {name:<16}" + "".join(f"{s[str(n)]['paper_metric_over_bound']:>14.2f}" for n in ns)
-              + "".join(f"{s[str(n)]['strict_mean_over_bound']:>12.2f}" for n in ns))
-    print("  (median: mean over truths of the median over repetitions, the paper's figure; mean: over all runs)")
+              + "".join(f"{s[str(n)]['strict_mean_over_bound']:>9.2f} ± {s[str(n)]['strict_mean_over_bound_se']:.2f}"
+                        for n in ns))
+    print("  (median: mean over truths of the median over repetitions, the paper's figure; mean: over all runs,"
+          " ± its standard error)")
 
 
 def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
