@@ -38,6 +38,7 @@ from interferometer_gym.envs.variants import FAMILIES, make_variant
 from interferometer_gym.evaluation import (
     DEFAULT_PHASE_RANGE,
     EVALUATION_SEED,
+    FAMILY_OF_ENV,
     PROTOCOLS,
     SUMMARY_PROBES,
     check_agent_variant,
@@ -82,9 +83,9 @@ def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, tru
     sampling). Run ``r`` draws its particles and moves from ``default_rng([seed, r])``. Returns the
     Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``.
     """
-    family_name = env_id.removesuffix("-v0")
-    reference = make_variant(family_name, variant.get("phase_range", DEFAULT_PHASE_RANGE[env_id]), "likelihood",
-                             "ideal", n_particles=n_particles, visibility=visibility)
+    phase_range = variant.get("phase_range", DEFAULT_PHASE_RANGE[env_id])
+    reference = make_variant(FAMILY_OF_ENV[env_id], phase_range, "likelihood", "ideal", n_particles=n_particles,
+                             visibility=visibility)
     fam = reference.family
     n_runs, n_probes = outcomes.shape
     qloss, trace = np.empty((n_runs, n_probes)), np.empty((n_runs, n_probes))
@@ -124,7 +125,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     controls = record["control"].reshape(run_truths.shape[0], sizes["n_probes"], -1)
     outcomes = record["outcome"].reshape(run_truths.shape[0], sizes["n_probes"])
     visibility = float(env_kwargs.get("visibility", 1.0))
-    family = FAMILIES[(env_id.removesuffix("-v0"), described["phase_range"])]
+    family = FAMILIES[(FAMILY_OF_ENV[env_id], described["phase_range"])]
     probe_bound = probe_information_bound(family.ideal_model(visibility), run_truths, controls)
     ref_qloss, ref_trace = reference_filter(env_id, described, reference_particles, run_truths, controls,
                                             outcomes, seed, visibility=visibility)
