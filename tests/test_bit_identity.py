@@ -1,0 +1,165 @@
+"""Bit identity: seeded rollouts of every shipped env variant and agent equal those recorded before a refactor.
+
+``tests/fixtures/rollouts.npz`` was recorded on main before the architecture refactor (issue 10), by
+running this file as a script: ``python tests/test_bit_identity.py [--overwrite]``. The tests replay
+the same rollouts through the public interface (``gym.make``, ``gym.make_vec``, ``baselines``,
+``interferometer_gym.evaluation.rollout_info``) and demand equality bit for bit: observations,
+rewards, terminations and every step-info entry, single and vector env, and the Qloss and controls
+of every agent of ``results/*.json`` on its first core-protocol episodes (2 truths x 2 repetitions).
+Re-record only for a deliberate behaviour change, and say so in the commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+FIXTURE = Path(__file__).parent / "fixtures" / "rollouts.npz"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+#: (label, env id, kwargs, steps): single-env and vector-env rollouts under random actions.
+ENV_CASES: list[tuple[str, str, dict[str, Any], int]] = [
+    ("mz_full", "interferometer_gym:MZ-v0", {}, 30),
+    ("mz_half", "interferometer_gym:MZ-v0", {"phase_range": "half"}, 30),
+    ("mz_vis", "interferometer_gym:MZ-v0", {"visibility": 0.9}, 30),
+    ("mz_imperfect", "interferometer_gym:MZ-v0", {"device": "imperfect"}, 30),
+    ("fa_likelihood", "interferometer_gym:FourArm-v0", {}, 30),
+    ("fa_likelihood_chip", "interferometer_gym:FourArm-v0", {"device": "imperfect"}, 30),
+    ("fa_grid", "interferometer_gym:FourArm-v0", {"particles": "grid", "n_particles": 512}, 30),
+    ("fa_noresample", "interferometer_gym:FourArm-v0", {"resample": False, "n_particles": 300}, 30),
+    ("fa_learned", "interferometer_gym:FourArm-v0", {"update": "learned"}, 30),
+    ("fa_learned_chip", "interferometer_gym:FourArm-v0", {"update": "learned", "device": "imperfect"}, 30),
+    ("fa_frequency", "interferometer_gym:FourArm-v0", {"update": "frequency"}, 30),
+    ("fa_surrogate", "interferometer_gym:FourArm-v0", {"update": "surrogate", "n_particles": 200}, 12),
+    ("fa_device", "interferometer_gym:FourArm-v0", {"update": "device", "device": "imperfect",
+                                                     "n_particles": 200}, 12),
+]
+#: The step-info entries recorded.
+INFO_KEYS = ("true_phase", "estimate", "qloss", "outcome", "probes_used", "control", "belief_fallback")
+N_PROBES = 10  # short episodes, so that the rollouts cross episode ends and autoresets
+NUM_ENVS = 3
+
+def agent_cases() -> list[tuple[str, str, dict[str, Any], str]]:
+    """One case per shipped results file: its env, variant kwargs and agent."""
+    cases = []
+    for path in sorted(RESULTS.glob("*.json")):
+        data = json.loads(path.read_text())
+        name = data["agent"]["name"].replace("-", "_")
+        cases.append((path.stem, data["env"], dict(data["variant"]["env_kwargs"]), name))
+    return cases
+
+
+def single_rollout(env_id: str, kwargs: dict[str, Any], steps: int) -> dict[str, np.ndarray]:
+    env = gym.make(env_id, n_probes=N_PROBES, **kwargs)
+    rng = np.random.default_rng(7)
+    out: dict[str, list] = {"obs": [], "reward": [], "terminated": [], **{k: [] for k in INFO_KEYS}}
+    obs, info = env.reset(seed=11)
+    out["obs"].append(obs)
+    for _ in range(steps):
+        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        out["obs"].append(obs)
+        out["reward"].append(reward)
+        out["terminated"].append(terminated)
+        for k in INFO_KEYS:
+            out[k].append(info[k])
+        if terminated or truncated:
+            obs, info = env.reset()
+            out["obs"].append(obs)
+    env.close()
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def vector_rollout(env_id: str, kwargs: dict[str, Any], steps: int) -> dict[str, np.ndarray]:
+    env = gym.make_vec(env_id, num_envs=NUM_ENVS, vectorization_mode="vector_entry_point", n_probes=N_PROBES,
+                       **kwargs)
+    rng = np.random.default_rng(8)
+    out: dict[str, list] = {"obs": [], "reward": [], "terminated": [], **{k: [] for k in INFO_KEYS}}
+    obs, info = env.reset(seed=21)
+    out["obs"].append(obs)
+    for _ in range(steps):
+        actions = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        out["obs"].append(obs)
+        out["reward"].append(reward)
+        out["terminated"].append(terminated)
+        for k in INFO_KEYS:
+            out[k].append(info[k])
+    env.close()
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def agent_rollout(env_id: str, kwargs: dict[str, Any], name: str) -> np.ndarray:
+    """Qloss (2 truths x 2 repetitions x 100 probes) of the agent on the first core-protocol episodes."""
+    import baselines
+    from interferometer_gym.evaluation import EVALUATION_SEED, protocol_truths, rollout_info
+
+    gym_id = f"interferometer_gym:{env_id}"
+    if name in ("cem", "ppo"):
+        agent = baselines.load_agent(name, env_id=env_id, **kwargs)
+    else:
+        agent = baselines.make_agent(name, gym.make(gym_id, **kwargs), seed=0)
+    phase_range = kwargs.get("phase_range")
+    truths = protocol_truths(env_id, "core", phase_range)[:2]
+    info = rollout_info(agent, gym_id, kwargs, truths, 2, EVALUATION_SEED, keys=("qloss", "control"))
+    return np.stack([info["qloss"], info["control"].sum(axis=-1)])
+
+
+def record() -> dict[str, np.ndarray]:
+    arrays: dict[str, np.ndarray] = {}
+    for label, env_id, kwargs, steps in ENV_CASES:
+        for mode, fn in (("single", single_rollout), ("vector", vector_rollout)):
+            for key, value in fn(env_id, kwargs, steps).items():
+                arrays[f"env/{label}/{mode}/{key}"] = value
+        print("recorded", label, flush=True)
+    for stem, env_id, kwargs, name in agent_cases():
+        arrays[f"agent/{stem}"] = agent_rollout(env_id, kwargs, name)
+        print("recorded", stem, flush=True)
+    return arrays
+
+
+ROLLOUTS = {"single": single_rollout, "vector": vector_rollout}
+
+
+@pytest.fixture(scope="module")
+def recorded() -> dict[str, np.ndarray]:
+    with np.load(FIXTURE) as data:
+        return dict(data)
+
+
+@pytest.mark.parametrize("mode", sorted(ROLLOUTS))
+@pytest.mark.parametrize("case", ENV_CASES, ids=[c[0] for c in ENV_CASES])
+def test_env_rollouts_match_recording(recorded, case, mode):
+    label, env_id, kwargs, steps = case
+    for key, value in ROLLOUTS[mode](env_id, kwargs, steps).items():
+        np.testing.assert_array_equal(value, recorded[f"env/{label}/{mode}/{key}"], err_msg=f"{label} {mode} {key}")
+
+
+@pytest.mark.parametrize("case", agent_cases(), ids=[c[0] for c in agent_cases()])
+def test_agent_rollouts_match_recording(recorded, case):
+    stem, env_id, kwargs, name = case
+    np.testing.assert_array_equal(agent_rollout(env_id, kwargs, name), recorded[f"agent/{stem}"], err_msg=stem)
+
+
+def test_every_results_file_is_covered(recorded):
+    assert {f"agent/{c[0]}" for c in agent_cases()} <= set(recorded)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--overwrite", action="store_true", help=f"replace {FIXTURE.name} if it exists")
+    args = parser.parse_args()
+    if FIXTURE.exists() and not args.overwrite:
+        raise SystemExit(f"{FIXTURE} exists; pass --overwrite to replace it")
+    np.savez_compressed(FIXTURE, **record())
+    print("wrote", FIXTURE)
+
+
+if __name__ == "__main__":
+    main()
