@@ -18,7 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
-from interferometer_gym.envs.variants import FAMILIES, Family, Variant
+from interferometer_gym.families import Family, family_spec
+from interferometer_gym.variant import Variant
 from interferometer_gym.evaluation import jsonable
 
 __all__ = [
@@ -60,7 +61,6 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
     """
     inner = native_env(env)
     variant = inner.variant
-    phase_range = next(r for (name, r), fam in FAMILIES.items() if fam is variant.family)
     spec = getattr(inner, "spec", None) or getattr(env, "spec", None)
     if spec is None:
         raise TypeError(f"{env!r} has no spec; make it with gymnasium.make or gymnasium.make_vec")
@@ -69,7 +69,7 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
         "family": variant.family.name,
         "update": variant.update,
         "device": variant.device_name,
-        "phase_range": phase_range,
+        "phase_range": variant.family.phase_range,
         "n_particles": variant.n_particles,
         "n_probes": inner.n_probes,
         "package_version": interferometer_gym.__version__,
@@ -81,7 +81,7 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
 def variant_kwargs(metadata: dict[str, Any]) -> dict[str, Any]:
     """The env kwargs that rebuild the variant named in ``metadata`` (update, device, phase range)."""
     kwargs = {"update": metadata["update"], "device": metadata["device"]}
-    if sum(1 for name, _ in FAMILIES if name == metadata["family"]) > 1:  # only MZ has a phase_range kwarg
+    if len(family_spec(metadata["family"]).phase_ranges) > 1:  # a single-range family has no phase_range kwarg
         kwargs["phase_range"] = metadata["phase_range"]
     return kwargs
 

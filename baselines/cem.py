@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from interferometer_gym.envs.variants import FAMILIES, Family
+from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
 
 from .agents import Agent, env_metadata, observation_dim
 from .features import check_action_map, env_actions, feature_dim, policy_features
@@ -33,7 +33,7 @@ __all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPoli
            "check_training_seed", "check_truth_margin", "train_cem", "training_truths"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
-TRAINING_SEED_LIMIT = 10**6
+TRAINING_SEED_LIMIT = EVALUATION_SEED
 
 
 def check_training_seed(seed: int) -> int:

@@ -20,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
-from interferometer_gym.envs.variants import FAMILIES
+from interferometer_gym.families import EVALUATION_SEED, FAMILIES
 
 from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
 from .cem import check_training_seed
@@ -150,8 +150,9 @@ def train_ppo(
     """Train SB3 PPO on ``num_envs`` rows of the native vector env; ``callback`` gets one row per rollout."""
     config = config or PPOConfig()
     seed = check_training_seed(seed)
-    if seed + config.num_envs > 10**6:
-        raise ValueError(f"seed + num_envs must stay below 10**6 (the evaluation seeds), got {seed + config.num_envs}")
+    if seed + config.num_envs > EVALUATION_SEED:
+        raise ValueError(f"seed + num_envs must stay below {EVALUATION_SEED} (the evaluation seeds), "
+                         f"got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
     torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
     vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, config.action_map, config.truth_margin,

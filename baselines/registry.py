@@ -15,7 +15,7 @@ import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
-from interferometer_gym.envs.variants import FAMILIES
+from interferometer_gym.families import family_of_env
 
 from .agents import Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
 from .greedy import FisherGreedyAgent
@@ -53,10 +53,9 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
         raise TypeError(f"unknown variant kwarg(s) {sorted(unknown)}; valid: ['device', 'phase_range', 'update']")
     env_class = load_env_creator(gym.spec(env_id).entry_point)
     params = inspect.signature(env_class).parameters
-    ranges = [r for family, r in FAMILIES if family == env_class.family_name]
     resolved = {"env_id": env_id}
     for key in ("update", "device", "phase_range"):
-        default = params[key].default if key in params else ranges[0]  # no kwarg: the family has one range
+        default = params[key].default if key in params else family_of_env(env_id).default_range  # no kwarg: one range
         resolved[key] = variant.get(key, default)
     if not isinstance(resolved["device"], str):
         raise TypeError(f"pretrained agents are named by a device name, got {resolved['device']!r}")

@@ -21,21 +21,21 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from .physics import model_for
-
-if TYPE_CHECKING:
-    from .devices import Device
+from .devices import Device
+from .families import FAMILY_SPECS, family_spec
+from .physics import as_settings
 
 __all__ = [
     "FORMAT_VERSION",
     "REQUIRED_METADATA",
     "CalibrationData",
     "GridSpec",
+    "RecordedDevice",
     "collect",
     "infer_grid",
     "open_for_writing",
@@ -261,10 +261,7 @@ class CalibrationData:
         if missing:
             raise ValueError(f"metadata lacks required keys {missing}; required: {list(REQUIRED_METADATA)}")
         meta = self.metadata
-        try:
-            model = model_for(meta["family"])
-        except ValueError:
-            raise ValueError(f"metadata family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
+        model = family_spec(meta["family"]).model_factory()
         settings, counts = self.settings, self.counts
         if settings.ndim != 2 or settings.shape[1] != model.n_phases:
             raise ValueError(
@@ -407,11 +404,8 @@ class CalibrationData:
         if family is not None:
             meta["family"] = family
         if "family" not in meta:
-            raise ValueError("from_csv needs family='MZ' or 'FourArm' (or a family in the metadata)")
-        try:
-            model = model_for(meta["family"])
-        except ValueError:
-            raise ValueError(f"family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
+            raise ValueError(f"from_csv needs family= one of {sorted(FAMILY_SPECS)} (or a family in the metadata)")
+        model = family_spec(meta["family"]).model_factory()
         k, d = model.n_phases, model.n_outcomes
         rows = list(csv.reader(io.StringIO("\n".join(line for line in lines if not line.startswith("#")))))
         rows = [row for row in rows if row]
@@ -496,8 +490,6 @@ def collect(
     ``device_params``; ``metadata`` adds or overrides keys (e.g. ``seed``, the integer that made
     ``rng``). ``progress`` shows a tqdm bar over chunks of ``chunk_size`` settings.
     """
-    from .devices import Device  # devices build on calibration data, so import at call time
-
     if not isinstance(device, Device):
         raise TypeError(f"device must be a Device (wrap a model in IdealDevice), got {type(device).__name__}")
     if not isinstance(rng, np.random.Generator):
@@ -526,5 +518,27 @@ def collect(
             probs = probs / probs.sum(axis=1, keepdims=True)  # rounding: multinomial wants sums <= 1
             counts[start:stop] = rng.multinomial(int(repetitions), probs)
             bar.update(stop - start)
-    labels = getattr(device, "outcome_labels", None) or model_for(device.family).outcome_labels
+    labels = getattr(device, "outcome_labels", None) or family_spec(device.family).model_factory().outcome_labels
     return CalibrationData(settings, counts, labels, meta)
+
+
+class RecordedDevice(Device):
+    """Outcomes from recorded data (the paper's offline protocol): the frequencies of a (high-statistics)
+    calibration grid at the grid point nearest to ``theta`` (periodic wrap on periodic grids)."""
+
+    def __init__(self, data: CalibrationData, name: str = "recorded"):
+        if not isinstance(data, CalibrationData):
+            raise TypeError(f"RecordedDevice needs CalibrationData, got {type(data).__name__}")
+        self.data = data
+        self.family = data.family
+        self.n_phases, self.n_outcomes = data.n_phases, data.n_outcomes
+        self.outcome_labels = data.outcome_labels
+        self.name = name
+        self._frequencies = data.frequencies
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        theta = as_settings(theta, self.n_phases)
+        return self._frequencies[self.data.nearest_index(theta)]
+
+    def __repr__(self) -> str:
+        return f"RecordedDevice({self.data!r})"

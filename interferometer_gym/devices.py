@@ -7,39 +7,41 @@ would). Estimators never look inside a device: they see outcomes, or a calibrati
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import numpy as np
 
-from .calibration import CalibrationData
+from .families import family_spec
 from .likelihoods import LikelihoodProxy, ModelLikelihood
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = [
+    "CHIPS",
     "CHIP_SEED",
     "Device",
     "DeviceLikelihood",
     "IdealDevice",
     "ImperfectChip",
     "ImperfectMZ",
-    "RecordedDevice",
     "coupler",
     "make_chip",
     "quarter_unitary",
 ]
 
 
-class Device:
-    """Base class: ``probabilities(theta)`` of shape ``(B, n_outcomes)`` and :meth:`sample`."""
+class Device(ABC):
+    """Base class: subclasses set ``family``, ``n_phases``, ``n_outcomes`` and implement :meth:`probabilities`;
+    :meth:`sample` draws from them."""
 
     name: str = "device"
     family: str
     n_phases: int
     n_outcomes: int
 
+    @abstractmethod
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """Outcome probabilities at settings ``theta`` (shape ``(..., k)``), shape ``(..., n_outcomes)``."""
-        raise NotImplementedError
 
     def sample(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         """One outcome per row of ``theta`` (shape ``(B, k)``), row ``b`` drawn with ``rngs[b]``.
@@ -147,7 +149,7 @@ class ImperfectChip(Device):
       detected events.
     """
 
-    family = "FourArm"
+    family = FourArmInterferometer.name
     n_phases = 3
     n_outcomes = 10
     outcome_labels = FourArmInterferometer.outcome_labels
@@ -210,7 +212,7 @@ class ImperfectMZ(Device):
     ``gain`` is a heater calibration error (the one-phase analogue of crosstalk).
     """
 
-    family = "MZ"
+    family = MachZehnder.name
     n_phases = 1
     n_outcomes = 2
     outcome_labels = MachZehnder.outcome_labels
@@ -258,7 +260,11 @@ def _draw_mz_knobs(rng: np.random.Generator) -> dict:
     }
 
 
-def make_chip(seed: int, family: str = "FourArm", **overrides) -> ImperfectChip | ImperfectMZ:
+#: The simulated imperfect chip of each family that has one: family name -> (knob drawer, chip class).
+CHIPS = {ImperfectChip.family: (_draw_fourarm_knobs, ImperfectChip), ImperfectMZ.family: (_draw_mz_knobs, ImperfectMZ)}
+
+
+def make_chip(seed: int, family: str = ImperfectChip.family, **overrides) -> ImperfectChip | ImperfectMZ:
     """An imperfect chip with every knob drawn reproducibly from ``np.random.default_rng(seed)``.
 
     FourArm: ``etas ~ 0.5 + N(0, 0.03)`` (8 couplers), ``quarter_offsets ~ N(0, 0.1)`` (2 x 4),
@@ -269,34 +275,12 @@ def make_chip(seed: int, family: str = "FourArm", **overrides) -> ImperfectChip 
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an integer, got {seed!r}")
-    draws = {"FourArm": (_draw_fourarm_knobs, ImperfectChip), "MZ": (_draw_mz_knobs, ImperfectMZ)}
-    if family not in draws:
-        raise ValueError(f"unknown family {family!r}; valid: {sorted(draws)}")
-    draw, chip_class = draws[family]
+    family_spec(family)  # an unknown family name is an error naming the families
+    if family not in CHIPS:
+        raise ValueError(f"family {family!r} has no simulated imperfect chip; chips exist for {sorted(CHIPS)}")
+    draw, chip_class = CHIPS[family]
     knobs = draw(np.random.default_rng(seed))
     unknown = sorted(set(overrides) - set(knobs))
     if unknown:
         raise ValueError(f"unknown {family} chip knobs {unknown}; valid: {sorted(knobs)}")
     return chip_class(**{**knobs, **overrides}, seed=int(seed))
-
-
-class RecordedDevice(Device):
-    """Outcomes from recorded data (the paper's offline protocol): the frequencies of a (high-statistics)
-    calibration grid at the grid point nearest to ``theta`` (periodic wrap on periodic grids)."""
-
-    def __init__(self, data: CalibrationData, name: str = "recorded"):
-        if not isinstance(data, CalibrationData):
-            raise TypeError(f"RecordedDevice needs CalibrationData, got {type(data).__name__}")
-        self.data = data
-        self.family = data.family
-        self.n_phases, self.n_outcomes = data.n_phases, data.n_outcomes
-        self.outcome_labels = data.outcome_labels
-        self.name = name
-        self._frequencies = data.frequencies
-
-    def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        theta = as_settings(theta, self.n_phases)
-        return self._frequencies[self.data.nearest_index(theta)]
-
-    def __repr__(self) -> str:
-        return f"RecordedDevice({self.data!r})"

@@ -11,7 +11,12 @@ Protocols (DESIGN.md section 7, documented in ``docs/protocol.md``):
 The truths are drawn once from :data:`TRUTHS_SEED` by :func:`generate_truths` and shipped in
 ``interferometer_gym/data/truths/truths.json`` (written by ``scripts/make_truths.py``). Evaluation
 episodes are seeded from :data:`EVALUATION_SEED` upwards (episode ``e`` gets ``seed + e``); training
-code uses seeds below ``10**6``, so evaluation never replays a training episode.
+code uses seeds below it, so evaluation never replays a training episode. The truth ranges, the
+margin and the seed boundary live in the family table, :mod:`interferometer_gym.families`.
+
+Any env, ``Interferometer-v0`` with a user model included, is evaluated with truths passed
+explicitly (``evaluate(..., truths=...)``, e.g. from :func:`draw_truths`, uniform in the box less
+:data:`CORE_MARGIN`).
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any object with
 ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)`` and an optional
@@ -21,7 +26,6 @@ Library code: ``interferometer_gym`` never imports ``baselines``; an agent is an
 from __future__ import annotations
 
 import json
-import math
 import re
 import time
 from collections.abc import Sequence
@@ -36,7 +40,7 @@ import jsonschema
 import numpy as np
 
 from . import __version__
-from .envs.variants import FAMILIES
+from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, family_of_env
 
 __all__ = [
     "CORE_MARGIN",
@@ -53,6 +57,7 @@ __all__ = [
     "TruthSet",
     "check_agent_variant",
     "describe_variant",
+    "draw_truths",
     "evaluate",
     "generate_truths",
     "jsonable",
@@ -70,10 +75,6 @@ __all__ = [
 
 #: Published seed of the shipped truths.
 TRUTHS_SEED = 20_240_531
-#: First evaluation seed; training seeds stay below it.
-EVALUATION_SEED = 10**6
-#: The ``core`` protocol keeps its truths this far (rad) inside the estimation box.
-CORE_MARGIN = 0.3
 #: Protocol sizes: truths, repetitions per truth, probes per episode.
 PROTOCOLS: dict[str, dict[str, int]] = {
     "core": {"n_truths": 100, "repetitions": 30, "n_probes": 100},
@@ -83,9 +84,9 @@ PROTOCOLS: dict[str, dict[str, int]] = {
 SUMMARY_PROBES = (10, 30, 100)
 #: A run is an outlier when its Qloss exceeds this many times the bound.
 OUTLIER_FACTOR = 10.0
-#: Default phase range of each env id (FourArm has only the half box (0, pi]^3).
-DEFAULT_PHASE_RANGE = {"MZ-v0": "full", "FourArm-v0": "half"}
-FAMILY_OF_ENV = {"MZ-v0": "MZ", "FourArm-v0": "FourArm"}
+# Views of the family table kept for the scripts until they read it directly (interferometer_gym.families).
+DEFAULT_PHASE_RANGE = {spec.env_id: spec.default_range for spec in FAMILY_SPECS.values()}
+FAMILY_OF_ENV = {spec.env_id: spec.name for spec in FAMILY_SPECS.values()}
 
 TRUTHS_FILE = "truths.json"
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
@@ -116,33 +117,27 @@ class TruthSet:
 
     @property
     def n_phases(self) -> int:
-        return FAMILIES[(FAMILY_OF_ENV[self.env_id], self.phase_range)].n_phases
+        return family_of_env(self.env_id).at(self.phase_range).n_phases
 
 
 def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) -> str:
     """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range."""
-    if env_id not in DEFAULT_PHASE_RANGE:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(DEFAULT_PHASE_RANGE)}")
+    spec = family_of_env(env_id)
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
-    phase_range = DEFAULT_PHASE_RANGE[env_id] if phase_range is None else phase_range
-    valid = sorted(r for f, r in FAMILIES if f == FAMILY_OF_ENV[env_id])
-    if phase_range not in valid:
-        raise ValueError(f"unknown phase_range {phase_range!r} for {env_id}; valid: {valid}")
-    return f"{env_id}/{phase_range}/{protocol}"
+    return f"{spec.env_id}/{spec.at(phase_range).phase_range}/{protocol}"
 
 
 def _truth_sets() -> dict[str, TruthSet]:
-    margin, pi = CORE_MARGIN, math.pi
-    sets = [
-        TruthSet("FourArm-v0", "half", "core", margin, pi - margin, "[)", 0),
-        TruthSet("FourArm-v0", "half", "paper", 0.0, pi, "(]", 1),
-        TruthSet("MZ-v0", "half", "core", margin, pi - margin, "[)", 2),
-        TruthSet("MZ-v0", "half", "paper", 0.0, pi, "(]", 3),
-        TruthSet("MZ-v0", "full", "core", margin, 2 * pi - margin, "[)", 4),
-        TruthSet("MZ-v0", "full", "paper", margin, 2 * pi - margin, "[)", 5),  # the paper's Fig. 2c range
-    ]
-    return {truth_set_key(s.env_id, s.protocol, s.phase_range): s for s in sets}
+    """The core and paper truth sets of every family and phase range of the table."""
+    sets = []
+    for spec in FAMILY_SPECS.values():
+        for name, box in spec.phase_ranges.items():
+            core_stream, paper_stream = box.streams
+            sets.append(TruthSet(spec.env_id, name, "core", box.low + CORE_MARGIN, box.high - CORE_MARGIN, "[)",
+                                 core_stream))
+            sets.append(TruthSet(spec.env_id, name, "paper", *box.paper_truths, paper_stream))
+    return {truth_set_key(s.env_id, s.protocol, s.phase_range): s for s in sorted(sets, key=lambda s: s.stream)}
 
 
 #: Every shipped truth set by key.
@@ -179,6 +174,19 @@ def protocol_truths(env_id: str, protocol: str, phase_range: str | None = None) 
     if key not in data["sets"]:
         raise ValueError(f"truth set {key!r} is not in the shipped file {truths_path()}")
     return np.array(data["sets"][key]["truths"], dtype=float)
+
+
+def draw_truths(family: Family, n_truths: int, seed: int, margin: float = CORE_MARGIN) -> np.ndarray:
+    """``n_truths`` truths uniform in the family's box shrunk by ``margin`` on each side, shape ``(n_truths, k)``.
+
+    The truths of any env (``env.unwrapped.variant.family``), a user model's included.
+    """
+    if isinstance(n_truths, bool) or not isinstance(n_truths, (int, np.integer)) or n_truths < 1:
+        raise ValueError(f"n_truths must be an integer >= 1, got {n_truths!r}")
+    low, high = family.low + margin, family.high - margin
+    if not np.all(low < high):
+        raise ValueError(f"margin {margin} leaves no room in the box [{family.low}, {family.high}]")
+    return low + (high - low) * np.random.default_rng(seed).random((int(n_truths), family.n_phases))
 
 
 # -- rollouts -------------------------------------------------------------------------------------
@@ -354,18 +362,22 @@ def jsonable(value: Any) -> Any:
 
 
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound``, ``env_kwargs``
-    and ``info`` (what the variant says about itself, e.g. which learned model it loaded)."""
+    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound`` (None for a
+    model without quantum Fisher information), ``env_kwargs`` and ``info`` (what the variant says about
+    itself, e.g. which learned model it loaded)."""
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
     try:
         variant = env.variant
-        phase_range = next(r for (f, r), fam in FAMILIES.items() if fam is variant.family)
+        try:
+            bound = variant.family.bound
+        except NotImplementedError:  # a user model without quantum Fisher information: evaluate() says so
+            bound = None
         return {
             "update": variant.update,
             "device": variant.device_name,
-            "phase_range": phase_range,
-            "bound": float(variant.family.bound),
+            "phase_range": variant.family.phase_range,
+            "bound": bound,
             "env_kwargs": jsonable(env_kwargs),
             "info": jsonable(variant.info),
         }
@@ -403,18 +415,24 @@ def evaluate(
     n_probes: int | None = None,
     batch_size: int = 500,
     progress: bool = False,
+    truths: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Evaluate an agent with a protocol and return the results dict (schema :data:`RESULTS_SCHEMA`).
 
     ``n_truths`` (the first truths of the shipped set), ``repetitions`` and ``n_probes`` shrink the
     protocol for quick checks; the results record the sizes used and the leaderboard shows them.
     ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...).
+    ``truths`` (shape ``(n, k)``) replaces the shipped truth set, e.g. for ``Interferometer-v0`` with a
+    user model (see :func:`draw_truths`); the metrics need the model's bound (``quantum_fisher_information``).
     """
     if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
         raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
     sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None
     if sizes is None:
         raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
+    if truths is not None:
+        truths = np.asarray(truths, dtype=float)
+        sizes["n_truths"] = len(truths)
     for name, value in (("n_truths", n_truths), ("repetitions", repetitions), ("n_probes", n_probes)):
         if value is not None:
             if not isinstance(value, (int, np.integer)) or not 1 <= value <= sizes[name]:
@@ -425,8 +443,13 @@ def evaluate(
                          "a single run has no standard error to report")
     env_kwargs = dict(env_kwargs or {})
     variant = describe_variant(env_id, env_kwargs)
+    if variant["bound"] is None:
+        raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "
+                         f"the metrics against; implement it, or use rollout_qloss for the raw Qloss")
     check_agent_variant(agent, env_id, variant)
-    truths = protocol_truths(env_id, protocol, variant["phase_range"])[: sizes["n_truths"]]
+    if truths is None:
+        truths = protocol_truths(env_id, protocol, variant["phase_range"])
+    truths = truths[: sizes["n_truths"]]
 
     start = time.perf_counter()
     qloss = rollout_qloss(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed,

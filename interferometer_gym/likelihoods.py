@@ -15,6 +15,7 @@ probe costs no trigonometric function per particle.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Any
 
 import numba
@@ -25,15 +26,19 @@ from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as
 __all__ = ["LikelihoodProxy", "ModelLikelihood"]
 
 
-class LikelihoodProxy:
-    """Base class of every update variant: a batched ``P(d | theta)`` up to a factor per row."""
+class LikelihoodProxy(ABC):
+    """Base class of every update variant: a batched ``P(d | theta)`` up to a factor per row.
+
+    Subclasses set ``n_phases`` and ``n_outcomes`` and implement :meth:`__call__`; ``prepare`` /
+    ``evaluate`` are optional fast paths.
+    """
 
     n_phases: int
     n_outcomes: int
 
+    @abstractmethod
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         """Values proportional to ``P(outcomes[b] | theta[b, m])``, shape ``(B, M)``."""
-        raise NotImplementedError
 
     def prepare(self, particles: np.ndarray) -> Any:
         """Per-particle precomputation for :meth:`evaluate`; particles have shape ``(B, M, k)``."""

@@ -10,6 +10,7 @@ free of state and randomness. Outcome probabilities come in the outcome order of
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from functools import cached_property
 
 import numpy as np
@@ -44,11 +45,14 @@ def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.nda
     return theta
 
 
-class InterferometerModel:
-    """Shared interface of the physical models: probabilities, gradients, Fisher information.
+class InterferometerModel(ABC):
+    """Base of every physical model: outcome probabilities, and optionally gradients and the QFI.
 
-    Subclasses set ``n_phases``, ``n_outcomes``, ``outcome_labels`` and implement
-    :meth:`probabilities`, :meth:`probability_gradients` and :meth:`quantum_fisher_information`.
+    A subclass sets the class attributes ``name``, ``n_phases``, ``n_outcomes`` and ``outcome_labels``
+    (one per outcome) and implements :meth:`probabilities`. Implementing :meth:`probability_gradients`
+    as well gives the classical Fisher information (Fisher-greedy agents); implementing
+    :meth:`quantum_fisher_information` gives the bound ``Tr F_Q^-1`` (:meth:`qcrb`, ``env.bound`` and
+    the evaluation metrics). :meth:`implements` says which of the optional methods a model has.
     """
 
     name: str
@@ -56,17 +60,26 @@ class InterferometerModel:
     n_outcomes: int
     outcome_labels: tuple[str, ...]
 
+    @abstractmethod
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """Outcome probabilities ``P(d | theta)``, shape ``(..., n_outcomes)``."""
-        raise NotImplementedError
 
     def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
-        """Analytic ``dP(d | theta) / dtheta_m``, shape ``(..., n_outcomes, n_phases)``."""
-        raise NotImplementedError
+        """Analytic ``dP(d | theta) / dtheta_m``, shape ``(..., n_outcomes, n_phases)`` (optional)."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement probability_gradients(), so it has no "
+                                  f"classical Fisher information (needed e.g. by Fisher-greedy feedback)")
 
     def quantum_fisher_information(self) -> np.ndarray:
-        """Quantum Fisher information matrix of one probe, shape ``(n_phases, n_phases)``."""
-        raise NotImplementedError
+        """Quantum Fisher information matrix of one probe, shape ``(n_phases, n_phases)`` (optional)."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement quantum_fisher_information(), so it "
+                                  f"has no bound Tr F_Q^-1")
+
+    def implements(self, method: str) -> bool:
+        """Whether the model overrides the optional ``method`` (``"probability_gradients"`` or
+        ``"quantum_fisher_information"``)."""
+        if method not in ("probability_gradients", "quantum_fisher_information"):
+            raise ValueError(f"{method!r} is not an optional method of InterferometerModel")
+        return getattr(type(self), method) is not getattr(InterferometerModel, method)
 
     def likelihood(self, theta: np.ndarray, outcome: np.ndarray) -> np.ndarray:
         """``P(outcome | theta)`` for one outcome per batch row.
@@ -252,12 +265,3 @@ class FourArmInterferometer(InterferometerModel):
         mean = pops @ occupation
         second = np.einsum("s,sa,sb->ab", pops, occupation, occupation)
         return 4.0 * (second - np.outer(mean, mean))
-
-
-def model_for(name: str) -> InterferometerModel:
-    """The ideal model of a device family by name (``"MZ"`` or ``"FourArm"``)."""
-    models = {"MZ": MachZehnder, "FourArm": FourArmInterferometer}
-    if name not in models:
-        raise ValueError(f"unknown interferometer {name!r}; valid: {sorted(models)}")
-    return models[name]()
-

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.integrate
 import scipy.linalg
 
-from .envs.variants import FAMILIES, Family
+from .families import Family, family_spec
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = ["QInferFourArmModel", "QInferInterferometerModel", "QInferMZModel", "import_qinfer", "qinfer", "qinfer_updater"]
@@ -159,16 +159,14 @@ class QInferMZModel(QInferInterferometerModel):
     """The Mach-Zehnder with visibility ``V`` as a QInfer model; box from ``phase_range`` ("full" | "half")."""
 
     def __init__(self, visibility: float = 1.0, phase_range: str = "full"):
-        if ("MZ", phase_range) not in FAMILIES:
-            raise ValueError(f"unknown phase_range {phase_range!r}; valid: {sorted(r for f, r in FAMILIES if f == 'MZ')}")
-        super().__init__(MachZehnder(visibility), FAMILIES[("MZ", phase_range)])
+        super().__init__(MachZehnder(visibility), family_spec(MachZehnder.name).at(phase_range))
 
 
 class QInferFourArmModel(QInferInterferometerModel):
     """The ideal four-arm interferometer as a QInfer model, box ``[0, pi]^3``."""
 
     def __init__(self):
-        super().__init__(FourArmInterferometer(), FAMILIES[("FourArm", "half")])
+        super().__init__(FourArmInterferometer(), family_spec(FourArmInterferometer.name).at())
 
 
 class _GivenParticles(qinfer.Distribution):

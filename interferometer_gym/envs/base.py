@@ -1,4 +1,4 @@
-"""Single-env and native vector-env classes shared by ``MZ-v0`` and ``FourArm-v0``."""
+"""The env classes: ``Interferometer-v0`` (any model) and the machinery its presets ``MZ-v0`` / ``FourArm-v0`` share."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..families import Family, custom_family, family_spec
+from ..physics import InterferometerModel
 from .engine import EstimationEngine, observation_bounds
 from .variants import make_variant
 
@@ -24,17 +26,34 @@ def check_kwargs(cls: type, unknown: dict[str, Any]) -> None:
         raise TypeError(f"{cls.__name__} got unknown kwarg(s) {sorted(unknown)}; valid kwargs: {valid}")
 
 
-class _Spaces:
-    """Spaces and variant construction common to the single and vector classes."""
+def user_family(model: InterferometerModel | None, low: Any, high: Any, control_low: Any, control_high: Any) -> Family:
+    """The :class:`Family` of ``Interferometer-v0``'s kwargs, or a clear error when one is missing."""
+    missing = [name for name, value in (("model", model), ("low", low), ("high", high)) if value is None]
+    if missing:
+        raise TypeError(f"Interferometer-v0 needs {missing}: model= an InterferometerModel instance and the "
+                        f"estimation box low=, high= (numbers or one per phase)")
+    return custom_family(model, low, high, control_low, control_high)
 
-    family_name: str
+
+class _Spaces:
+    """Spaces and variant construction common to the single and vector classes.
+
+    ``family_name`` names the shipped family of a preset class (``MZEnv``, ``FourArmEnv``); the general
+    classes build their family from a user model instead.
+    """
+
+    family_name: ClassVar[str | None] = None
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def _setup(self, n_envs: int, n_probes: int, render_mode: str | None, variant_kwargs: dict[str, Any]) -> None:
+    def _preset_family(self, phase_range: str | None = None) -> Family:
+        return family_spec(self.family_name).at(phase_range)
+
+    def _setup(self, n_envs: int, n_probes: int, render_mode: str | None, family: Family,
+               variant_kwargs: dict[str, Any]) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        self.variant = make_variant(self.family_name, **variant_kwargs)
+        self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, n_probes)
         self.n_probes = int(n_probes)
         k = self.variant.family.n_phases
@@ -44,15 +63,85 @@ class _Spaces:
 
     @property
     def bound(self) -> float:
-        """Quantum Cramér-Rao bound per probe (``Tr F_Q^-1``); the bound after N probes is ``bound / N``."""
+        """Quantum Cramér-Rao bound per probe (``Tr F_Q^-1``); the bound after N probes is ``bound / N``.
+
+        Raises ``NotImplementedError`` for a model without ``quantum_fisher_information``.
+        """
         return self.variant.family.bound
 
 
 class InterferometerEnv(_Spaces, gym.Env):
-    """Base of the single envs; the env cards are the docstrings of the subclasses."""
+    """
+    ## Description
+    Adaptive Bayesian estimation of the ``k`` unknown phases ``phi`` of any interferometer model: a
+    subclass of ``interferometer_gym.physics.InterferometerModel`` with class attributes ``name``,
+    ``n_phases`` (k), ``n_outcomes``, ``outcome_labels`` and a method ``probabilities(theta)`` (shape
+    ``(..., n_outcomes)``). Before each probe the agent sets control phases ``c``; the device sees
+    ``theta = phi + c`` and returns an outcome drawn from ``probabilities``. A particle filter tracks the
+    posterior over the estimation box ``[low, high]``; the estimate is the posterior mean. ``MZ-v0`` and
+    ``FourArm-v0`` are presets of this env (their model, box and control range from the family table
+    ``interferometer_gym.families``). Optional model methods unlock features: ``probability_gradients``
+    gives the classical Fisher information (``update="likelihood"`` Fisher-greedy agents);
+    ``quantum_fisher_information`` gives ``env.unwrapped.bound = Tr F_Q^-1`` and the evaluation
+    metrics (without it, ``bound`` raises ``NotImplementedError`` naming the method). See
+    ``docs/own-interferometer.md`` for a worked example.
 
-    def __init__(self, *, n_probes: int = 100, render_mode: str | None = None, **variant_kwargs: Any):
-        self._setup(1, n_probes, render_mode, variant_kwargs)
+    ## Observation Space
+    ``Box(float32, (k + 1 + k (k + 1) / 2,))``: the estimate (posterior mean, within the box), probes
+    used / n_probes (0 to 1), and the upper triangle of the posterior covariance row by row (variances
+    0 to ``width_i^2 / 4``, covariances within ``+-width_i width_j / 4``). Values are rounded to float32
+    and kept within these bounds.
+
+    ## Action Space
+    ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``
+    (action -1 is ``control_low``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+
+    ## Rewards
+    ``Tr Cov_before - Tr Cov_after``: the undiscounted return of an episode is ``Tr Cov_0 - Tr Cov_N``.
+
+    ## Starting State
+    The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
+    ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior.
+
+    ## Episode End
+    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
+
+    ## Info
+    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
+    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
+    (True when the last outcome had zero likelihood at every particle and was ignored).
+
+    ## Arguments
+    - ``model`` (required): an instance of an ``InterferometerModel`` subclass; its class attributes are
+      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, one label per outcome).
+    - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
+    - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
+    - ``n_probes`` (100): probes per episode.
+    - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,
+      the model's NumPy ``probabilities`` otherwise); ``"device"``: the device's likelihood; the learned
+      updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
+    - ``device`` (``"ideal"``): outcomes from the model itself, or a ``Device`` object with the model's
+      phases and outcomes (``"imperfect"`` exists only for the shipped families).
+    - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``resample`` (None: Liu-West for
+      random particles, off for a grid), ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
+
+    ## Version History
+    - v0: initial version.
+    """
+
+    def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
+                 control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        self._init_single(user_family(model, low, high, control_low, control_high), n_probes, render_mode,
+                          {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
+                           "resample": resample, "update_options": update_options})
+
+    def _init_single(self, family: Family, n_probes: int, render_mode: str | None,
+                     variant_kwargs: dict[str, Any]) -> None:
+        self._setup(1, n_probes, render_mode, family, variant_kwargs)
         self.observation_space = self._single_observation_space
         self.action_space = self._single_action_space
         self._needs_reset = True
@@ -86,7 +175,8 @@ class InterferometerEnv(_Spaces, gym.Env):
 
 
 class InterferometerVectorEnv(_Spaces, VectorEnv):
-    """Native batched version: ``num_envs`` episodes share one particle-filter call per step.
+    """Native batched version of :class:`InterferometerEnv` (same kwargs plus ``num_envs``): ``num_envs``
+    episodes share one particle-filter call per step.
 
     Env ``i`` draws from its own generator, seeded ``seed + i`` (as Gymnasium's ``SyncVectorEnv``
     seeds its copies), so a run equals stepping ``num_envs`` single envs bit for bit. Finished envs
@@ -95,12 +185,22 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, render_mode: str | None = None,
-                 **variant_kwargs: Any):
+    def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
+                 high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+        check_kwargs(type(self), kwargs)
+        self._init_vector(num_envs, user_family(model, low, high, control_low, control_high), n_probes, render_mode,
+                          {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
+                           "resample": resample, "update_options": update_options})
+
+    def _init_vector(self, num_envs: int, family: Family, n_probes: int, render_mode: str | None,
+                     variant_kwargs: dict[str, Any]) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
-        self._setup(self.num_envs, n_probes, render_mode, variant_kwargs)
+        self._setup(self.num_envs, n_probes, render_mode, family, variant_kwargs)
         self.single_observation_space = self._single_observation_space
         self.single_action_space = self._single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

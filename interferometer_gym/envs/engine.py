@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from .variants import Variant
+from ..variant import Variant
 
 __all__ = ["EstimationEngine", "observation_bounds"]
 

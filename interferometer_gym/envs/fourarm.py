@@ -85,9 +85,9 @@ class FourArmEnv(InterferometerEnv):
                  n_particles: int = 1000, particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        super().__init__(n_probes=n_probes, render_mode=render_mode, phase_range="half", update=update,
-                         device=device, n_particles=n_particles, particles=particles, resample=resample,
-                         update_options=update_options)
+        self._init_single(self._preset_family(), n_probes, render_mode,
+                          {"update": update, "device": device, "n_particles": n_particles,
+                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class FourArmVectorEnv(InterferometerVectorEnv):
@@ -100,6 +100,6 @@ class FourArmVectorEnv(InterferometerVectorEnv):
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        super().__init__(num_envs, n_probes=n_probes, render_mode=render_mode, phase_range="half", update=update,
-                         device=device, n_particles=n_particles, particles=particles, resample=resample,
-                         update_options=update_options)
+        self._init_vector(num_envs, self._preset_family(), n_probes, render_mode,
+                          {"update": update, "device": device, "n_particles": n_particles,
+                           "particles": particles, "resample": resample, "update_options": update_options})

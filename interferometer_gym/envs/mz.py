@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..families import FAMILY_SPECS
 from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs
 
 __all__ = ["MZEnv", "MZVectorEnv"]
@@ -77,14 +78,14 @@ class MZEnv(InterferometerEnv):
 
     family_name = "MZ"
 
-    def __init__(self, *, n_probes: int = 100, phase_range: str = "full", update: str = "likelihood",
+    def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range, update: str = "likelihood",
                  device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        super().__init__(n_probes=n_probes, render_mode=render_mode, phase_range=phase_range, update=update,
-                         device=device, visibility=visibility, n_particles=n_particles, particles=particles,
-                         resample=resample, update_options=update_options)
+        self._init_single(self._preset_family(phase_range), n_probes, render_mode,
+                          {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
+                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class MZVectorEnv(InterferometerVectorEnv):
@@ -92,11 +93,11 @@ class MZVectorEnv(InterferometerVectorEnv):
 
     family_name = "MZ"
 
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, phase_range: str = "full",
+    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        super().__init__(num_envs, n_probes=n_probes, render_mode=render_mode, phase_range=phase_range,
-                         update=update, device=device, visibility=visibility, n_particles=n_particles,
-                         particles=particles, resample=resample, update_options=update_options)
+        self._init_vector(num_envs, self._preset_family(phase_range), n_probes, render_mode,
+                          {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
+                           "particles": particles, "resample": resample, "update_options": update_options})

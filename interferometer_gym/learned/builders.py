@@ -42,19 +42,18 @@ import json
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from ..calibration import CalibrationData, GridSpec
-from ..devices import Device, DeviceLikelihood, RecordedDevice
+from ..calibration import CalibrationData, GridSpec, RecordedDevice
+from ..devices import Device, DeviceLikelihood
+from ..families import Family, family_spec
+from ..variant import Variant, particle_layout
 from .frequency import frequency_likelihood
 from .nn_posterior import NNPosterior
 from .surrogate import SurrogateLikelihood
 from .table import INTERPOLATIONS, grid_points_in_box
-
-if TYPE_CHECKING:
-    from ..envs.variants import Family, Variant
 
 __all__ = [
     "DATA_DIR",
@@ -91,7 +90,8 @@ class ShippedSet:
 
     @property
     def grid(self) -> GridSpec:
-        return GridSpec(1 if self.family == "MZ" else 3, self.points_per_axis, self.low, self.high, self.periodic)
+        n_phases = family_spec(self.family).at(self.phase_range).n_phases
+        return GridSpec(n_phases, self.points_per_axis, self.low, self.high, self.periodic)
 
 
 _PI = float(np.pi)
@@ -135,19 +135,13 @@ def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
 
 
 # -- choosing the data ----------------------------------------------------------------------------
-def _phase_range(family: Family) -> str:
-    from ..envs.variants import FAMILIES
-
-    return next(r for (name, r), fam in FAMILIES.items() if fam is family)
-
-
 def _params_json(params: Any) -> str:
     return json.dumps(params, sort_keys=True)
 
 
 def _shipped_set(family: Family, device: Device) -> ShippedSet:
     """The shipped set recorded on ``device`` for this family and phase range, or ``ValueError``."""
-    phase_range = _phase_range(family)
+    phase_range = family.phase_range
     candidates = [s for s in SHIPPED_SETS if s.family == family.name and s.phase_range == phase_range]
     signature = (repr(device), _params_json(getattr(device, "params", None)))
     for candidate in candidates:
@@ -257,8 +251,6 @@ def _check_fixed_particles(update: str, resample: bool | None) -> None:
 def build_learned_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
                          resample: bool | None, **options: Any) -> Variant:
     """``update="learned"``: the paper's NN posterior (see the module docstring for the options)."""
-    from ..envs.variants import Variant
-
     options = _options("learned", options, ("posterior", "data", "interpolation", "seed"))
     _check_fixed_particles("learned", resample)
     source, posterior = _network(family, device, options, "posterior", NNPosterior, load_shipped_posterior, "nn")
@@ -272,8 +264,6 @@ def build_learned_update(family: Family, device: Device, visibility: float, part
 def build_frequency_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
                            resample: bool | None, **options: Any) -> Variant:
     """``update="frequency"``: the calibration frequencies, raw or smoothed (``smoothing`` alpha)."""
-    from ..envs.variants import Variant
-
     options = _options("frequency", options, ("data", "interpolation", "smoothing"))
     _check_fixed_particles("frequency", resample)
     source, data, shipped = _data_source(family, device, options)
@@ -289,8 +279,6 @@ def build_frequency_update(family: Family, device: Device, visibility: float, pa
 def build_surrogate_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
                            resample: bool | None, **options: Any) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
-    from ..envs.variants import Variant, particle_layout
-
     options = _options("surrogate", options, ("surrogate", "data", "seed"))
     source, surrogate = _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
                                  "surrogate")
@@ -302,8 +290,6 @@ def build_surrogate_update(family: Family, device: Device, visibility: float, pa
 def build_device_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
                         resample: bool | None, **options: Any) -> Variant:
     """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for ``"likelihood"``."""
-    from ..envs.variants import Variant, particle_layout
-
     if options:
         raise ValueError(f"update='device' takes no options, got {sorted(options)}")
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)

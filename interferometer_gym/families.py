@@ -1,0 +1,216 @@
+"""The family table: every fact about a device family in one record.
+
+A *family* is a physical model with what the project fixes around it: its env id, the phase ranges
+(estimation boxes) it is offered on and the default one, the control range, and the evaluation
+truth ranges. :data:`FAMILY_SPECS` holds one :class:`FamilySpec` per shipped family; registration,
+the env variants, the evaluator, the devices, the learned updates, the QInfer adapter and the
+baselines all read it. A :class:`Family` is one family at one phase range: what an env is built on.
+:func:`custom_family` builds one for any user model (``Interferometer-v0``).
+
+This module imports only NumPy and :mod:`interferometer_gym.physics`, so every other module may use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
+
+__all__ = [
+    "CORE_MARGIN",
+    "CUSTOM_RANGE",
+    "EVALUATION_SEED",
+    "FAMILIES",
+    "FAMILY_SPECS",
+    "Family",
+    "FamilySpec",
+    "PhaseRange",
+    "bound_of",
+    "check_model",
+    "custom_family",
+    "family_of_env",
+    "family_spec",
+]
+
+#: The seed boundary: evaluation episodes are seeded from here upwards, training stays below it.
+EVALUATION_SEED = 10**6
+#: The ``core`` evaluation protocol keeps its truths this far (rad) inside the estimation box.
+CORE_MARGIN = 0.3
+#: Phase-range name of a :func:`custom_family` (a user model's box).
+CUSTOM_RANGE = "custom"
+#: Significant digits kept of ``Tr F_Q^-1``: rounding noise of the inverse goes, exact rational bounds stay exact.
+BOUND_DIGITS = 12
+
+
+def check_model(model: Any) -> InterferometerModel:
+    """Return ``model`` if it is a usable :class:`InterferometerModel`, else raise naming the problem."""
+    if not isinstance(model, InterferometerModel):
+        raise TypeError(f"model must be an instance of a subclass of interferometer_gym.physics.InterferometerModel, "
+                        f"got {type(model).__name__}")
+    name = getattr(model, "name", None)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{type(model).__name__}.name must be a non-empty string, got {name!r}")
+    for attr, minimum in (("n_phases", 1), ("n_outcomes", 2)):
+        value = getattr(model, attr, None)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+            raise ValueError(f"{type(model).__name__}.{attr} must be an integer >= {minimum}, got {value!r}")
+    labels = getattr(model, "outcome_labels", None)
+    if not isinstance(labels, (tuple, list)) or len(labels) != model.n_outcomes:
+        raise ValueError(f"{type(model).__name__}.outcome_labels must be a sequence of n_outcomes = "
+                         f"{model.n_outcomes} labels, got {labels!r}")
+    return model
+
+
+def bound_of(model: InterferometerModel) -> float:
+    """``Tr F_Q^-1`` of ``model`` rounded to :data:`BOUND_DIGITS` significant digits (FourArm: exactly 2.5).
+
+    Raises ``NotImplementedError`` naming the missing method when the model has no quantum Fisher information.
+    """
+    if not model.implements("quantum_fisher_information"):
+        raise NotImplementedError(f"{type(model).__name__} does not implement quantum_fisher_information(), so it "
+                                  f"has no bound Tr F_Q^-1; implement it to get env.bound and the evaluation metrics")
+    return float(f"{model.qcrb():.{BOUND_DIGITS}g}")
+
+
+@dataclass(frozen=True)
+class PhaseRange:
+    """One estimation box ``[low, high]^k`` a family is offered on, and how its evaluation truths are drawn.
+
+    Core truths are uniform in ``[low + CORE_MARGIN, high - CORE_MARGIN]``; paper truths in
+    ``paper_truths = (low, high, interval)`` (``"[)"`` or ``"(]"``, see ``evaluation.TruthSet``).
+    ``streams`` are the generator streams of the core and paper truth sets.
+    """
+
+    low: float
+    high: float
+    paper_truths: tuple[float, float, str]
+    streams: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class Family:
+    """One family at one phase range: what an env is built on (model, box, control range, bound).
+
+    ``low``/``high`` bound the estimation box, ``control_low``/``control_high`` the control phases
+    (actions in ``[-1, 1]`` map affinely onto them); all are arrays of length ``n_phases``.
+    """
+
+    name: str
+    phase_range: str
+    env_id: str
+    model_factory: Callable[..., InterferometerModel] = field(repr=False)
+    low: np.ndarray
+    high: np.ndarray
+    control_low: np.ndarray
+    control_high: np.ndarray
+    n_phases: int
+    n_outcomes: int
+    outcome_labels: tuple[str, ...]
+
+    def ideal_model(self, visibility: float = 1.0) -> InterferometerModel:
+        """The family's model; ``visibility`` != 1 is passed on to factories that take it (the MZ)."""
+        return self.model_factory() if visibility == 1.0 else self.model_factory(visibility=visibility)
+
+    @cached_property
+    def bound(self) -> float:
+        """``Tr F_Q^-1`` of the ideal model: the bound on the summed variances after N probes is ``bound / N``."""
+        return bound_of(self.ideal_model())
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """The table record of a shipped family: env id, model, phase ranges, control range."""
+
+    name: str
+    env_id: str
+    model_factory: Callable[..., InterferometerModel]
+    phase_ranges: Mapping[str, PhaseRange]
+    default_range: str
+    control_low: float
+    control_high: float
+
+    @property
+    def env_class(self) -> str:
+        """Name of the single-env class in ``interferometer_gym.envs`` (the vector class adds ``Vector``)."""
+        return f"{self.name}Env"
+
+    def at(self, phase_range: str | None = None) -> Family:
+        """The family at ``phase_range`` (``None``: the default range)."""
+        phase_range = self.default_range if phase_range is None else phase_range
+        if phase_range not in self.phase_ranges:
+            raise ValueError(f"unknown phase_range {phase_range!r} for {self.name}; valid: {sorted(self.phase_ranges)}")
+        box, model = self.phase_ranges[phase_range], self.model_factory()
+        k = model.n_phases
+        return Family(self.name, phase_range, self.env_id, self.model_factory, np.full(k, box.low),
+                      np.full(k, box.high), np.full(k, self.control_low), np.full(k, self.control_high), k,
+                      model.n_outcomes, tuple(model.outcome_labels))
+
+
+_PI = np.pi
+#: The shipped families. MZ: "full" = [0, 2 pi) needs feedback; "half" = [0, pi] does not.
+FAMILY_SPECS: dict[str, FamilySpec] = {
+    spec.name: spec
+    for spec in (
+        FamilySpec("MZ", "MZ-v0", MachZehnder,
+                   {"half": PhaseRange(0.0, _PI, (0.0, _PI, "(]"), (2, 3)),
+                    # the paper's Fig. 2c range: the core margin
+                    "full": PhaseRange(0.0, 2 * _PI, (CORE_MARGIN, 2 * _PI - CORE_MARGIN, "[)"), (4, 5))},
+                   "full", -_PI, _PI),
+        FamilySpec("FourArm", "FourArm-v0", FourArmInterferometer,
+                   {"half": PhaseRange(0.0, _PI, (0.0, _PI, "(]"), (0, 1))}, "half", -_PI, 0.0),
+    )
+}
+
+#: Every shipped family at every phase range, by ``(name, phase_range)``.
+FAMILIES: dict[tuple[str, str], Family] = {
+    (spec.name, r): spec.at(r) for spec in FAMILY_SPECS.values() for r in sorted(spec.phase_ranges)
+}
+
+
+def family_spec(name: str) -> FamilySpec:
+    """The table record of family ``name``, or ``ValueError`` listing the families."""
+    if name not in FAMILY_SPECS:
+        raise ValueError(f"unknown family {name!r}; valid: {sorted(FAMILY_SPECS)}")
+    return FAMILY_SPECS[name]
+
+
+def family_of_env(env_id: str) -> FamilySpec:
+    """The table record of a shipped env id (``"MZ-v0"``, ``"FourArm-v0"``; a ``"interferometer_gym:"`` prefix is allowed)."""
+    bare = env_id.split(":")[-1]
+    for spec in FAMILY_SPECS.values():
+        if spec.env_id == bare:
+            return spec
+    raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(s.env_id for s in FAMILY_SPECS.values())}")
+
+
+def _per_phase(name: str, value: Any, k: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(k, float(arr))
+    if arr.shape != (k,):
+        raise ValueError(f"{name} must be a number or an array of shape ({k},) (one per phase), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: Any, control_high: Any,
+                  env_id: str = "Interferometer-v0") -> Family:
+    """A :class:`Family` for any user model: estimation box ``[low, high]``, controls in ``[control_low, control_high]``.
+
+    Scalars broadcast to every phase; arrays have one entry per phase; each ``low < high``.
+    """
+    model = check_model(model)
+    k = int(model.n_phases)
+    box = {name: _per_phase(name, value, k) for name, value in
+           (("low", low), ("high", high), ("control_low", control_low), ("control_high", control_high))}
+    for lo, hi in (("low", "high"), ("control_low", "control_high")):
+        if not np.all(box[lo] < box[hi]):
+            raise ValueError(f"{lo} must be below {hi} on every phase, got {lo}={box[lo]}, {hi}={box[hi]}")
+    return Family(model.name, CUSTOM_RANGE, env_id, lambda: model, box["low"], box["high"], box["control_low"],
+                  box["control_high"], k, int(model.n_outcomes), tuple(model.outcome_labels))

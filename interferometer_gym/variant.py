@@ -1,0 +1,80 @@
+"""The :class:`Variant` record (a built env configuration) and the particle layout its builders share.
+
+Update builders (:mod:`interferometer_gym.envs.variants`, :mod:`interferometer_gym.learned.builders`)
+return a :class:`Variant`; this module sits below both, so neither imports the other's module back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .beliefs import grid_particles
+from .devices import Device
+from .families import Family
+from .likelihoods import LikelihoodProxy
+
+__all__ = ["Variant", "check_choice", "grid_points_per_axis", "particle_layout"]
+
+
+@dataclass
+class Variant:
+    """A fully built env configuration."""
+
+    family: Family
+    update: str
+    device_name: str
+    device: Device
+    proxy: LikelihoodProxy
+    n_particles: int
+    fixed_particles: np.ndarray | None  # (M, k) fixed grid, or None for particles drawn from the prior
+    resample: bool
+    info: dict[str, Any] = field(default_factory=dict)
+    #: For updates whose proxy has no Fisher information (the grid tables): builds the smooth model
+    #: agents should use instead, on first use (e.g. the surrogate trained on the same calibration data).
+    fisher_source: Callable[[], Any] | None = None
+
+    def fisher_information(self, theta: np.ndarray) -> np.ndarray:
+        """Classical Fisher information ``(..., k, k)`` at ``theta`` for agents (e.g. Fisher-greedy).
+
+        The proxy's own where it has one (model, surrogate); otherwise that of :attr:`fisher_source`.
+        """
+        model = getattr(self, "_fisher_model", None)
+        if model is None:
+            model = self.proxy if self.fisher_source is None else self.fisher_source()
+            if not callable(getattr(model, "fisher_information", None)):
+                raise TypeError(f"update={self.update!r} offers no Fisher information ({model!r} has none)")
+            self._fisher_model = model
+        return model.fisher_information(theta)
+
+
+def check_choice(kind: str, value: Any, valid: list[str]) -> None:
+    if not isinstance(value, str) or value not in valid:
+        raise ValueError(f"unknown {kind} {value!r}; valid: {valid}")
+
+
+def grid_points_per_axis(n_particles: int, k: int) -> int:
+    per_axis = round(n_particles ** (1.0 / k))
+    if per_axis**k != n_particles:
+        raise ValueError(f"a fixed grid needs n_particles = n ** {k}; got {n_particles}")
+    return per_axis
+
+
+def particle_layout(family: Family, particles: str, n_particles: int,
+                    resample: bool | None) -> tuple[int, np.ndarray | None, bool]:
+    """``(n_particles, fixed grid or None, resample)`` of a proxy that can be read anywhere in the box.
+
+    ``particles="random"``: drawn from the prior at reset, Liu-West resampling by default;
+    ``"grid"``: a fixed grid of cell centres, no resampling by default.
+    """
+    check_choice("particles", particles, ["grid", "random"])
+    if not isinstance(n_particles, (int, np.integer)) or n_particles < 2:
+        raise ValueError(f"n_particles must be an integer >= 2, got {n_particles!r}")
+    fixed = None
+    if particles == "grid":
+        fixed = grid_particles(family.low, family.high, grid_points_per_axis(int(n_particles), family.n_phases))
+    resample = (particles == "random") if resample is None else bool(resample)
+    return int(n_particles), fixed, resample
