@@ -199,6 +199,27 @@ def _per_phase(name: str, value: Any, k: int) -> np.ndarray:
     return arr
 
 
+@dataclass(frozen=True)
+class _GivenModel:
+    """The model factory of a :func:`custom_family`: returns the user's model instance (picklable, unlike a lambda)."""
+
+    model: InterferometerModel
+
+    def __call__(self) -> InterferometerModel:
+        return self.model
+
+
+def _check_probabilities(model: InterferometerModel, theta: np.ndarray) -> None:
+    """One call of ``model.probabilities`` at ``theta``: shape ``(1, n_outcomes)``, finite, >= 0, sums to 1."""
+    probs = np.asarray(model.probabilities(theta[None]), dtype=float)
+    name = type(model).__name__
+    if probs.shape != (1, model.n_outcomes):
+        raise ValueError(f"{name}.probabilities(theta of shape (1, {model.n_phases})) must have shape "
+                         f"(1, {model.n_outcomes}), got {probs.shape}")
+    if not (np.all(np.isfinite(probs)) and np.all(probs >= 0) and np.isclose(probs.sum(), 1.0)):
+        raise ValueError(f"{name}.probabilities must be finite, non-negative and sum to 1, got {probs[0]} at {theta}")
+
+
 def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: Any, control_high: Any,
                   env_id: str = "Interferometer-v0") -> Family:
     """A :class:`Family` for any user model: estimation box ``[low, high]``, controls in ``[control_low, control_high]``.
@@ -212,5 +233,6 @@ def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: 
     for lo, hi in (("low", "high"), ("control_low", "control_high")):
         if not np.all(box[lo] < box[hi]):
             raise ValueError(f"{lo} must be below {hi} on every phase, got {lo}={box[lo]}, {hi}={box[hi]}")
-    return Family(model.name, CUSTOM_RANGE, env_id, lambda: model, box["low"], box["high"], box["control_low"],
+    _check_probabilities(model, 0.5 * (box["low"] + box["high"]))
+    return Family(model.name, CUSTOM_RANGE, env_id, _GivenModel(model), box["low"], box["high"], box["control_low"],
                   box["control_high"], k, int(model.n_outcomes), tuple(model.outcome_labels))

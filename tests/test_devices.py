@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 
 import interferometer_gym  # noqa: F401  (registers the envs)
-from interferometer_gym.calibration import CalibrationData, collect, regular_grid
+from interferometer_gym.calibration import CalibrationData, RecordedDevice, collect, regular_grid
 from interferometer_gym.devices import (
     CHIP_SEED,
     IdealDevice,
     ImperfectChip,
     ImperfectMZ,
-    RecordedDevice,
     make_chip,
     quarter_unitary,
 )

@@ -19,6 +19,22 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import interferometer_gym
+from interferometer_gym.physics import InterferometerModel, MachZehnder
+
+
+class TwoMZ(InterferometerModel):
+    """A user model for Interferometer-v0: two Mach-Zehnders read together (outcome 2 d_1 + d_2), no QFI."""
+
+    name = "TwoMZ"
+    n_phases = 2
+    n_outcomes = 4
+    outcome_labels = ("00", "01", "10", "11")
+
+    def probabilities(self, theta):
+        mz = MachZehnder(0.95)
+        first, second = mz.probabilities(theta[..., :1]), mz.probabilities(theta[..., 1:])
+        return (first[..., :, None] * second[..., None, :]).reshape(first.shape[:-1] + (4,))
+
 
 #: (registered id, kwargs) of every configuration the contract tests cover.
 ENV_CASES: list[tuple[str, dict]] = [
@@ -26,6 +42,8 @@ ENV_CASES: list[tuple[str, dict]] = [
     ("MZ-v0", {"phase_range": "half"}),
     ("FourArm-v0", {}),
     ("FourArm-v0", {"particles": "grid", "n_particles": 512}),
+    ("Interferometer-v0", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0], "control_low": -1.0,
+                           "control_high": [1.0, 2.0]}),
 ]
 
 CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]
@@ -81,7 +99,7 @@ def card_info_keys(env: gym.Env) -> set[str]:
 # -- registration and checkers ----------------------------------------------------------------------
 def test_every_registered_id_is_covered():
     ours = {env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("interferometer_gym")}
-    assert ours == set(interferometer_gym.ENV_IDS)
+    assert ours == {*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID}
     assert ours <= {env_id for env_id, _ in ENV_CASES}
 
 

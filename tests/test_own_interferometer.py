@@ -1,0 +1,199 @@
+"""``Interferometer-v0``: any user model as an env, its docs page run end to end, and the family table."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import interferometer_gym
+from baselines import FisherGreedyAgent, RandomAgent
+from interferometer_gym.evaluation import EVALUATION_SEED, TRUTH_SETS, draw_truths, evaluate, generate_truths
+from interferometer_gym.families import (
+    CORE_MARGIN,
+    FAMILIES,
+    FAMILY_SPECS,
+    bound_of,
+    custom_family,
+    family_of_env,
+    family_spec,
+)
+from interferometer_gym.physics import FourArmInterferometer, InterferometerModel, MachZehnder
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "own-interferometer.md"
+PYTHON_BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
+
+
+def test_the_docs_page_runs_end_to_end():
+    """Every python block of docs/own-interferometer.md, in order, in one namespace; the page asserts that
+    random feedback comes within 3x the bound at N = 100 (strict mean Qloss)."""
+    blocks = PYTHON_BLOCK.findall(PAGE.read_text())
+    assert len(blocks) >= 5
+    namespace: dict = {}
+    exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)
+    results = namespace["results"]
+    assert results["random"]["summary"]["100"]["strict_mean_over_bound"] < 3
+    assert results["random"]["bound"] == 3.0 and results["random"]["env"] == "Interferometer-v0"
+
+
+class Halves(InterferometerModel):
+    """A one-phase, two-outcome user model with probabilities only."""
+
+    name, n_phases, n_outcomes, outcome_labels = "Halves", 1, 2, ("a", "b")
+
+    def probabilities(self, theta):
+        p = 0.5 * (1 + 0.8 * np.cos(np.asarray(theta)[..., 0]))
+        return np.stack([p, 1 - p], axis=-1)
+
+
+def make_user_env(**kwargs):
+    return gym.make("Interferometer-v0", **{"model": Halves(), "low": 0.0, "high": np.pi, **kwargs})
+
+
+def test_a_model_without_probabilities_is_a_type_error():
+    class NoProbabilities(InterferometerModel):
+        name, n_phases, n_outcomes, outcome_labels = "X", 1, 2, ("0", "1")
+
+    with pytest.raises(TypeError, match="probabilities"):
+        NoProbabilities()
+
+
+@pytest.mark.parametrize("attrs, message", [
+    ({"n_phases": 0}, "n_phases must be an integer >= 1"),
+    ({"n_outcomes": 1}, "n_outcomes must be an integer >= 2"),
+    ({"outcome_labels": ("a",)}, "outcome_labels must be a sequence of n_outcomes = 2"),
+    ({"name": ""}, "name must be a non-empty string"),
+])
+def test_bad_class_attributes_are_named_when_the_env_is_built(attrs, message):
+    bad = type("Bad", (Halves,), attrs)
+    with pytest.raises(ValueError, match=message):
+        make_user_env(model=bad())
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    ({"model": None}, TypeError, r"needs \['model'\]"),
+    ({"model": MachZehnder}, TypeError, "must be an instance"),
+    ({"high": None}, TypeError, r"needs \['high'\]"),
+    ({"low": [0.0, 0.0]}, ValueError, r"low must be a number or an array of shape \(1,\)"),
+    ({"low": np.pi}, ValueError, "low must be below high"),
+    ({"control_high": np.nan}, ValueError, "control_high must be finite"),
+    ({"control_low": 1.0, "control_high": 0.0}, ValueError, "control_low must be below control_high"),
+    ({"phase_range": "half"}, TypeError, "unknown kwarg"),
+])
+def test_bad_user_env_kwargs_raise_naming_the_problem(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        make_user_env(**kwargs)
+
+
+def test_bad_probabilities_are_caught_when_the_env_is_built():
+    class WrongShape(Halves):
+        def probabilities(self, theta):
+            return np.full(np.shape(theta)[:-1] + (3,), 1 / 3)
+
+    class Unnormalised(Halves):
+        def probabilities(self, theta):
+            return 2 * super().probabilities(theta)
+
+    with pytest.raises(ValueError, match=r"must have shape \(1, 2\)"):
+        make_user_env(model=WrongShape())
+    with pytest.raises(ValueError, match="sum to 1"):
+        make_user_env(model=Unnormalised())
+
+
+def test_scalars_broadcast_and_the_box_and_controls_reach_the_spaces():
+    env = gym.make("Interferometer-v0", model=FourArmInterferometer(), low=0.1, high=[1.0, 2.0, 3.0],
+                   control_low=-1.0, control_high=0.5)
+    family = env.unwrapped.variant.family
+    np.testing.assert_array_equal(family.low, [0.1] * 3)
+    np.testing.assert_array_equal(env.observation_space.high[:3], np.float32([1.0, 2.0, 3.0]))
+    env.reset(seed=0)
+    *_, info = env.step(np.array([-1.0, 1.0, 0.0], dtype=np.float32))
+    np.testing.assert_allclose(info["control"], [-1.0, 0.5, -0.25])
+
+
+def test_the_shipped_model_as_a_user_model_equals_the_preset_bit_for_bit():
+    """FourArm-v0 is a preset of the same machinery: the same model and box through Interferometer-v0."""
+    spec = family_spec("FourArm")
+    family = spec.at()
+    preset = gym.make("FourArm-v0", n_probes=15)
+    general = gym.make("Interferometer-v0", model=FourArmInterferometer(), low=family.low, high=family.high,
+                       control_low=spec.control_low, control_high=spec.control_high, n_probes=15)
+    actions = np.random.default_rng(3).uniform(-1, 1, (15, 3)).astype(np.float32)
+    for env in (preset, general):
+        env.reset(seed=5)
+    for action in actions:
+        a, b = preset.step(action), general.step(action)
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1] == b[1]
+    assert preset.unwrapped.bound == general.unwrapped.bound == 2.5
+
+
+def test_a_model_without_qfi_has_no_bound_and_the_evaluator_says_so():
+    env = make_user_env()
+    with pytest.raises(NotImplementedError, match="quantum_fisher_information"):
+        env.unwrapped.bound
+    truths = draw_truths(env.unwrapped.variant.family, 2, seed=0)
+    agent = RandomAgent(env.action_space, seed=0)
+    with pytest.raises(ValueError, match="no quantum_fisher_information"):
+        evaluate(agent, "Interferometer-v0", {"model": Halves(), "low": 0.0, "high": np.pi}, truths=truths,
+                 repetitions=2, n_probes=10)
+
+
+def test_fisher_greedy_without_gradients_names_the_missing_method():
+    env = make_user_env()
+    agent = FisherGreedyAgent(env, n_candidates=4)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(NotImplementedError, match="probability_gradients"):
+        agent.predict(obs)
+
+
+def test_draw_truths_stays_inside_the_box_less_the_margin():
+    family = custom_family(Halves(), 0.0, 2.0, -1.0, 1.0)
+    truths = draw_truths(family, 500, seed=1)
+    assert truths.shape == (500, 1) and truths.min() >= CORE_MARGIN and truths.max() <= 2.0 - CORE_MARGIN
+    np.testing.assert_array_equal(truths, draw_truths(family, 500, seed=1))
+    with pytest.raises(ValueError, match="leaves no room"):
+        draw_truths(family, 5, seed=0, margin=1.0)
+    with pytest.raises(ValueError, match="n_truths"):
+        draw_truths(family, 0, seed=0)
+
+
+# -- the family table -------------------------------------------------------------------------------
+def test_the_bound_is_computed_from_the_qfi_and_equals_the_published_values_exactly():
+    assert FAMILIES[("FourArm", "half")].bound == 2.5  # Tr F_Q^-1 = 2.4999999999999956 before rounding
+    assert FAMILIES[("MZ", "full")].bound == FAMILIES[("MZ", "half")].bound == 1.0
+    assert abs(FourArmInterferometer().qcrb() - 2.5) < 1e-12
+
+
+def test_the_table_drives_registration_and_the_truth_sets():
+    assert interferometer_gym.ENV_IDS == tuple(spec.env_id for spec in FAMILY_SPECS.values())
+    for spec in FAMILY_SPECS.values():
+        assert family_of_env(spec.env_id) is spec and family_of_env(f"interferometer_gym:{spec.env_id}") is spec
+        env = gym.make(spec.env_id)
+        assert env.unwrapped.variant.family.phase_range == spec.default_range
+        assert env.unwrapped.bound == bound_of(spec.model_factory())
+        for name in spec.phase_ranges:
+            assert f"{spec.env_id}/{name}/core" in TRUTH_SETS and f"{spec.env_id}/{name}/paper" in TRUTH_SETS
+    assert sorted(s.stream for s in TRUTH_SETS.values()) == list(range(len(TRUTH_SETS)))
+    with pytest.raises(ValueError, match="unknown env id"):
+        family_of_env("Nope-v0")
+    with pytest.raises(ValueError, match="unknown family"):
+        family_spec("Nope")
+
+
+def test_core_truths_keep_the_margin_inside_the_box():
+    for key, truth_set in TRUTH_SETS.items():
+        if truth_set.protocol == "core":
+            family = family_of_env(truth_set.env_id).at(truth_set.phase_range)
+            truths = generate_truths(key)
+            assert truths.min() >= family.low.min() + CORE_MARGIN and truths.max() <= family.high.max() - CORE_MARGIN
+
+
+def test_one_seed_boundary():
+    from baselines.cem import TRAINING_SEED_LIMIT
+    from interferometer_gym import evaluation, families
+
+    assert evaluation.EVALUATION_SEED is families.EVALUATION_SEED is TRAINING_SEED_LIMIT is EVALUATION_SEED
