@@ -18,9 +18,9 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
+from interferometer_gym.evaluation import jsonable
 from interferometer_gym.families import Family, family_spec
 from interferometer_gym.variant import Variant
-from interferometer_gym.evaluation import jsonable
 
 __all__ = [
     "AGENT_CLASSES",

@@ -1,4 +1,5 @@
-"""Calibration data: a grid of settings x outcome counts, its file formats and its collection (DESIGN.md §4).
+"""Calibration data: a grid of settings x outcome counts, its file formats, its collection from a device and
+its replay as a device (:class:`RecordedDevice`) (DESIGN.md §4).
 
 A calibration data set is what an experimentalist records on a device: at each setting ``theta_j``
 of a regular grid, the device is probed ``r`` times and the outcome counts ``counts[j, d]`` are kept.
@@ -186,7 +187,7 @@ def open_npz(path: str | Path, what: str):
 class CalibrationData:
     """A calibration grid: ``settings`` (M, k), ``counts`` (M, D) int64, ``outcome_labels`` (D), ``metadata``.
 
-    ``metadata`` holds at least :data:`REQUIRED_METADATA`: ``family`` ("MZ" | "FourArm"), the grid
+    ``metadata`` holds at least :data:`REQUIRED_METADATA`: ``family`` (a name of ``families.FAMILY_SPECS``), the grid
     (``low``, ``high``, ``points_per_axis``, ``periodic``; see the module docstring), ``repetitions``
     (probes per setting, or None when rows differ), ``device`` (a description) and ``seed`` (or None).
     Any further JSON-serialisable keys are kept. Construction validates everything (:meth:`validate`)
@@ -381,7 +382,7 @@ class CalibrationData:
     ) -> CalibrationData:
         """Import lab data: one row per setting, k setting columns then D count columns, a header naming them.
 
-        ``family`` ("MZ" | "FourArm") fixes k and D (it may also come from ``metadata`` or a
+        ``family`` (a name of ``families.FAMILY_SPECS``) fixes k and D (it may also come from ``metadata`` or a
         ``# metadata: {json}`` line). The count column names become the outcome labels; the columns
         must be in the family's outcome order. Grid metadata not given is inferred from the settings
         (:func:`infer_grid`); rows may come in any order and are sorted onto the grid. Missing

@@ -219,3 +219,45 @@ def test_env_accepts_calibration_data(recorded_fourarm):
     env.reset(seed=0)
     _, reward, _, _, info = env.step(np.zeros(3, dtype=np.float32))
     assert 0 <= info["outcome"] < 10 and np.isfinite(reward)
+
+
+def test_device_and_proxy_bases_are_abstract():
+    """A Device must implement probabilities, a LikelihoodProxy __call__: instantiating without is a TypeError."""
+    from interferometer_gym.devices import Device
+    from interferometer_gym.likelihoods import LikelihoodProxy
+
+    class NoProbabilities(Device):
+        family, n_phases, n_outcomes = "MZ", 1, 2
+
+    class NoCall(LikelihoodProxy):
+        n_phases, n_outcomes = 1, 2
+
+    with pytest.raises(TypeError, match="probabilities"):
+        NoProbabilities()
+    with pytest.raises(TypeError, match="__call__"):
+        NoCall()
+
+
+def test_make_chip_names_the_families_with_a_chip():
+    from interferometer_gym.devices import CHIPS
+
+    assert sorted(CHIPS) == ["FourArm", "MZ"]
+    with pytest.raises(ValueError, match="unknown family 'Nope'"):
+        make_chip(CHIP_SEED, family="Nope")
+
+
+def test_a_user_model_env_has_no_imperfect_chip():
+    from interferometer_gym.families import FAMILY_SPECS
+    from interferometer_gym.physics import InterferometerModel
+
+    class Custom(InterferometerModel):
+        name, n_phases, n_outcomes, outcome_labels = "Custom", 1, 2, ("0", "1")
+
+        def probabilities(self, theta):
+            return MachZehnder().probabilities(theta)
+
+    assert "Custom" not in FAMILY_SPECS
+    with pytest.raises(ValueError, match="unknown family 'Custom'"):
+        gym.make("Interferometer-v0", model=Custom(), low=0.0, high=PI, device="imperfect")
+    env = gym.make("Interferometer-v0", model=Custom(), low=0.0, high=PI, device=IdealDevice(MachZehnder()))
+    assert env.reset(seed=0)[0].shape == (3,)

@@ -8,6 +8,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import interferometer_gym
 from baselines import FisherGreedyAgent, RandomAgent
@@ -33,7 +35,7 @@ def test_the_docs_page_runs_end_to_end():
     blocks = PYTHON_BLOCK.findall(PAGE.read_text())
     assert len(blocks) >= 5
     namespace: dict = {}
-    exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)
+    exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)  # noqa: S102 (the page's own code)
     results = namespace["results"]
     assert results["random"]["summary"]["100"]["strict_mean_over_bound"] < 3
     assert results["random"]["bound"] == 3.0 and results["random"]["env"] == "Interferometer-v0"
@@ -134,7 +136,7 @@ def test_the_shipped_model_as_a_user_model_equals_the_preset_bit_for_bit():
 def test_a_model_without_qfi_has_no_bound_and_the_evaluator_says_so():
     env = make_user_env()
     with pytest.raises(NotImplementedError, match="quantum_fisher_information"):
-        env.unwrapped.bound
+        _ = env.unwrapped.bound
     truths = draw_truths(env.unwrapped.variant.family, 2, seed=0)
     agent = RandomAgent(env.action_space, seed=0)
     with pytest.raises(ValueError, match="no quantum_fisher_information"):
@@ -197,3 +199,16 @@ def test_one_seed_boundary():
     from interferometer_gym import evaluation, families
 
     assert evaluation.EVALUATION_SEED is families.EVALUATION_SEED is TRAINING_SEED_LIMIT is EVALUATION_SEED
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-10, 10), st.floats(0.01, 10), st.floats(-10, 10), st.floats(0.01, 10))
+def test_custom_family_broadcasts_scalars_and_keeps_arrays(low, width, control_low, control_width):
+    """Per-phase arrays come back as given; a scalar fills every phase (here of a three-phase model)."""
+    family = custom_family(FourArmInterferometer(), [low, low - 1, low], low + width, control_low,
+                           control_low + control_width)
+    np.testing.assert_array_equal(family.low, [low, low - 1, low])
+    np.testing.assert_array_equal(family.high, [low + width] * 3)
+    np.testing.assert_array_equal(family.control_low, [control_low] * 3)
+    np.testing.assert_array_equal(family.control_high, [control_low + control_width] * 3)
+    assert family.n_phases == 3 and family.phase_range == "custom"

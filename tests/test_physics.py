@@ -218,3 +218,24 @@ def test_fourarm_fisher_is_singular_where_theta3_is_theta1_plus_theta2(theta12, 
     assert evals[0] <= 1e-9 * evals[-1]
     off = np.linalg.eigvalsh(FOURARM.fisher_information(delta * np.ones(3)))  # off the surface by -delta
     assert off[0] > 1e-3 * off[-1]
+
+
+def test_optional_model_methods_are_reported_by_implements():
+    from interferometer_gym.physics import InterferometerModel
+
+    class ProbabilitiesOnly(InterferometerModel):
+        name, n_phases, n_outcomes, outcome_labels = "P", 1, 2, ("0", "1")
+
+        def probabilities(self, theta):
+            return MachZehnder().probabilities(theta)
+
+    model = ProbabilitiesOnly()
+    assert not model.implements("probability_gradients") and not model.implements("quantum_fisher_information")
+    assert MachZehnder().implements("quantum_fisher_information")
+    assert FourArmInterferometer().implements("probability_gradients")
+    with pytest.raises(NotImplementedError, match="probability_gradients"):
+        model.fisher_information(np.zeros((1, 1)))
+    with pytest.raises(NotImplementedError, match="quantum_fisher_information"):
+        model.qcrb()
+    with pytest.raises(ValueError, match="not an optional method"):
+        model.implements("probabilities")

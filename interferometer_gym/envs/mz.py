@@ -78,9 +78,9 @@ class MZEnv(InterferometerEnv):
 
     family_name = "MZ"
 
-    def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range, update: str = "likelihood",
-                 device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+    def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
+                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(phase_range), n_probes, render_mode,
@@ -93,7 +93,8 @@ class MZVectorEnv(InterferometerVectorEnv):
 
     family_name = "MZ"
 
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
+    def __init__(self, num_envs: int = 1, *, n_probes: int = 100,
+                 phase_range: str = FAMILY_SPECS["MZ"].default_range,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):

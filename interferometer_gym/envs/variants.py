@@ -1,7 +1,9 @@
 """Env variants: one place that turns env kwargs into (device, likelihood proxy, particles).
 
 An env is a device + a belief + a reward. Everything that differs between configurations lives in
-a :class:`Variant`, built by :func:`make_variant` from the kwargs of ``MZ-v0`` / ``FourArm-v0``.
+a :class:`~interferometer_gym.variant.Variant`, built by :func:`make_variant` from a
+:class:`~interferometer_gym.families.Family` (a preset's, from the family table, or a user model's
+for ``Interferometer-v0``) and the env kwargs.
 New update variants register a builder in :data:`UPDATE_BUILDERS`; new named devices in
 :data:`DEVICE_BUILDERS`.
 """
@@ -66,19 +68,16 @@ def build_likelihood_update(family: Family, device: Device, visibility: float, p
 
 
 #: Update variants: name -> builder(family, device, visibility, particles, n_particles, resample, **options).
-UPDATE_BUILDERS: dict[str, Callable[..., Variant]] = {"likelihood": build_likelihood_update}
-
-# Learned updates (interferometer_gym.learned): "learned" (the paper's NN posterior), "frequency"
-# (the paper's "approx"), "surrogate" (a smooth network P(d | theta)) and "device" (the device's own
-# likelihood, an oracle reference for simulated devices).
-from ..learned import builders as _learned  # (at the end: the builders import this module lazily)
-
-UPDATE_BUILDERS.update({
+#: Besides the model's likelihood, the learned updates (interferometer_gym.learned): "learned" (the paper's
+#: NN posterior), "frequency" (the paper's "approx"), "surrogate" (a smooth network P(d | theta)) and
+#: "device" (the device's own likelihood, an oracle reference for simulated devices).
+UPDATE_BUILDERS: dict[str, Callable[..., Variant]] = {
+    "likelihood": build_likelihood_update,
     "learned": _learned.build_learned_update,
     "frequency": _learned.build_frequency_update,
     "surrogate": _learned.build_surrogate_update,
     "device": _learned.build_device_update,
-})
+}
 
 
 def make_variant(
