@@ -20,6 +20,7 @@ import numpy as np
 import interferometer_gym
 from interferometer_gym.envs.variants import FAMILIES, Family, Variant
 from interferometer_gym.evaluation import jsonable
+from interferometer_gym.files import check_output
 
 __all__ = [
     "AGENT_CLASSES",
@@ -172,8 +173,7 @@ class Agent:
         path = Path(path).with_suffix(".npz")
         meta_path = metadata_path(path)
         for p in (path, meta_path):
-            if p.exists() and not overwrite:
-                raise FileExistsError(f"{p} exists; pass overwrite=True to replace it")
+            check_output(p, overwrite, create_parent=True)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **self.arrays())
         meta_path.write_text(json.dumps(jsonable(self.metadata), indent=2, sort_keys=True) + "\n")

@@ -28,6 +28,7 @@ __all__ = [
     "load_agent",
     "make_agent",
     "pretrained_path",
+    "resolve_agent",
     "resolve_variant",
 ]
 
@@ -111,3 +112,19 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
         return load_agent(name, meta["env_id"], env=env, update=meta["update"], device=meta["device"],
                           phase_range=meta["phase_range"])
     raise ValueError(f"unknown agent {name!r}; valid: {sorted(SIMPLE_AGENTS) + list(TRAINED_AGENTS)}")
+
+
+def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any] | None = None,
+                  env_kwargs: dict[str, Any] | None = None, seed: int = 0) -> Agent:
+    """The agent a command line names: a simple agent made for the env, or a shipped or saved trained one.
+
+    ``name_or_path`` is a simple agent (``random``, ``zero``, ``fisher-greedy``; ``-`` and ``_`` alike), built
+    by :func:`make_agent` on ``gym.make(env_id, **variant, **env_kwargs)`` with ``seed``; otherwise a
+    pretrained name or a path, loaded by :func:`load_agent` for ``env_id`` and the ``variant`` kwargs
+    (``update``, ``device``, ``phase_range``) it must have been trained for.
+    """
+    variant, env_kwargs = dict(variant or {}), dict(env_kwargs or {})
+    simple = str(name_or_path).replace("-", "_")
+    if simple in SIMPLE_AGENTS:
+        return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
+    return load_agent(name_or_path, env_id=env_id, **variant)

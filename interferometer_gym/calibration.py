@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from .files import check_output
 from .physics import model_for
 
 if TYPE_CHECKING:
@@ -165,11 +166,9 @@ def _json_default(value: Any) -> Any:
 
 def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
     """Open ``path`` for writing, refusing (``FileExistsError``) to replace an existing file unless ``overwrite``."""
-    mode = ("w" if overwrite else "x") + ("b" if binary else "")
-    try:
-        return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
-    except FileExistsError:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+    path = check_output(path, overwrite)
+    mode = ("w" if overwrite else "x") + ("b" if binary else "")  # "x": nothing replaced between check and open
+    return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
 
 
 def open_npz(path: str | Path, what: str):

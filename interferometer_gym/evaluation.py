@@ -37,6 +37,7 @@ import numpy as np
 
 from . import __version__
 from .envs.variants import FAMILIES
+from .files import check_output
 
 __all__ = [
     "CORE_MARGIN",
@@ -62,6 +63,8 @@ __all__ = [
     "rollout_info",
     "rollout_qloss",
     "save_results",
+    "se_over_truths",
+    "se_repetitions_truths_fixed",
     "summarise_curves",
     "truth_set_key",
     "truths_path",
@@ -314,7 +317,7 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
     bound_n = bound / n
     paper = np.median(qloss, axis=1).mean(axis=0)
     strict = qloss.mean(axis=(0, 1))
-    strict_se = _strict_mean_se(qloss)
+    strict_se = se_repetitions_truths_fixed(qloss)
     return {
         "n": n,
         "paper_metric": paper,
@@ -327,14 +330,34 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
     }
 
 
-def _strict_mean_se(qloss: np.ndarray) -> np.ndarray:
-    """Standard error of ``qloss.mean(axis=(0, 1))`` per N, truths fixed (the rule is in :func:`summarise_curves`)."""
+def se_repetitions_truths_fixed(qloss: np.ndarray) -> np.ndarray:
+    """Standard error of the strict mean ``qloss.mean(axis=(0, 1))`` per N with the truths held fixed.
+
+    ``qloss`` has shape ``(n_truths, repetitions, n_probes)``. This is the leaderboard's "± SE" and the
+    results files' ``strict_mean_se``: the truths are a shipped set and only the repetitions are random,
+    so ``sqrt(sum_i s_i^2 / R) / T`` with ``s_i^2`` the sample variance over the ``R`` repetitions of truth
+    ``i``; with one repetition it is pooled over all runs (the rule is in :func:`summarise_curves`).
+    Compare :func:`se_over_truths`, which treats the truths as a sample.
+    """
     n_truths, repetitions = qloss.shape[:2]
     if repetitions > 1:
         return np.sqrt(qloss.var(axis=1, ddof=1).sum(axis=0) / repetitions) / n_truths
     if n_truths > 1:  # one run per truth: pooled over all runs, which also counts the spread over truths
         return qloss[:, 0].std(axis=0, ddof=1) / np.sqrt(n_truths)
     return np.full(qloss.shape[2], np.nan)  # one run: no spread to estimate (np.std would warn and give NaN)
+
+
+def se_over_truths(per_truth: np.ndarray) -> np.ndarray:
+    """Standard error of the mean over truths (axis 0) of a per-truth metric: ``std(ddof=1) / sqrt(T)``.
+
+    The truths are treated as a sample, so the spread from truth to truth counts: what a claim about
+    the average over truths of a metric (e.g. the paper's median over repetitions) can be trusted to.
+    ``docs/reproduction.md`` shows this one. Compare :func:`se_repetitions_truths_fixed`.
+    """
+    per_truth = np.asarray(per_truth, dtype=float)
+    if per_truth.ndim < 1 or per_truth.shape[0] < 2:
+        raise ValueError(f"a standard error over truths needs at least 2 truths, got shape {per_truth.shape}")
+    return per_truth.std(axis=0, ddof=1) / np.sqrt(per_truth.shape[0])
 
 
 # -- variants and agents --------------------------------------------------------------------------
@@ -562,8 +585,7 @@ def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = Fa
     """Validate and write a results file; refuses to replace an existing file unless ``overwrite``."""
     path = Path(path)
     validate_results(results, source="results to save")
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite) to replace it")
+    check_output(path, overwrite, create_parent=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(results_to_json(results))
     return path

@@ -15,18 +15,19 @@ evaluator refuses it. The protocol is documented in docs/protocol.md.
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from pathlib import Path
 
-import gymnasium as gym
-
-from interferometer_gym.evaluation import (
-    DEFAULT_PHASE_RANGE,
-    EVALUATION_SEED,
-    PROTOCOLS,
-    evaluate,
-    save_results,
+from baselines.registry import resolve_agent
+from interferometer_gym.analysis.cli import (
+    default_results_path,
+    parse_env_kwargs,
+    results_table,
+    run_command,
+    variant_kwargs,
 )
+from interferometer_gym.evaluation import DEFAULT_PHASE_RANGE, EVALUATION_SEED, PROTOCOLS, evaluate, save_results
+from interferometer_gym.files import check_output
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -53,67 +54,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def variant_kwargs(args: argparse.Namespace) -> dict:
-    """The variant kwargs shared by the env and ``baselines.load_agent``."""
-    if args.phase_range is not None and args.env != "MZ-v0":
-        raise SystemExit(f"--phase-range applies to MZ-v0 only, not {args.env}")
-    variant = {"update": args.update, "device": args.device}
-    if args.env == "MZ-v0":
-        variant["phase_range"] = args.phase_range or DEFAULT_PHASE_RANGE["MZ-v0"]
-    return variant
-
-
-def resolve_agent(name_or_path: str, env_id: str, variant: dict, env_kwargs: dict, agent_seed: int):
-    """A simple agent (random, zero, fisher-greedy) made for the env variant, or a trained/saved one."""
-    import baselines  # scripts may import baselines; the library never does
-    from baselines.registry import SIMPLE_AGENTS
-
-    simple = name_or_path.replace("-", "_")
-    if simple in SIMPLE_AGENTS:
-        env = gym.make(env_id, **variant, **env_kwargs)
-        return baselines.make_agent(simple, env, seed=agent_seed)
-    return baselines.load_agent(name_or_path, env_id=env_id, **variant)
-
-
-def default_out(args: argparse.Namespace, variant: dict, agent_name: str) -> Path:
-    parts = [args.env.removesuffix("-v0"), *variant.values(), Path(agent_name).stem, args.protocol]
-    return Path("results") / ("_".join(str(p) for p in parts).lower().replace("-", "") + ".json")
-
-
-def print_table(results: dict) -> None:
-    print(f"{results['agent']['name']} on {results['env']} {results['variant']['update']}/"
-          f"{results['variant']['device']}/{results['variant']['phase_range']}, protocol {results['protocol']} "
-          f"({results['n_truths']} truths x {results['repetitions']} reps), {results['wall_time_s']:.1f} s")
-    print(f"{'N':>5} {'paper/bound':>12} {'strict/bound':>13} {'± SE':>7} {'outliers':>9}")
-    for n, row in results["summary"].items():
-        print(f"{n:>5} {row['paper_metric_over_bound']:12.3f} {row['strict_mean_over_bound']:13.3f} "
-              f"{row['strict_mean_over_bound_se']:7.3f} {row['outlier_rate']:9.3f}")
-
-
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    variant = variant_kwargs(args)
-    try:
-        extra = json.loads(args.env_kwargs)
-    except json.JSONDecodeError as err:
-        raise SystemExit(f"--env-kwargs is not valid JSON: {err}") from err
-    if not isinstance(extra, dict) or set(extra) & set(variant):
-        raise SystemExit("--env-kwargs must be a JSON object without update/device/phase_range (use the flags)")
+    variant = variant_kwargs(args.env, args.update, args.device, args.phase_range)
+    extra = parse_env_kwargs(args.env_kwargs, variant)
     name = args.name or (Path(args.agent).stem if Path(args.agent).exists() else args.agent)
-    out = Path(args.out) if args.out else default_out(args, variant, name)
-    if out.exists() and not args.overwrite:
-        raise SystemExit(f"{out} exists; pass --overwrite to replace it")
-
-    agent = resolve_agent(args.agent, args.env, variant, extra, args.agent_seed)
+    out = check_output(args.out or default_results_path(args.env, variant, name, args.protocol), args.overwrite,
+                       create_parent=True)
+    agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed)
     results = evaluate(
         agent, args.env, {**variant, **extra}, args.protocol, agent_name=name, seed=args.seed,
         n_truths=args.n_truths, repetitions=args.repetitions, n_probes=args.n_probes,
         batch_size=args.batch_size, progress=not args.no_progress,
     )
     save_results(results, out, overwrite=args.overwrite)
-    print_table(results)
+    print(results_table(results))
     print(f"wrote {out}")
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

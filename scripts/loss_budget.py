@@ -4,210 +4,26 @@
     python scripts/loss_budget.py --agent random --n-truths 20 --repetitions 5 --out budget.json
     python scripts/loss_budget.py --page docs/loss-budget.md --overwrite   # regenerate the docs page
 
-The agent plays the protocol's episodes (the evaluator's truths and seeds, ``scripts/evaluate.py``).
-At N = 10, 30 and 100 the script reports, each divided by the bound ``Tr F_Q^-1 / N``:
-
-- **env filter**: the strict mean Qloss of the env's own estimate (what the leaderboard shows);
-- **reference filter**: the strict mean Qloss of a larger Liu-West filter (``--reference-particles``,
-  exact model) fed the same controls and outcomes: what the same data are worth to a nearly exact
-  Bayesian estimator. The gap between the two is the cost of the env's filter;
-- **reference Tr Cov**: that filter's mean posterior variance. For an exact posterior and truths
-  drawn from the prior it equals the expected Qloss, so a large gap flags an unconverged reference;
-- **probe information**: ``Tr[(sum_t F_C(phi + c_t))^-1]`` at the true phase, the Cramér-Rao bound of
-  the probes the agent chose (mean over runs). Its excess over 1 is information lost by probing
-  away from the optimal points. Controls chosen from data make this a diagnostic, not a bound.
-
-The device must have a known model (``--device ideal``); the update may be any (``--update learned``
-compares the learned update with the exact one on the same data).
+The agent plays the protocol's episodes (the evaluator's truths and seeds). At N = 10, 30 and 100 the
+script reports, each over the bound: the env filter's strict mean Qloss, a large reference filter's on
+the same controls and outcomes, that filter's Tr Cov, and the information bound of the probes chosen
+(``interferometer_gym.analysis.loss_budget`` says what each means). The device must have a known
+model (``--device ideal``). Existing ``--out`` and ``--page`` files are kept unless ``--overwrite``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
-from collections.abc import Sequence
+import sys
 from pathlib import Path
 from typing import Any
 
-import evaluate as evaluate_cli  # scripts/evaluate.py: variant kwargs and agent names, one way
-import numpy as np
-
-from interferometer_gym.beliefs import ParticleFilter, uniform_particles
-from interferometer_gym.envs.variants import FAMILIES, make_variant
-from interferometer_gym.evaluation import (
-    DEFAULT_PHASE_RANGE,
-    EVALUATION_SEED,
-    FAMILY_OF_ENV,
-    PROTOCOLS,
-    SUMMARY_PROBES,
-    check_agent_variant,
-    describe_variant,
-    jsonable,
-    protocol_truths,
-    rollout_info,
-)
-from interferometer_gym.physics import InterferometerModel
-
-#: The rows of the generated page: (env id, variant kwargs, agent names).
-PAGE_ENTRIES = [
-    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}, ["random", "zero", "fisher-greedy", "cem", "ppo"]),
-    ("FourArm-v0", {"update": "learned", "device": "ideal"}, ["random", "cem"]),
-    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
-]
-COLUMNS = ("env_filter", "reference_filter", "reference_trace_cov", "probe_information")
-
-
-def probe_information_bound(model: InterferometerModel, truths: np.ndarray, controls: np.ndarray) -> np.ndarray:
-    """``Tr[(sum_{s <= t} F_C(truth + c_s))^-1]`` per run and probe count.
-
-    ``truths`` has shape ``(R, k)``, ``controls`` ``(R, N, k)``; returns ``(R, N)``, ``inf`` where the
-    summed information is singular (fewer informative probes than phases).
-    """
-    truths, controls = np.asarray(truths, float), np.asarray(controls, float)
-    if controls.ndim != 3 or truths.shape != (controls.shape[0], controls.shape[2]):
-        raise ValueError(f"truths (R, k) and controls (R, N, k) do not match: {truths.shape}, {controls.shape}")
-    information = np.cumsum(model.fisher_information(truths[:, None, :] + controls), axis=1)
-    eigenvalues = np.linalg.eigvalsh(information)
-    tiny = 1e-12 * np.maximum(eigenvalues[..., -1:], 1e-300)
-    with np.errstate(divide="ignore"):
-        return np.where(eigenvalues > tiny, 1.0 / eigenvalues, np.inf).sum(axis=-1)
-
-
-def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, truths: np.ndarray,
-                     controls: np.ndarray, outcomes: np.ndarray, seed: int, batch_size: int = 250,
-                     visibility: float = 1.0, resample: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """Replay controls and outcomes ``(R, N, ...)`` through a particle filter with the exact model.
-
-    Particles drawn from the prior, Liu-West resampling unless ``resample=False`` (then plain importance
-    sampling). Run ``r`` draws its particles and moves from ``default_rng([seed, r])``. Returns the
-    Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``.
-    """
-    phase_range = variant.get("phase_range", DEFAULT_PHASE_RANGE[env_id])
-    reference = make_variant(FAMILY_OF_ENV[env_id], phase_range, "likelihood", "ideal", n_particles=n_particles,
-                             visibility=visibility)
-    fam = reference.family
-    n_runs, n_probes = outcomes.shape
-    qloss, trace = np.empty((n_runs, n_probes)), np.empty((n_runs, n_probes))
-    for start in range(0, n_runs, batch_size):
-        runs = np.arange(start, min(start + batch_size, n_runs))
-        rngs = [np.random.default_rng([seed, int(r)]) for r in runs]
-        belief = ParticleFilter(reference.proxy, fam.low, fam.high, runs.size, n_particles, resample=resample)
-        belief.reset(np.arange(runs.size), np.stack([uniform_particles(rng, fam.low, fam.high, n_particles)
-                                                     for rng in rngs]))
-        for t in range(n_probes):
-            belief.update(np.ascontiguousarray(controls[runs, t]), np.ascontiguousarray(outcomes[runs, t]), rngs)
-            qloss[runs, t] = ((belief.mean - truths[runs]) ** 2).sum(axis=1)
-            trace[runs, t] = belief.covariance.trace(axis1=1, axis2=2)
-    return qloss, trace
-
-
-def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: dict[str, Any] | None = None,
-                protocol: str = "core", n_truths: int | None = None, repetitions: int | None = None,
-                reference_particles: int = 20_000, seed: int = EVALUATION_SEED) -> dict[str, Any]:
-    """The four numbers of the module docstring at N = 10, 30, 100 (each over the bound), as a dict."""
-    env_kwargs = dict(env_kwargs or {})
-    described = describe_variant(env_id, {**variant, **env_kwargs})
-    if described["device"] != "ideal":
-        raise ValueError(f"the loss budget needs a device with a known model (device='ideal'), "
-                         f"got device={described['device']!r}")
-    check_agent_variant(agent, env_id, described)
-    if not isinstance(reference_particles, (int, np.integer)) or reference_particles < 1:
-        raise ValueError(f"reference_particles must be an integer >= 1, got {reference_particles!r}")
-    sizes = dict(PROTOCOLS[protocol])
-    truths = protocol_truths(env_id, protocol, described["phase_range"])[: n_truths or sizes["n_truths"]]
-    reps = repetitions or sizes["repetitions"]
-    start = time.perf_counter()
-    record = rollout_info(agent, env_id, {**variant, **env_kwargs}, truths, reps, seed,
-                          n_probes=sizes["n_probes"], keys=("qloss", "control", "outcome"))
-    rollout_time = time.perf_counter() - start
-    run_truths = np.repeat(truths, reps, axis=0)
-    controls = record["control"].reshape(run_truths.shape[0], sizes["n_probes"], -1)
-    outcomes = record["outcome"].reshape(run_truths.shape[0], sizes["n_probes"])
-    visibility = float(env_kwargs.get("visibility", 1.0))
-    family = FAMILIES[(FAMILY_OF_ENV[env_id], described["phase_range"])]
-    probe_bound = probe_information_bound(family.ideal_model(visibility), run_truths, controls)
-    ref_qloss, ref_trace = reference_filter(env_id, described, reference_particles, run_truths, controls,
-                                            outcomes, seed, visibility=visibility)
-    env_qloss = record["qloss"].reshape(run_truths.shape[0], sizes["n_probes"])
-    rows = {}
-    for n in SUMMARY_PROBES:
-        if n > sizes["n_probes"]:
-            continue
-        scale = n / family.bound
-        values = (env_qloss, ref_qloss, ref_trace, probe_bound)
-        rows[str(n)] = {column: float(v[:, n - 1].mean() * scale) for column, v in zip(COLUMNS, values)}
-    return {
-        "env": env_id,
-        "variant": jsonable(described),
-        "agent": getattr(agent, "metadata", {}).get("name") or type(agent).__name__,
-        "protocol": protocol,
-        "n_truths": int(truths.shape[0]),
-        "repetitions": int(reps),
-        "seed": int(seed),
-        "reference_particles": int(reference_particles),
-        "budget": rows,
-        "rollout_time_s": rollout_time,
-        "wall_time_s": time.perf_counter() - start,
-    }
-
-
-def format_table(result: dict[str, Any]) -> str:
-    lines = ["    N  env filter  reference filter  reference Tr Cov  probe information"]
-    for n, row in result["budget"].items():
-        lines.append(f"{int(n):5d}  {row['env_filter']:10.3f}  {row['reference_filter']:16.3f}  "
-                     f"{row['reference_trace_cov']:16.3f}  {row['probe_information']:17.3f}")
-    return "\n".join(lines)
-
-
-PAGE_INTRO = """# Loss budget: probes or filter?
-
-*Generated by `{command}`; do not edit by hand.*
-
-Each agent plays the `{protocol}` protocol's episodes ({n_truths} truths x {repetitions} repetitions,
-evaluation seeds from {seed}). Every number is a strict mean (over all runs) divided by the bound
-`Tr F_Q^-1 / N`:
-
-- **env filter**: Qloss of the env's own estimate, as on the [leaderboard](leaderboard.md);
-- **reference filter**: Qloss of a {reference_particles}-particle Liu-West filter with the exact model,
-  fed the same controls and outcomes: what the same data are worth to a nearly exact Bayesian estimator;
-- **reference Tr Cov**: that filter's mean posterior variance (for an exact posterior it matches the
-  expected Qloss of truths drawn from the prior: a check on the reference);
-- **probe information**: `Tr[(sum_t F_C(phi + c_t))^-1]` at the true phase, the Cramér-Rao bound of
-  the probes the agent chose. Its excess over 1 is information lost by probing away from the optimal
-  points. Adaptive controls depend on the data, so this is a diagnostic, not a bound on the Qloss.
-
-Reading a row: env filter above reference filter is the cost of the env's filter; reference filter
-above probe information is what a Bayesian estimator loses on top of the probes' Fisher information
-at this N (the bounded prior helps at small N, so it can also be below); probe information above 1 is
-the policy's share. On MZ-v0 every probe carries unit Fisher information (V = 1), so that column is
-1 and the whole excess is the estimator's (the ambiguity of `[0, 2 pi)`). Zero control probes each run
-at `theta = phi` only: its mean is dominated by truths near the surface `theta_3 = theta_1 + theta_2`
-where the four-arm `F_C` is singular. Regenerate with `python scripts/loss_budget.py --page
-docs/loss-budget.md --overwrite` (about 20 minutes on 2 cores).
-"""
-
-
-def page(results: Sequence[tuple[str, dict[str, Any]]], command: str) -> str:
-    """The generated docs page: one table per env variant, a row per agent and N."""
-    first = results[0][1]
-    out = [PAGE_INTRO.format(command=command, **first).rstrip()]
-    current = None
-    for agent_name, result in results:
-        key = (result["env"], result["variant"]["update"], result["variant"]["device"], result["variant"]["phase_range"])
-        if key != current:
-            current = key
-            out += ["", f"## {key[0]}, update={key[1]}, device={key[2]}, phase range {key[3]}", "",
-                    "| agent | N | env filter | reference filter | reference Tr Cov | probe information |",
-                    "|---|---|---|---|---|---|"]
-        for n, row in result["budget"].items():
-            out.append(f"| {agent_name} | {n} | " + " | ".join(f"{row[c]:.2f}" for c in COLUMNS) + " |")
-    return "\n".join(out) + "\n"
-
-
-def refuse_overwrite(path: Path, overwrite: bool) -> None:
-    if path.exists() and not overwrite:
-        raise SystemExit(f"{path} exists; pass --overwrite to replace it")
+from baselines.registry import resolve_agent
+from interferometer_gym.analysis.cli import parse_env_kwargs, run_command, variant_kwargs
+from interferometer_gym.analysis.loss_budget import format_table, loss_budget, page_results, write_loss_budget_page
+from interferometer_gym.evaluation import DEFAULT_PHASE_RANGE, EVALUATION_SEED, PROTOCOLS
+from interferometer_gym.files import check_output
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict[str, Any]]]:
@@ -229,37 +45,36 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
     args = parser.parse_args(argv)
     if args.seed < EVALUATION_SEED:
         parser.error(f"--seed must be >= {EVALUATION_SEED} (the evaluation seeds)")
-    env_kwargs = json.loads(args.env_kwargs)
+    for flag, value in (("--n-truths", args.n_truths), ("--repetitions", args.repetitions),
+                        ("--reference-particles", args.reference_particles)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} must be >= 1, got {value}")
+    env_kwargs = parse_env_kwargs(args.env_kwargs)
     sizes = {"n_truths": args.n_truths, "repetitions": args.repetitions,
              "reference_particles": args.reference_particles, "seed": args.seed}
-    for path in (args.out, args.page):
+    for path in (args.out, args.page):  # before the run, not after it
         if path is not None:
-            refuse_overwrite(Path(path), args.overwrite)
+            check_output(path, args.overwrite)
     if args.page is not None:
-        results = []
-        for env_id, variant, agents in PAGE_ENTRIES:
-            for name in agents:
-                agent = evaluate_cli.resolve_agent(name, env_id, variant, env_kwargs, agent_seed=0)
-                result = loss_budget(agent, env_id, variant, env_kwargs, args.protocol, **sizes)
-                print(f"{env_id} {variant} {name} ({result['wall_time_s']:.0f} s)\n{format_table(result)}", flush=True)
-                results.append((name, result))
+        results = page_results(resolve_agent, env_kwargs, args.protocol, **sizes)
         command = "python scripts/loss_budget.py --page " + args.page
         if args.n_truths or args.repetitions:
             command += f" --n-truths {args.n_truths} --repetitions {args.repetitions}"
-        Path(args.page).write_text(page(results, command))
+        write_loss_budget_page(args.page, results, command, overwrite=args.overwrite)
         print(f"wrote {args.page}")
         return results
-    variant = evaluate_cli.variant_kwargs(args)
-    agent = evaluate_cli.resolve_agent(args.agent, args.env, variant, env_kwargs, agent_seed=0)
+    variant = variant_kwargs(args.env, args.update, args.device, args.phase_range)
+    agent = resolve_agent(args.agent, args.env, variant, env_kwargs)
     result = loss_budget(agent, args.env, variant, env_kwargs, args.protocol, **sizes)
     print(f"{args.agent} on {args.env} {variant}, {result['n_truths']} truths x {result['repetitions']} "
           f"repetitions, reference {args.reference_particles} particles ({result['wall_time_s']:.0f} s)")
     print(format_table(result))
     if args.out is not None:
+        check_output(args.out, args.overwrite)
         Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {args.out}")
     return result
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -1,17 +1,21 @@
 """Write the shipped protocol truths, ``interferometer_gym/data/truths/truths.json``, from the published seed.
 
-Usage: ``python scripts/make_truths.py [--overwrite]``. Each set is drawn by
+Usage: ``python scripts/make_truths.py [--out PATH] [--overwrite]``. Each set is drawn by
 ``interferometer_gym.evaluation.generate_truths`` (``np.random.default_rng([TRUTHS_SEED, stream])``);
-``tests/test_evaluation.py`` checks that the shipped file equals a fresh regeneration.
+``tests/test_scripts.py`` checks that the shipped file equals a fresh regeneration (written with ``--out``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import asdict
+from pathlib import Path
 
+from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.evaluation import TRUTH_SETS, TRUTHS_SEED, generate_truths, truths_path
+from interferometer_gym.files import check_output
 
 
 def build() -> dict:
@@ -26,15 +30,14 @@ def build() -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=truths_path(), help="truths file (default: the shipped one)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing truths file")
     args = parser.parse_args()
-    path = truths_path()
-    if path.exists() and not args.overwrite:
-        raise SystemExit(f"{path} exists; pass --overwrite to replace it")
+    path = check_output(args.out, args.overwrite, create_parent=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(build(), indent=1) + "\n")
     print(f"wrote {len(TRUTH_SETS)} truth sets to {path}")
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -7,7 +7,8 @@
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
 iteration: CEM generation or PPO rollout), ``checkpoint.npz`` (CEM: the policy after the latest
 iteration), ``agent.npz`` + ``agent.json`` (the trained agent with
-its metadata) and TensorBoard event files when ``tensorboard`` is installed. ``--budget`` counts
+its metadata) and TensorBoard event files when ``tensorboard`` is installed. None of these files is
+replaced without ``--overwrite``, and all are checked before training starts. ``--budget`` counts
 env steps (probes) for both agents. Training seeds stay below 10**6; evaluation uses seeds >= 10**6.
 """
 
@@ -29,6 +30,8 @@ from baselines.cem import CEM_INITS, TRAINING_SEED_LIMIT, CEMConfig, train_cem
 from baselines.features import ACTION_MAPS, FEATURES
 from baselines.ppo import PPOConfig, train_ppo
 from baselines.sb3_vec import REWARDS
+from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.files import check_output
 
 
 @dataclass
@@ -61,6 +64,12 @@ class Args:
     reward: str = "env"
     log_std_init: float = 0.0
     use_sde: bool = False
+
+
+#: ``--quick``: the sizes of a smoke run (each replaces its default, not a value given on the command line).
+QUICK = {"budget": 4_000, "n_probes": 10, "population": 20, "episodes": 2, "num_envs": 4}
+#: What a run writes into ``--out`` (TensorBoard event files aside); none is replaced without ``--overwrite``.
+RUN_FILES = ("config.json", "log.csv", "checkpoint.npz", "agent.npz", "agent.json")
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -96,12 +105,15 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
     ns = parser.parse_args(argv)
     args = Args(**{k: v for k, v in vars(ns).items()})
-    if args.quick:  # a few seconds: the smallest run that exercises every step
-        args.budget, args.n_probes, args.population, args.episodes, args.num_envs = 4_000, 10, 20, 2, 4
+    for name in QUICK:
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.quick:  # a few seconds: the smallest run that exercises every step; values given are kept
+        for name, value in QUICK.items():
+            if getattr(args, name) == getattr(defaults, name):
+                setattr(args, name, value)
     if not 0 <= args.seed < TRAINING_SEED_LIMIT:
         parser.error(f"--seed must be in [0, {TRAINING_SEED_LIMIT}) (evaluation uses seeds >= {TRAINING_SEED_LIMIT})")
-    if args.budget < 1:
-        parser.error("--budget must be >= 1")
     if args.phase_range is not None and args.env != "MZ-v0":
         parser.error("--phase-range applies to MZ-v0 only")
     return args
@@ -154,8 +166,8 @@ class RunLog:
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     out = args.out
-    if (out / "agent.npz").exists() and not args.overwrite:
-        sys.exit(f"error: {out / 'agent.npz'} exists; pass --overwrite to replace it")
+    for name in RUN_FILES:  # every file, before training: never replaced silently, never failing at the end
+        check_output(out / name, args.overwrite, create_parent=True)
     out.mkdir(parents=True, exist_ok=True)
     kwargs = env_kwargs(args)
 
@@ -195,4 +207,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import sys
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -13,6 +11,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scripting import assert_clean_error, run_script
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import interferometer_gym  # noqa: F401
@@ -43,7 +42,6 @@ from baselines.greedy import expected_variance, observation_moments
 from interferometer_gym.envs.variants import FAMILIES
 
 SMALL = {"n_probes": 10, "n_particles": 200}
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 @pytest.fixture(scope="module")
@@ -284,25 +282,32 @@ def test_bad_arguments_give_clear_errors(tmp_path, cem_agent):
         train_cem("FourArm-v0", SMALL, CEMConfig(population=10), seed=0)
 
 
-def test_train_script_quick_run(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(SCRIPTS))
-    import train  # scripts/train.py
-
+def test_train_script_quick_run(tmp_path):
     out = tmp_path / "run"
-    path = train.main(["--agent", "cem", "--quick", "--seed", "3", "--out", str(out)])
-    assert path == out / "agent.npz" and (out / "config.json").is_file()
+    result = run_script("train.py", "--agent", "cem", "--quick", "--seed", "3", "--out", out)
+    assert result.returncode == 0, result.stderr[-3000:]
+    path = out / "agent.npz"
+    assert f"saved {path}" in result.stdout and (out / "config.json").is_file()
     config = json.loads((out / "config.json").read_text())
     assert config["args"]["seed"] == 3 and config["env_kwargs"]["update"] == "likelihood"
     rows = (out / "log.csv").read_text().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) == 1 + config["agent_config"]["iterations"]
     assert isinstance(load_agent(path, "FourArm-v0"), CEMAgent)
-    with pytest.raises(SystemExit):  # the folder holds an agent: no silent overwrite
-        train.main(["--agent", "cem", "--quick", "--out", str(out)])
-    with pytest.raises(SystemExit):
-        train.main(["--agent", "cem", "--quick", "--seed", str(TRAINING_SEED_LIMIT), "--out", str(out)])
-    with pytest.raises(SystemExit):
-        train.main(["--agent", "sac", "--out", str(out)])
-    sys.modules.pop("train", None)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    # the folder holds a run: no silent overwrite; nor of a folder with only a config and a log in it
+    assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", out), "--overwrite")
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / "config.json").write_text("mine")
+    assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", partial), "config.json exists")
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert [p.name for p in partial.iterdir()] == ["config.json"] and (partial / "config.json").read_text() == "mine"
+    for args, match in ((["--seed", str(TRAINING_SEED_LIMIT)], "--seed"), (["--budget", "-5"], "--budget"),
+                        (["--n-probes", "0"], "--n-probes"), (["--population", "0"], "--population"),
+                        (["--episodes", "0"], "--episodes")):
+        assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", tmp_path / "x", *args), match)
+    assert_clean_error(run_script("train.py", "--agent", "sac", "--out", tmp_path / "x"), "invalid choice")
+    assert not (tmp_path / "x").exists()
 
 
 def test_shipped_pretrained_agents_load_by_name_and_act():
@@ -422,15 +427,14 @@ def test_relative_ppo_with_state_dependent_exploration_round_trips(tmp_path, fou
                                                                          FOURARM, 10), rtol=1e-6)
 
 
-def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_path, monkeypatch, cem_agent):
-    monkeypatch.syspath_prepend(str(SCRIPTS))
-    import validate_agents  # scripts/validate_agents.py
-
+def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_path, cem_agent):
     path = str(cem_agent.save(tmp_path / "cem"))
-    results = validate_agents.main(["FourArm-v0", path, "--truths", "3", "--repetitions", "2"])
-    again = validate_agents.main(["FourArm-v0", path, "--truths", "3", "--repetitions", "2"])
+    runs = [run_script("validate_agents.py", "FourArm-v0", path, "--truths", "3", "--repetitions", "2")
+            for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr[-3000:]
+    results, again = (json.loads(r.stdout[r.stdout.index("{"):]) for r in runs)
     assert results == again and len(results[path]) == 1  # N = 10, the last probe of SMALL's episodes
     assert all(np.isfinite(v) and v > 0 for v in results[path])
-    with pytest.raises(SystemExit):  # validation must not touch the evaluation seeds
-        validate_agents.main(["FourArm-v0", path, "--seed", str(TRAINING_SEED_LIMIT - 1)])
-    sys.modules.pop("validate_agents", None)
+    # validation must not touch the evaluation seeds
+    assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--seed", str(TRAINING_SEED_LIMIT - 1)),
+                       "evaluation seeds")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
 import json
 import math
 import statistics
@@ -19,7 +18,6 @@ from hypothesis.extra.numpy import arrays
 from interferometer_gym.evaluation import (
     EVALUATION_SEED,
     SCHEMA_VERSION,
-    TRUTH_SETS,
     TRUTHS_SEED,
     evaluate,
     generate_truths,
@@ -29,22 +27,12 @@ from interferometer_gym.evaluation import (
     rollout_qloss,
     save_results,
     summarise_curves,
-    truths_path,
     validate_results,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"
 TINY = {"n_truths": 2, "repetitions": 3, "n_probes": 12}
-
-
-def load_script(relative: str):
-    """Import a script file (scripts are not a package) as a module."""
-    path = ROOT / relative
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 class TrackingAgent:
@@ -59,16 +47,6 @@ class TrackingAgent:
 
 
 # -- truths ---------------------------------------------------------------------------------------
-def test_shipped_truths_equal_regeneration_from_published_seed():
-    make_truths = load_script("scripts/make_truths.py")
-    shipped = json.loads(truths_path().read_text())
-    assert shipped["seed"] == TRUTHS_SEED
-    assert shipped == json.loads(json.dumps(make_truths.build()))
-    for key in TRUTH_SETS:
-        env_id, phase_range, protocol = key.split("/")
-        assert np.array_equal(protocol_truths(env_id, protocol, phase_range), generate_truths(key))
-
-
 def test_truths_lie_in_the_protocol_boxes():
     core = protocol_truths("FourArm-v0", "core")
     assert core.shape == (100, 3) and core.min() >= 0.3 and core.max() <= math.pi - 0.3
@@ -275,18 +253,6 @@ def test_schema_version_1_files_are_rejected_naming_the_version(tmp_path, fixtur
         load_results(tmp_path / "old.json")
 
 
-def test_make_results_reruns_a_stale_entry_at_its_recorded_sizes(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(ROOT / "scripts"))  # make_results imports its sibling scripts
-    make_results = load_script("scripts/make_results.py")
-    data = json.loads((FIXTURES / "mz_zero.json").read_text())
-    data["schema_version"] = 1
-    (tmp_path / "old.json").write_text(json.dumps(data))
-    assert make_results.recorded_sizes(tmp_path / "old.json") == {"n_truths": 2, "repetitions": 2, "n_probes": 100}
-    (tmp_path / "garbage.json").write_text("{not json")
-    assert make_results.recorded_sizes(tmp_path / "garbage.json") == {}
-    assert make_results.recorded_sizes(tmp_path / "missing.json") == {}
-
-
 def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
     path = save_results(fixture_results, tmp_path / "ok.json")
     assert load_results(path) == fixture_results
@@ -301,61 +267,3 @@ def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
     (tmp_path / "garbage.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_results(tmp_path / "garbage.json")
-
-
-# -- leaderboard ----------------------------------------------------------------------------------
-def test_leaderboard_builds_from_fixture_results(tmp_path):
-    leaderboard = load_script("scripts/leaderboard.py")
-    out, figure = tmp_path / "docs" / "leaderboard.md", tmp_path / "docs" / "figures" / "leaderboard.png"
-    text = leaderboard.build(FIXTURES, out, figure)
-    assert out.read_text() == text
-    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "## FourArm-v0: update `likelihood`, device `ideal`, phase range `half`, protocol `core`" in text
-    assert "## MZ-v0: update `likelihood`, device `ideal`, phase range `half`" in text
-    assert "## How to submit an entry" in text
-    rows = [line for line in text.splitlines() if line.startswith(("| 1 ", "| 2 "))]
-    fourarm = {name: load_results(FIXTURES / f"fourarm_{name}.json") for name in ("zero", "half")}
-    best = min(fourarm, key=lambda n: fourarm[n]["summary"]["100"]["strict_mean_over_bound"])
-    assert f"fourarm_{best}.json" in rows[0]
-    for n in ("10", "30", "100"):  # the strict figure with its standard error at every N shown
-        row = fourarm[best]["summary"][n]
-        assert f"{row['strict_mean_over_bound']:.3f} ± {row['strict_mean_over_bound_se']:.3f}" in rows[0]
-    assert "standard error over the repetitions with the truths held fixed" in text
-    assert "two standard errors are not resolved" in text
-
-
-def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
-    leaderboard = load_script("scripts/leaderboard.py")
-    results = tmp_path / "results"
-    results.mkdir()
-    data = json.loads((FIXTURES / "mz_zero.json").read_text())
-    del data["agent"]
-    (results / "entry.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="entry.json is not a valid results file"):
-        leaderboard.build(results, tmp_path / "lb.md", tmp_path / "lb.png")
-
-
-# -- command line ---------------------------------------------------------------------------------
-def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path, monkeypatch, capsys):
-    import baselines
-
-    requests = []
-
-    def fake_load_agent(name, env_id=None, **variant):
-        requests.append((name, env_id, variant))
-        return TrackingAgent()
-
-    monkeypatch.setattr(baselines, "load_agent", fake_load_agent, raising=False)
-    evaluate_script = load_script("scripts/evaluate.py")
-    out = tmp_path / "entry.json"
-    argv = ["--agent", "tracking", "--env", "FourArm-v0", "--n-truths", "2", "--repetitions", "2",
-            "--n-probes", "10", "--env-kwargs", '{"n_particles": 32}', "--out", str(out), "--no-progress"]
-    evaluate_script.main(argv)
-    assert requests == [("tracking", "FourArm-v0", {"update": "likelihood", "device": "ideal"})]
-    results = load_results(out)
-    assert results["agent"]["name"] == "tracking" and results["variant"]["env_kwargs"]["n_particles"] == 32
-    assert "paper/bound" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="exists"):
-        evaluate_script.main(argv)
-    with pytest.raises(SystemExit, match="MZ-v0 only"):
-        evaluate_script.main(argv[:4] + ["--phase-range", "half", "--out", str(tmp_path / "x.json")])

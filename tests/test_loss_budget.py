@@ -1,9 +1,9 @@
-"""scripts/loss_budget.py: the probes' information, the reference filter, the page."""
+"""interferometer_gym.analysis.loss_budget and scripts/loss_budget.py: the probes' information, the reference
+filter, the page."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,23 +11,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scripting import assert_clean_error, run_script
 
 from baselines import make_agent
 from interferometer_gym.physics import FourArmInterferometer, MachZehnder
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def budget():
-    sys.path.insert(0, str(SCRIPTS))
-    try:
-        import loss_budget  # scripts/loss_budget.py
+    from interferometer_gym.analysis import loss_budget
 
-        yield loss_budget
-    finally:
-        sys.path.remove(str(SCRIPTS))
-        sys.modules.pop("loss_budget", None)
+    return loss_budget
 
 
 def test_probe_information_of_a_constant_probe_is_the_inverse_fisher_trace_over_n(budget):
@@ -114,11 +110,21 @@ def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):
         budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "imperfect"})
     with pytest.raises(ValueError, match="reference_particles"):
         budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"}, reference_particles=0)
+    with pytest.raises(ValueError, match="n_truths"):
+        budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"}, n_truths=0)
+
+
+def test_loss_budget_script_refuses_existing_files_and_bad_arguments_before_running(tmp_path):
     out = tmp_path / "budget.json"
     out.write_text("{}")
-    with pytest.raises(SystemExit, match="--overwrite"):
-        budget.main(["--agent", "random", "--out", str(out)])
+    for args in (["--agent", "random", "--out", out], ["--page", out]):
+        assert_clean_error(run_script("loss_budget.py", *args), "--overwrite")
     assert out.read_text() == "{}"
+    assert_clean_error(run_script("loss_budget.py", "--agent", "random", "--out", tmp_path / "missing" / "b.json"),
+                       "does not exist")
+    for args, match in ((["--n-truths", "0"], "--n-truths"), (["--env-kwargs", "{bad"], "not valid JSON"),
+                        (["--phase-range", "half"], "MZ-v0 only"), (["--device", "imperfect"], "known model")):
+        assert_clean_error(run_script("loss_budget.py", "--agent", "random", *args), match)
 
 
 def test_loss_budget_page_agrees_with_the_shipped_results():
@@ -128,7 +134,7 @@ def test_loss_budget_page_agrees_with_the_shipped_results():
 
     from interferometer_gym.evaluation import load_results
 
-    root = SCRIPTS.parent
+    root = ROOT
     text = (root / "docs" / "loss-budget.md").read_text()
     heading = re.compile(r"^## (\w+)-v0, update=(\w+), device=(\w+), phase range (\w+)$")
     checked, variant = 0, None

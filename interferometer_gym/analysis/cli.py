@@ -1,0 +1,92 @@
+"""What the command lines share: variant kwargs from flags, the default results path, the results table, errors.
+
+``scripts/evaluate.py``, ``scripts/make_results.py`` and ``scripts/loss_budget.py`` name an env variant
+the same way (``--env``, ``--update``, ``--device``, ``--phase-range``, ``--env-kwargs``); the functions
+here turn those flags into the kwargs that the env, the evaluator and ``baselines.load_agent`` take.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..envs.variants import FAMILIES
+from ..evaluation import DEFAULT_PHASE_RANGE, FAMILY_OF_ENV
+
+__all__ = ["default_results_path", "parse_env_kwargs", "results_table", "run_command", "variant_kwargs"]
+
+VARIANT_KEYS = ("update", "device", "phase_range")
+
+
+def phase_ranges(env_id: str) -> list[str]:
+    """The phase ranges an env id offers (one: the env has no ``phase_range`` kwarg)."""
+    if env_id not in FAMILY_OF_ENV:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(FAMILY_OF_ENV)}")
+    return [r for family, r in FAMILIES if family == FAMILY_OF_ENV[env_id]]
+
+
+def variant_kwargs(env_id: str, update: str = "likelihood", device: str = "ideal",
+                   phase_range: str | None = None) -> dict[str, Any]:
+    """The variant kwargs shared by the env and ``baselines.load_agent``; ``phase_range`` only where it applies.
+
+    Where the env has a ``phase_range`` kwarg it is always given (the env's default when ``None``), so
+    that results file names and agent look-ups name it.
+    """
+    ranges = phase_ranges(env_id)
+    if len(ranges) == 1:
+        if phase_range is not None:
+            with_ranges = sorted(e for e in FAMILY_OF_ENV if len(phase_ranges(e)) > 1)
+            raise ValueError(f"--phase-range applies to {', '.join(with_ranges)} only, not {env_id}")
+        return {"update": update, "device": device}
+    if phase_range is not None and phase_range not in ranges:
+        raise ValueError(f"--phase-range must be one of {ranges} for {env_id}, got {phase_range!r}")
+    return {"update": update, "device": device, "phase_range": phase_range or DEFAULT_PHASE_RANGE[env_id]}
+
+
+def parse_env_kwargs(text: str, variant: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``--env-kwargs`` JSON as a dict; it may not repeat the variant kwargs (they have their own flags)."""
+    try:
+        extra = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--env-kwargs is not valid JSON: {err}") from None
+    if not isinstance(extra, dict) or set(extra) & set(VARIANT_KEYS):
+        raise ValueError("--env-kwargs must be a JSON object without update/device/phase_range (use the flags)")
+    return extra
+
+
+def default_results_path(env_id: str, variant: dict[str, Any], agent_name: str, protocol: str,
+                         results_dir: str | Path = "results") -> Path:
+    """``results/<env>_<update>_<device>[_<phase range>]_<agent>_<protocol>.json``, lower case, no dashes."""
+    parts = [env_id.removesuffix("-v0"), *variant.values(), Path(agent_name).stem, protocol]
+    return Path(results_dir) / ("_".join(str(p) for p in parts).lower().replace("-", "") + ".json")
+
+
+def results_table(results: dict[str, Any]) -> str:
+    """A results file's summary as a text table (the strict mean's ± SE has the truths held fixed)."""
+    lines = [
+        (f"{results['agent']['name']} on {results['env']} {results['variant']['update']}/"
+         f"{results['variant']['device']}/{results['variant']['phase_range']}, protocol {results['protocol']} "
+         f"({results['n_truths']} truths x {results['repetitions']} reps), {results['wall_time_s']:.1f} s"),
+        f"{'N':>5} {'paper/bound':>12} {'strict/bound':>13} {'± SE':>7} {'outliers':>9}",
+    ]
+    for n, row in results["summary"].items():
+        lines.append(f"{n:>5} {row['paper_metric_over_bound']:12.3f} {row['strict_mean_over_bound']:13.3f} "
+                     f"{row['strict_mean_over_bound_se']:7.3f} {row['outlier_rate']:9.3f}")
+    return "\n".join(lines)
+
+
+def run_command(main: Callable[[], Any]) -> int:
+    """Run a script's ``main``; a bad argument or file (``ValueError``, ``OSError``) exits 2 with one line.
+
+    Returns the exit status: ``main``'s own when it returns an int, else 0.
+    """
+    try:
+        status = main()
+    except (ValueError, OSError) as err:
+        message = " ".join(str(err).splitlines())  # one line, however the error was worded
+        print(f"{Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
+        return 2
+    return status if isinstance(status, int) else 0

@@ -1,0 +1,266 @@
+"""The leaderboard: its page and figure from ``results/*.json`` only, and the driver that fills ``results/``.
+
+:func:`build` writes ``docs/leaderboard.md`` and its figure (``scripts/leaderboard.py``). Every results
+file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``); an
+invalid file stops the build with its name. One table per env, variant and protocol, ranked by the
+strict mean Qloss over the bound at the largest N (the honest figure: the paper's median-based metric
+hides outliers); the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
+:func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..evaluation import (
+    PROTOCOLS,
+    SUMMARY_PROBES,
+    VARIANT_FIELDS,
+    describe_variant,
+    evaluate,
+    jsonable,
+    load_results,
+    save_results,
+)
+from ..files import check_output, write_page
+from .cli import default_results_path, results_table
+
+__all__ = ["AGENTS", "VARIANTS", "build", "is_stale", "load_all", "make_results", "recorded_sizes"]
+
+VARIANT_KEYS = ("update", "device", "phase_range")
+
+SUBMIT = """## How to submit an entry
+
+1. Train an agent with a `predict(obs, state=None, episode_start=None, deterministic=True)` method and a
+   `metadata` dict naming the env and variant it was trained for (`env_id`, `update`, `device`,
+   `phase_range`), using training seeds below 10**6 (evaluation uses 10**6 and up).
+2. Evaluate it with the full protocol (see [the protocol](protocol.md)), for example
+   `python scripts/evaluate.py --agent path/to/agent --env FourArm-v0 --update likelihood --protocol core
+   --out results/<your_name>.json`. Do not shrink the protocol (`--n-truths`, `--repetitions`,
+   `--n-probes`) for a submission: the table shows the sizes used.
+3. Run `python scripts/leaderboard.py --overwrite` to rebuild this page and the figure, and open a pull request with
+   the results JSON, the regenerated page and figure, and a pointer to the agent (code or weights).
+   Never edit this page by hand: it is generated from `results/*.json`.
+"""
+
+
+def group_key(results: dict) -> tuple[str, str, str, str, str]:
+    variant = results["variant"]
+    return (results["env"], *(variant[k] for k in VARIANT_KEYS), results["protocol"])
+
+
+def largest_n(results: dict) -> str:
+    return max(results["summary"], key=int)
+
+
+def rank_key(results: dict) -> tuple[float, str]:
+    return results["summary"][largest_n(results)]["strict_mean_over_bound"], results["agent"]["name"]
+
+
+def load_all(results_dir: Path) -> list[tuple[Path, dict]]:
+    """Every ``*.json`` in ``results_dir``, validated, sorted by file name."""
+    return [(path, load_results(path)) for path in sorted(results_dir.glob("*.json"))]
+
+
+def extra_settings(results: dict) -> str:
+    """Env kwargs beyond the variant (e.g. particle count), shown beside the agent."""
+    extra = {k: v for k, v in results["variant"]["env_kwargs"].items() if k not in VARIANT_KEYS}
+    return ", ".join(f"{k}={v}" for k, v in sorted(extra.items())) or "-"
+
+
+def protocol_size(results: dict) -> str:
+    size = f"{results['n_truths']}x{results['repetitions']}x{results['n_probes']}"
+    full = PROTOCOLS[results["protocol"]]
+    reduced = (results["n_truths"], results["repetitions"], results["n_probes"]) != (
+        full["n_truths"], full["repetitions"], full["n_probes"])
+    return size + (" (reduced)" if reduced else "")
+
+
+def fmt(row: dict | None, metric: str, with_se: bool = False) -> str:
+    """A summary value; ``with_se`` appends ``± <standard error>`` (the summary's ``<metric>_se``)."""
+    if row is None:
+        return "-"
+    return f"{row[metric]:.3f}" + (f" ± {row[metric + '_se']:.3f}" if with_se else "")
+
+
+def table(entries: list[tuple[Path, dict]], out_dir: Path) -> list[str]:
+    header = ["rank", "agent", "settings"]
+    header += [f"paper/bound N={n}" for n in SUMMARY_PROBES] + [f"strict/bound ± SE N={n}" for n in SUMMARY_PROBES]
+    header += ["outliers N=max", "truths x reps x probes", "wall time (s)", "results"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for rank, (path, res) in enumerate(sorted(entries, key=lambda e: rank_key(e[1])), start=1):
+        summary = res["summary"]
+        cells = [str(rank), res["agent"]["name"], extra_settings(res)]
+        cells += [fmt(summary.get(str(n)), "paper_metric_over_bound") for n in SUMMARY_PROBES]
+        cells += [fmt(summary.get(str(n)), "strict_mean_over_bound", with_se=True) for n in SUMMARY_PROBES]
+        cells += [fmt(summary[largest_n(res)], "outlier_rate"), protocol_size(res), f"{res['wall_time_s']:.1f}",
+                  f"[{path.name}]({Path(os.path.relpath(path, out_dir)).as_posix()})"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
+    """One panel per group: N x Qloss / bound against N, strict mean solid, paper metric dashed."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    n_panels = max(len(groups), 1)
+    cols = min(n_panels, 2)
+    rows = int(np.ceil(n_panels / cols))
+    fig = Figure(figsize=(6.0 * cols, 4.0 * rows), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    names = sorted({res["agent"]["name"] for entries in groups.values() for _, res in entries})
+    colors = {name: f"C{i % 10}" for i, name in enumerate(names)}  # one colour per agent in every panel
+    for ax, (key, entries) in zip(axes, groups.items()):
+        for _, res in sorted(entries, key=lambda e: rank_key(e[1])):
+            color = colors[res["agent"]["name"]]
+            n = res["curves"]["n"]
+            strict = np.asarray(res["curves"]["strict_mean_over_bound"])
+            se = np.asarray(res["curves"]["strict_mean_over_bound_se"])
+            ax.plot(n, strict, color=color, label=res["agent"]["name"])
+            ax.fill_between(n, np.maximum(strict - 2 * se, 1e-3), strict + 2 * se, color=color, alpha=0.15, linewidth=0)
+            ax.plot(n, res["curves"]["paper_metric_over_bound"], color=color, linestyle="--")
+        ax.axhline(1.0, color="black", linewidth=0.8)
+        ax.set_yscale("log")
+        ax.set_xlabel("N (probes)")
+        ax.set_ylabel("N x Qloss / bound")
+        ax.set_title("{} {}/{}/{} ({})".format(*key), fontsize=9)
+        ax.legend(fontsize=7)
+    for ax in axes[len(groups):]:
+        ax.set_axis_off()
+    fig.text(0.5, 0.005, "solid: strict mean over all runs, band +- 2 standard errors; dashed: paper metric (mean over "
+             "truths of the median); black line: the quantum Cramér-Rao bound", ha="center", fontsize=8)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(figure)
+
+
+INTRO = """Columns: Qloss summed over the phases, divided by the quantum Cramér-Rao bound
+(`2.5 / N` for FourArm, `1 / N` for MZ) at N = 10, 30, 100 probes. *paper* is the paper's figure of merit
+(mean over truths of the median over repetitions), *strict* the mean over all runs; tables are ranked by
+the strict figure at the largest N. *outliers*: fraction of runs with Qloss > 10 x bound. Every results
+file is validated against the results schema. The ± after the strict figure is its standard error over
+the repetitions with the truths held fixed (`se_repetitions_truths_fixed`: the truths are a shipped set);
+differences smaller than about two standard errors are not resolved. See [the protocol](protocol.md)."""
+
+
+def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -> tuple[str, Path | None]:
+    """Write the leaderboard page and, when there are results, its figure; return the page text and the figure.
+
+    Both paths are checked (:func:`~interferometer_gym.files.check_output`) before anything is written.
+    """
+    out, figure = Path(out), Path(figure)
+    groups: dict[tuple, list[tuple[Path, dict]]] = defaultdict(list)
+    for path, res in load_all(Path(results_dir)):
+        groups[group_key(res)].append((path, res))
+    groups = dict(sorted(groups.items()))
+    check_output(out, overwrite, create_parent=True)
+    if groups:
+        check_output(figure, overwrite, create_parent=True)
+    lines = [INTRO, ""]
+    if groups:
+        lines += [f"![N x Qloss / bound against N]({Path(os.path.relpath(figure, out.parent)).as_posix()})", ""]
+    else:
+        lines += ["No results yet.", ""]
+    for key, entries in groups.items():
+        env, update, device, phase_range, protocol = key
+        title = f"## {env}: update `{update}`, device `{device}`, phase range `{phase_range}`, protocol `{protocol}`"
+        lines += [title, ""]
+        lines += table(entries, out.parent) + [""]
+    lines.append(SUBMIT)
+    text = write_page(out, "Leaderboard", "\n".join(lines), "scripts/leaderboard.py", overwrite,
+                      note="Built from `results/*.json` only.")
+    if groups:
+        plot(groups, figure)
+        return text, figure
+    return text, None
+
+
+# -- filling results/ -----------------------------------------------------------------------------
+#: The leaderboard variants: (env id, variant kwargs as passed to the env and to load_agent).
+VARIANTS = [
+    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}),
+    ("FourArm-v0", {"update": "learned", "device": "ideal"}),
+    ("FourArm-v0", {"update": "learned", "device": "imperfect"}),  # the paper's "experiment": NN update on a chip
+    ("FourArm-v0", {"update": "likelihood", "device": "imperfect"}),  # the ideal model, mismatched to the chip
+    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}),
+    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "half"}),
+]
+#: Agent names, resolved by the agent factory (simple baselines and shipped trained agents).
+AGENTS = ["random", "zero", "fisher-greedy", "cem", "ppo"]
+
+
+def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
+    """Whether a results file is invalid, or was made with another agent (metadata) or build of the variant."""
+    try:
+        results = load_results(path)
+    except ValueError as err:
+        print(f"re-evaluate: {err}")
+        return True
+    described = describe_variant(env_id, variant)
+    return (results["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {})
+            or any(results["variant"][k] != described[k] for k in VARIANT_FIELDS))
+
+
+def recorded_sizes(path: Path) -> dict[str, int]:
+    """``n_truths``, ``repetitions``, ``n_probes`` of a results file of any schema version ({} if unreadable)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+    if not isinstance(data, dict):
+        return {}
+    return {k: data[k] for k in ("n_truths", "repetitions", "n_probes") if isinstance(data.get(k), int)}
+
+
+AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
+
+
+def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,
+                 overwrite: bool = False) -> tuple[list[Path], list[str]]:
+    """Evaluate every :data:`VARIANTS` x :data:`AGENTS` entry into ``results_dir``; return (written, unavailable).
+
+    An existing, valid file made with the same agent metadata and variant is kept unless ``overwrite``;
+    a stale one is re-evaluated at the sizes it recorded (a reduced entry stays reduced), with
+    ``overwrite`` at the full protocol. ``agent_factory`` is ``baselines.registry.resolve_agent``'s
+    signature; an agent it cannot provide (``KeyError``, ``ValueError``, ``TypeError``,
+    ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with the reason.
+    """
+    results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        raise FileNotFoundError(f"results folder {results_dir} does not exist")
+    unavailable, written = [], []
+    for env_id, variant in VARIANTS:
+        for name in AGENTS:
+            out = default_results_path(env_id, variant, name, protocol, results_dir)
+            if only and only not in out.name:
+                continue
+            try:
+                agent = agent_factory(name, env_id, variant, {}, 0)
+            except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
+                unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
+                print(f"unavailable {out.name}: {err}")
+                continue
+            # a retrained agent or a changed variant (e.g. a new learned model) is evaluated again
+            if out.exists() and not overwrite and not is_stale(out, agent, env_id, variant):
+                print(f"keep {out}")
+                continue
+            sizes = {} if overwrite else recorded_sizes(out)  # a reduced entry stays reduced
+            start = time.perf_counter()
+            results = evaluate(agent, env_id, variant, protocol, agent_name=name, progress=sys.stderr.isatty(),
+                               **sizes)
+            save_results(results, out, overwrite=True)  # kept above unless stale or asked: replacing is the point
+            print(results_table(results))
+            print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
+            written.append(out)
+    return written, unavailable

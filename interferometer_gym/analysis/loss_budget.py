@@ -1,0 +1,230 @@
+"""Where an agent loses to the quantum Cramér-Rao bound: the probes it chose, or the env's filter.
+
+The analysis behind ``scripts/loss_budget.py`` and ``docs/loss-budget.md``. The agent plays the
+protocol's episodes (the evaluator's truths and seeds). At N = 10, 30 and 100 :func:`loss_budget`
+reports, each divided by the bound ``Tr F_Q^-1 / N``:
+
+- **env filter**: the strict mean Qloss of the env's own estimate (what the leaderboard shows);
+- **reference filter**: the strict mean Qloss of a larger Liu-West filter (``--reference-particles``,
+  exact model) fed the same controls and outcomes: what the same data are worth to a nearly exact
+  Bayesian estimator. The gap between the two is the cost of the env's filter;
+- **reference Tr Cov**: that filter's mean posterior variance. For an exact posterior and truths
+  drawn from the prior it equals the expected Qloss, so a large gap flags an unconverged reference;
+- **probe information**: ``Tr[(sum_t F_C(phi + c_t))^-1]`` at the true phase, the Cramér-Rao bound of
+  the probes the agent chose (mean over runs). Its excess over 1 is information lost by probing
+  away from the optimal points. Controls chosen from data make this a diagnostic, not a bound.
+
+The device must have a known model (``--device ideal``); the update may be any (``--update learned``
+compares the learned update with the exact one on the same data).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..beliefs import ParticleFilter, uniform_particles
+from ..envs.variants import FAMILIES, make_variant
+from ..evaluation import (
+    DEFAULT_PHASE_RANGE,
+    EVALUATION_SEED,
+    FAMILY_OF_ENV,
+    PROTOCOLS,
+    SUMMARY_PROBES,
+    check_agent_variant,
+    describe_variant,
+    jsonable,
+    protocol_truths,
+    rollout_info,
+)
+from ..files import page_text, write_page
+from ..physics import InterferometerModel
+
+__all__ = ["COLUMNS", "PAGE_ENTRIES", "format_table", "loss_budget", "page", "page_results",
+           "probe_information_bound", "reference_filter", "write_loss_budget_page"]
+
+#: The rows of the generated page: (env id, variant kwargs, agent names).
+PAGE_ENTRIES = [
+    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}, ["random", "zero", "fisher-greedy", "cem", "ppo"]),
+    ("FourArm-v0", {"update": "learned", "device": "ideal"}, ["random", "cem"]),
+    ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
+]
+COLUMNS = ("env_filter", "reference_filter", "reference_trace_cov", "probe_information")
+
+
+def probe_information_bound(model: InterferometerModel, truths: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    """``Tr[(sum_{s <= t} F_C(truth + c_s))^-1]`` per run and probe count.
+
+    ``truths`` has shape ``(R, k)``, ``controls`` ``(R, N, k)``; returns ``(R, N)``, ``inf`` where the
+    summed information is singular (fewer informative probes than phases).
+    """
+    truths, controls = np.asarray(truths, float), np.asarray(controls, float)
+    if controls.ndim != 3 or truths.shape != (controls.shape[0], controls.shape[2]):
+        raise ValueError(f"truths (R, k) and controls (R, N, k) do not match: {truths.shape}, {controls.shape}")
+    information = np.cumsum(model.fisher_information(truths[:, None, :] + controls), axis=1)
+    eigenvalues = np.linalg.eigvalsh(information)
+    tiny = 1e-12 * np.maximum(eigenvalues[..., -1:], 1e-300)
+    with np.errstate(divide="ignore"):
+        return np.where(eigenvalues > tiny, 1.0 / eigenvalues, np.inf).sum(axis=-1)
+
+
+def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, truths: np.ndarray,
+                     controls: np.ndarray, outcomes: np.ndarray, seed: int, batch_size: int = 250,
+                     visibility: float = 1.0, resample: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Replay controls and outcomes ``(R, N, ...)`` through a particle filter with the exact model.
+
+    Particles drawn from the prior, Liu-West resampling unless ``resample=False`` (then plain importance
+    sampling). Run ``r`` draws its particles and moves from ``default_rng([seed, r])``. Returns the
+    Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``.
+    """
+    phase_range = variant.get("phase_range", DEFAULT_PHASE_RANGE[env_id])
+    reference = make_variant(FAMILY_OF_ENV[env_id], phase_range, "likelihood", "ideal", n_particles=n_particles,
+                             visibility=visibility)
+    fam = reference.family
+    n_runs, n_probes = outcomes.shape
+    qloss, trace = np.empty((n_runs, n_probes)), np.empty((n_runs, n_probes))
+    for start in range(0, n_runs, batch_size):
+        runs = np.arange(start, min(start + batch_size, n_runs))
+        rngs = [np.random.default_rng([seed, int(r)]) for r in runs]
+        belief = ParticleFilter(reference.proxy, fam.low, fam.high, runs.size, n_particles, resample=resample)
+        belief.reset(np.arange(runs.size), np.stack([uniform_particles(rng, fam.low, fam.high, n_particles)
+                                                     for rng in rngs]))
+        for t in range(n_probes):
+            belief.update(np.ascontiguousarray(controls[runs, t]), np.ascontiguousarray(outcomes[runs, t]), rngs)
+            qloss[runs, t] = ((belief.mean - truths[runs]) ** 2).sum(axis=1)
+            trace[runs, t] = belief.covariance.trace(axis1=1, axis2=2)
+    return qloss, trace
+
+
+def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: dict[str, Any] | None = None,
+                protocol: str = "core", n_truths: int | None = None, repetitions: int | None = None,
+                reference_particles: int = 20_000, seed: int = EVALUATION_SEED) -> dict[str, Any]:
+    """The four numbers of the module docstring at N = 10, 30, 100 (each over the bound), as a dict."""
+    env_kwargs = dict(env_kwargs or {})
+    described = describe_variant(env_id, {**variant, **env_kwargs})
+    if described["device"] != "ideal":
+        raise ValueError(f"the loss budget needs a device with a known model (device='ideal'), "
+                         f"got device={described['device']!r}")
+    check_agent_variant(agent, env_id, described)
+    if not isinstance(reference_particles, (int, np.integer)) or reference_particles < 1:
+        raise ValueError(f"reference_particles must be an integer >= 1, got {reference_particles!r}")
+    for name, value in (("n_truths", n_truths), ("repetitions", repetitions)):
+        if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1):
+            raise ValueError(f"{name} must be an integer >= 1 or None (the protocol's), got {value!r}")
+    sizes = dict(PROTOCOLS[protocol])
+    truths = protocol_truths(env_id, protocol, described["phase_range"])[: n_truths or sizes["n_truths"]]
+    reps = repetitions or sizes["repetitions"]
+    start = time.perf_counter()
+    record = rollout_info(agent, env_id, {**variant, **env_kwargs}, truths, reps, seed,
+                          n_probes=sizes["n_probes"], keys=("qloss", "control", "outcome"))
+    rollout_time = time.perf_counter() - start
+    run_truths = np.repeat(truths, reps, axis=0)
+    controls = record["control"].reshape(run_truths.shape[0], sizes["n_probes"], -1)
+    outcomes = record["outcome"].reshape(run_truths.shape[0], sizes["n_probes"])
+    visibility = float(env_kwargs.get("visibility", 1.0))
+    family = FAMILIES[(FAMILY_OF_ENV[env_id], described["phase_range"])]
+    probe_bound = probe_information_bound(family.ideal_model(visibility), run_truths, controls)
+    ref_qloss, ref_trace = reference_filter(env_id, described, reference_particles, run_truths, controls,
+                                            outcomes, seed, visibility=visibility)
+    env_qloss = record["qloss"].reshape(run_truths.shape[0], sizes["n_probes"])
+    rows = {}
+    for n in SUMMARY_PROBES:
+        if n > sizes["n_probes"]:
+            continue
+        scale = n / family.bound
+        values = (env_qloss, ref_qloss, ref_trace, probe_bound)
+        rows[str(n)] = {column: float(v[:, n - 1].mean() * scale) for column, v in zip(COLUMNS, values)}
+    return {
+        "env": env_id,
+        "variant": jsonable(described),
+        "agent": getattr(agent, "metadata", {}).get("name") or type(agent).__name__,
+        "protocol": protocol,
+        "n_truths": int(truths.shape[0]),
+        "repetitions": int(reps),
+        "seed": int(seed),
+        "reference_particles": int(reference_particles),
+        "budget": rows,
+        "rollout_time_s": rollout_time,
+        "wall_time_s": time.perf_counter() - start,
+    }
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = ["    N  env filter  reference filter  reference Tr Cov  probe information"]
+    for n, row in result["budget"].items():
+        lines.append(f"{int(n):5d}  {row['env_filter']:10.3f}  {row['reference_filter']:16.3f}  "
+                     f"{row['reference_trace_cov']:16.3f}  {row['probe_information']:17.3f}")
+    return "\n".join(lines)
+
+
+PAGE_TITLE = "Loss budget: probes or filter?"
+PAGE_INTRO = """Each agent plays the `{protocol}` protocol's episodes ({n_truths} truths x {repetitions} repetitions,
+evaluation seeds from {seed}). Every number is a strict mean (over all runs) divided by the bound
+`Tr F_Q^-1 / N`:
+
+- **env filter**: Qloss of the env's own estimate, as on the [leaderboard](leaderboard.md);
+- **reference filter**: Qloss of a {reference_particles}-particle Liu-West filter with the exact model,
+  fed the same controls and outcomes: what the same data are worth to a nearly exact Bayesian estimator;
+- **reference Tr Cov**: that filter's mean posterior variance (for an exact posterior it matches the
+  expected Qloss of truths drawn from the prior: a check on the reference);
+- **probe information**: `Tr[(sum_t F_C(phi + c_t))^-1]` at the true phase, the Cramér-Rao bound of
+  the probes the agent chose. Its excess over 1 is information lost by probing away from the optimal
+  points. Adaptive controls depend on the data, so this is a diagnostic, not a bound on the Qloss.
+
+Reading a row: env filter above reference filter is the cost of the env's filter; reference filter
+above probe information is what a Bayesian estimator loses on top of the probes' Fisher information
+at this N (the bounded prior helps at small N, so it can also be below); probe information above 1 is
+the policy's share. On MZ-v0 every probe carries unit Fisher information (V = 1), so that column is
+1 and the whole excess is the estimator's (the ambiguity of `[0, 2 pi)`). Zero control probes each run
+at `theta = phi` only: its mean is dominated by truths near the surface `theta_3 = theta_1 + theta_2`
+where the four-arm `F_C` is singular. Regenerate with `python scripts/loss_budget.py --page
+docs/loss-budget.md --overwrite` (about 20 minutes on 2 cores).
+"""
+
+
+def page(results: Sequence[tuple[str, dict[str, Any]]], command: str) -> str:
+    """The generated docs page: one table per env variant, a row per agent and N."""
+    return page_text(PAGE_TITLE, page_body(results), command)
+
+
+def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
+    """The page below its title and generated-by line."""
+    first = results[0][1]
+    out = [PAGE_INTRO.format(**first).rstrip()]
+    current = None
+    for agent_name, result in results:
+        key = (result["env"], result["variant"]["update"], result["variant"]["device"], result["variant"]["phase_range"])
+        if key != current:
+            current = key
+            out += ["", f"## {key[0]}, update={key[1]}, device={key[2]}, phase range {key[3]}", "",
+                    "| agent | N | env filter | reference filter | reference Tr Cov | probe information |",
+                    "|---|---|---|---|---|---|"]
+        for n, row in result["budget"].items():
+            out.append(f"| {agent_name} | {n} | " + " | ".join(f"{row[c]:.2f}" for c in COLUMNS) + " |")
+    return "\n".join(out) + "\n"
+
+
+AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
+
+
+def page_results(agent_factory: AgentFactory, env_kwargs: dict[str, Any] | None = None, protocol: str = "core",
+                 **sizes: Any) -> list[tuple[str, dict[str, Any]]]:
+    """:func:`loss_budget` of every :data:`PAGE_ENTRIES` agent (made by ``agent_factory``), in page order."""
+    results = []
+    for env_id, variant, agents in PAGE_ENTRIES:
+        for name in agents:
+            agent = agent_factory(name, env_id, variant, dict(env_kwargs or {}), 0)
+            result = loss_budget(agent, env_id, variant, env_kwargs, protocol, **sizes)
+            print(f"{env_id} {variant} {name} ({result['wall_time_s']:.0f} s)\n{format_table(result)}", flush=True)
+            results.append((name, result))
+    return results
+
+
+def write_loss_budget_page(path: str | Path, results: Sequence[tuple[str, dict[str, Any]]], command: str,
+                           overwrite: bool = False) -> str:
+    """Write :func:`page` to ``path`` (replacing a file only with ``overwrite``); returns the text."""
+    return write_page(path, PAGE_TITLE, page_body(results), command, overwrite)
