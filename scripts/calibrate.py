@@ -24,13 +24,16 @@ few training steps (for tests).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
 from interferometer_gym.learned.builders import SHIPPED_SETS
 from interferometer_gym.learned.nn_posterior import cross_entropy
@@ -54,22 +57,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--quick", action="store_true", help="tiny grid and short training (tests)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    for flag, value in (("--points", args.points), ("--repetitions", args.repetitions)):
+        if value is not None and value < 1:
+            parser.error(f"{flag} must be >= 1, got {value}")
+    return args
 
 
 def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:
     """The grid, the repetitions and the phase range of a named-device run."""
     phase_range = args.phase_range or ("half" if args.family == "FourArm" else "full")
     if args.family == "FourArm" and phase_range != "half":
-        raise SystemExit("FourArm has only phase_range 'half' (estimation box (0, pi]^3)")
+        raise ValueError("FourArm has only phase_range 'half' (estimation box (0, pi]^3)")
     spec = next(s for s in SHIPPED_SETS if s.family == args.family and s.phase_range == phase_range)
     grid, reps = spec.grid, spec.repetitions
     if args.quick:
         grid = GridSpec(grid.n_phases, 6 if args.family == "FourArm" else 20, grid.low, grid.high, grid.periodic)
         reps = 200
-    if args.points:
+    if args.points is not None:
         grid = GridSpec(grid.n_phases, args.points, grid.low, grid.high, grid.periodic)
-    return grid, args.repetitions or reps, phase_range
+    return grid, reps if args.repetitions is None else args.repetitions, phase_range
 
 
 def load_recording(path: Path, family: str | None) -> CalibrationData:
@@ -82,21 +89,22 @@ def main(argv: list[str] | None = None) -> None:
     device, held_out = None, None
     if args.device:
         grid, reps, phase_range = grid_for(args)
-        device = DEVICE_BUILDERS[args.device](FAMILIES[(args.family, phase_range)], 1.0)
-        data = collect(device, grid.settings(), reps, np.random.default_rng(args.seed), metadata={"seed": args.seed})
-        held_out = collect(device, grid.settings(), reps, np.random.default_rng(args.seed + 1), progress=False,
-                           metadata={"seed": args.seed + 1})
         name = args.name or f"{args.family.lower()}-{phase_range}-{args.device}"
     else:
-        data = load_recording(args.data, args.family)
-        held_out = load_recording(args.held_out, args.family) if args.held_out else None
         name = args.name or args.data.stem
     paths = {kind: args.out / f"{name}.{kind}.npz" for kind in ("calibration", "nn", "surrogate")}
     if args.no_surrogate:
         del paths["surrogate"]
-    existing = [str(p) for p in paths.values() if p.exists()]
-    if existing and not args.overwrite:
-        raise SystemExit(f"{existing} exist; pass --overwrite to replace them")
+    for path in paths.values():  # before collecting and training, not after
+        check_output(path, args.overwrite, create_parent=True)
+    if args.device:
+        device = DEVICE_BUILDERS[args.device](FAMILIES[(args.family, phase_range)], 1.0)
+        data = collect(device, grid.settings(), reps, np.random.default_rng(args.seed), metadata={"seed": args.seed})
+        held_out = collect(device, grid.settings(), reps, np.random.default_rng(args.seed + 1), progress=False,
+                           metadata={"seed": args.seed + 1})
+    else:
+        data = load_recording(args.data, args.family)
+        held_out = load_recording(args.held_out, args.family) if args.held_out else None
     print(f"calibration data: {data!r}, grid {data.grid}")
 
     epochs, steps = (1, 50) if args.quick else (60, 6000)
@@ -144,4 +152,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

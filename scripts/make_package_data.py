@@ -11,12 +11,15 @@ likelihood on it (seed ``set.seed``), and save the three files. Existing files a
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 
+from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
 from interferometer_gym.learned.builders import DATA_DIR, SHIPPED_SETS, shipped_file
 
@@ -35,9 +38,8 @@ def main() -> None:
         if spec.name not in args.only:
             continue
         paths = {kind: shipped_file(spec.name, kind) for kind in args.parts}
-        existing = [str(p) for p in paths.values() if p.exists()]
-        if existing and not args.overwrite:
-            raise SystemExit(f"{existing} exist; pass --overwrite to replace them")
+        for path in paths.values():
+            check_output(path, args.overwrite)
         if "calibration" in paths:
             family = FAMILIES[(spec.family, spec.phase_range)]
             device = DEVICE_BUILDERS[spec.device](family, 1.0)
@@ -59,4 +61,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

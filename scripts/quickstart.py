@@ -26,7 +26,9 @@ import matplotlib.pyplot as plt
 
 import interferometer_gym  # noqa: F401  (registers the env ids)
 from baselines import RandomAgent, load_agent
+from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.evaluation import EVALUATION_SEED, evaluate, protocol_truths
+from interferometer_gym.files import check_output
 
 ENV_ID = "FourArm-v0"
 SHOW_AT = (1, 10, 30, 100)
@@ -92,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("quickstart.png"), help="plot path (replaced if it exists)")
     args = parser.parse_args(argv)
 
+    check_output(args.out, overwrite=True)  # replaced by design (see above), but a bad folder fails now
     start = time.perf_counter()
     agent = load_agent(args.agent, ENV_ID)
     show_episode(agent, protocol_truths(ENV_ID, "core")[0], args.seed)
@@ -108,4 +111,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_command(main))

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 
 from baselines import load_agent
 from baselines.agents import variant_kwargs
 from baselines.cem import training_truths
+from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.envs.variants import FAMILIES
 from interferometer_gym.evaluation import CORE_MARGIN, EVALUATION_SEED, rollout_qloss, summarise_curves
 
@@ -54,4 +56,4 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(), indent=2))
+    sys.exit(run_command(lambda: print(json.dumps(main(), indent=2))))

@@ -16,9 +16,13 @@ from typing import Any
 from ..envs.variants import FAMILIES
 from ..evaluation import DEFAULT_PHASE_RANGE, FAMILY_OF_ENV
 
-__all__ = ["default_results_path", "parse_env_kwargs", "results_table", "run_command", "variant_kwargs"]
+__all__ = ["AgentFactory", "default_results_path", "parse_env_kwargs", "results_table", "run_command", "variant_kwargs"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
+
+#: What an analysis that needs agents takes: ``factory(name, env_id, variant, env_kwargs, seed) -> agent``,
+#: the signature of ``baselines.registry.resolve_agent`` (the package never imports ``baselines``).
+AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
 
 
 def phase_ranges(env_id: str) -> list[str]:

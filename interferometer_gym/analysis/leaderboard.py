@@ -15,9 +15,7 @@ import os
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -32,7 +30,7 @@ from ..evaluation import (
     save_results,
 )
 from ..files import check_output, write_page
-from .cli import default_results_path, results_table
+from .cli import AgentFactory, default_results_path, results_table
 
 __all__ = ["AGENTS", "VARIANTS", "build", "is_stale", "load_all", "make_results", "recorded_sizes"]
 
@@ -223,7 +221,6 @@ def recorded_sizes(path: Path) -> dict[str, int]:
     return {k: data[k] for k in ("n_truths", "repetitions", "n_probes") if isinstance(data.get(k), int)}
 
 
-AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
 
 
 def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,

@@ -21,7 +21,7 @@ compares the learned update with the exact one on the same data).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from ..evaluation import (
 )
 from ..files import page_text, write_page
 from ..physics import InterferometerModel
+from .cli import AgentFactory
 
 __all__ = ["COLUMNS", "PAGE_ENTRIES", "format_table", "loss_budget", "page", "page_results",
            "probe_information_bound", "reference_filter", "write_loss_budget_page"]
@@ -208,7 +209,6 @@ def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
     return "\n".join(out) + "\n"
 
 
-AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
 
 
 def page_results(agent_factory: AgentFactory, env_kwargs: dict[str, Any] | None = None, protocol: str = "core",
