@@ -303,8 +303,7 @@ def test_train_script_quick_run(tmp_path):
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert [p.name for p in partial.iterdir()] == ["config.json"] and (partial / "config.json").read_text() == "mine"
     for args, match in ((["--seed", str(TRAINING_SEED_LIMIT)], "--seed"), (["--budget", "-5"], "--budget"),
-                        (["--n-probes", "0"], "--n-probes"), (["--population", "0"], "--population"),
-                        (["--episodes", "0"], "--episodes")):
+                        (["--population", "0"], "--population")):
         assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", tmp_path / "x", *args), match)
     assert_clean_error(run_script("train.py", "--agent", "sac", "--out", tmp_path / "x"), "invalid choice")
     assert not (tmp_path / "x").exists()

@@ -179,9 +179,11 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
     mz = run_variants("MZ-v0", MZ_VARIANTS, "ideal", mz_truths, reps, n_probes,
                       lambda: agent_factory("zero", "MZ-v0", {"phase_range": "half"}, {}, 0), {"phase_range": "half"})
 
-    figure([("FourArm, ideal device, random feedback", fourarm["ideal"], 2.5),
-            ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], 2.5),
-            ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz, 1.0)], figure_path)
+    fourarm_bound = gym.make("FourArm-v0").unwrapped.bound
+    figure([("FourArm, ideal device, random feedback", fourarm["ideal"], fourarm_bound),
+            ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], fourarm_bound),
+            ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz, gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
+           figure_path)
 
     ideal, chip = fourarm["ideal"], fourarm["imperfect"]
     last = n_probes - 1
