@@ -30,6 +30,7 @@ from tqdm.auto import tqdm
 from .devices import Device
 from .families import FAMILY_SPECS, family_spec
 from .physics import as_settings
+from .files import check_output
 
 __all__ = [
     "FORMAT_VERSION",
@@ -166,11 +167,9 @@ def _json_default(value: Any) -> Any:
 
 def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
     """Open ``path`` for writing, refusing (``FileExistsError``) to replace an existing file unless ``overwrite``."""
-    mode = ("w" if overwrite else "x") + ("b" if binary else "")
-    try:
-        return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
-    except FileExistsError:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+    path = check_output(path, overwrite)
+    mode = ("w" if overwrite else "x") + ("b" if binary else "")  # "x": nothing replaced between check and open
+    return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
 
 
 def open_npz(path: str | Path, what: str):
