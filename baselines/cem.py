@@ -29,18 +29,15 @@ from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
 from .agents import Agent, env_metadata, observation_dim
 from .features import check_action_map, env_actions, feature_dim, policy_features
 
-__all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
+__all__ = ["CEM_INITS", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
            "check_training_seed", "check_truth_margin", "train_cem", "training_truths"]
-
-#: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
-TRAINING_SEED_LIMIT = EVALUATION_SEED
 
 
 def check_training_seed(seed: int) -> int:
-    """``seed`` as an int, or ``ValueError`` when it is outside ``[0, TRAINING_SEED_LIMIT)``."""
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < TRAINING_SEED_LIMIT:
-        raise ValueError(f"training seed must be an integer in [0, {TRAINING_SEED_LIMIT}) "
-                         f"(evaluation seeds are >= {TRAINING_SEED_LIMIT}), got {seed!r}")
+    """``seed`` as an int, or ``ValueError`` when it is outside ``[0, EVALUATION_SEED)``."""
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < EVALUATION_SEED:
+        raise ValueError(f"training seed must be an integer in [0, {EVALUATION_SEED}) "
+                         f"(evaluation seeds are >= {EVALUATION_SEED}), got {seed!r}")
     return int(seed)
 
 
@@ -223,7 +220,7 @@ def train_cem(
     ``checkpoint``, when given, gets the current policy (the elite mean) after every iteration.
 
     Everything is drawn from ``numpy.random.default_rng(seed)``; episode seeds stay below
-    :data:`TRAINING_SEED_LIMIT`, disjoint from the evaluation seeds.
+    :data:`~interferometer_gym.families.EVALUATION_SEED`, disjoint from the evaluation seeds.
     """
     config = config or CEMConfig()
     config.validate()
@@ -250,7 +247,7 @@ def train_cem(
 
     for iteration in range(config.iterations):
         params = mu + sigma * rng.standard_normal((config.population, policy.n_params))
-        first = int(rng.integers(0, TRAINING_SEED_LIMIT - config.episodes))
+        first = int(rng.integers(0, EVALUATION_SEED - config.episodes))
         truths = training_truths(env.unwrapped.variant.family, rng, config.episodes, config.truth_margin)
         fitness = episode_returns(policy, params, env, list(range(first, first + config.episodes)), truths)
         elite = params[np.argsort(fitness)[::-1][:n_elite]]

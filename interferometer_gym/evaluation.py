@@ -45,7 +45,6 @@ from .files import check_output
 
 __all__ = [
     "CORE_MARGIN",
-    "DEFAULT_PHASE_RANGE",
     "EVALUATION_SEED",
     "OUTLIER_FACTOR",
     "PROTOCOLS",
@@ -88,8 +87,6 @@ SUMMARY_PROBES = (10, 30, 100)
 #: A run is an outlier when its Qloss exceeds this many times the bound.
 OUTLIER_FACTOR = 10.0
 # Views of the family table kept for the scripts until they read it directly (interferometer_gym.families).
-DEFAULT_PHASE_RANGE = {spec.env_id: spec.default_range for spec in FAMILY_SPECS.values()}
-FAMILY_OF_ENV = {spec.env_id: spec.name for spec in FAMILY_SPECS.values()}
 
 TRUTHS_FILE = "truths.json"
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
@@ -521,7 +518,7 @@ RESULTS_SCHEMA: dict[str, Any] = {
     "additionalProperties": False,
     "properties": {
         "schema_version": {"const": SCHEMA_VERSION},
-        "env": {"enum": sorted(DEFAULT_PHASE_RANGE)},
+        "env": {"enum": sorted(spec.env_id for spec in FAMILY_SPECS.values())},
         "variant": {
             "type": "object",
             "required": list(VARIANT_FIELDS),

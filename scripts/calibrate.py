@@ -32,7 +32,8 @@ import numpy as np
 
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
-from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.envs.variants import DEVICE_BUILDERS
+from interferometer_gym.families import FAMILY_SPECS, family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
 from interferometer_gym.learned.builders import SHIPPED_SETS
@@ -44,8 +45,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--device", choices=sorted(DEVICE_BUILDERS), help="collect from this simulated device")
     source.add_argument("--data", type=Path, help="a calibration .npz file (or .csv with --family)")
-    parser.add_argument("--family", choices=["MZ", "FourArm"], default="FourArm")
-    parser.add_argument("--phase-range", choices=["half", "full"], default=None,
+    parser.add_argument("--family", choices=sorted(FAMILY_SPECS), default="FourArm")
+    parser.add_argument("--phase-range", choices=sorted({r for s in FAMILY_SPECS.values() for r in s.phase_ranges}),
+                        default=None,
                         help="MZ grid: half = [0, pi] (N_phi 100, r 10), full = [0, 2 pi) (N_phi 200, r 1000)")
     parser.add_argument("--points", type=int, help="grid points per axis (default: the shipped grid)")
     parser.add_argument("--repetitions", type=int, help="probes per grid point (default: the shipped grid)")
@@ -66,13 +68,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:
     """The grid, the repetitions and the phase range of a named-device run."""
-    phase_range = args.phase_range or ("half" if args.family == "FourArm" else "full")
-    if args.family == "FourArm" and phase_range != "half":
-        raise ValueError("FourArm has only phase_range 'half' (estimation box (0, pi]^3)")
+    phase_range = family_spec(args.family).at(args.phase_range).phase_range  # raises for a range the family lacks
     spec = next(s for s in SHIPPED_SETS if s.family == args.family and s.phase_range == phase_range)
     grid, reps = spec.grid, spec.repetitions
     if args.quick:
-        grid = GridSpec(grid.n_phases, 6 if args.family == "FourArm" else 20, grid.low, grid.high, grid.periodic)
+        grid = GridSpec(grid.n_phases, 20 if grid.n_phases == 1 else 6, grid.low, grid.high, grid.periodic)
         reps = 200
     if args.points is not None:
         grid = GridSpec(grid.n_phases, args.points, grid.low, grid.high, grid.periodic)
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     for path in paths.values():  # before collecting and training, not after
         check_output(path, args.overwrite, create_parent=True)
     if args.device:
-        device = DEVICE_BUILDERS[args.device](FAMILIES[(args.family, phase_range)], 1.0)
+        device = DEVICE_BUILDERS[args.device](family_spec(args.family).at(phase_range), 1.0)
         data = collect(device, grid.settings(), reps, np.random.default_rng(args.seed), metadata={"seed": args.seed})
         held_out = collect(device, grid.settings(), reps, np.random.default_rng(args.seed + 1), progress=False,
                            metadata={"seed": args.seed + 1})

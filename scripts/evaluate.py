@@ -18,6 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import interferometer_gym
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import (
     default_results_path,
@@ -26,7 +27,7 @@ from interferometer_gym.analysis.cli import (
     run_command,
     variant_kwargs,
 )
-from interferometer_gym.evaluation import DEFAULT_PHASE_RANGE, EVALUATION_SEED, PROTOCOLS, evaluate, save_results
+from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS, evaluate, save_results
 from interferometer_gym.files import check_output
 
 
@@ -35,7 +36,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--agent", required=True, help="agent name (random, zero, fisher-greedy, cem, ppo) or path")
     parser.add_argument("--name", default=None,
                         help="agent name shown on the leaderboard (default: --agent, or its file stem for a path)")
-    parser.add_argument("--env", default="FourArm-v0", choices=sorted(DEFAULT_PHASE_RANGE))
+    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.ENV_IDS))
     parser.add_argument("--update", default="likelihood", help="update variant (likelihood, learned, frequency, ...)")
     parser.add_argument("--device", default="ideal", help="device name (ideal, imperfect, ...)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"],

@@ -19,17 +19,18 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import interferometer_gym
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import parse_env_kwargs, run_command, variant_kwargs
 from interferometer_gym.analysis.loss_budget import format_table, loss_budget, page_results, write_loss_budget_page
-from interferometer_gym.evaluation import DEFAULT_PHASE_RANGE, EVALUATION_SEED, PROTOCOLS
+from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS
 from interferometer_gym.files import check_output
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict[str, Any]]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent", default="cem", help="agent name (random, zero, fisher-greedy, cem, ppo) or path")
-    parser.add_argument("--env", default="FourArm-v0", choices=sorted(DEFAULT_PHASE_RANGE))
+    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.ENV_IDS))
     parser.add_argument("--update", default="likelihood", help="update variant of the env")
     parser.add_argument("--device", default="ideal", help="device (must be 'ideal': the model is needed)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"], help="MZ-v0 only")

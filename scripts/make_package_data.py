@@ -18,7 +18,8 @@ import numpy as np
 
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, collect
-from interferometer_gym.envs.variants import DEVICE_BUILDERS, FAMILIES
+from interferometer_gym.envs.variants import DEVICE_BUILDERS
+from interferometer_gym.families import family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
 from interferometer_gym.learned.builders import DATA_DIR, SHIPPED_SETS, shipped_file
@@ -41,7 +42,7 @@ def main() -> None:
         for path in paths.values():
             check_output(path, args.overwrite)
         if "calibration" in paths:
-            family = FAMILIES[(spec.family, spec.phase_range)]
+            family = family_spec(spec.family).at(spec.phase_range)
             device = DEVICE_BUILDERS[spec.device](family, 1.0)
             data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
                            progress=False, metadata={"seed": spec.seed})

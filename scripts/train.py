@@ -26,11 +26,12 @@ from typing import Any
 from tqdm.auto import tqdm
 
 import interferometer_gym
-from baselines.cem import CEM_INITS, TRAINING_SEED_LIMIT, CEMConfig, train_cem
+from baselines.cem import CEM_INITS, CEMConfig, train_cem
 from baselines.features import ACTION_MAPS, FEATURES
 from baselines.ppo import PPOConfig, train_ppo
 from baselines.sb3_vec import REWARDS
 from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import check_output
 
 
@@ -82,7 +83,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
-    parser.add_argument("--seed", type=int, default=defaults.seed, help=f"training seed in [0, {TRAINING_SEED_LIMIT})")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help=f"training seed in [0, {EVALUATION_SEED})")
     parser.add_argument("--budget", type=int, default=defaults.budget, help="env steps (probes) to train for")
     parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
@@ -112,8 +113,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
         for name, value in QUICK.items():
             if getattr(args, name) == getattr(defaults, name):
                 setattr(args, name, value)
-    if not 0 <= args.seed < TRAINING_SEED_LIMIT:
-        parser.error(f"--seed must be in [0, {TRAINING_SEED_LIMIT}) (evaluation uses seeds >= {TRAINING_SEED_LIMIT})")
+    if not 0 <= args.seed < EVALUATION_SEED:
+        parser.error(f"--seed must be in [0, {EVALUATION_SEED}) (evaluation uses seeds >= {EVALUATION_SEED})")
     if args.phase_range is not None and args.env != "MZ-v0":
         parser.error("--phase-range applies to MZ-v0 only")
     return args

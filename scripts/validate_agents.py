@@ -21,8 +21,8 @@ from baselines import load_agent
 from baselines.agents import variant_kwargs
 from baselines.cem import training_truths
 from interferometer_gym.analysis.cli import run_command
-from interferometer_gym.envs.variants import FAMILIES
 from interferometer_gym.evaluation import CORE_MARGIN, EVALUATION_SEED, rollout_qloss, summarise_curves
+from interferometer_gym.families import family_spec
 
 
 def main(argv: list[str] | None = None) -> dict[str, list[float]]:
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
         meta = agent.metadata
         if meta["env_id"] != args.env or args.phase_range not in (None, meta["phase_range"]):
             parser.error(f"{path} was made for {meta['env_id']} (phase range {meta['phase_range']!r})")
-        family = FAMILIES[(meta["family"], meta["phase_range"])]
+        family = family_spec(meta["family"]).at(meta["phase_range"])
         truths = training_truths(family, np.random.default_rng(args.truth_seed), args.truths, CORE_MARGIN)
         kwargs = variant_kwargs(meta)
         qloss = rollout_qloss(agent, args.env, kwargs, truths, args.repetitions, seed=args.seed,

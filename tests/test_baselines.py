@@ -29,7 +29,7 @@ from baselines import (
     train_cem,
     train_ppo,
 )
-from baselines.cem import TRAINING_SEED_LIMIT, MLPPolicy, anchor_weights, training_truths
+from baselines.cem import MLPPolicy, anchor_weights, training_truths
 from baselines.features import (
     ANCHOR_MARGIN,
     RELATIVE_CAP,
@@ -40,6 +40,7 @@ from baselines.features import (
 )
 from baselines.greedy import expected_variance, observation_moments
 from interferometer_gym.envs.variants import FAMILIES
+from interferometer_gym.families import EVALUATION_SEED
 
 SMALL = {"n_probes": 10, "n_particles": 200}
 
@@ -277,7 +278,7 @@ def test_bad_arguments_give_clear_errors(tmp_path, cem_agent):
     with pytest.raises(TypeError, match="interferometer_gym env"):
         ZeroAgent(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="training seed"):
-        train_cem("FourArm-v0", SMALL, CEMConfig(iterations=1), seed=TRAINING_SEED_LIMIT)
+        train_cem("FourArm-v0", SMALL, CEMConfig(iterations=1), seed=EVALUATION_SEED)
     with pytest.raises(ValueError, match="elite"):
         train_cem("FourArm-v0", SMALL, CEMConfig(population=10), seed=0)
 
@@ -302,7 +303,7 @@ def test_train_script_quick_run(tmp_path):
     assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", partial), "config.json exists")
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert [p.name for p in partial.iterdir()] == ["config.json"] and (partial / "config.json").read_text() == "mine"
-    for args, match in ((["--seed", str(TRAINING_SEED_LIMIT)], "--seed"), (["--budget", "-5"], "--budget"),
+    for args, match in ((["--seed", str(EVALUATION_SEED)], "--seed"), (["--budget", "-5"], "--budget"),
                         (["--population", "0"], "--population")):
         assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", tmp_path / "x", *args), match)
     assert_clean_error(run_script("train.py", "--agent", "sac", "--out", tmp_path / "x"), "invalid choice")
@@ -320,7 +321,7 @@ def test_shipped_pretrained_agents_load_by_name_and_act():
                            phase_range=meta["phase_range"])
         assert pretrained_path(meta["agent"], meta["env_id"], update=meta["update"], device=meta["device"],
                                phase_range=meta["phase_range"]).stem == stem
-        assert meta["seed"] < TRAINING_SEED_LIMIT and meta["budget"]["env_steps"] > 0
+        assert meta["seed"] < EVALUATION_SEED and meta["budget"]["env_steps"] > 0
         action, _ = agent.predict(np.zeros((2, agent.obs_dim), dtype=np.float32) + 0.1)
         assert action.shape == (2, agent.action_dim)
     assert isinstance(load_agent("cem", "MZ-v0"), CEMAgent)  # MZ's default phase range is "full"
@@ -435,5 +436,5 @@ def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_p
     assert results == again and len(results[path]) == 1  # N = 10, the last probe of SMALL's episodes
     assert all(np.isfinite(v) and v > 0 for v in results[path])
     # validation must not touch the evaluation seeds
-    assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--seed", str(TRAINING_SEED_LIMIT - 1)),
+    assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--seed", str(EVALUATION_SEED - 1)),
                        "evaluation seeds")

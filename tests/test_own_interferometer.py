@@ -195,10 +195,25 @@ def test_core_truths_keep_the_margin_inside_the_box():
 
 
 def test_one_seed_boundary():
-    from baselines.cem import TRAINING_SEED_LIMIT
+    """The training/evaluation seed boundary is one constant: no module writes 10**6 (or 1000000) itself."""
+    import ast
+    from pathlib import Path
+
     from interferometer_gym import evaluation, families
 
-    assert evaluation.EVALUATION_SEED is families.EVALUATION_SEED is TRAINING_SEED_LIMIT is EVALUATION_SEED
+    assert evaluation.EVALUATION_SEED is families.EVALUATION_SEED
+    root = Path(__file__).resolve().parents[1]
+    offenders = []
+    for path in [*root.glob("interferometer_gym/**/*.py"), *root.glob("baselines/**/*.py"), *root.glob("scripts/*.py")]:
+        if path.name == "families.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            literal = (isinstance(node, ast.Constant) and type(node.value) is int and node.value == 10**6) or (
+                isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow)
+                and getattr(node.left, "value", None) == 10 and getattr(node.right, "value", None) == 6)
+            if literal:
+                offenders.append(f"{path.relative_to(root)}:{node.lineno}")
+    assert not offenders, f"seed boundary written outside families.EVALUATION_SEED: {offenders}"
 
 
 @settings(max_examples=50, deadline=None)

@@ -94,4 +94,4 @@ def test_calibrate_refuses_bad_sizes_and_existing_files_before_collecting(tmp_pa
     assert "calibration data" not in result.stdout and sorted(p.name for p in tmp_path.iterdir()) == [
         "mz-full-ideal.nn.npz"]
     assert_clean_error(run_script("calibrate.py", "--device", "ideal", "--family", "FourArm", "--phase-range", "full",
-                                  "--out", tmp_path), "FourArm has only")
+                                  "--out", tmp_path), "unknown phase_range .full. for FourArm")

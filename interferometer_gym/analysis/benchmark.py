@@ -33,7 +33,7 @@ import interferometer_gym
 
 from .. import likelihoods
 from ..beliefs import ParticleFilter, uniform_particles
-from ..envs.variants import FAMILIES
+from ..families import family_spec
 from ..files import write_page
 from ..likelihoods import ModelLikelihood
 from ..physics import FOURARM_PHASOR_PAIRS, FourArmInterferometer
@@ -49,7 +49,7 @@ __all__ = [
     "write_doc",
 ]
 
-FAMILY = FAMILIES[("FourArm", "half")]
+FAMILY = family_spec("FourArm").at()
 
 #: Targets of issue 2: (key, description, threshold).
 TARGETS = [

@@ -13,8 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ..envs.variants import FAMILIES
-from ..evaluation import DEFAULT_PHASE_RANGE, FAMILY_OF_ENV
+from ..families import FAMILY_SPECS, family_of_env
 
 __all__ = ["AgentFactory", "default_results_path", "parse_env_kwargs", "results_table", "run_command", "variant_kwargs"]
 
@@ -27,9 +26,7 @@ AgentFactory = Callable[[str, str, dict[str, Any], dict[str, Any], int], Any]
 
 def phase_ranges(env_id: str) -> list[str]:
     """The phase ranges an env id offers (one: the env has no ``phase_range`` kwarg)."""
-    if env_id not in FAMILY_OF_ENV:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(FAMILY_OF_ENV)}")
-    return [r for family, r in FAMILIES if family == FAMILY_OF_ENV[env_id]]
+    return list(family_of_env(env_id).phase_ranges)
 
 
 def variant_kwargs(env_id: str, update: str = "likelihood", device: str = "ideal",
@@ -42,12 +39,12 @@ def variant_kwargs(env_id: str, update: str = "likelihood", device: str = "ideal
     ranges = phase_ranges(env_id)
     if len(ranges) == 1:
         if phase_range is not None:
-            with_ranges = sorted(e for e in FAMILY_OF_ENV if len(phase_ranges(e)) > 1)
+            with_ranges = sorted(s.env_id for s in FAMILY_SPECS.values() if len(s.phase_ranges) > 1)
             raise ValueError(f"--phase-range applies to {', '.join(with_ranges)} only, not {env_id}")
         return {"update": update, "device": device}
     if phase_range is not None and phase_range not in ranges:
         raise ValueError(f"--phase-range must be one of {ranges} for {env_id}, got {phase_range!r}")
-    return {"update": update, "device": device, "phase_range": phase_range or DEFAULT_PHASE_RANGE[env_id]}
+    return {"update": update, "device": device, "phase_range": phase_range or family_of_env(env_id).default_range}
 
 
 def parse_env_kwargs(text: str, variant: dict[str, Any] | None = None) -> dict[str, Any]:

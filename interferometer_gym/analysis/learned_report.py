@@ -18,8 +18,9 @@ import gymnasium as gym
 import numpy as np
 
 from ..calibration import collect
-from ..envs.variants import DEVICE_BUILDERS, FAMILIES
+from ..envs.variants import DEVICE_BUILDERS
 from ..evaluation import protocol_truths, rollout_qloss, summarise_curves
+from ..families import family_spec
 from ..files import check_output, write_page
 from ..learned import NNPosterior, exact_posterior, total_variation
 from ..learned.builders import SHIPPED_SETS, load_shipped_data, load_shipped_posterior, load_shipped_surrogate
@@ -93,10 +94,10 @@ def accuracy_lines(quick: bool) -> tuple[list[str], dict[str, float]]:
               "surrogate TV to true likelihood (random settings) | raw frequencies TV (grid) |"), "|---|---|---|---|---|---|"]
     surrogate_tv = {}
     for spec in SHIPPED_SETS:
-        if quick and spec.family != "MZ":
+        if quick and spec.grid.n_phases > 1:  # quick: the one-phase sets only
             continue
         data = load_shipped_data(spec.name)
-        device = DEVICE_BUILDERS[spec.device](FAMILIES[(spec.family, spec.phase_range)], 1.0)
+        device = DEVICE_BUILDERS[spec.device](family_spec(spec.family).at(spec.phase_range), 1.0)
         held_out = collect(device, data.settings, spec.repetitions, np.random.default_rng(spec.seed + 10_000),
                            progress=False)
         truth = device.probabilities(data.settings)

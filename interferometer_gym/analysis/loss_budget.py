@@ -28,11 +28,9 @@ from typing import Any
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..envs.variants import FAMILIES, make_variant
+from ..envs.variants import make_variant
 from ..evaluation import (
-    DEFAULT_PHASE_RANGE,
     EVALUATION_SEED,
-    FAMILY_OF_ENV,
     PROTOCOLS,
     SUMMARY_PROBES,
     check_agent_variant,
@@ -41,6 +39,7 @@ from ..evaluation import (
     protocol_truths,
     rollout_info,
 )
+from ..families import family_of_env
 from ..files import page_text, write_page
 from ..physics import InterferometerModel
 from .cli import AgentFactory
@@ -82,8 +81,8 @@ def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, tru
     sampling). Run ``r`` draws its particles and moves from ``default_rng([seed, r])``. Returns the
     Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``.
     """
-    phase_range = variant.get("phase_range", DEFAULT_PHASE_RANGE[env_id])
-    reference = make_variant(FAMILY_OF_ENV[env_id], phase_range, "likelihood", "ideal", n_particles=n_particles,
+    family = family_of_env(env_id).at(variant.get("phase_range"))
+    reference = make_variant(family, update="likelihood", device="ideal", n_particles=n_particles,
                              visibility=visibility)
     fam = reference.family
     n_runs, n_probes = outcomes.shape
@@ -127,7 +126,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     controls = record["control"].reshape(run_truths.shape[0], sizes["n_probes"], -1)
     outcomes = record["outcome"].reshape(run_truths.shape[0], sizes["n_probes"])
     visibility = float(env_kwargs.get("visibility", 1.0))
-    family = FAMILIES[(FAMILY_OF_ENV[env_id], described["phase_range"])]
+    family = family_of_env(env_id).at(described["phase_range"])
     probe_bound = probe_information_bound(family.ideal_model(visibility), run_truths, controls)
     ref_qloss, ref_trace = reference_filter(env_id, described, reference_particles, run_truths, controls,
                                             outcomes, seed, visibility=visibility)

@@ -22,7 +22,6 @@ import numpy as np
 from ..calibration import collect, regular_grid
 from ..devices import IdealDevice
 from ..envs import FourArmEnv
-from ..envs.variants import FAMILIES
 from ..evaluation import (
     EVALUATION_SEED,
     OUTLIER_FACTOR,
@@ -33,6 +32,7 @@ from ..evaluation import (
     se_over_truths,
     summarise_curves,
 )
+from ..families import family_spec
 from ..files import check_output, write_page
 from ..learned import NNPosterior
 from ..learned.builders import SHIPPED_SETS
@@ -227,14 +227,15 @@ def pi_text(x: float) -> str:
 def grid_text(name: str) -> str:
     """``N_phi = 20 per axis over [-pi, pi)^3, r = 1000`` for the shipped set ``name``."""
     s = SHIPPED[name]
-    power = "" if s.family == "MZ" else "^3"
+    k = s.grid.n_phases
+    power = "" if k == 1 else f"^{k}"
     interval = f"[{pi_text(s.low)}, {pi_text(s.high)}{')' if s.periodic else ']'}{power}"
-    return f"N_phi = {s.points_per_axis}{'' if s.family == 'MZ' else ' per axis'} over {interval}, r = {s.repetitions}"
+    return f"N_phi = {s.points_per_axis}{'' if k == 1 else ' per axis'} over {interval}, r = {s.repetitions}"
 
 
 def in_box(name: str) -> int:
     """How many points of the shipped grid ``name`` lie in the FourArm estimation box (the NN update's particles)."""
-    family = FAMILIES[("FourArm", "half")]
+    family = family_spec("FourArm").at()
     return len(grid_points_in_box(SHIPPED[name].grid, family.low, family.high))
 
 
