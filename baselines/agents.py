@@ -20,6 +20,7 @@ import numpy as np
 import interferometer_gym
 from interferometer_gym.envs.variants import FAMILIES, Family, Variant
 from interferometer_gym.evaluation import jsonable
+from interferometer_gym.loading import FileFormatError, open_npz, read_json
 
 __all__ = [
     "AGENT_CLASSES",
@@ -121,6 +122,8 @@ class Agent:
     """
 
     name: ClassVar[str]
+    #: Saved arrays that may hold infinities (e.g. unbounded observation bounds); NaN is never allowed.
+    may_be_infinite: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, obs_dim: int, action_dim: int, metadata: dict[str, Any]):
         self.obs_dim = int(obs_dim)
@@ -181,7 +184,14 @@ class Agent:
 
     @staticmethod
     def load(path: str | Path, env: Any = None) -> Agent:
-        """Read an agent saved by :meth:`save`; ``FileNotFoundError``/``ValueError`` name what is wrong."""
+        """Read an agent saved by :meth:`save`; ``FileNotFoundError`` or ``ValueError`` name what is wrong.
+
+        Both files are checked on load (``interferometer_gym.loading``): the metadata must be a JSON
+        object naming a known agent, the arrays must be plain numbers or strings with no NaN (and no
+        infinity outside :attr:`may_be_infinite`), and the agent rebuilt from them must save arrays of
+        the same names and shapes (so the shapes fit the metadata). File problems raise
+        :class:`~interferometer_gym.loading.FileFormatError` (a ``ValueError``) naming the file.
+        """
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
@@ -189,19 +199,43 @@ class Agent:
         for p in (path, meta_path):
             if not p.is_file():
                 raise FileNotFoundError(f"agent file {p} does not exist (an agent is a .npz file and a .json file)")
-        metadata = json.loads(meta_path.read_text())
+        metadata = read_json(meta_path, "agent metadata")
+        if not isinstance(metadata, dict):
+            raise FileFormatError(f"{meta_path}: agent metadata must be a JSON object, got {type(metadata).__name__}")
         name = metadata.get("agent")
-        if name not in AGENT_CLASSES:
+        if not isinstance(name, str) or name not in AGENT_CLASSES:
             raise ValueError(f"{meta_path} names unknown agent {name!r}; known agents: {sorted(AGENT_CLASSES)}")
         if env is not None:
             check_variant(metadata, env_metadata(env), what=f"agent {path}")
-        with np.load(path) as data:
-            arrays = {k: data[k] for k in data.files}
-        return AGENT_CLASSES[name].from_arrays(metadata, arrays, env=env)
+        cls = AGENT_CLASSES[name]
+        arrays = _read_agent_arrays(path, cls.may_be_infinite)
+        try:
+            agent = cls.from_arrays(metadata, arrays, env=env)
+            rebuilt = {key: np.shape(value) for key, value in agent.arrays().items()}
+        except (ValueError, TypeError, KeyError, IndexError, RuntimeError, gym.error.Error) as err:
+            raise FileFormatError(f"{path}: the arrays do not fit the metadata in {meta_path.name} "
+                                  f"({type(err).__name__}: {err})") from None
+        saved = {key: value.shape for key, value in arrays.items()}
+        if rebuilt != saved:
+            raise FileFormatError(f"{path}: the arrays do not fit the metadata in {meta_path.name}: the file holds "
+                                  f"{saved}, a {name} agent of this metadata saves {rebuilt}")
+        return agent
 
     def __repr__(self) -> str:
         where = "/".join(str(self.metadata.get(k)) for k in VARIANT_KEYS if self.metadata.get(k) is not None)
         return f"{type(self).__name__}({where or 'any env'})"
+
+
+def _read_agent_arrays(path: Path, may_be_infinite: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Every array of an agent's ``.npz`` file, read with the checks of ``interferometer_gym.loading``."""
+    with open_npz(path, "agent") as archive:
+        arrays = {key: archive.read(key) for key in archive.keys}
+        for key, value in arrays.items():
+            if value.dtype.kind != "f":
+                continue
+            if np.any(np.isnan(value)) or (key not in may_be_infinite and not np.all(np.isfinite(value))):
+                raise archive.error(f"{key} contains NaN or infinite values")
+    return arrays
 
 
 def check_variant(metadata: dict[str, Any], expected: dict[str, Any], what: str = "agent") -> None:

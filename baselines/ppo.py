@@ -42,6 +42,7 @@ class PPOAgent(Agent):
     """
 
     name = "ppo"
+    may_be_infinite = ("observation_low", "observation_high")  # the envs' observation space is unbounded
 
     def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any], stochastic: bool | None = None):
         self.policy = policy.to("cpu")

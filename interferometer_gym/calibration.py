@@ -15,9 +15,10 @@ File formats (``.npz`` and CSV) are documented in ``docs/calibration-format.md``
 
 from __future__ import annotations
 
+import array
 import csv
-import io
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from .physics import model_for
+from .loading import FileFormatError, open_npz, parse_json, read_text
+from .physics import InterferometerModel, model_for
 
 if TYPE_CHECKING:
     from .devices import Device
@@ -39,7 +41,6 @@ __all__ = [
     "collect",
     "infer_grid",
     "open_for_writing",
-    "open_npz",
     "regular_grid",
 ]
 
@@ -53,6 +54,8 @@ NPZ_KEYS = ("settings", "counts", "outcome_labels", "metadata_json", "format_ver
 GRID_TOLERANCE = 1e-3
 #: Prefix of the optional metadata line of a CSV file.
 CSV_METADATA_PREFIX = "# metadata:"
+#: Largest count (and row total) an int64 holds.
+MAX_COUNT = np.iinfo(np.int64).max
 TWO_PI = 2.0 * np.pi
 
 
@@ -112,6 +115,17 @@ class GridSpec:
     high: float
     periodic: bool
 
+    def __post_init__(self) -> None:
+        n_phases, points = self.n_phases, self.points_per_axis
+        if not (isinstance(n_phases, (int, np.integer)) and isinstance(points, (int, np.integer))
+                and not isinstance(n_phases, bool) and not isinstance(points, bool) and n_phases >= 1 and points >= 2):
+            raise ValueError(f"a grid needs integers n_phases >= 1 and points_per_axis >= 2, got {n_phases!r} "
+                             f"and {points!r}")
+        if not (_is_number(self.low) and _is_number(self.high) and np.isfinite(self.low) and np.isfinite(self.high)
+                and self.high > self.low) or not isinstance(self.periodic, (bool, np.bool_)):
+            raise ValueError(f"a grid needs finite numbers low < high and a bool periodic, got low={self.low!r}, "
+                             f"high={self.high!r}, periodic={self.periodic!r}")
+
     @classmethod
     def from_metadata(cls, metadata: dict[str, Any], n_phases: int) -> GridSpec:
         return cls(int(n_phases), int(metadata["points_per_axis"]), float(metadata["low"]),
@@ -170,17 +184,6 @@ def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
         return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
     except FileExistsError:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
-
-
-def open_npz(path: str | Path, what: str):
-    """Open an existing ``.npz`` archive without pickles; clear errors for a missing or unreadable file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no {what} file at {path}")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise ValueError(f"{path} is not a readable .npz file: {err}") from None
 
 
 class CalibrationData:
@@ -257,15 +260,8 @@ class CalibrationData:
     # -- validation -------------------------------------------------------------------------------
     def validate(self) -> None:
         """Check shapes, counts, labels, metadata and that the settings are the grid the metadata describes."""
-        missing = [key for key in REQUIRED_METADATA if key not in self.metadata]
-        if missing:
-            raise ValueError(f"metadata lacks required keys {missing}; required: {list(REQUIRED_METADATA)}")
-        meta = self.metadata
-        try:
-            model = model_for(meta["family"])
-        except ValueError:
-            raise ValueError(f"metadata family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
         settings, counts = self.settings, self.counts
+        model = _check_metadata(self.metadata)
         if settings.ndim != 2 or settings.shape[1] != model.n_phases:
             raise ValueError(
                 f"settings must have shape (M, {model.n_phases}) for family {model.name}, got {settings.shape}"
@@ -285,14 +281,10 @@ class CalibrationData:
         if np.any(totals == 0):
             rows = np.flatnonzero(totals == 0)
             raise ValueError(f"{rows.size} settings have no counts at all (rows {rows[:5].tolist()})")
-        self._normalise_metadata(totals)
+        self._check_repetitions(totals)
+        _check_grid_size(self.metadata, model.n_phases, settings.shape[0])
         grid = self.grid
         expected = grid.settings()
-        if expected.shape != settings.shape:
-            raise ValueError(
-                f"metadata describes {expected.shape[0]} grid points ({self.points_per_axis} per axis), "
-                f"but there are {settings.shape[0]} settings"
-            )
         error = np.abs(settings - expected).max()
         if error > GRID_TOLERANCE * grid.step:
             raise ValueError(
@@ -300,32 +292,13 @@ class CalibrationData:
                 f"{error:.3g} rad > {GRID_TOLERANCE} x spacing {grid.step:.3g}"
             )
 
-    def _normalise_metadata(self, totals: np.ndarray) -> None:
+    def _check_repetitions(self, totals: np.ndarray) -> None:
         meta = self.metadata
-        try:
-            meta["low"], meta["high"] = float(meta["low"]), float(meta["high"])
-            meta["periodic"] = bool(meta["periodic"])
-            points = meta["points_per_axis"]
-            if isinstance(points, bool) or int(points) != points or points < 2:
-                raise ValueError
-            meta["points_per_axis"] = int(points)
-        except (TypeError, ValueError):
-            raise ValueError(
-                "metadata low/high must be numbers, points_per_axis an integer >= 2 and periodic a bool; got "
-                f"low={meta['low']!r}, high={meta['high']!r}, points_per_axis={meta['points_per_axis']!r}, "
-                f"periodic={meta['periodic']!r}"
-            ) from None
-        if not (np.isfinite(meta["low"]) and np.isfinite(meta["high"]) and meta["high"] > meta["low"]):
-            raise ValueError(f"metadata needs finite low < high, got low={meta['low']}, high={meta['high']}")
-        if meta["periodic"] and not np.isclose(meta["high"] - meta["low"], TWO_PI):
-            raise ValueError(
-                f"a periodic grid spans 2 pi (high = low + 2 pi), got low={meta['low']}, high={meta['high']}"
-            )
         reps = meta["repetitions"]
         if reps is not None:
-            if isinstance(reps, bool) or int(reps) != reps or reps < 1:
+            if _whole_number(reps) is None or reps < 1:
                 raise ValueError(f"metadata repetitions must be a positive integer or None, got {reps!r}")
-            meta["repetitions"] = int(reps)
+            meta["repetitions"] = _whole_number(reps)
             if np.any(totals != reps):
                 raise ValueError(
                     f"metadata says {reps} repetitions per setting, but row totals range "
@@ -349,20 +322,35 @@ class CalibrationData:
 
     @classmethod
     def load(cls, path: str | Path) -> CalibrationData:
-        """Read and validate a ``.npz`` file written by :meth:`save` (or by hand, following the schema)."""
+        """Read and validate a ``.npz`` file written by :meth:`save` (or by hand, following the schema).
+
+        The metadata are checked first, then each array's header against the shape they imply, and
+        only then are the arrays read (``interferometer_gym.loading``). Any problem raises
+        :class:`~interferometer_gym.loading.FileFormatError` (a ``ValueError``) naming the file.
+        """
         path = Path(path)
         with open_npz(path, "calibration") as archive:
-            missing = [key for key in NPZ_KEYS if key not in archive.files]
+            missing = [key for key in NPZ_KEYS if key not in archive]
             if missing:
-                raise ValueError(f"{path} lacks keys {missing}; a calibration file holds {list(NPZ_KEYS)}")
-            version = int(archive["format_version"])
+                raise archive.error(f"lacks keys {missing}; a calibration file holds {list(NPZ_KEYS)}")
+            version = archive.read("format_version", "iu", ()).item()
             if version != FORMAT_VERSION:
-                raise ValueError(f"{path} has format_version {version}; this package reads version {FORMAT_VERSION}")
+                raise archive.error(f"has format_version {version}; this package reads version {FORMAT_VERSION}")
+            metadata = archive.read_json("metadata_json")
+            if not isinstance(metadata, dict):
+                raise archive.error(f"metadata_json must hold a JSON object, got {type(metadata).__name__}")
             try:
-                metadata = json.loads(str(archive["metadata_json"]))
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{path}: metadata_json is not valid JSON ({err})") from None
-            return cls(archive["settings"], archive["counts"], archive["outcome_labels"].tolist(), metadata)
+                model = _check_metadata(metadata)
+            except ValueError as err:
+                raise archive.error(str(err)) from None
+            n_settings = metadata["points_per_axis"] ** model.n_phases
+            settings = archive.read("settings", "iuf", (n_settings, model.n_phases))
+            counts = archive.read("counts", "iuf", (n_settings, model.n_outcomes))
+            labels = archive.read("outcome_labels", "U", (model.n_outcomes,))
+            try:
+                return cls(settings, counts, labels.tolist(), metadata)
+            except ValueError as err:
+                raise archive.error(str(err)) from None
 
     def to_csv(self, path: str | Path, overwrite: bool = False, setting_names: Sequence[str] | None = None) -> Path:
         """Write the CSV import format, with the metadata on a leading ``# metadata: {json}`` line."""
@@ -392,58 +380,68 @@ class CalibrationData:
         are recorded as ``"imported from <file name>"`` and None.
         """
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no CSV file at {path}")
-        text = path.read_text(encoding="utf-8")
-        lines = text.splitlines()
+        lines = read_text(path, "CSV").splitlines()
+        try:
+            return cls._from_csv_lines(path, lines, family, metadata)
+        except FileFormatError:
+            raise
+        except ValueError as err:
+            raise FileFormatError(f"{path}: {err}") from None
+
+    @classmethod
+    def _from_csv_lines(cls, path: Path, lines: list[str], family: str | None,
+                        metadata: dict[str, Any] | None) -> CalibrationData:
         file_meta: dict[str, Any] = {}
         for line in lines:
             if line.startswith(CSV_METADATA_PREFIX):
-                try:
-                    file_meta = json.loads(line[len(CSV_METADATA_PREFIX):])
-                except json.JSONDecodeError as err:
-                    raise ValueError(f"{path}: the metadata line is not valid JSON ({err})") from None
+                file_meta = parse_json(line[len(CSV_METADATA_PREFIX):], f"{path}: the metadata line")
+                if not isinstance(file_meta, dict):
+                    raise ValueError(f"the metadata line must hold a JSON object, got {type(file_meta).__name__}")
         meta = {**file_meta, **(metadata or {})}
         if family is not None:
             meta["family"] = family
         if "family" not in meta:
             raise ValueError("from_csv needs family='MZ' or 'FourArm' (or a family in the metadata)")
-        try:
-            model = model_for(meta["family"])
-        except ValueError:
-            raise ValueError(f"family must be 'MZ' or 'FourArm', got {meta['family']!r}") from None
+        if meta["family"] not in ("MZ", "FourArm"):
+            raise ValueError(f"family must be 'MZ' or 'FourArm', got {meta['family']!r}")
+        model = model_for(meta["family"])
         k, d = model.n_phases, model.n_outcomes
-        rows = list(csv.reader(io.StringIO("\n".join(line for line in lines if not line.startswith("#")))))
-        rows = [row for row in rows if row]
-        if len(rows) < 2:
-            raise ValueError(f"{path} needs a header row and at least one data row")
-        header, body = rows[0], rows[1:]
-        if len(header) != k + d:
-            raise ValueError(
-                f"family {model.name} needs {k} setting columns then {d} count columns ({k + d}); "
-                f"the header of {path} has {len(header)}: {header}"
-            )
-        table = np.full((len(body), k + d), np.nan)
-        for i, row in enumerate(body):
-            if len(row) != k + d:
-                raise ValueError(f"{path} data row {i + 1} has {len(row)} values, expected {k + d}")
-            for j, cell in enumerate(row):
-                try:
-                    table[i, j] = float(cell) if cell.strip() else np.nan
-                except ValueError:
-                    raise ValueError(
-                        f"{path} data row {i + 1}, column {header[j]!r}: {cell!r} is not a number"
-                    ) from None
+        try:
+            rows = csv.reader(line for line in lines if not line.startswith("#"))
+            rows = (row for row in rows if row)
+            header = next(rows, None)
+            if header is None:
+                raise ValueError("needs a header row and at least one data row")
+            if len(header) != k + d:
+                raise ValueError(
+                    f"family {model.name} needs {k} setting columns then {d} count columns ({k + d}); "
+                    f"the header has {len(header)}: {header}"
+                )
+            cells = array.array("d")  # 8 bytes a cell, whatever the number of rows
+            for i, row in enumerate(rows):
+                if len(row) != k + d:
+                    raise ValueError(f"data row {i + 1} has {len(row)} values, expected {k + d}")
+                for j, cell in enumerate(row):
+                    try:
+                        cells.append(float(cell) if cell.strip() else np.nan)
+                    except ValueError:
+                        raise ValueError(f"data row {i + 1}, column {header[j]!r}: {cell!r} is not a number") from None
+        except csv.Error as err:
+            raise ValueError(f"is not a readable CSV file ({err})") from None
+        if not cells:
+            raise ValueError("needs a header row and at least one data row")
+        table = np.frombuffer(cells, dtype=float).reshape(-1, k + d)
         settings, counts = table[:, :k], _as_counts(table[:, k:])
         if not np.all(np.isfinite(settings)):
             bad = np.flatnonzero(~np.all(np.isfinite(settings), axis=1))
-            raise ValueError(f"{path}: settings contain NaN or missing values (data rows {(bad[:5] + 1).tolist()})")
+            raise ValueError(f"settings contain NaN or missing values (data rows {(bad[:5] + 1).tolist()})")
         for key, value in infer_grid(settings).items():
             meta.setdefault(key, value)
         totals = counts.sum(axis=1)
         meta.setdefault("repetitions", int(totals[0]) if np.all(totals == totals[0]) else None)
         meta.setdefault("device", f"imported from {path.name}")
         meta.setdefault("seed", None)
+        _check_grid_size(meta, _check_metadata(meta).n_phases, settings.shape[0])
         order = _grid_order(settings, meta)
         return cls(settings[order], counts[order], header[k:], meta)
 
@@ -455,8 +453,60 @@ class CalibrationData:
         )
 
 
+def _whole_number(value: Any) -> int | None:
+    """``value`` as an int when it is an integer or an integral finite float (not a bool), else None."""
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        return int(value)
+    return None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_metadata(meta: dict[str, Any]) -> InterferometerModel:
+    """Check the required keys, the family and the grid keys (whole numbers become ints); the family's model."""
+    missing = [key for key in REQUIRED_METADATA if key not in meta]
+    if missing:
+        raise ValueError(f"metadata lacks required keys {missing}; required: {list(REQUIRED_METADATA)}")
+    if meta["family"] not in ("MZ", "FourArm"):
+        raise ValueError(f"metadata family must be 'MZ' or 'FourArm', got {meta['family']!r}")
+    model = model_for(meta["family"])
+    low, high, points, periodic = (meta[key] for key in ("low", "high", "points_per_axis", "periodic"))
+    if not (_is_number(low) and _is_number(high)) or _whole_number(points) is None or points < 2 \
+            or not isinstance(periodic, (bool, np.bool_)):
+        raise ValueError(
+            "metadata low/high must be numbers, points_per_axis an integer >= 2 and periodic a bool; got "
+            f"low={low!r}, high={high!r}, points_per_axis={points!r}, periodic={periodic!r}"
+        )
+    meta["low"], meta["high"], meta["periodic"] = float(low), float(high), bool(periodic)
+    meta["points_per_axis"] = _whole_number(points)
+    if not (np.isfinite(meta["low"]) and np.isfinite(meta["high"]) and meta["high"] > meta["low"]):
+        raise ValueError(f"metadata needs finite low < high, got low={meta['low']}, high={meta['high']}")
+    if meta["periodic"] and not np.isclose(meta["high"] - meta["low"], TWO_PI):
+        raise ValueError(
+            f"a periodic grid spans 2 pi (high = low + 2 pi), got low={meta['low']}, high={meta['high']}"
+        )
+    return model
+
+
+def _check_grid_size(meta: dict[str, Any], n_phases: int, n_settings: int) -> None:
+    """The checked metadata's grid must have ``n_settings`` points (checked before building it: it may be huge)."""
+    n_points = meta["points_per_axis"] ** n_phases
+    if n_points != n_settings:
+        raise ValueError(f"metadata describes {n_points} grid points ({meta['points_per_axis']} per axis), "
+                         f"but there are {n_settings} settings")
+
+
 def _as_counts(counts: Any) -> np.ndarray:
-    """Counts as int64, or ``ValueError`` for non-integer, non-finite or negative values."""
+    """Counts as int64, or ``ValueError`` for non-integer, non-finite, negative or too large values.
+
+    Each row total must fit an int64 too (:data:`MAX_COUNT`), so the frequencies are right.
+    """
     arr = np.asarray(counts)
     if arr.ndim != 2:
         raise ValueError(f"counts must have shape (M, D), got {arr.shape}")
@@ -467,9 +517,19 @@ def _as_counts(counts: Any) -> np.ndarray:
             raise ValueError("counts contain NaN or infinite values")
         if np.any(arr != np.round(arr)):
             raise ValueError("counts must be whole numbers (non-integer values found)")
-    if np.any(arr < 0):
+    if arr.size and np.any(arr < 0):
         raise ValueError(f"counts must be non-negative (minimum {arr.min()})")
-    return arr.astype(np.int64)
+    # float64(MAX_COUNT) rounds up to 2**63, so ">=" refuses exactly the floats an int64 cannot hold
+    if arr.size and (arr.max() >= 2.0**63 if arr.dtype.kind == "f" else arr.max() > MAX_COUNT):
+        raise ValueError(f"counts must be at most {MAX_COUNT} (the int64 range), got {arr.max():.6g}")
+    arr = arr.astype(np.int64)
+    # float sums are within a relative 1e-15 of the exact total: check the rows near the bound exactly
+    near = np.flatnonzero(arr.sum(axis=1, dtype=float) > 2.0**62)
+    over = [int(row) for row in near if sum(int(v) for v in arr[row]) > MAX_COUNT]
+    if over:
+        raise ValueError(f"the counts of {len(over)} settings add up to more than {MAX_COUNT} (the int64 range; "
+                         f"rows {over[:5]})")
+    return arr
 
 
 def _grid_order(settings: np.ndarray, metadata: dict[str, Any]) -> np.ndarray:

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import __version__
 from .envs.variants import FAMILIES
+from .loading import read_json
 
 __all__ = [
     "CORE_MARGIN",
@@ -527,8 +528,9 @@ RESULTS_SCHEMA: dict[str, Any] = {
 def validate_results(results: Any, source: str = "results") -> None:
     """Raise ``ValueError`` naming the first problem when ``results`` does not follow :data:`RESULTS_SCHEMA`.
 
-    Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes`` and the
-    summary holds exactly the probe counts of :data:`SUMMARY_PROBES` up to ``n_probes``.
+    Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes``, every
+    number is finite and every curve value non-negative, and the summary holds exactly the probe counts of
+    :data:`SUMMARY_PROBES` up to ``n_probes``.
     """
     version = results.get("schema_version", SCHEMA_VERSION) if isinstance(results, dict) else SCHEMA_VERSION
     if version != SCHEMA_VERSION:
@@ -541,10 +543,17 @@ def validate_results(results: Any, source: str = "results") -> None:
     if error is not None:
         where = "/".join(str(p) for p in error.absolute_path) or "(top level)"
         raise ValueError(f"{source} is not a valid results file: at {where}: {error.message}")
+    where = _non_finite(results)
+    if where is not None:
+        raise ValueError(f"{source} is not a valid results file: at {where}: NaN or infinity (not valid JSON)")
     n_probes = results["n_probes"]
     for key, curve in results["curves"].items():
         if len(curve) != n_probes:
             raise ValueError(f"{source}: curves/{key} has {len(curve)} entries, expected n_probes = {n_probes}")
+        bad = [i for i, value in enumerate(curve) if value < 0]
+        if bad:
+            raise ValueError(f"{source}: curves/{key} holds {len(bad)} negative values (first at index {bad[0]}: "
+                             f"{curve[bad[0]]})")
     if results["curves"]["n"] != list(range(1, n_probes + 1)):
         raise ValueError(f"{source}: curves/n must be 1..{n_probes}")
     expected = sorted(str(n) for n in SUMMARY_PROBES if n <= n_probes)
@@ -552,9 +561,21 @@ def validate_results(results: Any, source: str = "results") -> None:
         raise ValueError(f"{source}: summary must hold N = {expected}, got {sorted(results['summary'])}")
 
 
+def _non_finite(value: Any, where: str = "") -> str | None:
+    """Path (``a/b/3``) of the first NaN or infinite number in a JSON-like value, or None."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else where or "(top level)"
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite(item, f"{where}/{key}" if where else str(key))
+        if found is not None:
+            return found
+    return None
+
+
 def results_to_json(results: dict[str, Any]) -> str:
     """The results as indented JSON text, each list of numbers (a curve) on one line."""
-    text = json.dumps(results, indent=1)
+    text = json.dumps(results, indent=1, allow_nan=False)  # bare NaN / Infinity are not JSON
     return _NUMBER_LIST.sub(lambda m: "[" + ", ".join(m.group(1).split()).replace(",,", ",") + "]", text) + "\n"
 
 
@@ -572,9 +593,6 @@ def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = Fa
 def load_results(path: str | Path) -> dict[str, Any]:
     """Read and validate a results file."""
     path = Path(path)
-    try:
-        results = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is not valid JSON: {err}") from err
+    results = read_json(path, "results")
     validate_results(results, source=str(path))
     return results

@@ -245,12 +245,12 @@ def test_validation_errors_on_load(tmp_path):
         load_with(metadata_json=np.array("{family: MZ"))
     with pytest.raises(ValueError, match="non-negative"):
         load_with(counts=-data.counts)
-    with pytest.raises(ValueError, match="shape mismatch"):
+    with pytest.raises(ValueError, match=r"settings has shape \(50, 1\), expected \(100, 1\)"):
         load_with(settings=data.settings[:50])
     with pytest.raises(ValueError, match="lacks required keys"):
         load_with(metadata_json=np.array(json.dumps({"family": "MZ"})))
     (tmp_path / "junk.npz").write_text("not a zip")
-    with pytest.raises(ValueError, match="not a readable"):
+    with pytest.raises(ValueError, match="not an .npz archive"):
         CalibrationData.load(tmp_path / "junk.npz")
     with pytest.raises(FileNotFoundError):
         CalibrationData.load(tmp_path / "absent.npz")

@@ -116,6 +116,10 @@ def shipped_file(name: str, kind: str) -> Path:
     return DATA_DIR / f"{name}.{kind}.npz"
 
 
+def _shipped_family(name: str) -> str:
+    return next(s.family for s in SHIPPED_SETS if s.name == name)
+
+
 @cache
 def load_shipped_data(name: str) -> CalibrationData:
     """The shipped calibration grid ``name`` (cached per process)."""
@@ -125,13 +129,13 @@ def load_shipped_data(name: str) -> CalibrationData:
 @cache
 def load_shipped_posterior(name: str) -> NNPosterior:
     """The NN posterior trained on the shipped grid ``name`` (cached per process)."""
-    return NNPosterior.load(shipped_file(name, "nn"))
+    return NNPosterior.load(shipped_file(name, "nn"), family=_shipped_family(name))
 
 
 @cache
 def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
     """The surrogate likelihood trained on the shipped grid ``name`` (cached per process)."""
-    return SurrogateLikelihood.load(shipped_file(name, "surrogate"))
+    return SurrogateLikelihood.load(shipped_file(name, "surrogate"), family=_shipped_family(name))
 
 
 # -- choosing the data ----------------------------------------------------------------------------

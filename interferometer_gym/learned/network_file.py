@@ -4,21 +4,31 @@ Keys: ``weight_i`` and ``bias_i`` for each layer ``i``, any extra arrays (e.g. t
 and ``metadata_json`` holding ``kind`` (which class wrote it), ``version``, ``n_layers`` and the
 network's own metadata. Shared by :class:`~.nn_posterior.NNPosterior` and
 :class:`~.surrogate.SurrogateLikelihood`.
+
+Loading checks every array's header before reading it (``interferometer_gym.loading``): ``weight_i``
+is a 2-D float array ``(out, in)`` whose ``in`` is the previous layer's ``out``, ``bias_i`` has shape
+``(out,)``, each extra array holds one float per output unit; no value may be NaN or infinite. Any
+problem raises :class:`~interferometer_gym.loading.FileFormatError` naming the file.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..calibration import open_for_writing, open_npz
+from ..calibration import open_for_writing
+from ..loading import FileFormatError, check_finite, open_npz
 
-__all__ = ["load_network", "save_network"]
+__all__ = ["load_network", "network_file_problems", "save_network"]
 
 FILE_VERSION = 1
+#: Families a network file may be for.
+FAMILIES = ("MZ", "FourArm")
 
 
 def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases: list[np.ndarray],
@@ -35,19 +45,55 @@ def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases:
     return path
 
 
-def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = ()) -> tuple[list, list, dict, dict]:
-    """``(weights, biases, extra arrays, metadata)`` of a file written by :func:`save_network` for ``kind``."""
+def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = (), required: tuple[str, ...] = (),
+                 family: str | None = None) -> tuple[list, list, dict, dict]:
+    """``(weights, biases, extra arrays, metadata)`` of a file written by :func:`save_network` for ``kind``.
+
+    The metadata must hold ``family`` (one of :data:`FAMILIES`; equal to ``family`` when given) and
+    the keys in ``required``. See the module docstring for the checks on the arrays.
+    """
     path = Path(path)
     with open_npz(path, kind) as archive:
-        if "metadata_json" not in archive.files:
-            raise ValueError(f"{path} is not a {kind} file (no metadata_json)")
-        meta = json.loads(str(archive["metadata_json"]))
-        if meta.pop("kind", None) != kind or meta.pop("version", None) != FILE_VERSION:
-            raise ValueError(f"{path} is not a version-{FILE_VERSION} {kind} file")
-        n_layers = meta.pop("n_layers")
-        missing = [k for k in (*extra, *(f"weight_{i}" for i in range(n_layers))) if k not in archive.files]
+        if "metadata_json" not in archive:
+            raise archive.error(f"not a {kind} file (no metadata_json)")
+        meta = archive.read_json("metadata_json")
+        if not isinstance(meta, dict):
+            raise archive.error(f"metadata_json must hold a JSON object, got {type(meta).__name__}")
+        version = meta.pop("version", None)
+        if meta.pop("kind", None) != kind or type(version) is not int or version != FILE_VERSION:
+            raise archive.error(f"not a version-{FILE_VERSION} {kind} file")
+        missing = [key for key in ("n_layers", "family", *required) if key not in meta]
         if missing:
-            raise ValueError(f"{path} lacks arrays {missing}")
-        weights = [archive[f"weight_{i}"] for i in range(n_layers)]
-        biases = [archive[f"bias_{i}"] for i in range(n_layers)]
-        return weights, biases, {k: archive[k] for k in extra}, meta
+            raise archive.error(f"metadata lacks keys {missing}")
+        if meta["family"] not in FAMILIES:
+            raise archive.error(f"metadata family must be one of {list(FAMILIES)}, got {meta['family']!r}")
+        if family is not None and meta["family"] != family:
+            raise archive.error(f"it is a network for family {meta['family']}, not {family}")
+        n_layers = meta.pop("n_layers")
+        if type(n_layers) is not int or not 1 <= n_layers <= len(archive.keys) // 2:
+            raise archive.error(f"n_layers must be an integer from 1 to half its {len(archive.keys)} arrays, "
+                                f"got {n_layers!r}")
+        names = [name for i in range(n_layers) for name in (f"weight_{i}", f"bias_{i}")]
+        missing = [name for name in (*names, *extra) if name not in archive]
+        if missing:
+            raise archive.error(f"lacks arrays {missing}")
+        weights, biases = [], []
+        for i in range(n_layers):
+            n_in = weights[-1].shape[0] if weights else None
+            weights.append(check_finite(archive.read(f"weight_{i}", "f", (None, n_in)), f"{path}: weight_{i}"))
+            biases.append(check_finite(archive.read(f"bias_{i}", "f", (weights[-1].shape[0],)), f"{path}: bias_{i}"))
+        n_out = weights[-1].shape[0]
+        arrays = {name: check_finite(archive.read(name, "f", (n_out,)), f"{path}: {name}") for name in extra}
+        return weights, biases, arrays, meta
+
+
+@contextmanager
+def network_file_problems(path: str | Path, kind: str) -> Iterator[None]:
+    """Turn a ``ValueError`` or ``TypeError`` raised while building a network from a file into a
+    :class:`~interferometer_gym.loading.FileFormatError` naming the file."""
+    try:
+        yield
+    except FileFormatError:
+        raise
+    except (ValueError, TypeError) as err:
+        raise FileFormatError(f"{path}: {kind} file: {err}") from None

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from ..calibration import GridSpec
-from .network_file import load_network, save_network
+from ..physics import model_for
+from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
 
 __all__ = ["NNPosterior", "eigen_prior", "exact_posterior"]
@@ -231,10 +232,28 @@ class NNPosterior:
         return save_network(path, FILE_KIND, self.weights, self.biases, self.metadata, overwrite, prior=self.prior)
 
     @classmethod
-    def load(cls, path: str | Path) -> NNPosterior:
-        """Read a file written by :meth:`save`."""
-        weights, biases, extra, metadata = load_network(path, FILE_KIND, extra=("prior",))
-        return cls(weights, biases, extra["prior"], metadata)
+    def load(cls, path: str | Path, family: str | None = None) -> NNPosterior:
+        """Read a file written by :meth:`save`; with ``family`` ("MZ" | "FourArm"), refuse a network for another.
+
+        Besides the checks of :func:`~.network_file.load_network`: the input layer takes the family's
+        outcomes, the grid has the family's phases, and the prior is non-negative and not all zero.
+        Problems raise :class:`~interferometer_gym.loading.FileFormatError` naming the file.
+        """
+        weights, biases, extra, metadata = load_network(path, FILE_KIND, ("prior",), ("grid", "data"), family)
+        with network_file_problems(path, FILE_KIND):
+            model = model_for(metadata["family"])
+            if weights[0].shape[1] != model.n_outcomes:
+                raise ValueError(f"the input layer takes {weights[0].shape[1]} outcomes; family "
+                                 f"{model.name} has {model.n_outcomes}")
+            if not isinstance(metadata["grid"], dict):
+                raise ValueError(f"metadata grid must be a JSON object, got {metadata['grid']!r}")
+            if metadata["grid"].get("n_phases") != model.n_phases:
+                raise ValueError(f"the grid has n_phases {metadata['grid'].get('n_phases')!r}; family "
+                                 f"{model.name} has {model.n_phases}")
+            prior = extra["prior"]
+            if np.any(prior < 0) or not np.any(prior > 0):
+                raise ValueError("the prior must be non-negative and not all zero")
+            return cls(weights, biases, prior, metadata)
 
     def __repr__(self) -> str:
         return f"NNPosterior(family={self.family!r}, grid={self.grid}, data={self.metadata['data']})"

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from ..likelihoods import LikelihoodProxy
-from .network_file import load_network, save_network
+from ..physics import model_for
+from .network_file import load_network, network_file_problems, save_network
 
 __all__ = ["Features", "SurrogateLikelihood", "total_variation"]
 
@@ -254,10 +255,30 @@ class SurrogateLikelihood(LikelihoodProxy):
         return save_network(path, FILE_KIND, self.weights, self.biases, self.metadata, overwrite)
 
     @classmethod
-    def load(cls, path: str | Path) -> SurrogateLikelihood:
-        """Read a file written by :meth:`save`."""
-        weights, biases, _, metadata = load_network(path, FILE_KIND)
-        return cls(weights, biases, metadata)
+    def load(cls, path: str | Path, family: str | None = None) -> SurrogateLikelihood:
+        """Read a file written by :meth:`save`; with ``family`` ("MZ" | "FourArm"), refuse a network for another.
+
+        Besides the checks of :func:`~.network_file.load_network`: the output layer gives the family's
+        outcomes, ``n_phases`` is the family's, and the input layer takes the features' size.
+        Problems raise :class:`~interferometer_gym.loading.FileFormatError` naming the file.
+        """
+        weights, biases, _, metadata = load_network(path, FILE_KIND, (), ("features", "n_phases", "data"), family)
+        with network_file_problems(path, FILE_KIND):
+            model = model_for(metadata["family"])
+            if weights[-1].shape[0] != model.n_outcomes or metadata["n_phases"] != model.n_phases:
+                raise ValueError(f"the network gives {weights[-1].shape[0]} outcomes of {metadata['n_phases']!r} "
+                                 f"phases; family {model.name} has {model.n_outcomes} of {model.n_phases}")
+            if not isinstance(metadata["features"], dict):
+                raise ValueError(f"metadata features must be a JSON object, got {metadata['features']!r}")
+            features = Features(**metadata["features"])
+            if type(features.harmonics) is not int or features.harmonics < 1 or type(features.linear) is not bool \
+                    or type(features.periodic) is not bool or not np.isfinite([features.low, features.high]).all():
+                raise ValueError(f"metadata features need a positive integer harmonics, bools linear and periodic "
+                                 f"and finite low/high, got {metadata['features']!r}")
+            if weights[0].shape[1] != features.size(model.n_phases):
+                raise ValueError(f"the input layer takes {weights[0].shape[1]} values; the features give "
+                                 f"{features.size(model.n_phases)}")
+            return cls(weights, biases, metadata)
 
     def __repr__(self) -> str:
         return f"SurrogateLikelihood(family={self.family!r}, data={self.metadata['data'].get('device')!r})"
