@@ -343,7 +343,11 @@ class CalibrationData:
                 model = _check_metadata(metadata)
             except ValueError as err:
                 raise archive.error(str(err)) from None
-            n_settings = metadata["points_per_axis"] ** model.n_phases
+            n_settings = archive.shape("settings")[0] if archive.shape("settings") else 0
+            try:
+                _check_grid_size(metadata, model.n_phases, n_settings)
+            except ValueError as err:
+                raise archive.error(str(err)) from None
             settings = archive.read("settings", "iuf", (n_settings, model.n_phases))
             counts = archive.read("counts", "iuf", (n_settings, model.n_outcomes))
             labels = archive.read("outcome_labels", "U", (model.n_outcomes,))
@@ -496,9 +500,11 @@ def _check_metadata(meta: dict[str, Any]) -> InterferometerModel:
 
 def _check_grid_size(meta: dict[str, Any], n_phases: int, n_settings: int) -> None:
     """The checked metadata's grid must have ``n_settings`` points (checked before building it: it may be huge)."""
-    n_points = meta["points_per_axis"] ** n_phases
+    points = meta["points_per_axis"]
+    n_points = points**n_phases
     if n_points != n_settings:
-        raise ValueError(f"metadata describes {n_points} grid points ({meta['points_per_axis']} per axis), "
+        shown = f"{n_points}" if n_points < 10**12 else f"{n_points:.3g}"
+        raise ValueError(f"metadata describes {shown} grid points ({points:.6g} per axis), "
                          f"but there are {n_settings} settings")
 
 
