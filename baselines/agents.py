@@ -229,12 +229,10 @@ class Agent:
 def _read_agent_arrays(path: Path, may_be_infinite: tuple[str, ...]) -> dict[str, np.ndarray]:
     """Every array of an agent's ``.npz`` file, read with the checks of ``interferometer_gym.loading``."""
     with open_npz(path, "agent") as archive:
-        arrays = {key: archive.read(key) for key in archive.keys}
-        for key, value in arrays.items():
-            if value.dtype.kind != "f":
-                continue
-            if np.any(np.isnan(value)) or (key not in may_be_infinite and not np.all(np.isfinite(value))):
-                raise archive.error(f"{key} contains NaN or infinite values")
+        arrays = {key: archive.read(key, finite=key not in may_be_infinite) for key in archive.keys}
+        for key in may_be_infinite:
+            if key in arrays and arrays[key].dtype.kind == "f" and np.any(np.isnan(arrays[key])):
+                raise archive.error(f"{key} contains NaN")
     return arrays
 
 

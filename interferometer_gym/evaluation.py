@@ -170,7 +170,7 @@ def _shipped_truths() -> dict[str, Any]:
     path = truths_path()
     if not path.exists():
         raise FileNotFoundError(f"shipped truths {path} are missing; run scripts/make_truths.py")
-    return json.loads(path.read_text())
+    return read_json(path, "truths")
 
 
 def protocol_truths(env_id: str, protocol: str, phase_range: str | None = None) -> np.ndarray:

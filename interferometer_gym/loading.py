@@ -46,7 +46,6 @@ __all__ = [
     "MAX_TOTAL_BYTES",
     "FileFormatError",
     "NpzArchive",
-    "check_finite",
     "open_npz",
     "parse_json",
     "read_json",
@@ -122,13 +121,6 @@ def parse_json(text: str, source: str) -> Any:
 def read_json(path: str | Path, what: str, max_bytes: int | None = None) -> Any:
     """The standard JSON in ``path`` (at most :data:`MAX_TEXT_BYTES`)."""
     return parse_json(read_text(path, what, max_bytes), f"{path}: {what} file")
-
-
-def check_finite(array: np.ndarray, source: str) -> np.ndarray:
-    """``array``, or :class:`FileFormatError` naming ``source`` when a float holds NaN or infinity."""
-    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
-        raise FileFormatError(f"{source} contains NaN or infinite values")
-    return array
 
 
 def _describe_shape(shape: Sequence[int | None]) -> str:
@@ -237,7 +229,8 @@ class NpzArchive:
                     raise ValueError(f"unsupported .npy format version {version}")
                 offset = member.tell()
         except _DAMAGE as err:
-            raise self.error(f"member {name!r} has no valid .npy header ({type(err).__name__}: {err})") from None
+            raise self.error(f"member {name!r} has no valid .npy header or is damaged ({type(err).__name__}: {err})"
+                             ) from None
         if dtype.hasobject or dtype.names is not None or dtype.subdtype is not None or dtype.kind not in ALLOWED_KINDS:
             raise self.error(f"member {name!r} has dtype {dtype}; allowed are plain {', '.join(_KIND_NAMES.values())} "
                              "arrays (no objects, no pickles)")
@@ -253,11 +246,12 @@ class NpzArchive:
                              f"shape {shape} of {dtype} ({nbytes} bytes)")
         return shape, fortran, dtype, nbytes, offset
 
-    def read(self, key: str, kinds: str = ALLOWED_KINDS, shape: Sequence[int | None] | None = None) -> np.ndarray:
+    def read(self, key: str, kinds: str = ALLOWED_KINDS, shape: Sequence[int | None] | None = None,
+             finite: bool = False) -> np.ndarray:
         """The array ``key``, after checking that its dtype kind is in ``kinds`` and its shape matches ``shape``.
 
-        ``shape`` entries may be ``None`` (any length on that axis). Float arrays come back as stored
-        (check finiteness with :func:`check_finite`).
+        ``shape`` entries may be ``None`` (any length on that axis). With ``finite``, a float array
+        holding NaN or infinity is refused.
         """
         declared, fortran, dtype, nbytes, offset = self._headers[self._known(key)]
         if dtype.kind not in kinds:
@@ -285,6 +279,8 @@ class NpzArchive:
             raise
         except _DAMAGE as err:
             raise self.error(f"{key} cannot be read ({type(err).__name__}: {err})") from None
+        if finite and dtype.kind == "f" and not np.all(np.isfinite(array)):
+            raise self.error(f"{key} contains NaN or infinite values")
         return array
 
     def read_string(self, key: str) -> str:

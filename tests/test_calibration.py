@@ -245,7 +245,7 @@ def test_validation_errors_on_load(tmp_path):
         load_with(metadata_json=np.array("{family: MZ"))
     with pytest.raises(ValueError, match="non-negative"):
         load_with(counts=-data.counts)
-    with pytest.raises(ValueError, match=r"settings has shape \(50, 1\), expected \(100, 1\)"):
+    with pytest.raises(ValueError, match="describes 100 grid points .*but there are 50 settings"):
         load_with(settings=data.settings[:50])
     with pytest.raises(ValueError, match="lacks required keys"):
         load_with(metadata_json=np.array(json.dumps({"family": "MZ"})))

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..calibration import open_for_writing
-from ..loading import FileFormatError, check_finite, open_npz
+from ..loading import FileFormatError, open_npz
 
 __all__ = ["load_network", "network_file_problems", "save_network"]
 
@@ -80,10 +80,10 @@ def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = (), requi
         weights, biases = [], []
         for i in range(n_layers):
             n_in = weights[-1].shape[0] if weights else None
-            weights.append(check_finite(archive.read(f"weight_{i}", "f", (None, n_in)), f"{path}: weight_{i}"))
-            biases.append(check_finite(archive.read(f"bias_{i}", "f", (weights[-1].shape[0],)), f"{path}: bias_{i}"))
+            weights.append(archive.read(f"weight_{i}", "f", (None, n_in), finite=True))
+            biases.append(archive.read(f"bias_{i}", "f", (weights[-1].shape[0],), finite=True))
         n_out = weights[-1].shape[0]
-        arrays = {name: check_finite(archive.read(name, "f", (n_out,)), f"{path}: {name}") for name in extra}
+        arrays = {name: archive.read(name, "f", (n_out,), finite=True) for name in extra}
         return weights, biases, arrays, meta
 
 
