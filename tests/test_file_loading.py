@@ -34,7 +34,7 @@ from interferometer_gym.loading import FileFormatError, NpzArchive
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "baselines" / "pretrained" / "cem-MZ-v0-likelihood-ideal-full.npz"
 RESULTS = ROOT / "results" / "mz_likelihood_ideal_half_zero_core.json"
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 def arrays_of(path: Path) -> dict[str, np.ndarray]:
@@ -546,3 +546,16 @@ def test_fuzz_wrong_dtypes_shapes_and_huge_declared_shapes(tmp_path, kind, data)
         assert tracemalloc.get_traced_memory()[1] < 2**26
     finally:
         tracemalloc.stop()
+
+
+def test_text_files_are_bounded_and_deeply_nested_json_is_refused(tmp_path, monkeypatch):
+    path = tmp_path / "r.json"
+    path.write_text("[" * 100_000)
+    with raises_naming(path, "nested too deeply"):
+        load_results(path)
+    monkeypatch.setattr(loading, "MAX_TEXT_BYTES", 1000)
+    with raises_naming(path, "100000 bytes, more than the limit of 1000"):
+        load_results(path)
+    csv = write_csv(tmp_path / "grid.csv", ["0.0,5,5"] * 200)
+    with raises_naming(csv, "more than the limit of 1000"):
+        CalibrationData.from_csv(csv, family="MZ")
