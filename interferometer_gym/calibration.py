@@ -39,6 +39,7 @@ __all__ = [
     "CalibrationData",
     "GridSpec",
     "collect",
+    "family_model",
     "infer_grid",
     "open_for_writing",
     "regular_grid",
@@ -406,9 +407,7 @@ class CalibrationData:
             meta["family"] = family
         if "family" not in meta:
             raise ValueError("from_csv needs family='MZ' or 'FourArm' (or a family in the metadata)")
-        if meta["family"] not in ("MZ", "FourArm"):
-            raise ValueError(f"family must be 'MZ' or 'FourArm', got {meta['family']!r}")
-        model = model_for(meta["family"])
+        model = family_model(meta["family"])
         k, d = model.n_phases, model.n_outcomes
         try:
             rows = csv.reader(line for line in lines if not line.startswith("#"))
@@ -457,6 +456,14 @@ class CalibrationData:
         )
 
 
+def family_model(family: Any, what: str = "family") -> InterferometerModel:
+    """The ideal model of a family named in a file, or ``ValueError`` (also for a value that is not a name)."""
+    try:
+        return model_for(family)
+    except (ValueError, TypeError):  # TypeError: an unhashable value, e.g. a JSON list
+        raise ValueError(f"{what} must be 'MZ' or 'FourArm', got {family!r}") from None
+
+
 def _whole_number(value: Any) -> int | None:
     """``value`` as an int when it is an integer or an integral finite float (not a bool), else None."""
     if isinstance(value, (bool, np.bool_)):
@@ -477,9 +484,7 @@ def _check_metadata(meta: dict[str, Any]) -> InterferometerModel:
     missing = [key for key in REQUIRED_METADATA if key not in meta]
     if missing:
         raise ValueError(f"metadata lacks required keys {missing}; required: {list(REQUIRED_METADATA)}")
-    if meta["family"] not in ("MZ", "FourArm"):
-        raise ValueError(f"metadata family must be 'MZ' or 'FourArm', got {meta['family']!r}")
-    model = model_for(meta["family"])
+    model = family_model(meta["family"], "metadata family")
     low, high, points, periodic = (meta[key] for key in ("low", "high", "points_per_axis", "periodic"))
     if not (_is_number(low) and _is_number(high)) or _whole_number(points) is None or points < 2 \
             or not isinstance(periodic, (bool, np.bool_)):

@@ -21,14 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration import open_for_writing
+from ..calibration import family_model, open_for_writing
 from ..loading import FileFormatError, open_npz
 
 __all__ = ["load_network", "network_file_problems", "save_network"]
 
 FILE_VERSION = 1
-#: Families a network file may be for.
-FAMILIES = ("MZ", "FourArm")
 
 
 def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases: list[np.ndarray],
@@ -49,7 +47,7 @@ def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = (), requi
                  family: str | None = None) -> tuple[list, list, dict, dict]:
     """``(weights, biases, extra arrays, metadata)`` of a file written by :func:`save_network` for ``kind``.
 
-    The metadata must hold ``family`` (one of :data:`FAMILIES`; equal to ``family`` when given) and
+    The metadata must hold ``family`` ("MZ" | "FourArm"; equal to ``family`` when given) and
     the keys in ``required``. See the module docstring for the checks on the arrays.
     """
     path = Path(path)
@@ -65,8 +63,10 @@ def load_network(path: str | Path, kind: str, extra: tuple[str, ...] = (), requi
         missing = [key for key in ("n_layers", "family", *required) if key not in meta]
         if missing:
             raise archive.error(f"metadata lacks keys {missing}")
-        if meta["family"] not in FAMILIES:
-            raise archive.error(f"metadata family must be one of {list(FAMILIES)}, got {meta['family']!r}")
+        try:
+            family_model(meta["family"], "metadata family")
+        except ValueError as err:
+            raise archive.error(str(err)) from None
         if family is not None and meta["family"] != family:
             raise archive.error(f"it is a network for family {meta['family']}, not {family}")
         n_layers = meta.pop("n_layers")
