@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import tokenize
 import zipfile
 import zlib
 from collections.abc import Sequence
@@ -67,7 +68,7 @@ BLOCK_BYTES = 2**20
 #: Errors the zip, zlib and npy readers raise on a damaged file.
 _DAMAGE = (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, zlib.error, struct.error, OSError, ValueError,
            NotImplementedError, RuntimeError, OverflowError, IndexError, KeyError, TypeError, SyntaxError,
-           RecursionError)
+           RecursionError, tokenize.TokenError)  # numpy re-tokenizes a header that does not parse
 _KIND_NAMES = {"b": "bool", "i": "integer", "u": "unsigned integer", "f": "float", "U": "unicode string"}
 
 

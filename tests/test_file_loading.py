@@ -112,6 +112,15 @@ def test_object_arrays_are_refused_without_unpickling(tmp_path):
         NpzArchive(path, "test")
 
 
+@pytest.mark.parametrize("header", [b"{'descr': '<f8', 'shape': (1,\n", b"{'descr': 5}\n", b"\xae\n", b"(" * 300 + b"\n"])
+def test_broken_npy_headers(tmp_path, header):
+    path = tmp_path / "a.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("x.npy", b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header)
+    with raises_naming(path, "member 'x.npy' has no valid .npy header"):
+        NpzArchive(path, "test")
+
+
 def test_member_limits(tmp_path):
     path = tmp_path / "many.npz"
     np.savez(path, **{f"a{i}": np.zeros(1) for i in range(5)})
