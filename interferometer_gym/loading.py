@@ -157,8 +157,8 @@ class NpzArchive:
             self._zip = zipfile.ZipFile(self.path)
         except FileFormatError:
             raise
-        except zipfile.BadZipFile:
-            raise self.error("not an .npz archive (not a zip file)") from None
+        except zipfile.BadZipFile as err:
+            raise self.error(f"not an .npz archive, or a truncated or damaged one ({err})") from None
         except _DAMAGE as err:
             raise self.error(f"not a readable .npz archive ({type(err).__name__}: {err})") from None
         try:
