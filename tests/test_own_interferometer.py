@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import interferometer_gym
 from baselines import FisherGreedyAgent, RandomAgent
-from interferometer_gym.evaluation import EVALUATION_SEED, TRUTH_SETS, draw_truths, evaluate, generate_truths
+from interferometer_gym.evaluation import TRUTH_SETS, draw_truths, evaluate, generate_truths
 from interferometer_gym.families import (
     CORE_MARGIN,
     FAMILIES,
