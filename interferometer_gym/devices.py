@@ -8,10 +8,13 @@ would). Estimators never look inside a device: they see outcomes, or a calibrati
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
+import numba
 import numpy as np
 
 from .calibration import CalibrationData
+from .chip_kernels import FourArmChipLikelihood, MZChipLikelihood
 from .likelihoods import LikelihoodProxy, ModelLikelihood
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
@@ -27,6 +30,27 @@ __all__ = [
     "make_chip",
     "quarter_unitary",
 ]
+
+
+@numba.njit(cache=True)
+def _inverse_cdf(probs, uniforms, outcomes):  # pragma: no cover
+    """``outcomes[b]``: how many partial sums of ``probs[b]`` are <= ``uniforms[b]`` times their total (at most D - 1).
+
+    The partial sums accumulate left to right, as ``np.cumsum`` does, so the draws are those of
+    the NumPy formulation bit for bit.
+    """
+    n_outcomes = probs.shape[1]
+    cdf = np.empty(n_outcomes)
+    for b in range(probs.shape[0]):
+        total = 0.0
+        for d in range(n_outcomes):
+            total += probs[b, d]
+            cdf[d] = total
+        u = uniforms[b] * total
+        count = 0
+        for d in range(n_outcomes):
+            count += cdf[d] <= u
+        outcomes[b] = min(count, n_outcomes - 1)
 
 
 class Device:
@@ -49,10 +73,11 @@ class Device:
         theta = as_settings(theta, self.n_phases)
         if theta.ndim != 2 or theta.shape[0] != len(rngs):
             raise ValueError(f"theta must have shape ({len(rngs)}, {self.n_phases}), got {theta.shape}")
-        cdf = np.cumsum(self.probabilities(theta), axis=-1)
-        u = np.array([rng.random() for rng in rngs]) * cdf[:, -1]
-        outcomes = (cdf <= u[:, None]).sum(axis=-1)
-        return np.minimum(outcomes, self.n_outcomes - 1)
+        probs = np.ascontiguousarray(self.probabilities(theta), dtype=float)
+        uniforms = np.array([rng.random() for rng in rngs])  # row b's one draw from its own generator
+        outcomes = np.empty(len(rngs), dtype=np.int64)
+        _inverse_cdf(probs, uniforms, outcomes)
+        return outcomes
 
 
 class IdealDevice(Device):
@@ -64,27 +89,46 @@ class IdealDevice(Device):
         self.name = "ideal"
         self.n_phases = model.n_phases
         self.n_outcomes = model.n_outcomes
-        self._likelihood = ModelLikelihood(model)  # the model's probabilities, compiled where available
+        self.likelihood = ModelLikelihood(model)  # the model's probabilities, compiled where available
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        return self._likelihood.probabilities(theta)
+        return self.likelihood.probabilities(theta)
 
     def __repr__(self) -> str:
         return f"IdealDevice({self.model!r})"
 
 
 class DeviceLikelihood(LikelihoodProxy):
-    """The true likelihood of any device, as a proxy (a device's own probabilities, read exactly)."""
+    """The true likelihood of any device, as a proxy (a device's own probabilities, read exactly).
+
+    Devices with a compiled likelihood (``device.likelihood``: the ideal device and the imperfect
+    chips) lend it its ``prepare``/``evaluate`` kernels; any other device is read through
+    ``device.probabilities``.
+    """
 
     def __init__(self, device: Device):
         self.device = device
         self.n_phases = device.n_phases
         self.n_outcomes = device.n_outcomes
+        self._compiled: LikelihoodProxy | None = getattr(device, "likelihood", None)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         probs = self.device.probabilities(theta)
         idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
+
+    def prepare(self, particles: np.ndarray) -> Any:
+        return super().prepare(particles) if self._compiled is None else self._compiled.prepare(particles)
+
+    def prepare_rows(self, prepared: Any, particles: np.ndarray, rows: np.ndarray) -> Any:
+        if self._compiled is None:
+            return super().prepare_rows(prepared, particles, rows)
+        return self._compiled.prepare_rows(prepared, particles, rows)
+
+    def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        if self._compiled is None:
+            return super().evaluate(prepared, controls, outcomes)
+        return self._compiled.evaluate(prepared, controls, outcomes)
 
 
 # -- imperfect chips (DESIGN.md §3): stand-ins for real hardware -----------------------------------
@@ -170,6 +214,9 @@ class ImperfectChip(Device):
         pairs = np.array(FOURARM_OUTCOME_PAIRS)
         self._first_mode, self._second_mode = pairs[:, 0], pairs[:, 1]
         self._bunched = self._first_mode == self._second_mode
+        #: The compiled likelihood (chip_kernels): the chip's probabilities and the update="device" kernels.
+        self.likelihood = FourArmChipLikelihood(self.crosstalk, self.arm_offsets, *self.quarters,
+                                                self.indistinguishability, self.bunched_efficiency)
 
     @property
     def params(self) -> dict:
@@ -182,6 +229,10 @@ class ImperfectChip(Device):
         }
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        return self.likelihood.probabilities(theta)
+
+    def _probabilities_unitary(self, theta: np.ndarray) -> np.ndarray:
+        """The reference computation through the columns of ``U(theta)`` (what the compiled kernel is tested against)."""
         theta = as_settings(theta, 3)
         effective = theta @ self.crosstalk.T + self.arm_offsets
         phasors = np.exp(1j * np.concatenate([np.zeros(theta.shape[:-1] + (1,)), effective], axis=-1))
@@ -221,6 +272,8 @@ class ImperfectMZ(Device):
         self.phase_offset = float(_check_shape("phase_offset", phase_offset, ()))
         self.control_gain = float(_check_shape("control_gain", control_gain, ()))
         self.seed, self.name = seed, name
+        #: The compiled likelihood (chip_kernels): the chip's probabilities and the update="device" kernels.
+        self.likelihood = MZChipLikelihood(self.visibility, self.control_gain, self.phase_offset)
 
     @property
     def params(self) -> dict:
@@ -229,9 +282,7 @@ class ImperfectMZ(Device):
                 "phase_offset": self.phase_offset, "control_gain": self.control_gain}
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        theta = as_settings(theta, 1)[..., 0]
-        p0 = 0.5 * (1.0 + self.visibility * np.cos(self.control_gain * theta + self.phase_offset))
-        return np.stack([p0, 1.0 - p0], axis=-1)
+        return self.likelihood.probabilities(theta)
 
     def __repr__(self) -> str:
         return f"ImperfectMZ(seed={self.seed})" if self.seed is not None else "ImperfectMZ(custom knobs)"

@@ -22,7 +22,7 @@ import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
-__all__ = ["LikelihoodProxy", "ModelLikelihood"]
+__all__ = ["LikelihoodProxy", "ModelLikelihood", "checked_probe"]
 
 
 class LikelihoodProxy:
@@ -70,6 +70,24 @@ PARALLEL_MIN_PARTICLES = 262144
 def use_parallel(n_particles_total: int) -> bool:
     """Whether a batch of ``n_particles_total`` particle evaluations should use the threaded kernels."""
     return n_particles_total >= PARALLEL_MIN_PARTICLES
+
+
+def checked_probe(proxy: LikelihoodProxy, controls: np.ndarray, outcomes: np.ndarray,
+                  n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+    """``controls`` (B, k) float and ``outcomes`` (B,) int64, contiguous, for a compiled ``evaluate``; else ``ValueError``.
+
+    The compiled kernels index without bounds checks: this refuses what would read past their tables.
+    """
+    controls = np.ascontiguousarray(controls, dtype=float)
+    outcomes = np.ascontiguousarray(outcomes, dtype=np.int64)
+    if controls.shape != (n_envs, proxy.n_phases) or outcomes.shape != (n_envs,):
+        raise ValueError(
+            f"controls must have shape {(n_envs, proxy.n_phases)} and outcomes {(n_envs,)}; "
+            f"got {controls.shape} and {outcomes.shape}"
+        )
+    if outcomes.size and (outcomes.min() < 0 or outcomes.max() >= proxy.n_outcomes):
+        raise ValueError(f"outcomes must lie in 0..{proxy.n_outcomes - 1}, got {outcomes}")
+    return controls, outcomes
 
 
 @numba.njit(cache=True)
@@ -261,16 +279,7 @@ class ModelLikelihood(LikelihoodProxy):
             return super().evaluate(prepared, controls, outcomes)
         cos_p, sin_p = prepared
         out = np.empty((cos_p.shape[0], cos_p.shape[2]))
-        controls = np.ascontiguousarray(controls, dtype=float)
-        outcomes = np.ascontiguousarray(outcomes, dtype=np.int64)
-        # The compiled kernels index without bounds checks: refuse what would read past the tables.
-        if controls.shape != (out.shape[0], self.n_phases) or outcomes.shape != (out.shape[0],):
-            raise ValueError(
-                f"controls must have shape {(out.shape[0], self.n_phases)} and outcomes {(out.shape[0],)}; "
-                f"got {controls.shape} and {outcomes.shape}"
-            )
-        if outcomes.size and (outcomes.min() < 0 or outcomes.max() >= self.n_outcomes):
-            raise ValueError(f"outcomes must lie in 0..{self.n_outcomes - 1}, got {outcomes}")
+        controls, outcomes = checked_probe(self, controls, outcomes, out.shape[0])
         parallel = use_parallel(out.size)
         if isinstance(self.model, FourArmInterferometer):
             kernel = _fourarm_parallel if parallel else _fourarm_serial

@@ -30,6 +30,8 @@ them, and ``resample=True`` is an error. ``surrogate`` and ``device`` take the p
 5. otherwise ``ValueError`` (e.g. an unshipped device object: collect a grid from it with
    :func:`~interferometer_gym.calibration.collect` and pass it as ``update_options={"data": ...}``).
 
+``update="surrogate"`` takes ``evaluation``: ``"network"`` (default) or ``"table"`` (the network
+tabulated on a fine periodic grid and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`).
 Other options: ``interpolation`` (``"nearest"``, the paper, or ``"linear"``) for ``learned`` and
 ``frequency``; ``smoothing`` (additive alpha, default 0 = raw) for ``frequency``.
 Loading is cached per process (:func:`functools.lru_cache`), so constructing envs stays cheap.
@@ -51,6 +53,7 @@ from ..devices import Device, DeviceLikelihood, RecordedDevice
 from .frequency import frequency_likelihood
 from .nn_posterior import NNPosterior
 from .surrogate import SurrogateLikelihood
+from .surrogate_table import TabulatedSurrogate
 from .table import INTERPOLATIONS, grid_points_in_box
 
 if TYPE_CHECKING:
@@ -132,6 +135,17 @@ def load_shipped_posterior(name: str) -> NNPosterior:
 def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
     """The surrogate likelihood trained on the shipped grid ``name`` (cached per process)."""
     return SurrogateLikelihood.load(shipped_file(name, "surrogate"))
+
+
+#: ``update_options["evaluation"]`` of ``update="surrogate"``: the network itself (default) or its table
+#: (:mod:`~interferometer_gym.learned.surrogate_table`, several times faster).
+SURROGATE_EVALUATIONS = ("network", "table")
+
+
+@cache
+def tabulated(surrogate: SurrogateLikelihood) -> TabulatedSurrogate:
+    """The table of ``surrogate`` (built once per surrogate and process: a few seconds for FourArm)."""
+    return TabulatedSurrogate(surrogate)
 
 
 # -- choosing the data ----------------------------------------------------------------------------
@@ -291,12 +305,16 @@ def build_surrogate_update(family: Family, device: Device, visibility: float, pa
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     from ..envs.variants import Variant, particle_layout
 
-    options = _options("surrogate", options, ("surrogate", "data", "seed"))
+    options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
+    evaluation = options.get("evaluation", "network")
+    if evaluation not in SURROGATE_EVALUATIONS:
+        raise ValueError(f"unknown surrogate evaluation {evaluation!r}; valid: {list(SURROGATE_EVALUATIONS)}")
     source, surrogate = _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
                                  "surrogate")
+    proxy = surrogate if evaluation == "network" else tabulated(surrogate)
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
-    info = {"source": source, "surrogate": repr(surrogate)}
-    return Variant(family, "surrogate", "", device, surrogate, n_particles, fixed, resample, info)
+    info = {"source": source, "surrogate": repr(surrogate), "evaluation": evaluation}
+    return Variant(family, "surrogate", "", device, proxy, n_particles, fixed, resample, info)
 
 
 def build_device_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,

@@ -1,0 +1,158 @@
+"""The surrogate likelihood tabulated once on a fine periodic grid, interpolated by compiled kernels.
+
+A :class:`~interferometer_gym.learned.surrogate.SurrogateLikelihood` on a periodic calibration grid
+is a 2 pi-periodic function of the settings (its features wrap ``theta`` into the grid range), so it
+can be evaluated once at the ``N^k`` points of a periodic grid and read back by multilinear
+interpolation. Interpolated probability vectors are convex combinations of probability vectors:
+every value stays a probability and every row sums to one, nothing is clipped. A probe then costs
+``2^k`` table reads per particle instead of the network's matrix products.
+
+With the default ``N = 48`` on the shipped FourArm sets the mean total-variation distance to the
+true likelihood (20000 random settings, as ``scripts/learned_report.py`` measures it) is 0.0195 on
+the imperfect chip (network 0.0194) and 0.0159 on the ideal device (network 0.0179); the table is
+0.004 to 0.006 from the network itself.
+
+``update_options={"evaluation": "table"}`` of ``update="surrogate"`` selects it (the network stays
+the default); the Fisher information (Fisher-greedy) is still the network's, which is smooth.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+
+from ..calibration import GridSpec
+from ..likelihoods import LikelihoodProxy, checked_probe, use_parallel
+from .surrogate import TWO_PI, SurrogateLikelihood
+
+__all__ = ["DEFAULT_POINTS_PER_AXIS", "TabulatedSurrogate"]
+
+#: Grid points per axis of the table (see the module docstring for the accuracy this gives).
+DEFAULT_POINTS_PER_AXIS = 48
+
+
+@numba.njit(cache=True, inline="always")
+def _cell(theta, low, inv_step, n):  # pragma: no cover
+    """Lower grid index ``0..n-1`` of ``theta`` wrapped into the period, and its fractional distance from it."""
+    u = (theta - low) * inv_step
+    u -= np.floor(u * (1.0 / n)) * n
+    i = min(int(u), n - 1)  # u may round up to n
+    return i, u - i
+
+
+@numba.njit(cache=True)
+def _row3(particles, control, table, low, inv_step, n, out):  # pragma: no cover
+    """Trilinear interpolation of one outcome's padded table at ``particles[m] + control`` (three phases)."""
+    side = n + 1  # padded: index n repeats index 0, so that i + 1 needs no wrap
+    plane = side * side
+    for m in range(out.shape[0]):
+        i, fi = _cell(particles[m, 0] + control[0], low, inv_step, n)
+        j, fj = _cell(particles[m, 1] + control[1], low, inv_step, n)
+        k, fk = _cell(particles[m, 2] + control[2], low, inv_step, n)
+        base = i * plane + j * side + k
+        c00 = table[base] * (1.0 - fk) + table[base + 1] * fk
+        c01 = table[base + side] * (1.0 - fk) + table[base + side + 1] * fk
+        c10 = table[base + plane] * (1.0 - fk) + table[base + plane + 1] * fk
+        c11 = table[base + plane + side] * (1.0 - fk) + table[base + plane + side + 1] * fk
+        out[m] = (c00 * (1.0 - fj) + c01 * fj) * (1.0 - fi) + (c10 * (1.0 - fj) + c11 * fj) * fi
+
+
+@numba.njit(cache=True)
+def _row1(particles, control, table, low, inv_step, n, out):  # pragma: no cover
+    """Linear interpolation of one outcome's padded table at ``particles[m] + control`` (one phase)."""
+    for m in range(out.shape[0]):
+        i, f = _cell(particles[m, 0] + control[0], low, inv_step, n)
+        out[m] = table[i] * (1.0 - f) + table[i + 1] * f
+
+
+@numba.njit(cache=True)
+def _row(particles, control, table, low, inv_step, n, out):  # pragma: no cover
+    if particles.shape[1] == 3:
+        _row3(particles, control, table, low, inv_step, n, out)
+    else:
+        _row1(particles, control, table, low, inv_step, n, out)
+
+
+@numba.njit(cache=True)
+def _serial(particles, controls, outcomes, tables, low, inv_step, n, out):  # pragma: no cover
+    for b in range(out.shape[0]):
+        _row(particles[b], controls[b], tables[outcomes[b]], low, inv_step, n, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _parallel(particles, controls, outcomes, tables, low, inv_step, n, out):  # pragma: no cover
+    for b in numba.prange(out.shape[0]):
+        _row(particles[b], controls[b], tables[outcomes[b]], low, inv_step, n, out[b])
+
+
+class TabulatedSurrogate(LikelihoodProxy):
+    """A periodic surrogate read from a table of its probabilities (see the module docstring).
+
+    Args:
+        surrogate: a surrogate trained on a periodic grid (FourArm or MZ).
+        points_per_axis: table points per axis ``N`` (``N^k`` settings are evaluated once, here).
+    """
+
+    def __init__(self, surrogate: SurrogateLikelihood, points_per_axis: int = DEFAULT_POINTS_PER_AXIS):
+        if not isinstance(surrogate, SurrogateLikelihood):
+            raise TypeError(f"TabulatedSurrogate needs a SurrogateLikelihood, got {type(surrogate).__name__}")
+        features = surrogate.features
+        if not features.periodic:
+            raise ValueError(f"a table needs a surrogate trained on a periodic grid; {surrogate!r} is not periodic "
+                             f"(use the network evaluation)")
+        if surrogate.n_phases not in (1, 3):
+            raise ValueError(f"tables are compiled for 1 or 3 phases, got {surrogate.n_phases}")
+        if isinstance(points_per_axis, bool) or not isinstance(points_per_axis, (int, np.integer)) \
+                or points_per_axis < 2:
+            raise ValueError(f"points_per_axis must be an integer >= 2, got {points_per_axis!r}")
+        self.surrogate = surrogate
+        self.n_phases, self.n_outcomes = surrogate.n_phases, surrogate.n_outcomes
+        self.grid = GridSpec(self.n_phases, int(points_per_axis), features.low, features.low + TWO_PI, True)
+        n, k = self.grid.points_per_axis, self.n_phases
+        probs = surrogate.probabilities(self.grid.settings()).reshape((n,) * k + (self.n_outcomes,))
+        # outcome-major, so that one outcome's reads stay together; padded with the first point at the
+        # end of every axis (the period), so that a cell's upper corner needs no wrap
+        padded = np.pad(np.moveaxis(probs, -1, 0), [(0, 0)] + [(0, 1)] * k, mode="wrap")
+        self.tables = np.ascontiguousarray(padded.reshape(self.n_outcomes, -1))
+        self._low, self._inv_step = float(self.grid.low), 1.0 / self.grid.step
+
+    @property
+    def family(self) -> str:
+        return self.surrogate.family
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        """Interpolated ``P(d | theta)`` for every outcome, shape ``(..., D)``."""
+        theta = self.surrogate._check(theta)
+        flat = theta.reshape(-1, self.n_phases)
+        out = np.empty((flat.shape[0], self.n_outcomes))
+        for d in range(self.n_outcomes):
+            out[:, d] = self._interpolate(flat[None], np.zeros((1, self.n_phases)), np.full(1, d))[0]
+        return out.reshape(theta.shape[:-1] + (self.n_outcomes,))
+
+    def _interpolate(self, particles: np.ndarray, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        out = np.empty(particles.shape[:2])
+        kernel = _parallel if use_parallel(out.size) else _serial
+        kernel(np.ascontiguousarray(particles, dtype=float), np.ascontiguousarray(controls, dtype=float),
+               outcomes, self.tables, self._low, self._inv_step, self.grid.points_per_axis, out)
+        return out
+
+    def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        theta = self.surrogate._check(theta)
+        return self.evaluate(theta, np.zeros((theta.shape[0], self.n_phases)), outcomes)
+
+    def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        controls, outcomes = checked_probe(self, controls, outcomes, prepared.shape[0])
+        return self._interpolate(prepared, controls, outcomes)
+
+    def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
+        """The network's analytic gradients (the table's are piecewise constant)."""
+        return self.surrogate.probability_gradients(theta)
+
+    def fisher_information(self, theta: np.ndarray) -> np.ndarray:
+        """The network's Fisher information (smooth, unlike the interpolant's)."""
+        return self.surrogate.fisher_information(theta)
+
+    def __repr__(self) -> str:
+        return f"TabulatedSurrogate({self.surrogate!r}, points_per_axis={self.grid.points_per_axis})"

@@ -1,0 +1,166 @@
+"""Speed of the native vector env per update variant, and where its step spends the time.
+
+Measurement code for ``scripts/benchmark.py`` and for profiling by hand:
+
+- :func:`vector_rates`: env-steps per second of several variants measured side by side (repeats
+  interleaved across variants, so a busy spell on the shared machine hits them all alike);
+- :func:`stage_times`: the step split into stages (outcome sampling, likelihood, Bayes update and
+  moments, Liu-West, observation, info dict) by timing the engine's calls;
+- :func:`profile_table`: both as a Markdown table.
+
+    python -m interferometer_gym.profiling            # prints the table for the default variants
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["PROFILED_VARIANTS", "make_vector_env", "profile_table", "stage_times", "vector_rates"]
+
+#: Variants profiled by default: label -> FourArm env kwargs.
+PROFILED_VARIANTS: dict[str, dict[str, Any]] = {
+    "likelihood, ideal": {"update": "likelihood", "device": "ideal"},
+    "likelihood, imperfect chip": {"update": "likelihood", "device": "imperfect"},
+    "surrogate, imperfect chip": {"update": "surrogate", "device": "imperfect"},
+    "device oracle, imperfect chip": {"update": "device", "device": "imperfect"},
+    "surrogate (table), imperfect chip": {"update": "surrogate", "device": "imperfect",
+                                          "update_options": {"evaluation": "table"}},
+}
+
+#: Stages of :func:`stage_times`, in step order.
+STAGES = ("outcome sampling", "likelihood", "Bayes update + moments", "Liu-West", "observation", "info dict",
+          "rest of step")
+
+
+def make_vector_env(n_envs: int, n_particles: int, **kwargs: Any) -> gym.vector.VectorEnv:
+    """The native FourArm vector env with ``n_envs`` envs of ``n_particles`` particles."""
+    return gym.make_vec("interferometer_gym:FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
+                        n_particles=n_particles, **kwargs)
+
+
+def _random_actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, (n_steps, n_envs, 3)).astype(np.float32)
+
+
+def vector_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_particles: int = 1000, n_steps: int = 200,
+                 repeats: int = 5, seed: int = 0) -> dict[str, list[float]]:
+    """Env-steps per second (wall time) of each variant, ``repeats`` passes of ``n_steps`` random steps each.
+
+    Passes are interleaved across variants (variant 1, 2, ..., then again), after one untimed warm-up
+    pass each, so that the ratios between variants compare like with like on a shared machine.
+    """
+    envs = {label: make_vector_env(n_envs, n_particles, **kw) for label, kw in variants.items()}
+    actions = _random_actions(n_steps, n_envs, seed)
+    for env in envs.values():
+        env.reset(seed=seed)
+    rates: dict[str, list[float]] = {label: [] for label in envs}
+    for i in range(repeats + 1):
+        for label, env in envs.items():
+            start = time.perf_counter()
+            for action in actions:
+                env.step(action)
+            if i:
+                rates[label].append(n_steps * n_envs / (time.perf_counter() - start))
+    for env in envs.values():
+        env.close()
+    return rates
+
+
+class _Timer:
+    """Accumulates the wall time of the calls it wraps, per stage."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def wrap(self, stage: str, call: Callable[..., Any]) -> Callable[..., Any]:
+        self.seconds.setdefault(stage, 0.0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                self.seconds[stage] += time.perf_counter() - start
+
+        return timed
+
+
+def stage_times(variant: dict[str, Any], n_envs: int = 64, n_particles: int = 1000, n_steps: int = 200,
+                seed: int = 0) -> dict[str, float]:
+    """Microseconds per vector step spent in each of :data:`STAGES`, plus ``"step"`` (the whole step).
+
+    The stages are timed by wrapping the engine's device, proxy, filter and output calls on the
+    instance (the wrappers cost well under a microsecond per call). "Bayes update + moments" is
+    ``ParticleFilter.update`` minus the likelihood and Liu-West inside it.
+    """
+    env = make_vector_env(n_envs, n_particles, **variant)
+    env.reset(seed=seed)
+    engine = env.unwrapped.engine
+    belief, device = engine.belief, engine.variant.device
+    timer = _Timer()
+    device.sample = timer.wrap("outcome sampling", device.sample)
+    belief.proxy.evaluate = timer.wrap("likelihood", belief.proxy.evaluate)
+    belief._liu_west = timer.wrap("Liu-West", belief._liu_west)
+    belief.update = timer.wrap("filter update", belief.update)
+    engine.observations = timer.wrap("observation", engine.observations)
+    engine.batch_info = timer.wrap("info dict", engine.batch_info)
+    actions = _random_actions(n_steps, n_envs, seed)
+    for action in actions[: n_steps // 4]:  # warm-up (compilation, caches)
+        env.step(action)
+    timer.seconds = dict.fromkeys(timer.seconds, 0.0)
+    start = time.perf_counter()
+    for action in actions:
+        env.step(action)
+    total = time.perf_counter() - start
+    env.close()
+    s = timer.seconds
+    stages = {
+        "outcome sampling": s["outcome sampling"],
+        "likelihood": s["likelihood"],
+        "Bayes update + moments": s["filter update"] - s["likelihood"] - s["Liu-West"],
+        "Liu-West": s["Liu-West"],
+        "observation": s["observation"],
+        "info dict": s["info dict"],
+    }
+    stages["rest of step"] = total - sum(stages.values())
+    stages["step"] = total
+    return {name: 1e6 * value / n_steps for name, value in stages.items()}
+
+
+def profile_table(variants: dict[str, dict[str, Any]] | None = None, n_envs: int = 64, n_particles: int = 1000,
+                  n_steps: int = 200, repeats: int = 5, seed: int = 0) -> str:
+    """Markdown: env-steps/s (median of repeats, and the ratio to the first variant) and the stage split."""
+    variants = PROFILED_VARIANTS if variants is None else variants
+    rates = vector_rates(variants, n_envs, n_particles, n_steps, repeats, seed)
+    medians = {label: float(np.median(r)) for label, r in rates.items()}
+    # ratio per repeat (same pass), then the median
+    first = next(iter(rates))
+    ratios = {label: float(np.median(np.array(r) / np.array(rates[first]))) for label, r in rates.items()}
+    stages = {label: stage_times(kw, n_envs, n_particles, n_steps, seed) for label, kw in variants.items()}
+    lines = [f"Native vector env, {n_envs} envs x {n_particles} particles, random actions; env-steps/s: median of "
+             f"{repeats} interleaved passes of {n_steps} steps; stages in microseconds per vector step.", "",
+             "| variant | env-steps/s | vs " + first + " | " + " | ".join(STAGES) + " | step |",
+             "|---" * (len(STAGES) + 4) + "|"]
+    for label in variants:
+        cells = [f"{stages[label][name]:,.0f}" for name in (*STAGES, "step")]
+        lines.append(f"| {label} | {medians[label]:,.0f} | {ratios[label]:.2f}x | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _main(argv: Iterable[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    print(profile_table(n_steps=args.steps, repeats=args.repeats))
+
+
+if __name__ == "__main__":
+    _main()
