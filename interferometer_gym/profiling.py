@@ -48,8 +48,12 @@ def _random_actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
 
 
 def vector_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_particles: int = 1000, n_steps: int = 200,
-                 repeats: int = 5, seed: int = 0) -> dict[str, list[float]]:
-    """Env-steps per second (wall time) of each variant, ``repeats`` passes of ``n_steps`` random steps each.
+                 repeats: int = 5, seed: int = 0,
+                 clock: Callable[[], float] = time.perf_counter) -> dict[str, list[float]]:
+    """Env-steps per second of each variant, ``repeats`` passes of ``n_steps`` random steps each.
+
+    ``clock`` is wall time by default; ``time.process_time`` gives the rate per second of this
+    process's CPU time, which other jobs on a shared machine dilute less.
 
     Passes are interleaved across variants (variant 1, 2, ..., then again), after one untimed warm-up
     pass each, so that the ratios between variants compare like with like on a shared machine.
@@ -61,11 +65,11 @@ def vector_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_partic
     rates: dict[str, list[float]] = {label: [] for label in envs}
     for i in range(repeats + 1):
         for label, env in envs.items():
-            start = time.perf_counter()
+            start = clock()
             for action in actions:
                 env.step(action)
             if i:
-                rates[label].append(n_steps * n_envs / (time.perf_counter() - start))
+                rates[label].append(n_steps * n_envs / (clock() - start))
     for env in envs.values():
         env.close()
     return rates
@@ -133,17 +137,20 @@ def stage_times(variant: dict[str, Any], n_envs: int = 64, n_particles: int = 10
 
 
 def profile_table(variants: dict[str, dict[str, Any]] | None = None, n_envs: int = 64, n_particles: int = 1000,
-                  n_steps: int = 200, repeats: int = 5, seed: int = 0) -> str:
+                  n_steps: int = 200, repeats: int = 5, seed: int = 0,
+                  clock: Callable[[], float] = time.perf_counter) -> str:
     """Markdown: env-steps/s (median of repeats, and the ratio to the first variant) and the stage split."""
     variants = PROFILED_VARIANTS if variants is None else variants
-    rates = vector_rates(variants, n_envs, n_particles, n_steps, repeats, seed)
+    rates = vector_rates(variants, n_envs, n_particles, n_steps, repeats, seed, clock)
     medians = {label: float(np.median(r)) for label, r in rates.items()}
     # ratio per repeat (same pass), then the median
     first = next(iter(rates))
     ratios = {label: float(np.median(np.array(r) / np.array(rates[first]))) for label, r in rates.items()}
     stages = {label: stage_times(kw, n_envs, n_particles, n_steps, seed) for label, kw in variants.items()}
-    lines = [f"Native vector env, {n_envs} envs x {n_particles} particles, random actions; env-steps/s: median of "
-             f"{repeats} interleaved passes of {n_steps} steps; stages in microseconds per vector step.", "",
+    per = "CPU" if clock is time.process_time else "wall"
+    lines = [f"Native vector env, {n_envs} envs x {n_particles} particles, random actions; env-steps per second of "
+             f"{per} time: median of {repeats} interleaved passes of {n_steps} steps; stages in microseconds of wall "
+             f"time per vector step.", "",
              "| variant | env-steps/s | vs " + first + " | " + " | ".join(STAGES) + " | step |",
              "|---" * (len(STAGES) + 4) + "|"]
     for label in variants:
@@ -158,8 +165,12 @@ def _main(argv: Iterable[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--cpu", action="store_true", help="rates per second of CPU time instead of wall time")
+    parser.add_argument("--variants", nargs="*", help="labels of PROFILED_VARIANTS (default: all)")
     args = parser.parse_args(argv)
-    print(profile_table(n_steps=args.steps, repeats=args.repeats))
+    variants = {label: PROFILED_VARIANTS[label] for label in args.variants} if args.variants else None
+    clock = time.process_time if args.cpu else time.perf_counter
+    print(profile_table(variants, n_steps=args.steps, repeats=args.repeats, clock=clock))
 
 
 if __name__ == "__main__":

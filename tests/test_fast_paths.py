@@ -165,9 +165,14 @@ def test_default_table_keeps_the_surrogate_accuracy():
     assert table_tv < network_tv + 0.002
 
 
-def test_table_fisher_information_is_the_networks(table):
-    theta = np.array([[0.2, -0.4, 1.1]])
-    np.testing.assert_array_equal(table.fisher_information(theta), table.surrogate.fisher_information(theta))
+def test_table_fisher_information_interpolates_the_networks(table):
+    grid = table.grid.settings()[::331]
+    np.testing.assert_allclose(table.fisher_information(grid), table.surrogate.fisher_information(grid),
+                               atol=1e-10, rtol=1e-10)
+    theta = np.random.default_rng(6).uniform(-PI, PI, (300, 3))
+    fisher = table.fisher_information(theta)
+    np.testing.assert_array_equal(fisher, np.swapaxes(fisher, -1, -2))
+    assert np.linalg.eigvalsh(fisher).min() > -1e-9
 
 
 def test_table_refuses_what_it_cannot_tabulate():

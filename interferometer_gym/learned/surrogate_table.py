@@ -12,12 +12,14 @@ true likelihood (20000 random settings, as ``scripts/learned_report.py`` measure
 the imperfect chip (network 0.0194) and 0.0159 on the ideal device (network 0.0179); the table is
 0.004 to 0.006 from the network itself.
 
-``update_options={"evaluation": "table"}`` of ``update="surrogate"`` selects it (the network stays
-the default); the Fisher information (Fisher-greedy) is still the network's, which is smooth.
+The network's Fisher information (for Fisher-greedy) is tabulated on the same grid and interpolated
+alike. ``update_options={"evaluation": "table"}`` of ``update="surrogate"`` selects the table (the
+network stays the default).
 """
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numba
@@ -110,13 +112,29 @@ class TabulatedSurrogate(LikelihoodProxy):
         self.surrogate = surrogate
         self.n_phases, self.n_outcomes = surrogate.n_phases, surrogate.n_outcomes
         self.grid = GridSpec(self.n_phases, int(points_per_axis), features.low, features.low + TWO_PI, True)
-        n, k = self.grid.points_per_axis, self.n_phases
-        probs = surrogate.probabilities(self.grid.settings()).reshape((n,) * k + (self.n_outcomes,))
-        # outcome-major, so that one outcome's reads stay together; padded with the first point at the
-        # end of every axis (the period), so that a cell's upper corner needs no wrap
-        padded = np.pad(np.moveaxis(probs, -1, 0), [(0, 0)] + [(0, 1)] * k, mode="wrap")
-        self.tables = np.ascontiguousarray(padded.reshape(self.n_outcomes, -1))
+        self.tables = self._padded(surrogate.probabilities(self.grid.settings()))
+        self._triu = np.triu_indices(self.n_phases)
         self._low, self._inv_step = float(self.grid.low), 1.0 / self.grid.step
+
+    @cached_property
+    def fisher_tables(self) -> np.ndarray:
+        """The upper triangle of the network's Fisher information, tabulated like the probabilities.
+
+        Built on first use (Fisher-greedy), as it costs several times the probabilities (about 10 s for FourArm).
+        """
+        fisher = self.surrogate.fisher_information(self.grid.settings())
+        return self._padded(fisher[:, self._triu[0], self._triu[1]])
+
+    def _padded(self, values: np.ndarray) -> np.ndarray:
+        """Values at the grid settings ``(N^k, C)`` as ``C`` flat tables, padded for the kernels.
+
+        Column-major (one column's reads stay together), each axis padded with its first point at
+        the end (the period), so that a cell's upper corner needs no wrap.
+        """
+        n, k = self.grid.points_per_axis, self.n_phases
+        columns = np.moveaxis(values.reshape((n,) * k + (values.shape[-1],)), -1, 0)
+        padded = np.pad(columns, [(0, 0)] + [(0, 1)] * k, mode="wrap")
+        return np.ascontiguousarray(padded.reshape(values.shape[-1], -1))
 
     @property
     def family(self) -> str:
@@ -124,18 +142,22 @@ class TabulatedSurrogate(LikelihoodProxy):
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """Interpolated ``P(d | theta)`` for every outcome, shape ``(..., D)``."""
-        theta = self.surrogate._check(theta)
-        flat = theta.reshape(-1, self.n_phases)
-        out = np.empty((flat.shape[0], self.n_outcomes))
-        for d in range(self.n_outcomes):
-            out[:, d] = self._interpolate(flat[None], np.zeros((1, self.n_phases)), np.full(1, d))[0]
-        return out.reshape(theta.shape[:-1] + (self.n_outcomes,))
+        return self._interpolate_all(self.tables, self.surrogate._check(theta))
 
-    def _interpolate(self, particles: np.ndarray, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+    def _interpolate_all(self, tables: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Every table interpolated at ``theta`` (shape ``(..., k)``), shape ``(..., len(tables))``."""
+        flat = theta.reshape(1, -1, self.n_phases)
+        zero = np.zeros((1, self.n_phases))
+        out = np.stack([self._interpolate(tables, flat, zero, np.full(1, c))[0] for c in range(len(tables))], axis=-1)
+        return out.reshape(theta.shape[:-1] + (len(tables),))
+
+    def _interpolate(self, tables: np.ndarray, particles: np.ndarray, controls: np.ndarray,
+                     rows: np.ndarray) -> np.ndarray:
+        """``tables[rows[b]]`` at ``particles[b] + controls[b]``, shape ``(B, M)``."""
         out = np.empty(particles.shape[:2])
         kernel = _parallel if use_parallel(out.size) else _serial
         kernel(np.ascontiguousarray(particles, dtype=float), np.ascontiguousarray(controls, dtype=float),
-               outcomes, self.tables, self._low, self._inv_step, self.grid.points_per_axis, out)
+               rows, tables, self._low, self._inv_step, self.grid.points_per_axis, out)
         return out
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
@@ -144,15 +166,20 @@ class TabulatedSurrogate(LikelihoodProxy):
 
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         controls, outcomes = checked_probe(self, controls, outcomes, prepared.shape[0])
-        return self._interpolate(prepared, controls, outcomes)
-
-    def probability_gradients(self, theta: np.ndarray) -> np.ndarray:
-        """The network's analytic gradients (the table's are piecewise constant)."""
-        return self.surrogate.probability_gradients(theta)
+        return self._interpolate(self.tables, prepared, controls, outcomes)
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
-        """The network's Fisher information (smooth, unlike the interpolant's)."""
-        return self.surrogate.fisher_information(theta)
+        """The network's Fisher information, interpolated from its table, shape ``(..., k, k)``.
+
+        The interpolant's own gradients are piecewise constant, so the network's smooth Fisher
+        information is tabulated instead; a convex combination of positive semi-definite matrices
+        stays positive semi-definite.
+        """
+        entries = self._interpolate_all(self.fisher_tables, self.surrogate._check(theta))
+        fisher = np.empty(entries.shape[:-1] + (self.n_phases, self.n_phases))
+        fisher[..., self._triu[0], self._triu[1]] = entries
+        fisher[..., self._triu[1], self._triu[0]] = entries
+        return fisher
 
     def __repr__(self) -> str:
         return f"TabulatedSurrogate({self.surrogate!r}, points_per_axis={self.grid.points_per_axis})"
