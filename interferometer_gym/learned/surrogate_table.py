@@ -10,7 +10,7 @@ every value stays a probability and every row sums to one, nothing is clipped. A
 With the default ``N = 48`` on the shipped FourArm sets the mean total-variation distance to the
 true likelihood (20000 random settings, as ``scripts/learned_report.py`` measures it) is 0.0195 on
 the imperfect chip (network 0.0194) and 0.0159 on the ideal device (network 0.0179); the table is
-0.004 to 0.006 from the network itself.
+0.004 to 0.006 from the network itself. MZ tables have 1024 points.
 
 The network's Fisher information (for Fisher-greedy) is tabulated on the same grid and interpolated
 alike. ``update_options={"evaluation": "table"}`` of ``update="surrogate"`` selects the table (the
@@ -31,8 +31,9 @@ from .surrogate import TWO_PI, SurrogateLikelihood
 
 __all__ = ["DEFAULT_POINTS_PER_AXIS", "TabulatedSurrogate"]
 
-#: Grid points per axis of the table (see the module docstring for the accuracy this gives).
-DEFAULT_POINTS_PER_AXIS = 48
+#: Grid points per axis of the table by number of phases (see the module docstring for the accuracy
+#: this gives): one phase is cheap to tabulate finely, three phases take ``N^3`` network evaluations.
+DEFAULT_POINTS_PER_AXIS = {1: 1024, 3: 48}
 
 
 @numba.njit(cache=True, inline="always")
@@ -94,10 +95,11 @@ class TabulatedSurrogate(LikelihoodProxy):
 
     Args:
         surrogate: a surrogate trained on a periodic grid (FourArm or MZ).
-        points_per_axis: table points per axis ``N`` (``N^k`` settings are evaluated once, here).
+        points_per_axis: table points per axis ``N`` (``N^k`` settings are evaluated once, here); default
+            :data:`DEFAULT_POINTS_PER_AXIS`.
     """
 
-    def __init__(self, surrogate: SurrogateLikelihood, points_per_axis: int = DEFAULT_POINTS_PER_AXIS):
+    def __init__(self, surrogate: SurrogateLikelihood, points_per_axis: int | None = None):
         if not isinstance(surrogate, SurrogateLikelihood):
             raise TypeError(f"TabulatedSurrogate needs a SurrogateLikelihood, got {type(surrogate).__name__}")
         features = surrogate.features
@@ -106,6 +108,7 @@ class TabulatedSurrogate(LikelihoodProxy):
                              f"(use the network evaluation)")
         if surrogate.n_phases not in (1, 3):
             raise ValueError(f"tables are compiled for 1 or 3 phases, got {surrogate.n_phases}")
+        points_per_axis = DEFAULT_POINTS_PER_AXIS[surrogate.n_phases] if points_per_axis is None else points_per_axis
         if isinstance(points_per_axis, bool) or not isinstance(points_per_axis, (int, np.integer)) \
                 or points_per_axis < 2:
             raise ValueError(f"points_per_axis must be an integer >= 2, got {points_per_axis!r}")
