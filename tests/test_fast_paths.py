@@ -193,3 +193,26 @@ def test_surrogate_env_takes_the_table_evaluation():
     assert isinstance(env.unwrapped.engine.variant.proxy, TabulatedSurrogate)
     with pytest.raises(ValueError, match="unknown surrogate evaluation"):
         gym.make("interferometer_gym:MZ-v0", update="surrogate", update_options={"evaluation": "spline"})
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"update": "surrogate", "device": "imperfect", "update_options": {"evaluation": "table"}},
+    {"update": "device", "device": "imperfect"},
+], ids=["surrogate-table", "device-oracle"])
+def test_fast_variants_step_the_vector_env_as_the_single_envs(kwargs):
+    n_envs, n_steps = 3, 14  # past the end of the episode: autoreset
+    vec = gym.make_vec("interferometer_gym:FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
+                       n_probes=10, n_particles=300, **kwargs)
+    actions = np.random.default_rng(0).uniform(-1, 1, (n_steps, n_envs, 3)).astype(np.float32)
+    vec_obs = [vec.reset(seed=10)[0]] + [vec.step(a)[0] for a in actions]
+    for i in range(n_envs):
+        env = gym.make("interferometer_gym:FourArm-v0", n_probes=10, n_particles=300, **kwargs)
+        single_obs, done = [env.reset(seed=10 + i)[0]], False
+        for a in actions:
+            if done:  # the vector env resets this row on this step
+                single_obs.append(env.reset()[0])
+                done = False
+            else:
+                obs, _, done, _, _ = env.step(a[i])
+                single_obs.append(obs)
+        np.testing.assert_array_equal(np.array(vec_obs)[:, i], np.array(single_obs))
