@@ -138,7 +138,7 @@ def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
 
 
 #: ``update_options["evaluation"]`` of ``update="surrogate"``: the network itself (default) or its table
-#: (:mod:`~interferometer_gym.learned.surrogate_table`, several times faster).
+#: (:mod:`~interferometer_gym.learned.surrogate_table`: about 30x the network's env steps per second on FourArm).
 SURROGATE_EVALUATIONS = ("network", "table")
 
 
