@@ -45,9 +45,15 @@ SIMPLE_AGENTS = {
 
 
 def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
-    """``env_id``, ``update``, ``device``, ``phase_range`` with the env's own defaults filled in."""
+    """``env_id``, ``update``, ``device``, ``phase_range`` with the env's own defaults filled in.
+
+    ``env_id`` is spelled as for ``gymnasium.make``: ``"FourArm-v0"`` or ``"interferometer_gym:FourArm-v0"``;
+    the resolved ``env_id`` is the bare one (what agents' metadata records).
+    """
+    env_id = env_id.removeprefix(f"{interferometer_gym.__name__}:") if isinstance(env_id, str) else env_id
     if env_id not in interferometer_gym.ENV_IDS:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.ENV_IDS)}")
+        raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.ENV_IDS)} "
+                         f"(or with the prefix '{interferometer_gym.__name__}:')")
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:
         raise TypeError(f"unknown variant kwarg(s) {sorted(unknown)}; valid: ['device', 'phase_range', 'update']")
@@ -76,7 +82,8 @@ def list_pretrained() -> list[str]:
 def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = None, **variant: Any) -> Agent:
     """A saved agent (a path to its ``.npz``) or a shipped pretrained one (``"cem"``/``"ppo"`` + env id + variant).
 
-    ``load_agent("cem", "FourArm-v0")``, ``load_agent("cem", "FourArm-v0", update="learned")``,
+    ``load_agent("cem", "FourArm-v0")`` (or ``"interferometer_gym:FourArm-v0"``, as for ``gymnasium.make``),
+    ``load_agent("cem", "FourArm-v0", update="learned")``,
     ``load_agent("runs/cem/agent.npz", "FourArm-v0")``. With ``env_id`` (and variant kwargs), a
     saved agent made for another env or variant raises ``ValueError``.
     """

@@ -166,6 +166,12 @@ def test_pickle_mid_episode_continues_identically(case):
     assert_same(original, restored)
 
 
+def row_info(info: dict, i: int) -> dict:
+    """Row ``i`` of a vector env's info, after checking that every entry's ``_key`` mask has that row."""
+    assert all(info[f"_{key}"][i] for key in info if not key.startswith("_"))
+    return {key: value[i] for key, value in info.items() if not key.startswith("_")}
+
+
 def assert_vector_equals_single(case: tuple[str, dict], n_envs: int, n_probes: int, seed: int) -> None:
     """A full episode, then the autoreset step and a few steps of the next episode."""
     env_id, kwargs = case
@@ -178,7 +184,7 @@ def assert_vector_equals_single(case: tuple[str, dict], n_envs: int, n_probes: i
     for i, env in enumerate(singles):
         single_obs, single_info = env.reset(seed=seed + i)
         assert_same(obs[i], single_obs)
-        assert_same({k: v[i] for k, v in info.items()}, single_info)
+        assert_same(row_info(info, i), single_info)
     needs_reset = [False] * n_envs
     for t in range(n_steps):
         obs, rewards, terminated, truncated, info = envs.step(actions[t])
@@ -192,7 +198,7 @@ def assert_vector_equals_single(case: tuple[str, dict], n_envs: int, n_probes: i
             assert_same(obs[i], single_obs)
             assert rewards[i] == single_reward
             assert terminated[i] == single_terminated and not truncated[i]
-            assert_same({k: v[i] for k, v in info.items()}, single_info)
+            assert_same(row_info(info, i), single_info)
         if t == n_probes - 1:
             assert terminated.all()
         if t == n_probes:  # the autoreset step: fresh episodes

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import textwrap
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -13,10 +14,12 @@ from gymnasium.vector.utils import batch_space
 
 from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
-from .engine import EstimationEngine, observation_bounds
+from ..variant import check_choice
+from .engine import REWARDS_CARD, EstimationEngine, observation_bounds
 from .variants import make_variant
 
-__all__ = ["InterferometerEnv", "InterferometerVectorEnv"]
+__all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
+           "vector_section"]
 
 
 def check_kwargs(cls: type, unknown: dict[str, Any]) -> None:
@@ -45,19 +48,27 @@ class _Spaces:
     family_name: ClassVar[str | None] = None
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`."""
+        super().__init_subclass__(**kwargs)
+        if cls.__doc__ and "{rewards}" in cls.__doc__:
+            cls.__doc__ = cls.__doc__.replace("{rewards}", textwrap.indent(REWARDS_CARD.rstrip(), "    ").lstrip())
+
     def _preset_family(self, phase_range: str | None = None) -> Family:
         return family_spec(self.family_name).at(phase_range)
 
-    def _setup(self, n_envs: int, n_probes: int, render_mode: str | None, family: Family,
-               variant_kwargs: dict[str, Any]) -> None:
+    def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
+        """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, render_mode."""
+        render_mode = episode["render_mode"]
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
         self.render_mode = render_mode
         self.variant = make_variant(family, **variant_kwargs)
-        self.engine = EstimationEngine(self.variant, n_envs, n_probes)
-        self.n_probes = int(n_probes)
+        self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
+                                       episode["observation"])
+        self.n_probes = int(episode["n_probes"])
         k = self.variant.family.n_phases
-        low, high = observation_bounds(self.variant)
+        low, high = observation_bounds(self.variant, episode["observation"])
         self._single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self._single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
 
@@ -87,17 +98,22 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``docs/own-interferometer.md`` for a worked example.
 
     ## Observation Space
-    ``Box(float32, (k + 1 + k (k + 1) / 2,))``: the estimate (posterior mean, within the box), probes
-    used / n_probes (0 to 1), and the upper triangle of the posterior covariance row by row (variances
-    0 to ``width_i^2 / 4``, covariances within ``+-width_i width_j / 4``). Values are rounded to float32
-    and kept within these bounds.
+    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in both layouts, picked by ``observation=``. ``"raw"``
+    (default): the estimate (posterior mean, within the box), probes used / n_probes (0 to 1), and the
+    upper triangle of the posterior covariance row by row (variances 0 to ``width_i^2 / 4``, covariances
+    within ``+-width_i width_j / 4``). ``"log"``: the estimate, probes used / n_probes, the log posterior
+    standard deviations (``k`` entries, ``log(1e-6 width_i)`` to ``log(width_i / 2)``), then the posterior
+    correlations ``Corr[i, j]``, ``i < j`` row by row (``-1`` to ``1``).
+    A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
+    is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
+    exactly 0 is 0. Values are rounded to float32 and kept within these bounds.
 
     ## Action Space
     ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``
     (action -1 is ``control_low``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
     ## Rewards
-    ``Tr Cov_before - Tr Cov_after``: the undiscounted return of an episode is ``Tr Cov_0 - Tr Cov_N``.
+    {rewards}
 
     ## Starting State
     The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
@@ -117,6 +133,9 @@ class InterferometerEnv(_Spaces, gym.Env):
     - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
     - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
     - ``n_probes`` (100): probes per episode.
+    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
+      (see Rewards).
+    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
     - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,
       the model's NumPy ``probabilities`` otherwise); ``"device"``: the device's likelihood; the learned
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
@@ -130,18 +149,19 @@ class InterferometerEnv(_Spaces, gym.Env):
     """
 
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
-                 control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
+                 control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
+                 observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
+                 n_particles: int = 1000, particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_single(user_family(model, low, high, control_low, control_high), n_probes, render_mode,
+        self._init_single(user_family(model, low, high, control_low, control_high),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 
-    def _init_single(self, family: Family, n_probes: int, render_mode: str | None,
-                     variant_kwargs: dict[str, Any]) -> None:
-        self._setup(1, n_probes, render_mode, family, variant_kwargs)
+    def _init_single(self, family: Family, episode: dict[str, Any], variant_kwargs: dict[str, Any]) -> None:
+        self._setup(1, episode, family, variant_kwargs)
         self.observation_space = self._single_observation_space
         self.action_space = self._single_action_space
         self._needs_reset = True
@@ -174,79 +194,174 @@ class InterferometerEnv(_Spaces, gym.Env):
         return None
 
 
-class InterferometerVectorEnv(_Spaces, VectorEnv):
-    """Native batched version of :class:`InterferometerEnv` (same kwargs plus ``num_envs``): ``num_envs``
-    episodes share one particle-filter call per step.
+#: Autoreset modes of the native vector env, by their ``AutoresetMode`` value.
+AUTORESET_MODES = {mode.value: mode for mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP,
+                                                  AutoresetMode.DISABLED)}
 
-    Env ``i`` draws from its own generator, seeded ``seed + i`` (as Gymnasium's ``SyncVectorEnv``
-    seeds its copies), so a run equals stepping ``num_envs`` single envs bit for bit. Finished envs
-    reset on the next ``step`` (autoreset mode ``NEXT_STEP``); that step returns reward 0.
-    """
+
+def check_autoreset_mode(mode: Any) -> AutoresetMode:
+    """An ``AutoresetMode`` from the mode itself or its value (``"NextStep"``, ...), or ``ValueError``."""
+    check_choice("autoreset_mode", mode.value if isinstance(mode, AutoresetMode) else mode, sorted(AUTORESET_MODES))
+    return AUTORESET_MODES[mode.value if isinstance(mode, AutoresetMode) else mode]
+
+
+def masked_info(info: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
+    """``info`` as Gymnasium's vector envs give it: each entry beside its ``_key`` mask of the rows that
+    have it (``rows``, boolean), the other rows zero."""
+    out: dict[str, np.ndarray] = {}
+    for key, value in info.items():
+        if not rows.all():
+            value = np.where(rows.reshape(rows.shape + (1,) * (value.ndim - 1)), value, np.zeros_like(value))
+        out[key], out[f"_{key}"] = value, rows.copy()
+    return out
+
+
+def vector_section(single: type) -> str:
+    """The ``## Vector Env`` section of the env card of the single-env class ``single`` (its native vector env)."""
+    return f"""## Vector Env
+``{single.__name__.removesuffix("Env")}VectorEnv``, built by ``gymnasium.make_vec(id, num_envs=n,
+vectorization_mode="vector_entry_point", **kwargs)``: ``num_envs`` episodes share one particle-filter call
+per step. It takes the single env's kwargs plus these:
+
+- ``num_envs`` (1): the number of episodes stepped together.
+- ``autoreset_mode`` (``AutoresetMode.NEXT_STEP``): an ``AutoresetMode`` or its value, as ``SyncVectorEnv``
+  takes it. ``NEXT_STEP`` (``"NextStep"``): the step after an episode ends resets that env and returns
+  its first observation, reward 0, ``terminated`` False and the reset info. ``SAME_STEP``
+  (``"SameStep"``): the step that ends an episode resets the env at once and returns the new episode's
+  first observation and reset info; ``info["final_obs"]`` (an object array, None where no episode ended)
+  and ``info["final_info"]`` (the step info, batched with its masks, zero where no episode ended) hold
+  the last ones, masked by ``info["_final_obs"]`` and ``info["_final_info"]``. ``DISABLED``
+  (``"Disabled"``): no autoreset; ``reset(options={{"reset_mask": mask}})`` resets the envs where the
+  boolean array ``mask`` is True (stepping a finished env raises ``RuntimeError``).
+
+Env ``i`` draws from its own generator, seeded ``seed + i`` by ``reset(seed=seed)`` (a list gives one
+seed per env), as Gymnasium's ``SyncVectorEnv`` seeds its copies; in every autoreset mode a run equals
+``SyncVectorEnv(autoreset_mode=...)`` over single envs bit for bit: observations, rewards, flags and the
+info dict, each entry beside its ``_key`` mask. ``reset(options={{"true_phase": phi}})`` takes one truth of
+shape ``(k,)`` for every env or one per env, ``(num_envs, k)``. ``render()`` returns a tuple of frames.
+
+Differences from ``SyncVectorEnv``: Gymnasium's ``make_vec`` refuses ``vector_kwargs`` for a vector entry
+point, so ``autoreset_mode`` is a keyword argument like the env kwargs (``make_vec(id, num_envs=n,
+vectorization_mode="vector_entry_point", autoreset_mode="SameStep")``); a reset with ``reset_mask``
+needs an earlier reset of every env; there are no ``copy`` and ``observation_mode`` arguments
+(observations are always fresh arrays, and every env has the same space)."""
+
+
+def vector_card(single: type) -> str:
+    """The docstring of the native vector class of ``single``: its vector section, then the single env's card."""
+    return f"{vector_section(single)}\n\n# {single.__name__} (the single env)\n\n{inspect.cleandoc(single.__doc__ or '')}"
+
+
+class InterferometerVectorEnv(_Spaces, VectorEnv):
+    __doc__ = vector_card(InterferometerEnv)
 
     metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
                  high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
-                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+                 reward: str = "trace", observation: str = "raw", update: str = "likelihood",
+                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, user_family(model, low, high, control_low, control_high), n_probes, render_mode,
+        self._init_vector(num_envs, autoreset_mode, user_family(model, low, high, control_low, control_high),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 
-    def _init_vector(self, num_envs: int, family: Family, n_probes: int, render_mode: str | None,
+    def _init_vector(self, num_envs: int, autoreset_mode: Any, family: Family, episode: dict[str, Any],
                      variant_kwargs: dict[str, Any]) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
-        self._setup(self.num_envs, n_probes, render_mode, family, variant_kwargs)
+        self.autoreset_mode = check_autoreset_mode(autoreset_mode)
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self._setup(self.num_envs, episode, family, variant_kwargs)
         self.single_observation_space = self._single_observation_space
         self.single_action_space = self._single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]
-        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._finished = np.zeros(self.num_envs, dtype=bool)  # episodes ended and not reset yet
+        self._all_rows = np.ones(self.num_envs, dtype=bool)
         self._started = False
 
+    def _reset_rows(self, reset_mask: Any) -> np.ndarray:
+        """The boolean rows a reset covers: every row, or ``reset_mask`` checked as ``SyncVectorEnv`` checks it."""
+        if reset_mask is None:
+            return self._all_rows
+        if not isinstance(reset_mask, np.ndarray) or reset_mask.dtype != np.bool_:
+            raise TypeError(f"options['reset_mask'] must be a numpy array of dtype bool, got {reset_mask!r}")
+        if reset_mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must have shape ({self.num_envs},), got {reset_mask.shape}")
+        if not reset_mask.any():
+            raise ValueError("options['reset_mask'] must be True for at least one env")
+        if not self._started and not reset_mask.all():
+            raise RuntimeError("the first reset() must reset every env (reset_mask all True or absent)")
+        return reset_mask.copy()
+
+    def _truths(self, truths: Any) -> list[Any]:
+        """One truth (or None: drawn from the prior) per row from the ``true_phase`` reset option."""
+        if truths is None:
+            return [None] * self.num_envs
+        truths = np.asarray(truths, dtype=float)
+        k = self.variant.family.n_phases
+        if truths.shape in ((k,), ()):
+            truths = np.broadcast_to(truths.reshape(k), (self.num_envs, k))
+        if truths.shape != (self.num_envs, k):
+            raise ValueError(f"true_phase must have shape ({k},) or ({self.num_envs}, {k}), got {truths.shape}")
+        return list(truths)
+
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        truths = self._truths(options.pop("true_phase", None))
+        rows = self._reset_rows(options.pop("reset_mask", None))
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['reset_mask', 'true_phase']")
         if seed is not None:
             seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
-            self.rngs = [gym.utils.seeding.np_random(s)[0] if s is not None else self.rngs[i]
+            self.rngs = [gym.utils.seeding.np_random(s)[0] if s is not None and rows[i] else self.rngs[i]
                          for i, s in enumerate(seeds)]
-        options = dict(options or {})
-        truths = options.pop("true_phase", None)
-        if options:
-            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['true_phase']")
-        if truths is None:
-            truths = [None] * self.num_envs
-        else:
-            truths = np.asarray(truths, dtype=float)
-            k = self.variant.family.n_phases
-            if truths.shape in ((k,), ()):
-                truths = np.broadcast_to(truths.reshape(k), (self.num_envs, k))
-            if truths.shape != (self.num_envs, k):
-                raise ValueError(f"true_phase must have shape ({k},) or ({self.num_envs}, {k}), got {truths.shape}")
-        self.engine.reset_rows(range(self.num_envs), self.rngs, list(truths))
-        self._autoreset[:] = False
+        reset = np.flatnonzero(rows)
+        self.engine.reset_rows(reset, self.rngs, [truths[b] for b in reset])
+        self._finished[rows] = False
         self._started = True
-        return self.engine.observations(), self.engine.batch_info()
+        return self.engine.observations(), masked_info(self.engine.batch_info(), rows)
 
     def step(self, actions: Any):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        engine = self.engine
+        engine, mode = self.engine, self.autoreset_mode
         controls = engine.controls_from_actions(actions)  # validate before touching any state
-        done_rows = np.flatnonzero(self._autoreset)
-        active = ~self._autoreset
-        if done_rows.size:
-            engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
+        active = None  # every row
+        if mode == AutoresetMode.NEXT_STEP:
+            done_rows = np.flatnonzero(self._finished)
+            if done_rows.size:
+                engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
+                active = ~self._finished
+        elif self._finished.any():  # DISABLED (SAME_STEP never leaves a finished row)
+            raise RuntimeError(f"envs {np.flatnonzero(self._finished).tolist()} have finished their episodes; "
+                               f"with autoreset_mode DISABLED reset them first (reset(options={{'reset_mask': ...}}))")
         rewards, terminated = engine.step(controls, self.rngs, active=active, validated=True)
-        self._autoreset = terminated.copy()
         truncated = np.zeros(self.num_envs, dtype=bool)
-        return engine.observations(), rewards, terminated, truncated, engine.batch_info()
+        if mode == AutoresetMode.SAME_STEP and terminated.any():
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            last = engine.observations()
+            for b in np.flatnonzero(terminated):
+                final_obs[b] = last[b]
+            final_info = masked_info(engine.batch_info(), terminated)
+            done_rows = np.flatnonzero(terminated)
+            engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
+            info = {"final_obs": final_obs, "_final_obs": terminated.copy(), "final_info": final_info,
+                    "_final_info": terminated.copy(), **masked_info(engine.batch_info(), self._all_rows)}
+        else:
+            self._finished = terminated.copy()
+            info = masked_info(engine.batch_info(), self._all_rows)
+        return engine.observations(), rewards, terminated, truncated, info
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -7,41 +7,121 @@ resampling), and every kernel treats rows independently.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..variant import Variant
+from ..variant import Variant, check_choice
 
-__all__ = ["EstimationEngine", "observation_bounds"]
+__all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_REWARDS", "EstimationEngine",
+           "observation_bounds"]
+
+#: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
+#: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
+LOG_FLOOR = 1e-6
+
+#: Observation layouts: ``raw`` = ``[estimate (k), probes used / n_probes, covariance upper triangle]``;
+#: ``log`` = ``[estimate (k), probes used / n_probes, log std (k), correlations (upper triangle, i < j)]``.
+OBSERVATIONS = ("log", "raw")
 
 
-def observation_bounds(variant: Variant) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of the observation ``[estimate (k), probes used / n_probes, upper-triangle covariance]``.
+def _trace(engine: EstimationEngine) -> np.ndarray:
+    return engine.belief.covariance.trace(axis1=1, axis2=2)
 
-    The posterior lives in the box, so each variance is at most ``width_i^2 / 4`` and each covariance
-    at most ``width_i width_j / 4`` in magnitude.
+
+def _log(engine: EstimationEngine, loss: np.ndarray) -> np.ndarray:
+    return np.log(np.maximum(loss, engine.loss_floor))
+
+
+def _log_trace(engine: EstimationEngine) -> np.ndarray:
+    return _log(engine, _trace(engine))
+
+
+def _log_qloss(engine: EstimationEngine) -> np.ndarray:
+    return _log(engine, engine.qloss())
+
+
+def _log_posterior_mse(engine: EstimationEngine) -> np.ndarray:
+    return _log(engine, engine.qloss() + _trace(engine))
+
+
+#: Rewards by name: a measure ``M`` of each row's belief; the reward of a probe is ``M_before - M_after``
+#: (see :data:`REWARDS_CARD`).
+REWARDS: dict[str, Callable[[EstimationEngine], np.ndarray]] = {
+    "log_posterior_mse": _log_posterior_mse,
+    "log_qloss": _log_qloss,
+    "log_trace": _log_trace,
+    "trace": _trace,
+}
+#: Rewards that read the true phase: for training in simulation only (a lab experiment has no truth).
+TRUTH_REWARDS = ("log_posterior_mse", "log_qloss")
+
+#: What the rewards are, as every env card's ``## Rewards`` section says it (the cards' ``{rewards}``).
+REWARDS_CARD = """``reward=`` picks a measure ``M`` of the belief; each probe's reward is ``M_before - M_after``, so the
+undiscounted return of an episode is ``M_0 - M_N``:
+
+- ``"trace"`` (default, the paper's): ``M = Tr Cov``. The return ``Tr Cov_0 - Tr Cov_N`` is dominated by
+  the prior's ``Tr Cov_0``, the same in every episode, so it hardly tells policies apart.
+- ``"log_trace"``: ``M = log Tr Cov``; every halving of the posterior's spread counts the same, early
+  or late in the episode. Recommended for training.
+- ``"log_qloss"``: ``M = log Qloss``, the log of the squared error of the estimate. Reads the truth.
+- ``"log_posterior_mse"``: ``M = log (Qloss + Tr Cov)``, the log of the posterior's mean squared
+  distance to the truth, ``E_posterior |phi - phi_true|^2``: it punishes a confidently wrong posterior
+  like ``log_qloss`` with less variance (the ``Tr Cov`` term keeps a lucky, tiny error from dominating
+  the return). Reads the truth.
+
+The rewards that read the truth are for training in simulation only (a lab experiment has no truth);
+unlike ``Tr Cov`` they also see a posterior that is confidently wrong (a mismatched likelihood, a twin
+mode). Every loss under a log is floored at ``sum_i (LOG_FLOOR width_i)^2`` (``LOG_FLOOR = 1e-6``,
+``interferometer_gym.envs.engine``), so a posterior collapsed onto one particle gives a finite reward.
+"""
+
+
+def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of an observation in the layout ``observation`` (see :data:`OBSERVATIONS`).
+
+    The posterior lives in the box, so each variance is at most ``width_i^2 / 4`` (a standard deviation
+    at most ``width_i / 2``) and each covariance at most ``width_i width_j / 4`` in magnitude; ``log``
+    floors each standard deviation at ``LOG_FLOOR * width_i``; correlations lie in ``[-1, 1]``.
     """
+    check_choice("observation", observation, list(OBSERVATIONS))
     fam = variant.family
     width = fam.high - fam.low
-    iu = np.triu_indices(fam.n_phases)
-    cov_max = (np.outer(width, width) / 4.0)[iu]
-    cov_low = np.where(iu[0] == iu[1], 0.0, -cov_max)
-    low = np.concatenate([fam.low, [0.0], cov_low])
-    high = np.concatenate([fam.high, [1.0], cov_max])
+    k = fam.n_phases
+    if observation == "raw":
+        iu = np.triu_indices(k)
+        cov_max = (np.outer(width, width) / 4.0)[iu]
+        scale_low, scale_high = np.where(iu[0] == iu[1], 0.0, -cov_max), cov_max
+    else:
+        n_corr = k * (k - 1) // 2
+        scale_low = np.concatenate([np.log(LOG_FLOOR * width), np.full(n_corr, -1.0)])
+        scale_high = np.concatenate([np.log(width / 2.0), np.ones(n_corr)])
+    low = np.concatenate([fam.low, [0.0], scale_low])
+    high = np.concatenate([fam.high, [1.0], scale_high])
     return low.astype(np.float32), high.astype(np.float32)
 
 
 class EstimationEngine:
-    """``B`` estimation episodes stepped together: device, particle filter, reward, observations."""
+    """``B`` estimation episodes stepped together: device, particle filter, reward, observations.
 
-    def __init__(self, variant: Variant, n_envs: int, n_probes: int):
+    ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`.
+    """
+
+    def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
+                 observation: str = "raw"):
         if not isinstance(n_probes, (int, np.integer)) or n_probes < 1:
             raise ValueError(f"n_probes must be an integer >= 1, got {n_probes!r}")
+        check_choice("reward", reward, sorted(REWARDS))
+        self._obs_low, self._obs_high = observation_bounds(variant, observation)  # validates the name
         self.variant = variant
+        self.reward, self.observation = reward, observation
         fam = variant.family
+        width = fam.high - fam.low
+        #: Floor of the losses under a log reward: the trace of a covariance with every std at the floor.
+        self.loss_floor = float(np.sum((LOG_FLOOR * width) ** 2))
+        self._std_floor = LOG_FLOOR * width
         self.n_envs, self.n_probes, self.n_phases = int(n_envs), int(n_probes), fam.n_phases
         self.belief = ParticleFilter(
             variant.proxy, fam.low, fam.high, n_envs, variant.n_particles, resample=variant.resample
@@ -52,7 +132,10 @@ class EstimationEngine:
         self.last_fallback = np.zeros(n_envs, dtype=bool)
         self.control = np.zeros((n_envs, fam.n_phases))
         self._iu = np.triu_indices(fam.n_phases)
-        self._obs_low, self._obs_high = observation_bounds(variant)
+        # the log observation reads the flattened covariance: its diagonal and upper off-diagonal entries
+        self._off_diagonal = np.triu_indices(fam.n_phases, 1)
+        self._diagonal_flat = np.arange(fam.n_phases) * (fam.n_phases + 1)
+        self._off_diagonal_flat = self._off_diagonal[0] * fam.n_phases + self._off_diagonal[1]
         self._obs = np.zeros((self.n_envs, self._obs_low.size))
         self._action_shape = (self.n_envs, fam.n_phases)
         self._control_low = fam.control_low
@@ -119,7 +202,8 @@ class EstimationEngine:
         """Send one probe per active row (all rows by default). Returns ``(rewards, terminated)``.
 
         ``validated=True`` means ``actions`` are already controls from :meth:`controls_from_actions`.
-        Inactive rows draw nothing, keep their belief and get reward 0.
+        Inactive rows draw nothing, keep their belief and get reward 0. The reward is the drop of the
+        measure :data:`REWARDS` ``[self.reward]`` of the belief.
         """
         controls = actions if validated else self.controls_from_actions(actions)
         if active is None:  # every row: slices instead of index arrays (cheaper for a single env)
@@ -134,9 +218,10 @@ class EstimationEngine:
         if len(row_rngs):
             outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], row_rngs)
         belief = self.belief
-        trace_before = belief.covariance.trace(axis1=1, axis2=2)
+        measure = REWARDS[self.reward]
+        measure_before = measure(self)
         fallback = belief.update(controls, outcomes, rngs, active=active)
-        rewards = np.where(active, trace_before - belief.covariance.trace(axis1=1, axis2=2), 0.0)
+        rewards = np.where(active, measure_before - measure(self), 0.0)
         self.probes_used[rows] += 1
         self.last_outcome[rows] = outcomes[rows]
         self.last_fallback[rows] = fallback[rows]
@@ -145,12 +230,24 @@ class EstimationEngine:
 
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
-        """``[estimate (k), probes used / n_probes (1), covariance upper triangle]`` per row, float32."""
-        k, obs = self.n_phases, self._obs
+        """The observation of every row in the layout ``self.observation`` (:data:`OBSERVATIONS`), float32."""
+        k, obs, cov = self.n_phases, self._obs, self.belief.covariance
         obs[:, :k] = self.belief.mean
         np.divide(self.probes_used, self.n_probes, out=obs[:, k])
-        obs[:, k + 1:] = self.belief.covariance[:, self._iu[0], self._iu[1]]
-        # float32 rounding may step a hair over a bound that the float64 value respects.
+        if self.observation == "raw":
+            obs[:, k + 1:] = cov[:, self._iu[0], self._iu[1]]
+        else:
+            flat = cov.reshape(self.n_envs, k * k)
+            std = np.sqrt(flat[:, self._diagonal_flat])  # the two-pass moments keep variances >= 0
+            np.log(np.maximum(std, self._std_floor), out=obs[:, k + 1:2 * k + 1])
+            if k > 1:
+                i, j = self._off_diagonal
+                scale = std[:, i] * std[:, j]
+                correlations = obs[:, 2 * k + 1:]
+                correlations.fill(0.0)  # a collapsed phase (std 0) has covariance 0 with every other: 0
+                np.divide(flat[:, self._off_diagonal_flat], scale, out=correlations, where=scale > 0)
+        # float32 rounding (and, for correlations, float64 rounding) may step a hair over a bound that
+        # the exact value respects.
         out = obs.astype(np.float32)
         np.maximum(out, self._obs_low, out=out)
         return np.minimum(out, self._obs_high, out=out)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs
+from gymnasium.vector import AutoresetMode
+
+from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
 
 __all__ = ["FourArmEnv", "FourArmVectorEnv"]
 
@@ -25,7 +27,7 @@ class FourArmEnv(InterferometerEnv):
     twin ``-phi - 2c``, so a policy that holds ``theta`` close to a fixed point keeps a nearby twin).
 
     ## Observation Space
-    ``Box(float32, (10,))``
+    ``Box(float32, (10,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -37,12 +39,26 @@ class FourArmEnv(InterferometerEnv):
     (indices 4-9 are the upper triangle of the covariance, row by row). Values are rounded to float32
     and kept within these bounds (a float32 rounding over a bound is clipped back to it).
 
+    ``"log"``: the same estimate and clock, and the covariance on a scale of order one (the variances
+    shrink from about 0.8 to 1e-3 over an episode):
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0-2 | estimate (posterior mean of phi1, phi2, phi3) | 0 | pi |
+    | 3 | probes used / n_probes | 0 | 1 |
+    | 4-6 | log posterior standard deviations log sd(phi1), log sd(phi2), log sd(phi3) | log(1e-6 pi) | log(pi / 2) |
+    | 7, 8, 9 | posterior correlations Corr[1,2], Corr[1,3], Corr[2,3] | -1 | 1 |
+
+    A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
+    is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
+    exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
     ## Action Space
     ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,
     action +1 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
     ## Rewards
-    ``Tr Cov_before - Tr Cov_after``: the undiscounted return of an episode is ``Tr Cov_0 - Tr Cov_N``.
+    {rewards}
 
     ## Starting State
     The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
@@ -58,6 +74,9 @@ class FourArmEnv(InterferometerEnv):
 
     ## Arguments
     - ``n_probes`` (100): probes per episode.
+    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
+      (see Rewards).
+    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
     - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
       trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
@@ -81,25 +100,31 @@ class FourArmEnv(InterferometerEnv):
 
     family_name = "FourArm"
 
-    def __init__(self, *, n_probes: int = 100, update: str = "likelihood", device: Any = "ideal",
-                 n_particles: int = 1000, particles: str = "random", resample: bool | None = None,
+    def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_single(self._preset_family(), n_probes, render_mode,
+        self._init_single(self._preset_family(),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class FourArmVectorEnv(InterferometerVectorEnv):
-    """Native vector version of :class:`FourArmEnv` (same kwargs plus ``num_envs``); see its env card."""
+    __doc__ = vector_card(FourArmEnv)
 
     family_name = "FourArm"
 
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, update: str = "likelihood",
-                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
-                 render_mode: str | None = None, **kwargs: Any):
+    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None, render_mode: str | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, self._preset_family(), n_probes, render_mode,
+        self._init_vector(num_envs, autoreset_mode, self._preset_family(),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})

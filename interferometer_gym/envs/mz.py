@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from gymnasium.vector import AutoresetMode
+
 from ..families import FAMILY_SPECS
-from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs
+from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
 
 __all__ = ["MZEnv", "MZVectorEnv"]
 
@@ -21,7 +23,7 @@ class MZEnv(InterferometerEnv):
     from ``2 pi - phi``; on ``[0, pi]`` ``c = 0`` is enough. The bound is the shot-noise limit ``1/N``.
 
     ## Observation Space
-    ``Box(float32, (3,))``
+    ``Box(float32, (3,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -32,13 +34,26 @@ class MZEnv(InterferometerEnv):
     Values are rounded to float32 and kept within these bounds (a float32 rounding over a bound is
     clipped back to it; the float64 posterior itself always satisfies them).
 
+    ``"log"``: the posterior's spread on a scale of order one:
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0 | estimate (posterior mean of phi) | box low | box high |
+    | 1 | probes used / n_probes | 0 | 1 |
+    | 2 | log posterior standard deviation of phi | log(1e-6 width) | log(width / 2) |
+
+    A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
+    is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
+    exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
     ## Action Space
     ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``
     (action 0 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
     ## Rewards
-    ``Tr Cov_before - Tr Cov_after`` (here the posterior variance): the undiscounted return of an
-    episode is ``Var_0 - Var_N``.
+    Here ``Tr Cov`` is the posterior variance of phi.
+
+    {rewards}
 
     ## Starting State
     The truth ``phi`` is drawn uniformly from the box with ``self.np_random``, or fixed by
@@ -54,6 +69,9 @@ class MZEnv(InterferometerEnv):
 
     ## Arguments
     - ``n_probes`` (100): probes per episode.
+    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
+      (see Rewards).
+    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
     - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)``, ``"half"`` = ``[0, pi]``.
     - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
@@ -79,26 +97,33 @@ class MZEnv(InterferometerEnv):
     family_name = "MZ"
 
     def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
-                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 reward: str = "trace", observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
+                 visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_single(self._preset_family(phase_range), n_probes, render_mode,
+        self._init_single(self._preset_family(phase_range),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class MZVectorEnv(InterferometerVectorEnv):
-    """Native vector version of :class:`MZEnv` (same kwargs plus ``num_envs``); see its env card."""
+    __doc__ = vector_card(MZEnv)
 
     family_name = "MZ"
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100,
-                 phase_range: str = FAMILY_SPECS["MZ"].default_range,
-                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
-                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+                 phase_range: str = FAMILY_SPECS["MZ"].default_range, reward: str = "trace",
+                 observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
+                 visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+                 **kwargs: Any):
         check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, self._preset_family(phase_range), n_probes, render_mode,
+        self._init_vector(num_envs, autoreset_mode, self._preset_family(phase_range),
+                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
