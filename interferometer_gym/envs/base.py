@@ -98,12 +98,25 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``docs/own-interferometer.md`` for a worked example.
 
     ## Observation Space
-    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in both layouts, picked by ``observation=``. ``"raw"``
-    (default): the estimate (posterior mean, within the box), probes used / n_probes (0 to 1), and the
-    upper triangle of the posterior covariance row by row (variances 0 to ``width_i^2 / 4``, covariances
-    within ``+-width_i width_j / 4``). ``"log"``: the estimate, probes used / n_probes, the log posterior
-    standard deviations (``k`` entries, ``log(1e-6 width_i)`` to ``log(width_i / 2)``), then the posterior
-    correlations ``Corr[i, j]``, ``i < j`` row by row (``-1`` to ``1``).
+    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in both layouts, picked by ``observation=``; ``width_i`` is
+    ``high_i - low_i``. ``"raw"`` (default):
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0 to k-1 | estimate (posterior mean of phi_i) | low_i | high_i |
+    | k | probes used / n_probes | 0 | 1 |
+    | k+1 on | upper triangle of the posterior covariance, row by row: Cov[i,i] | 0 | width_i^2 / 4 |
+    | | ... and Cov[i,j], i < j | -width_i width_j / 4 | width_i width_j / 4 |
+
+    ``"log"``:
+
+    | index | observation | min | max |
+    |---|---|---|---|
+    | 0 to k-1 | estimate (posterior mean of phi_i) | low_i | high_i |
+    | k | probes used / n_probes | 0 | 1 |
+    | k+1 to 2k | log posterior standard deviation of phi_i | log(1e-6 width_i) | log(width_i / 2) |
+    | 2k+1 on | posterior correlations Corr[i,j], i < j, row by row | -1 | 1 |
+
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds.

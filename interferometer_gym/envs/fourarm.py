@@ -39,8 +39,8 @@ class FourArmEnv(InterferometerEnv):
     (indices 4-9 are the upper triangle of the covariance, row by row). Values are rounded to float32
     and kept within these bounds (a float32 rounding over a bound is clipped back to it).
 
-    ``"log"``: the same estimate and clock, and the covariance on a scale of order one (the variances
-    shrink from about 0.8 to 1e-3 over an episode):
+    ``"log"``: the same estimate and probe fraction, and the covariance on a scale of order one (each
+    variance starts at ``pi^2 / 12`` and shrinks by orders of magnitude over an episode):
 
     | index | observation | min | max |
     |---|---|---|---|
