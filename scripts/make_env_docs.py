@@ -15,19 +15,21 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
+from interferometer_gym.envs.base import vector_section
 from interferometer_gym.files import page_text, write_page
 from interferometer_gym.physics import MachZehnder
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "envs"
 COMMAND = "scripts/make_env_docs.py"
-NOTE = "It is made from the env class docstring: edit the docstring, not this page."
+NOTE = ("It is made from the env class docstring and the vector env section "
+        "(`interferometer_gym.envs.base.vector_section`): edit those, not this page.")
 #: The env ids with a card, and the kwargs of the env its header describes (the presets: none).
 CARDS = {**{env_id: {} for env_id in interferometer_gym.ENV_IDS},
          interferometer_gym.GENERAL_ENV_ID: {"model": MachZehnder(), "low": 0.0, "high": np.pi}}
 
 
 def env_card(env_id: str, kwargs: dict) -> str:
-    """The Markdown env card of a registered id (below its title), from its entry point's class docstring."""
+    """The Markdown env card of a registered id (below its title): its class docstring and the vector env's section."""
     spec = gym.spec(env_id)
     module_name, class_name = spec.entry_point.split(":")
     cls = getattr(__import__(module_name, fromlist=[class_name]), class_name)
@@ -38,13 +40,13 @@ def env_card(env_id: str, kwargs: dict) -> str:
         f"`gymnasium.make(\"interferometer_gym:{env_id}\")` -> `{module_name}.{class_name}`; native vector env: "
         f"`gymnasium.make_vec(\"interferometer_gym:{env_id}\", num_envs=n, vectorization_mode=\"vector_entry_point\")`.\n\n"
         f"| | |\n|---|---|\n"
-        f"| Observation space | `Box({env.observation_space.dtype}, shape {env.observation_space.shape})` |\n"
+        f"| Observation space (both layouts) | `Box({env.observation_space.dtype}, shape {env.observation_space.shape})` |\n"
         f"| Action space | `{env.action_space}` |\n"
         f"| Bound per probe (Tr F_Q^-1) | {env.unwrapped.bound:g} |\n\n"
         f"{example}"
     )
     env.close()
-    return header + body
+    return header + body.strip() + "\n\n" + vector_section(cls) + "\n"
 
 
 def main() -> int:
