@@ -270,8 +270,8 @@ def test_format_version_must_be_exactly_a_supported_integer(calibration_file, ve
 
 
 @pytest.mark.parametrize("change, problem", [
-    ({"family": "Sagnac"}, "family must be one of \['FourArm', 'MZ'\]"),
-    ({"family": ["MZ"]}, "family must be one of \['FourArm', 'MZ'\]"),
+    ({"family": "Sagnac"}, r"family must be one of \['FourArm', 'MZ'\]"),
+    ({"family": ["MZ"]}, r"family must be one of \['FourArm', 'MZ'\]"),
     ({"points_per_axis": 1e300}, r"metadata describes 1e\+300 grid points \(1e\+300 per axis\), but there are 100"),
     ({"points_per_axis": "100"}, "points_per_axis an integer"),
     ({"points_per_axis": 50}, "metadata describes 50 grid points"),
