@@ -10,7 +10,9 @@ of its metadata. :func:`baselines.load_agent` reads them back.
 
 from __future__ import annotations
 
+import importlib
 import json
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -23,9 +25,11 @@ from interferometer_gym.evaluation import jsonable
 
 __all__ = [
     "AGENT_CLASSES",
+    "LAZY_AGENT_CLASSES",
     "Agent",
     "RandomAgent",
     "ZeroAgent",
+    "agent_class",
     "check_variant",
     "controls_from_actions",
     "env_metadata",
@@ -37,8 +41,11 @@ __all__ = [
     "variant_kwargs",
 ]
 
-#: Agent classes by their saved name; :meth:`Agent.load` looks the class up here.
+#: Agent classes by their saved name, filled as each subclass is defined; :func:`agent_class` reads it.
 AGENT_CLASSES: dict[str, type[Agent]] = {}
+#: Agents whose module imports heavy dependencies (torch, stable-baselines3): saved name -> "module:Class",
+#: imported by :func:`agent_class` only when such an agent is loaded, so ``import baselines`` stays light.
+LAZY_AGENT_CLASSES: dict[str, str] = {"ppo": "baselines.ppo:PPOAgent"}
 
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
@@ -113,11 +120,24 @@ def metadata_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-class Agent:
-    """Base class: the SB3-style ``predict``, metadata, and saving/loading.
+def agent_class(name: str) -> type[Agent]:
+    """The agent class saved under ``name``, importing its module first for :data:`LAZY_AGENT_CLASSES`."""
+    if name not in AGENT_CLASSES and name in LAZY_AGENT_CLASSES:
+        module, _, class_name = LAZY_AGENT_CLASSES[name].partition(":")
+        cls = getattr(importlib.import_module(module), class_name)  # defining it registered it
+        if AGENT_CLASSES.get(name) is not cls:
+            raise RuntimeError(f"{LAZY_AGENT_CLASSES[name]} does not register as agent {name!r}")
+    if name not in AGENT_CLASSES:
+        known = sorted(set(AGENT_CLASSES) | set(LAZY_AGENT_CLASSES))
+        raise ValueError(f"unknown agent {name!r}; known agents: {known}")
+    return AGENT_CLASSES[name]
 
-    Subclasses set ``name`` (the key in :data:`AGENT_CLASSES`), implement :meth:`act` on a batch,
-    :meth:`arrays` (what to save) and :meth:`from_arrays` (how to rebuild from it).
+
+class Agent(ABC):
+    """Abstract base class: the SB3-style ``predict``, metadata, and saving/loading.
+
+    Subclasses set ``name`` (the key in :data:`AGENT_CLASSES`) and implement the abstract methods
+    :meth:`act` on a batch, :meth:`arrays` (what to save) and :meth:`from_arrays` (how to rebuild from it).
     """
 
     name: ClassVar[str]
@@ -153,19 +173,19 @@ class Agent:
         actions = np.asarray(self.act(batch, deterministic), dtype=np.float32)
         return (actions[0] if single else actions), state
 
+    @abstractmethod
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         """Actions ``(n, k)`` in ``[-1, 1]`` for observations ``(n, obs_dim)``."""
-        raise NotImplementedError
 
     # -- saving -----------------------------------------------------------------------------------
+    @abstractmethod
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays that, with the metadata, rebuild this agent."""
-        raise NotImplementedError
 
     @classmethod
+    @abstractmethod
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> Agent:
         """Rebuild an agent from saved arrays and metadata (``env`` for agents that need the env's model)."""
-        raise NotImplementedError
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
         """Write ``path`` (``.npz``, arrays) and its ``.json`` metadata file; returns the ``.npz`` path."""
@@ -190,14 +210,15 @@ class Agent:
             if not p.is_file():
                 raise FileNotFoundError(f"agent file {p} does not exist (an agent is a .npz file and a .json file)")
         metadata = json.loads(meta_path.read_text())
-        name = metadata.get("agent")
-        if name not in AGENT_CLASSES:
-            raise ValueError(f"{meta_path} names unknown agent {name!r}; known agents: {sorted(AGENT_CLASSES)}")
+        try:
+            cls = agent_class(metadata.get("agent"))
+        except ValueError as err:
+            raise ValueError(f"{meta_path} names an {err}") from None
         if env is not None:
             check_variant(metadata, env_metadata(env), what=f"agent {path}")
         with np.load(path) as data:
             arrays = {k: data[k] for k in data.files}
-        return AGENT_CLASSES[name].from_arrays(metadata, arrays, env=env)
+        return cls.from_arrays(metadata, arrays, env=env)
 
     def __repr__(self) -> str:
         where = "/".join(str(self.metadata.get(k)) for k in VARIANT_KEYS if self.metadata.get(k) is not None)

@@ -1,6 +1,6 @@
 """The evaluation protocol: shipped truths, batched rollouts, metrics and the results JSON.
 
-Protocols (DESIGN.md section 7, documented in ``docs/protocol.md``):
+Protocols (``docs/design.md`` §7, documented in ``docs/protocol.md``):
 
 - ``core``: 100 truths, 30 repetitions each, N = 100 probes. FourArm truths uniform in
   ``[0.3, pi - 0.3]^3``; MZ truths uniform in ``[0.3, pi - 0.3]`` (``phase_range="half"``) or
@@ -13,8 +13,8 @@ The truths are drawn once from :data:`TRUTHS_SEED` by :func:`generate_truths` an
 episodes are seeded from :data:`EVALUATION_SEED` upwards (episode ``e`` gets ``seed + e``); training
 code uses seeds below ``10**6``, so evaluation never replays a training episode.
 
-Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any object with
-``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)`` and an optional
+Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`, an object
+with ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``, and an optional
 ``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``).
 """
 
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import jsonschema
@@ -44,6 +44,7 @@ __all__ = [
     "EVALUATION_SEED",
     "OUTLIER_FACTOR",
     "PROTOCOLS",
+    "Policy",
     "RESULTS_SCHEMA",
     "SCHEMA_VERSION",
     "SUMMARY_PROBES",
@@ -52,6 +53,7 @@ __all__ = [
     "VARIANT_FIELDS",
     "TruthSet",
     "check_agent_variant",
+    "check_policy",
     "describe_variant",
     "evaluate",
     "generate_truths",
@@ -67,6 +69,30 @@ __all__ = [
     "truths_path",
     "validate_results",
 ]
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the evaluator accepts: an object with a stable-baselines3-style ``predict``.
+
+    ``baselines`` agents, SB3 models (``PPO``, ...) and their policies all qualify. ``observation`` is a
+    batch ``(n, obs_dim)``; the returned actions have shape ``(n, k)`` in the action space ``[-1, 1]^k``.
+    """
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+def check_policy(agent: Any) -> None:
+    """Raise ``TypeError`` unless ``agent`` is a :class:`Policy` (has a callable ``predict``)."""
+    if not isinstance(agent, Policy) or not callable(agent.predict):
+        raise TypeError(f"the agent must have an SB3-style method predict(observation, state=None, "
+                        f"episode_start=None, deterministic=True) -> (actions, state); got {type(agent).__name__}")
+
 
 #: Published seed of the shipped truths.
 TRUTHS_SEED = 20_240_531
@@ -188,7 +214,7 @@ def _make_vector_env(env_id: str, num_envs: int, n_probes: int, env_kwargs: dict
 
 
 def rollout_qloss(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None,
     truths: np.ndarray,
@@ -209,7 +235,7 @@ def rollout_qloss(
 
 
 def rollout_info(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None,
     truths: np.ndarray,
@@ -225,6 +251,7 @@ def rollout_info(
     Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
     ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
     """
+    check_policy(agent)
     env_kwargs = dict(env_kwargs or {})
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
@@ -391,7 +418,7 @@ def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> Non
 
 # -- the protocol ---------------------------------------------------------------------------------
 def evaluate(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None = None,
     protocol: str = "core",
@@ -410,6 +437,7 @@ def evaluate(
     protocol for quick checks; the results record the sizes used and the leaderboard shows them.
     ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...).
     """
+    check_policy(agent)  # before building the env
     if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
         raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
     sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None

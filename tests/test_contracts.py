@@ -1,0 +1,116 @@
+"""Explicit contracts: the Agent ABC, the evaluator's Policy protocol, py.typed, and a light ``import baselines``."""
+
+from __future__ import annotations
+
+import inspect
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import baselines
+from baselines.agents import AGENT_CLASSES, LAZY_AGENT_CLASSES, Agent, RandomAgent, agent_class
+from interferometer_gym.evaluation import Policy, evaluate, rollout_info, rollout_qloss
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_python(code: str) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh interpreter with this checkout first on the path."""
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True,
+                          check=False, timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def test_import_baselines_loads_neither_torch_nor_sb3():
+    result = run_python("""
+        import sys
+        import baselines
+        heavy = sorted(m for m in ("torch", "stable_baselines3") if m in sys.modules)
+        assert not heavy, f"import baselines imported {heavy}"
+        baselines.SB3VecEnv  # first access imports the SB3 adapter
+        assert "stable_baselines3" in sys.modules
+    """)
+    assert result.returncode == 0, result.stderr
+
+
+def test_saved_ppo_agent_loads_without_importing_ppo_first():
+    result = run_python("""
+        import sys
+        import baselines
+        agent = baselines.load_agent("ppo", "FourArm-v0")
+        assert type(agent).__name__ == "PPOAgent" and "torch" in sys.modules
+        assert baselines.PPOAgent is type(agent)
+    """)
+    assert result.returncode == 0, result.stderr
+
+
+def test_every_public_name_of_baselines_resolves():
+    for name in baselines.__all__:
+        assert getattr(baselines, name) is not None
+    assert set(baselines.__all__) <= set(dir(baselines))
+    with pytest.raises(AttributeError, match="no attribute 'NoSuchAgent'"):
+        baselines.NoSuchAgent  # noqa: B018
+
+
+def test_lazy_agent_entries_name_the_registered_classes():
+    for name, target in LAZY_AGENT_CLASSES.items():
+        cls = agent_class(name)
+        assert cls.name == name and f"{cls.__module__}:{cls.__name__}" == target
+    with pytest.raises(ValueError, match=r"unknown agent 'nope'; known agents: \[.*'ppo'"):
+        agent_class("nope")
+
+
+def test_agent_is_abstract_and_every_registered_agent_is_concrete():
+    assert inspect.isabstract(Agent)
+    assert {"act", "arrays", "from_arrays"} <= Agent.__abstractmethods__
+    with pytest.raises(TypeError, match="abstract"):
+        Agent(3, 1, {})
+    for name in LAZY_AGENT_CLASSES:
+        agent_class(name)
+    assert AGENT_CLASSES and not [cls for cls in AGENT_CLASSES.values() if inspect.isabstract(cls)]
+
+    class NoAct(Agent):
+        def arrays(self):
+            return {}
+
+        @classmethod
+        def from_arrays(cls, metadata, arrays, env=None):
+            return cls(3, 1, metadata)
+
+    with pytest.raises(TypeError, match="act"):
+        NoAct(3, 1, {})
+
+
+def test_agents_and_sb3_style_objects_are_policies():
+    assert isinstance(RandomAgent(gym.spaces.Box(-1, 1, (3,)), seed=0), Policy)
+
+    class Predictor:
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(observation), 3), dtype=np.float32), state
+
+    assert isinstance(Predictor(), Policy)
+    assert not isinstance(object(), Policy)
+
+
+@pytest.mark.parametrize("call", [
+    lambda agent: rollout_info(agent, "FourArm-v0", None, np.full((1, 3), 1.0), 1, 0, n_probes=2),
+    lambda agent: rollout_qloss(agent, "FourArm-v0", None, np.full((1, 3), 1.0), 1, 0, n_probes=2),
+    lambda agent: evaluate(agent, "FourArm-v0", n_truths=2, repetitions=1, n_probes=2),
+], ids=["rollout_info", "rollout_qloss", "evaluate"])
+@pytest.mark.parametrize("agent", [object(), type("NotCallable", (), {"predict": 3})()], ids=["no_predict", "attr"])
+def test_evaluator_refuses_an_object_without_predict(call, agent):
+    with pytest.raises(TypeError, match=r"SB3-style method predict\(observation, state=None"):
+        call(agent)
+
+
+@pytest.mark.parametrize("package", ["interferometer_gym", "baselines"])
+def test_packages_ship_a_py_typed_marker(package: str):
+    tomllib = pytest.importorskip("tomllib")
+    assert (ROOT / package / "py.typed").is_file()
+    package_data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    assert "py.typed" in package_data[package]
