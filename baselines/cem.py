@@ -74,7 +74,8 @@ class MLPPolicy:
         self.features, self.n_probes, self.action_map, self.family = features, n_probes, action_map, family
         self.obs_dim, self.action_dim, self.hidden = int(obs_dim), int(action_dim), int(hidden)
         self.input_dim = feature_dim(self.obs_dim, features)
-        self.shapes = [(self.input_dim, self.hidden), (self.hidden,), (self.hidden, self.action_dim), (self.action_dim,)]
+        self.shapes = [(self.input_dim, self.hidden), (self.hidden,),
+                       (self.hidden, self.action_dim), (self.action_dim,)]
         self.n_params = sum(int(np.prod(s)) for s in self.shapes)
 
     def unpack(self, params: np.ndarray) -> list[np.ndarray]:
@@ -185,7 +186,8 @@ class CEMConfig:
         check_truth_margin(self.truth_margin)
         check_action_map(self.action_map)
         if self.init == "anchor" and self.action_map != "absolute":
-            raise ValueError("CEM init 'anchor' is for absolute actions; relative actions start at -estimate with mu_0 = 0")
+            raise ValueError("CEM init 'anchor' is for absolute actions; "
+                             "relative actions start at -estimate with mu_0 = 0")
         if not self.sigma0 > 0 or not self.extra_std >= 0:
             raise ValueError(f"sigma0 must be > 0 and extra_std >= 0, got {self.sigma0}, {self.extra_std}")
 
@@ -241,7 +243,8 @@ def train_cem(
 
     def current_agent(iterations_done: int) -> CEMAgent:
         budget = iterations_done * config.population * config.episodes
-        metadata = env_metadata(env, seed=seed, budget={"episodes": budget, "env_steps": budget * env.unwrapped.n_probes},
+        metadata = env_metadata(env, seed=seed,
+                                budget={"episodes": budget, "env_steps": budget * env.unwrapped.n_probes},
                                 env_kwargs=env_kwargs, config=asdict(config),
                                 wall_s=round(time.perf_counter() - start, 1))
         metadata.update(obs_dim=policy.obs_dim, action_dim=policy.action_dim, features=policy.features,

@@ -22,10 +22,10 @@ def draw_observations():
     """
 
     def draw(model: InterferometerModel, truths: np.ndarray, n_steps: int, rng: np.random.Generator):
-        controls = -np.pi * rng.random((n_steps,) + truths.shape)
+        controls = -np.pi * rng.random((n_steps, *truths.shape))
         probs = model.probabilities(truths[None] + controls)
         cdf = np.cumsum(probs, axis=-1)
-        u = rng.random(cdf.shape[:-1] + (1,)) * cdf[..., -1:]
+        u = rng.random((*cdf.shape[:-1], 1)) * cdf[..., -1:]
         outcomes = np.minimum((cdf <= u).sum(axis=-1), model.n_outcomes - 1)
         return controls, outcomes
 

@@ -149,7 +149,8 @@ def test_anchor_features_give_the_action_of_minus_the_estimate():
     obs = np.concatenate([[0.5, 1.5, 3.0, 0.4], np.eye(3)[np.triu_indices(3)]])
     features = policy_features(obs[None], 3, "log_cov_clock_anchor", n_probes=10)[0]
     np.testing.assert_allclose(features[:16], policy_features(obs[None], 3, "log_cov_clock", n_probes=10)[0])
-    assert features.size == feature_dim(10, "log_cov_clock_anchor") == 19 and feature_dim(3, "log_cov_clock_anchor") == 10
+    assert features.size == feature_dim(10, "log_cov_clock_anchor") == 19
+    assert feature_dim(3, "log_cov_clock_anchor") == 10
     action = 2 / (1 + np.exp(-features[16:])) - 1  # the network's output map, 2 sigmoid - 1
     controls = (action - 1) * np.pi / 2  # FourArm's affine action -> control map onto [-pi, 0]
     np.testing.assert_allclose(controls, -np.clip(obs[:3], ANCHOR_MARGIN, np.pi - ANCHOR_MARGIN))

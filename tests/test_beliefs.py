@@ -109,7 +109,7 @@ def test_zero_likelihoods_never_give_nan_and_flag_exactly_the_vanishing_rows(tab
     pf.reset([0, 1], np.linspace(0.1, 0.9, 5)[None, :, None].repeat(2, axis=0))
     likelihoods = [proxy.table[list(pair)] for pair in outcomes]
     expected, expected_flags = expected_updates(likelihoods, 5)
-    for pair, flags in zip(outcomes, expected_flags):
+    for pair, flags in zip(outcomes, expected_flags, strict=True):
         fallback = pf.update(np.zeros((2, 1)), np.array(pair))
         np.testing.assert_array_equal(fallback, flags)
         check_weights_valid(pf)

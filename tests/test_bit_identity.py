@@ -85,7 +85,7 @@ def vector_rollout(env_id: str, kwargs: dict[str, Any], steps: int) -> dict[str,
     out["obs"].append(obs)
     for _ in range(steps):
         actions = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
-        obs, reward, terminated, truncated, info = env.step(actions)
+        obs, reward, terminated, _truncated, info = env.step(actions)
         out["obs"].append(obs)
         out["reward"].append(reward)
         out["terminated"].append(terminated)

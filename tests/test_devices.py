@@ -37,7 +37,7 @@ def reference_probabilities(chip: ImperfectChip, theta: np.ndarray) -> np.ndarra
     """Brute force from the full 4x4 unitary: permanents for bosons, summed probabilities for distinguishable."""
     effective = theta @ chip.crosstalk.T + chip.arm_offsets
     first, second = chip.quarters
-    probs = np.empty(theta.shape[:-1] + (10,))
+    probs = np.empty((*theta.shape[:-1], 10))
     for b, phases in enumerate(effective):
         u = second @ np.diag(np.exp(1j * np.r_[0.0, phases])) @ first
         for d, (k, m) in enumerate(FOURARM_OUTCOME_PAIRS):

@@ -62,7 +62,8 @@ def test_readme_install_and_test_commands_match_ci():
 @functools.cache
 def script_help(script: str) -> str:
     """``python <script> --help`` output (for options the source builds rather than spells out)."""
-    return subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True, check=False).stdout
+    return subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True, text=True,
+                          check=False).stdout
 
 
 def test_doc_commands_name_existing_scripts_and_options():
@@ -87,7 +88,7 @@ def test_readme_usage_example_runs():
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.DOTALL)
     assert blocks, "README has no Python example"
     namespace: dict = {}
-    exec(compile(blocks[0], "README.md", "exec"), namespace)  # noqa: S102 (runs the docs' example)
+    exec(compile(blocks[0], "README.md", "exec"), namespace)  # runs the docs' example
     assert namespace["info"]["probes_used"] == 100 and namespace["terminated"]
 
 
@@ -107,6 +108,6 @@ def test_lab_data_walkthrough_runs(tmp_path: Path, monkeypatch):
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "lab-data.md").read_text(), re.DOTALL)
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
-    exec(compile("\n".join(blocks), "docs/lab-data.md", "exec"), namespace)  # noqa: S102 (runs the docs' example)
+    exec(compile("\n".join(blocks), "docs/lab-data.md", "exec"), namespace)  # runs the docs' example
     assert (tmp_path / "lab_qloss.png").exists() and (tmp_path / "lab_cem.npz").exists()
     assert namespace["info"]["probes_used"] == 100

@@ -42,7 +42,7 @@ def make(case: tuple[str, dict], **extra) -> gym.Env:
 
 def random_actions(env_space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return rng.uniform(-1.0, 1.0, (n,) + env_space.shape).astype(np.float32)
+    return rng.uniform(-1.0, 1.0, (n, *env_space.shape)).astype(np.float32)
 
 
 def rollout(env: gym.Env, actions: np.ndarray, seed: int | None) -> list:
@@ -65,7 +65,7 @@ def assert_same(a, b) -> None:
             assert_same(a[key], b[key])
     elif isinstance(a, (tuple, list)):
         assert len(a) == len(b)
-        for x, y in zip(a, b):
+        for x, y in zip(a, b, strict=True):
             assert_same(x, y)
     else:
         np.testing.assert_array_equal(a, b)
@@ -277,7 +277,8 @@ def test_bad_vector_actions_raise_before_any_state_changes():
     envs = gym.make_vec("FourArm-v0", num_envs=2, vectorization_mode="vector_entry_point")
     envs.reset(seed=0)
     before = envs.unwrapped.engine.belief.weights.copy()
-    for message, action in {"NaN": np.full((2, 3), np.nan), "shape": np.zeros(3), r"\[-1, 1\]": -np.full((2, 3), 2.0)}.items():
+    bad_actions = {"NaN": np.full((2, 3), np.nan), "shape": np.zeros(3), r"\[-1, 1\]": -np.full((2, 3), 2.0)}
+    for message, action in bad_actions.items():
         with pytest.raises(ValueError, match=message):
             envs.step(action)
     np.testing.assert_array_equal(envs.unwrapped.engine.belief.weights, before)

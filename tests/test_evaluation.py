@@ -217,7 +217,7 @@ def test_same_evaluation_twice_gives_identical_json():
 
 
 def test_evaluation_seeds_are_disjoint_from_training_seeds():
-    with pytest.raises(ValueError, match="10\\*\\*6|1000000"):
+    with pytest.raises(ValueError, match=r"10\*\*6|1000000"):
         evaluate(TrackingAgent(), "FourArm-v0", {"n_particles": 64}, "core", seed=123, **TINY)
 
 
@@ -296,7 +296,7 @@ def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
     with pytest.raises(ValueError, match="results to save"):
         save_results(broken, tmp_path / "broken.json")
     (tmp_path / "bad.json").write_text(json.dumps(broken))
-    with pytest.raises(ValueError, match="bad.json is not a valid results file: at env"):
+    with pytest.raises(ValueError, match=r"bad\.json is not a valid results file: at env"):
         load_results(tmp_path / "bad.json")
     (tmp_path / "garbage.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
@@ -331,7 +331,7 @@ def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
     data = json.loads((FIXTURES / "mz_zero.json").read_text())
     del data["agent"]
     (results / "entry.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="entry.json is not a valid results file"):
+    with pytest.raises(ValueError, match=r"entry\.json is not a valid results file"):
         leaderboard.build(results, tmp_path / "lb.md", tmp_path / "lb.png")
 
 
@@ -358,4 +358,4 @@ def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path,
     with pytest.raises(SystemExit, match="exists"):
         evaluate_script.main(argv)
     with pytest.raises(SystemExit, match="MZ-v0 only"):
-        evaluate_script.main(argv[:4] + ["--phase-range", "half", "--out", str(tmp_path / "x.json")])
+        evaluate_script.main([*argv[:4], "--phase-range", "half", "--out", str(tmp_path / "x.json")])

@@ -57,7 +57,7 @@ def test_nearest_lookup_equals_direct_grid_lookup(periodic):
     np.testing.assert_array_equal(proxy(theta, outcomes), expected)
     # The filter's path: particles prepared once, control added per probe.
     particles = grid_points_in_box(grid, np.zeros(3), np.full(3, np.pi))
-    particles = np.broadcast_to(particles, (4,) + particles.shape)
+    particles = np.broadcast_to(particles, (4, *particles.shape))
     controls = rng.uniform(-np.pi, 0.0, (4, 3))
     np.testing.assert_array_equal(proxy.evaluate(proxy.prepare(particles), controls, outcomes),
                                   table[outcomes[:, None], grid.nearest_index(particles + controls[:, None])])
@@ -202,8 +202,8 @@ def test_surrogate_gradients_and_fisher(tmp_path):
     theta = np.random.default_rng(1).uniform(-np.pi, np.pi, (6, 3))
     grads = surrogate.probability_gradients(theta)
     eps = 1e-6
-    numeric = np.stack([(surrogate.probabilities(theta + eps * e) - surrogate.probabilities(theta - eps * e)) / (2 * eps)
-                        for e in np.eye(3)], axis=-1)
+    numeric = np.stack([(surrogate.probabilities(theta + eps * e) - surrogate.probabilities(theta - eps * e))
+                        / (2 * eps) for e in np.eye(3)], axis=-1)
     np.testing.assert_allclose(grads, numeric, atol=1e-7)
     fisher = surrogate.fisher_information(theta)
     assert fisher.shape == (6, 3, 3) and np.all(np.linalg.eigvalsh(fisher) > -1e-12)
@@ -245,7 +245,7 @@ def test_learned_variants_are_deterministic_and_vector_equals_single(env_id, kwa
     n_envs, n_steps = 3, 12
     vec = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", n_probes=n_steps, **kwargs)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (n_steps,) + vec.action_space.shape).astype(np.float32)
+    actions = rng.uniform(-1, 1, (n_steps, *vec.action_space.shape)).astype(np.float32)
     obs, _ = vec.reset(seed=10)
     vec_obs = [obs]
     for a in actions:

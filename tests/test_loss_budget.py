@@ -110,7 +110,7 @@ def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):
     import gymnasium as gym
 
     agent = make_agent("random", gym.make("FourArm-v0"), seed=0)
-    with pytest.raises(ValueError, match="known model.*imperfect"):
+    with pytest.raises(ValueError, match=r"known model.*imperfect"):
         budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "imperfect"})
     with pytest.raises(ValueError, match="reference_particles"):
         budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"}, reference_particles=0)

@@ -86,9 +86,9 @@ def test_fourarm_agrees_with_permanent_formula():
         np.testing.assert_allclose(fourarm_unitary(theta), u, atol=1e-14)
         np.testing.assert_allclose(u @ u.conj().T, np.eye(4), atol=1e-14)
         expected = []
-        for k, l in FOURARM_OUTCOME_PAIRS:
-            occupation = np.bincount([k, l], minlength=4)
-            sub = u[np.ix_([k, l], [2, 3])]
+        for pair in FOURARM_OUTCOME_PAIRS:  # output modes (k, l)
+            occupation = np.bincount(pair, minlength=4)
+            sub = u[np.ix_(pair, [2, 3])]
             expected.append(abs(permanent(sub)) ** 2 / np.prod([factorial(n) for n in occupation]))
         np.testing.assert_allclose(FOURARM.probabilities(theta), expected, atol=1e-14)
 
@@ -101,7 +101,8 @@ def test_likelihood_picks_one_outcome_per_row(ideal_model):
     expected = np.array([[probs[i, j, outcomes[i, j]] for j in range(7)] for i in range(4)])
     np.testing.assert_array_equal(ideal_model.likelihood(theta, outcomes), expected)
     # One outcome per batch row, broadcast over the particles of that row.
-    np.testing.assert_array_equal(ideal_model.likelihood(theta, outcomes[:, :1]), probs[np.arange(4), :, outcomes[:, 0]])
+    np.testing.assert_array_equal(ideal_model.likelihood(theta, outcomes[:, :1]),
+                                  probs[np.arange(4), :, outcomes[:, 0]])
 
 
 # --- bad input -----------------------------------------------------------------------------------
@@ -164,8 +165,8 @@ def test_mz_fisher_closed_form():
         closed = v**2 * np.sin(theta[:, 0]) ** 2 / (1 - v**2 * np.cos(theta[:, 0]) ** 2)
         np.testing.assert_allclose(model.fisher_information(theta)[:, 0, 0], closed, atol=1e-12)
         # and the generic sum over outcomes of (dP/dtheta)^2 / P
-        np.testing.assert_allclose(InterferometerModel.fisher_information(model, theta), model.fisher_information(theta),
-                                   atol=1e-12)
+        np.testing.assert_allclose(InterferometerModel.fisher_information(model, theta),
+                                   model.fisher_information(theta), atol=1e-12)
 
 
 # --- quantum and classical bounds ----------------------------------------------------------------

@@ -101,7 +101,7 @@ def test_native_filter_equals_smc_updater(ideal_model, draw_observations):
     updaters = [qinfer_updater(qmodel, particles[b]) for b in range(n_envs)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qinfer.ApproximationWarning)  # "small n_ess" notes; no resampling here
-        for c, d in zip(controls, outcomes):
+        for c, d in zip(controls, outcomes, strict=True):
             pf.update(c, d)
             for b, updater in enumerate(updaters):
                 updater.update(int(d[b]), qmodel.expparams(c[b]))
