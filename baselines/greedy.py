@@ -12,7 +12,7 @@ finite when the posterior collapses.
 Why fresh candidates: with one fixed candidate set the greedy choice repeats the same control
 while the estimate is steady, and probes at a single setting cannot resolve the ambiguous
 (bimodal) posteriors of the four-arm device; the strict mean then grows with N. Redrawing them
-reproduces the reference figures of DESIGN.md §8.
+reproduces the reference figures of docs/design.md §8.
 """
 
 from __future__ import annotations

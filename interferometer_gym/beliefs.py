@@ -1,4 +1,4 @@
-"""Batched particle filters over the unknown phases (DESIGN.md §5).
+"""Batched particle filters over the unknown phases (docs/design.md §5.2).
 
 :class:`ParticleFilter` holds ``B`` independent posteriors, one per environment, each a cloud of
 ``M`` particles of ``k`` phases in an estimation box. It only ever talks to a

@@ -1,4 +1,4 @@
-"""Calibration data: a grid of settings x outcome counts, its file formats and its collection (DESIGN.md §4).
+"""Calibration data: a grid of settings x outcome counts, its file formats and its collection (docs/design.md §4).
 
 A calibration data set is what an experimentalist records on a device: at each setting ``theta_j``
 of a regular grid, the device is probed ``r`` times and the outcome counts ``counts[j, d]`` are kept.

@@ -1,4 +1,4 @@
-"""Devices: where outcomes come from (DESIGN.md §2).
+"""Devices: where outcomes come from (docs/design.md §2).
 
 A device turns settings ``theta = phi + c`` into outcome probabilities and samples outcomes with
 generators passed in (one per batch row, so a batch of envs draws exactly what the single envs
@@ -87,7 +87,7 @@ class DeviceLikelihood(LikelihoodProxy):
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
 
 
-# -- imperfect chips (DESIGN.md §3): stand-ins for real hardware -----------------------------------
+# -- imperfect chips (docs/design.md §3.4): stand-ins for real hardware ------------------------------
 
 #: Seed of the project's one published imperfect chip (``device="imperfect"``).
 CHIP_SEED = 2024
@@ -130,7 +130,7 @@ def _check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.nda
 
 
 class ImperfectChip(Device):
-    """A four-arm chip whose true likelihood differs from the ideal model (DESIGN.md §3).
+    """A four-arm chip whose true likelihood differs from the ideal model (docs/design.md §3.4).
 
     ``U(theta) = Q2 diag(exp(i (0, theta_eff))) Q1`` with each quarter from :func:`quarter_unitary`
     and ``theta_eff = crosstalk @ theta + arm_offsets``. The settings ``theta = phi + c`` are all set

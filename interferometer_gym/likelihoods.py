@@ -1,7 +1,7 @@
 """Likelihood proxies: the one seam between beliefs and everything that knows ``P(d | theta)``.
 
 A proxy is a batched function ``(theta of shape (B, M, k), outcomes of shape (B,)) -> (B, M)``
-returning values proportional to ``P(d_b | theta_bm)`` (DESIGN.md §2). Beliefs call it through two
+returning values proportional to ``P(d_b | theta_bm)`` (docs/design.md §5). Beliefs call it through two
 hooks so that a proxy can cache per-particle work while particles stay put:
 
 - ``prepare(particles)`` once per particle move (reset, resampling), or ``prepare_rows`` for the

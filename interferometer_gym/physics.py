@@ -1,7 +1,7 @@
-"""Pure, vectorised physics of the two interferometers (DESIGN.md §3).
+"""Pure, vectorised physics of the two interferometers (docs/design.md §3).
 
 Every function takes device settings ``theta = phi + c`` of shape ``(..., k)`` (k phases) and is
-free of state and randomness. Outcome probabilities come in the outcome order of DESIGN.md §3.
+free of state and randomness. Outcome probabilities come in the outcome order of docs/design.md §3.
 
 - :class:`MachZehnder`: one phase, outcomes ``d in {0, 1}``, ``P(0|theta) = (1 + V cos theta) / 2``.
 - :class:`FourArmInterferometer`: three phases, two photons in modes 2 and 3, ten outcomes

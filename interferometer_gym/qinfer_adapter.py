@@ -1,4 +1,4 @@
-"""QInfer adapter: the paper's reference particle filter on the project's physics (DESIGN.md §5).
+"""QInfer adapter: the paper's reference particle filter on the project's physics (docs/design.md §5.2).
 
 ``qinfer`` 1.0 (the last release on PyPI) predates NumPy 2 and SciPy 1.14. Importing this module
 imports it with three compatibility fixes, each confined to qinfer's own module objects; the user's

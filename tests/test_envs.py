@@ -1,4 +1,4 @@
-"""The env contract of MZ-v0 and FourArm-v0 (DESIGN.md §6, issue 2): checkers, seeding, pickling,
+"""The env contract of MZ-v0 and FourArm-v0 (docs/design.md §6, issue 2): checkers, seeding, pickling,
 vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
 and a short estimation run against the bound.
 

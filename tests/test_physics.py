@@ -53,7 +53,7 @@ def test_fourarm_probabilities_are_a_distribution(theta):
 @settings(max_examples=60, deadline=None)
 @given(theta=settings_batch(3), shift=st.sampled_from([0.0, 2 * np.pi, -2 * np.pi]))
 def test_fourarm_exact_symmetry(theta, shift):
-    """P(d | phi1, phi2, phi3) = P(d | phi1 + pi, phi2, phi3 + pi) (DESIGN.md §3)."""
+    """P(d | phi1, phi2, phi3) = P(d | phi1 + pi, phi2, phi3 + pi) (docs/design.md §3.2)."""
     twin = theta + np.array([np.pi + shift, 0.0, np.pi])
     np.testing.assert_allclose(FOURARM.probabilities(twin), FOURARM.probabilities(theta), atol=1e-12)
 

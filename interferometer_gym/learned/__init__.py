@@ -1,4 +1,4 @@
-"""Learned updates (DESIGN.md §4): estimation from a recorded calibration grid instead of a model.
+"""Learned updates (docs/design.md §4): estimation from a recorded calibration grid instead of a model.
 
 - :class:`TableLikelihood`: a table over the calibration grid read at ``phi + c`` (nearest point or
   periodic multilinear interpolation); the NN posterior and the frequency baseline are this proxy.

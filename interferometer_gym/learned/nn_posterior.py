@@ -1,6 +1,6 @@
 """The paper's Bayesian NN posterior (after Nolan et al.): a classifier ``P_NN(theta_j | d)``.
 
-Architecture and training follow the paper (Methods, "Bayesian neural network"; DESIGN.md §4):
+Architecture and training follow the paper (Methods, "Bayesian neural network"; docs/design.md §4):
 input = the outcome ``d`` (one-hot), three hidden layers of 64 ReLU units (He-normal init, zero
 biases), a softmax over the ``M`` grid classes, categorical cross-entropy, Adam (learning rate
 1e-3), 60 epochs of 256 minibatches over all ``r M`` recorded events.

@@ -1,7 +1,7 @@
 """Table proxies: a table ``T[d, j]`` over a regular calibration grid, read at ``theta = phi + c``.
 
 The paper's NN posterior and its frequency baseline are both this proxy with different tables
-(DESIGN.md §2): ``P_NN(theta_j | d) / p(theta_j)`` and ``f[d, j]``. The table is read by one
+(docs/design.md §5): ``P_NN(theta_j | d) / p(theta_j)`` and ``f[d, j]``. The table is read by one
 lookup per particle:
 
 - ``"nearest"`` (the paper): the grid point nearest to ``theta``;
