@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -114,3 +115,22 @@ def test_packages_ship_a_py_typed_marker(package: str):
     assert (ROOT / package / "py.typed").is_file()
     package_data = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
     assert "py.typed" in package_data[package]
+
+
+def repository_texts() -> dict[str, str]:
+    """Tracked-style source and documentation files of the checkout (Python, Markdown, TOML), by relative path."""
+    paths = [p for ext in ("py", "md", "toml") for p in ROOT.rglob(f"*.{ext}")]
+    skip = {".git", ".venv", "venv", "build", "runs"}
+    return {str(p.relative_to(ROOT)): p.read_text() for p in paths if not skip & set(p.relative_to(ROOT).parts)}
+
+
+def test_design_citations_point_to_sections_of_docs_design():
+    headings = re.findall(r"^#{2,3} (\d+(?:\.\d+)?)\.? ", (ROOT / "docs" / "design.md").read_text(), re.MULTILINE)
+    texts = repository_texts()
+    cited = {(path, section) for path, text in texts.items() for section in re.findall(r"design\.md §([\d.]*\d)", text)}
+    assert cited, "nothing cites docs/design.md"
+    missing = sorted((path, section) for path, section in cited if section not in headings)
+    assert not missing, f"citations of sections docs/design.md does not have: {missing}"
+    this_file = str(Path(__file__).resolve().relative_to(ROOT))
+    outside = sorted(path for path, text in texts.items() if "DESIGN.md" in text and path != this_file)
+    assert not outside, f"files citing DESIGN.md, a file outside the repository: {outside}"
