@@ -1,5 +1,5 @@
 """Calibration data: a grid of settings x outcome counts, its file formats, its collection from a device and
-its replay as a device (:class:`RecordedDevice`) (DESIGN.md §4).
+its replay as a device (:class:`RecordedDevice`) (docs/design.md §4).
 
 A calibration data set is what an experimentalist records on a device: at each setting ``theta_j``
 of a regular grid, the device is probed ``r`` times and the outcome counts ``counts[j, d]`` are kept.

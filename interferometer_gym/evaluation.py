@@ -1,6 +1,6 @@
 """The evaluation protocol: shipped truths, batched rollouts, metrics and the results JSON.
 
-Protocols (DESIGN.md section 7, documented in ``docs/protocol.md``):
+Protocols (``docs/design.md`` §7, documented in ``docs/protocol.md``):
 
 - ``core``: 100 truths, 30 repetitions each, N = 100 probes. FourArm truths uniform in
   ``[0.3, pi - 0.3]^3``; MZ truths uniform in ``[0.3, pi - 0.3]`` (``phase_range="half"``) or
@@ -18,8 +18,8 @@ Any env, ``Interferometer-v0`` with a user model included, is evaluated with tru
 explicitly (``evaluate(..., truths=...)``, e.g. from :func:`draw_truths`, uniform in the box less
 :data:`CORE_MARGIN`).
 
-Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any object with
-``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)`` and an optional
+Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`, an object
+with ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``, and an optional
 ``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``).
 """
 
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import jsonschema
@@ -56,8 +56,10 @@ __all__ = [
     "TRUTHS_SEED",
     "TRUTH_SETS",
     "VARIANT_FIELDS",
+    "Policy",
     "TruthSet",
     "check_agent_variant",
+    "check_policy",
     "describe_variant",
     "draw_truths",
     "evaluate",
@@ -76,6 +78,30 @@ __all__ = [
     "truths_path",
     "validate_results",
 ]
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the evaluator accepts: an object with a stable-baselines3-style ``predict``.
+
+    ``baselines`` agents, SB3 models (``PPO``, ...) and their policies all qualify. ``observation`` is a
+    batch ``(n, obs_dim)``; the returned actions have shape ``(n, k)`` in the action space ``[-1, 1]^k``.
+    """
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+def check_policy(agent: Any) -> None:
+    """Raise ``TypeError`` unless ``agent`` is a :class:`Policy` (has a callable ``predict``)."""
+    if not isinstance(agent, Policy) or not callable(agent.predict):
+        raise TypeError(f"the agent must have an SB3-style method predict(observation, state=None, "
+                        f"episode_start=None, deterministic=True) -> (actions, state); got {type(agent).__name__}")
+
 
 #: Published seed of the shipped truths.
 TRUTHS_SEED = 20_240_531
@@ -198,7 +224,7 @@ def _make_vector_env(env_id: str, num_envs: int, n_probes: int, env_kwargs: dict
 
 
 def rollout_qloss(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None,
     truths: np.ndarray,
@@ -219,7 +245,7 @@ def rollout_qloss(
 
 
 def rollout_info(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None,
     truths: np.ndarray,
@@ -235,6 +261,7 @@ def rollout_info(
     Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
     ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
     """
+    check_policy(agent)
     env_kwargs = dict(env_kwargs or {})
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
@@ -425,7 +452,7 @@ def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> Non
 
 # -- the protocol ---------------------------------------------------------------------------------
 def evaluate(
-    agent: Any,
+    agent: Policy,
     env_id: str,
     env_kwargs: dict[str, Any] | None = None,
     protocol: str = "core",
@@ -447,6 +474,7 @@ def evaluate(
     ``truths`` (shape ``(n, k)``) replaces the shipped truth set, e.g. for ``Interferometer-v0`` with a
     user model (see :func:`draw_truths`); the metrics need the model's bound (``quantum_fisher_information``).
     """
+    check_policy(agent)  # before building the env
     if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
         raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
     sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None

@@ -195,7 +195,7 @@ def test_same_evaluation_twice_gives_identical_json():
 
 
 def test_evaluation_seeds_are_disjoint_from_training_seeds():
-    with pytest.raises(ValueError, match="10\\*\\*6|1000000"):
+    with pytest.raises(ValueError, match=r"10\*\*6|1000000"):
         evaluate(TrackingAgent(), "FourArm-v0", {"n_particles": 64}, "core", seed=123, **TINY)
 
 
@@ -262,7 +262,7 @@ def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
     with pytest.raises(ValueError, match="results to save"):
         save_results(broken, tmp_path / "broken.json")
     (tmp_path / "bad.json").write_text(json.dumps(broken))
-    with pytest.raises(ValueError, match="bad.json is not a valid results file: at env"):
+    with pytest.raises(ValueError, match=r"bad\.json is not a valid results file: at env"):
         load_results(tmp_path / "bad.json")
     (tmp_path / "garbage.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
