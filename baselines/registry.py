@@ -18,6 +18,7 @@ import interferometer_gym
 from interferometer_gym.envs.variants import FAMILIES
 
 from .agents import Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
+from .bayes_design import BayesRiskAgent, InfoGainAgent
 from .greedy import FisherGreedyAgent
 
 __all__ = [
@@ -41,6 +42,8 @@ SIMPLE_AGENTS = {
     "random": lambda env, seed: RandomAgent(env.action_space, seed),
     "zero": lambda env, seed: ZeroAgent(env),
     "fisher_greedy": lambda env, seed: FisherGreedyAgent(env, seed=seed),
+    "bayes_risk": lambda env, seed: BayesRiskAgent(env, seed=seed),
+    "info_gain": lambda env, seed: InfoGainAgent(env, seed=seed),
 }
 
 
@@ -103,7 +106,7 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
 
 
 def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
-    """Any agent by name for ``env``: a simple one (random, zero, fisher_greedy) or a pretrained one."""
+    """Any agent by name for ``env``: a simple one (random, zero, fisher_greedy, bayes_risk, info_gain) or a pretrained one."""
     if name in SIMPLE_AGENTS:
         return SIMPLE_AGENTS[name](env, seed)
     if name in TRAINED_AGENTS:

@@ -20,13 +20,15 @@ NN posterior, frequencies, surrogate) uses the same filter.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
 
 from .likelihoods import LikelihoodProxy, use_parallel
 
-__all__ = ["ParticleFilter", "grid_particles", "uniform_particles"]
+__all__ = ["BeliefView", "ParticleFilter", "grid_particles", "read_only", "uniform_particles"]
 
 
 @numba.njit(cache=True)
@@ -211,6 +213,31 @@ def grid_particles(low: np.ndarray, high: np.ndarray, points_per_axis: int) -> n
     return np.stack([g.ravel() for g in mesh], axis=-1)
 
 
+def read_only(array: np.ndarray) -> np.ndarray:
+    """A view of ``array`` that cannot be written through (the array itself stays writeable)."""
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+@dataclass(frozen=True)
+class BeliefView:
+    """What an agent may read of an env's belief: the estimator's own state, never the truth.
+
+    ``particles`` ``(B, M, k)``, ``weights`` ``(B, M)`` (normalised), ``mean`` ``(B, k)`` and
+    ``covariance`` ``(B, k, k)`` are read-only views of the filter's arrays (the single env has
+    ``B = 1``), current as of the last step; ``proxy`` is the likelihood proxy the filter updates
+    with, and ``family`` holds the estimation box and the control range.
+    """
+
+    particles: np.ndarray
+    weights: np.ndarray
+    mean: np.ndarray
+    covariance: np.ndarray
+    proxy: LikelihoodProxy
+    family: Any
+
+
 class ParticleFilter:
     """``B`` weighted particle clouds updated in one call by a likelihood proxy.
 
@@ -255,6 +282,11 @@ class ParticleFilter:
         self.covariance = np.zeros((self.n_envs, k, k))
         self.ess = np.full(self.n_envs, float(self.n_particles))
         self._prepared = self.proxy.prepare(self.particles)
+
+    def view(self, family: Any) -> BeliefView:
+        """A read-only :class:`BeliefView` of the clouds (``family``: the env's box and control range)."""
+        return BeliefView(read_only(self.particles), read_only(self.weights), read_only(self.mean),
+                          read_only(self.covariance), self.proxy, family)
 
     @property
     def log_weights(self) -> np.ndarray:

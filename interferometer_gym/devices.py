@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .calibration import CalibrationData
-from .likelihoods import LikelihoodProxy, ModelLikelihood
+from .likelihoods import LikelihoodProxy, ModelLikelihood, probabilities_at_candidates
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = [
@@ -85,6 +85,10 @@ class DeviceLikelihood(LikelihoodProxy):
         probs = self.device.probabilities(theta)
         idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """All outcomes in one call of the device's probabilities (the default would call it once per outcome)."""
+        return probabilities_at_candidates(self.device.probabilities, particles, controls, self.n_phases)
 
 
 # -- imperfect chips (DESIGN.md §3): stand-ins for real hardware -----------------------------------

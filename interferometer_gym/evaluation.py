@@ -14,8 +14,10 @@ episodes are seeded from :data:`EVALUATION_SEED` upwards (episode ``e`` gets ``s
 code uses seeds below ``10**6``, so evaluation never replays a training episode.
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any object with
-``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)`` and an optional
-``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``).
+``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``, an optional
+``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``) and an optional ``bind(env)``
+method, which the rollouts call with each vector env they create (belief-aware agents read
+``env.belief`` through it).
 """
 
 from __future__ import annotations
@@ -260,6 +262,8 @@ def rollout_info(
             if size not in envs:
                 envs[size] = _make_vector_env(env_id, size, n_probes, env_kwargs)
             env = envs[size]
+            if callable(getattr(agent, "bind", None)):  # belief-aware agents read the env they act in
+                agent.bind(env)
             obs, _ = env.reset(seed=[int(seed + e) for e in episodes],
                                options={"true_phase": truths[episodes // repetitions]})
             state, episode_start = None, np.ones(size, dtype=bool)

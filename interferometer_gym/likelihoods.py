@@ -22,7 +22,7 @@ import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
-__all__ = ["LikelihoodProxy", "ModelLikelihood"]
+__all__ = ["LikelihoodProxy", "ModelLikelihood", "check_candidate_shapes", "probabilities_at_candidates"]
 
 
 class LikelihoodProxy:
@@ -57,6 +57,54 @@ class LikelihoodProxy:
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         """Likelihood of ``outcomes`` (B,) at ``theta = particles + controls[:, None, :]``."""
         return self(prepared + controls[:, None, :], outcomes)
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """Every outcome's probability at ``theta = particles[b, m] + controls[b, j]``, shape ``(B, K, D, M)``.
+
+        ``particles`` has shape ``(B, M, k)``, ``controls`` (candidate settings per row) ``(B, K, k)``.
+        The layout is outcome-major so that sums over a row's particles read consecutive memory
+        (what experiment design on the particle cloud needs: :mod:`interferometer_gym.design`).
+
+        This default evaluates the proxy once per candidate and outcome through :meth:`prepare` and
+        :meth:`evaluate`, then normalises over the outcomes at each setting: a proxy that is only
+        proportional to ``P(d | theta)`` by a factor per outcome (the NN-posterior table
+        ``P_NN(theta | d) / p(theta)``) is read as if the outcomes were equally likely a priori.
+        Settings where every outcome has value 0 give 0 for all outcomes.
+        """
+        particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
+        n_envs, n_particles = particles.shape[:2]
+        n_candidates = controls.shape[1]
+        prepared = self.prepare(particles)
+        out = np.empty((n_envs, n_candidates, self.n_outcomes, n_particles))
+        for j in range(n_candidates):
+            control = np.ascontiguousarray(controls[:, j])
+            for d in range(self.n_outcomes):
+                out[:, j, d] = self.evaluate(prepared, control, np.full(n_envs, d, dtype=np.int64))
+        total = out.sum(axis=2, keepdims=True)
+        np.divide(out, total, out=out, where=total > 0)
+        out[np.broadcast_to(total == 0, out.shape)] = 0.0
+        return out
+
+
+def probabilities_at_candidates(probabilities: Any, particles: np.ndarray, controls: np.ndarray,
+                                n_phases: int) -> np.ndarray:
+    """:meth:`LikelihoodProxy.outcome_probabilities` from a function ``theta (..., k) -> P (..., D)`` of all outcomes."""
+    particles, controls = check_candidate_shapes(particles, controls, n_phases)
+    probs = probabilities(particles[:, None, :, :] + controls[:, :, None, :])  # (B, K, M, D)
+    return np.ascontiguousarray(np.swapaxes(probs, 2, 3))
+
+
+def check_candidate_shapes(particles: np.ndarray, controls: np.ndarray, n_phases: int) -> tuple[np.ndarray, np.ndarray]:
+    """``particles (B, M, k)`` and candidate ``controls (B, K, k)`` as finite contiguous float arrays, or ``ValueError``."""
+    particles = np.ascontiguousarray(particles, dtype=float)
+    controls = np.ascontiguousarray(controls, dtype=float)
+    if particles.ndim != 3 or particles.shape[2] != n_phases:
+        raise ValueError(f"particles must have shape (B, M, {n_phases}), got {particles.shape}")
+    if controls.ndim != 3 or controls.shape[0] != particles.shape[0] or controls.shape[2] != n_phases:
+        raise ValueError(f"controls must have shape ({particles.shape[0]}, K, {n_phases}), got {controls.shape}")
+    if not (np.isfinite(particles).all() and np.isfinite(controls).all()):
+        raise ValueError("particles and controls must be finite")
+    return particles, controls
 
 
 #: Batches with fewer particles (B x M) than this run the serial kernels. A threaded call costs a
@@ -149,20 +197,7 @@ def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
     n_outcomes = coef_re.shape[0]
     pr, pi = np.empty(10), np.empty(10)
     for n in range(theta.shape[0]):
-        r1, i1 = np.cos(theta[n, 0]), np.sin(theta[n, 0])
-        r2, i2 = np.cos(theta[n, 1]), np.sin(theta[n, 1])
-        r3, i3 = np.cos(theta[n, 2]), np.sin(theta[n, 2])
-        # the ten products e_j e_j' in FOURARM_PHASOR_PAIRS order
-        pr[0], pi[0] = 1.0, 0.0
-        pr[1], pi[1] = r1, i1
-        pr[2], pi[2] = r2, i2
-        pr[3], pi[3] = r3, i3
-        pr[4], pi[4] = r1 * r1 - i1 * i1, 2.0 * r1 * i1
-        pr[5], pi[5] = r1 * r2 - i1 * i2, r1 * i2 + i1 * r2
-        pr[6], pi[6] = r1 * r3 - i1 * i3, r1 * i3 + i1 * r3
-        pr[7], pi[7] = r2 * r2 - i2 * i2, 2.0 * r2 * i2
-        pr[8], pi[8] = r2 * r3 - i2 * i3, r2 * i3 + i2 * r3
-        pr[9], pi[9] = r3 * r3 - i3 * i3, 2.0 * r3 * i3
+        _phasor_products(theta[n], pr, pi)
         for d in range(n_outcomes):
             re, im = 0.0, 0.0
             for p in range(10):
@@ -171,7 +206,102 @@ def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
             out[n, d] = re * re + im * im
 
 
+@numba.njit(cache=True)
+def _phasor_products(theta, pr, pi):  # pragma: no cover
+    """The ten products ``e_j e_j'`` at one setting, in FOURARM_PHASOR_PAIRS order (``e_0 = 1``)."""
+    r1, i1 = np.cos(theta[0]), np.sin(theta[0])
+    r2, i2 = np.cos(theta[1]), np.sin(theta[1])
+    r3, i3 = np.cos(theta[2]), np.sin(theta[2])
+    pr[0], pi[0] = 1.0, 0.0
+    pr[1], pi[1] = r1, i1
+    pr[2], pi[2] = r2, i2
+    pr[3], pi[3] = r3, i3
+    pr[4], pi[4] = r1 * r1 - i1 * i1, 2.0 * r1 * i1
+    pr[5], pi[5] = r1 * r2 - i1 * i2, r1 * i2 + i1 * r2
+    pr[6], pi[6] = r1 * r3 - i1 * i3, r1 * i3 + i1 * r3
+    pr[7], pi[7] = r2 * r2 - i2 * i2, 2.0 * r2 * i2
+    pr[8], pi[8] = r2 * r3 - i2 * i3, r2 * i3 + i2 * r3
+    pr[9], pi[9] = r3 * r3 - i3 * i3, 2.0 * r3 * i3
+
+
+@numba.njit(cache=True, fastmath={"contract"})  # fused multiply-adds: half the instructions
+def _fourarm_candidates_row(particles, controls, coef_re, coef_im, out):  # pragma: no cover
+    """All outcome probabilities of one cloud at every candidate control: ``out[j, d, m]``.
+
+    ``A_d(x + c) = sum_p C[d, p] E_p(c) E_p(x)`` (a phasor product of a sum is the product of the
+    phasor products), so a candidate's coefficients ``G[d, p] = C[d, p] E_p(c)`` are formed once and
+    the loop over particles, innermost, is ten complex multiply-adds per outcome with no branch
+    (it vectorises).
+    """
+    n_particles = particles.shape[0]
+    er, ei = np.empty((10, n_particles)), np.empty((10, n_particles))
+    pr, pi = np.empty(10), np.empty(10)
+    for m in range(n_particles):
+        _phasor_products(particles[m], pr, pi)
+        er[:, m], ei[:, m] = pr, pi
+    e1r, e2r, e3r, e4r, e5r, e6r, e7r, e8r, e9r = er[1], er[2], er[3], er[4], er[5], er[6], er[7], er[8], er[9]
+    e1i, e2i, e3i, e4i, e5i, e6i, e7i, e8i, e9i = ei[1], ei[2], ei[3], ei[4], ei[5], ei[6], ei[7], ei[8], ei[9]
+    gr, gi = np.empty(10), np.empty(10)
+    for j in range(controls.shape[0]):
+        _phasor_products(controls[j], pr, pi)
+        for d in range(coef_re.shape[0]):
+            for p in range(10):
+                gr[p] = coef_re[d, p] * pr[p] - coef_im[d, p] * pi[p]
+                gi[p] = coef_re[d, p] * pi[p] + coef_im[d, p] * pr[p]
+            g0r, g1r, g2r, g3r, g4r, g5r, g6r, g7r, g8r, g9r = gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8], gr[9]
+            g0i, g1i, g2i, g3i, g4i, g5i, g6i, g7i, g8i, g9i = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5], gi[6], gi[7], gi[8], gi[9]
+            row = out[j, d]
+            for m in range(n_particles):
+                re = (g0r + g1r * e1r[m] - g1i * e1i[m] + g2r * e2r[m] - g2i * e2i[m] + g3r * e3r[m] - g3i * e3i[m]
+                      + g4r * e4r[m] - g4i * e4i[m] + g5r * e5r[m] - g5i * e5i[m] + g6r * e6r[m] - g6i * e6i[m]
+                      + g7r * e7r[m] - g7i * e7i[m] + g8r * e8r[m] - g8i * e8i[m] + g9r * e9r[m] - g9i * e9i[m])
+                im = (g0i + g1r * e1i[m] + g1i * e1r[m] + g2r * e2i[m] + g2i * e2r[m] + g3r * e3i[m] + g3i * e3r[m]
+                      + g4r * e4i[m] + g4i * e4r[m] + g5r * e5i[m] + g5i * e5r[m] + g6r * e6i[m] + g6i * e6r[m]
+                      + g7r * e7i[m] + g7i * e7r[m] + g8r * e8i[m] + g8i * e8r[m] + g9r * e9i[m] + g9i * e9r[m])
+                row[m] = re * re + im * im
+
+
+@numba.njit(cache=True)
+def _mz_candidates_row(particles, controls, visibility, out):  # pragma: no cover
+    """``out[j, 0, m] = (1 + V cos(x_m + c_j)) / 2`` and ``out[j, 1, m] = 1 - out[j, 0, m]``."""
+    n_particles = particles.shape[0]
+    cos_x, sin_x = np.empty(n_particles), np.empty(n_particles)
+    for m in range(n_particles):
+        cos_x[m], sin_x[m] = np.cos(particles[m, 0]), np.sin(particles[m, 0])
+    for j in range(controls.shape[0]):
+        half_vc, half_vs = 0.5 * visibility * np.cos(controls[j, 0]), 0.5 * visibility * np.sin(controls[j, 0])
+        bright, dark = out[j, 0], out[j, 1]
+        for m in range(n_particles):
+            fringe = half_vc * cos_x[m] - half_vs * sin_x[m]
+            bright[m] = 0.5 + fringe
+            dark[m] = 0.5 - fringe
+
+
 # Each kernel comes as a serial and a threaded loop over rows around the same row function.
+@numba.njit(cache=True)
+def _fourarm_candidates_serial(particles, controls, coef_re, coef_im, out):  # pragma: no cover
+    for b in range(out.shape[0]):
+        _fourarm_candidates_row(particles[b], controls[b], coef_re, coef_im, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _fourarm_candidates_parallel(particles, controls, coef_re, coef_im, out):  # pragma: no cover
+    for b in numba.prange(out.shape[0]):
+        _fourarm_candidates_row(particles[b], controls[b], coef_re, coef_im, out[b])
+
+
+@numba.njit(cache=True)
+def _mz_candidates_serial(particles, controls, visibility, out):  # pragma: no cover
+    for b in range(out.shape[0]):
+        _mz_candidates_row(particles[b], controls[b], visibility, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _mz_candidates_parallel(particles, controls, visibility, out):  # pragma: no cover
+    for b in numba.prange(out.shape[0]):
+        _mz_candidates_row(particles[b], controls[b], visibility, out[b])
+
+
 @numba.njit(cache=True)
 def _fourarm_serial(cos_p, sin_p, controls, outcomes, coef_re, coef_im, out):  # pragma: no cover
     for b in range(out.shape[0]):
@@ -278,6 +408,22 @@ class ModelLikelihood(LikelihoodProxy):
         else:
             kernel = _mz_parallel if parallel else _mz_serial
             kernel(cos_p, sin_p, controls, outcomes, self.model.visibility, out)
+        return out
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """As :meth:`LikelihoodProxy.outcome_probabilities`; compiled for the two ideal models."""
+        if not self.compiled:
+            return super().outcome_probabilities(particles, controls)
+        particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
+        n_envs, n_particles = particles.shape[:2]
+        out = np.empty((n_envs, controls.shape[1], self.n_outcomes, n_particles))
+        parallel = use_parallel(n_envs * controls.shape[1] * n_particles)
+        if isinstance(self.model, FourArmInterferometer):
+            kernel = _fourarm_candidates_parallel if parallel else _fourarm_candidates_serial
+            kernel(particles, controls, self._coef_re, self._coef_im, out)
+        else:
+            kernel = _mz_candidates_parallel if parallel else _mz_candidates_serial
+            kernel(particles, controls, self.model.visibility, out)
         return out
 
     def __repr__(self) -> str:

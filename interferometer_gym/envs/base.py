@@ -11,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..beliefs import BeliefView
 from .engine import EstimationEngine, observation_bounds
 from .variants import make_variant
 
@@ -41,6 +42,12 @@ class _Spaces:
         low, high = observation_bounds(self.variant)
         self._single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self._single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
+
+    @property
+    def belief(self) -> BeliefView:
+        """Read-only view of the particle filter (particles, weights, proxy, family; never the truth), for
+        belief-aware agents; through wrappers as ``env.unwrapped.belief``."""
+        return self.engine.belief.view(self.variant.family)
 
     @property
     def bound(self) -> float:

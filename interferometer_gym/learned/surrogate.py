@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..likelihoods import LikelihoodProxy
+from ..likelihoods import LikelihoodProxy, probabilities_at_candidates
 from .network_file import load_network, save_network
 
 __all__ = ["Features", "SurrogateLikelihood", "total_variation"]
@@ -211,6 +211,10 @@ class SurrogateLikelihood(LikelihoodProxy):
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """``P(d | theta)`` for every outcome, shape ``(..., D)`` (float64)."""
         return np.exp(self._log_probabilities(self._check(theta)))
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """All outcomes in one network pass (the default would run it once per outcome)."""
+        return probabilities_at_candidates(self.probabilities, particles, controls, self.n_phases)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         theta = self._check(theta)
