@@ -108,6 +108,7 @@ class CloudDesignAgent(Agent):
         self.lookahead, self.lookahead_candidates = int(lookahead), int(lookahead_candidates)
         self.family = native_env(env).variant.family
         self.rng = np.random.default_rng(seed)
+        self._buffers: tuple[np.ndarray, np.ndarray] | None = None
         self.bind(env)
         meta = {**env_metadata(env), "seed": seed, "budget": 0, "n_candidates": self.n_candidates,
                 "offsets": offsets.tolist(), "lookahead": self.lookahead,
@@ -135,16 +136,24 @@ class CloudDesignAgent(Agent):
     def scores(self, belief: Any, controls: np.ndarray) -> np.ndarray:
         """The design score ``(n, K)`` of every candidate (lower is better for the Bayes risk)."""
         n_envs, n_particles = belief.weights.shape
-        per_row = controls.shape[1] * belief.proxy.n_outcomes * n_particles
-        chunk = max(1, CHUNK_VALUES // per_row)
+        per_row = (controls.shape[1], belief.proxy.n_outcomes, n_particles)
+        chunk = min(n_envs, max(1, CHUNK_VALUES // int(np.prod(per_row))))
+        if self._buffers is None or self._buffers[0].shape != (chunk, *per_row):
+            # reused every probe: fresh megabytes per call cost more in page faults than the kernels
+            self._buffers = (np.empty((chunk, *per_row)), np.empty((chunk, *per_row)))
         out = np.empty(controls.shape[:2])
         for start in range(0, n_envs, chunk):
             rows = slice(start, min(start + chunk, n_envs))
+            size = rows.stop - rows.start
             particles, weights = belief.particles[rows], belief.weights[rows]
-            probs = belief.proxy.outcome_probabilities(particles, controls[rows])
-            one_step = self.utility(probs, weights, particles)
+            probs = belief.proxy.outcome_probabilities(particles, controls[rows], out=self._buffers[0][:size])
+            one_step = self.score_chunk(probs, weights, particles)
             out[rows] = one_step if self.lookahead == 1 else self._two_step(probs, weights, particles, one_step)
         return out
+
+    def score_chunk(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray) -> np.ndarray:
+        """The utility of one chunk of rows (``probs`` ``(n, K, D, M)``, ``weights`` ``(n, M)`` or ``(n, R, M)``)."""
+        return self.utility(probs, weights, particles)
 
     def _two_step(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
                   one_step: np.ndarray) -> np.ndarray:
@@ -156,7 +165,7 @@ class CloudDesignAgent(Agent):
         evidence = joint.sum(axis=-1)  # P(d1 | c1)
         posterior = np.where(evidence[..., None] > 0, joint / np.where(evidence > 0, evidence, 1.0)[..., None],
                              weights[:, None, None, :])
-        second = self.utility(probs, posterior.reshape(n, -1, n_particles), particles)  # (n, L D, K)
+        second = self.score_chunk(probs, posterior.reshape(n, -1, n_particles), particles)  # (n, L D, K)
         best_second = second.min(axis=-1).reshape(evidence.shape)
         out = np.full(one_step.shape, np.inf)
         out[rows, top] = (evidence * best_second).sum(axis=-1)
@@ -206,3 +215,6 @@ class InfoGainAgent(CloudDesignAgent):
     name = "info_gain"
     utility = staticmethod(information_gain)
     maximise = True
+
+    def score_chunk(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray) -> np.ndarray:
+        return self.utility(probs, weights, particles, work=self._buffers[1][: probs.shape[0]])

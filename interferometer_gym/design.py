@@ -25,7 +25,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .likelihoods import use_parallel
+from .likelihoods import output_array, use_parallel
 
 __all__ = ["expected_posterior_trace", "information_gain"]
 
@@ -125,7 +125,7 @@ def _information_parallel(probs, plogp, weights, out):  # pragma: no cover
 
 
 def _run(serial, parallel, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
-         entropy_terms: bool = False) -> np.ndarray:
+         entropy_terms: bool = False, work: np.ndarray | None = None) -> np.ndarray:
     probs = np.ascontiguousarray(probs, dtype=float)
     particles = np.ascontiguousarray(particles, dtype=float)
     weights = np.asarray(weights, dtype=float)
@@ -144,7 +144,11 @@ def _run(serial, parallel, probs: np.ndarray, weights: np.ndarray, particles: np
     out = np.empty((n_envs, weights.shape[1], n_candidates))
     kernel = parallel if use_parallel(n_envs * weights.shape[1] * n_candidates * n_particles) else serial
     if entropy_terms:  # p log p, with 0 log 0 = 0 (the smallest normal number stands in for 0 in the log)
-        kernel(probs, probs * np.log(np.maximum(probs, np.finfo(float).tiny)), weights, out)
+        plogp = output_array(work, probs.shape)
+        np.maximum(probs, np.finfo(float).tiny, out=plogp)
+        np.log(plogp, out=plogp)
+        np.multiply(plogp, probs, out=plogp)
+        kernel(probs, plogp, weights, out)
     else:
         kernel(probs, weights, particles, out)
     return out[:, 0] if single else out
@@ -159,9 +163,12 @@ def expected_posterior_trace(probs: np.ndarray, weights: np.ndarray, particles: 
     return _run(_trace_serial, _trace_parallel, probs, weights, particles)
 
 
-def information_gain(probs: np.ndarray, weights: np.ndarray, particles: np.ndarray) -> np.ndarray:
+def information_gain(probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
+                     work: np.ndarray | None = None) -> np.ndarray:
     """Mutual information (nats) between the next outcome and the phases at each candidate: ``(B, K)`` (or ``(B, R, K)``).
 
-    Arguments as for :func:`expected_posterior_trace` (``particles`` only fix the shapes).
+    Arguments as for :func:`expected_posterior_trace` (``particles`` only fix the shapes); ``work``, an
+    array like ``probs``, holds ``p log p`` (reused, it saves allocating that much memory per call).
     """
-    return _run(_information_serial, _information_parallel, probs, weights, particles, entropy_terms=True)
+    return _run(_information_serial, _information_parallel, probs, weights, particles, entropy_terms=True,
+                work=work)

@@ -86,9 +86,10 @@ class DeviceLikelihood(LikelihoodProxy):
         idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
 
-    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
         """All outcomes in one call of the device's probabilities (the default would call it once per outcome)."""
-        return probabilities_at_candidates(self.device.probabilities, particles, controls, self.n_phases)
+        return probabilities_at_candidates(self.device.probabilities, particles, controls, self.n_phases, out)
 
 
 # -- imperfect chips (DESIGN.md §3): stand-ins for real hardware -----------------------------------

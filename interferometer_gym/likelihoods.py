@@ -22,7 +22,7 @@ import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
-__all__ = ["LikelihoodProxy", "ModelLikelihood", "check_candidate_shapes", "probabilities_at_candidates"]
+__all__ = ["LikelihoodProxy", "ModelLikelihood", "check_candidate_shapes", "output_array", "probabilities_at_candidates"]
 
 
 class LikelihoodProxy:
@@ -58,12 +58,15 @@ class LikelihoodProxy:
         """Likelihood of ``outcomes`` (B,) at ``theta = particles + controls[:, None, :]``."""
         return self(prepared + controls[:, None, :], outcomes)
 
-    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
         """Every outcome's probability at ``theta = particles[b, m] + controls[b, j]``, shape ``(B, K, D, M)``.
 
         ``particles`` has shape ``(B, M, k)``, ``controls`` (candidate settings per row) ``(B, K, k)``.
         The layout is outcome-major so that sums over a row's particles read consecutive memory
         (what experiment design on the particle cloud needs: :mod:`interferometer_gym.design`).
+        ``out``, a C-contiguous float array of that shape, receives the result (a caller that asks every
+        probe saves allocating megabytes, and zeroing fresh pages, each time).
 
         This default evaluates the proxy once per candidate and outcome through :meth:`prepare` and
         :meth:`evaluate`, then normalises over the outcomes at each setting: a proxy that is only
@@ -75,7 +78,7 @@ class LikelihoodProxy:
         n_envs, n_particles = particles.shape[:2]
         n_candidates = controls.shape[1]
         prepared = self.prepare(particles)
-        out = np.empty((n_envs, n_candidates, self.n_outcomes, n_particles))
+        out = output_array(out, (n_envs, n_candidates, self.n_outcomes, n_particles))
         for j in range(n_candidates):
             control = np.ascontiguousarray(controls[:, j])
             for d in range(self.n_outcomes):
@@ -87,11 +90,23 @@ class LikelihoodProxy:
 
 
 def probabilities_at_candidates(probabilities: Any, particles: np.ndarray, controls: np.ndarray,
-                                n_phases: int) -> np.ndarray:
+                                n_phases: int, out: np.ndarray | None = None) -> np.ndarray:
     """:meth:`LikelihoodProxy.outcome_probabilities` from a function ``theta (..., k) -> P (..., D)`` of all outcomes."""
     particles, controls = check_candidate_shapes(particles, controls, n_phases)
-    probs = probabilities(particles[:, None, :, :] + controls[:, :, None, :])  # (B, K, M, D)
-    return np.ascontiguousarray(np.swapaxes(probs, 2, 3))
+    probs = np.swapaxes(probabilities(particles[:, None, :, :] + controls[:, :, None, :]), 2, 3)  # (B, K, D, M)
+    out = output_array(out, probs.shape)
+    out[...] = probs
+    return out
+
+
+def output_array(out: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
+    """``out`` checked to be a C-contiguous float64 array of ``shape``, or a new one."""
+    if out is None:
+        return np.empty(shape)
+    if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
+        raise ValueError(f"out must be a writeable C-contiguous float64 array of shape {shape}, got {out.shape} "
+                         f"{out.dtype}")
+    return out
 
 
 def check_candidate_shapes(particles: np.ndarray, controls: np.ndarray, n_phases: int) -> tuple[np.ndarray, np.ndarray]:
@@ -410,13 +425,14 @@ class ModelLikelihood(LikelihoodProxy):
             kernel(cos_p, sin_p, controls, outcomes, self.model.visibility, out)
         return out
 
-    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
         """As :meth:`LikelihoodProxy.outcome_probabilities`; compiled for the two ideal models."""
         if not self.compiled:
-            return super().outcome_probabilities(particles, controls)
+            return super().outcome_probabilities(particles, controls, out)
         particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
         n_envs, n_particles = particles.shape[:2]
-        out = np.empty((n_envs, controls.shape[1], self.n_outcomes, n_particles))
+        out = output_array(out, (n_envs, controls.shape[1], self.n_outcomes, n_particles))
         parallel = use_parallel(n_envs * controls.shape[1] * n_particles)
         if isinstance(self.model, FourArmInterferometer):
             kernel = _fourarm_candidates_parallel if parallel else _fourarm_candidates_serial

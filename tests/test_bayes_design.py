@@ -73,6 +73,11 @@ def test_compiled_outcome_probabilities_equal_the_model_and_the_default(model):
     np.testing.assert_allclose(probs, reference, rtol=0, atol=1e-13)
     default = LikelihoodProxy.outcome_probabilities(proxy, particles, controls)  # through prepare/evaluate
     np.testing.assert_allclose(default, reference, rtol=0, atol=1e-13)
+    buffer = np.empty_like(probs)
+    assert proxy.outcome_probabilities(particles, controls, out=buffer) is buffer
+    np.testing.assert_array_equal(buffer, probs)
+    with pytest.raises(ValueError, match="out must be"):
+        proxy.outcome_probabilities(particles, controls, out=np.empty(probs.shape, np.float32))
 
 
 def test_default_outcome_probabilities_normalise_a_table_proxy():
@@ -116,6 +121,8 @@ def test_utilities_equal_brute_force(model):
                                brute_force_trace(probs, weights, particles), rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(information_gain(probs, weights, particles), brute_force_information(probs, weights),
                                rtol=1e-10, atol=1e-13)
+    np.testing.assert_array_equal(information_gain(probs, weights, particles, work=np.empty_like(probs)),
+                                  information_gain(probs, weights, particles))
     # several weight vectors per cloud (the lookahead's posteriors) = one call per vector
     stacked = np.stack([weights, weights[:, ::-1]], axis=1)
     both = expected_posterior_trace(probs, stacked, particles)

@@ -212,9 +212,10 @@ class SurrogateLikelihood(LikelihoodProxy):
         """``P(d | theta)`` for every outcome, shape ``(..., D)`` (float64)."""
         return np.exp(self._log_probabilities(self._check(theta)))
 
-    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
         """All outcomes in one network pass (the default would run it once per outcome)."""
-        return probabilities_at_candidates(self.probabilities, particles, controls, self.n_phases)
+        return probabilities_at_candidates(self.probabilities, particles, controls, self.n_phases, out)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         theta = self._check(theta)
