@@ -16,7 +16,7 @@ import numpy as np
 
 from .chip_kernels import FourArmChipLikelihood, MZChipLikelihood
 from .families import family_spec
-from .likelihoods import LikelihoodProxy, ModelLikelihood
+from .likelihoods import LikelihoodProxy, ModelLikelihood, probabilities_at_candidates
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = [
@@ -118,6 +118,11 @@ class DeviceLikelihood(LikelihoodProxy):
         probs = self.device.probabilities(theta)
         idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
+        """All outcomes in one call of the device's probabilities (the default would call it once per outcome)."""
+        return probabilities_at_candidates(self.device.probabilities, particles, controls, self.n_phases, out)
 
     def prepare(self, particles: np.ndarray) -> Any:
         return super().prepare(particles) if self._compiled is None else self._compiled.prepare(particles)

@@ -92,12 +92,14 @@ class PhaseRange:
     streams: tuple[int, int]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Family:
     """One family at one phase range: what an env is built on (model, box, control range, bound).
 
     ``low``/``high`` bound the estimation box, ``control_low``/``control_high`` the control phases
-    (actions in ``[-1, 1]`` map affinely onto them); all are arrays of length ``n_phases``.
+    (actions in ``[-1, 1]`` map affinely onto them); all are arrays of length ``n_phases``. Two
+    families are equal when they have the same name, range, model factory, box and control range
+    (:meth:`FamilySpec.at` builds a new, equal object on every call).
     """
 
     name: str
@@ -111,6 +113,16 @@ class Family:
     n_phases: int
     n_outcomes: int
     outcome_labels: tuple[str, ...]
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Family):
+            return NotImplemented
+        return ((self.name, self.phase_range, self.model_factory) == (other.name, other.phase_range, other.model_factory)
+                and all(np.array_equal(getattr(self, f), getattr(other, f))
+                        for f in ("low", "high", "control_low", "control_high")))
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.phase_range))
 
     def ideal_model(self, visibility: float = 1.0) -> InterferometerModel:
         """The family's model; ``visibility`` != 1 is passed on to factories that take it (the MZ)."""

@@ -227,3 +227,13 @@ def test_custom_family_broadcasts_scalars_and_keeps_arrays(low, width, control_l
     np.testing.assert_array_equal(family.control_low, [control_low] * 3)
     np.testing.assert_array_equal(family.control_high, [control_low + control_width] * 3)
     assert family.n_phases == 3 and family.phase_range == "custom"
+
+
+def test_families_are_value_objects():
+    """``FamilySpec.at`` builds a new object per call; equal families compare equal and hash alike."""
+    from interferometer_gym.families import family_spec
+
+    first, second = family_spec("FourArm").at(), family_spec("FourArm").at()
+    assert first is not second and first == second and hash(first) == hash(second)
+    assert family_spec("MZ").at("full") != family_spec("MZ").at("half")
+    assert custom_family(MachZehnder(), 0.0, 1.0, -1.0, 1.0) != custom_family(MachZehnder(), 0.0, 1.0, -1.0, 1.0)
