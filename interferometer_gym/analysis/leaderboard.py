@@ -195,7 +195,7 @@ VARIANTS = [
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "half"}),
 ]
 #: Agent names, resolved by the agent factory (simple baselines and shipped trained agents).
-AGENTS = ["random", "zero", "fisher-greedy", "cem", "ppo"]
+AGENTS = ["random", "zero", "fisher-greedy", "bayes-risk", "info-gain", "cem", "ppo"]
 
 
 def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
