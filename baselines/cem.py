@@ -11,7 +11,9 @@ The whole population is scored in one batch of the native vector env
 (``gymnasium.make_vec(id, num_envs=population * episodes, vectorization_mode="vector_entry_point")``),
 with a NumPy forward pass for all candidates at once. Within an iteration every candidate plays
 the same ``episodes`` seeds (common random numbers: the same truths and prior particles), so the
-ranking compares policies, not luck; the seeds change every iteration.
+ranking compares policies, not luck; the seeds change every iteration. With ``backend="ray"`` the
+population is split into contiguous shares, each scored on a Ray actor holding its own vector env; the
+shares' returns are put back in order, so the agent is the local one, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,18 +21,21 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from interferometer_gym.distributed import ActorPool, check_backend, init_ray, split_range, worker_count
 from interferometer_gym.envs.variants import FAMILIES, Family
 
 from .agents import Agent, env_metadata, observation_dim
 from .features import check_action_map, env_actions, feature_dim, policy_features
 
 __all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
-           "check_training_seed", "check_truth_margin", "train_cem", "training_truths"]
+           "PopulationShare", "check_training_seed", "check_truth_margin", "ray_episode_returns", "train_cem",
+           "training_truths"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.
 TRAINING_SEED_LIMIT = 10**6
@@ -210,6 +215,35 @@ def episode_returns(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list
     return total.reshape(n_cand, n_ep).mean(axis=1)
 
 
+class PopulationShare:
+    """A contiguous share of ``n_candidates`` of the population with its own vector env (a Ray actor's object)."""
+
+    def __init__(self, env_id: str, env_kwargs: dict[str, Any], policy: MLPPolicy, n_candidates: int, episodes: int):
+        self.policy = policy
+        self.env = gym.make_vec(env_id, num_envs=n_candidates * episodes, vectorization_mode="vector_entry_point",
+                                **env_kwargs)
+
+    def returns(self, params: np.ndarray, seeds: list[int], truths: np.ndarray | None) -> np.ndarray:
+        return episode_returns(self.policy, params, self.env, seeds, truths)
+
+
+def ray_episode_returns(env_id: str, env_kwargs: dict[str, Any], policy: MLPPolicy, population: int, episodes: int,
+                        num_workers: int | None) -> tuple[Callable[..., np.ndarray], ActorPool]:
+    """:func:`episode_returns` of a whole population as ``score(params, seeds, truths)``, over Ray actors.
+
+    Returns ``score`` and the actor pool (close it when done). ``num_workers`` actors (``None``: one per
+    CPU of the cluster) each score a contiguous share of the candidates (:func:`split_range`).
+    """
+    init_ray()
+    shares = split_range(population, worker_count(num_workers))
+    pool = ActorPool([partial(PopulationShare, env_id, env_kwargs, policy, b - a, episodes) for a, b in shares])
+
+    def score(params: np.ndarray, seeds: list[int], truths: np.ndarray | None) -> np.ndarray:
+        return np.concatenate(pool.call_each("returns", [(params[a:b], seeds, truths) for a, b in shares]))
+
+    return score, pool
+
+
 def train_cem(
     env_id: str,
     env_kwargs: dict[str, Any] | None = None,
@@ -217,10 +251,14 @@ def train_cem(
     seed: int = 0,
     callback: Callable[[dict[str, Any]], None] | None = None,
     checkpoint: Callable[[CEMAgent], None] | None = None,
+    backend: str = "local",
+    num_workers: int | None = None,
 ) -> CEMAgent:
     """Train a CEM policy on ``env_id`` with ``env_kwargs``; ``callback`` gets one log row per iteration.
 
     ``checkpoint``, when given, gets the current policy (the elite mean) after every iteration.
+    ``backend="ray"`` scores each population on ``num_workers`` Ray actors (:func:`ray_episode_returns`)
+    and gives the same agent as the local run.
 
     Everything is drawn from ``numpy.random.default_rng(seed)``; episode seeds stay below
     :data:`TRAINING_SEED_LIMIT`, disjoint from the evaluation seeds.
@@ -228,8 +266,10 @@ def train_cem(
     config = config or CEMConfig()
     config.validate()
     seed = check_training_seed(seed)
+    check_backend(backend, num_workers)
     env_kwargs = dict(env_kwargs or {})
-    env = gym.make_vec(env_id, num_envs=config.population * config.episodes,
+    local = backend == "local"  # on Ray, the actors hold the population's envs and this one gives the metadata
+    env = gym.make_vec(env_id, num_envs=config.population * config.episodes if local else 1,
                        vectorization_mode="vector_entry_point", **env_kwargs)
     policy = MLPPolicy(observation_dim(env), env.single_action_space.shape[0], config.hidden, config.features,
                        env.unwrapped.n_probes, config.action_map, env.unwrapped.variant.family)
@@ -237,6 +277,10 @@ def train_cem(
     mu = anchor_weights(policy) if config.init == "anchor" else np.zeros(policy.n_params)
     sigma = np.full(policy.n_params, config.sigma0)
     n_elite = config.n_elite
+    if local:
+        score, pool = partial(episode_returns, policy, env=env), None
+    else:
+        score, pool = ray_episode_returns(env_id, env_kwargs, policy, config.population, config.episodes, num_workers)
     start = time.perf_counter()
 
     def current_agent(iterations_done: int) -> CEMAgent:
@@ -248,21 +292,25 @@ def train_cem(
                         action_map=policy.action_map)
         return CEMAgent(mu, metadata)
 
-    for iteration in range(config.iterations):
-        params = mu + sigma * rng.standard_normal((config.population, policy.n_params))
-        first = int(rng.integers(0, TRAINING_SEED_LIMIT - config.episodes))
-        truths = training_truths(env.unwrapped.variant.family, rng, config.episodes, config.truth_margin)
-        fitness = episode_returns(policy, params, env, list(range(first, first + config.episodes)), truths)
-        elite = params[np.argsort(fitness)[::-1][:n_elite]]
-        mu = elite.mean(axis=0)
-        sigma = elite.std(axis=0) + config.extra_std
-        if callback is not None:
-            callback({"iteration": iteration, "episodes": (iteration + 1) * config.population * config.episodes,
-                      "return_mean": float(fitness.mean()), "return_elite": float(np.sort(fitness)[-n_elite:].mean()),
-                      "return_best": float(fitness.max()), "sigma_mean": float(sigma.mean()),
-                      "wall_s": time.perf_counter() - start})
-        if checkpoint is not None:
-            checkpoint(current_agent(iteration + 1))
-    agent = current_agent(config.iterations)
-    env.close()
-    return agent
+    try:
+        for iteration in range(config.iterations):
+            params = mu + sigma * rng.standard_normal((config.population, policy.n_params))
+            first = int(rng.integers(0, TRAINING_SEED_LIMIT - config.episodes))
+            truths = training_truths(env.unwrapped.variant.family, rng, config.episodes, config.truth_margin)
+            fitness = score(params, seeds=list(range(first, first + config.episodes)), truths=truths)
+            elite = params[np.argsort(fitness)[::-1][:n_elite]]
+            mu = elite.mean(axis=0)
+            sigma = elite.std(axis=0) + config.extra_std
+            if callback is not None:
+                callback({"iteration": iteration, "episodes": (iteration + 1) * config.population * config.episodes,
+                          "return_mean": float(fitness.mean()),
+                          "return_elite": float(np.sort(fitness)[-n_elite:].mean()),
+                          "return_best": float(fitness.max()), "sigma_mean": float(sigma.mean()),
+                          "wall_s": time.perf_counter() - start})
+            if checkpoint is not None:
+                checkpoint(current_agent(iteration + 1))
+        return current_agent(config.iterations)
+    finally:
+        env.close()
+        if pool is not None:
+            pool.close()

@@ -36,6 +36,7 @@ import jsonschema
 import numpy as np
 
 from . import __version__
+from .distributed import check_backend
 from .envs.variants import FAMILIES
 
 __all__ = [
@@ -197,15 +198,19 @@ def rollout_qloss(
     n_probes: int = 100,
     batch_size: int = 500,
     progress: bool = False,
+    backend: str = "local",
+    num_workers: int | None = None,
 ) -> np.ndarray:
     """Run ``repetitions`` episodes per truth with the agent; return Qloss of shape ``(n_truths, repetitions, n_probes)``.
 
     Episode ``e = truth_index * repetitions + repetition`` is seeded ``seed + e``, so the result does
     not depend on ``batch_size`` (the native vector env steps rows independently). ``qloss[..., t]``
     is ``info["qloss"]`` after probe ``t + 1``. :func:`rollout_info` records other ``info`` keys too.
+    ``backend="ray"`` splits the episodes over ``num_workers`` Ray tasks with the same result (see
+    :func:`rollout_info`).
     """
     return rollout_info(agent, env_id, env_kwargs, truths, repetitions, seed, n_probes=n_probes,
-                        batch_size=batch_size, progress=progress)["qloss"]
+                        batch_size=batch_size, progress=progress, backend=backend, num_workers=num_workers)["qloss"]
 
 
 def rollout_info(
@@ -219,12 +224,19 @@ def rollout_info(
     batch_size: int = 500,
     progress: bool = False,
     keys: Sequence[str] = ("qloss",),
+    backend: str = "local",
+    num_workers: int | None = None,
 ) -> dict[str, np.ndarray]:
     """The episodes of :func:`rollout_qloss`, recording the step ``info`` entries named in ``keys``.
 
     Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
     ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
+
+    ``backend="ray"`` runs chunks of truths as ``num_workers`` Ray tasks (``None``: one per CPU of the
+    cluster), each episode with its own seed, so the arrays are the local ones bit for bit
+    (:func:`interferometer_gym.distributed.rollout_on_ray`); the agent must be picklable.
     """
+    check_backend(backend, num_workers)
     env_kwargs = dict(env_kwargs or {})
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
@@ -242,6 +254,11 @@ def rollout_info(
     keys = tuple(keys)
     if not keys or not all(isinstance(key, str) for key in keys):
         raise ValueError(f"keys must be a non-empty sequence of info key names, got {keys!r}")
+    if backend == "ray":
+        from .distributed import rollout_on_ray
+
+        return rollout_on_ray(rollout_info, agent, env_id, env_kwargs, truths, repetitions, seed, num_workers,
+                              progress=progress, n_probes=n_probes, batch_size=batch_size, keys=keys)
 
     n_truths = truths.shape[0]
     n_episodes = n_truths * repetitions
@@ -403,13 +420,17 @@ def evaluate(
     n_probes: int | None = None,
     batch_size: int = 500,
     progress: bool = False,
+    backend: str = "local",
+    num_workers: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate an agent with a protocol and return the results dict (schema :data:`RESULTS_SCHEMA`).
 
     ``n_truths`` (the first truths of the shipped set), ``repetitions`` and ``n_probes`` shrink the
     protocol for quick checks; the results record the sizes used and the leaderboard shows them.
     ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...).
+    ``backend="ray"`` with ``num_workers`` runs the episodes on Ray (same results; see :func:`rollout_info`).
     """
+    check_backend(backend, num_workers)
     if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
         raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
     sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None
@@ -430,7 +451,8 @@ def evaluate(
 
     start = time.perf_counter()
     qloss = rollout_qloss(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed,
-                          n_probes=sizes["n_probes"], batch_size=batch_size, progress=progress)
+                          n_probes=sizes["n_probes"], batch_size=batch_size, progress=progress, backend=backend,
+                          num_workers=num_workers)
     wall_time = time.perf_counter() - start
 
     curves = summarise_curves(qloss, variant["bound"])
