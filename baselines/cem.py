@@ -33,8 +33,8 @@ from interferometer_gym.envs.variants import FAMILIES, Family
 from .agents import Agent, env_metadata, observation_dim
 from .features import check_action_map, env_actions, feature_dim, policy_features
 
-__all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
-           "PopulationShare", "check_training_seed", "check_truth_margin", "ray_episode_returns", "train_cem",
+__all__ = ["CEM_INITS", "TRAINING_SEED_LIMIT", "CEMAgent", "CEMConfig", "MLPPolicy", "PopulationShare",
+           "anchor_weights", "check_training_seed", "check_truth_margin", "ray_episode_returns", "train_cem",
            "training_truths"]
 
 #: Training seeds (and every env seed drawn from them) stay below this; evaluation uses seeds >= it.

@@ -26,8 +26,14 @@ import numpy as np
 
 from interferometer_gym.distributed import init_ray
 from interferometer_gym.envs.variants import FAMILIES
-from interferometer_gym.evaluation import CORE_MARGIN, EVALUATION_SEED, SUMMARY_PROBES, jsonable, rollout_qloss, \
-    summarise_curves
+from interferometer_gym.evaluation import (
+    CORE_MARGIN,
+    EVALUATION_SEED,
+    SUMMARY_PROBES,
+    jsonable,
+    rollout_qloss,
+    summarise_curves,
+)
 
 from .agents import Agent, variant_kwargs
 from .cem import CEMConfig, check_training_seed, train_cem, training_truths
@@ -318,8 +324,8 @@ def rank_configs(configs: Mapping[str, Mapping[str, Any]], trials: Sequence[Mapp
 
 def summary_table(rows: Sequence[Mapping[str, Any]], n_probes: int) -> str:
     """The ranking as a Markdown table: mean and spread over seeds of strict mean Qloss / bound at N = n_probes."""
-    lines = [f"| rank | config | strict mean / bound at N = {n_probes}: mean over seeds | spread (std) | per seed "
-             "| failed |", "| ---: | --- | ---: | ---: | --- | --- |"]
+    header = f"| rank | config | strict mean / bound at N = {n_probes}: mean over seeds | spread (std) | per seed | failed |"
+    lines = [header, "| ---: | --- | ---: | ---: | --- | --- |"]
     for row in rows:
         config = ", ".join(f"{k}={v}" for k, v in row["config"].items())
         per_seed = ", ".join(f"{seed}: {'-' if s is None else f'{s:.3f}'}" for seed, s in row["scores"].items())

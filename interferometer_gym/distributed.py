@@ -151,8 +151,7 @@ class ActorPool:
 
     :meth:`call_each` sends the i-th argument tuple to the i-th actor and returns the results in the
     same order. Actors reserve no CPU while they run (Ray's default for actors), so a pool may be larger
-    than the cluster; the work of the calls still shares the cluster's cores. Close the pool (or use it
-    as a context manager) to end the actors.
+    than the cluster; the work of the calls still shares the cluster's cores. :meth:`close` ends the actors.
     """
 
     def __init__(self, factories: Sequence[Callable[[], Any]]):
@@ -173,8 +172,3 @@ class ActorPool:
             self.ray.kill(actor)
         self.actors = []
 
-    def __enter__(self) -> ActorPool:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()

@@ -5,6 +5,7 @@ The Ray tests start one local Ray with 2 CPUs for the module (skipped when Ray i
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -55,7 +56,7 @@ def test_split_range_covers_the_range_in_near_equal_contiguous_chunks(n, parts):
     chunks = split_range(n, parts)
     assert len(chunks) == min(n, parts)
     assert chunks[0][0] == 0 and chunks[-1][1] == n
-    assert all(a[1] == b[0] for a, b in zip(chunks, chunks[1:]))
+    assert all(a[1] == b[0] for a, b in itertools.pairwise(chunks))
     sizes = [b - a for a, b in chunks]
     assert min(sizes) >= 1 and max(sizes) - min(sizes) <= 1
     assert sizes == sorted(sizes, reverse=True)  # the longer chunks first
