@@ -99,6 +99,25 @@ def _put(ray: Any, value: Any, what: str) -> Any:
                         "use backend='local' or make it picklable") from err
 
 
+def _limit_threads(ray: Any) -> None:
+    """Give the numba kernels of this worker as many threads as the CPUs Ray assigned it (at least one).
+
+    Numba starts one thread per core in every process; two workers on two cores would each run two.
+    The threaded kernels compute each row on its own, so the thread count does not change results.
+    """
+    import numba
+
+    cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1)
+    numba.set_num_threads(max(1, min(numba.config.NUMBA_NUM_THREADS, int(cpus))))
+
+
+def _run_task(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """The body of a Ray task: ``fn(*args, **kwargs)`` with the worker's threads limited to its CPUs."""
+    ray = _ray()
+    _limit_threads(ray)
+    return fn(*args, **kwargs)
+
+
 def rollout_on_ray(
     rollout: Callable[..., dict[str, np.ndarray]],
     agent: Any,
@@ -120,9 +139,9 @@ def rollout_on_ray(
     """
     ray = init_ray()
     chunks = split_range(truths.shape[0], worker_count(num_workers))
-    task = ray.remote(num_cpus=1)(rollout)
+    task = ray.remote(num_cpus=1)(_run_task)
     agent_ref = _put(ray, agent, "agent")
-    futures = [task.remote(agent_ref, env_id, env_kwargs, truths[a:b], repetitions, seed + a * repetitions, **kwargs)
+    futures = [task.remote(rollout, agent_ref, env_id, env_kwargs, truths[a:b], repetitions, seed + a * repetitions, **kwargs)
                for a, b in chunks]
     if progress:
         from tqdm.auto import tqdm
@@ -140,6 +159,7 @@ class _Holder:
     """The Ray actor's body: builds its object once, then runs its methods."""
 
     def __init__(self, factory: Callable[[], Any]):
+        _limit_threads(_ray())  # an actor holds no CPU: one thread
         self.obj = factory()
 
     def call(self, method: str, *args: Any) -> Any:
