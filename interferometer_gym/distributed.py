@@ -70,6 +70,9 @@ def init_ray(num_cpus: int | None = None) -> Any:
 
     ``num_cpus`` sizes a new local cluster (``None``: all cores of this machine); it cannot be set when
     connecting to a cluster. A process whose Ray session is already up keeps it (``num_cpus`` is then ignored).
+    The local cluster's workers run at the caller's priority (niceness 0, or ``RAY_worker_niceness``), not
+    at Ray's default 15, which on a shared machine gives way to every other job and slows the workers
+    below a single local process.
     """
     ray = _ray()
     address = os.environ.get("RAY_ADDRESS")
@@ -79,7 +82,8 @@ def init_ray(num_cpus: int | None = None) -> Any:
         if address:
             ray.init(address=address)
         else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False)
+            ray.init(num_cpus=num_cpus, include_dashboard=False,
+                     _system_config={"worker_niceness": int(os.environ.get("RAY_worker_niceness", 0))})
     return ray
 
 

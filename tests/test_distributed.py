@@ -47,7 +47,8 @@ def cem_agent():
 
 def test_importing_the_package_leaves_ray_out():
     code = ("import sys, interferometer_gym, interferometer_gym.evaluation, interferometer_gym.distributed, baselines, "
-            "baselines.cem; assert 'ray' not in sys.modules, 'ray was imported'")
+            "baselines.cem, baselines.sweep, interferometer_gym.integrations.rllib; "
+            "assert 'ray' not in sys.modules, 'ray was imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
