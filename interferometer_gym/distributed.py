@@ -68,6 +68,9 @@ def _ray() -> Any:
 def init_ray(num_cpus: int | None = None) -> Any:
     """Ray, connected: to the running cluster at ``RAY_ADDRESS`` when set, else to a new local one.
 
+    A new one even when a ``ray start`` cluster runs on this machine (plain ``ray.init()`` would join
+    it): which cluster does the work is said by ``RAY_ADDRESS`` alone.
+
     ``num_cpus`` sizes a new local cluster (``None``: all cores of this machine); it cannot be set when
     connecting to a cluster. A process whose Ray session is already up keeps it (``num_cpus`` is then ignored).
     The local cluster's workers run at the caller's priority (niceness 0, or ``RAY_worker_niceness``), not
@@ -82,8 +85,8 @@ def init_ray(num_cpus: int | None = None) -> Any:
         if address:
             ray.init(address=address)
         else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False,
-                     _system_config={"worker_niceness": int(os.environ.get("RAY_worker_niceness", 0))})
+            ray.init(address="local", num_cpus=num_cpus, include_dashboard=False,
+                     _system_config={"worker_niceness": int(os.environ.get("RAY_worker_niceness", "0"))})
     return ray
 
 
