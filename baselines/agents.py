@@ -22,6 +22,7 @@ from interferometer_gym.evaluation import jsonable
 from interferometer_gym.families import Family, family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
+from interferometer_gym.validation import check_positive_int, check_seed
 from interferometer_gym.variant import Variant
 
 __all__ = [
@@ -267,7 +268,8 @@ class RandomAgent(Agent):
         k = _action_space_dims(action_space)
         if obs_dim is None:  # estimate (k), probes used (1), covariance upper triangle
             obs_dim = k + 1 + k * (k + 1) // 2
-        super().__init__(obs_dim, k, {"seed": seed, "budget": 0, **(metadata or {})})
+        seed = check_seed("seed", seed)
+        super().__init__(check_positive_int("obs_dim", obs_dim), k, {"seed": seed, "budget": 0, **(metadata or {})})
         self.rng = np.random.default_rng(seed)
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:

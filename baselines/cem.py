@@ -25,9 +25,10 @@ import gymnasium as gym
 import numpy as np
 
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
+from interferometer_gym.validation import check_choice, check_float, check_int, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim
-from .features import check_action_map, env_actions, feature_dim, policy_features
+from .features import FEATURES, check_action_map, env_actions, feature_dim, policy_features
 
 __all__ = ["CEM_INITS", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
            "check_training_seed", "check_truth_margin", "train_cem", "training_truths"]
@@ -35,18 +36,13 @@ __all__ = ["CEM_INITS", "CEMAgent", "CEMConfig", "MLPPolicy", "anchor_weights",
 
 def check_training_seed(seed: int) -> int:
     """``seed`` as an int, or ``ValueError`` when it is outside ``[0, EVALUATION_SEED)``."""
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or not 0 <= seed < EVALUATION_SEED:
-        raise ValueError(f"training seed must be an integer in [0, {EVALUATION_SEED}) "
-                         f"(evaluation seeds are >= {EVALUATION_SEED}), got {seed!r}")
-    return int(seed)
+    return check_int(f"training seed (evaluation seeds are >= {EVALUATION_SEED})", seed, low=0,
+                     high=EVALUATION_SEED - 1)
 
 
 def check_truth_margin(margin: float) -> float:
     """``margin`` as a float, or ``ValueError`` unless ``0 <= margin < pi / 2`` (the box must stay non-empty)."""
-    if not isinstance(margin, (int, float, np.floating, np.integer)) or isinstance(margin, bool) \
-            or not 0 <= margin < np.pi / 2:
-        raise ValueError(f"truth_margin must be a number in [0, pi/2), got {margin!r}")
-    return float(margin)
+    return check_float("truth_margin", margin, 0.0, np.pi / 2, high_open=True)
 
 
 def training_truths(family: Any, rng: np.random.Generator, n: int, margin: float) -> np.ndarray | None:
@@ -169,22 +165,21 @@ class CEMConfig:
 
     def validate(self) -> None:
         for name in ("population", "hidden", "episodes", "iterations"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"CEM {name} must be an integer >= 1, got {value!r}")
-        if not 0 < self.elite_fraction <= 1 or self.n_elite < 2:
+            check_positive_int(f"CEM {name}", getattr(self, name))
+        check_float("elite_fraction", self.elite_fraction, 0.0, 1.0, low_open=True)
+        check_float("sigma0", self.sigma0, low=0.0, low_open=True)
+        check_float("extra_std", self.extra_std, low=0.0)
+        check_choice("features", self.features, FEATURES)
+        if self.n_elite < 2:
             raise ValueError(f"elite_fraction {self.elite_fraction} of population {self.population} "
                              "must leave at least 2 elite candidates")
-        if self.init not in CEM_INITS:
-            raise ValueError(f"unknown CEM init {self.init!r}; valid: {list(CEM_INITS)}")
+        check_choice("CEM init", self.init, CEM_INITS)
         if self.init == "anchor" and self.features != "log_cov_clock_anchor":
             raise ValueError(f"CEM init 'anchor' needs features='log_cov_clock_anchor', not {self.features!r}")
         check_truth_margin(self.truth_margin)
         check_action_map(self.action_map)
         if self.init == "anchor" and self.action_map != "absolute":
             raise ValueError("CEM init 'anchor' is for absolute actions; relative actions start at -estimate with mu_0 = 0")
-        if not self.sigma0 > 0 or not self.extra_std >= 0:
-            raise ValueError(f"sigma0 must be > 0 and extra_std >= 0, got {self.sigma0}, {self.extra_std}")
 
 
 def episode_returns(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int],

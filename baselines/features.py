@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from interferometer_gym.validation import check_choice
+
 __all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
            "anchor_logits", "check_action_map", "env_actions", "feature_dim", "policy_features", "posterior_std",
            "relative_actions"]
@@ -27,8 +29,7 @@ ANCHOR_MARGIN = 0.05
 
 def feature_dim(obs_dim: int, features: str) -> int:
     """Length of the network input for observations of length ``obs_dim``."""
-    if features not in FEATURES:
-        raise ValueError(f"unknown features {features!r}; valid: {list(FEATURES)}")
+    check_choice("features", features, FEATURES)
     clock = 2 * len(CLOCK_PERIODS) if features.startswith("log_cov_clock") else 0
     k = (round(np.sqrt(8 * obs_dim + 1)) - 3) // 2  # from obs_dim = k + 1 + k (k + 1) / 2
     anchor = k if features == "log_cov_clock_anchor" else 0
@@ -92,9 +93,7 @@ RELATIVE_CAP = 1.0
 
 def check_action_map(action_map: str) -> str:
     """``action_map`` itself, or ``ValueError`` naming the valid ones."""
-    if action_map not in ACTION_MAPS:
-        raise ValueError(f"unknown action map {action_map!r}; valid: {list(ACTION_MAPS)}")
-    return action_map
+    return check_choice("action map", action_map, ACTION_MAPS)
 
 
 def posterior_std(obs: np.ndarray, k: int) -> np.ndarray:

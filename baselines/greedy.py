@@ -22,6 +22,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from interferometer_gym.validation import check_positive_int, check_seed
+
 from .agents import (
     Agent,
     controls_from_actions,
@@ -60,9 +62,8 @@ class FisherGreedyAgent(Agent):
     def __init__(self, env: Any, n_candidates: int = 128, seed: int = 0, *, metadata: dict[str, Any] | None = None):
         inner = native_env(env)
         self.fisher_information = inner.variant.fisher_information
-        if not isinstance(n_candidates, (int, np.integer)) or n_candidates < 1:
-            raise ValueError(f"n_candidates must be an integer >= 1, got {n_candidates!r}")
-        self.n_candidates = int(n_candidates)
+        self.n_candidates = check_positive_int("n_candidates", n_candidates)
+        seed = check_seed("seed", seed)
         self.family = inner.variant.family
         self.rng = np.random.default_rng(seed)
         meta = {**env_metadata(env), "seed": seed, "budget": 0, "n_candidates": self.n_candidates}

@@ -21,11 +21,12 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES
+from interferometer_gym.validation import check_bool, check_choice, check_float, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
-from .cem import check_training_seed
-from .features import env_actions, policy_features
-from .sb3_vec import make_sb3_vec_env
+from .cem import check_training_seed, check_truth_margin
+from .features import FEATURES, check_action_map, env_actions, policy_features
+from .sb3_vec import REWARDS, make_sb3_vec_env
 
 __all__ = ["PPOAgent", "PPOConfig", "train_ppo"]
 
@@ -113,6 +114,25 @@ class PPOConfig:
     total_timesteps: int = 200_000
     torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
 
+    def validate(self) -> None:
+        """``TypeError``/``ValueError`` naming the first bad field."""
+        for name in ("num_envs", "n_steps", "batch_size", "n_epochs", "total_timesteps", "torch_threads"):
+            check_positive_int(f"PPO {name}", getattr(self, name))
+        check_float("learning_rate", self.learning_rate, low=0.0, low_open=True)
+        check_float("gamma", self.gamma, 0.0, 1.0)
+        check_float("gae_lambda", self.gae_lambda, 0.0, 1.0)
+        check_float("ent_coef", self.ent_coef, low=0.0)
+        check_float("log_std_init", self.log_std_init)
+        check_bool("use_sde", self.use_sde)
+        if not isinstance(self.net_arch, (list, tuple)) or not self.net_arch:
+            raise TypeError(f"net_arch must be a non-empty list of layer widths, got {self.net_arch!r}")
+        for width in self.net_arch:
+            check_positive_int("net_arch layer width", width)
+        check_choice("features", self.features, FEATURES)
+        check_action_map(self.action_map)
+        check_choice("reward", self.reward, REWARDS)
+        check_truth_margin(self.truth_margin)
+
 
 class _LogCallback(BaseCallback):
     """Hands one log row per rollout to ``callback`` (mean episode return and Qloss of finished episodes)."""
@@ -150,6 +170,7 @@ def train_ppo(
 ) -> PPOAgent:
     """Train SB3 PPO on ``num_envs`` rows of the native vector env; ``callback`` gets one row per rollout."""
     config = config or PPOConfig()
+    config.validate()
     seed = check_training_seed(seed)
     if seed + config.num_envs > EVALUATION_SEED:
         raise ValueError(f"seed + num_envs must stay below {EVALUATION_SEED} (the evaluation seeds), "

@@ -29,9 +29,10 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from interferometer_gym.envs import InterferometerVectorEnv
+from interferometer_gym.validation import check_choice
 
 from .cem import check_truth_margin, training_truths
-from .features import check_action_map, env_actions, feature_dim, policy_features
+from .features import FEATURES, check_action_map, env_actions, feature_dim, policy_features
 
 __all__ = ["REWARDS", "SB3VecEnv", "make_sb3_vec_env"]
 
@@ -46,13 +47,11 @@ class SB3VecEnv(VecEnv):
                  truth_margin: float = 0.0, reward: str = "env"):
         if not isinstance(env, InterferometerVectorEnv):
             raise TypeError(f"SB3VecEnv wraps a native interferometer_gym vector env, got {env!r}")
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; valid: {list(REWARDS)}")
         self.env = env
-        self.features = features
+        self.features = check_choice("features", features, FEATURES)
         self.action_map = check_action_map(action_map)
         self.truth_margin = check_truth_margin(truth_margin)
-        self.reward = reward
+        self.reward = check_choice("reward", reward, REWARDS)
         space = env.single_observation_space
         if features != "raw":  # log-variances, correlations, clock: no tight bounds
             space = spaces.Box(-np.inf, np.inf, (feature_dim(space.shape[0], features),), dtype=np.float32)

@@ -44,6 +44,8 @@ from . import __version__
 from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, family_of_env
 from .files import check_output
 from .loading import read_json
+from .validation import (check_array, check_bool, check_choice, check_float, check_int, check_mapping,
+                         check_non_negative_int, check_positive_int, check_seed)
 
 __all__ = [
     "CORE_MARGIN",
@@ -125,8 +127,7 @@ class TruthSet:
 def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) -> str:
     """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range."""
     spec = family_of_env(env_id)
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
+    check_choice("protocol", protocol, PROTOCOLS)
     return f"{spec.env_id}/{spec.at(phase_range).phase_range}/{protocol}"
 
 
@@ -183,12 +184,12 @@ def draw_truths(family: Family, n_truths: int, seed: int, margin: float = CORE_M
 
     The truths of any env (``env.unwrapped.variant.family``), a user model's included.
     """
-    if isinstance(n_truths, bool) or not isinstance(n_truths, (int, np.integer)) or n_truths < 1:
-        raise ValueError(f"n_truths must be an integer >= 1, got {n_truths!r}")
+    n_truths = check_positive_int("n_truths", n_truths)
+    margin = check_float("margin", margin, low=0.0)
     low, high = family.low + margin, family.high - margin
     if not np.all(low < high):
         raise ValueError(f"margin {margin} leaves no room in the box [{family.low}, {family.high}]")
-    return low + (high - low) * np.random.default_rng(seed).random((int(n_truths), family.n_phases))
+    return low + (high - low) * np.random.default_rng(check_seed("seed", seed)).random((n_truths, family.n_phases))
 
 
 # -- rollouts -------------------------------------------------------------------------------------
@@ -235,20 +236,20 @@ def rollout_info(
     Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
     ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
     """
-    env_kwargs = dict(env_kwargs or {})
+    env_kwargs = check_mapping("env_kwargs", env_kwargs)
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
             raise ValueError(f"env_kwargs must not set {reserved!r}; the evaluator sets it (use n_probes=)")
-    truths = np.asarray(truths, dtype=float)
+    truths = check_array("truths", truths)
     if truths.ndim == 1:
         truths = truths[:, None]
     if truths.ndim != 2 or truths.shape[0] == 0:
         raise ValueError(f"truths must have shape (n_truths, k) with n_truths >= 1, got {truths.shape}")
-    for name, value in (("repetitions", repetitions), ("n_probes", n_probes), ("batch_size", batch_size)):
-        if not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    repetitions, n_probes, batch_size = (check_positive_int(name, value) for name, value in
+                                         (("repetitions", repetitions), ("n_probes", n_probes),
+                                          ("batch_size", batch_size)))
+    seed = check_non_negative_int("seed", seed)
+    check_bool("progress", progress)
     keys = tuple(keys)
     if not keys or not all(isinstance(key, str) for key in keys):
         raise ValueError(f"keys must be a non-empty sequence of info key names, got {keys!r}")
@@ -318,8 +319,7 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
         raise ValueError(f"qloss must have shape (n_truths, repetitions, n_probes), all >= 1; got {qloss.shape}")
     if not np.all(np.isfinite(qloss)):
         raise ValueError("qloss contains NaN or infinite values")
-    if not (isinstance(bound, (int, float, np.floating)) and bound > 0):
-        raise ValueError(f"bound must be a positive number, got {bound!r}")
+    bound = check_float("bound", bound, low=0.0, low_open=True)
     n = np.arange(1, qloss.shape[2] + 1)
     bound_n = bound / n
     paper = np.median(qloss, axis=1).mean(axis=0)
@@ -447,23 +447,18 @@ def evaluate(
     ``truths`` (shape ``(n, k)``) replaces the shipped truth set, e.g. for ``Interferometer-v0`` with a
     user model (see :func:`draw_truths`); the metrics need the model's bound (``quantum_fisher_information``).
     """
-    if not isinstance(seed, (int, np.integer)) or seed < EVALUATION_SEED:
-        raise ValueError(f"evaluation seeds must be >= {EVALUATION_SEED} (training uses smaller ones), got {seed!r}")
-    sizes = dict(PROTOCOLS[protocol]) if protocol in PROTOCOLS else None
-    if sizes is None:
-        raise ValueError(f"unknown protocol {protocol!r}; valid: {sorted(PROTOCOLS)}")
+    check_int("seed (evaluation seeds; training uses smaller ones)", seed, low=EVALUATION_SEED)
+    sizes = dict(PROTOCOLS[check_choice("protocol", protocol, PROTOCOLS)])
     if truths is not None:
-        truths = np.asarray(truths, dtype=float)
+        truths = check_array("truths", truths)
         sizes["n_truths"] = len(truths)
     for name, value in (("n_truths", n_truths), ("repetitions", repetitions), ("n_probes", n_probes)):
         if value is not None:
-            if not isinstance(value, (int, np.integer)) or not 1 <= value <= sizes[name]:
-                raise ValueError(f"{name} must be an integer in [1, {sizes[name]}], got {value!r}")
-            sizes[name] = int(value)
+            sizes[name] = check_int(name, value, low=1, high=sizes[name])
     if sizes["n_truths"] * sizes["repetitions"] < 2:
         raise ValueError("the protocol needs at least two runs (n_truths x repetitions >= 2): "
                          "a single run has no standard error to report")
-    env_kwargs = dict(env_kwargs or {})
+    env_kwargs = check_mapping("env_kwargs", env_kwargs)
     variant = describe_variant(env_id, env_kwargs)
     if variant["bound"] is None:
         raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "

@@ -16,8 +16,9 @@ from .beliefs import grid_particles
 from .devices import Device
 from .families import Family
 from .likelihoods import LikelihoodProxy
+from .validation import check_bool, check_choice, check_int
 
-__all__ = ["Variant", "check_choice", "grid_points_per_axis", "particle_layout"]
+__all__ = ["Variant", "grid_points_per_axis", "particle_layout"]
 
 
 @dataclass
@@ -51,11 +52,6 @@ class Variant:
         return model.fisher_information(theta)
 
 
-def check_choice(kind: str, value: Any, valid: list[str]) -> None:
-    if not isinstance(value, str) or value not in valid:
-        raise ValueError(f"unknown {kind} {value!r}; valid: {valid}")
-
-
 def grid_points_per_axis(n_particles: int, k: int) -> int:
     per_axis = round(n_particles ** (1.0 / k))
     if per_axis**k != n_particles:
@@ -71,10 +67,9 @@ def particle_layout(family: Family, particles: str, n_particles: int,
     ``"grid"``: a fixed grid of cell centres, no resampling by default.
     """
     check_choice("particles", particles, ["grid", "random"])
-    if not isinstance(n_particles, (int, np.integer)) or n_particles < 2:
-        raise ValueError(f"n_particles must be an integer >= 2, got {n_particles!r}")
+    n_particles = check_int("n_particles", n_particles, low=2)
+    resample = check_bool("resample", resample, allow_none=True)
     fixed = None
     if particles == "grid":
-        fixed = grid_particles(family.low, family.high, grid_points_per_axis(int(n_particles), family.n_phases))
-    resample = (particles == "random") if resample is None else bool(resample)
-    return int(n_particles), fixed, resample
+        fixed = grid_particles(family.low, family.high, grid_points_per_axis(n_particles, family.n_phases))
+    return n_particles, fixed, (particles == "random") if resample is None else resample

@@ -32,7 +32,7 @@ import numpy as np
 
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
-from interferometer_gym.envs.variants import DEVICE_BUILDERS
+from interferometer_gym.envs.variants import DEVICE_BUILDERS, named_device
 from interferometer_gym.families import FAMILY_SPECS, family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     for path in paths.values():  # before collecting and training, not after
         check_output(path, args.overwrite, create_parent=True)
     if args.device:
-        device = DEVICE_BUILDERS[args.device](family_spec(args.family).at(phase_range), 1.0)
+        device = named_device(family_spec(args.family).at(phase_range), args.device)
         data = collect(device, grid.settings(), reps, np.random.default_rng(args.seed), metadata={"seed": args.seed})
         held_out = collect(device, grid.settings(), reps, np.random.default_rng(args.seed + 1), progress=False,
                            metadata={"seed": args.seed + 1})

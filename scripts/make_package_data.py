@@ -18,7 +18,7 @@ import numpy as np
 
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, collect
-from interferometer_gym.envs.variants import DEVICE_BUILDERS
+from interferometer_gym.envs.variants import named_device
 from interferometer_gym.families import family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
@@ -43,7 +43,7 @@ def main() -> None:
             check_output(path, args.overwrite)
         if "calibration" in paths:
             family = family_spec(spec.family).at(spec.phase_range)
-            device = DEVICE_BUILDERS[spec.device](family, 1.0)
+            device = named_device(family, spec.device)
             data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
                            progress=False, metadata={"seed": spec.seed})
             data.save(paths["calibration"], overwrite=args.overwrite)

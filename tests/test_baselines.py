@@ -384,7 +384,7 @@ def test_training_truths_stay_inside_the_margin():
     truths = training_truths(FOURARM, rng, 500, 0.3)
     assert truths.shape == (500, 3) and truths.min() >= 0.3 and truths.max() <= np.pi - 0.3
     for bad in (-0.1, np.pi / 2, "0.3", True):
-        with pytest.raises(ValueError, match="truth_margin"):
+        with pytest.raises((TypeError, ValueError), match="truth_margin"):  # TypeError: not a number
             CEMConfig(truth_margin=bad).validate()
 
 

@@ -364,7 +364,7 @@ def test_unknown_render_mode_lists_the_valid_ones():
     ({"update_options": {"smoothing": 1}}, "options"),
 ])
 def test_bad_numeric_kwargs_raise(kwargs, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises((TypeError, ValueError), match=message):  # TypeError: a float where an int belongs
         gym.make("FourArm-v0", **kwargs)
 
 

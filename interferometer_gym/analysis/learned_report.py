@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..calibration import collect
-from ..envs.variants import DEVICE_BUILDERS
+from ..envs.variants import named_device
 from ..evaluation import protocol_truths, rollout_qloss, summarise_curves
 from ..families import family_spec
 from ..files import check_output, write_page
@@ -97,7 +97,7 @@ def accuracy_lines(quick: bool) -> tuple[list[str], dict[str, float]]:
         if quick and spec.grid.n_phases > 1:  # quick: the one-phase sets only
             continue
         data = load_shipped_data(spec.name)
-        device = DEVICE_BUILDERS[spec.device](family_spec(spec.family).at(spec.phase_range), 1.0)
+        device = named_device(family_spec(spec.family).at(spec.phase_range), spec.device)
         held_out = collect(device, data.settings, spec.repetitions, np.random.default_rng(spec.seed + 10_000),
                            progress=False)
         truth = device.probabilities(data.settings)

@@ -14,7 +14,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
-from ..variant import check_choice
+from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .engine import REWARDS_CARD, EstimationEngine, observation_bounds
 from .variants import make_variant
 
@@ -60,8 +60,8 @@ class _Spaces:
     def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
         """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, render_mode."""
         render_mode = episode["render_mode"]
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
+        if render_mode is not None:
+            check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
         self.render_mode = render_mode
         self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
@@ -173,6 +173,17 @@ class InterferometerEnv(_Spaces, gym.Env):
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 
+    # gym.make swaps render_mode="human" for "rgb_array" and wraps the env in HumanRendering (pygame) when
+    # the class metadata lists "rgb_array" but not "human"; it leaves metadata given as a property alone,
+    # so an unsupported mode reaches the constructor and is refused there, listing the valid modes.
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return self.__dict__.get("_metadata", _Spaces.metadata)
+
+    @metadata.setter
+    def metadata(self, value: dict[str, Any]) -> None:
+        self._metadata = value
+
     def _init_single(self, family: Family, episode: dict[str, Any], variant_kwargs: dict[str, Any]) -> None:
         self._setup(1, episode, family, variant_kwargs)
         self.observation_space = self._single_observation_space
@@ -180,11 +191,13 @@ class InterferometerEnv(_Spaces, gym.Env):
         self._needs_reset = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
+        seed = check_seed("seed", seed)  # every argument is checked before any state changes
+        options = check_mapping("options", options)
         truth = options.pop("true_phase", None)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['true_phase']")
+        truth = None if truth is None else self.engine.check_true_phases(truth)
+        super().reset(seed=seed)
         self.engine.reset_rows([0], [self.np_random], [truth])
         self._needs_reset = False
         return self.engine.observations()[0], self.engine.row_info(0)
@@ -192,7 +205,7 @@ class InterferometerEnv(_Spaces, gym.Env):
     def step(self, action: Any):
         if self._needs_reset:
             raise RuntimeError("call reset() before step(), and again after an episode ends")
-        action = np.asarray(action, dtype=float)
+        action = check_array("action", action, finite=False)  # finiteness and range: engine.controls_from_actions
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
         rewards, terminated = self.engine.step(action[None], [self.np_random])
@@ -286,9 +299,7 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     def _init_vector(self, num_envs: int, autoreset_mode: Any, family: Family, episode: dict[str, Any],
                      variant_kwargs: dict[str, Any]) -> None:
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        self.num_envs = int(num_envs)
+        self.num_envs = check_positive_int("num_envs", num_envs)
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self._setup(self.num_envs, episode, family, variant_kwargs)
@@ -319,26 +330,29 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
         """One truth (or None: drawn from the prior) per row from the ``true_phase`` reset option."""
         if truths is None:
             return [None] * self.num_envs
-        truths = np.asarray(truths, dtype=float)
-        k = self.variant.family.n_phases
-        if truths.shape in ((k,), ()):
-            truths = np.broadcast_to(truths.reshape(k), (self.num_envs, k))
-        if truths.shape != (self.num_envs, k):
-            raise ValueError(f"true_phase must have shape ({k},) or ({self.num_envs}, {k}), got {truths.shape}")
-        return list(truths)
+        return list(self.engine.check_true_phases(truths, self.num_envs))
+
+    def _seeds(self, seed: Any) -> list[int | None]:
+        """One seed (or None) per env from ``reset(seed=)``: None, an int ``s`` (env ``i`` gets ``s + i``) or a list."""
+        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+            first = check_seed("seed", seed)
+            return [None if first is None else first + i for i in range(self.num_envs)]
+        if not isinstance(seed, (list, tuple, np.ndarray)):
+            raise TypeError(f"seed must be an int, None or a list of ints (one per env), got {seed!r} "
+                            f"({type(seed).__name__})")
+        if len(seed) != self.num_envs:
+            raise ValueError(f"seed: expected {self.num_envs} seeds (one per env), got {len(seed)}")
+        return [check_seed(f"seed[{i}]", s) for i, s in enumerate(seed)]
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
+        options = check_mapping("options", options)  # every argument is checked before any state changes
         truths = self._truths(options.pop("true_phase", None))
         rows = self._reset_rows(options.pop("reset_mask", None))
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['reset_mask', 'true_phase']")
         if seed is not None:
-            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"expected {self.num_envs} seeds, got {len(seeds)}")
             self.rngs = [gym.utils.seeding.np_random(s)[0] if s is not None and rows[i] else self.rngs[i]
-                         for i, s in enumerate(seeds)]
+                         for i, s in enumerate(self._seeds(seed))]
         reset = np.flatnonzero(rows)
         self.engine.reset_rows(reset, self.rngs, [truths[b] for b in reset])
         self._finished[rows] = False

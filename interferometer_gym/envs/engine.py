@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..variant import Variant, check_choice
+from ..validation import check_array, check_choice, check_positive_int
+from ..variant import Variant
 
 __all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_REWARDS", "EstimationEngine",
            "observation_bounds"]
@@ -86,7 +87,7 @@ def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.n
     at most ``width_i / 2``) and each covariance at most ``width_i width_j / 4`` in magnitude; ``log``
     floors each standard deviation at ``LOG_FLOOR * width_i``; correlations lie in ``[-1, 1]``.
     """
-    check_choice("observation", observation, list(OBSERVATIONS))
+    check_choice("observation", observation, OBSERVATIONS)
     fam = variant.family
     width = fam.high - fam.low
     k = fam.n_phases
@@ -111,9 +112,8 @@ class EstimationEngine:
 
     def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
                  observation: str = "raw"):
-        if not isinstance(n_probes, (int, np.integer)) or n_probes < 1:
-            raise ValueError(f"n_probes must be an integer >= 1, got {n_probes!r}")
-        check_choice("reward", reward, sorted(REWARDS))
+        n_probes = check_positive_int("n_probes", n_probes)
+        check_choice("reward", reward, REWARDS)
         self._obs_low, self._obs_high = observation_bounds(variant, observation)  # validates the name
         self.variant = variant
         self.reward, self.observation = reward, observation
@@ -143,22 +143,29 @@ class EstimationEngine:
         self._all_active = np.ones(self.n_envs, dtype=bool)
 
     # -- inputs -----------------------------------------------------------------------------------
-    def check_true_phase(self, true_phase: Any) -> np.ndarray:
+    def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:
+        """The ``true_phase`` reset option, finite and inside the estimation box: shape ``(k,)`` (a number
+        where ``k = 1``) for a single env (``n_rows=None``); for ``n_rows`` envs an ``(n_rows, k)`` array,
+        from one truth for every env or one per env."""
         fam = self.variant.family
-        arr = np.asarray(true_phase, dtype=float)
-        if arr.ndim == 0 and fam.n_phases == 1:
+        k = fam.n_phases
+        arr = check_array("true_phase", true_phase)
+        if arr.ndim == 0 and k == 1:
             arr = arr.reshape(1)
-        if arr.shape != (fam.n_phases,):
-            raise ValueError(f"true_phase must have shape ({fam.n_phases},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"true_phase must be finite, got {arr}")
+        if n_rows is not None and arr.shape == (k,):
+            arr = np.broadcast_to(arr, (n_rows, k))
+        expected = (k,) if n_rows is None else (n_rows, k)
+        if arr.shape != expected:
+            per_env = "" if n_rows is None else f" (one truth for every env) or ({n_rows}, {k}) (one per env)"
+            raise ValueError(f"true_phase must have shape ({k},){per_env}, {k} phase(s) per truth; got shape "
+                             f"{arr.shape}")
         if np.any(arr < fam.low) or np.any(arr > fam.high):
-            raise ValueError(f"true_phase {arr} lies outside the estimation box [{fam.low}, {fam.high}]")
+            raise ValueError(f"true_phase {true_phase!r} lies outside the estimation box [{fam.low}, {fam.high}]")
         return arr
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:
         """Map actions (shape ``(B, k)``, in ``[-1, 1]``) affinely onto the control range; raise on bad input."""
-        arr = np.asarray(actions, dtype=float)
+        arr = check_array("action", actions, finite=False)  # real numbers only; finiteness checked below
         if arr.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {arr.shape}")
         # one comparison on the hot path: NaN fails it too, then the message says which problem
@@ -172,7 +179,10 @@ class EstimationEngine:
     def reset_rows(
         self, rows: Sequence[int], rngs: Sequence[np.random.Generator], true_phases: Sequence[Any | None]
     ) -> None:
-        """Start new episodes in ``rows``; row ``b`` draws with ``rngs[b]``; a ``None`` truth is drawn from the prior."""
+        """Start new episodes in ``rows``; row ``b`` draws with ``rngs[b]``; a ``None`` truth is drawn from the prior.
+
+        Truths that are not None must have been checked (:meth:`check_true_phases`).
+        """
         fam, var = self.variant.family, self.variant
         rows = list(rows)
         particles = np.empty((len(rows), var.n_particles, fam.n_phases))
@@ -181,7 +191,7 @@ class EstimationEngine:
             if truth is None:
                 self.true_phase[b] = uniform_particles(rng, fam.low, fam.high, 1)[0]
             else:
-                self.true_phase[b] = self.check_true_phase(truth)
+                self.true_phase[b] = truth
             if var.fixed_particles is None:
                 particles[i] = uniform_particles(rng, fam.low, fam.high, var.n_particles)
             else:

@@ -10,6 +10,7 @@ New update variants register a builder in :data:`UPDATE_BUILDERS`; new named dev
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -18,25 +19,31 @@ from ..devices import CHIP_SEED, Device, IdealDevice, make_chip
 from ..families import FAMILIES, Family, family_spec
 from ..learned import builders as _learned
 from ..likelihoods import ModelLikelihood
-from ..variant import Variant, check_choice, particle_layout
+from ..validation import check_choice, check_float, check_mapping
+from ..variant import Variant, particle_layout
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "Family", "Variant", "make_variant"]
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "Family", "Variant", "env_kwargs_taken", "make_variant",
+           "named_device"]
 
 
-def build_ideal_device(family: Family, visibility: float) -> Device:
+def build_ideal_device(family: Family, *, visibility: float) -> Device:
     return IdealDevice(family.ideal_model(visibility))
 
 
-def build_imperfect_device(family: Family, visibility: float) -> Device:
-    """The project's published imperfect chip, ``make_chip(CHIP_SEED, family)``.
-
-    It has its own visibility; ``visibility`` stays the ideal model's (the mismatched likelihood update).
-    """
+def build_imperfect_device(family: Family) -> Device:
+    """The project's published imperfect chip, ``make_chip(CHIP_SEED, family)``, with its own visibility."""
     return make_chip(CHIP_SEED, family=family.name)
 
 
-#: Named devices: name -> builder(family, visibility) -> Device.
+#: Named devices: name -> builder(family, *, env kwargs it takes) -> Device (see :func:`make_variant`).
 DEVICE_BUILDERS: dict[str, Callable[..., Device]] = {"ideal": build_ideal_device, "imperfect": build_imperfect_device}
+
+
+def named_device(family: Family, name: str, visibility: float = 1.0) -> Device:
+    """The device :data:`DEVICE_BUILDERS` ``[name]`` builds for ``family`` (``visibility`` where it takes one)."""
+    check_choice("device", name, DEVICE_BUILDERS)
+    builder = DEVICE_BUILDERS[name]
+    return builder(family, **({"visibility": visibility} if "visibility" in env_kwargs_taken(builder) else {}))
 
 
 def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str, Device]:
@@ -53,21 +60,21 @@ def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str,
                 f"{family.name} needs {family.n_phases} and {family.n_outcomes}"
             )
         return getattr(device, "name", type(device).__name__), device
-    check_choice("device", device, sorted(DEVICE_BUILDERS))
-    return device, DEVICE_BUILDERS[device](family, visibility)
+    return device, named_device(family, device, visibility)
 
 
-def build_likelihood_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                            resample: bool | None, **options: Any) -> Variant:
+def build_likelihood_update(family: Family, device: Device, options: dict[str, Any], *, visibility: float,
+                            particles: str, n_particles: int, resample: bool | None) -> Variant:
     """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
     if options:
-        raise ValueError(f"update='likelihood' takes no options, got {sorted(options)}")
+        raise ValueError(f"update='likelihood' takes no update_options, got {sorted(options)}")
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
     proxy = ModelLikelihood(family.ideal_model(visibility))
     return Variant(family, "likelihood", "", device, proxy, n_particles, fixed, resample)
 
 
-#: Update variants: name -> builder(family, device, visibility, particles, n_particles, resample, **options).
+#: Update variants: name -> builder(family, device, update_options, *, env kwargs it takes) -> Variant.
+#: The keyword-only parameters of a builder are the env kwargs it uses (see :func:`make_variant`).
 #: Besides the model's likelihood, the learned updates (interferometer_gym.learned): "learned" (the paper's
 #: NN posterior), "frequency" (the paper's "approx"), "surrogate" (a smooth network P(d | theta)) and
 #: "device" (the device's own likelihood, an oracle reference for simulated devices).
@@ -78,6 +85,15 @@ UPDATE_BUILDERS: dict[str, Callable[..., Variant]] = {
     "surrogate": _learned.build_surrogate_update,
     "device": _learned.build_device_update,
 }
+
+
+def env_kwargs_taken(builder: Callable[..., Any]) -> list[str]:
+    """The env kwargs a device or update builder uses: its keyword-only parameters."""
+    return [p.name for p in inspect.signature(builder).parameters.values() if p.kind is p.KEYWORD_ONLY]
+
+
+def _is_default(value: Any, default: Any) -> bool:
+    return value is default or (type(value) is type(default) and value == default)
 
 
 def make_variant(
@@ -95,17 +111,30 @@ def make_variant(
 
     ``family`` is a :class:`Family` (e.g. :func:`~interferometer_gym.families.custom_family` of a user
     model; ``phase_range`` must then be None) or the name of a shipped family, taken at ``phase_range``
-    (None: its default range).
+    (None: its default range). The particle kwargs and ``visibility`` go to the update builder and the
+    named device builder that take them (:func:`env_kwargs_taken`); one that neither takes must keep its
+    default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"``, whose
+    particles are the calibration grid): a kwarg is refused, never ignored.
     """
     if isinstance(family, str):
         family = family_spec(family).at(phase_range)
     elif phase_range is not None:
         raise ValueError(f"phase_range={phase_range!r} applies to a family name, not to a Family object")
-    check_choice("update", update, sorted(UPDATE_BUILDERS))
-    device_name, device_obj = resolve_device(family, device, visibility)
-    variant = UPDATE_BUILDERS[update](
-        family, device_obj, visibility=visibility, particles=particles, n_particles=n_particles,
-        resample=resample, **(update_options or {}),
-    )
+    check_choice("update", update, UPDATE_BUILDERS)
+    options = check_mapping("update_options", update_options)
+    env_kwargs = {"visibility": visibility, "particles": particles, "n_particles": n_particles, "resample": resample}
+    builder = UPDATE_BUILDERS[update]
+    taken = set(env_kwargs_taken(builder))
+    if isinstance(device, str) and device in DEVICE_BUILDERS:
+        taken |= set(env_kwargs_taken(DEVICE_BUILDERS[device]))
+    defaults = inspect.signature(make_variant).parameters
+    unused = sorted(name for name, value in env_kwargs.items()
+                    if name not in taken and not _is_default(value, defaults[name].default))
+    if unused:
+        raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {unused} (it takes "
+                         f"{sorted(taken) or 'none of the particle kwargs or visibility'}); leave them at their defaults")
+    env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
+    device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
+    variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})
     variant.device_name = device_name
     return variant

@@ -9,8 +9,9 @@
 **Particles.** ``learned`` and ``frequency`` use fixed particles, the calibration grid points inside
 the estimation box (:func:`~interferometer_gym.learned.table.grid_points_in_box`: FourArm
 ``(N_phi / 2)^3 = 1000``, MZ ``[0, pi]`` grid 100, MZ ``[0, 2 pi)`` grid 200), with no resampling (the
-tables are defined on the grid); the env kwargs ``particles`` and ``n_particles`` do not apply to
-them, and ``resample=True`` is an error. ``surrogate`` and ``device`` take the particle kwargs as
+tables are defined on the grid); they take none of the env kwargs ``particles``, ``n_particles`` and
+``resample``, and passing one is an error (the builders' keyword-only parameters are the env kwargs
+they take, see :func:`~interferometer_gym.envs.variants.make_variant`). ``surrogate`` and ``device`` take the particle kwargs as
 ``update="likelihood"`` does (default: 1000 random particles with Liu-West resampling).
 
 **Where the data come from** (first that applies):
@@ -51,6 +52,7 @@ import numpy as np
 from ..calibration import CalibrationData, GridSpec, RecordedDevice
 from ..devices import Device, DeviceLikelihood
 from ..families import Family, family_spec
+from ..validation import check_choice, check_non_negative_int
 from ..variant import Variant, particle_layout
 from .frequency import frequency_likelihood
 from .nn_posterior import NNPosterior
@@ -197,11 +199,10 @@ def _options(update: str, options: dict[str, Any], valid: tuple[str, ...]) -> di
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ValueError(f"update={update!r} got unknown update_options {unknown}; valid: {sorted(valid)}")
-    if "interpolation" in options and options["interpolation"] not in INTERPOLATIONS:
-        raise ValueError(f"unknown interpolation {options['interpolation']!r}; valid: {list(INTERPOLATIONS)}")
-    seed = options.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"update_options seed must be an integer, got {seed!r}")
+    if "interpolation" in options:
+        check_choice("interpolation", options["interpolation"], INTERPOLATIONS)
+    if "seed" in options:
+        check_non_negative_int("update_options seed", options["seed"])
     return options
 
 
@@ -259,18 +260,13 @@ def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -
                             "surrogate")[1]
 
 
-def _check_fixed_particles(update: str, resample: bool | None) -> None:
-    if resample:
-        raise ValueError(f"update={update!r} uses the fixed calibration grid as particles; resample=True does not "
-                         f"apply (use update='surrogate' for a resampling filter)")
-
-
 # -- builders -------------------------------------------------------------------------------------
-def build_learned_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                         resample: bool | None, **options: Any) -> Variant:
-    """``update="learned"``: the paper's NN posterior (see the module docstring for the options)."""
+def build_learned_update(family: Family, device: Device, options: dict[str, Any]) -> Variant:
+    """``update="learned"``: the paper's NN posterior (see the module docstring for the options).
+
+    Takes no particle kwargs: its particles are the calibration grid, without resampling.
+    """
     options = _options("learned", options, ("posterior", "data", "interpolation", "seed"))
-    _check_fixed_particles("learned", resample)
     source, posterior = _network(family, device, options, "posterior", NNPosterior, load_shipped_posterior, "nn")
     interpolation = options.get("interpolation", "nearest")
     fixed = _grid_particles(family, posterior.grid)
@@ -279,11 +275,12 @@ def build_learned_update(family: Family, device: Device, visibility: float, part
                    fisher_source=_surrogate_source(family, device, options))
 
 
-def build_frequency_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                           resample: bool | None, **options: Any) -> Variant:
-    """``update="frequency"``: the calibration frequencies, raw or smoothed (``smoothing`` alpha)."""
+def build_frequency_update(family: Family, device: Device, options: dict[str, Any]) -> Variant:
+    """``update="frequency"``: the calibration frequencies, raw or smoothed (``smoothing`` alpha).
+
+    Takes no particle kwargs: its particles are the calibration grid, without resampling.
+    """
     options = _options("frequency", options, ("data", "interpolation", "smoothing"))
-    _check_fixed_particles("frequency", resample)
     source, data, shipped = _data_source(family, device, options)
     data = load_shipped_data(shipped.name) if shipped else data
     interpolation, smoothing = options.get("interpolation", "nearest"), options.get("smoothing", 0.0)
@@ -294,13 +291,11 @@ def build_frequency_update(family: Family, device: Device, visibility: float, pa
                    fisher_source=_surrogate_source(family, device, options))
 
 
-def build_surrogate_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                           resample: bool | None, **options: Any) -> Variant:
+def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+                           n_particles: int, resample: bool | None) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
-    evaluation = options.get("evaluation", "network")
-    if evaluation not in SURROGATE_EVALUATIONS:
-        raise ValueError(f"unknown surrogate evaluation {evaluation!r}; valid: {list(SURROGATE_EVALUATIONS)}")
+    evaluation = check_choice("surrogate evaluation", options.get("evaluation", "network"), SURROGATE_EVALUATIONS)
     source, surrogate = _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
                                  "surrogate")
     proxy = surrogate if evaluation == "network" else tabulated(surrogate)
@@ -309,10 +304,10 @@ def build_surrogate_update(family: Family, device: Device, visibility: float, pa
     return Variant(family, "surrogate", "", device, proxy, n_particles, fixed, resample, info)
 
 
-def build_device_update(family: Family, device: Device, visibility: float, particles: str, n_particles: int,
-                        resample: bool | None, **options: Any) -> Variant:
+def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+                        n_particles: int, resample: bool | None) -> Variant:
     """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for ``"likelihood"``."""
     if options:
-        raise ValueError(f"update='device' takes no options, got {sorted(options)}")
+        raise ValueError(f"update='device' takes no update_options, got {sorted(options)}")
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
     return Variant(family, "device", "", device, DeviceLikelihood(device), n_particles, fixed, resample)

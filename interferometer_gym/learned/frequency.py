@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from ..validation import check_float
+
 from .table import TableLikelihood
 
 __all__ = ["frequency_likelihood", "frequency_table"]
@@ -19,11 +21,7 @@ __all__ = ["frequency_likelihood", "frequency_table"]
 
 def frequency_table(data: Any, smoothing: float = 0.0) -> np.ndarray:
     """``(counts + alpha) / (r_j + D alpha)`` transposed to shape ``(D, M)``; ``alpha = smoothing >= 0``."""
-    if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float, np.floating, np.integer)):
-        raise TypeError(f"smoothing must be a number >= 0, got {smoothing!r}")
-    alpha = float(smoothing)
-    if not np.isfinite(alpha) or alpha < 0:
-        raise ValueError(f"smoothing must be a finite number >= 0, got {smoothing!r}")
+    alpha = check_float("smoothing", smoothing, low=0.0)
     counts = np.asarray(data.counts, dtype=float)
     smoothed = (counts + alpha) / (counts.sum(axis=1, keepdims=True) + counts.shape[1] * alpha)
     return np.ascontiguousarray(smoothed.T)
