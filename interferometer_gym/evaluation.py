@@ -44,8 +44,17 @@ from . import __version__
 from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, family_of_env
 from .files import check_output
 from .loading import read_json
-from .validation import (check_array, check_bool, check_choice, check_float, check_int, check_mapping,
-                         check_non_negative_int, check_positive_int, check_seed)
+from .validation import (
+    check_array,
+    check_bool,
+    check_choice,
+    check_float,
+    check_int,
+    check_mapping,
+    check_non_negative_int,
+    check_positive_int,
+    check_seed,
+)
 
 __all__ = [
     "CORE_MARGIN",

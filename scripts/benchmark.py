@@ -34,7 +34,7 @@ from interferometer_gym.analysis.benchmark import (
     targets_table,
     write_doc,
 )
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
 from interferometer_gym.files import check_output
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "performance.md"
@@ -45,12 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="short smoke run; writes nothing unless --out is given")
     parser.add_argument("--out", type=Path, default=None, help=f"markdown report path (default {DEFAULT_OUT})")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing report")
-    parser.add_argument("--runs", type=int, default=None, help="full measurement runs (default 2, quick 1)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--runs", type=POSITIVE_INT, default=None, help="full measurement runs (default 2, quick 1)")
+    parser.add_argument("--seed", type=NON_NEGATIVE_INT, default=0)
     args = parser.parse_args(argv)
     n_runs = args.runs if args.runs is not None else (1 if args.quick else 2)
-    if n_runs < 1:
-        parser.error("--runs must be >= 1")
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     if out is not None:  # before measuring, not after
         check_output(out, args.overwrite, create_parent=True)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, named_device
 from interferometer_gym.families import FAMILY_SPECS, family_spec
@@ -49,9 +49,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--phase-range", choices=sorted({r for s in FAMILY_SPECS.values() for r in s.phase_ranges}),
                         default=None,
                         help="MZ grid: half = [0, pi] (N_phi 100, r 10), full = [0, 2 pi) (N_phi 200, r 1000)")
-    parser.add_argument("--points", type=int, help="grid points per axis (default: the shipped grid)")
-    parser.add_argument("--repetitions", type=int, help="probes per grid point (default: the shipped grid)")
-    parser.add_argument("--seed", type=int, default=0, help="collection and training seed")
+    parser.add_argument("--points", type=POSITIVE_INT, help="grid points per axis (default: the shipped grid)")
+    parser.add_argument("--repetitions", type=POSITIVE_INT, help="probes per grid point (default: the shipped grid)")
+    parser.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="collection and training seed")
     parser.add_argument("--held-out", type=Path,
                         help="with --data: a second recording over the same grid (.npz, or .csv with --family)")
     parser.add_argument("--no-surrogate", action="store_true", help="train only the NN posterior")
@@ -59,11 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--quick", action="store_true", help="tiny grid and short training (tests)")
-    args = parser.parse_args(argv)
-    for flag, value in (("--points", args.points), ("--repetitions", args.repetitions)):
-        if value is not None and value < 1:
-            parser.error(f"{flag} must be >= 1, got {value}")
-    return args
+    return parser.parse_args(argv)
 
 
 def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:

@@ -21,6 +21,9 @@ from pathlib import Path
 import interferometer_gym
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import (
+    EVALUATION_SEED_ARG,
+    NON_NEGATIVE_INT,
+    POSITIVE_INT,
     default_results_path,
     parse_env_kwargs,
     results_table,
@@ -43,12 +46,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="MZ only: 'full' [0, 2 pi) (the env default) or 'half' [0, pi]")
     parser.add_argument("--env-kwargs", default="{}", help='extra env kwargs as JSON, e.g. \'{"n_particles": 2000}\'')
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
-    parser.add_argument("--agent-seed", type=int, default=0, help="seed of a simple agent's own generator")
-    parser.add_argument("--seed", type=int, default=EVALUATION_SEED, help=f"first evaluation seed (>= {EVALUATION_SEED})")
-    parser.add_argument("--n-truths", type=int, default=None, help="use only the first truths (quick check)")
-    parser.add_argument("--repetitions", type=int, default=None, help="fewer repetitions (quick check)")
-    parser.add_argument("--n-probes", type=int, default=None, help="fewer probes (quick check)")
-    parser.add_argument("--batch-size", type=int, default=500, help="episodes stepped together")
+    parser.add_argument("--agent-seed", type=NON_NEGATIVE_INT, default=0, help="seed of a simple agent's own generator")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED, help=f"first evaluation seed (>= {EVALUATION_SEED})")
+    parser.add_argument("--n-truths", type=POSITIVE_INT, default=None, help="use only the first truths (quick check)")
+    parser.add_argument("--repetitions", type=POSITIVE_INT, default=None, help="fewer repetitions (quick check)")
+    parser.add_argument("--n-probes", type=POSITIVE_INT, default=None, help="fewer probes (quick check)")
+    parser.add_argument("--batch-size", type=POSITIVE_INT, default=500, help="episodes stepped together")
     parser.add_argument("--out", default=None, help="results JSON (default: results/<env>_<variant>_<agent>.json)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing results file")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

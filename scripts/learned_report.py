@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from baselines.registry import resolve_agent
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import POSITIVE_INT, run_command
 from interferometer_gym.analysis.learned_report import learned_report, page_paths
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,13 +30,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repetitions", type=int, default=10, help="repetitions per truth (protocol: 30)")
+    parser.add_argument("--repetitions", type=POSITIVE_INT, default=10, help="repetitions per truth (protocol: 30)")
     parser.add_argument("--quick", action="store_true", help="10 truths, 2 repetitions, 30 probes, MZ accuracy only")
     parser.add_argument("--out", type=Path, default=ROOT / "docs", help="folder of the page (figure in figures/)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing page and figure")
     args = parser.parse_args()
-    if args.repetitions < 1:
-        parser.error(f"--repetitions must be >= 1, got {args.repetitions}")
     page = learned_report(resolve_agent, args.out, args.quick, args.repetitions, overwrite=args.overwrite)
     print(f"wrote {page} and {page_paths(args.out)[1]}")
 

@@ -21,7 +21,13 @@ from typing import Any
 
 import interferometer_gym
 from baselines.registry import resolve_agent
-from interferometer_gym.analysis.cli import parse_env_kwargs, run_command, variant_kwargs
+from interferometer_gym.analysis.cli import (
+    EVALUATION_SEED_ARG,
+    POSITIVE_INT,
+    parse_env_kwargs,
+    run_command,
+    variant_kwargs,
+)
 from interferometer_gym.analysis.loss_budget import format_table, loss_budget, page_results, write_loss_budget_page
 from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS
 from interferometer_gym.files import check_output
@@ -36,20 +42,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
     parser.add_argument("--phase-range", default=None, choices=["half", "full"], help="MZ-v0 only")
     parser.add_argument("--env-kwargs", default="{}", help='extra env kwargs as JSON, e.g. \'{"n_particles": 2000}\'')
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
-    parser.add_argument("--n-truths", type=int, default=None, help="use only the first truths")
-    parser.add_argument("--repetitions", type=int, default=None, help="fewer repetitions")
-    parser.add_argument("--reference-particles", type=int, default=20_000)
-    parser.add_argument("--seed", type=int, default=EVALUATION_SEED, help=f"first evaluation seed (>= {EVALUATION_SEED})")
+    parser.add_argument("--n-truths", type=POSITIVE_INT, default=None, help="use only the first truths")
+    parser.add_argument("--repetitions", type=POSITIVE_INT, default=None, help="fewer repetitions")
+    parser.add_argument("--reference-particles", type=POSITIVE_INT, default=20_000)
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help=f"first evaluation seed (>= {EVALUATION_SEED})")
     parser.add_argument("--out", default=None, help="write the result as JSON here")
     parser.add_argument("--page", default=None, help="write the docs page (every PAGE_ENTRIES agent) here")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out or --page file")
     args = parser.parse_args(argv)
-    if args.seed < EVALUATION_SEED:
-        parser.error(f"--seed must be >= {EVALUATION_SEED} (the evaluation seeds)")
-    for flag, value in (("--n-truths", args.n_truths), ("--repetitions", args.repetitions),
-                        ("--reference-particles", args.reference_particles)):
-        if value is not None and value < 1:
-            parser.error(f"{flag} must be >= 1, got {value}")
     env_kwargs = parse_env_kwargs(args.env_kwargs)
     sizes = {"n_truths": args.n_truths, "repetitions": args.repetitions,
              "reference_particles": args.reference_particles, "seed": args.seed}

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from baselines.registry import resolve_agent
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, run_command
 from interferometer_gym.analysis.reproduction import SCALES, figures, reproduce
 from interferometer_gym.evaluation import EVALUATION_SEED
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="where reproduction.md and figures/ go (default: docs/)")
     parser.add_argument("--figures", default="all",
                         help="comma-separated panels: " + ",".join(figures(SCALES["quick"])) + " (default: all)")
-    parser.add_argument("--seed", type=int, default=EVALUATION_SEED, help="evaluation seed (default %(default)s)")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED, help="evaluation seed (default %(default)s)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing reproduction.md and figures")
     args = parser.parse_args(argv)
 

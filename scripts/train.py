@@ -30,7 +30,14 @@ from baselines.cem import CEM_INITS, CEMConfig, train_cem
 from baselines.features import ACTION_MAPS, FEATURES
 from baselines.ppo import PPOConfig, train_ppo
 from baselines.sb3_vec import REWARDS
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import (
+    FINITE_FLOAT,
+    NON_NEGATIVE_FLOAT,
+    POSITIVE_FLOAT,
+    POSITIVE_INT,
+    TRAINING_SEED_ARG,
+    run_command,
+)
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import check_output
 
@@ -83,9 +90,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
-    parser.add_argument("--seed", type=int, default=defaults.seed, help=f"training seed in [0, {EVALUATION_SEED})")
-    parser.add_argument("--budget", type=int, default=defaults.budget, help="env steps (probes) to train for")
-    parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
+    parser.add_argument("--seed", type=TRAINING_SEED_ARG, default=defaults.seed,
+                        help=f"training seed in [0, {EVALUATION_SEED})")
+    parser.add_argument("--budget", type=POSITIVE_INT, default=defaults.budget, help="env steps (probes) to train for")
+    parser.add_argument("--n-probes", type=POSITIVE_INT, default=defaults.n_probes)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
     parser.add_argument("--features", default=defaults.features, choices=list(FEATURES),
@@ -94,27 +102,22 @@ def parse_args(argv: list[str] | None = None) -> Args:
                         help="CEM initial mean (baselines.cem.CEM_INITS)")
     parser.add_argument("--action-map", default=defaults.action_map, choices=list(ACTION_MAPS),
                         help="what the network's output is: the action, or an offset from -estimate")
-    parser.add_argument("--truth-margin", type=float, default=defaults.truth_margin,
+    parser.add_argument("--truth-margin", type=NON_NEGATIVE_FLOAT, default=defaults.truth_margin,
                         help="training truths this far inside the box (0: the prior; the core protocol uses 0.3)")
     parser.add_argument("--reward", default=defaults.reward, choices=list(REWARDS),
                         help="PPO: the env's reward or the change of log Tr Cov (baselines.sb3_vec)")
     parser.add_argument("--use-sde", action="store_true",
                         help="PPO: state-dependent exploration noise, drawn once per rollout (whole episodes)")
-    for name in ("population", "elite_fraction", "sigma0", "episodes", "extra_std", "num_envs", "learning_rate",
-                 "log_std_init"):
-        value = getattr(defaults, name)
-        parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
+    for name, kind in (("population", POSITIVE_INT), ("elite_fraction", POSITIVE_FLOAT), ("sigma0", POSITIVE_FLOAT),
+                       ("episodes", POSITIVE_INT), ("extra_std", NON_NEGATIVE_FLOAT), ("num_envs", POSITIVE_INT),
+                       ("learning_rate", POSITIVE_FLOAT), ("log_std_init", FINITE_FLOAT)):
+        parser.add_argument("--" + name.replace("_", "-"), type=kind, default=getattr(defaults, name), help=f"{name}")
     ns = parser.parse_args(argv)
     args = Args(**{k: v for k, v in vars(ns).items()})
-    for name in QUICK:
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.quick:  # a few seconds: the smallest run that exercises every step; values given are kept
         for name, value in QUICK.items():
             if getattr(args, name) == getattr(defaults, name):
                 setattr(args, name, value)
-    if not 0 <= args.seed < EVALUATION_SEED:
-        parser.error(f"--seed must be in [0, {EVALUATION_SEED}) (evaluation uses seeds >= {EVALUATION_SEED})")
     if args.phase_range is not None and args.env != "MZ-v0":
         parser.error("--phase-range applies to MZ-v0 only")
     return args
@@ -187,6 +190,7 @@ def main(argv: list[str] | None = None) -> Path:
                            action_map=args.action_map, truth_margin=args.truth_margin, reward=args.reward,
                            log_std_init=args.log_std_init, use_sde=args.use_sde)
         total = args.budget
+    config.validate()  # a bad combination (e.g. too few elite candidates) fails before anything is written
     (out / "config.json").write_text(json.dumps(
         {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
          "env_kwargs": kwargs, "agent_config": asdict(config), "command": " ".join(sys.argv)}, indent=2) + "\n")

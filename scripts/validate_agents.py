@@ -20,7 +20,7 @@ import numpy as np
 from baselines import load_agent
 from baselines.agents import variant_kwargs
 from baselines.cem import training_truths
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
 from interferometer_gym.evaluation import CORE_MARGIN, EVALUATION_SEED, rollout_qloss, summarise_curves
 from interferometer_gym.families import family_spec
 
@@ -30,12 +30,12 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
     parser.add_argument("env", help="env id, e.g. FourArm-v0")
     parser.add_argument("agents", nargs="+", help="saved agents (agent.npz)")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
-    parser.add_argument("--truths", type=int, default=300)
-    parser.add_argument("--repetitions", type=int, default=10)
-    parser.add_argument("--truth-seed", type=int, default=123)
-    parser.add_argument("--seed", type=int, default=900_000)
+    parser.add_argument("--truths", type=POSITIVE_INT, default=300)
+    parser.add_argument("--repetitions", type=POSITIVE_INT, default=10)
+    parser.add_argument("--truth-seed", type=NON_NEGATIVE_INT, default=123)
+    parser.add_argument("--seed", type=NON_NEGATIVE_INT, default=900_000)
     args = parser.parse_args(argv)
-    if not 0 <= args.seed or args.seed + args.truths * args.repetitions > EVALUATION_SEED:
+    if args.seed + args.truths * args.repetitions > EVALUATION_SEED:
         parser.error(f"validation episode seeds must stay below {EVALUATION_SEED} (the evaluation seeds)")
     results = {}
     for path in args.agents:

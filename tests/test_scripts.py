@@ -87,7 +87,7 @@ def test_make_results_writes_no_page_unless_named_and_checks_it_first(tmp_path):
 
 def test_calibrate_refuses_bad_sizes_and_existing_files_before_collecting(tmp_path):
     assert_clean_error(run_script("calibrate.py", "--device", "ideal", "--family", "MZ", "--repetitions", "0",
-                                  "--out", tmp_path), "--repetitions must be >= 1")
+                                  "--out", tmp_path), "--repetitions: must be an integer >= 1")
     (tmp_path / "mz-full-ideal.nn.npz").write_bytes(b"mine")
     result = run_script("calibrate.py", "--device", "ideal", "--family", "MZ", "--quick", "--out", tmp_path)
     assert_clean_error(result, "mz-full-ideal.nn.npz exists")

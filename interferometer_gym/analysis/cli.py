@@ -13,9 +13,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ..families import FAMILY_SPECS, family_of_env
+from ..families import EVALUATION_SEED, FAMILY_SPECS, family_of_env
+from ..validation import check_float, check_int, check_non_negative_int, check_positive_int, cli_type
 
-__all__ = ["AgentFactory", "default_results_path", "parse_env_kwargs", "results_table", "run_command", "variant_kwargs"]
+__all__ = ["EVALUATION_SEED_ARG", "FINITE_FLOAT", "NON_NEGATIVE_FLOAT", "NON_NEGATIVE_INT", "POSITIVE_FLOAT",
+           "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "default_results_path", "parse_env_kwargs",
+           "results_table", "run_command", "variant_kwargs"]
+
+# argparse ``type=`` of the scripts' numeric flags: a bad value exits 2 naming the flag and the rule
+# (``argument --repetitions: must be an integer >= 1, got 0``), before anything runs.
+POSITIVE_INT = cli_type(check_positive_int)
+NON_NEGATIVE_INT = cli_type(check_non_negative_int)
+FINITE_FLOAT = cli_type(check_float, float)
+NON_NEGATIVE_FLOAT = cli_type(check_float, float, 0.0)
+POSITIVE_FLOAT = cli_type(check_float, float, 0.0, low_open=True)
+#: ``--seed`` of the evaluating scripts (evaluation seeds) and of training (below them).
+EVALUATION_SEED_ARG = cli_type(check_int, int, EVALUATION_SEED)
+TRAINING_SEED_ARG = cli_type(check_int, int, 0, EVALUATION_SEED - 1)
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 

@@ -159,8 +159,11 @@ class EstimationEngine:
             per_env = "" if n_rows is None else f" (one truth for every env) or ({n_rows}, {k}) (one per env)"
             raise ValueError(f"true_phase must have shape ({k},){per_env}, {k} phase(s) per truth; got shape "
                              f"{arr.shape}")
-        if np.any(arr < fam.low) or np.any(arr > fam.high):
-            raise ValueError(f"true_phase {true_phase!r} lies outside the estimation box [{fam.low}, {fam.high}]")
+        outside = np.any((arr < fam.low) | (arr > fam.high), axis=-1)
+        if np.any(outside):
+            where = "" if n_rows is None else f" (env {int(np.argmax(outside))})"
+            bad = arr if n_rows is None else arr[np.argmax(outside)]
+            raise ValueError(f"true_phase {bad}{where} lies outside the estimation box [{fam.low}, {fam.high}]")
         return arr
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:

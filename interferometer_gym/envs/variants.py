@@ -128,11 +128,12 @@ def make_variant(
     if isinstance(device, str) and device in DEVICE_BUILDERS:
         taken |= set(env_kwargs_taken(DEVICE_BUILDERS[device]))
     defaults = inspect.signature(make_variant).parameters
-    unused = sorted(name for name, value in env_kwargs.items()
-                    if name not in taken and not _is_default(value, defaults[name].default))
+    unused = {name: value for name, value in sorted(env_kwargs.items())
+              if name not in taken and not _is_default(value, defaults[name].default)}
     if unused:
-        raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {unused} (it takes "
-                         f"{sorted(taken) or 'none of the particle kwargs or visibility'}); leave them at their defaults")
+        given = ", ".join(f"{name}={value!r}" for name, value in unused.items())
+        raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {given}: of "
+                         f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others at their defaults")
     env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
     device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
     variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from ..validation import check_float
-
 from .table import TableLikelihood
 
 __all__ = ["frequency_likelihood", "frequency_table"]
