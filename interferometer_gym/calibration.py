@@ -33,6 +33,7 @@ from .families import FAMILY_SPECS, family_spec
 from .files import check_output
 from .loading import FileFormatError, open_npz, parse_json, read_text
 from .physics import InterferometerModel, as_settings
+from .validation import check_positive_int
 
 __all__ = [
     "FORMAT_VERSION",
@@ -70,10 +71,8 @@ def regular_grid(points_per_axis: int, low: float, high: float, n_phases: int, e
     ``regular_grid(100, 0, pi, 1, endpoint=True)`` (spacing pi / 99), MZ full period
     ``regular_grid(200, 0, 2 pi, 1, endpoint=False)``.
     """
-    if not isinstance(points_per_axis, (int, np.integer)) or points_per_axis < 1:
-        raise ValueError(f"points_per_axis must be an integer >= 1, got {points_per_axis!r}")
-    if not isinstance(n_phases, (int, np.integer)) or n_phases < 1:
-        raise ValueError(f"n_phases must be an integer >= 1, got {n_phases!r}")
+    check_positive_int("points_per_axis", points_per_axis)
+    check_positive_int("n_phases", n_phases)
     if not (np.isfinite(low) and np.isfinite(high) and high > low):
         raise ValueError(f"the grid needs finite low < high, got low={low}, high={high}")
     axis = np.linspace(float(low), float(high), int(points_per_axis), endpoint=bool(endpoint))
@@ -570,10 +569,8 @@ def collect(
         raise TypeError(f"device must be a Device (wrap a model in IdealDevice), got {type(device).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
-    if isinstance(repetitions, bool) or not isinstance(repetitions, (int, np.integer)) or repetitions < 1:
-        raise ValueError(f"repetitions must be a positive integer, got {repetitions!r}")
-    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    check_positive_int("repetitions", repetitions)
+    check_positive_int("chunk_size", chunk_size)
     settings = np.asarray(settings, dtype=float)
     if settings.ndim != 2 or settings.shape[1] != device.n_phases:
         raise ValueError(f"settings must have shape (M, {device.n_phases}) for this device, got {settings.shape}")

@@ -18,6 +18,7 @@ from .chip_kernels import FourArmChipLikelihood, MZChipLikelihood
 from .families import family_spec
 from .likelihoods import LikelihoodProxy, ModelLikelihood
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
+from .validation import check_non_negative_int
 
 __all__ = [
     "CHIPS",
@@ -324,8 +325,7 @@ def make_chip(seed: int, family: str = ImperfectChip.family, **overrides) -> Imp
     ``phase_offset ~ N(0, 0.1)``, ``control_gain ~ 1 + N(0, 0.03)``. All knobs are drawn in this
     order whatever the overrides, so ``overrides`` (knob name -> value) change only the knobs named.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an integer, got {seed!r}")
+    check_non_negative_int("seed", seed)
     family_spec(family)  # an unknown family name is an error naming the families
     if family not in CHIPS:
         raise ValueError(f"family {family!r} has no simulated imperfect chip; chips exist for {sorted(CHIPS)}")

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
+from .validation import check_int
 
 __all__ = [
     "CORE_MARGIN",
@@ -56,9 +57,7 @@ def check_model(model: Any) -> InterferometerModel:
     if not isinstance(name, str) or not name:
         raise ValueError(f"{type(model).__name__}.name must be a non-empty string, got {name!r}")
     for attr, minimum in (("n_phases", 1), ("n_outcomes", 2)):
-        value = getattr(model, attr, None)
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-            raise ValueError(f"{type(model).__name__}.{attr} must be an integer >= {minimum}, got {value!r}")
+        check_int(f"{type(model).__name__}.{attr}", getattr(model, attr, None), low=minimum)
     labels = getattr(model, "outcome_labels", None)
     if not isinstance(labels, (tuple, list)) or len(labels) != model.n_outcomes:
         raise ValueError(f"{type(model).__name__}.outcome_labels must be a sequence of n_outcomes = "

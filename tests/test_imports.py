@@ -101,7 +101,12 @@ def test_interferometer_gym_never_imports_baselines():
 
 
 def test_the_family_table_is_a_leaf():
-    assert import_graph()["interferometer_gym.families"] <= {"interferometer_gym.physics"}
+    assert import_graph()["interferometer_gym.families"] <= {"interferometer_gym.physics",
+                                                             "interferometer_gym.validation"}
+
+
+def test_the_validators_are_a_leaf():
+    assert import_graph()["interferometer_gym.validation"] == set()
 
 
 @pytest.mark.parametrize("graph, cycle", [

@@ -42,6 +42,7 @@ from ..evaluation import (
 from ..families import family_of_env
 from ..files import page_text, write_page
 from ..physics import InterferometerModel
+from ..validation import check_positive_int
 from .cli import AgentFactory
 
 __all__ = ["COLUMNS", "PAGE_ENTRIES", "format_table", "loss_budget", "page", "page_results",
@@ -110,11 +111,10 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
         raise ValueError(f"the loss budget needs a device with a known model (device='ideal'), "
                          f"got device={described['device']!r}")
     check_agent_variant(agent, env_id, described)
-    if not isinstance(reference_particles, (int, np.integer)) or reference_particles < 1:
-        raise ValueError(f"reference_particles must be an integer >= 1, got {reference_particles!r}")
+    check_positive_int("reference_particles", reference_particles)
     for name, value in (("n_truths", n_truths), ("repetitions", repetitions)):
-        if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1):
-            raise ValueError(f"{name} must be an integer >= 1 or None (the protocol's), got {value!r}")
+        if value is not None:  # None: the protocol's
+            check_positive_int(name, value)
     sizes = dict(PROTOCOLS[protocol])
     truths = protocol_truths(env_id, protocol, described["phase_range"])[: n_truths or sizes["n_truths"]]
     reps = repetitions or sizes["repetitions"]

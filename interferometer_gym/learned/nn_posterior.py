@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..calibration import GridSpec, family_model
+from ..validation import check_non_negative_int, check_positive_int
 from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
 
@@ -128,11 +129,9 @@ class NNPosterior:
         import torch
         from tqdm.auto import tqdm
 
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise TypeError(f"seed must be an integer, got {seed!r}")
+        check_non_negative_int("seed", seed)
         for name, value in (("epochs", epochs), ("batches_per_epoch", batches_per_epoch)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            check_positive_int(name, value)
         counts = np.asarray(data.counts, dtype=np.int64)  # (M, D)
         n_classes, n_outcomes = counts.shape
         n_events = int(counts.sum())

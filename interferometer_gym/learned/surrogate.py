@@ -30,6 +30,7 @@ import numpy as np
 
 from ..calibration import family_model
 from ..likelihoods import LikelihoodProxy
+from ..validation import check_non_negative_int, check_positive_int
 from .network_file import load_network, network_file_problems, save_network
 
 __all__ = ["Features", "SurrogateLikelihood", "total_variation"]
@@ -126,12 +127,9 @@ class SurrogateLikelihood(LikelihoodProxy):
         import torch
         from tqdm.auto import tqdm
 
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-            raise TypeError(f"seed must be an integer, got {seed!r}")
-        if isinstance(harmonics, bool) or not isinstance(harmonics, (int, np.integer)) or harmonics < 1:
-            raise ValueError(f"harmonics must be a positive integer, got {harmonics!r}")
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ValueError(f"steps must be a positive integer, got {steps!r}")
+        check_non_negative_int("seed", seed)
+        check_positive_int("harmonics", harmonics)
+        check_positive_int("steps", steps)
         counts = np.asarray(data.counts, dtype=float)
         previous_threads = torch.get_num_threads()
         torch.set_num_threads(int(threads or 1))
