@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
-from .validation import check_int
+from .validation import check_array, check_int
 
 __all__ = [
     "CORE_MARGIN",
@@ -188,13 +188,11 @@ def family_of_env(env_id: str) -> FamilySpec:
 
 
 def _per_phase(name: str, value: Any, k: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    arr = check_array(name, value)  # real numbers, finite
     if arr.ndim == 0:
         arr = np.full(k, float(arr))
     if arr.shape != (k,):
         raise ValueError(f"{name} must be a number or an array of shape ({k},) (one per phase), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 
 

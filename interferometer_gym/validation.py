@@ -123,7 +123,7 @@ def check_array(name: str, value: Any, shape: tuple[int, ...] | None = None, fin
     if shape is not None and arr.shape != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
     if finite and not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or infinite values: {value!r}")
+        raise ValueError(f"{name} must be finite, got NaN or infinite values: {value!r}")
     return arr
 
 
