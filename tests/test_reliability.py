@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scripting import assert_clean_error, run_script
 
 import interferometer_gym
 from baselines.cem import CEMConfig
@@ -33,7 +34,6 @@ from interferometer_gym.validation import (
     check_seed,
     cli_type,
 )
-from scripting import assert_clean_error, run_script
 
 FOURARM = "FourArm-v0"
 SMALL = {"n_particles": 64, "n_probes": 5}
@@ -55,8 +55,8 @@ def engine_state(env) -> dict[str, np.ndarray]:
 
 def assert_same_state(before: dict, after: dict) -> None:
     assert before.keys() == after.keys()
-    for key in before:
-        np.testing.assert_array_equal(before[key], after[key], err_msg=key)
+    for key, value in before.items():
+        np.testing.assert_array_equal(value, after[key], err_msg=key)
 
 
 # -- the validators ---------------------------------------------------------------------------------
