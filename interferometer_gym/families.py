@@ -141,7 +141,7 @@ class FamilySpec:
     def at(self, phase_range: str | None = None) -> Family:
         """The family at ``phase_range`` (``None``: the default range)."""
         phase_range = self.default_range if phase_range is None else phase_range
-        if phase_range not in self.phase_ranges:
+        if not isinstance(phase_range, str) or phase_range not in self.phase_ranges:
             raise ValueError(f"unknown phase_range {phase_range!r} for {self.name}; valid: {sorted(self.phase_ranges)}")
         box, model = self.phase_ranges[phase_range], self.model_factory()
         k = model.n_phases

@@ -47,7 +47,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--env-kwargs", default="{}", help='extra env kwargs as JSON, e.g. \'{"n_particles": 2000}\'')
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
     parser.add_argument("--agent-seed", type=NON_NEGATIVE_INT, default=0, help="seed of a simple agent's own generator")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED, help=f"first evaluation seed (>= {EVALUATION_SEED})")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help=f"first evaluation seed (>= {EVALUATION_SEED})")
     parser.add_argument("--n-truths", type=POSITIVE_INT, default=None, help="use only the first truths (quick check)")
     parser.add_argument("--repetitions", type=POSITIVE_INT, default=None, help="fewer repetitions (quick check)")
     parser.add_argument("--n-probes", type=POSITIVE_INT, default=None, help="fewer probes (quick check)")

@@ -88,9 +88,12 @@ def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--agent", default="cem", help="shipped agent name for load_agent (default: cem)")
-    parser.add_argument("--truths", type=POSITIVE_INT, default=50, help="first core truths to use (default: 50, at most 100)")
-    parser.add_argument("--repetitions", type=POSITIVE_INT, default=10, help="episodes per truth (default: 10, at most 30)")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED, help="evaluation seed (default: %(default)s)")
+    parser.add_argument("--truths", type=POSITIVE_INT, default=50,
+                        help="first core truths to use (default: 50, at most 100)")
+    parser.add_argument("--repetitions", type=POSITIVE_INT, default=10,
+                        help="episodes per truth (default: 10, at most 30)")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help="evaluation seed (default: %(default)s)")
     parser.add_argument("--out", type=Path, default=Path("quickstart.png"), help="plot path (replaced if it exists)")
     args = parser.parse_args(argv)
 

@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="where reproduction.md and figures/ go (default: docs/)")
     parser.add_argument("--figures", default="all",
                         help="comma-separated panels: " + ",".join(figures(SCALES["quick"])) + " (default: all)")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED, help="evaluation seed (default %(default)s)")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help="evaluation seed (default %(default)s)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing reproduction.md and figures")
     args = parser.parse_args(argv)
 

@@ -123,7 +123,8 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     ## Action Space
     ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``
-    (action -1 is ``control_low``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+    (action -1 is ``control_low``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``;
+    one that is not real numbers (bools, complex numbers, strings, None) raises ``TypeError``.
 
     ## Rewards
     {rewards}
@@ -141,6 +142,9 @@ class InterferometerEnv(_Spaces, gym.Env):
     (True when the last outcome had zero likelihood at every particle and was ignored).
 
     ## Arguments
+    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
+    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
+
     - ``model`` (required): an instance of an ``InterferometerModel`` subclass; its class attributes are
       checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, one label per outcome).
     - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.

@@ -55,7 +55,8 @@ class FourArmEnv(InterferometerEnv):
 
     ## Action Space
     ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,
-    action +1 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+    action +1 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``;
+    one that is not real numbers (bools, complex numbers, strings, None) raises ``TypeError``.
 
     ## Rewards
     {rewards}
@@ -73,6 +74,9 @@ class FourArmEnv(InterferometerEnv):
     (True when the last outcome had zero likelihood at every particle and was ignored).
 
     ## Arguments
+    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
+    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
+
     - ``n_probes`` (100): probes per episode.
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards).
@@ -83,7 +87,7 @@ class FourArmEnv(InterferometerEnv):
       "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
       smooth network ``P(d | theta)`` trained on the grid; ``"device"``: the device's own likelihood
       (an oracle for simulated devices). ``learned`` and ``frequency`` use the calibration grid points
-      in the box as fixed particles (the particle kwargs do not apply). Defaults come from the
+      in the box as fixed particles (passing a particle kwarg is an error). Defaults come from the
       calibration data and networks shipped in the package; see ``interferometer_gym.learned.builders``.
     - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
       simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a

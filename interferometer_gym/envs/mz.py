@@ -48,7 +48,8 @@ class MZEnv(InterferometerEnv):
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``
-    (action 0 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
+    (action 0 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``;
+    one that is not real numbers (bools, complex numbers, strings, None) raises ``TypeError``.
 
     ## Rewards
     Here ``Tr Cov`` is the posterior variance of phi.
@@ -68,6 +69,9 @@ class MZEnv(InterferometerEnv):
     (True when the last outcome had zero likelihood at every particle and was ignored).
 
     ## Arguments
+    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
+    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
+
     - ``n_probes`` (100): probes per episode.
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards).
@@ -79,7 +83,7 @@ class MZEnv(InterferometerEnv):
       "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
       smooth network ``P(d | theta)`` trained on the grid; ``"device"``: the device's own likelihood
       (an oracle for simulated devices). ``learned`` and ``frequency`` use the calibration grid points
-      in the box as fixed particles (the particle kwargs do not apply). Defaults come from the
+      in the box as fixed particles (passing a particle kwarg is an error). Defaults come from the
       calibration data and networks shipped in the package; see ``interferometer_gym.learned.builders``.
     - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
       simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a

@@ -16,7 +16,7 @@ from typing import Any
 
 from ..calibration import CalibrationData, RecordedDevice
 from ..devices import CHIP_SEED, Device, IdealDevice, make_chip
-from ..families import FAMILIES, Family, family_spec
+from ..families import FAMILIES, FAMILY_SPECS, Family, family_spec
 from ..learned import builders as _learned
 from ..likelihoods import ModelLikelihood
 from ..validation import check_choice, check_float, check_mapping
@@ -32,6 +32,9 @@ def build_ideal_device(family: Family, *, visibility: float) -> Device:
 
 def build_imperfect_device(family: Family) -> Device:
     """The project's published imperfect chip, ``make_chip(CHIP_SEED, family)``, with its own visibility."""
+    if family.name not in FAMILY_SPECS:
+        raise ValueError(f"device='imperfect' is the published chip of a shipped family ({sorted(FAMILY_SPECS)}); "
+                         f"a {family.name!r} model has none (pass a Device object instead)")
     return make_chip(CHIP_SEED, family=family.name)
 
 

@@ -11,8 +11,9 @@ the estimation box (:func:`~interferometer_gym.learned.table.grid_points_in_box`
 ``(N_phi / 2)^3 = 1000``, MZ ``[0, pi]`` grid 100, MZ ``[0, 2 pi)`` grid 200), with no resampling (the
 tables are defined on the grid); they take none of the env kwargs ``particles``, ``n_particles`` and
 ``resample``, and passing one is an error (the builders' keyword-only parameters are the env kwargs
-they take, see :func:`~interferometer_gym.envs.variants.make_variant`). ``surrogate`` and ``device`` take the particle kwargs as
-``update="likelihood"`` does (default: 1000 random particles with Liu-West resampling).
+they take, see :func:`~interferometer_gym.envs.variants.make_variant`). ``surrogate`` and ``device``
+take the particle kwargs as ``update="likelihood"`` does (default: 1000 random particles with Liu-West
+resampling).
 
 **Where the data come from** (first that applies):
 
