@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
-from interferometer_gym.validation import check_choice, check_float, check_int, check_positive_int
+from interferometer_gym.validation import check_array, check_choice, check_float, check_int, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim
 from .features import FEATURES, check_action_map, env_actions, feature_dim, policy_features
@@ -99,7 +99,7 @@ class CEMAgent(Agent):
         family = FAMILIES[(metadata["family"], metadata["phase_range"])] if action_map != "absolute" else None
         self.policy = MLPPolicy(metadata["obs_dim"], metadata["action_dim"], metadata.get("hidden", 16),
                                 metadata.get("features", "raw"), metadata.get("n_probes"), action_map, family)
-        self.params = np.asarray(params, dtype=np.float64).reshape(-1)
+        self.params = check_array("CEM params", params).reshape(-1)  # real and finite
         if self.params.size != self.policy.n_params:
             raise ValueError(f"CEM policy needs {self.policy.n_params} parameters, got {self.params.size}")
         super().__init__(self.policy.obs_dim, self.policy.action_dim,

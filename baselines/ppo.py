@@ -49,7 +49,7 @@ class PPOAgent(Agent):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
         obs_dim = int(metadata["obs_dim"])  # the env's; the policy's input may hold extra features
-        stochastic = metadata.get("stochastic", True) if stochastic is None else bool(stochastic)
+        stochastic = check_bool("stochastic", metadata.get("stochastic", True) if stochastic is None else stochastic)
         meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
                 **metadata, "stochastic": stochastic}
         super().__init__(obs_dim, policy.action_space.shape[0], meta)
