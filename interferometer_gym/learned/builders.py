@@ -241,6 +241,9 @@ def _network(family: Family, device: Device, options: dict[str, Any], key: str, 
         _check_family(family, network.family, network.n_outcomes, f"the {cls.__name__}")
         return f"update_options {key}", network
     source, data, shipped = _data_source(family, device, options)
+    if shipped and "seed" in options:  # refused, not ignored
+        raise ValueError(f"update_options seed={options['seed']!r} seeds the training on update_options data (or a "
+                         f"recorded device); the {source}'s networks are already trained")
     return source, load_shipped(shipped.name) if shipped else _trained(kind, data, int(options.get("seed", 0)))
 
 
