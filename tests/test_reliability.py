@@ -313,6 +313,13 @@ def test_scripts_refuse_bad_numbers_in_one_line(script, args, message):
     assert_clean_error(run_script(script, *args, timeout=120), message)
 
 
+def test_a_type_error_from_the_library_is_a_one_line_script_error(tmp_path):
+    result = run_script("evaluate.py", "--agent", "zero", "--env-kwargs", '{"n_particles": "x"}', "--out",
+                        tmp_path / "r.json", timeout=120)
+    assert_clean_error(result, "n_particles must be an integer >= 2, got 'x'")
+    assert not (tmp_path / "r.json").exists()
+
+
 # -- class 6: input types -------------------------------------------------------------------------------
 @pytest.mark.parametrize("action, message", [
     (np.array([0.1, 0.2, 0.3 + 1j]), "complex"), ([True, False, True], "bools"), (["0.1", "0.2", "0.3"], "strings"),

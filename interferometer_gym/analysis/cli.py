@@ -94,13 +94,14 @@ def results_table(results: dict[str, Any]) -> str:
 
 
 def run_command(main: Callable[[], Any]) -> int:
-    """Run a script's ``main``; a bad argument or file (``ValueError``, ``OSError``) exits 2 with one line.
+    """Run a script's ``main``; a bad argument or file (``TypeError``, ``ValueError``, ``OSError``) exits 2 with
+    one line.
 
     Returns the exit status: ``main``'s own when it returns an int, else 0.
     """
     try:
         status = main()
-    except (ValueError, OSError) as err:
+    except (TypeError, ValueError, OSError) as err:  # the validators' TypeError: a value of the wrong kind
         message = " ".join(str(err).splitlines())  # one line, however the error was worded
         print(f"{Path(sys.argv[0]).name}: error: {message}", file=sys.stderr)
         return 2
