@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
+from .validation import check_array, check_int
 
 __all__ = [
     "CORE_MARGIN",
@@ -56,9 +57,7 @@ def check_model(model: Any) -> InterferometerModel:
     if not isinstance(name, str) or not name:
         raise ValueError(f"{type(model).__name__}.name must be a non-empty string, got {name!r}")
     for attr, minimum in (("n_phases", 1), ("n_outcomes", 2)):
-        value = getattr(model, attr, None)
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-            raise ValueError(f"{type(model).__name__}.{attr} must be an integer >= {minimum}, got {value!r}")
+        check_int(f"{type(model).__name__}.{attr}", getattr(model, attr, None), low=minimum)
     labels = getattr(model, "outcome_labels", None)
     if not isinstance(labels, (tuple, list)) or len(labels) != model.n_outcomes:
         raise ValueError(f"{type(model).__name__}.outcome_labels must be a sequence of n_outcomes = "
@@ -154,7 +153,7 @@ class FamilySpec:
     def at(self, phase_range: str | None = None) -> Family:
         """The family at ``phase_range`` (``None``: the default range)."""
         phase_range = self.default_range if phase_range is None else phase_range
-        if phase_range not in self.phase_ranges:
+        if not isinstance(phase_range, str) or phase_range not in self.phase_ranges:
             raise ValueError(f"unknown phase_range {phase_range!r} for {self.name}; valid: {sorted(self.phase_ranges)}")
         box, model = self.phase_ranges[phase_range], self.model_factory()
         k = model.n_phases
@@ -201,13 +200,11 @@ def family_of_env(env_id: str) -> FamilySpec:
 
 
 def _per_phase(name: str, value: Any, k: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    arr = check_array(name, value)  # real numbers, finite
     if arr.ndim == 0:
         arr = np.full(k, float(arr))
     if arr.shape != (k,):
         raise ValueError(f"{name} must be a number or an array of shape ({k},) (one per phase), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
     return arr
 
 

@@ -6,7 +6,8 @@ the same rollouts through the public interface (``gym.make``, ``gym.make_vec``, 
 ``interferometer_gym.evaluation.rollout_info``) and demand equality bit for bit: observations,
 rewards, terminations and every step-info entry, single and vector env, and the Qloss and controls
 of every agent of ``results/*.json`` on its first core-protocol episodes (2 truths x 2 repetitions).
-Re-record only for a deliberate behaviour change, and say so in the commit.
+Re-record only for a deliberate behaviour change, and say so in the commit; a new results file gets its
+entry with ``--add-missing``.
 """
 
 from __future__ import annotations
@@ -151,12 +152,31 @@ def test_every_results_file_is_covered(recorded):
     assert {f"agent/{c[0]}" for c in agent_cases()} <= set(recorded)
 
 
+def add_missing_agents() -> list[str]:
+    """Record the agent rollouts of results files that have none yet; the recorded entries stay as they are."""
+    with np.load(FIXTURE) as data:
+        arrays = dict(data)
+    added = []
+    for stem, env_id, kwargs, name in agent_cases():
+        if f"agent/{stem}" not in arrays:
+            arrays[f"agent/{stem}"] = agent_rollout(env_id, kwargs, name)
+            added.append(stem)
+    np.savez_compressed(FIXTURE, **arrays)
+    return added
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--overwrite", action="store_true", help=f"replace {FIXTURE.name} if it exists")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--overwrite", action="store_true", help=f"re-record all of {FIXTURE.name}")
+    group.add_argument("--add-missing", action="store_true",
+                       help="record only the agents of new results files, keeping every recorded entry")
     args = parser.parse_args()
+    if args.add_missing:
+        print("added", add_missing_agents() or "nothing")
+        return
     if FIXTURE.exists() and not args.overwrite:
-        raise SystemExit(f"{FIXTURE} exists; pass --overwrite to replace it")
+        raise SystemExit(f"{FIXTURE} exists; pass --overwrite to replace it (or --add-missing for new results files)")
     np.savez_compressed(FIXTURE, **record())
     print("wrote", FIXTURE)
 
