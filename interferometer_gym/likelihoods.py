@@ -15,6 +15,7 @@ probe costs no trigonometric function per particle.
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 from typing import Any
 
@@ -71,10 +72,35 @@ class LikelihoodProxy(ABC):
 #: and cost far more than they save when it is busy.
 PARALLEL_MIN_PARTICLES = 262144
 
+#: False in a process forked from one that had started numba's thread pool (see :func:`_serial_after_fork`).
+_threads_usable = True
+
+
+def _serial_after_fork() -> None:
+    """In a forked child: no threaded kernels if the parent had started numba's thread pool.
+
+    numba's usual threading layer on Linux, GNU OpenMP, cannot run again in a forked child (numba
+    aborts it: "fork() called from a process already using GNU OpenMP"), so a subprocess vector env
+    forked after the parent stepped a large batch would die. A child whose parent never started the
+    pool (or a spawned one) may start its own.
+    """
+    global _threads_usable
+    try:
+        numba.threading_layer()  # raises ValueError while no pool was started
+    except ValueError:
+        return
+    _threads_usable = False
+
+
+os.register_at_fork(after_in_child=_serial_after_fork)
+
 
 def use_parallel(n_particles_total: int) -> bool:
-    """Whether a batch of ``n_particles_total`` particle evaluations should use the threaded kernels."""
-    return n_particles_total >= PARALLEL_MIN_PARTICLES
+    """Whether a batch of ``n_particles_total`` particle evaluations should use the threaded kernels.
+
+    Every ``parallel=True`` kernel of the package is chosen through this rule.
+    """
+    return _threads_usable and n_particles_total >= PARALLEL_MIN_PARTICLES
 
 
 def checked_probe(proxy: LikelihoodProxy, controls: np.ndarray, outcomes: np.ndarray,

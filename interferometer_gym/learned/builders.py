@@ -42,7 +42,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, partial
 from pathlib import Path
 from typing import Any
 
@@ -252,11 +252,18 @@ def _grid_particles(family: Family, grid: GridSpec) -> np.ndarray:
     return grid_points_in_box(grid, family.low, family.high)
 
 
-def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> Any:
-    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update."""
+def _surrogate(family: Family, device: Device, options: dict[str, Any]) -> SurrogateLikelihood:
+    """The surrogate of the calibration data named by ``options``, ``device`` or the package."""
+    return _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate, "surrogate")[1]
+
+
+def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> partial[SurrogateLikelihood]:
+    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update.
+
+    A ``partial`` of a module-level function, not a closure, so that the variant (and its env) pickles.
+    """
     data_options = {key: options[key] for key in ("data", "seed") if key in options}
-    return lambda: _network(family, device, data_options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
-                            "surrogate")[1]
+    return partial(_surrogate, family, device, data_options)
 
 
 def _check_fixed_particles(update: str, resample: bool | None) -> None:

@@ -17,7 +17,8 @@ costs one addition of the control (also in grid units), one rounding (or floor) 
 table read (``2^k`` for ``"linear"``) per particle. For particles on grid points this is exactly
 "the particle's index plus the control's nearest index offset" (up to ties, which have measure
 zero for continuous controls); for particles anywhere else it is still the direct lookup of
-``phi + c``, so no special case is needed.
+``phi + c``, so no special case is needed. Rows run serially, or on numba threads for large batches
+(:func:`~interferometer_gym.likelihoods.use_parallel`, the rule of every kernel in the package).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numba
 import numpy as np
 
 from ..calibration import GridSpec
-from ..likelihoods import LikelihoodProxy
+from ..likelihoods import LikelihoodProxy, use_parallel
 
 __all__ = ["INTERPOLATIONS", "TableLikelihood", "grid_points_in_box"]
 
@@ -61,54 +62,73 @@ def grid_points_in_box(grid: GridSpec, low: np.ndarray, high: np.ndarray) -> np.
     return np.stack([m.ravel() for m in mesh], axis=-1)
 
 
-@numba.njit(parallel=True, cache=True)
-def _nearest(pos, shift, outcomes, table, n, periodic, out):  # pragma: no cover
-    n_envs, n_particles, k = pos.shape
-    for b in numba.prange(n_envs):
-        row = table[outcomes[b]]
-        for m in range(n_particles):
+@numba.njit(cache=True)
+def _nearest_row(pos, shift, row, n, periodic, out):  # pragma: no cover
+    """``row`` at the grid point nearest to ``pos[m] + shift`` for each particle ``m``."""
+    n_particles, k = pos.shape
+    for m in range(n_particles):
+        flat = 0
+        for a in range(k):
+            i = int(np.floor(pos[m, a] + shift[a] + 0.5))
+            if periodic:
+                i = i % n
+            else:
+                i = min(max(i, 0), n - 1)
+            flat = flat * n + i
+        out[m] = row[flat]
+
+
+@numba.njit(cache=True)
+def _linear_row(pos, shift, row, n, periodic, out):  # pragma: no cover
+    """``row`` interpolated multilinearly at ``pos[m] + shift`` for each particle ``m``."""
+    n_particles, k = pos.shape
+    base = np.empty(k, dtype=np.int64)
+    frac = np.empty(k)
+    for m in range(n_particles):
+        for a in range(k):
+            u = pos[m, a] + shift[a]
+            if not periodic:
+                u = min(max(u, 0.0), n - 1.0)
+            f = np.floor(u)
+            i = int(f)
+            if not periodic and i > n - 2:
+                i = n - 2
+            base[a] = i
+            frac[a] = u - i
+        value = 0.0
+        for corner in range(1 << k):
+            weight = 1.0
             flat = 0
             for a in range(k):
-                i = int(np.floor(pos[b, m, a] + shift[b, a] + 0.5))
+                bit = (corner >> (k - 1 - a)) & 1
+                i = base[a] + bit
                 if periodic:
                     i = i % n
-                else:
-                    i = min(max(i, 0), n - 1)
+                weight *= frac[a] if bit else 1.0 - frac[a]
                 flat = flat * n + i
-            out[b, m] = row[flat]
+            value += weight * row[flat]
+        out[m] = value
+
+
+@numba.njit(cache=True)
+def _row(pos, shift, row, n, periodic, linear, out):  # pragma: no cover
+    if linear:
+        _linear_row(pos, shift, row, n, periodic, out)
+    else:
+        _nearest_row(pos, shift, row, n, periodic, out)
+
+
+# Serial and threaded loops over rows around the same row function (see likelihoods.use_parallel).
+@numba.njit(cache=True)
+def _serial(pos, shift, outcomes, table, n, periodic, linear, out):  # pragma: no cover
+    for b in range(pos.shape[0]):
+        _row(pos[b], shift[b], table[outcomes[b]], n, periodic, linear, out[b])
 
 
 @numba.njit(parallel=True, cache=True)
-def _linear(pos, shift, outcomes, table, n, periodic, out):  # pragma: no cover
-    n_envs, n_particles, k = pos.shape
-    for b in numba.prange(n_envs):
-        row = table[outcomes[b]]
-        base = np.empty(k, dtype=np.int64)
-        frac = np.empty(k)
-        for m in range(n_particles):
-            for a in range(k):
-                u = pos[b, m, a] + shift[b, a]
-                if not periodic:
-                    u = min(max(u, 0.0), n - 1.0)
-                f = np.floor(u)
-                i = int(f)
-                if not periodic and i > n - 2:
-                    i = n - 2
-                base[a] = i
-                frac[a] = u - i
-            value = 0.0
-            for corner in range(1 << k):
-                weight = 1.0
-                flat = 0
-                for a in range(k):
-                    bit = (corner >> (k - 1 - a)) & 1
-                    i = base[a] + bit
-                    if periodic:
-                        i = i % n
-                    weight *= frac[a] if bit else 1.0 - frac[a]
-                    flat = flat * n + i
-                value += weight * row[flat]
-            out[b, m] = value
+def _parallel(pos, shift, outcomes, table, n, periodic, linear, out):  # pragma: no cover
+    for b in numba.prange(pos.shape[0]):
+        _row(pos[b], shift[b], table[outcomes[b]], n, periodic, linear, out[b])
 
 
 class TableLikelihood(LikelihoodProxy):
@@ -135,7 +155,6 @@ class TableLikelihood(LikelihoodProxy):
             raise ValueError("linear interpolation needs at least 2 grid points per axis")
         self.table, self.grid, self.interpolation, self.name = table, grid, interpolation, name
         self.n_phases, self.n_outcomes = grid.n_phases, table.shape[0]
-        self._kernel = _nearest if interpolation == "nearest" else _linear
 
     def prepare(self, particles: np.ndarray) -> np.ndarray:
         """Particle positions in grid units ``(phi - low) / step``, shape ``(B, M, k)``."""
@@ -161,7 +180,9 @@ class TableLikelihood(LikelihoodProxy):
         if outcomes.shape != (pos.shape[0],) or np.any((outcomes < 0) | (outcomes >= self.n_outcomes)):
             raise ValueError(f"outcomes must be {pos.shape[0]} integers in [0, {self.n_outcomes}), got {outcomes}")
         out = np.empty(pos.shape[:2])
-        self._kernel(pos, shift, outcomes, self.table, self.grid.points_per_axis, self.grid.periodic, out)
+        kernel = _parallel if use_parallel(out.size) else _serial
+        kernel(pos, shift, outcomes, self.table, self.grid.points_per_axis, self.grid.periodic,
+               self.interpolation == "linear", out)
         return out
 
     def __repr__(self) -> str:
