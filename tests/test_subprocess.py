@@ -104,6 +104,15 @@ def test_a_vector_env_pickles_and_continues_bit_identically(label):
     assert_same(gym_vector_steps(clone, actions[2:]), gym_vector_steps(env, actions[2:]))
 
 
+@pytest.mark.parametrize("label", ["fa_learned", "fa_frequency", "mz_half_learned"])
+def test_a_table_update_keeps_its_fisher_source_through_pickling(label):
+    """The grid tables take their Fisher information from the surrogate, built on first use after unpickling."""
+    variant = make_env(label).unwrapped.variant
+    clone = pickle.loads(pickle.dumps(variant))
+    theta = np.full((2, variant.family.n_phases), 0.7)
+    assert_same(clone.fisher_information(theta), variant.fisher_information(theta))
+
+
 # -- subprocesses ---------------------------------------------------------------------------------
 def _threaded_and_values() -> tuple[bool, list[np.ndarray]]:
     """Whether a batch just large enough for the threaded kernels runs threaded here, and its table values."""
