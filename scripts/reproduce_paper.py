@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 
 from baselines.registry import resolve_agent
-from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, run_command
+from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
+from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.analysis.reproduction import SCALES, figures, reproduce
 from interferometer_gym.evaluation import EVALUATION_SEED
 
@@ -38,12 +39,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
                         help="evaluation seed (default %(default)s)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing reproduction.md and figures")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="run the rollouts here or on Ray (docs/scaling-out.md; random feedback draws differently)")
+    parser.add_argument("--num-workers", type=POSITIVE_INT, default=None,
+                        help="Ray tasks per rollout (default: one per CPU of the cluster)")
     args = parser.parse_args(argv)
 
     names = None if args.figures == "all" else [n.strip() for n in args.figures.split(",") if n.strip()]
     command = "python scripts/reproduce_paper.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
     start = time.perf_counter()
-    path, selected = reproduce(names, args.out_dir, resolve_agent, args.quick, args.seed, command, args.overwrite)
+    path, selected = reproduce(names, args.out_dir, resolve_agent, args.quick, args.seed, command, args.overwrite,
+                               backend=args.backend, num_workers=args.num_workers)
     print(f"wrote {path} and {len(selected)} figure(s) under {args.out_dir / 'figures'} "
           f"in {time.perf_counter() - start:.0f} s")
     for fig in selected:

@@ -44,3 +44,19 @@ def test_refuses_to_replace_page_or_figures_and_rejects_unknown_figures(tmp_path
     assert (figures / "repro-fig2a.png").read_bytes() == b"mine"
     assert_clean_error(run_script("reproduce_paper.py", "--quick", "--out-dir", tmp_path / "other", "--figures", "7z"),
                        "unknown figure")
+
+
+def test_backend_is_checked_before_any_run(tmp_path: Path):
+    """A bad backend or worker count is refused up front, in the library and on the command line."""
+    import pytest
+
+    from baselines.registry import resolve_agent
+    from interferometer_gym.analysis.reproduction import SCALES, Reproduction
+
+    with pytest.raises(ValueError, match="unknown backend 'dask'"):
+        Reproduction(SCALES["quick"], 10**6 + 1, resolve_agent, backend="dask")
+    with pytest.raises(ValueError, match="num_workers"):
+        Reproduction(SCALES["quick"], 10**6 + 1, resolve_agent, backend="ray", num_workers=0)
+    assert_clean_error(run_script("reproduce_paper.py", "--quick", "--backend", "dask", "--out-dir", tmp_path),
+                       "--backend")
+    assert not list(tmp_path.iterdir())

@@ -33,6 +33,7 @@ from ..evaluation import (
     summarise_curves,
 )
 from ..families import family_spec
+from ..distributed import check_backend
 from ..files import check_output, write_page
 from ..learned import NNPosterior
 from ..learned.builders import SHIPPED_SETS
@@ -145,10 +146,16 @@ class Reproduction:
     """Runs the figures, caching each evaluation so figures that share a run compute it once.
 
     ``agent_factory(name, env_id, variant, env_kwargs, seed)`` makes each run's agent (the signature of
-    ``baselines.registry.resolve_agent``); simple agents get the evaluation seed.
+    ``baselines.registry.resolve_agent``); simple agents get the evaluation seed. ``backend="ray"`` runs the
+    rollouts on Ray (:func:`~interferometer_gym.evaluation.rollout_info`): the same numbers for agents without a
+    random generator of their own; random feedback draws differently per task, so keep ``"local"`` to reproduce
+    the committed page.
     """
 
-    def __init__(self, scale: Scale, seed: int, agent_factory: AgentFactory, progress: bool = True):
+    def __init__(self, scale: Scale, seed: int, agent_factory: AgentFactory, progress: bool = True,
+                 backend: str = "local", num_workers: int | None = None):
+        check_backend(backend, num_workers)
+        self.backend, self.num_workers = backend, num_workers
         self.scale = scale
         self.agent_factory = agent_factory
         self.seed = seed
@@ -168,7 +175,8 @@ class Reproduction:
             truths = protocol_truths(run.env_id, run.protocol, run.phase_range)[: self.scale.n_truths]
             agent = self.agent_factory(run.agent.name, run.env_id, run.agent.variant, env_kwargs, self.seed)
             qloss = rollout_qloss(agent, run.env_id, env_kwargs, truths, self.scale.repetitions, self.seed,
-                                  n_probes=self.scale.n_probes, batch_size=self.scale.batch_size)
+                                  n_probes=self.scale.n_probes, batch_size=self.scale.batch_size,
+                                  backend=self.backend, num_workers=self.num_workers)
             self.metrics[run.key] = summarise_curves(qloss, bound)
             # Each truth's own metrics: their spread over truths gives the standard error of the average.
             per_truth = [summarise_curves(qloss[i:i + 1], bound) for i in range(qloss.shape[0])]
@@ -719,7 +727,8 @@ def figure_path(out_dir: Path, fig: Figure) -> Path:
 
 def reproduce(figure_names: list[str] | None, out_dir: Path, agent_factory: AgentFactory, quick: bool = False,
               seed: int = EVALUATION_SEED, command: str = "python scripts/reproduce_paper.py",
-              overwrite: bool = False) -> tuple[Path, list[Figure]]:
+              overwrite: bool = False, backend: str = "local",
+              num_workers: int | None = None) -> tuple[Path, list[Figure]]:
     """Run the panels ``figure_names`` (None: all), write their figures and ``reproduction.md`` under ``out_dir``.
 
     Every output is checked before any run (an existing file is replaced only with ``overwrite``).
@@ -737,7 +746,7 @@ def reproduce(figure_names: list[str] | None, out_dir: Path, agent_factory: Agen
     for path in [out_dir / DOC_NAME] + [figure_path(out_dir, fig) for fig in selected]:
         check_output(path, overwrite, create_parent=True)
     start = time.perf_counter()
-    repro = Reproduction(scale, seed, agent_factory)
+    repro = Reproduction(scale, seed, agent_factory, backend=backend, num_workers=num_workers)
     for fig in selected:
         print(f"{fig.title}", flush=True)
         for curve in fig.curves:
