@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_controls
+
 __all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
            "anchor_logits", "check_action_map", "env_actions", "feature_dim", "policy_features", "posterior_std",
            "relative_actions"]
@@ -79,15 +81,12 @@ def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None
     return np.concatenate(parts, axis=-1)
 
 
-#: How the network's output ``u`` in ``[-1, 1]^k`` becomes the env's action: ``absolute`` = ``u`` is the
-#: action (the paper); ``relative`` = ``u`` sets the control's offset from ``-estimate`` in units of the
-#: posterior standard deviation, with a sign that alternates from probe to probe (:func:`relative_actions`).
-ACTION_MAPS = ("absolute", "relative")
-
-#: ``relative`` actions: an output of 1 offsets the control by this many posterior standard deviations ...
-RELATIVE_SCALE = 4.0
-#: ... and by at most this many radians.
-RELATIVE_CAP = 1.0
+#: How the network's output ``u`` in ``[-1, 1]^k`` becomes the env's action: the env's own ``action=``
+#: maps (``interferometer_gym.envs.actions``), applied here to an env with ``action="absolute"``:
+#: ``absolute`` = ``u`` is the action (the paper); ``relative`` = ``u`` sets the control's offset from
+#: ``-estimate`` in units of the posterior standard deviation, with a sign that alternates from probe to
+#: probe (:func:`relative_actions`).
+ACTION_MAPS = ACTIONS
 
 
 def check_action_map(action_map: str) -> str:
@@ -105,32 +104,16 @@ def posterior_std(obs: np.ndarray, k: int) -> np.ndarray:
 
 
 def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int) -> np.ndarray:
-    """Env actions with controls ``c = -estimate + (-1)^m clip(RELATIVE_SCALE * std * u, +-RELATIVE_CAP)``.
+    """Env actions (``action="absolute"``) whose controls are the env's ``action="relative"`` controls of ``u``.
 
-    ``m`` is the number of probes used (from the observation and ``n_probes``), ``std`` the posterior
-    standard deviations. Why this form:
-
-    - ``c = -estimate`` probes every phase at ``theta = phi + c`` near zero, where the Fisher
-      information is largest; ``u = 0`` gives it, so the paper's ``mu_0 = 0`` starts CEM there.
-    - A probe's likelihood is symmetric about ``phi = -c`` (``P(d | theta) = P(d | -theta)``), so at
-      ``c = -estimate`` it cannot move the estimate: the offset must be comparable to the posterior
-      width, hence its unit, the posterior standard deviation.
-    - The same symmetry leaves a mirror image ``-phi - 2c`` of the truth in every probe's likelihood.
-      Alternating the offset's sign moves it by several standard deviations every probe, so no mirror
-      collects the evidence of a whole run (a steady offset lets the posterior lock onto one).
-
-    Controls are wrapped onto a control range that spans the whole circle (MZ) and clipped onto a
-    shorter one (FourArm's ``[-pi, 0]`` holds ``-estimate`` for every estimate in the box).
+    :func:`interferometer_gym.envs.actions.relative_controls` (the formula and its reasons) applied to
+    the observation: the estimate, the posterior standard deviations and ``m``, the number of probes used
+    (from the observed fraction and ``n_probes``); the controls are then mapped back onto the action box.
     """
     k = family.n_phases
     probes_used = np.rint(obs[..., k:k + 1] * n_probes)
-    sign = np.where(probes_used % 2 == 0, 1.0, -1.0)
-    offset = sign * np.clip(RELATIVE_SCALE * posterior_std(obs, k) * u, -RELATIVE_CAP, RELATIVE_CAP)
-    controls = -obs[..., :k] + offset
     low, high = family.control_low, family.control_high
-    if np.all(high - low >= 2 * np.pi - 1e-9):
-        controls = low + np.mod(controls - low, 2 * np.pi)
-    controls = np.clip(controls, low, high)
+    controls = relative_controls(obs[..., :k], posterior_std(obs, k), probes_used, u, low, high)
     return np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
 
 

@@ -22,15 +22,18 @@ from interferometer_gym.physics import MachZehnder
 N_PROBES = 4
 N_ENVS = 3
 
-#: (env id, kwargs): both families, a user model, and the non-default reward and observation modes.
+#: (env id, kwargs): both families, a user model, and the non-default reward, observation and action modes.
 CASES = [
     ("MZ-v0", {}),
     ("FourArm-v0", {"n_particles": 300}),
     ("FourArm-v0", {"n_particles": 300, "reward": "log_posterior_mse", "observation": "log"}),
     ("Interferometer-v0", {"model": MachZehnder(0.9), "low": 0.0, "high": np.pi, "reward": "log_trace",
                            "observation": "log"}),
+    ("MZ-v0", {"action": "relative"}),  # controls wrapped onto the whole circle
+    ("FourArm-v0", {"n_particles": 300, "action": "relative", "observation": "log"}),  # controls clipped
 ]
-CASE_IDS = [f"{env_id}-{kw.get('reward', 'trace')}-{kw.get('observation', 'raw')}" for env_id, kw in CASES]
+CASE_IDS = [f"{env_id}-{kw.get('reward', 'trace')}-{kw.get('observation', 'raw')}-{kw.get('action', 'absolute')}"
+            for env_id, kw in CASES]
 MODES = [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED]
 
 

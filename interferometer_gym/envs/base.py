@@ -15,6 +15,7 @@ from gymnasium.vector.utils import batch_space
 from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
 from ..variant import check_choice
+from .actions import ACTIONS_CARD
 from .engine import REWARDS_CARD, EstimationEngine, observation_bounds
 from .variants import make_variant
 
@@ -49,23 +50,26 @@ class _Spaces:
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
-        """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`."""
+        """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
+        ``{actions}`` :data:`~.actions.ACTIONS_CARD`."""
         super().__init_subclass__(**kwargs)
-        if cls.__doc__ and "{rewards}" in cls.__doc__:
-            cls.__doc__ = cls.__doc__.replace("{rewards}", textwrap.indent(REWARDS_CARD.rstrip(), "    ").lstrip())
+        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD)):
+            if cls.__doc__ and placeholder in cls.__doc__:
+                cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 
     def _preset_family(self, phase_range: str | None = None) -> Family:
         return family_spec(self.family_name).at(phase_range)
 
     def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
-        """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, render_mode."""
+        """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, action,
+        render_mode."""
         render_mode = episode["render_mode"]
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
         self.render_mode = render_mode
         self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
-                                       episode["observation"])
+                                       episode["observation"], episode["action"])
         self.n_probes = int(episode["n_probes"])
         k = self.variant.family.n_phases
         low, high = observation_bounds(self.variant, episode["observation"])
@@ -125,6 +129,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``
     (action -1 is ``control_low``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
+    {actions}
+
     ## Rewards
     {rewards}
 
@@ -149,6 +155,7 @@ class InterferometerEnv(_Spaces, gym.Env):
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
+    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space).
     - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,
       the model's NumPy ``probabilities`` otherwise); ``"device"``: the device's likelihood; the learned
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
@@ -163,12 +170,13 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
                  control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
-                 observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
-                 n_particles: int = 1000, particles: str = "random", resample: bool | None = None,
-                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+                 observation: str = "raw", action: str = "absolute", update: str = "likelihood",
+                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(user_family(model, low, high, control_low, control_high),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
@@ -272,14 +280,14 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
                  high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
-                 reward: str = "trace", observation: str = "raw", update: str = "likelihood",
-                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 reward: str = "trace", observation: str = "raw", action: str = "absolute",
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, user_family(model, low, high, control_low, control_high),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})

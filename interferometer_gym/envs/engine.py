@@ -14,6 +14,7 @@ import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
 from ..variant import Variant, check_choice
+from .actions import ACTIONS, relative_controls
 
 __all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_REWARDS", "EstimationEngine",
            "observation_bounds"]
@@ -106,17 +107,19 @@ def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.n
 class EstimationEngine:
     """``B`` estimation episodes stepped together: device, particle filter, reward, observations.
 
-    ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`.
+    ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`, ``action`` one of
+    :data:`~.actions.ACTIONS`.
     """
 
     def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
-                 observation: str = "raw"):
+                 observation: str = "raw", action: str = "absolute"):
         if not isinstance(n_probes, (int, np.integer)) or n_probes < 1:
             raise ValueError(f"n_probes must be an integer >= 1, got {n_probes!r}")
         check_choice("reward", reward, sorted(REWARDS))
+        check_choice("action", action, list(ACTIONS))
         self._obs_low, self._obs_high = observation_bounds(variant, observation)  # validates the name
         self.variant = variant
-        self.reward, self.observation = reward, observation
+        self.reward, self.observation, self.action = reward, observation, action
         fam = variant.family
         width = fam.high - fam.low
         #: Floor of the losses under a log reward: the trace of a covariance with every std at the floor.
@@ -138,7 +141,7 @@ class EstimationEngine:
         self._off_diagonal_flat = self._off_diagonal[0] * fam.n_phases + self._off_diagonal[1]
         self._obs = np.zeros((self.n_envs, self._obs_low.size))
         self._action_shape = (self.n_envs, fam.n_phases)
-        self._control_low = fam.control_low
+        self._control_low, self._control_high = fam.control_low, fam.control_high
         self._control_half_range = 0.5 * (fam.control_high - fam.control_low)
         self._all_active = np.ones(self.n_envs, dtype=bool)
 
@@ -157,7 +160,11 @@ class EstimationEngine:
         return arr
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:
-        """Map actions (shape ``(B, k)``, in ``[-1, 1]``) affinely onto the control range; raise on bad input."""
+        """Controls of actions (shape ``(B, k)``, in ``[-1, 1]``) under ``self.action``; raise on bad input.
+
+        ``"absolute"``: affinely onto the control range; ``"relative"``: offsets from ``-estimate``
+        (:func:`~.actions.relative_controls`, with each row's belief and probes used now).
+        """
         arr = np.asarray(actions, dtype=float)
         if arr.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {arr.shape}")
@@ -166,7 +173,11 @@ class EstimationEngine:
             if not np.isfinite(arr).all():
                 raise ValueError(f"action contains NaN or infinite values: {actions}")
             raise ValueError(f"action must lie in [-1, 1] (the action space), got {actions}")
-        return self._control_low + (arr + 1.0) * self._control_half_range
+        if self.action == "absolute":
+            return self._control_low + (arr + 1.0) * self._control_half_range
+        variances = np.diagonal(self.belief.covariance, axis1=1, axis2=2)
+        return relative_controls(self.belief.mean, np.sqrt(np.maximum(variances, 0.0)), self.probes_used[:, None],
+                                 arr, self._control_low, self._control_high)
 
     # -- episode ----------------------------------------------------------------------------------
     def reset_rows(

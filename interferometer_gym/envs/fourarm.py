@@ -57,6 +57,8 @@ class FourArmEnv(InterferometerEnv):
     ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,
     action +1 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
+    {actions}
+
     ## Rewards
     {rewards}
 
@@ -77,6 +79,7 @@ class FourArmEnv(InterferometerEnv):
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
+    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space).
     - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
       trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
@@ -101,12 +104,13 @@ class FourArmEnv(InterferometerEnv):
     family_name = "FourArm"
 
     def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
+                 action: str = "absolute",
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
@@ -118,13 +122,14 @@ class FourArmVectorEnv(InterferometerVectorEnv):
     family_name = "FourArm"
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
+                 action: str = "absolute",
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})

@@ -50,6 +50,8 @@ class MZEnv(InterferometerEnv):
     ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``
     (action 0 is ``c = 0``). A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``.
 
+    {actions}
+
     ## Rewards
     Here ``Tr Cov`` is the posterior variance of phi.
 
@@ -72,6 +74,7 @@ class MZEnv(InterferometerEnv):
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
+    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space).
     - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)``, ``"half"`` = ``[0, pi]``.
     - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
@@ -97,13 +100,13 @@ class MZEnv(InterferometerEnv):
     family_name = "MZ"
 
     def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
-                 reward: str = "trace", observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
-                 visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 reward: str = "trace", observation: str = "raw", action: str = "absolute",
+                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(phase_range),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
@@ -116,14 +119,14 @@ class MZVectorEnv(InterferometerVectorEnv):
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100,
                  phase_range: str = FAMILY_SPECS["MZ"].default_range, reward: str = "trace",
-                 observation: str = "raw", update: str = "likelihood", device: Any = "ideal",
-                 visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
+                 observation: str = "raw", action: str = "absolute", update: str = "likelihood",
+                 device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(phase_range),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation,
+                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
                            "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
