@@ -26,6 +26,7 @@ from interferometer_gym.variant import Variant
 
 __all__ = [
     "AGENT_CLASSES",
+    "MODE_KEYS",
     "Agent",
     "RandomAgent",
     "ZeroAgent",
@@ -45,6 +46,9 @@ AGENT_CLASSES: dict[str, type[Agent]] = {}
 
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
+#: Metadata keys of the env's modes an agent acted in (env kwargs of the same names); evaluating an agent
+#: in other modes is allowed, but warned about (``baselines.registry.mismatch_warning``).
+MODE_KEYS = ("observation", "action", "reward")
 
 
 def native_env(env: Any) -> Any:
@@ -56,7 +60,8 @@ def native_env(env: Any) -> Any:
 
 
 def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
-    """Metadata naming the env variant of ``env``: env id, update, device, phase range, spaces.
+    """Metadata naming the env variant of ``env``: env id, update, device, phase range, spaces, and the
+    env's ``observation``, ``action`` and ``reward`` modes (the ones the agent must be evaluated with).
 
     ``extra`` entries (seed, budget, ...) are added. The phase range is recorded for every family
     (FourArm has only ``"half"``), so the identity check in :func:`check_variant` is uniform.
@@ -74,6 +79,7 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
         "phase_range": variant.family.phase_range,
         "n_particles": variant.n_particles,
         "n_probes": inner.n_probes,
+        **{mode: getattr(inner.engine, mode) for mode in MODE_KEYS},
         "package_version": interferometer_gym.__version__,
     }
     meta.update(extra)

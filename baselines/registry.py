@@ -7,7 +7,12 @@ commands are in ``docs/agents.md``).
 
 from __future__ import annotations
 
+import importlib
 import inspect
+import json
+import re
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -16,20 +21,28 @@ from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
 from interferometer_gym.families import family_of_env
+from interferometer_gym.loading import read_json
 
-from .agents import Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
+from .agents import MODE_KEYS, VARIANT_KEYS, Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
 from .greedy import FisherGreedyAgent
 
 __all__ = [
     "PRETRAINED_DIR",
+    "SB3_CLASSES",
     "SIMPLE_AGENTS",
     "TRAINED_AGENTS",
+    "OutsidePolicy",
+    "agent_label",
     "list_pretrained",
     "load_agent",
+    "load_callable",
+    "load_sb3",
     "make_agent",
+    "mismatch_warning",
     "pretrained_path",
     "resolve_agent",
     "resolve_variant",
+    "sb3_class_of",
 ]
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -120,17 +133,150 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
     raise ValueError(f"unknown agent {name!r}; valid: {sorted(SIMPLE_AGENTS) + list(TRAINED_AGENTS)}")
 
 
+#: stable-baselines3 algorithms whose saved models :func:`load_sb3` loads (DDPG models load as TD3).
+SB3_CLASSES = ("A2C", "PPO", "SAC", "TD3")
+
+#: ``module:callable``, as a command line names an outside agent.
+CALLABLE_PATTERN = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
+
+
+class OutsidePolicy:
+    """An agent from outside the project (an SB3 model, a user object) with the evaluator's interface.
+
+    ``predict`` is the wrapped policy's, called with ``deterministic`` fixed at construction
+    (``False``: sampled actions, whatever the caller asks; the evaluator asks for deterministic ones);
+    ``metadata`` is what is known of its training env (empty when nothing is), so the evaluator and
+    :func:`mismatch_warning` check it like a project agent's.
+    """
+
+    def __init__(self, policy: Any, metadata: dict[str, Any] | None = None, deterministic: bool = True):
+        if not callable(getattr(policy, "predict", None)):
+            raise TypeError(f"an agent needs a predict(obs, state, episode_start, deterministic) method; "
+                            f"{type(policy).__name__} has none")
+        self.policy = policy
+        self.metadata = dict(metadata or {})
+        self.deterministic = bool(deterministic)
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        return self.policy.predict(obs, state=state, episode_start=episode_start, deterministic=self.deterministic)
+
+
+def sb3_class_of(path: str | Path) -> str:
+    """The SB3 algorithm (:data:`SB3_CLASSES`) that saved the model ``path``, from the hyperparameters in its data."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        raise ValueError(f"{path} is not a stable-baselines3 model (.zip with a 'data' entry): {err}") from None
+    # keys that only one algorithm saves
+    for key, algorithm in (("clip_range", "PPO"), ("target_entropy", "SAC"), ("policy_delay", "TD3"),
+                           ("normalize_advantage", "A2C")):
+        if key in data:
+            return algorithm
+    raise ValueError(f"cannot tell which SB3 algorithm saved {path}; name it (sb3_class, --sb3-class: "
+                     f"one of {list(SB3_CLASSES)})")
+
+
+def load_sb3(path: str | Path, sb3_class: str | None = None, deterministic: bool = True) -> OutsidePolicy:
+    """An SB3 model saved as ``path`` (``.zip``), loaded by its algorithm ``sb3_class`` (detected when None).
+
+    The metadata is the JSON file beside it with the same stem (``model.json`` for ``model.zip``, as
+    ``scripts/train.py`` writes it), or empty.
+    """
+    import stable_baselines3
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no SB3 model at {path}")
+    sb3_class = sb3_class or sb3_class_of(path)
+    if sb3_class not in SB3_CLASSES:
+        raise ValueError(f"unknown SB3 class {sb3_class!r}; valid: {list(SB3_CLASSES)}")
+    model = getattr(stable_baselines3, sb3_class).load(path, device="cpu")
+    sidecar = path.with_suffix(".json")
+    metadata = read_json(sidecar, "agent metadata") if sidecar.is_file() else {}
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{sidecar}: agent metadata must be a JSON object, got {type(metadata).__name__}")
+    return OutsidePolicy(model, {"sb3_class": sb3_class, **metadata}, deterministic=deterministic)
+
+
+def load_callable(spec: str, deterministic: bool = True) -> OutsidePolicy:
+    """The agent that ``module:callable`` returns when called with no arguments (an object with ``predict``)."""
+    if not CALLABLE_PATTERN.fullmatch(spec):
+        raise ValueError(f"expected module:callable, got {spec!r}")
+    module_name, attribute = spec.split(":")
+    try:
+        factory = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"cannot load agent {spec!r}: {err}") from None
+    policy = factory()
+    if not callable(getattr(policy, "predict", None)):
+        raise ValueError(f"agent {spec!r} returned a {type(policy).__name__}, which has no predict method")
+    return OutsidePolicy(policy, getattr(policy, "metadata", None), deterministic=deterministic)
+
+
+def agent_label(name_or_path: str | Path) -> str:
+    """The name a results entry gets by default: an agent's name, or for a file its run folder's name.
+
+    A file in the current folder or among the shipped agents is named by its stem; ``module:callable`` by
+    the callable.
+    """
+    text = str(name_or_path)
+    if CALLABLE_PATTERN.fullmatch(text):
+        return text.split(":")[1]
+    path = Path(text)
+    if not path.suffix and not path.with_suffix(".npz").exists():
+        return text
+    folder = path.resolve().parent
+    return path.stem if folder in (Path.cwd(), PRETRAINED_DIR.resolve()) else folder.name
+
+
+def mismatch_warning(metadata: dict[str, Any], env_id: str, env_kwargs: dict[str, Any],
+                     n_probes: int | None = None) -> str | None:
+    """What differs between the env an agent's ``metadata`` records and the env it is evaluated on, or None.
+
+    Compared: the variant (env id, update, device, phase range), ``n_probes`` and the modes
+    (observation, action, reward); ``env_kwargs`` are the evaluated env's kwargs (the env's defaults
+    fill the rest). Keys the metadata lacks are not compared.
+    """
+    evaluated = resolve_variant(env_id, **{k: v for k, v in env_kwargs.items() if k in VARIANT_KEYS})
+    params = inspect.signature(load_env_creator(gym.spec(evaluated["env_id"]).entry_point)).parameters
+    for key in MODE_KEYS:
+        evaluated[key] = env_kwargs.get(key, params[key].default)
+    if n_probes is not None:
+        evaluated["n_probes"] = n_probes
+    differences = [f"{key}={metadata[key]!r} (evaluated: {value!r})" for key, value in evaluated.items()
+                   if metadata.get(key) is not None and metadata[key] != value]
+    if not differences:
+        return None
+    return "the agent was made for " + ", ".join(differences)
+
+
 def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any] | None = None,
-                  env_kwargs: dict[str, Any] | None = None, seed: int = 0) -> Agent:
-    """The agent a command line names: a simple agent made for the env, or a shipped or saved trained one.
+                  env_kwargs: dict[str, Any] | None = None, seed: int = 0, *, sb3_class: str | None = None,
+                  n_probes: int | None = None, deterministic: bool = True) -> Any:
+    """The agent a command line names: a simple agent made for the env, a shipped or saved trained one, or
+    an outside one.
 
     ``name_or_path`` is a simple agent (``random``, ``zero``, ``fisher-greedy``; ``-`` and ``_`` alike), built
-    by :func:`make_agent` on ``gym.make(env_id, **variant, **env_kwargs)`` with ``seed``; otherwise a
-    pretrained name or a path, loaded by :func:`load_agent` for ``env_id`` and the ``variant`` kwargs
-    (``update``, ``device``, ``phase_range``) it must have been trained for.
+    by :func:`make_agent` on ``gym.make(env_id, **variant, **env_kwargs)`` with ``seed``; an SB3 model
+    (a ``.zip``, :func:`load_sb3` with ``sb3_class`` and ``deterministic``); ``module:callable``
+    (:func:`load_callable`); otherwise a pretrained name or a path, loaded by :func:`load_agent` for
+    ``env_id`` and the ``variant`` kwargs (``update``, ``device``, ``phase_range``) it must have been
+    trained for. A trained or outside agent whose metadata names another ``n_probes``, variant or mode
+    than the evaluated env gets a ``UserWarning`` (:func:`mismatch_warning`).
     """
     variant, env_kwargs = dict(variant or {}), dict(env_kwargs or {})
-    simple = str(name_or_path).replace("-", "_")
+    text = str(name_or_path)
+    simple = text.replace("-", "_")
     if simple in SIMPLE_AGENTS:
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
-    return load_agent(name_or_path, env_id=env_id, **variant)
+    if text.endswith(".zip"):
+        agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)
+    elif CALLABLE_PATTERN.fullmatch(text):
+        agent = load_callable(text, deterministic=deterministic)
+    else:
+        agent = load_agent(name_or_path, env_id=env_id, **variant)
+    message = mismatch_warning(getattr(agent, "metadata", None) or {}, env_id, {**variant, **env_kwargs}, n_probes)
+    if message:
+        warnings.warn(f"{text}: {message}", UserWarning, stacklevel=2)
+    return agent

@@ -4,22 +4,28 @@ Examples::
 
     python scripts/evaluate.py --agent random --env FourArm-v0 --out results/fourarm_likelihood_random.json
     python scripts/evaluate.py --agent ppo --env FourArm-v0 --update learned
-    python scripts/evaluate.py --agent path/to/agent.zip --env MZ-v0 --phase-range full --protocol paper
+    python scripts/evaluate.py --agent runs/cem/agent.npz --env MZ-v0 --phase-range full --protocol paper
+    python scripts/evaluate.py --agent runs/ppo-public/model.zip \\
+        --env-kwargs '{"observation": "log", "action": "relative"}'
+    python scripts/evaluate.py --agent my_package.agents:make_policy --name mine
 
 ``--agent`` is a simple agent built for the env by ``baselines.make_agent`` (random, zero,
-fisher-greedy), a shipped trained agent (cem, ppo) or a saved agent's path, both resolved by
-``baselines.load_agent``. The agent must have been trained for the env and variant evaluated on, or the
-evaluator refuses it. The protocol is documented in docs/protocol.md.
+fisher-greedy), a shipped trained agent (cem, ppo), a saved agent's path (``.npz``), a stable-baselines3
+model (``.zip``, loaded by the SB3 class that saved it, or ``--sb3-class``) or ``module:callable`` (called
+with no arguments, it returns an object with ``predict``); all are resolved by
+``baselines.registry.resolve_agent``. An agent trained for another env or variant is refused; one whose
+metadata names another ``n_probes`` or observation/action/reward mode is evaluated with a warning.
+The results entry is named after the agent's run folder unless ``--name`` is given. The protocol is
+documented in docs/protocol.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import interferometer_gym
-from baselines.registry import resolve_agent
+from baselines.registry import SB3_CLASSES, agent_label, resolve_agent
 from interferometer_gym.analysis.cli import (
     default_results_path,
     parse_env_kwargs,
@@ -33,9 +39,15 @@ from interferometer_gym.files import check_output
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agent", required=True, help="agent name (random, zero, fisher-greedy, cem, ppo) or path")
+    parser.add_argument("--agent", required=True,
+                        help="agent name (random, zero, fisher-greedy, cem, ppo), a path (.npz, SB3 .zip) or "
+                             "module:callable")
     parser.add_argument("--name", default=None,
-                        help="agent name shown on the leaderboard (default: --agent, or its file stem for a path)")
+                        help="agent name shown on the leaderboard (default: --agent, or its run folder for a path)")
+    parser.add_argument("--sb3-class", default=None, choices=list(SB3_CLASSES),
+                        help="SB3 algorithm of a .zip agent (default: detected from the model's data)")
+    parser.add_argument("--sampled", action="store_true",
+                        help="outside agents (.zip, module:callable): sampled actions (predict(deterministic=False))")
     parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.ENV_IDS))
     parser.add_argument("--update", default="likelihood", help="update variant (likelihood, learned, frequency, ...)")
     parser.add_argument("--device", default="ideal", help="device name (ideal, imperfect, ...)")
@@ -59,10 +71,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     variant = variant_kwargs(args.env, args.update, args.device, args.phase_range)
     extra = parse_env_kwargs(args.env_kwargs, variant)
-    name = args.name or (Path(args.agent).stem if Path(args.agent).exists() else args.agent)
+    name = args.name or agent_label(args.agent)
     out = check_output(args.out or default_results_path(args.env, variant, name, args.protocol), args.overwrite,
                        create_parent=True)
-    agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed)
+    n_probes = args.n_probes or PROTOCOLS[args.protocol]["n_probes"]
+    agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed, sb3_class=args.sb3_class,
+                          n_probes=n_probes, deterministic=not args.sampled)
     results = evaluate(
         agent, args.env, {**variant, **extra}, args.protocol, agent_name=name, seed=args.seed,
         n_truths=args.n_truths, repetitions=args.repetitions, n_probes=args.n_probes,

@@ -2,7 +2,8 @@
 
 :func:`build` writes ``docs/leaderboard.md`` and its figure (``scripts/leaderboard.py``). Every results
 file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``); an
-invalid file stops the build with its name. One table per env, variant and protocol, ranked by the
+invalid file stops the build with its name. One table per env, variant and protocol (entries on a reduced
+protocol in a second table of their own), ranked by the
 strict mean Qloss over the bound at the largest N (the honest figure: the paper's median-based metric
 hides outliers); the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
 :func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``).
@@ -32,7 +33,7 @@ from ..evaluation import (
 from ..files import check_output, write_page
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "build", "is_stale", "load_all", "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "VARIANTS", "build", "is_reduced", "is_stale", "load_all", "make_results", "recorded_sizes"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -75,12 +76,15 @@ def extra_settings(results: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(extra.items())) or "-"
 
 
+def is_reduced(results: dict) -> bool:
+    """Whether ``results`` used fewer truths, repetitions or probes than its protocol (a quick check)."""
+    full = PROTOCOLS[results["protocol"]]
+    return any(results[key] != full[key] for key in ("n_truths", "repetitions", "n_probes"))
+
+
 def protocol_size(results: dict) -> str:
     size = f"{results['n_truths']}x{results['repetitions']}x{results['n_probes']}"
-    full = PROTOCOLS[results["protocol"]]
-    reduced = (results["n_truths"], results["repetitions"], results["n_probes"]) != (
-        full["n_truths"], full["repetitions"], full["n_probes"])
-    return size + (" (reduced)" if reduced else "")
+    return size + (" (reduced)" if is_reduced(results) else "")
 
 
 def fmt(row: dict | None, metric: str, with_se: bool = False) -> str:
@@ -152,6 +156,11 @@ the repetitions with the truths held fixed (`se_repetitions_truths_fixed`: the t
 differences smaller than about two standard errors are not resolved. See [the protocol](protocol.md)."""
 
 
+#: Above a group's table of entries evaluated on a reduced protocol.
+REDUCED_NOTE = ("Reduced protocol (quick checks with fewer truths, repetitions or probes), ranked on their own: "
+                "not comparable with the full protocol's ranks.")
+
+
 def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -> tuple[str, Path | None]:
     """Write the leaderboard page and, when there are results, its figure; return the page text and the figure.
 
@@ -174,7 +183,12 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
         env, update, device, phase_range, protocol = key
         title = f"## {env}: update `{update}`, device `{device}`, phase range `{phase_range}`, protocol `{protocol}`"
         lines += [title, ""]
-        lines += table(entries, out.parent) + [""]
+        full = [entry for entry in entries if not is_reduced(entry[1])]
+        reduced = [entry for entry in entries if is_reduced(entry[1])]
+        if full:
+            lines += table(full, out.parent) + [""]
+        if reduced:  # fewer truths, repetitions or probes: not comparable with the full protocol's ranks
+            lines += [REDUCED_NOTE, ""] + table(reduced, out.parent) + [""]
     lines.append(SUBMIT)
     text = write_page(out, "Leaderboard", "\n".join(lines), "scripts/leaderboard.py", overwrite,
                       note="Built from `results/*.json` only.")
