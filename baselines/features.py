@@ -10,8 +10,8 @@ import numpy as np
 from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_controls
 
 __all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
-           "anchor_logits", "check_action_map", "env_actions", "feature_dim", "policy_features", "posterior_std",
-           "relative_actions"]
+           "anchor_logits", "check_action_map", "check_env_modes", "env_actions", "feature_dim", "policy_features",
+           "posterior_std", "relative_actions"]
 
 #: Input features of the policy network: ``raw`` = the observation as it is (the paper); ``log_cov``
 #: = estimate, probes used, ``log10`` of the posterior variances and the correlation coefficients;
@@ -115,6 +115,21 @@ def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int)
     low, high = family.control_low, family.control_high
     controls = relative_controls(obs[..., :k], posterior_std(obs, k), probes_used, u, low, high)
     return np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
+
+
+def check_env_modes(features: str, action_map: str, env_kwargs: dict[str, Any]) -> None:
+    """``ValueError`` when the network's input or output maps would be applied on top of the env's own modes.
+
+    :func:`policy_features` reads the ``raw`` observation layout and :func:`env_actions` emits absolute
+    actions, so ``features`` other than ``raw`` need ``observation="raw"`` and ``action_map="relative"``
+    needs ``action="absolute"`` (or use the env's ``observation="log"`` / ``action="relative"`` alone).
+    """
+    observation, action = env_kwargs.get("observation", "raw"), env_kwargs.get("action", "absolute")
+    if features != "raw" and observation != "raw":
+        raise ValueError(f"features={features!r} reads the raw observation; the env has observation={observation!r}")
+    if action_map != "absolute" and action != "absolute":
+        raise ValueError(f"action_map={action_map!r} emits absolute actions; the env has action={action!r} "
+                         f"(use one of the two)")
 
 
 def env_actions(obs: np.ndarray, u: np.ndarray, action_map: str, family: Any, n_probes: int | None) -> np.ndarray:

@@ -1,4 +1,6 @@
-"""PPO from stable-baselines3 on the native vector env (through :class:`~baselines.sb3_vec.SB3VecEnv`).
+"""PPO from stable-baselines3, on the native vector env through the project's adapter
+(:class:`~baselines.sb3_vec.SB3VecEnv`, the shipped agent's recipe) or on the public interface alone
+(SB3's ``make_vec_env`` over ``gymnasium.make`` with env kwargs, ``PPOConfig.vec_env = "make_vec_env"``).
 
 ``gamma = 1``: the undiscounted return telescopes to ``Tr Cov_0 - Tr Cov_N``, the quantity the
 episode should minimise at its end. The trained SB3 policy is kept inside a :class:`PPOAgent`,
@@ -12,11 +14,14 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
@@ -27,7 +32,13 @@ from .cem import check_training_seed
 from .features import env_actions, policy_features
 from .sb3_vec import make_sb3_vec_env
 
-__all__ = ["PPOAgent", "PPOConfig", "train_ppo"]
+__all__ = ["VEC_ENVS", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
+
+#: How PPO sees the env: ``adapter`` = the native vector env through :class:`~baselines.sb3_vec.SB3VecEnv`
+#: (which applies ``features``, ``action_map``, ``truth_margin`` and ``reward``); ``make_vec_env`` = SB3's
+#: ``make_vec_env(lambda: gymnasium.make(env_id, **env_kwargs))``, the env kwargs alone (``reward=``,
+#: ``observation=``, ``action=``), as any user of the registered envs trains.
+VEC_ENVS = ("adapter", "make_vec_env")
 
 
 class PPOAgent(Agent):
@@ -112,13 +123,22 @@ class PPOConfig:
     use_sde: bool = False  # generalised state-dependent exploration, noise drawn once per rollout (see below)
     total_timesteps: int = 200_000
     torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
+    vec_env: str = "adapter"  # see VEC_ENVS
 
 
-class _LogCallback(BaseCallback):
-    """Hands one log row per rollout to ``callback`` (mean episode return and Qloss of finished episodes)."""
+class QlossCallback(BaseCallback):
+    """Records the final Qloss of the episodes that ended in each rollout on SB3's logger.
 
-    def __init__(self, callback: Callable[[dict[str, Any]], None] | None):
+    ``rollout/qloss_mean`` and ``rollout/qloss_over_bound`` (``N Qloss / bound``, the leaderboard's
+    figure at the episode length ``N``: 1 is the quantum Cramér-Rao bound) appear beside SB3's
+    ``rollout/ep_rew_mean`` in every format the logger writes (stdout, csv, TensorBoard). The final Qloss
+    is ``info["qloss"]`` of an episode's last step, which SB3 marks with ``info["episode"]`` (a
+    ``Monitor`` or ``VecMonitor``). ``callback`` (optional) gets the same numbers as one dict per rollout.
+    """
+
+    def __init__(self, bound: float, n_probes: int, callback: Callable[[dict[str, Any]], None] | None = None):
         super().__init__()
+        self.bound, self.n_probes = float(bound), int(n_probes)
         self.user_callback = callback
         self.returns: list[float] = []
         self.qloss: list[float] = []
@@ -133,10 +153,15 @@ class _LogCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        if self.user_callback is not None and self.returns:
-            self.user_callback({"iteration": self.rollout, "env_steps": int(self.num_timesteps),
-                                "return_mean": float(np.mean(self.returns)), "qloss_mean": float(np.mean(self.qloss)),
-                                "wall_s": time.perf_counter() - self.start})
+        if self.qloss:
+            qloss = float(np.mean(self.qloss))
+            self.logger.record("rollout/qloss_mean", qloss)
+            self.logger.record("rollout/qloss_over_bound", self.n_probes * qloss / self.bound)
+            if self.user_callback is not None:
+                self.user_callback({"iteration": self.rollout, "env_steps": int(self.num_timesteps),
+                                    "return_mean": float(np.mean(self.returns)), "qloss_mean": qloss,
+                                    "qloss_over_bound": self.n_probes * qloss / self.bound,
+                                    "wall_s": time.perf_counter() - self.start})
         self.rollout += 1
         self.returns, self.qloss = [], []
 
@@ -147,28 +172,50 @@ def train_ppo(
     config: PPOConfig | None = None,
     seed: int = 0,
     callback: Callable[[dict[str, Any]], None] | None = None,
+    log_dir: str | None = None,
+    log_formats: tuple[str, ...] = ("csv",),
 ) -> PPOAgent:
-    """Train SB3 PPO on ``num_envs`` rows of the native vector env; ``callback`` gets one row per rollout."""
+    """Train SB3 PPO on ``num_envs`` envs (:data:`VEC_ENVS`); ``callback`` gets one row per rollout.
+
+    With ``log_dir``, SB3's logger writes its standard scalars (``rollout/ep_rew_mean``, ``train/*``,
+    ``time/fps``, ...) and :class:`QlossCallback`'s there in ``log_formats`` (SB3's: ``stdout``, ``csv``,
+    ``log``, ``json``, ``tensorboard``).
+    """
     config = config or PPOConfig()
+    if config.vec_env not in VEC_ENVS:
+        raise ValueError(f"unknown vec_env {config.vec_env!r}; valid: {list(VEC_ENVS)}")
     seed = check_training_seed(seed)
     if seed + config.num_envs > EVALUATION_SEED:
         raise ValueError(f"seed + num_envs must stay below {EVALUATION_SEED} (the evaluation seeds), "
                          f"got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
     torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
-    vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, config.action_map, config.truth_margin,
-                               config.reward, **env_kwargs)
-    model = PPO("MlpPolicy", VecMonitor(vec_env), n_steps=config.n_steps, batch_size=config.batch_size,
+    if config.vec_env == "adapter":
+        vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, config.action_map, config.truth_margin,
+                                   config.reward, **env_kwargs)
+        native, monitored = vec_env.env, VecMonitor(vec_env)
+    else:
+        adapter_only = {"features": "raw", "action_map": "absolute", "truth_margin": 0.0, "reward": "env"}
+        changed = sorted(k for k, v in adapter_only.items() if getattr(config, k) != v)
+        if changed:
+            raise ValueError(f"vec_env='make_vec_env' takes env kwargs alone (reward=, observation=, action=); "
+                             f"{changed} apply to the adapter only")
+        vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs, seed=seed)
+        native = vec_env.envs[0]
+    model = PPO("MlpPolicy", monitored, n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
                 policy_kwargs={"net_arch": config.net_arch, "log_std_init": config.log_std_init},
                 use_sde=config.use_sde, sde_sample_freq=-1, seed=seed, device="cpu", verbose=0)
+    if log_dir is not None:
+        model.set_logger(configure(log_dir, list(log_formats)))
     start = time.perf_counter()
-    model.learn(total_timesteps=config.total_timesteps, callback=_LogCallback(callback))
-    metadata = env_metadata(vec_env.env, seed=seed, budget={"env_steps": int(model.num_timesteps)},
+    model.learn(total_timesteps=config.total_timesteps,
+                callback=QlossCallback(native.unwrapped.bound, native.unwrapped.n_probes, callback))
+    metadata = env_metadata(native, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
                             features=config.features, action_map=config.action_map, use_sde=config.use_sde,
-                            obs_dim=observation_dim(vec_env.env),
+                            obs_dim=observation_dim(native),
                             wall_s=round(time.perf_counter() - start, 1))
     vec_env.close()
     return PPOAgent(model.policy, metadata)

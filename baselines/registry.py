@@ -21,7 +21,7 @@ from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
 from interferometer_gym.families import family_of_env
-from interferometer_gym.loading import read_json
+from interferometer_gym.loading import FileFormatError, read_json
 
 from .agents import MODE_KEYS, VARIANT_KEYS, Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
 from .greedy import FisherGreedyAgent
@@ -195,7 +195,7 @@ def load_sb3(path: str | Path, sb3_class: str | None = None, deterministic: bool
     sidecar = path.with_suffix(".json")
     metadata = read_json(sidecar, "agent metadata") if sidecar.is_file() else {}
     if not isinstance(metadata, dict):
-        raise ValueError(f"{sidecar}: agent metadata must be a JSON object, got {type(metadata).__name__}")
+        raise FileFormatError(f"{sidecar}: agent metadata must be a JSON object, got {type(metadata).__name__}")
     return OutsidePolicy(model, {"sb3_class": sb3_class, **metadata}, deterministic=deterministic)
 
 
@@ -210,7 +210,8 @@ def load_callable(spec: str, deterministic: bool = True) -> OutsidePolicy:
         raise ValueError(f"cannot load agent {spec!r}: {err}") from None
     policy = factory()
     if not callable(getattr(policy, "predict", None)):
-        raise ValueError(f"agent {spec!r} returned a {type(policy).__name__}, which has no predict method")
+        kind = type(policy).__name__  # a bad command-line agent: ValueError, which the scripts report in one line
+        raise ValueError(f"agent {spec!r} returned a {kind}, which has no predict method")  # noqa: TRY004
     return OutsidePolicy(policy, getattr(policy, "metadata", None), deterministic=deterministic)
 
 

@@ -3,13 +3,19 @@
     python scripts/train.py --agent cem --env FourArm-v0 --seed 1 --budget 2000000 --out runs/cem-fourarm/
     python scripts/train.py --agent ppo --env FourArm-v0 --budget 300000 --out runs/ppo-fourarm/
     python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
+    python scripts/train.py --agent ppo --preset shipped --seed 4 --out runs/ppo-shipped/   # the shipped recipe
+    python scripts/train.py --agent ppo --preset public --out runs/ppo-public/  # gym.make + env kwargs alone
 
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
-iteration: CEM generation or PPO rollout), ``checkpoint.npz`` (CEM: the policy after the latest
-iteration), ``agent.npz`` + ``agent.json`` (the trained agent with
-its metadata) and TensorBoard event files when ``tensorboard`` is installed. None of these files is
-replaced without ``--overwrite``, and all are checked before training starts. ``--budget`` counts
-env steps (probes) for both agents. Training seeds stay below 10**6; evaluation uses seeds >= 10**6.
+iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own scalars,
+``rollout/ep_rew_mean``, ``train/*``, ``time/fps``, and ``rollout/qloss_over_bound``), ``checkpoint.npz``
+(CEM: the policy after the latest iteration), ``agent.npz`` + ``agent.json`` (the trained agent with
+its metadata, the exact command included) and TensorBoard event files when ``tensorboard`` is
+installed. None of these files is replaced without ``--overwrite``, and all are checked before
+training starts. ``--budget`` counts env steps (probes) for both agents. Training seeds stay below
+10**6; evaluation uses seeds >= 10**6. ``--preset`` sets a recipe's values (flags given on the command
+line win); ``--torch-threads`` (1) sets torch's threads: the networks are tiny, and more threads only
+contend with the env's kernels (SB3 PPO runs about 5x faster with one thread than with torch's default).
 """
 
 from __future__ import annotations
@@ -17,20 +23,22 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shlex
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
 from tqdm.auto import tqdm
 
 import interferometer_gym
 from baselines.cem import CEM_INITS, CEMConfig, train_cem
-from baselines.features import ACTION_MAPS, FEATURES
-from baselines.ppo import PPOConfig, train_ppo
+from baselines.features import ACTION_MAPS, FEATURES, check_env_modes
+from baselines.ppo import VEC_ENVS, PPOConfig, train_ppo
 from baselines.sb3_vec import REWARDS
-from interferometer_gym.analysis.cli import run_command
+from interferometer_gym.analysis.cli import parse_env_kwargs, run_command
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import check_output
 
@@ -48,6 +56,9 @@ class Args:
     n_probes: int = 100
     quick: bool = False
     overwrite: bool = False
+    preset: str | None = None
+    env_kwargs: str = "{}"  # JSON: env kwargs beyond the variant, e.g. reward=, observation=, action=
+    torch_threads: int = 1
     # CEM (paper values as defaults)
     population: int = 100
     elite_fraction: float = 0.1
@@ -65,12 +76,31 @@ class Args:
     reward: str = "env"
     log_std_init: float = 0.0
     use_sde: bool = False
+    vec_env: str = "adapter"
+    sb3_log: str = "csv"  # SB3 logger formats, comma separated (stdout, csv, log, json, tensorboard)
 
 
 #: ``--quick``: the sizes of a smoke run (each replaces its default, not a value given on the command line).
 QUICK = {"budget": 4_000, "n_probes": 10, "population": 20, "episodes": 2, "num_envs": 4}
 #: What a run writes into ``--out`` (TensorBoard event files aside); none is replaced without ``--overwrite``.
-RUN_FILES = ("config.json", "log.csv", "checkpoint.npz", "agent.npz", "agent.json")
+RUN_FILES = ("config.json", "log.csv", "sb3/progress.csv", "checkpoint.npz", "agent.npz", "agent.json")
+
+#: ``--preset``: the recipes of the shipped agents (docs/agents.md; the shipped PPO is seed 4, CEM seed 1)
+#: and the public-interface PPO (``gym.make`` with env kwargs alone, no private adapter). Each value
+#: replaces its default, not a value given on the command line.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "shipped": {
+        "cem": {"episodes": 48, "features": "log_cov_clock", "action_map": "relative", "truth_margin": 0.3,
+                "budget": 14_400_000},
+        "ppo": {"features": "log_cov_clock", "action_map": "relative", "truth_margin": 0.3, "reward": "log_cov",
+                "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 3_000_000},
+    },
+    "public": {
+        "ppo": {"vec_env": "make_vec_env",
+                "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative"}),
+                "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 3_000_000},
+    },
+}
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -88,6 +118,18 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--n-probes", type=int, default=defaults.n_probes)
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                        help="a recipe: 'shipped' (the shipped agents'), 'public' (PPO on gym.make + env kwargs)")
+    parser.add_argument("--env-kwargs", default=defaults.env_kwargs,
+                        help='env kwargs beyond the variant as JSON, e.g. \'{"reward": "log_trace"}\'')
+    parser.add_argument("--torch-threads", type=int, default=defaults.torch_threads,
+                        help="torch.set_num_threads (1: tiny networks; more threads contend with the env)")
+    parser.add_argument("--vec-env", default=defaults.vec_env, choices=list(VEC_ENVS),
+                        help="PPO: the project's adapter (features, action map, ...) or SB3's make_vec_env over "
+                             "gym.make with --env-kwargs alone")
+    parser.add_argument("--sb3-log", default=defaults.sb3_log,
+                        help="PPO: SB3 logger formats into <out>/sb3, comma separated (stdout, csv, log, json, "
+                             "tensorboard)")
     parser.add_argument("--features", default=defaults.features, choices=list(FEATURES),
                         help="policy input (baselines.features)")
     parser.add_argument("--init", default=defaults.init, choices=list(CEM_INITS),
@@ -106,12 +148,19 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.add_argument("--" + name.replace("_", "-"), type=type(value), default=value, help=f"{name}")
     ns = parser.parse_args(argv)
     args = Args(**{k: v for k, v in vars(ns).items()})
-    for name in QUICK:
+    given = {name for name in vars(ns) if getattr(args, name) != getattr(defaults, name)}  # on the command line
+    if args.preset is not None:
+        if args.agent not in PRESETS[args.preset]:
+            parser.error(f"--preset {args.preset} has no recipe for --agent {args.agent}")
+        for name, value in PRESETS[args.preset][args.agent].items():
+            if name not in given:
+                setattr(args, name, value)
+    for name in (*QUICK, "torch_threads"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.quick:  # a few seconds: the smallest run that exercises every step; values given are kept
         for name, value in QUICK.items():
-            if getattr(args, name) == getattr(defaults, name):
+            if name not in given:
                 setattr(args, name, value)
     if not 0 <= args.seed < EVALUATION_SEED:
         parser.error(f"--seed must be in [0, {EVALUATION_SEED}) (evaluation uses seeds >= {EVALUATION_SEED})")
@@ -121,7 +170,12 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 def env_kwargs(args: Args) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {"n_probes": args.n_probes, "update": args.update, "device": args.device}
+    """The env kwargs of the run: the variant flags, ``--n-probes`` and ``--env-kwargs``."""
+    extra = parse_env_kwargs(args.env_kwargs)
+    if "n_probes" in extra:
+        raise ValueError("--env-kwargs must not set n_probes (use --n-probes)")
+    check_env_modes(args.features, args.action_map, extra)
+    kwargs: dict[str, Any] = {"n_probes": args.n_probes, "update": args.update, "device": args.device, **extra}
     if args.phase_range is not None:
         kwargs["phase_range"] = args.phase_range
     return kwargs
@@ -169,8 +223,10 @@ def main(argv: list[str] | None = None) -> Path:
     out = args.out
     for name in RUN_FILES:  # every file, before training: never replaced silently, never failing at the end
         check_output(out / name, args.overwrite, create_parent=True)
-    out.mkdir(parents=True, exist_ok=True)
     kwargs = env_kwargs(args)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(args.torch_threads)  # process-wide
+    command = shlex.join(["python", "scripts/train.py", *(sys.argv[1:] if argv is None else map(str, argv))])
 
     if args.agent == "cem":
         steps_per_iteration = args.population * args.episodes * args.n_probes
@@ -185,11 +241,12 @@ def main(argv: list[str] | None = None) -> Path:
         config = PPOConfig(num_envs=args.num_envs, n_steps=args.n_probes, batch_size=args.num_envs * args.n_probes // 4,
                            learning_rate=args.learning_rate, total_timesteps=args.budget, features=args.features,
                            action_map=args.action_map, truth_margin=args.truth_margin, reward=args.reward,
-                           log_std_init=args.log_std_init, use_sde=args.use_sde)
+                           log_std_init=args.log_std_init, use_sde=args.use_sde, torch_threads=args.torch_threads,
+                           vec_env=args.vec_env)
         total = args.budget
     (out / "config.json").write_text(json.dumps(
         {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
-         "env_kwargs": kwargs, "agent_config": asdict(config), "command": " ".join(sys.argv)}, indent=2) + "\n")
+         "env_kwargs": kwargs, "agent_config": asdict(config), "command": command}, indent=2) + "\n")
 
     log = RunLog(out, total, steps_per_iteration)
     start = time.perf_counter()
@@ -198,10 +255,12 @@ def main(argv: list[str] | None = None) -> Path:
             agent = train_cem(args.env, kwargs, config, seed=args.seed, callback=log,
                               checkpoint=lambda current: current.save(out / "checkpoint.npz", overwrite=True))
         else:
-            agent = train_ppo(args.env, kwargs, config, seed=args.seed, callback=log)
+            agent = train_ppo(args.env, kwargs, config, seed=args.seed, callback=log, log_dir=str(out / "sb3"),
+                              log_formats=tuple(f.strip() for f in args.sb3_log.split(",") if f.strip()))
     finally:
         log.close()
     agent.metadata["train_wall_s"] = round(time.perf_counter() - start, 1)
+    agent.metadata["command"] = command
     path = agent.save(out / "agent.npz", overwrite=args.overwrite)
     print(f"saved {path} ({agent.metadata['train_wall_s']} s)")
     return path

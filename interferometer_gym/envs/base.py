@@ -153,9 +153,11 @@ class InterferometerEnv(_Spaces, gym.Env):
     - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
     - ``n_probes`` (100): probes per episode.
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
-      (see Rewards).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
-    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space).
+      (see Rewards; ``"log_trace"`` is recommended for training).
+    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
+      for training).
+    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
+      recommended for training).
     - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,
       the model's NumPy ``probabilities`` otherwise); ``"device"``: the device's likelihood; the learned
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.

@@ -77,9 +77,11 @@ class FourArmEnv(InterferometerEnv):
     ## Arguments
     - ``n_probes`` (100): probes per episode.
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
-      (see Rewards).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space).
-    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space).
+      (see Rewards; ``"log_trace"`` is recommended for training).
+    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
+      for training).
+    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
+      recommended for training).
     - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
       trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
