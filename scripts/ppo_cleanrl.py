@@ -1,6 +1,6 @@
 """PPO in one file, cleanrl style, on the public interface: ``gym.make_vec`` with env kwargs alone.
 
-    python scripts/ppo_cleanrl.py --total-timesteps 1000000 --seed 1
+    python scripts/ppo_cleanrl.py --total-timesteps 2000000 --seed 1
     python scripts/ppo_cleanrl.py --total-timesteps 20000 --num-envs 8 --n-probes 20   # a quick look
 
 Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop,
@@ -35,10 +35,10 @@ from interferometer_gym.evaluation import EVALUATION_SEED, evaluate
 @dataclass
 class Args:
     env_id: str = "FourArm-v0"
-    seed: int = 1  # training seed; episode seeds stay below the evaluation seeds (10**6 and up)
+    seed: int = 1  # training seed; env i starts from seed + i, below the evaluation seeds
     n_probes: int = 100  # steps per episode
     n_particles: int = 1000
-    total_timesteps: int = 1_000_000
+    total_timesteps: int = 2_000_000
     num_envs: int = 32
     learning_rate: float = 3e-4
     gamma: float = 1.0  # the return telescopes to log Tr Cov_0 - log Tr Cov_N: no discount
