@@ -210,8 +210,8 @@ def load_callable(spec: str, deterministic: bool = True) -> OutsidePolicy:
         raise ValueError(f"cannot load agent {spec!r}: {err}") from None
     policy = factory()
     if not callable(getattr(policy, "predict", None)):
-        kind = type(policy).__name__  # a bad command-line agent: ValueError, which the scripts report in one line
-        raise ValueError(f"agent {spec!r} returned a {kind}, which has no predict method")  # noqa: TRY004
+        # a bad command-line agent: ValueError, which the scripts report in one line
+        raise ValueError(f"agent {spec!r} returned a {type(policy).__name__}, which has no predict method")
     return OutsidePolicy(policy, getattr(policy, "metadata", None), deterministic=deterministic)
 
 

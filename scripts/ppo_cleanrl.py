@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         from torch.utils.tensorboard import SummaryWriter  # optional dependency
 
         writer = SummaryWriter(args.tensorboard)
-    log_file = open(args.log_csv, "w", newline="") if args.log_csv else None  # noqa: SIM115 (closed below)
+    log_file = open(args.log_csv, "w", newline="") if args.log_csv else None  # closed below
     log_writer = None
 
     obs = torch.zeros((args.n_probes, args.num_envs, obs_dim))

@@ -41,7 +41,7 @@ def test_relative_actions_pass_both_env_checkers_without_warnings(case, observat
 def reference_controls(estimate, std, m, u, low, high):
     """The documented map, one phase at a time in plain Python."""
     out = []
-    for e, s, x, lo, hi in zip(estimate, std, u, low, high):
+    for e, s, x, lo, hi in zip(estimate, std, u, low, high, strict=True):
         offset = (1 if m % 2 == 0 else -1) * min(max(RELATIVE_SCALE * s * x, -RELATIVE_CAP), RELATIVE_CAP)
         c = -e + offset
         if hi - lo >= 2 * np.pi - 1e-9:
@@ -57,7 +57,7 @@ def test_relative_controls_follow_the_documented_formula(family, m, data):
     fam = FAMILIES[family]
     k = fam.n_phases
     unit = st.floats(-1, 1, allow_nan=False)
-    estimate = np.array([data.draw(st.floats(lo, hi)) for lo, hi in zip(fam.low, fam.high)])
+    estimate = np.array([data.draw(st.floats(lo, hi)) for lo, hi in zip(fam.low, fam.high, strict=True)])
     std = np.array(data.draw(st.lists(st.floats(0, 2), min_size=k, max_size=k)))
     u = np.array(data.draw(st.lists(unit, min_size=k, max_size=k)))
     got = relative_controls(estimate, std, np.array([m]), u, fam.control_low, fam.control_high)

@@ -29,7 +29,7 @@ def test_the_docs_page_runs_end_to_end_on_a_small_budget():
         assert code.count(line) == 1, f"the page must set {line!r} once"
         code = code.replace(line, small)
     namespace: dict = {}
-    exec(compile(code, str(PAGE), "exec"), namespace)  # noqa: S102 (the page's own code)
+    exec(compile(code, str(PAGE), "exec"), namespace)  # the page's own code
     scores = namespace["scores"]
     assert set(scores) == {"ppo (mean action)", "ppo (sampled)", "ppo native (sampled)", "sac", "random"}
     assert all(0 < s < 1e4 for s in scores.values())

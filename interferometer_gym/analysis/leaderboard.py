@@ -186,9 +186,9 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
         full = [entry for entry in entries if not is_reduced(entry[1])]
         reduced = [entry for entry in entries if is_reduced(entry[1])]
         if full:
-            lines += table(full, out.parent) + [""]
+            lines += [*table(full, out.parent), ""]
         if reduced:  # fewer truths, repetitions or probes: not comparable with the full protocol's ranks
-            lines += [REDUCED_NOTE, ""] + table(reduced, out.parent) + [""]
+            lines += [REDUCED_NOTE, "", *table(reduced, out.parent), ""]
     lines.append(SUBMIT)
     text = write_page(out, "Leaderboard", "\n".join(lines), "scripts/leaderboard.py", overwrite,
                       note="Built from `results/*.json` only.")
