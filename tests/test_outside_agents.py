@@ -166,3 +166,12 @@ def test_reduced_entries_are_ranked_in_their_own_table(tmp_path):
     before, after = section.split("Reduced protocol")
     assert "full.json" in before and "reduced.json" not in before
     assert "reduced.json" in after and "| 1 |" in after.split("reduced.json")[0]  # ranked 1 in its own table
+
+
+def test_sampled_outside_agents_sample_whatever_the_caller_asks(sb3_run):
+    obs = gym.make("FourArm-v0", n_probes=10, n_particles=32, **MODES).reset(seed=0)[0][None].repeat(64, axis=0)
+    mean = registry.load_sb3(sb3_run / "model.zip")
+    sampled = registry.load_sb3(sb3_run / "model.zip", deterministic=False)
+    assert np.all(mean.predict(obs, deterministic=False)[0] == mean.predict(obs)[0])  # rows: the same mean
+    actions = sampled.predict(obs, deterministic=True)[0]
+    assert len(np.unique(actions[:, 0])) > 1 and np.all(np.abs(actions) <= 1)
