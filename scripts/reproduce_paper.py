@@ -22,8 +22,8 @@ from pathlib import Path
 
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
-from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.analysis.reproduction import SCALES, figures, reproduce
+from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.evaluation import EVALUATION_SEED
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import interferometer_gym
 from baselines.sweep import SEARCHES, ValidationProtocol, run_sweep, trial_configs
+from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_FLOAT, POSITIVE_INT, TRAINING_SEED_ARG
 from interferometer_gym.distributed import init_ray
 
 
@@ -43,20 +44,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help='search space: key -> list of values (grid or random) or {"uniform"|"loguniform"|'
                              '"randint": [low, high]} (random); keys are config fields or budget')
     parser.add_argument("--fixed", type=json_object, default={}, help="config fields and budget shared by all trials")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="training seeds of every config")
+    parser.add_argument("--seeds", type=TRAINING_SEED_ARG, nargs="+", default=[1, 2, 3], help="training seeds of every config")
     parser.add_argument("--search", default="grid", choices=list(SEARCHES))
-    parser.add_argument("--num-samples", type=int, default=8, help="random search: configs drawn")
-    parser.add_argument("--sample-seed", type=int, default=0, help="random search: generator of the draws")
+    parser.add_argument("--num-samples", type=POSITIVE_INT, default=8, help="random search: configs drawn")
+    parser.add_argument("--sample-seed", type=NON_NEGATIVE_INT, default=0, help="random search: generator of the draws")
     parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.ENV_IDS))
     parser.add_argument("--update", default="likelihood")
     parser.add_argument("--device", default="ideal")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
-    parser.add_argument("--n-probes", type=int, default=100)
-    parser.add_argument("--val-truths", type=int, default=defaults.n_truths, help="validation truths")
-    parser.add_argument("--val-repetitions", type=int, default=defaults.repetitions)
-    parser.add_argument("--num-cpus", type=int, default=None,
+    parser.add_argument("--n-probes", type=POSITIVE_INT, default=100)
+    parser.add_argument("--val-truths", type=POSITIVE_INT, default=defaults.n_truths, help="validation truths")
+    parser.add_argument("--val-repetitions", type=POSITIVE_INT, default=defaults.repetitions)
+    parser.add_argument("--num-cpus", type=POSITIVE_INT, default=None,
                         help="CPUs of a new local Ray cluster (default: all; not with RAY_ADDRESS)")
-    parser.add_argument("--cpus-per-trial", type=float, default=1.0)
+    parser.add_argument("--cpus-per-trial", type=POSITIVE_FLOAT, default=1.0)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep in --out")
     args = parser.parse_args(argv)
     if args.phase_range is not None and args.env != "MZ-v0":

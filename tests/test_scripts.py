@@ -95,3 +95,14 @@ def test_calibrate_refuses_bad_sizes_and_existing_files_before_collecting(tmp_pa
         "mz-full-ideal.nn.npz"]
     assert_clean_error(run_script("calibrate.py", "--device", "ideal", "--family", "FourArm", "--phase-range", "full",
                                   "--out", tmp_path), "unknown phase_range .full. for FourArm")
+
+
+def test_backend_flags_are_checked_before_any_run(tmp_path):
+    """``--backend`` takes local or ray; Ray training applies to CEM only; a bad worker count is refused."""
+    assert_clean_error(run_script("evaluate.py", "--agent", "zero", "--backend", "dask", "--out", tmp_path / "r.json"),
+                       "--backend")
+    assert_clean_error(run_script("evaluate.py", "--agent", "zero", "--backend", "ray", "--num-workers", "0",
+                                  "--out", tmp_path / "r.json"), "--num-workers")
+    assert_clean_error(run_script("train.py", "--agent", "ppo", "--backend", "ray", "--out", tmp_path / "run"),
+                       "applies to --agent cem only")
+    assert not list(tmp_path.iterdir())

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..calibration import collect, regular_grid
 from ..devices import IdealDevice
+from ..distributed import check_backend
 from ..envs import FourArmEnv
 from ..evaluation import (
     EVALUATION_SEED,
@@ -33,7 +34,6 @@ from ..evaluation import (
     summarise_curves,
 )
 from ..families import family_spec
-from ..distributed import check_backend
 from ..files import check_output, write_page
 from ..learned import NNPosterior
 from ..learned.builders import SHIPPED_SETS
