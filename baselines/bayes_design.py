@@ -94,7 +94,8 @@ class CloudDesignAgent(Agent):
 
     def __init__(self, env: Any, n_candidates: int = 32, offsets: Any = DEFAULT_OFFSETS, seed: int = 0,
                  lookahead: int = 1, lookahead_candidates: int = 4, *, metadata: dict[str, Any] | None = None):
-        for name, value, least in (("n_candidates", n_candidates, 0), ("lookahead_candidates", lookahead_candidates, 1)):
+        for name, value, least in (("n_candidates", n_candidates, 0),
+                                   ("lookahead_candidates", lookahead_candidates, 1)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
         offsets = np.asarray(offsets, dtype=float).reshape(-1)
@@ -158,7 +159,7 @@ class CloudDesignAgent(Agent):
     def _two_step(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
                   one_step: np.ndarray) -> np.ndarray:
         """Two-step Bayes risk of the best ``lookahead_candidates`` candidates; the others score ``inf``."""
-        n, n_candidates, n_outcomes, n_particles = probs.shape
+        n, _, _, n_particles = probs.shape
         top = np.argsort(one_step, axis=1, kind="stable")[:, : self.lookahead_candidates]  # (n, L)
         rows = np.arange(n)[:, None]
         joint = weights[:, None, None, :] * probs[rows, top]  # w_m P(d1 | x_m + c1), (n, L, D, M)

@@ -133,7 +133,7 @@ def trial_configs(space: Mapping[str, Any], search: str = "grid", num_samples: i
                 f"a list of values or one of {sorted(RANDOM_DISTRIBUTIONS)}: [low, high]"
             raise ValueError(f"search space key {key!r} must be {need}, got {values!r}")
     if search == "grid":
-        return [dict(zip(space, combo)) for combo in itertools.product(*space.values())]
+        return [dict(zip(space, combo, strict=True)) for combo in itertools.product(*space.values())]
     if not isinstance(num_samples, int) or num_samples < 1:
         raise ValueError(f"num_samples must be an integer >= 1, got {num_samples!r}")
     rng = np.random.default_rng(sample_seed)
@@ -274,7 +274,8 @@ def run_sweep(
     ids = [f"c{i}" for i in range(len(configs))]
     tuner = tune.Tuner(
         trainable,
-        param_space={"trial": tune.grid_search([{"config_id": i, "config": c} for i, c in zip(ids, configs)]),
+        param_space={"trial": tune.grid_search([{"config_id": i, "config": c}
+                                                for i, c in zip(ids, configs, strict=True)]),
                      "seed": tune.grid_search(seeds)},
         tune_config=tune.TuneConfig(metric="score", mode="min", reuse_actors=True),
         run_config=tune.RunConfig(name="tune", storage_path=str(out), verbose=0,
@@ -286,7 +287,7 @@ def run_sweep(
                        "score": None if result.error else result.metrics.get("score"),
                        "error": None if result.error is None else _error_line(result.error)})
     trials.sort(key=lambda t: (ids.index(t["config_id"]), seeds.index(t["seed"])))
-    rows = rank_configs(dict(zip(ids, configs)), trials)
+    rows = rank_configs(dict(zip(ids, configs, strict=True)), trials)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(jsonable(
         {"agent": agent, "env": env_id, "env_kwargs": env_kwargs, "seeds": seeds, "validation": asdict(validation),
@@ -324,7 +325,8 @@ def rank_configs(configs: Mapping[str, Mapping[str, Any]], trials: Sequence[Mapp
 
 def summary_table(rows: Sequence[Mapping[str, Any]], n_probes: int) -> str:
     """The ranking as a Markdown table: mean and spread over seeds of strict mean Qloss / bound at N = n_probes."""
-    header = f"| rank | config | strict mean / bound at N = {n_probes}: mean over seeds | spread (std) | per seed | failed |"
+    header = (f"| rank | config | strict mean / bound at N = {n_probes}: mean over seeds | spread (std) | per seed "
+              "| failed |")
     lines = [header, "| ---: | --- | ---: | ---: | --- | --- |"]
     for row in rows:
         config = ", ".join(f"{k}={v}" for k, v in row["config"].items())
