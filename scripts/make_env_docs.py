@@ -38,9 +38,11 @@ def env_card(env_id: str, kwargs: dict) -> str:
     example = f"The spaces and bound above are those of the example `{kwargs}`.\n\n" if kwargs else ""
     header = (
         f"`gymnasium.make(\"interferometer_gym:{env_id}\")` -> `{module_name}.{class_name}`; native vector env: "
-        f"`gymnasium.make_vec(\"interferometer_gym:{env_id}\", num_envs=n, vectorization_mode=\"vector_entry_point\")`.\n\n"
+        f"`gymnasium.make_vec(\"interferometer_gym:{env_id}\", num_envs=n, "
+        "vectorization_mode=\"vector_entry_point\")`.\n\n"
         f"| | |\n|---|---|\n"
-        f"| Observation space (both layouts) | `Box({env.observation_space.dtype}, shape {env.observation_space.shape})` |\n"
+        f"| Observation space (both layouts) "
+        f"| `Box({env.observation_space.dtype}, shape {env.observation_space.shape})` |\n"
         f"| Action space | `{env.action_space}` |\n"
         f"| Bound per probe (Tr F_Q^-1) | {env.unwrapped.bound:g} |\n\n"
         f"{example}"

@@ -22,8 +22,8 @@ from pathlib import Path
 
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
-from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.analysis.reproduction import SCALES, figures, reproduce
+from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.evaluation import EVALUATION_SEED
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     names = None if args.figures == "all" else [n.strip() for n in args.figures.split(",") if n.strip()]
-    command = "python scripts/reproduce_paper.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    arguments = argv if argv is not None else sys.argv[1:]
+    command = "python scripts/reproduce_paper.py" + "".join(f" {a}" for a in arguments)
     start = time.perf_counter()
     path, selected = reproduce(names, args.out_dir, resolve_agent, args.quick, args.seed, command, args.overwrite,
                                backend=args.backend, num_workers=args.num_workers)
