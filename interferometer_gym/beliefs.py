@@ -208,7 +208,8 @@ def grid_particles(low: np.ndarray, high: np.ndarray, points_per_axis: int) -> n
     low, high = np.asarray(low, float), np.asarray(high, float)
     if points_per_axis < 1:
         raise ValueError(f"points_per_axis must be >= 1, got {points_per_axis}")
-    axes = [lo + (hi - lo) * (np.arange(points_per_axis) + 0.5) / points_per_axis for lo, hi in zip(low, high)]
+    axes = [lo + (hi - lo) * (np.arange(points_per_axis) + 0.5) / points_per_axis
+            for lo, hi in zip(low, high, strict=False)]
     mesh = np.meshgrid(*axes, indexing="ij")
     return np.stack([g.ravel() for g in mesh], axis=-1)
 
@@ -340,7 +341,7 @@ class ParticleFilter:
         # Square root of each covariance by eigendecomposition: robust to a singular cloud.
         evals, evecs = np.linalg.eigh(self.covariance[rows])
         roots = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
-        for root, b in zip(roots, rows):
+        for root, b in zip(roots, rows, strict=True):
             # in place: the kernel reads every ancestor before it writes a moved particle
             _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], root, self.liu_west_a,
                           self.low, self.high, self.max_redraws, self.particles[b])

@@ -366,7 +366,7 @@ class CalibrationData:
             handle.write(f"{CSV_METADATA_PREFIX} {json.dumps(self.metadata, default=_json_default, sort_keys=True)}\n")
             writer = csv.writer(handle)
             writer.writerow(names + list(self.outcome_labels))
-            for setting, count in zip(self.settings, self.counts):
+            for setting, count in zip(self.settings, self.counts, strict=True):
                 writer.writerow([repr(float(v)) for v in setting] + [int(c) for c in count])
         return path
 

@@ -6,8 +6,8 @@ in the phasors ``e_j = exp(i eff_j)``:
 
 - FourArm: a photon entering mode ``s`` leaves in mode ``o`` with amplitude
   ``u_s[o] = sum_j a_s[o, j] e_j`` (``e_0 = 1``, ``a_s[o, j] = Q2[o, j] Q1[j, s]`` from the two quarter
-  unitaries). Outcome ``(k, l)`` has the coherent part ``|u2[k] u3[l] + u3[k] u2[l]|^2`` and the
-  incoherent part ``|u2[k]|^2 |u3[l]|^2 + |u3[k]|^2 |u2[l]|^2`` (partial distinguishability), both
+  unitaries). Outcome ``(k, m)`` has the coherent part ``|u2[k] u3[m] + u3[k] u2[m]|^2`` and the
+  incoherent part ``|u2[k]|^2 |u3[m]|^2 + |u3[k]|^2 |u2[m]|^2`` (partial distinguishability), both
   halved on bunched events, weighted ``x`` and ``1 - x``; bunched events are detected with
   efficiency ``eta``. ``U`` is unitary (``u2``, ``u3`` are orthonormal columns), so the sum over the
   detected outcomes, which renormalises them, is ``1 - (1 - eta) (1 + x) sum_o |u2[o]|^2 |u3[o]|^2``
@@ -65,8 +65,8 @@ def _amplitude(c, e1r, e1i, e2r, e2i, e3r, e3i):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _fourarm_chip_row(cos_p, sin_p, shift, a2, a3, k, l, x, eta, out):  # pragma: no cover
-    """Probability of outcome ``(k, l)`` at every particle of one row (see the module docstring).
+def _fourarm_chip_row(cos_p, sin_p, shift, a2, a3, k, m, x, eta, out):  # pragma: no cover
+    """Probability of outcome ``(k, m)`` at every particle of one row (see the module docstring).
 
     Three passes over the particles, each with its coefficients in registers so that it vectorises:
     the phasors, the bunched sum over the four outputs (the renormalisation), then the outcome.
@@ -75,37 +75,37 @@ def _fourarm_chip_row(cos_p, sin_p, shift, a2, a3, k, l, x, eta, out):  # pragma
     phasors = np.empty((6, n))  # re, im of e_1, e_2, e_3 (mixed particle phase + mixed control)
     for j in range(3):
         cs, sn = np.cos(shift[j]), np.sin(shift[j])
-        for m in range(n):
-            phasors[2 * j, m] = cos_p[j, m] * cs - sin_p[j, m] * sn
-            phasors[2 * j + 1, m] = sin_p[j, m] * cs + cos_p[j, m] * sn
+        for p in range(n):
+            phasors[2 * j, p] = cos_p[j, p] * cs - sin_p[j, p] * sn
+            phasors[2 * j + 1, p] = sin_p[j, p] * cs + cos_p[j, p] * sn
     e1r, e1i, e2r, e2i, e3r, e3i = phasors[0], phasors[1], phasors[2], phasors[3], phasors[4], phasors[5]
     bunched = np.zeros(n)
     for o in range(4):
         c2, c3 = _coefficients(a2, o), _coefficients(a3, o)
-        for m in range(n):
-            r2, i2 = _amplitude(c2, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-            r3, i3 = _amplitude(c3, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-            bunched[m] += (r2 * r2 + i2 * i2) * (r3 * r3 + i3 * i3)
+        for p in range(n):
+            r2, i2 = _amplitude(c2, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+            r3, i3 = _amplitude(c3, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+            bunched[p] += (r2 * r2 + i2 * i2) * (r3 * r3 + i3 * i3)
     # sum over outcomes: 1 (U is unitary) less the undetected share of the bunched events
     loss = (1.0 - eta) * (1.0 + x)
-    c2k, c3k, c2l, c3l = _coefficients(a2, k), _coefficients(a3, k), _coefficients(a2, l), _coefficients(a3, l)
-    if k == l:
-        for m in range(n):
-            r2, i2 = _amplitude(c2k, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-            r3, i3 = _amplitude(c3k, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-            out[m] = eta * (1.0 + x) * (r2 * r2 + i2 * i2) * (r3 * r3 + i3 * i3) / (1.0 - loss * bunched[m])
+    c2k, c3k, c2m, c3m = _coefficients(a2, k), _coefficients(a3, k), _coefficients(a2, m), _coefficients(a3, m)
+    if k == m:
+        for p in range(n):
+            r2, i2 = _amplitude(c2k, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+            r3, i3 = _amplitude(c3k, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+            out[p] = eta * (1.0 + x) * (r2 * r2 + i2 * i2) * (r3 * r3 + i3 * i3) / (1.0 - loss * bunched[p])
         return
-    for m in range(n):
-        r2k, i2k = _amplitude(c2k, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-        r3k, i3k = _amplitude(c3k, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-        r2l, i2l = _amplitude(c2l, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-        r3l, i3l = _amplitude(c3l, e1r[m], e1i[m], e2r[m], e2i[m], e3r[m], e3i[m])
-        amp_r = r2k * r3l - i2k * i3l + r3k * r2l - i3k * i2l
-        amp_i = r2k * i3l + i2k * r3l + r3k * i2l + i3k * r2l
+    for p in range(n):
+        r2k, i2k = _amplitude(c2k, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+        r3k, i3k = _amplitude(c3k, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+        r2m, i2m = _amplitude(c2m, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+        r3m, i3m = _amplitude(c3m, e1r[p], e1i[p], e2r[p], e2i[p], e3r[p], e3i[p])
+        amp_r = r2k * r3m - i2k * i3m + r3k * r2m - i3k * i2m
+        amp_i = r2k * i3m + i2k * r3m + r3k * i2m + i3k * r2m
         w2k, w3k = r2k * r2k + i2k * i2k, r3k * r3k + i3k * i3k
-        w2l, w3l = r2l * r2l + i2l * i2l, r3l * r3l + i3l * i3l
+        w2m, w3m = r2m * r2m + i2m * i2m, r3m * r3m + i3m * i3m
         coherent = amp_r * amp_r + amp_i * amp_i
-        out[m] = (x * coherent + (1.0 - x) * (w2k * w3l + w3k * w2l)) / (1.0 - loss * bunched[m])
+        out[p] = (x * coherent + (1.0 - x) * (w2k * w3m + w3k * w2m)) / (1.0 - loss * bunched[p])
 
 
 @numba.njit(cache=True)
@@ -135,15 +135,15 @@ def _fourarm_chip_probabilities(effective, pairs, a2, a3, x, eta, out):  # pragm
             u3r[o], u3i[o] = _amplitude(_coefficients(a3, o), e1r, e1i, e2r, e2i, e3r, e3i)
         total = 0.0
         for d in range(pairs.shape[0]):
-            k, l = pairs[d, 0], pairs[d, 1]
+            k, m = pairs[d, 0], pairs[d, 1]
             w2k, w3k = u2r[k] ** 2 + u2i[k] ** 2, u3r[k] ** 2 + u3i[k] ** 2
-            if k == l:
+            if k == m:
                 value = eta * (1.0 + x) * w2k * w3k
             else:
-                amp_r = u2r[k] * u3r[l] - u2i[k] * u3i[l] + u3r[k] * u2r[l] - u3i[k] * u2i[l]
-                amp_i = u2r[k] * u3i[l] + u2i[k] * u3r[l] + u3r[k] * u2i[l] + u3i[k] * u2r[l]
-                w2l, w3l = u2r[l] ** 2 + u2i[l] ** 2, u3r[l] ** 2 + u3i[l] ** 2
-                value = x * (amp_r ** 2 + amp_i ** 2) + (1.0 - x) * (w2k * w3l + w3k * w2l)
+                amp_r = u2r[k] * u3r[m] - u2i[k] * u3i[m] + u3r[k] * u2r[m] - u3i[k] * u2i[m]
+                amp_i = u2r[k] * u3i[m] + u2i[k] * u3r[m] + u3r[k] * u2i[m] + u3i[k] * u2r[m]
+                w2m, w3m = u2r[m] ** 2 + u2i[m] ** 2, u3r[m] ** 2 + u3i[m] ** 2
+                value = x * (amp_r ** 2 + amp_i ** 2) + (1.0 - x) * (w2k * w3m + w3k * w2m)
             out[n, d] = value
             total += value
         for d in range(pairs.shape[0]):
@@ -168,7 +168,7 @@ class _MixedPhaseLikelihood(LikelihoodProxy):
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         probs = self.probabilities(theta)
-        idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
+        idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], (*probs.shape[:-1], 1))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
 
     def prepare(self, particles: np.ndarray) -> Any:
@@ -221,7 +221,7 @@ class FourArmChipLikelihood(_MixedPhaseLikelihood):
         out = np.empty((flat.shape[0], self.n_outcomes))
         _fourarm_chip_probabilities(flat, _PAIRS, self.amplitudes_in_2, self.amplitudes_in_3,
                                     self.indistinguishability, self.bunched_efficiency, out)
-        return out.reshape(effective.shape[:-1] + (self.n_outcomes,))
+        return out.reshape((*effective.shape[:-1], self.n_outcomes))
 
     def _kernel(self, cos_p, sin_p, shifts, outcomes, out, parallel):
         kernel = _fourarm_chip_parallel if parallel else _fourarm_chip_serial

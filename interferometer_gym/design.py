@@ -165,7 +165,8 @@ def expected_posterior_trace(probs: np.ndarray, weights: np.ndarray, particles: 
 
 def information_gain(probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
                      work: np.ndarray | None = None) -> np.ndarray:
-    """Mutual information (nats) between the next outcome and the phases at each candidate: ``(B, K)`` (or ``(B, R, K)``).
+    """Mutual information (nats) between the next outcome and the phases at each candidate:
+    ``(B, K)`` (or ``(B, R, K)``).
 
     Arguments as for :func:`expected_posterior_trace` (``particles`` only fix the shapes); ``work``, an
     array like ``probs``, holds ``p log p`` (reused, it saves allocating that much memory per call).

@@ -117,7 +117,7 @@ class DeviceLikelihood(LikelihoodProxy):
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         probs = self.device.probabilities(theta)
-        idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], probs.shape[:-1] + (1,))
+        idx = np.broadcast_to(np.asarray(outcomes, dtype=np.int64)[:, None, None], (*probs.shape[:-1], 1))
         return np.take_along_axis(probs, idx, axis=-1)[..., 0]
 
     def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
@@ -146,7 +146,8 @@ CHIP_SEED = 2024
 
 
 def coupler(eta: float) -> np.ndarray:
-    """2x2 directional coupler, splitting ratio ``eta``: ``[[sqrt(eta), i sqrt(1-eta)], [i sqrt(1-eta), sqrt(eta)]]``."""
+    """2x2 directional coupler, splitting ratio ``eta``:
+    ``[[sqrt(eta), i sqrt(1-eta)], [i sqrt(1-eta), sqrt(eta)]]``."""
     t, r = np.sqrt(eta), np.sqrt(1.0 - eta)
     return np.array([[t, 1j * r], [1j * r, t]])
 
@@ -160,7 +161,7 @@ def quarter_unitary(etas: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """
     first, second = np.zeros((4, 4), complex), np.zeros((4, 4), complex)
     for layer, pairs, layer_etas in ((first, ((0, 1), (2, 3)), etas[:2]), (second, ((0, 2), (1, 3)), etas[2:])):
-        for pair, eta in zip(pairs, layer_etas):
+        for pair, eta in zip(pairs, layer_etas, strict=False):
             layer[np.ix_(pair, pair)] = coupler(eta)
     return second @ np.diag(np.exp(1j * np.asarray(offsets, float))) @ first
 
@@ -240,10 +241,11 @@ class ImperfectChip(Device):
         return self.likelihood.probabilities(theta)
 
     def _probabilities_unitary(self, theta: np.ndarray) -> np.ndarray:
-        """The reference computation through the columns of ``U(theta)`` (what the compiled kernel is tested against)."""
+        """The reference computation through the columns of ``U(theta)``
+        (what the compiled kernel is tested against)."""
         theta = as_settings(theta, 3)
         effective = theta @ self.crosstalk.T + self.arm_offsets
-        phasors = np.exp(1j * np.concatenate([np.zeros(theta.shape[:-1] + (1,)), effective], axis=-1))
+        phasors = np.exp(1j * np.concatenate([np.zeros((*theta.shape[:-1], 1)), effective], axis=-1))
         first, second = self.quarters
         # Output amplitudes of a photon entering mode 2 and of one entering mode 3: columns of U.
         u2 = (phasors * first[:, 2]) @ second.T

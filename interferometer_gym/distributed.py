@@ -148,13 +148,15 @@ def rollout_on_ray(
     chunks = split_range(truths.shape[0], worker_count(num_workers))
     task = ray.remote(num_cpus=1)(_run_task)
     agent_ref = _put(ray, agent, "agent")
-    futures = [task.remote(rollout, agent_ref, env_id, env_kwargs, truths[a:b], repetitions, seed + a * repetitions, **kwargs)
+    futures = [task.remote(rollout, agent_ref, env_id, env_kwargs, truths[a:b], repetitions, seed + a * repetitions,
+                           **kwargs)
                for a, b in chunks]
     if progress:
         from tqdm.auto import tqdm
 
         with tqdm(total=truths.shape[0] * repetitions, unit="episode", desc=f"{env_id} rollouts on Ray") as bar:
-            pending, sizes = list(futures), {f: (b - a) * repetitions for f, (a, b) in zip(futures, chunks)}
+            pending = list(futures)
+            sizes = {f: (b - a) * repetitions for f, (a, b) in zip(futures, chunks, strict=True)}
             while pending:
                 done, pending = ray.wait(pending, num_returns=1)
                 bar.update(sizes[done[0]])
@@ -192,7 +194,7 @@ class ActorPool:
         """``[actor_i.obj.method(*args[i]) for i]``, run in parallel."""
         if len(args) != len(self.actors):
             raise ValueError(f"call_each needs one argument tuple per actor ({len(self.actors)}), got {len(args)}")
-        return self.ray.get([a.call.remote(method, *arg) for a, arg in zip(self.actors, args)])
+        return self.ray.get([a.call.remote(method, *arg) for a, arg in zip(self.actors, args, strict=True)])
 
     def close(self) -> None:
         for actor in self.actors:

@@ -249,7 +249,8 @@ def rollout_qloss(
     backend: str = "local",
     num_workers: int | None = None,
 ) -> np.ndarray:
-    """Run ``repetitions`` episodes per truth with the agent; return Qloss of shape ``(n_truths, repetitions, n_probes)``.
+    """Run ``repetitions`` episodes per truth with the agent;
+    return Qloss of shape ``(n_truths, repetitions, n_probes)``.
 
     Episode ``e = truth_index * repetitions + repetition`` is seeded ``seed + e``, so the result does
     not depend on ``batch_size`` (the native vector env steps rows independently). ``qloss[..., t]``
@@ -602,7 +603,8 @@ RESULTS_SCHEMA: dict[str, Any] = {
             "type": "object",
             "required": ["truths", "evaluation"],
             "additionalProperties": False,
-            "properties": {"truths": {"type": "integer"}, "evaluation": {"type": "integer", "minimum": EVALUATION_SEED}},
+            "properties": {"truths": {"type": "integer"},
+                           "evaluation": {"type": "integer", "minimum": EVALUATION_SEED}},
         },
         "n_truths": _POSITIVE_INT,
         "repetitions": _POSITIVE_INT,

@@ -116,7 +116,8 @@ class Family:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Family):
             return NotImplemented
-        return ((self.name, self.phase_range, self.model_factory) == (other.name, other.phase_range, other.model_factory)
+        return ((self.name, self.phase_range, self.model_factory)
+                == (other.name, other.phase_range, other.model_factory)
                 and all(np.array_equal(getattr(self, f), getattr(other, f))
                         for f in ("low", "high", "control_low", "control_high")))
 
@@ -191,7 +192,8 @@ def family_spec(name: str) -> FamilySpec:
 
 
 def family_of_env(env_id: str) -> FamilySpec:
-    """The table record of a shipped env id (``"MZ-v0"``, ``"FourArm-v0"``; a ``"interferometer_gym:"`` prefix is allowed)."""
+    """The table record of a shipped env id (``"MZ-v0"``, ``"FourArm-v0"``;
+    a ``"interferometer_gym:"`` prefix is allowed)."""
     bare = env_id.split(":")[-1]
     for spec in FAMILY_SPECS.values():
         if spec.env_id == bare:
@@ -231,7 +233,8 @@ def _check_probabilities(model: InterferometerModel, theta: np.ndarray) -> None:
 
 def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: Any, control_high: Any,
                   env_id: str = "Interferometer-v0") -> Family:
-    """A :class:`Family` for any user model: estimation box ``[low, high]``, controls in ``[control_low, control_high]``.
+    """A :class:`Family` for any user model: estimation box ``[low, high]``,
+    controls in ``[control_low, control_high]``.
 
     Scalars broadcast to every phase; arrays have one entry per phase; each ``low < high``.
     """

@@ -55,7 +55,7 @@ class LikelihoodProxy(ABC):
             return self.prepare(particles)
         part = self.prepare(particles[rows])
         if isinstance(prepared, tuple):
-            for whole, new in zip(prepared, part):
+            for whole, new in zip(prepared, part, strict=True):
                 whole[rows] = new
         else:
             prepared[rows] = part
@@ -98,7 +98,8 @@ class LikelihoodProxy(ABC):
 
 def probabilities_at_candidates(probabilities: Any, particles: np.ndarray, controls: np.ndarray,
                                 n_phases: int, out: np.ndarray | None = None) -> np.ndarray:
-    """:meth:`LikelihoodProxy.outcome_probabilities` from a function ``theta (..., k) -> P (..., D)`` of all outcomes."""
+    """:meth:`LikelihoodProxy.outcome_probabilities` from a function ``theta (..., k) -> P (..., D)``
+    of all outcomes."""
     particles, controls = check_candidate_shapes(particles, controls, n_phases)
     probs = np.swapaxes(probabilities(particles[:, None, :, :] + controls[:, :, None, :]), 2, 3)  # (B, K, D, M)
     out = output_array(out, probs.shape)
@@ -117,7 +118,8 @@ def output_array(out: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def check_candidate_shapes(particles: np.ndarray, controls: np.ndarray, n_phases: int) -> tuple[np.ndarray, np.ndarray]:
-    """``particles (B, M, k)`` and candidate ``controls (B, K, k)`` as finite contiguous float arrays, or ``ValueError``."""
+    """``particles (B, M, k)`` and candidate ``controls (B, K, k)`` as finite contiguous float arrays,
+    or ``ValueError``."""
     particles = np.ascontiguousarray(particles, dtype=float)
     controls = np.ascontiguousarray(controls, dtype=float)
     if particles.ndim != 3 or particles.shape[2] != n_phases:
@@ -169,7 +171,8 @@ def use_parallel(n_particles_total: int) -> bool:
 
 def checked_probe(proxy: LikelihoodProxy, controls: np.ndarray, outcomes: np.ndarray,
                   n_envs: int) -> tuple[np.ndarray, np.ndarray]:
-    """``controls`` (B, k) float and ``outcomes`` (B,) int64, contiguous, for a compiled ``evaluate``; else ``ValueError``.
+    """``controls`` (B, k) float and ``outcomes`` (B,) int64, contiguous, for a compiled ``evaluate``;
+    else ``ValueError``.
 
     The compiled kernels index without bounds checks: this refuses what would read past their tables.
     """
@@ -313,8 +316,10 @@ def _fourarm_candidates_row(particles, controls, coef_re, coef_im, out):  # prag
             for p in range(10):
                 gr[p] = coef_re[d, p] * pr[p] - coef_im[d, p] * pi[p]
                 gi[p] = coef_re[d, p] * pi[p] + coef_im[d, p] * pr[p]
-            g0r, g1r, g2r, g3r, g4r, g5r, g6r, g7r, g8r, g9r = gr[0], gr[1], gr[2], gr[3], gr[4], gr[5], gr[6], gr[7], gr[8], gr[9]
-            g0i, g1i, g2i, g3i, g4i, g5i, g6i, g7i, g8i, g9i = gi[0], gi[1], gi[2], gi[3], gi[4], gi[5], gi[6], gi[7], gi[8], gi[9]
+            g0r, g1r, g2r, g3r, g4r = gr[0], gr[1], gr[2], gr[3], gr[4]
+            g5r, g6r, g7r, g8r, g9r = gr[5], gr[6], gr[7], gr[8], gr[9]
+            g0i, g1i, g2i, g3i, g4i = gi[0], gi[1], gi[2], gi[3], gi[4]
+            g5i, g6i, g7i, g8i, g9i = gi[5], gi[6], gi[7], gi[8], gi[9]
             row = out[j, d]
             for m in range(n_particles):
                 re = (g0r + g1r * e1r[m] - g1i * e1i[m] + g2r * e2r[m] - g2i * e2i[m] + g3r * e3r[m] - g3i * e3i[m]
@@ -424,7 +429,7 @@ class ModelLikelihood(LikelihoodProxy):
         flat = np.ascontiguousarray(theta.reshape(-1, 3))
         out = np.empty((flat.shape[0], self.n_outcomes))
         _fourarm_probabilities(flat, self._coef_re, self._coef_im, out)
-        return out.reshape(theta.shape[:-1] + (self.n_outcomes,))
+        return out.reshape((*theta.shape[:-1], self.n_outcomes))
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
         """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``."""

@@ -89,7 +89,8 @@ def _check_size(path: Path, what: str, max_bytes: int) -> None:
 
 
 def read_text(path: str | Path, what: str, max_bytes: int | None = None) -> str:
-    """The UTF-8 text of ``path`` (at most :data:`MAX_TEXT_BYTES`); ``FileNotFoundError`` or :class:`FileFormatError`."""
+    """The UTF-8 text of ``path`` (at most :data:`MAX_TEXT_BYTES`);
+    ``FileNotFoundError`` or :class:`FileFormatError`."""
     path = Path(path)
     _check_size(path, what, _limit(max_bytes, MAX_TEXT_BYTES))
     try:
@@ -259,7 +260,7 @@ class NpzArchive:
             wanted = " or ".join(_KIND_NAMES[k] for k in kinds)
             raise self.error(f"{key} has dtype {dtype}, expected {wanted}")
         if shape is not None and (len(shape) != len(declared)
-                                  or any(s is not None and s != d for s, d in zip(shape, declared))):
+                                  or any(s is not None and s != d for s, d in zip(shape, declared, strict=True))):
             raise self.error(f"{key} has shape {declared}, expected {_describe_shape(shape)}")
         array = np.empty(declared, dtype=dtype, order="F" if fortran else "C")
         buffer = memoryview(array.reshape(-1, order="A").view(np.uint8)) if nbytes else memoryview(b"")

@@ -5,7 +5,7 @@ free of state and randomness. Outcome probabilities come in the outcome order of
 
 - :class:`MachZehnder`: one phase, outcomes ``d in {0, 1}``, ``P(0|theta) = (1 + V cos theta) / 2``.
 - :class:`FourArmInterferometer`: three phases, two photons in modes 2 and 3, ten outcomes
-  (unordered output pairs ``k <= l`` in lexicographic order).
+  (unordered output pairs ``k <= m`` in lexicographic order).
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ __all__ = [
 
 #: Output mode pairs ``(k, l)``, ``k <= l``, in outcome order ``d = 0..9``.
 FOURARM_OUTCOME_PAIRS: tuple[tuple[int, int], ...] = tuple(
-    (k, l) for k in range(4) for l in range(k, 4)
+    (k, m) for k in range(4) for m in range(k, 4)
 )
 #: Mode pairs ``(j, j')``, ``j <= j'``, of the ten phasor products ``e_j e_j'`` (``e_0 = 1``).
 FOURARM_PHASOR_PAIRS: tuple[tuple[int, int], ...] = FOURARM_OUTCOME_PAIRS
-_PAIR_FIRST, _PAIR_SECOND = (np.array(modes) for modes in zip(*FOURARM_PHASOR_PAIRS))
+_PAIR_FIRST, _PAIR_SECOND = (np.array(modes) for modes in zip(*FOURARM_PHASOR_PAIRS, strict=True))
 
 
 def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.ndarray:
@@ -177,7 +177,7 @@ def balanced_quarter() -> np.ndarray:
 def fourarm_unitary(theta: np.ndarray) -> np.ndarray:
     """``U(theta) = Q diag(exp(i (0, theta_1, theta_2, theta_3))) Q``, shape ``(..., 4, 4)``."""
     theta = as_settings(theta, 3)
-    phases = np.concatenate([np.zeros(theta.shape[:-1] + (1,)), theta], axis=-1)
+    phases = np.concatenate([np.zeros((*theta.shape[:-1], 1)), theta], axis=-1)
     q = balanced_quarter()
     return np.einsum("kj,...j,jm->...km", q, np.exp(1j * phases), q)
 
@@ -185,10 +185,10 @@ def fourarm_unitary(theta: np.ndarray) -> np.ndarray:
 class FourArmInterferometer(InterferometerModel):
     """Ideal four-arm interferometer seeded with two indistinguishable photons in modes 2 and 3.
 
-    ``P(k, l | theta) = |U[k,2] U[l,3] + U[k,3] U[l,2]|^2 / (1 + [k == l])``. The amplitude is a fixed
+    ``P(k, m | theta) = |U[k,2] U[m,3] + U[k,3] U[m,2]|^2 / (1 + [k == m])``. The amplitude is a fixed
     linear combination of the ten phasor products ``e_j e_j'`` (``e_0 = 1``, ``e_j = exp(i theta_j)``):
     ``A_d = sum_p C[d, p] E_p`` with ``C`` in :attr:`amplitude_coefficients` (the factor
-    ``1 / sqrt(1 + [k == l])`` folded in), so an outcome costs three phasors and a few flops.
+    ``1 / sqrt(1 + [k == m])`` folded in), so an outcome costs three phasors and a few flops.
 
     ``F_C(theta)`` is singular on the surface ``theta_3 = theta_1 + theta_2``, which holds ``theta = 0``
     where ``Tr F_C^-1`` approaches the QCRB 2.5: the best probes sit just off that surface.
@@ -197,20 +197,20 @@ class FourArmInterferometer(InterferometerModel):
     name = "FourArm"
     n_phases = 3
     n_outcomes = 10
-    outcome_labels = tuple(f"({k},{l})" for k, l in FOURARM_OUTCOME_PAIRS)
+    outcome_labels = tuple(f"({k},{m})" for k, m in FOURARM_OUTCOME_PAIRS)
 
     @cached_property
     def amplitude_coefficients(self) -> np.ndarray:
         """``C[d, p]``, complex, shape ``(10, 10)``: outcome ``d``, phasor pair ``p``."""
         q = balanced_quarter()
         coef = np.zeros((10, 10), dtype=complex)
-        for d, (k, l) in enumerate(FOURARM_OUTCOME_PAIRS):
+        for d, (k, m) in enumerate(FOURARM_OUTCOME_PAIRS):
             for p, (j, jp) in enumerate(FOURARM_PHASOR_PAIRS):
                 terms = [(j, jp)] if j == jp else [(j, jp), (jp, j)]
                 for a, b in terms:
-                    coef[d, p] += q[k, a] * q[a, 2] * q[l, b] * q[b, 3]
-                    coef[d, p] += q[k, a] * q[a, 3] * q[l, b] * q[b, 2]
-            coef[d] /= np.sqrt(2.0) if k == l else 1.0
+                    coef[d, p] += q[k, a] * q[a, 2] * q[m, b] * q[b, 3]
+                    coef[d, p] += q[k, a] * q[a, 3] * q[m, b] * q[b, 2]
+            coef[d] /= np.sqrt(2.0) if k == m else 1.0
         return coef
 
     @cached_property
@@ -225,7 +225,7 @@ class FourArmInterferometer(InterferometerModel):
 
     def _phasor_products(self, theta: np.ndarray) -> np.ndarray:
         theta = as_settings(theta, 3)
-        e = np.concatenate([np.ones(theta.shape[:-1] + (1,)), np.exp(1j * theta)], axis=-1)
+        e = np.concatenate([np.ones((*theta.shape[:-1], 1)), np.exp(1j * theta)], axis=-1)
         # one gather per factor instead of ten slices: the same products, less overhead per call
         return e[..., _PAIR_FIRST] * e[..., _PAIR_SECOND]
 

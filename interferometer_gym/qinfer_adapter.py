@@ -41,7 +41,8 @@ import scipy.linalg
 from .families import Family, family_spec
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
-__all__ = ["QInferFourArmModel", "QInferInterferometerModel", "QInferMZModel", "import_qinfer", "qinfer", "qinfer_updater"]
+__all__ = ["QInferFourArmModel", "QInferInterferometerModel", "QInferMZModel", "import_qinfer", "qinfer",
+           "qinfer_updater"]
 
 
 class _LinalgWithOldSqrtm:
@@ -214,7 +215,8 @@ def qinfer_updater(
     if weights is not None:
         weights = np.asarray(weights, dtype=float)
         if weights.shape != (particles.shape[0],) or np.any(weights < 0) or not np.isfinite(weights).all():
-            raise ValueError(f"weights must be {particles.shape[0]} finite non-negative values, got shape {weights.shape}")
+            raise ValueError(f"weights must be {particles.shape[0]} finite non-negative values, "
+                             f"got shape {weights.shape}")
         if weights.sum() <= 0:
             raise ValueError("weights must not all be zero")
         updater.particle_weights = weights / weights.sum()

@@ -79,7 +79,8 @@ def run_variants(env_id: str, variants, device: str, truths: np.ndarray, repetit
 
 def table(results: dict[str, dict], report_n: tuple[int, ...]) -> str:
     head = "N = " + ", ".join(str(n) for n in report_n)
-    lines = [f"| update | paper metric / bound ({head}) | strict mean / bound ({head}) | outliers at N = {report_n[-1]} |",
+    lines = [f"| update | paper metric / bound ({head}) | strict mean / bound ({head}) "
+             f"| outliers at N = {report_n[-1]} |",
              "|---|---|---|---|"]
     for label, res in results.items():
         paper = ", ".join(f"{res['paper_metric_over_bound'][n - 1]:.2f}" for n in report_n)
@@ -91,7 +92,8 @@ def table(results: dict[str, dict], report_n: tuple[int, ...]) -> str:
 def accuracy_lines(quick: bool) -> tuple[list[str], dict[str, float]]:
     """Accuracy of the shipped networks against the truth (simulated devices): table lines, surrogate TV by set."""
     lines = [("| shipped set | NN: training s | NN held-out cross-entropy (exact) | TV(P_NN(.\\|d), exact) | "
-              "surrogate TV to true likelihood (random settings) | raw frequencies TV (grid) |"), "|---|---|---|---|---|---|"]
+              "surrogate TV to true likelihood (random settings) | raw frequencies TV (grid) |"),
+             "|---|---|---|---|---|---|"]
     surrogate_tv = {}
     for spec in SHIPPED_SETS:
         if quick and spec.grid.n_phases > 1:  # quick: the one-phase sets only
@@ -125,7 +127,8 @@ def training_benchmark(name: str) -> tuple[float, bool]:
     start = time.perf_counter()
     again = NNPosterior.train(load_shipped_data(name), seed=spec.seed, progress=False)
     seconds = time.perf_counter() - start
-    same = all(np.array_equal(a, b) for a, b in zip(again.weights + again.biases, shipped.weights + shipped.biases))
+    same = all(np.array_equal(a, b)
+               for a, b in zip(again.weights + again.biases, shipped.weights + shipped.biases, strict=False))
     return seconds, same
 
 
@@ -138,7 +141,7 @@ def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path) -> None
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.5), squeeze=False)
     labels = list(dict.fromkeys(label for _, results, _ in panels for label in results))
     colours = {label: plt.cm.tab10(i % 10) for i, label in enumerate(labels)}  # one colour per update everywhere
-    for ax, (title, results, bound) in zip(axes[0], panels):
+    for ax, (title, results, bound) in zip(axes[0], panels, strict=True):
         n = next(iter(results.values()))["n"]
         for label, res in results.items():
             ax.loglog(n, res["strict_mean"], label=label, color=colours[label])
@@ -183,7 +186,8 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
     fourarm_bound = gym.make("FourArm-v0").unwrapped.bound
     figure([("FourArm, ideal device, random feedback", fourarm["ideal"], fourarm_bound),
             ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], fourarm_bound),
-            ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz, gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
+            ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz,
+             gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
            figure_path)
 
     ideal, chip = fourarm["ideal"], fourarm["imperfect"]

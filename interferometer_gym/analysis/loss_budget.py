@@ -137,7 +137,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
             continue
         scale = n / family.bound
         values = (env_qloss, ref_qloss, ref_trace, probe_bound)
-        rows[str(n)] = {column: float(v[:, n - 1].mean() * scale) for column, v in zip(COLUMNS, values)}
+        rows[str(n)] = {column: float(v[:, n - 1].mean() * scale) for column, v in zip(COLUMNS, values, strict=True)}
     return {
         "env": env_id,
         "variant": jsonable(described),
@@ -197,7 +197,8 @@ def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
     out = [PAGE_INTRO.format(**first).rstrip()]
     current = None
     for agent_name, result in results:
-        key = (result["env"], result["variant"]["update"], result["variant"]["device"], result["variant"]["phase_range"])
+        variant = result["variant"]
+        key = (result["env"], variant["update"], variant["device"], variant["phase_range"])
         if key != current:
             current = key
             out += ["", f"## {key[0]}, update={key[1]}, device={key[2]}, phase range {key[3]}", "",

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..calibration import collect, regular_grid
 from ..devices import IdealDevice
+from ..distributed import check_backend
 from ..envs import FourArmEnv
 from ..evaluation import (
     EVALUATION_SEED,
@@ -33,7 +34,6 @@ from ..evaluation import (
     summarise_curves,
 )
 from ..families import family_spec
-from ..distributed import check_backend
 from ..files import check_output, write_page
 from ..learned import NNPosterior
 from ..learned.builders import SHIPPED_SETS
@@ -300,7 +300,8 @@ RUNS = {
                     "FourArm-v0, NN posterior from the shipped ideal grid, random feedback, truths uniform in "
                     "(0, pi]^3 (the paper's range, the `paper` protocol)", protocol="paper"),
         fourarm_run("chip-learned-cem", fixed(update="learned", device="imperfect"), CHIP_AGENT,
-                    "FourArm-v0 on the imperfect chip, NN posterior from the chip's shipped grid, the shipped CEM agent "
+                    "FourArm-v0 on the imperfect chip, NN posterior from the chip's shipped grid, "
+                    "the shipped CEM agent "
                     "trained on that NN update and the chip"),
         fourarm_run("chip-learned-random", fixed(update="learned", device="imperfect"), RANDOM,
                     "FourArm-v0 on the imperfect chip, NN posterior from the chip's grid, random feedback"),
@@ -311,7 +312,8 @@ RUNS = {
                     f"FourArm-v0 on the imperfect chip, the chip's own likelihood (an oracle: infinite calibration; "
                     f"{DEFAULT_PARTICLES} particles, Liu-West), the shipped CEM agent of the likelihood update"),
         fourarm_run("chip-likelihood-cem", fixed(device="imperfect"), shipped_agent("cem"),
-                    "FourArm-v0 on the imperfect chip, the ideal model's likelihood (mismatched), the shipped CEM agent "
+                    "FourArm-v0 on the imperfect chip, the ideal model's likelihood (mismatched), "
+                    "the shipped CEM agent "
                     "of the likelihood update"),
     ]
 }
@@ -322,7 +324,8 @@ SHIPPED_FOURARM = (SHIPPED["fourarm-ideal"].points_per_axis, SHIPPED["fourarm-id
 
 
 def grid_run(points: int, repetitions: int) -> Run:
-    """FourArm, NN posterior trained on an ideal grid of ``points`` per axis and ``repetitions`` per point, random feedback.
+    """FourArm, NN posterior trained on an ideal grid of ``points`` per axis and ``repetitions`` per point,
+    random feedback.
 
     The shipped grid's run is :data:`RUNS` ``"fa-learned-random"`` (the same recipe, trained once for the package).
     """
@@ -362,7 +365,8 @@ def better(repro: Reproduction, first: Run, second: Run, statistic: str, n: int,
     """Whether ``first`` has a smaller ``statistic`` than ``factor`` x that of ``second`` at ``n`` probes."""
     other = second_statistic or statistic
     difference = repro.value(first, statistic, n) - factor * repro.value(second, other, n)
-    return verdict(difference, float(np.hypot(repro.error(first, statistic, n), factor * repro.error(second, other, n))))
+    error = np.hypot(repro.error(first, statistic, n), factor * repro.error(second, other, n))
+    return verdict(difference, float(error))
 
 
 def below(repro: Reproduction, run: Run, statistic: str, n: int, limit: float) -> str:
@@ -411,7 +415,8 @@ def claims_2a(repro: Reproduction, fig: Figure) -> list[Claim]:
         comparison("2a", "With only r = 10 repetitions per grid point the NN update estimates considerably better "
                    "than the frequency approximation of the same data.",
                    repro, {"likelihood": lhd, "NN": nn, "approx": approx}, "NN", "approx", "strict_mean", n, note=
-                   f"Raw frequencies from r = {r} are coarse (multiples of 1/{r}, many exact zeros and ones); where they "
+                   f"Raw frequencies from r = {r} are coarse (multiples of 1/{r}, many exact zeros and ones); "
+              "where they "
               "tie with the NN, the NN's smoothing over neighbouring grid points has not helped at this N."),
         Claim("2a", "With c = 0 on [0, pi] the likelihood update converges to the shot-noise limit 1/N "
               "(approached from below: the prior is restricted to [0, pi]).",
@@ -473,7 +478,8 @@ def claims_6b(repro: Reproduction, fig: Figure) -> list[Claim]:
                    "from the coarse grid (N_phi / 2 = 10 points per axis in [0, pi]).",
                    repro, {"likelihood + RL": lhd, "NN + RL": nn}, "NN + RL", "likelihood + RL", "paper_metric", n,
                    CLOSE_FACTOR, note=
-                   f"Our NN update uses the shipped grid ({grid_text('fourarm-ideal')}: {in_box('fourarm-ideal')} fixed "
+                   f"Our NN update uses the shipped grid ({grid_text('fourarm-ideal')}: "
+              f"{in_box('fourarm-ideal')} fixed "
               f"particles in the box, spacing {SHIPPED['fourarm-ideal'].grid.step:.2f} rad); a posterior narrower "
               "than a grid cell cannot be represented, so the gap grows with N."),
         Claim("6b", "With the same NN update, RL feedback clearly beats random feedback.",
@@ -593,7 +599,8 @@ def figures(scale: Scale) -> dict[str, Figure]:
             claims_6d,
             notes=("The 'experiment' is the simulated imperfect chip (`device=\"imperfect\"`: unbalanced couplers, "
                    "phase offsets, partial distinguishability, crosstalk, probabilistic number resolution); the "
-                   f"NN and the frequencies are built from its shipped calibration grid ({grid_text('fourarm-imperfect')}), "
+                   "NN and the frequencies are built from its shipped calibration grid "
+                   f"({grid_text('fourarm-imperfect')}), "
                    "outcomes are sampled from the chip itself. The RL agent is the shipped CEM agent trained on "
                    "the chip with its NN update (as the paper trained on the experimental grid). The "
                    "mismatched ideal-model line is ours, not the paper's.")),
@@ -663,13 +670,15 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     intro = (
         f"Command: `{command}`. Scale `{scale.name}`: {scale.n_truths} of the "
         f"{PROTOCOLS['paper']['n_truths']} shipped protocol truths, {scale.repetitions} repetitions each, "
-        f"{scale.n_probes} probes per episode (the paper: 100 truths x 30 repetitions); evaluation seed {repro.seed} (episode e seeded seed + e, disjoint from training seeds). "
+        f"{scale.n_probes} probes per episode (the paper: 100 truths x 30 repetitions); evaluation seed {repro.seed} "
+        "(episode e seeded seed + e, disjoint from training seeds). "
         "NN posteriors trained here (Fig. 6c, Supp. Fig. 1) use ideal grids drawn with "
         f"`np.random.default_rng([seed, N_phi, r])` and training seed {repro.seed}. Wall time "
         f"{wall_time / 60:.1f} min on this machine (2 shared CPU cores). MZ truths: Fig. 2a uniform in (0, pi], "
         "Fig. 2c in [0.3, 2 pi - 0.3]; FourArm truths uniform in [0.3, pi - 0.3]^3 (the `core` protocol of "
         "[protocol.md](protocol.md), as on the [leaderboard](leaderboard.md); the paper drew them in (0, pi]^3, "
-        "and one run of Fig. 6b shows what that changes). Rollouts by `interferometer_gym.evaluation.rollout_qloss`, metrics by "
+        "and one run of Fig. 6b shows what that changes). "
+        "Rollouts by `interferometer_gym.evaluation.rollout_qloss`, metrics by "
         "`summarise_curves`: *median* = the paper's figure of merit (mean over truths of the median over "
         f"repetitions), *mean* = mean over all runs; outliers = runs with Qloss > {OUTLIER_FACTOR:g} x bound."
     )
@@ -690,8 +699,8 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
     for fig in figs:
         for claim in fig.results:
             cause = f"; a likely cause: {claim.note}" if claim.note else ""
-            verdict = {"agrees": "agrees", "inconclusive": f"**not confirmed** (within two standard errors){cause}"}.get(
-                claim.verdict, f"**differs**{cause}")
+            verdicts = {"agrees": "agrees", "inconclusive": f"**not confirmed** (within two standard errors){cause}"}
+            verdict = verdicts.get(claim.verdict, f"**differs**{cause}")
             lines.append(f"| [{claim.figure}](#{anchor(fig)}) | {claim.paper} | {claim.measured} "
                          f"(tested: {claim.test}) | {verdict} |")
     for fig in figs:
@@ -707,7 +716,7 @@ def write_doc(repro: Reproduction, figs: list[Figure], out_dir: Path, command: s
                 seen.add(curve.run.key)
                 lines.append(f"- `{curve.run.key}`: {curve.run.description} "
                              f"({repro.run_times[curve.run.key]:.0f} s).")
-        lines += [""] + metrics_table(repro, fig)
+        lines += ["", *metrics_table(repro, fig)]
     path = out_dir / DOC_NAME
     write_page(path, "Paper reproduction", "\n".join(lines), "scripts/reproduce_paper.py", overwrite,
                note="Regenerate with `python scripts/reproduce_paper.py --overwrite`.")

@@ -34,7 +34,7 @@ def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases:
     """Write a network file; refuse (``FileExistsError``) to replace a file unless ``overwrite``."""
     path = Path(path)
     arrays = dict(extra)
-    for i, (w, b) in enumerate(zip(weights, biases)):
+    for i, (w, b) in enumerate(zip(weights, biases, strict=False)):
         arrays[f"weight_{i}"], arrays[f"bias_{i}"] = w, b
     header = {"kind": kind, "version": FILE_VERSION, "n_layers": len(weights), **metadata}
     arrays["metadata_json"] = np.array(json.dumps(header))

@@ -61,14 +61,15 @@ def eigen_prior(posterior: np.ndarray, frequencies: np.ndarray) -> np.ndarray:
 
 
 def exact_posterior(likelihood: np.ndarray) -> np.ndarray:
-    """The posterior ``P(theta_j | d)`` under a uniform grid prior from a likelihood table ``(M, D)``; shape ``(D, M)``."""
+    """The posterior ``P(theta_j | d)`` under a uniform grid prior from a likelihood table ``(M, D)``;
+    shape ``(D, M)``."""
     like = np.asarray(likelihood, dtype=float).T
     return like / like.sum(axis=1, keepdims=True)
 
 
 def _forward(weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray) -> np.ndarray:
     """Logits of the MLP (ReLU hidden layers, linear output)."""
-    for w, b in zip(weights[:-1], biases[:-1]):
+    for w, b in zip(weights[:-1], biases[:-1], strict=False):
         x = np.maximum(x @ w.T + b, 0.0)
     return x @ weights[-1].T + biases[-1]
 

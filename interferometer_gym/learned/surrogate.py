@@ -84,7 +84,7 @@ class Features:
         d_angle = orders[:, None] * np.tile(eye, (self.harmonics, 1))  # (k H, k)
         parts = [-np.sin(angles)[..., :, None] * d_angle, np.cos(angles)[..., :, None] * d_angle]
         if self.linear:
-            parts.append(np.broadcast_to(eye * (2.0 / (self.high - self.low)), theta.shape[:-1] + (k, k)))
+            parts.append(np.broadcast_to(eye * (2.0 / (self.high - self.low)), (*theta.shape[:-1], k, k)))
         return np.concatenate(parts, axis=-2)
 
 
@@ -150,7 +150,8 @@ class SurrogateLikelihood(LikelihoodProxy):
             x = torch.from_numpy(features(np.asarray(data.settings, dtype=float)).astype(np.float32))
             weight = torch.from_numpy((counts / counts.sum()).astype(np.float32))
             optimiser = torch.optim.Adam(net.parameters(), lr=learning_rate)
-            schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=int(steps), eta_min=learning_rate / 100)
+            schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=int(steps),
+                                                                  eta_min=learning_rate / 100)
             losses = []
             start = time.perf_counter()
             for _ in tqdm(range(int(steps)), desc="training surrogate", unit="step", disable=not progress):
@@ -200,12 +201,12 @@ class SurrogateLikelihood(LikelihoodProxy):
             for start in range(row_start, row_start + row, CHUNK):
                 stop = min(start + CHUNK, row_start + row)
                 x = self.features(flat[start:stop]).astype(weights[0].dtype)
-                for w_t, b in zip(weights[:-1], biases[:-1]):
+                for w_t, b in zip(weights[:-1], biases[:-1], strict=False):
                     x = np.tanh(x @ w_t + b)
                 logits = x @ weights[-1] + biases[-1]
                 logits -= logits.max(axis=-1, keepdims=True)
                 out[start:stop] = logits - np.log(np.exp(logits).sum(axis=-1, keepdims=True))
-        return out.reshape(theta.shape[:-1] + (self.n_outcomes,))
+        return out.reshape((*theta.shape[:-1], self.n_outcomes))
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """``P(d | theta)`` for every outcome, shape ``(..., D)`` (float64)."""
@@ -233,9 +234,9 @@ class SurrogateLikelihood(LikelihoodProxy):
         jac_t = np.swapaxes(self.features.jacobian(theta), -1, -2)
 
         def times(jac: np.ndarray, w_t: np.ndarray) -> np.ndarray:
-            return (jac.reshape(-1, w_t.shape[0]) @ w_t).reshape(jac.shape[:-1] + (w_t.shape[1],))
+            return (jac.reshape(-1, w_t.shape[0]) @ w_t).reshape((*jac.shape[:-1], w_t.shape[1]))
 
-        for w_t, b in zip(self._weights_t[:-1], self.biases[:-1]):
+        for w_t, b in zip(self._weights_t[:-1], self.biases[:-1], strict=False):
             x = np.tanh(x @ w_t + b)
             jac_t = times(jac_t, w_t) * (1.0 - x * x)[..., None, :]
         logits = x @ self._weights_t[-1] + self.biases[-1]

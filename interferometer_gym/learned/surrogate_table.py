@@ -152,7 +152,7 @@ class TabulatedSurrogate(LikelihoodProxy):
         flat = theta.reshape(1, -1, self.n_phases)
         zero = np.zeros((1, self.n_phases))
         out = np.stack([self._interpolate(tables, flat, zero, np.full(1, c))[0] for c in range(len(tables))], axis=-1)
-        return out.reshape(theta.shape[:-1] + (len(tables),))
+        return out.reshape((*theta.shape[:-1], len(tables)))
 
     def _interpolate(self, tables: np.ndarray, particles: np.ndarray, controls: np.ndarray,
                      rows: np.ndarray) -> np.ndarray:
@@ -179,7 +179,7 @@ class TabulatedSurrogate(LikelihoodProxy):
         stays positive semi-definite.
         """
         entries = self._interpolate_all(self.fisher_tables, self.surrogate._check(theta))
-        fisher = np.empty(entries.shape[:-1] + (self.n_phases, self.n_phases))
+        fisher = np.empty((*entries.shape[:-1], self.n_phases, self.n_phases))
         fisher[..., self._triu[0], self._triu[1]] = entries
         fisher[..., self._triu[1], self._triu[0]] = entries
         return fisher

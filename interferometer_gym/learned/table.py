@@ -48,7 +48,7 @@ def grid_points_in_box(grid: GridSpec, low: np.ndarray, high: np.ndarray) -> np.
     high = np.broadcast_to(np.asarray(high, dtype=float), (k,))
     axis, tol = grid.axis, 1e-9 * grid.step
     axes = []
-    for lo, hi in zip(low, high):
+    for lo, hi in zip(low, high, strict=True):
         if grid.periodic:
             rep = lo + np.mod(axis - lo, TWO_PI)  # in [lo, lo + 2 pi)
             rep = np.where(rep <= lo + tol, rep + TWO_PI, rep)  # in (lo, lo + 2 pi]
