@@ -190,7 +190,8 @@ class Checker:
         np.testing.assert_array_equal(info["true_phase"][same_episode], self.truth[same_episode],
                                       err_msg="the truth changed within an episode")
         stepped = probes > 0
-        expected = self.family.control_low + (actions + 1.0) * 0.5 * (self.family.control_high - self.family.control_low)
+        low, high = self.family.control_low, self.family.control_high
+        expected = low + (actions + 1.0) * 0.5 * (high - low)
         np.testing.assert_allclose(info["control"][stepped], expected[stepped], rtol=0, atol=1e-12,
                                    err_msg="control is not the affine map of the action")
         self.probes, self.truth = probes, info["true_phase"].copy()

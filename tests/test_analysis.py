@@ -36,7 +36,7 @@ def test_check_output_refuses_existing_files_missing_folders_and_unwritable_ones
     with pytest.raises(FileExistsError, match=r"a\.txt exists; pass overwrite=True \(--overwrite"):
         check_output(path, overwrite=False)
     assert check_output(str(path), overwrite=True) == path and path.read_text() == "keep"
-    with pytest.raises(FileNotFoundError, match="folder of .* does not exist"):
+    with pytest.raises(FileNotFoundError, match=r"folder of .* does not exist"):
         check_output(tmp_path / "no" / "b.txt", overwrite=False)
     assert check_output(tmp_path / "no" / "b.txt", False, create_parent=True) == tmp_path / "no" / "b.txt"
     assert not (tmp_path / "no").exists()  # checking creates nothing
@@ -192,7 +192,7 @@ def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
     data = json.loads((FIXTURES / "mz_zero.json").read_text())
     del data["agent"]
     (results / "entry.json").write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="entry.json is not a valid results file"):
+    with pytest.raises(ValueError, match=r"entry\.json is not a valid results file"):
         build(results, tmp_path / "lb.md", tmp_path / "lb.png")
     assert not (tmp_path / "lb.md").exists()
 

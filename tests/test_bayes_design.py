@@ -3,6 +3,8 @@ information gain against brute force and QInfer, the belief view and bind hook, 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -210,7 +212,7 @@ def test_vector_env_belief_and_rollouts_bind_the_agent():
     assert envs.unwrapped.belief.particles.shape == (3, 1000, 3)
 
     class Recorder:
-        bound = []
+        bound: ClassVar[list[int]] = []  # shared by the instances, read on the class below
 
         def bind(self, env):
             self.bound.append(env.unwrapped.belief.weights.shape[0])

@@ -245,12 +245,12 @@ def test_validation_errors_on_load(tmp_path):
         load_with(metadata_json=np.array("{family: MZ"))
     with pytest.raises(ValueError, match="non-negative"):
         load_with(counts=-data.counts)
-    with pytest.raises(ValueError, match="describes 100 grid points .*but there are 50 settings"):
+    with pytest.raises(ValueError, match=r"describes 100 grid points .*but there are 50 settings"):
         load_with(settings=data.settings[:50])
     with pytest.raises(ValueError, match="lacks required keys"):
         load_with(metadata_json=np.array(json.dumps({"family": "MZ"})))
     (tmp_path / "junk.npz").write_text("not a zip")
-    with pytest.raises(ValueError, match="not an .npz archive"):
+    with pytest.raises(ValueError, match=r"not an \.npz archive"):
         CalibrationData.load(tmp_path / "junk.npz")
     with pytest.raises(FileNotFoundError):
         CalibrationData.load(tmp_path / "absent.npz")

@@ -257,7 +257,7 @@ def test_a_user_model_env_has_no_imperfect_chip():
             return MachZehnder().probabilities(theta)
 
     assert "Custom" not in FAMILY_SPECS
-    with pytest.raises(ValueError, match="device='imperfect' is the published chip of a shipped family.*'Custom'"):
+    with pytest.raises(ValueError, match=r"device='imperfect' is the published chip of a shipped family.*'Custom'"):
         gym.make("Interferometer-v0", model=Custom(), low=0.0, high=PI, device="imperfect")
     env = gym.make("Interferometer-v0", model=Custom(), low=0.0, high=PI, device=IdealDevice(MachZehnder()))
     assert env.reset(seed=0)[0].shape == (3,)

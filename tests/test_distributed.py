@@ -179,11 +179,12 @@ def test_cem_sweep_end_to_end(ray_session, tmp_path):
             assert {"config.json", "log.csv", "agent.npz", "agent.json", "checkpoint.npz", "validation.json"} <= \
                 {p.name for p in run.iterdir()}
             validation = json.loads((run / "validation.json").read_text())
-            assert validation["score"]["value"] == next(r for r in rows if r["config_id"] == config_id)["scores"][str(seed)]
+            row = next(r for r in rows if r["config_id"] == config_id)
+            assert validation["score"]["value"] == row["scores"][str(seed)]
             # the run folder holds the agent a plain local training run gives
             local = train_cem(ENV, {"n_probes": 10}, agent_config("cem", config, 10), seed=seed)
             np.testing.assert_array_equal(Agent.load(run / "agent.npz").params, local.params)
-    with pytest.raises(FileExistsError, match="summary.json exists"):
+    with pytest.raises(FileExistsError, match=r"summary\.json exists"):
         run_sweep("cem", ENV, configs, [1, 2], tmp_path, {"n_probes": 10}, TINY_VALIDATION)
 
 

@@ -33,7 +33,7 @@ class TwoMZ(InterferometerModel):
     def probabilities(self, theta):
         mz = MachZehnder(0.95)
         first, second = mz.probabilities(theta[..., :1]), mz.probabilities(theta[..., 1:])
-        return (first[..., :, None] * second[..., None, :]).reshape(first.shape[:-1] + (4,))
+        return (first[..., :, None] * second[..., None, :]).reshape((*first.shape[:-1], 4))
 
 
 #: (registered id, kwargs) of every configuration the contract tests cover.

@@ -38,7 +38,7 @@ def test_chip_probabilities_equal_the_unitary_computation(chip):
     assert chip.probabilities(theta.reshape(40, 100, 3)).shape == (40, 100, 10)
 
 
-@pytest.mark.parametrize("chip", chips() + [make_chip(CHIP_SEED, family="MZ"), make_chip(3, family="MZ")], ids=repr)
+@pytest.mark.parametrize("chip", [*chips(), make_chip(CHIP_SEED, family="MZ"), make_chip(3, family="MZ")], ids=repr)
 def test_device_likelihood_kernels_equal_the_reference(chip):
     rng = np.random.default_rng(2)
     k = chip.n_phases

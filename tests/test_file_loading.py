@@ -112,7 +112,8 @@ def test_object_arrays_are_refused_without_unpickling(tmp_path):
         NpzArchive(path, "test")
 
 
-@pytest.mark.parametrize("header", [b"{'descr': '<f8', 'shape': (1,\n", b"{'descr': 5}\n", b"\xae\n", b"(" * 300 + b"\n"])
+@pytest.mark.parametrize("header", [b"{'descr': '<f8', 'shape': (1,\n", b"{'descr': 5}\n", b"\xae\n",
+                                    b"(" * 300 + b"\n"])
 def test_broken_npy_headers(tmp_path, header):
     path = tmp_path / "a.npz"
     with zipfile.ZipFile(path, "w") as archive:

@@ -69,7 +69,7 @@ def valid_action(env: Any) -> np.ndarray:
 def assert_same_step(env: Any, control: Any) -> None:
     """One valid step of both envs gives the same result, entry by entry."""
     got, want = env.step(valid_action(env)), control.step(valid_action(control))
-    for a, b in zip(got[:4], want[:4]):
+    for a, b in zip(got[:4], want[:4], strict=True):
         np.testing.assert_array_equal(a, b)
     assert got[4].keys() == want[4].keys()
     for key in ("true_phase", "estimate", "qloss", "outcome", "probes_used"):

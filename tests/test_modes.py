@@ -52,7 +52,9 @@ def measures(engine) -> dict[str, float]:
 
 #: What the return of each reward telescopes to, from the first and last measures (floors apply).
 def expected_return(reward: str, first: dict, last: dict, floor: float) -> float:
-    log = lambda x: np.log(max(x, floor))
+    def log(x: float) -> float:
+        return np.log(max(x, floor))
+
     return {
         "trace": first["trace"] - last["trace"],
         "log_trace": log(first["trace"]) - log(last["trace"]),

@@ -35,7 +35,7 @@ def test_the_docs_page_runs_end_to_end():
     blocks = PYTHON_BLOCK.findall(PAGE.read_text())
     assert len(blocks) >= 5
     namespace: dict = {}
-    exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)  # noqa: S102 (the page's own code)
+    exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)
     results = namespace["results"]
     assert results["random"]["summary"]["100"]["strict_mean_over_bound"] < 3
     assert results["random"]["bound"] == 3.0 and results["random"]["env"] == "Interferometer-v0"
@@ -93,7 +93,7 @@ def test_bad_user_env_kwargs_raise_naming_the_problem(kwargs, error, message):
 def test_bad_probabilities_are_caught_when_the_env_is_built():
     class WrongShape(Halves):
         def probabilities(self, theta):
-            return np.full(np.shape(theta)[:-1] + (3,), 1 / 3)
+            return np.full((*np.shape(theta)[:-1], 3), 1 / 3)
 
     class Unnormalised(Halves):
         def probabilities(self, theta):

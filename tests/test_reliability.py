@@ -164,7 +164,7 @@ def test_vector_reset_with_a_bad_truth_in_row_3_leaves_rows_0_to_2_untouched():
         envs.reset(seed=1, options={"true_phase": [[0.5] * 3] * 3 + [[9.0] * 3]})
     assert_same_state(before, engine_state(envs))
     action = np.full((4, 3), 0.3)
-    for got, want in zip(envs.step(action), control.step(action)):
+    for got, want in zip(envs.step(action), control.step(action), strict=True):
         if isinstance(got, dict):
             assert got.keys() == want.keys() and all(np.array_equal(got[k], want[k]) for k in got)
         else:

@@ -62,7 +62,8 @@ def test_leaderboard_script_never_replaces_a_page_and_says_what_it_wrote(tmp_pat
     # no results: the page says so and no figure is written, nor claimed
     empty = tmp_path / "empty"
     empty.mkdir()
-    result = run_script("leaderboard.py", "--results", empty, "--out", tmp_path / "e.md", "--figure", tmp_path / "e.png")
+    result = run_script("leaderboard.py", "--results", empty, "--out", tmp_path / "e.md",
+                        "--figure", tmp_path / "e.png")
     assert result.returncode == 0 and "no figure" in result.stdout and "e.png" not in result.stdout
     assert not (tmp_path / "e.png").exists() and "No results yet." in (tmp_path / "e.md").read_text()
     assert_clean_error(run_script("leaderboard.py", "--results", tmp_path / "missing"), "does not exist")

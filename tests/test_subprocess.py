@@ -145,7 +145,7 @@ def gym_rollout(vector: type, label: str, context: str) -> list:
     """A rollout of one of gymnasium's vector envs (``SyncVectorEnv`` or ``AsyncVectorEnv``)."""
     env = vector(env_factories(label)) if vector is SyncVectorEnv else vector(env_factories(label), context=context)
     try:
-        return [env.reset(seed=5)] + gym_vector_steps(env, random_actions(env.action_space, seed=4))
+        return [env.reset(seed=5), *gym_vector_steps(env, random_actions(env.action_space, seed=4))]
     finally:
         env.close()
 
@@ -155,7 +155,8 @@ def sb3_rollout(vector: type, label: str, start_method: str) -> list:
     env = vector(env_factories(label)) if vector is DummyVecEnv else vector(env_factories(label), start_method)
     try:
         env.seed(5)
-        actions = [np.stack(a) for a in zip(*(random_actions(env.action_space, seed=4 + i) for i in range(NUM_ENVS)))]
+        per_env = [random_actions(env.action_space, seed=4 + i) for i in range(NUM_ENVS)]
+        actions = [np.stack(a) for a in zip(*per_env, strict=True)]
         out = [env.reset()]
         for action in actions:
             obs, reward, done, info = env.step(action)

@@ -42,11 +42,11 @@ def assert_identical(a, b, where: str = "") -> None:
             assert_identical(a[key], b[key], f"{where}/{key}")
     elif isinstance(a, tuple):
         assert isinstance(b, tuple) and len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert_identical(x, y, f"{where}[{i}]")
     elif isinstance(a, np.ndarray) and a.dtype == object:
         assert isinstance(b, np.ndarray) and b.dtype == object and a.shape == b.shape, where
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert (x is None) == (y is None), f"{where}[{i}]"
             if x is not None:
                 assert_identical(x, y, f"{where}[{i}]")
@@ -89,7 +89,7 @@ def test_native_vector_env_equals_sync_vector_env(case, mode):
     assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"] == mode
     assert native.single_observation_space == sync.single_observation_space
     script = [run_script(env, mode, n_steps=3 * N_PROBES, seed=17) for env in (native, sync)]
-    for t, (mine, theirs) in enumerate(zip(*script)):
+    for t, (mine, theirs) in enumerate(zip(*script, strict=False)):
         assert_identical(mine, theirs, f"call {t}")
     steps = [call for call in script[0] if len(call) == 5]
     if mode == AutoresetMode.SAME_STEP:  # the script crosses episode ends in some rows only
@@ -163,5 +163,6 @@ def test_every_reward_and_observation_mode_equals_sync_vector_env(reward, observ
                           autoreset_mode=mode, **kwargs)
     sync = gym.make_vec("FourArm-v0", num_envs=N_ENVS, vectorization_mode="sync",
                         vector_kwargs={"autoreset_mode": mode}, **kwargs)
-    for t, (mine, theirs) in enumerate(zip(*(run_script(env, mode, 2 * N_PROBES, seed=3) for env in (native, sync)))):
+    scripts = [run_script(env, mode, 2 * N_PROBES, seed=3) for env in (native, sync)]
+    for t, (mine, theirs) in enumerate(zip(*scripts, strict=False)):
         assert_identical(mine, theirs, f"call {t}")

@@ -25,7 +25,8 @@ class TwoPhaseUserModel(InterferometerModel):
         return np.stack([0.5 * a, 0.5 * b, 1 - 0.5 * (a + b)], axis=-1)
 
 
-FOURARM, MZ, GENERAL = "interferometer_gym:FourArm-v0", "interferometer_gym:MZ-v0", "interferometer_gym:Interferometer-v0"
+FOURARM, MZ = "interferometer_gym:FourArm-v0", "interferometer_gym:MZ-v0"
+GENERAL = "interferometer_gym:Interferometer-v0"
 
 #: label -> (env id, env kwargs): every update and device of the shipped families, and a user model.
 #: The particle-filter variants of the learned updates use 200 particles, as their networks are slow.
