@@ -188,10 +188,10 @@ def test_cem_sweep_end_to_end(ray_session, tmp_path):
         run_sweep("cem", ENV, configs, [1, 2], tmp_path, {"n_probes": 10}, TINY_VALIDATION)
 
 
-def test_failed_trial_is_reported_not_fatal(ray_session, tmp_path):
-    configs = [{**TINY_CEM, "features": "no-such-features"}, TINY_CEM]  # the first fails inside its trial
-    rows = run_sweep("cem", ENV, configs, [1], tmp_path, {"n_probes": 10}, TINY_VALIDATION)
-    assert [r["config_id"] for r in rows] == ["c1", "c0"]
-    assert not rows[0]["failed"] and np.isfinite(rows[0]["mean"])
-    assert "no-such-features" in rows[1]["failed"]["1"] and np.isnan(rows[1]["mean"])
-    assert "no-such-features" in (tmp_path / "summary.md").read_text()
+def test_bad_config_is_refused_before_any_trial(ray_session, tmp_path):
+    """A config the CEM validators refuse stops the sweep before Tune starts (failures inside a running trial
+    are reported per seed instead: tests/test_sweep.py ranks such rows last)."""
+    with pytest.raises(ValueError, match="no-such-features"):
+        run_sweep("cem", ENV, [{**TINY_CEM, "features": "no-such-features"}, TINY_CEM], [1], tmp_path, {"n_probes": 10},
+                  TINY_VALIDATION)
+    assert not (tmp_path / "summary.json").exists() and not (tmp_path / "runs").exists()

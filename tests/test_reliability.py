@@ -278,7 +278,11 @@ def test_the_envs_defaults_are_make_variants_defaults():
                                           ({"n_probes": "3"}, "n_probes"), ({"env_kwargs": "abc"}, "env_kwargs"),
                                           ({"truths": [["a"]]}, "truths")])
 def test_evaluation_arguments_are_checked(kwargs, name):
-    args = {"agent": None, "env_id": "MZ-v0", "env_kwargs": {}, "truths": [[0.5]], "repetitions": 1, "seed": 0,
+    class Still:  # a valid policy, so that only the argument under test is wrong
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), 1), dtype=np.float32), state
+
+    args = {"agent": Still(), "env_id": "MZ-v0", "env_kwargs": {}, "truths": [[0.5]], "repetitions": 1, "seed": 0,
             "n_probes": 2, **kwargs}
     with pytest.raises((TypeError, ValueError), match=name):
         rollout_qloss(**args)
