@@ -1,4 +1,4 @@
-"""Docs stay true: env cards up to date, links resolve, README commands match CI, doc commands exist."""
+"""Docs stay true: env cards up to date, links and anchors resolve, README commands match CI, doc commands exist."""
 
 from __future__ import annotations
 
@@ -36,10 +36,39 @@ def test_env_cards_up_to_date():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+def heading_anchors(page: Path) -> set[str]:
+    """GitHub's anchors of a Markdown page's headings: lower case, punctuation dropped, spaces as hyphens."""
+    text = re.sub(r"```.*?```", "", page.read_text(), flags=re.DOTALL)  # no headings inside code blocks
+    headings = re.findall(r"^#{1,6} (.+?)\s*$", text, re.MULTILINE)
+    return {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in headings}
+
+
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve(page: Path):
     missing = [t for t in relative_links(page) if not (page.parent / t.split("#")[0]).exists()]
     assert not missing, f"{page.relative_to(ROOT)} links to missing files: {missing}"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_link_anchors_name_headings(page: Path):
+    """``page.md#anchor`` and ``#anchor`` links point at a heading of the Markdown page they name."""
+    targets = [m.group(1) for m in LINK.finditer(page.read_text()) if "#" in m.group(1)]
+    broken = []
+    for target in targets:
+        path, anchor = target.split("#", 1)
+        if re.match(r"^[a-z]+:", path):
+            continue  # a URL
+        linked = page if not path else page.parent / path
+        if linked.suffix == ".md" and linked.exists() and anchor not in heading_anchors(linked):
+            broken.append(target)
+    assert not broken, f"{page.relative_to(ROOT)} links to anchors that name no heading: {broken}"
+
+
+def test_heading_anchors_follow_github(tmp_path: Path):
+    page = tmp_path / "p.md"
+    page.write_text("# Fig. 2a: Mach-Zehnder on [0, pi], c = 0\n```\n# not a heading\n```\n"
+                    "## How results stay reproducible\n")
+    assert heading_anchors(page) == {"fig-2a-mach-zehnder-on-0-pi-c--0", "how-results-stay-reproducible"}
 
 
 def test_every_doc_page_is_linked_from_index_and_readme():
