@@ -126,7 +126,8 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
 
 
 def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
-    """Any agent by name for ``env``: a simple one (random, zero, fisher_greedy, bayes_risk, info_gain) or a pretrained one."""
+    """Any agent by name for ``env``: a simple one (random, zero, fisher_greedy, bayes_risk, info_gain) or a
+    pretrained one."""
     if name in SIMPLE_AGENTS:
         return SIMPLE_AGENTS[name](env, seed)
     if name in TRAINED_AGENTS:

@@ -44,7 +44,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help='search space: key -> list of values (grid or random) or {"uniform"|"loguniform"|'
                              '"randint": [low, high]} (random); keys are config fields or budget')
     parser.add_argument("--fixed", type=json_object, default={}, help="config fields and budget shared by all trials")
-    parser.add_argument("--seeds", type=TRAINING_SEED_ARG, nargs="+", default=[1, 2, 3], help="training seeds of every config")
+    parser.add_argument("--seeds", type=TRAINING_SEED_ARG, nargs="+", default=[1, 2, 3],
+                        help="training seeds of every config")
     parser.add_argument("--search", default="grid", choices=list(SEARCHES))
     parser.add_argument("--num-samples", type=POSITIVE_INT, default=8, help="random search: configs drawn")
     parser.add_argument("--sample-seed", type=NON_NEGATIVE_INT, default=0, help="random search: generator of the draws")

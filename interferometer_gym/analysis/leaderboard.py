@@ -123,7 +123,7 @@ def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     names = sorted({res["agent"]["name"] for entries in groups.values() for _, res in entries})
     colors = {name: f"C{i % 10}" for i, name in enumerate(names)}  # one colour per agent in every panel
-    for ax, (key, entries) in zip(axes, groups.items()):
+    for ax, (key, entries) in zip(axes, groups.items(), strict=False):
         for _, res in sorted(entries, key=lambda e: rank_key(e[1])):
             color = colors[res["agent"]["name"]]
             n = res["curves"]["n"]

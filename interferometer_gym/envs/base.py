@@ -296,7 +296,8 @@ needs an earlier reset of every env; there are no ``copy`` and ``observation_mod
 
 def vector_card(single: type) -> str:
     """The docstring of the native vector class of ``single``: its vector section, then the single env's card."""
-    return f"{vector_section(single)}\n\n# {single.__name__} (the single env)\n\n{inspect.cleandoc(single.__doc__ or '')}"
+    card = inspect.cleandoc(single.__doc__ or "")
+    return f"{vector_section(single)}\n\n# {single.__name__} (the single env)\n\n{card}"
 
 
 class InterferometerVectorEnv(_Spaces, VectorEnv):
@@ -355,7 +356,7 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     def _seeds(self, seed: Any) -> list[int | None]:
         """One seed (or None) per env from ``reset(seed=)``: None, an int ``s`` (env ``i`` gets ``s + i``) or a list."""
-        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+        if seed is None or (isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_))):
             first = check_seed("seed", seed)
             return [None if first is None else first + i for i in range(self.num_envs)]
         if not isinstance(seed, (list, tuple, np.ndarray)):

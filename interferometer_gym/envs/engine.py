@@ -200,7 +200,7 @@ class EstimationEngine:
         fam, var = self.variant.family, self.variant
         rows = list(rows)
         particles = np.empty((len(rows), var.n_particles, fam.n_phases))
-        for i, (b, truth) in enumerate(zip(rows, true_phases)):
+        for i, (b, truth) in enumerate(zip(rows, true_phases, strict=True)):
             rng = rngs[b]
             if truth is None:
                 self.true_phase[b] = uniform_particles(rng, fam.low, fam.high, 1)[0]
