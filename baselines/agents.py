@@ -50,7 +50,13 @@ __all__ = [
 AGENT_CLASSES: dict[str, type[Agent]] = {}
 #: Agents whose module imports heavy dependencies (torch, stable-baselines3): saved name -> "module:Class",
 #: imported by :func:`agent_class` only when such an agent is loaded, so ``import baselines`` stays light.
-LAZY_AGENT_CLASSES: dict[str, str] = {"ppo": "baselines.ppo:PPOAgent"}
+LAZY_AGENT_CLASSES: dict[str, str] = {
+    "cem": "baselines.cem:CEMAgent",
+    "fisher_greedy": "baselines.greedy:FisherGreedyAgent",
+    "bayes_risk": "baselines.bayes_design:BayesRiskAgent",
+    "info_gain": "baselines.bayes_design:InfoGainAgent",
+    "ppo": "baselines.ppo:PPOAgent",
+}
 
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
