@@ -6,7 +6,7 @@ Among ``K`` candidate controls ``c``, drawn afresh for every probe from a genera
 Gaussian approximation, with ``estimate`` and ``Cov`` read from the observation and ``F_C`` from the
 env variant's ``fisher_information`` (the model for ``update="likelihood"``, the surrogate network for
 ``"surrogate"``, and for the table updates ``"learned"``/``"frequency"`` the surrogate trained on the same
-calibration data). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
+calibration data, read from its table where one applies: ``learned.surrogate_table``). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
 finite when the posterior collapses.
 
 Why fresh candidates: with one fixed candidate set the greedy choice repeats the same control

@@ -1,4 +1,4 @@
-"""Fisher-greedy beyond the model likelihood: table updates (surrogate Fisher information) and exact ties."""
+"""Fisher-greedy beyond the model likelihood: table updates (tabulated surrogate Fisher information) and exact ties."""
 
 from __future__ import annotations
 
@@ -8,15 +8,21 @@ import numpy as np
 import interferometer_gym  # noqa: F401  (registers the ids)
 from baselines.greedy import FisherGreedyAgent
 from interferometer_gym.learned.surrogate import SurrogateLikelihood
+from interferometer_gym.learned.surrogate_table import TabulatedSurrogate
 
 
 def test_learned_variant_uses_the_surrogate_of_the_same_data():
     env = gym.make("FourArm-v0", update="learned", n_probes=3)
     variant = env.unwrapped.variant
-    theta = np.random.default_rng(0).uniform(-np.pi, np.pi, (5, 3))
+    theta = np.random.default_rng(0).uniform(-np.pi, np.pi, (200, 3))
     fisher = variant.fisher_information(theta)
-    assert isinstance(variant._fisher_model, SurrogateLikelihood)
-    np.testing.assert_allclose(fisher, variant._fisher_model.fisher_information(theta))
+    # the surrogate's table (periodic shipped grid): its interpolated Fisher information, near the network's
+    table = variant._fisher_model
+    assert isinstance(table, TabulatedSurrogate) and isinstance(table.surrogate, SurrogateLikelihood)
+    np.testing.assert_allclose(fisher, table.fisher_information(theta))
+    network = table.surrogate.fisher_information(theta)
+    scale = np.abs(network).max(axis=(1, 2))[:, None, None]
+    assert np.median(np.abs(fisher - network) / scale) < 0.05
     agent = FisherGreedyAgent(env, n_candidates=8, seed=1)
     obs, _ = env.reset(seed=2)
     for _ in range(3):

@@ -253,10 +253,19 @@ def _grid_particles(family: Family, grid: GridSpec) -> np.ndarray:
 
 
 def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> Any:
-    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update."""
+    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update.
+
+    Tabulated where a table applies (periodic grid, 1 or 3 phases): its interpolated Fisher information
+    costs a small fraction of the network's.
+    """
     data_options = {key: options[key] for key in ("data", "seed") if key in options}
-    return lambda: _network(family, device, data_options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
-                            "surrogate")[1]
+
+    def build() -> Any:
+        network = _network(family, device, data_options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
+                           "surrogate")[1]
+        return tabulated(network) if network.features.periodic and network.n_phases in (1, 3) else network
+
+    return build
 
 
 def _check_fixed_particles(update: str, resample: bool | None) -> None:
