@@ -6,8 +6,9 @@ Among ``K`` candidate controls ``c``, drawn afresh for every probe from a genera
 Gaussian approximation, with ``estimate`` and ``Cov`` read from the observation and ``F_C`` from the
 env variant's ``fisher_information`` (the model for ``update="likelihood"``, the surrogate network for
 ``"surrogate"``, and for the table updates ``"learned"``/``"frequency"`` the surrogate trained on the same
-calibration data, read from its table where one applies: ``learned.surrogate_table``). The trace is computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays
-finite when the posterior collapses.
+calibration data, read from its table where one applies: ``learned.surrogate_table``). The trace is
+computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays finite when the posterior
+collapses; a compiled elimination computes it for every candidate of every env at once.
 
 Why fresh candidates: with one fixed candidate set the greedy choice repeats the same control
 while the estimate is steady, and probes at a single setting cannot resolve the ambiguous
@@ -20,6 +21,7 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 from .agents import (
@@ -36,11 +38,62 @@ from .agents import (
 __all__ = ["FisherGreedyAgent", "expected_variance", "observation_moments"]
 
 
+@numba.njit(cache=True)
+def _expected_variance(cov, fisher, out):  # pragma: no cover
+    """``out[i] = Tr[(I + cov[i] fisher[i])^-1 cov[i]]`` by Gaussian elimination with partial pivoting.
+
+    Compiled because the agent scores every candidate of every env at every probe (for k = 3 NumPy's
+    batched ``solve`` costs several times this loop).
+    """
+    k = cov.shape[1]
+    m = np.empty((k, k))
+    x = np.empty((k, k))
+    for i in range(cov.shape[0]):
+        for r in range(k):
+            for c in range(k):
+                total = 1.0 if r == c else 0.0
+                for j in range(k):
+                    total += cov[i, r, j] * fisher[i, j, c]
+                m[r, c] = total
+                x[r, c] = cov[i, r, c]
+        for col in range(k):
+            pivot = col
+            for r in range(col + 1, k):
+                if abs(m[r, col]) > abs(m[pivot, col]):
+                    pivot = r
+            if pivot != col:
+                for c in range(k):
+                    m[col, c], m[pivot, c] = m[pivot, c], m[col, c]
+                    x[col, c], x[pivot, c] = x[pivot, c], x[col, c]
+            for r in range(col + 1, k):
+                factor = m[r, col] / m[col, col]
+                for c in range(col, k):
+                    m[r, c] -= factor * m[col, c]
+                for c in range(k):
+                    x[r, c] -= factor * x[col, c]
+        trace = 0.0
+        for r in range(k - 1, -1, -1):  # back substitution; only the diagonal of the solution is needed
+            for c in range(k):
+                total = x[r, c]
+                for j in range(r + 1, k):
+                    total -= m[r, j] * x[j, c]
+                x[r, c] = total / m[r, r]
+            trace += x[r, r]
+        out[i] = trace
+
+
 def expected_variance(cov: np.ndarray, fisher: np.ndarray) -> np.ndarray:
-    """``Tr[(Cov^-1 + F)^-1]`` computed as ``Tr[(I + Cov F)^-1 Cov]`` (no ``Cov^-1``); shapes broadcast."""
-    cov, fisher = np.broadcast_arrays(cov, fisher)
+    """``Tr[(Cov^-1 + F)^-1]`` computed as ``Tr[(I + Cov F)^-1 Cov]`` (no ``Cov^-1``); shapes broadcast.
+
+    ``I + Cov F`` is similar to ``I + Cov^1/2 F Cov^1/2`` (eigenvalues >= 1 for positive semi-definite
+    ``Cov`` and ``F``), so the elimination never meets a small pivot.
+    """
+    cov, fisher = np.broadcast_arrays(np.asarray(cov, dtype=float), np.asarray(fisher, dtype=float))
     k = cov.shape[-1]
-    return np.trace(np.linalg.solve(np.eye(k) + cov @ fisher, cov), axis1=-2, axis2=-1)
+    out = np.empty(cov.shape[:-2])
+    _expected_variance(np.ascontiguousarray(cov.reshape(-1, k, k)), np.ascontiguousarray(fisher.reshape(-1, k, k)),
+                       out.reshape(-1))
+    return out
 
 
 def observation_moments(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
