@@ -4,9 +4,14 @@ Measurement code for ``scripts/benchmark.py`` and for profiling by hand:
 
 - :func:`vector_rates`: env-steps per second of several variants measured side by side (repeats
   interleaved across variants, so a busy spell on the shared machine hits them all alike);
+- :func:`kernel_rates`: the same for each variant's likelihood kernel alone (``proxy.evaluate`` on the
+  env's own cloud), in env-steps per second, the ceiling its env step could reach;
 - :func:`stage_times`: the step split into stages (outcome sampling, likelihood, Bayes update and
   moments, Liu-West, observation, info dict) by timing the engine's calls;
-- :func:`profile_table`: both as a Markdown table.
+- :func:`profile_table`: rates and stages as a Markdown table (:func:`stage_table` for rates measured
+  elsewhere).
+
+A variant is a dict of env kwargs; its optional ``"env_id"`` key (default ``"FourArm-v0"``) names the env.
 
     python -m interferometer_gym.profiling            # prints the table for the default variants
 """
@@ -20,7 +25,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PROFILED_VARIANTS", "make_vector_env", "profile_table", "stage_times", "vector_rates"]
+__all__ = ["PROFILED_VARIANTS", "kernel_rates", "make_vector_env", "profile_table", "stage_table", "stage_times",
+           "vector_rates"]
 
 #: Variants profiled by default: label -> FourArm env kwargs.
 PROFILED_VARIANTS: dict[str, dict[str, Any]] = {
@@ -37,14 +43,15 @@ STAGES = ("outcome sampling", "likelihood", "Bayes update + moments", "Liu-West"
           "rest of step")
 
 
-def make_vector_env(n_envs: int, n_particles: int, **kwargs: Any) -> gym.vector.VectorEnv:
-    """The native FourArm vector env with ``n_envs`` envs of ``n_particles`` particles."""
-    return gym.make_vec("interferometer_gym:FourArm-v0", num_envs=n_envs, vectorization_mode="vector_entry_point",
+def make_vector_env(n_envs: int, n_particles: int, env_id: str = "FourArm-v0", **kwargs: Any) -> gym.vector.VectorEnv:
+    """The native vector env of ``env_id`` with ``n_envs`` envs of ``n_particles`` particles."""
+    return gym.make_vec(f"interferometer_gym:{env_id}", num_envs=n_envs, vectorization_mode="vector_entry_point",
                         n_particles=n_particles, **kwargs)
 
 
-def _random_actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(-1.0, 1.0, (n_steps, n_envs, 3)).astype(np.float32)
+def _random_actions(n_steps: int, env: gym.vector.VectorEnv, seed: int) -> np.ndarray:
+    shape = (n_steps, env.num_envs, env.single_action_space.shape[0])
+    return np.random.default_rng(seed).uniform(-1.0, 1.0, shape).astype(np.float32)
 
 
 def vector_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_particles: int = 1000, n_steps: int = 200,
@@ -59,19 +66,52 @@ def vector_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_partic
     pass each, so that the ratios between variants compare like with like on a shared machine.
     """
     envs = {label: make_vector_env(n_envs, n_particles, **kw) for label, kw in variants.items()}
-    actions = _random_actions(n_steps, n_envs, seed)
+    actions = {label: _random_actions(n_steps, env, seed) for label, env in envs.items()}
     for env in envs.values():
         env.reset(seed=seed)
     rates: dict[str, list[float]] = {label: [] for label in envs}
     for i in range(repeats + 1):
         for label, env in envs.items():
             start = clock()
-            for action in actions:
+            for action in actions[label]:
                 env.step(action)
             if i:
                 rates[label].append(n_steps * n_envs / (clock() - start))
     for env in envs.values():
         env.close()
+    return rates
+
+
+def kernel_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_particles: int = 1000, n_calls: int = 200,
+                 repeats: int = 5, seed: int = 0,
+                 clock: Callable[[], float] = time.perf_counter) -> dict[str, list[float]]:
+    """Env-steps per second each variant's likelihood kernel alone would allow, ``repeats`` passes of ``n_calls``.
+
+    One call is the env's ``proxy.evaluate`` on its own prepared cloud (after a reset: ``n_envs``
+    clouds of the variant's particles, a fixed grid for the table updates) at random controls and
+    outcomes; it counts ``n_envs`` env steps. Passes are interleaved across variants, as in
+    :func:`vector_rates`.
+    """
+    rng = np.random.default_rng(seed)
+    calls = {}
+    for label, kw in variants.items():
+        env = make_vector_env(n_envs, n_particles, **kw)
+        env.reset(seed=seed)
+        engine = env.unwrapped.engine
+        family, proxy, prepared = engine.variant.family, engine.belief.proxy, engine.belief._prepared
+        controls = family.control_low + (family.control_high - family.control_low) * rng.random(
+            (n_envs, family.n_phases))
+        outcomes = rng.integers(0, family.n_outcomes, n_envs)
+        calls[label] = (proxy.evaluate, prepared, controls, outcomes)
+        env.close()
+    rates: dict[str, list[float]] = {label: [] for label in calls}
+    for i in range(repeats + 1):  # the first pass is warm-up
+        for label, (evaluate, prepared, controls, outcomes) in calls.items():
+            start = clock()
+            for _ in range(n_calls):
+                evaluate(prepared, controls, outcomes)
+            if i:
+                rates[label].append(n_calls * n_envs / (clock() - start))
     return rates
 
 
@@ -113,7 +153,7 @@ def stage_times(variant: dict[str, Any], n_envs: int = 64, n_particles: int = 10
     belief.update = timer.wrap("filter update", belief.update)
     engine.observations = timer.wrap("observation", engine.observations)
     engine.batch_info = timer.wrap("info dict", engine.batch_info)
-    actions = _random_actions(n_steps, n_envs, seed)
+    actions = _random_actions(n_steps, env, seed)
     for action in actions[: n_steps // 4]:  # warm-up (compilation, caches)
         env.step(action)
     timer.seconds = dict.fromkeys(timer.seconds, 0.0)
@@ -142,15 +182,22 @@ def profile_table(variants: dict[str, dict[str, Any]] | None = None, n_envs: int
     """Markdown: env-steps/s (median of repeats, and the ratio to the first variant) and the stage split."""
     variants = PROFILED_VARIANTS if variants is None else variants
     rates = vector_rates(variants, n_envs, n_particles, n_steps, repeats, seed, clock)
-    medians = {label: float(np.median(r)) for label, r in rates.items()}
+    return stage_table(variants, rates, n_envs, n_particles, n_steps, seed, clock)
+
+
+def stage_table(variants: dict[str, dict[str, Any]], rates: dict[str, list[float]], n_envs: int = 64,
+                n_particles: int = 1000, n_steps: int = 200, seed: int = 0,
+                clock: Callable[[], float] = time.perf_counter) -> str:
+    """:func:`profile_table` for ``rates`` from :func:`vector_rates` (same sizes and ``clock``); measures the stages."""
+    medians = {label: float(np.median(rates[label])) for label in variants}
     # ratio per repeat (same pass), then the median
-    first = next(iter(rates))
-    ratios = {label: float(np.median(np.array(r) / np.array(rates[first]))) for label, r in rates.items()}
+    first = next(iter(variants))
+    ratios = {label: float(np.median(np.array(rates[label]) / np.array(rates[first]))) for label in variants}
     stages = {label: stage_times(kw, n_envs, n_particles, n_steps, seed) for label, kw in variants.items()}
     per = "CPU" if clock is time.process_time else "wall"
     lines = [f"Native vector env, {n_envs} envs x {n_particles} particles, random actions; env-steps per second of "
-             f"{per} time: median of {repeats} interleaved passes of {n_steps} steps; stages in microseconds of wall "
-             f"time per vector step.", "",
+             f"{per} time: median of {len(rates[first])} interleaved passes of {n_steps} steps; stages in "
+             f"microseconds of wall time per vector step.", "",
              "| variant | env-steps/s | vs " + first + " | " + " | ".join(STAGES) + " | step |",
              "|---" * (len(STAGES) + 4) + "|"]
     for label in variants:

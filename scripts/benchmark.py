@@ -1,9 +1,11 @@
-"""Benchmark: the FourArm Bayes-update kernel against plain NumPy and QInfer, and env stepping speed.
+"""Benchmark: the FourArm Bayes-update kernel against plain NumPy and QInfer, every env variant, every agent.
 
 Measures the update kernel (particle-updates per second) of this package, of plain NumPy and of
-QInfer on the same workload, and ``FourArm-v0`` single-env and native vector-env steps per second
-(``interferometer_gym.analysis.benchmark`` says exactly what). The whole set is measured ``--runs``
-times (default 2, the machine is shared) and the table reports the median over runs. Writes
+QInfer on the same workload; single-env and native vector-env steps per second of every variant
+beside its likelihood kernel alone; the experiment-design kernels; one reduced evaluation per agent;
+and the per-stage profile of the vector step (``interferometer_gym.analysis.benchmark`` says exactly
+what). The whole set is measured ``--runs`` times (default 2, the machine is shared) and the tables
+report the median over runs. Writes
 ``docs/performance.md`` (or ``--out``; an existing file only with ``--overwrite``); ``--quick`` is a
 short smoke run that writes nothing unless ``--out`` is given.
 
@@ -25,13 +27,16 @@ import sys
 import time
 from pathlib import Path
 
+from baselines.registry import resolve_agent
 from interferometer_gym.analysis.benchmark import (
+    agents_table,
     machine_info,
     results_table,
     run,
     runs_table,
     summarise,
     targets_table,
+    variants_table,
     write_doc,
 )
 from interferometer_gym.analysis.cli import run_command
@@ -56,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         check_output(out, args.overwrite, create_parent=True)
 
     start = time.perf_counter()
-    derived, loads, max_diff = run(args.quick, n_runs, args.seed)
+    derived, loads, max_diff, profile = run(args.quick, n_runs, args.seed, resolve_agent)
     s = summarise(derived)
     print()
     print(targets_table(s))
@@ -64,8 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     print(runs_table(derived))
     print()
     print(results_table(s))
+    print()
+    print(variants_table(s))
+    print()
+    print(agents_table(s))
+    print()
+    print(profile)
     if out is not None:
-        write_doc(out, derived, machine_info(), max_diff, loads, time.perf_counter() - start, overwrite=args.overwrite)
+        write_doc(out, derived, machine_info(), max_diff, loads, profile, time.perf_counter() - start,
+                  overwrite=args.overwrite)
         print(f"\nwrote {out}")
     return 0
 

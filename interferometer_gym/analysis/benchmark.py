@@ -7,7 +7,15 @@ Measures, all in one run (numba compilation and warm-up excluded, medians of rep
    kernels, for a plain NumPy implementation of the same formula, and for ``qinfer.SMCUpdater``
    (through ``interferometer_gym.qinfer_adapter``) on the same particles, controls and outcomes;
 2. ``FourArm-v0`` single-env ``step()`` per second (``gymnasium.make``, 1000 particles, Liu-West);
-3. native vector env (``gymnasium.make_vec``, 64 envs x 1000 particles) env-steps per second.
+3. native vector env (``gymnasium.make_vec``, 64 envs x 1000 particles) env-steps per second;
+4. every variant of :data:`VARIANT_ROWS` (each update and device, and MZ): single-env steps per
+   second, vector env-steps per second and its likelihood kernel alone
+   (:func:`~interferometer_gym.profiling.kernel_rates`), vector passes and kernel passes each
+   interleaved across variants; the fraction of the kernel's rate the env step reaches;
+5. the experiment-design kernels of the Bayes-risk and information-gain agents
+   (:mod:`interferometer_gym.design`) on the agents' default candidate count;
+6. one reduced core-protocol evaluation per agent of the leaderboard (episodes per second);
+7. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, once.
 
 :func:`run` measures the whole set several times, :func:`write_doc` writes ``docs/performance.md``
 (``scripts/benchmark.py``). Set ``OPENBLAS_NUM_THREADS=1`` before NumPy is imported for the numbers of
@@ -22,7 +30,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import gymnasium as gym
@@ -33,19 +41,33 @@ import interferometer_gym
 
 from .. import likelihoods
 from ..beliefs import ParticleFilter, uniform_particles
+from ..design import expected_posterior_trace, information_gain
+from ..evaluation import evaluate
 from ..families import family_spec
 from ..files import write_page
 from ..likelihoods import ModelLikelihood
 from ..physics import FOURARM_PHASOR_PAIRS, FourArmInterferometer
+from ..profiling import PROFILED_VARIANTS, kernel_rates, stage_table, vector_rates
+from .leaderboard import AGENTS
 
 __all__ = [
+    "AGENT_PROTOCOL",
     "TARGETS",
+    "VARIANT_ROWS",
+    "VARIANT_TARGETS",
+    "agent_rates",
+    "agents_table",
+    "design_kernel_rates",
+    "design_table",
     "machine_info",
     "results_table",
     "run",
     "runs_table",
+    "step_profile",
     "summarise",
     "targets_table",
+    "variant_rates",
+    "variants_table",
     "write_doc",
 ]
 
@@ -59,6 +81,38 @@ TARGETS = [
     ("single_rate", "FourArm-v0 single env, steps/s", 10_000.0),
     ("vector_rate", "vector env 64 x 1000, env-steps/s", 30_000.0),
 ]
+
+
+#: Env rows: label -> variant (env kwargs; ``env_id`` FourArm-v0 unless given). Every update on both
+#: FourArm devices, and MZ. The first row is the reference of the ratios.
+VARIANT_ROWS: dict[str, dict] = {
+    f"{update}{suffix}, {device_label}": {"update": update, "device": device, **extra}
+    for update, suffix, extra in (("likelihood", "", {}), ("learned", "", {}), ("frequency", "", {}),
+                                  ("surrogate", " (network)", {}),
+                                  ("surrogate", " (table)", {"update_options": {"evaluation": "table"}}),
+                                  ("device", " oracle", {}))
+    for device, device_label in (("ideal", "ideal"), ("imperfect", "imperfect chip"))
+}
+VARIANT_ROWS["MZ likelihood, ideal"] = {"env_id": "MZ-v0"}
+REFERENCE_ROW = next(iter(VARIANT_ROWS))
+
+#: Targets of issue 14: (key, description, threshold) on the rows above.
+VARIANT_TARGETS = [
+    ("fraction/likelihood, ideal", "likelihood env step / its kernel's rate", 0.35),
+    ("single/likelihood, ideal", "likelihood single env, steps/s", 15_000.0),
+    ("vs_reference/surrogate (network), imperfect chip", "surrogate (network) / likelihood env-steps/s", 0.4),
+    ("vs_reference/surrogate (table), imperfect chip", "surrogate (table) / likelihood env-steps/s", 0.4),
+    ("vs_reference/device oracle, imperfect chip", "device oracle / likelihood env-steps/s", 0.4),
+]
+
+#: What ``--quick`` measures of the rows above and of the agents: a smoke run of each code path kind in a few
+#: seconds (the networks, tables and trained policies cost seconds to build, and are left out).
+QUICK_ROWS = (REFERENCE_ROW, "device oracle, imperfect chip", "MZ likelihood, ideal")
+QUICK_AGENTS = ("random", "zero", "fisher-greedy")
+
+#: The agent rows' reduced core protocol (FourArm likelihood, ideal): full and quick sizes.
+AGENT_PROTOCOL = {False: {"n_truths": 32, "repetitions": 1, "n_probes": 100},
+                  True: {"n_truths": 4, "repetitions": 1, "n_probes": 5}}
 
 
 # -- workloads ------------------------------------------------------------------------------------
@@ -122,13 +176,13 @@ class NumpyUpdate:
     def __init__(self, work: UpdateWorkload):
         self.work = work
         self.coef = FourArmInterferometer().amplitude_coefficients
-        self.first, self.second = (np.array(m) for m in zip(*FOURARM_PHASOR_PAIRS))
+        self.first, self.second = (np.array(m) for m in zip(*FOURARM_PHASOR_PAIRS, strict=True))
         self.weights = np.full((work.n_envs, work.n_particles), 1.0 / work.n_particles)
 
     def __call__(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         work = self.work
         theta = work.particles + work.controls[:, None, :]
-        e = np.concatenate([np.ones(theta.shape[:-1] + (1,)), np.exp(1j * theta)], axis=-1)
+        e = np.concatenate([np.ones((*theta.shape[:-1], 1)), np.exp(1j * theta)], axis=-1)
         products = e[..., self.first] * e[..., self.second]  # (B, M, 10)
         amplitude = (products @ self.coef[work.outcomes][:, :, None])[..., 0]
         likelihood = amplitude.real**2 + amplitude.imag**2
@@ -157,7 +211,7 @@ def qinfer_seconds(work: UpdateWorkload, repeats: int) -> float:
             updater.particle_weights[:] = 1.0 / work.n_particles
 
     def update_all() -> None:
-        for updater, ep, d in zip(updaters, expparams, work.outcomes):
+        for updater, ep, d in zip(updaters, expparams, work.outcomes, strict=True):
             updater.update(int(d), ep, check_for_resample=False)
             updater.est_mean()
             updater.est_covariance_mtx()
@@ -176,15 +230,16 @@ def check_same_posterior(work: UpdateWorkload) -> float:
                      np.abs(belief.covariance - cov).max()))
 
 
-def env_steps_per_second(n_steps: int, repeats: int, seed: int) -> tuple[float, float]:
-    """``FourArm-v0`` via ``gymnasium.make``, random actions, resets at episode ends.
+def env_steps_per_second(n_steps: int, repeats: int, seed: int, env_id: str = "FourArm-v0",
+                         **kwargs: object) -> tuple[float, float]:
+    """``env_id`` (with variant ``kwargs``) via ``gymnasium.make``, random actions, resets at episode ends.
 
     Returns steps per second of wall time and of this process's CPU time (the gap shows how much
     the other jobs on the machine took).
     """
-    env = gym.make("interferometer_gym:FourArm-v0")
+    env = gym.make(f"interferometer_gym:{env_id}", **kwargs)
     rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1.0, 1.0, (n_steps, 3)).astype(np.float32)
+    actions = rng.uniform(-1.0, 1.0, (n_steps, *env.action_space.shape)).astype(np.float32)
     env.reset(seed=seed)
     wall, cpu = [], []
     for i in range(repeats + 1):  # the first pass is warm-up
@@ -218,8 +273,64 @@ def vector_steps_per_second(n_envs: int, n_steps: int, repeats: int, seed: int) 
     return float(np.median(wall)), float(np.median(cpu))
 
 
+def design_kernel_rates(n_envs: int, n_particles: int, n_candidates: int, repeats: int, seed: int) -> dict[str, float]:
+    """Candidate-particles per second of the Bayes-risk and information-gain kernels (outcome probabilities given).
+
+    ``n_envs`` FourArm clouds with uniform weights; ``outcome_probabilities`` of the ideal model at
+    ``n_candidates`` random controls per cloud is computed once (and timed as ``"design_probs"``).
+    """
+    rng = np.random.default_rng(seed)
+    work = UpdateWorkload(n_envs, n_particles, seed)
+    proxy = ModelLikelihood(FourArmInterferometer())
+    controls = FAMILY.control_low + (FAMILY.control_high - FAMILY.control_low) * rng.random(
+        (n_envs, n_candidates, FAMILY.n_phases))
+    probs = proxy.outcome_probabilities(work.particles, controls)
+    weights = np.full((n_envs, n_particles), 1.0 / n_particles)
+    scratch = np.empty_like(probs)
+    size = n_envs * n_candidates * n_particles
+    calls = {
+        "design_probs": lambda: proxy.outcome_probabilities(work.particles, controls, out=scratch),
+        "design_trace": lambda: expected_posterior_trace(probs, weights, work.particles),
+        "design_information": lambda: information_gain(probs, weights, work.particles, work=scratch),
+    }
+    return {key: size / median_seconds(call, lambda: None, repeats) for key, call in calls.items()}
+
+
+def agent_rates(agent_factory: Callable[..., object], sizes: dict[str, int],
+                agents: Sequence[str] = AGENTS) -> dict[str, float]:
+    """Episodes per second of each leaderboard agent's evaluation on FourArm likelihood (ideal), ``sizes`` of core.
+
+    ``agent_factory`` has ``baselines.registry.resolve_agent``'s signature (``baselines`` imports this
+    package, never the reverse). The time is the evaluation's own (``wall_time_s``), agent building excluded.
+    """
+    n_episodes = sizes["n_truths"] * sizes["repetitions"]
+    rates = {}
+    for name in agents:
+        agent = agent_factory(name, "FourArm-v0", {}, {}, 0)
+        results = evaluate(agent, "FourArm-v0", {}, "core", agent_name=name, **sizes)
+        rates[f"agent/{name}"] = n_episodes / results["wall_time_s"]
+    return rates
+
+
+def variant_rates(rows: dict[str, dict], quick: bool, seed: int) -> dict[str, float]:
+    """Single env, vector env and kernel rates of each row (label -> variant; medians of repeats)."""
+    repeats, n_steps = (1, 5) if quick else (3, 20)
+    reference = next(iter(rows))
+    r: dict[str, float] = {}
+    for label, variant in rows.items():
+        r[f"single/{label}"], r[f"single_cpu/{label}"] = env_steps_per_second(50 if quick else 200, repeats, seed,
+                                                                             **variant)
+    for key, rates in (("vector", vector_rates(rows, 64, 1000, n_steps, repeats, seed)),
+                       ("kernel", kernel_rates(rows, 64, 1000, n_steps, repeats, seed))):
+        for label, values in rates.items():
+            r[f"{key}/{label}"] = float(np.median(values))
+            if key == "vector":  # per-pass ratio to the reference row, then the median
+                r[f"vs_reference/{label}"] = float(np.median(np.array(values) / np.array(rates[reference])))
+    return r
+
+
 # -- one measurement run --------------------------------------------------------------------------
-def measure(quick: bool, seed: int) -> dict[str, float]:
+def measure(quick: bool, seed: int, agent_factory: Callable[..., object]) -> dict[str, float]:
     reps = 5 if quick else 30
     small = UpdateWorkload(1, 1000, seed)
     batch = UpdateWorkload(64, 1000, seed + 1)
@@ -234,7 +345,21 @@ def measure(quick: bool, seed: int) -> dict[str, float]:
     r["qinfer_batch_s"] = qinfer_seconds(batch, 1 if quick else 3)
     r["single_rate"], r["single_cpu_rate"] = env_steps_per_second(1000 if quick else 10_000, 1 if quick else 3, seed)
     r["vector_rate"], r["vector_cpu_rate"] = vector_steps_per_second(64, 30 if quick else 300, 1 if quick else 3, seed)
+    rows = {label: VARIANT_ROWS[label] for label in QUICK_ROWS} if quick else VARIANT_ROWS
+    r.update(variant_rates(rows, quick, seed))
+    r.update(design_kernel_rates(8 if quick else 64, 1000, 41, reps, seed))
+    r.update(agent_rates(agent_factory, AGENT_PROTOCOL[quick], QUICK_AGENTS if quick else AGENTS))
+    r["agent_probes"] = AGENT_PROTOCOL[quick]["n_probes"]
     return r
+
+
+def measured_rows(run: dict[str, float]) -> list[str]:
+    """The :data:`VARIANT_ROWS` labels a run measured (all, or :data:`QUICK_ROWS`), in table order."""
+    return [label for label in VARIANT_ROWS if f"vector/{label}" in run]
+
+
+def measured_agents(run: dict[str, float]) -> list[str]:
+    return [name for name in AGENTS if f"agent/{name}" in run]
 
 
 def derive(run: dict[str, float]) -> dict[str, float]:
@@ -251,6 +376,11 @@ def derive(run: dict[str, float]) -> dict[str, float]:
     d["qinfer_ratio"] = d["kernel_batch_rate"] / d["qinfer_batch_rate"]
     d["numpy_single_ratio"] = d["kernel_single_rate"] / d["numpy_single_rate"]
     d["qinfer_single_ratio"] = d["kernel_single_rate"] / d["qinfer_single_rate"]
+    for label in measured_rows(run):
+        d[f"fraction/{label}"] = run[f"vector/{label}"] / run[f"kernel/{label}"]
+    for name in measured_agents(run):  # an episode is n_probes env steps
+        d[f"agent_steps/{name}"] = run[f"agent/{name}"] * run["agent_probes"]
+        d[f"agent_fraction/{name}"] = d[f"agent_steps/{name}"] / run[f"kernel/{REFERENCE_ROW}"]
     return d
 
 
@@ -279,6 +409,15 @@ def machine_info() -> dict[str, str]:
         "qinfer": getattr(sys.modules.get("qinfer"), "__version__", "?"),
         "interferometer_gym": interferometer_gym.__version__,
     }
+
+
+def step_profile(quick: bool) -> str:
+    """The per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS` (short passes; quick:
+    of :data:`QUICK_ROWS`)."""
+    n_steps, repeats = (5, 1) if quick else (40, 3)
+    variants = {label: VARIANT_ROWS[label] for label in QUICK_ROWS} if quick else PROFILED_VARIANTS
+    rates = vector_rates(variants, 64, 1000, n_steps, repeats)
+    return stage_table(variants, rates, 64, 1000, n_steps)
 
 
 def rate(x: float) -> str:
@@ -314,28 +453,64 @@ def results_table(s: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
-def runs_table(derived: list[dict[str, float]]) -> str:
-    """The target quantities of each run, to show the spread behind the medians."""
-    lines = ["| run | " + " | ".join(label for _, label, _ in TARGETS) + " |",
-             "|---|" + "---|" * len(TARGETS)]
-    for i, run in enumerate(derived, start=1):
-        cells = [f"{run[key]:.1f}x" if key.endswith("ratio") else rate(run[key]) for key, _, _ in TARGETS]
-        lines.append(f"| {i} | " + " | ".join(cells) + " |")
+def variants_table(s: dict[str, float]) -> str:
+    """Every variant: single env, vector env, its kernel alone, the fraction of it, the ratio to the reference row."""
+    lines = [f"| variant | single env, steps/s (wall / CPU) | vector env, env-steps/s | kernel alone, env-steps/s "
+             f"| env step / kernel | vector vs {REFERENCE_ROW} |", "|---|---|---|---|---|---|"]
+    for label in measured_rows(s):
+        lines.append(f"| {label} | {rate(s[f'single/{label}'])} / {rate(s[f'single_cpu/{label}'])} "
+                     f"| {rate(s[f'vector/{label}'])} | {rate(s[f'kernel/{label}'])} "
+                     f"| {s[f'fraction/{label}']:.2f} | {s[f'vs_reference/{label}']:.2f}x |")
     return "\n".join(lines)
 
 
-def targets_table(s: dict[str, float]) -> str:
+def design_table(s: dict[str, float]) -> str:
+    """The experiment-design kernels against the FourArm update kernel (both per particle and setting)."""
+    rows = (("outcome probabilities (`ModelLikelihood.outcome_probabilities`, 10 outcomes)", "design_probs"),
+            ("Bayes risk (`design.expected_posterior_trace`)", "design_trace"),
+            ("information gain (`design.information_gain`)", "design_information"))
+    lines = ["| kernel, 64 clouds x 41 candidates x 1000 particles | candidate-particles/s | vs update kernel |",
+             "|---|---|---|"]
+    lines += [f"| {label} | {rate(s[key])} | {s[key] / s['kernel_batch_rate']:.2f} |" for label, key in rows]
+    return "\n".join(lines)
+
+
+def agents_table(s: dict[str, float]) -> str:
+    """Episodes per second of each agent's reduced evaluation, and the fraction of the likelihood kernel's rate."""
+    lines = ["| agent | episodes/s | env-steps/s | env step / kernel |", "|---|---|---|---|"]
+    lines += [f"| {name} | {s[f'agent/{name}']:,.1f} | {rate(s[f'agent_steps/{name}'])} "
+              f"| {s[f'agent_fraction/{name}']:.3f} |" for name in measured_agents(s)]
+    return "\n".join(lines)
+
+
+def shown(key: str, value: float) -> str:
+    """A target quantity as the tables show it: a ratio (``...ratio``, ``vs_...``), a fraction, or a rate."""
+    if key.endswith("ratio") or key.startswith("vs_"):
+        return f"{value:.2f}x" if value < 10 else f"{value:.1f}x"
+    return f"{value:.2f}" if key.startswith("fraction/") else rate(value)
+
+
+def runs_table(derived: list[dict[str, float]], targets: list[tuple[str, str, float]] = TARGETS) -> str:
+    """The target quantities of each run, to show the spread behind the medians (those it measured)."""
+    targets = [target for target in targets if target[0] in derived[0]]
+    lines = ["| run | " + " | ".join(label for _, label, _ in targets) + " |",
+             "|---|" + "---|" * len(targets)]
+    for i, run in enumerate(derived, start=1):
+        lines.append(f"| {i} | " + " | ".join(shown(key, run[key]) for key, _, _ in targets) + " |")
+    return "\n".join(lines)
+
+
+def targets_table(s: dict[str, float], targets: list[tuple[str, str, float]] = TARGETS) -> str:
     lines = ["| target | required | measured | met |", "|---|---|---|---|"]
-    for key, label, threshold in TARGETS:
+    for key, label, threshold in (target for target in targets if target[0] in s):
         value = s[key]
-        shown = f"{value:.1f}x" if key.endswith("ratio") else rate(value)
-        required = f">= {threshold:.0f}x" if key.endswith("ratio") else f">= {rate(threshold)}"
-        lines.append(f"| {label} | {required} | {shown} | {'yes' if value >= threshold else 'NO'} |")
+        lines.append(f"| {label} | >= {shown(key, threshold)} | {shown(key, value)} "
+                     f"| {'yes' if value >= threshold else 'NO'} |")
     return "\n".join(lines)
 
 
 def write_doc(path: Path, derived: list[dict[str, float]], info: dict[str, str], max_diff: float,
-              loads: list[str], elapsed: float, overwrite: bool = False) -> str:
+              loads: list[str], profile: str, elapsed: float, overwrite: bool = False) -> str:
     """Write the performance page (replacing a file only with ``overwrite``); returns its text."""
     s, n_runs = summarise(derived), len(derived)
     machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
@@ -362,9 +537,37 @@ Per run:
 
 {runs_table(derived)}
 
+## Targets (issue 14)
+
+{targets_table(s, VARIANT_TARGETS)}
+
+Per run:
+
+{runs_table(derived, VARIANT_TARGETS)}
+
 ## Results
 
 {results_table(s)}
+
+## Every variant
+
+{variants_table(s)}
+
+## Experiment-design kernels (Bayes-risk and information-gain agents)
+
+{design_table(s)}
+
+## Agent evaluations
+
+FourArm-v0 likelihood (ideal), core protocol reduced to {AGENT_PROTOCOL[False]['n_truths']} truths x
+{AGENT_PROTOCOL[False]['repetitions']} repetition x {AGENT_PROTOCOL[False]['n_probes']} probes (one batch of
+{AGENT_PROTOCOL[False]['n_truths']} envs), 1000 particles; the kernel is that of the `{REFERENCE_ROW}` row.
+
+{agents_table(s)}
+
+## Profile of the vector step
+
+{profile}
 
 ## What is measured
 
@@ -384,6 +587,24 @@ Per run:
   1000 random particles, Liu-West resampling, random actions, resets at episode ends included.
 - **Vector env**: `gymnasium.make_vec(..., num_envs=64, vectorization_mode="vector_entry_point")`,
   random actions, autoresets included.
+- **Every variant**: each row of the table is one env variant (`update`, `device`; MZ-v0 for the
+  last); single env as above (200 steps), vector env 64 x 1000 particles (20 steps a pass) (the table updates
+  `learned` and `frequency` use their fixed calibration grid as particles), random actions. *Kernel
+  alone* is the variant's likelihood (`proxy.evaluate` on the env's prepared cloud at random controls
+  and outcomes), counted as 64 env steps per call: the rate an env step would reach if it did nothing
+  else; *env step / kernel* is the fraction of it the vector env reaches. Vector passes, and kernel
+  passes, are interleaved across the variants (`interferometer_gym.profiling.vector_rates`,
+  `kernel_rates`); the ratio to the first row is taken per pass.
+- **Experiment-design kernels**: the compiled utilities of `interferometer_gym.design` on 64 clouds of
+  1000 particles with uniform weights and 41 candidate controls (the agents' default: the current
+  estimate, 8 offsets, 32 random), from outcome probabilities computed beforehand (their cost is the
+  first row); *vs update kernel* divides by the FourArm update's particle-updates/s above.
+- **Agent evaluations**: `interferometer_gym.evaluation.evaluate` of each leaderboard agent (the
+  shipped CEM and PPO policies included) at the reduced sizes above; the time is the evaluation's own
+  `wall_time_s` (building the agent excluded); *env step / kernel* divides its env-steps/s by the
+  likelihood kernel's.
+- **Profile**: `interferometer_gym.profiling.stage_table` on its `PROFILED_VARIANTS`, measured once after
+  the runs (short passes: a coarse split, not a rate to quote).
 - **Kernel variants**: the kernels loop over envs serially below
   `likelihoods.PARALLEL_MIN_PARTICLES` = {likelihoods.PARALLEL_MIN_PARTICLES:,} particles per batch and with
   numba threads above it; on this shared 2-core machine starting the threads costs more than it saves
@@ -393,8 +614,12 @@ Per run:
     return write_page(path, "Performance", body, "python scripts/benchmark.py", overwrite, note=note)
 
 
-def run(quick: bool, n_runs: int, seed: int) -> tuple[list[dict[str, float]], list[str], float]:
-    """Check the kernel against the NumPy reference, then measure ``n_runs`` times: (derived runs, loads, max diff)."""
+def run(quick: bool, n_runs: int, seed: int,
+        agent_factory: Callable[..., object]) -> tuple[list[dict[str, float]], list[str], float, str]:
+    """Check the kernel against the NumPy reference, measure ``n_runs`` times, then profile the step once.
+
+    Returns (derived runs, loads, max diff, profile table); ``agent_factory`` as for :func:`agent_rates`.
+    """
     max_diff = check_same_posterior(UpdateWorkload(8, 1000, seed))
     if max_diff > 1e-9:
         raise RuntimeError(f"kernel and NumPy reference disagree by {max_diff:.2e}; not benchmarking")
@@ -402,5 +627,7 @@ def run(quick: bool, n_runs: int, seed: int) -> tuple[list[dict[str, float]], li
     for i in range(n_runs):
         loads.append(f"{os.getloadavg()[0]:.2f}")
         print(f"run {i + 1}/{n_runs} ...", flush=True)
-        derived.append(derive(measure(quick, seed)))
-    return derived, loads, max_diff
+        derived.append(derive(measure(quick, seed, agent_factory)))
+    print("profile ...", flush=True)
+    profile = step_profile(quick)
+    return derived, loads, max_diff, profile
