@@ -49,7 +49,26 @@ LAZY_ATTRIBUTES = {
 #: Modules whose agent classes register in ``AGENT_CLASSES`` when imported (PPO registers on demand).
 _AGENT_MODULES = (".registry", ".cem")
 
-__all__ = sorted(LAZY_ATTRIBUTES)
+__all__ = [
+    "AGENT_CLASSES",
+    "Agent",
+    "BayesRiskAgent",
+    "CEMAgent",
+    "CEMConfig",
+    "FisherGreedyAgent",
+    "InfoGainAgent",
+    "PPOAgent",
+    "PPOConfig",
+    "RandomAgent",
+    "SB3VecEnv",
+    "ZeroAgent",
+    "list_pretrained",
+    "load_agent",
+    "make_agent",
+    "make_sb3_vec_env",
+    "train_cem",
+    "train_ppo",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -33,7 +33,8 @@ resampling).
    :func:`~interferometer_gym.calibration.collect` and pass it as ``update_options={"data": ...}``).
 
 ``update="surrogate"`` takes ``evaluation``: ``"network"`` (default) or ``"table"`` (the network
-tabulated on a fine periodic grid and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`).
+tabulated on a fine periodic grid and interpolated,
+:class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`).
 Other options: ``interpolation`` (``"nearest"``, the paper, or ``"linear"``) for ``learned`` and
 ``frequency``; ``smoothing`` (additive alpha, default 0 = raw) for ``frequency``.
 Loading is cached per process (:func:`functools.lru_cache`), so constructing envs stays cheap.
@@ -262,13 +263,20 @@ def _surrogate(family: Family, device: Device, options: dict[str, Any]) -> Surro
     return _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate, "surrogate")[1]
 
 
-def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> partial[SurrogateLikelihood]:
-    """The surrogate of the same calibration data, built on first call: the Fisher information of a table update.
+def _surrogate_fisher(family: Family, device: Device, options: dict[str, Any]) -> Any:
+    """That surrogate, tabulated where a table applies (periodic grid, 1 or 3 phases): its interpolated
+    Fisher information costs a small fraction of the network's."""
+    network = _surrogate(family, device, options)
+    return tabulated(network) if network.features.periodic and network.n_phases in (1, 3) else network
+
+
+def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -> partial[Any]:
+    """The Fisher-information model of a table update, built on first call (:func:`_surrogate_fisher`).
 
     A ``partial`` of a module-level function, not a closure, so that the variant (and its env) pickles.
     """
     data_options = {key: options[key] for key in ("data", "seed") if key in options}
-    return partial(_surrogate, family, device, data_options)
+    return partial(_surrogate_fisher, family, device, data_options)
 
 
 # -- builders -------------------------------------------------------------------------------------
@@ -317,7 +325,8 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
 
 def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
                         n_particles: int, resample: bool | None) -> Variant:
-    """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for ``"likelihood"``."""
+    """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for
+    ``"likelihood"``."""
     if options:
         raise ValueError(f"update='device' takes no update_options, got {sorted(options)}")
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
