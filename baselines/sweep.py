@@ -39,8 +39,21 @@ from .agents import Agent, variant_kwargs
 from .cem import CEMConfig, check_training_seed, train_cem, training_truths
 from .ppo import PPOConfig, train_ppo
 
-__all__ = ["AGENT_CONFIGS", "RANDOM_DISTRIBUTIONS", "SEARCHES", "TRIAL_KEYS", "ValidationProtocol", "agent_config",
-           "rank_configs", "run_sweep", "summary_table", "train_run", "trial_configs", "validate_agent"]
+__all__ = [
+    "AGENT_CONFIGS",
+    "RANDOM_DISTRIBUTIONS",
+    "SEARCHES",
+    "TRIAL_KEYS",
+    "CSVLog",
+    "ValidationProtocol",
+    "agent_config",
+    "rank_configs",
+    "run_sweep",
+    "summary_table",
+    "train_run",
+    "trial_configs",
+    "validate_agent",
+]
 
 #: Training config class of each agent a sweep can train.
 AGENT_CONFIGS = {"cem": CEMConfig, "ppo": PPOConfig}
@@ -152,7 +165,7 @@ def _draw(rng: np.random.Generator, values: Any) -> Any:
     return RANDOM_DISTRIBUTIONS[name](rng, low, high)
 
 
-class _CSVLog:
+class CSVLog:
     """``log.csv``: one row per training iteration (CEM generation or PPO rollout), flushed as it comes."""
 
     def __init__(self, path: Path):
@@ -165,6 +178,9 @@ class _CSVLog:
             self.writer.writeheader()
         self.writer.writerow(row)
         self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
 
 
 def train_run(out: Path, agent: str, env_id: str, env_kwargs: dict[str, Any], config: CEMConfig | PPOConfig,
@@ -182,7 +198,7 @@ def train_run(out: Path, agent: str, env_id: str, env_kwargs: dict[str, Any], co
     (out / "config.json").write_text(json.dumps(jsonable(
         {"agent": agent, "env": env_id, "seed": seed, "env_kwargs": env_kwargs, "agent_config": asdict(config),
          **(extra or {})}), indent=2) + "\n")
-    log = _CSVLog(out / "log.csv")
+    log = CSVLog(out / "log.csv")
     try:
         if agent == "cem":
             trained = train_cem(env_id, env_kwargs, config, seed=seed, callback=log,
@@ -190,7 +206,7 @@ def train_run(out: Path, agent: str, env_id: str, env_kwargs: dict[str, Any], co
         else:
             trained = train_ppo(env_id, env_kwargs, config, seed=seed, callback=log)
     finally:
-        log.file.close()
+        log.close()
     trained.save(out / "agent.npz", overwrite=overwrite)
     return trained
 

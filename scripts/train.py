@@ -21,7 +21,6 @@ contend with the env's kernels (SB3 PPO runs about 5x faster with one thread tha
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shlex
 import sys
@@ -38,6 +37,7 @@ from baselines.cem import CEM_INITS, CEMConfig, train_cem
 from baselines.features import ACTION_MAPS, FEATURES, check_env_modes
 from baselines.ppo import VEC_ENVS, PPOConfig, train_ppo
 from baselines.sb3_vec import REWARDS
+from baselines.sweep import CSVLog
 from interferometer_gym.analysis.cli import (
     FINITE_FLOAT,
     NON_NEGATIVE_FLOAT,
@@ -194,13 +194,12 @@ def env_kwargs(args: Args) -> dict[str, Any]:
     return kwargs
 
 
-class RunLog:
-    """``log.csv`` rows, a tqdm bar over env steps and, when installed, TensorBoard scalars."""
+class RunLog(CSVLog):
+    """``log.csv`` rows (:class:`baselines.sweep.CSVLog`), a tqdm bar over env steps and, when installed,
+    TensorBoard scalars."""
 
     def __init__(self, out: Path, total_steps: int, steps_per_row: int | None):
-        self.path = out / "log.csv"
-        self.file = self.path.open("w", newline="")
-        self.writer: csv.DictWriter | None = None
+        super().__init__(out / "log.csv")
         self.bar = tqdm(total=total_steps, unit="step", unit_scale=True, desc="training")
         self.steps_per_row = steps_per_row
         try:
@@ -211,11 +210,7 @@ class RunLog:
             self.tensorboard = None
 
     def __call__(self, row: dict[str, Any]) -> None:
-        if self.writer is None:
-            self.writer = csv.DictWriter(self.file, fieldnames=list(row))
-            self.writer.writeheader()
-        self.writer.writerow(row)
-        self.file.flush()
+        super().__call__(row)
         steps = row.get("env_steps", (row["iteration"] + 1) * (self.steps_per_row or 0))
         self.bar.update(steps - self.bar.n)
         self.bar.set_postfix(return_mean=f"{row['return_mean']:.4f}")
@@ -226,7 +221,7 @@ class RunLog:
 
     def close(self) -> None:
         self.bar.close()
-        self.file.close()
+        super().close()
         if self.tensorboard is not None:
             self.tensorboard.close()
 
