@@ -195,3 +195,25 @@ def test_bad_config_is_refused_before_any_trial(ray_session, tmp_path):
         run_sweep("cem", ENV, [{**TINY_CEM, "features": "no-such-features"}, TINY_CEM], [1], tmp_path, {"n_probes": 10},
                   TINY_VALIDATION)
     assert not (tmp_path / "summary.json").exists() and not (tmp_path / "runs").exists()
+
+
+def test_ray_benchmark_times_three_ways_with_equal_curves(ray_session, cem_agent):
+    from interferometer_gym.analysis.ray_benchmark import WAYS, measure, report
+
+    logged = []
+    measured = measure(cem_agent, ENV, runs=1, sizes={"n_truths": 4, "repetitions": 2, "n_probes": 5},
+                       log=logged.append)
+    (row,) = measured["runs"]
+    assert all(row[way] > 0 for way in WAYS) and row["speedup"] == row["local"] / row["ray"]
+    assert len(logged) == 1 and "speed-up" in logged[0]
+    page = report(measured, "cem")
+    assert "| median |" in page and "reduced to" in page
+
+
+def test_ray_benchmark_script_refuses_an_existing_page_before_measuring(tmp_path):
+    from scripting import assert_clean_error, run_script
+
+    page = tmp_path / "page.md"
+    page.write_text("kept")
+    assert_clean_error(run_script("benchmark_ray.py", "--quick", "--out", page), "exists")
+    assert page.read_text() == "kept"

@@ -397,8 +397,9 @@ def machine_info() -> dict[str, str]:
             cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    import qinfer  # noqa: F401  (imported by the adapter with its compatibility fixes)
+    from interferometer_gym.qinfer_adapter import import_qinfer
 
+    qinfer = import_qinfer()  # with its compatibility fixes
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "cpu": f"{cpu}, {os.cpu_count()} cores",
@@ -406,7 +407,7 @@ def machine_info() -> dict[str, str]:
         "numpy": f"{np.__version__} (BLAS threads: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')})",
         "numba": f"{numba.__version__} ({numba.config.NUMBA_NUM_THREADS} threads)",
         "gymnasium": gym.__version__,
-        "qinfer": getattr(sys.modules.get("qinfer"), "__version__", "?"),
+        "qinfer": getattr(qinfer, "__version__", "?"),
         "interferometer_gym": interferometer_gym.__version__,
     }
 
