@@ -349,6 +349,23 @@ def test_network_shapes_are_checked_against_each_other(nn_file):
         NNPosterior.load(nn_file)
 
 
+def test_saving_a_network_that_would_not_load_back_is_refused_before_writing(tmp_path):
+    from interferometer_gym.learned.network_file import save_network
+
+    path = tmp_path / "net.npz"
+    w, b = [np.zeros((4, 3)), np.zeros((2, 4))], [np.zeros(4), np.zeros(2)]
+    meta = {"family": "MZ"}
+    with pytest.raises(ValueError, match="one bias per weight matrix"):
+        save_network(path, "nn_posterior", w, b[:1], meta)
+    with pytest.raises(ValueError, match="layer 1"):
+        save_network(path, "nn_posterior", [w[0], np.zeros((2, 5))], b, meta)
+    with pytest.raises(ValueError, match="layer 0"):
+        save_network(path, "nn_posterior", w, [np.zeros(3), b[1]], meta)
+    assert not path.exists()
+    save_network(path, "nn_posterior", w, b, meta)
+    assert path.exists()
+
+
 def test_network_family_is_checked_at_load(nn_file, surrogate_file):
     assert NNPosterior.load(nn_file, family="MZ").family == "MZ"
     with raises_naming(nn_file, "a network for family MZ, not FourArm"):

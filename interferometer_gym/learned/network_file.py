@@ -31,10 +31,21 @@ FILE_VERSION = 1
 
 def save_network(path: str | Path, kind: str, weights: list[np.ndarray], biases: list[np.ndarray],
                  metadata: dict[str, Any], overwrite: bool = False, **extra: np.ndarray) -> Path:
-    """Write a network file; refuse (``FileExistsError``) to replace a file unless ``overwrite``."""
+    """Write a network file; refuse (``FileExistsError``) to replace a file unless ``overwrite``.
+
+    Raises ``ValueError`` before writing when the layers would not load back: the lists differ in length,
+    or a layer's shapes do not chain (the checks :func:`load_network` makes).
+    """
     path = Path(path)
+    if not weights or len(weights) != len(biases):
+        raise ValueError(f"a network needs one bias per weight matrix and at least one layer, got {len(weights)} "
+                         f"weight matrices and {len(biases)} biases")
     arrays = dict(extra)
-    for i, (w, b) in enumerate(zip(weights, biases, strict=False)):
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        w, b = np.asarray(w), np.asarray(b)
+        if w.ndim != 2 or b.shape != (w.shape[0],) or (i and w.shape[1] != weights[i - 1].shape[0]):
+            raise ValueError(f"layer {i}: weight shape {w.shape} and bias shape {b.shape} do not make a layer "
+                             "(out, in) with bias (out,) whose in is the previous layer's out")
         arrays[f"weight_{i}"], arrays[f"bias_{i}"] = w, b
     header = {"kind": kind, "version": FILE_VERSION, "n_layers": len(weights), **metadata}
     arrays["metadata_json"] = np.array(json.dumps(header))
