@@ -32,10 +32,10 @@ __all__ = ["PROFILED_VARIANTS", "kernel_rates", "make_vector_env", "profile_tabl
 PROFILED_VARIANTS: dict[str, dict[str, Any]] = {
     "likelihood, ideal": {"update": "likelihood", "device": "ideal"},
     "likelihood, imperfect chip": {"update": "likelihood", "device": "imperfect"},
-    "surrogate, imperfect chip": {"update": "surrogate", "device": "imperfect"},
+    "surrogate (network), imperfect chip": {"update": "surrogate", "device": "imperfect",
+                                            "update_options": {"evaluation": "network"}},
     "device oracle, imperfect chip": {"update": "device", "device": "imperfect"},
-    "surrogate (table), imperfect chip": {"update": "surrogate", "device": "imperfect",
-                                          "update_options": {"evaluation": "table"}},
+    "surrogate (table), imperfect chip": {"update": "surrogate", "device": "imperfect"},
 }
 
 #: Stages of :func:`stage_times`, in step order.

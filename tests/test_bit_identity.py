@@ -37,7 +37,8 @@ ENV_CASES: list[tuple[str, str, dict[str, Any], int]] = [
     ("fa_learned", "interferometer_gym:FourArm-v0", {"update": "learned"}, 30),
     ("fa_learned_chip", "interferometer_gym:FourArm-v0", {"update": "learned", "device": "imperfect"}, 30),
     ("fa_frequency", "interferometer_gym:FourArm-v0", {"update": "frequency"}, 30),
-    ("fa_surrogate", "interferometer_gym:FourArm-v0", {"update": "surrogate", "n_particles": 200}, 12),
+    ("fa_surrogate", "interferometer_gym:FourArm-v0", {"update": "surrogate", "n_particles": 200,
+                                                         "update_options": {"evaluation": "network"}}, 12),
     ("fa_device", "interferometer_gym:FourArm-v0", {"update": "device", "device": "imperfect",
                                                      "n_particles": 200}, 12),
 ]

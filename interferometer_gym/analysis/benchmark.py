@@ -88,8 +88,8 @@ TARGETS = [
 VARIANT_ROWS: dict[str, dict] = {
     f"{update}{suffix}, {device_label}": {"update": update, "device": device, **extra}
     for update, suffix, extra in (("likelihood", "", {}), ("learned", "", {}), ("frequency", "", {}),
-                                  ("surrogate", " (network)", {}),
-                                  ("surrogate", " (table)", {"update_options": {"evaluation": "table"}}),
+                                  ("surrogate", " (network)", {"update_options": {"evaluation": "network"}}),
+                                  ("surrogate", " (table)", {}),
                                   ("device", " oracle", {}))
     for device, device_label in (("ideal", "ideal"), ("imperfect", "imperfect chip"))
 }

@@ -32,9 +32,9 @@ resampling).
 5. otherwise ``ValueError`` (e.g. an unshipped device object: collect a grid from it with
    :func:`~interferometer_gym.calibration.collect` and pass it as ``update_options={"data": ...}``).
 
-``update="surrogate"`` takes ``evaluation``: ``"network"`` (default) or ``"table"`` (the network
-tabulated on a fine periodic grid and interpolated,
-:class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`).
+``update="surrogate"`` takes ``evaluation``: ``"table"`` (default: the network tabulated on a fine
+periodic grid and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`)
+or ``"network"`` (the network at every particle).
 Other options: ``interpolation`` (``"nearest"``, the paper, or ``"linear"``) for ``learned`` and
 ``frequency``; ``smoothing`` (additive alpha, default 0 = raw) for ``frequency``.
 Loading is cached per process (:func:`functools.lru_cache`), so constructing envs stays cheap.
@@ -145,9 +145,10 @@ def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
     return SurrogateLikelihood.load(shipped_file(name, "surrogate"), family=_shipped_family(name))
 
 
-#: ``update_options["evaluation"]`` of ``update="surrogate"``: the network itself (default) or its table
-#: (:mod:`~interferometer_gym.learned.surrogate_table`: about 30x the network's env steps per second on FourArm).
-SURROGATE_EVALUATIONS = ("network", "table")
+#: ``update_options["evaluation"]`` of ``update="surrogate"``: the network's table (default;
+#: :mod:`~interferometer_gym.learned.surrogate_table`: about 30x the network's env steps per second on FourArm,
+#: with the network's accuracy) or the network itself.
+SURROGATE_EVALUATIONS = ("table", "network")
 
 
 @cache
@@ -314,7 +315,8 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
                            n_particles: int, resample: bool | None) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
-    evaluation = check_choice("surrogate evaluation", options.get("evaluation", "network"), SURROGATE_EVALUATIONS)
+    evaluation = check_choice("surrogate evaluation", options.get("evaluation", SURROGATE_EVALUATIONS[0]),
+                              SURROGATE_EVALUATIONS)
     source, surrogate = _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
                                  "surrogate")
     proxy = surrogate if evaluation == "network" else tabulated(surrogate)
