@@ -87,10 +87,11 @@ class MZEnv(InterferometerEnv):
       trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
       "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
       smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine periodic grid
-      (``update_options={"evaluation": "network"}`` evaluates the network itself); ``"device"``: the device's own likelihood
-      (an oracle for simulated devices). ``learned`` and ``frequency`` use the calibration grid points
-      in the box as fixed particles (passing a particle kwarg is an error). Defaults come from the
-      calibration data and networks shipped in the package; see ``interferometer_gym.learned.builders``.
+      (``update_options={"evaluation": "network"}`` evaluates the network itself); ``"device"``: the
+      device's own likelihood (an oracle for simulated devices). ``learned`` and ``frequency`` use the
+      calibration grid points in the box as fixed particles (passing a particle kwarg is an error).
+      Defaults come from the calibration data and networks shipped in the package; see
+      ``interferometer_gym.learned.builders``.
     - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
       simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
       ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
