@@ -22,7 +22,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
+from .physics import FISHER_EPS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = ["LikelihoodProxy", "ModelLikelihood", "check_candidate_shapes", "checked_probe", "output_array",
            "probabilities_at_candidates"]
@@ -274,6 +274,65 @@ def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
             out[n, d] = re * re + im * im
 
 
+#: Settings per block of :func:`_fourarm_fisher` (its scratch arrays stay in the L1 cache).
+_FISHER_BLOCK = 64
+
+
+@numba.njit(cache=True, fastmath={"contract"})  # fused multiply-adds
+def _fourarm_fisher(theta, coef_re, coef_im, eps, out):  # pragma: no cover
+    """Classical Fisher information ``out[n] = sum_d grad P_d grad P_d^T / P_d`` at each setting ``theta[n]``.
+
+    The formula of :meth:`InterferometerModel.fisher_information` (outcomes with ``P_d <= eps`` left
+    out). ``coef[d, 0]`` holds the amplitude coefficients ``C[d, p]`` and ``coef[d, m + 1]`` the
+    coefficients ``n[p, m] C[d, p]`` of ``-i dA_d / dtheta_m`` (``dE_p / dtheta_m = i n[p, m] E_p``), so
+    ``dP_d / dtheta_m = 2 Re(conj(A_d) dA_d / dtheta_m)``. Settings go in blocks, innermost, so that
+    the sums over the ten phasor products vectorise; exactly-zero coefficients are skipped.
+    """
+    n_settings, n_outcomes = theta.shape[0], coef_re.shape[0]
+    block = _FISHER_BLOCK
+    er, ei = np.empty((10, block)), np.empty((10, block))
+    sr, si = np.empty((4, block)), np.empty((4, block))
+    fisher = np.empty((6, block))  # upper triangle 00, 01, 02, 11, 12, 22
+    pr, pi = np.empty(10), np.empty(10)
+    for first in range(0, n_settings, block):
+        size = min(block, n_settings - first)
+        for n in range(size):
+            _phasor_products(theta[first + n], pr, pi)
+            for p in range(10):
+                er[p, n], ei[p, n] = pr[p], pi[p]
+        fisher[:, :size] = 0.0
+        for d in range(n_outcomes):
+            sr[:, :size] = 0.0
+            si[:, :size] = 0.0
+            for q in range(4):
+                for p in range(10):
+                    cr, ci = coef_re[d, q, p], coef_im[d, q, p]
+                    if cr == 0.0 and ci == 0.0:
+                        continue
+                    for n in range(size):
+                        sr[q, n] += cr * er[p, n] - ci * ei[p, n]
+                        si[q, n] += cr * ei[p, n] + ci * er[p, n]
+            for n in range(size):
+                ar, ai = sr[0, n], si[0, n]
+                prob = ar * ar + ai * ai
+                inv = 1.0 / prob if prob > eps else 0.0
+                g0 = 2.0 * (ai * sr[1, n] - ar * si[1, n])  # 2 Re(conj(A) i S)
+                g1 = 2.0 * (ai * sr[2, n] - ar * si[2, n])
+                g2 = 2.0 * (ai * sr[3, n] - ar * si[3, n])
+                w0, w1 = g0 * inv, g1 * inv
+                fisher[0, n] += w0 * g0
+                fisher[1, n] += w0 * g1
+                fisher[2, n] += w0 * g2
+                fisher[3, n] += w1 * g1
+                fisher[4, n] += w1 * g2
+                fisher[5, n] += g2 * inv * g2
+        for n in range(size):
+            f = out[first + n]
+            f[0, 0], f[0, 1], f[0, 2] = fisher[0, n], fisher[1, n], fisher[2, n]
+            f[1, 0], f[1, 1], f[1, 2] = fisher[1, n], fisher[3, n], fisher[4, n]
+            f[2, 0], f[2, 1], f[2, 2] = fisher[2, n], fisher[4, n], fisher[5, n]
+
+
 @numba.njit(cache=True)
 def _phasor_products(theta, pr, pi):  # pragma: no cover
     """The ten products ``e_j e_j'`` at one setting, in FOURARM_PHASOR_PAIRS order (``e_0 = 1``)."""
@@ -413,6 +472,10 @@ class ModelLikelihood(LikelihoodProxy):
             coef = model.amplitude_coefficients
             self._coef_re = np.ascontiguousarray(coef.real)
             self._coef_im = np.ascontiguousarray(coef.imag)
+            # amplitude and derivative coefficients, C[d, p] and n[p, m] C[d, p], for the Fisher kernel
+            derivative = np.concatenate([np.ones((10, 1)), model.phasor_pair_counts], axis=1).T[None] * coef[:, None]
+            self._fisher_re = np.ascontiguousarray(derivative.real)
+            self._fisher_im = np.ascontiguousarray(derivative.imag)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         return self.model.likelihood(theta, np.asarray(outcomes)[:, None])
@@ -432,8 +495,19 @@ class ModelLikelihood(LikelihoodProxy):
         return out.reshape((*theta.shape[:-1], self.n_outcomes))
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
-        """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``."""
-        return self.model.fisher_information(theta)
+        """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``.
+
+        The four-arm model uses a compiled kernel over all settings at once (equal to the NumPy
+        :meth:`~interferometer_gym.physics.InterferometerModel.fisher_information`, its reference, to
+        rounding): Fisher-greedy agents score every candidate control of every env at every probe.
+        """
+        if type(self.model) is not FourArmInterferometer:
+            return self.model.fisher_information(theta)
+        theta = as_settings(theta, 3)
+        flat = np.ascontiguousarray(theta.reshape(-1, 3))
+        out = np.empty((flat.shape[0], 3, 3))
+        _fourarm_fisher(flat, self._fisher_re, self._fisher_im, FISHER_EPS, out)
+        return out.reshape((*theta.shape[:-1], 3, 3))
 
     @property
     def compiled(self) -> bool:

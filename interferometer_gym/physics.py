@@ -24,6 +24,10 @@ __all__ = [
     "fourarm_unitary",
 ]
 
+#: Outcomes with ``P_d <= FISHER_EPS`` are left out of the classical Fisher information (their contribution
+#: vanishes in the limit for these smooth models).
+FISHER_EPS = 1e-12
+
 #: Output mode pairs ``(k, l)``, ``k <= l``, in outcome order ``d = 0..9``.
 FOURARM_OUTCOME_PAIRS: tuple[tuple[int, int], ...] = tuple(
     (k, m) for k in range(4) for m in range(k, 4)
@@ -104,11 +108,11 @@ class InterferometerModel(ABC):
             raise ValueError(f"outcomes must lie in 0..{self.n_outcomes - 1}, got {outcome!r}")
         return arr.astype(np.int64)
 
-    def fisher_information(self, theta: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    def fisher_information(self, theta: np.ndarray, eps: float = FISHER_EPS) -> np.ndarray:
         """Classical Fisher information ``F_C(theta)`` of one probe, shape ``(..., k, k)``.
 
-        ``F_mn = sum_d dP_d/dtheta_m dP_d/dtheta_n / P_d``; outcomes with ``P_d < eps`` are left out
-        (their contribution vanishes in the limit for these smooth models).
+        ``F_mn = sum_d dP_d/dtheta_m dP_d/dtheta_n / P_d``; outcomes with ``P_d <= eps`` are left out
+        (:data:`FISHER_EPS`). The compiled four-arm version is ``ModelLikelihood.fisher_information``.
         """
         probs = self.probabilities(theta)
         grads = self.probability_gradients(theta)
@@ -151,7 +155,7 @@ class MachZehnder(InterferometerModel):
         dp0 = -0.5 * self.visibility * np.sin(theta)
         return np.stack([dp0, -dp0], axis=-1)[..., None]
 
-    def fisher_information(self, theta: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    def fisher_information(self, theta: np.ndarray, eps: float = FISHER_EPS) -> np.ndarray:
         # Closed form V^2 sin^2 / (1 - V^2 cos^2); at V = 1 and sin = 0 it is 0/0 with limit 1.
         theta = as_settings(theta, 1)[..., 0]
         v2 = self.visibility**2

@@ -1,4 +1,5 @@
-"""Compiled fast paths against their references: the chips' likelihoods, outcome sampling, the surrogate table."""
+"""Compiled fast paths against their references: the chips' likelihoods, outcome sampling, the surrogate table,
+the four-arm Fisher information."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from interferometer_gym.devices import CHIP_SEED, DeviceLikelihood, IdealDevice,
 from interferometer_gym.learned.builders import load_shipped_data, load_shipped_surrogate
 from interferometer_gym.learned.surrogate import total_variation
 from interferometer_gym.learned.surrogate_table import TabulatedSurrogate
-from interferometer_gym.physics import FourArmInterferometer
+from interferometer_gym.likelihoods import ModelLikelihood
+from interferometer_gym.physics import FourArmInterferometer, InterferometerModel
 
 PI = np.pi
 
@@ -28,6 +30,22 @@ def chips() -> list[ImperfectChip]:
 def gathered(probs: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
     """``probs[b, m, outcomes[b]]``."""
     return np.take_along_axis(probs, outcomes[:, None, None], axis=-1)[..., 0]
+
+
+# -- four-arm Fisher information -----------------------------------------------------------------
+def test_fourarm_fisher_kernel_equals_the_numpy_reference():
+    model = FourArmInterferometer()
+    rng = np.random.default_rng(4)
+    # a batch of envs x candidates (not a multiple of the kernel's block), far outside one period too, and
+    # settings where the information is singular or outcomes have probability 0 (theta = 0, theta_3 = theta_1 + theta_2)
+    theta = rng.uniform(-3 * PI, 3 * PI, (7, 131, 3))
+    theta[0, :3] = [[0.0, 0.0, 0.0], [0.4, 0.7, 1.1], [1e-7, 2e-7, 3e-7]]
+    fisher = ModelLikelihood(model).fisher_information(theta)
+    reference = InterferometerModel.fisher_information(model, theta)  # the NumPy formula
+    assert fisher.shape == (7, 131, 3, 3)
+    np.testing.assert_allclose(fisher, reference, atol=1e-12, rtol=1e-12)
+    np.testing.assert_array_equal(fisher, np.swapaxes(fisher, -1, -2))
+    assert ModelLikelihood(model).fisher_information(np.zeros(3)).shape == (3, 3)
 
 
 # -- imperfect chips ------------------------------------------------------------------------------

@@ -45,6 +45,16 @@ def _cell(theta, low, inv_step, n):  # pragma: no cover
     return i, u - i
 
 
+@numba.njit(cache=True, inline="always")
+def _trilinear(v000, v001, v010, v011, v100, v101, v110, v111, fi, fj, fk):  # pragma: no cover
+    """The trilinear interpolant of a cell's corner values ``v_ijk`` at fractions ``fi, fj, fk``."""
+    c00 = v000 * (1.0 - fk) + v001 * fk
+    c01 = v010 * (1.0 - fk) + v011 * fk
+    c10 = v100 * (1.0 - fk) + v101 * fk
+    c11 = v110 * (1.0 - fk) + v111 * fk
+    return (c00 * (1.0 - fj) + c01 * fj) * (1.0 - fi) + (c10 * (1.0 - fj) + c11 * fj) * fi
+
+
 @numba.njit(cache=True)
 def _row3(particles, control, table, low, inv_step, n, out):  # pragma: no cover
     """Trilinear interpolation of one outcome's padded table at ``particles[m] + control`` (three phases)."""
@@ -55,11 +65,9 @@ def _row3(particles, control, table, low, inv_step, n, out):  # pragma: no cover
         j, fj = _cell(particles[m, 1] + control[1], low, inv_step, n)
         k, fk = _cell(particles[m, 2] + control[2], low, inv_step, n)
         base = i * plane + j * side + k
-        c00 = table[base] * (1.0 - fk) + table[base + 1] * fk
-        c01 = table[base + side] * (1.0 - fk) + table[base + side + 1] * fk
-        c10 = table[base + plane] * (1.0 - fk) + table[base + plane + 1] * fk
-        c11 = table[base + plane + side] * (1.0 - fk) + table[base + plane + side + 1] * fk
-        out[m] = (c00 * (1.0 - fj) + c01 * fj) * (1.0 - fi) + (c10 * (1.0 - fj) + c11 * fj) * fi
+        out[m] = _trilinear(table[base], table[base + 1], table[base + side], table[base + side + 1],
+                            table[base + plane], table[base + plane + 1], table[base + plane + side],
+                            table[base + plane + side + 1], fi, fj, fk)
 
 
 @numba.njit(cache=True)
@@ -68,6 +76,29 @@ def _row1(particles, control, table, low, inv_step, n, out):  # pragma: no cover
     for m in range(out.shape[0]):
         i, f = _cell(particles[m, 0] + control[0], low, inv_step, n)
         out[m] = table[i] * (1.0 - f) + table[i + 1] * f
+
+
+@numba.njit(cache=True)
+def _every_table(theta, tables, low, inv_step, n, out):  # pragma: no cover
+    """``out[m, c]``: column ``c`` of the point-major padded ``tables`` (points x columns) interpolated at
+    ``theta[m]``: one cell lookup per setting for all columns, the arithmetic of :func:`_row3` and :func:`_row1`."""
+    side = n + 1
+    plane = side * side
+    for m in range(theta.shape[0]):
+        if theta.shape[1] == 3:
+            i, fi = _cell(theta[m, 0], low, inv_step, n)
+            j, fj = _cell(theta[m, 1], low, inv_step, n)
+            k, fk = _cell(theta[m, 2], low, inv_step, n)
+            base = i * plane + j * side + k
+            for c in range(tables.shape[1]):
+                out[m, c] = _trilinear(tables[base, c], tables[base + 1, c], tables[base + side, c],
+                                       tables[base + side + 1, c], tables[base + plane, c],
+                                       tables[base + plane + 1, c], tables[base + plane + side, c],
+                                       tables[base + plane + side + 1, c], fi, fj, fk)
+        else:
+            i, f = _cell(theta[m, 0], low, inv_step, n)
+            for c in range(tables.shape[1]):
+                out[m, c] = tables[i, c] * (1.0 - f) + tables[i + 1, c] * f
 
 
 @numba.njit(cache=True)
@@ -116,7 +147,13 @@ class TabulatedSurrogate(LikelihoodProxy):
         self.n_phases, self.n_outcomes = surrogate.n_phases, surrogate.n_outcomes
         self.grid = GridSpec(self.n_phases, int(points_per_axis), features.low, features.low + TWO_PI, True)
         self.tables = self._padded(surrogate.probabilities(self.grid.settings()))
-        self._triu = np.triu_indices(self.n_phases)
+        k = self.n_phases
+        triu = np.triu_indices(k)
+        self._triu = triu
+        # column of the tabulated upper triangle that holds each entry (i, j) of a Fisher matrix, row-major
+        column = np.empty((k, k), dtype=np.int64)
+        column[triu], column[triu[::-1]] = np.arange(triu[0].size), np.arange(triu[0].size)
+        self._symmetric = column.ravel()
         self._low, self._inv_step = float(self.grid.low), 1.0 / self.grid.step
 
     @cached_property
@@ -124,9 +161,11 @@ class TabulatedSurrogate(LikelihoodProxy):
         """The upper triangle of the network's Fisher information, tabulated like the probabilities.
 
         Built on first use (Fisher-greedy), as it costs several times the probabilities (about 10 s for FourArm).
+        Point-major (a cell corner's entries side by side), unlike the probability tables: Fisher-greedy
+        reads every entry at each setting.
         """
         fisher = self.surrogate.fisher_information(self.grid.settings())
-        return self._padded(fisher[:, self._triu[0], self._triu[1]])
+        return np.ascontiguousarray(self._padded(fisher[:, self._triu[0], self._triu[1]]).T)
 
     def _padded(self, values: np.ndarray) -> np.ndarray:
         """Values at the grid settings ``(N^k, C)`` as ``C`` flat tables, padded for the kernels.
@@ -145,14 +184,15 @@ class TabulatedSurrogate(LikelihoodProxy):
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """Interpolated ``P(d | theta)`` for every outcome, shape ``(..., D)``."""
-        return self._interpolate_all(self.tables, self.surrogate._check(theta))
+        return self._interpolate_all(self.tables.T, self.surrogate._check(theta))
 
     def _interpolate_all(self, tables: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Every table interpolated at ``theta`` (shape ``(..., k)``), shape ``(..., len(tables))``."""
-        flat = theta.reshape(1, -1, self.n_phases)
-        zero = np.zeros((1, self.n_phases))
-        out = np.stack([self._interpolate(tables, flat, zero, np.full(1, c))[0] for c in range(len(tables))], axis=-1)
-        return out.reshape((*theta.shape[:-1], len(tables)))
+        """Every column of ``tables`` (padded points x columns) interpolated at ``theta`` (shape ``(..., k)``),
+        shape ``(..., columns)``."""
+        flat = np.ascontiguousarray(theta.reshape(-1, self.n_phases), dtype=float)
+        out = np.empty((flat.shape[0], tables.shape[1]))
+        _every_table(flat, tables, self._low, self._inv_step, self.grid.points_per_axis, out)
+        return out.reshape((*theta.shape[:-1], tables.shape[1]))
 
     def _interpolate(self, tables: np.ndarray, particles: np.ndarray, controls: np.ndarray,
                      rows: np.ndarray) -> np.ndarray:
@@ -179,10 +219,7 @@ class TabulatedSurrogate(LikelihoodProxy):
         stays positive semi-definite.
         """
         entries = self._interpolate_all(self.fisher_tables, self.surrogate._check(theta))
-        fisher = np.empty((*entries.shape[:-1], self.n_phases, self.n_phases))
-        fisher[..., self._triu[0], self._triu[1]] = entries
-        fisher[..., self._triu[1], self._triu[0]] = entries
-        return fisher
+        return entries[..., self._symmetric].reshape((*entries.shape[:-1], self.n_phases, self.n_phases))
 
     def __repr__(self) -> str:
         return f"TabulatedSurrogate({self.surrogate!r}, points_per_axis={self.grid.points_per_axis})"
