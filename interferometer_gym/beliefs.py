@@ -31,6 +31,24 @@ from .likelihoods import LikelihoodProxy, use_parallel
 __all__ = ["BeliefView", "ParticleFilter", "grid_particles", "read_only", "uniform_particles"]
 
 
+@numba.njit(cache=True, inline="always")
+def _covariance3(w, x, m0, m1, m2, cov):  # pragma: no cover
+    """Second pass of the three-phase moments: the weighted covariance about the mean ``(m0, m1, m2)``."""
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
+    for m in range(x.shape[0]):
+        d0, d1, d2 = x[m, 0] - m0, x[m, 1] - m1, x[m, 2] - m2
+        wd0, wd1, wd2 = w[m] * d0, w[m] * d1, w[m] * d2
+        c00 += wd0 * d0
+        c01 += wd0 * d1
+        c02 += wd0 * d2
+        c11 += wd1 * d1
+        c12 += wd1 * d2
+        c22 += wd2 * d2
+    cov[0, 0], cov[0, 1], cov[0, 2] = c00, c01, c02
+    cov[1, 0], cov[1, 1], cov[1, 2] = c01, c11, c12
+    cov[2, 0], cov[2, 1], cov[2, 2] = c02, c12, c22
+
+
 @numba.njit(cache=True)
 def _row_moments(w, x, mean, cov):  # pragma: no cover
     """Weighted mean and covariance of one cloud.
@@ -46,20 +64,8 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
             m0 += w[m] * x[m, 0]
             m1 += w[m] * x[m, 1]
             m2 += w[m] * x[m, 2]
-        c00 = c01 = c02 = c11 = c12 = c22 = 0.0
-        for m in range(n_particles):
-            d0, d1, d2 = x[m, 0] - m0, x[m, 1] - m1, x[m, 2] - m2
-            wd0, wd1, wd2 = w[m] * d0, w[m] * d1, w[m] * d2
-            c00 += wd0 * d0
-            c01 += wd0 * d1
-            c02 += wd0 * d2
-            c11 += wd1 * d1
-            c12 += wd1 * d2
-            c22 += wd2 * d2
         mean[0], mean[1], mean[2] = m0, m1, m2
-        cov[0, 0], cov[0, 1], cov[0, 2] = c00, c01, c02
-        cov[1, 0], cov[1, 1], cov[1, 2] = c01, c11, c12
-        cov[2, 0], cov[2, 1], cov[2, 2] = c02, c12, c22
+        _covariance3(w, x, m0, m1, m2, cov)
         return
     if k == 1:
         m0 = 0.0
@@ -90,21 +96,34 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
-    """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS)."""
+    """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS).
+
+    For three phases the new weights, their squares and the mean accumulate in one loop (independent
+    sums, each in particle order as in :func:`_row_moments`: the same numbers, fewer passes).
+    """
     n_particles = w.shape[0]
     total = 0.0
     for m in range(n_particles):
         total += w[m] * likelihood[m]
     fallback = not (total > 0.0 and np.isfinite(total))
+    inv = 1.0 if fallback else 1.0 / total
     sq = 0.0
-    if fallback:
+    if x.shape[1] == 3:
+        m0 = m1 = m2 = 0.0
         for m in range(n_particles):
+            if not fallback:
+                w[m] = w[m] * likelihood[m] * inv
             sq += w[m] * w[m]
-    else:
-        inv = 1.0 / total
-        for m in range(n_particles):
+            m0 += w[m] * x[m, 0]
+            m1 += w[m] * x[m, 1]
+            m2 += w[m] * x[m, 2]
+        mean[0], mean[1], mean[2] = m0, m1, m2
+        _covariance3(w, x, m0, m1, m2, cov)
+        return fallback, 1.0 / sq
+    for m in range(n_particles):
+        if not fallback:
             w[m] = w[m] * likelihood[m] * inv
-            sq += w[m] * w[m]
+        sq += w[m] * w[m]
     _row_moments(w, x, mean, cov)
     return fallback, 1.0 / sq
 
@@ -135,66 +154,85 @@ def _moments(weights, particles, rows, mean, cov, ess):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _liu_west_row(rng, w, x, mean, root, a, low, high, max_redraws, out):  # pragma: no cover
-    """Liu-West resample-and-move of one cloud into ``out``, drawing from the row's own generator.
+def _liu_west_moves(rows, spacings, normals, weights, particles, mean, roots, a, low, high, centre, todo,
+                    n_todo):  # pragma: no cover
+    """Liu-West resample-and-move of the clouds ``rows[i]``, from draws made beforehand with each row's
+    own generator: ``spacings[i]`` (``M + 1`` exponentials) and ``normals[i]`` (``M x k`` normals).
 
-    Multinomial resampling in O(M): ``M`` sorted uniforms from the normalised partial sums of
+    Multinomial resampling in O(M): ``M`` sorted uniforms from the normalised partial sums of the
     ``M + 1`` exponentials (the order statistics of ``M`` uniforms), merged with the weights' CDF.
-    Draw order (fixed, so a vector env and single envs draw alike): ``M + 1`` exponentials, ``M x k``
-    normals for the moves, then ``k`` normals per redraw of a particle that left the box, round by
-    round in particle order. ``out`` may be ``x``: every ancestor is read before a particle is written.
+    Each particle moves to ``centre + sqrt(1 - a^2) L z``; those that left the box are listed in
+    ``todo[i, :n_todo[i]]`` (particle order) for :func:`_liu_west_redraw`. Every ancestor is read
+    before a particle is written (the clouds are updated in place).
     """
-    n_particles, k = x.shape
-    spacings = np.empty(n_particles + 1)
-    for m in range(n_particles + 1):
-        spacings[m] = rng.standard_exponential()
-    scale = 1.0 / np.sum(spacings)
-    total_weight = 0.0  # summed in the same order as the CDF below
-    for m in range(n_particles):
-        total_weight += w[m]
-    ancestor = np.empty(n_particles, dtype=np.int64)
-    cdf, pick, u = w[0], 0, 0.0
-    for m in range(n_particles):
-        u += spacings[m] * scale
-        # first particle whose CDF exceeds u (as searchsorted(..., side="right"))
-        while cdf <= u * total_weight and pick < n_particles - 1:
-            pick += 1
-            cdf += w[pick]
-        ancestor[m] = pick
+    n_particles, k = particles.shape[1], particles.shape[2]
     h = np.sqrt(1.0 - a * a)
-    centre = np.empty((n_particles, k))
-    for m in range(n_particles):
-        for i in range(k):
-            centre[m, i] = a * x[ancestor[m], i] + (1.0 - a) * mean[i]
-    # move every particle, then redraw the moves that left the box; indices, not row views, in
-    # these loops (a view per particle costs more than the move)
-    todo = np.arange(n_particles)
-    n_todo = n_particles
-    z = np.empty(k)
-    for _ in range(max_redraws + 1):
-        if n_todo == 0:
-            break
-        still = 0
-        for n in range(n_todo):
-            m = todo[n]
+    ancestor = np.empty(n_particles, dtype=np.int64)
+    for i in range(rows.size):
+        b = rows[i]
+        w, x, c = weights[b], particles[b], centre[i]
+        scale = 1.0 / np.sum(spacings[i])
+        total_weight = 0.0  # summed in the same order as the CDF below
+        for m in range(n_particles):
+            total_weight += w[m]
+        cdf, pick, u = w[0], 0, 0.0
+        for m in range(n_particles):
+            u += spacings[i, m] * scale
+            # first particle whose CDF exceeds u (as searchsorted(..., side="right"))
+            while cdf <= u * total_weight and pick < n_particles - 1:
+                pick += 1
+                cdf += w[pick]
+            ancestor[m] = pick
+        for m in range(n_particles):
             for j in range(k):
-                z[j] = rng.standard_normal()
-            left = False
-            for i in range(k):
-                v = centre[m, i]
-                for j in range(k):
-                    v += h * root[i, j] * z[j]
-                out[m, i] = v
-                left = left or v < low[i] or v > high[i]
-            if left:
-                todo[still] = m
-                still += 1
-        n_todo = still
-    # the shrunk point a x + (1 - a) mean lies in the convex box
-    for n in range(n_todo):
+                c[m, j] = a * x[ancestor[m], j] + (1.0 - a) * mean[b, j]
+        for m in range(n_particles):
+            todo[i, m] = m
+        n_todo[i] = n_particles
+        _liu_west_round(x, c, roots[i], normals[i], h, low, high, todo[i], n_todo, i)
+
+
+@numba.njit(cache=True, inline="always")
+def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragma: no cover
+    """Move the particles ``todo[:n_todo[i]]`` of one cloud by ``h root z[n]`` (``z[n]``: the ``n``-th
+    particle's ``k`` normals) and keep in ``todo`` those that left the box."""
+    k = x.shape[1]
+    still = 0
+    for n in range(n_todo[i]):
         m = todo[n]
-        for i in range(k):
-            out[m, i] = centre[m, i]
+        left = False
+        for r in range(k):
+            v = centre[m, r]
+            for j in range(k):
+                v += h * root[r, j] * z[n, j]
+            x[m, r] = v
+            left = left or v < low[r] or v > high[r]
+        if left:
+            todo[still] = m
+            still += 1
+    n_todo[i] = still
+
+
+@numba.njit(cache=True)
+def _liu_west_redraw(rows, normals, particles, roots, a, low, high, centre, todo, n_todo):  # pragma: no cover
+    """One redraw round of every row with moves still outside the box (``normals[i, n]``: ``k`` normals for
+    the ``n``-th listed particle of row ``i``)."""
+    h = np.sqrt(1.0 - a * a)
+    for i in range(rows.size):
+        if n_todo[i]:
+            _liu_west_round(particles[rows[i]], centre[i], roots[i], normals[i], h, low, high, todo[i], n_todo, i)
+
+
+@numba.njit(cache=True)
+def _liu_west_shrink(rows, particles, centre, todo, n_todo):  # pragma: no cover
+    """The moves still outside the box after the last redraw take the shrunk point ``a x + (1 - a) mean``,
+    which lies in the convex box."""
+    for i in range(rows.size):
+        x = particles[rows[i]]
+        for n in range(n_todo[i]):
+            m = todo[i, n]
+            for j in range(x.shape[1]):
+                x[m, j] = centre[i, m, j]
 
 
 def uniform_particles(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
@@ -338,12 +376,30 @@ class ParticleFilter:
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Liu-West resample-and-move of ``rows``, each drawing from its own generator ``rngs[b]`` in a fixed
+        order: ``M + 1`` exponentials, ``M x k`` normals for the moves, then ``k`` normals per redraw of a
+        particle that left the box, round by round in particle order. The draws are made here (NumPy's
+        own, the same numbers numba's generator methods give), the arithmetic by compiled kernels over
+        all the rows at once."""
         # Square root of each covariance by eigendecomposition: robust to a singular cloud.
         evals, evecs = np.linalg.eigh(self.covariance[rows])
-        roots = evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :]
-        for root, b in zip(roots, rows, strict=True):
-            # in place: the kernel reads every ancestor before it writes a moved particle
-            _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], root, self.liu_west_a,
-                          self.low, self.high, self.max_redraws, self.particles[b])
+        roots = np.ascontiguousarray(evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :])
+        n_rows, n_particles, k = rows.size, self.n_particles, self.n_phases
+        spacings, normals = np.empty((n_rows, n_particles + 1)), np.empty((n_rows, n_particles, k))
+        for i, b in enumerate(rows):
+            rngs[b].standard_exponential(out=spacings[i])
+            rngs[b].standard_normal(out=normals[i])
+        centre = np.empty((n_rows, n_particles, k))
+        todo, n_todo = np.empty((n_rows, n_particles), dtype=np.int64), np.empty(n_rows, dtype=np.int64)
+        args = (self.liu_west_a, self.low, self.high, centre, todo, n_todo)
+        _liu_west_moves(rows, spacings, normals, self.weights, self.particles, self.mean, roots, *args)
+        for _ in range(self.max_redraws):
+            redraw = np.flatnonzero(n_todo)
+            if not redraw.size:
+                break
+            for i in redraw:
+                rngs[rows[i]].standard_normal(out=normals[i, :n_todo[i]])
+            _liu_west_redraw(rows, normals, self.particles, roots, *args)
+        _liu_west_shrink(rows, self.particles, centre, todo, n_todo)
         self.weights[rows] = 1.0 / self.n_particles
         self._refresh(rows)

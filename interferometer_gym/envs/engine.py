@@ -175,7 +175,10 @@ class EstimationEngine:
         ``"absolute"``: affinely onto the control range; ``"relative"``: offsets from ``-estimate``
         (:func:`~.actions.relative_controls`, with each row's belief and probes used now).
         """
-        arr = check_array("action", actions, finite=False)  # real numbers only; finiteness checked below
+        # real numbers only (a float64 array, e.g. from the single env's own check, passes unchanged);
+        # finiteness is checked below
+        arr = actions if type(actions) is np.ndarray and actions.dtype == np.float64 else \
+            check_array("action", actions, finite=False)
         if arr.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {arr.shape}")
         # one comparison on the hot path: NaN fails it too, then the message says which problem
@@ -230,7 +233,8 @@ class EstimationEngine:
         measure :data:`REWARDS` ``[self.reward]`` of the belief.
         """
         controls = actions if validated else self.controls_from_actions(actions)
-        if active is None:  # every row: slices instead of index arrays (cheaper for a single env)
+        every_row = active is None
+        if every_row:  # slices instead of index arrays, and no masking (cheaper; the same numbers)
             active, rows, row_rngs = self._all_active, slice(None), rngs
         else:
             active = np.asarray(active, dtype=bool)
@@ -238,19 +242,23 @@ class EstimationEngine:
             row_rngs = [rngs[b] for b in rows]
         if self.probes_used[rows].max(initial=0) >= self.n_probes:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        outcomes = np.zeros(self.n_envs, dtype=np.int64)
-        if len(row_rngs):
-            outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], row_rngs)
-        belief = self.belief
+        if every_row:
+            outcomes = self.variant.device.sample(self.true_phase + controls, rngs)
+        else:
+            outcomes = np.zeros(self.n_envs, dtype=np.int64)
+            if len(row_rngs):
+                outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], row_rngs)
         measure = REWARDS[self.reward]
         measure_before = measure(self)
-        fallback = belief.update(controls, outcomes, rngs, active=active)
-        rewards = np.where(active, measure_before - measure(self), 0.0)
+        fallback = self.belief.update(controls, outcomes, rngs, active=active)
+        change = measure_before - measure(self)
+        rewards = change if every_row else np.where(active, change, 0.0)
         self.probes_used[rows] += 1
         self.last_outcome[rows] = outcomes[rows]
         self.last_fallback[rows] = fallback[rows]
         self.control[rows] = controls[rows]
-        return rewards, active & (self.probes_used >= self.n_probes)
+        finished = self.probes_used >= self.n_probes
+        return rewards, finished if every_row else active & finished
 
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
