@@ -4,7 +4,8 @@ Among ``K`` candidate controls ``c``, drawn afresh for every probe from a genera
 ``seed``, it picks the one minimising
 ``Tr[(Cov^-1 + F_C(estimate + c))^-1]``, the posterior variance expected after one more probe in the
 Gaussian approximation, with ``estimate`` and ``Cov`` read from the observation and ``F_C`` from the
-env variant's ``fisher_information`` (the model for ``update="likelihood"``, the surrogate network for
+env variant's ``fisher_information`` (the model for ``update="likelihood"``, compiled for the ideal four-arm
+model, ``ModelLikelihood.fisher_information``; the surrogate network for
 ``"surrogate"``, and for the table updates ``"learned"``/``"frequency"`` the surrogate trained on the same
 calibration data, read from its table where one applies: ``learned.surrogate_table``). The trace is
 computed as ``Tr[(I + Cov F)^-1 Cov]``, which needs no ``Cov^-1`` and stays finite when the posterior

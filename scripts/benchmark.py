@@ -30,6 +30,7 @@ from pathlib import Path
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.benchmark import (
     agents_table,
+    fisher_table,
     machine_info,
     results_table,
     run,
@@ -69,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     print(results_table(s))
     print()
     print(variants_table(s))
+    print()
+    print(fisher_table(s))
     print()
     print(agents_table(s))
     print()

@@ -14,8 +14,10 @@ Measures, all in one run (numba compilation and warm-up excluded, medians of rep
    interleaved across variants; the fraction of the kernel's rate the env step reaches;
 5. the experiment-design kernels of the Bayes-risk and information-gain agents
    (:mod:`interferometer_gym.design`) on the agents' default candidate count;
-6. one reduced core-protocol evaluation per agent of the leaderboard (episodes per second);
-7. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, once.
+6. the Fisher information the Fisher-greedy agent asks for at every probe (every candidate of every
+   env): the compiled four-arm kernel, the NumPy model it is tested against, the tabulated surrogate's;
+7. one reduced core-protocol evaluation per agent of the leaderboard (episodes per second);
+8. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, once.
 
 :func:`run` measures the whole set several times, :func:`write_doc` writes ``docs/performance.md``
 (``scripts/benchmark.py``). Set ``OPENBLAS_NUM_THREADS=1`` before NumPy is imported for the numbers of
@@ -59,6 +61,8 @@ __all__ = [
     "agents_table",
     "design_kernel_rates",
     "design_table",
+    "fisher_kernel_rates",
+    "fisher_table",
     "machine_info",
     "results_table",
     "run",
@@ -109,6 +113,9 @@ VARIANT_TARGETS = [
 #: seconds (the networks, tables and trained policies cost seconds to build, and are left out).
 QUICK_ROWS = (REFERENCE_ROW, "device oracle, imperfect chip", "MZ likelihood, ideal")
 QUICK_AGENTS = ("random", "zero", "fisher-greedy")
+
+#: Envs x candidate controls of the Fisher-information rows (the Fisher-greedy agent's 128 candidates): full and quick.
+FISHER_SIZES = {False: (64, 128), True: (8, 128)}
 
 #: The agent rows' reduced core protocol (FourArm likelihood, ideal): full and quick sizes.
 AGENT_PROTOCOL = {False: {"n_truths": 32, "repetitions": 1, "n_probes": 100},
@@ -296,6 +303,25 @@ def design_kernel_rates(n_envs: int, n_particles: int, n_candidates: int, repeat
     return {key: size / median_seconds(call, lambda: None, repeats) for key, call in calls.items()}
 
 
+def fisher_kernel_rates(n_envs: int, n_candidates: int, repeats: int, seed: int, table: bool) -> dict[str, float]:
+    """Settings per second of the classical Fisher information at ``n_envs x n_candidates`` random FourArm settings
+    in one call, as the Fisher-greedy agent asks for it: the compiled kernel (``ModelLikelihood``), the NumPy
+    model it is tested against and, with ``table``, the tabulated surrogate of the learned variants (its
+    Fisher tables built beforehand, outside the timing)."""
+    theta = np.random.default_rng(seed).uniform(-np.pi, np.pi, (n_envs, n_candidates, FAMILY.n_phases))
+    model = FourArmInterferometer()
+    calls = {"fisher_model": ModelLikelihood(model).fisher_information, "fisher_numpy": model.fisher_information}
+    if table:
+        from ..learned.builders import load_shipped_surrogate, tabulated
+
+        surrogate = tabulated(load_shipped_surrogate("fourarm-ideal"))
+        surrogate.fisher_tables  # noqa: B018  (built on first use: here, not in the timing)
+        calls["fisher_table"] = surrogate.fisher_information
+    size = n_envs * n_candidates
+    return {key: size / median_seconds(lambda call=call: call(theta), lambda: None, repeats, warmup=1)
+            for key, call in calls.items()}
+
+
 def agent_rates(agent_factory: Callable[..., object], sizes: dict[str, int],
                 agents: Sequence[str] = AGENTS) -> dict[str, float]:
     """Episodes per second of each leaderboard agent's evaluation on FourArm likelihood (ideal), ``sizes`` of core.
@@ -348,6 +374,8 @@ def measure(quick: bool, seed: int, agent_factory: Callable[..., object]) -> dic
     rows = {label: VARIANT_ROWS[label] for label in QUICK_ROWS} if quick else VARIANT_ROWS
     r.update(variant_rates(rows, quick, seed))
     r.update(design_kernel_rates(8 if quick else 64, 1000, 41, reps, seed))
+    r["fisher_envs"], r["fisher_candidates"] = FISHER_SIZES[quick]
+    r.update(fisher_kernel_rates(*FISHER_SIZES[quick], 1 if quick else 3, seed, table=not quick))
     r.update(agent_rates(agent_factory, AGENT_PROTOCOL[quick], QUICK_AGENTS if quick else AGENTS))
     r["agent_probes"] = AGENT_PROTOCOL[quick]["n_probes"]
     return r
@@ -475,6 +503,18 @@ def design_table(s: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def fisher_table(s: dict[str, float]) -> str:
+    """The Fisher information of Fisher-greedy's candidates: compiled, NumPy (the reference), tabulated surrogate."""
+    rows = (("compiled four-arm model (`ModelLikelihood.fisher_information`)", "fisher_model"),
+            ("NumPy model (`FourArmInterferometer.fisher_information`, the reference)", "fisher_numpy"),
+            ("tabulated surrogate (`TabulatedSurrogate.fisher_information`, learned variants)", "fisher_table"))
+    lines = [f"| Fisher information, {s['fisher_envs']:.0f} envs x {s['fisher_candidates']:.0f} candidates in one call "
+             "| settings/s | vs NumPy |",
+             "|---|---|---|"]
+    lines += [f"| {label} | {rate(s[key])} | {s[key] / s['fisher_numpy']:.1f}x |" for label, key in rows if key in s]
+    return "\n".join(lines)
+
+
 def agents_table(s: dict[str, float]) -> str:
     """Episodes per second of each agent's reduced evaluation, and the fraction of the likelihood kernel's rate."""
     lines = ["| agent | episodes/s | env-steps/s | env step / kernel |", "|---|---|---|---|"]
@@ -557,6 +597,10 @@ Per run:
 
 {design_table(s)}
 
+## Fisher-greedy kernel
+
+{fisher_table(s)}
+
 ## Agent evaluations
 
 FourArm-v0 likelihood (ideal), core protocol reduced to {AGENT_PROTOCOL[False]['n_truths']} truths x
@@ -599,6 +643,11 @@ FourArm-v0 likelihood (ideal), core protocol reduced to {AGENT_PROTOCOL[False]['
   1000 particles with uniform weights and 41 candidate controls (the agents' default: the current
   estimate, 8 offsets, 32 random), from outcome probabilities computed beforehand (their cost is the
   first row); *vs update kernel* divides by the FourArm update's particle-updates/s above.
+- **Fisher-greedy kernel**: the classical Fisher information at every candidate control of every env
+  in one call (random FourArm settings), as `baselines.greedy.FisherGreedyAgent` asks for it at each
+  probe: the compiled kernel of the ideal model, the NumPy formula it is tested against
+  (`tests/test_fast_paths.py`, to 1e-12), and the tabulated surrogate's interpolated Fisher information
+  (`learned` and `frequency` updates; shipped ideal set, its Fisher tables built beforehand).
 - **Agent evaluations**: `interferometer_gym.evaluation.evaluate` of each leaderboard agent (the
   shipped CEM and PPO policies included) at the reduced sizes above; the time is the evaluation's own
   `wall_time_s` (building the agent excluded); *env step / kernel* divides its env-steps/s by the
