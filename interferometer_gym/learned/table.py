@@ -62,6 +62,17 @@ def grid_points_in_box(grid: GridSpec, low: np.ndarray, high: np.ndarray) -> np.
     return np.stack([m.ravel() for m in mesh], axis=-1)
 
 
+@numba.njit(cache=True, inline="always")
+def _wrap(i, n):  # pragma: no cover
+    """``i % n`` (in ``0..n-1``) by adding or subtracting periods: an integer division costs more, and ``phi + c``
+    lies within a period or two of the grid."""
+    while i >= n:
+        i -= n
+    while i < 0:
+        i += n
+    return i
+
+
 @numba.njit(cache=True)
 def _nearest_row(pos, shift, row, n, periodic, out):  # pragma: no cover
     """``row`` at the grid point nearest to ``pos[m] + shift`` for each particle ``m``."""
@@ -71,7 +82,7 @@ def _nearest_row(pos, shift, row, n, periodic, out):  # pragma: no cover
         for a in range(k):
             i = int(np.floor(pos[m, a] + shift[a] + 0.5))
             if periodic:
-                i = i % n
+                i = _wrap(i, n)
             else:
                 i = min(max(i, 0), n - 1)
             flat = flat * n + i
@@ -103,7 +114,7 @@ def _linear_row(pos, shift, row, n, periodic, out):  # pragma: no cover
                 bit = (corner >> (k - 1 - a)) & 1
                 i = base[a] + bit
                 if periodic:
-                    i = i % n
+                    i = _wrap(i, n)
                 weight *= frac[a] if bit else 1.0 - frac[a]
                 flat = flat * n + i
             value += weight * row[flat]
