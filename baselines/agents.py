@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
-from interferometer_gym.evaluation import jsonable
+from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.families import Family, family_spec
 from interferometer_gym.files import check_output
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
@@ -60,9 +60,10 @@ LAZY_AGENT_CLASSES: dict[str, str] = {
 
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
-#: Metadata keys of the env's modes an agent acted in (env kwargs of the same names); evaluating an agent
-#: in other modes is allowed, but warned about (``baselines.registry.mismatch_warning``).
-MODE_KEYS = ("observation", "action", "reward")
+#: Metadata keys of the env's modes an agent acted in (env kwargs of the same names): the evaluator refuses
+#: another observation or action mode (``interferometer_gym.evaluation.ACTING_MODES``); another reward mode
+#: (the one it was trained with) is warned about (``baselines.registry.mismatch_warning``).
+MODE_KEYS = (*ACTING_MODES, "reward")
 
 
 def native_env(env: Any) -> Any:

@@ -20,7 +20,7 @@ import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
-from interferometer_gym.families import family_of_env
+from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, family_of_env
 from interferometer_gym.loading import FileFormatError, read_json
 
 from .agents import MODE_KEYS, VARIANT_KEYS, Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
@@ -67,10 +67,10 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     ``env_id`` is spelled as for ``gymnasium.make``: ``"FourArm-v0"`` or ``"interferometer_gym:FourArm-v0"``;
     the resolved ``env_id`` is the bare one (what agents' metadata records).
     """
-    env_id = env_id.removeprefix(f"{interferometer_gym.__name__}:") if isinstance(env_id, str) else env_id
+    env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
     if env_id not in interferometer_gym.ENV_IDS:
         raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.ENV_IDS)} "
-                         f"(or with the prefix '{interferometer_gym.__name__}:')")
+                         f"(or with the prefix {ENV_ID_PREFIX!r})")
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:
         raise TypeError(f"unknown variant kwarg(s) {sorted(unknown)}; valid: ['device', 'phase_range', 'update']")

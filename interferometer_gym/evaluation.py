@@ -20,7 +20,8 @@ explicitly (``evaluate(..., truths=...)``, e.g. from :func:`draw_truths`, unifor
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`, an object
 with ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``, an optional
-``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``) and an optional ``bind(env)``
+``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``, ``observation``, ``action``: an
+agent made for another env is refused, :func:`check_agent_variant`) and an optional ``bind(env)``
 method, which the rollouts call with each vector env they create (belief-aware agents read
 ``env.belief`` through it).
 """
@@ -44,7 +45,7 @@ import numpy as np
 
 from . import __version__
 from .distributed import check_backend
-from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, family_of_env
+from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, bare_env_id, family_of_env
 from .files import check_output
 from .loading import read_json
 from .validation import (
@@ -60,6 +61,7 @@ from .validation import (
 )
 
 __all__ = [
+    "ACTING_MODES",
     "CORE_MARGIN",
     "EVALUATION_SEED",
     "OUTLIER_FACTOR",
@@ -441,10 +443,16 @@ def jsonable(value: Any) -> Any:
     return getattr(value, "name", None) or type(value).__name__
 
 
+#: The env kwargs of the modes an agent acts in: an agent whose metadata records one of them reads (or
+#: emits) another layout than an env in a different mode, so the evaluator refuses it (:func:`check_agent_variant`).
+#: The ``reward`` mode is not among them: the evaluation reads the Qloss, never the reward.
+ACTING_MODES = ("observation", "action")
+
+
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound`` (None for a
-    model without quantum Fisher information), ``env_kwargs`` and ``info`` (what the variant says about
-    itself, e.g. which learned model it loaded)."""
+    model without quantum Fisher information), ``env_kwargs``, ``info`` (what the variant says about
+    itself, e.g. which learned model it loaded) and the :data:`ACTING_MODES` (``observation``, ``action``)."""
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
     try:
@@ -460,25 +468,35 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
             "bound": bound,
             "env_kwargs": jsonable(env_kwargs),
             "info": jsonable(variant.info),
+            **{mode: getattr(env.engine, mode) for mode in ACTING_MODES},
         }
     finally:
         env.close()
 
 
 def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> None:
-    """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device or phase range.
+    """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device, phase range
+    or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes.
 
-    Keys missing from the metadata (or set to None) are not checked: such an agent claims no training variant.
+    Env ids compare without the ``"interferometer_gym:"`` prefix. Keys missing from the metadata (or set to
+    None) are not checked: such an agent claims no training variant. A mode missing from ``variant``
+    (a description without modes) is not checked either.
     """
     metadata = getattr(agent, "metadata", None) or {}
-    expected = {"env_id": env_id, **{k: variant[k] for k in ("update", "device", "phase_range")}}
+    recorded = dict(metadata)
+    if isinstance(recorded.get("env_id"), str):
+        recorded["env_id"] = bare_env_id(recorded["env_id"])
+    expected = {"env_id": bare_env_id(env_id), **{k: variant[k] for k in ("update", "device", "phase_range")},
+                **{k: variant[k] for k in ACTING_MODES if k in variant}}
     mismatches = [
-        f"{key}: trained for {metadata[key]!r}, evaluated on {value!r}"
+        f"{key}: trained for {recorded[key]!r}, evaluated on {value!r}"
         for key, value in expected.items()
-        if metadata.get(key) is not None and metadata[key] != value
+        if recorded.get(key) is not None and recorded[key] != value
     ]
     if mismatches:
-        raise ValueError("agent was trained for a different env or variant (" + "; ".join(mismatches) + ")")
+        raise ValueError("agent was trained for a different env or variant (" + "; ".join(mismatches) + "); "
+                         "evaluate it on the env it was made for (env kwargs update=, device=, phase_range=, "
+                         "observation=, action=)")
 
 
 # -- the protocol ---------------------------------------------------------------------------------
@@ -543,7 +561,7 @@ def evaluate(
     name = agent_name or metadata.get("name") or type(agent).__name__
     return {
         "schema_version": SCHEMA_VERSION,
-        "env": env_id,
+        "env": bare_env_id(env_id),
         "variant": {k: variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
         "protocol": protocol,

@@ -25,12 +25,14 @@ from .validation import check_array, check_int
 __all__ = [
     "CORE_MARGIN",
     "CUSTOM_RANGE",
+    "ENV_ID_PREFIX",
     "EVALUATION_SEED",
     "FAMILIES",
     "FAMILY_SPECS",
     "Family",
     "FamilySpec",
     "PhaseRange",
+    "bare_env_id",
     "bound_of",
     "check_model",
     "custom_family",
@@ -191,10 +193,20 @@ def family_spec(name: str) -> FamilySpec:
     return FAMILY_SPECS[name]
 
 
+#: The module part of the ids ``gymnasium.make`` takes for the registered envs (``"interferometer_gym:FourArm-v0"``).
+ENV_ID_PREFIX = "interferometer_gym:"
+
+
+def bare_env_id(env_id: str) -> str:
+    """``env_id`` without the :data:`ENV_ID_PREFIX` that ``gymnasium.make`` also accepts (what agents' metadata
+    and results record)."""
+    return env_id.removeprefix(ENV_ID_PREFIX)
+
+
 def family_of_env(env_id: str) -> FamilySpec:
     """The table record of a shipped env id (``"MZ-v0"``, ``"FourArm-v0"``;
     a ``"interferometer_gym:"`` prefix is allowed)."""
-    bare = env_id.split(":")[-1]
+    bare = bare_env_id(env_id)
     for spec in FAMILY_SPECS.values():
         if spec.env_id == bare:
             return spec

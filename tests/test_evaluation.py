@@ -204,10 +204,22 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
     ("FourArm-v0", {}, {"env_id": "FourArm-v0", "update": "learned"}, "update"),
     ("FourArm-v0", {}, {"env_id": "FourArm-v0", "device": "imperfect"}, "device"),
     ("MZ-v0", {"phase_range": "half"}, {"env_id": "MZ-v0", "phase_range": "full"}, "phase_range"),
+    ("FourArm-v0", {}, {"env_id": "FourArm-v0", "observation": "log"}, "observation"),
+    ("FourArm-v0", {"observation": "log"}, {"observation": "raw"}, "observation"),
+    ("FourArm-v0", {"action": "relative"}, {"env_id": "FourArm-v0", "action": "absolute"}, "action"),
+    ("interferometer_gym:FourArm-v0", {}, {"env_id": "interferometer_gym:MZ-v0"}, "env_id"),
 ])
 def test_evaluator_refuses_agent_trained_for_another_variant(env_id, env_kwargs, metadata, field):
     with pytest.raises(ValueError, match=f"trained for a different env or variant.*{field}"):
         evaluate(TrackingAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
+
+
+def test_evaluator_takes_the_gym_make_id_and_any_reward_mode():
+    """The prefixed id of ``gym.make`` is the bare id of the metadata; the reward mode is not an acting mode."""
+    agent = TrackingAgent(env_id="FourArm-v0", update="likelihood", observation="raw", action="absolute",
+                          reward="log_trace")
+    results = evaluate(agent, "interferometer_gym:FourArm-v0", {"n_particles": 16}, "core", **TINY)
+    assert results["env"] == "FourArm-v0"
 
 
 def test_evaluate_rejects_bad_protocol_sizes():
