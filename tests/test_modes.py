@@ -1,6 +1,6 @@
-"""The ``reward=`` and ``observation=`` env kwargs: both env checkers, what each reward telescopes to, the
-``"log"`` observation's layout and bounds (also under adversarial actions and collapsed posteriors),
-clear errors for bad names, and env cards that list every mode.
+"""The ``reward=``, ``observation=`` and ``truth_margin=`` env kwargs: both env checkers, what each reward
+telescopes to, the ``"log"`` observation's layout and bounds (also under adversarial actions and collapsed
+posteriors), where the truths are drawn, clear errors for bad names, and env cards that list every mode.
 """
 
 from __future__ import annotations
@@ -189,3 +189,29 @@ def test_env_cards_list_every_mode(cls):
         assert f'``"{name}"``' in observation
     arguments = doc.split("## Arguments", 1)[1]
     assert "``reward``" in arguments and "``observation``" in arguments
+
+
+@pytest.mark.parametrize("case", IDS, ids=ID_NAMES)
+def test_truth_margin_scales_the_same_draw_into_the_shrunk_box(case):
+    """The truth is the same uniform draw, mapped onto the box less the margin; the prior stays the whole box."""
+    margin = 0.3
+    plain, shrunk = make(case, n_probes=2), make(case, n_probes=2, truth_margin=margin)
+    family = plain.unwrapped.variant.family
+    width = family.high - family.low
+    for seed in range(20):
+        truth = plain.reset(seed=seed)[1]["true_phase"]
+        inside = shrunk.reset(seed=seed)[1]["true_phase"]
+        assert np.all(inside >= family.low + margin) and np.all(inside <= family.high - margin)
+        np.testing.assert_allclose((inside - family.low - margin) / (width - 2 * margin),
+                                   (truth - family.low) / width, rtol=1e-12)
+        np.testing.assert_array_equal(shrunk.unwrapped.engine.belief.mean, plain.unwrapped.engine.belief.mean)
+    fixed = family.low + 0.01  # the reset option is not bound by the margin
+    assert np.array_equal(shrunk.reset(seed=0, options={"true_phase": fixed})[1]["true_phase"], fixed)
+
+
+@pytest.mark.parametrize("margin, error, match", [(-0.1, ValueError, ">= 0.0"), (True, TypeError, "bool"),
+                                                  ("0.3", TypeError, "str"), (2.0, ValueError, "leaves no room")])
+def test_bad_truth_margins_are_refused_naming_the_kwarg(margin, error, match):
+    with pytest.raises(error, match=match) as raised:
+        gym.make("FourArm-v0", truth_margin=margin)
+    assert "truth_margin" in str(raised.value)

@@ -31,9 +31,10 @@ CASES = [
                            "observation": "log"}),
     ("MZ-v0", {"action": "relative"}),  # controls wrapped onto the whole circle
     ("FourArm-v0", {"n_particles": 300, "action": "relative", "observation": "log"}),  # controls clipped
+    ("FourArm-v0", {"n_particles": 300, "truth_margin": 0.3}),  # truths drawn inside the box
 ]
 CASE_IDS = [f"{env_id}-{kw.get('reward', 'trace')}-{kw.get('observation', 'raw')}-{kw.get('action', 'absolute')}"
-            for env_id, kw in CASES]
+            f"-{kw.get('truth_margin', 0)}" for env_id, kw in CASES]
 MODES = [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED]
 
 

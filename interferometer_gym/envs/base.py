@@ -17,7 +17,7 @@ from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
-from .engine import REWARDS_CARD, EstimationEngine, observation_bounds
+from .engine import REWARDS_CARD, TRUTH_MARGIN_CARD, EstimationEngine, observation_bounds
 from .variants import make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
@@ -52,9 +52,10 @@ class _Spaces:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
-        ``{actions}`` :data:`~.actions.ACTIONS_CARD`."""
+        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`."""
         super().__init_subclass__(**kwargs)
-        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD)):
+        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
+                                     ("{truth_margin}", TRUTH_MARGIN_CARD)):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 
@@ -63,14 +64,14 @@ class _Spaces:
 
     def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
         """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, action,
-        render_mode."""
+        truth_margin, render_mode."""
         render_mode = episode["render_mode"]
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
         self.render_mode = render_mode
         self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
-                                       episode["observation"], episode["action"])
+                                       episode["observation"], episode["action"], episode["truth_margin"])
         self.n_probes = int(episode["n_probes"])
         k = self.variant.family.n_phases
         low, high = observation_bounds(self.variant, episode["observation"])
@@ -143,8 +144,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     {rewards}
 
     ## Starting State
-    The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
-    ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior.
+    The truth is drawn uniformly from the box (less ``truth_margin``, 0 by default) with ``self.np_random``, or
+    fixed by ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior over the box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -163,6 +164,7 @@ class InterferometerEnv(_Spaces, gym.Env):
     - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
     - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
     - ``n_probes`` (100): probes per episode.
+    {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
@@ -183,14 +185,14 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
                  control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute", update: str = "likelihood",
-                 device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(user_family(model, low, high, control_low, control_high),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 
@@ -307,7 +309,7 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
                  high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
-                 reward: str = "trace", observation: str = "raw", action: str = "absolute",
+                 reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -315,7 +317,7 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, user_family(model, low, high, control_low, control_high),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..validation import check_array, check_choice, check_positive_int
+from ..validation import check_array, check_choice, check_float, check_positive_int
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls
 
-__all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_REWARDS", "EstimationEngine",
-           "observation_bounds"]
+__all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS",
+           "EstimationEngine", "observation_bounds", "truth_box"]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
 #: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
@@ -81,6 +81,26 @@ mode). Every loss under a log is floored at ``sum_i (LOG_FLOOR width_i)^2`` (``L
 """
 
 
+#: What ``truth_margin=`` is, as every env card's ``## Arguments`` section says it (the cards' ``{truth_margin}``).
+TRUTH_MARGIN_CARD = """- ``truth_margin`` (0.0): truths drawn at reset (without the ``true_phase`` reset option) are
+  uniform in the box shrunk by this many radians on every side; the belief still starts from the
+  uniform prior over the whole box. A training aid: the ``core`` evaluation protocol's truths lie
+  ``CORE_MARGIN = 0.3`` inside the box (``interferometer_gym.families``), away from the edges and
+  corners whose near-twins give bimodal posteriors, so ``truth_margin=0.3`` spends the training
+  episodes where the protocol judges."""
+
+
+def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``(low, high)`` that truths drawn at reset come from: the estimation box shrunk by ``truth_margin``
+    on every side (see :data:`TRUTH_MARGIN_CARD`); ``ValueError`` for a negative margin or one that leaves no room."""
+    margin = check_float("truth_margin", truth_margin, low=0.0)
+    fam = variant.family
+    low, high = fam.low + margin, fam.high - margin
+    if not np.all(low < high):
+        raise ValueError(f"truth_margin {margin} leaves no room in the box [{fam.low}, {fam.high}]")
+    return low, high
+
+
 def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.ndarray, np.ndarray]:
     """Bounds of an observation in the layout ``observation`` (see :data:`OBSERVATIONS`).
 
@@ -109,12 +129,14 @@ class EstimationEngine:
     """``B`` estimation episodes stepped together: device, particle filter, reward, observations.
 
     ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`, ``action`` one of
-    :data:`~.actions.ACTIONS`.
+    :data:`~.actions.ACTIONS`; truths drawn at reset lie ``truth_margin`` inside the box (:func:`truth_box`).
     """
 
     def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute"):
+                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0):
         n_probes = check_positive_int("n_probes", n_probes)
+        self._truth_low, self._truth_high = truth_box(variant, truth_margin)
+        self.truth_margin = float(truth_margin)
         check_choice("reward", reward, REWARDS)
         check_choice("action", action, ACTIONS)
         self._obs_low, self._obs_high = observation_bounds(variant, observation)  # validates the name
@@ -193,7 +215,8 @@ class EstimationEngine:
     def reset_rows(
         self, rows: Sequence[int], rngs: Sequence[np.random.Generator], true_phases: Sequence[Any | None]
     ) -> None:
-        """Start new episodes in ``rows``; row ``b`` draws with ``rngs[b]``; a ``None`` truth is drawn from the prior.
+        """Start new episodes in ``rows``; row ``b`` draws with ``rngs[b]``; a ``None`` truth is drawn uniformly from
+        the box less ``truth_margin`` (:func:`truth_box`; the whole box, the prior, by default).
 
         Truths that are not None must have been checked (:meth:`check_true_phases`).
         """
@@ -203,7 +226,7 @@ class EstimationEngine:
         for i, (b, truth) in enumerate(zip(rows, true_phases, strict=True)):
             rng = rngs[b]
             if truth is None:
-                self.true_phase[b] = uniform_particles(rng, fam.low, fam.high, 1)[0]
+                self.true_phase[b] = uniform_particles(rng, self._truth_low, self._truth_high, 1)[0]
             else:
                 self.true_phase[b] = truth
             if var.fixed_particles is None:

@@ -64,8 +64,9 @@ class FourArmEnv(InterferometerEnv):
     {rewards}
 
     ## Starting State
-    The truth is drawn uniformly from the box with ``self.np_random``, or fixed by
-    ``reset(options={"true_phase": [phi1, phi2, phi3]})``. The belief starts from the uniform prior.
+    The truth is drawn uniformly from the box (less ``truth_margin``, 0 by default) with ``self.np_random``, or
+    fixed by ``reset(options={"true_phase": [phi1, phi2, phi3]})``. The belief starts from the uniform prior
+    over the box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -80,6 +81,7 @@ class FourArmEnv(InterferometerEnv):
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
     - ``n_probes`` (100): probes per episode.
+    {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
@@ -110,14 +112,14 @@ class FourArmEnv(InterferometerEnv):
     family_name = "FourArm"
 
     def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
-                 action: str = "absolute",
+                 action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
@@ -128,7 +130,7 @@ class FourArmVectorEnv(InterferometerVectorEnv):
     family_name = "FourArm"
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
-                 action: str = "absolute",
+                 action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None,
@@ -136,6 +138,6 @@ class FourArmVectorEnv(InterferometerVectorEnv):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})

@@ -59,8 +59,9 @@ class MZEnv(InterferometerEnv):
     {rewards}
 
     ## Starting State
-    The truth ``phi`` is drawn uniformly from the box with ``self.np_random``, or fixed by
-    ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior.
+    The truth ``phi`` is drawn uniformly from the box (less ``truth_margin``, 0 by default) with
+    ``self.np_random``, or fixed by ``reset(options={"true_phase": phi})``. The belief starts from the uniform
+    prior over the box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -75,6 +76,7 @@ class MZEnv(InterferometerEnv):
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
     - ``n_probes`` (100): probes per episode.
+    {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
     - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
@@ -106,14 +108,14 @@ class MZEnv(InterferometerEnv):
     family_name = "MZ"
 
     def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
-                 reward: str = "trace", observation: str = "raw", action: str = "absolute",
+                 reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(phase_range),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
@@ -125,14 +127,14 @@ class MZVectorEnv(InterferometerVectorEnv):
 
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100,
                  phase_range: str = FAMILY_SPECS["MZ"].default_range, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute", update: str = "likelihood",
-                 device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
+                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
+                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(phase_range),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "render_mode": render_mode},
+                           "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
