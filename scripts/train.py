@@ -48,7 +48,7 @@ from interferometer_gym.analysis.cli import (
     run_command,
 )
 from interferometer_gym.distributed import BACKENDS
-from interferometer_gym.families import EVALUATION_SEED
+from interferometer_gym.families import CORE_MARGIN, EVALUATION_SEED
 from interferometer_gym.files import check_output
 
 
@@ -108,7 +108,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     "public": {
         "ppo": {"vec_env": "make_vec_env",
-                "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative"}),
+                "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative",
+                                          "truth_margin": CORE_MARGIN}),
                 "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 3_000_000},
     },
 }
