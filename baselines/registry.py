@@ -20,6 +20,7 @@ import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
+from interferometer_gym.evaluation import ACTING_MODES
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, family_of_env
 from interferometer_gym.loading import FileFormatError, read_json
 
@@ -241,12 +242,14 @@ def mismatch_warning(metadata: dict[str, Any], env_id: str, env_kwargs: dict[str
 
     Compared: the variant (env id, update, device, phase range), ``n_probes`` and the modes
     (observation, action, reward); ``env_kwargs`` are the evaluated env's kwargs (the env's defaults
-    fill the rest). Keys the metadata lacks are not compared.
+    fill the rest, and the acting modes the metadata records, which the evaluator runs the episodes in:
+    ``interferometer_gym.evaluation.agent_env_kwargs``). Keys the metadata lacks are not compared.
     """
     evaluated = resolve_variant(env_id, **{k: v for k, v in env_kwargs.items() if k in VARIANT_KEYS})
     params = inspect.signature(load_env_creator(gym.spec(evaluated["env_id"]).entry_point)).parameters
     for key in MODE_KEYS:
-        evaluated[key] = env_kwargs.get(key, params[key].default)
+        unset = (metadata.get(key) or params[key].default) if key in ACTING_MODES else params[key].default
+        evaluated[key] = env_kwargs.get(key, unset)
     if n_probes is not None:
         evaluated["n_probes"] = n_probes
     differences = [f"{key}={metadata[key]!r} (evaluated: {value!r})" for key, value in evaluated.items()

@@ -20,14 +20,16 @@ explicitly (``evaluate(..., truths=...)``, e.g. from :func:`draw_truths`, unifor
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`, an object
 with ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``, an optional
-``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``, ``observation``, ``action``: an
-agent made for another env is refused, :func:`check_agent_variant`) and an optional ``bind(env)``
+``metadata`` dict (``env_id``, ``update``, ``device``, ``phase_range``: an agent made for another env is
+refused, :func:`check_agent_variant`; ``observation``, ``action``: the modes its episodes run in,
+:func:`agent_env_kwargs`) and an optional ``bind(env)``
 method, which the rollouts call with each vector env they create (belief-aware agents read
 ``env.belief`` through it).
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import re
@@ -42,6 +44,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import jsonschema
 import numpy as np
+from gymnasium.envs.registration import load_env_creator
 
 from . import __version__
 from .distributed import check_backend
@@ -74,6 +77,7 @@ __all__ = [
     "VARIANT_FIELDS",
     "Policy",
     "TruthSet",
+    "agent_env_kwargs",
     "check_agent_variant",
     "check_policy",
     "describe_variant",
@@ -289,7 +293,7 @@ def rollout_info(
     """
     check_policy(agent)
     check_backend(backend, num_workers)
-    env_kwargs = check_mapping("env_kwargs", env_kwargs)
+    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
             raise ValueError(f"env_kwargs must not set {reserved!r}; the evaluator sets it (use n_probes=)")
@@ -474,6 +478,23 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
         env.close()
 
 
+def agent_env_kwargs(agent: Any, env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``env_kwargs`` completed with the acting modes (:data:`ACTING_MODES`) that the agent's ``metadata`` records
+    and ``env_kwargs`` does not set, where they differ from the env's defaults: the env kwargs of the env the
+    agent acts in (an agent trained on ``gym.make(id, observation="log", action="relative")`` is evaluated on
+    that env). A mode that ``env_kwargs`` sets is kept; one that conflicts with the metadata is refused by
+    :func:`check_agent_variant`.
+    """
+    env_kwargs = check_mapping("env_kwargs", env_kwargs)
+    metadata = getattr(agent, "metadata", None) or {}
+    recorded = {mode: metadata[mode] for mode in ACTING_MODES
+                if metadata.get(mode) is not None and mode not in env_kwargs}
+    if not recorded:
+        return env_kwargs
+    defaults = inspect.signature(load_env_creator(gym.spec(bare_env_id(env_id)).entry_point)).parameters
+    return {**env_kwargs, **{mode: value for mode, value in recorded.items() if value != defaults[mode].default}}
+
+
 def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> None:
     """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device, phase range
     or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes.
@@ -521,7 +542,8 @@ def evaluate(
 
     ``n_truths`` (the first truths of the shipped set), ``repetitions`` and ``n_probes`` shrink the
     protocol for quick checks; the results record the sizes used and the leaderboard shows them.
-    ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...).
+    ``env_kwargs`` are the env's variant kwargs (``update``, ``device``, ``phase_range``, ...); the acting
+    modes the agent's metadata records complete them (:func:`agent_env_kwargs`) and are recorded with them.
     ``backend="ray"`` with ``num_workers`` runs the episodes on Ray (same results; see :func:`rollout_info`).
     ``truths`` (shape ``(n, k)``) replaces the shipped truth set, e.g. for ``Interferometer-v0`` with a
     user model (see :func:`draw_truths`); the metrics need the model's bound (``quantum_fisher_information``).
@@ -539,7 +561,7 @@ def evaluate(
     if sizes["n_truths"] * sizes["repetitions"] < 2:
         raise ValueError("the protocol needs at least two runs (n_truths x repetitions >= 2): "
                          "a single run has no standard error to report")
-    env_kwargs = check_mapping("env_kwargs", env_kwargs)
+    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
     variant = describe_variant(env_id, env_kwargs)
     if variant["bound"] is None:
         raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "

@@ -13,9 +13,10 @@ Examples::
 fisher-greedy), a shipped trained agent (cem, ppo), a saved agent's path (``.npz``), a stable-baselines3
 model (``.zip``, loaded by the SB3 class that saved it, or ``--sb3-class``) or ``module:callable`` (called
 with no arguments, it returns an object with ``predict``); all are resolved by
-``baselines.registry.resolve_agent``. An agent trained for another env, variant, observation or action
-mode is refused (pass its modes with ``--env-kwargs``); one whose metadata names another ``n_probes`` or
-reward mode is evaluated with a warning.
+``baselines.registry.resolve_agent``. An agent trained for another env or variant is refused; the
+episodes run in the observation and action modes its metadata records (another mode given with
+``--env-kwargs`` is refused); one whose metadata names another ``n_probes`` or reward mode is evaluated
+with a warning.
 The results entry is named after the agent's run folder unless ``--name`` is given. The protocol is
 documented in docs/protocol.md.
 """

@@ -19,6 +19,7 @@ from interferometer_gym.evaluation import (
     EVALUATION_SEED,
     SCHEMA_VERSION,
     TRUTHS_SEED,
+    agent_env_kwargs,
     evaluate,
     generate_truths,
     load_results,
@@ -204,7 +205,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
     ("FourArm-v0", {}, {"env_id": "FourArm-v0", "update": "learned"}, "update"),
     ("FourArm-v0", {}, {"env_id": "FourArm-v0", "device": "imperfect"}, "device"),
     ("MZ-v0", {"phase_range": "half"}, {"env_id": "MZ-v0", "phase_range": "full"}, "phase_range"),
-    ("FourArm-v0", {}, {"env_id": "FourArm-v0", "observation": "log"}, "observation"),
+    ("FourArm-v0", {"observation": "raw"}, {"env_id": "FourArm-v0", "observation": "log"}, "observation"),
     ("FourArm-v0", {"observation": "log"}, {"observation": "raw"}, "observation"),
     ("FourArm-v0", {"action": "relative"}, {"env_id": "FourArm-v0", "action": "absolute"}, "action"),
     ("interferometer_gym:FourArm-v0", {}, {"env_id": "interferometer_gym:MZ-v0"}, "env_id"),
@@ -220,6 +221,28 @@ def test_evaluator_takes_the_gym_make_id_and_any_reward_mode():
                           reward="log_trace")
     results = evaluate(agent, "interferometer_gym:FourArm-v0", {"n_particles": 16}, "core", **TINY)
     assert results["env"] == "FourArm-v0"
+
+
+class RelativeAgent(TrackingAgent):
+    """Acts in the log observation and relative action modes: always the offset +1 std."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        assert np.asarray(obs)[..., 4].min() < 0  # log sd(phi1): the raw layout has the variance there
+        return np.ones((len(obs), 3), dtype=np.float32), state
+
+
+def test_the_evaluator_builds_the_env_in_the_modes_the_agent_acts_in():
+    modes = {"observation": "log", "action": "relative"}
+    agent = RelativeAgent(env_id="FourArm-v0", reward="log_trace", **modes)
+    assert agent_env_kwargs(agent, "FourArm-v0", {"n_particles": 16}) == {"n_particles": 16, **modes}
+    results = evaluate(agent, "FourArm-v0", {"n_particles": 16}, "core", **TINY)
+    assert results["variant"]["env_kwargs"] == {"n_particles": 16, **modes}
+    assert results == evaluate(agent, "FourArm-v0", {"n_particles": 16, **modes}, "core", **TINY) | {
+        "wall_time_s": results["wall_time_s"]}
+    default_modes = TrackingAgent(env_id="FourArm-v0", observation="raw", action="absolute")
+    assert agent_env_kwargs(default_modes, "FourArm-v0", {}) == {}  # the env's defaults are not spelled out
+    with pytest.raises(ValueError, match="observation: trained for 'log', evaluated on 'raw'"):
+        evaluate(agent, "FourArm-v0", {"n_particles": 16, "observation": "raw"}, "core", **TINY)
 
 
 def test_evaluate_rejects_bad_protocol_sizes():

@@ -65,10 +65,12 @@ def test_the_warning_fires_when_the_metadata_names_another_env(sb3_run, tmp_path
     assert "UserWarning" in result.stderr and "n_probes=10 (evaluated: 5)" in result.stderr
     with pytest.warns(UserWarning, match=r"observation='log' \(evaluated: 'raw'\).*action='relative' "
                                          r"\(evaluated: 'absolute'\)"):
-        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {"update": "likelihood"}, {}, n_probes=10)
+        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {"update": "likelihood"},
+                               {"observation": "raw", "action": "absolute"}, n_probes=10)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {}, MODES, n_probes=10)
+        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {}, {}, n_probes=10)  # its modes are used
 
 
 def test_mismatch_warning_compares_variant_probes_and_modes():

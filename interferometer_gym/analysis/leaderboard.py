@@ -24,6 +24,7 @@ from ..evaluation import (
     PROTOCOLS,
     SUMMARY_PROBES,
     VARIANT_FIELDS,
+    agent_env_kwargs,
     describe_variant,
     evaluate,
     jsonable,
@@ -219,7 +220,7 @@ def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
     except ValueError as err:
         print(f"re-evaluate: {err}")
         return True
-    described = describe_variant(env_id, variant)
+    described = describe_variant(env_id, agent_env_kwargs(agent, env_id, variant))  # as evaluate() records it
     return (results["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {})
             or any(results["variant"][k] != described[k] for k in VARIANT_FIELDS))
 

@@ -33,6 +33,7 @@ from ..evaluation import (
     EVALUATION_SEED,
     PROTOCOLS,
     SUMMARY_PROBES,
+    agent_env_kwargs,
     check_agent_variant,
     describe_variant,
     jsonable,
@@ -105,7 +106,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
                 protocol: str = "core", n_truths: int | None = None, repetitions: int | None = None,
                 reference_particles: int = 20_000, seed: int = EVALUATION_SEED) -> dict[str, Any]:
     """The four numbers of the module docstring at N = 10, 30, 100 (each over the bound), as a dict."""
-    env_kwargs = dict(env_kwargs or {})
+    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in
     described = describe_variant(env_id, {**variant, **env_kwargs})
     if described["device"] != "ideal":
         raise ValueError(f"the loss budget needs a device with a known model (device='ideal'), "
