@@ -165,7 +165,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
         parser.add_argument("--" + name.replace("_", "-"), type=kind, default=getattr(defaults, name), help=f"{name}")
     ns = parser.parse_args(argv)
     args = Args(**{k: v for k, v in vars(ns).items()})
-    given = {name for name in vars(ns) if getattr(args, name) != getattr(defaults, name)}  # on the command line
+    # the flags on the command line, also one given its default value: argparse sets a default only where the
+    # namespace has no value yet, so a namespace of placeholders keeps the flags that were not given
+    unset = object()
+    placeholders = argparse.Namespace(**dict.fromkeys(vars(ns), unset))
+    given = {name for name, value in vars(parser.parse_args(argv, placeholders)).items() if value is not unset}
     if args.preset is not None:
         if args.agent not in PRESETS[args.preset]:
             parser.error(f"--preset {args.preset} has no recipe for --agent {args.agent}")

@@ -80,6 +80,9 @@ def test_presets_fill_defaults_and_the_command_line_wins():
     public = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--quick"])
     assert public.vec_env == "make_vec_env" and json.loads(public.env_kwargs)["action"] == "relative"
     assert public.budget == train.QUICK["budget"]  # --quick's sizes win over the preset's
+    default_value = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--budget",
+                                      str(train.Args(agent="ppo", out="x").budget)])
+    assert default_value.budget == train.Args(agent="ppo", out="x").budget  # given, though it is the default
     cem = train.parse_args(["--agent", "cem", "--preset", "shipped", "--out", "x"])
     assert (cem.episodes, cem.budget) == (48, 14_400_000)
 
