@@ -102,8 +102,9 @@ def agent_rollout(env_id: str, kwargs: dict[str, Any], name: str) -> np.ndarray:
     from interferometer_gym.evaluation import EVALUATION_SEED, protocol_truths, rollout_info
 
     gym_id = f"interferometer_gym:{env_id}"
-    if name in ("cem", "ppo"):
-        agent = baselines.load_agent(name, env_id=env_id, **kwargs)
+    if name in ("cem", "ppo"):  # the variant names the shipped agent; the results' other env kwargs (modes) do not
+        variant = {k: v for k, v in kwargs.items() if k in ("update", "device", "phase_range")}
+        agent = baselines.load_agent(name, env_id=env_id, **variant)
     else:
         agent = baselines.make_agent(name, gym.make(gym_id, **kwargs), seed=0)
     phase_range = kwargs.get("phase_range")
