@@ -14,9 +14,11 @@ from hypothesis import strategies as st
 import interferometer_gym  # noqa: F401  (registers the ids)
 from baselines import load_agent, make_agent
 from baselines.bayes_design import BayesRiskAgent, InfoGainAgent, structured_controls
+from interferometer_gym.calibration import GridSpec
 from interferometer_gym.design import expected_posterior_trace, information_gain
 from interferometer_gym.envs.variants import FAMILIES
 from interferometer_gym.evaluation import rollout_info
+from interferometer_gym.learned import TableLikelihood
 from interferometer_gym.likelihoods import LikelihoodProxy, ModelLikelihood
 from interferometer_gym.physics import FourArmInterferometer, MachZehnder
 from interferometer_gym.qinfer_adapter import QInferFourArmModel, QInferMZModel, qinfer_updater
@@ -82,7 +84,7 @@ def test_compiled_outcome_probabilities_equal_the_model_and_the_default(model):
         proxy.outcome_probabilities(particles, controls, out=np.empty(probs.shape, np.float32))
 
 
-def test_default_outcome_probabilities_normalise_a_table_proxy():
+def test_table_outcome_probabilities_normalise_the_shipped_posterior():
     env = gym.make("FourArm-v0", update="learned")
     proxy = env.unwrapped.variant.proxy
     rng = np.random.default_rng(1)
@@ -93,6 +95,26 @@ def test_default_outcome_probabilities_normalise_a_table_proxy():
     raw = proxy(particles + controls[:, 2:3], np.array([5]))  # the table read at one candidate, one outcome
     totals = sum(proxy(particles + controls[:, 2:3], np.array([d])) for d in range(10))
     np.testing.assert_allclose(probs[0, 2, 5], (raw / totals)[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("interpolation", ["nearest", "linear"])
+@pytest.mark.parametrize(("k", "periodic"), [(3, True), (1, True), (2, False)])
+def test_compiled_table_outcome_probabilities_equal_the_default(interpolation, k, periodic):
+    grid = GridSpec(k, 6, -np.pi, np.pi, periodic)
+    rng = np.random.default_rng(k)
+    table = rng.random((4, grid.n_points)) ** 2
+    table[:, : grid.n_points // 3] = 0.0  # settings where every outcome reads 0 give 0
+    proxy = TableLikelihood(table, grid, interpolation)
+    particles = rng.uniform(-4.0, 4.0, (3, 50, k))  # beyond a non-periodic grid's ends too
+    controls = rng.uniform(-np.pi, 0.0, (3, 7, k))
+    default = LikelihoodProxy.outcome_probabilities(proxy, particles, controls)  # per candidate and outcome
+    assert np.any(default.sum(axis=2) == 0) and np.any(default.sum(axis=2) > 0)
+    buffer = np.empty_like(default)
+    assert proxy.outcome_probabilities(particles, controls, out=buffer) is buffer
+    np.testing.assert_allclose(buffer, default, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(proxy.outcome_probabilities(particles[1:2], controls[1:2]), buffer[1:2])  # row alone
+    with pytest.raises(ValueError, match="controls must have shape"):
+        proxy.outcome_probabilities(particles, controls[:2])
 
 
 @pytest.mark.parametrize("update", ["surrogate", "device"])

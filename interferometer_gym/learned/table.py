@@ -23,11 +23,13 @@ zero for continuous controls); for particles anywhere else it is still the direc
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numba
 import numpy as np
 
 from ..calibration import GridSpec
-from ..likelihoods import LikelihoodProxy, use_parallel
+from ..likelihoods import LikelihoodProxy, check_candidate_shapes, output_array, use_parallel
 
 __all__ = ["INTERPOLATIONS", "TableLikelihood", "grid_points_in_box"]
 
@@ -131,6 +133,85 @@ def _parallel(pos, shift, outcomes, table, n, periodic, linear, out):  # pragma:
         _row(pos[b], shift[b], table[outcomes[b]], n, periodic, linear, out[b])
 
 
+# Every outcome at candidate controls (TableLikelihood.outcome_probabilities): the grid lookup of a setting is
+# made once and serves all D outcomes, read from the outcome-minor table ``T^T[j, d]``. The helpers are
+# inlined into the loop over particles (a call per particle, with its array views, costs twice the lookup).
+@numba.njit(inline="always")
+def _nearest_point(pos, m, shifts, j, n, periodic):  # pragma: no cover
+    """The flat index of the grid point nearest to ``pos[m] + shifts[j]`` (grid units), as :func:`_nearest_row`."""
+    flat = 0
+    for a in range(pos.shape[1]):
+        i = int(np.floor(pos[m, a] + shifts[j, a] + 0.5))
+        i = i % n if periodic else min(max(i, 0), n - 1)
+        flat = flat * n + i
+    return flat
+
+
+@numba.njit(inline="always")
+def _linear_corners(pos, m, shifts, j, n, periodic, base, frac, flats, weights):  # pragma: no cover
+    """The ``2^k`` grid points around ``pos[m] + shifts[j]`` and their weights, in the order of
+    :func:`_linear_row`."""
+    k = pos.shape[1]
+    for a in range(k):
+        u = pos[m, a] + shifts[j, a]
+        if not periodic:
+            u = min(max(u, 0.0), n - 1.0)
+        i = int(np.floor(u))
+        if not periodic and i > n - 2:
+            i = n - 2
+        base[a], frac[a] = i, u - i
+    for corner in range(1 << k):
+        weight, flat = 1.0, 0
+        for a in range(k):
+            bit = (corner >> (k - 1 - a)) & 1
+            i = base[a] + bit
+            if periodic:
+                i = i % n
+            weight *= frac[a] if bit else 1.0 - frac[a]
+            flat = flat * n + i
+        flats[corner], weights[corner] = flat, weight
+
+
+@numba.njit(cache=True)
+def _candidates_row(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+    """``out[j, d, m]``: outcome ``d``'s value at ``pos[m] + shifts[j]``, normalised over the outcomes
+    (0 where they sum to 0)."""
+    n_particles, k = pos.shape
+    n_outcomes = table_t.shape[1]
+    values = np.empty(n_outcomes)
+    base, frac = np.empty(k, dtype=np.int64), np.empty(k)
+    flats, weights = np.empty(1 << k, dtype=np.int64), np.empty(1 << k)
+    for j in range(shifts.shape[0]):
+        for m in range(n_particles):
+            if linear:
+                _linear_corners(pos, m, shifts, j, n, periodic, base, frac, flats, weights)
+                values[:] = 0.0
+                for c in range(1 << k):
+                    for d in range(n_outcomes):
+                        values[d] += weights[c] * table_t[flats[c], d]
+            else:
+                flat = _nearest_point(pos, m, shifts, j, n, periodic)
+                for d in range(n_outcomes):
+                    values[d] = table_t[flat, d]
+            total = 0.0
+            for d in range(n_outcomes):
+                total += values[d]
+            for d in range(n_outcomes):
+                out[j, d, m] = values[d] / total if total > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _candidates_serial(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+    for b in range(pos.shape[0]):
+        _candidates_row(pos[b], shifts[b], table_t, n, periodic, linear, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _candidates_parallel(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+    for b in numba.prange(pos.shape[0]):
+        _candidates_row(pos[b], shifts[b], table_t, n, periodic, linear, out[b])
+
+
 class TableLikelihood(LikelihoodProxy):
     """A likelihood proxy read from a table ``T[d, j]`` over a regular grid (see the module docstring).
 
@@ -183,6 +264,23 @@ class TableLikelihood(LikelihoodProxy):
         kernel = _parallel if use_parallel(out.size) else _serial
         kernel(pos, shift, outcomes, self.table, self.grid.points_per_axis, self.grid.periodic,
                self.interpolation == "linear", out)
+        return out
+
+    @cached_property
+    def table_by_point(self) -> np.ndarray:
+        """The table outcome-minor, ``(M, D)``: the D values of a grid point in one cache line."""
+        return np.ascontiguousarray(self.table.T)
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
+        """As :meth:`LikelihoodProxy.outcome_probabilities` (normalised over the outcomes, all-zero settings
+        give 0), compiled: one grid lookup per particle and candidate serves every outcome."""
+        particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
+        n_envs, n_particles = particles.shape[:2]
+        out = output_array(out, (n_envs, controls.shape[1], self.n_outcomes, n_particles))
+        kernel = _candidates_parallel if use_parallel(n_envs * controls.shape[1] * n_particles) else _candidates_serial
+        kernel(self.prepare(particles), np.ascontiguousarray(controls / self.grid.step), self.table_by_point,
+               self.grid.points_per_axis, self.grid.periodic, self.interpolation == "linear", out)
         return out
 
     def __repr__(self) -> str:
