@@ -64,20 +64,24 @@ def grid_points_in_box(grid: GridSpec, low: np.ndarray, high: np.ndarray) -> np.
     return np.stack([m.ravel() for m in mesh], axis=-1)
 
 
+# Inlined into every loop over particles (a call per particle, with its array views, would cost as much as
+# the lookup itself).
+@numba.njit(inline="always")
+def _nearest_point(pos, m, shift, n, periodic):  # pragma: no cover
+    """The flat index of the grid point nearest to ``pos[m] + shift`` (grid units)."""
+    flat = 0
+    for a in range(pos.shape[1]):
+        i = int(np.floor(pos[m, a] + shift[a] + 0.5))
+        i = i % n if periodic else min(max(i, 0), n - 1)
+        flat = flat * n + i
+    return flat
+
+
 @numba.njit(cache=True)
 def _nearest_row(pos, shift, row, n, periodic, out):  # pragma: no cover
     """``row`` at the grid point nearest to ``pos[m] + shift`` for each particle ``m``."""
-    n_particles, k = pos.shape
-    for m in range(n_particles):
-        flat = 0
-        for a in range(k):
-            i = int(np.floor(pos[m, a] + shift[a] + 0.5))
-            if periodic:
-                i = i % n
-            else:
-                i = min(max(i, 0), n - 1)
-            flat = flat * n + i
-        out[m] = row[flat]
+    for m in range(pos.shape[0]):
+        out[m] = row[_nearest_point(pos, m, shift, n, periodic)]
 
 
 @numba.njit(cache=True)
@@ -134,82 +138,41 @@ def _parallel(pos, shift, outcomes, table, n, periodic, linear, out):  # pragma:
 
 
 # Every outcome at candidate controls (TableLikelihood.outcome_probabilities): the grid lookup of a setting is
-# made once and serves all D outcomes, read from the outcome-minor table ``T^T[j, d]``. The helpers are
-# inlined into the loop over particles (a call per particle, with its array views, costs twice the lookup).
-@numba.njit(inline="always")
-def _nearest_point(pos, m, shifts, j, n, periodic):  # pragma: no cover
-    """The flat index of the grid point nearest to ``pos[m] + shifts[j]`` (grid units), as :func:`_nearest_row`."""
-    flat = 0
-    for a in range(pos.shape[1]):
-        i = int(np.floor(pos[m, a] + shifts[j, a] + 0.5))
-        i = i % n if periodic else min(max(i, 0), n - 1)
-        flat = flat * n + i
-    return flat
-
-
-@numba.njit(inline="always")
-def _linear_corners(pos, m, shifts, j, n, periodic, base, frac, flats, weights):  # pragma: no cover
-    """The ``2^k`` grid points around ``pos[m] + shifts[j]`` and their weights, in the order of
-    :func:`_linear_row`."""
-    k = pos.shape[1]
-    for a in range(k):
-        u = pos[m, a] + shifts[j, a]
-        if not periodic:
-            u = min(max(u, 0.0), n - 1.0)
-        i = int(np.floor(u))
-        if not periodic and i > n - 2:
-            i = n - 2
-        base[a], frac[a] = i, u - i
-    for corner in range(1 << k):
-        weight, flat = 1.0, 0
-        for a in range(k):
-            bit = (corner >> (k - 1 - a)) & 1
-            i = base[a] + bit
-            if periodic:
-                i = i % n
-            weight *= frac[a] if bit else 1.0 - frac[a]
-            flat = flat * n + i
-        flats[corner], weights[corner] = flat, weight
-
-
+# made once and serves all D outcomes, read from the outcome-minor table ``T^T[j, d]``.
 @numba.njit(cache=True)
-def _candidates_row(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+def _candidates_row(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
     """``out[j, d, m]``: outcome ``d``'s value at ``pos[m] + shifts[j]``, normalised over the outcomes
-    (0 where they sum to 0)."""
-    n_particles, k = pos.shape
-    n_outcomes = table_t.shape[1]
-    values = np.empty(n_outcomes)
-    base, frac = np.empty(k, dtype=np.int64), np.empty(k)
-    flats, weights = np.empty(1 << k, dtype=np.int64), np.empty(1 << k)
+    (0 where they sum to 0). ``"nearest"`` makes one lookup for all outcomes; ``"linear"`` interpolates
+    each outcome's row."""
+    n_particles = pos.shape[0]
+    n_outcomes = table.shape[0]
     for j in range(shifts.shape[0]):
-        for m in range(n_particles):
-            if linear:
-                _linear_corners(pos, m, shifts, j, n, periodic, base, frac, flats, weights)
-                values[:] = 0.0
-                for c in range(1 << k):
-                    for d in range(n_outcomes):
-                        values[d] += weights[c] * table_t[flats[c], d]
-            else:
-                flat = _nearest_point(pos, m, shifts, j, n, periodic)
+        if linear:
+            for d in range(n_outcomes):
+                _linear_row(pos, shifts[j], table[d], n, periodic, out[j, d])
+        else:
+            for m in range(n_particles):
+                flat = _nearest_point(pos, m, shifts[j], n, periodic)
                 for d in range(n_outcomes):
-                    values[d] = table_t[flat, d]
+                    out[j, d, m] = table_t[flat, d]
+        for m in range(n_particles):
             total = 0.0
             for d in range(n_outcomes):
-                total += values[d]
+                total += out[j, d, m]
             for d in range(n_outcomes):
-                out[j, d, m] = values[d] / total if total > 0.0 else 0.0
+                out[j, d, m] = out[j, d, m] / total if total > 0.0 else 0.0
 
 
 @numba.njit(cache=True)
-def _candidates_serial(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+def _candidates_serial(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
     for b in range(pos.shape[0]):
-        _candidates_row(pos[b], shifts[b], table_t, n, periodic, linear, out[b])
+        _candidates_row(pos[b], shifts[b], table, table_t, n, periodic, linear, out[b])
 
 
 @numba.njit(parallel=True, cache=True)
-def _candidates_parallel(pos, shifts, table_t, n, periodic, linear, out):  # pragma: no cover
+def _candidates_parallel(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
     for b in numba.prange(pos.shape[0]):
-        _candidates_row(pos[b], shifts[b], table_t, n, periodic, linear, out[b])
+        _candidates_row(pos[b], shifts[b], table, table_t, n, periodic, linear, out[b])
 
 
 class TableLikelihood(LikelihoodProxy):
@@ -279,8 +242,9 @@ class TableLikelihood(LikelihoodProxy):
         n_envs, n_particles = particles.shape[:2]
         out = output_array(out, (n_envs, controls.shape[1], self.n_outcomes, n_particles))
         kernel = _candidates_parallel if use_parallel(n_envs * controls.shape[1] * n_particles) else _candidates_serial
-        kernel(self.prepare(particles), np.ascontiguousarray(controls / self.grid.step), self.table_by_point,
-               self.grid.points_per_axis, self.grid.periodic, self.interpolation == "linear", out)
+        shifts = np.ascontiguousarray(controls / self.grid.step)
+        kernel(self.prepare(particles), shifts, self.table, self.table_by_point, self.grid.points_per_axis,
+               self.grid.periodic, self.interpolation == "linear", out)
         return out
 
     def __repr__(self) -> str:
