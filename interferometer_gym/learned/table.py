@@ -23,11 +23,13 @@ zero for continuous controls); for particles anywhere else it is still the direc
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numba
 import numpy as np
 
 from ..calibration import GridSpec
-from ..likelihoods import LikelihoodProxy, use_parallel
+from ..likelihoods import LikelihoodProxy, check_candidate_shapes, output_array, use_parallel
 
 __all__ = ["INTERPOLATIONS", "TableLikelihood", "grid_points_in_box"]
 
@@ -73,20 +75,24 @@ def _wrap(i, n):  # pragma: no cover
     return i
 
 
+# Inlined into every loop over particles (a call per particle, with its array views, would cost as much as
+# the lookup itself).
+@numba.njit(inline="always")
+def _nearest_point(pos, m, shift, n, periodic):  # pragma: no cover
+    """The flat index of the grid point nearest to ``pos[m] + shift`` (grid units)."""
+    flat = 0
+    for a in range(pos.shape[1]):
+        i = int(np.floor(pos[m, a] + shift[a] + 0.5))
+        i = _wrap(i, n) if periodic else min(max(i, 0), n - 1)
+        flat = flat * n + i
+    return flat
+
+
 @numba.njit(cache=True)
 def _nearest_row(pos, shift, row, n, periodic, out):  # pragma: no cover
     """``row`` at the grid point nearest to ``pos[m] + shift`` for each particle ``m``."""
-    n_particles, k = pos.shape
-    for m in range(n_particles):
-        flat = 0
-        for a in range(k):
-            i = int(np.floor(pos[m, a] + shift[a] + 0.5))
-            if periodic:
-                i = _wrap(i, n)
-            else:
-                i = min(max(i, 0), n - 1)
-            flat = flat * n + i
-        out[m] = row[flat]
+    for m in range(pos.shape[0]):
+        out[m] = row[_nearest_point(pos, m, shift, n, periodic)]
 
 
 @numba.njit(cache=True)
@@ -142,6 +148,44 @@ def _parallel(pos, shift, outcomes, table, n, periodic, linear, out):  # pragma:
         _row(pos[b], shift[b], table[outcomes[b]], n, periodic, linear, out[b])
 
 
+# Every outcome at candidate controls (TableLikelihood.outcome_probabilities): the grid lookup of a setting is
+# made once and serves all D outcomes, read from the outcome-minor table ``T^T[j, d]``.
+@numba.njit(cache=True)
+def _candidates_row(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
+    """``out[j, d, m]``: outcome ``d``'s value at ``pos[m] + shifts[j]``, normalised over the outcomes
+    (0 where they sum to 0). ``"nearest"`` makes one lookup for all outcomes; ``"linear"`` interpolates
+    each outcome's row."""
+    n_particles = pos.shape[0]
+    n_outcomes = table.shape[0]
+    for j in range(shifts.shape[0]):
+        if linear:
+            for d in range(n_outcomes):
+                _linear_row(pos, shifts[j], table[d], n, periodic, out[j, d])
+        else:
+            for m in range(n_particles):
+                flat = _nearest_point(pos, m, shifts[j], n, periodic)
+                for d in range(n_outcomes):
+                    out[j, d, m] = table_t[flat, d]
+        for m in range(n_particles):
+            total = 0.0
+            for d in range(n_outcomes):
+                total += out[j, d, m]
+            for d in range(n_outcomes):
+                out[j, d, m] = out[j, d, m] / total if total > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _candidates_serial(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
+    for b in range(pos.shape[0]):
+        _candidates_row(pos[b], shifts[b], table, table_t, n, periodic, linear, out[b])
+
+
+@numba.njit(parallel=True, cache=True)
+def _candidates_parallel(pos, shifts, table, table_t, n, periodic, linear, out):  # pragma: no cover
+    for b in numba.prange(pos.shape[0]):
+        _candidates_row(pos[b], shifts[b], table, table_t, n, periodic, linear, out[b])
+
+
 class TableLikelihood(LikelihoodProxy):
     """A likelihood proxy read from a table ``T[d, j]`` over a regular grid (see the module docstring).
 
@@ -194,6 +238,24 @@ class TableLikelihood(LikelihoodProxy):
         kernel = _parallel if use_parallel(out.size) else _serial
         kernel(pos, shift, outcomes, self.table, self.grid.points_per_axis, self.grid.periodic,
                self.interpolation == "linear", out)
+        return out
+
+    @cached_property
+    def table_by_point(self) -> np.ndarray:
+        """The table outcome-minor, ``(M, D)``: the D values of a grid point in one cache line."""
+        return np.ascontiguousarray(self.table.T)
+
+    def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
+                              out: np.ndarray | None = None) -> np.ndarray:
+        """As :meth:`LikelihoodProxy.outcome_probabilities` (normalised over the outcomes, all-zero settings
+        give 0), compiled: one grid lookup per particle and candidate serves every outcome."""
+        particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
+        n_envs, n_particles = particles.shape[:2]
+        out = output_array(out, (n_envs, controls.shape[1], self.n_outcomes, n_particles))
+        kernel = _candidates_parallel if use_parallel(n_envs * controls.shape[1] * n_particles) else _candidates_serial
+        shifts = np.ascontiguousarray(controls / self.grid.step)
+        kernel(self.prepare(particles), shifts, self.table, self.table_by_point, self.grid.points_per_axis,
+               self.grid.periodic, self.interpolation == "linear", out)
         return out
 
     def __repr__(self) -> str:
