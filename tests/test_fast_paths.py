@@ -193,6 +193,25 @@ def test_table_fisher_information_interpolates_the_networks(table):
     assert np.linalg.eigvalsh(fisher).min() > -1e-9
 
 
+@pytest.mark.parametrize(("env_id", "kwargs", "proxy"), [
+    ("interferometer_gym:FourArm-v0", {}, "TabulatedSurrogate"),
+    ("interferometer_gym:MZ-v0", {"phase_range": "full"}, "TabulatedSurrogate"),
+    ("interferometer_gym:MZ-v0", {"phase_range": "half"}, "SurrogateLikelihood"),  # a non-periodic grid
+    ("interferometer_gym:FourArm-v0", {"update_options": {"evaluation": "network"}}, "SurrogateLikelihood"),
+])
+def test_surrogate_reads_its_table_by_default_where_the_grid_is_periodic(env_id, kwargs, proxy):
+    env = gym.make(env_id, update="surrogate", n_particles=50, **kwargs)
+    assert type(env.unwrapped.variant.proxy).__name__ == proxy
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+
+
+def test_a_table_is_refused_by_name_on_a_non_periodic_grid():
+    with pytest.raises(ValueError, match="periodic"):
+        gym.make("interferometer_gym:MZ-v0", update="surrogate", phase_range="half",
+                 update_options={"evaluation": "table"})
+
+
 def test_table_refuses_what_it_cannot_tabulate():
     with pytest.raises(ValueError, match="periodic"):
         TabulatedSurrogate(load_shipped_surrogate("mz-half-ideal"))

@@ -92,8 +92,8 @@ class FourArmEnv(InterferometerEnv):
       likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
       trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
       "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
-      smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine periodic grid
-      (``update_options={"evaluation": "network"}`` evaluates the network itself); ``"device"``: the
+      smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine grid when the
+      calibration grid is periodic (``update_options={"evaluation": "network"}``: the network itself); ``"device"``: the
       device's own likelihood (an oracle for simulated devices). ``learned`` and ``frequency`` use the
       calibration grid points in the box as fixed particles (passing a particle kwarg is an error).
       Defaults come from the calibration data and networks shipped in the package; see
@@ -109,8 +109,8 @@ class FourArmEnv(InterferometerEnv):
 
     ## Version History
     - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
-      particle; it now reads the network's table by default (``update_options={"evaluation": "network"}``
-      for the network).
+      particle; on a periodic calibration grid it now reads the network's table by default
+      (``update_options={"evaluation": "network"}`` for the network).
     """
 
     family_name = "FourArm"

@@ -32,9 +32,10 @@ resampling).
 5. otherwise ``ValueError`` (e.g. an unshipped device object: collect a grid from it with
    :func:`~interferometer_gym.calibration.collect` and pass it as ``update_options={"data": ...}``).
 
-``update="surrogate"`` takes ``evaluation``: ``"table"`` (default: the network tabulated on a fine
-periodic grid and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`)
-or ``"network"`` (the network at every particle).
+``update="surrogate"`` takes ``evaluation``: ``"table"`` (the network tabulated on a fine periodic grid
+and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`; the default for
+a surrogate trained on a periodic grid) or ``"network"`` (the network at every particle; the default
+otherwise, e.g. MZ on ``[0, pi]``).
 Other options: ``interpolation`` (``"nearest"``, the paper, or ``"linear"``) for ``learned`` and
 ``frequency``; ``smoothing`` (additive alpha, default 0 = raw) for ``frequency``.
 Loading is cached per process (:func:`functools.lru_cache`), so constructing envs stays cheap.
@@ -145,9 +146,10 @@ def load_shipped_surrogate(name: str) -> SurrogateLikelihood:
     return SurrogateLikelihood.load(shipped_file(name, "surrogate"), family=_shipped_family(name))
 
 
-#: ``update_options["evaluation"]`` of ``update="surrogate"``: the network's table (default;
-#: :mod:`~interferometer_gym.learned.surrogate_table`: about 30x the network's env steps per second on FourArm,
-#: with the network's accuracy) or the network itself.
+#: ``update_options["evaluation"]`` of ``update="surrogate"``: the network's table
+#: (:mod:`~interferometer_gym.learned.surrogate_table`: about 30x the network's env steps per second on FourArm,
+#: with the network's accuracy) or the network itself. The default is the table for a surrogate trained on
+#: a periodic grid and the network otherwise (a table needs a periodic function of the settings).
 SURROGATE_EVALUATIONS = ("table", "network")
 
 
@@ -315,10 +317,11 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
                            n_particles: int, resample: bool | None) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
-    evaluation = check_choice("surrogate evaluation", options.get("evaluation", SURROGATE_EVALUATIONS[0]),
-                              SURROGATE_EVALUATIONS)
+    if "evaluation" in options:
+        check_choice("surrogate evaluation", options["evaluation"], SURROGATE_EVALUATIONS)
     source, surrogate = _network(family, device, options, "surrogate", SurrogateLikelihood, load_shipped_surrogate,
                                  "surrogate")
+    evaluation = options.get("evaluation", "table" if surrogate.features.periodic else "network")
     proxy = surrogate if evaluation == "network" else tabulated(surrogate)
     n_particles, fixed, resample = particle_layout(family, particles, n_particles, resample)
     info = {"source": source, "surrogate": repr(surrogate), "evaluation": evaluation}

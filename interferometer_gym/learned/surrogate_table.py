@@ -13,8 +13,8 @@ the imperfect chip (network 0.0194) and 0.0159 on the ideal device (network 0.01
 0.004 to 0.006 from the network itself. MZ tables have 1024 points.
 
 The network's Fisher information (for Fisher-greedy) is tabulated on the same grid and interpolated
-alike. ``update="surrogate"`` reads the table by default; ``update_options={"evaluation": "network"}``
-evaluates the network itself.
+alike. ``update="surrogate"`` reads the table by default when its surrogate is periodic;
+``update_options={"evaluation": "network"}`` evaluates the network itself.
 """
 
 from __future__ import annotations
