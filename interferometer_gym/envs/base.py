@@ -18,7 +18,7 @@ from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
 from .engine import REWARDS_CARD, TRUTH_MARGIN_CARD, EstimationEngine, observation_bounds
-from .variants import make_variant
+from .variants import UPDATE_CARD, make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
            "vector_section"]
@@ -52,10 +52,11 @@ class _Spaces:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
-        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`."""
+        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`,
+        ``{update}`` :data:`~.variants.UPDATE_CARD`."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
-                                     ("{truth_margin}", TRUTH_MARGIN_CARD)):
+                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD)):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 

@@ -88,19 +88,7 @@ class FourArmEnv(InterferometerEnv):
       for training).
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
-    - ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
-      likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
-      trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
-      "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
-      smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine grid when the
-      calibration grid is periodic (``update_options={"evaluation": "network"}``: the network itself); ``"device"``: the
-      device's own likelihood (an oracle for simulated devices). ``learned`` and ``frequency`` use the
-      calibration grid points in the box as fixed particles (passing a particle kwarg is an error).
-      Defaults come from the calibration data and networks shipped in the package; see
-      ``interferometer_gym.learned.builders``.
-    - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
-      simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
-      ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
+    {update}
     - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
       grid of cell centres, ``n_particles`` a cube), ``resample`` (None: Liu-West for random
       particles, off for a grid).

@@ -22,8 +22,25 @@ from ..likelihoods import ModelLikelihood
 from ..validation import check_choice, check_float, check_mapping
 from ..variant import Variant, particle_layout
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "Family", "Variant", "env_kwargs_taken", "make_variant",
-           "named_device"]
+#: The ``update`` and ``device`` kwargs of the preset env cards (``{update}`` in a card, filled by
+#: ``envs.base``): the update variants and named devices are this module's tables.
+UPDATE_CARD = """- ``update`` (``"likelihood"``): how the belief is updated. ``"likelihood"``: the ideal model's
+  likelihood (mismatched when the device is not ideal); ``"learned"``: the paper's NN posterior
+  trained on a calibration grid; ``"frequency"``: the grid's outcome frequencies (paper's
+  "approx", ``update_options={"smoothing": alpha}`` for additive smoothing); ``"surrogate"``: a
+  smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine grid when the
+  calibration grid is periodic (``update_options={"evaluation": "network"}``: the network itself);
+  ``"device"``: the device's own likelihood (an oracle for simulated devices). ``learned`` and
+  ``frequency`` use the calibration grid points in the box as fixed particles (passing a particle kwarg
+  is an error). Defaults come from the calibration data and networks shipped in the package; see
+  ``interferometer_gym.learned.builders``.
+- ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
+  simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
+  ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
+"""
+
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "UPDATE_CARD", "Family", "Variant", "env_kwargs_taken",
+           "make_variant", "named_device"]
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:
