@@ -48,7 +48,11 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from interferometer_gym.design import expected_posterior_trace, information_gain
+from interferometer_gym.design import (
+    expected_posterior_trace,
+    expected_posterior_trace_from_amplitudes,
+    information_gain,
+)
 
 from .agents import (
     Agent,
@@ -139,34 +143,44 @@ class CloudDesignAgent(Agent):
         n_envs, n_particles = belief.weights.shape
         per_row = (controls.shape[1], belief.proxy.n_outcomes, n_particles)
         chunk = min(n_envs, max(1, CHUNK_VALUES // int(np.prod(per_row))))
-        if self._buffers is None or self._buffers[0].shape != (chunk, *per_row):
-            # reused every probe: fresh megabytes per call cost more in page faults than the kernels
-            self._buffers = (np.empty((chunk, *per_row)), np.empty((chunk, *per_row)))
         out = np.empty(controls.shape[:2])
         for start in range(0, n_envs, chunk):
             rows = slice(start, min(start + chunk, n_envs))
-            size = rows.stop - rows.start
             particles, weights = belief.particles[rows], belief.weights[rows]
-            probs = belief.proxy.outcome_probabilities(particles, controls[rows], out=self._buffers[0][:size])
-            one_step = self.score_chunk(probs, weights, particles)
-            out[rows] = one_step if self.lookahead == 1 else self._two_step(probs, weights, particles, one_step)
+            one_step = self.score_chunk(belief.proxy, particles, weights, controls[rows])
+            out[rows] = one_step if self.lookahead == 1 else self._two_step(belief.proxy, particles, weights,
+                                                                            controls[rows], one_step)
         return out
 
-    def score_chunk(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray) -> np.ndarray:
-        """The utility of one chunk of rows (``probs`` ``(n, K, D, M)``, ``weights`` ``(n, M)`` or ``(n, R, M)``)."""
-        return self.utility(probs, weights, particles)
+    def buffers(self, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Two scratch arrays of at least ``shape``'s size, reused every probe: fresh megabytes per call cost
+        more in page faults than the kernels."""
+        size = int(np.prod(shape))
+        if self._buffers is None or self._buffers[0].size < size:
+            self._buffers = (np.empty(size), np.empty(size))
+        return self._buffers[0][:size].reshape(shape), self._buffers[1][:size].reshape(shape)
 
-    def _two_step(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray,
+    def probabilities(self, proxy: Any, particles: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """``P(d | x_m + c_j)`` ``(n, K, D, M)`` of one chunk of rows, in the first scratch buffer."""
+        shape = (particles.shape[0], controls.shape[1], proxy.n_outcomes, particles.shape[1])
+        return proxy.outcome_probabilities(particles, controls, out=self.buffers(shape)[0])
+
+    def score_chunk(self, proxy: Any, particles: np.ndarray, weights: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The utility ``(n, K)`` (or ``(n, R, K)`` for ``weights`` ``(n, R, M)``) of one chunk of rows."""
+        return self.utility(self.probabilities(proxy, particles, controls), weights, particles)
+
+    def _two_step(self, proxy: Any, particles: np.ndarray, weights: np.ndarray, controls: np.ndarray,
                   one_step: np.ndarray) -> np.ndarray:
         """Two-step Bayes risk of the best ``lookahead_candidates`` candidates; the others score ``inf``."""
-        n, _, _, n_particles = probs.shape
+        n, n_particles = weights.shape
         top = np.argsort(one_step, axis=1, kind="stable")[:, : self.lookahead_candidates]  # (n, L)
         rows = np.arange(n)[:, None]
-        joint = weights[:, None, None, :] * probs[rows, top]  # w_m P(d1 | x_m + c1), (n, L, D, M)
+        first = self.probabilities(proxy, particles, np.ascontiguousarray(controls[rows, top]))
+        joint = weights[:, None, None, :] * first  # w_m P(d1 | x_m + c1), (n, L, D, M)
         evidence = joint.sum(axis=-1)  # P(d1 | c1)
         posterior = np.where(evidence[..., None] > 0, joint / np.where(evidence > 0, evidence, 1.0)[..., None],
                              weights[:, None, None, :])
-        second = self.score_chunk(probs, posterior.reshape(n, -1, n_particles), particles)  # (n, L D, K)
+        second = self.score_chunk(proxy, particles, posterior.reshape(n, -1, n_particles), controls)  # (n, L D, K)
         best_second = second.min(axis=-1).reshape(evidence.shape)
         out = np.full(one_step.shape, np.inf)
         out[rows, top] = (evidence * best_second).sum(axis=-1)
@@ -203,11 +217,23 @@ class CloudDesignAgent(Agent):
 
 
 class BayesRiskAgent(CloudDesignAgent):
-    """Greedy in the expected posterior covariance trace after the next probe (QInfer's Bayes risk, ``Q = 1``)."""
+    """Greedy in the expected posterior covariance trace after the next probe (QInfer's Bayes risk, ``Q = 1``).
+
+    Where the proxy's probabilities are squared amplitudes (the ideal four-arm likelihood:
+    ``LikelihoodProxy.amplitude_factors``), the score comes from moment matrices of the cloud
+    (:func:`interferometer_gym.design.expected_posterior_trace_from_amplitudes`), equal to the
+    per-particle score to rounding and several times cheaper; otherwise from the probabilities.
+    """
 
     name = "bayes_risk"
     utility = staticmethod(expected_posterior_trace)
     maximise = False
+
+    def score_chunk(self, proxy: Any, particles: np.ndarray, weights: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        factors = proxy.amplitude_factors(particles, controls)
+        if factors is None:
+            return super().score_chunk(proxy, particles, weights, controls)
+        return expected_posterior_trace_from_amplitudes(*factors, weights, particles)
 
 
 class InfoGainAgent(CloudDesignAgent):
@@ -217,5 +243,6 @@ class InfoGainAgent(CloudDesignAgent):
     utility = staticmethod(information_gain)
     maximise = True
 
-    def score_chunk(self, probs: np.ndarray, weights: np.ndarray, particles: np.ndarray) -> np.ndarray:
-        return self.utility(probs, weights, particles, work=self._buffers[1][: probs.shape[0]])
+    def score_chunk(self, proxy: Any, particles: np.ndarray, weights: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        probs = self.probabilities(proxy, particles, controls)
+        return self.utility(probs, weights, particles, work=self.buffers(probs.shape)[1])

@@ -95,6 +95,18 @@ class LikelihoodProxy(ABC):
         out[np.broadcast_to(total == 0, out.shape)] = 0.0
         return out
 
+    def amplitude_factors(self, particles: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(features, gains)`` with ``P(d | particles[b, m] + controls[b, j]) = |sum_p gains[b, j, d, p]
+        features[b, p, m]|^2``, where the proxy's probabilities have that form; ``None`` otherwise (the default).
+
+        Complex ``features`` ``(B, P, M)`` depend on the particles alone and ``gains`` ``(B, K, D, P)``
+        on the candidates alone, so that a sum over a cloud's particles of a candidate's probabilities
+        reduces to ``P x P`` moment matrices formed once per cloud
+        (:func:`~interferometer_gym.design.expected_posterior_trace_from_amplitudes`). Arguments as for
+        :meth:`outcome_probabilities`.
+        """
+        return None
+
 
 def probabilities_at_candidates(probabilities: Any, particles: np.ndarray, controls: np.ndarray,
                                 n_phases: int, out: np.ndarray | None = None) -> np.ndarray:
@@ -351,6 +363,17 @@ def _phasor_products(theta, pr, pi):  # pragma: no cover
     pr[9], pi[9] = r3 * r3 - i3 * i3, 2.0 * r3 * i3
 
 
+@numba.njit(cache=True)
+def _fourarm_phasor_features(settings, out):  # pragma: no cover
+    """``out[b, p, n]`` = phasor product ``E_p`` (FOURARM_PHASOR_PAIRS order) of ``settings[b, n]``."""
+    pr, pi = np.empty(10), np.empty(10)
+    for b in range(settings.shape[0]):
+        for n in range(settings.shape[1]):
+            _phasor_products(settings[b, n], pr, pi)
+            for p in range(10):
+                out[b, p, n] = complex(pr[p], pi[p])
+
+
 @numba.njit(cache=True, fastmath={"contract"})  # fused multiply-adds: half the instructions
 def _fourarm_candidates_row(particles, controls, coef_re, coef_im, out):  # pragma: no cover
     """All outcome probabilities of one cloud at every candidate control: ``out[j, d, m]``.
@@ -561,6 +584,23 @@ class ModelLikelihood(LikelihoodProxy):
             kernel = _mz_candidates_parallel if parallel else _mz_candidates_serial
             kernel(particles, controls, self.model.visibility, out)
         return out
+
+    def amplitude_factors(self, particles: np.ndarray, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """As :meth:`LikelihoodProxy.amplitude_factors`; the ideal four-arm model has that form.
+
+        ``A_d(x + c) = sum_p C[d, p] E_p(c) E_p(x)`` (the phasor products of a sum are the products of
+        the phasor products, as in the candidate kernel): ``features = E_p(x_m)``,
+        ``gains = C[d, p] E_p(c_j)``. Other models return ``None``.
+        """
+        if type(self.model) is not FourArmInterferometer:
+            return None
+        particles, controls = check_candidate_shapes(particles, controls, self.n_phases)
+        features = np.empty((particles.shape[0], 10, particles.shape[1]), dtype=complex)
+        _fourarm_phasor_features(particles, features)
+        at_controls = np.empty((controls.shape[0], 10, controls.shape[1]), dtype=complex)
+        _fourarm_phasor_features(controls, at_controls)
+        gains = self.model.amplitude_coefficients * np.swapaxes(at_controls, 1, 2)[:, :, None, :]  # (B, K, D, P)
+        return features, gains
 
     def __repr__(self) -> str:
         return f"ModelLikelihood({self.model!r})"

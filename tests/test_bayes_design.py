@@ -15,7 +15,11 @@ import interferometer_gym  # noqa: F401  (registers the ids)
 from baselines import load_agent, make_agent
 from baselines.bayes_design import BayesRiskAgent, InfoGainAgent, structured_controls
 from interferometer_gym.calibration import GridSpec
-from interferometer_gym.design import expected_posterior_trace, information_gain
+from interferometer_gym.design import (
+    expected_posterior_trace,
+    expected_posterior_trace_from_amplitudes,
+    information_gain,
+)
 from interferometer_gym.envs.variants import FAMILIES
 from interferometer_gym.evaluation import rollout_info
 from interferometer_gym.learned import TableLikelihood
@@ -154,6 +158,39 @@ def test_utilities_equal_brute_force(model):
     np.testing.assert_allclose(both[:, 1], brute_force_trace(probs, weights[:, ::-1], particles), rtol=1e-10)
 
 
+def test_trace_from_amplitudes_equals_the_trace_of_the_probabilities():
+    model = FourArmInterferometer()
+    proxy = ModelLikelihood(model)
+    particles, controls, weights = random_cloud(model, np.random.default_rng(5))
+    features, gains = proxy.amplitude_factors(particles, controls)
+    assert features.shape == (3, 10, 40) and gains.shape == (3, 6, 10, 10)
+    amplitudes = np.einsum("bjdp,bpm->bjdm", gains, features)  # the factorisation itself
+    np.testing.assert_allclose(np.abs(amplitudes) ** 2, model_probabilities(model, particles, controls), atol=1e-13)
+    stacked = np.stack([weights, weights[:, ::-1]], axis=1)
+    probs = proxy.outcome_probabilities(particles, controls)
+    np.testing.assert_allclose(expected_posterior_trace_from_amplitudes(features, gains, stacked, particles),
+                               expected_posterior_trace(probs, stacked, particles), rtol=1e-12, atol=1e-15)
+    # a narrow cloud (late in an episode): the moment matrices keep full relative accuracy
+    narrow = 1.2 + 1e-3 * np.random.default_rng(6).standard_normal((3, 40, 3))
+    features, gains = proxy.amplitude_factors(narrow, controls)
+    np.testing.assert_allclose(expected_posterior_trace_from_amplitudes(features, gains, weights, narrow),
+                               brute_force_trace(proxy.outcome_probabilities(narrow, controls), weights, narrow),
+                               rtol=1e-8)
+    with pytest.raises(ValueError, match="gains must have shape"):
+        expected_posterior_trace_from_amplitudes(features, gains[:, :, :, :5], weights, narrow)
+    with pytest.raises(ValueError, match="weights must have shape"):
+        expected_posterior_trace_from_amplitudes(features, gains, weights[:, :5], narrow)
+
+
+@pytest.mark.parametrize("update,device,kwargs", [("device", "imperfect", {}), ("learned", "ideal", {}),
+                                                   ("likelihood", "ideal", {"env": "MZ-v0"})])
+def test_only_the_ideal_fourarm_likelihood_has_amplitude_factors(update, device, kwargs):
+    env = gym.make(kwargs.get("env", "FourArm-v0"), update=update, device=device)
+    proxy = env.unwrapped.variant.proxy
+    k = proxy.n_phases
+    assert proxy.amplitude_factors(np.zeros((1, 4, k)), np.zeros((1, 2, k))) is None
+
+
 def test_information_gain_with_impossible_outcomes():
     """MZ with V = 1 at theta = 0 or pi: P = 0 exactly for one outcome (0 log 0 = 0)."""
     particles = np.array([[[0.0], [np.pi], [np.pi / 2]]])
@@ -176,6 +213,10 @@ def test_expected_trace_equals_qinfer_bayes_risk(qmodel, model):
     np.testing.assert_array_equal(qmodel.Q, np.ones(model.n_phases))  # QInfer's loss matrix: the identity
     theirs = [updater.bayes_risk(qmodel.expparams(c)) for c in controls[0]]
     np.testing.assert_allclose(ours, np.ravel(theirs), rtol=0, atol=1e-9)
+    factors = ModelLikelihood(model).amplitude_factors(particles, controls)
+    if factors is not None:  # the four-arm model's moment path, on the same cloud
+        np.testing.assert_allclose(expected_posterior_trace_from_amplitudes(*factors, weights, particles)[0],
+                                   np.ravel(theirs), rtol=0, atol=1e-9)
 
 
 @settings(max_examples=30, deadline=None)
@@ -308,7 +349,7 @@ def test_two_step_lookahead_equals_brute_force():
                                                 n_candidates=5)
     probs = model_probabilities(model, particles, controls)
     one = expected_posterior_trace(probs, weights, particles)
-    two = agent._two_step(probs, weights, particles, one)
+    two = agent._two_step(ModelLikelihood(model), particles, weights, controls, one)
     for b in range(2):
         top = np.argsort(one[b], kind="stable")[:2]
         assert np.all(np.isinf(np.delete(two[b], top)))
@@ -319,6 +360,22 @@ def test_two_step_lookahead_equals_brute_force():
                 post = joint / joint.sum()
                 value += joint.sum() * brute_force_trace(probs[b:b + 1], post[None], particles[b:b + 1]).min()
             np.testing.assert_allclose(two[b, j], value, rtol=1e-10)
+
+
+def test_fourarm_scores_take_the_moment_path_and_equal_the_probability_path():
+    """BayesRiskAgent on the ideal four-arm likelihood scores through the amplitude factors, one step
+    and two; the scores equal those of the probabilities (CloudDesignAgent.score_chunk)."""
+    env = gym.make("FourArm-v0", n_probes=4)
+    model = FourArmInterferometer()
+    proxy = ModelLikelihood(model)
+    particles, controls, weights = random_cloud(model, np.random.default_rng(9), n_envs=2, n_particles=30,
+                                                n_candidates=5)
+    for lookahead in (1, 2):
+        agent = BayesRiskAgent(env, n_candidates=3, lookahead=lookahead, lookahead_candidates=2, seed=0)
+        belief = type("Belief", (), {"particles": particles, "weights": weights, "proxy": proxy})()
+        fast = agent.scores(belief, controls)
+        agent.score_chunk = lambda *a, agent=agent: super(BayesRiskAgent, agent).score_chunk(*a)
+        np.testing.assert_allclose(fast, agent.scores(belief, controls), rtol=1e-12)
 
 
 def test_mz_full_range_resolves_the_mirror_ambiguity():
