@@ -43,7 +43,7 @@ import interferometer_gym
 
 from .. import likelihoods
 from ..beliefs import ParticleFilter, uniform_particles
-from ..design import expected_posterior_trace, information_gain
+from ..design import expected_posterior_trace, expected_posterior_trace_from_amplitudes, information_gain
 from ..evaluation import evaluate
 from ..families import family_spec
 from ..files import write_page
@@ -285,6 +285,7 @@ def design_kernel_rates(n_envs: int, n_particles: int, n_candidates: int, repeat
 
     ``n_envs`` FourArm clouds with uniform weights; ``outcome_probabilities`` of the ideal model at
     ``n_candidates`` random controls per cloud is computed once (and timed as ``"design_probs"``).
+    ``"design_trace_amplitudes"`` is the whole Bayes risk through the moment matrices (factors included).
     """
     rng = np.random.default_rng(seed)
     work = UpdateWorkload(n_envs, n_particles, seed)
@@ -299,6 +300,8 @@ def design_kernel_rates(n_envs: int, n_particles: int, n_candidates: int, repeat
         "design_probs": lambda: proxy.outcome_probabilities(work.particles, controls, out=scratch),
         "design_trace": lambda: expected_posterior_trace(probs, weights, work.particles),
         "design_information": lambda: information_gain(probs, weights, work.particles, work=scratch),
+        "design_trace_amplitudes": lambda: expected_posterior_trace_from_amplitudes(
+            *proxy.amplitude_factors(work.particles, controls), weights, work.particles),
     }
     return {key: size / median_seconds(call, lambda: None, repeats) for key, call in calls.items()}
 
@@ -497,7 +500,9 @@ def design_table(s: dict[str, float]) -> str:
     """The experiment-design kernels against the FourArm update kernel (both per particle and setting)."""
     rows = (("outcome probabilities (`ModelLikelihood.outcome_probabilities`, 10 outcomes)", "design_probs"),
             ("Bayes risk (`design.expected_posterior_trace`)", "design_trace"),
-            ("information gain (`design.information_gain`)", "design_information"))
+            ("information gain (`design.information_gain`)", "design_information"),
+            ("Bayes risk from moment matrices, probabilities never formed (`ModelLikelihood.amplitude_factors` + "
+             "`design.expected_posterior_trace_from_amplitudes`)", "design_trace_amplitudes"))
     lines = ["| kernel, 64 clouds x 41 candidates x 1000 particles | candidate-particles/s | vs update kernel |",
              "|---|---|---|"]
     lines += [f"| {label} | {rate(s[key])} | {s[key] / s['kernel_batch_rate']:.2f} |" for label, key in rows]
