@@ -51,8 +51,7 @@ __all__ = ["COLUMNS", "PAGE_ENTRIES", "format_table", "loss_budget", "page", "pa
 
 #: The rows of the generated page: (env id, variant kwargs, agent names).
 PAGE_ENTRIES = [
-    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}, ["random", "zero", "fisher-greedy", "cem", "ppo",
-                                                                      "bayes-risk", "info-gain"]),
+    ("FourArm-v0", {"update": "likelihood", "device": "ideal"}, ["random", "zero", "fisher-greedy", "cem", "ppo"]),
     ("FourArm-v0", {"update": "learned", "device": "ideal"}, ["random", "cem"]),
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
 ]
