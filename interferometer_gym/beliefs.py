@@ -26,7 +26,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from .likelihoods import LikelihoodProxy, use_parallel
+from .likelihoods import LikelihoodProxy, checked_probe, use_parallel
 
 __all__ = ["BeliefView", "ParticleFilter", "grid_particles", "read_only", "uniform_particles"]
 
@@ -128,19 +128,27 @@ def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
     return fallback, 1.0 / sq
 
 
-# Serial and threaded loops over rows around the same row function (see likelihoods.use_parallel).
+# Serial and threaded loops over rows around the same row function (see likelihoods.use_parallel); both
+# return how many active rows end with an ESS under ``min_ess`` (the rows to resample, if any).
 @numba.njit(cache=True)
-def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, active):  # pragma: no cover
+def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, active, min_ess):  # pragma: no cover
+    degenerate = 0
     for b in range(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
+            degenerate += ess[b] < min_ess
+    return degenerate
 
 
 @numba.njit(parallel=True, cache=True)
-def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, active):  # pragma: no cover
+def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, active,
+                           min_ess):  # pragma: no cover
+    degenerate = 0
     for b in numba.prange(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
+            degenerate += ess[b] < min_ess
+    return degenerate
 
 
 @numba.njit(cache=True)
@@ -168,6 +176,7 @@ def _liu_west_moves(rows, spacings, normals, weights, particles, mean, roots, a,
     n_particles, k = particles.shape[1], particles.shape[2]
     h = np.sqrt(1.0 - a * a)
     ancestor = np.empty(n_particles, dtype=np.int64)
+    shrunk_mean = np.empty(k)
     for i in range(rows.size):
         b = rows[i]
         w, x, c = weights[b], particles[b], centre[i]
@@ -183,9 +192,11 @@ def _liu_west_moves(rows, spacings, normals, weights, particles, mean, roots, a,
                 pick += 1
                 cdf += w[pick]
             ancestor[m] = pick
+        for j in range(k):
+            shrunk_mean[j] = (1.0 - a) * mean[b, j]
         for m in range(n_particles):
             for j in range(k):
-                c[m, j] = a * x[ancestor[m], j] + (1.0 - a) * mean[b, j]
+                c[m, j] = a * x[ancestor[m], j] + shrunk_mean[j]
         for m in range(n_particles):
             todo[i, m] = m
         n_todo[i] = n_particles
@@ -195,9 +206,31 @@ def _liu_west_moves(rows, spacings, normals, weights, particles, mean, roots, a,
 @numba.njit(cache=True, inline="always")
 def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragma: no cover
     """Move the particles ``todo[:n_todo[i]]`` of one cloud by ``h root z[n]`` (``z[n]``: the ``n``-th
-    particle's ``k`` normals) and keep in ``todo`` those that left the box."""
+    particle's ``k`` normals) and keep in ``todo`` those that left the box.
+
+    Each coordinate is ``centre + (h root[r, 0]) z[n, 0] + (h root[r, 1]) z[n, 1] + ...``, summed left to
+    right; three phases keep the nine products ``h root[r, j]`` and the box in locals (``x`` might alias the
+    arrays they come from, so the generic loop reloads them for every particle).
+    """
     k = x.shape[1]
     still = 0
+    if k == 3:
+        r00, r01, r02 = h * root[0, 0], h * root[0, 1], h * root[0, 2]
+        r10, r11, r12 = h * root[1, 0], h * root[1, 1], h * root[1, 2]
+        r20, r21, r22 = h * root[2, 0], h * root[2, 1], h * root[2, 2]
+        lo0, lo1, lo2, hi0, hi1, hi2 = low[0], low[1], low[2], high[0], high[1], high[2]
+        for n in range(n_todo[i]):
+            m = todo[n]
+            z0, z1, z2 = z[n, 0], z[n, 1], z[n, 2]
+            v0 = centre[m, 0] + r00 * z0 + r01 * z1 + r02 * z2
+            v1 = centre[m, 1] + r10 * z0 + r11 * z1 + r12 * z2
+            v2 = centre[m, 2] + r20 * z0 + r21 * z1 + r22 * z2
+            x[m, 0], x[m, 1], x[m, 2] = v0, v1, v2
+            if v0 < lo0 or v0 > hi0 or v1 < lo1 or v1 > hi1 or v2 < lo2 or v2 > hi2:
+                todo[still] = m
+                still += 1
+        n_todo[i] = still
+        return
     for n in range(n_todo[i]):
         m = todo[n]
         left = False
@@ -321,6 +354,9 @@ class ParticleFilter:
         self.covariance = np.zeros((self.n_envs, k, k))
         self.ess = np.full(self.n_envs, float(self.n_particles))
         self._prepared = self.proxy.prepare(self.particles)
+        # reused by every update: the likelihood buffer, every row active
+        self._likelihood = np.empty((self.n_envs, self.n_particles))
+        self._all_rows = np.ones(self.n_envs, dtype=bool)
 
     def view(self, family: Any) -> BeliefView:
         """A read-only :class:`BeliefView` of the clouds (``family``: the env's box and control range)."""
@@ -355,24 +391,31 @@ class ParticleFilter:
         outcomes: np.ndarray,
         rngs: Sequence[np.random.Generator] | None = None,
         active: np.ndarray | None = None,
+        *,
+        checked: bool = False,
     ) -> np.ndarray:
         """Bayes-update every row with its outcome at ``theta = particles + controls``.
 
         Returns the boolean fallback flags (rows whose outcome was ignored). With resampling on,
         rows whose ESS fell under the threshold are resampled with their own generator ``rngs[b]``.
-        Rows where ``active`` is False are left untouched.
+        Rows where ``active`` is False are left untouched. ``controls`` and ``outcomes`` are checked
+        (:func:`~.likelihoods.checked_probe`) unless ``checked`` says they already are (the env engine's
+        controls and its device's outcomes: validated once, at the env's boundary).
         """
-        active = np.ones(self.n_envs, dtype=bool) if active is None else np.ascontiguousarray(active, dtype=bool)
-        likelihood = self.proxy.evaluate(self._prepared, controls, outcomes)
+        active = self._all_rows if active is None else np.ascontiguousarray(active, dtype=bool)
+        if not checked:
+            controls, outcomes = checked_probe(self.proxy, controls, outcomes, self.n_envs)
+        likelihood = self.proxy.evaluate_into(self._prepared, controls, outcomes, self._likelihood)
         fallback = np.zeros(self.n_envs, dtype=bool)
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
-        kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback, active)
+        min_ess = self.resample_threshold * self.n_particles
+        degenerate = kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback,
+                            active, min_ess)
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
-            degenerate = active & (self.ess < self.resample_threshold * self.n_particles)
-            if degenerate.any():
-                self._liu_west(np.flatnonzero(degenerate), rngs)
+            if degenerate:
+                self._liu_west(np.flatnonzero(active & (self.ess < min_ess)), rngs)
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:

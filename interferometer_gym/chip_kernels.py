@@ -184,9 +184,12 @@ class _MixedPhaseLikelihood(LikelihoodProxy):
         return prepared
 
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
+        cos_p = prepared[0]
+        controls, outcomes = checked_probe(self, controls, outcomes, cos_p.shape[0])
+        return self.evaluate_into(prepared, controls, outcomes, np.empty((cos_p.shape[0], cos_p.shape[2])))
+
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
         cos_p, sin_p = prepared
-        out = np.empty((cos_p.shape[0], cos_p.shape[2]))
-        controls, outcomes = checked_probe(self, controls, outcomes, out.shape[0])
         shifts = np.ascontiguousarray(controls @ self.mixing.T + self.offsets)
         self._kernel(cos_p, sin_p, shifts, outcomes, out, use_parallel(out.size))
         return out

@@ -76,6 +76,11 @@ class Device(ABC):
         theta = as_settings(theta, self.n_phases)
         if theta.ndim != 2 or theta.shape[0] != len(rngs):
             raise ValueError(f"theta must have shape ({len(rngs)}, {self.n_phases}), got {theta.shape}")
+        return self.draw(theta, rngs)
+
+    def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """:meth:`sample` without checking ``theta``: the env engine's hot path, whose settings ``(B, k)``
+        (float64) come from truths and controls checked at the env's boundary."""
         probs = np.ascontiguousarray(self.probabilities(theta), dtype=float)
         uniforms = np.array([rng.random() for rng in rngs])  # row b's one draw from its own generator
         outcomes = np.empty(len(rngs), dtype=np.int64)
@@ -137,6 +142,11 @@ class DeviceLikelihood(LikelihoodProxy):
         if self._compiled is None:
             return super().evaluate(prepared, controls, outcomes)
         return self._compiled.evaluate(prepared, controls, outcomes)
+
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
+        if self._compiled is None:
+            return super().evaluate_into(prepared, controls, outcomes, out)
+        return self._compiled.evaluate_into(prepared, controls, outcomes, out)
 
 
 # -- imperfect chips (docs/design.md §3.4): stand-ins for real hardware ------------------------------

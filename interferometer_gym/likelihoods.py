@@ -65,6 +65,15 @@ class LikelihoodProxy(ABC):
         """Likelihood of ``outcomes`` (B,) at ``theta = particles + controls[:, None, :]``."""
         return self(prepared + controls[:, None, :], outcomes)
 
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate` on the filter's hot path, for inputs as :func:`checked_probe` returns them
+        (``controls`` ``(B, k)`` C-contiguous float64, ``outcomes`` ``(B,)`` int64 in range), not checked again.
+
+        Returns the likelihood; the compiled proxies write it into ``out`` (``(B, M)`` float64, C-contiguous),
+        the default returns :meth:`evaluate`'s own array (docs/design.md §5.1).
+        """
+        return self.evaluate(prepared, controls, outcomes)
+
     def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
                               out: np.ndarray | None = None) -> np.ndarray:
         """Every outcome's probability at ``theta = particles[b, m] + controls[b, j]``, shape ``(B, K, D, M)``.
@@ -533,9 +542,14 @@ class ModelLikelihood(LikelihoodProxy):
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         if not self.compiled:
             return super().evaluate(prepared, controls, outcomes)
+        cos_p = prepared[0]
+        controls, outcomes = checked_probe(self, controls, outcomes, cos_p.shape[0])
+        return self.evaluate_into(prepared, controls, outcomes, np.empty((cos_p.shape[0], cos_p.shape[2])))
+
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
+        if not self.compiled:
+            return super().evaluate_into(prepared, controls, outcomes, out)
         cos_p, sin_p = prepared
-        out = np.empty((cos_p.shape[0], cos_p.shape[2]))
-        controls, outcomes = checked_probe(self, controls, outcomes, out.shape[0])
         parallel = use_parallel(out.size)
         if isinstance(self.model, FourArmInterferometer):
             kernel = _fourarm_parallel if parallel else _fourarm_serial

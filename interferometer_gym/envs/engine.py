@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
@@ -90,6 +91,62 @@ TRUTH_MARGIN_CARD = """- ``truth_margin`` (0.0): truths drawn at reset (without 
   episodes where the protocol judges."""
 
 
+@numba.njit(cache=True)
+def _absolute_controls(actions, control_low, half_range, controls):  # pragma: no cover
+    """``controls = control_low + (actions + 1) half_range`` (the absolute map, the NumPy formula's rounding);
+    returns False, writing nothing, when an action lies outside ``[-1, 1]`` or is NaN."""
+    for b in range(actions.shape[0]):
+        for i in range(actions.shape[1]):
+            if not abs(actions[b, i]) <= 1.0:
+                return False
+    for b in range(actions.shape[0]):
+        for i in range(actions.shape[1]):
+            controls[b, i] = control_low[i] + (actions[b, i] + 1.0) * half_range[i]
+    return True
+
+
+@numba.njit(cache=True)
+def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor, obs, floored_std):  # pragma: no cover
+    """The float64 observation of every row (see :data:`OBSERVATIONS`) but the log layout's logs:
+    ``[mean, probes_used / n_probes, Cov[i, j] for i <= j]``, or ``[mean, probes_used / n_probes, (logs),
+    Corr[i, j] for i < j]`` (a correlation with a phase of std 0 is 0) and ``floored_std[b, i] =
+    max(std_i, std_floor_i)``, whose logs the caller writes in the gap."""
+    k = mean.shape[1]
+    for b in range(mean.shape[0]):
+        for i in range(k):
+            obs[b, i] = mean[b, i]
+        obs[b, k] = probes_used[b] / n_probes
+        col = k + 1
+        if not log_layout:
+            for i in range(k):
+                for j in range(i, k):
+                    obs[b, col] = cov[b, i, j]
+                    col += 1
+            continue
+        for i in range(k):
+            std = np.sqrt(cov[b, i, i])  # the two-pass moments keep variances >= 0
+            floored_std[b, i] = std if std >= std_floor[i] else std_floor[i]
+        col += k
+        for i in range(k):
+            for j in range(i + 1, k):
+                scale = np.sqrt(cov[b, i, i]) * np.sqrt(cov[b, j, j])
+                obs[b, col] = cov[b, i, j] / scale if scale > 0 else 0.0
+                col += 1
+
+
+@numba.njit(cache=True)
+def _float32_within(values, low, high, out):  # pragma: no cover
+    """``values`` rounded to float32 and put back within ``[low, high]`` (a rounding step over a bound)."""
+    for b in range(values.shape[0]):
+        for i in range(values.shape[1]):
+            v = np.float32(values[b, i])
+            if v < low[i]:
+                v = low[i]
+            if v > high[i]:
+                v = high[i]
+            out[b, i] = v
+
+
 def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The box ``(low, high)`` that truths drawn at reset come from: the estimation box shrunk by ``truth_margin``
     on every side (see :data:`TRUTH_MARGIN_CARD`); ``ValueError`` for a negative margin or one that leaves no room."""
@@ -156,16 +213,14 @@ class EstimationEngine:
         self.last_outcome = np.full(n_envs, -1, dtype=np.int64)
         self.last_fallback = np.zeros(n_envs, dtype=bool)
         self.control = np.zeros((n_envs, fam.n_phases))
-        self._iu = np.triu_indices(fam.n_phases)
-        # the log observation reads the flattened covariance: its diagonal and upper off-diagonal entries
-        self._off_diagonal = np.triu_indices(fam.n_phases, 1)
-        self._diagonal_flat = np.arange(fam.n_phases) * (fam.n_phases + 1)
-        self._off_diagonal_flat = self._off_diagonal[0] * fam.n_phases + self._off_diagonal[1]
         self._obs = np.zeros((self.n_envs, self._obs_low.size))
+        self._floored_std = np.zeros((self.n_envs, fam.n_phases))
         self._action_shape = (self.n_envs, fam.n_phases)
         self._control_low, self._control_high = fam.control_low, fam.control_high
         self._control_half_range = 0.5 * (fam.control_high - fam.control_low)
         self._all_active = np.ones(self.n_envs, dtype=bool)
+        #: The reward's measure of every row's belief as it is now (kept current by reset_rows and step).
+        self._measure = np.zeros(n_envs)
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:
@@ -203,16 +258,18 @@ class EstimationEngine:
             check_array("action", actions, finite=False)
         if arr.shape != self._action_shape:
             raise ValueError(f"actions must have shape {self._action_shape}, got {arr.shape}")
-        # one comparison on the hot path: NaN fails it too, then the message says which problem
-        if not (np.abs(arr) <= 1.0).all():
-            if not np.isfinite(arr).all():
-                raise ValueError(f"action contains NaN or infinite values: {actions}")
-            raise ValueError(f"action must lie in [-1, 1] (the action space), got {actions}")
+        # one range test on the hot path (NaN fails it too); on failure the message says which problem
         if self.action == "absolute":
-            return self._control_low + (arr + 1.0) * self._control_half_range
-        variances = np.diagonal(self.belief.covariance, axis1=1, axis2=2)
-        return relative_controls(self.belief.mean, np.sqrt(np.maximum(variances, 0.0)), self.probes_used[:, None],
-                                 arr, self._control_low, self._control_high)
+            controls = np.empty(self._action_shape)
+            if _absolute_controls(arr, self._control_low, self._control_half_range, controls):
+                return controls
+        elif (np.abs(arr) <= 1.0).all():
+            variances = np.diagonal(self.belief.covariance, axis1=1, axis2=2)
+            return relative_controls(self.belief.mean, np.sqrt(np.maximum(variances, 0.0)),
+                                     self.probes_used[:, None], arr, self._control_low, self._control_high)
+        if not np.isfinite(arr).all():
+            raise ValueError(f"action contains NaN or infinite values: {actions}")
+        raise ValueError(f"action must lie in [-1, 1] (the action space), got {actions}")
 
     # -- episode ----------------------------------------------------------------------------------
     def reset_rows(
@@ -241,6 +298,7 @@ class EstimationEngine:
         self.last_outcome[rows] = -1
         self.last_fallback[rows] = False
         self.control[rows] = 0.0
+        self._measure = REWARDS[self.reward](self)
 
     def step(
         self,
@@ -258,23 +316,24 @@ class EstimationEngine:
         controls = actions if validated else self.controls_from_actions(actions)
         every_row = active is None
         if every_row:  # slices instead of index arrays, and no masking (cheaper; the same numbers)
-            active, rows, row_rngs = self._all_active, slice(None), rngs
+            active, rows = self._all_active, slice(None)
+            if self.probes_used.max() >= self.n_probes:
+                raise RuntimeError("step() called on a finished episode; call reset() first")
+            # settings from checked truths and controls: the device's unchecked draw
+            outcomes = self.variant.device.draw(self.true_phase + controls, rngs)
         else:
             active = np.asarray(active, dtype=bool)
             rows = np.flatnonzero(active)
-            row_rngs = [rngs[b] for b in rows]
-        if self.probes_used[rows].max(initial=0) >= self.n_probes:
-            raise RuntimeError("step() called on a finished episode; call reset() first")
-        if every_row:
-            outcomes = self.variant.device.sample(self.true_phase + controls, rngs)
-        else:
+            if self.probes_used[rows].max(initial=0) >= self.n_probes:
+                raise RuntimeError("step() called on a finished episode; call reset() first")
             outcomes = np.zeros(self.n_envs, dtype=np.int64)
-            if len(row_rngs):
-                outcomes[rows] = self.variant.device.sample(self.true_phase[rows] + controls[rows], row_rngs)
-        measure = REWARDS[self.reward]
-        measure_before = measure(self)
-        fallback = self.belief.update(controls, outcomes, rngs, active=active)
-        change = measure_before - measure(self)
+            if rows.size:
+                outcomes[rows] = self.variant.device.draw(self.true_phase[rows] + controls[rows],
+                                                          [rngs[b] for b in rows])
+        measure_before = self._measure
+        fallback = self.belief.update(controls, outcomes, rngs, active=active, checked=True)
+        self._measure = REWARDS[self.reward](self)
+        change = measure_before - self._measure
         rewards = change if every_row else np.where(active, change, 0.0)
         self.probes_used[rows] += 1
         self.last_outcome[rows] = outcomes[rows]
@@ -286,26 +345,16 @@ class EstimationEngine:
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
         """The observation of every row in the layout ``self.observation`` (:data:`OBSERVATIONS`), float32."""
-        k, obs, cov = self.n_phases, self._obs, self.belief.covariance
-        obs[:, :k] = self.belief.mean
-        np.divide(self.probes_used, self.n_probes, out=obs[:, k])
-        if self.observation == "raw":
-            obs[:, k + 1:] = cov[:, self._iu[0], self._iu[1]]
-        else:
-            flat = cov.reshape(self.n_envs, k * k)
-            std = np.sqrt(flat[:, self._diagonal_flat])  # the two-pass moments keep variances >= 0
-            np.log(np.maximum(std, self._std_floor), out=obs[:, k + 1:2 * k + 1])
-            if k > 1:
-                i, j = self._off_diagonal
-                scale = std[:, i] * std[:, j]
-                correlations = obs[:, 2 * k + 1:]
-                correlations.fill(0.0)  # a collapsed phase (std 0) has covariance 0 with every other: 0
-                np.divide(flat[:, self._off_diagonal_flat], scale, out=correlations, where=scale > 0)
+        k, obs, log_layout = self.n_phases, self._obs, self.observation == "log"
+        _observation_values(self.belief.mean, self.probes_used, self.n_probes, self.belief.covariance, log_layout,
+                            self._std_floor, obs, self._floored_std)
+        if log_layout:  # NumPy's log (its own SIMD code, not the C library's), as always
+            np.log(self._floored_std, out=obs[:, k + 1:2 * k + 1])
         # float32 rounding (and, for correlations, float64 rounding) may step a hair over a bound that
         # the exact value respects.
-        out = obs.astype(np.float32)
-        np.maximum(out, self._obs_low, out=out)
-        return np.minimum(out, self._obs_high, out=out)
+        out = np.empty(obs.shape, dtype=np.float32)
+        _float32_within(obs, self._obs_low, self._obs_high, out)
+        return out
 
     def qloss(self) -> np.ndarray:
         """Quadratic loss ``sum_i (estimate_i - true_i)^2`` per row."""
