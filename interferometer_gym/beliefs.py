@@ -162,51 +162,73 @@ def _moments(weights, particles, rows, mean, cov, ess):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _liu_west_moves(rows, spacings, normals, weights, particles, mean, roots, a, low, high, centre, todo,
-                    n_todo):  # pragma: no cover
-    """Liu-West resample-and-move of the clouds ``rows[i]``, from draws made beforehand with each row's
-    own generator: ``spacings[i]`` (``M + 1`` exponentials) and ``normals[i]`` (``M x k`` normals).
+def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws):  # pragma: no cover
+    """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
+    from the row's own generator ``rng`` in a fixed order: ``M + 1`` exponentials, ``M x k`` normals for
+    the moves, then ``k`` normals per redraw of a particle that left the box, round by round in particle
+    order (numba's generator methods: NumPy's algorithms on the same bit generator, the same numbers).
 
-    Multinomial resampling in O(M): ``M`` sorted uniforms from the normalised partial sums of the
-    ``M + 1`` exponentials (the order statistics of ``M`` uniforms), merged with the weights' CDF.
-    Each particle moves to ``centre + sqrt(1 - a^2) L z``; those that left the box are listed in
-    ``todo[i, :n_todo[i]]`` (particle order) for :func:`_liu_west_redraw`. Every ancestor is read
-    before a particle is written (the clouds are updated in place).
+    The square root ``L`` of the covariance comes from its eigendecomposition (LAPACK's ``syevd``, as
+    ``np.linalg.eigh``), robust to a singular cloud. Multinomial resampling in O(M): ``M`` sorted uniforms
+    from the normalised partial sums of the ``M + 1`` exponentials (the order statistics of ``M``
+    uniforms), merged with the weights' CDF. Each particle moves to ``centre + sqrt(1 - a^2) L z`` with
+    ``centre = a x + (1 - a) mean``; a move that left the box is redrawn up to ``max_redraws`` times, then
+    takes ``centre``. Every ancestor is read before a particle is written. The weights end uniform.
     """
-    n_particles, k = particles.shape[1], particles.shape[2]
-    h = np.sqrt(1.0 - a * a)
-    ancestor = np.empty(n_particles, dtype=np.int64)
-    shrunk_mean = np.empty(k)
-    for i in range(rows.size):
-        b = rows[i]
-        w, x, c = weights[b], particles[b], centre[i]
-        scale = 1.0 / np.sum(spacings[i])
-        total_weight = 0.0  # summed in the same order as the CDF below
-        for m in range(n_particles):
-            total_weight += w[m]
-        cdf, pick, u = w[0], 0, 0.0
-        for m in range(n_particles):
-            u += spacings[i, m] * scale
-            # first particle whose CDF exceeds u (as searchsorted(..., side="right"))
-            while cdf <= u * total_weight and pick < n_particles - 1:
-                pick += 1
-                cdf += w[pick]
-            ancestor[m] = pick
+    n_particles, k = x.shape
+    evals, evecs = np.linalg.eigh(cov)
+    root = np.empty((k, k))
+    for j in range(k):
+        std = np.sqrt(evals[j] if evals[j] > 0.0 else 0.0)
+        for r in range(k):
+            root[r, j] = evecs[r, j] * std
+    spacings, normals = np.empty(n_particles + 1), np.empty((n_particles, k))
+    for m in range(n_particles + 1):
+        spacings[m] = rng.standard_exponential()
+    for m in range(n_particles):
         for j in range(k):
-            shrunk_mean[j] = (1.0 - a) * mean[b, j]
-        for m in range(n_particles):
+            normals[m, j] = rng.standard_normal()
+    scale = 1.0 / np.sum(spacings)
+    total_weight = 0.0  # summed in the same order as the CDF below
+    for m in range(n_particles):
+        total_weight += w[m]
+    ancestor = np.empty(n_particles, dtype=np.int64)
+    cdf, pick, u = w[0], 0, 0.0
+    for m in range(n_particles):
+        u += spacings[m] * scale
+        # first particle whose CDF exceeds u (as searchsorted(..., side="right"))
+        while cdf <= u * total_weight and pick < n_particles - 1:
+            pick += 1
+            cdf += w[pick]
+        ancestor[m] = pick
+    shrunk_mean = np.empty(k)
+    for j in range(k):
+        shrunk_mean[j] = (1.0 - a) * mean[j]
+    centre = np.empty((n_particles, k))
+    for m in range(n_particles):
+        for j in range(k):
+            centre[m, j] = a * x[ancestor[m], j] + shrunk_mean[j]
+    todo = np.arange(n_particles)
+    h = np.sqrt(1.0 - a * a)
+    n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_particles)
+    for _ in range(max_redraws):
+        if not n_todo:
+            break
+        for n in range(n_todo):
             for j in range(k):
-                c[m, j] = a * x[ancestor[m], j] + shrunk_mean[j]
-        for m in range(n_particles):
-            todo[i, m] = m
-        n_todo[i] = n_particles
-        _liu_west_round(x, c, roots[i], normals[i], h, low, high, todo[i], n_todo, i)
+                normals[n, j] = rng.standard_normal()
+        n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_todo)
+    for n in range(n_todo):  # still outside after the last redraw: the shrunk point, inside the convex box
+        for j in range(k):
+            x[todo[n], j] = centre[todo[n], j]
+    for m in range(n_particles):
+        w[m] = 1.0 / n_particles
 
 
 @numba.njit(cache=True, inline="always")
-def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragma: no cover
-    """Move the particles ``todo[:n_todo[i]]`` of one cloud by ``h root z[n]`` (``z[n]``: the ``n``-th
-    particle's ``k`` normals) and keep in ``todo`` those that left the box.
+def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo):  # pragma: no cover
+    """Move the particles ``todo[:n_todo]`` of one cloud by ``h root z[n]`` (``z[n]``: the ``n``-th listed
+    particle's ``k`` normals); keep those that left the box at the front of ``todo`` and return their count.
 
     Each coordinate is ``centre + (h root[r, 0]) z[n, 0] + (h root[r, 1]) z[n, 1] + ...``, summed left to
     right; three phases keep the nine products ``h root[r, j]`` and the box in locals (``x`` might alias the
@@ -219,7 +241,7 @@ def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragm
         r10, r11, r12 = h * root[1, 0], h * root[1, 1], h * root[1, 2]
         r20, r21, r22 = h * root[2, 0], h * root[2, 1], h * root[2, 2]
         lo0, lo1, lo2, hi0, hi1, hi2 = low[0], low[1], low[2], high[0], high[1], high[2]
-        for n in range(n_todo[i]):
+        for n in range(n_todo):
             m = todo[n]
             z0, z1, z2 = z[n, 0], z[n, 1], z[n, 2]
             v0 = centre[m, 0] + r00 * z0 + r01 * z1 + r02 * z2
@@ -229,9 +251,8 @@ def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragm
             if v0 < lo0 or v0 > hi0 or v1 < lo1 or v1 > hi1 or v2 < lo2 or v2 > hi2:
                 todo[still] = m
                 still += 1
-        n_todo[i] = still
-        return
-    for n in range(n_todo[i]):
+        return still
+    for n in range(n_todo):
         m = todo[n]
         left = False
         for r in range(k):
@@ -243,29 +264,7 @@ def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo, i):  # pragm
         if left:
             todo[still] = m
             still += 1
-    n_todo[i] = still
-
-
-@numba.njit(cache=True)
-def _liu_west_redraw(rows, normals, particles, roots, a, low, high, centre, todo, n_todo):  # pragma: no cover
-    """One redraw round of every row with moves still outside the box (``normals[i, n]``: ``k`` normals for
-    the ``n``-th listed particle of row ``i``)."""
-    h = np.sqrt(1.0 - a * a)
-    for i in range(rows.size):
-        if n_todo[i]:
-            _liu_west_round(particles[rows[i]], centre[i], roots[i], normals[i], h, low, high, todo[i], n_todo, i)
-
-
-@numba.njit(cache=True)
-def _liu_west_shrink(rows, particles, centre, todo, n_todo):  # pragma: no cover
-    """The moves still outside the box after the last redraw take the shrunk point ``a x + (1 - a) mean``,
-    which lies in the convex box."""
-    for i in range(rows.size):
-        x = particles[rows[i]]
-        for n in range(n_todo[i]):
-            m = todo[i, n]
-            for j in range(x.shape[1]):
-                x[m, j] = centre[i, m, j]
+    return still
 
 
 def uniform_particles(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
@@ -419,30 +418,9 @@ class ParticleFilter:
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Liu-West resample-and-move of ``rows``, each drawing from its own generator ``rngs[b]`` in a fixed
-        order: ``M + 1`` exponentials, ``M x k`` normals for the moves, then ``k`` normals per redraw of a
-        particle that left the box, round by round in particle order. The draws are made here (NumPy's
-        own, the same numbers numba's generator methods give), the arithmetic by compiled kernels over
-        all the rows at once."""
-        # Square root of each covariance by eigendecomposition: robust to a singular cloud.
-        evals, evecs = np.linalg.eigh(self.covariance[rows])
-        roots = np.ascontiguousarray(evecs * np.sqrt(np.clip(evals, 0.0, None))[:, None, :])
-        n_rows, n_particles, k = rows.size, self.n_particles, self.n_phases
-        spacings, normals = np.empty((n_rows, n_particles + 1)), np.empty((n_rows, n_particles, k))
-        for i, b in enumerate(rows):
-            rngs[b].standard_exponential(out=spacings[i])
-            rngs[b].standard_normal(out=normals[i])
-        centre = np.empty((n_rows, n_particles, k))
-        todo, n_todo = np.empty((n_rows, n_particles), dtype=np.int64), np.empty(n_rows, dtype=np.int64)
-        args = (self.liu_west_a, self.low, self.high, centre, todo, n_todo)
-        _liu_west_moves(rows, spacings, normals, self.weights, self.particles, self.mean, roots, *args)
-        for _ in range(self.max_redraws):
-            redraw = np.flatnonzero(n_todo)
-            if not redraw.size:
-                break
-            for i in redraw:
-                rngs[rows[i]].standard_normal(out=normals[i, :n_todo[i]])
-            _liu_west_redraw(rows, normals, self.particles, roots, *args)
-        _liu_west_shrink(rows, self.particles, centre, todo, n_todo)
-        self.weights[rows] = 1.0 / self.n_particles
+        """Liu-West resample-and-move of ``rows``, each in one compiled call drawing from its own generator
+        ``rngs[b]`` (:func:`_liu_west_row`), then the proxy's preparation and the moments of those rows."""
+        for b in rows:
+            _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], self.covariance[b],
+                          self.liu_west_a, self.low, self.high, self.max_redraws)
         self._refresh(rows)

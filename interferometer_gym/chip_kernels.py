@@ -27,7 +27,15 @@ from typing import Any
 import numba
 import numpy as np
 
-from .likelihoods import LikelihoodProxy, _mz_parallel, _mz_serial, checked_probe, use_parallel
+from .likelihoods import (
+    LikelihoodProxy,
+    _inverse_cdf_into,
+    _mz_parallel,
+    _mz_serial,
+    checked_probe,
+    inverse_cdf,
+    use_parallel,
+)
 from .physics import FOURARM_OUTCOME_PAIRS, as_settings
 
 __all__ = ["FourArmChipLikelihood", "MZChipLikelihood"]
@@ -150,6 +158,14 @@ def _fourarm_chip_probabilities(effective, pairs, a2, a3, x, eta, out):  # pragm
             out[n, d] /= total
 
 
+@numba.njit(cache=True)
+def _fourarm_chip_draw(effective, uniforms, pairs, a2, a3, x, eta, outcomes):  # pragma: no cover
+    """:func:`_fourarm_chip_probabilities` at each row of mixed phases, then the inverse CDF with ``uniforms``."""
+    probs = np.empty((effective.shape[0], pairs.shape[0]))
+    _fourarm_chip_probabilities(effective, pairs, a2, a3, x, eta, probs)
+    _inverse_cdf_into(probs, uniforms, outcomes)
+
+
 class _MixedPhaseLikelihood(LikelihoodProxy):
     """Shared part of the chip likelihoods: mixed phases ``mixing @ theta + offsets`` and the proxy hooks."""
 
@@ -165,6 +181,11 @@ class _MixedPhaseLikelihood(LikelihoodProxy):
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """All outcome probabilities, shape ``(..., n_outcomes)``."""
         raise NotImplementedError
+
+    def draw(self, theta: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+        """Outcomes by inverse CDF at unchecked settings ``theta`` ``(B, k)``, row ``b`` with ``uniforms[b]``
+        (the chip's draw, as ``ModelLikelihood.draw`` is the ideal device's)."""
+        return inverse_cdf(self.probabilities(theta), uniforms)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         probs = self.probabilities(theta)
@@ -225,6 +246,13 @@ class FourArmChipLikelihood(_MixedPhaseLikelihood):
         _fourarm_chip_probabilities(flat, _PAIRS, self.amplitudes_in_2, self.amplitudes_in_3,
                                     self.indistinguishability, self.bunched_efficiency, out)
         return out.reshape((*effective.shape[:-1], self.n_outcomes))
+
+    def draw(self, theta: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+        outcomes = np.empty(theta.shape[0], dtype=np.int64)
+        _fourarm_chip_draw(np.ascontiguousarray(theta @ self.mixing.T + self.offsets), uniforms, _PAIRS,
+                           self.amplitudes_in_2, self.amplitudes_in_3, self.indistinguishability,
+                           self.bunched_efficiency, outcomes)
+        return outcomes
 
     def _kernel(self, cos_p, sin_p, shifts, outcomes, out, parallel):
         kernel = _fourarm_chip_parallel if parallel else _fourarm_chip_serial

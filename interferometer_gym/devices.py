@@ -11,18 +11,18 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
-import numba
 import numpy as np
 
 from .chip_kernels import FourArmChipLikelihood, MZChipLikelihood
 from .families import family_spec
-from .likelihoods import LikelihoodProxy, ModelLikelihood, probabilities_at_candidates
+from .likelihoods import LikelihoodProxy, ModelLikelihood, inverse_cdf, probabilities_at_candidates, row_uniforms
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 from .validation import check_non_negative_int
 
 __all__ = [
     "CHIPS",
     "CHIP_SEED",
+    "CompiledDevice",
     "Device",
     "DeviceLikelihood",
     "IdealDevice",
@@ -32,27 +32,6 @@ __all__ = [
     "make_chip",
     "quarter_unitary",
 ]
-
-
-@numba.njit(cache=True)
-def _inverse_cdf(probs, uniforms, outcomes):  # pragma: no cover
-    """``outcomes[b]``: how many partial sums of ``probs[b]`` are <= ``uniforms[b]`` times their total (at most D - 1).
-
-    The partial sums accumulate left to right, as ``np.cumsum`` does, so the draws are those of
-    the NumPy formulation bit for bit.
-    """
-    n_outcomes = probs.shape[1]
-    cdf = np.empty(n_outcomes)
-    for b in range(probs.shape[0]):
-        total = 0.0
-        for d in range(n_outcomes):
-            total += probs[b, d]
-            cdf[d] = total
-        u = uniforms[b] * total
-        count = 0
-        for d in range(n_outcomes):
-            count += cdf[d] <= u
-        outcomes[b] = min(count, n_outcomes - 1)
 
 
 class Device(ABC):
@@ -80,15 +59,29 @@ class Device(ABC):
 
     def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         """:meth:`sample` without checking ``theta``: the env engine's hot path, whose settings ``(B, k)``
-        (float64) come from truths and controls checked at the env's boundary."""
-        probs = np.ascontiguousarray(self.probabilities(theta), dtype=float)
-        uniforms = np.array([rng.random() for rng in rngs])  # row b's one draw from its own generator
-        outcomes = np.empty(len(rngs), dtype=np.int64)
-        _inverse_cdf(probs, uniforms, outcomes)
-        return outcomes
+        (float64) come from truths and controls checked at the env's boundary.
+        """
+        probs = self.probabilities(theta)
+        return inverse_cdf(probs, row_uniforms(rngs))
 
 
-class IdealDevice(Device):
+class CompiledDevice(Device):
+    """A device whose probabilities are those of its compiled likelihood ``self.likelihood`` (the shipped
+    devices): :meth:`draw` is then one compiled call for the probabilities and the inverse CDF, the
+    likelihood's ``draw``. A subclass that overrides :meth:`probabilities` draws from its own."""
+
+    likelihood: Any
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        return self.likelihood.probabilities(theta)
+
+    def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        if type(self).probabilities is not CompiledDevice.probabilities:
+            return super().draw(theta, rngs)
+        return self.likelihood.draw(theta, row_uniforms(rngs))
+
+
+class IdealDevice(CompiledDevice):
     """A device that behaves exactly like a physical model (``device="ideal"``)."""
 
     def __init__(self, model: InterferometerModel):
@@ -98,9 +91,6 @@ class IdealDevice(Device):
         self.n_phases = model.n_phases
         self.n_outcomes = model.n_outcomes
         self.likelihood = ModelLikelihood(model)  # the model's probabilities, compiled where available
-
-    def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        return self.likelihood.probabilities(theta)
 
     def __repr__(self) -> str:
         return f"IdealDevice({self.model!r})"
@@ -192,7 +182,7 @@ def _check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.nda
     return value
 
 
-class ImperfectChip(Device):
+class ImperfectChip(CompiledDevice):
     """A four-arm chip whose true likelihood differs from the ideal model (docs/design.md §3.4).
 
     ``U(theta) = Q2 diag(exp(i (0, theta_eff))) Q1`` with each quarter from :func:`quarter_unitary`
@@ -247,9 +237,6 @@ class ImperfectChip(Device):
             "bunched_efficiency": self.bunched_efficiency,
         }
 
-    def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        return self.likelihood.probabilities(theta)
-
     def _probabilities_unitary(self, theta: np.ndarray) -> np.ndarray:
         """The reference computation through the columns of ``U(theta)``
         (what the compiled kernel is tested against)."""
@@ -275,7 +262,7 @@ class ImperfectChip(Device):
         return f"ImperfectChip(seed={self.seed})" if self.seed is not None else "ImperfectChip(custom knobs)"
 
 
-class ImperfectMZ(Device):
+class ImperfectMZ(CompiledDevice):
     """A Mach-Zehnder chip: ``P(0 | theta) = (1 + V cos(gain theta + offset)) / 2`` (ideal V = 1, gain 1, offset 0).
 
     ``gain`` is a heater calibration error (the one-phase analogue of crosstalk).
@@ -300,9 +287,6 @@ class ImperfectMZ(Device):
         """The knobs, JSON-serialisable."""
         return {"family": self.family, "seed": self.seed, "visibility": self.visibility,
                 "phase_offset": self.phase_offset, "control_gain": self.control_gain}
-
-    def probabilities(self, theta: np.ndarray) -> np.ndarray:
-        return self.likelihood.probabilities(theta)
 
     def __repr__(self) -> str:
         return f"ImperfectMZ(seed={self.seed})" if self.seed is not None else "ImperfectMZ(custom knobs)"

@@ -140,6 +140,39 @@ def check_candidate_shapes(particles: np.ndarray, controls: np.ndarray, n_phases
     return particles, controls
 
 
+@numba.njit(cache=True)
+def _inverse_cdf_into(probs, uniforms, outcomes):  # pragma: no cover
+    """``outcomes[b]``: how many partial sums of ``probs[b]`` are <= ``uniforms[b]`` times their total (at most D - 1).
+
+    The partial sums accumulate left to right, as ``np.cumsum`` does, so the draws are those of
+    the NumPy formulation bit for bit.
+    """
+    n_outcomes = probs.shape[1]
+    cdf = np.empty(n_outcomes)
+    for b in range(probs.shape[0]):
+        total = 0.0
+        for d in range(n_outcomes):
+            total += probs[b, d]
+            cdf[d] = total
+        u = uniforms[b] * total
+        count = 0
+        for d in range(n_outcomes):
+            count += cdf[d] <= u
+        outcomes[b] = min(count, n_outcomes - 1)
+
+
+def row_uniforms(rngs: Any) -> np.ndarray:
+    """One uniform number per row, row ``b`` from its own generator ``rngs[b]`` (the outcome draw of a step)."""
+    return np.array([rng.random() for rng in rngs])
+
+
+def inverse_cdf(probs: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Outcome ``b``: inverse-CDF sampling of the probabilities ``probs[b]`` (``(B, D)``) with ``uniforms[b]``."""
+    outcomes = np.empty(len(uniforms), dtype=np.int64)
+    _inverse_cdf_into(np.ascontiguousarray(probs, dtype=float), uniforms, outcomes)
+    return outcomes
+
+
 #: Batches with fewer particles (B x M) than this run the serial kernels. A threaded call costs a
 #: thread wake-up, and on a busy machine it also waits for a scheduler time slice whenever a worker
 #: is descheduled; scripts/benchmark.py times both variants at 64 x 1000 particles
@@ -281,6 +314,14 @@ def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
                 re += coef_re[d, p] * pr[p] - coef_im[d, p] * pi[p]
                 im += coef_re[d, p] * pi[p] + coef_im[d, p] * pr[p]
             out[n, d] = re * re + im * im
+
+
+@numba.njit(cache=True)
+def _fourarm_draw(theta, uniforms, coef_re, coef_im, outcomes):  # pragma: no cover
+    """:func:`_fourarm_probabilities` at each setting, then :func:`_inverse_cdf_into` with ``uniforms``."""
+    probs = np.empty((theta.shape[0], coef_re.shape[0]))
+    _fourarm_probabilities(theta, coef_re, coef_im, probs)
+    _inverse_cdf_into(probs, uniforms, outcomes)
 
 
 #: Settings per block of :func:`_fourarm_fisher` (its scratch arrays stay in the L1 cache).
@@ -502,6 +543,15 @@ class ModelLikelihood(LikelihoodProxy):
         out = np.empty((flat.shape[0], self.n_outcomes))
         _fourarm_probabilities(flat, self._coef_re, self._coef_im, out)
         return out.reshape((*theta.shape[:-1], self.n_outcomes))
+
+    def draw(self, theta: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+        """Outcomes by inverse CDF (:func:`inverse_cdf`) at unchecked settings ``theta`` ``(B, k)`` (float64),
+        row ``b`` with ``uniforms[b]``: the ideal device's draw, one compiled call for the four-arm model."""
+        if type(self.model) is not FourArmInterferometer:
+            return inverse_cdf(self.model.probabilities(theta), uniforms)
+        outcomes = np.empty(theta.shape[0], dtype=np.int64)
+        _fourarm_draw(np.ascontiguousarray(theta), uniforms, self._coef_re, self._coef_im, outcomes)
+        return outcomes
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
         """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``.

@@ -147,8 +147,8 @@ def stage_times(variant: dict[str, Any], n_envs: int = 64, n_particles: int = 10
     engine = env.unwrapped.engine
     belief, device = engine.belief, engine.variant.device
     timer = _Timer()
-    device.sample = timer.wrap("outcome sampling", device.sample)
-    belief.proxy.evaluate = timer.wrap("likelihood", belief.proxy.evaluate)
+    device.draw = timer.wrap("outcome sampling", device.draw)
+    belief.proxy.evaluate_into = timer.wrap("likelihood", belief.proxy.evaluate_into)
     belief._liu_west = timer.wrap("Liu-West", belief._liu_west)
     belief.update = timer.wrap("filter update", belief.update)
     engine.observations = timer.wrap("observation", engine.observations)

@@ -135,6 +135,33 @@ def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor,
 
 
 @numba.njit(cache=True)
+def _record_probe(active, outcomes, fallback, controls, n_probes, probes_used, last_outcome, last_fallback, control,
+                  finished):  # pragma: no cover
+    """Book one probe of each active row; ``finished[b]``: row ``b`` is active and has used its ``n_probes``."""
+    for b in range(active.shape[0]):
+        if not active[b]:
+            finished[b] = False
+            continue
+        probes_used[b] += 1
+        last_outcome[b] = outcomes[b]
+        last_fallback[b] = fallback[b]
+        for i in range(controls.shape[1]):
+            control[b, i] = controls[b, i]
+        finished[b] = probes_used[b] >= n_probes
+
+
+@numba.njit(cache=True)
+def _squared_errors(estimate, truth, out):  # pragma: no cover
+    """``out[b] = sum_i (estimate[b, i] - truth[b, i])^2``, summed left to right (NumPy's order below 8 phases)."""
+    for b in range(estimate.shape[0]):
+        total = 0.0
+        for i in range(estimate.shape[1]):
+            d = estimate[b, i] - truth[b, i]
+            total += d * d
+        out[b] = total
+
+
+@numba.njit(cache=True)
 def _float32_within(values, low, high, out):  # pragma: no cover
     """``values`` rounded to float32 and put back within ``[low, high]`` (a rounding step over a bound)."""
     for b in range(values.shape[0]):
@@ -315,8 +342,8 @@ class EstimationEngine:
         """
         controls = actions if validated else self.controls_from_actions(actions)
         every_row = active is None
-        if every_row:  # slices instead of index arrays, and no masking (cheaper; the same numbers)
-            active, rows = self._all_active, slice(None)
+        if every_row:  # no index arrays and no masking (cheaper; the same numbers)
+            active = self._all_active
             if self.probes_used.max() >= self.n_probes:
                 raise RuntimeError("step() called on a finished episode; call reset() first")
             # settings from checked truths and controls: the device's unchecked draw
@@ -335,12 +362,10 @@ class EstimationEngine:
         self._measure = REWARDS[self.reward](self)
         change = measure_before - self._measure
         rewards = change if every_row else np.where(active, change, 0.0)
-        self.probes_used[rows] += 1
-        self.last_outcome[rows] = outcomes[rows]
-        self.last_fallback[rows] = fallback[rows]
-        self.control[rows] = controls[rows]
-        finished = self.probes_used >= self.n_probes
-        return rewards, finished if every_row else active & finished
+        finished = np.empty(self.n_envs, dtype=bool)
+        _record_probe(active, outcomes, fallback, controls, self.n_probes, self.probes_used, self.last_outcome,
+                      self.last_fallback, self.control, finished)
+        return rewards, finished
 
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
@@ -358,13 +383,15 @@ class EstimationEngine:
 
     def qloss(self) -> np.ndarray:
         """Quadratic loss ``sum_i (estimate_i - true_i)^2`` per row."""
-        return np.sum((self.belief.mean - self.true_phase) ** 2, axis=1)
+        out = np.empty(self.n_envs)
+        _squared_errors(self.belief.mean, self.true_phase, out)
+        return out
 
     def row_info(self, b: int) -> dict[str, Any]:
         return {
             "true_phase": self.true_phase[b].copy(),
             "estimate": self.belief.mean[b].copy(),
-            "qloss": float(((self.belief.mean[b] - self.true_phase[b]) ** 2).sum()),
+            "qloss": float(self.qloss()[b]),
             "outcome": int(self.last_outcome[b]),
             "probes_used": int(self.probes_used[b]),
             "control": self.control[b].copy(),
