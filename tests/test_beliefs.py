@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -220,3 +221,51 @@ def test_compiled_kernel_rejects_bad_outcomes_and_shapes(model):
         proxy.evaluate(prepared, controls, np.array([-1, 0]))
     with pytest.raises(ValueError, match="controls must have shape"):
         proxy.evaluate(prepared, np.zeros((3, model.n_phases)), np.array([0, 1]))
+
+
+@numba.njit
+def _numba_draws(rng, exponentials, normals):  # pragma: no cover
+    for m in range(exponentials.size):
+        exponentials[m] = rng.standard_exponential()
+    for m in range(normals.shape[0]):
+        for j in range(normals.shape[1]):
+            normals[m, j] = rng.standard_normal()
+
+
+@numba.njit
+def _numba_eigh(covariances, values, vectors):  # pragma: no cover
+    for r in range(covariances.shape[0]):
+        values[r], vectors[r] = np.linalg.eigh(covariances[r])
+
+
+def test_compiled_liu_west_draws_and_roots_are_numpys():
+    """Liu-West runs compiled (beliefs._liu_west_row) on two facts checked here bit for bit: numba's generator
+    methods give the numbers NumPy's give on the same generator (and leave it in the same state), and numba's
+    np.linalg.eigh (its LAPACK) gives NumPy's eigenvalues and eigenvectors, singular covariances included."""
+    for seed in range(5):
+        ours, numpys = np.random.default_rng(seed), np.random.default_rng(seed)
+        exponentials, normals = np.empty(1001), np.empty((1000, 3))
+        _numba_draws(ours, exponentials, normals)
+        np.testing.assert_array_equal(exponentials, numpys.standard_exponential(1001))
+        np.testing.assert_array_equal(normals, numpys.standard_normal((1000, 3)))
+        assert ours.random() == numpys.random()
+    rng = np.random.default_rng(3)
+    factors = rng.normal(size=(3000, 3, 3)) * 10.0 ** rng.uniform(-8, 0, (3000, 1, 1))
+    factors[:1000, :, 2] = 0.0  # rank 2
+    factors[1000:1500, :, 1:] = 0.0  # rank 1
+    covariances = factors @ np.swapaxes(factors, 1, 2)
+    values, vectors = np.empty((3000, 3)), np.empty((3000, 3, 3))
+    _numba_eigh(covariances, values, vectors)
+    expected_values, expected_vectors = np.linalg.eigh(covariances)
+    np.testing.assert_array_equal(values, expected_values)
+    np.testing.assert_array_equal(vectors, expected_vectors)
+
+
+def test_update_checks_what_it_is_not_told_is_checked():
+    """The env engine passes checked=True (its controls and its device's outcomes); anyone else is checked."""
+    model = FourArmInterferometer()
+    pf = ParticleFilter(ModelLikelihood(model), *box_of(model), n_envs=2, n_particles=5, resample=False)
+    with pytest.raises(ValueError, match="outcomes must lie"):
+        pf.update(np.zeros((2, 3)), np.array([0, model.n_outcomes]))
+    with pytest.raises(ValueError, match="controls must have shape"):
+        pf.update(np.zeros((3, 3)), np.array([0, 1]))

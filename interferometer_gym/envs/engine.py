@@ -135,6 +135,17 @@ def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor,
 
 
 @numba.njit(cache=True)
+def _probe_settings(true_phase, controls, active, probes_used, n_probes, settings):  # pragma: no cover
+    """``settings = true_phase + controls`` of every row; False when an active row has no probe left."""
+    for b in range(active.shape[0]):
+        if active[b] and probes_used[b] >= n_probes:
+            return False
+        for i in range(controls.shape[1]):
+            settings[b, i] = true_phase[b, i] + controls[b, i]
+    return True
+
+
+@numba.njit(cache=True)
 def _record_probe(active, outcomes, fallback, controls, n_probes, probes_used, last_outcome, last_fallback, control,
                   finished):  # pragma: no cover
     """Book one probe of each active row; ``finished[b]``: row ``b`` is active and has used its ``n_probes``."""
@@ -342,21 +353,18 @@ class EstimationEngine:
         """
         controls = actions if validated else self.controls_from_actions(actions)
         every_row = active is None
+        active = self._all_active if every_row else np.ascontiguousarray(active, dtype=bool)
+        settings = np.empty(controls.shape)
+        if not _probe_settings(self.true_phase, controls, active, self.probes_used, self.n_probes, settings):
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        # settings from checked truths and controls: the device's unchecked draw
         if every_row:  # no index arrays and no masking (cheaper; the same numbers)
-            active = self._all_active
-            if self.probes_used.max() >= self.n_probes:
-                raise RuntimeError("step() called on a finished episode; call reset() first")
-            # settings from checked truths and controls: the device's unchecked draw
-            outcomes = self.variant.device.draw(self.true_phase + controls, rngs)
+            outcomes = self.variant.device.draw(settings, rngs)
         else:
-            active = np.asarray(active, dtype=bool)
             rows = np.flatnonzero(active)
-            if self.probes_used[rows].max(initial=0) >= self.n_probes:
-                raise RuntimeError("step() called on a finished episode; call reset() first")
             outcomes = np.zeros(self.n_envs, dtype=np.int64)
             if rows.size:
-                outcomes[rows] = self.variant.device.draw(self.true_phase[rows] + controls[rows],
-                                                          [rngs[b] for b in rows])
+                outcomes[rows] = self.variant.device.draw(settings[rows], [rngs[b] for b in rows])
         measure_before = self._measure
         fallback = self.belief.update(controls, outcomes, rngs, active=active, checked=True)
         self._measure = REWARDS[self.reward](self)
