@@ -173,7 +173,8 @@ def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws):  # pragma: n
     from the normalised partial sums of the ``M + 1`` exponentials (the order statistics of ``M``
     uniforms), merged with the weights' CDF. Each particle moves to ``centre + sqrt(1 - a^2) L z`` with
     ``centre = a x + (1 - a) mean``; a move that left the box is redrawn up to ``max_redraws`` times, then
-    takes ``centre``. Every ancestor is read before a particle is written. The weights end uniform.
+    takes ``centre``. Every ancestor is read before a particle is written. The weights end uniform
+    (docs/design.md §5.2).
     """
     n_particles, k = x.shape
     evals, evecs = np.linalg.eigh(cov)

@@ -68,7 +68,8 @@ class Device(ABC):
 class CompiledDevice(Device):
     """A device whose probabilities are those of its compiled likelihood ``self.likelihood`` (the shipped
     devices): :meth:`draw` is then one compiled call for the probabilities and the inverse CDF, the
-    likelihood's ``draw``. A subclass that overrides :meth:`probabilities` draws from its own."""
+    likelihood's ``draw``. A subclass that overrides :meth:`probabilities` draws from its own
+    (docs/design.md §6.1)."""
 
     likelihood: Any
 

@@ -349,7 +349,8 @@ class EstimationEngine:
 
         ``validated=True`` means ``actions`` are already controls from :meth:`controls_from_actions`.
         Inactive rows draw nothing, keep their belief and get reward 0. The reward is the drop of the
-        measure :data:`REWARDS` ``[self.reward]`` of the belief.
+        measure :data:`REWARDS` ``[self.reward]`` of the belief. Internal data is not checked again on this
+        hot path (docs/design.md §6.1).
         """
         controls = actions if validated else self.controls_from_actions(actions)
         every_row = active is None
