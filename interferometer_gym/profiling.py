@@ -25,8 +25,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PROFILED_VARIANTS", "kernel_rates", "make_vector_env", "profile_table", "stage_table", "stage_times",
-           "vector_rates"]
+__all__ = ["PROFILED_VARIANTS", "kernel_rates", "make_vector_env", "one_env_stage_table", "profile_table",
+           "stage_table", "stage_times", "vector_rates"]
 
 #: Variants profiled by default: label -> FourArm env kwargs.
 PROFILED_VARIANTS: dict[str, dict[str, Any]] = {
@@ -204,6 +204,15 @@ def stage_table(variants: dict[str, dict[str, Any]], rates: dict[str, list[float
         cells = [f"{stages[label][name]:,.0f}" for name in (*STAGES, "step")]
         lines.append(f"| {label} | {medians[label]:,.0f} | {ratios[label]:.2f}x | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def one_env_stage_table(variant: dict[str, Any], n_particles: int = 1000, n_steps: int = 2000, seed: int = 0) -> str:
+    """Markdown: :func:`stage_times` of the engine with one env (the vector env class with ``num_envs=1``:
+    the single env's engine work, plus the vector env's own info masks in "rest of step")."""
+    stages = stage_times(variant, 1, n_particles, n_steps, seed)
+    title = f"One env, {n_particles} particles, {n_steps} random steps; microseconds of wall time per step."
+    return "\n".join([title, "", "| " + " | ".join((*STAGES, "step")) + " |", "|---" * (len(STAGES) + 1) + "|",
+                      "| " + " | ".join(f"{stages[name]:,.1f}" for name in (*STAGES, "step")) + " |"])
 
 
 def _main(argv: Iterable[str] | None = None) -> None:

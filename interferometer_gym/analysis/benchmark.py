@@ -17,7 +17,8 @@ Measures, all in one run (numba compilation and warm-up excluded, medians of rep
 6. the Fisher information the Fisher-greedy agent asks for at every probe (every candidate of every
    env): the compiled four-arm kernel, the NumPy model it is tested against, the tabulated surrogate's;
 7. one reduced core-protocol evaluation per agent of the leaderboard (episodes per second);
-8. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, once.
+8. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, and of the first row
+   with one env, once.
 
 :func:`run` measures the whole set several times, :func:`write_doc` writes ``docs/performance.md``
 (``scripts/benchmark.py``). Set ``OPENBLAS_NUM_THREADS=1`` before NumPy is imported for the numbers of
@@ -49,7 +50,7 @@ from ..families import family_spec
 from ..files import write_page
 from ..likelihoods import ModelLikelihood
 from ..physics import FOURARM_PHASOR_PAIRS, FourArmInterferometer
-from ..profiling import PROFILED_VARIANTS, kernel_rates, stage_table, vector_rates
+from ..profiling import PROFILED_VARIANTS, kernel_rates, one_env_stage_table, stage_table, vector_rates
 from .leaderboard import AGENTS
 
 __all__ = [
@@ -446,7 +447,8 @@ def step_profile(quick: bool) -> str:
     n_steps, repeats = (5, 1) if quick else (40, 3)
     variants = {label: VARIANT_ROWS[label] for label in QUICK_ROWS} if quick else PROFILED_VARIANTS
     rates = vector_rates(variants, 64, 1000, n_steps, repeats)
-    return stage_table(variants, rates, 64, 1000, n_steps)
+    one_env = one_env_stage_table(VARIANT_ROWS[REFERENCE_ROW], 1000, 50 if quick else 2000)
+    return f"{stage_table(variants, rates, 64, 1000, n_steps)}\n\nThe `{REFERENCE_ROW}` step of one env:\n\n{one_env}"
 
 
 def rate(x: float) -> str:
@@ -610,9 +612,25 @@ FourArm-v0 likelihood (ideal), core protocol reduced to {AGENT_PROTOCOL[False]['
 
 {agents_table(s)}
 
-## Profile of the vector step
+## Profile of the env step
 
 {profile}
+
+Where the likelihood env step goes (issue 14). The stages are those of `EstimationEngine.step`:
+*likelihood* is the proxy's compiled kernel (`evaluate_into`), *Bayes update + moments* the compiled
+weight update with the ESS, mean and covariance (three passes over the particles whose sums keep
+their left-to-right order, so that the rollouts stay bit-identical) plus the filter's Python, and
+*Liu-West* the rows that resampled: per row one compiled call (the covariance root, `M + 1`
+exponentials and `3 M` normals from the row's generator, the multinomial merge and the moves with
+their redraws), then the cos/sin of the moved particles (`prepare_rows`) and their moments. Passing a
+generator into a compiled call costs numba about 15 microseconds (its type and its bit generator's
+ctypes interface are looked up on every call). The likelihood, the Bayes update and the draws and
+cos/sin of the resampled rows are fixed by bit identity (the same numbers in the same order); on this
+machine they alone bound the vector env's *env step / kernel* near 0.3, whatever the Python around
+them costs. *Rest of step* is what remains: the action check and map, the finished-row test, the
+outcome draw's uniforms, the reward, the vector env's autoreset and info masks. In the single env the
+Python around the kernels (the Gymnasium wrappers, the action's checks, the info dict) is the larger
+share; checks run once at the env's boundary (docs/design.md §6.1).
 
 ## What is measured
 
@@ -653,8 +671,9 @@ FourArm-v0 likelihood (ideal), core protocol reduced to {AGENT_PROTOCOL[False]['
   shipped CEM and PPO policies included) at the reduced sizes above; the time is the evaluation's own
   `wall_time_s` (building the agent excluded); *env step / kernel* divides its env-steps/s by the
   likelihood kernel's.
-- **Profile**: `interferometer_gym.profiling.stage_table` on its `PROFILED_VARIANTS`, measured once after
-  the runs (short passes: a coarse split, not a rate to quote).
+- **Profile**: `interferometer_gym.profiling.stage_table` on its `PROFILED_VARIANTS`, and
+  `one_env_stage_table` on the first row with one env, measured once after the runs (short passes: a
+  coarse split, not a rate to quote).
 - **Kernel variants**: the kernels loop over envs serially below
   `likelihoods.PARALLEL_MIN_PARTICLES` = {likelihoods.PARALLEL_MIN_PARTICLES:,} particles per batch and with
   numba threads above it; on this shared 2-core machine starting the threads costs more than it saves
