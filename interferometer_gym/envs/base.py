@@ -259,8 +259,9 @@ def masked_info(info: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, np.n
     """``info`` as Gymnasium's vector envs give it: each entry beside its ``_key`` mask of the rows that
     have it (``rows``, boolean), the other rows zero."""
     out: dict[str, np.ndarray] = {}
+    every_row = rows.all()
     for key, value in info.items():
-        if not rows.all():
+        if not every_row:
             value = np.where(rows.reshape(rows.shape + (1,) * (value.ndim - 1)), value, np.zeros_like(value))
         out[key], out[f"_{key}"] = value, rows.copy()
     return out
