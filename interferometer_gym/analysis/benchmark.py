@@ -625,10 +625,11 @@ exponentials and `3 M` normals from the row's generator, the multinomial merge a
 their redraws), then the cos/sin of the moved particles (`prepare_rows`) and their moments. Passing a
 generator into a compiled call costs numba about 15 microseconds (its type and its bit generator's
 ctypes interface are looked up on every call). The likelihood, the Bayes update and the draws and
-cos/sin of the resampled rows are fixed by bit identity (the same numbers in the same order); on this
-machine they alone bound the vector env's *env step / kernel* near 0.3, whatever the Python around
-them costs. *Rest of step* is what remains: the action check and map, the finished-row test, the
-outcome draw's uniforms, the reward, the vector env's autoreset and info masks. In the single env the
+cos/sin of the resampled rows are fixed by bit identity (the same numbers in the same order): in the
+vector env they are most of the step, so they, not the Python around them, bound *env step / kernel*
+(the Bayes update alone costs about what the likelihood does). *Rest of step* is what remains: the
+action check and map, the finished-row test, the outcome draw's uniforms, the reward, the vector env's
+autoreset and info masks. In the single env the
 Python around the kernels (the Gymnasium wrappers, the action's checks, the info dict) is the larger
 share; checks run once at the env's boundary (docs/design.md §6.1).
 
