@@ -65,6 +65,15 @@ class LikelihoodProxy(ABC):
         """Likelihood of ``outcomes`` (B,) at ``theta = particles + controls[:, None, :]``."""
         return self(prepared + controls[:, None, :], outcomes)
 
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """:meth:`evaluate` on the filter's hot path, for inputs as :func:`checked_probe` returns them
+        (``controls`` ``(B, k)`` C-contiguous float64, ``outcomes`` ``(B,)`` int64 in range), not checked again.
+
+        Returns the likelihood; the compiled proxies write it into ``out`` (``(B, M)`` float64, C-contiguous),
+        the default returns :meth:`evaluate`'s own array (docs/design.md §5.1).
+        """
+        return self.evaluate(prepared, controls, outcomes)
+
     def outcome_probabilities(self, particles: np.ndarray, controls: np.ndarray,
                               out: np.ndarray | None = None) -> np.ndarray:
         """Every outcome's probability at ``theta = particles[b, m] + controls[b, j]``, shape ``(B, K, D, M)``.
@@ -141,6 +150,39 @@ def check_candidate_shapes(particles: np.ndarray, controls: np.ndarray, n_phases
     if not (np.isfinite(particles).all() and np.isfinite(controls).all()):
         raise ValueError("particles and controls must be finite")
     return particles, controls
+
+
+@numba.njit(cache=True)
+def _inverse_cdf_into(probs, uniforms, outcomes):  # pragma: no cover
+    """``outcomes[b]``: how many partial sums of ``probs[b]`` are <= ``uniforms[b]`` times their total (at most D - 1).
+
+    The partial sums accumulate left to right, as ``np.cumsum`` does, so the draws are those of
+    the NumPy formulation bit for bit.
+    """
+    n_outcomes = probs.shape[1]
+    cdf = np.empty(n_outcomes)
+    for b in range(probs.shape[0]):
+        total = 0.0
+        for d in range(n_outcomes):
+            total += probs[b, d]
+            cdf[d] = total
+        u = uniforms[b] * total
+        count = 0
+        for d in range(n_outcomes):
+            count += cdf[d] <= u
+        outcomes[b] = min(count, n_outcomes - 1)
+
+
+def row_uniforms(rngs: Any) -> np.ndarray:
+    """One uniform number per row, row ``b`` from its own generator ``rngs[b]`` (the outcome draw of a step)."""
+    return np.array([rng.random() for rng in rngs])
+
+
+def inverse_cdf(probs: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Outcome ``b``: inverse-CDF sampling of the probabilities ``probs[b]`` (``(B, D)``) with ``uniforms[b]``."""
+    outcomes = np.empty(len(uniforms), dtype=np.int64)
+    _inverse_cdf_into(np.ascontiguousarray(probs, dtype=float), uniforms, outcomes)
+    return outcomes
 
 
 #: Batches with fewer particles (B x M) than this run the serial kernels. A threaded call costs a
@@ -284,6 +326,14 @@ def _fourarm_probabilities(theta, coef_re, coef_im, out):  # pragma: no cover
                 re += coef_re[d, p] * pr[p] - coef_im[d, p] * pi[p]
                 im += coef_re[d, p] * pi[p] + coef_im[d, p] * pr[p]
             out[n, d] = re * re + im * im
+
+
+@numba.njit(cache=True)
+def _fourarm_draw(theta, uniforms, coef_re, coef_im, outcomes):  # pragma: no cover
+    """:func:`_fourarm_probabilities` at each setting, then :func:`_inverse_cdf_into` with ``uniforms``."""
+    probs = np.empty((theta.shape[0], coef_re.shape[0]))
+    _fourarm_probabilities(theta, coef_re, coef_im, probs)
+    _inverse_cdf_into(probs, uniforms, outcomes)
 
 
 #: Settings per block of :func:`_fourarm_fisher` (its scratch arrays stay in the L1 cache).
@@ -517,6 +567,15 @@ class ModelLikelihood(LikelihoodProxy):
         _fourarm_probabilities(flat, self._coef_re, self._coef_im, out)
         return out.reshape((*theta.shape[:-1], self.n_outcomes))
 
+    def draw(self, theta: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+        """Outcomes by inverse CDF (:func:`inverse_cdf`) at unchecked settings ``theta`` ``(B, k)`` (float64),
+        row ``b`` with ``uniforms[b]``: the ideal device's draw, one compiled call for the four-arm model."""
+        if type(self.model) is not FourArmInterferometer:
+            return inverse_cdf(self.model.probabilities(theta), uniforms)
+        outcomes = np.empty(theta.shape[0], dtype=np.int64)
+        _fourarm_draw(np.ascontiguousarray(theta), uniforms, self._coef_re, self._coef_im, outcomes)
+        return outcomes
+
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
         """Classical Fisher information of the model at ``theta``, shape ``(..., k, k)``.
 
@@ -556,9 +615,14 @@ class ModelLikelihood(LikelihoodProxy):
     def evaluate(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
         if not self.compiled:
             return super().evaluate(prepared, controls, outcomes)
+        cos_p = prepared[0]
+        controls, outcomes = checked_probe(self, controls, outcomes, cos_p.shape[0])
+        return self.evaluate_into(prepared, controls, outcomes, np.empty((cos_p.shape[0], cos_p.shape[2])))
+
+    def evaluate_into(self, prepared: Any, controls: np.ndarray, outcomes: np.ndarray, out: np.ndarray) -> np.ndarray:
+        if not self.compiled:
+            return super().evaluate_into(prepared, controls, outcomes, out)
         cos_p, sin_p = prepared
-        out = np.empty((cos_p.shape[0], cos_p.shape[2]))
-        controls, outcomes = checked_probe(self, controls, outcomes, out.shape[0])
         parallel = use_parallel(out.size)
         if isinstance(self.model, FourArmInterferometer):
             kernel = _fourarm_parallel if parallel else _fourarm_serial
