@@ -1,6 +1,8 @@
 """PPO from stable-baselines3, on the native vector env through the project's adapter
-(:class:`~baselines.sb3_vec.SB3VecEnv`, the shipped agent's recipe) or on the public interface alone
-(SB3's ``make_vec_env`` over ``gymnasium.make`` with env kwargs, ``PPOConfig.vec_env = "make_vec_env"``).
+(:class:`~baselines.sb3_vec.SB3VecEnv`, the earlier shipped agent's recipe) or on the public interface
+alone with env kwargs: SB3's ``make_vec_env`` over ``gymnasium.make`` (``PPOConfig.vec_env =
+"make_vec_env"``) or ``gymnasium.make_vec`` through the public bridge
+:class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (``"make_vec"``).
 
 ``gamma = 1``: the undiscounted return telescopes to ``Tr Cov_0 - Tr Cov_N``, the quantity the
 episode should minimise at its end. The trained SB3 policy is kept inside a :class:`PPOAgent`,
@@ -26,6 +28,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES
+from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
 from interferometer_gym.validation import check_bool, check_choice, check_float, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
@@ -38,8 +41,12 @@ __all__ = ["VEC_ENVS", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
 #: How PPO sees the env: ``adapter`` = the native vector env through :class:`~baselines.sb3_vec.SB3VecEnv`
 #: (which applies ``features``, ``action_map``, ``truth_margin`` and ``reward``); ``make_vec_env`` = SB3's
 #: ``make_vec_env(lambda: gymnasium.make(env_id, **env_kwargs))``, the env kwargs alone (``reward=``,
-#: ``observation=``, ``action=``), as any user of the registered envs trains.
-VEC_ENVS = ("adapter", "make_vec_env")
+#: ``observation=``, ``action=``), as any user of the registered envs trains; ``make_vec`` = the native
+#: vector env as a user makes it, ``gymnasium.make_vec(env_id, num_envs, vectorization_mode=
+#: "vector_entry_point", autoreset_mode="SameStep", **env_kwargs)``, through the public
+#: :class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (the same kwargs alone, one batched
+#: filter call per step: several times faster than ``make_vec_env``).
+VEC_ENVS = ("adapter", "make_vec", "make_vec_env")
 
 
 class PPOAgent(Agent):
@@ -219,10 +226,16 @@ def train_ppo(
         adapter_only = {"features": "raw", "action_map": "absolute", "truth_margin": 0.0, "reward": "env"}
         changed = sorted(k for k, v in adapter_only.items() if getattr(config, k) != v)
         if changed:
-            raise ValueError(f"vec_env='make_vec_env' takes env kwargs alone (reward=, observation=, action=); "
+            raise ValueError(f"vec_env={config.vec_env!r} takes env kwargs alone (reward=, observation=, action=); "
                              f"{changed} apply to the adapter only")
-        vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs, seed=seed)
-        native = vec_env.envs[0]
+        if config.vec_env == "make_vec":
+            native = gym.make_vec(env_id, num_envs=config.num_envs, vectorization_mode="vector_entry_point",
+                                  autoreset_mode="SameStep", **env_kwargs)
+            vec_env = monitored = VecMonitor(GymnasiumVecEnv(native))  # PPO seeds it: seeds seed + i
+        else:
+            vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs,
+                                               seed=seed)
+            native = vec_env.envs[0]
     model = PPO("MlpPolicy", monitored, n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
