@@ -439,3 +439,14 @@ def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_p
     # validation must not touch the evaluation seeds
     assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--seed", str(EVALUATION_SEED - 1)),
                        "evaluation seeds")
+    # the report on own truths: the validation line unchanged, one more line with its SE and median
+    report = run_script("validate_agents.py", "FourArm-v0", path, "--truths", "3", "--repetitions", "2",
+                        "--report-own", f"5:{EVALUATION_SEED}")
+    assert report.returncode == 0, report.stderr[-3000:]
+    reported = json.loads(report.stdout[report.stdout.index("{"):])
+    assert reported[path] == results[path] and len(reported[f"{path} @ own 5"]) == 1
+    assert "median" in report.stdout
+    random = run_script("validate_agents.py", "FourArm-v0", "random", "--truths", "3", "--repetitions", "2")
+    assert random.returncode == 0 and json.loads(random.stdout[random.stdout.index("{"):])["random"][0] > 0
+    assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--report-own", "5:10"),
+                       "evaluation seed >=")
