@@ -3,8 +3,8 @@
     python scripts/train.py --agent cem --env FourArm-v0 --seed 1 --budget 2000000 --out runs/cem-fourarm/
     python scripts/train.py --agent ppo --env FourArm-v0 --budget 300000 --out runs/ppo-fourarm/
     python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
-    python scripts/train.py --agent ppo --preset shipped --seed 4 --out runs/ppo-shipped/   # the shipped recipe
-    python scripts/train.py --agent ppo --preset public --out runs/ppo-public/  # gym.make + env kwargs alone
+    python scripts/train.py --agent ppo --preset shipped --seed 1 --out runs/ppo-shipped/   # the shipped recipe
+    python scripts/train.py --agent ppo --preset public --out runs/ppo-public/  # gym.make_vec + env kwargs alone
 
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
 iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own scalars,
@@ -96,22 +96,25 @@ QUICK = {"budget": 4_000, "n_probes": 10, "population": 20, "episodes": 2, "num_
 #: What a run writes into ``--out`` (TensorBoard event files aside); none is replaced without ``--overwrite``.
 RUN_FILES = ("config.json", "log.csv", "sb3/progress.csv", "checkpoint.npz", "agent.npz", "agent.json")
 
-#: ``--preset``: the recipes of the shipped agents (docs/agents.md; the shipped PPO is seed 4, CEM seed 1)
-#: and the public-interface PPO (``gym.make`` with env kwargs alone, no private adapter). Each value
-#: replaces its default, not a value given on the command line.
+#: The public-interface PPO recipe: ``gym.make_vec`` with env kwargs alone through the public SB3 bridge
+#: ``interferometer_gym.integrations.sb3.GymnasiumVecEnv``, no private adapter or input features.
+PUBLIC_PPO: dict[str, Any] = {
+    "vec_env": "make_vec",
+    "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative",
+                              "truth_margin": CORE_MARGIN}),
+    "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 5_000_000,
+}
+
+#: ``--preset``: the recipes of the shipped agents (docs/agents.md; both shipped agents are seed 1; the
+#: shipped PPO is the public recipe) and the public-interface PPO. Each value replaces its default, not a
+#: value given on the command line.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "shipped": {
         "cem": {"episodes": 48, "features": "log_cov_clock", "action_map": "relative", "truth_margin": 0.3,
                 "budget": 14_400_000},
-        "ppo": {"features": "log_cov_clock", "action_map": "relative", "truth_margin": 0.3, "reward": "log_cov",
-                "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 3_000_000},
+        "ppo": PUBLIC_PPO,
     },
-    "public": {
-        "ppo": {"vec_env": "make_vec_env",
-                "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative",
-                                          "truth_margin": CORE_MARGIN}),
-                "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 3_000_000},
-    },
+    "public": {"ppo": PUBLIC_PPO},
 }
 
 
@@ -132,7 +135,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
     parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
-                        help="a recipe: 'shipped' (the shipped agents'), 'public' (PPO on gym.make + env kwargs)")
+                        help="a recipe: 'shipped' (the shipped agents'), 'public' (PPO on gym.make_vec + env kwargs)")
     parser.add_argument("--env-kwargs", default=defaults.env_kwargs,
                         help='env kwargs beyond the variant as JSON, e.g. \'{"reward": "log_trace"}\'')
     parser.add_argument("--torch-threads", type=POSITIVE_INT, default=defaults.torch_threads,
@@ -142,8 +145,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--num-workers", type=POSITIVE_INT, default=defaults.num_workers,
                         help="CEM with --backend ray: actors (default: one per CPU of the cluster)")
     parser.add_argument("--vec-env", default=defaults.vec_env, choices=list(VEC_ENVS),
-                        help="PPO: the project's adapter (features, action map, ...) or SB3's make_vec_env over "
-                             "gym.make with --env-kwargs alone")
+                        help="PPO: the project's adapter (features, action map, ...), gym.make_vec through the public "
+                             "integrations.sb3.GymnasiumVecEnv, or SB3's make_vec_env over gym.make (these two "
+                             "with --env-kwargs alone)")
     parser.add_argument("--sb3-log", default=defaults.sb3_log,
                         help="PPO: SB3 logger formats into <out>/sb3, comma separated (stdout, csv, log, json, "
                              "tensorboard)")

@@ -74,11 +74,12 @@ def load_train_script():
 def test_presets_fill_defaults_and_the_command_line_wins():
     train = load_train_script()
     args = train.parse_args(["--agent", "ppo", "--preset", "shipped", "--out", "x", "--num-envs", "8"])
-    assert (args.features, args.action_map, args.reward, args.use_sde, args.budget) == (
-        "log_cov_clock", "relative", "log_cov", True, 3_000_000)
+    assert (args.vec_env, args.features, args.use_sde, args.budget) == ("make_vec", "raw", True, 5_000_000)
+    assert json.loads(args.env_kwargs) == {"reward": "log_trace", "observation": "log", "action": "relative",
+                                           "truth_margin": 0.3}  # the shipped PPO is the public recipe
     assert args.num_envs == 8 and args.torch_threads == 1
     public = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--quick"])
-    assert public.vec_env == "make_vec_env" and json.loads(public.env_kwargs)["action"] == "relative"
+    assert public.vec_env == "make_vec" and json.loads(public.env_kwargs)["action"] == "relative"
     assert public.budget == train.QUICK["budget"]  # --quick's sizes win over the preset's
     default_value = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--budget",
                                       str(train.Args(agent="ppo", out="x").budget)])
@@ -96,7 +97,7 @@ def test_train_script_public_path_records_command_modes_and_sb3_scalars(tmp_path
     meta = json.loads((out / "agent.json").read_text())
     assert meta["command"].startswith("python scripts/train.py --agent ppo --preset public --quick")
     assert (meta["observation"], meta["action"], meta["reward"], meta["config"]["vec_env"]) == (
-        "log", "relative", "log_trace", "make_vec_env")
+        "log", "relative", "log_trace", "make_vec")
     with (out / "sb3" / "progress.csv").open() as f:
         header = next(csv.reader(f))
     assert {"rollout/ep_rew_mean", "rollout/qloss_over_bound", "train/loss"} <= set(header)
