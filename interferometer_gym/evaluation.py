@@ -70,6 +70,7 @@ __all__ = [
     "OUTLIER_FACTOR",
     "PROTOCOLS",
     "RESULTS_SCHEMA",
+    "REWARD_KEY",
     "SCHEMA_VERSION",
     "SUMMARY_PROBES",
     "TRUTHS_SEED",
@@ -237,6 +238,10 @@ def draw_truths(family: Family, n_truths: int, seed: int, margin: float = CORE_M
 
 
 # -- rollouts -------------------------------------------------------------------------------------
+#: :func:`rollout_info`'s key for the step reward (the env's ``reward=`` mode), recorded beside info entries.
+REWARD_KEY = "reward"
+
+
 def _make_vector_env(env_id: str, num_envs: int, n_probes: int, env_kwargs: dict[str, Any]) -> gym.vector.VectorEnv:
     return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
                         n_probes=n_probes, **env_kwargs)
@@ -285,7 +290,8 @@ def rollout_info(
     """The episodes of :func:`rollout_qloss`, recording the step ``info`` entries named in ``keys``.
 
     Returns ``{key: array of shape (n_truths, repetitions, n_probes, *entry shape)}``, where index
-    ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``).
+    ``t`` holds ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``);
+    the key ``"reward"`` (:data:`REWARD_KEY`, not an info entry) records the step's reward instead.
 
     ``backend="ray"`` runs chunks of truths as ``num_workers`` Ray tasks (``None``: one per CPU of the
     cluster), each episode with its own seed, so the arrays are the local ones bit for bit
@@ -340,11 +346,12 @@ def rollout_info(
             state, episode_start = None, np.ones(size, dtype=bool)
             for t in range(n_probes):
                 actions, state = agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-                obs, _, terminated, _, info = env.step(np.asarray(actions))
+                obs, rewards, terminated, _, info = env.step(np.asarray(actions))
                 for key in keys:
-                    if key not in info:
-                        raise ValueError(f"unknown info key {key!r}; the env's step info has {sorted(info)}")
-                    value = np.asarray(info[key])
+                    if key != REWARD_KEY and key not in info:
+                        raise ValueError(f"unknown info key {key!r}; the env's step info has {sorted(info)} "
+                                         f"(and {REWARD_KEY!r}: the reward)")
+                    value = np.asarray(rewards if key == REWARD_KEY else info[key])
                     if key not in records:
                         records[key] = np.empty((n_episodes, n_probes, *value.shape[1:]), dtype=value.dtype)
                     records[key][episodes, t] = value
