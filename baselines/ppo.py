@@ -66,6 +66,11 @@ class PPOAgent(Agent):
     def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any], stochastic: bool | None = None):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
+        # Acting in float64 makes the float32 action independent of the CPU: torch's float32 kernels round
+        # differently on AVX-512 and AVX2, and one flipped last bit can change a whole episode (docs/agents.md).
+        self.network = type(policy)(**policy._get_constructor_parameters()).double()
+        self.network.load_state_dict(policy.state_dict())  # copies, casting to float64
+        self.network.set_training_mode(False)
         obs_dim = int(metadata["obs_dim"])  # the env's; the policy's input may hold extra features
         stochastic = check_bool("stochastic", metadata.get("stochastic", True) if stochastic is None else stochastic)
         meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
@@ -79,9 +84,11 @@ class PPOAgent(Agent):
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         features = policy_features(obs, self.action_dim, self.features, self.metadata.get("n_probes"))
-        inputs = torch.as_tensor(features, dtype=torch.float32)
+        inputs = torch.as_tensor(features, dtype=torch.float64)
         with torch.no_grad():
-            distribution = self.policy.get_distribution(inputs).distribution
+            # SB3's get_distribution without its cast of the observation to float32
+            latent = self.network.mlp_extractor.forward_actor(self.network.features_extractor(inputs))
+            distribution = self.network._get_action_dist_from_latent(latent).distribution
             mean, std = distribution.mean.numpy(), distribution.stddev.numpy()
         if deterministic and not self.stochastic:
             outputs = np.clip(mean, -1.0, 1.0)

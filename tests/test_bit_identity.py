@@ -3,17 +3,27 @@
 ``tests/fixtures/rollouts.npz`` was recorded on main before the architecture refactor (issue 10), by
 running this file as a script: ``python tests/test_bit_identity.py [--overwrite]``. The tests replay
 the same rollouts through the public interface (``gym.make``, ``gym.make_vec``, ``baselines``,
-``interferometer_gym.evaluation.rollout_info``) and demand equality bit for bit: observations,
-rewards, terminations and every step-info entry, single and vector env, and the Qloss and controls
-of every agent of ``results/*.json`` on its first core-protocol episodes (2 truths x 2 repetitions).
+``interferometer_gym.evaluation.rollout_info``) and compare observations, rewards, terminations and
+every step-info entry, single and vector env, and the Qloss and controls of every agent of
+``results/*.json`` on its first core-protocol episodes (2 truths x 2 repetitions).
+
+Integers, booleans and outcomes must be equal; floats within :data:`ULPS` units in the last place of the
+array's largest magnitude (:func:`assert_recorded`). Bit identity across processors is not a property of
+floating point: vectorised libm, BLAS and reductions round differently on AVX-512 and AVX2 CPUs, by one or
+two ulps per operation (measured on an AVX2 EPYC against the AVX-512 recording: at most 12 float64 ulps
+after 100 probes). Any change of algorithm moves these numbers by far more. The cases whose numbers pass
+through a float32 network (:data:`FLOAT32_UPDATES`: the NN posterior and the surrogate network, whose
+torch kernels also differ between CPUs) are compared in float32 ulps (at most 8 measured). Exact equality
+stays where both sides run on the same machine (``tests/test_vector_parity.py``, seeded reruns).
 Re-record only for a deliberate behaviour change, and say so in the commit; a new results file gets its
-entry with ``--add-missing``.
+entry with ``--add-missing``, a deliberately changed agent a new one with ``--replace-agent STEM``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +54,11 @@ ENV_CASES: list[tuple[str, str, dict[str, Any], int]] = [
 ]
 #: The step-info entries recorded.
 INFO_KEYS = ("true_phase", "estimate", "qloss", "outcome", "probes_used", "control", "belief_fallback")
+#: Tolerance of a recorded float: this many units in the last place of the array's largest magnitude
+#: (an array-wide scale, since rewards are differences of O(1) traces).
+ULPS = 32
+#: Updates whose numbers carry float32 precision: a torch network (the NN posterior, the surrogate) makes them.
+FLOAT32_UPDATES = ("learned", "surrogate")
 N_PROBES = 10  # short episodes, so that the rollouts cross episode ends and autoresets
 NUM_ENVS = 3
 
@@ -130,6 +145,27 @@ def record() -> dict[str, np.ndarray]:
 ROLLOUTS = {"single": single_rollout, "vector": vector_rollout}
 
 
+def assert_recorded(actual: np.ndarray, desired: np.ndarray, float32_pipeline: bool, what: str) -> None:
+    """``actual`` equals the recording: exactly for integers and booleans, within :data:`ULPS` ulps for floats
+    (of float32 where the pipeline passes a float32 network or the array is float32, else of float64)."""
+    actual, desired = np.asarray(actual), np.asarray(desired)
+    assert actual.shape == desired.shape and actual.dtype == desired.dtype, \
+        f"{what}: {actual.dtype}{actual.shape} recorded as {desired.dtype}{desired.shape}"
+    if desired.dtype.kind != "f" or desired.size == 0:
+        np.testing.assert_array_equal(actual, desired, err_msg=what)
+        return
+    np.testing.assert_array_equal(np.isnan(actual), np.isnan(desired), err_msg=f"{what}: NaN pattern")
+    eps = np.finfo(np.float32 if float32_pipeline else desired.dtype).eps
+    scale = float(np.nanmax(np.abs(desired))) or 1.0
+    error = float(np.nanmax(np.abs(actual.astype(np.float64) - desired))) if np.isfinite(desired).any() else 0.0
+    assert error <= ULPS * eps * scale, \
+        f"{what}: {error / (eps * scale):.1f} ulps (> {ULPS}) of its largest value {scale} from the recording"
+
+
+def carries_float32(kwargs: dict[str, Any]) -> bool:
+    return kwargs.get("update") in FLOAT32_UPDATES
+
+
 @pytest.fixture(scope="module")
 def recorded() -> dict[str, np.ndarray]:
     with np.load(FIXTURE) as data:
@@ -141,30 +177,59 @@ def recorded() -> dict[str, np.ndarray]:
 def test_env_rollouts_match_recording(recorded, case, mode):
     label, env_id, kwargs, steps = case
     for key, value in ROLLOUTS[mode](env_id, kwargs, steps).items():
-        np.testing.assert_array_equal(value, recorded[f"env/{label}/{mode}/{key}"], err_msg=f"{label} {mode} {key}")
+        assert_recorded(value, recorded[f"env/{label}/{mode}/{key}"], carries_float32(kwargs), f"{label} {mode} {key}")
 
 
 @pytest.mark.parametrize("case", agent_cases(), ids=[c[0] for c in agent_cases()])
 def test_agent_rollouts_match_recording(recorded, case):
     stem, env_id, kwargs, name = case
-    np.testing.assert_array_equal(agent_rollout(env_id, kwargs, name), recorded[f"agent/{stem}"], err_msg=stem)
+    assert_recorded(agent_rollout(env_id, kwargs, name), recorded[f"agent/{stem}"], carries_float32(kwargs), stem)
+
+
+def test_the_tolerance_catches_a_change():
+    recorded = np.array([0.5, -2.0, 1e-3])
+    eps = np.finfo(float).eps
+    assert_recorded(recorded + 4 * eps, recorded, False, "a few ulps")
+    with pytest.raises(AssertionError, match="ulps"):
+        assert_recorded(recorded + 1e-12, recorded, False, "an algorithm's change")
+    with pytest.raises(AssertionError, match="ulps"):
+        assert_recorded(recorded + 1e-5, recorded, True, "float32 pipeline")
+    with pytest.raises(AssertionError):
+        assert_recorded(np.array([1, 2, 4]), np.array([1, 2, 3]), False, "outcomes are exact")
+    with pytest.raises(AssertionError, match="recorded as"):
+        assert_recorded(recorded.astype(np.float32), recorded, False, "dtype")
 
 
 def test_every_results_file_is_covered(recorded):
     assert {f"agent/{c[0]}" for c in agent_cases()} <= set(recorded)
 
 
-def add_missing_agents() -> list[str]:
-    """Record the agent rollouts of results files that have none yet; the recorded entries stay as they are."""
+def record_agents(replace: tuple[str, ...] = ()) -> list[str]:
+    """Record the agent rollouts of results files that have none yet, and of the stems in ``replace`` (a
+    deliberate change of those agents); every other recorded entry stays as it is."""
     with np.load(FIXTURE) as data:
         arrays = dict(data)
+    stems = [c[0] for c in agent_cases()]
+    unknown = sorted(set(replace) - set(stems))
+    if unknown:
+        raise SystemExit(f"no results file for {unknown}; known: {stems}")
     added = []
     for stem, env_id, kwargs, name in agent_cases():
-        if f"agent/{stem}" not in arrays:
+        if f"agent/{stem}" not in arrays or stem in replace:
             arrays[f"agent/{stem}"] = agent_rollout(env_id, kwargs, name)
             added.append(stem)
-    np.savez_compressed(FIXTURE, **arrays)
+    save_fixture(arrays)
     return added
+
+
+def save_fixture(arrays: dict[str, np.ndarray]) -> None:
+    """Write the fixture atomically: a temporary file beside it, fsynced, then ``os.replace``."""
+    temporary = FIXTURE.with_name(f".{FIXTURE.name}.tmp")
+    with open(temporary, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(temporary, FIXTURE)
 
 
 def main() -> None:
@@ -173,13 +238,15 @@ def main() -> None:
     group.add_argument("--overwrite", action="store_true", help=f"re-record all of {FIXTURE.name}")
     group.add_argument("--add-missing", action="store_true",
                        help="record only the agents of new results files, keeping every recorded entry")
+    group.add_argument("--replace-agent", nargs="+", metavar="STEM", default=(),
+                       help="re-record these results files' agents (a deliberate change), and any missing ones")
     args = parser.parse_args()
-    if args.add_missing:
-        print("added", add_missing_agents() or "nothing")
+    if args.add_missing or args.replace_agent:
+        print("recorded", record_agents(tuple(args.replace_agent)) or "nothing")
         return
     if FIXTURE.exists() and not args.overwrite:
         raise SystemExit(f"{FIXTURE} exists; pass --overwrite to replace it (or --add-missing for new results files)")
-    np.savez_compressed(FIXTURE, **record())
+    save_fixture(record())
     print("wrote", FIXTURE)
 
 
