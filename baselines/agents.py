@@ -22,7 +22,7 @@ import numpy as np
 import interferometer_gym
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.families import Family, family_spec
-from interferometer_gym.files import check_output
+from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
 from interferometer_gym.variant import Variant
@@ -206,14 +206,20 @@ class Agent(ABC):
         """Rebuild an agent from saved arrays and metadata (``env`` for agents that need the env's model)."""
 
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
-        """Write ``path`` (``.npz``, arrays) and its ``.json`` metadata file; returns the ``.npz`` path."""
+        """Write ``path`` (``.npz``, arrays) and its ``.json`` metadata file; returns the ``.npz`` path.
+
+        Both files are checked before anything is written (neither may exist unless ``overwrite``) and
+        committed together (``interferometer_gym.files.atomic_files``): both land or neither does; a save
+        that fails leaves the previous pair (or no pair) in place and no temporary file. The ``.json`` is
+        moved into place after the ``.npz``.
+        """
         path = Path(path).with_suffix(".npz")
         meta_path = metadata_path(path)
-        for p in (path, meta_path):
-            check_output(p, overwrite, create_parent=True)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **self.arrays())
-        meta_path.write_text(json.dumps(jsonable(self.metadata), indent=2, sort_keys=True) + "\n")
+        metadata = json.dumps(jsonable(self.metadata), indent=2, sort_keys=True) + "\n"
+        arrays = self.arrays()
+        with atomic_files([path, meta_path], overwrite, ["wb", "w"], create_parent=True) as (npz, meta):
+            np.savez(npz, **arrays)
+            meta.write(metadata)
         return path
 
     @staticmethod

@@ -34,6 +34,7 @@ from interferometer_gym.evaluation import (
     summarise_curves,
 )
 from interferometer_gym.families import family_spec
+from interferometer_gym.files import AtomicFile, atomic_files, check_output, write_text
 
 from .agents import Agent, variant_kwargs
 from .cem import CEMConfig, check_training_seed, train_cem, training_truths
@@ -166,10 +167,17 @@ def _draw(rng: np.random.Generator, values: Any) -> Any:
 
 
 class CSVLog:
-    """``log.csv``: one row per training iteration (CEM generation or PPO rollout), flushed as it comes."""
+    """``log.csv``: one row per training iteration (CEM generation or PPO rollout), written atomically.
 
-    def __init__(self, path: Path):
-        self.file = path.open("w", newline="")
+    The rows go to a temporary file beside ``path`` (``.log.csv.<random>.tmp``, an
+    ``interferometer_gym.files.AtomicFile``), flushed row by row so that it can be followed while training
+    runs; :meth:`close` moves it onto ``path`` (``close(commit=False)``, after a failed run, removes it and
+    leaves ``path`` as it was). ``path`` is checked at once: an existing file only with ``overwrite``. As a
+    context manager: closed on leaving, committed unless the block raised.
+    """
+
+    def __init__(self, path: Path, overwrite: bool = False):
+        self.file = AtomicFile(path, overwrite, "w", newline="")
         self.writer: csv.DictWriter | None = None
 
     def __call__(self, row: dict[str, Any]) -> None:
@@ -179,34 +187,49 @@ class CSVLog:
         self.writer.writerow(row)
         self.file.flush()
 
-    def close(self) -> None:
-        self.file.close()
+    def close(self, commit: bool = True) -> None:
+        """Move the log into place (``commit``) or remove it; a second call does nothing."""
+        if self.file.done:
+            return
+        if commit:
+            self.file.commit()
+        else:
+            self.file.discard()
+
+    def __enter__(self) -> CSVLog:
+        return self
+
+    def __exit__(self, kind: Any, *rest: Any) -> None:
+        self.close(commit=kind is None)
+
+
+#: The files of a run folder written by :func:`train_run` (``validation.json`` is the sweep trial's).
+RUN_FILES = ("config.json", "log.csv", "checkpoint.npz", "checkpoint.json", "agent.npz", "agent.json")
 
 
 def train_run(out: Path, agent: str, env_id: str, env_kwargs: dict[str, Any], config: CEMConfig | PPOConfig,
               seed: int, overwrite: bool = False, extra: dict[str, Any] | None = None) -> Agent:
     """Train ``agent`` with ``config`` into the run folder ``out``: ``config.json`` first, ``log.csv`` as it
-    trains, CEM's ``checkpoint.npz`` after every generation, and ``agent.npz`` + ``agent.json`` at the end.
+    trains (moved into place when training ends), CEM's ``checkpoint.npz`` + ``.json`` after every
+    generation, and ``agent.npz`` + ``agent.json`` at the end.
 
-    ``extra`` entries are added to ``config.json``. Refuses a folder holding an agent unless ``overwrite``.
+    Every file is written atomically (``interferometer_gym.files``). ``extra`` entries are added to
+    ``config.json``. Refuses a folder holding any of :data:`RUN_FILES` unless ``overwrite``, before
+    training. A run that fails leaves no ``log.csv`` of its own (an old one is kept) and no agent.
     """
     seed = check_training_seed(seed)
     out = Path(out)
-    if (out / "agent.npz").exists() and not overwrite:
-        raise FileExistsError(f"{out / 'agent.npz'} exists; pass overwrite=True to replace it")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(jsonable(
+    for name in RUN_FILES:  # before anything is written or trained
+        check_output(out / name, overwrite, create_parent=True)
+    write_text(out / "config.json", json.dumps(jsonable(
         {"agent": agent, "env": env_id, "seed": seed, "env_kwargs": env_kwargs, "agent_config": asdict(config),
-         **(extra or {})}), indent=2) + "\n")
-    log = CSVLog(out / "log.csv")
-    try:
+         **(extra or {})}), indent=2) + "\n", overwrite, create_parent=True)
+    with CSVLog(out / "log.csv", overwrite) as log:  # in place if training succeeds, removed if it fails
         if agent == "cem":
             trained = train_cem(env_id, env_kwargs, config, seed=seed, callback=log,
                                 checkpoint=lambda current: current.save(out / "checkpoint.npz", overwrite=True))
         else:
             trained = train_ppo(env_id, env_kwargs, config, seed=seed, callback=log)
-    finally:
-        log.close()
     trained.save(out / "agent.npz", overwrite=overwrite)
     return trained
 
@@ -238,9 +261,10 @@ def _trial(params: dict[str, Any], agent: str, env_id: str, env_kwargs: dict[str
     trial, seed = params["trial"], params["seed"]
     config = agent_config(agent, trial["config"], env_kwargs["n_probes"])
     run = runs / f"{trial['config_id']}-seed{seed}"
+    check_output(run / "validation.json", overwrite, create_parent=True)  # before training, not after it
     trained = train_run(run, agent, env_id, env_kwargs, config, seed, overwrite=overwrite, extra={"sweep": trial})
     result = validate_agent(trained, validation)
-    (run / "validation.json").write_text(json.dumps(result, indent=1) + "\n")
+    write_text(run / "validation.json", json.dumps(result, indent=1) + "\n", overwrite)
     tune.report({"score": result["score"]["value"], "run": str(run)})
 
 
@@ -273,8 +297,8 @@ def run_sweep(
     for config in configs:  # bad keys fail here, before any trial starts
         agent_config(agent, config, env_kwargs["n_probes"])
     out = Path(out).resolve()
-    if (out / "summary.json").exists() and not overwrite:
-        raise FileExistsError(f"{out / 'summary.json'} exists; pass overwrite=True (--overwrite) to replace it")
+    for name in ("summary.json", "summary.md"):  # before any trial, not after them
+        check_output(out / name, overwrite, create_parent=True)
     if overwrite and (out / "tune").exists():
         import shutil
 
@@ -304,11 +328,13 @@ def run_sweep(
                        "error": None if result.error is None else _error_line(result.error)})
     trials.sort(key=lambda t: (ids.index(t["config_id"]), seeds.index(t["seed"])))
     rows = rank_configs(dict(zip(ids, configs, strict=True)), trials)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(jsonable(
+    summary = json.dumps(jsonable(
         {"agent": agent, "env": env_id, "env_kwargs": env_kwargs, "seeds": seeds, "validation": asdict(validation),
-         "metric": f"{METRIC} at N = {env_kwargs['n_probes']}", "ranking": rows, "trials": trials}), indent=1) + "\n")
-    (out / "summary.md").write_text(summary_table(rows, env_kwargs["n_probes"]) + "\n")
+         "metric": f"{METRIC} at N = {env_kwargs['n_probes']}", "ranking": rows, "trials": trials}), indent=1) + "\n"
+    # the table, then the JSON (the sweep's record of completion), both or neither
+    with atomic_files([out / "summary.md", out / "summary.json"], overwrite, "w", create_parent=True) as (md, js):
+        md.write(summary_table(rows, env_kwargs["n_probes"]) + "\n")
+        js.write(summary)
     return rows
 
 

@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from .devices import Device
 from .families import FAMILY_SPECS, family_spec
-from .files import check_output
+from .files import atomic_write
 from .loading import FileFormatError, open_npz, parse_json, read_text
 from .physics import InterferometerModel, as_settings
 from .validation import check_positive_int
@@ -180,10 +180,12 @@ def _json_default(value: Any) -> Any:
 
 
 def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
-    """Open ``path`` for writing, refusing (``FileExistsError``) to replace an existing file unless ``overwrite``."""
-    path = check_output(path, overwrite)
-    mode = ("w" if overwrite else "x") + ("b" if binary else "")  # "x": nothing replaced between check and open
-    return open(path, mode, **({} if binary else {"newline": "", "encoding": "utf-8"}))
+    """``with open_for_writing(path, overwrite) as handle:`` write ``path`` atomically (``files.atomic_write``).
+
+    Refuses (``FileExistsError``) to replace an existing file unless ``overwrite``, also one that appears
+    while writing; a write that fails leaves the old file (or no file) and no temporary file.
+    """
+    return atomic_write(path, overwrite, "wb" if binary else "w", **({} if binary else {"newline": ""}))
 
 
 class CalibrationData:

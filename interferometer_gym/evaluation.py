@@ -49,7 +49,7 @@ from gymnasium.envs.registration import load_env_creator
 from . import __version__
 from .distributed import check_backend
 from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, bare_env_id, family_of_env
-from .files import check_output
+from .files import check_output, write_text
 from .loading import read_json
 from .validation import (
     check_array,
@@ -688,7 +688,7 @@ def validate_results(results: Any, source: str = "results") -> None:
         # checked first: an older file fails many fields, and its version says why
         raise ValueError(f"{source} is not a valid results file: schema_version is {version!r}, this version of "
                          f"interferometer_gym reads schema_version {SCHEMA_VERSION}; evaluate the agent again "
-                         "(scripts/make_results.py re-evaluates invalid files)")
+                         "(scripts/make_results.py --overwrite-stale re-evaluates invalid files)")
     validator = jsonschema.Draft202012Validator(RESULTS_SCHEMA)
     error = jsonschema.exceptions.best_match(validator.iter_errors(results))
     if error is not None:
@@ -731,13 +731,12 @@ def results_to_json(results: dict[str, Any]) -> str:
 
 
 def save_results(results: dict[str, Any], path: str | Path, overwrite: bool = False) -> Path:
-    """Validate and write a results file; refuses to replace an existing file unless ``overwrite``."""
+    """Validate and write a results file, atomically (``files.write_text``); refuses to replace an existing
+    file unless ``overwrite``. A failed write leaves the old file (or no file) in place."""
     path = Path(path)
     validate_results(results, source="results to save")
     check_output(path, overwrite, create_parent=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(results_to_json(results))
-    return path
+    return write_text(path, results_to_json(results), overwrite, create_parent=True)
 
 
 def load_results(path: str | Path) -> dict[str, Any]:

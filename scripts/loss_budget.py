@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import interferometer_gym
@@ -30,7 +29,7 @@ from interferometer_gym.analysis.cli import (
 )
 from interferometer_gym.analysis.loss_budget import format_table, loss_budget, page_results, write_loss_budget_page
 from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, write_text
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict[str, Any]]]:
@@ -73,8 +72,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
           f"repetitions, reference {args.reference_particles} particles ({result['wall_time_s']:.0f} s)")
     print(format_table(result))
     if args.out is not None:
-        check_output(args.out, args.overwrite)
-        Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+        write_text(args.out, json.dumps(result, indent=2) + "\n", args.overwrite)
         print(f"wrote {args.out}")
     return result
 

@@ -1,17 +1,22 @@
 """Evaluate every shipped agent and baseline on every leaderboard variant, then rebuild the leaderboard.
 
-Usage: ``python scripts/make_results.py [--overwrite] [--only SUBSTRING] [--protocol core]
+Usage: ``python scripts/make_results.py [--overwrite | --overwrite-stale] [--only SUBSTRING] [--protocol core]
 [--out docs/leaderboard.md --figure docs/figures/leaderboard.png [--overwrite-page]]``.
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the evaluator of
-``scripts/evaluate.py``) and, when ``--out`` names a page, rebuilds the leaderboard there (an existing
-page and figure are replaced only with ``--overwrite-page``). Existing results files are kept (so the
-driver can be rerun to fill in agents that became available) unless ``--overwrite`` or the agent's
-metadata or the variant's description changed (a retrained agent, a new learned model). An agent that
-``baselines`` cannot provide for a variant (not trained yet, or not applicable, e.g. Fisher-greedy
-without a Fisher information) is listed as unavailable with the reason, and skipped. A stale entry is
-re-evaluated at the sizes its file recorded, so an entry deliberately run reduced (a slow agent at
-fewer repetitions, marked "(reduced)" on the leaderboard) stays so; ``--overwrite`` runs the full
-protocol. The work is done by ``interferometer_gym.analysis.leaderboard.make_results`` and ``build``.
+``scripts/evaluate.py``) for every entry that has no file yet and, when ``--out`` names a page, rebuilds
+the leaderboard there (an existing page and figure are replaced only with ``--overwrite-page``). No
+existing results file is replaced without being asked. A current one (valid, made with the agent's
+metadata and the variant's description of now) is kept, so the driver can be rerun to fill in agents
+that became available. A stale one (a retrained agent, a new learned model), an invalid one (e.g. an
+older schema version) or an unreadable one (not JSON: the parse error) is kept too and listed with the
+reason; the run then ends with a one-line error (exit status 2) and the leaderboard is not rebuilt.
+``--overwrite-stale`` re-evaluates exactly those, each at the sizes its file recorded (so an entry
+deliberately run reduced, a slow agent at fewer repetitions marked "(reduced)" on the leaderboard, stays
+so); ``--overwrite`` re-evaluates every entry with the full protocol. An agent that ``baselines`` cannot
+provide for a variant (not trained yet, or not applicable, e.g. Fisher-greedy without a Fisher
+information) is listed as unavailable with the reason, and skipped. Every file is written atomically (a
+failed write leaves the old file). The work is done by ``interferometer_gym.analysis.leaderboard.make_results``
+and ``build``.
 """
 
 from __future__ import annotations
@@ -31,8 +36,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="re-run entries whose results file exists, with the full protocol")
+    replace = parser.add_mutually_exclusive_group()
+    replace.add_argument("--overwrite", action="store_true",
+                         help="re-run every entry whose results file exists, with the full protocol")
+    replace.add_argument("--overwrite-stale", action="store_true",
+                         help="re-run only the entries whose file is stale, invalid or unreadable, at the sizes "
+                              "each recorded")
     parser.add_argument("--results", type=Path, default=Path("results"))
     parser.add_argument("--out", type=Path, default=None, help="rebuild the leaderboard page here (default: not)")
     parser.add_argument("--figure", type=Path, default=Path("docs/figures/leaderboard.png"),
@@ -43,8 +52,11 @@ def main(argv: list[str] | None = None) -> None:
         check_output(args.out, args.overwrite_page, create_parent=True)
         check_output(args.figure, args.overwrite_page, create_parent=True)
 
-    written, unavailable = make_results(resolve_agent, args.results, args.protocol, args.only, args.overwrite)
-    if args.out is not None:
+    written, unavailable, refused = make_results(resolve_agent, args.results, args.protocol, args.only,
+                                                 overwrite=args.overwrite, overwrite_stale=args.overwrite_stale)
+    if refused:
+        print("leaderboard page not rebuilt: results files were not replaced (below)")
+    elif args.out is not None:
         _, figure = build(args.results, args.out, args.figure, overwrite=args.overwrite_page)
         print(f"wrote {args.out}" + (f" and {figure}" if figure else ""))
     else:
@@ -52,6 +64,13 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(written)} results written; {len(unavailable)} unavailable:")
     for line in unavailable:
         print("  " + line)
+    if refused:
+        print(f"{len(refused)} results files not replaced:")
+        for entry in refused:
+            print(f"  {entry}")
+        raise FileExistsError(f"{len(refused)} results file(s) stale, invalid or unreadable were kept (listed "
+                              "above); pass --overwrite-stale to re-evaluate them at their recorded sizes, or "
+                              "--overwrite to re-run every entry with the full protocol")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.evaluation import TRUTH_SETS, TRUTHS_SEED, generate_truths, truths_path
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, write_text
 
 
 def build() -> dict:
@@ -34,8 +34,7 @@ def main() -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing truths file")
     args = parser.parse_args()
     path = check_output(args.out, args.overwrite, create_parent=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(build(), indent=1) + "\n")
+    write_text(path, json.dumps(build(), indent=1) + "\n", args.overwrite, create_parent=True)
     print(f"wrote {len(TRUTH_SETS)} truth sets to {path}")
 
 

@@ -6,7 +6,8 @@
 Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop,
 then a score on a reduced ``core`` protocol with ``interferometer_gym.evaluation.evaluate``. Every rollout
 logs the mean episode return and the final ``N Qloss / bound`` of the episodes that ended (1 is the
-quantum Cramér-Rao bound); to stdout, to ``--log-csv`` and, when tensorboard is installed, to
+quantum Cramér-Rao bound); to stdout, to ``--log-csv`` (written atomically; an existing file is replaced only
+with ``--overwrite``) and, when tensorboard is installed, to
 ``--tensorboard``. Adapted from cleanrl's ``ppo_continuous_action.py`` (MIT licence); only the env
 differs: the recommended modes (``reward="log_trace"``, ``observation="log"``, ``action="relative"``)
 and ``autoreset_mode="SameStep"`` (the step that ends an episode returns the next episode's first
@@ -20,6 +21,7 @@ import argparse
 import csv
 import random
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, fields
 
 import gymnasium as gym
@@ -30,6 +32,7 @@ from torch.distributions.normal import Normal
 
 import interferometer_gym  # noqa: F401 (registers the env ids)
 from interferometer_gym.evaluation import EVALUATION_SEED, evaluate
+from interferometer_gym.files import AtomicFile, check_output
 
 
 @dataclass
@@ -54,6 +57,7 @@ class Args:
     eval_truths: int = 20  # the score at the end: the first truths of the core protocol ...
     eval_repetitions: int = 5  # ... this many runs each (0 truths: no score)
     log_csv: str = ""  # a CSV file of the per-rollout log ("" for none)
+    overwrite: bool = False  # replace an existing --log-csv file
     tensorboard: str = ""  # a TensorBoard folder ("" for none; needs tensorboard installed)
 
 
@@ -61,10 +65,18 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     for f in fields(Args):
-        parser.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+        if isinstance(f.default, bool):
+            parser.add_argument("--" + f.name.replace("_", "-"), action="store_true")
+        else:
+            parser.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
     args = Args(**vars(parser.parse_args(argv)))
     if args.seed + args.num_envs > EVALUATION_SEED:
         parser.error(f"--seed + --num-envs must stay below {EVALUATION_SEED} (the evaluation seeds)")
+    if args.log_csv:
+        try:  # before training, not after it
+            check_output(args.log_csv, args.overwrite)
+        except OSError as err:
+            parser.error(f"--log-csv: {err}")
     return args
 
 
@@ -140,7 +152,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         from torch.utils.tensorboard import SummaryWriter  # optional dependency
 
         writer = SummaryWriter(args.tensorboard)
-    log_file = open(args.log_csv, "w", newline="") if args.log_csv else None  # closed below
+    # the log is written atomically: rows go to a temporary file beside --log-csv, moved into place when the
+    # training ends (removed if it fails); an existing file is replaced only with --overwrite (checked above)
+    log_file = AtomicFile(args.log_csv, args.overwrite, "w", newline="") if args.log_csv else None
     log_writer = None
 
     obs = torch.zeros((args.n_probes, args.num_envs, obs_dim))
@@ -155,76 +169,75 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     next_obs, next_done = torch.as_tensor(next_obs_np), torch.zeros(args.num_envs)
     episode_return = np.zeros(args.num_envs)
     row: dict[str, float] = {}
-    for iteration in range(1, num_iterations + 1):
-        finished_returns, finished_qloss = [], []
-        for step in range(args.n_probes):
-            global_step += args.num_envs
-            obs[step], dones[step] = next_obs, next_done
+    with log_file if log_file is not None else nullcontext():  # commits on success, discards on an error
+        for iteration in range(1, num_iterations + 1):
+            finished_returns, finished_qloss = [], []
+            for step in range(args.n_probes):
+                global_step += args.num_envs
+                obs[step], dones[step] = next_obs, next_done
+                with torch.no_grad():
+                    action, logprob, _, value = agent.get_action_and_value(next_obs)
+                values[step], actions[step], logprobs[step] = value.flatten(), action, logprob
+                # the env refuses actions outside its box [-1, 1]: clip the Gaussian sample (the log-prob stays the
+                # sample's, as in cleanrl)
+                next_obs_np, reward, terminations, truncations, infos = envs.step(np.clip(action.numpy(), -1.0, 1.0))
+                episode_return += reward
+                done = np.logical_or(terminations, truncations)
+                rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
+                next_obs, next_done = torch.as_tensor(next_obs_np), torch.as_tensor(done, dtype=torch.float32)
+                if done.any():  # SameStep: the ended episodes' last info is in final_info, masked by _final_info
+                    ended = infos["_final_info"]
+                    finished_returns += episode_return[ended].tolist()
+                    finished_qloss += infos["final_info"]["qloss"][ended].tolist()
+                    episode_return[ended] = 0.0
+
+            # generalised advantage estimation (cleanrl's, bootstrapping from the value of the next observation)
             with torch.no_grad():
-                action, logprob, _, value = agent.get_action_and_value(next_obs)
-            values[step], actions[step], logprobs[step] = value.flatten(), action, logprob
-            # the env refuses actions outside its box [-1, 1]: clip the Gaussian sample (the log-prob stays the
-            # sample's, as in cleanrl)
-            next_obs_np, reward, terminations, truncations, infos = envs.step(np.clip(action.numpy(), -1.0, 1.0))
-            episode_return += reward
-            done = np.logical_or(terminations, truncations)
-            rewards[step] = torch.as_tensor(reward, dtype=torch.float32)
-            next_obs, next_done = torch.as_tensor(next_obs_np), torch.as_tensor(done, dtype=torch.float32)
-            if done.any():  # SameStep: the ended episodes' last info is in final_info, masked by _final_info
-                ended = infos["_final_info"]
-                finished_returns += episode_return[ended].tolist()
-                finished_qloss += infos["final_info"]["qloss"][ended].tolist()
-                episode_return[ended] = 0.0
+                next_value = agent.get_value(next_obs).reshape(1, -1)
+                advantages = torch.zeros_like(rewards)
+                lastgaelam = 0
+                for t in reversed(range(args.n_probes)):
+                    nextnonterminal = 1.0 - (next_done if t == args.n_probes - 1 else dones[t + 1])
+                    nextvalues = next_value if t == args.n_probes - 1 else values[t + 1]
+                    delta = rewards[t] + args.gamma * nextvalues * nextnonterminal - values[t]
+                    advantages[t] = lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
+                returns = advantages + values
 
-        # generalised advantage estimation (cleanrl's, bootstrapping from the value of the next observation)
-        with torch.no_grad():
-            next_value = agent.get_value(next_obs).reshape(1, -1)
-            advantages = torch.zeros_like(rewards)
-            lastgaelam = 0
-            for t in reversed(range(args.n_probes)):
-                nextnonterminal = 1.0 - (next_done if t == args.n_probes - 1 else dones[t + 1])
-                nextvalues = next_value if t == args.n_probes - 1 else values[t + 1]
-                delta = rewards[t] + args.gamma * nextvalues * nextnonterminal - values[t]
-                advantages[t] = lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
-            returns = advantages + values
+            b_obs, b_actions = obs.reshape((-1, obs_dim)), actions.reshape((-1, action_dim))
+            b_logprobs, b_advantages = logprobs.reshape(-1), advantages.reshape(-1)
+            b_returns = returns.reshape(-1)
+            b_inds = np.arange(batch_size)
+            for _ in range(args.update_epochs):
+                np.random.shuffle(b_inds)
+                for begin in range(0, batch_size, minibatch_size):
+                    mb = b_inds[begin:begin + minibatch_size]
+                    _, newlogprob, entropy, newvalue = agent.get_action_and_value(b_obs[mb], b_actions[mb])
+                    ratio = (newlogprob - b_logprobs[mb]).exp()
+                    mb_adv = b_advantages[mb]
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                    pg_loss = torch.max(-mb_adv * ratio,
+                                        -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    v_loss = 0.5 * ((newvalue.view(-1) - b_returns[mb]) ** 2).mean()
+                    loss = pg_loss - args.ent_coef * entropy.mean() + v_loss * args.vf_coef
+                    optimizer.zero_grad()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                    optimizer.step()
 
-        b_obs, b_actions = obs.reshape((-1, obs_dim)), actions.reshape((-1, action_dim))
-        b_logprobs, b_advantages = logprobs.reshape(-1), advantages.reshape(-1)
-        b_returns = returns.reshape(-1)
-        b_inds = np.arange(batch_size)
-        for _ in range(args.update_epochs):
-            np.random.shuffle(b_inds)
-            for begin in range(0, batch_size, minibatch_size):
-                mb = b_inds[begin:begin + minibatch_size]
-                _, newlogprob, entropy, newvalue = agent.get_action_and_value(b_obs[mb], b_actions[mb])
-                ratio = (newlogprob - b_logprobs[mb]).exp()
-                mb_adv = b_advantages[mb]
-                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-                pg_loss = torch.max(-mb_adv * ratio,
-                                    -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)).mean()
-                v_loss = 0.5 * ((newvalue.view(-1) - b_returns[mb]) ** 2).mean()
-                loss = pg_loss - args.ent_coef * entropy.mean() + v_loss * args.vf_coef
-                optimizer.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
-                optimizer.step()
-
-        row = {"iteration": iteration, "global_step": global_step,
-               "return_mean": float(np.mean(finished_returns)),
-               "qloss_over_bound": float(args.n_probes * np.mean(finished_qloss) / bound),
-               "steps_per_s": global_step / (time.perf_counter() - start)}
-        print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
-        if log_file is not None:
-            log_writer = log_writer or csv.DictWriter(log_file, fieldnames=list(row))
-            if iteration == 1:
-                log_writer.writeheader()
-            log_writer.writerow(row)
-        if writer is not None:
-            for key in ("return_mean", "qloss_over_bound", "steps_per_s"):
-                writer.add_scalar(f"charts/{key}", row[key], global_step)
+            row = {"iteration": iteration, "global_step": global_step,
+                   "return_mean": float(np.mean(finished_returns)),
+                   "qloss_over_bound": float(args.n_probes * np.mean(finished_qloss) / bound),
+                   "steps_per_s": global_step / (time.perf_counter() - start)}
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+            if log_file is not None:
+                log_writer = log_writer or csv.DictWriter(log_file, fieldnames=list(row))
+                if iteration == 1:
+                    log_writer.writeheader()
+                log_writer.writerow(row)
+            if writer is not None:
+                for key in ("return_mean", "qloss_over_bound", "steps_per_s"):
+                    writer.add_scalar(f"charts/{key}", row[key], global_step)
     envs.close()
-    if log_file is not None:
-        log_file.close()
     if writer is not None:
         writer.close()
 

@@ -28,7 +28,7 @@ import interferometer_gym  # noqa: F401  (registers the env ids)
 from baselines import RandomAgent, load_agent
 from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
 from interferometer_gym.evaluation import EVALUATION_SEED, evaluate, protocol_truths
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, save_figure
 
 ENV_ID = "FourArm-v0"
 SHOW_AT = (1, 10, 30, 100)
@@ -81,8 +81,10 @@ def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, overwrite=True)  # replaced by design (see --out), atomically
+    finally:
+        plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:

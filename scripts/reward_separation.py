@@ -29,7 +29,7 @@ from interferometer_gym.analysis.cli import (
 )
 from interferometer_gym.analysis.reward_separation import format_table, reward_separation
 from interferometer_gym.evaluation import EVALUATION_SEED, jsonable
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, write_text
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                              n_episodes=args.episodes, seed=args.seed, n_probes=args.n_probes, env_kwargs=variant)
     print(format_table(rows, list(policies)))
     if args.out is not None:
-        with open(check_output(args.out, args.overwrite), "w") as f:
-            json.dump(jsonable(rows), f, indent=2)
+        write_text(args.out, json.dumps(jsonable(rows), indent=2), args.overwrite)
     return rows
 
 

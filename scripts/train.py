@@ -9,13 +9,17 @@
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
 iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own scalars,
 ``rollout/ep_rew_mean``, ``train/*``, ``time/fps``, and ``rollout/qloss_over_bound``), ``checkpoint.npz``
-(CEM: the policy after the latest iteration), ``agent.npz`` + ``agent.json`` (the trained agent with
-its metadata, the exact command included) and TensorBoard event files when ``tensorboard`` is
-installed. None of these files is replaced without ``--overwrite``, and all are checked before
-training starts. ``--budget`` counts env steps (probes) for both agents. Training seeds stay below
-10**6; evaluation uses seeds >= 10**6. ``--preset`` sets a recipe's values (flags given on the command
-line win); ``--torch-threads`` (1) sets torch's threads: the networks are tiny, and more threads only
-contend with the env's kernels (SB3 PPO runs about 5x faster with one thread than with torch's default).
+(CEM: the policy after the latest iteration, with its ``checkpoint.json``), ``agent.npz`` + ``agent.json``
+(the trained agent with its metadata, the exact command included) and TensorBoard event files when
+``tensorboard`` is installed. None of these files is replaced without ``--overwrite``, and all are
+checked before training starts. Each of the package's files is written atomically (whole or not at
+all; the agent's pair both or neither); ``log.csv`` grows as ``.log.csv.<random>.tmp`` and is moved into
+place when training ends (a failed or interrupted run removes it). SB3's and TensorBoard's own files
+are written by those libraries as they go. ``--budget`` counts env steps (probes) for both agents.
+Training seeds stay below 10**6; evaluation uses seeds >= 10**6. ``--preset`` sets a recipe's values (flags
+given on the command line win); ``--torch-threads`` (1) sets torch's threads: the networks are tiny, and
+more threads only contend with the env's kernels (SB3 PPO runs about 5x faster with one thread than with
+torch's default).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from interferometer_gym.analysis.cli import (
 )
 from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.families import CORE_MARGIN, EVALUATION_SEED
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, write_text
 
 
 @dataclass
@@ -94,7 +98,8 @@ class Args:
 #: ``--quick``: the sizes of a smoke run (each replaces its default, not a value given on the command line).
 QUICK = {"budget": 4_000, "n_probes": 10, "population": 20, "episodes": 2, "num_envs": 4}
 #: What a run writes into ``--out`` (TensorBoard event files aside); none is replaced without ``--overwrite``.
-RUN_FILES = ("config.json", "log.csv", "sb3/progress.csv", "checkpoint.npz", "agent.npz", "agent.json")
+RUN_FILES = ("config.json", "log.csv", "sb3/progress.csv", "checkpoint.npz", "checkpoint.json", "agent.npz",
+             "agent.json")
 
 #: The public-interface PPO recipe: ``gym.make_vec`` with env kwargs alone through the public SB3 bridge
 #: ``interferometer_gym.integrations.sb3.GymnasiumVecEnv``, no private adapter or input features.
@@ -207,8 +212,8 @@ class RunLog(CSVLog):
     """``log.csv`` rows (:class:`baselines.sweep.CSVLog`), a tqdm bar over env steps and, when installed,
     TensorBoard scalars."""
 
-    def __init__(self, out: Path, total_steps: int, steps_per_row: int | None):
-        super().__init__(out / "log.csv")
+    def __init__(self, out: Path, total_steps: int, steps_per_row: int | None, overwrite: bool):
+        super().__init__(out / "log.csv", overwrite)
         self.bar = tqdm(total=total_steps, unit="step", unit_scale=True, desc="training")
         self.steps_per_row = steps_per_row
         try:
@@ -228,11 +233,13 @@ class RunLog(CSVLog):
                 if key not in ("iteration", "env_steps"):
                     self.tensorboard.add_scalar(key, value, steps)
 
-    def close(self) -> None:
+    def close(self, commit: bool = True) -> None:
         self.bar.close()
-        super().close()
-        if self.tensorboard is not None:
-            self.tensorboard.close()
+        try:
+            super().close(commit)
+        finally:
+            if self.tensorboard is not None:
+                self.tensorboard.close()
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -262,13 +269,13 @@ def main(argv: list[str] | None = None) -> Path:
                            vec_env=args.vec_env)
         total = args.budget
     config.validate()  # a bad combination (e.g. too few elite candidates) fails before anything is written
-    (out / "config.json").write_text(json.dumps(
+    write_text(out / "config.json", json.dumps(
         {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
-         "env_kwargs": kwargs, "agent_config": asdict(config), "command": command}, indent=2) + "\n")
+         "env_kwargs": kwargs, "agent_config": asdict(config), "command": command}, indent=2) + "\n",
+        args.overwrite)
 
-    log = RunLog(out, total, steps_per_iteration)
     start = time.perf_counter()
-    try:
+    with RunLog(out, total, steps_per_iteration, args.overwrite) as log:  # a failed run leaves no log of its own
         if args.agent == "cem":
             agent = train_cem(args.env, kwargs, config, seed=args.seed, callback=log, backend=args.backend,
                               num_workers=args.num_workers,
@@ -276,8 +283,6 @@ def main(argv: list[str] | None = None) -> Path:
         else:
             agent = train_ppo(args.env, kwargs, config, seed=args.seed, callback=log, log_dir=str(out / "sb3"),
                               log_formats=tuple(f.strip() for f in args.sb3_log.split(",") if f.strip()))
-    finally:
-        log.close()
     agent.metadata["train_wall_s"] = round(time.perf_counter() - start, 1)
     agent.metadata["command"] = command
     path = agent.save(out / "agent.npz", overwrite=args.overwrite)

@@ -295,6 +295,8 @@ def test_train_script_quick_run(tmp_path):
     rows = (out / "log.csv").read_text().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) == 1 + config["agent_config"]["iterations"]
     assert isinstance(load_agent(path, "FourArm-v0"), CEMAgent)
+    assert sorted(p.name for p in out.iterdir() if p.is_file()) == [  # every file in place, no temporary one left
+        "agent.json", "agent.npz", "checkpoint.json", "checkpoint.npz", "config.json", "log.csv"]
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     # the folder holds a run: no silent overwrite; nor of a folder with only a config and a log in it
     assert_clean_error(run_script("train.py", "--agent", "cem", "--quick", "--out", out), "--overwrite")

@@ -11,12 +11,12 @@ hides outliers); the ± is :func:`~interferometer_gym.evaluation.se_repetitions_
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -30,11 +30,14 @@ from ..evaluation import (
     jsonable,
     load_results,
     save_results,
+    validate_results,
 )
-from ..files import check_output, write_page
+from ..files import atomic_files, check_output, page_text, write_text
+from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "build", "is_reduced", "is_stale", "load_all", "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "entry_status", "is_reduced", "is_stale", "load_all",
+           "make_results", "recorded_sizes"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -111,8 +114,9 @@ def table(entries: list[tuple[Path, dict]], out_dir: Path) -> list[str]:
     return lines
 
 
-def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
-    """One panel per group: N x Qloss / bound against N, strict mean solid, paper metric dashed."""
+def plot(groups: dict[tuple, list[tuple[Path, dict]]]) -> Any:
+    """The figure (a matplotlib ``Figure``): one panel per group, N x Qloss / bound against N, strict mean solid,
+    paper metric dashed."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -144,8 +148,7 @@ def plot(groups: dict[tuple, list[tuple[Path, dict]]], figure: Path) -> None:
     fig.text(0.5, 0.005, "solid: strict mean over all runs, band +- 2 standard errors; dashed: paper metric (mean over "
              "truths of the median); black line: the quantum Cramér-Rao bound", ha="center", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    figure.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(figure)
+    return fig
 
 
 INTRO = """Columns: Qloss summed over the phases, divided by the quantum Cramér-Rao bound
@@ -165,7 +168,9 @@ REDUCED_NOTE = ("Reduced protocol (quick checks with fewer truths, repetitions o
 def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -> tuple[str, Path | None]:
     """Write the leaderboard page and, when there are results, its figure; return the page text and the figure.
 
-    Both paths are checked (:func:`~interferometer_gym.files.check_output`) before anything is written.
+    Both paths are checked (:func:`~interferometer_gym.files.check_output`) before anything is written, and
+    the two are committed together (:func:`~interferometer_gym.files.atomic_files`, the figure first): both
+    are replaced or neither is.
     """
     out, figure = Path(out), Path(figure)
     groups: dict[tuple, list[tuple[Path, dict]]] = defaultdict(list)
@@ -191,12 +196,16 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
         if reduced:  # fewer truths, repetitions or probes: not comparable with the full protocol's ranks
             lines += [REDUCED_NOTE, "", *table(reduced, out.parent), ""]
     lines.append(SUBMIT)
-    text = write_page(out, "Leaderboard", "\n".join(lines), "scripts/leaderboard.py", overwrite,
-                      note="Built from `results/*.json` only.")
-    if groups:
-        plot(groups, figure)
-        return text, figure
-    return text, None
+    text = page_text("Leaderboard", "\n".join(lines), "scripts/leaderboard.py",
+                     note="Built from `results/*.json` only.")
+    if not groups:
+        write_text(out, text, overwrite, create_parent=True)
+        return text, None
+    fig = plot(groups)
+    with atomic_files([figure, out], overwrite, ["wb", "w"], create_parent=True) as (figure_file, page_file):
+        fig.savefig(figure_file, format=figure.suffix[1:].lower() or None)
+        page_file.write(text)
+    return text, figure
 
 
 # -- filling results/ -----------------------------------------------------------------------------
@@ -213,45 +222,86 @@ VARIANTS = [
 AGENTS = ["random", "zero", "fisher-greedy", "bayes-risk", "info-gain", "cem", "ppo"]
 
 
-def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
-    """Whether a results file is invalid, or was made with another agent (metadata) or build of the variant."""
+#: What :func:`entry_status` says of an existing results file: keep it, or why it would be replaced.
+CURRENT, STALE, INVALID, UNREADABLE = "current", "stale", "invalid", "unreadable"
+
+
+def entry_status(path: Path, agent: object, env_id: str, variant: dict) -> tuple[str, str]:
+    """``(status, why)`` of the results file ``path`` of an entry: :data:`CURRENT` (``why`` empty),
+    :data:`STALE` (valid, but made with another agent's metadata or another build of the variant: ``why``
+    says which), :data:`INVALID` (JSON, but not a valid results file, e.g. an older ``schema_version``:
+    the validation error) or :data:`UNREADABLE` (not readable as JSON: the read or parse error)."""
     try:
-        results = load_results(path)
+        data = read_json(path, "results")
+    except (OSError, ValueError) as err:
+        return UNREADABLE, str(err)
+    try:
+        validate_results(data, source=str(path))
     except ValueError as err:
-        print(f"re-evaluate: {err}")
-        return True
+        return INVALID, str(err)
+    if data["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {}):
+        return STALE, "made with another agent (its metadata differ from the agent's now)"
     described = describe_variant(env_id, agent_env_kwargs(agent, env_id, variant))  # as evaluate() records it
-    return (results["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {})
-            or any(results["variant"][k] != described[k] for k in VARIANT_FIELDS))
+    changed = [k for k in VARIANT_FIELDS if data["variant"][k] != described[k]]
+    if changed:
+        return STALE, f"made with another build of the variant ({', '.join(f'variant/{k}' for k in changed)} differ)"
+    return CURRENT, ""
+
+
+def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
+    """Whether a valid results file was made with another agent (metadata) or build of the variant.
+
+    A file that is not a valid results file is not "stale": it raises ``ValueError`` (a
+    :class:`~interferometer_gym.loading.FileFormatError` when it is unreadable) with the reason;
+    :func:`entry_status` tells the cases apart without raising.
+    """
+    status, why = entry_status(path, agent, env_id, variant)
+    if status in (INVALID, UNREADABLE):
+        raise (FileFormatError if status == UNREADABLE else ValueError)(why)
+    return status == STALE
 
 
 def recorded_sizes(path: Path) -> dict[str, int]:
     """``n_truths``, ``repetitions``, ``n_probes`` of a results file of any schema version ({} if unreadable)."""
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        data = read_json(path, "results")
+    except (OSError, ValueError):
         return {}
     if not isinstance(data, dict):
         return {}
     return {k: data[k] for k in ("n_truths", "repetitions", "n_probes") if isinstance(data.get(k), int)}
 
 
+class Refused(NamedTuple):
+    """An existing results file :func:`make_results` did not replace: its path, status and why."""
+
+    path: Path
+    status: str
+    why: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.status}: {self.why}"
 
 
 def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,
-                 overwrite: bool = False) -> tuple[list[Path], list[str]]:
-    """Evaluate every :data:`VARIANTS` x :data:`AGENTS` entry into ``results_dir``; return (written, unavailable).
+                 overwrite: bool = False, overwrite_stale: bool = False
+                 ) -> tuple[list[Path], list[str], list[Refused]]:
+    """Evaluate every :data:`VARIANTS` x :data:`AGENTS` entry into ``results_dir``; return
+    ``(written, unavailable, refused)``.
 
-    An existing, valid file made with the same agent metadata and variant is kept unless ``overwrite``;
-    a stale one is re-evaluated at the sizes it recorded (a reduced entry stays reduced), with
-    ``overwrite`` at the full protocol. ``agent_factory`` is ``baselines.registry.resolve_agent``'s
+    A missing file is evaluated and written. An existing file is never replaced unless asked: a current one
+    (:func:`entry_status`) is kept; a stale, invalid or unreadable one is kept too and listed in ``refused``
+    (path, status, why). With ``overwrite_stale`` those are re-evaluated at the sizes they recorded (a
+    reduced entry stays reduced; an unreadable file records none: the full protocol) and replaced; with
+    ``overwrite`` every existing file is re-evaluated with the full protocol and replaced. Every file is
+    written atomically (``save_results``). ``agent_factory`` is ``baselines.registry.resolve_agent``'s
     signature; an agent it cannot provide (``KeyError``, ``ValueError``, ``TypeError``,
     ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with the reason.
     """
     results_dir = Path(results_dir)
     if not results_dir.is_dir():
         raise FileNotFoundError(f"results folder {results_dir} does not exist")
-    unavailable, written = [], []
+    unavailable, written, refused = [], [], []
     for env_id, variant in VARIANTS:
         for name in AGENTS:
             out = default_results_path(env_id, variant, name, protocol, results_dir)
@@ -263,16 +313,23 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
                 unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
                 print(f"unavailable {out.name}: {err}")
                 continue
-            # a retrained agent or a changed variant (e.g. a new learned model) is evaluated again
-            if out.exists() and not overwrite and not is_stale(out, agent, env_id, variant):
-                print(f"keep {out}")
-                continue
-            sizes = {} if overwrite else recorded_sizes(out)  # a reduced entry stays reduced
+            sizes: dict[str, int] = {}
+            exists = os.path.lexists(out)
+            if exists and not overwrite:
+                status, why = entry_status(out, agent, env_id, variant)
+                if status == CURRENT:
+                    print(f"keep {out}")
+                    continue
+                if not overwrite_stale:
+                    refused.append(Refused(out, status, why))
+                    print(f"not replaced ({status}; --overwrite-stale or --overwrite to replace): {out}: {why}")
+                    continue
+                sizes = recorded_sizes(out)  # a reduced entry stays reduced
             start = time.perf_counter()
             results = evaluate(agent, env_id, variant, protocol, agent_name=name, progress=sys.stderr.isatty(),
                                **sizes)
-            save_results(results, out, overwrite=True)  # kept above unless stale or asked: replacing is the point
+            save_results(results, out, overwrite=exists)  # an existing file only when asked (above)
             print(results_table(results))
             print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
             written.append(out)
-    return written, unavailable
+    return written, unavailable, refused

@@ -21,7 +21,7 @@ from ..calibration import collect
 from ..envs.variants import named_device
 from ..evaluation import protocol_truths, rollout_qloss, summarise_curves
 from ..families import family_spec
-from ..files import check_output, write_page
+from ..files import check_output, save_figure, write_page
 from ..learned import NNPosterior, exact_posterior, total_variation
 from ..learned.builders import SHIPPED_SETS, load_shipped_data, load_shipped_posterior, load_shipped_surrogate
 from ..learned.nn_posterior import cross_entropy
@@ -132,7 +132,7 @@ def training_benchmark(name: str) -> tuple[float, bool]:
     return seconds, same
 
 
-def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path) -> None:
+def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path, overwrite: bool) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,9 +151,10 @@ def figure(panels: list[tuple[str, dict[str, dict], float]], path: Path) -> None
         ax.set_ylabel("Qloss (strict mean)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, overwrite, create_parent=True, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 def page_paths(out_dir: str | Path) -> tuple[Path, Path]:
@@ -188,7 +189,7 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
             ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], fourarm_bound),
             ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz,
              gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
-           figure_path)
+           figure_path, overwrite)
 
     ideal, chip = fourarm["ideal"], fourarm["imperfect"]
     last = n_probes - 1

@@ -34,7 +34,7 @@ from ..evaluation import (
     summarise_curves,
 )
 from ..families import family_spec
-from ..files import check_output, write_page
+from ..files import check_output, save_figure, write_page
 from ..learned import NNPosterior
 from ..learned.builders import SHIPPED_SETS
 from ..learned.table import grid_points_in_box
@@ -620,7 +620,7 @@ def figures(scale: Scale) -> dict[str, Figure]:
 
 
 # -- output ----------------------------------------------------------------------------------------
-def plot_figure(repro: Reproduction, fig: Figure, path: Path) -> None:
+def plot_figure(repro: Reproduction, fig: Figure, path: Path, overwrite: bool = False) -> None:
     """Qloss against N (log-log) for every curve, ± one standard error shaded, with the bound ``bound / N`` dashed."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure as PlotFigure
@@ -644,8 +644,7 @@ def plot_figure(repro: Reproduction, fig: Figure, path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig_.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig_.savefig(path)
+    save_figure(fig_, path, overwrite, create_parent=True)
 
 
 def metrics_table(repro: Reproduction, fig: Figure) -> list[str]:
@@ -761,5 +760,5 @@ def reproduce(figure_names: list[str] | None, out_dir: Path, agent_factory: Agen
         for curve in fig.curves:
             repro.evaluate(curve.run)
         fig.results = fig.claims(repro, fig)
-        plot_figure(repro, fig, figure_path(out_dir, fig))
+        plot_figure(repro, fig, figure_path(out_dir, fig), overwrite)
     return write_doc(repro, selected, out_dir, command, time.perf_counter() - start, overwrite), selected
