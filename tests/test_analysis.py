@@ -197,7 +197,7 @@ def test_leaderboard_refuses_an_invalid_results_file(tmp_path):
     assert not (tmp_path / "lb.md").exists()
 
 
-def test_make_results_reruns_a_stale_entry_at_its_recorded_sizes(tmp_path):
+def test_recorded_sizes_reads_any_schema_version_and_nothing_from_garbage(tmp_path):
     data = json.loads((FIXTURES / "mz_zero.json").read_text())
     data["schema_version"] = 1
     (tmp_path / "old.json").write_text(json.dumps(data))
