@@ -284,6 +284,7 @@ def test_bad_arguments_give_clear_errors(tmp_path, cem_agent):
         train_cem("FourArm-v0", SMALL, CEMConfig(population=10), seed=0)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_train_script_quick_run(tmp_path):
     out = tmp_path / "run"
     result = run_script("train.py", "--agent", "cem", "--quick", "--seed", "3", "--out", out)
@@ -430,6 +431,7 @@ def test_relative_ppo_with_state_dependent_exploration_round_trips(tmp_path, fou
                                                                          FOURARM, 10), rtol=1e-6)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_path, cem_agent):
     path = str(cem_agent.save(tmp_path / "cem"))
     runs = [run_script("validate_agents.py", "FourArm-v0", path, "--truths", "3", "--repetitions", "2")

@@ -70,6 +70,7 @@ def brute_force_information(probs, weights):
 
 
 # -- outcome probabilities at candidates ------------------------------------------------------------
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 @pytest.mark.parametrize("model", [FourArmInterferometer(), MachZehnder(0.9), MachZehnder(1.0)], ids=repr)
 def test_compiled_outcome_probabilities_equal_the_model_and_the_default(model):
     particles, controls, _ = random_cloud(model, np.random.default_rng(0))
@@ -158,6 +159,7 @@ def test_utilities_equal_brute_force(model):
     np.testing.assert_allclose(both[:, 1], brute_force_trace(probs, weights[:, ::-1], particles), rtol=1e-10)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_trace_from_amplitudes_equals_the_trace_of_the_probabilities():
     model = FourArmInterferometer()
     proxy = ModelLikelihood(model)

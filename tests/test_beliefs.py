@@ -238,6 +238,7 @@ def _numba_eigh(covariances, values, vectors):  # pragma: no cover
         values[r], vectors[r] = np.linalg.eigh(covariances[r])
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_compiled_liu_west_draws_and_roots_are_numpys():
     """Liu-West runs compiled (beliefs._liu_west_row) on two facts checked here bit for bit: numba's generator
     methods give the numbers NumPy's give on the same generator (and leave it in the same state), and numba's

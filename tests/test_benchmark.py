@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from scripting import assert_clean_error, run_script
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "docs" / "performance.md"
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_quick_run_writes_only_where_asked_and_never_replaces_a_file(tmp_path):
     before = DEFAULT.read_bytes() if DEFAULT.exists() else None
     out = tmp_path / "performance.md"

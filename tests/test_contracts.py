@@ -39,6 +39,7 @@ def test_import_baselines_loads_neither_torch_nor_sb3():
     assert result.returncode == 0, result.stderr
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_saved_ppo_agent_loads_without_importing_ppo_first():
     result = run_python("""
         import sys

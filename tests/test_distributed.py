@@ -165,6 +165,7 @@ TINY_CEM = {"population": 20, "episodes": 2, "budget": 1200}  # 3 generations of
 TINY_VALIDATION = ValidationProtocol(n_truths=4, repetitions=2)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_cem_sweep_end_to_end(ray_session, tmp_path):
     configs = [{**TINY_CEM, "sigma0": 0.3}, {**TINY_CEM, "sigma0": 0.6}]
     rows = run_sweep("cem", ENV, configs, [1, 2], tmp_path, {"n_probes": 10}, TINY_VALIDATION)

@@ -313,6 +313,7 @@ def test_bad_update_options_raise_clear_errors(mz_posterior):
         gym.make("MZ-v0", update="learned", phase_range="full", update_options={"posterior": half})
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_calibrate_script_quick(tmp_path):
     import subprocess
     import sys

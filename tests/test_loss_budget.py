@@ -114,6 +114,7 @@ def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):
         budget.loss_budget(agent, "FourArm-v0", {"update": "likelihood", "device": "ideal"}, n_truths=0)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_loss_budget_script_refuses_existing_files_and_bad_arguments_before_running(tmp_path):
     out = tmp_path / "budget.json"
     out.write_text("{}")

@@ -40,6 +40,7 @@ def sb3_run(tmp_path_factory):
     return run
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_evaluate_script_takes_an_sb3_zip_named_after_its_run_folder(sb3_run, tmp_path):
     out = tmp_path / "entry.json"
     result = run_script("evaluate.py", "--agent", sb3_run / "model.zip", "--env-kwargs", ENV_KWARGS, *TINY,
@@ -57,6 +58,7 @@ def test_evaluate_script_takes_an_sb3_zip_named_after_its_run_folder(sb3_run, tm
     assert load_results(tmp_path / "named.json")["agent"]["name"] == "mine"
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_the_warning_fires_when_the_metadata_names_another_env(sb3_run, tmp_path):
     result = run_script("evaluate.py", "--agent", sb3_run / "model.zip", "--env-kwargs", ENV_KWARGS,
                         "--n-truths", "2", "--repetitions", "2", "--n-probes", "5", "--no-progress",

@@ -29,6 +29,7 @@ PAGE = Path(__file__).resolve().parents[1] / "docs" / "own-interferometer.md"
 PYTHON_BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_the_docs_page_runs_end_to_end():
     """Every python block of docs/own-interferometer.md, in order, in one namespace; the page asserts that
     random feedback comes within 3x the bound at N = 100 (strict mean Qloss)."""

@@ -5,11 +5,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 from scripting import assert_clean_error, run_script
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_quick_mode_writes_figures_and_page(tmp_path: Path):
     result = run_script("reproduce_paper.py", "--quick", "--out-dir", tmp_path)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]

@@ -23,6 +23,7 @@ SMALL = {"N_PROBES = 100": "N_PROBES = 10", "BUDGET = 200_000": "BUDGET = 2_000"
          'EVAL = {"n_truths": 20, "repetitions": 5}': 'EVAL = {"n_truths": 2, "repetitions": 2}'}
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_the_docs_page_runs_end_to_end_on_a_small_budget():
     code = "\n".join(PYTHON_BLOCK.findall(PAGE.read_text()))
     for line, small in SMALL.items():
@@ -47,6 +48,7 @@ def test_the_page_is_linked_from_the_readme_and_the_index():
         assert "rl-libraries.md" in (ROOT / page).read_text(), page
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_cleanrl_script_learns_logs_and_scores(tmp_path):
     log = tmp_path / "log.csv"
     result = run_script("ppo_cleanrl.py", "--total-timesteps", "800", "--num-envs", "4", "--n-probes", "10",
@@ -88,6 +90,7 @@ def test_presets_fill_defaults_and_the_command_line_wins():
     assert (cem.episodes, cem.budget) == (48, 14_400_000)
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_train_script_public_path_records_command_modes_and_sb3_scalars(tmp_path):
     out = tmp_path / "ppo-public"
     result = run_script("train.py", "--agent", "ppo", "--preset", "public", "--quick", "--num-envs", "4",

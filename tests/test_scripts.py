@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from scripting import ROOT, assert_clean_error, run_script
 
 from interferometer_gym.evaluation import load_results, truths_path
@@ -25,6 +26,7 @@ def test_shipped_truths_equal_regeneration_from_published_seed(tmp_path):
     assert run_script("make_truths.py", "--out", out, "--overwrite").returncode == 0
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path):
     out = tmp_path / "entry.json"
     args = ["--agent", "zero", "--env", "FourArm-v0", *TINY, "--env-kwargs", '{"n_particles": 32}', "--out", out]
@@ -98,6 +100,7 @@ def test_calibrate_refuses_bad_sizes_and_existing_files_before_collecting(tmp_pa
                                   "--out", tmp_path), "unknown phase_range .full. for FourArm")
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_backend_flags_are_checked_before_any_run(tmp_path):
     """``--backend`` takes local or ray; Ray training applies to CEM only; a bad worker count is refused."""
     assert_clean_error(run_script("evaluate.py", "--agent", "zero", "--backend", "dask", "--out", tmp_path / "r.json"),
