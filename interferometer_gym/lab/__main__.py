@@ -1,0 +1,84 @@
+"""``python -m interferometer_gym.lab``: serve a lab session to lab control software, or plot a log.
+
+Examples::
+
+    python -m interferometer_gym.lab serve --agent cem --env FourArm-v0 --log run.jsonl --port 5555
+    python -m interferometer_gym.lab serve --resume --log run.jsonl --port 5555   # after a crash
+    python -m interferometer_gym.lab plot run.jsonl --out run.png
+
+``serve`` prints ``listening on HOST:PORT`` once it accepts connections (``--port 0``: a free port), then
+serves one client at a time until a ``shutdown`` request (protocol: docs/lab.md). Agents are resolved by
+``--agent-factory`` (``module:callable``, default ``baselines.registry:resolve_agent``: a simple agent's
+name, cem, ppo, a saved ``.npz``, an SB3 ``.zip`` or ``module:callable``); ``--resume`` takes the agent, env
+and seed from the log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..analysis.cli import NON_NEGATIVE_INT, run_command
+from ..loading import parse_json
+from .plot import plot_log
+from .server import DEFAULT_HOST, LabServer
+from .session import DEFAULT_AGENT_FACTORY, LabSession
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m interferometer_gym.lab", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    serve = commands.add_parser("serve", help="serve a lab session over TCP (JSON lines)")
+    serve.add_argument("--agent", help="agent spec (a name, a .npz or SB3 .zip path, module:callable)")
+    serve.add_argument("--env", help="env id, e.g. FourArm-v0")
+    serve.add_argument("--env-kwargs", default="{}", help='env kwargs as JSON, e.g. \'{"n_probes": 200}\'')
+    serve.add_argument("--log", required=True, help="the session's log (JSON lines); a new file unless --resume")
+    serve.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="seed of the env and the agent")
+    serve.add_argument("--agent-factory", default=DEFAULT_AGENT_FACTORY, help="module:callable resolving --agent")
+    serve.add_argument("--no-fsync", action="store_true", help="flush each log line without fsync")
+    serve.add_argument("--resume", action="store_true", help="continue the session of an existing --log")
+    serve.add_argument("--repair", action="store_true", help="with --resume: drop a partial last log line")
+    serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: loopback)")
+    serve.add_argument("--port", type=NON_NEGATIVE_INT, required=True, help="TCP port (0: any free port)")
+    plot = commands.add_parser("plot", help="plot a log: the estimate, and N x loss against the bound")
+    plot.add_argument("log")
+    plot.add_argument("--out", required=True, help="image file (.png, .pdf, ...)")
+    plot.add_argument("--truth", default=None, help="the true phases as a JSON list, if known (a simulated chip)")
+    plot.add_argument("--overwrite", action="store_true")
+    return parser.parse_args(argv)
+
+
+def make_session(args: argparse.Namespace) -> LabSession:
+    """The session ``serve`` serves: resumed from ``--log``, or started from the agent and env flags."""
+    if args.resume:
+        given = [flag for flag, value in (("--agent", args.agent), ("--env", args.env)) if value is not None]
+        if given:
+            raise ValueError(f"--resume takes the agent and env from the log; drop {given}")
+        return LabSession.resume(args.log, repair=args.repair)
+    if args.agent is None or args.env is None:
+        raise ValueError("serve needs --agent and --env (or --resume)")
+    if args.repair:
+        raise ValueError("--repair applies to --resume only")
+    env_kwargs = parse_json(args.env_kwargs, "--env-kwargs")
+    if not isinstance(env_kwargs, dict):
+        raise ValueError("--env-kwargs must be a JSON object")
+    return LabSession.start(args.agent, args.env, env_kwargs, log=args.log, seed=args.seed,
+                            agent_factory=args.agent_factory, fsync=not args.no_fsync)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.command == "plot":
+        truth = None if args.truth is None else parse_json(args.truth, "--truth")
+        plot_log(args.log, args.out, truth=truth, overwrite=args.overwrite)
+        print(f"wrote {args.out}")
+        return
+    session = make_session(args)
+    server = LabServer(session, args.host, args.port)
+    host, port = server.address
+    print(f"listening on {host}:{port} (log {session.log_path}, {session.probes_used} probes recorded)", flush=True)
+    server.serve()
+
+
+if __name__ == "__main__":
+    sys.exit(run_command(main))

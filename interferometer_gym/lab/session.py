@@ -1,0 +1,527 @@
+"""The lab loop: an estimation session whose outcomes come from a real device, logged probe by probe.
+
+:class:`LabSession` is the env without a simulated device (docs/design.md §15): it builds the env of any
+registered id of this package from its kwargs, swaps the device for the lab (:class:`LabDevice`, whose
+outcome is the one the lab reported), asks the agent for the next action from the env's observation and
+maps it to control phases exactly as the env does. Each recorded outcome goes through the env's own step
+(the same filter update, resampling and generator), so a session equals ``gymnasium.make(env_id, **kwargs)``
+stepped with the same agent, seed and outcomes.
+
+The log (JSON lines, :data:`LOG_FORMAT`) is self-describing: line 1 is the header (format, package version,
+env id, env kwargs, agent spec and its factory, seed), then one line per probe, written with write, flush
+and ``os.fsync`` before :meth:`LabSession.record` returns. :meth:`LabSession.resume` rebuilds the session
+from the header, re-runs the recorded outcomes and checks that each recorded control and estimate is the
+recomputed one; :func:`replay` re-runs the recorded controls and outcomes through another variant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import json
+import math
+import os
+import re
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .. import __version__
+from ..devices import Device
+from ..evaluation import agent_env_kwargs, check_agent_variant, check_policy
+from ..files import check_output
+from ..loading import FileFormatError, parse_json, read_text
+from ..validation import check_bool, check_int, check_mapping, check_non_negative_int
+
+__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "LabDevice", "LabSession", "LogMismatchError",
+           "decode_env_kwargs", "encode_env_kwargs", "load_factory", "read_log", "replay"]
+
+#: The format name in every log's header; a log of another format is refused.
+LOG_FORMAT = "interferometer_gym.lab/1"
+#: The agent factory a session uses unless told otherwise, named ``module:callable`` so that the log can
+#: record it (the package never imports ``baselines``; the name is resolved when a session starts).
+DEFAULT_AGENT_FACTORY = "baselines.registry:resolve_agent"
+#: The variant kwargs an agent factory takes apart from the other env kwargs (``resolve_agent``'s ``variant``).
+_VARIANT_KEYS = ("update", "device", "phase_range")
+_CALLABLE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
+
+
+def _load_calibration(path: Path) -> Any:
+    from ..calibration import CalibrationData
+
+    return CalibrationData.load(path)
+
+
+def _load_posterior(path: Path) -> Any:
+    from ..learned.nn_posterior import NNPosterior
+
+    return NNPosterior.load(path)
+
+
+def _load_surrogate(path: Path) -> Any:
+    from ..learned.surrogate import SurrogateLikelihood
+
+    return SurrogateLikelihood.load(path)
+
+
+#: The files an env kwarg may name in a log: a JSON object with exactly one of these keys, whose value is a
+#: path, stands for the object that file holds (``{"calibration_file": "grid.npz"}`` for ``CalibrationData``,
+#: e.g. in ``update_options={"data": ...}``). The header records each file's SHA-256, which resume checks.
+FILE_REFERENCES: dict[str, Callable[[Path], Any]] = {
+    "calibration_file": _load_calibration,
+    "posterior_file": _load_posterior,
+    "surrogate_file": _load_surrogate,
+}
+
+
+class LogMismatchError(ValueError):
+    """A log that the code does not reproduce (another agent, variant, package version or an edited log)."""
+
+
+def _file_reference(value: Any) -> tuple[str, str] | None:
+    """``(kind, path)`` when ``value`` is a file reference (:data:`FILE_REFERENCES`), else None."""
+    if isinstance(value, dict) and len(value) == 1:
+        (key, path), = value.items()
+        if key in FILE_REFERENCES:
+            if not isinstance(path, str):
+                raise TypeError(f"a {key!r} reference needs a path string, got {path!r}")
+            return key, path
+    return None
+
+
+def encode_env_kwargs(env_kwargs: dict[str, Any] | None, where: str = "env_kwargs") -> dict[str, Any]:
+    """``env_kwargs`` as the log stores them: JSON values only (file references stay as they are, their paths
+    made absolute); anything else (a ``Device``, a ``CalibrationData`` object, NaN) raises ``TypeError``
+    naming the kwarg and the file-reference form to use instead."""
+
+    def encode(value: Any, name: str) -> Any:
+        reference = _file_reference(value)
+        if reference is not None:
+            return {reference[0]: str(Path(reference[1]).resolve())}
+        if value is None or isinstance(value, (bool, str)):
+            return value
+        if isinstance(value, int):
+            return int(value)
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite to be logged, got {value!r}")
+            return value
+        if isinstance(value, (list, tuple)):
+            return [encode(v, f"{name}[{i}]") for i, v in enumerate(value)]
+        if isinstance(value, dict):
+            check_mapping(name, value)
+            return {key: encode(v, f"{name}[{key!r}]") for key, v in value.items()}
+        raise TypeError(f"{name} is a {type(value).__name__}, which a lab log cannot record; give JSON values, "
+                        f"and files as references {{kind: path}} with kind one of {sorted(FILE_REFERENCES)} "
+                        f"(e.g. update_options={{'data': {{'calibration_file': 'grid.npz'}}}})")
+
+    return encode(check_mapping(where, env_kwargs), where)
+
+
+def _file_digests(encoded: Any) -> dict[str, str]:
+    """SHA-256 of every file the encoded kwargs reference, by path."""
+    digests: dict[str, str] = {}
+    stack = [encoded]
+    while stack:
+        value = stack.pop()
+        reference = _file_reference(value)
+        if reference is not None:
+            path = Path(reference[1])
+            if not path.is_file():
+                raise FileNotFoundError(f"env kwargs reference {reference[0]} {path}, which does not exist")
+            digests[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest()
+        elif isinstance(value, dict):
+            stack.extend(value.values())
+        elif isinstance(value, list):
+            stack.extend(value)
+    return digests
+
+
+def decode_env_kwargs(encoded: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs of logged ones: each file reference replaced by the object its file holds."""
+
+    def decode(value: Any) -> Any:
+        reference = _file_reference(value)
+        if reference is not None:
+            return FILE_REFERENCES[reference[0]](Path(reference[1]))
+        if isinstance(value, dict):
+            return {key: decode(v) for key, v in value.items()}
+        if isinstance(value, list):
+            return [decode(v) for v in value]
+        return value
+
+    return decode(encoded)
+
+
+def load_factory(spec: str) -> Callable[..., Any]:
+    """The agent factory named ``module:callable`` (``resolve_agent``'s signature, docs/design.md §8)."""
+    if not isinstance(spec, str) or not _CALLABLE.fullmatch(spec):
+        raise ValueError(f"an agent factory is named module:callable, got {spec!r}")
+    module_name, attribute = spec.split(":")
+    try:
+        factory: Any = importlib.import_module(module_name)
+        for part in attribute.split("."):
+            factory = getattr(factory, part)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"cannot load the agent factory {spec!r}: {err}") from None
+    if not callable(factory):
+        raise ValueError(f"the agent factory {spec!r} is not callable")
+    return factory
+
+
+def _factory_spec(factory: str | Callable[..., Any]) -> str:
+    """The ``module:callable`` name of an agent factory given by name or as a function importable by its name."""
+    if isinstance(factory, str):
+        load_factory(factory)
+        return factory
+    spec = f"{getattr(factory, '__module__', '')}:{getattr(factory, '__qualname__', '')}"
+    try:
+        same = load_factory(spec) is factory
+    except ValueError:
+        same = False
+    if not same:
+        raise ValueError(f"agent_factory {factory!r} cannot be named in the log (it is not importable as "
+                         f"module:callable); pass its name, e.g. {DEFAULT_AGENT_FACTORY!r}")
+    return spec
+
+
+class LabDevice(Device):
+    """The lab as the env's device: :meth:`draw` returns the outcome the lab reported (:attr:`pending`).
+
+    It takes the family, phases and outcomes of the device it stands in for; it draws nothing from the
+    generators, so the env's generator serves only the filter (resampling), as in a recorded run.
+    """
+
+    def __init__(self, stands_in_for: Device):
+        self.family = stands_in_for.family
+        self.n_phases, self.n_outcomes = stands_in_for.n_phases, stands_in_for.n_outcomes
+        self.name = "lab"
+        self.pending: int | None = None
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        raise TypeError("the lab device has no outcome probabilities: its outcomes come from the lab")
+
+    def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        if self.pending is None:
+            raise RuntimeError("the lab device was asked for an outcome the lab has not reported")
+        return np.full(len(rngs), self.pending, dtype=np.int64)
+
+
+def _lab_env(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, LabDevice]:
+    """``gymnasium.make(env_id, **env_kwargs)`` (unwrapped) with the lab as its device."""
+    spec = gym.spec(env_id)
+    if not str(spec.entry_point).startswith("interferometer_gym."):
+        raise ValueError(f"{env_id!r} is not an env of interferometer_gym (entry point {spec.entry_point!r})")
+    env = gym.make(env_id, **env_kwargs).unwrapped
+    lab = LabDevice(env.variant.device)
+    env.variant = dataclasses.replace(env.variant, device=lab)  # the update keeps the proxy the kwargs built
+    env.engine.variant = env.variant
+    return env, lab
+
+
+def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The header and the probe records of a lab log; ``FileFormatError`` (a ``ValueError``) for a bad log.
+
+    A final line without its newline is what a crash in the middle of a write leaves: that outcome was never
+    acknowledged (``record`` had not returned). It is refused unless ``repair``, which drops it from the
+    file (with a ``UserWarning``); any other unreadable line is an error naming its line number.
+    """
+    path = Path(path)
+    text = read_text(path, "lab log")
+    if text and not text.endswith("\n"):
+        cut = text.rfind("\n") + 1
+        if not repair:
+            raise FileFormatError(f"{path}: the last line is cut short ({len(text) - cut} bytes without a newline, "
+                                  f"a crash in the middle of a write; its outcome was never acknowledged): resume "
+                                  f"with repair=True (--repair) to drop it")
+        warnings.warn(f"{path}: dropped a partial last line of {len(text) - cut} bytes (never acknowledged)",
+                      UserWarning, stacklevel=2)
+        os.truncate(path, len(text[:cut].encode()))
+        text = text[:cut]
+    lines = text.splitlines()
+    if not lines:
+        raise FileFormatError(f"{path}: an empty lab log (no header)")
+    header = parse_json(lines[0], f"{path}: line 1 (the header)")
+    if not isinstance(header, dict) or header.get("format") != LOG_FORMAT:
+        raise FileFormatError(f"{path}: line 1 is not a {LOG_FORMAT} header")
+    missing = {"package_version", "env_id", "env_kwargs", "agent", "agent_factory", "seed", "fsync",
+               "files"} - set(header)
+    if missing:
+        raise FileFormatError(f"{path}: the header lacks {sorted(missing)}")
+    records = []
+    for number, line in enumerate(lines[1:], start=2):
+        record = parse_json(line, f"{path}: line {number}")
+        if not isinstance(record, dict) or record.get("probe") != number - 1 or not {
+                "controls", "outcome", "estimate", "covariance", "log_evidence", "time"} <= set(record):
+            raise FileFormatError(f"{path}: line {number} is not the record of probe {number - 1}")
+        records.append(record)
+    return header, records
+
+
+def _log_normaliser(belief: Any, weights: np.ndarray) -> float:
+    """``log sum_m w_m L_m`` of the update just made, from the weights before it and the likelihood values
+    ``L`` that the filter evaluated (its buffer ``_likelihood``, current until its next update): the log of the
+    Bayes update's normaliser, -inf when the outcome had zero likelihood at every particle."""
+    evidence = float(weights @ belief._likelihood[0])
+    return math.log(evidence) if evidence > 0 else -math.inf
+
+
+def _log_float(value: float) -> float | None:
+    """A float as the log writes it: None for -inf (an outcome that no particle allowed)."""
+    return None if value == -math.inf else float(value)
+
+
+class LabSession:
+    """One estimation run on a real device: ask :meth:`next_controls`, probe, :meth:`record` the outcome.
+
+    Make one with :meth:`start` (a new log) or :meth:`resume` (after a crash, from the log). The state is
+    :attr:`estimate`, :attr:`covariance`, :attr:`probes_used` and :attr:`log_evidence`; the session ends after
+    the env's ``n_probes`` probes (:attr:`finished`).
+    """
+
+    def __init__(self, header: dict[str, Any], log_path: Path):
+        """Build the session a log header describes, its log not yet open (use :meth:`start` or :meth:`resume`)."""
+        self.header = header
+        self.log_path = log_path
+        self.env_id = header["env_id"]
+        self.seed = header["seed"]
+        self.fsync = header["fsync"]
+        env_kwargs = decode_env_kwargs(header["env_kwargs"])
+        factory = load_factory(header["agent_factory"])
+        variant = {key: env_kwargs[key] for key in _VARIANT_KEYS if isinstance(env_kwargs.get(key), str)}
+        rest = {key: value for key, value in env_kwargs.items() if key not in variant}
+        self.agent = factory(header["agent"], self.env_id, variant, rest, self.seed)
+        check_policy(self.agent)
+        self.env_kwargs = agent_env_kwargs(self.agent, self.env_id, env_kwargs)  # the modes the agent acts in
+        self.env, self._lab = _lab_env(self.env_id, self.env_kwargs)
+        env = self.env
+        check_agent_variant(self.agent, self.env_id, {
+            "update": env.variant.update, "device": env.variant.device_name,
+            "phase_range": env.variant.family.phase_range,
+            **{mode: getattr(env.engine, mode) for mode in ("observation", "action")}})
+        if callable(getattr(self.agent, "bind", None)):  # belief-aware agents read the session's belief
+            self.agent.bind(env)
+        self.n_probes = env.n_probes
+        self.n_phases = env.variant.family.n_phases
+        self.n_outcomes = env.variant.proxy.n_outcomes
+        self._obs, _ = env.reset(seed=self.seed)
+        self._action: np.ndarray | None = None
+        self._controls: np.ndarray | None = None
+        self._log_evidence = 0.0
+        self._file: Any = None
+        self._broken: str | None = None
+
+    # -- making a session ---------------------------------------------------------------------------
+    @classmethod
+    def start(cls, agent: str, env_id: str, env_kwargs: dict[str, Any] | None = None, *, log: str | Path,
+              seed: int = 0, agent_factory: str | Callable[..., Any] = DEFAULT_AGENT_FACTORY,
+              fsync: bool = True) -> LabSession:
+        """A new session writing the new log ``log`` (an existing file is refused: ``FileExistsError``).
+
+        ``agent`` is an agent spec as ``agent_factory`` takes it (for ``baselines.registry.resolve_agent``: a
+        name such as ``"cem"``, a saved ``.npz``, an SB3 ``.zip`` or ``module:callable``), made for
+        ``env_id`` (any registered id of this package) with ``env_kwargs`` (JSON values, files as references,
+        :data:`FILE_REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only flushes each
+        line (it then survives a crash of the process, not of the machine).
+        """
+        if not isinstance(agent, str):
+            raise TypeError(f"agent must be an agent spec string (a name, a path or module:callable) that the "
+                            f"log can record, got {type(agent).__name__}")
+        if not isinstance(env_id, str):
+            raise TypeError(f"env_id must be a string, got {env_id!r}")
+        path = check_output(log, overwrite=False)
+        encoded = encode_env_kwargs(env_kwargs)
+        header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
+                  "agent": agent, "agent_factory": _factory_spec(agent_factory),
+                  "seed": check_non_negative_int("seed", seed), "fsync": check_bool("fsync", fsync),
+                  "files": _file_digests(encoded), "started": time.time()}
+        session = cls(header, path)
+        # completed with the modes the agent acts in (strings)
+        header["env_kwargs"] = {**encoded, **{k: v for k, v in session.env_kwargs.items() if k not in encoded}}
+        session._file = open(path, "x", encoding="utf-8")
+        session._write(header)
+        if fsync:  # the new file's name, too
+            folder = os.open(path.resolve().parent, os.O_RDONLY)
+            try:
+                os.fsync(folder)
+            finally:
+                os.close(folder)
+        return session
+
+    @classmethod
+    def resume(cls, log: str | Path, repair: bool = False) -> LabSession:
+        """The session of ``log`` as it was after its last record, appending to the same log.
+
+        The recorded outcomes are re-run through a fresh session; a recorded control or estimate that
+        differs from the recomputed one raises :class:`LogMismatchError` (the log was written by other code,
+        another agent or version, or edited), a referenced file whose SHA-256 changed too. ``repair``: see
+        :func:`read_log`.
+        """
+        path = Path(log)
+        header, records = read_log(path, repair=repair)
+        changed = [p for p, digest in _file_digests(header["env_kwargs"]).items() if header["files"].get(p) != digest]
+        if changed:
+            raise LogMismatchError(f"{path}: referenced file(s) {changed} changed since the log was started")
+        session = cls(header, path)
+        session._rerun(records, f"{path}")
+        session._file = open(path, "a", encoding="utf-8")
+        return session
+
+    def _rerun(self, records: list[dict[str, Any]], source: str) -> None:
+        for record in records:
+            controls = self.next_controls()
+            if controls.tolist() != record["controls"]:
+                raise LogMismatchError(self._mismatch(source, record, "controls", record["controls"], controls))
+            self._update(record["outcome"])
+            if self.estimate.tolist() != record["estimate"]:
+                raise LogMismatchError(self._mismatch(source, record, "estimate", record["estimate"], self.estimate))
+
+    def _mismatch(self, source: str, record: dict[str, Any], what: str, recorded: Any, recomputed: Any) -> str:
+        return (f"{source}: probe {record['probe']}: the recorded {what} {recorded} are not the recomputed "
+                f"{recomputed.tolist()}; the log was written by package version {self.header['package_version']} "
+                f"(this is {__version__}) with agent {self.header['agent']!r}, or it was edited")
+
+    # -- the loop -----------------------------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        """True after ``n_probes`` recorded outcomes."""
+        return self.probes_used >= self.n_probes
+
+    def next_controls(self) -> np.ndarray:
+        """The control phases (radians, shape ``(k,)``) to set for the next probe; the same until :meth:`record`."""
+        if self._controls is None:
+            if self.finished:
+                raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
+            action, _ = self.agent.predict(self._obs[None], deterministic=True)
+            action = np.asarray(action, dtype=np.float64).reshape(self.n_phases)
+            self._controls = self.env.engine.controls_from_actions(action[None])[0]  # the env's map, checked
+            self._action = action
+        return self._controls.copy()
+
+    def check_outcome(self, outcome: Any) -> int:
+        """``outcome`` as an int in ``[0, n_outcomes)``, or ``TypeError`` (not an integer: NaN, 2.5, True) or
+        ``ValueError`` (out of range)."""
+        return check_int("outcome", outcome, low=0, high=self.n_outcomes - 1)
+
+    def record(self, outcome: Any) -> dict[str, Any]:
+        """Book the outcome of the probe at :meth:`next_controls`: update the belief and append the log line
+        (written, flushed and fsynced before this returns). Returns the line's record.
+
+        A bad outcome (:meth:`check_outcome`), a call before :meth:`next_controls` or after the last probe
+        raises and changes nothing.
+        """
+        if self._broken:
+            raise RuntimeError(f"the session stopped: {self._broken}; resume it from its log")
+        if self._file is None:
+            raise RuntimeError("the session is closed")
+        if self.finished:
+            raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
+        outcome = self.check_outcome(outcome)
+        if self._controls is None:
+            raise RuntimeError("record() before next_controls(): ask for the controls, set them, then probe")
+        controls = self._controls
+        self._update(outcome)
+        record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
+                  "estimate": self.estimate.tolist(), "covariance": self.covariance.tolist(),
+                  "log_evidence": _log_float(self._log_evidence), "time": time.time()}
+        try:
+            self._write(record)
+        except OSError as err:
+            self._broken = f"writing probe {record['probe']} to {self.log_path} failed ({err})"
+            raise
+        return record
+
+    def _update(self, outcome: int) -> None:
+        """The env's step with the lab's outcome; the log evidence grows by the log of the filter's normaliser."""
+        belief = self.env.engine.belief
+        weights = belief.weights[0].copy()
+        self._lab.pending = outcome
+        try:
+            self._obs, *_ = self.env.step(self._action)
+        finally:
+            self._lab.pending = None
+        self._log_evidence += _log_normaliser(belief, weights)
+        self._controls = self._action = None
+
+    def _write(self, record: dict[str, Any]) -> None:
+        self._file.write(json.dumps(record, allow_nan=False) + "\n")
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        """Close the log (the session's state stays readable)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> LabSession:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # -- state --------------------------------------------------------------------------------------
+    @property
+    def estimate(self) -> np.ndarray:
+        """The posterior mean, shape ``(k,)`` (radians)."""
+        return self.env.engine.belief.mean[0].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The posterior covariance, shape ``(k, k)``."""
+        return self.env.engine.belief.covariance[0].copy()
+
+    @property
+    def probes_used(self) -> int:
+        """Outcomes recorded so far."""
+        return int(self.env.engine.probes_used[0])
+
+    @property
+    def log_evidence(self) -> float:
+        """``sum_t log sum_m w_m(t-1) L(d_t | x_m + c_t)``, the log of the product of the filter's normalisers
+        (``L`` the update's likelihood values): the log marginal likelihood of the outcomes for a normalised
+        likelihood (likelihood, surrogate, device, frequency updates); -inf once an outcome had zero
+        likelihood at every particle."""
+        return self._log_evidence
+
+
+def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
+    """Re-run a log's recorded controls and outcomes offline through the env its header names, with env
+    kwargs ``overrides`` (e.g. ``update="learned"``; JSON values or file references).
+
+    Returns arrays over the probes: ``controls`` ``(N, k)``, ``outcomes`` ``(N,)``, ``estimate`` ``(N, k)``,
+    ``covariance`` ``(N, k, k)`` and ``log_evidence`` ``(N,)`` (cumulative) of the replay, and
+    ``recorded_estimate`` ``(N, k)`` from the log. Without overrides the estimates are the log's bit for bit.
+    No agent is needed: the controls are the recorded ones.
+    """
+    header, records = read_log(log)
+    env_kwargs = decode_env_kwargs({**header["env_kwargs"], **encode_env_kwargs(overrides, "overrides")})
+    env, lab = _lab_env(header["env_id"], env_kwargs)
+    env.reset(seed=header["seed"])
+    engine, belief = env.engine, env.engine.belief
+    k = env.variant.family.n_phases
+    n = len(records)
+    out = {"controls": np.empty((n, k)), "outcomes": np.empty(n, dtype=np.int64), "estimate": np.empty((n, k)),
+           "covariance": np.empty((n, k, k)), "log_evidence": np.empty(n),
+           "recorded_estimate": np.array([r["estimate"] for r in records], dtype=float).reshape(n, k)}
+    total = 0.0
+    for t, record in enumerate(records):
+        controls = np.asarray(record["controls"], dtype=np.float64)
+        if controls.shape != (k,) or not np.isfinite(controls).all():
+            raise FileFormatError(f"{log}: probe {t + 1}: controls must be {k} finite numbers")
+        outcome = check_int(f"probe {t + 1} outcome", record["outcome"], low=0, high=belief.proxy.n_outcomes - 1)
+        weights = belief.weights[0].copy()
+        lab.pending = outcome
+        engine.step(controls[None], [env.np_random], validated=True)
+        total += _log_normaliser(belief, weights)
+        out["controls"][t], out["outcomes"][t] = controls, outcome
+        out["estimate"][t], out["covariance"][t], out["log_evidence"][t] = belief.mean[0], belief.covariance[0], total
+    env.close()
+    return out

@@ -1,0 +1,328 @@
+"""The lab loop (docs/design.md §15): LabSession equals the env, its log resumes and replays, the server."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from baselines.registry import resolve_agent
+from interferometer_gym.calibration import collect, regular_grid
+from interferometer_gym.devices import Device, make_chip
+from interferometer_gym.lab import LabSession, LogMismatchError, read_log, replay
+from interferometer_gym.lab.plot import plot_log
+from interferometer_gym.lab.server import MAX_LINE_BYTES, LabClient, LabServer, LabServerError
+from interferometer_gym.loading import FileFormatError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class ReplayedDevice(Device):
+    """A recorded device: returns the given outcomes in order and draws nothing from the generators."""
+
+    def __init__(self, outcomes, family: str, n_phases: int, n_outcomes: int):
+        self.outcomes, self.family, self.n_phases, self.n_outcomes = list(outcomes), family, n_phases, n_outcomes
+        self.name = "replayed"
+
+    def probabilities(self, theta):
+        raise TypeError("a replayed device has no probabilities")
+
+    def draw(self, theta, rngs):
+        return np.array([self.outcomes.pop(0)])
+
+
+def run_session(path, agent, env_id, env_kwargs, outcomes, seed=0, **start):
+    """Controls and estimates of a session fed ``outcomes``, and the session (log closed)."""
+    controls, estimates = [], []
+    with LabSession.start(agent, env_id, env_kwargs, log=path, seed=seed, **start) as session:
+        for outcome in outcomes:
+            controls.append(session.next_controls())
+            session.record(int(outcome))
+            estimates.append(session.estimate)
+    return np.array(controls), np.array(estimates), session
+
+
+@pytest.mark.parametrize("env_id, agent, family, k, n_outcomes", [
+    ("FourArm-v0", "cem", "FourArm", 3, 10),
+    ("FourArm-v0", "ppo", "FourArm", 3, 10),
+    ("FourArm-v0", "bayes_risk", "FourArm", 3, 10),
+    ("MZ-v0", "fisher_greedy", "MZ", 1, 2),
+])
+def test_session_equals_the_env_with_a_recorded_device(tmp_path, env_id, agent, family, k, n_outcomes):
+    outcomes = np.random.default_rng(5).integers(0, n_outcomes, 15)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # PPO was trained with another reward mode
+        controls, estimates, session = run_session(tmp_path / "log.jsonl", agent, env_id, {"n_probes": 15},
+                                                   outcomes, seed=3)
+        kwargs = {**session.env_kwargs, "device": ReplayedDevice(outcomes, family, k, n_outcomes)}
+        policy = resolve_agent(agent, env_id, {}, {"n_probes": 15}, 3)
+    env = gym.make(env_id, **kwargs)
+    if hasattr(policy, "bind"):
+        policy.bind(env)
+    obs, _ = env.reset(seed=3)
+    for t in range(15):
+        action, _ = policy.predict(obs[None], deterministic=True)
+        obs, _, terminated, _, info = env.step(np.asarray(action, dtype=np.float64).reshape(k))
+        np.testing.assert_array_equal(info["control"], controls[t])
+        np.testing.assert_array_equal(info["estimate"], estimates[t])
+    assert terminated and session.finished and session.probes_used == 15
+    assert math.isfinite(session.log_evidence) and session.log_evidence < 0
+
+
+def test_next_controls_are_idempotent_and_bad_outcomes_change_nothing(tmp_path):
+    path = tmp_path / "log.jsonl"
+    session = LabSession.start("random", "FourArm-v0", {"n_probes": 3}, log=path)
+    with pytest.raises(RuntimeError, match="before next_controls"):
+        session.record(1)
+    first = session.next_controls()
+    np.testing.assert_array_equal(session.next_controls(), first)
+    assert np.all((first >= -np.pi) & (first <= 0.0))  # radians in the FourArm control range
+    size, estimate = path.stat().st_size, session.estimate
+    for bad, error in ((10, ValueError), (-1, ValueError), (2.5, TypeError), (float("nan"), TypeError),
+                       (True, TypeError), ("3", TypeError), (None, TypeError)):
+        with pytest.raises(error, match="outcome"):
+            session.record(bad)
+        assert session.probes_used == 0 and path.stat().st_size == size
+        np.testing.assert_array_equal(session.estimate, estimate)
+        np.testing.assert_array_equal(session.next_controls(), first)
+    for outcome in (np.int64(4), 0, 9):
+        session.next_controls()
+        session.record(outcome)
+    assert session.finished
+    with pytest.raises(RuntimeError, match="finished"):
+        session.next_controls()
+    with pytest.raises(RuntimeError, match="finished"):
+        session.record(0)
+    session.close()
+    header, records = read_log(path)
+    assert header["agent"] == "random" and header["env_id"] == "FourArm-v0" and header["seed"] == 0
+    assert [r["outcome"] for r in records] == [4, 0, 9] and records[0]["controls"] == first.tolist()
+    with pytest.raises(FileExistsError):
+        LabSession.start("random", "FourArm-v0", {"n_probes": 3}, log=path)
+
+
+def test_start_refuses_what_a_log_cannot_record(tmp_path):
+    chip = make_chip(7)
+    with pytest.raises(TypeError, match=r"env_kwargs\['device'\] is a ImperfectChip.*calibration_file"):
+        LabSession.start("random", "FourArm-v0", {"device": chip}, log=tmp_path / "a.jsonl")
+    with pytest.raises(TypeError, match="agent spec"):
+        LabSession.start(object(), "FourArm-v0", log=tmp_path / "a.jsonl")
+    with pytest.raises(ValueError, match="module:callable"):
+        LabSession.start("random", "FourArm-v0", log=tmp_path / "a.jsonl", agent_factory=lambda *a: None)
+    assert not (tmp_path / "a.jsonl").exists()
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                HealthCheck.function_scoped_fixture])
+@given(crash=st.integers(0, 12), seed=st.integers(0, 3))
+def test_a_crash_at_any_probe_loses_nothing(tmp_path_factory, crash, seed):
+    folder = tmp_path_factory.mktemp("crash")
+    outcomes = np.random.default_rng(seed).integers(0, 10, 12)
+    controls, estimates, full = run_session(folder / "full.jsonl", "cem", "FourArm-v0", {"n_probes": 12}, outcomes,
+                                            seed=seed)
+    crashed = LabSession.start("cem", "FourArm-v0", {"n_probes": 12}, log=folder / "crash.jsonl", seed=seed)
+    for outcome in outcomes[:crash]:
+        crashed.next_controls()
+        crashed.record(int(outcome))
+    if crash < 12:
+        crashed.next_controls()  # asked for, never recorded
+    del crashed  # no close: what a killed process leaves
+    resumed = LabSession.resume(folder / "crash.jsonl")
+    assert resumed.probes_used == crash
+    for t in range(crash, 12):
+        np.testing.assert_array_equal(resumed.next_controls(), controls[t])
+        resumed.record(int(outcomes[t]))
+        np.testing.assert_array_equal(resumed.estimate, estimates[t])
+    assert resumed.log_evidence == full.log_evidence
+    resumed.close()
+    strip = [{k: v for k, v in r.items() if k != "time"} for r in read_log(folder / "crash.jsonl")[1]]
+    assert strip == [{k: v for k, v in r.items() if k != "time"} for r in read_log(folder / "full.jsonl")[1]]
+
+
+def test_resume_refuses_a_cut_line_unless_repaired_and_an_edited_log(tmp_path):
+    path = tmp_path / "log.jsonl"
+    outcomes = [3, 1, 4, 1]
+    _, estimates, _ = run_session(path, "random", "FourArm-v0", {"n_probes": 6}, outcomes)
+    whole = path.read_text()
+    with open(path, "a") as handle:
+        handle.write('{"probe": 5, "controls": [-1.0')  # a crash mid-write
+    with pytest.raises(FileFormatError, match=r"cut short.*repair"):
+        LabSession.resume(path)
+    with pytest.warns(UserWarning, match="partial last line"):
+        session = LabSession.resume(path, repair=True)
+    assert path.read_text() == whole and session.probes_used == 4
+    np.testing.assert_array_equal(session.estimate, estimates[-1])
+    session.next_controls()
+    session.record(2)  # the session stays usable
+    session.close()
+    lines = path.read_text().splitlines()
+    record = json.loads(lines[2])
+    record["controls"][0] += 1e-3
+    path.write_text("\n".join([*lines[:2], json.dumps(record), *lines[3:]]) + "\n")
+    with pytest.raises(LogMismatchError, match="probe 2: the recorded controls"):
+        LabSession.resume(path)
+    path.write_text(lines[0] + "\n" + "not json\n")
+    with pytest.raises(FileFormatError, match="line 2"):
+        LabSession.resume(path)
+
+
+def test_replay_reproduces_the_log_and_reruns_it_with_another_update(tmp_path):
+    path = tmp_path / "log.jsonl"
+    outcomes = np.random.default_rng(2).integers(0, 10, 10)
+    controls, estimates, session = run_session(path, "cem", "FourArm-v0", {"n_probes": 10}, outcomes, seed=1)
+    same = replay(path)
+    np.testing.assert_array_equal(same["estimate"], estimates)
+    np.testing.assert_array_equal(same["recorded_estimate"], estimates)
+    np.testing.assert_array_equal(same["controls"], controls)
+    assert same["log_evidence"][-1] == session.log_evidence
+    learned = replay(path, update="learned")
+    np.testing.assert_array_equal(learned["controls"], controls)
+    assert not np.array_equal(learned["estimate"], estimates)
+    assert np.isfinite(learned["estimate"]).all()
+
+
+def test_a_learned_update_from_the_users_calibration_file(tmp_path):
+    grid = regular_grid(16, 0.0, 2 * np.pi, 1, endpoint=False)
+    collect(make_chip(7, "MZ"), grid, 200, np.random.default_rng(1), progress=False).save(tmp_path / "grid.npz")
+    kwargs = {"update": "frequency", "update_options": {"data": {"calibration_file": str(tmp_path / "grid.npz")}},
+              "n_probes": 6}
+    _, estimates, _ = run_session(tmp_path / "log.jsonl", "random", "MZ-v0", kwargs, [0, 1, 1, 0])
+    header, _ = read_log(tmp_path / "log.jsonl")
+    assert list(header["files"]) == [str((tmp_path / "grid.npz").resolve())]
+    resumed = LabSession.resume(tmp_path / "log.jsonl")
+    np.testing.assert_array_equal(resumed.estimate, estimates[-1])
+    resumed.close()
+    collect(make_chip(8, "MZ"), grid, 200, np.random.default_rng(1), progress=False).save(tmp_path / "grid.npz",
+                                                                                           overwrite=True)
+    with pytest.raises(LogMismatchError, match="changed"):
+        LabSession.resume(tmp_path / "log.jsonl")
+
+
+def test_plot_log(tmp_path):
+    run_session(tmp_path / "log.jsonl", "random", "MZ-v0", {"n_probes": 8}, [0, 1] * 4)
+    plot_log(tmp_path / "log.jsonl", tmp_path / "plot.png", truth=[1.0])
+    assert (tmp_path / "plot.png").stat().st_size > 1000
+    with pytest.raises(FileExistsError):
+        plot_log(tmp_path / "log.jsonl", tmp_path / "plot.png")
+    with pytest.raises(ValueError, match="truth must hold 1"):
+        plot_log(tmp_path / "log.jsonl", tmp_path / "other.png", truth=[1.0, 2.0])
+
+
+def test_the_server_answers_malformed_and_out_of_order_messages_and_changes_nothing(tmp_path):
+    session = LabSession.start("random", "FourArm-v0", {"n_probes": 2}, log=tmp_path / "log.jsonl")
+    server = LabServer(session)
+    assert server.address[0] == "127.0.0.1"
+    thread = threading.Thread(target=server.serve, daemon=True)
+    thread.start()
+    with LabClient(server.address[1], timeout=10) as client:
+        hello = client.hello()
+        assert (hello["n_phases"], hello["n_outcomes"], hello["probes_used"]) == (3, 10, 0)
+        with pytest.raises(LabServerError, match="RuntimeError: record\\(\\) before next_controls"):
+            client.record(1, 0)
+        probe = client.next_controls()
+        assert probe["probe"] == 1 and client.next_controls() == probe
+        bad_lines = [b"not json", b"[1, 2]", b'{"op": "fly"}', b'{"op": "record", "probe": 1}',
+                     b'{"op": "state", "extra": 1}', b'{"op": "record", "probe": 1, "outcome": 10}',
+                     b'{"op": "record", "probe": 1, "outcome": NaN}', b'{"op": "record", "probe": 1, "outcome": 2.5}',
+                     b'{"op": "record", "probe": 2, "outcome": 3}', b'{"op": "record", "probe": true, "outcome": 3}',
+                     b"\xff\xfe", b'{"op": "record", "probe": 1, "outcome": "3"}']
+        for line in bad_lines:
+            with pytest.raises(LabServerError):
+                client.send_line(line)
+            state = client.state()
+            assert state["probes_used"] == 0 and client.next_controls() == probe
+        reply = client.record(1, 3)
+        assert reply["probe"] == 1 and reply["next"]["probe"] == 2 and not reply["finished"]
+        reply = client.record(2, 9)
+        assert reply["finished"] and reply["next"] is None
+        with pytest.raises(LabServerError, match="finished"):
+            client.next_controls()
+        with pytest.raises((ConnectionError, LabServerError)):
+            client.send_line(b"x" * (MAX_LINE_BYTES + 10))
+    with LabClient(server.address[1], timeout=10) as client:  # the next client
+        assert client.state()["probes_used"] == 2
+        client.shutdown()
+    thread.join(10)
+    assert not thread.is_alive()
+    assert [r["outcome"] for r in read_log(tmp_path / "log.jsonl")[1]] == [3, 9]
+
+
+def start_server(*args: str) -> tuple[subprocess.Popen, int]:
+    process = subprocess.Popen([sys.executable, "-m", "interferometer_gym.lab", "serve", "--port", "0", *args],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = process.stdout.readline()
+    match = re.match(r"listening on 127\.0\.0\.1:(\d+) ", line)
+    if not match:
+        process.kill()
+        raise AssertionError(f"no server: {line!r} {process.stderr.read()[-2000:]}")
+    return process, int(match.group(1))
+
+
+def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_path):
+    """1000 probes of the imperfect chip, played by this process; the server is SIGKILLed at probe 400."""
+    log, n_probes, truth = tmp_path / "run.jsonl", 1000, np.array([0.6, 1.7, 2.5])
+    chip, rng = make_chip(2024), np.random.default_rng(0)
+    args = ("--log", str(log), "--no-fsync")
+    process, port = start_server("--agent", "cem", "--env", "FourArm-v0", "--env-kwargs",
+                                 json.dumps({"n_probes": n_probes}), "--seed", "4", *args)
+    outcomes, controls = [], []
+    try:
+        client = LabClient(port, timeout=30)
+        probe = client.next_controls()
+        while probe["probe"] <= n_probes:
+            outcome = int(chip.sample((truth + np.array(probe["controls"]))[None], [rng])[0])
+            if probe["probe"] == 400:  # send it, then kill the server before the reply is read
+                client._socket.sendall(json.dumps({"op": "record", "probe": 400, "outcome": outcome}).encode() + b"\n")
+                os.kill(process.pid, signal.SIGKILL)
+                process.wait(10)
+                client.close()
+                process, port = start_server("--resume", *args)
+                client = LabClient(port, timeout=30)
+                state = client.state()
+                assert state["probes_used"] in (399, 400)
+                if state["probes_used"] == 399:  # the kill came first: the outcome was never logged
+                    assert client.next_controls() == probe
+                    reply = client.record(400, outcome)
+                else:
+                    reply = {**state, "next": client.next_controls()}
+            else:
+                reply = client.record(probe["probe"], outcome)
+            outcomes.append(outcome)
+            controls.append(probe["controls"])
+            if reply["finished"]:
+                break
+            probe = reply["next"]
+        assert reply["probes_used"] == n_probes
+        client.shutdown()
+        process.wait(20)
+        assert process.returncode == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+    recorded = read_log(log)[1]
+    assert [r["outcome"] for r in recorded] == outcomes and [r["controls"] for r in recorded] == controls
+    _, estimates, _ = run_session(tmp_path / "uninterrupted.jsonl", "cem", "FourArm-v0", {"n_probes": n_probes},
+                                  outcomes, seed=4, fsync=False)
+    np.testing.assert_array_equal([r["estimate"] for r in recorded], estimates)
+    assert np.sum((estimates[-1] - truth) ** 2) < 0.5  # the chip's phases are found, roughly
+
+
+def test_serve_refuses_bad_command_lines(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "interferometer_gym.lab", "serve", "--port", "0", "--log",
+                             str(tmp_path / "x.jsonl"), "--agent", "cem"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "needs --agent and --env" in result.stderr.strip().splitlines()[-1]
