@@ -3,6 +3,7 @@ the map from the network's output to the env's action."""
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -50,6 +51,15 @@ def anchor_logits(estimate: np.ndarray) -> np.ndarray:
     return np.log((np.pi - est) / est)
 
 
+@lru_cache(maxsize=16)
+def triu_indices(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(k)``, made once per ``k`` (read-only): the per-probe paths of the agents call it often
+    and it costs tens of microseconds each time."""
+    rows, cols = np.triu_indices(k)
+    rows.flags.writeable = cols.flags.writeable = False
+    return rows, cols
+
+
 def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None = None) -> np.ndarray:
     """The network input for observations ``(..., obs_dim)`` (see :data:`FEATURES`).
 
@@ -63,7 +73,7 @@ def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None
     feature_dim(obs.shape[-1], features)  # validates the name
     if features == "raw":
         return obs
-    iu = np.triu_indices(k)
+    iu = triu_indices(k)
     cov = obs[..., k + 1:]
     diag = iu[0] == iu[1]
     var = np.maximum(cov[..., diag], 1e-12)
@@ -96,7 +106,7 @@ def check_action_map(action_map: str) -> str:
 
 def posterior_std(obs: np.ndarray, k: int) -> np.ndarray:
     """Posterior standard deviations ``(..., k)`` from observations ``(..., obs_dim)`` (the covariance diagonal)."""
-    iu = np.triu_indices(k)
+    iu = triu_indices(k)
     diagonal = np.flatnonzero(iu[0] == iu[1])
     return np.sqrt(np.maximum(obs[..., k + 1 + diagonal], 0.0))
 

@@ -124,3 +124,13 @@ def test_relative_and_lazy_imports_are_resolved():
     assert {"pkg.sub.b", "pkg.sub.b.x", "pkg.pkg2", "pkg.pkg2.mod", "top.level", "pkg.sub.sibling"} <= set(names)
     typed = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .b import x\n"
     assert "pkg.sub.b" not in imported_names(ast.parse(typed), "pkg.sub.a", is_package=False)
+
+
+def test_the_lab_is_the_packages_top_layer():
+    """docs/design.md §2: ``interferometer_gym.lab`` sits below analysis, so nothing else in the package imports it."""
+    graph = import_graph()
+    lab = {m for m in graph if m == "interferometer_gym.lab" or m.startswith("interferometer_gym.lab.")}
+    assert lab >= {"interferometer_gym.lab.session", "interferometer_gym.lab.server", "interferometer_gym.lab.latency"}
+    importers = sorted(m for m, targets in graph.items()
+                       if m.startswith("interferometer_gym") and m not in lab and targets & lab)
+    assert not importers, f"modules above the lab layer importing it: {importers}"

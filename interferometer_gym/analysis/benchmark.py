@@ -563,7 +563,8 @@ def write_doc(path: Path, derived: list[dict[str, float]], info: dict[str, str],
     s, n_runs = summarise(derived), len(derived)
     machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
     body = f"""Rerun with `python scripts/benchmark.py --overwrite`; `--quick` is a smoke test that writes nothing,
-`--out PATH` writes elsewhere, `--runs N` sets the number of measurement runs.
+`--out PATH` writes elsewhere, `--runs N` sets the number of measurement runs. The lab loop's
+per-probe decision time is on its own page, [lab latency](lab-latency.md) (`scripts/benchmark_latency.py`).
 
 ## Machine
 

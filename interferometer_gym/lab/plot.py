@@ -57,7 +57,7 @@ def plot_log(path: str | Path, out: str | Path, truth: Any = None, bound: float 
         left.fill_between(n, est[:, i] - std[:, i], est[:, i] + std[:, i], color=line.get_color(), alpha=0.2)
         if truth is not None:
             left.axhline(truth[i], color=line.get_color(), linestyle="--", linewidth=1)
-    left.set(xlabel="probe N", ylabel="estimate (rad)", title="estimate +- posterior std" +
+    left.set(xlabel="probe N", ylabel="estimate (rad)", title="estimate ± posterior std" +
              (" (dashed: truth)" if truth is not None else ""))
     left.legend(loc="best")
     right.plot(n, n * np.trace(data["covariance"], axis1=1, axis2=2), label="N x Tr Cov (posterior)")

@@ -311,7 +311,6 @@ class LabSession:
         self.n_phases = env.variant.family.n_phases
         self.n_outcomes = env.variant.proxy.n_outcomes
         self._obs, _ = env.reset(seed=self.seed)
-        self._action: np.ndarray | None = None
         self._controls: np.ndarray | None = None
         self._log_evidence = 0.0
         self._file: Any = None
@@ -401,7 +400,6 @@ class LabSession:
             action, _ = self.agent.predict(self._obs[None], deterministic=True)
             action = np.asarray(action, dtype=np.float64).reshape(self.n_phases)
             self._controls = self.env.engine.controls_from_actions(action[None])[0]  # the env's map, checked
-            self._action = action
         return self._controls.copy()
 
     def check_outcome(self, outcome: Any) -> int:
@@ -438,16 +436,18 @@ class LabSession:
         return record
 
     def _update(self, outcome: int) -> None:
-        """The env's step with the lab's outcome; the log evidence grows by the log of the filter's normaliser."""
-        belief = self.env.engine.belief
-        weights = belief.weights[0].copy()
+        """The env engine's step at the pending controls with the lab's outcome (the env's own step: the same
+        filter update and generator); the log evidence grows by the log of the filter's normaliser."""
+        engine = self.env.engine
+        weights = engine.belief.weights[0].copy()
         self._lab.pending = outcome
-        try:
-            self._obs, *_ = self.env.step(self._action)
+        try:  # what the env's step does with these controls, without mapping the action a second time
+            engine.step(self._controls[None], [self.env.np_random], validated=True)
         finally:
             self._lab.pending = None
-        self._log_evidence += _log_normaliser(belief, weights)
-        self._controls = self._action = None
+        self._obs = engine.observations()[0]
+        self._log_evidence += _log_normaliser(engine.belief, weights)
+        self._controls = None
 
     def _write(self, record: dict[str, Any]) -> None:
         self._file.write(json.dumps(record, allow_nan=False) + "\n")

@@ -1,0 +1,231 @@
+"""Per-probe decision time of the lab loop: outcome in, next control out (``scripts/benchmark_latency.py``).
+
+For each agent and update, a :class:`~interferometer_gym.lab.LabSession` on ``FourArm-v0`` (1000 particles
+for the likelihood update) is fed outcomes of the simulated imperfect chip (``make_chip(CHIP_SEED)``, the
+truths drawn in the core box). Timed per probe: in process, ``record(outcome)`` then ``next_controls()``;
+over the socket, one ``record`` request to a :class:`~interferometer_gym.lab.server.LabServer` on loopback
+(its reply carries the next controls), the server in a thread of the same process. The chip's draw is not
+timed. Sessions write their logs with ``fsync=False`` (each line flushed): the cost of ``os.fsync`` depends on
+the storage, not on the code, and is measured on its own, for the log folder, and added in its own row.
+Agents come from an *agent factory* (``baselines.registry.resolve_agent``'s signature, docs/design.md §8).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..analysis.benchmark import machine_info
+from ..devices import CHIP_SEED, make_chip
+from ..families import CORE_MARGIN, family_of_env
+from ..files import write_page
+from .server import LabClient, LabServer
+from .session import LabSession
+
+__all__ = ["AGENTS", "TARGETS", "UPDATES", "fsync_times", "latency_table", "measure", "probe_times", "targets_table",
+           "write_doc"]
+
+ENV_ID = "FourArm-v0"
+#: The agents measured (names for the agent factory) and the updates.
+AGENTS = ("random", "fisher_greedy", "bayes_risk", "cem", "ppo")
+UPDATES = ("likelihood", "learned")
+#: Probes per session (one episode).
+SESSION_PROBES = 100
+#: Targets of issue 24: (agent, update, where, statistic, limit in microseconds).
+TARGETS = [(agent, "likelihood", where, stat, limit) for agent in ("cem", "ppo")
+           for where, stat, limit in (("in process", "median", 100.0), ("in process", "p99", 300.0),
+                                      ("socket", "p99", 1000.0))]
+
+
+def _truth(rng: np.random.Generator) -> np.ndarray:
+    family = family_of_env(ENV_ID).at(None)
+    return rng.uniform(family.low + CORE_MARGIN, family.high - CORE_MARGIN)
+
+
+def probe_times(agent_factory: Callable[..., Any], agent: str, update: str, n_probes: int, socket: bool,
+                folder: Path, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Seconds per probe (outcome in -> next controls out) over ``n_probes`` timed probes, in sessions of
+    :data:`SESSION_PROBES`, of wall time and of this process's CPU time (client and server threads; other
+    jobs on the machine do not dilute it); ``socket``: through a loopback server. A first session of 10
+    probes warms up, untimed."""
+    chip, rng = make_chip(CHIP_SEED), np.random.default_rng(seed)
+    times: list[float] = []
+    cpu: list[float] = []
+    session_index = 0
+    while len(times) < n_probes:
+        warmup = session_index == 0
+        log = folder / f"{agent}-{update}-{'socket' if socket else 'local'}-{session_index}.jsonl"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # PPO was trained with another reward mode
+            session = LabSession.start(agent, ENV_ID, {"update": update, "n_probes": SESSION_PROBES}, log=log,
+                                       seed=seed + session_index, agent_factory=agent_factory, fsync=False)
+        truth = _truth(rng)
+        probes = 10 if warmup else min(SESSION_PROBES, n_probes - len(times) + 1)
+        if socket:
+            server = LabServer(session)
+            thread = threading.Thread(target=server.serve, daemon=True)
+            thread.start()
+            client = LabClient(server.address[1])
+            controls = client.next_controls()["controls"]
+            for t in range(probes):
+                outcome = int(chip.sample((truth + np.asarray(controls))[None], [rng])[0])
+                start, start_cpu = time.perf_counter(), time.process_time()
+                reply = client.record(t + 1, outcome)
+                elapsed, elapsed_cpu = time.perf_counter() - start, time.process_time() - start_cpu
+                if not warmup and reply["next"] is not None:
+                    times.append(elapsed)
+                    cpu.append(elapsed_cpu)
+                controls = None if reply["next"] is None else reply["next"]["controls"]
+            client.shutdown()
+            client.close()
+            thread.join(10)
+        else:
+            controls = session.next_controls()
+            for t in range(probes):
+                outcome = int(chip.sample((truth + controls)[None], [rng])[0])
+                start, start_cpu = time.perf_counter(), time.process_time()
+                session.record(outcome)
+                if t + 1 == SESSION_PROBES:
+                    break  # no next controls after the last probe
+                controls = session.next_controls()
+                if not warmup:
+                    times.append(time.perf_counter() - start)
+                    cpu.append(time.process_time() - start_cpu)
+            session.close()
+        session_index += 1
+    return np.array(times[:n_probes]), np.array(cpu[:n_probes])
+
+
+def fsync_times(folder: Path, n: int = 200) -> np.ndarray:
+    """Seconds per ``write`` + ``flush`` + ``os.fsync`` of a log-sized line (400 bytes) in ``folder``."""
+    path = folder / "fsync-probe.jsonl"
+    line = b"x" * 399 + b"\n"
+    out = np.empty(n)
+    with open(path, "wb") as handle:
+        for i in range(n):
+            start = time.perf_counter()
+            handle.write(line)
+            handle.flush()
+            os.fsync(handle.fileno())
+            out[i] = time.perf_counter() - start
+    path.unlink()
+    return out
+
+
+def _stats(seconds: np.ndarray, cpu: np.ndarray | None = None) -> dict[str, float]:
+    micro = seconds * 1e6
+    out = {"median": float(np.median(micro)), "p99": float(np.percentile(micro, 99)), "n": int(micro.size)}
+    if cpu is not None:
+        out.update(cpu_median=float(np.median(cpu * 1e6)), cpu_p99=float(np.percentile(cpu * 1e6, 99)))
+    return out
+
+
+def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Path | None = None,
+            agents: tuple[str, ...] = AGENTS, updates: tuple[str, ...] = UPDATES,
+            progress: bool = True) -> dict[str, Any]:
+    """Every (agent, update, in process / socket) row's median and p99 in microseconds, and the fsync cost
+    of ``log_dir`` (default: a new temporary folder); also the load average before and after."""
+    rows: dict[tuple[str, str, str], dict[str, float]] = {}
+    skipped: dict[tuple[str, str], str] = {}
+    loads = [os.getloadavg()[0]]
+    with tempfile.TemporaryDirectory(dir=log_dir) as name:
+        folder = Path(name)
+        for agent in agents:
+            for update in updates:
+                for where in ("in process", "socket"):
+                    try:
+                        seconds, cpu = probe_times(agent_factory, agent, update, n_probes, where == "socket", folder)
+                    except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
+                        skipped[(agent, update)] = "no shipped agent"
+                        if progress:
+                            print(f"{agent:14s} {update:10s} skipped: {err}", flush=True)
+                        break
+                    rows[(agent, update, where)] = _stats(seconds, cpu)
+                    if progress:
+                        s = rows[(agent, update, where)]
+                        print(f"{agent:14s} {update:10s} {where:10s} median {s['median']:9.1f} us  "
+                              f"p99 {s['p99']:9.1f} us", flush=True)
+        fsync = _stats(fsync_times(folder))
+    loads.append(os.getloadavg()[0])
+    return {"rows": rows, "skipped": skipped, "fsync": fsync, "loads": loads, "n_probes": n_probes,
+            "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
+
+
+def latency_table(result: dict[str, Any]) -> str:
+    """The Markdown table of :func:`measure`'s rows, and the fsync row."""
+    lines = ["| agent | update | where | median (us) | p99 (us) | CPU median (us) | CPU p99 (us) |",
+             "|---|---|---|---|---|---|---|"]
+    for (agent, update, where), s in result["rows"].items():
+        lines.append(f"| {agent} | {update} | {where} | {s['median']:.0f} | {s['p99']:.0f} | {s['cpu_median']:.0f} | "
+                     f"{s['cpu_p99']:.0f} |")
+    for (agent, update), why in result["skipped"].items():
+        lines.append(f"| {agent} | {update} | - | {why} | | | |")
+    f = result["fsync"]
+    lines.append(f"| + fsync of each log line | | {result['fsync_folder']} | {f['median']:.0f} | {f['p99']:.0f} | | |")
+    return "\n".join(lines)
+
+
+def targets_table(result: dict[str, Any]) -> str:
+    """The issue's targets against the measured rows (fsync not included)."""
+    lines = ["| agent | update | where | statistic | required (us) | measured (us) | met |",
+             "|---|---|---|---|---|---|---|"]
+    for agent, update, where, stat, limit in TARGETS:
+        row = result["rows"].get((agent, update, where))
+        if row is None:
+            continue
+        value = row[stat]
+        lines.append(f"| {agent} | {update} | {where} | {stat} | <= {limit:.0f} | {value:.0f} | "
+                     f"{'yes' if value <= limit else 'no'} |")
+    return "\n".join(lines)
+
+
+def write_doc(path: str | Path, result: dict[str, Any], elapsed: float, command: str, overwrite: bool) -> str:
+    """Write ``docs/lab-latency.md`` from :func:`measure`'s result (an existing page only with ``overwrite``)."""
+    info = machine_info()
+    machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
+    loads = ", ".join(f"{load:.2f}" for load in result["loads"])
+    body = f"""Back to [performance](performance.md) and the [lab loop](lab.md). Rerun with
+`{command}`; the default run takes about two minutes.
+
+What a probe's decision costs in the lab loop ([the lab loop](lab.md)): the time from the outcome
+reaching the session to the next control phases leaving it, per probe, median and 99th percentile over
+{result['n_probes']} probes per row (sessions of {SESSION_PROBES} probes on `{ENV_ID}`, outcomes from the
+simulated imperfect chip, a first session of 10 probes untimed). *In process*: `LabSession.record(outcome)`
+then `next_controls()`. *Socket*: one `record` request to the server over loopback TCP (JSON lines; its
+reply carries the next controls), server and client in one process on the same two cores. The likelihood
+update uses 1000 particles; the learned one the shipped NN posterior (its 1000 grid points). The paper's
+approach is meant to choose each control online, between probes: these numbers are what that choice
+costs here, against the time a photon-pair probe takes on the chip.
+
+The logs are written with `fsync=False` here (each line flushed, so a crash of the process loses nothing);
+with `fsync=True`, the default, which also survives a crash of the machine, each probe costs one `os.fsync`
+more: the last row, measured on the benchmark's log folder (on a tmpfs such as `/dev/shm` it is a few
+microseconds; point `--log-dir` at the lab's disk to measure it there).
+
+## Machine
+
+{machine}
+- load average (1 min) before and after: {loads} (a shared machine: other jobs' load inflates wall times,
+  their tails most; the CPU columns, this process's CPU time per probe, client and server threads
+  together, are what the code costs)
+- measured in {elapsed:.0f} s
+
+## Decision time per probe
+
+{latency_table(result)}
+
+## Targets (issue 24)
+
+Judged without the fsync row.
+
+{targets_table(result)}
+"""
+    return write_page(path, "Lab loop latency", body, command, overwrite)

@@ -1,0 +1,60 @@
+"""Latency of the lab loop: per-probe decision time (outcome in -> next control out), in process and over the socket.
+
+Measures median and p99 for the random, Fisher-greedy, Bayes-risk, CEM and PPO agents with the likelihood and
+learned updates on FourArm-v0 (``interferometer_gym.lab.latency`` says exactly what), prints the
+table and the machine load, and writes ``docs/lab-latency.md`` (or ``--out``; an existing file only with
+``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
+
+    python scripts/benchmark_latency.py --overwrite   # about two minutes, replaces docs/lab-latency.md
+    python scripts/benchmark_latency.py --quick       # smoke test, prints only
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matmuls: BLAS threads only add jitter
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from baselines.registry import resolve_agent
+from interferometer_gym.analysis.cli import POSITIVE_INT, run_command
+from interferometer_gym.files import check_output
+from interferometer_gym.lab.latency import latency_table, measure, targets_table, write_doc
+
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "lab-latency.md"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="short smoke run; writes nothing unless --out is given")
+    parser.add_argument("--probes", type=POSITIVE_INT, default=None, 
+                        help="timed probes per row (default 300, quick 30)")
+    parser.add_argument("--log-dir", type=Path, default=None, help="where the logs go and fsync is measured "
+                        "(default: the system's temporary folder)")
+    parser.add_argument("--out", type=Path, default=None, help=f"markdown page (default {DEFAULT_OUT})")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing page")
+    args = parser.parse_args(argv)
+    out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
+    if out is not None:  # before measuring, not after
+        check_output(out, args.overwrite, create_parent=True)
+    n_probes = args.probes if args.probes is not None else (30 if args.quick else 300)
+    start = time.perf_counter()
+    result = measure(resolve_agent, n_probes, args.log_dir)
+    elapsed = time.perf_counter() - start
+    print()
+    print(latency_table(result))
+    print()
+    print(targets_table(result))
+    print(f"\nload average (1 min) before and after: {result['loads'][0]:.2f}, {result['loads'][1]:.2f}; "
+          f"{elapsed:.0f} s")
+    if out is not None:
+        write_doc(out, result, elapsed, "python scripts/benchmark_latency.py --overwrite", args.overwrite)
+        print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    sys.exit(run_command(main))
