@@ -6,6 +6,7 @@ import json
 import math
 import os
 import re
+import runpy
 import signal
 import subprocess
 import sys
@@ -18,7 +19,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scripting import assert_clean_error, run_script
 
 from baselines.registry import resolve_agent
 from interferometer_gym.calibration import collect, regular_grid
@@ -322,12 +322,19 @@ def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_
     assert np.sum((estimates[-1] - truth) ** 2) < 0.5  # the chip's phases are found, roughly
 
 
-def test_serve_refuses_bad_command_lines(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "interferometer_gym.lab", "serve", "--port", "0", "--log",
-                             str(tmp_path / "x.jsonl"), "--agent", "cem"], cwd=ROOT, capture_output=True, text=True,
-                            timeout=120)
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "needs --agent and --env" in result.stderr.strip().splitlines()[-1]
+def test_the_command_line_refuses_a_bad_serve_and_plots_a_log(tmp_path, capsys):
+    from interferometer_gym.analysis.cli import run_command
+    from interferometer_gym.lab.__main__ import main
+
+    serve = ["serve", "--port", "0", "--log", str(tmp_path / "x.jsonl"), "--agent", "cem"]
+    assert run_command(lambda: main(serve)) == 2
+    assert "needs --agent and --env" in capsys.readouterr().err
+    assert not (tmp_path / "x.jsonl").exists()
+    run_session(tmp_path / "log.jsonl", "random", "MZ-v0", {"n_probes": 4}, [0, 1, 0, 1])
+    main(["plot", str(tmp_path / "log.jsonl"), "--out", str(tmp_path / "log.png"), "--truth", "[1.0]"])
+    assert (tmp_path / "log.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert run_command(lambda: main(["plot", str(tmp_path / "log.jsonl"), "--out", str(tmp_path / "log.png")])) == 2
+    assert "exists" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -354,5 +361,50 @@ def test_the_latency_benchmark_measures_and_writes_its_page(tmp_path):
     assert "| random | learned | socket |" in text and "| ppo | learned | - | no shipped agent |" in text
     assert "+ fsync of each log line" in text and "load average" in text
     assert list(tmp_path.glob("*.jsonl")) == []  # the logs lived in a temporary folder
-    assert_clean_error(run_script("benchmark_latency.py", "--out", tmp_path / "lab-latency.md"),
-                       "lab-latency.md exists")
+    script = runpy.run_path(str(ROOT / "scripts" / "benchmark_latency.py"), run_name="benchmark_latency")
+    with pytest.raises(FileExistsError, match=r"lab-latency\.md exists"):  # refused before measuring
+        script["main"](["--out", str(tmp_path / "lab-latency.md")])
+
+
+class AlternatingPolicy:
+    """An outside agent (``module:callable``) for MZ-v0 with 6 probes: action 0.5, then -0.5, alternating."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        probes_used = np.rint(obs[:, 1] * 6)  # the observation: estimate, probes used / n_probes, variance
+        return np.where(probes_used % 2 == 0, 0.5, -0.5)[:, None].astype(np.float32), state
+
+
+def make_alternating_policy() -> AlternatingPolicy:
+    return AlternatingPolicy()
+
+
+def test_outside_agents_an_sb3_zip_and_a_module_callable(tmp_path):
+    from stable_baselines3 import PPO
+
+    env = gym.make("MZ-v0", n_probes=6)
+    PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu").save(tmp_path / "model.zip")
+    for agent in (str(tmp_path / "model.zip"), "test_lab:make_alternating_policy"):
+        log = tmp_path / f"{Path(agent).stem.replace(':', '-')}.jsonl"
+        controls, estimates, _ = run_session(log, agent, "MZ-v0", {"n_probes": 6}, [0, 1, 1, 0, 1, 0])
+        assert read_log(log)[0]["agent"] == agent
+        np.testing.assert_array_equal(replay(log)["estimate"], estimates)
+        resumed = LabSession.resume(log)
+        np.testing.assert_array_equal(resumed.estimate, estimates[-1])
+        resumed.close()
+    np.testing.assert_array_equal(controls[:, 0], np.where(np.arange(6) % 2 == 0, np.pi / 2, -np.pi / 2))
+
+
+@pytest.mark.parametrize("update", ["likelihood", "frequency", "surrogate"])
+def test_log_evidence_is_the_log_predictive_probability_of_each_outcome(tmp_path, update):
+    session = LabSession.start("random", "FourArm-v0", {"update": update, "n_probes": 3}, log=tmp_path / "log.jsonl")
+    total = 0.0
+    for outcome in (2, 7, 4):
+        controls = session.next_controls()
+        belief = session.env.engine.belief
+        theta = belief.particles + controls
+        predictive = [float(belief.weights[0] @ belief.proxy(theta, np.array([d]))[0]) for d in range(10)]
+        assert math.isclose(sum(predictive), 1.0, rel_tol=1e-9)  # a probability over the outcomes
+        session.record(outcome)
+        total += math.log(predictive[outcome])
+        assert math.isclose(session.log_evidence, total, rel_tol=1e-12)
+    session.close()

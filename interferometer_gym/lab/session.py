@@ -266,9 +266,9 @@ def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], li
 
 def _log_normaliser(belief: Any, weights: np.ndarray) -> float:
     """``log sum_m w_m L_m`` of the update just made, from the weights before it and the likelihood values
-    ``L`` that the filter evaluated (its buffer ``_likelihood``, current until its next update): the log of the
-    Bayes update's normaliser, -inf when the outcome had zero likelihood at every particle."""
-    evidence = float(weights @ belief._likelihood[0])
+    ``L`` that the filter evaluated in it (``ParticleFilter.last_likelihood``): the log of the Bayes update's
+    normaliser, -inf when the outcome had zero likelihood at every particle."""
+    evidence = float(weights @ belief.last_likelihood[0])
     return math.log(evidence) if evidence > 0 else -math.inf
 
 
