@@ -74,13 +74,13 @@ class MLPPolicy:
         self.input_dim = feature_dim(self.obs_dim, features)
         self.shapes = [(self.input_dim, self.hidden), (self.hidden,),
                        (self.hidden, self.action_dim), (self.action_dim,)]
-        self.n_params = sum(int(np.prod(s)) for s in self.shapes)
+        self._sizes = [int(np.prod(s)) for s in self.shapes]  # once: np.prod costs microseconds per call
+        self.n_params = sum(self._sizes)
 
     def unpack(self, params: np.ndarray) -> list[np.ndarray]:
         """Split ``params`` of shape ``(P, n_params)`` into ``W1 (P,i,h), b1 (P,h), W2 (P,h,k), b2 (P,k)``."""
         out, start = [], 0
-        for shape in self.shapes:
-            size = int(np.prod(shape))
+        for shape, size in zip(self.shapes, self._sizes, strict=True):
             out.append(params[:, start:start + size].reshape(params.shape[0], *shape))
             start += size
         return out

@@ -408,3 +408,25 @@ def test_log_evidence_is_the_log_predictive_probability_of_each_outcome(tmp_path
         total += math.log(predictive[outcome])
         assert math.isclose(session.log_evidence, total, rel_tol=1e-12)
     session.close()
+
+
+def test_a_failed_log_write_stops_the_session_and_resume_restores_the_logged_state(tmp_path):
+    class FullDisk:
+        def write(self, text):
+            raise OSError(28, "No space left on device")
+
+    path = tmp_path / "log.jsonl"
+    session = LabSession.start("random", "MZ-v0", {"n_probes": 5}, log=path, fsync=False)
+    session.next_controls()
+    session.record(1)
+    logged, controls = session.estimate, session.next_controls()
+    session._file = FullDisk()
+    with pytest.raises(OSError, match="No space"):
+        session.record(0)
+    with pytest.raises(RuntimeError, match="stopped: writing probe 2"):
+        session.record(0)
+    resumed = LabSession.resume(path)
+    assert resumed.probes_used == 1
+    np.testing.assert_array_equal(resumed.estimate, logged)
+    np.testing.assert_array_equal(resumed.next_controls(), controls)
+    resumed.close()

@@ -430,7 +430,7 @@ class LabSession:
                   "log_evidence": _log_float(self._log_evidence), "time": time.time()}
         try:
             self._write(record)
-        except OSError as err:
+        except (OSError, ValueError) as err:  # a full disk, a closed or vanished file
             self._broken = f"writing probe {record['probe']} to {self.log_path} failed ({err})"
             raise
         return record
