@@ -124,7 +124,16 @@ def test_start_refuses_what_a_log_cannot_record(tmp_path):
         LabSession.start(object(), "FourArm-v0", log=tmp_path / "a.jsonl")
     with pytest.raises(ValueError, match="module:callable"):
         LabSession.start("random", "FourArm-v0", log=tmp_path / "a.jsonl", agent_factory=lambda *a: None)
+    with pytest.raises(ValueError, match="not an env of interferometer_gym"):
+        LabSession.start("random", "CartPole-v1", log=tmp_path / "a.jsonl")
+    with pytest.raises(ValueError, match="unknown env id 'Nope-v0'"):
+        LabSession.start("random", "Nope-v0", log=tmp_path / "a.jsonl")
     assert not (tmp_path / "a.jsonl").exists()
+    prefixed = LabSession.start("random", "interferometer_gym:MZ-v0", {"n_probes": 2}, log=tmp_path / "b.jsonl")
+    prefixed.next_controls()
+    prefixed.record(1)
+    prefixed.close()
+    assert LabSession.resume(tmp_path / "b.jsonl").probes_used == 1
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow,

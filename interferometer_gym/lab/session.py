@@ -34,7 +34,8 @@ import numpy as np
 
 from .. import __version__
 from ..devices import Device
-from ..evaluation import agent_env_kwargs, check_agent_variant, check_policy
+from ..evaluation import ACTING_MODES, agent_env_kwargs, check_agent_variant, check_policy
+from ..families import bare_env_id
 from ..files import check_output
 from ..loading import FileFormatError, parse_json, read_text
 from ..validation import check_bool, check_int, check_mapping, check_non_negative_int
@@ -213,12 +214,23 @@ class LabDevice(Device):
         return np.full(len(rngs), self.pending, dtype=np.int64)
 
 
-def _lab_env(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, LabDevice]:
-    """``gymnasium.make(env_id, **env_kwargs)`` (unwrapped) with the lab as its device."""
-    spec = gym.spec(env_id)
+def check_env_id(env_id: Any) -> str:
+    """``env_id`` when it names a registered env of this package (with or without the ``interferometer_gym:``
+    prefix), else ``TypeError`` / ``ValueError``."""
+    if not isinstance(env_id, str):
+        raise TypeError(f"env_id must be a string, got {env_id!r}")
+    try:
+        spec = gym.spec(bare_env_id(env_id))
+    except gym.error.Error as err:
+        raise ValueError(f"unknown env id {env_id!r}: {err}") from None
     if not str(spec.entry_point).startswith("interferometer_gym."):
         raise ValueError(f"{env_id!r} is not an env of interferometer_gym (entry point {spec.entry_point!r})")
-    env = gym.make(env_id, **env_kwargs).unwrapped
+    return env_id
+
+
+def _lab_env(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, LabDevice]:
+    """``gymnasium.make(env_id, **env_kwargs)`` (unwrapped) with the lab as its device."""
+    env = gym.make(check_env_id(env_id), **env_kwargs).unwrapped
     lab = LabDevice(env.variant.device)
     env.variant = dataclasses.replace(env.variant, device=lab)  # the update keeps the proxy the kwargs built
     env.engine.variant = env.variant
@@ -289,10 +301,12 @@ class LabSession:
         """Build the session a log header describes, its log not yet open (use :meth:`start` or :meth:`resume`)."""
         self.header = header
         self.log_path = log_path
-        self.env_id = header["env_id"]
-        self.seed = header["seed"]
-        self.fsync = header["fsync"]
-        env_kwargs = decode_env_kwargs(header["env_kwargs"])
+        self.env_id = check_env_id(header["env_id"])
+        if not isinstance(header["agent"], str):
+            raise TypeError(f"the agent must be a spec string, got {header['agent']!r}")
+        self.seed = check_non_negative_int("the header's seed", header["seed"])
+        self.fsync = check_bool("the header's fsync", header["fsync"])
+        env_kwargs = decode_env_kwargs(check_mapping("the header's env_kwargs", header["env_kwargs"]))
         factory = load_factory(header["agent_factory"])
         variant = {key: env_kwargs[key] for key in _VARIANT_KEYS if isinstance(env_kwargs.get(key), str)}
         rest = {key: value for key, value in env_kwargs.items() if key not in variant}
@@ -304,7 +318,7 @@ class LabSession:
         check_agent_variant(self.agent, self.env_id, {
             "update": env.variant.update, "device": env.variant.device_name,
             "phase_range": env.variant.family.phase_range,
-            **{mode: getattr(env.engine, mode) for mode in ("observation", "action")}})
+            **{mode: getattr(env.engine, mode) for mode in ACTING_MODES}})
         if callable(getattr(self.agent, "bind", None)):  # belief-aware agents read the session's belief
             self.agent.bind(env)
         self.n_probes = env.n_probes
@@ -332,8 +346,6 @@ class LabSession:
         if not isinstance(agent, str):
             raise TypeError(f"agent must be an agent spec string (a name, a path or module:callable) that the "
                             f"log can record, got {type(agent).__name__}")
-        if not isinstance(env_id, str):
-            raise TypeError(f"env_id must be a string, got {env_id!r}")
         path = check_output(log, overwrite=False)
         encoded = encode_env_kwargs(env_kwargs)
         header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
