@@ -3,9 +3,9 @@
 :class:`LabSession` is the env without a simulated device (docs/design.md §15): it builds the env of any
 registered id of this package from its kwargs, swaps the device for the lab (:class:`LabDevice`, whose
 outcome is the one the lab reported), asks the agent for the next action from the env's observation and
-maps it to control phases exactly as the env does. Each recorded outcome goes through the env's own step
-(the same filter update, resampling and generator), so a session equals ``gymnasium.make(env_id, **kwargs)``
-stepped with the same agent, seed and outcomes.
+maps it to control phases exactly as the env does. Each recorded outcome goes through the step of the env's
+engine (the same filter update, resampling and generator as the env's ``step``), so a session equals
+``gymnasium.make(env_id, **kwargs)`` stepped with the same agent, seed and outcomes.
 
 The log (JSON lines, :data:`LOG_FORMAT`) is self-describing: line 1 is the header (format, package version,
 env id, env kwargs, agent spec and its factory, seed), then one line per probe, written with write, flush
