@@ -434,6 +434,10 @@ def test_a_failed_log_write_stops_the_session_and_resume_restores_the_logged_sta
         session.record(0)
     with pytest.raises(RuntimeError, match="stopped: writing probe 2"):
         session.record(0)
+    server = LabServer(session)  # over the socket: error replies, and the server keeps answering
+    assert server.handle(b'{"op": "record", "probe": 2, "outcome": 0}')["type"] == "RuntimeError"
+    assert server.handle(b'{"op": "state"}')["ok"]
+    server.close()
     resumed = LabSession.resume(path)
     assert resumed.probes_used == 1
     np.testing.assert_array_equal(resumed.estimate, logged)

@@ -17,10 +17,11 @@ The server binds to ``127.0.0.1`` unless given another host. The protocol is in 
 - ``{"op": "shutdown"}``: replies, then the server closes the log and stops.
 
 Every reply has ``"ok"``: true, or false with ``"error"`` (the message) and ``"type"`` (the exception's
-name). A malformed message (not JSON, not an object, an unknown op, a missing or unknown field, a bad
-outcome) or one out of order (a record before ``next``, a probe number that is not the next probe's) gets an
-error reply and changes nothing; the connection stays open (but for a line over the limit, after which the
-server closes the connection: it cannot tell where the next message starts).
+name; ``OSError`` when the log could not be written, after which the session refuses further records and
+must be resumed from its log). A malformed message (not JSON, not an object, an unknown op, a missing or
+unknown field, a bad outcome) or one out of order (a record before ``next``, a probe number that is not the
+next probe's) gets an error reply and changes nothing; the connection stays open (but for a line over the
+limit, after which the server closes the connection: it cannot tell where the next message starts).
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ class LabServer:
         """The reply to one request line; a bad request gets an error reply and changes nothing."""
         try:
             return {"ok": True, **self._reply(line)}
-        except (ValueError, TypeError, RuntimeError) as err:
+        except (ValueError, TypeError, RuntimeError, OSError) as err:  # OSError: the log could not be written
             return {"ok": False, "error": str(err), "type": type(err).__name__}
 
     def _reply(self, line: bytes) -> dict[str, Any]:
@@ -113,6 +114,7 @@ class LabServer:
             return self._next()
         if op == "record":
             probe = message["probe"]
+            session.check_recording()
             session.check_outcome(message["outcome"])  # a bad outcome is named before the probe number
             expected = session.probes_used + 1
             if isinstance(probe, bool) or not isinstance(probe, int) or probe != expected:

@@ -419,6 +419,16 @@ class LabSession:
         ``ValueError`` (out of range)."""
         return check_int("outcome", outcome, low=0, high=self.n_outcomes - 1)
 
+    def check_recording(self) -> None:
+        """``RuntimeError`` unless the session can record: its log is open, it has probes left and no log
+        write has failed (then it stopped: resume it from its log)."""
+        if self._broken:
+            raise RuntimeError(f"the session stopped: {self._broken}; resume it from its log")
+        if self._file is None:
+            raise RuntimeError("the session is closed")
+        if self.finished:
+            raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
+
     def record(self, outcome: Any) -> dict[str, Any]:
         """Book the outcome of the probe at :meth:`next_controls`: update the belief and append the log line
         (written, flushed and fsynced before this returns). Returns the line's record.
@@ -426,12 +436,7 @@ class LabSession:
         A bad outcome (:meth:`check_outcome`), a call before :meth:`next_controls` or after the last probe
         raises and changes nothing.
         """
-        if self._broken:
-            raise RuntimeError(f"the session stopped: {self._broken}; resume it from its log")
-        if self._file is None:
-            raise RuntimeError("the session is closed")
-        if self.finished:
-            raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
+        self.check_recording()
         outcome = self.check_outcome(outcome)
         if self._controls is None:
             raise RuntimeError("record() before next_controls(): ask for the controls, set them, then probe")
