@@ -443,3 +443,16 @@ def test_a_failed_log_write_stops_the_session_and_resume_restores_the_logged_sta
     np.testing.assert_array_equal(resumed.estimate, logged)
     np.testing.assert_array_equal(resumed.next_controls(), controls)
     resumed.close()
+
+
+def test_interferometer_v0_with_its_model_given_as_a_call_reference(tmp_path):
+    model = {"call": "interferometer_gym.physics:MachZehnder"}
+    kwargs = {"model": model, "low": 0.0, "high": 3.0, "n_probes": 4}
+    _, estimates, _ = run_session(tmp_path / "log.jsonl", "random", "Interferometer-v0", kwargs, [0, 1, 1, 0])
+    assert read_log(tmp_path / "log.jsonl")[0]["env_kwargs"]["model"] == model
+    resumed = LabSession.resume(tmp_path / "log.jsonl")
+    np.testing.assert_array_equal(resumed.estimate, estimates[-1])
+    resumed.close()
+    with pytest.raises(ValueError, match="cannot load the call reference 'no_such_module:f'"):
+        LabSession.start("random", "Interferometer-v0", {**kwargs, "model": {"call": "no_such_module:f"}},
+                         log=tmp_path / "other.jsonl")

@@ -5,6 +5,7 @@ from .session import (
     DEFAULT_AGENT_FACTORY,
     FILE_REFERENCES,
     LOG_FORMAT,
+    REFERENCES,
     LabDevice,
     LabSession,
     LogMismatchError,
@@ -12,5 +13,5 @@ from .session import (
     replay,
 )
 
-__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "LabDevice", "LabSession", "LogMismatchError",
-           "read_log", "replay"]
+__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "REFERENCES", "LabDevice", "LabSession",
+           "LogMismatchError", "read_log", "replay"]

@@ -40,8 +40,9 @@ from ..files import check_output
 from ..loading import FileFormatError, parse_json, read_text
 from ..validation import check_bool, check_int, check_mapping, check_non_negative_int
 
-__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "LabDevice", "LabSession", "LogMismatchError",
-           "decode_env_kwargs", "encode_env_kwargs", "load_factory", "read_log", "replay"]
+__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "REFERENCES", "LabDevice", "LabSession",
+           "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory", "read_log",
+           "replay"]
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
@@ -53,58 +54,71 @@ _VARIANT_KEYS = ("update", "device", "phase_range")
 _CALLABLE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 
 
-def _load_calibration(path: Path) -> Any:
+def _load_calibration(path: str) -> Any:
     from ..calibration import CalibrationData
 
     return CalibrationData.load(path)
 
 
-def _load_posterior(path: Path) -> Any:
+def _load_posterior(path: str) -> Any:
     from ..learned.nn_posterior import NNPosterior
 
     return NNPosterior.load(path)
 
 
-def _load_surrogate(path: Path) -> Any:
+def _load_surrogate(path: str) -> Any:
     from ..learned.surrogate import SurrogateLikelihood
 
     return SurrogateLikelihood.load(path)
 
 
-#: The files an env kwarg may name in a log: a JSON object with exactly one of these keys, whose value is a
-#: path, stands for the object that file holds (``{"calibration_file": "grid.npz"}`` for ``CalibrationData``,
-#: e.g. in ``update_options={"data": ...}``). The header records each file's SHA-256, which resume checks.
-FILE_REFERENCES: dict[str, Callable[[Path], Any]] = {
+def _call(spec: str) -> Any:
+    return load_factory(spec, "call reference")()
+
+
+#: The objects an env kwarg may name in a log: a JSON object with exactly one of these keys, whose value is a
+#: string, stands for the object it names: the file kinds (:data:`FILE_REFERENCES`) the object a file holds
+#: (``{"calibration_file": "grid.npz"}`` for ``CalibrationData``, e.g. in ``update_options={"data": ...}``);
+#: ``{"call": "module:callable"}`` what the callable returns when called with no arguments (e.g. the
+#: ``model=`` of ``Interferometer-v0``).
+REFERENCES: dict[str, Callable[[str], Any]] = {
     "calibration_file": _load_calibration,
     "posterior_file": _load_posterior,
     "surrogate_file": _load_surrogate,
+    "call": _call,
 }
+#: The references to files; the header records each file's SHA-256, which resume checks.
+FILE_REFERENCES = ("calibration_file", "posterior_file", "surrogate_file")
 
 
 class LogMismatchError(ValueError):
     """A log that the code does not reproduce (another agent, variant, package version or an edited log)."""
 
 
-def _file_reference(value: Any) -> tuple[str, str] | None:
-    """``(kind, path)`` when ``value`` is a file reference (:data:`FILE_REFERENCES`), else None."""
+def _reference(value: Any) -> tuple[str, str] | None:
+    """``(kind, text)`` when ``value`` is a reference (:data:`REFERENCES`), else None."""
     if isinstance(value, dict) and len(value) == 1:
-        (key, path), = value.items()
-        if key in FILE_REFERENCES:
-            if not isinstance(path, str):
-                raise TypeError(f"a {key!r} reference needs a path string, got {path!r}")
-            return key, path
+        (key, text), = value.items()
+        if key in REFERENCES:
+            if not isinstance(text, str):
+                raise TypeError(f"a {key!r} reference needs a string, got {text!r}")
+            return key, text
     return None
 
 
 def encode_env_kwargs(env_kwargs: dict[str, Any] | None, where: str = "env_kwargs") -> dict[str, Any]:
-    """``env_kwargs`` as the log stores them: JSON values only (file references stay as they are, their paths
-    made absolute); anything else (a ``Device``, a ``CalibrationData`` object, NaN) raises ``TypeError``
-    naming the kwarg and the file-reference form to use instead."""
+    """``env_kwargs`` as the log stores them: JSON values only (references, :data:`REFERENCES`, stay as they
+    are, file paths made absolute, callables checked); anything else (a ``Device``, a ``CalibrationData``
+    object, NaN) raises ``TypeError`` / ``ValueError`` naming the kwarg and the reference form to use instead."""
 
     def encode(value: Any, name: str) -> Any:
-        reference = _file_reference(value)
+        reference = _reference(value)
         if reference is not None:
-            return {reference[0]: str(Path(reference[1]).resolve())}
+            kind, text = reference
+            if kind == "call":
+                load_factory(text, "call reference")
+                return {kind: text}
+            return {kind: str(Path(text).resolve())}
         if value is None or isinstance(value, (bool, str)):
             return value
         if isinstance(value, int):
@@ -119,8 +133,9 @@ def encode_env_kwargs(env_kwargs: dict[str, Any] | None, where: str = "env_kwarg
             check_mapping(name, value)
             return {key: encode(v, f"{name}[{key!r}]") for key, v in value.items()}
         raise TypeError(f"{name} is a {type(value).__name__}, which a lab log cannot record; give JSON values, "
-                        f"and files as references {{kind: path}} with kind one of {sorted(FILE_REFERENCES)} "
-                        f"(e.g. update_options={{'data': {{'calibration_file': 'grid.npz'}}}})")
+                        f"and objects as references {{kind: text}} with kind one of {sorted(REFERENCES)} "
+                        f"(e.g. update_options={{'data': {{'calibration_file': 'grid.npz'}}}}, "
+                        f"model={{'call': 'my_module:make_model'}})")
 
     return encode(check_mapping(where, env_kwargs), where)
 
@@ -131,8 +146,8 @@ def _file_digests(encoded: Any) -> dict[str, str]:
     stack = [encoded]
     while stack:
         value = stack.pop()
-        reference = _file_reference(value)
-        if reference is not None:
+        reference = _reference(value)
+        if reference is not None and reference[0] in FILE_REFERENCES:
             path = Path(reference[1])
             if not path.is_file():
                 raise FileNotFoundError(f"env kwargs reference {reference[0]} {path}, which does not exist")
@@ -145,12 +160,12 @@ def _file_digests(encoded: Any) -> dict[str, str]:
 
 
 def decode_env_kwargs(encoded: dict[str, Any]) -> dict[str, Any]:
-    """The env kwargs of logged ones: each file reference replaced by the object its file holds."""
+    """The env kwargs of logged ones: each reference replaced by the object it names (:data:`REFERENCES`)."""
 
     def decode(value: Any) -> Any:
-        reference = _file_reference(value)
+        reference = _reference(value)
         if reference is not None:
-            return FILE_REFERENCES[reference[0]](Path(reference[1]))
+            return REFERENCES[reference[0]](reference[1])
         if isinstance(value, dict):
             return {key: decode(v) for key, v in value.items()}
         if isinstance(value, list):
@@ -160,19 +175,20 @@ def decode_env_kwargs(encoded: dict[str, Any]) -> dict[str, Any]:
     return decode(encoded)
 
 
-def load_factory(spec: str) -> Callable[..., Any]:
-    """The agent factory named ``module:callable`` (``resolve_agent``'s signature, docs/design.md §8)."""
+def load_factory(spec: str, what: str = "agent factory") -> Callable[..., Any]:
+    """The callable named ``module:callable`` (``what`` names it in errors); for an agent factory, with
+    ``resolve_agent``'s signature (docs/design.md §8)."""
     if not isinstance(spec, str) or not _CALLABLE.fullmatch(spec):
-        raise ValueError(f"an agent factory is named module:callable, got {spec!r}")
+        raise ValueError(f"a {what} is named module:callable, got {spec!r}")
     module_name, attribute = spec.split(":")
     try:
         factory: Any = importlib.import_module(module_name)
         for part in attribute.split("."):
             factory = getattr(factory, part)
     except (ImportError, AttributeError) as err:
-        raise ValueError(f"cannot load the agent factory {spec!r}: {err}") from None
+        raise ValueError(f"cannot load the {what} {spec!r}: {err}") from None
     if not callable(factory):
-        raise ValueError(f"the agent factory {spec!r} is not callable")
+        raise ValueError(f"the {what} {spec!r} is not callable")
     return factory
 
 
@@ -339,8 +355,8 @@ class LabSession:
 
         ``agent`` is an agent spec as ``agent_factory`` takes it (for ``baselines.registry.resolve_agent``: a
         name such as ``"cem"``, a saved ``.npz``, an SB3 ``.zip`` or ``module:callable``), made for
-        ``env_id`` (any registered id of this package) with ``env_kwargs`` (JSON values, files as references,
-        :data:`FILE_REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only flushes each
+        ``env_id`` (any registered id of this package) with ``env_kwargs`` (JSON values, objects as references,
+        :data:`REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only flushes each
         line (it then survives a crash of the process, not of the machine).
         """
         if not isinstance(agent, str):
