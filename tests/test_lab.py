@@ -27,6 +27,7 @@ from interferometer_gym.lab import LabSession, LogMismatchError, read_log, repla
 from interferometer_gym.lab.latency import measure, write_doc
 from interferometer_gym.lab.plot import plot_log
 from interferometer_gym.lab.server import MAX_LINE_BYTES, LabClient, LabServer, LabServerError
+from interferometer_gym.learned import NNPosterior
 from interferometer_gym.loading import FileFormatError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -207,7 +208,15 @@ def test_replay_reproduces_the_log_and_reruns_it_with_another_update(tmp_path):
 
 def test_a_learned_update_from_the_users_calibration_file(tmp_path):
     grid = regular_grid(16, 0.0, 2 * np.pi, 1, endpoint=False)
-    collect(make_chip(7, "MZ"), grid, 200, np.random.default_rng(1), progress=False).save(tmp_path / "grid.npz")
+    data = collect(make_chip(7, "MZ"), grid, 200, np.random.default_rng(1), progress=False)
+    data.save(tmp_path / "grid.npz")
+    NNPosterior.train(data, epochs=2, batches_per_epoch=4, hidden=(8,), progress=False).save(tmp_path / "nn.npz")
+    learned = {"update": "learned", "update_options": {"posterior": {"posterior_file": str(tmp_path / "nn.npz")}},
+               "n_probes": 4}
+    _, estimates, _ = run_session(tmp_path / "nn.jsonl", "random", "MZ-v0", learned, [1, 0, 0, 1])
+    resumed = LabSession.resume(tmp_path / "nn.jsonl")
+    np.testing.assert_array_equal(resumed.estimate, estimates[-1])
+    resumed.close()
     kwargs = {"update": "frequency", "update_options": {"data": {"calibration_file": str(tmp_path / "grid.npz")}},
               "n_probes": 6}
     _, estimates, _ = run_session(tmp_path / "log.jsonl", "random", "MZ-v0", kwargs, [0, 1, 1, 0])
