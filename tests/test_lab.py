@@ -186,6 +186,11 @@ def test_resume_refuses_a_cut_line_unless_repaired_and_an_edited_log(tmp_path):
     path.write_text("\n".join([*lines[:2], json.dumps(record), *lines[3:]]) + "\n")
     with pytest.raises(LogMismatchError, match="probe 2: the recorded controls"):
         LabSession.resume(path)
+    record = json.loads(lines[3])
+    record["outcome"] = 10
+    path.write_text("\n".join([*lines[:3], json.dumps(record)]) + "\n")
+    with pytest.raises(ValueError, match="probe 3: outcome must be an integer in"):
+        LabSession.resume(path)
     path.write_text(lines[0] + "\n" + "not json\n")
     with pytest.raises(FileFormatError, match="line 2"):
         LabSession.resume(path)

@@ -401,11 +401,14 @@ class LabSession:
         return session
 
     def _rerun(self, records: list[dict[str, Any]], source: str) -> None:
+        if len(records) > self.n_probes:
+            raise FileFormatError(f"{source}: {len(records)} probes recorded, more than the env's {self.n_probes}")
         for record in records:
             controls = self.next_controls()
             if controls.tolist() != record["controls"]:
                 raise LogMismatchError(self._mismatch(source, record, "controls", record["controls"], controls))
-            self._update(record["outcome"])
+            self._update(check_int(f"{source}: probe {record['probe']}: outcome", record["outcome"], low=0,
+                                   high=self.n_outcomes - 1))
             if self.estimate.tolist() != record["estimate"]:
                 raise LogMismatchError(self._mismatch(source, record, "estimate", record["estimate"], self.estimate))
 
