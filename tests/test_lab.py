@@ -300,9 +300,8 @@ def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_
     """1000 probes of the imperfect chip, played by this process; the server is SIGKILLed at probe 400."""
     log, n_probes, truth = tmp_path / "run.jsonl", 1000, np.array([0.6, 1.7, 2.5])
     chip, rng = make_chip(2024), np.random.default_rng(0)
-    args = ("--log", str(log), "--no-fsync")
     process, port = start_server("--agent", "cem", "--env", "FourArm-v0", "--env-kwargs",
-                                 json.dumps({"n_probes": n_probes}), "--seed", "4", *args)
+                                 json.dumps({"n_probes": n_probes}), "--seed", "4", "--log", str(log), "--no-fsync")
     outcomes, controls = [], []
     try:
         client = LabClient(port, timeout=30)
@@ -314,7 +313,7 @@ def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_
                 os.kill(process.pid, signal.SIGKILL)
                 process.wait(10)
                 client.close()
-                process, port = start_server("--resume", *args)
+                process, port = start_server("--resume", "--log", str(log))  # the settings come from the log
                 client = LabClient(port, timeout=30)
                 state = client.state()
                 assert state["probes_used"] in (399, 400)
@@ -353,6 +352,9 @@ def test_the_command_line_refuses_a_bad_serve_and_plots_a_log(tmp_path, capsys):
     assert run_command(lambda: main(serve)) == 2
     assert "needs --agent and --env" in capsys.readouterr().err
     assert not (tmp_path / "x.jsonl").exists()
+    resume = ["serve", "--port", "0", "--log", str(tmp_path / "x.jsonl"), "--resume", "--seed", "3"]
+    assert run_command(lambda: main(resume)) == 2
+    assert "drop ['--seed']" in capsys.readouterr().err
     run_session(tmp_path / "log.jsonl", "random", "MZ-v0", {"n_probes": 4}, [0, 1, 0, 1])
     main(["plot", str(tmp_path / "log.jsonl"), "--out", str(tmp_path / "log.png"), "--truth", "[1.0]"])
     assert (tmp_path / "log.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

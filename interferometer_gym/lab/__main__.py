@@ -31,10 +31,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     serve = commands.add_parser("serve", help="serve a lab session over TCP (JSON lines)")
     serve.add_argument("--agent", help="agent spec (a name, a .npz or SB3 .zip path, module:callable)")
     serve.add_argument("--env", help="env id, e.g. FourArm-v0")
-    serve.add_argument("--env-kwargs", default="{}", help='env kwargs as JSON, e.g. \'{"n_probes": 200}\'')
+    serve.add_argument("--env-kwargs", default=None, help='env kwargs as JSON, e.g. \'{"n_probes": 200}\'')
     serve.add_argument("--log", required=True, help="the session's log (JSON lines); a new file unless --resume")
-    serve.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="seed of the env and the agent")
-    serve.add_argument("--agent-factory", default=DEFAULT_AGENT_FACTORY, help="module:callable resolving --agent")
+    serve.add_argument("--seed", type=NON_NEGATIVE_INT, default=None, help="seed of the env and the agent (0)")
+    serve.add_argument("--agent-factory", default=None,
+                       help=f"module:callable resolving --agent (default {DEFAULT_AGENT_FACTORY})")
     serve.add_argument("--no-fsync", action="store_true", help="flush each log line without fsync")
     serve.add_argument("--resume", action="store_true", help="continue the session of an existing --log")
     serve.add_argument("--repair", action="store_true", help="with --resume: drop a partial last log line")
@@ -51,19 +52,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def make_session(args: argparse.Namespace) -> LabSession:
     """The session ``serve`` serves: resumed from ``--log``, or started from the agent and env flags."""
     if args.resume:
-        given = [flag for flag, value in (("--agent", args.agent), ("--env", args.env)) if value is not None]
+        settings = (("--agent", args.agent), ("--env", args.env), ("--env-kwargs", args.env_kwargs),
+                    ("--seed", args.seed), ("--agent-factory", args.agent_factory),
+                    ("--no-fsync", args.no_fsync or None))
+        given = [flag for flag, value in settings if value is not None]
         if given:
-            raise ValueError(f"--resume takes the agent and env from the log; drop {given}")
+            raise ValueError(f"--resume takes the session's settings from the log; drop {given}")
         return LabSession.resume(args.log, repair=args.repair)
     if args.agent is None or args.env is None:
         raise ValueError("serve needs --agent and --env (or --resume)")
     if args.repair:
         raise ValueError("--repair applies to --resume only")
-    env_kwargs = parse_json(args.env_kwargs, "--env-kwargs")
+    env_kwargs = parse_json(args.env_kwargs or "{}", "--env-kwargs")
     if not isinstance(env_kwargs, dict):
         raise ValueError("--env-kwargs must be a JSON object")
-    return LabSession.start(args.agent, args.env, env_kwargs, log=args.log, seed=args.seed,
-                            agent_factory=args.agent_factory, fsync=not args.no_fsync)
+    return LabSession.start(args.agent, args.env, env_kwargs, log=args.log, seed=args.seed or 0,
+                            agent_factory=args.agent_factory or DEFAULT_AGENT_FACTORY, fsync=not args.no_fsync)
 
 
 def main(argv: list[str] | None = None) -> None:
