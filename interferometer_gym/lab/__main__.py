@@ -20,7 +20,6 @@ import sys
 
 from ..analysis.cli import NON_NEGATIVE_INT, run_command
 from ..loading import parse_json
-from .plot import plot_log
 from .server import DEFAULT_HOST, LabServer
 from .session import DEFAULT_AGENT_FACTORY, LabSession
 
@@ -73,6 +72,8 @@ def make_session(args: argparse.Namespace) -> LabSession:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     if args.command == "plot":
+        from .plot import plot_log  # matplotlib: only for this command
+
         truth = None if args.truth is None else parse_json(args.truth, "--truth")
         plot_log(args.log, args.out, truth=truth, overwrite=args.overwrite)
         print(f"wrote {args.out}")

@@ -193,7 +193,7 @@ def write_doc(path: str | Path, result: dict[str, Any], elapsed: float, command:
     machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
     loads = ", ".join(f"{load:.2f}" for load in result["loads"])
     body = f"""Back to [performance](performance.md) and the [lab loop](lab.md). Rerun with
-`{command}`; the default run takes about two minutes.
+`{command}` (under two minutes).
 
 What a probe's decision costs in the lab loop ([the lab loop](lab.md)): the time from the outcome
 reaching the session to the next control phases leaving it, per probe, median and 99th percentile over
@@ -203,12 +203,12 @@ then `next_controls()`. *Socket*: one `record` request to the server over loopba
 reply carries the next controls), server and client in one process on the same two cores. The likelihood
 update uses 1000 particles; the learned one the shipped NN posterior (its 1000 grid points). The paper's
 approach is meant to choose each control online, between probes: these numbers are what that choice
-costs here, against the time a photon-pair probe takes on the chip.
+costs here; compare them with the time one probe takes on your device.
 
 The logs are written with `fsync=False` here (each line flushed, so a crash of the process loses nothing);
 with `fsync=True`, the default, which also survives a crash of the machine, each probe costs one `os.fsync`
-more: the last row, measured on the benchmark's log folder (on a tmpfs such as `/dev/shm` it is a few
-microseconds; point `--log-dir` at the lab's disk to measure it there).
+more: the last row, measured in the benchmark's log folder (its cost is the storage's; point `--log-dir`
+at the lab's disk to measure it there).
 
 ## Machine
 
