@@ -461,8 +461,9 @@ class LabSession:
             raise RuntimeError("record() before next_controls(): ask for the controls, set them, then probe")
         controls = self._controls
         self._update(outcome)
+        belief = self.env.engine.belief
         record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
-                  "estimate": self.estimate.tolist(), "covariance": self.covariance.tolist(),
+                  "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
                   "log_evidence": _log_float(self._log_evidence), "time": time.time()}
         try:
             self._write(record)
