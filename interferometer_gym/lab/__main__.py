@@ -69,7 +69,7 @@ def make_session(args: argparse.Namespace) -> LabSession:
                             agent_factory=args.agent_factory or DEFAULT_AGENT_FACTORY, fsync=not args.no_fsync)
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.command == "plot":
         from .plot import plot_log  # matplotlib: only for this command
@@ -77,12 +77,17 @@ def main(argv: list[str] | None = None) -> None:
         truth = None if args.truth is None else parse_json(args.truth, "--truth")
         plot_log(args.log, args.out, truth=truth, overwrite=args.overwrite)
         print(f"wrote {args.out}")
-        return
+        return 0
     session = make_session(args)
     server = LabServer(session, args.host, args.port)
     host, port = server.address
     print(f"listening on {host}:{port} (log {session.log_path}, {session.probes_used} probes recorded)", flush=True)
-    server.serve()
+    try:
+        server.serve()
+    except KeyboardInterrupt:  # the log is whole after every record: nothing to clean up
+        print(f"interrupted after {session.probes_used} probes; continue with serve --resume --log {session.log_path}")
+        return 130
+    return 0
 
 
 if __name__ == "__main__":
