@@ -94,9 +94,8 @@ def test_next_controls_are_idempotent_and_bad_outcomes_change_nothing(tmp_path):
     np.testing.assert_array_equal(session.next_controls(), first)
     assert np.all((first >= -np.pi) & (first <= 0.0))  # radians in the FourArm control range
     size, estimate = path.stat().st_size, session.estimate
-    for bad, error in ((10, ValueError), (-1, ValueError), (2.5, TypeError), (float("nan"), TypeError),
-                       (True, TypeError), ("3", TypeError), (None, TypeError)):
-        with pytest.raises(error, match="outcome"):
+    for bad in (10, -1, 2.5, float("nan"), True, "3", None):
+        with pytest.raises(ValueError, match="outcome"):
             session.record(bad)
         assert session.probes_used == 0 and path.stat().st_size == size
         np.testing.assert_array_equal(session.estimate, estimate)

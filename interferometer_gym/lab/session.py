@@ -434,9 +434,12 @@ class LabSession:
         return self._controls.copy()
 
     def check_outcome(self, outcome: Any) -> int:
-        """``outcome`` as an int in ``[0, n_outcomes)``, or ``TypeError`` (not an integer: NaN, 2.5, True) or
-        ``ValueError`` (out of range)."""
-        return check_int("outcome", outcome, low=0, high=self.n_outcomes - 1)
+        """``outcome`` as an int in ``[0, n_outcomes)``, else ``ValueError``: a bad outcome is a bad value
+        from the lab whatever its type (NaN, 2.5, True, "3", out of range), so one exception type covers it."""
+        try:
+            return check_int("outcome", outcome, low=0, high=self.n_outcomes - 1)
+        except TypeError as err:
+            raise ValueError(str(err)) from None
 
     def check_recording(self) -> None:
         """``RuntimeError`` unless the session can record: its log is open, it has probes left and no log
