@@ -357,6 +357,9 @@ class ParticleFilter:
         # reused by every update: the likelihood buffer, every row active
         self._likelihood = np.empty((self.n_envs, self.n_particles))
         self._all_rows = np.ones(self.n_envs, dtype=bool)
+        # what a checkpoint saved (see checkpoint); None when none is open
+        self._saved: tuple[Any, ...] | None = None
+        self._moved: list[tuple[np.ndarray, np.ndarray]] | None = None
 
     def view(self, family: Any) -> BeliefView:
         """A read-only :class:`BeliefView` of the clouds (``family``: the env's box and control range)."""
@@ -377,9 +380,40 @@ class ParticleFilter:
             raise ValueError(
                 f"particles must have shape {(idx.size, self.n_particles, self.n_phases)}, got {particles.shape}"
             )
+        self._before_move(idx)
         self.particles[idx] = particles
         self.weights[idx] = 1.0 / self.n_particles
         self._refresh(idx)
+
+    # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
+    def checkpoint(self) -> None:
+        """Remember what :meth:`update` and :meth:`reset` change, so that :meth:`rollback` restores it exactly: the
+        weights, moments and ESS now, and the particles of each row before it moves (a reset, resampling)."""
+        self._saved = (self.weights.copy(), self.mean.copy(), self.covariance.copy(), self.ess.copy(), self._prepared)
+        self._moved = []
+
+    def rollback(self) -> None:
+        """Put back the state of the last :meth:`checkpoint` (in the same arrays, so views stay valid; the proxy
+        prepares the restored rows again) and close it."""
+        weights, mean, covariance, ess, prepared = self._saved
+        moved = self._moved
+        self.commit()
+        for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
+            self.particles[rows] = particles
+        for now, then in ((self.weights, weights), (self.mean, mean), (self.covariance, covariance), (self.ess, ess)):
+            np.copyto(now, then)
+        self._prepared = prepared
+        if moved:
+            rows = np.unique(np.concatenate([rows for rows, _ in moved]))
+            self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, rows)
+
+    def commit(self) -> None:
+        """Close the last :meth:`checkpoint`, keeping the state as it is."""
+        self._saved = self._moved = None
+
+    def _before_move(self, rows: np.ndarray) -> None:
+        if self._moved is not None:
+            self._moved.append((rows, self.particles[rows]))
 
     def _refresh(self, idx: np.ndarray) -> None:
         self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
@@ -415,7 +449,9 @@ class ParticleFilter:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
             if degenerate:
-                self._liu_west(np.flatnonzero(active & (self.ess < min_ess)), rngs)
+                rows = np.flatnonzero(active & (self.ess < min_ess))
+                self._before_move(rows)
+                self._liu_west(rows, rngs)
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import math
+import tracemalloc
 import warnings
 
 import gymnasium as gym
@@ -20,9 +21,11 @@ from scripting import assert_clean_error, run_script
 import interferometer_gym
 from baselines.cem import CEMConfig
 from baselines.ppo import PPOConfig
+from interferometer_gym.envs.engine import MAX_MEMORY_BYTES, check_engine_size, engine_bytes
 from interferometer_gym.envs.variants import make_variant
 from interferometer_gym.evaluation import draw_truths, rollout_qloss
 from interferometer_gym.families import family_spec
+from interferometer_gym.physics import MachZehnder
 from interferometer_gym.validation import (
     check_array,
     check_bool,
@@ -362,3 +365,82 @@ def test_human_rendering_is_refused_up_front_listing_the_modes():
         with pytest.raises(ValueError, match=r"unknown render_mode 'human'; valid: \['rgb_array'\]"):
             gym.make(env_id, render_mode="human")
     assert gym.make(FOURARM, render_mode="rgb_array").metadata["render_modes"] == ["rgb_array"]
+
+
+# -- issue 21, item 3: sizes bounded up front ------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id, num_envs, kwargs", [
+    (FOURARM, None, {"n_particles": 10**9}),
+    ("MZ-v0", None, {"n_particles": 10**9, "particles": "grid"}),  # refused before the grid is built
+    (FOURARM, 10**8, {}),
+    ("Interferometer-v0", 10**5, {"model": MachZehnder(), "low": 0.0, "high": np.pi, "n_particles": 10**5}),
+])
+def test_a_huge_env_is_refused_before_anything_is_allocated(env_id, num_envs, kwargs):
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=r"n_particles=\d+ x num_envs=\d+ .* need about \d+ bytes .* more than "
+                                             r"max_memory_bytes=4294967296"):
+            if num_envs is None:
+                gym.make(env_id, **kwargs)
+            else:
+                gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 2**24  # 16 MB: nothing of the size asked for
+
+
+def test_max_memory_bytes_sets_the_limit_through_make_and_make_vec():
+    """The limit is exactly the estimate's: one byte less refuses, the estimate itself passes; the default refuses
+    one particle more than it allows, and a larger limit lets that through."""
+    fam = family_spec("FourArm").at()
+    need = engine_bytes(2, 100, fam.n_phases, fam.n_outcomes)
+    with pytest.raises(ValueError, match=f"need about {need} bytes"):
+        make_vec(2, n_particles=100, max_memory_bytes=need - 1)
+    assert make_vec(2, n_particles=100, max_memory_bytes=need).unwrapped.engine.belief.particles.shape == (2, 100, 3)
+    single = engine_bytes(1, 100, fam.n_phases, fam.n_outcomes)
+    with pytest.raises(ValueError, match="max_memory_bytes"):
+        gym.make(FOURARM, n_particles=100, max_memory_bytes=single - 1)
+    gym.make(FOURARM, n_particles=100, max_memory_bytes=single).reset(seed=0)
+    most = max(m for m in range(10**7, 2 * 10**7, 1000) if engine_bytes(1, m, 3, 10) <= MAX_MEMORY_BYTES)
+    assert check_engine_size(1, most, fam, MAX_MEMORY_BYTES) == MAX_MEMORY_BYTES
+    with pytest.raises(ValueError, match=f"n_particles={most + 1000} x num_envs=1"):
+        check_engine_size(1, most + 1000, fam, MAX_MEMORY_BYTES)
+    assert check_engine_size(1, most + 1000, fam, 2 * MAX_MEMORY_BYTES) == 2 * MAX_MEMORY_BYTES
+
+
+@pytest.mark.parametrize("value, error", [(True, TypeError), ("4GB", TypeError), (2.0**32, TypeError), (0, ValueError)])
+def test_max_memory_bytes_is_a_positive_integer(value, error):
+    with pytest.raises(error, match="max_memory_bytes must be an integer >= 1"):
+        gym.make(FOURARM, max_memory_bytes=value)
+
+
+def test_n_probes_is_bounded_by_the_int64_probe_counters():
+    with pytest.raises(ValueError, match=r"n_probes must be an integer in \[1, 9223372036854775807\]"):
+        gym.make(FOURARM, n_probes=2**63)
+    env = gym.make(FOURARM, **{**SMALL, "n_probes": 2**63 - 1})
+    env.reset(seed=0)
+    obs, _, terminated, _, info = env.step(np.zeros(3))
+    assert info["probes_used"] == 1 and not terminated and 0.0 < obs[3] < 1e-18
+
+
+@pytest.mark.parametrize("num_envs, n_particles", [(8, 2000), (1, 20000)])
+def test_the_size_estimate_bounds_what_an_env_allocates(num_envs, n_particles):
+    """The peak memory of building, resetting and stepping an env (the compiled FourArm kernels, and a user MZ
+    model through NumPy) lies under :func:`engine_bytes`."""
+    class UserMZ(MachZehnder):
+        pass
+
+    for env_id, kwargs, fam in ((FOURARM, {}, family_spec("FourArm").at()),
+                                ("Interferometer-v0", {"model": UserMZ(), "low": 0.0, "high": np.pi},
+                                 family_spec("MZ").at())):
+        tracemalloc.start()
+        try:
+            envs = gym.make_vec(env_id, num_envs=num_envs, n_particles=n_particles,
+                                vectorization_mode="vector_entry_point", **kwargs)
+            envs.reset(seed=0)
+            for _ in range(20):
+                envs.step(envs.action_space.sample())
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert peak <= engine_bytes(num_envs, n_particles, fam.n_phases, fam.n_outcomes), env_id

@@ -17,7 +17,15 @@ from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
-from .engine import REWARDS_CARD, TRUTH_MARGIN_CARD, EstimationEngine, observation_bounds
+from .engine import (
+    MAX_MEMORY_BYTES,
+    REWARDS_CARD,
+    SIZE_CARD,
+    TRUTH_MARGIN_CARD,
+    EstimationEngine,
+    check_engine_size,
+    observation_bounds,
+)
 from .variants import UPDATE_CARD, make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
@@ -40,6 +48,38 @@ def user_family(model: InterferometerModel | None, low: Any, high: Any, control_
     return custom_family(model, low, high, control_low, control_high)
 
 
+class _Atomic:
+    """``with _Atomic(env, rngs):``: when the block raises, the env (its attributes ``env.CALL_STATE``), its engine
+    and the generators ``rngs`` are put back as they were before it, and the exception propagates; otherwise the
+    block's changes stay. ``snapshot=False`` saves nothing (a step of the package's own code, which raises nothing
+    once the inputs are checked: ``engine.snapshot_steps``, docs/design.md §6.5)."""
+
+    __slots__ = ("env", "saved")
+
+    def __init__(self, env: Any, rngs: list[np.random.Generator], snapshot: bool = True):
+        self.env, self.saved = env, None
+        if snapshot:
+            self.saved = {name: _copied(getattr(env, name)) for name in env.CALL_STATE}
+            env.engine.checkpoint(rngs)
+
+    def __enter__(self) -> _Atomic:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, traceback: Any) -> None:
+        if self.saved is None:
+            return
+        if exc_type is None:
+            self.env.engine.commit()
+            return
+        self.env.engine.rollback()
+        for name, value in self.saved.items():
+            setattr(self.env, name, value)
+
+
+def _copied(value: Any) -> Any:
+    return value.copy() if isinstance(value, (np.ndarray, list)) else value
+
+
 class _Spaces:
     """Spaces and variant construction common to the single and vector classes.
 
@@ -53,10 +93,11 @@ class _Spaces:
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
         ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`,
-        ``{update}`` :data:`~.variants.UPDATE_CARD`."""
+        ``{update}`` :data:`~.variants.UPDATE_CARD`, ``{size}`` :data:`~.engine.SIZE_CARD`."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
-                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD)):
+                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD),
+                                     ("{size}", SIZE_CARD)):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 
@@ -65,14 +106,21 @@ class _Spaces:
 
     def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
         """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, action,
-        truth_margin, render_mode."""
+        truth_margin, max_memory_bytes, render_mode."""
         render_mode = episode["render_mode"]
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
         self.render_mode = render_mode
+        # the size asked for, before the variant builds a grid of n_particles (a value that is no particle count
+        # is left to make_variant to name); the engine checks the size it gets (a learned update's particles are
+        # its calibration grid)
+        requested = variant_kwargs["n_particles"]
+        if isinstance(requested, (int, np.integer)) and not isinstance(requested, bool):
+            check_engine_size(n_envs, int(requested), family, episode["max_memory_bytes"])
         self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
-                                       episode["observation"], episode["action"], episode["truth_margin"])
+                                       episode["observation"], episode["action"], episode["truth_margin"],
+                                       episode["max_memory_bytes"])
         self.n_probes = int(episode["n_probes"])
         k = self.variant.family.n_phases
         low, high = observation_bounds(self.variant, episode["observation"])
@@ -179,6 +227,7 @@ class InterferometerEnv(_Spaces, gym.Env):
       phases and outcomes (``"imperfect"`` exists only for the shipped families).
     - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``resample`` (None: Liu-West for
       random particles, off for a grid), ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
+    {size}
 
     ## Version History
     - v0: initial version.
@@ -189,11 +238,12 @@ class InterferometerEnv(_Spaces, gym.Env):
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
-                 render_mode: str | None = None, **kwargs: Any):
+                 max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(user_family(model, low, high, control_low, control_high),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
 
@@ -208,6 +258,9 @@ class InterferometerEnv(_Spaces, gym.Env):
     def metadata(self, value: dict[str, Any]) -> None:
         self._metadata = value
 
+    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
+    CALL_STATE: ClassVar[tuple[str, ...]] = ("_np_random", "_np_random_seed", "_needs_reset")
+
     def _init_single(self, family: Family, episode: dict[str, Any], variant_kwargs: dict[str, Any]) -> None:
         self._setup(1, episode, family, variant_kwargs)
         self.observation_space = self._single_observation_space
@@ -221,10 +274,11 @@ class InterferometerEnv(_Spaces, gym.Env):
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['true_phase']")
         truth = None if truth is None else self.engine.check_true_phases(truth)
-        super().reset(seed=seed)
-        self.engine.reset_rows([0], [self.np_random], [truth])
-        self._needs_reset = False
-        return self.engine.observations()[0], self.engine.row_info(0)
+        with _Atomic(self, [] if self._np_random is None else [self._np_random]):
+            super().reset(seed=seed)
+            self.engine.reset_rows([0], [self.np_random], [truth])
+            self._needs_reset = False
+            return self.engine.observations()[0], self.engine.row_info(0)
 
     def step(self, action: Any):
         if self._needs_reset:
@@ -232,9 +286,12 @@ class InterferometerEnv(_Spaces, gym.Env):
         action = check_array("action", action, finite=False)  # finiteness and range: engine.controls_from_actions
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        rewards, terminated = self.engine.step(action[None], [self.np_random])
-        self._needs_reset = bool(terminated[0])
-        return self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False, self.engine.row_info(0)
+        rngs = [self.np_random]
+        with _Atomic(self, rngs, self.engine.snapshot_steps):
+            rewards, terminated = self.engine.step(action[None], rngs)
+            self._needs_reset = bool(terminated[0])
+            return (self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False,
+                    self.engine.row_info(0))
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -314,14 +371,18 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
                  reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
-                 render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 **kwargs: Any):
+                 max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, user_family(model, low, high, control_low, control_high),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
                            "resample": resample, "update_options": update_options})
+
+    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
+    CALL_STATE: ClassVar[tuple[str, ...]] = ("rngs", "_finished", "_started")
 
     def _init_vector(self, num_envs: int, autoreset_mode: Any, family: Family, episode: dict[str, Any],
                      variant_kwargs: dict[str, Any]) -> None:
@@ -376,45 +437,48 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
         rows = self._reset_rows(options.pop("reset_mask", None))
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['reset_mask', 'true_phase']")
-        if seed is not None:
-            self.rngs = [gym.utils.seeding.np_random(s)[0] if s is not None and rows[i] else self.rngs[i]
-                         for i, s in enumerate(self._seeds(seed))]
-        reset = np.flatnonzero(rows)
-        self.engine.reset_rows(reset, self.rngs, [truths[b] for b in reset])
-        self._finished[rows] = False
-        self._started = True
-        return self.engine.observations(), masked_info(self.engine.batch_info(), rows)
+        seeds = None if seed is None else self._seeds(seed)
+        with _Atomic(self, self.rngs):
+            if seeds is not None:
+                self.rngs = [gym.utils.seeding.np_random(s)[0] if s is not None and rows[i] else self.rngs[i]
+                             for i, s in enumerate(seeds)]
+            reset = np.flatnonzero(rows)
+            self.engine.reset_rows(reset, self.rngs, [truths[b] for b in reset])
+            self._finished[rows] = False
+            self._started = True
+            return self.engine.observations(), masked_info(self.engine.batch_info(), rows)
 
     def step(self, actions: Any):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         engine, mode = self.engine, self.autoreset_mode
         controls = engine.controls_from_actions(actions)  # validate before touching any state
-        active = None  # every row
-        if mode == AutoresetMode.NEXT_STEP:
-            done_rows = np.flatnonzero(self._finished)
-            if done_rows.size:
-                engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
-                active = ~self._finished
-        elif self._finished.any():  # DISABLED (SAME_STEP never leaves a finished row)
+        if mode != AutoresetMode.NEXT_STEP and self._finished.any():  # DISABLED (SAME_STEP never leaves one)
             raise RuntimeError(f"envs {np.flatnonzero(self._finished).tolist()} have finished their episodes; "
                                f"with autoreset_mode DISABLED reset them first (reset(options={{'reset_mask': ...}}))")
-        rewards, terminated = engine.step(controls, self.rngs, active=active, validated=True)
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        if mode == AutoresetMode.SAME_STEP and terminated.any():
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            last = engine.observations()
-            for b in np.flatnonzero(terminated):
-                final_obs[b] = last[b]
-            final_info = masked_info(engine.batch_info(), terminated)
-            done_rows = np.flatnonzero(terminated)
-            engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
-            info = {"final_obs": final_obs, "_final_obs": terminated.copy(), "final_info": final_info,
-                    "_final_info": terminated.copy(), **masked_info(engine.batch_info(), self._all_rows)}
-        else:
-            self._finished = terminated.copy()
-            info = masked_info(engine.batch_info(), self._all_rows)
-        return engine.observations(), rewards, terminated, truncated, info
+        with _Atomic(self, self.rngs, engine.snapshot_steps):
+            active = None  # every row
+            if mode == AutoresetMode.NEXT_STEP:
+                done_rows = np.flatnonzero(self._finished)
+                if done_rows.size:
+                    engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
+                    active = ~self._finished
+            rewards, terminated = engine.step(controls, self.rngs, active=active, validated=True)
+            truncated = np.zeros(self.num_envs, dtype=bool)
+            if mode == AutoresetMode.SAME_STEP and terminated.any():
+                final_obs = np.full(self.num_envs, None, dtype=object)
+                last = engine.observations()
+                for b in np.flatnonzero(terminated):
+                    final_obs[b] = last[b]
+                final_info = masked_info(engine.batch_info(), terminated)
+                done_rows = np.flatnonzero(terminated)
+                engine.reset_rows(done_rows, self.rngs, [None] * done_rows.size)
+                info = {"final_obs": final_obs, "_final_obs": terminated.copy(), "final_info": final_info,
+                        "_final_info": terminated.copy(), **masked_info(engine.batch_info(), self._all_rows)}
+            else:
+                self._finished = terminated.copy()
+                info = masked_info(engine.batch_info(), self._all_rows)
+            return engine.observations(), rewards, terminated, truncated, info
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -14,12 +14,17 @@ import numba
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..validation import check_array, check_choice, check_float, check_positive_int
+from ..devices import Device
+from ..families import Family
+from ..likelihoods import LikelihoodProxy
+from ..physics import InterferometerModel
+from ..validation import check_array, check_choice, check_float, check_int, check_positive_int
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls
 
-__all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS",
-           "EstimationEngine", "observation_bounds", "truth_box"]
+__all__ = ["LOG_FLOOR", "MAX_MEMORY_BYTES", "MAX_PROBES", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "SIZE_CARD",
+           "TRUTH_MARGIN_CARD", "TRUTH_REWARDS", "EstimationEngine", "check_engine_size", "engine_bytes",
+           "observation_bounds", "runs_outside_code", "truth_box"]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
 #: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
@@ -89,6 +94,54 @@ TRUTH_MARGIN_CARD = """- ``truth_margin`` (0.0): truths drawn at reset (without 
   ``CORE_MARGIN = 0.3`` inside the box (``interferometer_gym.families``), away from the edges and
   corners whose near-twins give bimodal posteriors, so ``truth_margin=0.3`` spends the training
   episodes where the protocol judges."""
+
+
+#: Default of the env kwarg ``max_memory_bytes``: the most memory an env's engine may allocate (docs/design.md §6.5).
+#: 4 GiB: a sixth of a 24 GiB machine, room for a few envs in subprocesses and for the agent beside them, and over
+#: 250 times the 64-env FourArm vector env of 1000 particles (16 MB).
+MAX_MEMORY_BYTES = 4 * 2**30
+
+#: The most probes an episode may have: what the engine's int64 probe counters hold.
+MAX_PROBES = int(np.iinfo(np.int64).max)
+
+#: Bytes an env keeps besides its arrays: its generator (``np.random.Generator``, about 0.9 kB).
+GENERATOR_BYTES = 1024
+
+#: What ``max_memory_bytes=`` is, as every env card's ``## Arguments`` section says it (the cards' ``{size}``).
+SIZE_CARD = """- ``max_memory_bytes`` (``2**32``, 4 GiB): the most memory the env may allocate for its episodes. The
+  size (``num_envs x n_particles`` particles and the tables that grow with them, ``engine_bytes`` in
+  ``interferometer_gym.envs.engine``) is estimated before anything is allocated; a larger one raises
+  ``ValueError`` naming ``n_particles``, ``num_envs`` and the bytes. Pass a larger value to allow it.
+  ``n_probes`` is at most ``2**63 - 1`` (the probe counters are int64)."""
+
+
+def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int) -> int:
+    """About the bytes an :class:`EstimationEngine` of ``n_envs`` rows of ``n_particles`` particles of ``n_phases``
+    phases and ``n_outcomes`` outcomes allocates, counted before anything is (docs/design.md §6.5).
+
+    Per particle, in float64: the particle (``k``), its weight and likelihood (1 each), the proxy's preparation
+    (at most ``2k``: the compiled models' phasors), a reset's fresh particles (``k``), a step's snapshot (a weight
+    and a particle, ``1 + k``) and a NumPy model's evaluation (the settings, ``k``, and every outcome's
+    probability, ``n_outcomes``). Per env: its generator (:data:`GENERATOR_BYTES`), moments, observation and
+    bookkeeping (``k^2 + 8k + 8`` floats).
+    """
+    k = n_phases
+    per_particle = 8 * (6 * k + 3 + n_outcomes)
+    per_env = GENERATOR_BYTES + 8 * (k * k + 8 * k + 8)
+    return n_envs * (n_particles * per_particle + per_env)
+
+
+def check_engine_size(n_envs: int, n_particles: int, family: Family, max_memory_bytes: int) -> int:
+    """``max_memory_bytes`` checked; ``ValueError`` naming ``n_particles``, ``num_envs`` and the bytes when the
+    engine's estimated size (:func:`engine_bytes`) exceeds it. Returns the limit."""
+    limit = check_positive_int("max_memory_bytes", max_memory_bytes)
+    size = engine_bytes(n_envs, n_particles, family.n_phases, family.n_outcomes)
+    if size > limit:
+        raise ValueError(f"n_particles={n_particles} x num_envs={n_envs} particles of {family.n_phases} phase(s) and "
+                         f"{family.n_outcomes} outcomes need about {size} bytes ({size / 2**30:.3g} GiB), more than "
+                         f"max_memory_bytes={limit} ({limit / 2**30:.3g} GiB); use fewer particles or envs, or pass a "
+                         f"larger max_memory_bytes")
+    return limit
 
 
 @numba.njit(cache=True)
@@ -185,6 +238,18 @@ def _float32_within(values, low, high, out):  # pragma: no cover
             out[b, i] = v
 
 
+def runs_outside_code(variant: Variant) -> bool:
+    """Whether a step of ``variant`` may run code from outside this package: a user's model, device or likelihood
+    proxy (a class of the user's, or a subclass of one of ours), given or wrapped by one of ours (its ``model``,
+    ``device`` or ``likelihood``). Such code may raise once a step has begun; the package's own raises nothing
+    once the env has checked its inputs (docs/design.md §6.5)."""
+    parts = [variant.family.ideal_model(), variant.device, variant.proxy]
+    parts += [getattr(part, name, None) for part in parts for name in ("model", "device", "likelihood")]
+    package = __name__.split(".")[0]
+    return any(type(part).__module__.split(".")[0] != package for part in parts
+               if isinstance(part, (InterferometerModel, Device, LikelihoodProxy)))
+
+
 def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The box ``(low, high)`` that truths drawn at reset come from: the estimation box shrunk by ``truth_margin``
     on every side (see :data:`TRUTH_MARGIN_CARD`); ``ValueError`` for a negative margin or one that leaves no room."""
@@ -225,11 +290,14 @@ class EstimationEngine:
 
     ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`, ``action`` one of
     :data:`~.actions.ACTIONS`; truths drawn at reset lie ``truth_margin`` inside the box (:func:`truth_box`).
+    Its size is checked against ``max_memory_bytes`` before anything is allocated (:func:`check_engine_size`).
     """
 
     def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0):
-        n_probes = check_positive_int("n_probes", n_probes)
+                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
+                 max_memory_bytes: int = MAX_MEMORY_BYTES):
+        n_probes = check_int("n_probes", n_probes, low=1, high=MAX_PROBES)
+        check_engine_size(n_envs, variant.n_particles, variant.family, max_memory_bytes)  # before allocating
         self._truth_low, self._truth_high = truth_box(variant, truth_margin)
         self.truth_margin = float(truth_margin)
         check_choice("reward", reward, REWARDS)
@@ -259,6 +327,11 @@ class EstimationEngine:
         self._all_active = np.ones(self.n_envs, dtype=bool)
         #: The reward's measure of every row's belief as it is now (kept current by reset_rows and step).
         self._measure = np.zeros(n_envs)
+        #: Whether the envs snapshot their state before a step (:meth:`checkpoint`): only when a step may run
+        #: code from outside the package (:func:`runs_outside_code`), which may raise after it has begun
+        #: (docs/design.md §6.5).
+        self.snapshot_steps = runs_outside_code(variant)
+        self._saved: tuple[Any, ...] | None = None
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:
@@ -375,6 +448,32 @@ class EstimationEngine:
         _record_probe(active, outcomes, fallback, controls, self.n_probes, self.probes_used, self.last_outcome,
                       self.last_fallback, self.control, finished)
         return rewards, finished
+
+    # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
+    def checkpoint(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Remember what :meth:`reset_rows` and :meth:`step` change, so that :meth:`rollback` restores it exactly:
+        the state of each generator in ``rngs``, the truths, the belief (:meth:`ParticleFilter.checkpoint`), the
+        probe bookkeeping and the reward's measure."""
+        self._saved = ([(rng, rng.bit_generator.state) for rng in rngs], self.true_phase.copy(),
+                       self.probes_used.copy(), self.last_outcome.copy(), self.last_fallback.copy(),
+                       self.control.copy(), self._measure)
+        self.belief.checkpoint()
+
+    def rollback(self) -> None:
+        """Put back the state of the last :meth:`checkpoint` (in the same arrays) and close it."""
+        states, *arrays, self._measure = self._saved
+        self._saved = None
+        for rng, state in states:
+            rng.bit_generator.state = state
+        for now, then in zip((self.true_phase, self.probes_used, self.last_outcome, self.last_fallback, self.control),
+                             arrays, strict=True):
+            np.copyto(now, then)
+        self.belief.rollback()
+
+    def commit(self) -> None:
+        """Close the last :meth:`checkpoint`, keeping the state as it is."""
+        self._saved = None
+        self.belief.commit()
 
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:

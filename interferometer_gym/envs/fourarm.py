@@ -7,6 +7,7 @@ from typing import Any
 from gymnasium.vector import AutoresetMode
 
 from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
+from .engine import MAX_MEMORY_BYTES
 
 __all__ = ["FourArmEnv", "FourArmVectorEnv"]
 
@@ -94,6 +95,7 @@ class FourArmEnv(InterferometerEnv):
       particles, off for a grid).
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
+    {size}
 
     ## Version History
     - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
@@ -107,11 +109,13 @@ class FourArmEnv(InterferometerEnv):
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
-                 update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
+                 update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
+                 render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
@@ -125,11 +129,13 @@ class FourArmVectorEnv(InterferometerVectorEnv):
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None,
-                 update_options: dict[str, Any] | None = None, render_mode: str | None = None,
+                 update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
+                 render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})

@@ -8,6 +8,7 @@ from gymnasium.vector import AutoresetMode
 
 from ..families import FAMILY_SPECS
 from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
+from .engine import MAX_MEMORY_BYTES
 
 __all__ = ["MZEnv", "MZVectorEnv"]
 
@@ -90,6 +91,7 @@ class MZEnv(InterferometerEnv):
       grid of cell centres), ``resample`` (None: Liu-West for random particles, off for a grid).
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginal, estimate and truth).
+    {size}
 
     ## Version History
     - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
@@ -103,11 +105,13 @@ class MZEnv(InterferometerEnv):
                  reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 max_memory_bytes: int = MAX_MEMORY_BYTES,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(phase_range),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
 
@@ -122,11 +126,13 @@ class MZVectorEnv(InterferometerVectorEnv):
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
                  particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 max_memory_bytes: int = MAX_MEMORY_BYTES,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_vector(num_envs, autoreset_mode, self._preset_family(phase_range),
                           {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "render_mode": render_mode},
+                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
+                           "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
