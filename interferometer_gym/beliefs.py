@@ -15,6 +15,8 @@ NN posterior, frequencies, surrogate) uses the same filter.
   takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so particles never
   leave it and nothing is clipped. A compiled kernel does this per row with that env's own
   generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Checkpoints**: :meth:`ParticleFilter.checkpoint` / ``rollback`` / ``commit`` let the env engine undo an
+  update or a reset whose call raised (docs/design.md §6.5).
 """
 
 from __future__ import annotations
@@ -386,22 +388,25 @@ class ParticleFilter:
         self._refresh(idx)
 
     # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
+    #: The arrays that :meth:`update` and :meth:`reset` write in place for every row (a :meth:`checkpoint` saves them;
+    #: the particles it saves row by row, as they move).
+    STATE = ("weights", "mean", "covariance", "ess")
+
     def checkpoint(self) -> None:
         """Remember what :meth:`update` and :meth:`reset` change, so that :meth:`rollback` restores it exactly: the
         weights, moments and ESS now, and the particles of each row before it moves (a reset, resampling)."""
-        self._saved = (self.weights.copy(), self.mean.copy(), self.covariance.copy(), self.ess.copy(), self._prepared)
+        self._saved = ([getattr(self, name).copy() for name in self.STATE], self._prepared)
         self._moved = []
 
     def rollback(self) -> None:
         """Put back the state of the last :meth:`checkpoint` (in the same arrays, so views stay valid; the proxy
         prepares the restored rows again) and close it."""
-        weights, mean, covariance, ess, prepared = self._saved
-        moved = self._moved
+        (arrays, prepared), moved = self._saved, self._moved
         self.commit()
         for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
             self.particles[rows] = particles
-        for now, then in ((self.weights, weights), (self.mean, mean), (self.covariance, covariance), (self.ess, ess)):
-            np.copyto(now, then)
+        for name, then in zip(self.STATE, arrays, strict=True):
+            np.copyto(getattr(self, name), then)
         self._prepared = prepared
         if moved:
             rows = np.unique(np.concatenate([rows for rows, _ in moved]))

@@ -450,24 +450,25 @@ class EstimationEngine:
         return rewards, finished
 
     # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
+    #: The per-row arrays that :meth:`reset_rows` and :meth:`step` write in place (a :meth:`checkpoint` saves them).
+    ROW_STATE = ("true_phase", "probes_used", "last_outcome", "last_fallback", "control")
+
     def checkpoint(self, rngs: Sequence[np.random.Generator]) -> None:
         """Remember what :meth:`reset_rows` and :meth:`step` change, so that :meth:`rollback` restores it exactly:
         the state of each generator in ``rngs``, the truths, the belief (:meth:`ParticleFilter.checkpoint`), the
         probe bookkeeping and the reward's measure."""
-        self._saved = ([(rng, rng.bit_generator.state) for rng in rngs], self.true_phase.copy(),
-                       self.probes_used.copy(), self.last_outcome.copy(), self.last_fallback.copy(),
-                       self.control.copy(), self._measure)
+        self._saved = ([(rng, rng.bit_generator.state) for rng in rngs],
+                       [getattr(self, name).copy() for name in self.ROW_STATE], self._measure)
         self.belief.checkpoint()
 
     def rollback(self) -> None:
         """Put back the state of the last :meth:`checkpoint` (in the same arrays) and close it."""
-        states, *arrays, self._measure = self._saved
+        states, arrays, self._measure = self._saved
         self._saved = None
         for rng, state in states:
             rng.bit_generator.state = state
-        for now, then in zip((self.true_phase, self.probes_used, self.last_outcome, self.last_fallback, self.control),
-                             arrays, strict=True):
-            np.copyto(now, then)
+        for name, then in zip(self.ROW_STATE, arrays, strict=True):
+            np.copyto(getattr(self, name), then)
         self.belief.rollback()
 
     def commit(self) -> None:
