@@ -408,6 +408,16 @@ def test_max_memory_bytes_sets_the_limit_through_make_and_make_vec():
     assert check_engine_size(1, most + 1000, fam, 2 * MAX_MEMORY_BYTES) == 2 * MAX_MEMORY_BYTES
 
 
+def test_a_learned_update_is_sized_by_its_calibration_grid():
+    """MZ's learned update has 200 particles (the calibration grid), not the n_particles default of 1000."""
+    fam = family_spec("MZ").at()
+    need = engine_bytes(3, 200, fam.n_phases, fam.n_outcomes)
+    envs = make_vec(3, "MZ-v0", update="learned", n_particles=1000, max_memory_bytes=need)
+    assert envs.unwrapped.engine.belief.particles.shape == (3, 200, 1)
+    with pytest.raises(ValueError, match=r"n_particles=200 x num_envs=3"):
+        make_vec(3, "MZ-v0", update="learned", n_particles=1000, max_memory_bytes=need - 1)
+
+
 @pytest.mark.parametrize("value, error", [(True, TypeError), ("4GB", TypeError), (2.0**32, TypeError), (0, ValueError)])
 def test_max_memory_bytes_is_a_positive_integer(value, error):
     with pytest.raises(error, match="max_memory_bytes must be an integer >= 1"):

@@ -111,11 +111,11 @@ class _Spaces:
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
         self.render_mode = render_mode
-        # the size asked for, before the variant builds a grid of n_particles (a value that is no particle count
-        # is left to make_variant to name); the engine checks the size it gets (a learned update's particles are
-        # its calibration grid)
-        requested = variant_kwargs["n_particles"]
-        if isinstance(requested, (int, np.integer)) and not isinstance(requested, bool):
+        # a grid of n_particles is built with the variant: its size first (a value that is no particle count is
+        # left to make_variant to name); the engine checks the size of the particles the variant has
+        requested, layout = variant_kwargs["n_particles"], variant_kwargs["particles"]
+        if isinstance(layout, str) and layout == "grid" and isinstance(requested, (int, np.integer)) \
+                and not isinstance(requested, bool):
             check_engine_size(n_envs, int(requested), family, episode["max_memory_bytes"])
         self.variant = make_variant(family, **variant_kwargs)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
