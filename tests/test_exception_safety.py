@@ -230,3 +230,23 @@ def test_only_steps_that_run_outside_code_take_a_snapshot():
                 gym.make("MZ-v0", device=FlakyDevice(Fuse()), update="device")):
         assert env.unwrapped.engine.snapshot_steps
         assert runs_outside_code(env.unwrapped.variant)
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_every_array_a_call_writes_is_saved_by_a_checkpoint(mode):
+    """An engine or filter array that reset() or step() changes is in ``EstimationEngine.ROW_STATE`` or
+    ``ParticleFilter.STATE``, or is the particles (saved as rows move), the measure (saved by reference) or a
+    scratch buffer: a new piece of state cannot be left out of the rollback unnoticed."""
+    envs = gym.make_vec("FourArm-v0", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode=mode,
+                        n_particles=40, n_probes=2)
+    engine = envs.unwrapped.engine
+    owners = {"engine": (engine, set(engine.ROW_STATE) | {"_measure", "_obs", "_floored_std"}),
+              "belief": (engine.belief, set(engine.belief.STATE) | {"particles", "_likelihood"})}
+    before = {(who, name): value.copy() for who, (obj, _) in owners.items() for name, value in vars(obj).items()
+              if isinstance(value, np.ndarray)}
+    envs.reset(seed=0)
+    for _ in range(5):  # episodes end and restart
+        envs.step(np.zeros((3, 3)))
+    written = {key for key, value in before.items() if not np.array_equal(getattr(owners[key[0]][0], key[1]), value)}
+    assert written, "nothing changed: the check would be empty"
+    assert {(who, name) for who, name in written if name not in owners[who][1]} == set()
