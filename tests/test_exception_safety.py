@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 import interferometer_gym  # noqa: F401  (registers the ids)
 from interferometer_gym.devices import Device, IdealDevice
-from interferometer_gym.envs.engine import runs_outside_code
+from interferometer_gym.envs.engine import EstimationEngine, runs_outside_code
 from interferometer_gym.envs.variants import UPDATE_BUILDERS
 from interferometer_gym.likelihoods import LikelihoodProxy, ModelLikelihood, inverse_cdf, row_uniforms
 from interferometer_gym.physics import MachZehnder
@@ -250,3 +250,32 @@ def test_every_array_a_call_writes_is_saved_by_a_checkpoint(mode):
     written = {key for key, value in before.items() if not np.array_equal(getattr(owners[key[0]][0], key[1]), value)}
     assert written, "nothing changed: the check would be empty"
     assert {(who, name) for who, name in written if name not in owners[who][1]} == set()
+
+
+@pytest.mark.parametrize("num_envs", [None, 3])
+def test_an_interrupted_compiled_step_asks_for_a_reset(num_envs, monkeypatch):
+    """A step of the package's own code takes no snapshot; cut short after it changed the env (an interrupt
+    arriving as the compiled update returns), the env refuses to step before a reset, and the reset is a clean
+    one."""
+    kwargs = {"n_particles": 40, "n_probes": 4}
+    env = gym.make("FourArm-v0", **kwargs) if num_envs is None else \
+        gym.make_vec("FourArm-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    assert not env.unwrapped.engine.snapshot_steps
+    env.reset(seed=5)
+    action = np.zeros(3 if num_envs is None else (num_envs, 3))
+    step = EstimationEngine.step
+
+    def interrupted(self, *args, **kwargs):
+        step(self, *args, **kwargs)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(EstimationEngine, "step", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            env.step(action)
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(action)
+    fresh = gym.make("FourArm-v0", **kwargs) if num_envs is None else \
+        gym.make_vec("FourArm-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+    assert_same(env.reset(seed=6), fresh.reset(seed=6))
+    assert_same(env.step(action), fresh.step(action))

@@ -52,7 +52,8 @@ class _Atomic:
     """``with _Atomic(env, rngs):``: when the block raises, the env (its attributes ``env.CALL_STATE``), its engine
     and the generators ``rngs`` are put back as they were before it, and the exception propagates; otherwise the
     block's changes stay. ``snapshot=False`` saves nothing (a step of the package's own code, which raises nothing
-    once the inputs are checked: ``engine.snapshot_steps``, docs/design.md §6.5)."""
+    once the inputs are checked: ``engine.snapshot_steps``, docs/design.md §6.5); should such a step still be cut
+    short (an interrupt, ``MemoryError``), the env refuses to step again before a reset (``env.cut_short()``)."""
 
     __slots__ = ("env", "saved")
 
@@ -67,6 +68,8 @@ class _Atomic:
 
     def __exit__(self, exc_type: Any, exc: Any, traceback: Any) -> None:
         if self.saved is None:
+            if exc_type is not None:
+                self.env.cut_short()
             return
         if exc_type is None:
             self.env.engine.commit()
@@ -261,6 +264,10 @@ class InterferometerEnv(_Spaces, gym.Env):
     #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
     CALL_STATE: ClassVar[tuple[str, ...]] = ("_np_random", "_np_random_seed", "_needs_reset")
 
+    def cut_short(self) -> None:
+        """After a step that raised half done (nothing to restore): refuse to step before a reset."""
+        self._needs_reset = True
+
     def _init_single(self, family: Family, episode: dict[str, Any], variant_kwargs: dict[str, Any]) -> None:
         self._setup(1, episode, family, variant_kwargs)
         self.observation_space = self._single_observation_space
@@ -383,6 +390,10 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
     CALL_STATE: ClassVar[tuple[str, ...]] = ("rngs", "_finished", "_started")
+
+    def cut_short(self) -> None:
+        """After a step that raised half done (nothing to restore): refuse to step before a reset of every env."""
+        self._started = False
 
     def _init_vector(self, num_envs: int, autoreset_mode: Any, family: Family, episode: dict[str, Any],
                      variant_kwargs: dict[str, Any]) -> None:
