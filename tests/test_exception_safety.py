@@ -8,6 +8,7 @@ autoreset mode.
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 from unittest import mock
 
@@ -21,6 +22,7 @@ import interferometer_gym  # noqa: F401  (registers the ids)
 from interferometer_gym.devices import Device, IdealDevice
 from interferometer_gym.envs.engine import EstimationEngine, runs_outside_code
 from interferometer_gym.envs.variants import UPDATE_BUILDERS
+from interferometer_gym.learned.surrogate import SurrogateLikelihood
 from interferometer_gym.likelihoods import LikelihoodProxy, ModelLikelihood, inverse_cdf, row_uniforms
 from interferometer_gym.physics import MachZehnder
 from interferometer_gym.variant import Variant
@@ -217,17 +219,24 @@ def test_a_failed_seeded_reset_keeps_the_generators(num_envs):
 
 
 def test_only_steps_that_run_outside_code_take_a_snapshot():
-    """The package's compiled steps save nothing; a user model, device or subclass of a shipped class makes the
-    engine snapshot every step."""
+    """The package's compiled steps save nothing; a user model, device or subclass of a shipped class, given or
+    held by one of ours, makes the engine snapshot every step."""
     class MyMZ(MachZehnder):
         pass
 
     assert not gym.make("FourArm-v0").unwrapped.engine.snapshot_steps
     assert not gym.make("MZ-v0", device="imperfect", update="device").unwrapped.engine.snapshot_steps
     assert not gym.make("Interferometer-v0", model=MachZehnder(), **BOX).unwrapped.engine.snapshot_steps
+    class MySurrogate(SurrogateLikelihood):
+        pass
+
+    mine = copy.copy(gym.make("MZ-v0", update="surrogate").unwrapped.variant.proxy.surrogate)
+    mine.__class__ = MySurrogate
+    assert not gym.make("MZ-v0", update="surrogate").unwrapped.engine.snapshot_steps
     for env in (gym.make("Interferometer-v0", model=MyMZ(), **BOX),
                 gym.make("MZ-v0", device=IdealDevice(MyMZ())),
-                gym.make("MZ-v0", device=FlakyDevice(Fuse()), update="device")):
+                gym.make("MZ-v0", device=FlakyDevice(Fuse()), update="device"),
+                gym.make("MZ-v0", update="surrogate", update_options={"surrogate": mine})):  # held by the table
         assert env.unwrapped.engine.snapshot_steps
         assert runs_outside_code(env.unwrapped.variant)
 

@@ -14,10 +14,7 @@ import numba
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
-from ..devices import Device
 from ..families import Family
-from ..likelihoods import LikelihoodProxy
-from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_float, check_int, check_positive_int
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls
@@ -238,16 +235,27 @@ def _float32_within(values, low, high, out):  # pragma: no cover
             out[b, i] = v
 
 
+def _from_package(cls: type) -> bool:
+    return cls.__module__.split(".")[0] == __name__.split(".")[0]
+
+
 def runs_outside_code(variant: Variant) -> bool:
-    """Whether a step of ``variant`` may run code from outside this package: a user's model, device or likelihood
-    proxy (a class of the user's, or a subclass of one of ours), given or wrapped by one of ours (its ``model``,
-    ``device`` or ``likelihood``). Such code may raise once a step has begun; the package's own raises nothing
-    once the env has checked its inputs (docs/design.md §6.5)."""
-    parts = [variant.family.ideal_model(), variant.device, variant.proxy]
-    parts += [getattr(part, name, None) for part in parts for name in ("model", "device", "likelihood")]
-    package = __name__.split(".")[0]
-    return any(type(part).__module__.split(".")[0] != package for part in parts
-               if isinstance(part, (InterferometerModel, Device, LikelihoodProxy)))
+    """Whether a step of ``variant`` may run code from outside this package: a model, device or likelihood proxy
+    of a class defined elsewhere (a user's, or a user's subclass of one of ours), or an object of ours holding one
+    (a device's model, a proxy's network, ...: the attributes of our objects are searched, through every object
+    that is an instance of a class of ours). Such code may raise once a step has begun; the package's own code
+    raises nothing once the env has checked its inputs (docs/design.md §6.5)."""
+    todo, seen = [variant.family.ideal_model(), variant.device, variant.proxy], set()
+    while todo:
+        part = todo.pop()
+        if id(part) in seen:
+            continue
+        seen.add(id(part))
+        if not _from_package(type(part)):
+            return True
+        todo += [value for value in getattr(part, "__dict__", {}).values()
+                 if any(_from_package(cls) for cls in type(value).__mro__)]
+    return False
 
 
 def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
