@@ -293,9 +293,10 @@ class InterferometerEnv(_Spaces, gym.Env):
         action = check_array("action", action, finite=False)  # finiteness and range: engine.controls_from_actions
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        controls = self.engine.controls_from_actions(action[None])  # validate before touching any state
         rngs = [self.np_random]
         with _Atomic(self, rngs, self.engine.snapshot_steps):
-            rewards, terminated = self.engine.step(action[None], rngs)
+            rewards, terminated = self.engine.step(controls, rngs, validated=True)
             self._needs_reset = bool(terminated[0])
             return (self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False,
                     self.engine.row_info(0))
