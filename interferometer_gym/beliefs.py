@@ -15,6 +15,8 @@ NN posterior, frequencies, surrogate) uses the same filter.
   takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so particles never
   leave it and nothing is clipped. A compiled kernel does this per row with that env's own
   generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Checkpoints**: :meth:`ParticleFilter.checkpoint` / ``rollback`` / ``commit`` let the env engine undo an
+  update or a reset whose call raised (docs/design.md §6.5).
 """
 
 from __future__ import annotations
@@ -360,6 +362,9 @@ class ParticleFilter:
         #: the lab loop's log evidence reads them (docs/design.md §15).
         self.last_likelihood: np.ndarray | None = None
         self._all_rows = np.ones(self.n_envs, dtype=bool)
+        # what a checkpoint saved (see checkpoint); None when none is open
+        self._saved: tuple[Any, ...] | None = None
+        self._moved: list[tuple[np.ndarray, np.ndarray]] | None = None
 
     def view(self, family: Any) -> BeliefView:
         """A read-only :class:`BeliefView` of the clouds (``family``: the env's box and control range)."""
@@ -380,9 +385,43 @@ class ParticleFilter:
             raise ValueError(
                 f"particles must have shape {(idx.size, self.n_particles, self.n_phases)}, got {particles.shape}"
             )
+        self._before_move(idx)
         self.particles[idx] = particles
         self.weights[idx] = 1.0 / self.n_particles
         self._refresh(idx)
+
+    # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
+    #: The arrays that :meth:`update` and :meth:`reset` write in place for every row (a :meth:`checkpoint` saves them;
+    #: the particles it saves row by row, as they move).
+    STATE = ("weights", "mean", "covariance", "ess")
+
+    def checkpoint(self) -> None:
+        """Remember what :meth:`update` and :meth:`reset` change, so that :meth:`rollback` restores it exactly: the
+        weights, moments and ESS now, and the particles of each row before it moves (a reset, resampling)."""
+        self._saved = ([getattr(self, name).copy() for name in self.STATE], self._prepared)
+        self._moved = []
+
+    def rollback(self) -> None:
+        """Put back the state of the last :meth:`checkpoint` (in the same arrays, so views stay valid; the proxy
+        prepares the restored rows again) and close it."""
+        (arrays, prepared), moved = self._saved, self._moved
+        self.commit()
+        for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
+            self.particles[rows] = particles
+        for name, then in zip(self.STATE, arrays, strict=True):
+            np.copyto(getattr(self, name), then)
+        self._prepared = prepared
+        if moved:
+            rows = np.unique(np.concatenate([rows for rows, _ in moved]))
+            self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, rows)
+
+    def commit(self) -> None:
+        """Close the last :meth:`checkpoint`, keeping the state as it is."""
+        self._saved = self._moved = None
+
+    def _before_move(self, rows: np.ndarray) -> None:
+        if self._moved is not None:
+            self._moved.append((rows, self.particles[rows]))
 
     def _refresh(self, idx: np.ndarray) -> None:
         self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
@@ -419,7 +458,9 @@ class ParticleFilter:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
             if degenerate:
-                self._liu_west(np.flatnonzero(active & (self.ess < min_ess)), rngs)
+                rows = np.flatnonzero(active & (self.ess < min_ess))
+                self._before_move(rows)
+                self._liu_west(rows, rngs)
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
