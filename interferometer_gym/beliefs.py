@@ -9,12 +9,16 @@ NN posterior, frequencies, surrogate) uses the same filter.
 - **Fallback.** When an outcome has zero (or non-finite) likelihood at every particle of a row, the
   Bayes update is undefined; that row ignores the outcome, keeps its weights and reports ``True`` in
   the array returned by :meth:`ParticleFilter.update` (the envs put it in ``info["belief_fallback"]``).
-- **Resampling** (optional, Liu-West with ``a = 0.98`` when ``ESS < M / 2``): multinomial resampling,
-  then each particle moves to ``a x + (1 - a) mean + sqrt(1 - a^2) L z`` with ``L L^T`` the weighted
-  covariance. A move that leaves the box is redrawn up to ``max_redraws`` times, then the particle
-  takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so particles never
-  leave it and nothing is clipped. A compiled kernel does this per row with that env's own
-  generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Resampling** (optional, when ``ESS < M / 2``; :data:`RESAMPLERS`): ``"liu_west"`` draws ancestors by
+  multinomial resampling and ends with uniform weights; ``"soft_liu_west"`` draws them by systematic
+  resampling from ``q = w / 2 + 1 / (2 M)`` and keeps the importance weights ``w / q`` (normalised).
+  Then each particle moves to ``a x + (1 - a) mean + sqrt(1 - a^2) L z`` (Liu-West, ``a = 0.98``) with
+  ``L L^T`` the weighted covariance. A move that leaves the box is redrawn up to ``max_redraws`` times,
+  then the particle takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so
+  particles never leave it and nothing is clipped. A compiled kernel does this per row with that env's
+  own generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Evidence.** :attr:`ParticleFilter.log_evidence` holds each row's ``log sum_m w_m P(d | theta_m)`` of its
+  last update, the log predictive probability of the outcome (QInfer's normalisation record).
 """
 
 from __future__ import annotations
@@ -28,7 +32,29 @@ import numpy as np
 
 from .likelihoods import LikelihoodProxy, checked_probe, use_parallel
 
-__all__ = ["BeliefView", "ParticleFilter", "grid_particles", "read_only", "uniform_particles"]
+__all__ = ["RESAMPLERS", "SOFT_MIX", "BeliefView", "ParticleFilter", "check_resample", "grid_particles", "read_only",
+           "uniform_particles"]
+
+#: The uniform's share in the soft draw ``q = (1 - SOFT_MIX) w + SOFT_MIX / M`` (docs/design.md §5.2): each particle
+#: has at least ``SOFT_MIX = 1/2`` an expected copy, so a minority mode (often the truth's) is not wiped out by one
+#: unlucky draw, and the kept weights ``w / q`` lie in ``[0, 1 / (1 - SOFT_MIX)] = [0, 2]`` (mean 1 under ``q``),
+#: so no survivor weighs over twice the average and the ESS right after resampling is about ``M / 2`` or more.
+SOFT_MIX = 0.5
+#: Resamplers by the name ``resample=`` takes: the uniform's share of the soft draw, or None for multinomial.
+RESAMPLERS: dict[str, float | None] = {"liu_west": None, "soft_liu_west": SOFT_MIX}
+
+
+def check_resample(value: Any) -> str | None:
+    """The resampler a ``resample`` argument names: a name from :data:`RESAMPLERS`, ``True`` (``"liu_west"``,
+    the meaning it always had) or ``False`` (None: no resampling); anything else raises naming ``resample``."""
+    if isinstance(value, (bool, np.bool_)):
+        return "liu_west" if value else None
+    if not isinstance(value, str):
+        raise TypeError(f"resample must be True, False or one of {sorted(RESAMPLERS)}, got {value!r} "
+                        f"({type(value).__name__})")
+    if value not in RESAMPLERS:
+        raise ValueError(f"unknown resample {value!r}; valid: {sorted(RESAMPLERS)}, True or False")
+    return value
 
 
 @numba.njit(cache=True, inline="always")
@@ -96,7 +122,9 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
-    """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS).
+    """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS, log evidence).
+
+    The log evidence is ``log sum_m w_m likelihood_m`` (the normaliser), ``-inf`` for a fallback row.
 
     For three phases the new weights, their squares and the mean accumulate in one loop (independent
     sums, each in particle order as in :func:`_row_moments`: the same numbers, fewer passes).
@@ -119,34 +147,37 @@ def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
             m2 += w[m] * x[m, 2]
         mean[0], mean[1], mean[2] = m0, m1, m2
         _covariance3(w, x, m0, m1, m2, cov)
-        return fallback, 1.0 / sq
+        return fallback, 1.0 / sq, -np.inf if fallback else np.log(total)
     for m in range(n_particles):
         if not fallback:
             w[m] = w[m] * likelihood[m] * inv
         sq += w[m] * w[m]
     _row_moments(w, x, mean, cov)
-    return fallback, 1.0 / sq
+    return fallback, 1.0 / sq, -np.inf if fallback else np.log(total)
 
 
 # Serial and threaded loops over rows around the same row function (see likelihoods.use_parallel); both
 # return how many active rows end with an ESS under ``min_ess`` (the rows to resample, if any).
 @numba.njit(cache=True)
-def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, active, min_ess):  # pragma: no cover
+def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
+                         min_ess):  # pragma: no cover
     degenerate = 0
     for b in range(weights.shape[0]):
         if active[b]:
-            fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
+            fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
+                                                                     mean[b], cov[b])
             degenerate += ess[b] < min_ess
     return degenerate
 
 
 @numba.njit(parallel=True, cache=True)
-def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, active,
+def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
                            min_ess):  # pragma: no cover
     degenerate = 0
     for b in numba.prange(weights.shape[0]):
         if active[b]:
-            fallback[b], ess[b] = _row_bayes_update(weights[b], likelihood[b], particles[b], mean[b], cov[b])
+            fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
+                                                                     mean[b], cov[b])
             degenerate += ess[b] < min_ess
     return degenerate
 
@@ -162,38 +193,31 @@ def _moments(weights, particles, rows, mean, cov, ess):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws):  # pragma: no cover
-    """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
-    from the row's own generator ``rng`` in a fixed order: ``M + 1`` exponentials, ``M x k`` normals for
-    the moves, then ``k`` normals per redraw of a particle that left the box, round by round in particle
-    order (numba's generator methods: NumPy's algorithms on the same bit generator, the same numbers).
-
-    The square root ``L`` of the covariance comes from its eigendecomposition (LAPACK's ``syevd``, as
-    ``np.linalg.eigh``), robust to a singular cloud. Multinomial resampling in O(M): ``M`` sorted uniforms
-    from the normalised partial sums of the ``M + 1`` exponentials (the order statistics of ``M``
-    uniforms), merged with the weights' CDF. Each particle moves to ``centre + sqrt(1 - a^2) L z`` with
-    ``centre = a x + (1 - a) mean``; a move that left the box is redrawn up to ``max_redraws`` times, then
-    takes ``centre``. Every ancestor is read before a particle is written. The weights end uniform
-    (docs/design.md §5.2).
-    """
-    n_particles, k = x.shape
+def _covariance_root(cov):  # pragma: no cover
+    """A square root ``L`` (``L L^T = cov``) from the eigendecomposition (LAPACK's ``syevd``, as
+    ``np.linalg.eigh``), robust to a singular cloud: negative rounding-noise eigenvalues count as 0."""
+    k = cov.shape[0]
     evals, evecs = np.linalg.eigh(cov)
     root = np.empty((k, k))
     for j in range(k):
         std = np.sqrt(evals[j] if evals[j] > 0.0 else 0.0)
         for r in range(k):
             root[r, j] = evecs[r, j] * std
-    spacings, normals = np.empty(n_particles + 1), np.empty((n_particles, k))
+    return root
+
+
+@numba.njit(cache=True)
+def _multinomial_ancestors(rng, w, ancestor):  # pragma: no cover
+    """Multinomial resampling in O(M) (``"liu_west"``): ``M`` sorted uniforms from the normalised partial sums of
+    ``M + 1`` exponentials (the order statistics of ``M`` uniforms), merged with the weights' CDF."""
+    n_particles = w.shape[0]
+    spacings = np.empty(n_particles + 1)
     for m in range(n_particles + 1):
         spacings[m] = rng.standard_exponential()
-    for m in range(n_particles):
-        for j in range(k):
-            normals[m, j] = rng.standard_normal()
     scale = 1.0 / np.sum(spacings)
     total_weight = 0.0  # summed in the same order as the CDF below
     for m in range(n_particles):
         total_weight += w[m]
-    ancestor = np.empty(n_particles, dtype=np.int64)
     cdf, pick, u = w[0], 0, 0.0
     for m in range(n_particles):
         u += spacings[m] * scale
@@ -202,6 +226,63 @@ def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws):  # pragma: n
             pick += 1
             cdf += w[pick]
         ancestor[m] = pick
+
+
+@numba.njit(cache=True)
+def _soft_systematic_ancestors(rng, w, mix, ancestor, kept):  # pragma: no cover
+    """Soft systematic resampling (``"soft_liu_west"``, docs/design.md §5.2): ancestors drawn by systematic
+    resampling (one uniform ``u``, points ``(m + u) / M``) from ``q = (1 - mix) w / sum(w) + mix / M``; the drawn
+    particles keep the weights ``kept[m] = w / q`` of their ancestors, normalised (importance weights of a draw
+    from ``q``, so the weighted cloud still represents the posterior)."""
+    n_particles = w.shape[0]
+    total_weight = 0.0
+    for m in range(n_particles):
+        total_weight += w[m]
+    share, floor = (1.0 - mix) / total_weight, mix / n_particles
+    u = rng.random()
+    q_pick = share * w[0] + floor
+    cdf, pick, total_kept = q_pick, 0, 0.0
+    for m in range(n_particles):
+        point = (m + u) / n_particles
+        while cdf <= point and pick < n_particles - 1:
+            pick += 1
+            q_pick = share * w[pick] + floor
+            cdf += q_pick
+        ancestor[m] = pick
+        kept[m] = share * w[pick] / q_pick
+        total_kept += kept[m]
+    for m in range(n_particles):
+        kept[m] /= total_kept
+
+
+@numba.njit(cache=True)
+def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws, soft_mix):  # pragma: no cover
+    """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
+    from the row's own generator ``rng`` in a fixed order: the resampler's draws (``soft_mix < 0``:
+    multinomial, ``M + 1`` exponentials, :func:`_multinomial_ancestors`; else soft systematic with that mix,
+    one uniform, :func:`_soft_systematic_ancestors`), ``M x k`` normals for the moves, then ``k`` normals per
+    redraw of a particle that left the box, round by round in particle order (numba's generator methods:
+    NumPy's algorithms on the same bit generator, the same numbers).
+
+    Each particle moves to ``centre + sqrt(1 - a^2) L z`` with ``centre = a x + (1 - a) mean`` and ``L`` the
+    root of the weighted covariance (:func:`_covariance_root`); a move that left the box is redrawn up to
+    ``max_redraws`` times, then takes ``centre``. Every ancestor is read before a particle is written. The
+    weights end uniform (multinomial) or the kept importance weights (soft) (docs/design.md §5.2).
+    """
+    n_particles, k = x.shape
+    root = _covariance_root(cov)
+    ancestor = np.empty(n_particles, dtype=np.int64)
+    kept = np.empty(n_particles)
+    if soft_mix < 0.0:
+        _multinomial_ancestors(rng, w, ancestor)
+        for m in range(n_particles):
+            kept[m] = 1.0 / n_particles
+    else:
+        _soft_systematic_ancestors(rng, w, soft_mix, ancestor, kept)
+    normals = np.empty((n_particles, k))
+    for m in range(n_particles):
+        for j in range(k):
+            normals[m, j] = rng.standard_normal()
     shrunk_mean = np.empty(k)
     for j in range(k):
         shrunk_mean[j] = (1.0 - a) * mean[j]
@@ -223,7 +304,7 @@ def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws):  # pragma: n
         for j in range(k):
             x[todo[n], j] = centre[todo[n], j]
     for m in range(n_particles):
-        w[m] = 1.0 / n_particles
+        w[m] = kept[m]
 
 
 @numba.njit(cache=True, inline="always")
@@ -318,7 +399,8 @@ class ParticleFilter:
         low, high: the estimation box, shape ``(k,)``.
         n_envs: batch size ``B``.
         n_particles: particles per env ``M``.
-        resample: Liu-West resampling on or off (off for fixed grids).
+        resample: the resampler (:func:`check_resample`): a name from :data:`RESAMPLERS`, ``True``
+            (``"liu_west"``), or ``False`` or None (off, for fixed grids).
         liu_west_a: Liu-West shrinkage ``a``.
         resample_threshold: resample when ``ESS < resample_threshold * M``.
         max_redraws: redraws of a move that left the box (see the module docstring).
@@ -331,7 +413,7 @@ class ParticleFilter:
         high: Sequence[float],
         n_envs: int,
         n_particles: int,
-        resample: bool = True,
+        resample: bool | str | None = True,
         liu_west_a: float = 0.98,
         resample_threshold: float = 0.5,
         max_redraws: int = 10,
@@ -345,7 +427,9 @@ class ParticleFilter:
         if not 0.0 <= resample_threshold <= 1.0:
             raise ValueError(f"resample_threshold must lie in [0, 1], got {resample_threshold}")
         self.n_envs, self.n_particles = int(n_envs), int(n_particles)
-        self.resample, self.liu_west_a = bool(resample), float(liu_west_a)
+        #: The resampler's name (:data:`RESAMPLERS`), or None: no resampling.
+        self.resample = None if resample is None else check_resample(resample)
+        self.liu_west_a = float(liu_west_a)
         self.resample_threshold, self.max_redraws = float(resample_threshold), int(max_redraws)
         k = self.n_phases
         self.particles = np.zeros((self.n_envs, self.n_particles, k))
@@ -353,6 +437,8 @@ class ParticleFilter:
         self.mean = np.zeros((self.n_envs, k))
         self.covariance = np.zeros((self.n_envs, k, k))
         self.ess = np.full(self.n_envs, float(self.n_particles))
+        #: Each row's log predictive probability of its last outcome (0.0 after a reset: no data yet).
+        self.log_evidence = np.zeros(self.n_envs)
         self._prepared = self.proxy.prepare(self.particles)
         # reused by every update: the likelihood buffer, every row active
         self._likelihood = np.empty((self.n_envs, self.n_particles))
@@ -379,6 +465,7 @@ class ParticleFilter:
             )
         self.particles[idx] = particles
         self.weights[idx] = 1.0 / self.n_particles
+        self.log_evidence[idx] = 0.0
         self._refresh(idx)
 
     def _refresh(self, idx: np.ndarray) -> None:
@@ -396,7 +483,8 @@ class ParticleFilter:
     ) -> np.ndarray:
         """Bayes-update every row with its outcome at ``theta = particles + controls``.
 
-        Returns the boolean fallback flags (rows whose outcome was ignored). With resampling on,
+        Returns the boolean fallback flags (rows whose outcome was ignored); each active row's
+        :attr:`log_evidence` becomes the log of its normaliser. With resampling on,
         rows whose ESS fell under the threshold are resampled with their own generator ``rngs[b]``.
         Rows where ``active`` is False are left untouched. ``controls`` and ``outcomes`` are checked
         (:func:`~.likelihoods.checked_probe`) unless ``checked`` says they already are (the env engine's
@@ -410,7 +498,7 @@ class ParticleFilter:
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
         min_ess = self.resample_threshold * self.n_particles
         degenerate = kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback,
-                            active, min_ess)
+                            self.log_evidence, active, min_ess)
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
@@ -419,9 +507,12 @@ class ParticleFilter:
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Liu-West resample-and-move of ``rows``, each in one compiled call drawing from its own generator
-        ``rngs[b]`` (:func:`_liu_west_row`), then the proxy's preparation and the moments of those rows."""
+        """Liu-West resample-and-move of ``rows`` with :attr:`resample`'s draw, each in one compiled call drawing
+        from its own generator ``rngs[b]`` (:func:`_liu_west_row`), then the proxy's preparation and the moments
+        of those rows."""
+        mix = RESAMPLERS[self.resample]
+        soft_mix = -1.0 if mix is None else mix
         for b in rows:
             _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], self.covariance[b],
-                          self.liu_west_a, self.low, self.high, self.max_redraws)
+                          self.liu_west_a, self.low, self.high, self.max_redraws, soft_mix)
         self._refresh(rows)

@@ -269,3 +269,94 @@ def test_update_checks_what_it_is_not_told_is_checked():
         pf.update(np.zeros((2, 3)), np.array([0, model.n_outcomes]))
     with pytest.raises(ValueError, match="controls must have shape"):
         pf.update(np.zeros((3, 3)), np.array([0, 1]))
+
+
+# -- the robust resampler (soft systematic Liu-West) and the log evidence ---------------------------------
+def test_soft_resampling_draws_ancestors_systematically_from_q_and_keeps_w_over_q():
+    """With ``a = 1`` the move is the identity, so the particles are their ancestors: those of systematic
+    resampling from ``q = w / 2 + 1 / (2 M)`` with the row's first uniform, weighted ``w / q`` (normalised)."""
+    model, n_particles = MachZehnder(0.9), 200
+    rng = np.random.default_rng(3)
+    particles = uniform_particles(rng, [0.0], [2 * np.pi], n_particles)
+    pf = ParticleFilter(ModelLikelihood(model), [0.0], [2 * np.pi], 1, n_particles, resample="soft_liu_west",
+                        liu_west_a=1.0, resample_threshold=1.0)  # resample at every update
+    pf.reset([0], particles[None])
+    for step, (control, outcome) in enumerate([(0.3, 0), (-1.2, 1), (2.0, 0), (0.7, 0)]):
+        before = copy.deepcopy(pf)
+        before.resample = None
+        before.update(np.array([[control]]), np.array([outcome]))
+        pf.update(np.array([[control]]), np.array([outcome]), [np.random.default_rng(100 + step)])
+        w = before.weights[0]
+        q = 0.5 * w / w.sum() + 0.5 / n_particles
+        points = (np.arange(n_particles) + np.random.default_rng(100 + step).random()) / n_particles
+        ancestors = np.minimum(np.searchsorted(np.cumsum(q), points, side="right"), n_particles - 1)
+        kept = w[ancestors] / q[ancestors]
+        np.testing.assert_array_equal(pf.particles[0], before.particles[0][ancestors])
+        np.testing.assert_allclose(pf.weights[0], kept / kept.sum(), rtol=1e-12)
+        assert len(np.unique(ancestors)) > n_particles / 2  # soft: many more survivors than multinomial would keep
+
+
+@pytest.mark.parametrize("resample", ["soft_liu_west", "liu_west"])
+def test_resampling_filter_keeps_the_exact_grid_posterior(resample, draw_observations):
+    """MZ (V = 0.9) on [0, pi], 60 random probes: the resampling 1000-particle filter's posterior mean and
+    variance match the exact posterior on a 4096-point grid (the kept weights of the soft draw are what keep
+    it: uniform weights after drawing from q would leave half the prior's spread in the cloud)."""
+    model, n_envs, n_particles = MachZehnder(0.9), 4, 1000
+    low, high = np.array([0.0]), np.array([np.pi])
+    rng = np.random.default_rng(8)
+    truths = 0.5 + 2.0 * rng.random((n_envs, 1))
+    controls, outcomes = draw_observations(model, truths, 60, rng)
+    pf = ParticleFilter(ModelLikelihood(model), low, high, n_envs, n_particles, resample=resample)
+    pf.reset(range(n_envs), np.stack([uniform_particles(rng, low, high, n_particles) for _ in range(n_envs)]))
+    rngs = [np.random.default_rng(50 + b) for b in range(n_envs)]
+    resampled = 0
+    for t in range(len(outcomes)):
+        positions = pf.particles.copy()
+        pf.update(controls[t], outcomes[t], rngs)
+        resampled += int(np.any(pf.particles != positions, axis=(1, 2)).sum())  # only a resampling moves particles
+    assert resampled >= 2 * n_envs
+    grid = grid_particles(low, high, 4096)
+    for b in range(n_envs):
+        exact_mean, exact_cov = weighted_moments(brute_force_posterior(model, grid, controls[:, b], outcomes[:, b]),
+                                                 grid)
+        sd = np.sqrt(exact_cov[0, 0])
+        assert abs(pf.mean[b, 0] - exact_mean[0]) < 0.15 * sd
+        assert 0.75 < pf.covariance[b, 0, 0] / exact_cov[0, 0] < 1.33
+
+
+def test_log_evidence_is_the_log_normaliser_and_sums_to_the_marginal_likelihood(draw_observations):
+    """Fixed particles (no resampling): each step's log evidence is ``log sum_m w_m P(d | x_m + c)`` with the
+    weights before the step, and their sum the log of the prior-averaged likelihood of the whole history."""
+    model = FourArmInterferometer()
+    low, high = box_of(model)
+    rng = np.random.default_rng(4)
+    particles = uniform_particles(rng, low, high, 7)
+    controls, outcomes = draw_observations(model, uniform_particles(rng, low, high, 1), 12, rng)
+    pf = ParticleFilter(ModelLikelihood(model), low, high, 1, 7, resample=False)
+    pf.reset([0], particles[None])
+    np.testing.assert_array_equal(pf.log_evidence, [0.0])  # no data yet
+    steps = []
+    for c, d in zip(controls, outcomes, strict=True):
+        weights = pf.weights[0].copy()
+        pf.update(c, d)
+        normaliser = weights @ model.probabilities(particles + c[0])[:, d[0]]
+        np.testing.assert_allclose(pf.log_evidence[0], np.log(normaliser), rtol=1e-12)
+        steps.append(pf.log_evidence[0])
+    likelihoods = np.prod(model.probabilities(particles[None] + controls[:, 0, None])[np.arange(12), :, outcomes[:, 0]],
+                          axis=0)
+    np.testing.assert_allclose(np.sum(steps), np.log(likelihoods.mean()), rtol=1e-10)
+
+
+def test_a_fallback_row_reports_minus_infinite_log_evidence():
+    pf = ParticleFilter(ModelLikelihood(MachZehnder(1.0)), [0.0], [2 * np.pi], n_envs=2, n_particles=2, resample=False)
+    pf.reset([0, 1], np.array([[[0.0], [2 * np.pi]], [[1.0], [2.0]]]))
+    fallback = pf.update(np.zeros((2, 1)), np.array([1, 1]))  # outcome 1 at theta = 0 is impossible (V = 1)
+    assert fallback.tolist() == [True, False]
+    assert pf.log_evidence[0] == -np.inf and np.isfinite(pf.log_evidence[1])
+
+
+@pytest.mark.parametrize("value, error", [("soft", ValueError), ("False", ValueError), (1, TypeError),
+                                          (0.5, TypeError)])
+def test_bad_resampler_names_the_argument(value, error):
+    with pytest.raises(error, match="resample"):
+        ParticleFilter(ModelLikelihood(MachZehnder()), [0.0], [1.0], 1, 4, resample=value)

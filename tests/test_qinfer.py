@@ -99,14 +99,19 @@ def test_native_filter_equals_smc_updater(ideal_model, draw_observations):
     pf = ParticleFilter(ModelLikelihood(ideal_model), low, high, n_envs, n_particles, resample=False)
     pf.reset(range(n_envs), particles)
     updaters = [qinfer_updater(qmodel, particles[b]) for b in range(n_envs)]
+    log_evidence = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", qinfer.ApproximationWarning)  # "small n_ess" notes; no resampling here
         for c, d in zip(controls, outcomes, strict=True):
             pf.update(c, d)
+            log_evidence.append(pf.log_evidence.copy())
             for b, updater in enumerate(updaters):
                 updater.update(int(d[b]), qmodel.expparams(c[b]))
     for b, updater in enumerate(updaters):
         assert updater.resample_count == 0
+        # info["log_evidence"]: the log of QInfer's normalisation record, step by step
+        np.testing.assert_allclose(np.array(log_evidence)[:, b], np.log(np.ravel(updater.normalization_record)),
+                                   rtol=1e-10)
         np.testing.assert_array_equal(updater.particle_locations, particles[b])
         np.testing.assert_allclose(pf.weights[b], updater.particle_weights, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(pf.mean[b], updater.est_mean(), rtol=1e-9, atol=1e-12)
