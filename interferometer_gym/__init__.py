@@ -2,24 +2,31 @@
 
 Importing the package registers ``Interferometer-v0`` (any :class:`~interferometer_gym.physics.InterferometerModel`)
 and the presets of the family table, ``MZ-v0`` and ``FourArm-v0`` (``gymnasium.make("interferometer_gym:FourArm-v0")``
-imports it for you).
+imports it for you), each also at the later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
+filter, is the id to benchmark on; v0 is the paper's).
 """
 
 from gymnasium.envs.registration import register, registry
 
-from .families import FAMILY_SPECS
+from .families import ENV_VERSIONS, FAMILY_SPECS, env_class_name, versioned_id
 
 __version__ = "0.1.0"
 
-#: The env ids of the shipped families (the presets); ``Interferometer-v0`` takes a user model.
+#: The env ids of the shipped families (the presets) at v0, the paper's; ``Interferometer-v0`` takes a user model.
 ENV_IDS = tuple(spec.env_id for spec in FAMILY_SPECS.values())
 #: The env id of the general env (any model).
 GENERAL_ENV_ID = "Interferometer-v0"
+#: The preset ids at every version (v0's first), e.g. for command-line choices.
+VERSIONED_ENV_IDS = tuple(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)
+#: The general env's id at every version.
+GENERAL_ENV_IDS = tuple(versioned_id("Interferometer", version) for version in ENV_VERSIONS)
 
-for _id, _cls in ((GENERAL_ENV_ID, "InterferometerEnv"), *((s.env_id, s.env_class) for s in FAMILY_SPECS.values())):
-    if _id not in registry:
-        register(
-            id=_id,
-            entry_point=f"interferometer_gym.envs:{_cls}",
-            vector_entry_point=f"interferometer_gym.envs:{_cls.removesuffix('Env')}VectorEnv",
-        )
+for _version in ENV_VERSIONS:
+    for _name in ("Interferometer", *FAMILY_SPECS):
+        _id, _cls = versioned_id(_name, _version), env_class_name(_name, _version)
+        if _id not in registry:
+            register(
+                id=_id,
+                entry_point=f"interferometer_gym.envs:{_cls}",
+                vector_entry_point=f"interferometer_gym.envs:{_cls.removesuffix('Env')}VectorEnv",
+            )

@@ -48,7 +48,7 @@ from gymnasium.envs.registration import load_env_creator
 
 from . import __version__
 from .distributed import check_backend
-from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, bare_env_id, family_of_env
+from .families import CORE_MARGIN, EVALUATION_SEED, FAMILY_SPECS, Family, bare_env_id, family_of_env, unversioned_id
 from .files import check_output
 from .loading import read_json
 from .validation import (
@@ -506,14 +506,17 @@ def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> Non
     """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device, phase range
     or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes.
 
-    Env ids compare without the ``"interferometer_gym:"`` prefix. Keys missing from the metadata (or set to
+    Env ids compare without the ``"interferometer_gym:"`` prefix and without their version
+    (:func:`~.families.unversioned_id`: an agent of ``FourArm-v0`` acts on ``FourArm-v1``, whose spaces, physics
+    and kwargs are the same; only the filter's defaults differ). Keys missing from the metadata (or set to
     None) are not checked: such an agent claims no training variant. A mode missing from ``variant``
     (a description without modes) is not checked either.
     """
     metadata = getattr(agent, "metadata", None) or {}
     recorded = dict(metadata)
-    if isinstance(recorded.get("env_id"), str):
-        recorded["env_id"] = bare_env_id(recorded["env_id"])
+    if isinstance(recorded.get("env_id"), str):  # another version of the same env is that env
+        same = unversioned_id(recorded["env_id"]) == unversioned_id(env_id)
+        recorded["env_id"] = bare_env_id(env_id if same else recorded["env_id"])
     expected = {"env_id": bare_env_id(env_id), **{k: variant[k] for k in ("update", "device", "phase_range")},
                 **{k: variant[k] for k in ACTING_MODES if k in variant}}
     mismatches = [
@@ -626,7 +629,7 @@ RESULTS_SCHEMA: dict[str, Any] = {
     "additionalProperties": False,
     "properties": {
         "schema_version": {"const": SCHEMA_VERSION},
-        "env": {"enum": sorted(spec.env_id for spec in FAMILY_SPECS.values())},
+        "env": {"enum": sorted(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)},
         "variant": {
             "type": "object",
             "required": list(VARIANT_FIELDS),

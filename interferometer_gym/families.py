@@ -26,9 +26,11 @@ __all__ = [
     "CORE_MARGIN",
     "CUSTOM_RANGE",
     "ENV_ID_PREFIX",
+    "ENV_VERSIONS",
     "EVALUATION_SEED",
     "FAMILIES",
     "FAMILY_SPECS",
+    "EnvVersion",
     "Family",
     "FamilySpec",
     "PhaseRange",
@@ -36,8 +38,12 @@ __all__ = [
     "bound_of",
     "check_model",
     "custom_family",
+    "env_class_name",
+    "env_version",
     "family_of_env",
     "family_spec",
+    "unversioned_id",
+    "versioned_id",
 ]
 
 #: The seed boundary: evaluation episodes are seeded from here upwards, training stays below it.
@@ -76,6 +82,51 @@ def bound_of(model: InterferometerModel) -> float:
         raise NotImplementedError(f"{type(model).__name__} does not implement quantum_fisher_information(), so it "
                                   f"has no bound Tr F_Q^-1; implement it to get env.bound and the evaluation metrics")
     return float(f"{model.qcrb():.{BOUND_DIGITS}g}")
+
+
+@dataclass(frozen=True)
+class EnvVersion:
+    """What an env version changes (docs/design.md §6.2): every id exists at every version, with the same spaces,
+    physics and kwargs; a version differs only in these defaults (a change of behaviour is a new version)."""
+
+    #: The resampler ``resample=None`` picks for particles drawn from the prior (``interferometer_gym.beliefs``).
+    resample: str
+
+
+#: The env versions by number. v0: the paper's reproduction, frozen bit for bit (multinomial Liu-West);
+#: v1: the robust filter (soft systematic Liu-West, docs/design.md §5.2).
+ENV_VERSIONS: dict[int, EnvVersion] = {0: EnvVersion(resample="liu_west"), 1: EnvVersion(resample="soft_liu_west")}
+
+
+def versioned_id(name: str, version: int) -> str:
+    """The env id of ``name`` (``"FourArm"``, ``"Interferometer"``) at ``version``: ``"FourArm-v1"``."""
+    if version not in ENV_VERSIONS:
+        raise ValueError(f"unknown env version {version!r}; valid: {sorted(ENV_VERSIONS)}")
+    return f"{name}-v{version}"
+
+
+def env_class_name(name: str, version: int) -> str:
+    """The single-env class of ``name`` at ``version`` in ``interferometer_gym.envs``: ``FourArmEnv`` (v0),
+    ``FourArmV1Env``, ``InterferometerV1Env`` (the vector class ends in ``VectorEnv`` instead)."""
+    versioned_id(name, version)  # a known version
+    return f"{name}{'' if version == 0 else f'V{version}'}Env"
+
+
+def unversioned_id(env_id: str) -> str:
+    """An env id without its prefix and version: ``"interferometer_gym:FourArm-v1"`` -> ``"FourArm"`` (the versions of
+    an id share spaces, physics and kwargs, so an agent of one acts on every other); ``env_id`` itself
+    (bare) when it names no known version."""
+    bare = bare_env_id(env_id)
+    name, sep, version = bare.rpartition("-v")
+    return name if name and sep and version.isdigit() and int(version) in ENV_VERSIONS else bare
+
+
+def env_version(env_id: str) -> int:
+    """The version number of an env id (``"FourArm-v1"`` -> 1; a ``"interferometer_gym:"`` prefix is allowed)."""
+    bare = bare_env_id(env_id)
+    if unversioned_id(bare) == bare:
+        raise ValueError(f"env id {env_id!r} names no version of {sorted(ENV_VERSIONS)} (ids end in -v0, -v1, ...)")
+    return int(bare.rpartition("-v")[2])
 
 
 @dataclass(frozen=True)
@@ -149,9 +200,9 @@ class FamilySpec:
     control_high: float
 
     @property
-    def env_class(self) -> str:
-        """Name of the single-env class in ``interferometer_gym.envs`` (the vector class adds ``Vector``)."""
-        return f"{self.name}Env"
+    def env_ids(self) -> tuple[str, ...]:
+        """The family's env id at every version (:data:`ENV_VERSIONS`): ``("FourArm-v0", "FourArm-v1")``."""
+        return tuple(versioned_id(self.name, version) for version in ENV_VERSIONS)
 
     def at(self, phase_range: str | None = None) -> Family:
         """The family at ``phase_range`` (``None``: the default range)."""
@@ -204,13 +255,13 @@ def bare_env_id(env_id: str) -> str:
 
 
 def family_of_env(env_id: str) -> FamilySpec:
-    """The table record of a shipped env id (``"MZ-v0"``, ``"FourArm-v0"``;
+    """The table record of a shipped env id at any version (``"MZ-v0"``, ``"FourArm-v1"``;
     a ``"interferometer_gym:"`` prefix is allowed)."""
     bare = bare_env_id(env_id)
     for spec in FAMILY_SPECS.values():
-        if spec.env_id == bare:
+        if bare in spec.env_ids:
             return spec
-    raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(s.env_id for s in FAMILY_SPECS.values())}")
+    raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(i for s in FAMILY_SPECS.values() for i in s.env_ids)}")
 
 
 def _per_phase(name: str, value: Any, k: int) -> np.ndarray:

@@ -12,13 +12,16 @@ from typing import Any
 
 import numpy as np
 
-from .beliefs import grid_particles
+from .beliefs import check_resample, grid_particles
 from .devices import Device
-from .families import Family
+from .families import ENV_VERSIONS, Family
 from .likelihoods import LikelihoodProxy
-from .validation import check_bool, check_choice, check_int
+from .validation import check_choice, check_int
 
-__all__ = ["Variant", "grid_points_per_axis", "particle_layout"]
+__all__ = ["PARTICLES", "Variant", "default_resample", "grid_points_per_axis", "particle_layout"]
+
+#: The particle layouts ``particles=`` takes: drawn from the prior at reset, or a fixed grid of cell centres.
+PARTICLES = ("grid", "random")
 
 
 @dataclass
@@ -32,7 +35,7 @@ class Variant:
     proxy: LikelihoodProxy
     n_particles: int
     fixed_particles: np.ndarray | None  # (M, k) fixed grid, or None for particles drawn from the prior
-    resample: bool
+    resample: str | None  # the resampler's name (beliefs.RESAMPLERS), or None: no resampling
     info: dict[str, Any] = field(default_factory=dict)
     #: For updates whose proxy has no Fisher information (the grid tables): builds the smooth model
     #: agents should use instead, on first use (e.g. the surrogate trained on the same calibration data).
@@ -59,17 +62,25 @@ def grid_points_per_axis(n_particles: int, k: int) -> int:
     return per_axis
 
 
-def particle_layout(family: Family, particles: str, n_particles: int,
-                    resample: bool | None) -> tuple[int, np.ndarray | None, bool]:
-    """``(n_particles, fixed grid or None, resample)`` of a proxy that can be read anywhere in the box.
+def default_resample(particles: str, version: int) -> str | bool:
+    """What ``resample=None`` means at env ``version`` (:data:`~.families.ENV_VERSIONS`): that version's resampler
+    for particles drawn from the prior (``particles="random"``), no resampling (False) for a fixed grid."""
+    check_choice("particles", particles, PARTICLES)
+    return ENV_VERSIONS[version].resample if particles == "random" else False
 
-    ``particles="random"``: drawn from the prior at reset, Liu-West resampling by default;
-    ``"grid"``: a fixed grid of cell centres, no resampling by default.
+
+def particle_layout(family: Family, particles: str, n_particles: int,
+                    resample: bool | str) -> tuple[int, np.ndarray | None, str | None]:
+    """``(n_particles, fixed grid or None, resampler or None)`` of a proxy that can be read anywhere in the box.
+
+    ``particles="random"``: drawn from the prior at reset; ``"grid"``: a fixed grid of cell centres.
+    ``resample``: as :func:`~.beliefs.check_resample` takes it (:func:`~.envs.variants.make_variant` has
+    replaced the env kwarg's None by :func:`default_resample`).
     """
-    check_choice("particles", particles, ["grid", "random"])
+    check_choice("particles", particles, PARTICLES)
     n_particles = check_int("n_particles", n_particles, low=2)
-    resample = check_bool("resample", resample, allow_none=True)
+    resampler = check_resample(resample)
     fixed = None
     if particles == "grid":
         fixed = grid_particles(family.low, family.high, grid_points_per_axis(n_particles, family.n_phases))
-    return n_particles, fixed, (particles == "random") if resample is None else resample
+    return n_particles, fixed, resampler

@@ -23,9 +23,10 @@ DOCS = Path(__file__).resolve().parents[1] / "docs" / "envs"
 COMMAND = "scripts/make_env_docs.py"
 NOTE = ("It is made from the env class docstring and the vector env section "
         "(`interferometer_gym.envs.base.vector_section`): edit those, not this page.")
-#: The env ids with a card, and the kwargs of the env its header describes (the presets: none).
-CARDS = {**{env_id: {} for env_id in interferometer_gym.ENV_IDS},
-         interferometer_gym.GENERAL_ENV_ID: {"model": MachZehnder(), "low": 0.0, "high": np.pi}}
+#: The env ids with a card (every version), and the kwargs of the env its header describes (the presets: none).
+EXAMPLE_MODEL = {"model": MachZehnder(), "low": 0.0, "high": np.pi}
+CARDS = {**{env_id: {} for env_id in interferometer_gym.VERSIONED_ENV_IDS},
+         **{env_id: EXAMPLE_MODEL for env_id in interferometer_gym.GENERAL_ENV_IDS}}
 
 
 def env_card(env_id: str, kwargs: dict) -> str:

@@ -1,5 +1,5 @@
-"""The env contract of MZ-v0 and FourArm-v0 (docs/design.md §6, issue 2): checkers, seeding, pickling,
-vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
+"""The env contract of MZ, FourArm and Interferometer at v0 and v1 (docs/design.md §6, issue 2): checkers,
+seeding, pickling, vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
 and a short estimation run against the bound.
 
 Engineers adding a variant append ``(env id, kwargs)`` to :data:`ENV_CASES`; every test below that
@@ -44,6 +44,10 @@ ENV_CASES: list[tuple[str, dict]] = [
     ("FourArm-v0", {"particles": "grid", "n_particles": 512}),
     ("Interferometer-v0", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0], "control_low": -1.0,
                            "control_high": [1.0, 2.0]}),
+    # v1: the robust filter (soft systematic Liu-West) by default
+    ("MZ-v1", {}),
+    ("FourArm-v1", {}),
+    ("Interferometer-v1", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0]}),
 ]
 
 CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]
@@ -99,7 +103,8 @@ def card_info_keys(env: gym.Env) -> set[str]:
 # -- registration and checkers ----------------------------------------------------------------------
 def test_every_registered_id_is_covered():
     ours = {env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("interferometer_gym")}
-    assert ours == {*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID}
+    assert ours == {*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS}
+    assert {*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID} < ours  # v0, the paper's
     assert ours <= {env_id for env_id, _ in ENV_CASES}
 
 
@@ -213,6 +218,44 @@ def test_vector_env_equals_single_envs_bit_for_bit(case):
 def test_vector_env_equals_single_envs_over_a_default_fourarm_episode():
     """100 probes, 1000 particles, Liu-West resampling many times in every row."""
     assert_vector_equals_single(("FourArm-v0", {}), n_envs=4, n_probes=100, seed=31)
+
+
+@pytest.mark.parametrize("env_id", ["FourArm-v1", "MZ-v1"])
+def test_vector_env_equals_single_envs_over_a_default_v1_episode(env_id):
+    """100 probes, 1000 particles, soft systematic Liu-West resampling at most steps of every row."""
+    assert_vector_equals_single((env_id, {}), n_envs=3, n_probes=100, seed=32)
+
+
+@pytest.mark.parametrize("family", ["FourArm", "MZ"])
+def test_v1_is_v0_with_the_robust_resampler_and_nothing_else(family):
+    """The v1 id's only change is the default ``resample``: v0 with ``resample="soft_liu_west"`` is v1 bit for bit,
+    v0 itself is not (its multinomial draws differ), and ``resample=True`` on v1 gives v0."""
+    v0, v1 = f"{family}-v0", f"{family}-v1"
+    actions = random_actions(gym.make(v0).action_space, 40, 4)
+    runs = {name: rollout(gym.make(env_id, n_probes=30, **kwargs), actions, seed=5) for name, (env_id, kwargs) in
+            {"v1": (v1, {}), "v0_soft": (v0, {"resample": "soft_liu_west"}), "v0": (v0, {}),
+             "v1_true": (v1, {"resample": True})}.items()}
+    assert_same(runs["v1"], runs["v0_soft"])
+    assert_same(runs["v1_true"], runs["v0"])
+    assert not np.array_equal(runs["v1"][30][0], runs["v0"][30][0])
+    assert gym.make(v1).unwrapped.variant.resample == "soft_liu_west"
+    assert gym.make(v1, particles="grid", n_particles=1000 if family == "FourArm" else 100).unwrapped.variant.resample \
+        is None  # a grid does not resample by default on any version
+
+
+def test_log_evidence_info_is_the_log_normaliser_of_the_cloud_before_the_step():
+    """A 6-particle MZ-v1 cloud: ``info["log_evidence"]`` is ``log sum_m w_m P(outcome | particle_m + control)``
+    with the weights and particles the belief held before the step (resampling or not), computed here."""
+    env = gym.make("MZ-v1", n_particles=6, n_probes=SHORT)
+    model = MachZehnder()
+    _, info = env.reset(seed=3)
+    assert info["log_evidence"] == 0.0
+    for action in random_actions(env.action_space, SHORT, 5):
+        belief = env.unwrapped.belief
+        particles, weights = belief.particles[0].copy(), belief.weights[0].copy()
+        _, _, _, _, info = env.step(action)
+        probs = model.probabilities(particles + info["control"])[:, info["outcome"]]
+        assert info["log_evidence"] == pytest.approx(np.log(weights @ probs), rel=1e-12)
 
 
 def test_vector_env_seed_list_and_true_phase_options():

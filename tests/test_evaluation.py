@@ -215,6 +215,16 @@ def test_evaluator_refuses_agent_trained_for_another_variant(env_id, env_kwargs,
         evaluate(TrackingAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
 
 
+def test_an_agent_of_one_env_version_is_evaluated_on_another():
+    """A v0 agent acts on the v1 id (same spaces, physics and kwargs); the results record the id evaluated and pass
+    the schema; an agent of another family is still refused on either version."""
+    results = evaluate(TrackingAgent(env_id="FourArm-v0"), "FourArm-v1", {"n_particles": 16}, "core", **TINY)
+    validate_results(results)
+    assert results["env"] == "FourArm-v1"
+    with pytest.raises(ValueError, match="env_id: trained for 'MZ-v0', evaluated on 'FourArm-v1'"):
+        evaluate(TrackingAgent(env_id="MZ-v0"), "FourArm-v1", {"n_particles": 16}, "core", **TINY)
+
+
 def test_evaluator_takes_the_gym_make_id_and_any_reward_mode():
     """The prefixed id of ``gym.make`` is the bare id of the metadata; the reward mode is not an acting mode."""
     agent = TrackingAgent(env_id="FourArm-v0", update="likelihood", observation="raw", action="absolute",

@@ -70,7 +70,7 @@ def test_reference_filter_matches_the_exact_grid_posterior(budget, resample, rto
     controls = rng.uniform(-0.3, 0.3, (n_runs, n_probes, 1))
     p0_true = np.cos((truths[:, None, :] + controls)[..., 0] / 2) ** 2
     outcomes = (rng.random((n_runs, n_probes)) >= p0_true).astype(np.int64)
-    qloss, trace = budget.reference_filter("MZ-v0", {"phase_range": "half"}, 100_000, truths, controls, outcomes,
+    qloss, trace, _ = budget.reference_filter("MZ-v0", {"phase_range": "half"}, 100_000, truths, controls, outcomes,
                                            seed=7, resample=resample)
     # exact posterior on a fine grid over [0, pi] with P(0 | theta) = cos^2(theta / 2)
     grid = np.linspace(0, np.pi, 20_001)
@@ -97,9 +97,29 @@ def test_loss_budget_small_run_and_its_page(budget, tmp_path):
         assert sorted(row) == sorted(budget.COLUMNS) and all(np.isfinite(v) and v > 0 for v in row.values())
     # random probes are far from optimal: their information bound is well above the QCRB
     assert result["budget"]["100"]["probe_information"] > 1.2
+    assert list(result["health"]) == ["10", "30", "100"]
+    assert 0.0 <= result["health"]["100"]["apart"] <= 1.0 and result["health"]["10"]["env_filter_se"] > 0
+    assert set(result["lost_truth"]) == {"runs", "truth_favoured", "median_log_ratio"}
     text = budget.page([("random", result)], "python scripts/loss_budget.py --page x.md")
     assert "| random | 100 |" in text and "do not edit by hand" in text
     json.dumps(result)  # JSON-serialisable as written by --out
+
+
+def test_history_log_likelihood_and_the_lost_truth_audit(budget):
+    """MZ (V = 1), P(0 | theta) = cos^2(theta / 2): 40 outcomes drawn at the truth favour it over a far estimate;
+    a run under the threshold is not audited."""
+    model, rng = MachZehnder(), np.random.default_rng(2)
+    truths, estimates = np.array([[1.0], [2.0]]), np.array([[2.5], [2.05]])
+    controls = rng.uniform(-np.pi, np.pi, (2, 40, 1))
+    outcomes = (rng.random((2, 40)) >= np.cos((truths[:, None, :] + controls)[..., 0] / 2) ** 2).astype(np.int64)
+    p0 = np.cos((estimates[:, None, :] + controls)[..., 0] / 2) ** 2
+    expected = np.log(np.where(outcomes == 0, p0, 1 - p0)).sum(axis=1)
+    np.testing.assert_allclose(budget.history_log_likelihood(model, estimates, controls, outcomes), expected)
+    qloss = ((estimates - truths) ** 2)[:, 0]
+    audit = budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, threshold=0.1)
+    assert audit["runs"] == 1 and audit["truth_favoured"] == 1 and audit["median_log_ratio"] > 5
+    assert budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, threshold=10.0) == {
+        "runs": 0, "truth_favoured": 0, "median_log_ratio": None}
 
 
 def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):

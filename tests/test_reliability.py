@@ -219,7 +219,7 @@ def test_a_refused_step_changes_nothing_in_any_autoreset_mode():
 
 # -- class 2: no silent coercion ---------------------------------------------------------------------
 @pytest.mark.parametrize("kwargs, error, name", [
-    ({"resample": "no"}, TypeError, "resample"), ({"resample": "False"}, TypeError, "resample"),
+    ({"resample": "no"}, ValueError, "resample"), ({"resample": "False"}, ValueError, "resample"),  # names only
     ({"resample": float("nan")}, TypeError, "resample"), ({"resample": 1}, TypeError, "resample"),
     ({"n_probes": True}, TypeError, "n_probes"), ({"n_probes": 5.0}, TypeError, "n_probes"),
     ({"n_particles": "100"}, TypeError, "n_particles"), ({"n_particles": False}, TypeError, "n_particles"),

@@ -32,6 +32,8 @@ CASES = [
     ("MZ-v0", {"action": "relative"}),  # controls wrapped onto the whole circle
     ("FourArm-v0", {"n_particles": 300, "action": "relative", "observation": "log"}),  # controls clipped
     ("FourArm-v0", {"n_particles": 300, "truth_margin": 0.3}),  # truths drawn inside the box
+    ("MZ-v1", {}),  # the robust filter (soft systematic Liu-West)
+    ("FourArm-v1", {"n_particles": 300}),
 ]
 CASE_IDS = [f"{env_id}-{kw.get('reward', 'trace')}-{kw.get('observation', 'raw')}-{kw.get('action', 'absolute')}"
             f"-{kw.get('truth_margin', 0)}" for env_id, kw in CASES]
@@ -152,7 +154,7 @@ def test_help_on_a_vector_class_gives_its_card(cls):
 
 
 def test_registered_vector_entry_points_are_the_carded_classes():
-    for env_id in (*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID):
+    for env_id in (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS):
         entry = gym.spec(env_id).vector_entry_point
         cls = getattr(interferometer_gym.envs, entry.split(":")[1])
         assert cls.__doc__.startswith("## Vector Env")

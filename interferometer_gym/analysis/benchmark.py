@@ -8,7 +8,7 @@ Measures, all in one run (numba compilation and warm-up excluded, medians of rep
    (through ``interferometer_gym.qinfer_adapter``) on the same particles, controls and outcomes;
 2. ``FourArm-v0`` single-env ``step()`` per second (``gymnasium.make``, 1000 particles, Liu-West);
 3. native vector env (``gymnasium.make_vec``, 64 envs x 1000 particles) env-steps per second;
-4. every variant of :data:`VARIANT_ROWS` (each update and device, and MZ): single-env steps per
+4. every variant of :data:`VARIANT_ROWS` (each update and device, MZ, and FourArm-v1): single-env steps per
    second, vector env-steps per second and its likelihood kernel alone
    (:func:`~interferometer_gym.profiling.kernel_rates`), vector passes and kernel passes each
    interleaved across variants; the fraction of the kernel's rate the env step reaches;
@@ -99,6 +99,8 @@ VARIANT_ROWS: dict[str, dict] = {
     for device, device_label in (("ideal", "ideal"), ("imperfect", "imperfect chip"))
 }
 VARIANT_ROWS["MZ likelihood, ideal"] = {"env_id": "MZ-v0"}
+#: The robust filter of the -v1 ids (soft systematic Liu-West), against the first row (v0's multinomial Liu-West).
+VARIANT_ROWS["FourArm-v1 likelihood, ideal"] = {"env_id": "FourArm-v1"}
 REFERENCE_ROW = next(iter(VARIANT_ROWS))
 
 #: Targets of issue 14: (key, description, threshold) on the rows above.
@@ -108,6 +110,8 @@ VARIANT_TARGETS = [
     ("vs_reference/surrogate (network), imperfect chip", "surrogate (network) / likelihood env-steps/s", 0.4),
     ("vs_reference/surrogate (table), imperfect chip", "surrogate (table) / likelihood env-steps/s", 0.4),
     ("vs_reference/device oracle, imperfect chip", "device oracle / likelihood env-steps/s", 0.4),
+    # issue 23: the v1 vector step at most 1.3x v0's
+    ("vs_reference/FourArm-v1 likelihood, ideal", "FourArm-v1 / FourArm-v0 env-steps/s", 1 / 1.3),
 ]
 
 #: What ``--quick`` measures of the rows above and of the agents: a smoke run of each code path kind in a few

@@ -14,8 +14,17 @@ reports, each divided by the bound ``Tr F_Q^-1 / N``:
   the probes the agent chose (mean over runs). Its excess over 1 is information lost by probing
   away from the optimal points. Controls chosen from data make this a diagnostic, not a bound.
 
+Beside these, the result's ``health`` (per N) reports the filter's health: the standard errors of both strict
+means over runs and ``apart``, the share of runs whose env and reference estimates lie more than
+:data:`APART` rad apart (the runs where the env's filter, not the data, decides the error); ``lost_truth``
+audits the runs above ``LOST_FACTOR`` times the bound at the last N: in how many the whole history's
+log-likelihood favours the truth over the env's estimate (the filter lost the truth) rather than the
+estimate (the data themselves mislead).
+
 The device must have a known model (``--device ideal``); the update may be any (``--update learned``
-compares the learned update with the exact one on the same data).
+compares the learned update with the exact one on the same data). The env id may be any version
+(``FourArm-v1``); ``env_kwargs`` may set ``resample`` (e.g. a v0 agent on ``FourArm-v0`` with
+``{"resample": "soft_liu_west"}``, the ``-v1`` filter).
 """
 
 from __future__ import annotations
@@ -46,8 +55,21 @@ from ..physics import InterferometerModel
 from ..validation import check_positive_int
 from .cli import AgentFactory
 
-__all__ = ["COLUMNS", "PAGE_ENTRIES", "format_table", "loss_budget", "page", "page_results",
-           "probe_information_bound", "reference_filter", "write_loss_budget_page"]
+__all__ = [
+    "APART",
+    "COLUMNS",
+    "LOST_FACTOR",
+    "PAGE_ENTRIES",
+    "format_table",
+    "history_log_likelihood",
+    "loss_budget",
+    "lost_truth_audit",
+    "page",
+    "page_results",
+    "probe_information_bound",
+    "reference_filter",
+    "write_loss_budget_page",
+]
 
 #: The rows of the generated page: (env id, variant kwargs, agent names).
 PAGE_ENTRIES = [
@@ -56,6 +78,34 @@ PAGE_ENTRIES = [
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
 ]
 COLUMNS = ("env_filter", "reference_filter", "reference_trace_cov", "probe_information")
+#: Env and reference estimates further apart than this (rad, Euclidean) count in ``health["apart"]``.
+APART = 0.2
+#: The lost-truth audit covers the runs whose env Qloss exceeds this many times the bound ``Tr F_Q^-1 / N``.
+LOST_FACTOR = 10.0
+
+
+def history_log_likelihood(model: InterferometerModel, phases: np.ndarray, controls: np.ndarray,
+                           outcomes: np.ndarray) -> np.ndarray:
+    """``sum_t log P(d_t | phases + c_t)`` per run: ``phases`` ``(R, k)``, ``controls`` ``(R, N, k)``, ``outcomes``
+    ``(R, N)``; ``-inf`` where an outcome is impossible at those phases."""
+    probs = model.probabilities(np.asarray(phases, float)[:, None, :] + controls)  # (R, N, D)
+    picked = np.take_along_axis(probs, np.asarray(outcomes)[..., None], axis=-1)[..., 0]
+    with np.errstate(divide="ignore"):
+        return np.log(picked).sum(axis=1)
+
+
+def lost_truth_audit(model: InterferometerModel, truths: np.ndarray, estimates: np.ndarray, controls: np.ndarray,
+                     outcomes: np.ndarray, qloss: np.ndarray, threshold: float) -> dict[str, Any]:
+    """For the runs with ``qloss > threshold``: how many there are, in how many the full history's log-likelihood
+    favours the truth over the estimate (``truth_favoured``: the filter lost the truth) and the median of
+    ``log L(truth) - log L(estimate)`` over them (``median_log_ratio``; None without such runs)."""
+    lost = np.flatnonzero(qloss > threshold)
+    if lost.size == 0:
+        return {"runs": 0, "truth_favoured": 0, "median_log_ratio": None}
+    ratio = (history_log_likelihood(model, truths[lost], controls[lost], outcomes[lost])
+             - history_log_likelihood(model, estimates[lost], controls[lost], outcomes[lost]))
+    return {"runs": int(lost.size), "truth_favoured": int(np.sum(ratio > 0)),
+            "median_log_ratio": float(np.median(ratio))}
 
 
 def probe_information_bound(model: InterferometerModel, truths: np.ndarray, controls: np.ndarray) -> np.ndarray:
@@ -76,12 +126,13 @@ def probe_information_bound(model: InterferometerModel, truths: np.ndarray, cont
 
 def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, truths: np.ndarray,
                      controls: np.ndarray, outcomes: np.ndarray, seed: int, batch_size: int = 250,
-                     visibility: float = 1.0, resample: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                     visibility: float = 1.0,
+                     resample: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Replay controls and outcomes ``(R, N, ...)`` through a particle filter with the exact model.
 
     Particles drawn from the prior, Liu-West resampling unless ``resample=False`` (then plain importance
     sampling). Run ``r`` draws its particles and moves from ``default_rng([seed, r])``. Returns the
-    Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``.
+    Qloss and the posterior ``Tr Cov`` after each probe, both ``(R, N)``, and the final estimates ``(R, k)``.
     """
     family = family_of_env(env_id).at(variant.get("phase_range"))
     reference = make_variant(family, update="likelihood", device="ideal", n_particles=n_particles,
@@ -89,6 +140,7 @@ def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, tru
     fam = reference.family
     n_runs, n_probes = outcomes.shape
     qloss, trace = np.empty((n_runs, n_probes)), np.empty((n_runs, n_probes))
+    estimates = np.empty((n_runs, fam.n_phases))
     for start in range(0, n_runs, batch_size):
         runs = np.arange(start, min(start + batch_size, n_runs))
         rngs = [np.random.default_rng([seed, int(r)]) for r in runs]
@@ -99,7 +151,8 @@ def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, tru
             belief.update(np.ascontiguousarray(controls[runs, t]), np.ascontiguousarray(outcomes[runs, t]), rngs)
             qloss[runs, t] = ((belief.mean - truths[runs]) ** 2).sum(axis=1)
             trace[runs, t] = belief.covariance.trace(axis1=1, axis2=2)
-    return qloss, trace
+        estimates[runs] = belief.mean
+    return qloss, trace, estimates
 
 
 def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: dict[str, Any] | None = None,
@@ -121,7 +174,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     reps = repetitions or sizes["repetitions"]
     start = time.perf_counter()
     record = rollout_info(agent, env_id, {**variant, **env_kwargs}, truths, reps, seed,
-                          n_probes=sizes["n_probes"], keys=("qloss", "control", "outcome"))
+                          n_probes=sizes["n_probes"], keys=("qloss", "control", "outcome", "estimate"))
     rollout_time = time.perf_counter() - start
     run_truths = np.repeat(truths, reps, axis=0)
     controls = record["control"].reshape(run_truths.shape[0], sizes["n_probes"], -1)
@@ -129,16 +182,25 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     visibility = float(env_kwargs.get("visibility", 1.0))
     family = family_of_env(env_id).at(described["phase_range"])
     probe_bound = probe_information_bound(family.ideal_model(visibility), run_truths, controls)
-    ref_qloss, ref_trace = reference_filter(env_id, described, reference_particles, run_truths, controls,
-                                            outcomes, seed, visibility=visibility)
+    ref_qloss, ref_trace, ref_estimates = reference_filter(env_id, described, reference_particles, run_truths,
+                                                           controls, outcomes, seed, visibility=visibility)
     env_qloss = record["qloss"].reshape(run_truths.shape[0], sizes["n_probes"])
-    rows = {}
+    env_estimates = record["estimate"].reshape(run_truths.shape[0], sizes["n_probes"], -1)[:, -1]
+    rows, health = {}, {}
+    n_runs = run_truths.shape[0]
     for n in SUMMARY_PROBES:
         if n > sizes["n_probes"]:
             continue
         scale = n / family.bound
         values = (env_qloss, ref_qloss, ref_trace, probe_bound)
         rows[str(n)] = {column: float(v[:, n - 1].mean() * scale) for column, v in zip(COLUMNS, values, strict=True)}
+        health[str(n)] = {f"{name}_se": float(v[:, n - 1].std(ddof=1) / np.sqrt(n_runs) * scale) if n_runs > 1
+                          else None for name, v in (("env_filter", env_qloss), ("reference_filter", ref_qloss))}
+    last = sizes["n_probes"]
+    health[str(last)] = {**health.get(str(last), {}),
+                         "apart": float(np.mean(np.linalg.norm(env_estimates - ref_estimates, axis=1) > APART))}
+    lost = lost_truth_audit(family.ideal_model(visibility), run_truths, env_estimates, controls, outcomes,
+                            env_qloss[:, -1], LOST_FACTOR * family.bound / last)
     return {
         "env": env_id,
         "variant": jsonable(described),
@@ -149,16 +211,28 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
         "seed": int(seed),
         "reference_particles": int(reference_particles),
         "budget": rows,
+        "health": health,
+        "lost_truth": lost,
         "rollout_time_s": rollout_time,
         "wall_time_s": time.perf_counter() - start,
     }
 
 
 def format_table(result: dict[str, Any]) -> str:
-    lines = ["    N  env filter  reference filter  reference Tr Cov  probe information"]
+    """The budget rows (each over the bound, strict means with their standard errors), then the filter's health."""
+    lines = ["    N  env filter (SE)    reference filter (SE)  reference Tr Cov  probe information"]
     for n, row in result["budget"].items():
-        lines.append(f"{int(n):5d}  {row['env_filter']:10.3f}  {row['reference_filter']:16.3f}  "
+        se = {key: "" if value is None else f"({value:.3f})" for key, value in result["health"][n].items()
+              if key.endswith("_se")}
+        lines.append(f"{int(n):5d}  {row['env_filter']:7.3f} {se['env_filter_se']:>9}  "
+                     f"{row['reference_filter']:11.3f} {se['reference_filter_se']:>9}  "
                      f"{row['reference_trace_cov']:16.3f}  {row['probe_information']:17.3f}")
+    last = list(result["health"])[-1]
+    lost = result["lost_truth"]
+    lines.append(f"N = {last}: env and reference estimates more than {APART} rad apart in "
+                 f"{100 * result['health'][last]['apart']:.2f}% of runs; {lost['runs']} runs above "
+                 f"{LOST_FACTOR:g}x the bound, in {lost['truth_favoured']} of them the data favour the truth over "
+                 f"the estimate (median log-likelihood ratio {lost['median_log_ratio']})")
     return "\n".join(lines)
 
 

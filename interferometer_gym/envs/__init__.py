@@ -1,7 +1,13 @@
-"""Gymnasium environments of interferometer_gym, registered on ``import interferometer_gym``."""
+"""Gymnasium environments of interferometer_gym, registered on ``import interferometer_gym``.
 
-from .base import InterferometerEnv, InterferometerVectorEnv
-from .fourarm import FourArmEnv, FourArmVectorEnv
-from .mz import MZEnv, MZVectorEnv
+Each id exists at every env version (``families.ENV_VERSIONS``): ``FourArmEnv`` is ``FourArm-v0``, its subclass
+``FourArmV1Env`` (which changes only the class attribute ``version``) ``FourArm-v1``; likewise the vector classes.
+"""
 
-__all__ = ["FourArmEnv", "FourArmVectorEnv", "InterferometerEnv", "InterferometerVectorEnv", "MZEnv", "MZVectorEnv"]
+from .base import InterferometerEnv, InterferometerV1Env, InterferometerV1VectorEnv, InterferometerVectorEnv
+from .fourarm import FourArmEnv, FourArmV1Env, FourArmV1VectorEnv, FourArmVectorEnv
+from .mz import MZEnv, MZV1Env, MZV1VectorEnv, MZVectorEnv
+
+__all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv", "InterferometerEnv",
+           "InterferometerV1Env", "InterferometerV1VectorEnv", "InterferometerVectorEnv", "MZEnv", "MZV1Env",
+           "MZV1VectorEnv", "MZVectorEnv"]

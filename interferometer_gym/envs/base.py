@@ -17,10 +17,11 @@ from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
-from .engine import REWARDS_CARD, TRUTH_MARGIN_CARD, EstimationEngine, observation_bounds
-from .variants import UPDATE_CARD, make_variant
+from .engine import INFO_CARD, REWARDS_CARD, TRUTH_MARGIN_CARD, EstimationEngine, observation_bounds
+from .variants import RESAMPLE_CARD, UPDATE_CARD, VERSIONS_CARD, make_variant
 
-__all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
+__all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
+           "InterferometerVectorEnv", "masked_info", "vector_card",
            "vector_section"]
 
 
@@ -44,19 +45,24 @@ class _Spaces:
     """Spaces and variant construction common to the single and vector classes.
 
     ``family_name`` names the shipped family of a preset class (``MZEnv``, ``FourArmEnv``); the general
-    classes build their family from a user model instead.
+    classes build their family from a user model instead. ``version`` is the env version of the class's id
+    (``families.ENV_VERSIONS``; the ``V1`` classes of the ``-v1`` ids set 1): it sets the defaults.
     """
 
     family_name: ClassVar[str | None] = None
+    version: ClassVar[int] = 0
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
         ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`,
-        ``{update}`` :data:`~.variants.UPDATE_CARD`."""
+        ``{update}`` :data:`~.variants.UPDATE_CARD`, ``{resample}`` :data:`~.variants.RESAMPLE_CARD`, ``{info}``
+        :data:`~.engine.INFO_CARD`, ``{versions}`` :data:`~.variants.VERSIONS_CARD`."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
-                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD)):
+                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD),
+                                     ("{resample}", RESAMPLE_CARD), ("{info}", INFO_CARD),
+                                     ("{versions}", VERSIONS_CARD)):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 
@@ -70,7 +76,7 @@ class _Spaces:
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
         self.render_mode = render_mode
-        self.variant = make_variant(family, **variant_kwargs)
+        self.variant = make_variant(family, **variant_kwargs, version=self.version)
         self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
                                        episode["observation"], episode["action"], episode["truth_margin"])
         self.n_probes = int(episode["n_probes"])
@@ -152,9 +158,7 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
 
     ## Info
-    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
-    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
-    (True when the last outcome had zero likelihood at every particle and was ignored).
+    {info}
 
     ## Arguments
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
@@ -177,11 +181,12 @@ class InterferometerEnv(_Spaces, gym.Env):
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
     - ``device`` (``"ideal"``): outcomes from the model itself, or a ``Device`` object with the model's
       phases and outcomes (``"imperfect"`` exists only for the shipped families).
-    - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``resample`` (None: Liu-West for
-      random particles, off for a grid), ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
+    - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``update_options``, ``render_mode``
+      (``None`` or ``"rgb_array"``).
+    {resample}
 
     ## Version History
-    - v0: initial version.
+    {versions}
     """
 
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
@@ -242,6 +247,12 @@ class InterferometerEnv(_Spaces, gym.Env):
 
             return render_belief(self.engine, 0)
         return None
+
+
+class InterferometerV1Env(InterferometerEnv):
+    __doc__ = InterferometerEnv.__doc__  # one card for every version: its version history says what changed
+
+    version = 1
 
 
 #: Autoreset modes of the native vector env, by their ``AutoresetMode`` value.
@@ -422,3 +433,9 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
             return tuple(render_belief(self.engine, b) for b in range(self.num_envs))
         return None
+
+
+class InterferometerV1VectorEnv(InterferometerVectorEnv):
+    __doc__ = vector_card(InterferometerV1Env)
+
+    version = 1

@@ -18,7 +18,7 @@ from ..validation import check_array, check_choice, check_float, check_positive_
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls
 
-__all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS",
+__all__ = ["INFO_CARD", "LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS",
            "EstimationEngine", "observation_bounds", "truth_box"]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
@@ -79,6 +79,18 @@ The rewards that read the truth are for training in simulation only (a lab exper
 unlike ``Tr Cov`` they also see a posterior that is confidently wrong (a mismatched likelihood, a twin
 mode). Every loss under a log is floored at ``sum_i (LOG_FLOOR width_i)^2`` (``LOG_FLOOR = 1e-6``,
 ``interferometer_gym.envs.engine``), so a posterior collapsed onto one particle gives a finite reward.
+"""
+
+
+#: The info dict, as every env card's ``## Info`` section says it (the cards' ``{info}``).
+INFO_CARD = """``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
+reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
+(True when the last outcome had zero likelihood at every particle and was ignored), ``log_evidence``
+(the filter's health: ``log sum_m w_m P(outcome | particle_m + control)`` with the weights before the
+update, the log of the predictive probability of the last outcome, QInfer's normalisation record; 0.0
+after reset, ``-inf`` when the outcome was ignored; summed over an episode it is the log evidence of the
+data, and persistently low values flag a belief at odds with the data; for the grid-table updates,
+``learned`` and ``frequency``, whose tables are not outcome probabilities, the log of their normaliser).
 """
 
 
@@ -405,6 +417,7 @@ class EstimationEngine:
             "probes_used": int(self.probes_used[b]),
             "control": self.control[b].copy(),
             "belief_fallback": bool(self.last_fallback[b]),
+            "log_evidence": float(self.belief.log_evidence[b]),
         }
 
     def batch_info(self) -> dict[str, np.ndarray]:
@@ -416,4 +429,5 @@ class EstimationEngine:
             "probes_used": self.probes_used.copy(),
             "control": self.control.copy(),
             "belief_fallback": self.last_fallback.copy(),
+            "log_evidence": self.belief.log_evidence.copy(),
         }

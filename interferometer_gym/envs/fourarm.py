@@ -1,4 +1,4 @@
-"""``FourArm-v0``: adaptive three-phase estimation with a two-photon four-arm interferometer."""
+"""``FourArm-v0`` and ``FourArm-v1``: adaptive three-phase estimation with a two-photon four-arm interferometer."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from gymnasium.vector import AutoresetMode
 
 from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
 
-__all__ = ["FourArmEnv", "FourArmVectorEnv"]
+__all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv"]
 
 
 class FourArmEnv(InterferometerEnv):
@@ -72,9 +72,7 @@ class FourArmEnv(InterferometerEnv):
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
 
     ## Info
-    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
-    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
-    (True when the last outcome had zero likelihood at every particle and was ignored).
+    {info}
 
     ## Arguments
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
@@ -90,15 +88,13 @@ class FourArmEnv(InterferometerEnv):
       recommended for training).
     {update}
     - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
-      grid of cell centres, ``n_particles`` a cube), ``resample`` (None: Liu-West for random
-      particles, off for a grid).
+      grid of cell centres, ``n_particles`` a cube).
+    {resample}
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
 
     ## Version History
-    - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
-      particle; on a periodic calibration grid it now reads the network's table by default
-      (``update_options={"evaluation": "network"}`` for the network).
+    {versions}
     """
 
     family_name = "FourArm"
@@ -114,6 +110,12 @@ class FourArmEnv(InterferometerEnv):
                            "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
+
+
+class FourArmV1Env(FourArmEnv):
+    __doc__ = FourArmEnv.__doc__  # one card for every version: its version history says what changed
+
+    version = 1
 
 
 class FourArmVectorEnv(InterferometerVectorEnv):
@@ -133,3 +135,9 @@ class FourArmVectorEnv(InterferometerVectorEnv):
                            "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
+
+
+class FourArmV1VectorEnv(FourArmVectorEnv):
+    __doc__ = vector_card(FourArmV1Env)
+
+    version = 1

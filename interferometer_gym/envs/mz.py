@@ -1,4 +1,4 @@
-"""``MZ-v0``: adaptive single-phase estimation with a Mach-Zehnder interferometer."""
+"""``MZ-v0`` and ``MZ-v1``: adaptive single-phase estimation with a Mach-Zehnder interferometer."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from gymnasium.vector import AutoresetMode
 from ..families import FAMILY_SPECS
 from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
 
-__all__ = ["MZEnv", "MZVectorEnv"]
+__all__ = ["MZEnv", "MZV1Env", "MZV1VectorEnv", "MZVectorEnv"]
 
 
 class MZEnv(InterferometerEnv):
@@ -67,9 +67,7 @@ class MZEnv(InterferometerEnv):
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
 
     ## Info
-    ``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
-    reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
-    (True when the last outcome had zero likelihood at every particle and was ignored).
+    {info}
 
     ## Arguments
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
@@ -87,14 +85,13 @@ class MZEnv(InterferometerEnv):
     {update}
     - ``visibility`` (1.0): fringe visibility ``V`` of the ideal device and model.
     - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
-      grid of cell centres), ``resample`` (None: Liu-West for random particles, off for a grid).
+      grid of cell centres).
+    {resample}
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginal, estimate and truth).
 
     ## Version History
-    - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
-      particle; on a periodic calibration grid it now reads the network's table by default
-      (``update_options={"evaluation": "network"}`` for the network).
+    {versions}
     """
 
     family_name = "MZ"
@@ -110,6 +107,12 @@ class MZEnv(InterferometerEnv):
                            "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
+
+
+class MZV1Env(MZEnv):
+    __doc__ = MZEnv.__doc__  # one card for every version: its version history says what changed
+
+    version = 1
 
 
 class MZVectorEnv(InterferometerVectorEnv):
@@ -130,3 +133,9 @@ class MZVectorEnv(InterferometerVectorEnv):
                            "truth_margin": truth_margin, "render_mode": render_mode},
                           {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
                            "particles": particles, "resample": resample, "update_options": update_options})
+
+
+class MZV1VectorEnv(MZVectorEnv):
+    __doc__ = vector_card(MZV1Env)
+
+    version = 1

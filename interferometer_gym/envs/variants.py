@@ -16,11 +16,11 @@ from typing import Any
 
 from ..calibration import CalibrationData, RecordedDevice
 from ..devices import CHIP_SEED, Device, IdealDevice, make_chip
-from ..families import FAMILIES, FAMILY_SPECS, Family, family_spec
+from ..families import ENV_VERSIONS, FAMILIES, FAMILY_SPECS, Family, family_spec
 from ..learned import builders as _learned
 from ..likelihoods import ModelLikelihood
 from ..validation import check_choice, check_float, check_mapping
-from ..variant import Variant, particle_layout
+from ..variant import Variant, default_resample, particle_layout
 
 #: The ``update`` and ``device`` kwargs of the preset env cards (``{update}`` in a card, filled by
 #: ``envs.base``): the update variants and named devices are this module's tables.
@@ -39,8 +39,30 @@ UPDATE_CARD = """- ``update`` (``"likelihood"``): how the belief is updated. ``"
   ``CalibrationData`` recording (outcomes drawn from its frequencies at the nearest grid point).
 """
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "UPDATE_BUILDERS", "UPDATE_CARD", "Family", "Variant", "env_kwargs_taken",
-           "make_variant", "named_device"]
+#: The ``resample`` kwarg of every env card (``{resample}``).
+RESAMPLE_CARD = f"""- ``resample`` (None): how the particle cloud is renewed when its effective sample size falls under
+  ``M / 2`` (``interferometer_gym.beliefs.RESAMPLERS``; docs/design.md §5.2). ``"liu_west"``: multinomial
+  resampling to uniform weights, then the Liu-West move (``a = 0.98``); ``"soft_liu_west"``: systematic
+  resampling from ``q = w / 2 + 1 / (2 M)``, keeping the weights ``w / q``, then the same move; ``True`` is
+  ``"liu_west"``, ``False`` turns resampling off. None: the id's version's resampler for random particles
+  ({", ".join(f'``"{v.resample}"`` on ``-v{n}``' for n, v in ENV_VERSIONS.items())}), off for a grid. The
+  grid-table updates (``learned``, ``frequency``) never resample and take no ``resample``.
+"""
+
+#: The version history of every env card (``{versions}``); the ids of each version differ only in
+#: ``families.ENV_VERSIONS``.
+VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_west"`` for random particles (v0:
+  ``"liu_west"``); nothing else changed (spaces, physics, kwargs; agents of v0 act on v1 unchanged). Why: at
+  N = 100 the v0 env's 1000-particle filter, not the policy, decides the strict mean Qloss: multinomial
+  resampling now and then drops the mode that holds the truth, and those few runs dominate the mean
+  (docs/loss-budget.md). ``MZ-v1``, ``FourArm-v1`` and ``Interferometer-v1`` are the ids to benchmark on.
+- v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
+  ``update="surrogate"`` evaluated the network at every particle; on a periodic calibration grid it now
+  reads the network's table by default (``update_options={"evaluation": "network"}`` for the network).
+"""
+
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
+           "Variant", "env_kwargs_taken", "make_variant", "named_device"]
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:
@@ -84,7 +106,7 @@ def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str,
 
 
 def build_likelihood_update(family: Family, device: Device, options: dict[str, Any], *, visibility: float,
-                            particles: str, n_particles: int, resample: bool | None) -> Variant:
+                            particles: str, n_particles: int, resample: bool | str) -> Variant:
     """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
     if options:
         raise ValueError(f"update='likelihood' takes no update_options, got {sorted(options)}")
@@ -123,9 +145,10 @@ def make_variant(
     device: Any = "ideal",
     n_particles: int = 1000,
     particles: str = "random",
-    resample: bool | None = None,
+    resample: bool | str | None = None,
     visibility: float = 1.0,
     update_options: dict[str, Any] | None = None,
+    version: int = 0,
 ) -> Variant:
     """Build the variant named by the env kwargs (see the env cards for their meaning).
 
@@ -134,8 +157,12 @@ def make_variant(
     (None: its default range). The particle kwargs and ``visibility`` go to the update builder and the
     named device builder that take them (:func:`env_kwargs_taken`); one that neither takes must keep its
     default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"``, whose
-    particles are the calibration grid): a kwarg is refused, never ignored.
+    particles are the calibration grid): a kwarg is refused, never ignored. ``version`` is the env version
+    (:data:`~interferometer_gym.families.ENV_VERSIONS`, not an env kwarg: the id's): ``resample=None`` becomes
+    its default (:func:`~interferometer_gym.variant.default_resample`).
     """
+    if isinstance(version, bool) or version not in ENV_VERSIONS:
+        raise ValueError(f"unknown env version {version!r}; valid: {sorted(ENV_VERSIONS)}")
     if isinstance(family, str):
         family = family_spec(family).at(phase_range)
     elif phase_range is not None:
@@ -155,6 +182,8 @@ def make_variant(
         raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {given}: of "
                          f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others at their defaults")
     env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
+    if resample is None and "resample" in taken:
+        env_kwargs["resample"] = default_resample(particles, version)
     device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
     variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})
     variant.device_name = device_name

@@ -314,7 +314,7 @@ def build_frequency_update(family: Family, device: Device, options: dict[str, An
 
 
 def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
-                           n_particles: int, resample: bool | None) -> Variant:
+                           n_particles: int, resample: bool | str) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
     if "evaluation" in options:
@@ -329,7 +329,7 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
 
 
 def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
-                        n_particles: int, resample: bool | None) -> Variant:
+                        n_particles: int, resample: bool | str) -> Variant:
     """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for
     ``"likelihood"``."""
     if options:
