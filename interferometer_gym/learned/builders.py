@@ -293,7 +293,7 @@ def build_learned_update(family: Family, device: Device, options: dict[str, Any]
     interpolation = options.get("interpolation", "nearest")
     fixed = _grid_particles(family, posterior.grid)
     info = {"source": source, "interpolation": interpolation, "posterior": repr(posterior)}
-    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, False, info,
+    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, None, info,
                    fisher_source=_surrogate_source(family, device, options))
 
 
@@ -309,7 +309,7 @@ def build_frequency_update(family: Family, device: Device, options: dict[str, An
     proxy = frequency_likelihood(data, smoothing, interpolation)
     fixed = _grid_particles(family, data.grid)
     info = {"source": source, "interpolation": interpolation, "smoothing": float(smoothing), "data": repr(data)}
-    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, False, info,
+    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, None, info,
                    fisher_source=_surrogate_source(family, device, options))
 
 
