@@ -56,6 +56,22 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   N = 100 the v0 env's 1000-particle filter, not the policy, decides the strict mean Qloss: multinomial
   resampling now and then drops the mode that holds the truth, and those few runs dominate the mean
   (docs/loss-budget.md). ``MZ-v1``, ``FourArm-v1`` and ``Interferometer-v1`` are the ids to benchmark on.
+  Measured on FourArm (``scripts/loss_budget.py --env-kwargs '{"resample": ...}'``, the shipped agents,
+  trained on v0, unchanged; N = 100; strict mean Qloss over the bound with its standard error; the
+  reference is a 20000-particle Liu-West filter fed the same controls and outcomes; "apart": final env and
+  reference estimates more than 0.2 rad apart). The v1 vector step (64 x 1000) costs 1.17x v0's (MZ 1.12x).
+
+  | agent, truths (episodes) | v0 env filter | v1 env filter | env / reference, v0 -> v1 | apart, v0 -> v1 |
+  |---|---|---|---|---|
+  | random, core (3000) | 2.090 +- 0.179 | 1.737 +- 0.032 | 1.206 -> 1.031 | 1.60% -> 0.17% |
+  | CEM, core (3000) | 1.451 +- 0.031 | 1.327 +- 0.025 | 1.112 -> 1.021 | 1.33% -> 0.07% |
+  | PPO, core (1000) | 1.415 +- 0.052 | 1.404 +- 0.045 | 1.099 -> 1.036 | 1.00% -> 0.10% |
+  | random, paper (1000) | 7.54 +- 1.85 | 5.72 +- 1.49 | 2.16 -> 1.34 | 4.2% -> 1.1% |
+  | CEM, paper (1000) | 5.09 +- 1.42 | 2.43 +- 0.58 | 3.02 -> 0.99 | 2.4% -> 0.9% |
+
+  The paper truths fill the whole box (edges and corners, where twin modes sit just outside it), so even
+  the reference errs there; of the CEM runs above 10x the bound, the data favour the truth over the v0
+  estimate in 11 of 11 (the filter lost the truth), over the v1 estimate in 4 of 7.
 - v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
   ``update="surrogate"`` evaluated the network at every particle; on a periodic calibration grid it now
   reads the network's table by default (``update_options={"evaluation": "network"}`` for the network).
