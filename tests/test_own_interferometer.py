@@ -187,6 +187,28 @@ def test_the_table_drives_registration_and_the_truth_sets():
         family_spec("Nope")
 
 
+def test_every_version_of_an_id_names_the_same_family_and_the_same_truths():
+    from interferometer_gym.envs.variants import make_variant
+    from interferometer_gym.evaluation import protocol_truths
+    from interferometer_gym.families import ENV_VERSIONS, env_class_name, env_version, unversioned_id, versioned_id
+
+    for spec in FAMILY_SPECS.values():
+        assert spec.env_ids == tuple(f"{spec.name}-v{v}" for v in ENV_VERSIONS) and spec.env_ids[0] == spec.env_id
+        for version, env_id in enumerate(spec.env_ids):
+            assert family_of_env(env_id) is spec and env_version(f"interferometer_gym:{env_id}") == version
+            assert unversioned_id(f"interferometer_gym:{env_id}") == spec.name == unversioned_id(env_id)
+            assert type(gym.make(env_id).unwrapped).__name__ == env_class_name(spec.name, version)
+            np.testing.assert_array_equal(protocol_truths(env_id, "core"), protocol_truths(spec.env_id, "core"))
+    assert versioned_id("Interferometer", 1) == "Interferometer-v1" and unversioned_id("Nope-v9") == "Nope-v9"
+    for bad in ("FourArm", "FourArm-v9", "FourArm-vx"):
+        with pytest.raises(ValueError, match="names no version"):
+            env_version(bad)
+    with pytest.raises(ValueError, match="unknown env version 7"):
+        versioned_id("FourArm", 7)
+    with pytest.raises(ValueError, match="unknown env version True"):
+        make_variant("FourArm", version=True)
+
+
 def test_core_truths_keep_the_margin_inside_the_box():
     for key, truth_set in TRUTH_SETS.items():
         if truth_set.protocol == "core":
