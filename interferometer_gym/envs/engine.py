@@ -90,7 +90,8 @@ reset), ``probes_used``, ``control`` (the control phases of the last probe), ``b
 update, the log of the predictive probability of the last outcome, QInfer's normalisation record; 0.0
 after reset, ``-inf`` when the outcome was ignored; summed over an episode it is the log evidence of the
 data, and persistently low values flag a belief at odds with the data; for the grid-table updates,
-``learned`` and ``frequency``, whose tables are not outcome probabilities, the log of their normaliser).
+``update="learned"`` and ``"frequency"``, whose tables are not outcome probabilities, the log of their
+normaliser).
 """
 
 
