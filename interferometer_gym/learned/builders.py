@@ -293,7 +293,7 @@ def build_learned_update(family: Family, device: Device, options: dict[str, Any]
     interpolation = options.get("interpolation", "nearest")
     fixed = _grid_particles(family, posterior.grid)
     info = {"source": source, "interpolation": interpolation, "posterior": repr(posterior)}
-    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, False, info,
+    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, None, info,
                    fisher_source=_surrogate_source(family, device, options))
 
 
@@ -309,12 +309,12 @@ def build_frequency_update(family: Family, device: Device, options: dict[str, An
     proxy = frequency_likelihood(data, smoothing, interpolation)
     fixed = _grid_particles(family, data.grid)
     info = {"source": source, "interpolation": interpolation, "smoothing": float(smoothing), "data": repr(data)}
-    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, False, info,
+    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, None, info,
                    fisher_source=_surrogate_source(family, device, options))
 
 
 def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
-                           n_particles: int, resample: bool | None) -> Variant:
+                           n_particles: int, resample: bool | str) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
     if "evaluation" in options:
@@ -329,7 +329,7 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
 
 
 def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
-                        n_particles: int, resample: bool | None) -> Variant:
+                        n_particles: int, resample: bool | str) -> Variant:
     """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for
     ``"likelihood"``."""
     if options:
