@@ -227,6 +227,10 @@ class Agent(ABC):
         :class:`~interferometer_gym.loading.FileFormatError` (a ``ValueError``) naming the file.
         """
         path = Path(path)
+        if path.suffix == ".zip":
+            raise ValueError(f"{path} is a .zip, which is how stable-baselines3 saves a model; this loads the "
+                             f"project's agents (a .npz file with a .json beside it): load an SB3 model with "
+                             f"baselines.registry.load_sb3({str(path)!r})")
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
         meta_path = metadata_path(path)

@@ -33,7 +33,7 @@ from .families import FAMILY_SPECS, family_spec
 from .files import check_output
 from .loading import FileFormatError, open_npz, parse_json, read_text
 from .physics import InterferometerModel, as_settings
-from .validation import check_positive_int
+from .validation import check_labels, check_positive_int
 
 __all__ = [
     "FORMAT_VERSION",
@@ -187,7 +187,8 @@ def open_for_writing(path: str | Path, overwrite: bool, binary: bool = True):
 
 
 class CalibrationData:
-    """A calibration grid: ``settings`` (M, k), ``counts`` (M, D) int64, ``outcome_labels`` (D), ``metadata``.
+    """A calibration grid: ``settings`` (M, k), ``counts`` (M, D) int64, ``outcome_labels`` (D distinct non-empty
+    strings naming the count columns, in the family's outcome order), ``metadata``.
 
     ``metadata`` holds at least :data:`REQUIRED_METADATA`: ``family`` (a name of ``families.FAMILY_SPECS``), the grid
     (``low``, ``high``, ``points_per_axis``, ``periodic``; see the module docstring), ``repetitions``
@@ -201,7 +202,8 @@ class CalibrationData:
             raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
         self.settings = np.array(settings, dtype=float)
         self.counts = _as_counts(counts)
-        self.outcome_labels = tuple(str(label) for label in outcome_labels)
+        # names of the count columns: distinct non-empty strings, never coerced (``(0, 1)`` is refused)
+        self.outcome_labels = check_labels("outcome_labels", outcome_labels)
         self.metadata = dict(metadata)
         self.validate()
 

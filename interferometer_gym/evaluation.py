@@ -80,6 +80,7 @@ __all__ = [
     "TruthSet",
     "agent_env_kwargs",
     "check_agent_variant",
+    "check_interferometer_env",
     "check_policy",
     "describe_variant",
     "draw_truths",
@@ -87,6 +88,7 @@ __all__ = [
     "generate_truths",
     "jsonable",
     "load_results",
+    "policy_actions",
     "protocol_truths",
     "results_to_json",
     "rollout_info",
@@ -115,6 +117,24 @@ class Policy(Protocol):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]: ...
+
+
+def policy_actions(agent: Any, obs: np.ndarray, state: Any, episode_start: np.ndarray) -> tuple[Any, Any]:
+    """``agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)``, checked to be the
+    pair ``(actions, state)`` an SB3-style ``predict`` returns; else ``TypeError`` saying what came back.
+    (The env checks the actions themselves: shape, range, real numbers.)"""
+    result = agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+    if not (isinstance(result, tuple) and len(result) == 2):
+        what = (f"an array of shape {np.shape(result)} (return (actions, None): the actions and the policy state)"
+                if isinstance(result, np.ndarray) else
+                f"a {len(result)}-tuple" if isinstance(result, tuple) else f"{result!r} ({type(result).__name__})")
+        raise TypeError(f"{type(agent).__name__}.predict must return a pair (actions, state), as an SB3 policy's "
+                        f"predict does; it returned {what}")
+    actions, state = result
+    if actions is None:
+        raise TypeError(f"{type(agent).__name__}.predict returned (None, state); the actions must be an array of "
+                        f"shape (n_envs, k)")
+    return np.asarray(actions), state
 
 
 def check_policy(agent: Any) -> None:
@@ -170,7 +190,15 @@ class TruthSet:
 
 
 def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) -> str:
-    """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range."""
+    """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range.
+
+    An env without shipped truths (``Interferometer-v0``, any other id) raises ``ValueError`` saying to pass truths.
+    """
+    shipped = sorted(spec.env_id for spec in FAMILY_SPECS.values())
+    if not isinstance(env_id, str) or bare_env_id(env_id) not in shipped:
+        raise ValueError(f"{env_id!r} has no shipped truth set (those exist for {shipped}); pass truths= explicitly, "
+                         f"e.g. truths=draw_truths(env.unwrapped.variant.family, 100, seed=0) (uniform in the box "
+                         f"less the core margin)")
     spec = family_of_env(env_id)
     check_choice("protocol", protocol, PROTOCOLS)
     return f"{spec.env_id}/{spec.at(phase_range).phase_range}/{protocol}"
@@ -299,6 +327,7 @@ def rollout_info(
     """
     check_policy(agent)
     check_backend(backend, num_workers)
+    check_interferometer_env(env_id)
     env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
@@ -345,8 +374,8 @@ def rollout_info(
                                options={"true_phase": truths[episodes // repetitions]})
             state, episode_start = None, np.ones(size, dtype=bool)
             for t in range(n_probes):
-                actions, state = agent.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-                obs, rewards, terminated, _, info = env.step(np.asarray(actions))
+                actions, state = policy_actions(agent, obs, state, episode_start)
+                obs, rewards, terminated, _, info = env.step(actions)
                 for key in keys:
                     if key != REWARD_KEY and key not in info:
                         raise ValueError(f"unknown info key {key!r}; the env's step info has {sorted(info)} "
@@ -464,6 +493,7 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
     """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound`` (None for a
     model without quantum Fisher information), ``env_kwargs``, ``info`` (what the variant says about
     itself, e.g. which learned model it loaded) and the :data:`ACTING_MODES` (``observation``, ``action``)."""
+    check_interferometer_env(env_id)
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
     try:
@@ -483,6 +513,23 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
         }
     finally:
         env.close()
+
+
+def check_interferometer_env(env_id: str) -> None:
+    """Raise ``ValueError`` unless ``env_id`` (with or without the ``"interferometer_gym:"`` prefix) is registered
+    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run;
+    checked before any env is built. An id that is not registered raises Gymnasium's own error naming it."""
+    from .envs.base import InterferometerEnv
+
+    if not isinstance(env_id, str):
+        raise TypeError(f"env_id must be a string, got {env_id!r} ({type(env_id).__name__})")
+    entry_point = gym.spec(bare_env_id(env_id)).entry_point
+    creator = load_env_creator(entry_point) if isinstance(entry_point, str) else entry_point
+    if not (isinstance(creator, type) and issubclass(creator, InterferometerEnv)):
+        shipped = sorted(spec.env_id for spec in FAMILY_SPECS.values())
+        name = getattr(creator, "__name__", repr(creator))
+        raise ValueError(f"{env_id!r} makes a {name}, not an interferometer_gym env; the evaluator runs the "
+                         f"estimation envs {shipped} and 'Interferometer-v0' (a user model)")
 
 
 def agent_env_kwargs(agent: Any, env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -557,6 +604,7 @@ def evaluate(
     """
     check_policy(agent)  # before building the env
     check_backend(backend, num_workers)
+    check_interferometer_env(env_id)
     check_int("seed (evaluation seeds; training uses smaller ones)", seed, low=EVALUATION_SEED)
     sizes = dict(PROTOCOLS[check_choice("protocol", protocol, PROTOCOLS)])
     if truths is not None:

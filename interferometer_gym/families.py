@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from .physics import FourArmInterferometer, InterferometerModel, MachZehnder
-from .validation import check_array, check_int
+from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, check_model_probabilities
+from .validation import check_array, check_int, check_labels
 
 __all__ = [
     "CORE_MARGIN",
@@ -60,17 +60,17 @@ def check_model(model: Any) -> InterferometerModel:
         raise ValueError(f"{type(model).__name__}.name must be a non-empty string, got {name!r}")
     for attr, minimum in (("n_phases", 1), ("n_outcomes", 2)):
         check_int(f"{type(model).__name__}.{attr}", getattr(model, attr, None), low=minimum)
-    labels = getattr(model, "outcome_labels", None)
-    if not isinstance(labels, (tuple, list)) or len(labels) != model.n_outcomes:
-        raise ValueError(f"{type(model).__name__}.outcome_labels must be a sequence of n_outcomes = "
-                         f"{model.n_outcomes} labels, got {labels!r}")
+    check_labels(f"{type(model).__name__}.outcome_labels", getattr(model, "outcome_labels", None), model.n_outcomes,
+                 "n_outcomes")
     return model
 
 
 def bound_of(model: InterferometerModel) -> float:
     """``Tr F_Q^-1`` of ``model`` rounded to :data:`BOUND_DIGITS` significant digits (FourArm: exactly 2.5).
 
-    Raises ``NotImplementedError`` naming the missing method when the model has no quantum Fisher information.
+    Raises ``NotImplementedError`` naming the missing method when the model has no quantum Fisher information,
+    ``ValueError`` naming ``quantum_fisher_information`` when the matrix is not a real, finite, symmetric, positive
+    definite ``(k, k)`` array (:func:`~interferometer_gym.physics.check_quantum_fisher_information`).
     """
     if not model.implements("quantum_fisher_information"):
         raise NotImplementedError(f"{type(model).__name__} does not implement quantum_fisher_information(), so it "
@@ -84,13 +84,16 @@ class PhaseRange:
 
     Core truths are uniform in ``[low + CORE_MARGIN, high - CORE_MARGIN]``; paper truths in
     ``paper_truths = (low, high, interval)`` (``"[)"`` or ``"(]"``, see ``evaluation.TruthSet``).
-    ``streams`` are the generator streams of the core and paper truth sets.
+    ``streams`` are the generator streams of the core and paper truth sets. ``high_excluded``: the box is one
+    period of the phase, ``[low, low + 2 pi)``, whose upper end is the same phase as its lower one (a truth there
+    is refused).
     """
 
     low: float
     high: float
     paper_truths: tuple[float, float, str]
     streams: tuple[int, int]
+    high_excluded: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,7 +101,8 @@ class Family:
     """One family at one phase range: what an env is built on (model, box, control range, bound).
 
     ``low``/``high`` bound the estimation box, ``control_low``/``control_high`` the control phases
-    (actions in ``[-1, 1]`` map affinely onto them); all are arrays of length ``n_phases``. Two
+    (actions in ``[-1, 1]`` map affinely onto them); all are arrays of length ``n_phases``. ``high_excluded``:
+    the box is ``[low, high)``, one period of the phase (the MZ's full range), else ``[low, high]``. Two
     families are equal when they have the same name, range, model factory, box and control range
     (:meth:`FamilySpec.at` builds a new, equal object on every call).
     """
@@ -114,6 +118,7 @@ class Family:
     n_phases: int
     n_outcomes: int
     outcome_labels: tuple[str, ...]
+    high_excluded: bool = False
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Family):
@@ -162,7 +167,7 @@ class FamilySpec:
         k = model.n_phases
         return Family(self.name, phase_range, self.env_id, self.model_factory, np.full(k, box.low),
                       np.full(k, box.high), np.full(k, self.control_low), np.full(k, self.control_high), k,
-                      model.n_outcomes, tuple(model.outcome_labels))
+                      model.n_outcomes, tuple(model.outcome_labels), box.high_excluded)
 
 
 _PI = np.pi
@@ -173,7 +178,8 @@ FAMILY_SPECS: dict[str, FamilySpec] = {
         FamilySpec("MZ", "MZ-v0", MachZehnder,
                    {"half": PhaseRange(0.0, _PI, (0.0, _PI, "(]"), (2, 3)),
                     # the paper's Fig. 2c range: the core margin
-                    "full": PhaseRange(0.0, 2 * _PI, (CORE_MARGIN, 2 * _PI - CORE_MARGIN, "[)"), (4, 5))},
+                    "full": PhaseRange(0.0, 2 * _PI, (CORE_MARGIN, 2 * _PI - CORE_MARGIN, "[)"), (4, 5),
+                                       high_excluded=True)},
                    "full", -_PI, _PI),
         FamilySpec("FourArm", "FourArm-v0", FourArmInterferometer,
                    {"half": PhaseRange(0.0, _PI, (0.0, _PI, "(]"), (0, 1))}, "half", -_PI, 0.0),
@@ -232,17 +238,6 @@ class _GivenModel:
         return self.model
 
 
-def _check_probabilities(model: InterferometerModel, theta: np.ndarray) -> None:
-    """One call of ``model.probabilities`` at ``theta``: shape ``(1, n_outcomes)``, finite, >= 0, sums to 1."""
-    probs = np.asarray(model.probabilities(theta[None]), dtype=float)
-    name = type(model).__name__
-    if probs.shape != (1, model.n_outcomes):
-        raise ValueError(f"{name}.probabilities(theta of shape (1, {model.n_phases})) must have shape "
-                         f"(1, {model.n_outcomes}), got {probs.shape}")
-    if not (np.all(np.isfinite(probs)) and np.all(probs >= 0) and np.isclose(probs.sum(), 1.0)):
-        raise ValueError(f"{name}.probabilities must be finite, non-negative and sum to 1, got {probs[0]} at {theta}")
-
-
 def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: Any, control_high: Any,
                   env_id: str = "Interferometer-v0") -> Family:
     """A :class:`Family` for any user model: estimation box ``[low, high]``,
@@ -257,6 +252,7 @@ def custom_family(model: InterferometerModel, low: Any, high: Any, control_low: 
     for lo, hi in (("low", "high"), ("control_low", "control_high")):
         if not np.all(box[lo] < box[hi]):
             raise ValueError(f"{lo} must be below {hi} on every phase, got {lo}={box[lo]}, {hi}={box[hi]}")
-    _check_probabilities(model, 0.5 * (box["low"] + box["high"]))
+    centre = 0.5 * (box["low"] + box["high"])[None]  # one call at the box centre, shape (1, k); every later call
+    check_model_probabilities(model, model.probabilities(centre), centre)  # is checked where it enters too
     return Family(model.name, CUSTOM_RANGE, env_id, _GivenModel(model), box["low"], box["high"], box["control_low"],
                   box["control_high"], k, int(model.n_outcomes), tuple(model.outcome_labels))

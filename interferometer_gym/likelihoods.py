@@ -22,10 +22,58 @@ from typing import Any
 import numba
 import numpy as np
 
-from .physics import FISHER_EPS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
+from . import physics
+from .physics import (
+    FISHER_EPS,
+    PROBABILITY_NEGATIVE_TOLERANCE,
+    PROBABILITY_SUM_TOLERANCE,
+    FourArmInterferometer,
+    InterferometerModel,
+    MachZehnder,
+    as_settings,
+    check_model_fisher,
+    check_model_gradients,
+    check_model_likelihood,
+    fisher_from_gradients,
+)
 
-__all__ = ["LikelihoodProxy", "ModelLikelihood", "check_candidate_shapes", "checked_probe", "output_array",
-           "probabilities_at_candidates"]
+__all__ = ["PROBABILITY_NEGATIVE_TOLERANCE", "PROBABILITY_SUM_TOLERANCE", "LikelihoodProxy", "ModelLikelihood",
+           "check_candidate_shapes", "check_model_fisher", "check_model_gradients", "check_model_likelihood",
+           "check_model_probabilities", "checked_probe", "output_array", "probabilities_at_candidates"]
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+@numba.njit(cache=True)
+def _first_bad_row(probs, sum_tolerance, negative_tolerance):  # pragma: no cover
+    """The first row of ``probs`` (``(R, D)``) with a value below ``-negative_tolerance`` (or NaN) or a sum off 1 by
+    more than ``sum_tolerance`` (or not finite); -1 when every row is good, -2 when every row is good but some value
+    lies below 0 (within the tolerance)."""
+    negative = False
+    for r in range(probs.shape[0]):
+        total = 0.0
+        for d in range(probs.shape[1]):
+            value = probs[r, d]
+            if not value >= -negative_tolerance:  # NaN fails too
+                return r
+            negative |= value < 0.0
+            total += value
+        if not abs(total - 1.0) <= sum_tolerance:  # an infinite value fails here
+            return r
+    return -2 if negative else -1
+
+
+def check_model_probabilities(model: InterferometerModel, probs: Any, theta: np.ndarray,
+                              method: str = "probabilities") -> np.ndarray:
+    """:func:`interferometer_gym.physics.check_model_probabilities` with the compiled pass over the rows (one pass,
+    a few microseconds for a 1000-particle cloud): what the env's hot path calls on a user model's probabilities."""
+    if (type(probs) is np.ndarray and probs.dtype is _FLOAT64 and type(theta) is np.ndarray and probs.size
+            and probs.shape[:-1] == theta.shape[:-1] and probs.shape[-1] == model.n_outcomes
+            and _first_bad_row(probs.reshape(-1, probs.shape[-1]), PROBABILITY_SUM_TOLERANCE,
+                               PROBABILITY_NEGATIVE_TOLERANCE) == -1):
+        return probs  # the common case, with the least Python around the compiled pass
+    return physics.check_model_probabilities(model, probs, theta, method, find_bad_row=_first_bad_row)
 
 
 class LikelihoodProxy(ABC):
@@ -535,6 +583,11 @@ class ModelLikelihood(LikelihoodProxy):
     ideal Mach-Zehnder and four-arm models (cached particle phasors, control by angle addition)
     and fall back to ``__call__`` for any other model, subclasses of those two included (the
     kernels know only the ideal formulas).
+
+    Any other model is a user model: what its methods return is checked where it enters
+    (:func:`check_model_probabilities`, :func:`check_model_gradients`, ...; docs/design.md §9), on
+    every call, so that a NaN, a negative probability or a wrong shape away from where the env was
+    built is a ``ValueError`` naming the method, never a silently frozen or wrong estimate.
     """
 
     def __init__(self, model: InterferometerModel):
@@ -551,7 +604,19 @@ class ModelLikelihood(LikelihoodProxy):
             self._fisher_im = np.ascontiguousarray(derivative.imag)
 
     def __call__(self, theta: np.ndarray, outcomes: np.ndarray) -> np.ndarray:
-        return self.model.likelihood(theta, np.asarray(outcomes)[:, None])
+        outcome = np.asarray(outcomes)[:, None]
+        model = self.model
+        if self.compiled:
+            return model.likelihood(theta, outcome)
+        if type(model).likelihood is not InterferometerModel.likelihood:  # the user's own: its values are checked
+            return check_model_likelihood(model, model.likelihood(theta, outcome), theta)
+        probs = self._model_probabilities(theta)
+        outcome = np.broadcast_to(model.check_outcomes(outcome), probs.shape[:-1])
+        return np.take_along_axis(probs, outcome[..., None], axis=-1)[..., 0]
+
+    def _model_probabilities(self, theta: np.ndarray) -> np.ndarray:
+        """A user model's probabilities at ``theta``, checked (:func:`check_model_probabilities`)."""
+        return check_model_probabilities(self.model, self.model.probabilities(theta), theta)
 
     def probabilities(self, theta: np.ndarray) -> np.ndarray:
         """All outcome probabilities of the model, shape ``(..., n_outcomes)``.
@@ -559,8 +624,10 @@ class ModelLikelihood(LikelihoodProxy):
         The four-arm model uses a compiled kernel (equal to the NumPy model to rounding, and several
         times cheaper per call, which is what sampling one outcome per env step needs).
         """
-        if type(self.model) is not FourArmInterferometer:
+        if type(self.model) is MachZehnder:
             return self.model.probabilities(theta)
+        if type(self.model) is not FourArmInterferometer:
+            return self._model_probabilities(theta)
         theta = as_settings(theta, 3)
         flat = np.ascontiguousarray(theta.reshape(-1, 3))
         out = np.empty((flat.shape[0], self.n_outcomes))
@@ -570,8 +637,10 @@ class ModelLikelihood(LikelihoodProxy):
     def draw(self, theta: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
         """Outcomes by inverse CDF (:func:`inverse_cdf`) at unchecked settings ``theta`` ``(B, k)`` (float64),
         row ``b`` with ``uniforms[b]``: the ideal device's draw, one compiled call for the four-arm model."""
-        if type(self.model) is not FourArmInterferometer:
+        if type(self.model) is MachZehnder:
             return inverse_cdf(self.model.probabilities(theta), uniforms)
+        if type(self.model) is not FourArmInterferometer:
+            return inverse_cdf(self._model_probabilities(theta), uniforms)
         outcomes = np.empty(theta.shape[0], dtype=np.int64)
         _fourarm_draw(np.ascontiguousarray(theta), uniforms, self._coef_re, self._coef_im, outcomes)
         return outcomes
@@ -583,8 +652,14 @@ class ModelLikelihood(LikelihoodProxy):
         :meth:`~interferometer_gym.physics.InterferometerModel.fisher_information`, its reference, to
         rounding): Fisher-greedy agents score every candidate control of every env at every probe.
         """
-        if type(self.model) is not FourArmInterferometer:
-            return self.model.fisher_information(theta)
+        model = self.model
+        if type(model) is MachZehnder:
+            return model.fisher_information(theta)
+        if type(model) is not FourArmInterferometer:  # a user model: what it returns is checked
+            if type(model).fisher_information is not InterferometerModel.fisher_information:
+                return check_model_fisher(model, model.fisher_information(theta), theta)
+            probs = self._model_probabilities(theta)
+            return fisher_from_gradients(probs, check_model_gradients(model, model.probability_gradients(theta), theta))
         theta = as_settings(theta, 3)
         flat = np.ascontiguousarray(theta.reshape(-1, 3))
         out = np.empty((flat.shape[0], 3, 3))

@@ -20,8 +20,9 @@ small deflate bomb is never inflated. Memory for reading a file is thus bounded 
 headers declare (at most the limits above). Truncated, empty or corrupted archives (``BadZipFile``,
 ``EOFError``, ``zlib.error``, a bad CRC, a broken ``.npy`` header) become :class:`FileFormatError`.
 
-JSON and text files are read whole, at most :data:`MAX_TEXT_BYTES`; JSON must be standard JSON
-(``NaN`` and ``Infinity`` are refused). The limits are documented in ``docs/calibration-format.md``.
+JSON and text files are read whole, at most :data:`MAX_TEXT_BYTES`, as UTF-8 (a leading byte-order mark is
+dropped); JSON must be standard JSON (``NaN`` and ``Infinity`` are refused). The limits are documented in
+``docs/calibration-format.md``.
 """
 
 from __future__ import annotations
@@ -89,12 +90,12 @@ def _check_size(path: Path, what: str, max_bytes: int) -> None:
 
 
 def read_text(path: str | Path, what: str, max_bytes: int | None = None) -> str:
-    """The UTF-8 text of ``path`` (at most :data:`MAX_TEXT_BYTES`);
-    ``FileNotFoundError`` or :class:`FileFormatError`."""
+    """The UTF-8 text of ``path`` (at most :data:`MAX_TEXT_BYTES`), without a leading byte-order mark (spreadsheet
+    programs write one before a CSV file's first line); ``FileNotFoundError`` or :class:`FileFormatError`."""
     path = Path(path)
     _check_size(path, what, _limit(max_bytes, MAX_TEXT_BYTES))
     try:
-        return path.read_bytes().decode("utf-8")
+        return path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise FileFormatError(f"{path}: {what} file is not UTF-8 text ({err})") from None
 

@@ -6,27 +6,52 @@ free of state and randomness. Outcome probabilities come in the outcome order of
 - :class:`MachZehnder`: one phase, outcomes ``d in {0, 1}``, ``P(0|theta) = (1 + V cos theta) / 2``.
 - :class:`FourArmInterferometer`: three phases, two photons in modes 2 and 3, ten outcomes
   (unordered output pairs ``k <= m`` in lexicographic order).
+
+A user's model subclasses :class:`InterferometerModel`; what its methods return is checked where it enters the
+package (:func:`check_model_probabilities`, :func:`check_model_gradients`, :func:`check_model_likelihood`,
+:func:`check_model_fisher`, :func:`check_quantum_fisher_information`; docs/design.md §9), with a ``ValueError``
+naming the class and method.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
 __all__ = [
     "FOURARM_OUTCOME_PAIRS",
+    "PROBABILITY_NEGATIVE_TOLERANCE",
+    "PROBABILITY_SUM_TOLERANCE",
+    "QFI_RCOND",
+    "QFI_SYMMETRY_TOLERANCE",
     "FourArmInterferometer",
     "InterferometerModel",
     "MachZehnder",
     "balanced_quarter",
+    "check_model_fisher",
+    "check_model_gradients",
+    "check_model_likelihood",
+    "check_model_probabilities",
+    "check_quantum_fisher_information",
+    "first_bad_row",
+    "fisher_from_gradients",
     "fourarm_unitary",
+    "model_output_array",
 ]
 
 #: Outcomes with ``P_d <= FISHER_EPS`` are left out of the classical Fisher information (their contribution
 #: vanishes in the limit for these smooth models).
 FISHER_EPS = 1e-12
+
+#: A model's quantum Fisher information must be symmetric within this fraction of its largest entry...
+QFI_SYMMETRY_TOLERANCE = 1e-9
+#: ... and positive definite: its smallest eigenvalue above this fraction of its largest (else it is singular to
+#: rounding, and the bound ``Tr F_Q^-1`` is infinite or meaningless).
+QFI_RCOND = 1e-12
 
 #: Output mode pairs ``(k, l)``, ``k <= l``, in outcome order ``d = 0..9``.
 FOURARM_OUTCOME_PAIRS: tuple[tuple[int, int], ...] = tuple(
@@ -47,6 +72,164 @@ def as_settings(theta: np.ndarray, n_phases: int, name: str = "theta") -> np.nda
     if not np.isfinite(theta).all():
         raise ValueError(f"{name} contains NaN or infinite values")
     return theta
+
+
+#: A user model's outcome probabilities must sum to 1 within this (absolute) tolerance at every setting...
+PROBABILITY_SUM_TOLERANCE = 1e-6
+#: ... and be at least ``-PROBABILITY_NEGATIVE_TOLERANCE``: rounding just below 0, which is read as 0.
+PROBABILITY_NEGATIVE_TOLERANCE = 1e-12
+
+
+def first_bad_row(probs: np.ndarray, sum_tolerance: float, negative_tolerance: float) -> int:
+    """The first row of ``probs`` (``(R, D)``) with a value below ``-negative_tolerance`` (or NaN) or a sum off 1 by
+    more than ``sum_tolerance`` (or not finite); -1 when every row is good, -2 when every row is good but some value
+    lies below 0 (within the tolerance)."""
+    good = (probs >= -negative_tolerance).all(axis=1) & (np.abs(probs.sum(axis=1) - 1.0) <= sum_tolerance)
+    if not good.all():
+        return int(np.argmin(good))
+    return -2 if (probs < 0.0).any() else -1
+
+
+def model_output_array(method: str, value: object) -> np.ndarray:
+    """What a model's method ``method`` (``"MyModel.probabilities"``) returned, as a float64 array of real numbers.
+
+    ``None``, ragged nesting, bools, complex numbers, strings and objects raise ``ValueError`` naming ``method``
+    (a model's numbers are checked where they enter: docs/design.md §9).
+    """
+    if value is None:
+        raise ValueError(f"{method} returned None; it must return an array of numbers")
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{method} returned {type(value).__name__} that is not a rectangular array of numbers "
+                         f"({err})") from None
+    if arr.dtype.kind not in "iuf":
+        kinds = {"b": "bools", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "objects"}
+        raise ValueError(f"{method} must return real numbers, got {kinds.get(arr.dtype.kind, arr.dtype)} "
+                         f"(dtype {arr.dtype})")
+    return arr.astype(np.float64, copy=False)
+
+
+def _setting_text(theta: np.ndarray, row: int, n_rows: int) -> str:
+    setting = np.reshape(theta, (-1, np.shape(theta)[-1]))[row] if np.ndim(theta) else theta
+    where = f" (setting {row} of {n_rows})" if n_rows > 1 else ""
+    return f"theta = {np.asarray(setting).tolist()}{where}"
+
+
+def check_model_probabilities(model: InterferometerModel, probs: Any, theta: np.ndarray, method: str = "probabilities",
+                              find_bad_row: Callable[[np.ndarray, float, float], int] | None = None) -> np.ndarray:
+    """What ``model.probabilities(theta)`` returned, checked where it enters the package: real numbers of shape
+    ``theta.shape[:-1] + (n_outcomes,)``, finite, at least ``-PROBABILITY_NEGATIVE_TOLERANCE`` (values below 0
+    are then read as 0) and summing to 1 within :data:`PROBABILITY_SUM_TOLERANCE` at every setting; else
+    ``ValueError`` naming the class and method and the first bad setting. Returns a float64 array.
+
+    ``find_bad_row(rows (R, D), sum_tolerance, negative_tolerance)`` finds the first bad row (-1: none, -2: none
+    but some value below 0), :func:`first_bad_row` by default; ``likelihoods.check_model_probabilities`` passes
+    a compiled one (the env's hot path).
+    """
+    name = f"{type(model).__name__}.{method}"
+    if type(probs) is not np.ndarray or probs.dtype != np.float64:
+        probs = model_output_array(name, probs)
+    shape = (*np.shape(theta)[:-1], model.n_outcomes)
+    if probs.shape != shape:
+        raise ValueError(f"{name} returned shape {probs.shape} for settings theta of shape {np.shape(theta)}; it must "
+                         f"return shape (..., n_outcomes) = {shape}")
+    if probs.size == 0:
+        return probs
+    flat = probs.reshape(-1, model.n_outcomes)
+    row = (find_bad_row or first_bad_row)(flat, PROBABILITY_SUM_TOLERANCE, PROBABILITY_NEGATIVE_TOLERANCE)
+    if row == -2:
+        return np.maximum(probs, 0.0)
+    if row >= 0:
+        values, where = flat[row], _setting_text(theta, row, flat.shape[0])
+        if not np.isfinite(values).all():
+            problem = "NaN or infinite values"
+        elif values.min() < -PROBABILITY_NEGATIVE_TOLERANCE:
+            problem = f"a negative probability ({values.min():.6g})"
+        else:
+            problem = f"probabilities summing to {values.sum():.12g}, not 1 (tolerance {PROBABILITY_SUM_TOLERANCE:g})"
+        raise ValueError(f"{name} returned {problem} at {where}: {values.tolist()}; outcome probabilities must be "
+                         f"finite, >= 0 and sum to 1 at every setting")
+    return probs
+
+
+def check_model_likelihood(model: InterferometerModel, values: Any, theta: np.ndarray) -> np.ndarray:
+    """What a model's own ``likelihood(theta, outcomes)`` returned: real, shape ``theta.shape[:-1]``, finite and in
+    ``[0, 1]`` (within the tolerances of :func:`check_model_probabilities`); else ``ValueError`` naming it."""
+    name = f"{type(model).__name__}.likelihood"
+    values = model_output_array(name, values)
+    shape = np.shape(theta)[:-1]
+    if values.shape != shape:
+        raise ValueError(f"{name} returned shape {values.shape} for settings theta of shape {np.shape(theta)}; it "
+                         f"must return shape {shape} (one probability per setting)")
+    low, high = -PROBABILITY_NEGATIVE_TOLERANCE, 1.0 + PROBABILITY_SUM_TOLERANCE
+    bad = ~((values >= low) & (values <= high))  # NaN is bad
+    if bad.any():
+        row = int(np.argmax(bad.ravel()))
+        where = _setting_text(theta, row, values.size)
+        raise ValueError(f"{name} returned {float(values.ravel()[row])!r} at {where}; a likelihood must be a finite "
+                         f"probability in [0, 1]")
+    return np.maximum(values, 0.0) if values.size and values.min() < 0 else values
+
+
+def check_model_gradients(model: InterferometerModel, grads: Any, theta: np.ndarray) -> np.ndarray:
+    """What ``model.probability_gradients(theta)`` returned: real, shape ``theta.shape[:-1] + (n_outcomes,
+    n_phases)``, finite; else ``ValueError`` naming the method."""
+    name = f"{type(model).__name__}.probability_gradients"
+    grads = model_output_array(name, grads)
+    shape = (*np.shape(theta)[:-1], model.n_outcomes, model.n_phases)
+    if grads.shape != shape:
+        raise ValueError(f"{name} returned shape {grads.shape} for settings theta of shape {np.shape(theta)}; it must "
+                         f"return shape (..., n_outcomes, n_phases) = {shape}")
+    if not np.isfinite(grads).all():
+        row = int(np.argmax(~np.isfinite(grads.reshape(-1, model.n_outcomes * model.n_phases)).all(axis=1)))
+        raise ValueError(f"{name} returned NaN or infinite values at "
+                         f"{_setting_text(theta, row, grads.size // (model.n_outcomes * model.n_phases))}")
+    return grads
+
+
+def check_model_fisher(model: InterferometerModel, fisher: Any, theta: np.ndarray) -> np.ndarray:
+    """What a model's own ``fisher_information(theta)`` returned: real, shape ``theta.shape[:-1] + (k, k)``,
+    finite; else ``ValueError`` naming the method."""
+    name = f"{type(model).__name__}.fisher_information"
+    fisher = model_output_array(name, fisher)
+    k = model.n_phases
+    shape = (*np.shape(theta)[:-1], k, k)
+    if fisher.shape != shape:
+        raise ValueError(f"{name} returned shape {fisher.shape} for settings theta of shape {np.shape(theta)}; it must "
+                         f"return shape (..., n_phases, n_phases) = {shape}")
+    if not np.isfinite(fisher).all():
+        raise ValueError(f"{name} returned NaN or infinite values")
+    return fisher
+
+
+
+def check_quantum_fisher_information(model: InterferometerModel) -> np.ndarray:
+    """``model.quantum_fisher_information()``, checked: real, shape ``(k, k)``, finite, symmetric (within
+    :data:`QFI_SYMMETRY_TOLERANCE` of its largest entry) and positive definite (smallest eigenvalue above
+    :data:`QFI_RCOND` times the largest); else ``ValueError`` naming the method."""
+    method = f"{type(model).__name__}.quantum_fisher_information"
+    qfi = model_output_array(method, model.quantum_fisher_information())
+    k = model.n_phases
+    if qfi.shape != (k, k):
+        raise ValueError(f"{method} returned shape {qfi.shape}; a model with n_phases = {k} needs shape ({k}, {k})")
+    if not np.isfinite(qfi).all():
+        raise ValueError(f"{method} returned NaN or infinite values: {qfi.tolist()}")
+    if np.abs(qfi - qfi.T).max() > QFI_SYMMETRY_TOLERANCE * np.abs(qfi).max():
+        raise ValueError(f"{method} returned a matrix that is not symmetric: {qfi.tolist()}")
+    eigenvalues = np.linalg.eigvalsh(qfi)
+    if not eigenvalues[0] > QFI_RCOND * eigenvalues[-1]:
+        raise ValueError(f"{method} returned a matrix that is not positive definite (eigenvalues "
+                         f"{eigenvalues.tolist()}): singular, or negative in some direction, so some combination "
+                         f"of the phases carries no information and the bound Tr F_Q^-1 is not finite")
+    return qfi
+
+
+def fisher_from_gradients(probs: np.ndarray, grads: np.ndarray, eps: float = FISHER_EPS) -> np.ndarray:
+    """``F_mn = sum_d dP_d/dtheta_m dP_d/dtheta_n / P_d`` from ``probs`` ``(..., D)`` and ``grads`` ``(..., D, k)``;
+    outcomes with ``P_d <= eps`` are left out."""
+    inv = np.where(probs > eps, 1.0 / np.maximum(probs, eps), 0.0)
+    return np.einsum("...dm,...dn,...d->...mn", grads, grads, inv)
 
 
 class InterferometerModel(ABC):
@@ -114,14 +297,15 @@ class InterferometerModel(ABC):
         ``F_mn = sum_d dP_d/dtheta_m dP_d/dtheta_n / P_d``; outcomes with ``P_d <= eps`` are left out
         (:data:`FISHER_EPS`). The compiled four-arm version is ``ModelLikelihood.fisher_information``.
         """
-        probs = self.probabilities(theta)
-        grads = self.probability_gradients(theta)
-        inv = np.where(probs > eps, 1.0 / np.maximum(probs, eps), 0.0)
-        return np.einsum("...dm,...dn,...d->...mn", grads, grads, inv)
+        return fisher_from_gradients(self.probabilities(theta), self.probability_gradients(theta), eps)
 
     def qcrb(self) -> float:
-        """Quantum Cramér-Rao bound per probe: ``Tr F_Q^-1`` (the bound on the summed variances is this / N)."""
-        return float(np.trace(np.linalg.inv(self.quantum_fisher_information())))
+        """Quantum Cramér-Rao bound per probe: ``Tr F_Q^-1`` (the bound on the summed variances is this / N).
+
+        The matrix is checked first (:func:`check_quantum_fisher_information`): a wrong shape, NaN, an asymmetric
+        or a singular matrix raises ``ValueError`` naming ``quantum_fisher_information``.
+        """
+        return float(np.trace(np.linalg.inv(check_quantum_fisher_information(self))))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"

@@ -39,6 +39,7 @@ import scipy.integrate
 import scipy.linalg
 
 from .families import Family, family_spec
+from .likelihoods import check_model_probabilities
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
 
 __all__ = ["QInferFourArmModel", "QInferInterferometerModel", "QInferMZModel", "import_qinfer", "qinfer",
@@ -149,7 +150,10 @@ class QInferInterferometerModel(qinfer.FiniteOutcomeModel):
         outcomes = self.physics_model.check_outcomes(np.atleast_1d(outcomes))
         phases = as_settings(modelparams, self.n_modelparams, name="modelparams").reshape(-1, self.n_modelparams)
         controls = np.asarray(expparams["c"], dtype=float).reshape(-1, self.n_modelparams)
-        probs = self.physics_model.probabilities(phases[None, :, :] + controls[:, None, :])  # (E, M, D)
+        settings = phases[None, :, :] + controls[:, None, :]
+        probs = self.physics_model.probabilities(settings)  # (E, M, D)
+        if type(self.physics_model) not in (MachZehnder, FourArmInterferometer):  # a user model: checked
+            probs = check_model_probabilities(self.physics_model, probs, settings)
         return np.transpose(probs[..., outcomes], (2, 1, 0))
 
     def __repr__(self) -> str:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_array", "check_bool", "check_choice", "check_float", "check_int", "check_mapping",
+__all__ = ["check_array", "check_bool", "check_choice", "check_float", "check_int", "check_labels", "check_mapping",
            "check_non_negative_int", "check_positive_int", "check_seed", "cli_type"]
 
 
@@ -125,6 +125,34 @@ def check_array(name: str, value: Any, shape: tuple[int, ...] | None = None, fin
     if finite and not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got NaN or infinite values: {value!r}")
     return arr
+
+
+def check_labels(name: str, value: Any, count: int | None = None, count_name: str | None = None) -> tuple[str, ...]:
+    """``value`` as a tuple of distinct, non-empty strings (names of outcomes, columns, ...), ``count`` of them
+    when given (``count_name`` says what fixes the count, e.g. ``"n_outcomes"``).
+
+    A string, a mapping or a set is not a sequence of labels; labels that are not strings (``(0, 1)``) raise
+    ``TypeError`` (``str()`` would turn them into names silently); empty or repeated labels, or a wrong count,
+    ``ValueError``.
+    """
+    wanted = f"{count_name} = {count} " if count_name else (f"{count} " if count is not None else "")
+    requirement = f"{name} must be a sequence of {wanted}distinct non-empty strings (one name per outcome)"
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        value = value.tolist()
+    if not isinstance(value, (tuple, list)):
+        raise TypeError(f"{requirement}, got {value!r} ({type(value).__name__})")
+    not_strings = [label for label in value if not isinstance(label, str)]
+    if not_strings:
+        raise TypeError(f"{requirement}, got {tuple(value)!r}: {not_strings[0]!r} is not a string (it is of type "
+                        f"{type(not_strings[0]).__name__})")
+    if count is not None and len(value) != count:
+        raise ValueError(f"{requirement}, got {len(value)}: {tuple(value)!r}")
+    if any(not label.strip() for label in value):
+        raise ValueError(f"{requirement}, got an empty label: {tuple(value)!r}")
+    repeated = sorted({label for label in value if value.count(label) > 1})
+    if repeated:
+        raise ValueError(f"{requirement}, got {repeated} more than once: {tuple(value)!r}")
+    return tuple(str(label) for label in value)
 
 
 def check_seed(name: str, value: Any) -> int | None:

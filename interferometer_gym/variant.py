@@ -59,14 +59,14 @@ def grid_points_per_axis(n_particles: int, k: int) -> int:
     return per_axis
 
 
-def particle_layout(family: Family, particles: str, n_particles: int,
+def particle_layout(family: Family, particles: str | None, n_particles: int,
                     resample: bool | None) -> tuple[int, np.ndarray | None, bool]:
     """``(n_particles, fixed grid or None, resample)`` of a proxy that can be read anywhere in the box.
 
-    ``particles="random"``: drawn from the prior at reset, Liu-West resampling by default;
-    ``"grid"``: a fixed grid of cell centres, no resampling by default.
+    ``particles="random"`` (or None, the env kwarg's default): drawn from the prior at reset, Liu-West
+    resampling by default; ``"grid"``: a fixed grid of cell centres, no resampling by default.
     """
-    check_choice("particles", particles, ["grid", "random"])
+    particles = "random" if particles is None else check_choice("particles", particles, ["grid", "random"])
     n_particles = check_int("n_particles", n_particles, low=2)
     resample = check_bool("resample", resample, allow_none=True)
     fixed = None

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
-from variant_cases import FOURARM, GENERAL, MZ, VARIANTS
+from variant_cases import FOURARM, GENERAL, MZ, VARIANTS, TwoPhaseUserModel
 
 from interferometer_gym.envs.engine import REWARDS
 
@@ -232,6 +232,46 @@ def rollout(run: Run, seed: int) -> int:
         checker.step(actions.astype(float), obs, reward, terminated, truncated, info)
     env.close()
     return n_steps * run.num_envs
+
+
+class _Hostile(TwoPhaseUserModel):
+    """The module's user model, wrong where the second phase exceeds 2.5 (away from the box centre, where the env
+    checks one call when it is built)."""
+
+    wrong: Callable[[np.ndarray], np.ndarray] = staticmethod(lambda probs: probs)
+
+    def probabilities(self, theta: np.ndarray) -> np.ndarray:
+        probs = super().probabilities(theta)
+        return np.where(np.asarray(theta)[..., 1:2] > 2.5, self.wrong(probs), probs)
+
+
+HOSTILE_MODELS = {
+    "nan": lambda probs: np.full_like(probs, np.nan),
+    "infinite": lambda probs: np.where(probs > 0.2, np.inf, probs),
+    "negative": lambda probs: probs * np.array([-1.0, 1.0, 1.0]) + np.array([0.0, 0.0, 2.0]) * probs[..., :1],
+    "unnormalised": lambda probs: 1.01 * probs,
+}
+
+
+@pytest.mark.parametrize("wrong", sorted(HOSTILE_MODELS))
+def test_hostile_user_models_stop_at_the_first_bad_number_naming_the_method(wrong):
+    """A user model wrong in part of the space, under every hostile policy: the rollout keeps every promise of the
+    env card up to the first step that reaches the bad region, which is a ``ValueError`` naming the method (never
+    a NaN, a frozen estimate or a negative reward)."""
+    model = type(f"Hostile_{wrong}", (_Hostile,), {"wrong": staticmethod(HOSTILE_MODELS[wrong])})()
+    env = gym.make_vec(GENERAL, num_envs=len(POLICIES), vectorization_mode="vector_entry_point", n_probes=20,
+                       model=model, low=0.0, high=np.pi, n_particles=64)
+    checker = Checker(env, 20)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=0)
+    checker.reset(obs, info)
+    with pytest.raises(ValueError, match=f"Hostile_{wrong}.probabilities returned .* at theta = "):
+        for step in range(200):
+            actions = np.stack([policy.act(step, info["estimate"][p:p + 1], checker.family, rng)[0]
+                                for p, policy in enumerate(POLICIES)]).astype(np.float32)
+            obs, reward, terminated, truncated, info = env.step(actions)
+            checker.step(actions.astype(float), obs, reward, terminated, truncated, info)
+    env.close()
 
 
 def test_the_runs_cover_every_variant_and_enough_steps():

@@ -450,3 +450,16 @@ def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_p
     assert random.returncode == 0 and json.loads(random.stdout[random.stdout.index("{"):])["random"][0] > 0
     assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--report-own", "5:10"),
                        "evaluation seed >=")
+
+
+def test_load_agent_names_the_sb3_loader_for_a_zip(tmp_path, cem_agent):
+    """``load_agent("x.zip")`` used to say that x.npz was missing."""
+    message = r"x\.zip is a \.zip, which is how stable-baselines3 saves a model; .* baselines\.registry\.load_sb3\("
+    with pytest.raises(ValueError, match=message):
+        load_agent("x.zip")
+    with pytest.raises(ValueError, match=message):
+        load_agent(tmp_path / "x.zip", "FourArm-v0")
+    path = cem_agent.save(tmp_path / "x")  # even beside a saved x.npz, a .zip is not that agent
+    with pytest.raises(ValueError, match=message):
+        Agent.load(path.with_suffix(".zip"))
+    assert isinstance(load_agent(path.with_suffix(".json")), CEMAgent)  # the metadata file names the agent too

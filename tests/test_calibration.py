@@ -160,6 +160,41 @@ def test_csv_errors(tmp_path, text, family, message):
         CalibrationData.from_csv(path, family=family)
 
 
+def test_a_byte_order_mark_before_the_metadata_line_is_dropped(tmp_path):
+    """Spreadsheets write a UTF-8 byte-order mark first; it used to hide the ``# metadata`` line, whose text was then
+    read as the header (a misleading column count)."""
+    data = mz_half()
+    plain = data.to_csv(tmp_path / "plain.csv")
+    marked = tmp_path / "marked.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    assert_same(data, CalibrationData.from_csv(marked))
+    bare = tmp_path / "bare.csv"  # and before a header without a metadata line: the first column's name is clean
+    bare.write_bytes(b"\xef\xbb\xbf" + b"theta,c0,c1\n0.0,3,4\n1.0,2,5\n")
+    imported = CalibrationData.from_csv(bare, family="MZ")
+    assert imported.outcome_labels == ("c0", "c1")
+
+
+@pytest.mark.parametrize("labels, error, message", [
+    ((0, 1), TypeError, r"outcome_labels must be a sequence of distinct non-empty strings .*got \(0, 1\): 0 is not a "
+                        r"string \(it is of type int\)"),
+    (np.array([0, 1]), TypeError, "0 is not a string"),
+    (("0", "0"), ValueError, r"got \['0'\] more than once"),
+    (("0", " "), ValueError, "got an empty label"),
+    ("01", TypeError, r"got '01' \(str\)"),
+])
+def test_outcome_labels_are_distinct_strings(labels, error, message):
+    """``outcome_labels=(0, 1)`` used to be accepted, made into the names "0" and "1"."""
+    with pytest.raises(error, match=message):
+        CalibrationData(**with_change(mz_half(), outcome_labels=labels))
+
+
+def test_duplicate_count_columns_of_a_csv_are_refused(tmp_path):
+    path = tmp_path / "twice.csv"
+    path.write_text("theta,c,c\n0.0,3,4\n1.0,2,5\n")
+    with pytest.raises(ValueError, match=r"twice\.csv: outcome_labels .* got \['c'\] more than once"):
+        CalibrationData.from_csv(path, family="MZ")
+
+
 def test_csv_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError):
         CalibrationData.from_csv(tmp_path / "missing.csv", family="MZ")

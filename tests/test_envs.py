@@ -396,10 +396,32 @@ def test_bad_true_phase_raises(env_id):
         env.reset(options={"truth": np.zeros(k)})
 
 
-def test_mz_scalar_true_phase():
+def test_mz_true_phase_is_an_array_like_an_action():
+    """A number is refused as a truth as it is as an action (shape (1,)), for the single and the vector env."""
     env = gym.make("MZ-v0")
-    _, info = env.reset(seed=0, options={"true_phase": 1.25})
+    _, info = env.reset(seed=0, options={"true_phase": [1.25]})
     np.testing.assert_array_equal(info["true_phase"], [1.25])
+    with pytest.raises(ValueError, match=r"true_phase must have shape \(1,\).*got shape \(\) \(a number: pass "
+                                         r"\[1.25\]"):
+        env.reset(seed=0, options={"true_phase": 1.25})
+    with pytest.raises(ValueError, match=r"action must have shape \(1,\), got \(\)"):
+        env.step(0.5)
+    envs = gym.make_vec("MZ-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match=r"true_phase must have shape \(1,\) \(one truth for every env\)"):
+        envs.reset(seed=0, options={"true_phase": 1.25})
+
+
+def test_mz_full_box_excludes_two_pi():
+    """MZ's full range is [0, 2 pi): 2 pi is the phase 0, outside the box; just below it and 0 are inside."""
+    env = gym.make("MZ-v0")
+    with pytest.raises(ValueError, match=r"true_phase \[6.28318531\] lies outside the estimation box \[0, 6.28319\); "
+                                         r"the box is one period"):
+        env.reset(seed=0, options={"true_phase": [2 * np.pi]})
+    for inside in (0.0, np.nextafter(2 * np.pi, 0.0)):
+        _, info = env.reset(seed=0, options={"true_phase": [inside]})
+        assert info["true_phase"][0] == inside
+    half = gym.make("MZ-v0", phase_range="half")  # [0, pi] keeps both ends
+    half.reset(seed=0, options={"true_phase": [np.pi]})
 
 
 # -- estimation works ---------------------------------------------------------------------------------

@@ -63,7 +63,7 @@ def test_truths_lie_in_the_protocol_boxes():
 
 @pytest.mark.parametrize("args", [("CartPole-v1", "core"), ("FourArm-v0", "fast"), ("FourArm-v0", "core", "full")])
 def test_protocol_truths_rejects_unknown_names(args):
-    with pytest.raises(ValueError, match="unknown"):
+    with pytest.raises(ValueError, match=r"unknown|has no shipped truth set"):
         protocol_truths(*args)
 
 
@@ -302,3 +302,51 @@ def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
     (tmp_path / "garbage.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_results(tmp_path / "garbage.json")
+
+
+# -- the evaluator's inputs (issue 21, item 6) --------------------------------------------------------------
+def test_interferometer_v0_without_truths_says_to_pass_truths():
+    """It used to say "unknown env id" for an env id that exists."""
+    from baselines import RandomAgent
+    from interferometer_gym.physics import MachZehnder
+
+    kwargs = {"model": MachZehnder(0.9), "low": 0.0, "high": np.pi}
+    agent = RandomAgent(gym.make("Interferometer-v0", **kwargs).action_space, seed=0)
+    with pytest.raises(ValueError, match=r"'Interferometer-v0' has no shipped truth set \(those exist for "
+                                         r"\['FourArm-v0', 'MZ-v0'\]\); pass truths= explicitly, e\.g\. "
+                                         r"truths=draw_truths\("):
+        evaluate(agent, "Interferometer-v0", kwargs, repetitions=2, n_probes=3)
+
+
+def test_a_non_interferometer_env_id_is_an_error_saying_so():
+    """It used to be an AttributeError ('CartPoleEnv' object has no attribute 'variant')."""
+    agent = TrackingAgent(env_id="CartPole-v1", observation="log")  # a mode the CartPole signature lacks
+    message = r"'CartPole-v1' makes a CartPoleEnv, not an interferometer_gym env; the evaluator runs"
+    with pytest.raises(ValueError, match=message):
+        evaluate(agent, "CartPole-v1", n_truths=2, repetitions=1, n_probes=3)
+    with pytest.raises(ValueError, match=message):
+        rollout_qloss(agent, "CartPole-v1", {}, np.zeros((2, 4)), 1, EVALUATION_SEED, n_probes=3)
+
+
+class ReturnsThis:
+    def __init__(self, result):
+        self.result = result
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return self.result(obs)
+
+
+@pytest.mark.parametrize("result, message", [
+    (lambda obs: None, r"returned None \(NoneType\)"),
+    (lambda obs: np.zeros((obs.shape[0], 3)), r"returned an array of shape \(2, 3\) \(return \(actions, None\)"),
+    (lambda obs: (np.zeros((obs.shape[0], 3)), None, None), "returned a 3-tuple"),
+    (lambda obs: (None, None), r"returned \(None, state\)"),
+])
+def test_predict_must_return_actions_and_state(result, message):
+    """``None`` or a bare array used to give "cannot unpack"."""
+    with pytest.raises(TypeError, match=f"ReturnsThis.predict .*{message}"):
+        rollout_qloss(ReturnsThis(result), "FourArm-v0", {}, protocol_truths("FourArm-v0", "core")[:2], 1,
+                      EVALUATION_SEED, n_probes=2)
+    ok = ReturnsThis(lambda obs: (np.zeros((obs.shape[0], 3)), None))
+    assert rollout_qloss(ok, "FourArm-v0", {}, protocol_truths("FourArm-v0", "core")[:2], 1, EVALUATION_SEED,
+                         n_probes=2).shape == (2, 1, 2)

@@ -208,3 +208,60 @@ def test_fuzzed_env_kwargs_build_a_working_env_or_are_refused_naming_the_kwarg(e
     assert env.observation_space.contains(obs)
     obs, *_ = env.step(np.zeros(env.action_space.shape))
     assert env.observation_space.contains(obs)
+
+
+# -- what a user model returns (issue 21, item 5) ----------------------------------------------------------
+class ThreeOutcomes(MachZehnder):
+    """A stand-in user model: two phases, three outcomes (its methods are never called here)."""
+
+    name, n_phases, n_outcomes, outcome_labels = "ThreeOutcomes", 2, 3, ("a", "b", "c")
+
+
+def model_outputs(shape: tuple[int, ...]) -> st.SearchStrategy:
+    """Good probabilities (rows of a Dirichlet draw), and hostile ones: any dtype, shape and values."""
+    good = arrays(np.float64, shape, elements=st.floats(0.01, 1.0)).map(lambda a: a / a.sum(-1, keepdims=True))
+    shapes = st.sampled_from([shape, shape[:-1], (*shape[:-1], shape[-1] + 1), (1, *shape), ()])
+    return st.one_of(good, arrays(np.float64, shapes, elements=st.floats(allow_nan=True, allow_infinity=True)),
+                     arrays(DTYPES, shapes), st.lists(SCALARS, max_size=4), SCALARS)
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), batch=st.sampled_from([(1,), (4,), (2, 5)]))
+def test_model_probabilities_are_accepted_as_probabilities_or_refused_naming_the_method(data, batch):
+    from interferometer_gym.likelihoods import PROBABILITY_SUM_TOLERANCE, check_model_probabilities
+
+    model = ThreeOutcomes()
+    theta = np.zeros((*batch, 2))
+    returned = data.draw(model_outputs((*batch, 3)), label="returned")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            probs = check_model_probabilities(model, returned, theta)
+        except ValueError as error:
+            assert str(error).startswith("ThreeOutcomes.probabilities "), str(error)
+            return
+    assert probs.dtype == np.float64 and probs.shape == (*batch, 3)
+    assert np.isfinite(probs).all() and (probs >= 0).all()
+    assert np.abs(probs.sum(-1) - 1).max() <= PROBABILITY_SUM_TOLERANCE
+
+
+@settings(max_examples=200, deadline=None)
+@given(returned=st.one_of(arrays(np.float64, st.sampled_from([(2, 2), (1, 1), (3, 3), (2,), ()]),
+                                 elements=st.one_of(st.floats(-2, 2), st.sampled_from([np.nan, np.inf, 0.0]))),
+                          arrays(DTYPES, st.sampled_from([(2, 2), (2,)])), SCALARS))
+def test_a_qfi_gives_a_positive_finite_bound_or_is_refused_naming_the_method(returned):
+    from interferometer_gym.physics import check_quantum_fisher_information
+
+    class Returns(ThreeOutcomes):
+        def quantum_fisher_information(self):
+            return returned
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            bound = Returns().qcrb()
+        except ValueError as error:
+            assert str(error).startswith("Returns.quantum_fisher_information "), str(error)
+            return
+    assert np.isfinite(bound) and bound > 0
+    np.testing.assert_array_equal(check_quantum_fisher_information(Returns()), np.asarray(returned, dtype=float))

@@ -134,7 +134,7 @@ def test_a_collapsed_posterior_sits_at_the_floor_inside_the_space():
     3 pi/4 (theta = pi), so the first outcome 0 collapses the posterior onto pi/4, variance exactly 0."""
     env = gym.make("MZ-v0", phase_range="half", particles="grid", n_particles=2, observation="log",
                    reward="log_trace", n_probes=30)
-    env.reset(seed=1, options={"true_phase": np.pi / 4})
+    env.reset(seed=1, options={"true_phase": [np.pi / 4]})
     for _ in range(30):
         obs, reward, _, _, info = env.step(np.array([0.25], dtype=np.float32))  # c = pi/4
         assert env.observation_space.contains(obs) and np.isfinite(reward)

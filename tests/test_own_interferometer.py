@@ -99,7 +99,8 @@ def test_bad_probabilities_are_caught_when_the_env_is_built():
         def probabilities(self, theta):
             return 2 * super().probabilities(theta)
 
-    with pytest.raises(ValueError, match=r"must have shape \(1, 2\)"):
+    with pytest.raises(ValueError, match=r"WrongShape\.probabilities returned shape \(1, 3\) .* must return shape "
+                                         r"\(\.\.\., n_outcomes\) = \(1, 2\)"):
         make_user_env(model=WrongShape())
     with pytest.raises(ValueError, match="sum to 1"):
         make_user_env(model=Unnormalised())
@@ -237,3 +238,212 @@ def test_families_are_value_objects():
     assert first is not second and first == second and hash(first) == hash(second)
     assert family_spec("MZ").at("full") != family_spec("MZ").at("half")
     assert custom_family(MachZehnder(), 0.0, 1.0, -1.0, 1.0) != custom_family(MachZehnder(), 0.0, 1.0, -1.0, 1.0)
+
+
+# -- a user model's numbers are checked where they enter (issue 21, item 5) ------------------------------------
+class WithQFI(Halves):
+    """Halves with the right bound (F_Q = 1), for the QFI cases to override."""
+
+    name = "WithQFI"
+
+    def quantum_fisher_information(self):
+        return np.ones((1, 1))
+
+
+def run_episode(model, n_probes=60, truth=2.5):
+    env = make_user_env(model=model, n_probes=n_probes)
+    env.reset(seed=0, options={"true_phase": [truth]})
+    for action in np.linspace(-1, 1, n_probes):
+        *_, info = env.step(np.array([action], dtype=np.float32))
+    return info
+
+
+def beyond(theta, value, fallback):
+    """``value`` where the phase exceeds 2 (away from the box centre pi / 2, where the env checks once)."""
+    return np.where(np.asarray(theta)[..., :1] > 2.0, value, fallback)
+
+
+def test_nan_away_from_the_box_centre_is_an_error_naming_the_method():
+    """It used to freeze the estimate with reward 0 and no error."""
+    class NaNBeyond(Halves):
+        def probabilities(self, theta):
+            return beyond(theta, np.nan, super().probabilities(theta))
+
+    with pytest.raises(ValueError, match=r"NaNBeyond\.probabilities returned NaN or infinite values at theta = \["):
+        run_episode(NaNBeyond())
+
+
+def test_negative_probabilities_are_an_error_naming_the_method():
+    """They used to give a negative reward."""
+    class Overdriven(Halves):
+        def probabilities(self, theta):
+            p = 0.5 * (1 + 1.5 * np.cos(np.asarray(theta)[..., 0]))
+            return np.stack([p, 1 - p], axis=-1)
+
+    with pytest.raises(ValueError, match=r"Overdriven\.probabilities returned a negative probability \(-0\.\d+\)"):
+        run_episode(Overdriven())
+
+
+def test_probabilities_not_summing_to_one_are_an_error_at_any_setting():
+    class Leaky(Halves):
+        def probabilities(self, theta):
+            return super().probabilities(theta) * beyond(theta, 0.9, 1.0)
+
+    with pytest.raises(ValueError, match=r"Leaky\.probabilities returned probabilities summing to 0\.9, not 1 "
+                                         r"\(tolerance 1e-06\) at theta = \[.*\] \(setting \d+ of 1000\)"):
+        run_episode(Leaky())
+
+
+def test_a_wrong_shape_for_a_batch_of_settings_is_an_error_naming_the_method():
+    """Right for one setting (what the env checks when built), wrong for the particle filter's batch."""
+    class Flat(Halves):
+        def probabilities(self, theta):
+            probs = super().probabilities(theta)
+            return probs if np.ndim(theta) < 3 else probs.reshape(-1, 2)
+
+    with pytest.raises(ValueError, match=r"Flat\.probabilities returned shape \(1000, 2\) for settings theta of "
+                                         r"shape \(1, 1000, 1\); it must return shape \(\.\.\., n_outcomes\) = "
+                                         r"\(1, 1000, 2\)"):
+        run_episode(Flat())
+
+
+@pytest.mark.parametrize("returned, message", [
+    (None, "returned None"),
+    ("complex", "must return real numbers, got complex numbers"),
+    ("bool", "must return real numbers, got bools"),
+    ("ragged", "not a rectangular array of numbers"),
+])
+def test_probabilities_that_are_not_real_arrays_are_errors_naming_the_method(returned, message):
+    class Odd(Halves):
+        def probabilities(self, theta):
+            probs = super().probabilities(theta)
+            if returned is None or np.ndim(theta) < 3:  # fine at the build check, odd in the filter
+                return probs if returned is not None else None
+            return {"complex": probs + 0j, "bool": probs > 0.5, "ragged": [[1.0], [0.5, 0.5]]}[returned]
+
+    with pytest.raises(ValueError, match=f"Odd.probabilities .*{message}"):
+        run_episode(Odd())
+
+
+def test_rounding_within_the_tolerances_is_accepted_and_read_as_zero():
+    """Float32 probabilities and a value a hair below 0 are accepted; the negative one reaches the filter as 0."""
+    from interferometer_gym.likelihoods import PROBABILITY_NEGATIVE_TOLERANCE, check_model_probabilities
+
+    class Float32(Halves):
+        def probabilities(self, theta):
+            return super().probabilities(theta).astype(np.float32)
+
+    assert np.isfinite(run_episode(Float32())["qloss"])
+    theta = np.zeros((1, 1))
+    checked = check_model_probabilities(Halves(), np.array([[1.0 + PROBABILITY_NEGATIVE_TOLERANCE / 2,
+                                                             -PROBABILITY_NEGATIVE_TOLERANCE / 2]]), theta)
+    assert checked[0, 1] == 0.0
+    with pytest.raises(ValueError, match="negative probability"):
+        check_model_probabilities(Halves(), np.array([[1.0 + 1e-9, -1e-9]]), theta)
+
+
+def test_a_models_own_likelihood_is_checked_too():
+    class OwnLikelihood(Halves):
+        def likelihood(self, theta, outcome):
+            return np.full(np.shape(theta)[:-1], 1.5)
+
+    with pytest.raises(ValueError, match=r"OwnLikelihood\.likelihood returned 1\.5 at theta = .*; a likelihood must "
+                                         r"be a finite probability in \[0, 1\]"):
+        run_episode(OwnLikelihood())
+
+
+@pytest.mark.parametrize("grads, message", [
+    (lambda g: g[..., 0], r"returned shape \(1, 4, 2\) .* must return shape \(\.\.\., n_outcomes, n_phases\) = "
+                          r"\(1, 4, 2, 1\)"),
+    (lambda g: g * np.nan, "returned NaN or infinite values at theta"),
+])
+def test_probability_gradients_are_checked_where_fisher_greedy_reads_them(grads, message):
+    class Graded(Halves):
+        def probability_gradients(self, theta):
+            dp = -0.4 * np.sin(np.asarray(theta)[..., 0])
+            return grads(np.stack([dp, -dp], axis=-1)[..., None])
+
+    env = make_user_env(model=Graded())
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match=f"Graded.probability_gradients {message}"):
+        FisherGreedyAgent(env, n_candidates=4).predict(obs)
+
+
+def test_good_gradients_give_the_numpy_fisher_information():
+    class Graded(Halves):
+        def probability_gradients(self, theta):
+            dp = -0.4 * np.sin(np.asarray(theta)[..., 0])
+            return np.stack([dp, -dp], axis=-1)[..., None]
+
+    env = make_user_env(model=Graded())
+    theta = np.linspace(0.1, 3.0, 7)[:, None]
+    np.testing.assert_array_equal(env.unwrapped.variant.fisher_information(theta),
+                                  Graded().fisher_information(theta))
+
+
+@pytest.mark.parametrize("qfi, message", [
+    (np.eye(2), r"returned shape \(2, 2\); a model with n_phases = 1 needs shape \(1, 1\)"),  # used to give bound 2.0
+    (np.full((1, 1), np.nan), "returned NaN or infinite values"),  # used to give bound NaN
+    (np.zeros((1, 1)), r"not positive definite \(eigenvalues \[0\.0\]\)"),  # used to be a bare LinAlgError
+    (-np.ones((1, 1)), "not positive definite"),
+    (np.ones((1, 1)) * 1j, "must return real numbers, got complex numbers"),
+    (None, "returned None"),
+])
+def test_a_bad_quantum_fisher_information_is_an_error_naming_the_method(qfi, message):
+    class BadQFI(WithQFI):
+        def quantum_fisher_information(self):
+            return qfi
+
+    env = make_user_env(model=BadQFI())  # the env builds (the bound is asked for later)
+    with pytest.raises(ValueError, match=f"BadQFI.quantum_fisher_information .*{message}"):
+        _ = env.unwrapped.bound
+    with pytest.raises(ValueError, match=f"BadQFI.quantum_fisher_information .*{message}"):
+        evaluate(RandomAgent(env.action_space, seed=0), "Interferometer-v0",
+                 {"model": BadQFI(), "low": 0.0, "high": np.pi}, truths=[[1.0], [2.0]], repetitions=1, n_probes=3)
+
+
+def test_an_asymmetric_or_singular_two_phase_qfi_is_an_error():
+    from interferometer_gym.physics import check_quantum_fisher_information
+
+    class TwoPhase(InterferometerModel):
+        name, n_phases, n_outcomes, outcome_labels = "TwoPhase", 2, 2, ("a", "b")
+        matrix = np.eye(2)
+
+        def probabilities(self, theta):
+            return Halves().probabilities(theta)
+
+        def quantum_fisher_information(self):
+            return self.matrix
+
+    model = TwoPhase()
+    np.testing.assert_array_equal(check_quantum_fisher_information(model), np.eye(2))
+    model.matrix = np.array([[1.0, 0.5], [0.0, 1.0]])
+    with pytest.raises(ValueError, match=r"TwoPhase\.quantum_fisher_information returned a matrix that is not symm"):
+        model.qcrb()
+    model.matrix = np.ones((2, 2))  # one combination of the phases unmeasured
+    with pytest.raises(ValueError, match="not positive definite"):
+        bound_of(model)
+
+
+def test_integer_outcome_labels_are_refused():
+    """``outcome_labels=(0, 1)`` used to be accepted (str() would have made names of them)."""
+    for labels, error, message in [((0, 1), TypeError, r"got \(0, 1\): 0 is not a string"),
+                                   (("a", "a"), ValueError, r"got \['a'\] more than once"),
+                                   (("a", ""), ValueError, "got an empty label"),
+                                   ("ab", TypeError, "sequence of n_outcomes = 2 distinct non-empty strings")]:
+        bad = type("Labelled", (Halves,), {"outcome_labels": labels})
+        with pytest.raises(error, match=f"Labelled.outcome_labels.*{message}"):
+            make_user_env(model=bad())
+
+
+def test_the_checks_change_no_number_of_a_good_user_model():
+    """A subclass of the four-arm model is a user model (checked, NumPy path): it still equals the preset's
+    likelihood to rounding, and the env runs."""
+    class MyFourArm(FourArmInterferometer):
+        pass
+
+    env = gym.make("Interferometer-v0", model=MyFourArm(), low=0.0, high=np.pi, n_probes=20, n_particles=200)
+    env.reset(seed=1)
+    for _ in range(20):
+        *_, info = env.step(env.action_space.sample())
+    assert np.isfinite(info["qloss"]) and env.unwrapped.bound == 2.5

@@ -263,6 +263,19 @@ def test_kwargs_a_variant_uses_are_still_taken():
     assert learned.n_particles == 1000 and not learned.resample  # the defaults: the grid, no resampling
 
 
+@pytest.mark.parametrize("env_id, kwargs", [
+    (FOURARM, {"update": "learned"}), (FOURARM, {"update": "frequency"}),
+    ("MZ-v0", {"update": "learned", "phase_range": "half"}),
+])
+def test_particles_random_with_the_calibration_grid_is_refused_not_ignored(env_id, kwargs):
+    """``particles="random"`` (the layout's old default value) used to be ignored silently by the updates whose
+    particles are the calibration grid; leaving it out still works."""
+    with pytest.raises(ValueError, match=r"does not use the env kwarg\(s\) particles='random'"):
+        gym.make(env_id, n_probes=5, particles="random", **kwargs)
+    assert gym.make(env_id, n_probes=5, **kwargs).unwrapped.variant.fixed_particles is not None
+    assert gym.make(FOURARM, n_probes=5, particles="random").unwrapped.variant.resample  # where it is used
+
+
 def test_the_envs_defaults_are_make_variants_defaults():
     """make_variant refuses an unused kwarg that differs from its own default: the envs must pass the same ones."""
     defaults = inspect.signature(make_variant).parameters

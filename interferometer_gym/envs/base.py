@@ -146,7 +146,8 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     ## Starting State
     The truth is drawn uniformly from the box (less ``truth_margin``, 0 by default) with ``self.np_random``, or
-    fixed by ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior over the box.
+    fixed by ``reset(options={"true_phase": phi})`` (shape ``(k,)``, a number refused as it is as an action). The
+    belief starts from the uniform prior over the box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -161,7 +162,11 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
     - ``model`` (required): an instance of an ``InterferometerModel`` subclass; its class attributes are
-      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, one label per outcome).
+      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, ``outcome_labels`` one distinct
+      non-empty string per outcome), and what its methods return wherever it enters, on every call
+      (``probabilities``: shape ``(..., n_outcomes)``, finite, ``>= 0``, summing to 1 within ``1e-6``;
+      ``quantum_fisher_information``: a finite, symmetric, positive definite ``(k, k)`` matrix): a
+      ``ValueError`` names the class and method (``docs/own-interferometer.md``).
     - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
     - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
     - ``n_probes`` (100): probes per episode.
@@ -177,17 +182,21 @@ class InterferometerEnv(_Spaces, gym.Env):
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
     - ``device`` (``"ideal"``): outcomes from the model itself, or a ``Device`` object with the model's
       phases and outcomes (``"imperfect"`` exists only for the shipped families).
-    - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``resample`` (None: Liu-West for
-      random particles, off for a grid), ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
+    - ``n_particles`` (1000), ``particles`` (None: ``"random"`` where the update draws particles, or ``"grid"``),
+      ``resample`` (None: Liu-West for random particles, off for a grid), ``update_options``, ``render_mode``
+      (``None`` or ``"rgb_array"``).
 
     ## Version History
-    - v0: initial version.
+    - v0: initial version. Before the first release, what a model's methods return was checked once, at the box
+      centre, and a number was accepted as ``true_phase`` of a one-phase model; now every call is checked and
+      the number is refused. Valid runs are unchanged.
     """
 
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
                  control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str | None = None,
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
@@ -312,7 +321,8 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
     def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
                  high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
                  reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str | None = None,
                  resample: bool | None = None, update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):

@@ -185,6 +185,14 @@ def _float32_within(values, low, high, out):  # pragma: no cover
             out[b, i] = v
 
 
+def box_text(low: np.ndarray, high: np.ndarray, high_excluded: bool = False) -> str:
+    """``"[0, 3.14159]^3"`` for a box with the same range on every phase, else one range per phase."""
+    close = ")" if high_excluded else "]"
+    if np.all(low == low[0]) and np.all(high == high[0]):
+        return f"[{low[0]:.6g}, {high[0]:.6g}{close}" + (f"^{low.size}" if low.size > 1 else "")
+    return " x ".join(f"[{lo:.6g}, {hi:.6g}{close}" for lo, hi in zip(low, high, strict=True))
+
+
 def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The box ``(low, high)`` that truths drawn at reset come from: the estimation box shrunk by ``truth_margin``
     on every side (see :data:`TRUTH_MARGIN_CARD`); ``ValueError`` for a negative margin or one that leaves no room."""
@@ -262,26 +270,30 @@ class EstimationEngine:
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:
-        """The ``true_phase`` reset option, finite and inside the estimation box: shape ``(k,)`` (a number
-        where ``k = 1``) for a single env (``n_rows=None``); for ``n_rows`` envs an ``(n_rows, k)`` array,
-        from one truth for every env or one per env."""
+        """The ``true_phase`` reset option, finite and inside the estimation box: shape ``(k,)`` for a single env
+        (``n_rows=None``), a number refused like a number as an action (``[phi]`` for ``k = 1``); for ``n_rows``
+        envs an ``(n_rows, k)`` array, from one truth for every env or one per env. A box that is one period of the
+        phase (the MZ's ``[0, 2 pi)``, ``Family.high_excluded``) excludes its upper end, the same phase as its lower."""
         fam = self.variant.family
         k = fam.n_phases
         arr = check_array("true_phase", true_phase)
-        if arr.ndim == 0 and k == 1:
-            arr = arr.reshape(1)
         if n_rows is not None and arr.shape == (k,):
             arr = np.broadcast_to(arr, (n_rows, k))
         expected = (k,) if n_rows is None else (n_rows, k)
         if arr.shape != expected:
             per_env = "" if n_rows is None else f" (one truth for every env) or ({n_rows}, {k}) (one per env)"
+            number = f" (a number: pass [{float(arr)!r}], as actions are arrays too)" if arr.ndim == 0 else ""
             raise ValueError(f"true_phase must have shape ({k},){per_env}, {k} phase(s) per truth; got shape "
-                             f"{arr.shape}")
-        outside = np.any((arr < fam.low) | (arr > fam.high), axis=-1)
+                             f"{arr.shape}{number}")
+        above = arr >= fam.high if fam.high_excluded else arr > fam.high
+        outside = np.any((arr < fam.low) | above, axis=-1)
         if np.any(outside):
             where = "" if n_rows is None else f" (env {int(np.argmax(outside))})"
             bad = arr if n_rows is None else arr[np.argmax(outside)]
-            raise ValueError(f"true_phase {bad}{where} lies outside the estimation box [{fam.low}, {fam.high}]")
+            box = box_text(fam.low, fam.high, fam.high_excluded)
+            period = ("; the box is one period of the phase, so its upper end is the phase of its lower end and "
+                      "lies outside" if fam.high_excluded else "")
+            raise ValueError(f"true_phase {bad}{where} lies outside the estimation box {box}{period}")
         return arr
 
     def controls_from_actions(self, actions: Any) -> np.ndarray:

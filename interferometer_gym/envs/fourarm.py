@@ -89,16 +89,17 @@ class FourArmEnv(InterferometerEnv):
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
     {update}
-    - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
-      grid of cell centres, ``n_particles`` a cube), ``resample`` (None: Liu-West for random
-      particles, off for a grid).
+    - ``n_particles`` (1000), ``particles`` (None: ``"random"``, drawn from the prior, where the update draws
+      particles; or ``"grid"``: a fixed grid of cell centres, ``n_particles`` a cube; refused by the updates whose
+      particles are the calibration grid), ``resample`` (None: Liu-West for random particles, off for a grid).
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
 
     ## Version History
     - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
       particle; on a periodic calibration grid it now reads the network's table by default
-      (``update_options={"evaluation": "network"}`` for the network).
+      (``update_options={"evaluation": "network"}`` for the network). Also before it, ``particles="random"``
+      with the calibration-grid updates was accepted and ignored; it is refused now. Valid runs are unchanged.
     """
 
     family_name = "FourArm"
@@ -106,7 +107,7 @@ class FourArmEnv(InterferometerEnv):
     def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
+                 particles: str | None = None, resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(),
@@ -124,7 +125,7 @@ class FourArmVectorEnv(InterferometerVectorEnv):
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
+                 particles: str | None = None, resample: bool | None = None,
                  update_options: dict[str, Any] | None = None, render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)

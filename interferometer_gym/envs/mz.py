@@ -60,8 +60,9 @@ class MZEnv(InterferometerEnv):
 
     ## Starting State
     The truth ``phi`` is drawn uniformly from the box (less ``truth_margin``, 0 by default) with
-    ``self.np_random``, or fixed by ``reset(options={"true_phase": phi})``. The belief starts from the uniform
-    prior over the box.
+    ``self.np_random``, or fixed by ``reset(options={"true_phase": [phi]})`` (an array of shape ``(1,)``, as an
+    action is; on ``[0, 2 pi)`` a truth of ``2 pi`` is refused). The belief starts from the uniform prior over the
+    box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -83,18 +84,22 @@ class MZEnv(InterferometerEnv):
       for training).
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
-    - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)``, ``"half"`` = ``[0, pi]``.
+    - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)`` (one period: ``2 pi`` is the phase 0 and lies
+      outside), ``"half"`` = ``[0, pi]``.
     {update}
     - ``visibility`` (1.0): fringe visibility ``V`` of the ideal device and model.
-    - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
-      grid of cell centres), ``resample`` (None: Liu-West for random particles, off for a grid).
+    - ``n_particles`` (1000), ``particles`` (None: ``"random"``, drawn from the prior, where the update draws
+      particles; or ``"grid"``: a fixed grid of cell centres; refused by the updates whose particles are the
+      calibration grid), ``resample`` (None: Liu-West for random particles, off for a grid).
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginal, estimate and truth).
 
     ## Version History
     - v0: initial version. Before the first release, ``update="surrogate"`` evaluated the network at every
       particle; on a periodic calibration grid it now reads the network's table by default
-      (``update_options={"evaluation": "network"}`` for the network).
+      (``update_options={"evaluation": "network"}`` for the network). Also before it, a number as
+      ``true_phase``, ``true_phase=[2 pi]`` on ``[0, 2 pi)`` and ``particles="random"`` with the calibration-grid
+      updates were accepted (the last one ignored); they are refused now. Valid runs are unchanged.
     """
 
     family_name = "MZ"
@@ -102,7 +107,8 @@ class MZEnv(InterferometerEnv):
     def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
                  reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 particles: str | None = None, resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(self._preset_family(phase_range),
@@ -121,7 +127,8 @@ class MZVectorEnv(InterferometerVectorEnv):
                  phase_range: str = FAMILY_SPECS["MZ"].default_range, reward: str = "trace",
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 particles: str | None = None, resample: bool | None = None,
+                 update_options: dict[str, Any] | None = None,
                  render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  **kwargs: Any):
         check_kwargs(type(self), kwargs)

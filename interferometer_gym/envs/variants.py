@@ -84,7 +84,7 @@ def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str,
 
 
 def build_likelihood_update(family: Family, device: Device, options: dict[str, Any], *, visibility: float,
-                            particles: str, n_particles: int, resample: bool | None) -> Variant:
+                            particles: str | None, n_particles: int, resample: bool | None) -> Variant:
     """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
     if options:
         raise ValueError(f"update='likelihood' takes no update_options, got {sorted(options)}")
@@ -122,7 +122,7 @@ def make_variant(
     update: str = "likelihood",
     device: Any = "ideal",
     n_particles: int = 1000,
-    particles: str = "random",
+    particles: str | None = None,
     resample: bool | None = None,
     visibility: float = 1.0,
     update_options: dict[str, Any] | None = None,
@@ -134,7 +134,9 @@ def make_variant(
     (None: its default range). The particle kwargs and ``visibility`` go to the update builder and the
     named device builder that take them (:func:`env_kwargs_taken`); one that neither takes must keep its
     default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"``, whose
-    particles are the calibration grid): a kwarg is refused, never ignored.
+    particles are the calibration grid): a kwarg is refused, never ignored. ``particles`` defaults to None (the
+    update's own layout: ``"random"`` where the update draws particles), so that ``particles="random"`` given
+    to an update with fixed particles is refused too.
     """
     if isinstance(family, str):
         family = family_spec(family).at(phase_range)
@@ -153,7 +155,7 @@ def make_variant(
     if unused:
         given = ", ".join(f"{name}={value!r}" for name, value in unused.items())
         raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {given}: of "
-                         f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others at their defaults")
+                         f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others unset")
     env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
     device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
     variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})

@@ -313,7 +313,7 @@ def build_frequency_update(family: Family, device: Device, options: dict[str, An
                    fisher_source=_surrogate_source(family, device, options))
 
 
-def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str | None,
                            n_particles: int, resample: bool | None) -> Variant:
     """``update="surrogate"``: a smooth network ``P(d | theta)``; particle kwargs as for ``update="likelihood"``."""
     options = _options("surrogate", options, ("surrogate", "data", "seed", "evaluation"))
@@ -328,7 +328,7 @@ def build_surrogate_update(family: Family, device: Device, options: dict[str, An
     return Variant(family, "surrogate", "", device, proxy, n_particles, fixed, resample, info)
 
 
-def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+def build_device_update(family: Family, device: Device, options: dict[str, Any], *, particles: str | None,
                         n_particles: int, resample: bool | None) -> Variant:
     """``update="device"``: the device's own likelihood, an oracle reference; particle kwargs as for
     ``"likelihood"``."""
