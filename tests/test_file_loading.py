@@ -591,3 +591,15 @@ def test_text_files_are_bounded_and_deeply_nested_json_is_refused(tmp_path, monk
     csv = write_csv(tmp_path / "grid.csv", ["0.0,5,5"] * 200)
     with raises_naming(csv, "more than the limit of 1000"):
         CalibrationData.from_csv(csv, family="MZ")
+
+
+def test_a_leading_byte_order_mark_is_dropped_from_text_files(tmp_path):
+    """Spreadsheets and some editors write a UTF-8 byte-order mark first: JSON and CSV files read as without it
+    (it used to hide a CSV's ``# metadata`` line, whose text then counted as the header's columns)."""
+    path = tmp_path / "marked.json"
+    path.write_bytes(b"\xef\xbb\xbf" + b'{"a": [1, 2]}')
+    assert loading.read_json(path, "test") == {"a": [1, 2]}
+    assert loading.read_text(path, "test") == '{"a": [1, 2]}'
+    path.write_bytes(b'{"a": 1}\xef\xbb\xbf')  # anywhere else it is a character like any other
+    with raises_naming(path, "not valid JSON"):
+        loading.read_json(path, "test")
