@@ -65,19 +65,20 @@ def grid_points_per_axis(n_particles: int, k: int) -> int:
 def default_resample(particles: str, version: int) -> str | bool:
     """What ``resample=None`` means at env ``version`` (:data:`~.families.ENV_VERSIONS`): that version's resampler
     for particles drawn from the prior (``particles="random"``), no resampling (False) for a fixed grid."""
-    check_choice("particles", particles, PARTICLES)
+    particles = "random" if particles is None else check_choice("particles", particles, PARTICLES)
     return ENV_VERSIONS[version].resample if particles == "random" else False
 
 
-def particle_layout(family: Family, particles: str, n_particles: int,
+def particle_layout(family: Family, particles: str | None, n_particles: int,
                     resample: bool | str) -> tuple[int, np.ndarray | None, str | None]:
     """``(n_particles, fixed grid or None, resampler or None)`` of a proxy that can be read anywhere in the box.
 
-    ``particles="random"``: drawn from the prior at reset; ``"grid"``: a fixed grid of cell centres.
+    ``particles="random"`` (or None, the env kwarg's default): drawn from the prior at reset; ``"grid"``: a
+    fixed grid of cell centres.
     ``resample``: as :func:`~.beliefs.check_resample` takes it (:func:`~.envs.variants.make_variant` has
     replaced the env kwarg's None by :func:`default_resample`).
     """
-    check_choice("particles", particles, PARTICLES)
+    particles = "random" if particles is None else check_choice("particles", particles, PARTICLES)
     n_particles = check_int("n_particles", n_particles, low=2)
     resampler = check_resample(resample)
     fixed = None

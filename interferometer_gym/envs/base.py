@@ -204,7 +204,8 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     ## Starting State
     The truth is drawn uniformly from the box (less ``truth_margin``, 0 by default) with ``self.np_random``, or
-    fixed by ``reset(options={"true_phase": phi})``. The belief starts from the uniform prior over the box.
+    fixed by ``reset(options={"true_phase": phi})`` (shape ``(k,)``, a number refused as it is as an action). The
+    belief starts from the uniform prior over the box.
 
     ## Episode End
     ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
@@ -217,7 +218,11 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
     - ``model`` (required): an instance of an ``InterferometerModel`` subclass; its class attributes are
-      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, one label per outcome).
+      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, ``outcome_labels`` one distinct
+      non-empty string per outcome), and what its methods return wherever it enters, on every call
+      (``probabilities``: shape ``(..., n_outcomes)``, finite, ``>= 0``, summing to 1 within ``1e-6``;
+      ``quantum_fisher_information``: a finite, symmetric, positive definite ``(k, k)`` matrix): a
+      ``ValueError`` names the class and method (``docs/own-interferometer.md``).
     - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
     - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
     - ``n_probes`` (100): probes per episode.
@@ -233,8 +238,8 @@ class InterferometerEnv(_Spaces, gym.Env):
       updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
     - ``device`` (``"ideal"``): outcomes from the model itself, or a ``Device`` object with the model's
       phases and outcomes (``"imperfect"`` exists only for the shipped families).
-    - ``n_particles`` (1000), ``particles`` (``"random"`` or ``"grid"``), ``update_options``, ``render_mode``
-      (``None`` or ``"rgb_array"``).
+    - ``n_particles`` (1000), ``particles`` (None: ``"random"`` where the update draws particles, or ``"grid"``),
+      ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
     {resample}
     {size}
 
@@ -245,8 +250,9 @@ class InterferometerEnv(_Spaces, gym.Env):
     def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
                  control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str | None = None,
+                 resample: bool | str | None = None, update_options: dict[str, Any] | None = None,
                  max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
         self._init_single(user_family(model, low, high, control_low, control_high),
@@ -389,8 +395,9 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
     def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
                  high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
                  reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000, particles: str = "random",
-                 resample: bool | None = None, update_options: dict[str, Any] | None = None,
+                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
+                 particles: str | None = None,
+                 resample: bool | str | None = None, update_options: dict[str, Any] | None = None,
                  max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
         check_kwargs(type(self), kwargs)

@@ -88,8 +88,9 @@ class FourArmEnv(InterferometerEnv):
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
     {update}
-    - ``n_particles`` (1000), ``particles`` (``"random"``: drawn from the prior, or ``"grid"``: a fixed
-      grid of cell centres, ``n_particles`` a cube).
+    - ``n_particles`` (1000), ``particles`` (None: ``"random"``, drawn from the prior, where the update draws
+      particles; or ``"grid"``: a fixed grid of cell centres, ``n_particles`` a cube; refused by the updates whose
+      particles are the calibration grid).
     {resample}
     - ``update_options``: extra options of the update variant.
     - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
@@ -104,7 +105,7 @@ class FourArmEnv(InterferometerEnv):
     def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
+                 particles: str | None = None, resample: bool | str | None = None,
                  update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
                  render_mode: str | None = None, **kwargs: Any):
         check_kwargs(type(self), kwargs)
@@ -130,7 +131,7 @@ class FourArmVectorEnv(InterferometerVectorEnv):
     def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
                  action: str = "absolute", truth_margin: float = 0.0,
                  update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str = "random", resample: bool | None = None,
+                 particles: str | None = None, resample: bool | str | None = None,
                  update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
                  render_mode: str | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):

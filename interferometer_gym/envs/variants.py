@@ -76,6 +76,10 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
 - v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
   ``update="surrogate"`` evaluated the network at every particle; on a periodic calibration grid it now
   reads the network's table by default (``update_options={"evaluation": "network"}`` for the network).
+  Also before it, inputs that were accepted are refused now, with an error naming them: ``particles="random"``
+  with the calibration-grid updates (it was ignored), a number as a one-phase ``true_phase`` and
+  ``true_phase=[2 pi]`` on MZ's ``[0, 2 pi)``, and a user model's outputs that are not probabilities (they
+  were checked once, at the box centre; now at every call). Valid runs are unchanged.
 """
 
 __all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
@@ -123,7 +127,7 @@ def resolve_device(family: Family, device: Any, visibility: float) -> tuple[str,
 
 
 def build_likelihood_update(family: Family, device: Device, options: dict[str, Any], *, visibility: float,
-                            particles: str, n_particles: int, resample: bool | str) -> Variant:
+                            particles: str | None, n_particles: int, resample: bool | str) -> Variant:
     """``update="likelihood"``: the ideal model's likelihood (mismatched when the device is not ideal)."""
     if options:
         raise ValueError(f"update='likelihood' takes no update_options, got {sorted(options)}")
@@ -161,7 +165,7 @@ def make_variant(
     update: str = "likelihood",
     device: Any = "ideal",
     n_particles: int = 1000,
-    particles: str = "random",
+    particles: str | None = None,
     resample: bool | str | None = None,
     visibility: float = 1.0,
     update_options: dict[str, Any] | None = None,
@@ -174,7 +178,9 @@ def make_variant(
     (None: its default range). The particle kwargs and ``visibility`` go to the update builder and the
     named device builder that take them (:func:`env_kwargs_taken`); one that neither takes must keep its
     default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"``, whose
-    particles are the calibration grid): a kwarg is refused, never ignored. ``version`` is the env version
+    particles are the calibration grid): a kwarg is refused, never ignored. ``particles`` defaults to None (the
+    update's own layout: ``"random"`` where the update draws particles), so that ``particles="random"`` given
+    to an update with fixed particles is refused too. ``version`` is the env version
     (:data:`~interferometer_gym.families.ENV_VERSIONS`, not an env kwarg: the id's): ``resample=None`` becomes
     its default (:func:`~interferometer_gym.variant.default_resample`).
     """
@@ -197,7 +203,7 @@ def make_variant(
     if unused:
         given = ", ".join(f"{name}={value!r}" for name, value in unused.items())
         raise ValueError(f"update={update!r} with device={device!r} does not use the env kwarg(s) {given}: of "
-                         f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others at their defaults")
+                         f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others unset")
     env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
     if resample is None and "resample" in taken:
         env_kwargs["resample"] = default_resample(particles, version)
