@@ -25,6 +25,7 @@ from functools import partial
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 from interferometer_gym.distributed import ActorPool, check_backend, init_ray, split_range, worker_count
@@ -32,7 +33,7 @@ from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
 from interferometer_gym.validation import check_array, check_choice, check_float, check_int, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim
-from .features import FEATURES, check_action_map, env_actions, feature_dim, policy_features
+from .features import FEATURES, check_action_map, dense_into, env_actions, feature_dim, policy_features
 
 __all__ = ["CEM_INITS", "CEMAgent", "CEMConfig", "MLPPolicy", "PopulationShare",
            "anchor_weights", "check_training_seed", "check_truth_margin", "ray_episode_returns", "train_cem",
@@ -87,12 +88,30 @@ class MLPPolicy:
 
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``."""
-        w1, b1, w2, b2 = self.unpack(params)
-        inputs = policy_features(obs, self.action_dim, self.features, self.n_probes)
-        hidden = np.maximum(np.einsum("pei,pih->peh", inputs, w1) + b1[:, None, :], 0.0)
-        logits = np.einsum("peh,phk->pek", hidden, w2) + b2[:, None, :]
-        return env_actions(obs, 2.0 / (1.0 + np.exp(-logits)) - 1.0, self.action_map, self.family,
-                           self.n_probes)  # 2 sigmoid - 1
+        inputs = np.ascontiguousarray(policy_features(obs, self.action_dim, self.features, self.n_probes),
+                                      dtype=np.float64)
+        outputs = np.empty((*inputs.shape[:2], self.action_dim))
+        _network_outputs(np.ascontiguousarray(params, dtype=np.float64), inputs, self.hidden, outputs)
+        return env_actions(obs, outputs, self.action_map, self.family, self.n_probes)
+
+
+@numba.njit(cache=True)
+def _network_outputs(params: np.ndarray, inputs: np.ndarray, hidden: int, out: np.ndarray) -> None:
+    """The paper's network, ``2 sigmoid(relu(x W1 + b1) W2 + b2) - 1``, of each weight vector ``params[p]``
+    (:meth:`MLPPolicy.unpack`'s layout) on its inputs ``inputs[p]`` into ``out[p]``."""
+    n_in, k = inputs.shape[2], out.shape[2]
+    b1, w2 = n_in * hidden, n_in * hidden + hidden
+    b2 = w2 + hidden * k
+    units, logits = np.empty(hidden), np.empty(k)
+    for p in range(params.shape[0]):
+        w = params[p]
+        for e in range(inputs.shape[1]):
+            dense_into(inputs[p, e], w[:b1].reshape(n_in, hidden), w[b1:w2], units)
+            for j in range(hidden):
+                units[j] = units[j] if units[j] >= 0.0 else 0.0  # np.maximum(units, 0.0)
+            dense_into(units, w[w2:b2].reshape(hidden, k), w[b2:], logits)
+            for c in range(k):
+                out[p, e, c] = 2.0 / (1.0 + np.exp(-logits[c])) - 1.0
 
 
 class CEMAgent(Agent):

@@ -3,12 +3,12 @@ the map from the network's output to the env's action."""
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 
-from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_controls
+from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE
 from interferometer_gym.validation import check_choice
 
 __all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
@@ -51,17 +51,14 @@ def anchor_logits(estimate: np.ndarray) -> np.ndarray:
     return np.log((np.pi - est) / est)
 
 
-@lru_cache(maxsize=16)
-def triu_indices(k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``np.triu_indices(k)``, made once per ``k`` (read-only): the per-probe paths of the agents call it often
-    and it costs tens of microseconds each time."""
-    rows, cols = np.triu_indices(k)
-    rows.flags.writeable = cols.flags.writeable = False
-    return rows, cols
+#: Per name in :data:`FEATURES`: (log variances and correlations, clock, anchor logits).
+_FEATURE_PARTS = {"raw": (False, False, False), "log_cov": (True, False, False),
+                  "log_cov_clock": (True, True, False), "log_cov_clock_anchor": (True, True, True)}
+_PERIODS = np.array(CLOCK_PERIODS, dtype=np.float64)
 
 
 def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None = None) -> np.ndarray:
-    """The network input for observations ``(..., obs_dim)`` (see :data:`FEATURES`).
+    """The network input for observations ``(..., obs_dim)`` (see :data:`FEATURES`), float64.
 
     The variances shrink from ~1 to ~1e-4 over an episode, so the raw observation hides how far the
     estimate can be trusted (and a posterior stuck between two modes) in its last digits; their
@@ -69,26 +66,90 @@ def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None
     alone is deterministic in the belief: while the estimate is steady it repeats one control, and
     probes at one setting cannot resolve the four-arm device's ambiguous posteriors. The clock lets it
     cycle through settings (``n_probes`` turns the observed fraction of probes used into the index).
+    One compiled call for the whole batch (:func:`_features_into`, row by row).
     """
-    feature_dim(obs.shape[-1], features)  # validates the name
+    if features not in _FEATURE_PARTS:
+        check_choice("features", features, FEATURES)  # raises, naming the valid ones
     if features == "raw":
         return obs
-    iu = triu_indices(k)
-    cov = obs[..., k + 1:]
-    diag = iu[0] == iu[1]
-    var = np.maximum(cov[..., diag], 1e-12)
-    std = np.sqrt(var)
-    scaled = np.where(diag, 0.0, cov / (std[..., iu[0]] * std[..., iu[1]]))  # correlations off the diagonal
-    scaled[..., diag] = np.log10(var)
-    parts = [obs[..., : k + 1], scaled]
-    if features.startswith("log_cov_clock"):
-        if n_probes is None:
-            raise ValueError(f"features={features!r} needs n_probes")
-        angle = 2 * np.pi * np.rint(obs[..., k] * n_probes)[..., None] / np.array(CLOCK_PERIODS)
-        parts += [np.cos(angle), np.sin(angle)]
-    if features == "log_cov_clock_anchor":
-        parts.append(anchor_logits(obs[..., :k]))
-    return np.concatenate(parts, axis=-1)
+    _, clock, anchor = _FEATURE_PARTS[features]
+    if clock and n_probes is None:
+        raise ValueError(f"features={features!r} needs n_probes")
+    rows = _float64_rows(obs)
+    width = obs.shape[-1] + (2 * len(CLOCK_PERIODS) if clock else 0) + (k if anchor else 0)
+    out = np.empty((rows.shape[0], width))
+    _features_rows(rows, k, 0 if n_probes is None else n_probes, clock, anchor, _PERIODS, out)
+    return out.reshape(*obs.shape[:-1], width)
+
+
+def _float64_rows(array: np.ndarray) -> np.ndarray:
+    """``array`` as a C-contiguous float64 array of rows ``(n, last)`` (a view when it already is one)."""
+    return np.ascontiguousarray(array, dtype=np.float64).reshape(-1, array.shape[-1])
+
+
+@numba.njit(cache=True, inline="always")
+def _diagonal(k: int, a: int) -> int:
+    """Position of the variance of phase ``a`` in the covariance's upper triangle, row by row."""
+    return a * k - a * (a - 1) // 2
+
+
+@numba.njit(cache=True, inline="always")
+def _clip(x: float, low: float, high: float) -> float:
+    """``np.clip`` of a finite float, zeros' signs included."""
+    x = x if x > low else low
+    return x if x < high else high
+
+
+@numba.njit(cache=True)
+def _features_into(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: bool, periods: np.ndarray,
+                   out: np.ndarray) -> None:
+    """One observation's ``log_cov`` features (and clock, anchor logits) into ``out``: estimate and probes used
+    as they are; in the covariance's upper triangle ``log10`` of the variances (floored at 1e-12) and the
+    correlations ``cov_ab / (std_a std_b)``; then ``cos``, ``sin`` of ``2 pi m / P`` for the periods; then
+    :func:`anchor_logits` of the estimate. The same float64 operations, in the same order, as NumPy's."""
+    for j in range(k + 1):
+        out[j] = obs[j]
+    j = k + 1
+    for a in range(k):
+        std_a = np.sqrt(max(obs[k + 1 + _diagonal(k, a)], 1e-12))
+        for b in range(a, k):
+            if a == b:
+                out[j] = np.log10(max(obs[j], 1e-12))
+            else:
+                out[j] = obs[j] / (std_a * np.sqrt(max(obs[k + 1 + _diagonal(k, b)], 1e-12)))
+            j += 1
+    if clock:
+        index = np.rint(obs[k] * n_probes)
+        n = periods.size
+        for p in range(n):
+            angle = 2 * np.pi * index / periods[p]
+            out[j + p], out[j + n + p] = np.cos(angle), np.sin(angle)
+        j += 2 * n
+    if anchor:
+        for a in range(k):
+            estimate = _clip(obs[a], ANCHOR_MARGIN, np.pi - ANCHOR_MARGIN)
+            out[j + a] = np.log((np.pi - estimate) / estimate)
+
+
+@numba.njit(cache=True)
+def _features_rows(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: bool, periods: np.ndarray,
+                   out: np.ndarray) -> None:
+    for r in range(obs.shape[0]):
+        _features_into(obs[r], k, n_probes, clock, anchor, periods, out[r])
+
+
+@numba.njit(cache=True)
+def dense_into(x: np.ndarray, weights: np.ndarray, bias: np.ndarray, out: np.ndarray) -> None:
+    """A dense layer of the policy networks: ``out = x @ weights + bias`` for one input ``x`` (``weights`` of
+    shape ``(inputs, outputs)``), each sum running over the inputs in order (compiled, vectorised over the
+    outputs)."""
+    out[:] = 0.0
+    for i in range(x.size):
+        xi = x[i]
+        for j in range(out.size):
+            out[j] += xi * weights[i, j]
+    for j in range(out.size):
+        out[j] += bias[j]
 
 
 #: How the network's output ``u`` in ``[-1, 1]^k`` becomes the env's action: the env's own ``action=``
@@ -106,23 +167,53 @@ def check_action_map(action_map: str) -> str:
 
 def posterior_std(obs: np.ndarray, k: int) -> np.ndarray:
     """Posterior standard deviations ``(..., k)`` from observations ``(..., obs_dim)`` (the covariance diagonal)."""
-    iu = triu_indices(k)
-    diagonal = np.flatnonzero(iu[0] == iu[1])
-    return np.sqrt(np.maximum(obs[..., k + 1 + diagonal], 0.0))
+    diagonal = [k + 1 + _diagonal(k, a) for a in range(k)]
+    return np.sqrt(np.maximum(obs[..., diagonal], 0.0))
 
 
 def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int) -> np.ndarray:
     """Env actions (``action="absolute"``) whose controls are the env's ``action="relative"`` controls of ``u``.
 
     :func:`interferometer_gym.envs.actions.relative_controls` (the formula and its reasons) applied to
-    the observation: the estimate, the posterior standard deviations and ``m``, the number of probes used
-    (from the observed fraction and ``n_probes``); the controls are then mapped back onto the action box.
+    the observation: the estimate, the posterior standard deviations (:func:`posterior_std`) and ``m``, the
+    number of probes used (from the observed fraction and ``n_probes``); the controls are then mapped back
+    onto the action box. Compiled (:func:`_relative_action_into`, row by row): the same float64 operations
+    as ``relative_controls``, bit for bit (``tests/test_actions.py``).
     """
     k = family.n_phases
-    probes_used = np.rint(obs[..., k:k + 1] * n_probes)
-    low, high = family.control_low, family.control_high
-    controls = relative_controls(obs[..., :k], posterior_std(obs, k), probes_used, u, low, high)
-    return np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
+    shape = (*obs.shape[:-1], k)
+    if np.shape(u) != shape:
+        shape = np.broadcast_shapes(shape, np.shape(u))
+        obs, u = np.broadcast_to(obs, shape[:-1] + obs.shape[-1:]), np.broadcast_to(u, shape)
+    out = np.empty(shape)
+    _relative_actions_rows(_float64_rows(obs), _float64_rows(u), k, n_probes, family.control_low,
+                           family.control_high, out.reshape(-1, k))
+    return out
+
+
+@numba.njit(cache=True)
+def _relative_action_into(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray,
+                          high: np.ndarray, wrap: bool, out: np.ndarray) -> None:
+    """``relative_controls`` of one observation and network output, mapped onto the action box, into ``out``."""
+    sign = 1.0 if np.rint(obs[k] * n_probes) % 2 == 0 else -1.0
+    for a in range(k):
+        std = np.sqrt(max(obs[k + 1 + _diagonal(k, a)], 0.0))
+        offset = sign * _clip(RELATIVE_SCALE * std * u[a], -RELATIVE_CAP, RELATIVE_CAP)
+        control = -obs[a] + offset
+        if wrap:
+            control = low[a] + np.mod(control - low[a], 2 * np.pi)
+        control = _clip(control, low[a], high[a])
+        out[a] = _clip(2.0 * (control - low[a]) / (high[a] - low[a]) - 1.0, -1.0, 1.0)
+
+
+@numba.njit(cache=True)
+def _relative_actions_rows(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray,
+                           high: np.ndarray, out: np.ndarray) -> None:
+    wrap = True  # relative_controls' test of a control range that spans the whole circle
+    for a in range(k):
+        wrap = wrap and high[a] - low[a] >= 2 * np.pi - 1e-9
+    for r in range(obs.shape[0]):
+        _relative_action_into(obs[r], u[r], k, n_probes, low, high, wrap, out[r])
 
 
 def check_env_modes(features: str, action_map: str, env_kwargs: dict[str, Any]) -> None:

@@ -17,14 +17,17 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecMonitor
 
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES
@@ -33,10 +36,10 @@ from interferometer_gym.validation import check_bool, check_choice, check_float,
 
 from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
 from .cem import check_training_seed, check_truth_margin
-from .features import FEATURES, check_action_map, env_actions, policy_features
+from .features import FEATURES, check_action_map, dense_into, env_actions, policy_features
 from .sb3_vec import REWARDS, make_sb3_vec_env
 
-__all__ = ["VEC_ENVS", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
+__all__ = ["VEC_ENVS", "GaussianNetwork", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
 
 #: How PPO sees the env: ``adapter`` = the native vector env through :class:`~baselines.sb3_vec.SB3VecEnv`
 #: (which applies ``features``, ``action_map``, ``truth_margin`` and ``reward``); ``make_vec_env`` = SB3's
@@ -66,11 +69,7 @@ class PPOAgent(Agent):
     def __init__(self, policy: ActorCriticPolicy, metadata: dict[str, Any], stochastic: bool | None = None):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
-        # Acting in float64 makes the float32 action independent of the CPU: torch's float32 kernels round
-        # differently on AVX-512 and AVX2, and one flipped last bit can change a whole episode (docs/agents.md).
-        self.network = type(policy)(**policy._get_constructor_parameters()).double()
-        self.network.load_state_dict(policy.state_dict())  # copies, casting to float64
-        self.network.set_training_mode(False)
+        self.network = GaussianNetwork(policy)
         obs_dim = int(metadata["obs_dim"])  # the env's; the policy's input may hold extra features
         stochastic = check_bool("stochastic", metadata.get("stochastic", True) if stochastic is None else stochastic)
         meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
@@ -84,18 +83,11 @@ class PPOAgent(Agent):
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         features = policy_features(obs, self.action_dim, self.features, self.metadata.get("n_probes"))
-        inputs = torch.as_tensor(features, dtype=torch.float64)
-        with torch.no_grad():
-            # SB3's get_distribution without its cast of the observation to float32
-            latent = self.network.mlp_extractor.forward_actor(self.network.features_extractor(inputs))
-            distribution = self.network._get_action_dist_from_latent(latent).distribution
-            mean, std = distribution.mean.numpy(), distribution.stddev.numpy()
-        if deterministic and not self.stochastic:
-            outputs = np.clip(mean, -1.0, 1.0)
-        else:
-            outputs = np.clip(mean + std * self.rng.standard_normal(mean.shape), -1.0, 1.0)
-        return env_actions(np.asarray(obs, dtype=np.float64), outputs, self.action_map, self.family,
-                           self.metadata.get("n_probes"))
+        mean, std = self.network(features)
+        if not (deterministic and not self.stochastic):
+            mean += std * self.rng.standard_normal(mean.shape)
+        outputs = np.minimum(np.maximum(mean, -1.0), 1.0)  # np.clip's values, without its Python-level cost
+        return env_actions(obs, outputs, self.action_map, self.family, self.metadata.get("n_probes"))
 
     def arrays(self) -> dict[str, np.ndarray]:
         state = {f"policy.{k}": v.detach().cpu().numpy() for k, v in self.policy.state_dict().items()}
@@ -115,6 +107,75 @@ class PPOAgent(Agent):
         agent = cls(policy, metadata)
         restore_rng(agent.rng, arrays["rng_state"])
         return agent
+
+
+class GaussianNetwork:
+    """The actor of an SB3 ``ActorCriticPolicy`` (``MlpPolicy``: Linear + Tanh layers, a Gaussian action
+    distribution, plain or gSDE) as a compiled float64 forward pass: ``network(inputs) -> (mean, std)``.
+
+    Float64 makes the float32 action independent of the CPU: torch's float32 kernels round differently
+    on AVX-512 and AVX2, and one flipped last bit can change a whole episode (docs/agents.md). Its sums
+    and ``tanh`` round differently from torch's float64 kernels (by at most 4e-15 on the shipped agent's
+    means, of size up to 5), far below float32's resolution: on 38,400 actions of the shipped agent's
+    episodes the float32 actions are those of a float64 torch copy of the policy, every one. It saves
+    torch's per-call overhead (about 200 microseconds per probe).
+    """
+
+    def __init__(self, policy: ActorCriticPolicy):
+        if not isinstance(policy.features_extractor, FlattenExtractor):
+            raise TypeError(f"expected SB3's FlattenExtractor, got {type(policy.features_extractor).__name__}")
+        layers = list(policy.mlp_extractor.policy_net)
+        if len(layers) % 2 or not all(isinstance(linear, torch.nn.Linear) and isinstance(tanh, torch.nn.Tanh)
+                                      for linear, tanh in zip(layers[::2], layers[1::2], strict=True)):
+            raise TypeError(f"expected a policy network of Linear + Tanh layers, got {layers}")
+        self.weights = tuple(_float64(layer.weight.T) for layer in layers[::2])
+        self.biases = tuple(_float64(layer.bias) for layer in layers[::2])
+        self.mean_weights, self.mean_bias = _float64(policy.action_net.weight.T), _float64(policy.action_net.bias)
+        dist = policy.action_dist
+        with torch.no_grad():  # the constant parts as torch computes them in float64
+            log_std = policy.log_std.detach().double()
+            if isinstance(dist, StateDependentNoiseDistribution):
+                if dist.use_expln or dist.bijector is not None:
+                    raise TypeError("gSDE with use_expln or squash_output is not supported")
+                self.state_dependent, self.epsilon = True, float(dist.epsilon)
+                self.std = _float64(dist.get_std(log_std) ** 2)  # variance = latent**2 @ this
+            elif isinstance(dist, DiagGaussianDistribution):
+                self.state_dependent, self.epsilon = False, 0.0
+                self.std = _float64(torch.exp(log_std))[None]
+            else:
+                raise TypeError(f"expected a Gaussian action distribution, got {type(dist).__name__}")
+
+    def __call__(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Means and standard deviations ``(n, k)`` of the actions for network inputs ``(n, d)``."""
+        rows = np.ascontiguousarray(inputs, dtype=np.float64)
+        mean, std = np.empty((rows.shape[0], self.mean_bias.size)), np.empty((rows.shape[0], self.mean_bias.size))
+        _gaussian_actor(rows, self.weights, self.biases, self.mean_weights, self.mean_bias, self.state_dependent,
+                        self.std, self.epsilon, mean, std)
+        return mean, std
+
+
+def _float64(tensor: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(tensor.detach().cpu().numpy(), dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _gaussian_actor(inputs: np.ndarray, weights: tuple[np.ndarray, ...], biases: tuple[np.ndarray, ...],
+                    mean_weights: np.ndarray, mean_bias: np.ndarray, state_dependent: bool, std_param: np.ndarray,
+                    epsilon: float, mean: np.ndarray, std: np.ndarray) -> None:
+    """SB3's actor row by row: ``latent = tanh(... tanh(x W_1 + b_1) ...)``, ``mean = latent W + b`` and the
+    standard deviation ``sqrt(latent**2 @ std_param + epsilon)`` (gSDE) or ``std_param[0]`` (plain)."""
+    for r in range(inputs.shape[0]):
+        latent = inputs[r]
+        for layer in range(len(weights)):
+            out = np.empty(biases[layer].size)
+            dense_into(latent, weights[layer], biases[layer], out)
+            latent = np.tanh(out)
+        dense_into(latent, mean_weights, mean_bias, mean[r])
+        if state_dependent:
+            dense_into(latent * latent, std_param, np.full(std.shape[1], epsilon), std[r])
+            std[r] = np.sqrt(std[r])
+        else:
+            std[r] = std_param[0]
 
 
 @dataclass

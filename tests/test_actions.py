@@ -119,3 +119,25 @@ def test_env_cards_describe_the_action_modes(env_id):
     assert "{actions}" not in doc
     for needle in ('``action`` (``"absolute"``)', '``"relative"``', "(-1)^m clip(4 std u, +-1 rad)"):
         assert needle in doc
+
+
+@pytest.mark.parametrize("family_key", [("FourArm", "half"), ("MZ", "full"), ("MZ", "half")])
+def test_the_shipped_agents_compiled_map_is_the_env_formula_bit_for_bit(family_key):
+    """``baselines.features.relative_actions`` (compiled) gives the actions of ``relative_controls`` exactly."""
+    fam = FAMILIES[family_key]
+    k, n_probes, n = fam.n_phases, 100, 2000
+    rng = np.random.default_rng(3)
+    estimate = rng.uniform(fam.low - 0.5, fam.high + 0.5, (n, k))
+    variances = np.exp(rng.uniform(-12, 1, (n, k)))
+    probes = rng.integers(0, n_probes + 1, n)
+    cov = np.zeros((n, k * (k + 1) // 2))
+    cov[:, [a * k - a * (a - 1) // 2 for a in range(k)]] = variances
+    obs = np.concatenate([estimate, probes[:, None] / n_probes, cov], axis=1).astype(np.float32).astype(np.float64)
+    u = rng.uniform(-1, 1, (n, k))
+    u[::7] = rng.choice([-1.0, 0.0, 1.0], u[::7].shape)
+    controls = relative_controls(obs[:, :k], np.sqrt(np.maximum(obs[:, k + 1:][:, [a * k - a * (a - 1) // 2
+                                                                                   for a in range(k)]], 0.0)),
+                                 np.rint(obs[:, k:k + 1] * n_probes), u, fam.control_low, fam.control_high)
+    low, high = fam.control_low, fam.control_high
+    expected = np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
+    np.testing.assert_array_equal(relative_actions(obs, u, fam, n_probes), expected)

@@ -454,3 +454,29 @@ def test_validate_agents_script_compares_agents_on_training_range_episodes(tmp_p
     assert random.returncode == 0 and json.loads(random.stdout[random.stdout.index("{"):])["random"][0] > 0
     assert_clean_error(run_script("validate_agents.py", "FourArm-v0", path, "--report-own", "5:10"),
                        "evaluation seed >=")
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_ppo_network_gives_the_float32_actions_of_a_float64_torch_copy(use_sde):
+    """``GaussianNetwork`` (compiled float64) against SB3's float64 policy: the same float32 means and stds."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from baselines.ppo import GaussianNetwork
+
+    torch.manual_seed(0)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (10,), dtype=np.float32)
+    policy = ActorCriticPolicy(obs_space, gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32), lambda _: 0.0,
+                               net_arch=[64, 64], use_sde=use_sde, log_std_init=-1.0)
+    with torch.no_grad():
+        policy.log_std.add_(torch.randn_like(policy.log_std) * 0.3)
+    copy = type(policy)(**policy._get_constructor_parameters()).double()
+    copy.load_state_dict(policy.state_dict())
+    inputs = np.random.default_rng(1).normal(size=(5000, 10))
+    with torch.no_grad():
+        latent = copy.mlp_extractor.forward_actor(torch.as_tensor(inputs))
+        dist = copy._get_action_dist_from_latent(latent).distribution
+        mean, std = dist.mean.numpy(), dist.stddev.numpy()
+    got_mean, got_std = GaussianNetwork(policy)(inputs)
+    np.testing.assert_allclose(got_mean, mean, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(got_mean.astype(np.float32), mean.astype(np.float32))
+    np.testing.assert_array_equal(got_std.astype(np.float32), std.astype(np.float32))
