@@ -8,7 +8,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE
+from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_control, spans_the_circle
 from interferometer_gym.validation import check_choice
 
 __all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
@@ -177,8 +177,7 @@ def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int)
     :func:`interferometer_gym.envs.actions.relative_controls` (the formula and its reasons) applied to
     the observation: the estimate, the posterior standard deviations (:func:`posterior_std`) and ``m``, the
     number of probes used (from the observed fraction and ``n_probes``); the controls are then mapped back
-    onto the action box. Compiled (:func:`_relative_action_into`, row by row): the same float64 operations
-    as ``relative_controls``, bit for bit (``tests/test_actions.py``).
+    onto the action box. One compiled call (the env's ``relative_control`` per phase).
     """
     k = family.n_phases
     shape = (*obs.shape[:-1], k)
@@ -192,28 +191,16 @@ def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int)
 
 
 @numba.njit(cache=True)
-def _relative_action_into(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray,
-                          high: np.ndarray, wrap: bool, out: np.ndarray) -> None:
-    """``relative_controls`` of one observation and network output, mapped onto the action box, into ``out``."""
-    sign = 1.0 if np.rint(obs[k] * n_probes) % 2 == 0 else -1.0
-    for a in range(k):
-        std = np.sqrt(max(obs[k + 1 + _diagonal(k, a)], 0.0))
-        offset = sign * _clip(RELATIVE_SCALE * std * u[a], -RELATIVE_CAP, RELATIVE_CAP)
-        control = -obs[a] + offset
-        if wrap:
-            control = low[a] + np.mod(control - low[a], 2 * np.pi)
-        control = _clip(control, low[a], high[a])
-        out[a] = _clip(2.0 * (control - low[a]) / (high[a] - low[a]) - 1.0, -1.0, 1.0)
-
-
-@numba.njit(cache=True)
 def _relative_actions_rows(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray,
                            high: np.ndarray, out: np.ndarray) -> None:
-    wrap = True  # relative_controls' test of a control range that spans the whole circle
-    for a in range(k):
-        wrap = wrap and high[a] - low[a] >= 2 * np.pi - 1e-9
+    """Per row, ``relative_control`` of each phase (the env's own compiled map), mapped onto the action box."""
+    wrap = spans_the_circle(low, high)
     for r in range(obs.shape[0]):
-        _relative_action_into(obs[r], u[r], k, n_probes, low, high, wrap, out[r])
+        probes_used = np.rint(obs[r, k] * n_probes)
+        for a in range(k):
+            std = np.sqrt(max(obs[r, k + 1 + _diagonal(k, a)], 0.0))
+            control = relative_control(obs[r, a], std, probes_used, u[r, a], low[a], high[a], wrap)
+            out[r, a] = _clip(2.0 * (control - low[a]) / (high[a] - low[a]) - 1.0, -1.0, 1.0)
 
 
 def check_env_modes(features: str, action_map: str, env_kwargs: dict[str, Any]) -> None:

@@ -41,11 +41,10 @@ def _range_text(low: Any, high: Any, low_open: bool = False, high_open: bool = F
 
 def check_int(name: str, value: Any, low: int | None = None, high: int | None = None) -> int:
     """``value`` as an ``int`` in ``[low, high]`` (either bound optional); bools, floats and strings are refused."""
-    requirement = f"{name} must be an integer{_range_text(low, high)}"
     if not _is_integer(value):
-        raise TypeError(f"{requirement}, got {value!r} ({type(value).__name__})")
+        raise TypeError(f"{name} must be an integer{_range_text(low, high)}, got {value!r} ({type(value).__name__})")
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ValueError(f"{requirement}, got {value!r}")
+        raise ValueError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
     return int(value)
 
 

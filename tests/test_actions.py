@@ -61,8 +61,8 @@ def test_relative_controls_follow_the_documented_formula(family, m, data):
     std = np.array(data.draw(st.lists(st.floats(0, 2), min_size=k, max_size=k)))
     u = np.array(data.draw(st.lists(unit, min_size=k, max_size=k)))
     got = relative_controls(estimate, std, np.array([m]), u, fam.control_low, fam.control_high)
-    np.testing.assert_allclose(got, reference_controls(estimate, std, m, u, fam.control_low, fam.control_high),
-                               rtol=0, atol=1e-12)
+    # the compiled map does the formula's float64 operations: exactly its numbers
+    np.testing.assert_array_equal(got, reference_controls(estimate, std, m, u, fam.control_low, fam.control_high))
     assert np.all(got >= fam.control_low) and np.all(got <= fam.control_high)
 
 

@@ -8,9 +8,11 @@ with; ``baselines.features`` applies the same function to observations).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-__all__ = ["ACTIONS", "ACTIONS_CARD", "RELATIVE_CAP", "RELATIVE_SCALE", "relative_controls"]
+__all__ = ["ACTIONS", "ACTIONS_CARD", "RELATIVE_CAP", "RELATIVE_SCALE", "relative_control", "relative_controls",
+           "relative_controls_of_belief", "spans_the_circle"]
 
 #: Action maps by name (see :data:`ACTIONS_CARD`).
 ACTIONS = ("absolute", "relative")
@@ -40,12 +42,71 @@ def relative_controls(estimate: np.ndarray, std: np.ndarray, probes_used: np.nda
     Controls are wrapped onto a control range that spans the whole circle (MZ) and clipped onto a
     shorter one (FourArm's ``[-pi, 0]`` holds ``-estimate`` for every estimate in its box).
     """
-    sign = np.where(probes_used % 2 == 0, 1.0, -1.0)
-    offset = sign * np.clip(RELATIVE_SCALE * std * u, -RELATIVE_CAP, RELATIVE_CAP)
-    controls = -estimate + offset
-    if np.all(control_high - control_low >= 2 * np.pi - 1e-9):
-        controls = control_low + np.mod(controls - control_low, 2 * np.pi)
-    return np.clip(controls, control_low, control_high)
+    shape = np.broadcast_shapes(np.shape(estimate), np.shape(std), np.shape(probes_used), np.shape(u))
+    k = shape[-1]
+    estimate, std, probes_used, u = (np.ascontiguousarray(np.broadcast_to(x, shape), dtype=np.float64).reshape(-1, k)
+                                     for x in (estimate, std, probes_used, u))
+    low, high = (np.ascontiguousarray(np.broadcast_to(x, (k,)), dtype=np.float64) for x in (control_low, control_high))
+    out = np.empty(shape)
+    _relative_controls_rows(estimate, std, probes_used[:, 0], u, low, high, out.reshape(-1, k))  # m: one per row
+    return out
+
+
+def relative_controls_of_belief(mean: np.ndarray, covariance: np.ndarray, probes_used: np.ndarray, u: np.ndarray,
+                                control_low: np.ndarray, control_high: np.ndarray) -> np.ndarray:
+    """:func:`relative_controls` of rows ``(B, k)`` of a belief: its means, covariances ``(B, k, k)`` (the standard
+    deviations are ``sqrt(max(variance, 0))``) and probes used ``(B,)``; one compiled call (the env's hot path)."""
+    out = np.empty(u.shape)
+    _relative_controls_of_belief(mean, covariance, probes_used, u, control_low, control_high, out)
+    return out
+
+
+@numba.njit(cache=True, inline="always")
+def _clip(x: float, low: float, high: float) -> float:
+    """``np.clip`` of a finite float, zeros' signs included."""
+    x = x if x > low else low
+    return x if x < high else high
+
+
+@numba.njit(cache=True)
+def spans_the_circle(control_low: np.ndarray, control_high: np.ndarray) -> bool:
+    """Whether the control range spans the whole circle (then controls are wrapped onto it, not clipped)."""
+    for a in range(control_low.size):
+        if not control_high[a] - control_low[a] >= 2 * np.pi - 1e-9:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def relative_control(estimate: float, std: float, probes_used: float, u: float, low: float, high: float,
+                     wrap: bool) -> float:
+    """One phase's control of :func:`relative_controls` (``wrap``: :func:`spans_the_circle`), compiled: the
+    same float64 operations as NumPy's, bit for bit."""
+    sign = 1.0 if probes_used % 2 == 0 else -1.0
+    control = -estimate + sign * _clip(RELATIVE_SCALE * std * u, -RELATIVE_CAP, RELATIVE_CAP)
+    if wrap:
+        control = low + np.mod(control - low, 2 * np.pi)
+    return _clip(control, low, high)
+
+
+@numba.njit(cache=True)
+def _relative_controls_rows(estimate: np.ndarray, std: np.ndarray, probes_used: np.ndarray, u: np.ndarray,
+                            low: np.ndarray, high: np.ndarray, out: np.ndarray) -> None:
+    """Rows ``(n, k)`` of controls; ``probes_used`` has one entry per row."""
+    wrap = spans_the_circle(low, high)
+    for r in range(out.shape[0]):
+        for a in range(out.shape[1]):
+            out[r, a] = relative_control(estimate[r, a], std[r, a], probes_used[r], u[r, a], low[a], high[a], wrap)
+
+
+@numba.njit(cache=True)
+def _relative_controls_of_belief(mean: np.ndarray, covariance: np.ndarray, probes_used: np.ndarray, u: np.ndarray,
+                                 low: np.ndarray, high: np.ndarray, out: np.ndarray) -> None:
+    std = np.empty(out.shape)
+    for r in range(out.shape[0]):
+        for a in range(out.shape[1]):
+            std[r, a] = np.sqrt(max(covariance[r, a, a], 0.0))
+    _relative_controls_rows(mean, std, probes_used, u, low, high, out)
 
 
 #: What the action maps are, as every env card's ``## Action Space`` section says it (the cards' ``{actions}``).

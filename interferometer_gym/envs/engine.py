@@ -16,7 +16,7 @@ import numpy as np
 from ..beliefs import ParticleFilter, uniform_particles
 from ..validation import check_array, check_choice, check_float, check_positive_int
 from ..variant import Variant
-from .actions import ACTIONS, relative_controls
+from .actions import ACTIONS, relative_controls_of_belief
 
 __all__ = ["LOG_FLOOR", "OBSERVATIONS", "REWARDS", "REWARDS_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS",
            "EstimationEngine", "observation_bounds", "truth_box"]
@@ -302,9 +302,8 @@ class EstimationEngine:
             if _absolute_controls(arr, self._control_low, self._control_half_range, controls):
                 return controls
         elif (np.abs(arr) <= 1.0).all():
-            variances = np.diagonal(self.belief.covariance, axis1=1, axis2=2)
-            return relative_controls(self.belief.mean, np.sqrt(np.maximum(variances, 0.0)),
-                                     self.probes_used[:, None], arr, self._control_low, self._control_high)
+            return relative_controls_of_belief(self.belief.mean, self.belief.covariance, self.probes_used, arr,
+                                               self._control_low, self._control_high)
         if not np.isfinite(arr).all():
             raise ValueError(f"action contains NaN or infinite values: {actions}")
         raise ValueError(f"action must lie in [-1, 1] (the action space), got {actions}")

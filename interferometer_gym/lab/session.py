@@ -51,6 +51,8 @@ LOG_FORMAT = "interferometer_gym.lab/1"
 DEFAULT_AGENT_FACTORY = "baselines.registry:resolve_agent"
 #: The variant kwargs an agent factory takes apart from the other env kwargs (``resolve_agent``'s ``variant``).
 _VARIANT_KEYS = ("update", "device", "phase_range")
+#: The log's JSON encoder, made once (``json.dumps(record, allow_nan=False)`` builds a new one on every call).
+_ENCODER = json.JSONEncoder(allow_nan=False)
 _CALLABLE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 
 
@@ -429,8 +431,8 @@ class LabSession:
             if self.finished:
                 raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
             action, _ = self.agent.predict(self._obs[None], deterministic=True)
-            action = np.asarray(action, dtype=np.float64).reshape(self.n_phases)
-            self._controls = self.env.engine.controls_from_actions(action[None])[0]  # the env's map, checked
+            action = np.asarray(action, dtype=np.float64).reshape(1, self.n_phases)
+            self._controls = self.env.engine.controls_from_actions(action)[0]  # the env's map, checked
         return self._controls.copy()
 
     def check_outcome(self, outcome: Any) -> int:
@@ -487,7 +489,7 @@ class LabSession:
         self._controls = None
 
     def _write(self, record: dict[str, Any]) -> None:
-        self._file.write(json.dumps(record, allow_nan=False) + "\n")
+        self._file.write(_ENCODER.encode(record) + "\n")
         self._file.flush()
         if self.fsync:
             os.fsync(self._file.fileno())
