@@ -28,7 +28,8 @@ def relative_controls(estimate: np.ndarray, std: np.ndarray, probes_used: np.nda
     """Controls ``c = -estimate + (-1)^m clip(RELATIVE_SCALE * std * u, +-RELATIVE_CAP)``, kept in the control range.
 
     ``estimate``, ``std`` (posterior standard deviations) and ``u`` have shape ``(..., k)``, ``probes_used``
-    (``m``) a shape that broadcasts against them (``(..., 1)``). Why this form:
+    (``m``, one count per row) a shape that broadcasts against them (``(..., 1)``). Compiled: each phase is
+    :func:`relative_control`. Why this form:
 
     - ``c = -estimate`` probes every phase at ``theta = phi + c`` near zero, where the Fisher
       information is largest; ``u = 0`` gives it.
