@@ -9,7 +9,7 @@ reward ``Tr Cov_0 - Tr Cov_N``), and the best 10% (the elite) give the next ``mu
 
 The whole population is scored in one batch of the native vector env
 (``gymnasium.make_vec(id, num_envs=population * episodes, vectorization_mode="vector_entry_point")``),
-with a NumPy forward pass for all candidates at once. Within an iteration every candidate plays
+with one compiled forward pass for all candidates at once. Within an iteration every candidate plays
 the same ``episodes`` seeds (common random numbers: the same truths and prior particles), so the
 ranking compares policies, not luck; the seeds change every iteration. With ``backend="ray"`` the
 population is split into contiguous shares, each scored on a Ray actor holding its own vector env; the
@@ -29,11 +29,20 @@ import numba
 import numpy as np
 
 from interferometer_gym.distributed import ActorPool, check_backend, init_ray, split_range, worker_count
+from interferometer_gym.envs.actions import spans_the_circle
 from interferometer_gym.families import EVALUATION_SEED, FAMILIES, Family
 from interferometer_gym.validation import check_array, check_choice, check_float, check_int, check_positive_int
 
 from .agents import Agent, env_metadata, observation_dim
-from .features import FEATURES, check_action_map, dense_into, env_actions, feature_dim, policy_features
+from .features import (
+    FEATURE_PARTS,
+    FEATURES,
+    check_action_map,
+    dense_into,
+    feature_dim,
+    features_into,
+    relative_action_into,
+)
 
 __all__ = ["CEM_INITS", "CEMAgent", "CEMConfig", "MLPPolicy", "PopulationShare",
            "anchor_weights", "check_training_seed", "check_truth_margin", "ray_episode_returns", "train_cem",
@@ -77,6 +86,17 @@ class MLPPolicy:
                        (self.hidden, self.action_dim), (self.action_dim,)]
         self._sizes = [int(np.prod(s)) for s in self.shapes]  # once: np.prod costs microseconds per call
         self.n_params = sum(self._sizes)
+        # the compiled pass's arguments: the features' parts, the relative map and the control range it maps onto
+        self._missing = None if n_probes is not None else (
+            f"features={features!r} needs n_probes" if features.startswith("log_cov_clock") else
+            "relative actions need n_probes (the sign alternates with the probe index)" if action_map == "relative"
+            else None)
+        self._parts = (*FEATURE_PARTS[features], action_map == "relative")
+        self._n_probes = 0 if n_probes is None else int(n_probes)
+        unused = (np.zeros(self.action_dim), np.ones(self.action_dim))  # the absolute map reads no control range
+        self._control_range = unused if family is None else (
+            np.ascontiguousarray(family.control_low, dtype=np.float64),
+            np.ascontiguousarray(family.control_high, dtype=np.float64))
 
     def unpack(self, params: np.ndarray) -> list[np.ndarray]:
         """Split ``params`` of shape ``(P, n_params)`` into ``W1 (P,i,h), b1 (P,h), W2 (P,h,k), b2 (P,k)``."""
@@ -87,31 +107,43 @@ class MLPPolicy:
         return out
 
     def actions(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``."""
-        inputs = np.ascontiguousarray(policy_features(obs, self.action_dim, self.features, self.n_probes),
-                                      dtype=np.float64)
-        outputs = np.empty((*inputs.shape[:2], self.action_dim))
-        _network_outputs(np.ascontiguousarray(params, dtype=np.float64), inputs, self.hidden, outputs)
-        return env_actions(obs, outputs, self.action_map, self.family, self.n_probes)
+        """Actions ``(P, E, k)`` of ``P`` weight vectors ``(P, n_params)`` on their observations ``(P, E, obs_dim)``:
+        features, network and action map in one compiled call."""
+        if self._missing:
+            raise ValueError(self._missing)
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        out = np.empty((*obs.shape[:2], self.action_dim))
+        _policy_actions(np.ascontiguousarray(params, dtype=np.float64), obs, self.hidden, self.input_dim,
+                        self._n_probes, *self._parts, *self._control_range, out)
+        return out
 
 
 @numba.njit(cache=True)
-def _network_outputs(params: np.ndarray, inputs: np.ndarray, hidden: int, out: np.ndarray) -> None:
+def _policy_actions(params: np.ndarray, obs: np.ndarray, hidden: int, n_in: int, n_probes: int, log_cov: bool,
+                    clock: bool, anchor: bool, relative: bool, control_low: np.ndarray, control_high: np.ndarray,
+                    out: np.ndarray) -> None:
     """The paper's network, ``2 sigmoid(relu(x W1 + b1) W2 + b2) - 1``, of each weight vector ``params[p]``
-    (:meth:`MLPPolicy.unpack`'s layout) on its inputs ``inputs[p]`` into ``out[p]``."""
-    n_in, k = inputs.shape[2], out.shape[2]
+    (:meth:`MLPPolicy.unpack`'s layout) on the features ``x`` of its observations ``obs[p]``, then the action map,
+    into ``out[p]``."""
+    k = out.shape[2]
     b1, w2 = n_in * hidden, n_in * hidden + hidden
     b2 = w2 + hidden * k
-    units, logits = np.empty(hidden), np.empty(k)
+    wrap = spans_the_circle(control_low, control_high)
+    inputs, units, logits = np.empty(n_in), np.empty(hidden), np.empty(k)
     for p in range(params.shape[0]):
         w = params[p]
-        for e in range(inputs.shape[1]):
-            dense_into(inputs[p, e], w[:b1].reshape(n_in, hidden), w[b1:w2], units)
+        for e in range(obs.shape[1]):
+            features_into(obs[p, e], k, n_probes, log_cov, clock, anchor, inputs)
+            dense_into(inputs, w[:b1].reshape(n_in, hidden), w[b1:w2], units)
             for j in range(hidden):
                 units[j] = units[j] if units[j] >= 0.0 else 0.0  # np.maximum(units, 0.0)
             dense_into(units, w[w2:b2].reshape(hidden, k), w[b2:], logits)
             for c in range(k):
-                out[p, e, c] = 2.0 / (1.0 + np.exp(-logits[c])) - 1.0
+                logits[c] = 2.0 / (1.0 + np.exp(-logits[c])) - 1.0
+            if relative:
+                relative_action_into(obs[p, e], logits, k, n_probes, control_low, control_high, wrap, out[p, e])
+            else:
+                out[p, e] = logits
 
 
 class CEMAgent(Agent):

@@ -11,9 +11,26 @@ import numpy as np
 from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_control, spans_the_circle
 from interferometer_gym.validation import check_choice
 
-__all__ = ["ACTION_MAPS", "ANCHOR_MARGIN", "CLOCK_PERIODS", "FEATURES", "RELATIVE_CAP", "RELATIVE_SCALE",
-           "anchor_logits", "check_action_map", "check_env_modes", "env_actions", "feature_dim", "policy_features",
-           "posterior_std", "relative_actions"]
+__all__ = [
+    "ACTION_MAPS",
+    "ANCHOR_MARGIN",
+    "CLOCK_PERIODS",
+    "FEATURES",
+    "FEATURE_PARTS",
+    "RELATIVE_CAP",
+    "RELATIVE_SCALE",
+    "anchor_logits",
+    "check_action_map",
+    "check_env_modes",
+    "dense_into",
+    "env_actions",
+    "feature_dim",
+    "features_into",
+    "policy_features",
+    "posterior_std",
+    "relative_action_into",
+    "relative_actions",
+]
 
 #: Input features of the policy network: ``raw`` = the observation as it is (the paper); ``log_cov``
 #: = estimate, probes used, ``log10`` of the posterior variances and the correlation coefficients;
@@ -52,8 +69,8 @@ def anchor_logits(estimate: np.ndarray) -> np.ndarray:
 
 
 #: Per name in :data:`FEATURES`: (log variances and correlations, clock, anchor logits).
-_FEATURE_PARTS = {"raw": (False, False, False), "log_cov": (True, False, False),
-                  "log_cov_clock": (True, True, False), "log_cov_clock_anchor": (True, True, True)}
+FEATURE_PARTS = {"raw": (False, False, False), "log_cov": (True, False, False),
+                 "log_cov_clock": (True, True, False), "log_cov_clock_anchor": (True, True, True)}
 _PERIODS = np.array(CLOCK_PERIODS, dtype=np.float64)
 
 
@@ -66,19 +83,19 @@ def policy_features(obs: np.ndarray, k: int, features: str, n_probes: int | None
     alone is deterministic in the belief: while the estimate is steady it repeats one control, and
     probes at one setting cannot resolve the four-arm device's ambiguous posteriors. The clock lets it
     cycle through settings (``n_probes`` turns the observed fraction of probes used into the index).
-    One compiled call for the whole batch (:func:`_features_into`, row by row).
+    One compiled call for the whole batch (:func:`features_into`, row by row).
     """
-    if features not in _FEATURE_PARTS:
+    if features not in FEATURE_PARTS:
         check_choice("features", features, FEATURES)  # raises, naming the valid ones
     if features == "raw":
         return obs
-    _, clock, anchor = _FEATURE_PARTS[features]
+    _, clock, anchor = FEATURE_PARTS[features]
     if clock and n_probes is None:
         raise ValueError(f"features={features!r} needs n_probes")
     rows = _float64_rows(obs)
     width = obs.shape[-1] + (2 * len(CLOCK_PERIODS) if clock else 0) + (k if anchor else 0)
     out = np.empty((rows.shape[0], width))
-    _features_rows(rows, k, 0 if n_probes is None else n_probes, clock, anchor, _PERIODS, out)
+    _features_rows(rows, k, 0 if n_probes is None else n_probes, clock, anchor, out)
     return out.reshape(*obs.shape[:-1], width)
 
 
@@ -101,12 +118,16 @@ def _clip(x: float, low: float, high: float) -> float:
 
 
 @numba.njit(cache=True)
-def _features_into(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: bool, periods: np.ndarray,
-                   out: np.ndarray) -> None:
-    """One observation's ``log_cov`` features (and clock, anchor logits) into ``out``: estimate and probes used
-    as they are; in the covariance's upper triangle ``log10`` of the variances (floored at 1e-12) and the
-    correlations ``cov_ab / (std_a std_b)``; then ``cos``, ``sin`` of ``2 pi m / P`` for the periods; then
-    :func:`anchor_logits` of the estimate. The same float64 operations, in the same order, as NumPy's."""
+def features_into(obs: np.ndarray, k: int, n_probes: int, log_cov: bool, clock: bool, anchor: bool,
+                  out: np.ndarray) -> None:
+    """One observation's network input into ``out``: the observation itself (not ``log_cov``), or estimate and
+    probes used as they are, in the covariance's upper triangle ``log10`` of the variances (floored at 1e-12)
+    and the correlations ``cov_ab / (std_a std_b)``; then ``cos``, ``sin`` of ``2 pi m / P`` for the periods
+    (``clock``); then :func:`anchor_logits` of the estimate (``anchor``). The same float64 operations, in the
+    same order, as NumPy's."""
+    if not log_cov:
+        out[:] = obs
+        return
     for j in range(k + 1):
         out[j] = obs[j]
     j = k + 1
@@ -120,9 +141,9 @@ def _features_into(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: 
             j += 1
     if clock:
         index = np.rint(obs[k] * n_probes)
-        n = periods.size
+        n = _PERIODS.size
         for p in range(n):
-            angle = 2 * np.pi * index / periods[p]
+            angle = 2 * np.pi * index / _PERIODS[p]
             out[j + p], out[j + n + p] = np.cos(angle), np.sin(angle)
         j += 2 * n
     if anchor:
@@ -132,10 +153,9 @@ def _features_into(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: 
 
 
 @numba.njit(cache=True)
-def _features_rows(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: bool, periods: np.ndarray,
-                   out: np.ndarray) -> None:
+def _features_rows(obs: np.ndarray, k: int, n_probes: int, clock: bool, anchor: bool, out: np.ndarray) -> None:
     for r in range(obs.shape[0]):
-        _features_into(obs[r], k, n_probes, clock, anchor, periods, out[r])
+        features_into(obs[r], k, n_probes, True, clock, anchor, out[r])
 
 
 @numba.njit(cache=True)
@@ -191,16 +211,23 @@ def relative_actions(obs: np.ndarray, u: np.ndarray, family: Any, n_probes: int)
 
 
 @numba.njit(cache=True)
+def relative_action_into(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray, high: np.ndarray,
+                         wrap: bool, out: np.ndarray) -> None:
+    """One observation's :func:`relative_actions`: ``relative_control`` of each phase (the env's own compiled map,
+    ``wrap``: ``spans_the_circle``), mapped onto the action box, into ``out``."""
+    probes_used = np.rint(obs[k] * n_probes)
+    for a in range(k):
+        std = np.sqrt(max(obs[k + 1 + _diagonal(k, a)], 0.0))
+        control = relative_control(obs[a], std, probes_used, u[a], low[a], high[a], wrap)
+        out[a] = _clip(2.0 * (control - low[a]) / (high[a] - low[a]) - 1.0, -1.0, 1.0)
+
+
+@numba.njit(cache=True)
 def _relative_actions_rows(obs: np.ndarray, u: np.ndarray, k: int, n_probes: int, low: np.ndarray,
                            high: np.ndarray, out: np.ndarray) -> None:
-    """Per row, ``relative_control`` of each phase (the env's own compiled map), mapped onto the action box."""
     wrap = spans_the_circle(low, high)
     for r in range(obs.shape[0]):
-        probes_used = np.rint(obs[r, k] * n_probes)
-        for a in range(k):
-            std = np.sqrt(max(obs[r, k + 1 + _diagonal(k, a)], 0.0))
-            control = relative_control(obs[r, a], std, probes_used, u[r, a], low[a], high[a], wrap)
-            out[r, a] = _clip(2.0 * (control - low[a]) / (high[a] - low[a]) - 1.0, -1.0, 1.0)
+        relative_action_into(obs[r], u[r], k, n_probes, low, high, wrap, out[r])
 
 
 def check_env_modes(features: str, action_map: str, env_kwargs: dict[str, Any]) -> None:
