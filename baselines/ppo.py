@@ -83,10 +83,9 @@ class PPOAgent(Agent):
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         features = policy_features(obs, self.action_dim, self.features, self.metadata.get("n_probes"))
-        mean, std = self.network(features)
-        if not (deterministic and not self.stochastic):
-            mean += std * self.rng.standard_normal(mean.shape)
-        outputs = np.minimum(np.maximum(mean, -1.0), 1.0)  # np.clip's values, without its Python-level cost
+        noise = None if deterministic and not self.stochastic else \
+            self.rng.standard_normal((features.shape[0], self.action_dim))
+        outputs = self.network.actions(features, noise)
         return env_actions(obs, outputs, self.action_map, self.family, self.metadata.get("n_probes"))
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -147,11 +146,20 @@ class GaussianNetwork:
 
     def __call__(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Means and standard deviations ``(n, k)`` of the actions for network inputs ``(n, d)``."""
-        rows = np.ascontiguousarray(inputs, dtype=np.float64)
-        mean, std = np.empty((rows.shape[0], self.mean_bias.size)), np.empty((rows.shape[0], self.mean_bias.size))
-        _gaussian_actor(rows, self.weights, self.biases, self.mean_weights, self.mean_bias, self.state_dependent,
-                        self.std, self.epsilon, mean, std)
+        mean, std, _ = self._run(inputs, None)
         return mean, std
+
+    def actions(self, inputs: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        """``clip(mean + std * noise, -1, 1)`` for network inputs ``(n, d)`` and noise ``(n, k)`` (``None``: the
+        clipped means)."""
+        return self._run(inputs, noise)[2]
+
+    def _run(self, inputs: np.ndarray, noise: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rows = np.ascontiguousarray(inputs, dtype=np.float64)
+        mean, std, out = np.empty((3, rows.shape[0], self.mean_bias.size))
+        _gaussian_actor(rows, self.weights, self.biases, self.mean_weights, self.mean_bias, self.state_dependent,
+                        self.std, self.epsilon, mean if noise is None else noise, noise is not None, mean, std, out)
+        return mean, std, out
 
 
 def _float64(tensor: torch.Tensor) -> np.ndarray:
@@ -161,21 +169,26 @@ def _float64(tensor: torch.Tensor) -> np.ndarray:
 @numba.njit(cache=True)
 def _gaussian_actor(inputs: np.ndarray, weights: tuple[np.ndarray, ...], biases: tuple[np.ndarray, ...],
                     mean_weights: np.ndarray, mean_bias: np.ndarray, state_dependent: bool, std_param: np.ndarray,
-                    epsilon: float, mean: np.ndarray, std: np.ndarray) -> None:
+                    epsilon: float, noise: np.ndarray, sample: bool, mean: np.ndarray, std: np.ndarray,
+                    out: np.ndarray) -> None:
     """SB3's actor row by row: ``latent = tanh(... tanh(x W_1 + b_1) ...)``, ``mean = latent W + b`` and the
-    standard deviation ``sqrt(latent**2 @ std_param + epsilon)`` (gSDE) or ``std_param[0]`` (plain)."""
+    standard deviation ``sqrt(latent**2 @ std_param + epsilon)`` (gSDE) or ``std_param[0]`` (plain); ``out`` the
+    action ``clip(mean + std * noise, -1, 1)`` (``sample``) or ``clip(mean, -1, 1)``."""
     for r in range(inputs.shape[0]):
         latent = inputs[r]
         for layer in range(len(weights)):
-            out = np.empty(biases[layer].size)
-            dense_into(latent, weights[layer], biases[layer], out)
-            latent = np.tanh(out)
+            units = np.empty(biases[layer].size)
+            dense_into(latent, weights[layer], biases[layer], units)
+            latent = np.tanh(units)
         dense_into(latent, mean_weights, mean_bias, mean[r])
         if state_dependent:
             dense_into(latent * latent, std_param, np.full(std.shape[1], epsilon), std[r])
             std[r] = np.sqrt(std[r])
         else:
             std[r] = std_param[0]
+        for c in range(out.shape[1]):
+            action = mean[r, c] + std[r, c] * noise[r, c] if sample else mean[r, c]
+            out[r, c] = min(max(action, -1.0), 1.0) if action == action else action  # np.clip (NaN stays NaN)
 
 
 @dataclass
