@@ -31,7 +31,7 @@ import socket
 from typing import Any
 
 from ..loading import parse_json
-from .session import LabSession
+from .session import _JSON_ENCODER, LabSession
 
 __all__ = ["DEFAULT_HOST", "MAX_LINE_BYTES", "OPS", "PROTOCOL_VERSION", "LabClient", "LabServer",
            "LabServerError"]
@@ -156,7 +156,7 @@ class LabServer:
                              "error": f"a message line is longer than {MAX_LINE_BYTES} bytes; closing the connection"}
                     connection.sendall(json.dumps(reply).encode() + b"\n")
                 return  # over the limit, or the client left mid-line
-            connection.sendall(json.dumps(self.handle(line), allow_nan=False).encode() + b"\n")
+            connection.sendall(_JSON_ENCODER.encode(self.handle(line)).encode() + b"\n")
 
     def close(self) -> None:
         """Close the listening socket (a server that never served)."""

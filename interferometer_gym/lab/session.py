@@ -51,8 +51,9 @@ LOG_FORMAT = "interferometer_gym.lab/1"
 DEFAULT_AGENT_FACTORY = "baselines.registry:resolve_agent"
 #: The variant kwargs an agent factory takes apart from the other env kwargs (``resolve_agent``'s ``variant``).
 _VARIANT_KEYS = ("update", "device", "phase_range")
-#: The log's JSON encoder, made once (``json.dumps(record, allow_nan=False)`` builds a new one on every call).
-_ENCODER = json.JSONEncoder(allow_nan=False)
+#: The JSON encoder of the log lines and the server's replies, made once (``json.dumps(record, allow_nan=False)``
+#: builds a new one on every call).
+_JSON_ENCODER = json.JSONEncoder(allow_nan=False)
 _CALLABLE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 
 
@@ -489,7 +490,7 @@ class LabSession:
         self._controls = None
 
     def _write(self, record: dict[str, Any]) -> None:
-        self._file.write(_ENCODER.encode(record) + "\n")
+        self._file.write(_JSON_ENCODER.encode(record) + "\n")
         self._file.flush()
         if self.fsync:
             os.fsync(self._file.fileno())
