@@ -124,6 +124,7 @@ def no_predict():
 '''
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_evaluate_script_takes_module_callable(tmp_path):
     (tmp_path / "outside_agents.py").write_text(AGENT_MODULE)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(tmp_path)])}

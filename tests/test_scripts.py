@@ -50,6 +50,7 @@ def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path)
     assert not (tmp_path / "x.json").exists()
 
 
+@pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_leaderboard_script_never_replaces_a_page_and_says_what_it_wrote(tmp_path):
     out, figure = tmp_path / "lb.md", tmp_path / "figures" / "lb.png"
     result = run_script("leaderboard.py", "--results", FIXTURES, "--out", out, "--figure", figure)

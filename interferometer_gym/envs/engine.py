@@ -108,7 +108,7 @@ TRUTH_MARGIN_CARD = """- ``truth_margin`` (0.0): truths drawn at reset (without 
 
 #: Default of the env kwarg ``max_memory_bytes``: the most memory an env's engine may allocate (docs/design.md §6.5).
 #: 4 GiB: a sixth of a 24 GiB machine, room for a few envs in subprocesses and for the agent beside them, and over
-#: 250 times the 64-env FourArm vector env of 1000 particles (16 MB).
+#: 200 times the 64-env FourArm vector env of 1000 particles (22 MB).
 MAX_MEMORY_BYTES = 4 * 2**30
 
 #: The most probes an episode may have: what the engine's int64 probe counters hold.
@@ -131,12 +131,13 @@ def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int) 
 
     Per particle, in float64: the particle (``k``), its weight and likelihood (1 each), the proxy's preparation
     (at most ``2k``: the compiled models' phasors), a reset's fresh particles (``k``), a step's snapshot (a weight
-    and a particle, ``1 + k``) and a NumPy model's evaluation (the settings, ``k``, and every outcome's
-    probability, ``n_outcomes``). Per env: its generator (:data:`GENERATOR_BYTES`), moments, observation and
-    bookkeeping (``k^2 + 8k + 8`` floats).
+    and a particle, ``1 + k``), a NumPy model's evaluation (the settings, ``k``, and every outcome's
+    probability, ``n_outcomes``) and the check of a user model's output (docs/design.md §9: a temporary of the
+    probabilities' size and their sums, ``n_outcomes + 1``). Per env: its generator (:data:`GENERATOR_BYTES`),
+    moments, observation and bookkeeping (``k^2 + 8k + 8`` floats).
     """
     k = n_phases
-    per_particle = 8 * (6 * k + 3 + n_outcomes)
+    per_particle = 8 * (6 * k + 4 + 2 * n_outcomes)
     per_env = GENERATOR_BYTES + 8 * (k * k + 8 * k + 8)
     return n_envs * (n_particles * per_particle + per_env)
 
