@@ -21,7 +21,7 @@ import numpy as np
 
 import interferometer_gym
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
-from interferometer_gym.families import Family, family_spec
+from interferometer_gym.families import Family, family_spec, unversioned_id
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
@@ -282,9 +282,13 @@ def _read_agent_arrays(path: Path, may_be_infinite: tuple[str, ...]) -> dict[str
 
 
 def check_variant(metadata: dict[str, Any], expected: dict[str, Any], what: str = "agent") -> None:
-    """Raise ``ValueError`` when ``metadata`` was made for another env variant than ``expected``."""
+    """Raise ``ValueError`` when ``metadata`` was made for another env variant than ``expected``. The versions of
+    an env id are one variant (they share spaces, physics and kwargs: an agent of ``FourArm-v0`` acts on
+    ``FourArm-v1``)."""
     for key in VARIANT_KEYS:
         want, have = expected.get(key), metadata.get(key)
+        if key == "env_id" and isinstance(want, str) and isinstance(have, str):
+            want, have = unversioned_id(want), unversioned_id(have)
         if want is not None and have is not None and want != have:
             raise ValueError(f"{what} was made for {key}={have!r}, not {key}={want!r} (metadata: "
                              + ", ".join(f"{k}={metadata.get(k)!r}" for k in VARIANT_KEYS) + ")")

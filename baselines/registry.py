@@ -21,7 +21,7 @@ from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
 from interferometer_gym.evaluation import ACTING_MODES
-from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, family_of_env
+from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, family_of_env, unversioned_id
 from interferometer_gym.loading import FileFormatError, read_json
 
 from .agents import MODE_KEYS, VARIANT_KEYS, Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
@@ -69,8 +69,8 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     the resolved ``env_id`` is the bare one (what agents' metadata records).
     """
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
-    if env_id not in interferometer_gym.ENV_IDS:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.ENV_IDS)} "
+    if env_id not in interferometer_gym.VERSIONED_ENV_IDS:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.VERSIONED_ENV_IDS)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:
@@ -87,9 +87,15 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
 
 
 def pretrained_path(agent: str, env_id: str, **variant: Any) -> Path:
-    """Where the shipped ``agent`` for this env variant lives (the file may not exist)."""
+    """Where the shipped ``agent`` for this env variant lives (the file may not exist): the agent trained on this
+    version of the id, else on the latest earlier version that has one (the versions of an id share spaces,
+    physics and kwargs, so an agent trained on ``FourArm-v0`` acts on ``FourArm-v1``; its metadata names the
+    version it was trained on)."""
     v = resolve_variant(env_id, **variant)
-    return PRETRAINED_DIR / f"{agent}-{v['env_id']}-{v['update']}-{v['device']}-{v['phase_range']}.npz"
+    name, version = unversioned_id(v["env_id"]), env_version(v["env_id"])
+    paths = [PRETRAINED_DIR / f"{agent}-{name}-v{n}-{v['update']}-{v['device']}-{v['phase_range']}.npz"
+             for n in range(version, -1, -1)]
+    return next((path for path in paths if path.is_file()), paths[0])
 
 
 def list_pretrained() -> list[str]:

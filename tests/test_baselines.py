@@ -493,3 +493,17 @@ def test_ppo_network_gives_the_float32_actions_of_a_float64_torch_copy(use_sde):
     np.testing.assert_allclose(got_mean, mean, rtol=0, atol=1e-13)
     np.testing.assert_array_equal(got_mean.astype(np.float32), mean.astype(np.float32))
     np.testing.assert_array_equal(got_std.astype(np.float32), std.astype(np.float32))
+
+
+def test_v1_ids_load_the_agents_trained_on_v0():
+    """Until agents trained on v1 are shipped, a v1 id loads the v0 one (same spaces, physics and kwargs)."""
+    from baselines.registry import pretrained_path
+
+    assert pretrained_path("cem", "FourArm-v1") == pretrained_path("cem", "FourArm-v0")
+    for name in ("cem", "ppo"):
+        agent = load_agent(name, "interferometer_gym:FourArm-v1")
+        assert agent.metadata["env_id"] == "FourArm-v0"
+    env = gym.make("interferometer_gym:FourArm-v1")
+    assert type(make_agent("bayes_risk", env)).__name__ == "BayesRiskAgent"
+    with pytest.raises(ValueError, match="unknown env id 'FourArm-v2'"):
+        load_agent("cem", "FourArm-v2")

@@ -2,7 +2,7 @@
 
 Examples::
 
-    python -m interferometer_gym.lab serve --agent cem --env FourArm-v0 --log run.jsonl --port 5555
+    python -m interferometer_gym.lab serve --agent cem --env FourArm-v1 --log run.jsonl --port 5555
     python -m interferometer_gym.lab serve --resume --log run.jsonl --port 5555   # after a crash
     python -m interferometer_gym.lab plot run.jsonl --out run.png
 
@@ -29,7 +29,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     commands = parser.add_subparsers(dest="command", required=True)
     serve = commands.add_parser("serve", help="serve a lab session over TCP (JSON lines)")
     serve.add_argument("--agent", help="agent spec (a name, a .npz or SB3 .zip path, module:callable)")
-    serve.add_argument("--env", help="env id, e.g. FourArm-v0")
+    serve.add_argument("--env", help="env id, e.g. FourArm-v1")
     serve.add_argument("--env-kwargs", default=None, help='env kwargs as JSON, e.g. \'{"n_probes": 200}\'')
     serve.add_argument("--log", required=True, help="the session's log (JSON lines); a new file unless --resume")
     serve.add_argument("--seed", type=NON_NEGATIVE_INT, default=None, help="seed of the env and the agent (0)")

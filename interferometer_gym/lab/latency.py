@@ -1,6 +1,6 @@
 """Per-probe decision time of the lab loop: outcome in, next control out (``scripts/benchmark_latency.py``).
 
-For each agent and update, a :class:`~interferometer_gym.lab.LabSession` on ``FourArm-v0`` (1000 particles
+For each agent and update, a :class:`~interferometer_gym.lab.LabSession` on ``FourArm-v1`` (1000 particles
 for the likelihood update) is fed outcomes of the simulated imperfect chip (``make_chip(CHIP_SEED)``, the
 truths drawn in the core box). Timed per probe: in process, ``record(outcome)`` then ``next_controls()``;
 over the socket, one ``record`` request to a :class:`~interferometer_gym.lab.server.LabServer` on loopback
@@ -33,7 +33,7 @@ from .session import LabSession
 __all__ = ["AGENTS", "TARGETS", "UPDATES", "fsync_times", "latency_table", "measure", "probe_times", "targets_table",
            "write_doc"]
 
-ENV_ID = "FourArm-v0"
+ENV_ID = "FourArm-v1"
 #: The agents measured (names for the agent factory) and the updates.
 AGENTS = ("random", "fisher_greedy", "bayes_risk", "cem", "ppo")
 UPDATES = ("likelihood", "learned")
