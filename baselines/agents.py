@@ -287,9 +287,9 @@ def check_variant(metadata: dict[str, Any], expected: dict[str, Any], what: str 
     ``FourArm-v1``)."""
     for key in VARIANT_KEYS:
         want, have = expected.get(key), metadata.get(key)
-        if key == "env_id" and isinstance(want, str) and isinstance(have, str):
-            want, have = unversioned_id(want), unversioned_id(have)
-        if want is not None and have is not None and want != have:
+        same = (unversioned_id(want) == unversioned_id(have) if key == "env_id" and isinstance(want, str)
+                and isinstance(have, str) else want == have)
+        if want is not None and have is not None and not same:
             raise ValueError(f"{what} was made for {key}={have!r}, not {key}={want!r} (metadata: "
                              + ", ".join(f"{k}={metadata.get(k)!r}" for k in VARIANT_KEYS) + ")")
 
