@@ -142,6 +142,7 @@ def test_outcome_probabilities_refuse_bad_shapes():
 
 
 # -- the two utilities --------------------------------------------------------------------------
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 @pytest.mark.parametrize("model", [FourArmInterferometer(), MachZehnder(1.0)], ids=repr)
 def test_utilities_equal_brute_force(model):
     particles, controls, weights = random_cloud(model, np.random.default_rng(3))

@@ -27,6 +27,7 @@ def run_python(code: str) -> subprocess.CompletedProcess:
                           check=False, timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_import_baselines_loads_neither_torch_nor_sb3():
     result = run_python("""
         import sys

@@ -45,6 +45,7 @@ def cem_agent():
     return load_agent("cem", ENV)
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_importing_the_package_leaves_ray_out():
     code = ("import sys, interferometer_gym, interferometer_gym.evaluation, interferometer_gym.distributed, baselines, "
             "baselines.cem, baselines.sweep, interferometer_gym.integrations.rllib; "
@@ -99,6 +100,7 @@ def test_num_cpus_with_ray_address_is_refused(monkeypatch):
         init_ray(num_cpus=2)
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 @pytest.mark.parametrize("num_workers", [1, 2, 3, 7])  # 7 > the 5 truths: one chunk per truth
 def test_ray_rollouts_are_bit_identical_to_local(num_workers, ray_session, cem_agent):
     truths = protocol_truths(ENV, "core")[:5]
@@ -147,6 +149,7 @@ def test_unpicklable_agent_gets_a_clear_error(ray_session, cem_agent):
         rollout_qloss(agent, ENV, {}, truths, 1, SEED, n_probes=3, backend="ray", num_workers=2)
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 @pytest.mark.parametrize("num_workers", [3])  # 20 candidates in shares of 7, 7, 6
 def test_ray_cem_trains_the_local_agent(num_workers, ray_session):
     config = CEMConfig(population=20, episodes=2, iterations=3, truth_margin=0.3)

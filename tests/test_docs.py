@@ -121,6 +121,7 @@ def test_readme_usage_example_runs():
     assert namespace["info"]["probes_used"] == 100 and namespace["terminated"]
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_quickstart_script_small(tmp_path: Path):
     """The README's main job, shrunk: it prints the table and writes the plot."""
     out = tmp_path / "quickstart.png"

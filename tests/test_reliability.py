@@ -329,6 +329,7 @@ def test_baseline_configs_are_checked(config, name):
     ("loss_budget.py", ["--n-truths", "0"], "--n-truths: must be an integer >= 1, got 0"),
     ("evaluate.py", ["--agent", "zero", "--repetitions", "1.5"], "--repetitions: must be an integer, got '1.5'"),
 ])
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_scripts_refuse_bad_numbers_in_one_line(script, args, message):
     assert_clean_error(run_script(script, *args, timeout=120), message)
 

@@ -32,6 +32,7 @@ def test_quick_mode_writes_figures_and_page(tmp_path: Path):
     assert "`se_over_truths`" in page  # the page says which standard error it shows
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_refuses_to_replace_page_or_figures_and_rejects_unknown_figures(tmp_path: Path):
     (tmp_path / "reproduction.md").write_text("keep me\n")
     result = run_script("reproduce_paper.py", "--quick", "--out-dir", tmp_path, "--figures", "2a")

@@ -58,6 +58,7 @@ def test_separation_of_a_policy_from_itself_is_zero_and_the_table_shows_every_ro
         reward_separation(policies, "FourArm-v0", family, n_episodes=1)
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_script_prints_the_table_writes_json_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "sep.json"
     args = ["--episodes", "4", "--truth-seeds", "2", "--n-probes", "5", "--out", out]

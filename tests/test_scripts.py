@@ -72,6 +72,7 @@ def test_leaderboard_script_never_replaces_a_page_and_says_what_it_wrote(tmp_pat
     assert_clean_error(run_script("leaderboard.py", "--results", tmp_path / "missing"), "does not exist")
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_make_results_writes_no_page_unless_named_and_checks_it_first(tmp_path):
     committed = (ROOT / "docs" / "leaderboard.md").read_bytes()
     results = tmp_path / "results"
@@ -89,6 +90,7 @@ def test_make_results_writes_no_page_unless_named_and_checks_it_first(tmp_path):
     assert result.returncode == 0 and "No results yet." in page.read_text()
 
 
+@pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 def test_calibrate_refuses_bad_sizes_and_existing_files_before_collecting(tmp_path):
     assert_clean_error(run_script("calibrate.py", "--device", "ideal", "--family", "MZ", "--repetitions", "0",
                                   "--out", tmp_path), "--repetitions: must be an integer >= 1")
