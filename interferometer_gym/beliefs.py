@@ -444,9 +444,6 @@ class ParticleFilter:
         self._prepared = self.proxy.prepare(self.particles)
         # reused by every update: the likelihood buffer, every row active
         self._likelihood = np.empty((self.n_envs, self.n_particles))
-        #: The likelihood values ``(B, M)`` of the last :meth:`update` (its rows that were not active included);
-        #: the lab loop's log evidence reads them (docs/design.md §15).
-        self.last_likelihood: np.ndarray | None = None
         self._all_rows = np.ones(self.n_envs, dtype=bool)
         # what a checkpoint saved (see checkpoint); None when none is open
         self._saved: tuple[Any, ...] | None = None
@@ -536,7 +533,6 @@ class ParticleFilter:
         if not checked:
             controls, outcomes = checked_probe(self.proxy, controls, outcomes, self.n_envs)
         likelihood = self.proxy.evaluate_into(self._prepared, controls, outcomes, self._likelihood)
-        self.last_likelihood = likelihood
         fallback = np.zeros(self.n_envs, dtype=bool)
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
         min_ess = self.resample_threshold * self.n_particles

@@ -295,14 +295,6 @@ def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], li
     return header, records
 
 
-def _log_normaliser(belief: Any, weights: np.ndarray) -> float:
-    """``log sum_m w_m L_m`` of the update just made, from the weights before it and the likelihood values
-    ``L`` that the filter evaluated in it (``ParticleFilter.last_likelihood``): the log of the Bayes update's
-    normaliser, -inf when the outcome had zero likelihood at every particle."""
-    evidence = float(weights @ belief.last_likelihood[0])
-    return math.log(evidence) if evidence > 0 else -math.inf
-
-
 def _log_float(value: float) -> float | None:
     """A float as the log writes it: None for -inf (an outcome that no particle allowed)."""
     return None if value == -math.inf else float(value)
@@ -482,14 +474,13 @@ class LabSession:
         """The env engine's step at the pending controls with the lab's outcome (the env's own step: the same
         filter update and generator); the log evidence grows by the log of the filter's normaliser."""
         engine = self.env.engine
-        weights = engine.belief.weights[0].copy()
         self._lab.pending = outcome
         try:  # what the env's step does with these controls, without mapping the action a second time
             engine.step(self._controls[None], [self.env.np_random], validated=True)
         finally:
             self._lab.pending = None
         self._obs = engine.observations()[0]
-        self._log_evidence += _log_normaliser(engine.belief, weights)
+        self._log_evidence += float(engine.belief.log_evidence[0])  # the filter's record of its normaliser
         self._controls = None
 
     def _write(self, record: dict[str, Any]) -> None:
@@ -560,10 +551,9 @@ def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
         if controls.shape != (k,) or not np.isfinite(controls).all():
             raise FileFormatError(f"{log}: probe {t + 1}: controls must be {k} finite numbers")
         outcome = check_int(f"probe {t + 1} outcome", record["outcome"], low=0, high=belief.proxy.n_outcomes - 1)
-        weights = belief.weights[0].copy()
         lab.pending = outcome
         engine.step(controls[None], [env.np_random], validated=True)
-        total += _log_normaliser(belief, weights)
+        total += float(belief.log_evidence[0])
         out["controls"][t], out["outcomes"][t] = controls, outcome
         out["estimate"][t], out["covariance"][t], out["log_evidence"][t] = belief.mean[0], belief.covariance[0], total
     env.close()
