@@ -180,7 +180,7 @@ FIXED_PARTICLES = ("learned", "frequency")
 
 
 def kwarg_names(env_id: str) -> list[str]:
-    names = [p for p in inspect.signature(ENV_CLASSES[env_id].__init__).parameters if p not in ("self", "kwargs")]
+    names = list(inspect.signature(ENV_CLASSES[env_id]).parameters)  # the config's kwargs (envs.config)
     return [*names, "bogus_kwarg"]
 
 

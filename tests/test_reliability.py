@@ -18,9 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scripting import assert_clean_error, run_script
 
-import interferometer_gym
 from baselines.cem import CEMConfig
 from baselines.ppo import PPOConfig
+from interferometer_gym.envs.config import ENV_KINDS, EnvConfig
 from interferometer_gym.envs.engine import MAX_MEMORY_BYTES, check_engine_size, engine_bytes
 from interferometer_gym.envs.variants import make_variant
 from interferometer_gym.evaluation import draw_truths, rollout_qloss
@@ -226,8 +226,10 @@ def test_a_refused_step_changes_nothing_in_any_autoreset_mode():
     ({"resample": float("nan")}, TypeError, "resample"), ({"resample": 1}, TypeError, "resample"),
     ({"n_probes": True}, TypeError, "n_probes"), ({"n_probes": 5.0}, TypeError, "n_probes"),
     ({"n_particles": "100"}, TypeError, "n_particles"), ({"n_particles": False}, TypeError, "n_particles"),
-    ({"update": "learned", "n_particles": -5}, ValueError, "n_particles=-5"),
-    ({"update": "learned", "particles": "bogus"}, ValueError, "particles='bogus'"),
+    ({"update": "learned", "n_particles": -5}, ValueError, "n_particles"),
+    ({"update": "learned", "particles": "bogus"}, ValueError, "particles 'bogus'"),
+    ({"update": "learned", "n_particles": 500}, ValueError, "n_particles=500"),
+    ({"update": "learned", "particles": "grid"}, ValueError, "particles='grid'"),
     ({"update": "frequency", "resample": True}, ValueError, "resample=True"),
     ({"update": "frequency", "resample": False}, ValueError, "resample=False"),
     ({"update_options": "abc"}, TypeError, "update_options must be a mapping"),
@@ -280,13 +282,16 @@ def test_particles_random_with_the_calibration_grid_is_refused_not_ignored(env_i
 
 
 def test_the_envs_defaults_are_make_variants_defaults():
-    """make_variant refuses an unused kwarg that differs from its own default: the envs must pass the same ones."""
+    """make_variant refuses an unused kwarg that differs from its own default: the env config's defaults (what the
+    envs pass) must be the same ones."""
     defaults = inspect.signature(make_variant).parameters
-    for cls in (interferometer_gym.envs.FourArmEnv, interferometer_gym.envs.MZVectorEnv,
-                interferometer_gym.envs.InterferometerEnv):
-        for name, parameter in inspect.signature(cls.__init__).parameters.items():
-            if name in ("n_particles", "particles", "resample", "visibility"):
-                assert parameter.default == defaults[name].default, (cls, name)
+    compared = 0
+    for kind in ENV_KINDS:
+        for name, default in EnvConfig.defaults(kind).items():
+            if name in ("update", "device", "n_particles", "particles", "resample", "visibility", "update_options"):
+                assert default == defaults[name].default, (kind, name)
+                compared += 1
+    assert compared == 6 * len(ENV_KINDS) + 1  # visibility: MZ only
 
 
 @pytest.mark.parametrize("kwargs, name", [({"repetitions": True}, "repetitions"), ({"repetitions": 0}, "repetitions"),

@@ -9,7 +9,6 @@ agents (zero and random feedback, the shipped CEM agents) come from an agent fac
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import time
 from collections.abc import Callable
@@ -22,7 +21,7 @@ import numpy as np
 from ..calibration import collect, regular_grid
 from ..devices import IdealDevice
 from ..distributed import check_backend
-from ..envs import FourArmEnv
+from ..envs.config import EnvConfig
 from ..evaluation import (
     EVALUATION_SEED,
     OUTLIER_FACTOR,
@@ -223,7 +222,7 @@ class Reproduction:
 # -- what the shipped data are (descriptions are built from them, not typed) --------------------
 SHIPPED = {s.name: s for s in SHIPPED_SETS}
 #: Default particle count of the likelihood update (the env kwarg ``n_particles``).
-DEFAULT_PARTICLES = inspect.signature(FourArmEnv.__init__).parameters["n_particles"].default
+DEFAULT_PARTICLES = EnvConfig.defaults("FourArm")["n_particles"]
 
 
 def pi_text(x: float) -> str:

@@ -17,28 +17,13 @@ from ..families import Family, custom_family, family_spec
 from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
-from .engine import (
-    INFO_CARD,
-    MAX_MEMORY_BYTES,
-    REWARDS_CARD,
-    SIZE_CARD,
-    TRUTH_MARGIN_CARD,
-    EstimationEngine,
-    check_engine_size,
-    observation_bounds,
-)
-from .variants import RESAMPLE_CARD, UPDATE_CARD, VERSIONS_CARD, make_variant
+from .config import USER_MODEL, EnvConfig, arguments_card, signature
+from .engine import INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
+from .variants import VERSIONS_CARD, make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
            "InterferometerVectorEnv", "masked_info", "vector_card",
            "vector_section"]
-
-
-def check_kwargs(cls: type, unknown: dict[str, Any]) -> None:
-    """Raise ``TypeError`` listing the valid kwargs when ``unknown`` is not empty."""
-    if unknown:
-        valid = [p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "kwargs", "num_envs")]
-        raise TypeError(f"{cls.__name__} got unknown kwarg(s) {sorted(unknown)}; valid kwargs: {valid}")
 
 
 def user_family(model: InterferometerModel | None, low: Any, high: Any, control_low: Any, control_high: Any) -> Family:
@@ -85,6 +70,10 @@ def _copied(value: Any) -> Any:
     return value.copy() if isinstance(value, (np.ndarray, list)) else value
 
 
+#: The config fields that :func:`~.variants.make_variant` takes (those of the env's kind).
+VARIANT_KWARGS = ("update", "device", "visibility", "n_particles", "particles", "resample", "update_options")
+
+
 class _Spaces:
     """Spaces and variant construction common to the single and vector classes.
 
@@ -99,41 +88,43 @@ class _Spaces:
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
-        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`,
-        ``{update}`` :data:`~.variants.UPDATE_CARD`, ``{resample}`` :data:`~.variants.RESAMPLE_CARD`, ``{info}``
-        :data:`~.engine.INFO_CARD`, ``{versions}`` :data:`~.variants.VERSIONS_CARD`, ``{size}``
-        :data:`~.engine.SIZE_CARD`."""
+        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{info}`` :data:`~.engine.INFO_CARD`, ``{versions}``
+        :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the env kwargs of the config
+        (:func:`~.config.arguments_card`); and give the class the config's signature (:func:`~.config.signature`)."""
         super().__init_subclass__(**kwargs)
-        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
-                                     ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD),
-                                     ("{resample}", RESAMPLE_CARD), ("{info}", INFO_CARD),
-                                     ("{versions}", VERSIONS_CARD), ("{size}", SIZE_CARD)):
+        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD),
+                                     ("{versions}", VERSIONS_CARD), ("{arguments}", arguments_card(cls.env_kind()))):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
+        cls.__signature__ = signature(cls.env_kind(), vector=issubclass(cls, VectorEnv))
 
-    def _preset_family(self, phase_range: str | None = None) -> Family:
-        return family_spec(self.family_name).at(phase_range)
+    @classmethod
+    def env_kind(cls) -> str:
+        """The :class:`~.config.EnvConfig` kind of this class: its family name, or the user model's."""
+        return cls.family_name or USER_MODEL
 
-    def _setup(self, n_envs: int, episode: dict[str, Any], family: Family, variant_kwargs: dict[str, Any]) -> None:
-        """``episode`` holds the kwargs that are not the variant's: n_probes, reward, observation, action,
-        truth_margin, max_memory_bytes, render_mode."""
-        render_mode = episode["render_mode"]
-        if render_mode is not None:
-            check_choice("render_mode", render_mode, self.metadata["render_modes"])  # or None: no rendering
-        self.render_mode = render_mode
-        # a grid of n_particles is built with the variant: its size first (a value that is no particle count is
-        # left to make_variant to name); the engine checks the size of the particles the variant has
-        requested, layout = variant_kwargs["n_particles"], variant_kwargs["particles"]
-        if isinstance(layout, str) and layout == "grid" and isinstance(requested, (int, np.integer)) \
-                and not isinstance(requested, bool):
-            check_engine_size(n_envs, int(requested), family, episode["max_memory_bytes"])
+    def _configure(self, kwargs: dict[str, Any]) -> Family:
+        """Check the env kwargs into ``self.config`` (:class:`~.config.EnvConfig`) and return the env's family."""
+        self.config = config = EnvConfig.of(self.env_kind(), self.version, owner=type(self).__name__, **kwargs)
+        if self.family_name is None:
+            return user_family(config.model, config.low, config.high, config.control_low, config.control_high)
+        return family_spec(self.family_name).at(config.phase_range)
+
+    def _setup(self, n_envs: int, family: Family) -> None:
+        """Build the variant and the engine of ``n_envs`` episodes from ``self.config``."""
+        config = self.config
+        self.render_mode = config.render_mode
+        # a grid of n_particles is built with the variant: its size first; the engine checks the size of the
+        # particles the variant has
+        if config.particles == "grid":
+            check_engine_size(n_envs, int(config.n_particles), family, config.max_memory_bytes)
+        variant_kwargs = {name: getattr(config, name) for name in VARIANT_KWARGS if name in config.names(config.kind)}
         self.variant = make_variant(family, **variant_kwargs, version=self.version)
-        self.engine = EstimationEngine(self.variant, n_envs, episode["n_probes"], episode["reward"],
-                                       episode["observation"], episode["action"], episode["truth_margin"],
-                                       episode["max_memory_bytes"])
-        self.n_probes = int(episode["n_probes"])
+        self.engine = EstimationEngine(self.variant, n_envs, config.n_probes, config.reward, config.observation,
+                                       config.action, config.truth_margin, config.max_memory_bytes)
+        self.n_probes = int(config.n_probes)
         k = self.variant.family.n_phases
-        low, high = observation_bounds(self.variant, episode["observation"])
+        low, high = observation_bounds(self.variant, config.observation)
         self._single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self._single_action_space = spaces.Box(-1.0, 1.0, (k,), dtype=np.float32)
 
@@ -217,50 +208,14 @@ class InterferometerEnv(_Spaces, gym.Env):
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
-    - ``model`` (required): an instance of an ``InterferometerModel`` subclass; its class attributes are
-      checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, ``outcome_labels`` one distinct
-      non-empty string per outcome), and what its methods return wherever it enters, on every call
-      (``probabilities``: shape ``(..., n_outcomes)``, finite, ``>= 0``, summing to 1 within ``1e-6``;
-      ``quantum_fisher_information``: a finite, symmetric, positive definite ``(k, k)`` matrix): a
-      ``ValueError`` names the class and method (``docs/own-interferometer.md``).
-    - ``low``, ``high`` (required): the estimation box, numbers (every phase) or one per phase, ``low < high``.
-    - ``control_low``, ``control_high`` (``-pi``, ``pi``): the control range, numbers or one per phase.
-    - ``n_probes`` (100): probes per episode.
-    {truth_margin}
-    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
-      (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
-    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
-      recommended for training).
-    - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,
-      the model's NumPy ``probabilities`` otherwise); ``"device"``: the device's likelihood; the learned
-      updates need ``update_options={"data": CalibrationData}`` recorded for the model's family name.
-    - ``device`` (``"ideal"``): outcomes from the model itself, or a ``Device`` object with the model's
-      phases and outcomes (``"imperfect"`` exists only for the shipped families).
-    - ``n_particles`` (1000), ``particles`` (None: ``"random"`` where the update draws particles, or ``"grid"``),
-      ``update_options``, ``render_mode`` (``None`` or ``"rgb_array"``).
-    {resample}
-    {size}
+    {arguments}
 
     ## Version History
     {versions}
     """
 
-    def __init__(self, model: InterferometerModel | None = None, *, low: Any = None, high: Any = None,
-                 control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str | None = None,
-                 resample: bool | str | None = None, update_options: dict[str, Any] | None = None,
-                 max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None, **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_single(user_family(model, low, high, control_low, control_high),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
-                           "resample": resample, "update_options": update_options})
+    def __init__(self, model: InterferometerModel | None = None, **kwargs: Any):
+        self._init_single(self._configure(kwargs if model is None else {"model": model, **kwargs}))
 
     # gym.make swaps render_mode="human" for "rgb_array" and wraps the env in HumanRendering (pygame) when
     # the class metadata lists "rgb_array" but not "human"; it leaves metadata given as a property alone,
@@ -280,8 +235,8 @@ class InterferometerEnv(_Spaces, gym.Env):
         """After a step that raised half done (nothing to restore): refuse to step before a reset."""
         self._needs_reset = True
 
-    def _init_single(self, family: Family, episode: dict[str, Any], variant_kwargs: dict[str, Any]) -> None:
-        self._setup(1, episode, family, variant_kwargs)
+    def _init_single(self, family: Family) -> None:
+        self._setup(1, family)
         self.observation_space = self._single_observation_space
         self.action_space = self._single_action_space
         self._needs_reset = True
@@ -392,35 +347,12 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
     metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *, low: Any = None,
-                 high: Any = None, control_low: Any = -np.pi, control_high: Any = np.pi, n_probes: int = 100,
-                 reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str | None = None,
-                 resample: bool | str | None = None, update_options: dict[str, Any] | None = None,
-                 max_memory_bytes: int = MAX_MEMORY_BYTES, render_mode: str | None = None,
+    def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, autoreset_mode, user_family(model, low, high, control_low, control_high),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "n_particles": n_particles, "particles": particles,
-                           "resample": resample, "update_options": update_options})
-
-    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
-    CALL_STATE: ClassVar[tuple[str, ...]] = ("rngs", "_finished", "_started")
-
-    def cut_short(self) -> None:
-        """After a step that raised half done (nothing to restore): refuse to step before a reset of every env."""
-        self._started = False
-
-    def _init_vector(self, num_envs: int, autoreset_mode: Any, family: Family, episode: dict[str, Any],
-                     variant_kwargs: dict[str, Any]) -> None:
         self.num_envs = check_positive_int("num_envs", num_envs)
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self._setup(self.num_envs, episode, family, variant_kwargs)
+        self._setup(self.num_envs, self._configure(kwargs if model is None else {"model": model, **kwargs}))
         self.single_observation_space = self._single_observation_space
         self.single_action_space = self._single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -428,6 +360,13 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
         self.rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._finished = np.zeros(self.num_envs, dtype=bool)  # episodes ended and not reset yet
         self._all_rows = np.ones(self.num_envs, dtype=bool)
+        self._started = False
+
+    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
+    CALL_STATE: ClassVar[tuple[str, ...]] = ("rngs", "_finished", "_started")
+
+    def cut_short(self) -> None:
+        """After a step that raised half done (nothing to restore): refuse to step before a reset of every env."""
         self._started = False
 
     def _reset_rows(self, reset_mask: Any) -> np.ndarray:

@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from gymnasium.vector import AutoresetMode
-
-from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
-from .engine import MAX_MEMORY_BYTES
+from .base import InterferometerEnv, InterferometerVectorEnv, vector_card
 
 __all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv"]
 
@@ -79,42 +74,13 @@ class FourArmEnv(InterferometerEnv):
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
-    - ``n_probes`` (100): probes per episode.
-    {truth_margin}
-    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
-      (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
-    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
-      recommended for training).
-    {update}
-    - ``n_particles`` (1000), ``particles`` (None: ``"random"``, drawn from the prior, where the update draws
-      particles; or ``"grid"``: a fixed grid of cell centres, ``n_particles`` a cube; refused by the updates whose
-      particles are the calibration grid).
-    {resample}
-    - ``update_options``: extra options of the update variant.
-    - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginals, estimate and truth).
-    {size}
+    {arguments}
 
     ## Version History
     {versions}
     """
 
     family_name = "FourArm"
-
-    def __init__(self, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
-                 action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str | None = None, resample: bool | str | None = None,
-                 update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
-                 render_mode: str | None = None, **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_single(self._preset_family(),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "n_particles": n_particles,
-                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class FourArmV1Env(FourArmEnv):
@@ -127,21 +93,6 @@ class FourArmVectorEnv(InterferometerVectorEnv):
     __doc__ = vector_card(FourArmEnv)
 
     family_name = "FourArm"
-
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100, reward: str = "trace", observation: str = "raw",
-                 action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", n_particles: int = 1000,
-                 particles: str | None = None, resample: bool | str | None = None,
-                 update_options: dict[str, Any] | None = None, max_memory_bytes: int = MAX_MEMORY_BYTES,
-                 render_mode: str | None = None,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, autoreset_mode, self._preset_family(),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "n_particles": n_particles,
-                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class FourArmV1VectorEnv(FourArmVectorEnv):

@@ -2,13 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from gymnasium.vector import AutoresetMode
-
-from ..families import FAMILY_SPECS
-from .base import InterferometerEnv, InterferometerVectorEnv, check_kwargs, vector_card
-from .engine import MAX_MEMORY_BYTES
+from .base import InterferometerEnv, InterferometerVectorEnv, vector_card
 
 __all__ = ["MZEnv", "MZV1Env", "MZV1VectorEnv", "MZVectorEnv"]
 
@@ -75,46 +69,13 @@ class MZEnv(InterferometerEnv):
     Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
     ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
 
-    - ``n_probes`` (100): probes per episode.
-    {truth_margin}
-    - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
-      (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
-    - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
-      recommended for training).
-    - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)`` (one period: ``2 pi`` is the phase 0 and lies
-      outside), ``"half"`` = ``[0, pi]``.
-    {update}
-    - ``visibility`` (1.0): fringe visibility ``V`` of the ideal device and model.
-    - ``n_particles`` (1000), ``particles`` (None: ``"random"``, drawn from the prior, where the update draws
-      particles; or ``"grid"``: a fixed grid of cell centres; refused by the updates whose particles are the
-      calibration grid).
-    {resample}
-    - ``update_options``: extra options of the update variant.
-    - ``render_mode``: ``None`` or ``"rgb_array"`` (posterior marginal, estimate and truth).
-    {size}
+    {arguments}
 
     ## Version History
     {versions}
     """
 
     family_name = "MZ"
-
-    def __init__(self, *, n_probes: int = 100, phase_range: str = FAMILY_SPECS["MZ"].default_range,
-                 reward: str = "trace", observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str | None = None, resample: bool | str | None = None,
-                 update_options: dict[str, Any] | None = None,
-                 max_memory_bytes: int = MAX_MEMORY_BYTES,
-                 render_mode: str | None = None, **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_single(self._preset_family(phase_range),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
-                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class MZV1Env(MZEnv):
@@ -127,23 +88,6 @@ class MZVectorEnv(InterferometerVectorEnv):
     __doc__ = vector_card(MZEnv)
 
     family_name = "MZ"
-
-    def __init__(self, num_envs: int = 1, *, n_probes: int = 100,
-                 phase_range: str = FAMILY_SPECS["MZ"].default_range, reward: str = "trace",
-                 observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 update: str = "likelihood", device: Any = "ideal", visibility: float = 1.0, n_particles: int = 1000,
-                 particles: str | None = None, resample: bool | str | None = None,
-                 update_options: dict[str, Any] | None = None,
-                 max_memory_bytes: int = MAX_MEMORY_BYTES,
-                 render_mode: str | None = None, autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-                 **kwargs: Any):
-        check_kwargs(type(self), kwargs)
-        self._init_vector(num_envs, autoreset_mode, self._preset_family(phase_range),
-                          {"n_probes": n_probes, "reward": reward, "observation": observation, "action": action,
-                           "truth_margin": truth_margin, "max_memory_bytes": max_memory_bytes,
-                           "render_mode": render_mode},
-                          {"update": update, "device": device, "visibility": visibility, "n_particles": n_particles,
-                           "particles": particles, "resample": resample, "update_options": update_options})
 
 
 class MZV1VectorEnv(MZVectorEnv):

@@ -1,0 +1,293 @@
+"""The env config: every env kwarg declared once, with its default, its check, its card line and its role.
+
+:class:`EnvConfig` is a frozen dataclass in the spirit of gymnax's ``EnvParams``: one field per env kwarg.
+The env classes take their kwargs through :meth:`EnvConfig.of` (unknown kwargs and bad values are refused
+there, each error naming the kwarg); their signatures and the ``## Arguments`` section of their cards are
+generated from it; an agent's metadata is compared with an env by one function, :func:`agent_mismatches`,
+which reads each field's ``agent_check``. An env version is a set of defaults
+(:data:`~interferometer_gym.families.ENV_VERSIONS`: what ``resample=None`` picks), the same fields at every
+version.
+
+Roles: ``"variant"`` (the physics, the device and the filter: the user model and its box, the phase range, the
+update, the device, the particles), ``"acting"`` (what the agent sees and how its action maps to controls:
+an agent acts in the modes it was trained in) and ``"episode"`` (length, reward, truths, resources).
+"""
+
+from __future__ import annotations
+
+import inspect
+import textwrap
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from functools import partial
+from typing import Any, ClassVar
+
+from ..beliefs import check_resample
+from ..calibration import CalibrationData
+from ..devices import Device
+from ..families import FAMILY_SPECS, bare_env_id, check_model, family_of_env, unversioned_id, versioned_id
+from ..validation import check_array, check_choice, check_float, check_int, check_mapping, check_positive_int
+from .actions import ACTIONS
+from .engine import MAX_MEMORY_BYTES, MAX_PROBES, OBSERVATIONS, REWARDS, SIZE_CARD, TRUTH_MARGIN_CARD
+from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD
+
+__all__ = ["AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "EnvConfig", "agent_mismatches", "arguments_card",
+           "env_config_of_id", "setting", "signature"]
+
+#: The roles of the env kwargs (see the module docstring).
+ROLES = ("variant", "acting", "episode")
+#: What a difference between an agent's metadata and the env does, per field (``agent_check``): ``"refuse"``
+#: (the agent was made for another env: ``ValueError``), ``"warn"`` (it runs, with a ``UserWarning``), or None
+#: (not compared: the filter's size, the truths' margin, resources).
+AGENT_CHECKS = ("refuse", "warn", None)
+#: The env kind of ``Interferometer-v*`` (a user model); the others are the shipped family names.
+USER_MODEL = "Interferometer"
+#: Every env kind: the shipped families and the user model.
+ENV_KINDS = (*FAMILY_SPECS, USER_MODEL)
+
+
+def setting(default: Any, role: str, doc: str, check: Callable[[str, Any], Any] | None = None, *,
+            only: tuple[str, ...] | None = None, agent_check: str | None = None, shown: str | None = None,
+            card: str | None = None) -> Any:
+    """A field of :class:`EnvConfig`: its ``default``, ``role`` (:data:`ROLES`), card line ``doc`` (the text after
+    ``- ``name`` (default):``), ``check(name, value)`` (raises naming the kwarg; None values of a field whose
+    default is None are not checked), the env kinds that take it (``only``; None: every kind), how a difference
+    from an agent's metadata is treated (``agent_check``, :data:`AGENT_CHECKS`), how the card shows the default
+    (``shown``) and, for a field whose card entry is a shared section, that section (``card``, replacing the line).
+    """
+    if role not in ROLES or agent_check not in AGENT_CHECKS:
+        raise ValueError(f"role {role!r} or agent_check {agent_check!r} is not one of {ROLES} / {AGENT_CHECKS}")
+    return field(default=default, metadata={"role": role, "doc": doc, "check": check, "only": only,
+                                            "agent_check": agent_check, "shown": shown, "card": card})
+
+
+def _check_optional_choice(name: str, value: Any, valid: tuple[str, ...]) -> Any:
+    return value if value is None else check_choice(name, value, valid)
+
+
+def _check_model(name: str, value: Any) -> Any:
+    return check_model(value)
+
+
+def _check_device(name: str, value: Any) -> Any:
+    """A device name (:data:`~.variants.DEVICE_BUILDERS`), a Device or a recording (its fit to the family is
+    checked when the variant is built)."""
+    return value if isinstance(value, (Device, CalibrationData)) else check_choice(name, value, DEVICE_BUILDERS)
+
+
+def _check_resample(name: str, value: Any) -> Any:
+    return check_resample(value)
+
+
+MZ_ONLY = ("MZ",)
+MZ_RANGES = tuple(FAMILY_SPECS["MZ"].phase_ranges)
+USER_ONLY = (USER_MODEL,)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnvConfig:
+    """The kwargs of one env, checked, with every default filled in (fields its kind does not take are None).
+
+    ``kind`` is the family name (``"MZ"``, ``"FourArm"``) or :data:`USER_MODEL`; ``version`` the env version
+    (:data:`~interferometer_gym.families.ENV_VERSIONS`). Build it with :meth:`of`; :meth:`kwargs` gives the env
+    kwargs back, :meth:`to_dict` a JSON-able record of them.
+    """
+
+    kind: str
+    version: int = 0
+
+    model: Any = setting(None, "variant", "an instance of an ``InterferometerModel`` subclass; its class attributes "
+                         "are checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, "
+                         "``outcome_labels`` one distinct non-empty string per outcome), and what its methods return "
+                         "wherever it enters, on every call (``probabilities``: shape ``(..., n_outcomes)``, finite, "
+                         "``>= 0``, summing to 1 within ``1e-6``; ``quantum_fisher_information``: a finite, "
+                         "symmetric, positive definite ``(k, k)`` matrix): a ``ValueError`` names the class and "
+                         "method (``docs/own-interferometer.md``).", _check_model, only=USER_ONLY, shown="required")
+    low: Any = setting(None, "variant", "the estimation box's lower end, a number (every phase) or one per phase, "
+                       "below ``high``.", partial(check_array, finite=True), only=USER_ONLY, shown="required")
+    high: Any = setting(None, "variant", "the estimation box's upper end.", partial(check_array, finite=True),
+                        only=USER_ONLY, shown="required")
+    control_low: Any = setting(-3.141592653589793, "variant", "the control range's lower end, a number or one per "
+                               "phase.", partial(check_array, finite=True), only=USER_ONLY, shown="``-pi``")
+    control_high: Any = setting(3.141592653589793, "variant", "the control range's upper end.",
+                                partial(check_array, finite=True), only=USER_ONLY, shown="``pi``")
+    n_probes: int = setting(100, "episode", "probes per episode (at most ``2**63 - 1``: the probe counters are "
+                            "int64).", partial(check_int, low=1, high=MAX_PROBES), agent_check="warn")
+    phase_range: str | None = setting(FAMILY_SPECS["MZ"].default_range, "variant", "``\"full\"`` = ``[0, 2 pi)`` "
+                                      "(one period: ``2 pi`` is the phase 0 and lies outside), ``\"half\"`` = "
+                                      "``[0, pi]``.", partial(check_choice, valid=MZ_RANGES), only=MZ_ONLY,
+                                      agent_check="refuse")
+    reward: str = setting("trace", "episode", "``\"trace\"``, ``\"log_trace\"``, ``\"log_qloss\"`` or "
+                          "``\"log_posterior_mse\"`` (see Rewards; ``\"log_trace\"`` is recommended for training).",
+                          partial(check_choice, valid=REWARDS), agent_check="warn")
+    observation: str = setting("raw", "acting", " or ".join(f"``\"{name}\"``" for name in OBSERVATIONS[::-1])
+                               + " (see Observation Space; ``\"log\"`` is recommended for training).",
+                               partial(check_choice, valid=OBSERVATIONS), agent_check="refuse")
+    action: str = setting("absolute", "acting", " or ".join(f"``\"{name}\"``" for name in ACTIONS)
+                          + " (see Action Space; ``\"relative\"`` is recommended for training).",
+                          partial(check_choice, valid=ACTIONS), agent_check="refuse")
+    truth_margin: float = setting(0.0, "episode", "", partial(check_float, low=0.0), card=TRUTH_MARGIN_CARD)
+    update: str = setting("likelihood", "variant", "", partial(check_choice, valid=UPDATE_BUILDERS),
+                          agent_check="refuse", card={None: UPDATE_CARD.split("\n- ``device``")[0], USER_MODEL: (
+                              "- ``update`` (``\"likelihood\"``): the model's own likelihood (compiled kernels for "
+                              "the shipped models,\n  the model's NumPy ``probabilities`` otherwise); ``\"device\"``: "
+                              "the device's likelihood; the learned\n  updates need ``update_options={\"data\": "
+                              "CalibrationData}`` recorded for the model's family name.")})
+    device: Any = setting("ideal", "variant", "", _check_device, agent_check="refuse", card={
+        None: "- ``device``" + UPDATE_CARD.split("\n- ``device``")[1],
+        USER_MODEL: "- ``device`` (``\"ideal\"``): outcomes from the model itself, or a ``Device`` object with the "
+                    "model's\n  phases and outcomes (``\"imperfect\"`` exists only for the shipped families)."})
+    visibility: float = setting(1.0, "variant", "fringe visibility ``V`` of the ideal device and model.",
+                                partial(check_float, low=0.0, high=1.0), only=MZ_ONLY)
+    n_particles: int = setting(1000, "variant", "particles of the filter (at least 2; a cube for ``particles="
+                               "\"grid\"`` on more than one phase).", partial(check_int, low=2))
+    particles: str | None = setting(None, "variant", "``\"random\"`` (None: where the update draws particles), "
+                                    "drawn from the prior; or ``\"grid\"``: a fixed grid of cell centres; refused "
+                                    "by the updates whose particles are the calibration grid.",
+                                    partial(_check_optional_choice, valid=("random", "grid")))
+    resample: bool | str | None = setting(None, "variant", "", _check_resample, card=RESAMPLE_CARD)
+    update_options: dict[str, Any] | None = setting(None, "variant", "extra options of the update variant.",
+                                                    check_mapping)
+    max_memory_bytes: int = setting(MAX_MEMORY_BYTES, "episode", "", check_positive_int, card=SIZE_CARD)
+    render_mode: str | None = setting(None, "episode", "``None`` or ``\"rgb_array\"`` (the posterior's marginals, "
+                                      "the estimate and the truth).",
+                                      partial(_check_optional_choice, valid=("rgb_array",)))
+
+    #: The fields that are not env kwargs.
+    IDENTITY: ClassVar[tuple[str, ...]] = ("kind", "version")
+
+    @classmethod
+    def settings(cls, kind: str) -> tuple[Any, ...]:
+        """The ``dataclasses.Field`` of every env kwarg that an env of ``kind`` takes, in signature order."""
+        check_choice("env kind", kind, ENV_KINDS)
+        return tuple(f for f in fields(cls) if f.name not in cls.IDENTITY
+                     and (f.metadata["only"] is None or kind in f.metadata["only"]))
+
+    @classmethod
+    def names(cls, kind: str) -> list[str]:
+        """The env kwargs of ``kind``."""
+        return [f.name for f in cls.settings(kind)]
+
+    @classmethod
+    def defaults(cls, kind: str) -> dict[str, Any]:
+        """Every env kwarg of ``kind`` with its default."""
+        return {f.name: f.default for f in cls.settings(kind)}
+
+    @classmethod
+    def of(cls, kind: str, version: int = 0, *, owner: str | None = None, **kwargs: Any) -> EnvConfig:
+        """The config of an env of ``kind`` at ``version`` built with ``kwargs``: an unknown kwarg raises
+        ``TypeError`` listing the valid ones (``owner`` names the class in the message), a bad value the error of
+        its field's check, naming it."""
+        versioned_id(kind, version)  # a known version
+        settings = cls.settings(kind)
+        valid = [f.name for f in settings]
+        unknown = sorted(set(kwargs) - set(valid))
+        if unknown:
+            raise TypeError(f"{owner or kind} got unknown kwarg(s) {unknown}; valid kwargs: {valid}")
+        for f in settings:
+            check = f.metadata["check"]
+            if f.name in kwargs and check is not None and not (kwargs[f.name] is None and f.default is None):
+                check(f.name, kwargs[f.name])
+        taken = {f.name: kwargs.get(f.name, f.default) for f in settings}
+        others = {f.name: None for f in fields(cls) if f.name not in cls.IDENTITY and f.name not in taken}
+        return cls(kind=kind, version=version, **taken, **others)
+
+    @property
+    def env_id(self) -> str:
+        """The env id of this config: ``"FourArm-v1"``."""
+        return versioned_id(self.kind, self.version)
+
+    def kwargs(self) -> dict[str, Any]:
+        """The env kwargs of this config (every kwarg its kind takes)."""
+        return {name: getattr(self, name) for name in self.names(self.kind)}
+
+    def given(self) -> dict[str, Any]:
+        """The env kwargs that differ from their defaults (what a user passed to rebuild this env)."""
+        defaults = self.defaults(self.kind)
+        return {name: value for name, value in self.kwargs().items() if not _same(value, defaults[name])}
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able record: the env id and every kwarg that differs from its default (objects by name)."""
+        return {"env_id": self.env_id, "env_kwargs": {name: _jsonable(value) for name, value in self.given().items()}}
+
+
+def _same(value: Any, default: Any) -> bool:
+    """``value`` is the default itself (same type and value: ``True`` is not 1)."""
+    return value is default or (type(value) is type(default) and value == default)
+
+
+def _jsonable(value: Any) -> Any:
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return getattr(value, "name", None) or type(value).__name__
+
+
+def env_config_of_id(env_id: str, **kwargs: Any) -> EnvConfig:
+    """The config of ``gymnasium.make(env_id, **kwargs)`` without building the env (``env_id`` with or without
+    the ``"interferometer_gym:"`` prefix)."""
+    bare = bare_env_id(env_id)
+    name = unversioned_id(bare)
+    kind = USER_MODEL if name == USER_MODEL else family_of_env(bare).name
+    version = int(bare.rpartition("-v")[2])
+    return EnvConfig.of(kind, version, **kwargs)
+
+
+def signature(kind: str, *, vector: bool = False) -> inspect.Signature:
+    """The signature of an env class of ``kind`` (its ``__init__`` takes ``**kwargs``; this shows the config):
+    keyword-only kwargs with their defaults; the user model's ``model`` may be passed by position, after
+    ``num_envs`` for a vector env."""
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    positional = inspect.Parameter.POSITIONAL_OR_KEYWORD
+    params = [inspect.Parameter("num_envs", positional, default=1)] if vector else []
+    for f in EnvConfig.settings(kind):
+        params.append(inspect.Parameter(f.name, positional if f.name == "model" else keyword, default=f.default))
+    if vector:
+        from gymnasium.vector import AutoresetMode
+
+        params.append(inspect.Parameter("autoreset_mode", keyword, default=AutoresetMode.NEXT_STEP))
+    return inspect.Signature(params)
+
+
+def arguments_card(kind: str) -> str:
+    """The list of env kwargs in the ``## Arguments`` section of the card of an env of ``kind``, from the config."""
+    lines = []
+    for f in EnvConfig.settings(kind):
+        card = f.metadata["card"]
+        if isinstance(card, dict):
+            card = card.get(kind, card[None])
+        if card is not None:
+            lines.append(card.rstrip())
+            continue
+        shown = f.metadata["shown"] or (f"``{f.default!r}``" if isinstance(f.default, str) else repr(f.default))
+        shown = shown.replace("'", '"')
+        lines.append(textwrap.fill(f"- ``{f.name}`` ({shown}): {f.metadata['doc']}", 116,
+                                   subsequent_indent="  ", break_on_hyphens=False, break_long_words=False))
+    return "\n".join(lines)
+
+
+def agent_mismatches(metadata: dict[str, Any], env: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """``(refused, warned)``: what differs between the env an agent's ``metadata`` records and ``env`` (the same
+    keys, as the env resolves them: ``env_id``, ``update``, ``device`` by name, ``phase_range``, the acting modes,
+    ``n_probes``, ``reward``), each as ``"key: made for X, env has Y"``. A key is compared by its field's
+    ``agent_check``; the env id refuses, compared without prefix and version (the versions of an id share spaces,
+    physics and kwargs: an agent of ``FourArm-v0`` acts on ``FourArm-v1``). Keys missing from either side (or
+    None) are not compared: such an agent claims nothing about them."""
+    checks = {f.name: f.metadata["agent_check"] for f in fields(EnvConfig) if f.name not in EnvConfig.IDENTITY}
+    checks["env_id"] = "refuse"
+    refused: list[str] = []
+    warned: list[str] = []
+    for key, check in checks.items():
+        have, want = metadata.get(key), env.get(key)
+        if check is None or have is None or want is None:
+            continue
+        same = unversioned_id(have) == unversioned_id(want) if key == "env_id" else have == want
+        if not same:
+            (refused if check == "refuse" else warned).append(f"{key}: made for {have!r}, env has {want!r}")
+    return refused, warned
+
