@@ -4,9 +4,10 @@ information gain, CEM, PPO.
 All agents share one interface (:class:`baselines.agents.Agent`): SB3-style ``predict``,
 ``metadata`` and ``save``; :func:`load_agent` reads a saved agent or a shipped pretrained one.
 
-``import baselines`` imports no submodule: each public name is imported on first access (PEP 562), so
-the package costs nothing until it is used, and torch and stable-baselines3 load only with the PPO
-agent or the SB3 adapter (:func:`load_agent` imports the PPO module when it reads a saved PPO agent).
+``import baselines`` imports only the agent registry (``baselines.catalog``, which imports nothing): each
+other public name is imported on first access (PEP 562), so the package costs nothing until it is used, and
+torch and stable-baselines3 load only with the PPO agent or the SB3 adapter (:func:`load_agent` imports the
+PPO module when it reads a saved PPO agent). The agent classes among these names are the registry's.
 """
 
 from __future__ import annotations
@@ -14,30 +15,30 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:  # imported lazily below; named here for type checkers and IDEs
-    from .agents import AGENT_CLASSES, Agent, RandomAgent, ZeroAgent
-    from .bayes_design import BayesRiskAgent, InfoGainAgent
-    from .cem import CEMAgent, CEMConfig, train_cem
-    from .greedy import FisherGreedyAgent
-    from .ppo import PPOAgent, PPOConfig, train_ppo
+from .catalog import AGENTS, AgentEntry, register_agent, unregister_agent
+
+if TYPE_CHECKING:  # imported lazily below; named here for type checkers and IDEs (the shipped agent classes
+    # too, which at run time come from the registry: "X as X" marks them re-exported)
+    from .agents import Agent
+    from .agents import RandomAgent as RandomAgent
+    from .agents import ZeroAgent as ZeroAgent
+    from .bayes_design import BayesRiskAgent as BayesRiskAgent
+    from .bayes_design import InfoGainAgent as InfoGainAgent
+    from .cem import CEMAgent as CEMAgent
+    from .cem import CEMConfig, train_cem
+    from .greedy import FisherGreedyAgent as FisherGreedyAgent
+    from .ppo import PPOAgent as PPOAgent
+    from .ppo import PPOConfig, train_ppo
     from .registry import list_pretrained, load_agent, make_agent
     from .sb3_vec import SB3VecEnv, make_sb3_vec_env
 
 __version__ = "0.1.0"
 
-#: Public names -> the submodule defining them, imported on first access.
+#: Public names -> the module defining them, imported on first access; the agent classes come from the registry.
 LAZY_ATTRIBUTES = {
-    "AGENT_CLASSES": ".agents",
     "Agent": ".agents",
-    "RandomAgent": ".agents",
-    "ZeroAgent": ".agents",
-    "BayesRiskAgent": ".bayes_design",
-    "InfoGainAgent": ".bayes_design",
-    "CEMAgent": ".cem",
     "CEMConfig": ".cem",
     "train_cem": ".cem",
-    "FisherGreedyAgent": ".greedy",
-    "PPOAgent": ".ppo",
     "PPOConfig": ".ppo",
     "train_ppo": ".ppo",
     "list_pretrained": ".registry",
@@ -46,36 +47,30 @@ LAZY_ATTRIBUTES = {
     "SB3VecEnv": ".sb3_vec",
     "make_sb3_vec_env": ".sb3_vec",
 }
-#: Modules whose agent classes register in ``AGENT_CLASSES`` when imported (PPO registers on demand).
-_AGENT_MODULES = (".registry", ".cem")
+_AGENT_CLASSES = {entry.class_name: entry.module for entry in AGENTS.values()}
+LAZY_ATTRIBUTES.update(_AGENT_CLASSES)
 
 __all__ = [
-    "AGENT_CLASSES",
+    "AGENTS",
     "Agent",
-    "BayesRiskAgent",
-    "CEMAgent",
+    "AgentEntry",
     "CEMConfig",
-    "FisherGreedyAgent",
-    "InfoGainAgent",
-    "PPOAgent",
     "PPOConfig",
-    "RandomAgent",
     "SB3VecEnv",
-    "ZeroAgent",
     "list_pretrained",
     "load_agent",
     "make_agent",
     "make_sb3_vec_env",
+    "register_agent",
     "train_cem",
     "train_ppo",
+    "unregister_agent",
+    *_AGENT_CLASSES,
 ]
 
 
 def __getattr__(name: str) -> Any:
     if name in LAZY_ATTRIBUTES:
-        if name == "AGENT_CLASSES":  # the registry is complete once every agent module is imported
-            for module in _AGENT_MODULES:
-                importlib.import_module(module, __name__)
         value = getattr(importlib.import_module(LAZY_ATTRIBUTES[name], __name__), name)
         globals()[name] = value  # later accesses skip this hook
         return value

@@ -27,9 +27,9 @@ from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
 from interferometer_gym.variant import Variant
 
+from .catalog import agent_entry
+
 __all__ = [
-    "AGENT_CLASSES",
-    "LAZY_AGENT_CLASSES",
     "MODE_KEYS",
     "Agent",
     "RandomAgent",
@@ -45,18 +45,6 @@ __all__ = [
     "rng_state_array",
     "variant_kwargs",
 ]
-
-#: Agent classes by their saved name, filled as each subclass is defined; :func:`agent_class` reads it.
-AGENT_CLASSES: dict[str, type[Agent]] = {}
-#: Agents whose module imports heavy dependencies (torch, stable-baselines3): saved name -> "module:Class",
-#: imported by :func:`agent_class` only when such an agent is loaded, so ``import baselines`` stays light.
-LAZY_AGENT_CLASSES: dict[str, str] = {
-    "cem": "baselines.cem:CEMAgent",
-    "fisher_greedy": "baselines.greedy:FisherGreedyAgent",
-    "bayes_risk": "baselines.bayes_design:BayesRiskAgent",
-    "info_gain": "baselines.bayes_design:InfoGainAgent",
-    "ppo": "baselines.ppo:PPOAgent",
-}
 
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
@@ -137,23 +125,21 @@ def metadata_path(path: str | Path) -> Path:
 
 
 def agent_class(name: str) -> type[Agent]:
-    """The agent class saved under ``name``, importing its module first for :data:`LAZY_AGENT_CLASSES`."""
-    if name not in AGENT_CLASSES and name in LAZY_AGENT_CLASSES:
-        module, _, class_name = LAZY_AGENT_CLASSES[name].partition(":")
-        cls = getattr(importlib.import_module(module), class_name)  # defining it registered it
-        if AGENT_CLASSES.get(name) is not cls:
-            raise RuntimeError(f"{LAZY_AGENT_CLASSES[name]} does not register as agent {name!r}")
-    if name not in AGENT_CLASSES:
-        known = sorted(set(AGENT_CLASSES) | set(LAZY_AGENT_CLASSES))
-        raise ValueError(f"unknown agent {name!r}; known agents: {known}")
-    return AGENT_CLASSES[name]
+    """The class of the registered agent ``name`` (``baselines.catalog.AGENTS``), its module imported on first use."""
+    entry = agent_entry(name)
+    cls = getattr(importlib.import_module(entry.module), entry.class_name)
+    if not (isinstance(cls, type) and issubclass(cls, Agent) and cls.__dict__.get("name") == name):
+        raise RuntimeError(f"agent {name!r} is registered as {entry.target}, which is not an Agent subclass "
+                           f"with name = {name!r}")
+    return cls
 
 
 class Agent(ABC):
     """Abstract base class: the SB3-style ``predict``, metadata, and saving/loading.
 
-    Subclasses set ``name`` (the key in :data:`AGENT_CLASSES`) and implement the abstract methods
-    :meth:`act` on a batch, :meth:`arrays` (what to save) and :meth:`from_arrays` (how to rebuild from it).
+    Subclasses set ``name`` (the name of their entry in ``baselines.catalog.AGENTS``, which saving records and
+    loading looks up) and implement the abstract methods :meth:`act` on a batch, :meth:`arrays` (what to save)
+    and :meth:`from_arrays` (how to rebuild from it).
     """
 
     name: ClassVar[str]
@@ -165,11 +151,6 @@ class Agent(ABC):
         self.action_dim = int(action_dim)
         self.metadata = {"agent": self.name, "obs_dim": self.obs_dim, "action_dim": self.action_dim,
                          "package_version": interferometer_gym.__version__, **metadata}
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        if "name" in cls.__dict__:
-            AGENT_CLASSES[cls.name] = cls
 
     # -- acting -----------------------------------------------------------------------------------
     def predict(

@@ -1,4 +1,5 @@
-"""Finding agents: saved files by path, shipped pretrained agents by name, simple agents by name.
+"""Finding agents: saved files by path, shipped pretrained agents by name, simple agents by name (the names are
+those of the agent registry, ``baselines.catalog.AGENTS``).
 
 Pretrained agents live in ``baselines/pretrained/`` as ``<agent>-<env id>-<update>-<device>-<phase range>.npz``
 plus the ``.json`` metadata written by :meth:`Agent.save` (``scripts/train.py`` produced them; the
@@ -10,7 +11,6 @@ from __future__ import annotations
 import importlib
 import inspect
 import json
-import re
 import warnings
 import zipfile
 from pathlib import Path
@@ -24,15 +24,12 @@ from interferometer_gym.evaluation import ACTING_MODES
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, family_of_env, unversioned_id
 from interferometer_gym.loading import FileFormatError, read_json
 
-from .agents import MODE_KEYS, VARIANT_KEYS, Agent, RandomAgent, ZeroAgent, check_variant, env_metadata
-from .bayes_design import BayesRiskAgent, InfoGainAgent
-from .greedy import FisherGreedyAgent
+from .agents import MODE_KEYS, VARIANT_KEYS, Agent, agent_class, check_variant, env_metadata
+from .catalog import AGENTS, CALLABLE_PATTERN, agent_entry, agent_names
 
 __all__ = [
     "PRETRAINED_DIR",
     "SB3_CLASSES",
-    "SIMPLE_AGENTS",
-    "TRAINED_AGENTS",
     "OutsidePolicy",
     "agent_label",
     "list_pretrained",
@@ -48,19 +45,6 @@ __all__ = [
 ]
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
-
-#: Agents that need training; shipped as files.
-TRAINED_AGENTS = ("cem", "ppo")
-
-#: Agents built directly from an env: name -> factory(env, seed).
-SIMPLE_AGENTS = {
-    "random": lambda env, seed: RandomAgent(env.action_space, seed),
-    "zero": lambda env, seed: ZeroAgent(env),
-    "fisher_greedy": lambda env, seed: FisherGreedyAgent(env, seed=seed),
-    "bayes_risk": lambda env, seed: BayesRiskAgent(env, seed=seed),
-    "info_gain": lambda env, seed: InfoGainAgent(env, seed=seed),
-}
-
 
 def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     """``env_id``, ``update``, ``device``, ``phase_range`` with the env's own defaults filled in.
@@ -112,20 +96,21 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
     saved agent made for another env or variant raises ``ValueError``.
     """
     text = str(name_or_path)
-    if text in TRAINED_AGENTS:
+    trained, simple = agent_names(trained=True), agent_names(trained=False)
+    if text in trained:
         if env_id is None:
             raise ValueError(f"load_agent({text!r}) needs an env id, e.g. load_agent({text!r}, 'FourArm-v0')")
         path = pretrained_path(text, env_id, **variant)
         if not path.is_file():
             raise FileNotFoundError(f"no pretrained {text!r} agent for {resolve_variant(env_id, **variant)}; "
                                     f"shipped: {list_pretrained()}")
-    elif text in SIMPLE_AGENTS:
+    elif text in simple:
         raise ValueError(f"{text!r} needs no training and has no file; use make_agent({text!r}, env)")
     elif Path(text).suffix or Path(text).parent != Path(".") or Path(text).with_suffix(".npz").exists():
         path = Path(text)  # looks like a path: Agent.load names a missing file
     else:
         raise ValueError(f"unknown agent {text!r}: give a path to a saved agent (.npz), a pretrained agent "
-                         f"{list(TRAINED_AGENTS)} with an env id, or see make_agent for {sorted(SIMPLE_AGENTS)}")
+                         f"{trained} with an env id, or see make_agent for {simple}")
     agent = Agent.load(path, env=env)
     if env_id is not None:
         check_variant(agent.metadata, resolve_variant(env_id, **variant), what=f"agent {path}")
@@ -133,22 +118,20 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
 
 
 def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
-    """Any agent by name for ``env``: a simple one (random, zero, fisher_greedy, bayes_risk, info_gain) or a
-    pretrained one."""
-    if name in SIMPLE_AGENTS:
-        return SIMPLE_AGENTS[name](env, seed)
-    if name in TRAINED_AGENTS:
+    """Any registered agent by name for ``env``: a simple one built for it (random, zero, fisher_greedy,
+    bayes_risk, info_gain, ...: the entry's ``build``, else ``cls(env, seed=seed)``) or the shipped trained one
+    of the env's variant."""
+    entry = agent_entry(name)
+    if entry.trained:
         meta = env_metadata(env)
         return load_agent(name, meta["env_id"], env=env, update=meta["update"], device=meta["device"],
                           phase_range=meta["phase_range"])
-    raise ValueError(f"unknown agent {name!r}; valid: {sorted(SIMPLE_AGENTS) + list(TRAINED_AGENTS)}")
+    cls = agent_class(name)
+    return entry.build(cls, env, seed) if entry.build is not None else cls(env, seed=seed)
 
 
 #: stable-baselines3 algorithms whose saved models :func:`load_sb3` loads (DDPG models load as TD3).
 SB3_CLASSES = ("A2C", "PPO", "SAC", "TD3")
-
-#: ``module:callable``, as a command line names an outside agent.
-CALLABLE_PATTERN = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
 
 
 class OutsidePolicy:
@@ -282,7 +265,7 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
     variant, env_kwargs = dict(variant or {}), dict(env_kwargs or {})
     text = str(name_or_path)
     simple = text.replace("-", "_")
-    if simple in SIMPLE_AGENTS:
+    if simple in AGENTS and not AGENTS[simple].trained:
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
     if text.endswith(".zip"):
         agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)

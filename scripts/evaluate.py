@@ -10,7 +10,8 @@ Examples::
     python scripts/evaluate.py --agent my_package.agents:make_policy --name mine
 
 ``--agent`` is a simple agent built for the env by ``baselines.make_agent`` (random, zero,
-fisher-greedy), a shipped trained agent (cem, ppo), a saved agent's path (``.npz``), a stable-baselines3
+fisher-greedy, ...), a shipped trained agent (cem, ppo; the names are the agent registry's,
+``baselines.catalog``), a saved agent's path (``.npz``), a stable-baselines3
 model (``.zip``, loaded by the SB3 class that saved it, or ``--sb3-class``) or ``module:callable`` (called
 with no arguments, it returns an object with ``predict``); all are resolved by
 ``baselines.registry.resolve_agent``. An agent trained for another env or variant is refused; the
@@ -27,6 +28,7 @@ import argparse
 import sys
 
 import interferometer_gym
+from baselines.catalog import agent_names, cli_name
 from baselines.registry import SB3_CLASSES, agent_label, resolve_agent
 from interferometer_gym.analysis.cli import (
     EVALUATION_SEED_ARG,
@@ -46,7 +48,7 @@ from interferometer_gym.files import check_output
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent", required=True,
-                        help="agent name (random, zero, fisher-greedy, cem, ppo), a path (.npz, SB3 .zip) or "
+                        help=f"agent name ({', '.join(map(cli_name, agent_names()))}), a path (.npz, SB3 .zip) or "
                              "module:callable")
     parser.add_argument("--name", default=None,
                         help="agent name shown on the leaderboard (default: --agent, or its run folder for a path)")

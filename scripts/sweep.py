@@ -19,6 +19,7 @@ import json
 from pathlib import Path
 
 import interferometer_gym
+from baselines.catalog import agent_names
 from baselines.sweep import SEARCHES, ValidationProtocol, run_sweep, trial_configs
 from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_FLOAT, POSITIVE_INT, TRAINING_SEED_ARG
 from interferometer_gym.distributed import init_ray
@@ -38,7 +39,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     defaults = ValidationProtocol()
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--agent", required=True, choices=["cem", "ppo"])
+    parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
     parser.add_argument("--out", required=True, type=Path, help="sweep folder (runs/, tune/, summary.md)")
     parser.add_argument("--space", required=True, type=json_object,
                         help='search space: key -> list of values (grid or random) or {"uniform"|"loguniform"|'

@@ -37,6 +37,7 @@ import torch
 from tqdm.auto import tqdm
 
 import interferometer_gym
+from baselines.catalog import agent_names
 from baselines.cem import CEM_INITS, CEMConfig, train_cem
 from baselines.features import ACTION_MAPS, FEATURES, check_env_modes
 from baselines.ppo import VEC_ENVS, PPOConfig, train_ppo
@@ -127,7 +128,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     defaults = Args(agent="cem", out=Path("runs/run"))
-    parser.add_argument("--agent", required=True, choices=["cem", "ppo"])
+    parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
     parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.ENV_IDS))
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import baselines
-from baselines.agents import AGENT_CLASSES, LAZY_AGENT_CLASSES, Agent, RandomAgent, agent_class
+from baselines.agents import Agent, RandomAgent, agent_class
+from baselines.catalog import AGENTS
 from interferometer_gym.evaluation import Policy, evaluate, rollout_info, rollout_qloss
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,10 +61,10 @@ def test_every_public_name_of_baselines_resolves():
         baselines.NoSuchAgent  # noqa: B018
 
 
-def test_lazy_agent_entries_name_the_registered_classes():
-    for name, target in LAZY_AGENT_CLASSES.items():
+def test_registry_entries_name_the_agent_classes():
+    for name, entry in AGENTS.items():
         cls = agent_class(name)
-        assert cls.name == name and f"{cls.__module__}:{cls.__name__}" == target
+        assert cls.name == name and f"{cls.__module__}:{cls.__name__}" == entry.target
     with pytest.raises(ValueError, match=r"unknown agent 'nope'; known agents: \[.*'ppo'"):
         agent_class("nope")
 
@@ -73,9 +74,8 @@ def test_agent_is_abstract_and_every_registered_agent_is_concrete():
     assert {"act", "arrays", "from_arrays"} <= Agent.__abstractmethods__
     with pytest.raises(TypeError, match="abstract"):
         Agent(3, 1, {})
-    for name in LAZY_AGENT_CLASSES:
-        agent_class(name)
-    assert AGENT_CLASSES and not [cls for cls in AGENT_CLASSES.values() if inspect.isabstract(cls)]
+    classes = [agent_class(name) for name in AGENTS]
+    assert classes and not [cls for cls in classes if inspect.isabstract(cls)]
 
     class NoAct(Agent):
         def arrays(self):
