@@ -114,7 +114,7 @@ def cli_name(name: str) -> str:
     return name.replace("_", "-")
 
 
-# -- the shipped agents (docs/agents.md): one declaration each ---------------------------------------------------
+# -- the shipped agents (docs/agents.md): one declaration each (docs/design.md §8.1) ----------------------------
 register_agent(AgentEntry("random", "baselines.agents:RandomAgent",
                           build=lambda cls, env, seed: cls(env.action_space, seed)))  # needs only the action space
 register_agent(AgentEntry("zero", "baselines.agents:ZeroAgent", build=lambda cls, env, seed: cls(env)))  # no seed
