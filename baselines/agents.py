@@ -20,8 +20,9 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
+from interferometer_gym.envs.config import check_agent_fits
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
-from interferometer_gym.families import Family, family_spec, unversioned_id
+from interferometer_gym.families import Family, family_spec
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
@@ -35,7 +36,6 @@ __all__ = [
     "RandomAgent",
     "ZeroAgent",
     "agent_class",
-    "check_variant",
     "controls_from_actions",
     "env_metadata",
     "metadata_path",
@@ -67,7 +67,8 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
     env's ``observation``, ``action`` and ``reward`` modes (the ones the agent must be evaluated with).
 
     ``extra`` entries (seed, budget, ...) are added. The phase range is recorded for every family
-    (FourArm has only ``"half"``), so the identity check in :func:`check_variant` is uniform.
+    (FourArm has only ``"half"``), so the identity check
+    (:func:`~interferometer_gym.envs.config.check_agent_fits`) is uniform.
     """
     inner = native_env(env)
     variant = inner.variant
@@ -233,7 +234,7 @@ class Agent(ABC):
         except ValueError as err:
             raise FileFormatError(f"{meta_path} names an {err}") from None
         if env is not None:
-            check_variant(metadata, env_metadata(env), what=f"agent {path}")
+            check_agent_fits(metadata, env_metadata(env), what=f"agent {path}")
         arrays = _read_agent_arrays(path, cls.may_be_infinite)
         try:
             agent = cls.from_arrays(metadata, arrays, env=env)
@@ -260,19 +261,6 @@ def _read_agent_arrays(path: Path, may_be_infinite: tuple[str, ...]) -> dict[str
             if key in arrays and arrays[key].dtype.kind == "f" and np.any(np.isnan(arrays[key])):
                 raise archive.error(f"{key} contains NaN")
     return arrays
-
-
-def check_variant(metadata: dict[str, Any], expected: dict[str, Any], what: str = "agent") -> None:
-    """Raise ``ValueError`` when ``metadata`` was made for another env variant than ``expected``. The versions of
-    an env id are one variant (they share spaces, physics and kwargs: an agent of ``FourArm-v0`` acts on
-    ``FourArm-v1``)."""
-    for key in VARIANT_KEYS:
-        want, have = expected.get(key), metadata.get(key)
-        same = (unversioned_id(want) == unversioned_id(have) if key == "env_id" and isinstance(want, str)
-                and isinstance(have, str) else want == have)
-        if want is not None and have is not None and not same:
-            raise ValueError(f"{what} was made for {key}={have!r}, not {key}={want!r} (metadata: "
-                             + ", ".join(f"{k}={metadata.get(k)!r}" for k in VARIANT_KEYS) + ")")
 
 
 def _action_space_dims(action_space: gym.spaces.Space) -> int:

@@ -9,7 +9,6 @@ commands are in ``docs/agents.md``).
 from __future__ import annotations
 
 import importlib
-import inspect
 import json
 import warnings
 import zipfile
@@ -17,14 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-from gymnasium.envs.registration import load_env_creator
 
 import interferometer_gym
+from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id, env_kind
 from interferometer_gym.evaluation import ACTING_MODES
-from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, family_of_env, unversioned_id
+from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
 from interferometer_gym.loading import FileFormatError, read_json
 
-from .agents import MODE_KEYS, VARIANT_KEYS, Agent, agent_class, check_variant, env_metadata
+from .agents import Agent, agent_class, env_metadata
 from .catalog import AGENTS, CALLABLE_PATTERN, agent_entry, agent_names
 
 __all__ = [
@@ -59,12 +58,10 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:
         raise TypeError(f"unknown variant kwarg(s) {sorted(unknown)}; valid: ['device', 'phase_range', 'update']")
-    env_class = load_env_creator(gym.spec(env_id).entry_point)
-    params = inspect.signature(env_class).parameters
-    resolved = {"env_id": env_id}
-    for key in ("update", "device", "phase_range"):
-        default = params[key].default if key in params else family_of_env(env_id).default_range  # no kwarg: one range
-        resolved[key] = variant.get(key, default)
+    taken = EnvConfig.names(env_kind(env_id))
+    config = env_config_of_id(env_id, **{key: value for key, value in variant.items() if key in taken})
+    resolved = {key: config.description()[key] for key in ("env_id", "update", "device", "phase_range")}
+    resolved.update(variant)  # a phase_range given to a family with one range names no shipped file
     if not isinstance(resolved["device"], str):
         raise TypeError(f"pretrained agents are named by a device name, got {resolved['device']!r}")
     return resolved
@@ -113,7 +110,7 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
                          f"{trained} with an env id, or see make_agent for {simple}")
     agent = Agent.load(path, env=env)
     if env_id is not None:
-        check_variant(agent.metadata, resolve_variant(env_id, **variant), what=f"agent {path}")
+        check_agent_fits(agent.metadata, resolve_variant(env_id, **variant), what=f"agent {path}")
     return agent
 
 
@@ -234,18 +231,16 @@ def mismatch_warning(metadata: dict[str, Any], env_id: str, env_kwargs: dict[str
     fill the rest, and the acting modes the metadata records, which the evaluator runs the episodes in:
     ``interferometer_gym.evaluation.agent_env_kwargs``). Keys the metadata lacks are not compared.
     """
-    evaluated = resolve_variant(env_id, **{k: v for k, v in env_kwargs.items() if k in VARIANT_KEYS})
-    params = inspect.signature(load_env_creator(gym.spec(evaluated["env_id"]).entry_point)).parameters
-    for key in MODE_KEYS:
-        unset = (metadata.get(key) or params[key].default) if key in ACTING_MODES else params[key].default
-        evaluated[key] = env_kwargs.get(key, unset)
+    # the evaluator runs the episodes in the acting modes the metadata records, unless env_kwargs set them
+    acting = {mode: metadata[mode] for mode in ACTING_MODES
+              if metadata.get(mode) is not None and mode not in env_kwargs}
+    evaluated = env_config_of_id(env_id, **env_kwargs, **acting).description()
     if n_probes is not None:
         evaluated["n_probes"] = n_probes
-    differences = [f"{key}={metadata[key]!r} (evaluated: {value!r})" for key, value in evaluated.items()
-                   if metadata.get(key) is not None and metadata[key] != value]
-    if not differences:
+    refused, warned = agent_mismatches(metadata, evaluated)
+    if not refused and not warned:
         return None
-    return "the agent was made for " + ", ".join(differences)
+    return "the agent was made for another env: " + "; ".join(refused + warned)
 
 
 def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any] | None = None,

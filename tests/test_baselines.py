@@ -268,11 +268,11 @@ def test_bad_arguments_give_clear_errors(tmp_path, cem_agent):
     with pytest.raises(ValueError, match="unknown env id"):
         load_agent("cem", "CartPole-v1")
     path = cem_agent.save(tmp_path / "cem")
-    with pytest.raises(ValueError, match="env_id='FourArm-v0', not env_id='MZ-v0'"):
+    with pytest.raises(ValueError, match="env_id: made for 'FourArm-v0', env has 'MZ-v0'"):
         load_agent(path, "MZ-v0")
-    with pytest.raises(ValueError, match="update='likelihood', not update='frequency'"):
+    with pytest.raises(ValueError, match="update: made for 'likelihood', env has 'frequency'"):
         load_agent(path, "FourArm-v0", update="frequency")
-    with pytest.raises(ValueError, match="made for env_id='FourArm-v0'"):
+    with pytest.raises(ValueError, match="env_id: made for 'FourArm-v0', env has 'MZ-v0'"):
         Agent.load(path, env=gym.make("MZ-v0"))
     with pytest.raises(ValueError, match="unknown agent"):
         make_agent("dqn", gym.make("MZ-v0"))

@@ -64,9 +64,9 @@ def test_the_warning_fires_when_the_metadata_names_another_env(sb3_run, tmp_path
                         "--n-truths", "2", "--repetitions", "2", "--n-probes", "5", "--no-progress",
                         "--out", tmp_path / "x.json")
     assert result.returncode == 0, result.stderr[-3000:]
-    assert "UserWarning" in result.stderr and "n_probes=10 (evaluated: 5)" in result.stderr
-    with pytest.warns(UserWarning, match=r"observation='log' \(evaluated: 'raw'\).*action='relative' "
-                                         r"\(evaluated: 'absolute'\)"):
+    assert "UserWarning" in result.stderr and "n_probes: made for 10, env has 5" in result.stderr
+    with pytest.warns(UserWarning, match=r"observation: made for 'log', env has 'raw'; action: made for 'relative', "
+                                         r"env has 'absolute'"):
         registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {"update": "likelihood"},
                                {"observation": "raw", "action": "absolute"}, n_probes=10)
     with warnings.catch_warnings():
@@ -80,8 +80,8 @@ def test_mismatch_warning_compares_variant_probes_and_modes():
             "n_probes": 100, "observation": "raw", "action": "absolute", "reward": "log_trace"}
     assert registry.mismatch_warning(meta, "FourArm-v0", {"reward": "log_trace"}, 100) is None
     message = registry.mismatch_warning(meta, "interferometer_gym:FourArm-v0", {"device": "imperfect"}, 30)
-    assert "device='ideal' (evaluated: 'imperfect')" in message and "n_probes=100 (evaluated: 30)" in message
-    assert "reward='log_trace' (evaluated: 'trace')" in message
+    assert "device: made for 'ideal', env has 'imperfect'" in message and "n_probes: made for 100, env has 30" in message
+    assert "reward: made for 'log_trace', env has 'trace'" in message
     assert registry.mismatch_warning({}, "MZ-v0", {}, 100) is None  # nothing recorded, nothing compared
 
 

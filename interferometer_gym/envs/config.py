@@ -25,14 +25,24 @@ from typing import Any, ClassVar
 from ..beliefs import check_resample
 from ..calibration import CalibrationData
 from ..devices import Device
-from ..families import FAMILY_SPECS, bare_env_id, check_model, family_of_env, unversioned_id, versioned_id
+from ..families import (
+    CUSTOM_RANGE,
+    FAMILY_SPECS,
+    bare_env_id,
+    check_model,
+    env_version,
+    family_of_env,
+    unversioned_id,
+    versioned_id,
+)
 from ..validation import check_array, check_choice, check_float, check_int, check_mapping, check_positive_int
 from .actions import ACTIONS
 from .engine import MAX_MEMORY_BYTES, MAX_PROBES, OBSERVATIONS, REWARDS, SIZE_CARD, TRUTH_MARGIN_CARD
 from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD
 
 __all__ = ["AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "EnvConfig", "agent_mismatches", "arguments_card",
-           "env_config_of_id", "setting", "signature"]
+           "check_agent_fits",
+           "env_config_of_id", "env_kind", "setting", "signature"]
 
 #: The roles of the env kwargs (see the module docstring).
 ROLES = ("variant", "acting", "episode")
@@ -206,6 +216,21 @@ class EnvConfig:
         defaults = self.defaults(self.kind)
         return {name: value for name, value in self.kwargs().items() if not _same(value, defaults[name])}
 
+    def description(self) -> dict[str, Any]:
+        """What an agent's metadata is compared with (:func:`agent_mismatches`): the env id and every kwarg that
+        has an ``agent_check``, as the env resolves it (a device object by its name; the phase range of a family
+        with one range, which takes no ``phase_range``)."""
+        described = {"env_id": self.env_id}
+        for f in fields(self):
+            if f.name in self.IDENTITY or f.metadata["agent_check"] is None:
+                continue
+            value = getattr(self, f.name)
+            described[f.name] = value if isinstance(value, str) or value is None else _jsonable(value)
+        if described["phase_range"] is None:
+            one_range = CUSTOM_RANGE if self.kind == USER_MODEL else FAMILY_SPECS[self.kind].default_range
+            described["phase_range"] = one_range
+        return described
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able record: the env id and every kwarg that differs from its default (objects by name)."""
         return {"env_id": self.env_id, "env_kwargs": {name: _jsonable(value) for name, value in self.given().items()}}
@@ -228,14 +253,16 @@ def _jsonable(value: Any) -> Any:
     return getattr(value, "name", None) or type(value).__name__
 
 
+def env_kind(env_id: str) -> str:
+    """The config kind of ``env_id`` (with or without the ``"interferometer_gym:"`` prefix): ``"FourArm"``."""
+    bare = bare_env_id(env_id)
+    return USER_MODEL if unversioned_id(bare) == USER_MODEL else family_of_env(bare).name
+
+
 def env_config_of_id(env_id: str, **kwargs: Any) -> EnvConfig:
     """The config of ``gymnasium.make(env_id, **kwargs)`` without building the env (``env_id`` with or without
     the ``"interferometer_gym:"`` prefix)."""
-    bare = bare_env_id(env_id)
-    name = unversioned_id(bare)
-    kind = USER_MODEL if name == USER_MODEL else family_of_env(bare).name
-    version = int(bare.rpartition("-v")[2])
-    return EnvConfig.of(kind, version, **kwargs)
+    return EnvConfig.of(env_kind(env_id), env_version(env_id), **kwargs)
 
 
 def signature(kind: str, *, vector: bool = False) -> inspect.Signature:
@@ -271,6 +298,16 @@ def arguments_card(kind: str) -> str:
     return "\n".join(lines)
 
 
+def check_agent_fits(metadata: dict[str, Any], env: dict[str, Any], what: str = "agent") -> list[str]:
+    """Raise ``ValueError`` listing the refused differences between an agent's ``metadata`` and ``env``
+    (:func:`agent_mismatches`); return the warned ones. ``what`` names the agent in the message."""
+    refused, warned = agent_mismatches(metadata, env)
+    if refused:
+        raise ValueError(f"{what} was made for a different env or variant ({'; '.join(refused)}); use it on the env "
+                         f"it was made for (env kwargs update=, device=, phase_range=, observation=, action=)")
+    return warned
+
+
 def agent_mismatches(metadata: dict[str, Any], env: dict[str, Any]) -> tuple[list[str], list[str]]:
     """``(refused, warned)``: what differs between the env an agent's ``metadata`` records and ``env`` (the same
     keys, as the env resolves them: ``env_id``, ``update``, ``device`` by name, ``phase_range``, the acting modes,
@@ -278,8 +315,8 @@ def agent_mismatches(metadata: dict[str, Any], env: dict[str, Any]) -> tuple[lis
     ``agent_check``; the env id refuses, compared without prefix and version (the versions of an id share spaces,
     physics and kwargs: an agent of ``FourArm-v0`` acts on ``FourArm-v1``). Keys missing from either side (or
     None) are not compared: such an agent claims nothing about them."""
-    checks = {f.name: f.metadata["agent_check"] for f in fields(EnvConfig) if f.name not in EnvConfig.IDENTITY}
-    checks["env_id"] = "refuse"
+    checks = {"env_id": "refuse", **{f.name: f.metadata["agent_check"] for f in fields(EnvConfig)
+                                     if f.name not in EnvConfig.IDENTITY}}
     refused: list[str] = []
     warned: list[str] = []
     for key, check in checks.items():
