@@ -20,9 +20,9 @@ import gymnasium as gym
 import numpy as np
 
 import interferometer_gym
-from interferometer_gym.envs.config import check_agent_fits
+from interferometer_gym.envs.config import EnvConfig, check_agent_fits, env_kind
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
-from interferometer_gym.families import Family, family_spec
+from interferometer_gym.families import Family
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
@@ -63,8 +63,9 @@ def native_env(env: Any) -> Any:
 
 
 def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
-    """Metadata naming the env variant of ``env``: env id, update, device, phase range, spaces, and the
-    env's ``observation``, ``action`` and ``reward`` modes (the ones the agent must be evaluated with).
+    """Metadata naming the env variant of ``env``: env id, update, device, phase range, spaces, the env's
+    ``observation``, ``action`` and ``reward`` modes (the ones the agent must be evaluated with), and
+    ``env_kwargs``: the env's config kwargs that differ from their defaults (:meth:`EnvConfig.to_dict`).
 
     ``extra`` entries (seed, budget, ...) are added. The phase range is recorded for every family
     (FourArm has only ``"half"``), so the identity check
@@ -84,6 +85,7 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
         "n_particles": variant.n_particles,
         "n_probes": inner.n_probes,
         **{mode: getattr(inner.engine, mode) for mode in MODE_KEYS},
+        "env_kwargs": inner.config.to_dict()["env_kwargs"],
         "package_version": interferometer_gym.__version__,
     }
     meta.update(extra)
@@ -92,10 +94,8 @@ def env_metadata(env: Any, **extra: Any) -> dict[str, Any]:
 
 def variant_kwargs(metadata: dict[str, Any]) -> dict[str, Any]:
     """The env kwargs that rebuild the variant named in ``metadata`` (update, device, phase range)."""
-    kwargs = {"update": metadata["update"], "device": metadata["device"]}
-    if len(family_spec(metadata["family"]).phase_ranges) > 1:  # a single-range family has no phase_range kwarg
-        kwargs["phase_range"] = metadata["phase_range"]
-    return kwargs
+    taken = EnvConfig.names(env_kind(metadata["env_id"]))  # a single-range family has no phase_range kwarg
+    return {key: metadata[key] for key in ("update", "device", "phase_range") if key in taken}
 
 
 def observation_dim(env: Any) -> int:

@@ -80,7 +80,8 @@ def test_mismatch_warning_compares_variant_probes_and_modes():
             "n_probes": 100, "observation": "raw", "action": "absolute", "reward": "log_trace"}
     assert registry.mismatch_warning(meta, "FourArm-v0", {"reward": "log_trace"}, 100) is None
     message = registry.mismatch_warning(meta, "interferometer_gym:FourArm-v0", {"device": "imperfect"}, 30)
-    assert "device: made for 'ideal', env has 'imperfect'" in message and "n_probes: made for 100, env has 30" in message
+    assert "device: made for 'ideal', env has 'imperfect'" in message
+    assert "n_probes: made for 100, env has 30" in message
     assert "reward: made for 'log_trace', env has 'trace'" in message
     assert registry.mismatch_warning({}, "MZ-v0", {}, 100) is None  # nothing recorded, nothing compared
 

@@ -89,6 +89,12 @@ def _check_resample(name: str, value: Any) -> Any:
     return check_resample(value)
 
 
+def _one_of(default: str, names: Any) -> str:
+    """``"default"``, ``"a"`` or ``"b"``: how a card lists the values of a kwarg (its default first)."""
+    quoted = [f"``\"{name}\"``" for name in (default, *sorted(set(names) - {default}))]
+    return " or ".join([", ".join(quoted[:-1]), quoted[-1]] if len(quoted) > 1 else quoted)
+
+
 MZ_ONLY = ("MZ",)
 MZ_RANGES = tuple(FAMILY_SPECS["MZ"].phase_ranges)
 USER_ONLY = (USER_MODEL,)
@@ -127,13 +133,13 @@ class EnvConfig:
                                       "(one period: ``2 pi`` is the phase 0 and lies outside), ``\"half\"`` = "
                                       "``[0, pi]``.", partial(check_choice, valid=MZ_RANGES), only=MZ_ONLY,
                                       agent_check="refuse")
-    reward: str = setting("trace", "episode", "``\"trace\"``, ``\"log_trace\"``, ``\"log_qloss\"`` or "
-                          "``\"log_posterior_mse\"`` (see Rewards; ``\"log_trace\"`` is recommended for training).",
+    reward: str = setting("trace", "episode", _one_of("trace", REWARDS) + " (see Rewards; ``\"log_trace\"`` is "
+                          "recommended for training).",
                           partial(check_choice, valid=REWARDS), agent_check="warn")
-    observation: str = setting("raw", "acting", " or ".join(f"``\"{name}\"``" for name in OBSERVATIONS[::-1])
+    observation: str = setting("raw", "acting", _one_of("raw", OBSERVATIONS)
                                + " (see Observation Space; ``\"log\"`` is recommended for training).",
                                partial(check_choice, valid=OBSERVATIONS), agent_check="refuse")
-    action: str = setting("absolute", "acting", " or ".join(f"``\"{name}\"``" for name in ACTIONS)
+    action: str = setting("absolute", "acting", _one_of("absolute", ACTIONS)
                           + " (see Action Space; ``\"relative\"`` is recommended for training).",
                           partial(check_choice, valid=ACTIONS), agent_check="refuse")
     truth_margin: float = setting(0.0, "episode", "", partial(check_float, low=0.0), card=TRUTH_MARGIN_CARD)
