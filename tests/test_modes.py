@@ -92,11 +92,11 @@ def test_truth_rewards_read_the_truth_and_the_others_do_not():
     for _ in range(3):
         env.step(env.action_space.sample())
     engine = env.unwrapped.engine
-    for reward, measure in REWARDS.items():
+    for reward, entry in REWARDS.items():
         engine.true_phase[0] = [0.5, 1.0, 1.5]
-        first = measure(engine)
+        first = entry.measure(engine)
         engine.true_phase[0] = [2.5, 2.0, 1.5]
-        assert (measure(engine) != first).all() == (reward in TRUTH_REWARDS), reward
+        assert (entry.measure(engine) != first).all() == (reward in TRUTH_REWARDS), reward
 
 
 @pytest.mark.parametrize("case", IDS, ids=ID_NAMES)

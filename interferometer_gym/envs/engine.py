@@ -7,7 +7,9 @@ resampling), and every kernel treats rows independently.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numba
@@ -19,9 +21,25 @@ from ..validation import check_array, check_choice, check_float, check_int, chec
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls_of_belief
 
-__all__ = ["INFO_CARD", "LOG_FLOOR", "MAX_MEMORY_BYTES", "MAX_PROBES", "OBSERVATIONS", "REWARDS", "REWARDS_CARD",
-           "SIZE_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS", "EstimationEngine", "check_engine_size", "engine_bytes",
-           "observation_bounds", "runs_outside_code", "truth_box"]
+__all__ = [
+    "INFO_CARD",
+    "LOG_FLOOR",
+    "MAX_MEMORY_BYTES",
+    "MAX_PROBES",
+    "OBSERVATIONS",
+    "REWARDS",
+    "REWARDS_CARD",
+    "SIZE_CARD",
+    "TRUTH_MARGIN_CARD",
+    "TRUTH_REWARDS",
+    "EstimationEngine",
+    "Reward",
+    "check_engine_size",
+    "engine_bytes",
+    "observation_bounds",
+    "runs_outside_code",
+    "truth_box",
+]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
 #: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
@@ -52,36 +70,57 @@ def _log_posterior_mse(engine: EstimationEngine) -> np.ndarray:
     return _log(engine, engine.qloss() + _trace(engine))
 
 
-#: Rewards by name: a measure ``M`` of each row's belief; the reward of a probe is ``M_before - M_after``
-#: (see :data:`REWARDS_CARD`).
-REWARDS: dict[str, Callable[[EstimationEngine], np.ndarray]] = {
-    "log_posterior_mse": _log_posterior_mse,
-    "log_qloss": _log_qloss,
-    "log_trace": _log_trace,
-    "trace": _trace,
+@dataclass(frozen=True)
+class Reward:
+    """A reward: ``measure(engine)`` gives each row's ``M`` (the reward of a probe is ``M_before - M_after``);
+    ``card`` is its entry in the env cards' ``## Rewards`` section (after ``- ``"name"``: ``); ``reads_truth``
+    marks a reward for training in simulation only."""
+
+    measure: Callable[[EstimationEngine], np.ndarray]
+    card: str
+    reads_truth: bool = False
+
+
+#: Rewards by name, in the order the cards list them (see :data:`REWARDS_CARD`).
+REWARDS: dict[str, Reward] = {
+    "trace": Reward(_trace, "(default, the paper's): ``M = Tr Cov``. The return ``Tr Cov_0 - Tr Cov_N`` is "
+                    "dominated by the prior's ``Tr Cov_0``, the same in every episode, so it hardly tells policies "
+                    "apart."),
+    "log_trace": Reward(_log_trace, "``M = log Tr Cov``; every halving of the posterior's spread counts the same, "
+                        "early or late in the episode. Recommended for training."),
+    "log_qloss": Reward(_log_qloss, "``M = log Qloss``, the log of the squared error of the estimate.",
+                        reads_truth=True),
+    "log_posterior_mse": Reward(_log_posterior_mse, "``M = log (Qloss + Tr Cov)``, the log of the posterior's "
+                                "mean squared distance to the truth, ``E_posterior |phi - phi_true|^2``: it "
+                                "punishes a confidently wrong posterior like ``log_qloss`` with less variance (the "
+                                "``Tr Cov`` term keeps a lucky, tiny error from dominating the return).",
+                                reads_truth=True),
 }
 #: Rewards that read the true phase: for training in simulation only (a lab experiment has no truth).
-TRUTH_REWARDS = ("log_posterior_mse", "log_qloss")
+TRUTH_REWARDS = tuple(name for name, reward in REWARDS.items() if reward.reads_truth)
 
-#: What the rewards are, as every env card's ``## Rewards`` section says it (the cards' ``{rewards}``).
-REWARDS_CARD = """``reward=`` picks a measure ``M`` of the belief; each probe's reward is ``M_before - M_after``, so the
+
+def rewards_card(rewards: dict[str, Reward]) -> str:
+    """The ``## Rewards`` section of the env cards, from the table ``rewards``."""
+    entries = "\n".join(
+        textwrap.fill(f"- ``\"{name}\"``{'' if r.card.startswith('(') else ':'} {r.card}"
+                      + (" Reads the truth." if r.reads_truth else ""), 108, subsequent_indent="  ",
+                      break_on_hyphens=False, break_long_words=False)
+        for name, r in rewards.items())
+    return f"""``reward=`` picks a measure ``M`` of the belief; each probe's reward is ``M_before - M_after``, so the
 undiscounted return of an episode is ``M_0 - M_N``:
 
-- ``"trace"`` (default, the paper's): ``M = Tr Cov``. The return ``Tr Cov_0 - Tr Cov_N`` is dominated by
-  the prior's ``Tr Cov_0``, the same in every episode, so it hardly tells policies apart.
-- ``"log_trace"``: ``M = log Tr Cov``; every halving of the posterior's spread counts the same, early
-  or late in the episode. Recommended for training.
-- ``"log_qloss"``: ``M = log Qloss``, the log of the squared error of the estimate. Reads the truth.
-- ``"log_posterior_mse"``: ``M = log (Qloss + Tr Cov)``, the log of the posterior's mean squared
-  distance to the truth, ``E_posterior |phi - phi_true|^2``: it punishes a confidently wrong posterior
-  like ``log_qloss`` with less variance (the ``Tr Cov`` term keeps a lucky, tiny error from dominating
-  the return). Reads the truth.
+{entries}
 
 The rewards that read the truth are for training in simulation only (a lab experiment has no truth);
 unlike ``Tr Cov`` they also see a posterior that is confidently wrong (a mismatched likelihood, a twin
 mode). Every loss under a log is floored at ``sum_i (LOG_FLOOR width_i)^2`` (``LOG_FLOOR = 1e-6``,
 ``interferometer_gym.envs.engine``), so a posterior collapsed onto one particle gives a finite reward.
 """
+
+
+#: What the rewards are, as every env card's ``## Rewards`` section says it (the cards' ``{rewards}``).
+REWARDS_CARD = rewards_card(REWARDS)
 
 
 #: The info dict, as every env card's ``## Info`` section says it (the cards' ``{info}``).
@@ -442,7 +481,7 @@ class EstimationEngine:
         self.last_outcome[rows] = -1
         self.last_fallback[rows] = False
         self.control[rows] = 0.0
-        self._measure = REWARDS[self.reward](self)
+        self._measure = REWARDS[self.reward].measure(self)
 
     def step(
         self,
@@ -474,7 +513,7 @@ class EstimationEngine:
                 outcomes[rows] = self.variant.device.draw(settings[rows], [rngs[b] for b in rows])
         measure_before = self._measure
         fallback = self.belief.update(controls, outcomes, rngs, active=active, checked=True)
-        self._measure = REWARDS[self.reward](self)
+        self._measure = REWARDS[self.reward].measure(self)
         change = measure_before - self._measure
         rewards = change if every_row else np.where(active, change, 0.0)
         finished = np.empty(self.n_envs, dtype=bool)
