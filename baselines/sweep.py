@@ -28,7 +28,7 @@ from interferometer_gym.distributed import init_ray
 from interferometer_gym.evaluation import (
     CORE_MARGIN,
     EVALUATION_SEED,
-    SUMMARY_PROBES,
+    curve_summary,
     jsonable,
     rollout_qloss,
     summarise_curves,
@@ -247,8 +247,7 @@ def validate_agent(agent: Agent, protocol: ValidationProtocol) -> dict[str, Any]
         "env": meta["env_id"], "variant": variant_kwargs(meta), "agent": meta.get("agent"),
         "validation": asdict(protocol), "n_probes": n_probes, "bound": family.bound,
         "score": {"metric": METRIC, "n": n_probes, "value": float(curves[METRIC][-1])},
-        "summary": {str(n): {k: float(v[n - 1]) for k, v in curves.items() if k != "n"}
-                    for n in SUMMARY_PROBES if n <= n_probes},
+        "summary": curve_summary(curves),
         "curves": curves,
     })
 

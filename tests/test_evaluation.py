@@ -314,6 +314,46 @@ def test_results_files_validate_on_write_and_read(tmp_path, fixture_results):
         load_results(tmp_path / "garbage.json")
 
 
+def test_a_user_models_results_round_trip_into_the_leaderboard(tmp_path):
+    """Results of a user model through Interferometer-v0 save, load and rank like a preset's."""
+    from baselines import ZeroAgent
+    from interferometer_gym.analysis.leaderboard import build
+    from interferometer_gym.evaluation import draw_truths
+    from interferometer_gym.physics import MachZehnder
+
+    kwargs = {"model": MachZehnder(0.9), "low": 0.0, "high": np.pi}
+    env = gym.make("Interferometer-v0", **kwargs)
+    truths = draw_truths(env.unwrapped.variant.family, 2, seed=0)
+    results = evaluate(ZeroAgent(env), "Interferometer-v0", kwargs, truths=truths, repetitions=2,
+                       n_probes=10, agent_name="zero-user")
+    env.close()
+    assert (results["env"], results["variant"]["phase_range"]) == ("Interferometer-v0", "custom")
+    path = save_results(results, tmp_path / "results" / "user.json")
+    assert load_results(path) == json.loads(json.dumps(results))
+    text, figure = build(tmp_path / "results", tmp_path / "lb.md", tmp_path / "lb.png")
+    assert "## Interferometer-v0: update `likelihood`, device `ideal`, phase range `custom`, protocol `core`" in text
+    assert "| 1 | zero-user |" in text and figure.exists()
+
+
+@pytest.mark.parametrize("env_id, phase_range, problem", [
+    ("Interferometer-v1", "my range", None),  # a user model's range has any name
+    ("MZ-v1", "half", None),
+    ("FourArm-v0", "full", "at variant/phase_range: 'full' is not one of \\['half'\\]"),  # no such FourArm range
+    ("MZ-v0", "custom", "at variant/phase_range: 'custom' is not one of \\['full', 'half'\\]"),
+    ("Interferometer-v0", "", "at variant/phase_range"),
+    ("Interferometer-v9", "custom", "at env"),
+])
+def test_the_schema_holds_shipped_ids_to_their_phase_ranges_and_user_models_to_none(fixture_results, env_id,
+                                                                                      phase_range, problem):
+    results = copy.deepcopy(fixture_results)
+    results["env"], results["variant"]["phase_range"] = env_id, phase_range
+    if problem is None:
+        validate_results(results)
+    else:
+        with pytest.raises(ValueError, match=problem):
+            validate_results(results)
+
+
 # -- the evaluator's inputs (issue 21, item 6) --------------------------------------------------------------
 def test_interferometer_v0_without_truths_says_to_pass_truths():
     """It used to say "unknown env id" for an env id that exists."""

@@ -134,3 +134,18 @@ def test_the_lab_is_the_packages_top_layer():
     importers = sorted(m for m, targets in graph.items()
                        if m.startswith("interferometer_gym") and m not in lab and targets & lab)
     assert not importers, f"modules above the lab layer importing it: {importers}"
+
+
+#: The modules of ``interferometer_gym.evaluation`` in import order (docs/design.md §2): each imports only those before
+#: it, none the package's ``__init__`` (which re-exports them all).
+EVALUATION_LAYERS = ("protocol", "metrics", "results", "compat", "rollouts", "evaluator")
+
+
+def test_the_evaluation_modules_import_only_those_before_them():
+    graph = import_graph()
+    package = "interferometer_gym.evaluation"
+    modules = [f"{package}.{name}" for name in EVALUATION_LAYERS]
+    assert {m for m in graph if m.startswith(package + ".")} == set(modules), "a new evaluation module needs a layer"
+    for i, module in enumerate(modules):
+        inside = {t for t in graph[module] if t == package or t.startswith(package + ".")}
+        assert inside <= set(modules[:i]), f"{module} imports {sorted(inside - set(modules[:i]))}, not before it"

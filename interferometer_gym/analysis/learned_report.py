@@ -19,7 +19,7 @@ import numpy as np
 
 from ..calibration import collect
 from ..envs.variants import named_device
-from ..evaluation import protocol_truths, rollout_qloss, summarise_curves
+from ..evaluation import protocol_truths, rollout_qloss, summarise_curves, summary_probes
 from ..families import family_spec
 from ..files import check_output, save_figure, write_page
 from ..learned import NNPosterior, exact_posterior, total_variation
@@ -29,7 +29,6 @@ from .cli import AgentFactory
 
 __all__ = ["FOURARM_VARIANTS", "MZ_VARIANTS", "learned_report", "page_paths"]
 
-REPORT_N = (10, 30, 100)
 AGENT_SEED, EPISODE_SEED = 7, 500_000
 
 #: (label, env kwargs) per device; the first entry of each device is the reference likelihood.
@@ -173,7 +172,7 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
     for path in (page_path, figure_path):
         check_output(path, overwrite, create_parent=True)
     n_truths, reps, n_probes = (10, 2, 30) if quick else (100, repetitions, 100)
-    report_n = tuple(n for n in REPORT_N if n <= n_probes)
+    report_n = summary_probes(n_probes)
     start = time.perf_counter()
 
     fourarm_truths = protocol_truths("FourArm-v0", "core")[:n_truths]

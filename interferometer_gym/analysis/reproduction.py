@@ -32,6 +32,7 @@ from ..evaluation import (
     rollout_qloss,
     se_over_truths,
     summarise_curves,
+    summary_probes,
 )
 from ..families import family_spec
 from ..files import check_output, save_figure, write_page
@@ -45,7 +46,6 @@ __all__ = ["RUNS", "SCALES", "AgentSpec", "Claim", "Figure", "Reproduction", "Sc
 
 DOC_NAME = "reproduction.md"
 FIGURE_PREFIX = "repro-"
-SUMMARY_N = (10, 30, 100)
 
 
 # -- scale of a run -------------------------------------------------------------------------------
@@ -251,8 +251,6 @@ LIKELIHOOD = f"exact likelihood ({DEFAULT_PARTICLES} particles, Liu-West)"
 
 
 # -- the runs ------------------------------------------------------------------------------------
-MZ_HALF = {"phase_range": "half"}
-MZ_FULL = {"phase_range": "full"}
 
 
 def mz_run(key: str, update: str, agent: Callable, phase_range: str, protocol: str, description: str) -> Run:
@@ -484,7 +482,7 @@ def claims_6b(repro: Reproduction, fig: Figure) -> list[Claim]:
               "than a grid cell cannot be represented, so the gap grows with N."),
         Claim("6b", "With the same NN update, RL feedback clearly beats random feedback.",
               "; ".join(fmt_ratios(repro, {"NN + RL": nn, "NN + random": nn_rand}, "paper_metric", m)
-                        for m in SUMMARY_N if m <= n),
+                        for m in summary_probes(n)),
               better(repro, nn, nn_rand, "paper_metric", n), f"NN + RL < NN + random at N = {n}",
               RL_NOTE),
         comparison("6b", "(ours) Truths near the edges of the box are hard for the fixed-grid NN update: the "
@@ -649,7 +647,7 @@ def plot_figure(repro: Reproduction, fig: Figure, path: Path, overwrite: bool = 
 
 def metrics_table(repro: Reproduction, fig: Figure) -> list[str]:
     """Markdown rows: each curve's metrics over the bound at N = 10, 30, 100 and its outlier rate."""
-    ns = [n for n in SUMMARY_N if n <= repro.last_n] or [repro.last_n]
+    ns = list(summary_probes(repro.last_n)) or [repro.last_n]
     head = ", ".join(f"N = {n}" for n in ns)
     lines = [f"| curve | shown | median / bound ({head}) | mean / bound ({head}) | outliers at N = {ns[-1]} |",
              "|---|---|---|---|---|"]

@@ -1,0 +1,107 @@
+"""Which envs the evaluator runs and which agents act on them: the variant of an env, the acting modes an
+agent's ``metadata`` records, and the check that an agent was made for the env it is evaluated on."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.envs.registration import load_env_creator
+
+from ..families import FAMILY_SPECS, bare_env_id, unversioned_id
+from ..validation import check_mapping
+from .results import jsonable
+
+#: The env kwargs of the modes an agent acts in: an agent whose metadata records one of them reads (or
+#: emits) another layout than an env in a different mode, so the evaluator refuses it (:func:`check_agent_variant`).
+#: The ``reward`` mode is not among them: the evaluation reads the Qloss, never the reward.
+ACTING_MODES = ("observation", "action")
+
+
+def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound`` (None for a
+    model without quantum Fisher information), ``env_kwargs``, ``info`` (what the variant says about
+    itself, e.g. which learned model it loaded) and the :data:`ACTING_MODES` (``observation``, ``action``)."""
+    check_interferometer_env(env_id)
+    env_kwargs = dict(env_kwargs or {})
+    env = gym.make(env_id, **env_kwargs).unwrapped
+    try:
+        variant = env.variant
+        try:
+            bound = variant.family.bound
+        except NotImplementedError:  # a user model without quantum Fisher information: evaluate() says so
+            bound = None
+        return {
+            "update": variant.update,
+            "device": variant.device_name,
+            "phase_range": variant.family.phase_range,
+            "bound": bound,
+            "env_kwargs": jsonable(env_kwargs),
+            "info": jsonable(variant.info),
+            **{mode: getattr(env.engine, mode) for mode in ACTING_MODES},
+        }
+    finally:
+        env.close()
+
+
+def check_interferometer_env(env_id: str) -> None:
+    """Raise ``ValueError`` unless ``env_id`` (with or without the ``"interferometer_gym:"`` prefix) is registered
+    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run;
+    checked before any env is built. An id that is not registered raises Gymnasium's own error naming it."""
+    from ..envs.base import InterferometerEnv
+
+    if not isinstance(env_id, str):
+        raise TypeError(f"env_id must be a string, got {env_id!r} ({type(env_id).__name__})")
+    entry_point = gym.spec(bare_env_id(env_id)).entry_point
+    creator = load_env_creator(entry_point) if isinstance(entry_point, str) else entry_point
+    if not (isinstance(creator, type) and issubclass(creator, InterferometerEnv)):
+        shipped = sorted(spec.env_id for spec in FAMILY_SPECS.values())
+        name = getattr(creator, "__name__", repr(creator))
+        raise ValueError(f"{env_id!r} makes a {name}, not an interferometer_gym env; the evaluator runs the "
+                         f"estimation envs {shipped} and 'Interferometer-v0' (a user model)")
+
+
+def agent_env_kwargs(agent: Any, env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``env_kwargs`` completed with the acting modes (:data:`ACTING_MODES`) that the agent's ``metadata`` records
+    and ``env_kwargs`` does not set, where they differ from the env's defaults: the env kwargs of the env the
+    agent acts in (an agent trained on ``gym.make(id, observation="log", action="relative")`` is evaluated on
+    that env). A mode that ``env_kwargs`` sets is kept; one that conflicts with the metadata is refused by
+    :func:`check_agent_variant`.
+    """
+    env_kwargs = check_mapping("env_kwargs", env_kwargs)
+    metadata = getattr(agent, "metadata", None) or {}
+    recorded = {mode: metadata[mode] for mode in ACTING_MODES
+                if metadata.get(mode) is not None and mode not in env_kwargs}
+    if not recorded:
+        return env_kwargs
+    defaults = inspect.signature(load_env_creator(gym.spec(bare_env_id(env_id)).entry_point)).parameters
+    return {**env_kwargs, **{mode: value for mode, value in recorded.items() if value != defaults[mode].default}}
+
+
+def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> None:
+    """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device, phase range
+    or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes.
+
+    Env ids compare without the ``"interferometer_gym:"`` prefix and without their version
+    (:func:`~.families.unversioned_id`: an agent of ``FourArm-v0`` acts on ``FourArm-v1``, whose spaces, physics
+    and kwargs are the same; only the filter's defaults differ). Keys missing from the metadata (or set to
+    None) are not checked: such an agent claims no training variant. A mode missing from ``variant``
+    (a description without modes) is not checked either.
+    """
+    metadata = getattr(agent, "metadata", None) or {}
+    recorded = dict(metadata)
+    if isinstance(recorded.get("env_id"), str):  # another version of the same env is that env
+        same = unversioned_id(recorded["env_id"]) == unversioned_id(env_id)
+        recorded["env_id"] = bare_env_id(env_id if same else recorded["env_id"])
+    expected = {"env_id": bare_env_id(env_id), **{k: variant[k] for k in ("update", "device", "phase_range")},
+                **{k: variant[k] for k in ACTING_MODES if k in variant}}
+    mismatches = [
+        f"{key}: trained for {recorded[key]!r}, evaluated on {value!r}"
+        for key, value in expected.items()
+        if recorded.get(key) is not None and recorded[key] != value
+    ]
+    if mismatches:
+        raise ValueError("agent was trained for a different env or variant (" + "; ".join(mismatches) + "); "
+                         "evaluate it on the env it was made for (env kwargs update=, device=, phase_range=, "
+                         "observation=, action=)")
