@@ -27,15 +27,8 @@ from typing import Any
 import numba
 import numpy as np
 
-from .likelihoods import (
-    LikelihoodProxy,
-    _inverse_cdf_into,
-    _mz_parallel,
-    _mz_serial,
-    checked_probe,
-    inverse_cdf,
-    use_parallel,
-)
+from .likelihoods import LikelihoodProxy, checked_probe, inverse_cdf, use_parallel
+from .model_kernels import inverse_cdf_into, mz_parallel, mz_serial
 from .physics import FOURARM_OUTCOME_PAIRS, as_settings
 
 __all__ = ["FourArmChipLikelihood", "MZChipLikelihood"]
@@ -163,7 +156,7 @@ def _fourarm_chip_draw(effective, uniforms, pairs, a2, a3, x, eta, outcomes):  #
     """:func:`_fourarm_chip_probabilities` at each row of mixed phases, then the inverse CDF with ``uniforms``."""
     probs = np.empty((effective.shape[0], pairs.shape[0]))
     _fourarm_chip_probabilities(effective, pairs, a2, a3, x, eta, probs)
-    _inverse_cdf_into(probs, uniforms, outcomes)
+    inverse_cdf_into(probs, uniforms, outcomes)
 
 
 class _MixedPhaseLikelihood(LikelihoodProxy):
@@ -272,5 +265,5 @@ class MZChipLikelihood(_MixedPhaseLikelihood):
         return np.stack([p0, 1.0 - p0], axis=-1)
 
     def _kernel(self, cos_p, sin_p, shifts, outcomes, out, parallel):
-        kernel = _mz_parallel if parallel else _mz_serial
+        kernel = mz_parallel if parallel else mz_serial
         kernel(cos_p, sin_p, shifts, outcomes, self.visibility, out)

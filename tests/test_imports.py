@@ -109,6 +109,11 @@ def test_the_validators_are_a_leaf():
     assert import_graph()["interferometer_gym.validation"] == set()
 
 
+def test_the_model_kernels_are_a_leaf():
+    """``likelihoods.py`` and ``chip_kernels.py`` both use them (docs/design.md §2)."""
+    assert import_graph()["interferometer_gym.model_kernels"] == set()
+
+
 @pytest.mark.parametrize("graph, cycle", [
     ({"a": {"b"}, "b": {"c"}, "c": {"a"}}, ["a", "b", "c", "a"]),
     ({"a": {"b"}, "b": set(), "c": {"c2"}, "c2": {"c"}}, ["c", "c2", "c"]),
