@@ -5,8 +5,10 @@
 - :mod:`.leaderboard`: the leaderboard page and figure from ``results/*.json``, and the driver that
   evaluates every leaderboard entry (``scripts/leaderboard.py``, ``scripts/make_results.py``).
 - :mod:`.loss_budget`: where an agent loses to the bound, probes or filter (``scripts/loss_budget.py``).
-- :mod:`.reproduction`: the paper's figures, runs and claim checks (``scripts/reproduce_paper.py``).
-- :mod:`.benchmark`: update-kernel and env speed against NumPy and QInfer (``scripts/benchmark.py``).
+- :mod:`.reproduction`: the paper's figures and claim checks (``scripts/reproduce_paper.py``), over the runs
+  of :mod:`.reproduction_runs` (scales, the shipped runs, the evaluation cache).
+- :mod:`.benchmark`: update-kernel and env speed against NumPy and QInfer, its targets and page
+  (``scripts/benchmark.py``), over the workloads of :mod:`.benchmark_workloads`.
 - :mod:`.learned_report`: learned updates against the likelihood (``scripts/learned_report.py``).
 
 The package never imports ``baselines``: where an analysis needs agents it takes an *agent factory*

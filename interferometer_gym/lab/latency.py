@@ -39,7 +39,7 @@ AGENTS = ("random", "fisher_greedy", "bayes_risk", "cem", "ppo")
 UPDATES = ("likelihood", "learned")
 #: Probes per session (one episode).
 SESSION_PROBES = 100
-#: Targets of issue 24: (agent, update, where, statistic, limit in microseconds).
+#: The latency targets: (agent, update, where, statistic, limit in microseconds).
 TARGETS = [(agent, "likelihood", where, stat, limit) for agent in ("cem", "ppo")
            for where, stat, limit in (("in process", "median", 100.0), ("in process", "p99", 300.0),
                                       ("socket", "p99", 1000.0))]
@@ -222,7 +222,7 @@ at the lab's disk to measure it there).
 
 {latency_table(result)}
 
-## Targets (issue 24)
+## Targets
 
 Judged without the fsync row.
 
