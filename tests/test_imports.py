@@ -1,4 +1,5 @@
 """No import cycles in ``interferometer_gym`` and ``baselines``: the import graph, read with ``ast``, is acyclic.
+The layers of docs/design.md §2 hold, and no module of either package outgrows :data:`MAX_MODULE_LINES`.
 
 Every import counts, at module level or inside a function (a lazy import back is still a cycle in
 the design), except those under ``if TYPE_CHECKING:``, which never run. Relative imports are
@@ -154,3 +155,13 @@ def test_the_evaluation_modules_import_only_those_before_them():
     for i, module in enumerate(modules):
         inside = {t for t in graph[module] if t == package or t.startswith(package + ".")}
         assert inside <= set(modules[:i]), f"{module} imports {sorted(inside - set(modules[:i]))}, not before it"
+
+
+#: The most lines a module of :data:`PACKAGES` may have: a longer one holds more than one concern; split it.
+MAX_MODULE_LINES = 650
+
+
+def test_no_library_module_is_over_the_line_limit():
+    lengths = {module: len(path.read_text().splitlines()) for module, path in module_files().items()}
+    too_long = {module: n for module, n in sorted(lengths.items()) if n > MAX_MODULE_LINES}
+    assert not too_long, f"modules over {MAX_MODULE_LINES} lines (split them by concern): {too_long}"
