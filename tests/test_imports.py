@@ -1,4 +1,5 @@
 """No import cycles in ``interferometer_gym`` and ``baselines``: the import graph, read with ``ast``, is acyclic.
+The layers of docs/design.md §2 hold, and no module of either package outgrows :data:`MAX_MODULE_LINES`.
 
 Every import counts, at module level or inside a function (a lazy import back is still a cycle in
 the design), except those under ``if TYPE_CHECKING:``, which never run. Relative imports are
@@ -109,6 +110,11 @@ def test_the_validators_are_a_leaf():
     assert import_graph()["interferometer_gym.validation"] == set()
 
 
+def test_the_model_kernels_are_a_leaf():
+    """``likelihoods.py`` and ``chip_kernels.py`` both use them (docs/design.md §2)."""
+    assert import_graph()["interferometer_gym.model_kernels"] == set()
+
+
 @pytest.mark.parametrize("graph, cycle", [
     ({"a": {"b"}, "b": {"c"}, "c": {"a"}}, ["a", "b", "c", "a"]),
     ({"a": {"b"}, "b": set(), "c": {"c2"}, "c2": {"c"}}, ["c", "c2", "c"]),
@@ -134,3 +140,28 @@ def test_the_lab_is_the_packages_top_layer():
     importers = sorted(m for m, targets in graph.items()
                        if m.startswith("interferometer_gym") and m not in lab and targets & lab)
     assert not importers, f"modules above the lab layer importing it: {importers}"
+
+
+#: The modules of ``interferometer_gym.evaluation`` in import order (docs/design.md §2): each imports only those before
+#: it, none the package's ``__init__`` (which re-exports them all).
+EVALUATION_LAYERS = ("protocol", "metrics", "results", "compat", "rollouts", "evaluator")
+
+
+def test_the_evaluation_modules_import_only_those_before_them():
+    graph = import_graph()
+    package = "interferometer_gym.evaluation"
+    modules = [f"{package}.{name}" for name in EVALUATION_LAYERS]
+    assert {m for m in graph if m.startswith(package + ".")} == set(modules), "a new evaluation module needs a layer"
+    for i, module in enumerate(modules):
+        inside = {t for t in graph[module] if t == package or t.startswith(package + ".")}
+        assert inside <= set(modules[:i]), f"{module} imports {sorted(inside - set(modules[:i]))}, not before it"
+
+
+#: The most lines a module of :data:`PACKAGES` may have: a longer one holds more than one concern; split it.
+MAX_MODULE_LINES = 650
+
+
+def test_no_library_module_is_over_the_line_limit():
+    lengths = {module: len(path.read_text().splitlines()) for module, path in module_files().items()}
+    too_long = {module: n for module, n in sorted(lengths.items()) if n > MAX_MODULE_LINES}
+    assert not too_long, f"modules over {MAX_MODULE_LINES} lines (split them by concern): {too_long}"
