@@ -18,7 +18,7 @@ from baselines.agents import agent_class
 from baselines.catalog import agent_names, cli_name
 from baselines.registry import resolve_agent
 from baselines.sweep import AGENT_CONFIGS
-from interferometer_gym.analysis import benchmark, leaderboard
+from interferometer_gym.analysis import benchmark_workloads, leaderboard
 from interferometer_gym.lab import latency
 from interferometer_gym.loading import FileFormatError
 
@@ -93,7 +93,7 @@ def test_the_package_names_the_registered_agent_classes():
 def test_the_analyses_name_registered_agents():
     """The package's own agent lists (it cannot import baselines) spell registered agents."""
     registered = {cli_name(name) for name in agent_names()}
-    for names in (leaderboard.AGENTS, benchmark.QUICK_AGENTS, latency.AGENTS):
+    for names in (leaderboard.AGENTS, benchmark_workloads.QUICK_AGENTS, latency.AGENTS):
         assert {cli_name(name) for name in names} <= registered, names
 
 

@@ -211,7 +211,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
     ("interferometer_gym:FourArm-v0", {}, {"env_id": "interferometer_gym:MZ-v0"}, "env_id"),
 ])
 def test_evaluator_refuses_agent_trained_for_another_variant(env_id, env_kwargs, metadata, field):
-    with pytest.raises(ValueError, match=f"trained for a different env or variant.*{field}"):
+    with pytest.raises(ValueError, match=f"made for a different env or variant.*{field}"):
         evaluate(TrackingAgent(**metadata), env_id, {"n_particles": 16, **env_kwargs}, "core", **TINY)
 
 
@@ -221,7 +221,7 @@ def test_an_agent_of_one_env_version_is_evaluated_on_another():
     results = evaluate(TrackingAgent(env_id="FourArm-v0"), "FourArm-v1", {"n_particles": 16}, "core", **TINY)
     validate_results(results)
     assert results["env"] == "FourArm-v1"
-    with pytest.raises(ValueError, match="env_id: trained for 'MZ-v0', evaluated on 'FourArm-v1'"):
+    with pytest.raises(ValueError, match="env_id: made for 'MZ-v0', env has 'FourArm-v1'"):
         evaluate(TrackingAgent(env_id="MZ-v0"), "FourArm-v1", {"n_particles": 16}, "core", **TINY)
 
 
@@ -251,7 +251,7 @@ def test_the_evaluator_builds_the_env_in_the_modes_the_agent_acts_in():
         "wall_time_s": results["wall_time_s"]}
     default_modes = TrackingAgent(env_id="FourArm-v0", observation="raw", action="absolute")
     assert agent_env_kwargs(default_modes, "FourArm-v0", {}) == {}  # the env's defaults are not spelled out
-    with pytest.raises(ValueError, match="observation: trained for 'log', evaluated on 'raw'"):
+    with pytest.raises(ValueError, match="observation: made for 'log', env has 'raw'"):
         evaluate(agent, "FourArm-v0", {"n_particles": 16, "observation": "raw"}, "core", **TINY)
 
 

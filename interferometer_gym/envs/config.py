@@ -40,9 +40,8 @@ from .actions import ACTIONS
 from .engine import MAX_MEMORY_BYTES, MAX_PROBES, OBSERVATIONS, REWARDS, SIZE_CARD, TRUTH_MARGIN_CARD
 from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD
 
-__all__ = ["AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "EnvConfig", "agent_mismatches", "arguments_card",
-           "check_agent_fits",
-           "env_config_of_id", "env_kind", "setting", "signature"]
+__all__ = ["ACTING_MODES", "AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "EnvConfig", "agent_mismatches",
+           "arguments_card", "check_agent_fits", "env_config_of_id", "env_kind", "setting", "signature"]
 
 #: The roles of the env kwargs (see the module docstring).
 ROLES = ("variant", "acting", "episode")
@@ -302,6 +301,12 @@ def arguments_card(kind: str) -> str:
         lines.append(textwrap.fill(f"- ``{f.name}`` ({shown}): {f.metadata['doc']}", 116,
                                    subsequent_indent="  ", break_on_hyphens=False, break_long_words=False))
     return "\n".join(lines)
+
+
+#: The env kwargs of the modes an agent acts in (role ``"acting"``): an agent whose metadata records one of them
+#: reads (or emits) another layout than an env in a different mode, so it is refused there, and the evaluator runs
+#: its episodes in the modes it records. The ``reward`` is not among them: the evaluation reads the Qloss.
+ACTING_MODES = tuple(f.name for f in fields(EnvConfig) if f.metadata.get("role") == "acting")
 
 
 def check_agent_fits(metadata: dict[str, Any], env: dict[str, Any], what: str = "agent") -> list[str]:

@@ -3,20 +3,15 @@ agent's ``metadata`` records, and the check that an agent was made for the env i
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
 
-from ..families import FAMILY_SPECS, bare_env_id, unversioned_id
+from ..envs.config import ACTING_MODES, EnvConfig, check_agent_fits, env_kind
+from ..families import FAMILY_SPECS, bare_env_id
 from ..validation import check_mapping
 from .results import jsonable
-
-#: The env kwargs of the modes an agent acts in: an agent whose metadata records one of them reads (or
-#: emits) another layout than an env in a different mode, so the evaluator refuses it (:func:`check_agent_variant`).
-#: The ``reward`` mode is not among them: the evaluation reads the Qloss, never the reward.
-ACTING_MODES = ("observation", "action")
 
 
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -75,33 +70,20 @@ def agent_env_kwargs(agent: Any, env_id: str, env_kwargs: dict[str, Any] | None 
                 if metadata.get(mode) is not None and mode not in env_kwargs}
     if not recorded:
         return env_kwargs
-    defaults = inspect.signature(load_env_creator(gym.spec(bare_env_id(env_id)).entry_point)).parameters
-    return {**env_kwargs, **{mode: value for mode, value in recorded.items() if value != defaults[mode].default}}
+    defaults = EnvConfig.defaults(env_kind(env_id))
+    return {**env_kwargs, **{mode: value for mode, value in recorded.items() if value != defaults[mode]}}
 
 
 def check_agent_variant(agent: Any, env_id: str, variant: dict[str, Any]) -> None:
     """Raise ``ValueError`` when the agent's ``metadata`` names a different env id, update, device, phase range
-    or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes.
+    or acting mode (:data:`ACTING_MODES`) than ``variant`` (:func:`describe_variant`) describes: the one check of
+    an agent against an env, :func:`~interferometer_gym.envs.config.check_agent_fits`, on the keys that refuse.
 
-    Env ids compare without the ``"interferometer_gym:"`` prefix and without their version
-    (:func:`~.families.unversioned_id`: an agent of ``FourArm-v0`` acts on ``FourArm-v1``, whose spaces, physics
-    and kwargs are the same; only the filter's defaults differ). Keys missing from the metadata (or set to
-    None) are not checked: such an agent claims no training variant. A mode missing from ``variant``
-    (a description without modes) is not checked either.
+    Env ids compare without the ``"interferometer_gym:"`` prefix and without their version (an agent of
+    ``FourArm-v0`` acts on ``FourArm-v1``, whose spaces, physics and kwargs are the same; only the filter's
+    defaults differ). Keys missing from the metadata (or set to None) are not checked: such an agent claims no
+    training variant. A mode missing from ``variant`` (a description without modes) is not checked either.
     """
-    metadata = getattr(agent, "metadata", None) or {}
-    recorded = dict(metadata)
-    if isinstance(recorded.get("env_id"), str):  # another version of the same env is that env
-        same = unversioned_id(recorded["env_id"]) == unversioned_id(env_id)
-        recorded["env_id"] = bare_env_id(env_id if same else recorded["env_id"])
-    expected = {"env_id": bare_env_id(env_id), **{k: variant[k] for k in ("update", "device", "phase_range")},
-                **{k: variant[k] for k in ACTING_MODES if k in variant}}
-    mismatches = [
-        f"{key}: trained for {recorded[key]!r}, evaluated on {value!r}"
-        for key, value in expected.items()
-        if recorded.get(key) is not None and recorded[key] != value
-    ]
-    if mismatches:
-        raise ValueError("agent was trained for a different env or variant (" + "; ".join(mismatches) + "); "
-                         "evaluate it on the env it was made for (env kwargs update=, device=, phase_range=, "
-                         "observation=, action=)")
+    described = {"env_id": env_id, **{key: variant.get(key) for key in ("update", "device", "phase_range",
+                                                                        *ACTING_MODES)}}
+    check_agent_fits(getattr(agent, "metadata", None) or {}, described)
