@@ -25,6 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from baselines.catalog import agent_names, cli_name
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.analysis.leaderboard import build, make_results
@@ -35,6 +36,9 @@ from interferometer_gym.files import check_output
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
+    registered = [cli_name(name) for name in agent_names()]
+    parser.add_argument("--agents", nargs="+", default=registered, choices=registered, metavar="AGENT",
+                        help=f"the agents to evaluate (default: every registered agent, {', '.join(registered)})")
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
     replace = parser.add_mutually_exclusive_group()
     replace.add_argument("--overwrite", action="store_true",
@@ -53,7 +57,8 @@ def main(argv: list[str] | None = None) -> None:
         check_output(args.figure, args.overwrite_page, create_parent=True)
 
     written, unavailable, refused = make_results(resolve_agent, args.results, args.protocol, args.only,
-                                                 overwrite=args.overwrite, overwrite_stale=args.overwrite_stale)
+                                                 overwrite=args.overwrite, overwrite_stale=args.overwrite_stale,
+                                                 agents=args.agents)
     if refused:
         print("leaderboard page not rebuilt: results files were not replaced (below)")
     elif args.out is not None:

@@ -15,6 +15,7 @@ import os
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -284,10 +285,10 @@ class Refused(NamedTuple):
 
 
 def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,
-                 overwrite: bool = False, overwrite_stale: bool = False
+                 overwrite: bool = False, overwrite_stale: bool = False, agents: Sequence[str] = tuple(AGENTS)
                  ) -> tuple[list[Path], list[str], list[Refused]]:
-    """Evaluate every :data:`VARIANTS` x :data:`AGENTS` entry into ``results_dir``; return
-    ``(written, unavailable, refused)``.
+    """Evaluate every :data:`VARIANTS` x ``agents`` entry into ``results_dir`` (``scripts/make_results.py`` passes
+    the agents of the ``baselines`` registry); return ``(written, unavailable, refused)``.
 
     A missing file is evaluated and written. An existing file is never replaced unless asked: a current one
     (:func:`entry_status`) is kept; a stale, invalid or unreadable one is kept too and listed in ``refused``
@@ -303,7 +304,7 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
         raise FileNotFoundError(f"results folder {results_dir} does not exist")
     unavailable, written, refused = [], [], []
     for env_id, variant in VARIANTS:
-        for name in AGENTS:
+        for name in agents:
             out = default_results_path(env_id, variant, name, protocol, results_dir)
             if only and only not in out.name:
                 continue
