@@ -21,6 +21,7 @@ from interferometer_gym.envs.config import (
     agent_mismatches,
     env_config_of_id,
 )
+from interferometer_gym.envs.engine import REWARDS, Reward, rewards_card
 from interferometer_gym.families import ENV_VERSIONS, env_class_name
 
 #: One value per field that its check refuses, and the error type.
@@ -128,3 +129,20 @@ def test_a_user_model_config_keeps_its_model():
     env = gym.make("Interferometer-v1", model=model, low=0.0, high=np.pi).unwrapped
     assert env.config.model is model and env.config.kind == USER_MODEL
     assert env.config.to_dict()["env_kwargs"]["model"] == model.name
+
+
+def test_adding_a_reward(monkeypatch):
+    """docs/design.md §6.6: a reward is one entry of REWARDS; the check, the engine and the card read the table."""
+    def log_width(engine):  # log of the summed standard deviations
+        return np.log(np.sqrt(np.diagonal(engine.belief.covariance, axis1=1, axis2=2)).sum(axis=1))
+
+    monkeypatch.setitem(REWARDS, "log_width", Reward(log_width, "``M = log sum_i std_i``."))
+    env = gym.make("MZ-v1", reward="log_width", n_probes=4, n_particles=200)
+    env.reset(seed=1)
+    first = log_width(env.unwrapped.engine)[0]
+    total = sum(env.step(np.array([0.3], dtype=np.float32))[1] for _ in range(4))
+    assert total == pytest.approx(first - log_width(env.unwrapped.engine)[0], abs=1e-12)
+    assert '- ``"log_width"``: ``M = log sum_i std_i``.' in rewards_card(REWARDS)
+    with pytest.raises(ValueError, match="unknown reward 'log_width'"):
+        monkeypatch.delitem(REWARDS, "log_width")
+        gym.make("MZ-v1", reward="log_width")
