@@ -22,8 +22,7 @@ from .engine import INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size
 from .variants import VERSIONS_CARD, make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
-           "InterferometerVectorEnv", "masked_info", "vector_card",
-           "vector_section"]
+           "InterferometerVectorEnv", "masked_info", "vector_card", "vector_class", "vector_section", "versioned_class"]
 
 
 def user_family(model: InterferometerModel | None, low: Any, high: Any, control_low: Any, control_high: Any) -> Family:
@@ -70,6 +69,22 @@ def _copied(value: Any) -> Any:
     return value.copy() if isinstance(value, (np.ndarray, list)) else value
 
 
+#: The last sections of every env card (``{card_end}``), the same for every family.
+CARD_END = """## Episode End
+``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
+
+## Info
+{info}
+
+## Arguments
+Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
+``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
+
+{arguments}
+
+## Version History
+{versions}"""
+
 #: The config fields that :func:`~.variants.make_variant` takes (those of the env's kind).
 VARIANT_KWARGS = ("update", "device", "visibility", "n_particles", "particles", "resample", "update_options")
 
@@ -87,12 +102,14 @@ class _Spaces:
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
-        """Fill the shared sections of an env card: ``{rewards}`` becomes :data:`~.engine.REWARDS_CARD`,
-        ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{info}`` :data:`~.engine.INFO_CARD`, ``{versions}``
-        :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the env kwargs of the config
-        (:func:`~.config.arguments_card`); and give the class the config's signature (:func:`~.config.signature`)."""
+        """Fill the shared sections of an env card: ``{card_end}`` becomes :data:`CARD_END` (whose placeholders are
+        filled next), ``{rewards}`` :data:`~.engine.REWARDS_CARD`, ``{actions}`` :data:`~.actions.ACTIONS_CARD`,
+        ``{info}`` :data:`~.engine.INFO_CARD`, ``{versions}`` :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the
+        env kwargs of the config (:func:`~.config.arguments_card`); and give the class the config's signature
+        (:func:`~.config.signature`)."""
         super().__init_subclass__(**kwargs)
-        for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD),
+        for placeholder, section in (("{card_end}", CARD_END), ("{rewards}", REWARDS_CARD),
+                                     ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD),
                                      ("{versions}", VERSIONS_CARD), ("{arguments}", arguments_card(cls.env_kind()))):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
@@ -198,20 +215,7 @@ class InterferometerEnv(_Spaces, gym.Env):
     fixed by ``reset(options={"true_phase": phi})`` (shape ``(k,)``, a number refused as it is as an action). The
     belief starts from the uniform prior over the box.
 
-    ## Episode End
-    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
-
-    ## Info
-    {info}
-
-    ## Arguments
-    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
-    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
-
-    {arguments}
-
-    ## Version History
-    {versions}
+    {card_end}
     """
 
     def __init__(self, model: InterferometerModel | None = None, **kwargs: Any):
@@ -274,12 +278,6 @@ class InterferometerEnv(_Spaces, gym.Env):
 
             return render_belief(self.engine, 0)
         return None
-
-
-class InterferometerV1Env(InterferometerEnv):
-    __doc__ = InterferometerEnv.__doc__  # one card for every version: its version history says what changed
-
-    version = 1
 
 
 #: Autoreset modes of the native vector env, by their ``AutoresetMode`` value.
@@ -458,7 +456,22 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
         return None
 
 
-class InterferometerV1VectorEnv(InterferometerVectorEnv):
-    __doc__ = vector_card(InterferometerV1Env)
+def vector_class(single: type) -> type:
+    """The native vector class of the single-env class ``single`` of a shipped family (``FourArmVectorEnv``):
+    ``InterferometerVectorEnv`` with its family and its card (:func:`vector_card`)."""
+    name = single.__name__.removesuffix("Env") + "VectorEnv"
+    return type(name, (InterferometerVectorEnv,), {"family_name": single.family_name, "__doc__": vector_card(single),
+                                                   "__module__": single.__module__})
 
-    version = 1
+
+def versioned_class(cls: type, version: int) -> type:
+    """The class of env ``version`` of the v0 class ``cls`` (``FourArmEnv`` -> ``FourArmV1Env``): a subclass
+    that sets ``version`` and keeps the card, one for every version (its version history says what changed);
+    named by ``families.env_class_name``."""
+    suffix = "VectorEnv" if issubclass(cls, VectorEnv) else "Env"
+    name = f"{cls.__name__.removesuffix(suffix)}V{version}{suffix}"
+    return type(name, (cls,), {"version": version, "__doc__": cls.__doc__, "__module__": cls.__module__})
+
+
+InterferometerV1Env = versioned_class(InterferometerEnv, 1)
+InterferometerV1VectorEnv = versioned_class(InterferometerVectorEnv, 1)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .base import InterferometerEnv, InterferometerVectorEnv, vector_card
+from .base import InterferometerEnv, vector_class, versioned_class
 
 __all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv"]
 
@@ -64,38 +64,12 @@ class FourArmEnv(InterferometerEnv):
     fixed by ``reset(options={"true_phase": [phi1, phi2, phi3]})``. The belief starts from the uniform prior
     over the box.
 
-    ## Episode End
-    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
-
-    ## Info
-    {info}
-
-    ## Arguments
-    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
-    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
-
-    {arguments}
-
-    ## Version History
-    {versions}
+    {card_end}
     """
 
     family_name = "FourArm"
 
 
-class FourArmV1Env(FourArmEnv):
-    __doc__ = FourArmEnv.__doc__  # one card for every version: its version history says what changed
-
-    version = 1
-
-
-class FourArmVectorEnv(InterferometerVectorEnv):
-    __doc__ = vector_card(FourArmEnv)
-
-    family_name = "FourArm"
-
-
-class FourArmV1VectorEnv(FourArmVectorEnv):
-    __doc__ = vector_card(FourArmV1Env)
-
-    version = 1
+FourArmVectorEnv = vector_class(FourArmEnv)
+FourArmV1Env = versioned_class(FourArmEnv, 1)
+FourArmV1VectorEnv = versioned_class(FourArmVectorEnv, 1)

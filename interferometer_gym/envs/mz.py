@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .base import InterferometerEnv, InterferometerVectorEnv, vector_card
+from .base import InterferometerEnv, vector_class, versioned_class
 
 __all__ = ["MZEnv", "MZV1Env", "MZV1VectorEnv", "MZVectorEnv"]
 
@@ -59,38 +59,12 @@ class MZEnv(InterferometerEnv):
     action is; on ``[0, 2 pi)`` a truth of ``2 pi`` is refused). The belief starts from the uniform prior over the
     box.
 
-    ## Episode End
-    ``terminated`` after ``n_probes`` outcomes; ``truncated`` is always False.
-
-    ## Info
-    {info}
-
-    ## Arguments
-    Every kwarg is checked, never coerced (``True`` is not 1, ``"no"`` is not False): a wrong type raises
-    ``TypeError``, a wrong value ``ValueError``, each naming the kwarg.
-
-    {arguments}
-
-    ## Version History
-    {versions}
+    {card_end}
     """
 
     family_name = "MZ"
 
 
-class MZV1Env(MZEnv):
-    __doc__ = MZEnv.__doc__  # one card for every version: its version history says what changed
-
-    version = 1
-
-
-class MZVectorEnv(InterferometerVectorEnv):
-    __doc__ = vector_card(MZEnv)
-
-    family_name = "MZ"
-
-
-class MZV1VectorEnv(MZVectorEnv):
-    __doc__ = vector_card(MZV1Env)
-
-    version = 1
+MZVectorEnv = vector_class(MZEnv)
+MZV1Env = versioned_class(MZEnv, 1)
+MZV1VectorEnv = versioned_class(MZVectorEnv, 1)
