@@ -116,7 +116,9 @@ def cli_name(name: str) -> str:
 
 # -- the shipped agents (docs/agents.md): one declaration each (docs/design.md §8.1) ----------------------------
 register_agent(AgentEntry("random", "baselines.agents:RandomAgent",
-                          build=lambda cls, env, seed: cls(env.action_space, seed)))  # needs only the action space
+                          # the action space of one env (a vector env's single one)
+                          build=lambda cls, env, seed: cls(getattr(env, "single_action_space", env.action_space),
+                                                           seed)))
 register_agent(AgentEntry("zero", "baselines.agents:ZeroAgent", build=lambda cls, env, seed: cls(env)))  # no seed
 register_agent(AgentEntry("fisher_greedy", "baselines.greedy:FisherGreedyAgent"))
 register_agent(AgentEntry("bayes_risk", "baselines.bayes_design:BayesRiskAgent"))

@@ -91,11 +91,18 @@ class EnvVersion:
 
     #: The resampler ``resample=None`` picks for particles drawn from the prior (``interferometer_gym.beliefs``).
     resample: str
+    #: The particles ``particles=None`` picks for the calibration-grid table updates (``update="learned"``,
+    #: ``"frequency"``): ``"calibration"``, the grid's points (fixed), or ``"random"``, a cloud that moves.
+    table_particles: str
 
 
-#: The env versions by number. v0: the paper's reproduction, frozen bit for bit (multinomial Liu-West);
-#: v1: the robust filter (soft systematic Liu-West, docs/design.md §5.2).
-ENV_VERSIONS: dict[int, EnvVersion] = {0: EnvVersion(resample="liu_west"), 1: EnvVersion(resample="soft_liu_west")}
+#: The env versions by number. v0: the paper's reproduction, frozen bit for bit (multinomial Liu-West; the table
+#: updates on the calibration grid's points); v1: the robust filter (soft systematic Liu-West, docs/design.md
+#: §5.2), which the table updates' cloud uses too: it moves, reading the table between grid points.
+ENV_VERSIONS: dict[int, EnvVersion] = {
+    0: EnvVersion(resample="liu_west", table_particles="calibration"),
+    1: EnvVersion(resample="soft_liu_west", table_particles="random"),
+}
 
 
 def versioned_id(name: str, version: int) -> str:

@@ -18,10 +18,12 @@ from .families import ENV_VERSIONS, Family
 from .likelihoods import LikelihoodProxy
 from .validation import check_choice, check_int
 
-__all__ = ["PARTICLES", "Variant", "default_resample", "grid_points_per_axis", "particle_layout"]
+__all__ = ["CALIBRATION", "PARTICLES", "Variant", "default_resample", "grid_points_per_axis", "particle_layout"]
 
 #: The particle layouts ``particles=`` takes: drawn from the prior at reset, or a fixed grid of cell centres.
 PARTICLES = ("grid", "random")
+#: The ``particles`` value of the table updates' own layout: the calibration grid's points (``learned.builders``).
+CALIBRATION = "calibration"
 
 
 @dataclass
@@ -62,10 +64,11 @@ def grid_points_per_axis(n_particles: int, k: int) -> int:
     return per_axis
 
 
-def default_resample(particles: str, version: int) -> str | bool:
+def default_resample(particles: str | None, version: int) -> str | bool:
     """What ``resample=None`` means at env ``version`` (:data:`~.families.ENV_VERSIONS`): that version's resampler
-    for particles drawn from the prior (``particles="random"``), no resampling (False) for a fixed grid."""
-    particles = "random" if particles is None else check_choice("particles", particles, PARTICLES)
+    for particles drawn from the prior (``particles="random"``), no resampling (False) for fixed particles (a
+    ``"grid"``, or the ``"calibration"`` grid of the table updates)."""
+    particles = "random" if particles is None else check_choice("particles", particles, (*PARTICLES, CALIBRATION))
     return ENV_VERSIONS[version].resample if particles == "random" else False
 
 

@@ -229,7 +229,8 @@ def test_a_refused_step_changes_nothing_in_any_autoreset_mode():
     ({"update": "learned", "n_particles": -5}, ValueError, "n_particles"),
     ({"update": "learned", "particles": "bogus"}, ValueError, "particles 'bogus'"),
     ({"update": "learned", "n_particles": 500}, ValueError, "n_particles=500"),
-    ({"update": "learned", "particles": "grid"}, ValueError, "particles='grid'"),
+    ({"update": "learned", "particles": "calibration", "resample": True}, ValueError, "resample=True"),
+    ({"update": "likelihood", "particles": "calibration"}, ValueError, "particles 'calibration'"),
     ({"update": "frequency", "resample": True}, ValueError, "resample=True"),
     ({"update": "frequency", "resample": False}, ValueError, "resample=False"),
     ({"update_options": "abc"}, TypeError, "update_options must be a mapping"),
@@ -272,13 +273,20 @@ def test_kwargs_a_variant_uses_are_still_taken():
     (FOURARM, {"update": "learned"}), (FOURARM, {"update": "frequency"}),
     ("MZ-v0", {"update": "learned", "phase_range": "half"}),
 ])
-def test_particles_random_with_the_calibration_grid_is_refused_not_ignored(env_id, kwargs):
-    """``particles="random"`` (the layout's old default value) used to be ignored silently by the updates whose
-    particles are the calibration grid; leaving it out still works."""
-    with pytest.raises(ValueError, match=r"does not use the env kwarg\(s\) particles='random'"):
-        gym.make(env_id, n_probes=5, particles="random", **kwargs)
-    assert gym.make(env_id, n_probes=5, **kwargs).unwrapped.variant.fixed_particles is not None
-    assert gym.make(FOURARM, n_probes=5, particles="random").unwrapped.variant.resample  # where it is used
+def test_the_table_updates_particles_are_the_calibration_grid_or_a_cloud(env_id, kwargs):
+    """``particles="random"`` (once ignored silently by the table updates) now moves their cloud: it is taken,
+    resampled, and reads the table between grid points; the version's default stays the calibration grid on v0
+    (the paper) and is the cloud on v1."""
+    calibration = gym.make(env_id, n_probes=5, **kwargs).unwrapped.variant
+    assert calibration.fixed_particles is not None and calibration.resample is None
+    assert calibration.info["particles"] == "calibration" and calibration.info["interpolation"] == "nearest"
+    cloud = gym.make(env_id, n_probes=5, particles="random", n_particles=300, **kwargs).unwrapped.variant
+    assert cloud.fixed_particles is None and cloud.n_particles == 300 and cloud.resample == "liu_west"
+    assert cloud.info["interpolation"] == "linear"
+    v1 = gym.make(env_id.replace("-v0", "-v1"), n_probes=5, **kwargs).unwrapped.variant
+    assert v1.fixed_particles is None and v1.resample == "soft_liu_west" and v1.info["particles"] == "random"
+    with pytest.raises(ValueError, match=r"does not use the env kwarg\(s\) n_particles=300"):
+        gym.make(env_id, n_probes=5, particles="calibration", n_particles=300, **kwargs)
 
 
 def test_the_envs_defaults_are_make_variants_defaults():

@@ -36,6 +36,7 @@ from ..families import (
     versioned_id,
 )
 from ..validation import check_array, check_choice, check_float, check_int, check_mapping, check_positive_int
+from ..variant import CALIBRATION, PARTICLES
 from .actions import ACTIONS
 from .engine import MAX_MEMORY_BYTES, MAX_PROBES, OBSERVATIONS, REWARDS, SIZE_CARD, TRUTH_MARGIN_CARD
 from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD
@@ -156,10 +157,12 @@ class EnvConfig:
                                 partial(check_float, low=0.0, high=1.0), only=MZ_ONLY)
     n_particles: int = setting(1000, "variant", "particles of the filter (at least 2; a cube for ``particles="
                                "\"grid\"`` on more than one phase).", partial(check_int, low=2))
-    particles: str | None = setting(None, "variant", "``\"random\"`` (None: where the update draws particles), "
-                                    "drawn from the prior; or ``\"grid\"``: a fixed grid of cell centres; refused "
-                                    "by the updates whose particles are the calibration grid.",
-                                    partial(_check_optional_choice, valid=("random", "grid")))
+    particles: str | None = setting(None, "variant", "``\"random\"``, drawn from the prior; ``\"grid\"``, a fixed "
+                                    "grid of cell centres; or, for ``update=\"learned\"`` and ``\"frequency\"``, "
+                                    "``\"calibration\"``, the calibration grid's points in the box, fixed. None: the "
+                                    "update's own, ``\"random\"``, but for those two the version's (``\"calibration"
+                                    "\"`` on v0, the paper; ``\"random\"`` on v1).",
+                                    partial(_check_optional_choice, valid=(*PARTICLES, CALIBRATION)))
     resample: bool | str | None = setting(None, "variant", "", _check_resample, card=RESAMPLE_CARD)
     update_options: dict[str, Any] | None = setting(None, "variant", "extra options of the update variant.",
                                                     check_mapping)

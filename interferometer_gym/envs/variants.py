@@ -20,7 +20,7 @@ from ..families import ENV_VERSIONS, FAMILIES, FAMILY_SPECS, Family, family_spec
 from ..learned import builders as _learned
 from ..likelihoods import ModelLikelihood
 from ..validation import check_choice, check_float, check_mapping
-from ..variant import Variant, default_resample, particle_layout
+from ..variant import CALIBRATION, Variant, default_resample, particle_layout
 
 #: The ``update`` and ``device`` kwargs of the preset env cards (``{update}`` in a card, filled by
 #: ``envs.base``): the update variants and named devices are this module's tables.
@@ -31,8 +31,11 @@ UPDATE_CARD = """- ``update`` (``"likelihood"``): how the belief is updated. ``"
   smooth network ``P(d | theta)`` trained on the grid, read from its table on a fine grid when the
   calibration grid is periodic (``update_options={"evaluation": "network"}``: the network itself);
   ``"device"``: the device's own likelihood (an oracle for simulated devices). ``learned`` and
-  ``frequency`` use the calibration grid points in the box as fixed particles (passing a particle kwarg
-  is an error). Defaults come from the calibration data and networks shipped in the package; see
+  ``frequency`` read their table at each particle: on ``-v0`` the particles are the calibration grid's
+  points in the box, fixed (``particles="calibration"``, the paper; a particle kwarg that does not apply is
+  an error), on ``-v1`` a cloud of ``n_particles`` random particles that moves and is resampled, reading the
+  table between grid points (``particles="random"``, ``update_options={"interpolation": "linear"}`` by
+  default). Defaults come from the calibration data and networks shipped in the package; see
   ``interferometer_gym.learned.builders``.
 - ``device`` (``"ideal"``): where outcomes come from: ``"ideal"``, ``"imperfect"`` (the published
   simulated chip, ``interferometer_gym.devices.make_chip(CHIP_SEED)``), a ``Device`` object, or a
@@ -177,12 +180,12 @@ def make_variant(
     model; ``phase_range`` must then be None) or the name of a shipped family, taken at ``phase_range``
     (None: its default range). The particle kwargs and ``visibility`` go to the update builder and the
     named device builder that take them (:func:`env_kwargs_taken`); one that neither takes must keep its
-    default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"``, whose
-    particles are the calibration grid): a kwarg is refused, never ignored. ``particles`` defaults to None (the
-    update's own layout: ``"random"`` where the update draws particles), so that ``particles="random"`` given
-    to an update with fixed particles is refused too. ``version`` is the env version
-    (:data:`~interferometer_gym.families.ENV_VERSIONS`, not an env kwarg: the id's): ``resample=None`` becomes
-    its default (:func:`~interferometer_gym.variant.default_resample`).
+    default here, else ``ValueError`` names it (e.g. ``n_particles`` for ``update="learned"`` on the calibration
+    grid's points): a kwarg is refused, never ignored. ``particles`` defaults to None (the update's own layout:
+    ``"random"`` where the update draws particles; for the table updates, ``learned.builders.TABLE_UPDATES``,
+    the version's ``table_particles``: ``"calibration"``, the grid's points, on v0, ``"random"`` on v1).
+    ``version`` is the env version (:data:`~interferometer_gym.families.ENV_VERSIONS`, not an env kwarg: the
+    id's): ``resample=None`` becomes its default (:func:`~interferometer_gym.variant.default_resample`).
     """
     if isinstance(version, bool) or version not in ENV_VERSIONS:
         raise ValueError(f"unknown env version {version!r}; valid: {sorted(ENV_VERSIONS)}")
@@ -197,6 +200,11 @@ def make_variant(
     taken = set(env_kwargs_taken(builder))
     if isinstance(device, str) and device in DEVICE_BUILDERS:
         taken |= set(env_kwargs_taken(DEVICE_BUILDERS[device]))
+    if update in _learned.TABLE_UPDATES:
+        if particles is None:
+            env_kwargs["particles"] = particles = ENV_VERSIONS[version].table_particles
+        if particles == CALIBRATION:  # the grid's points: fixed, no resampling
+            taken -= {"n_particles", "resample"}
     defaults = inspect.signature(make_variant).parameters
     unused = {name: value for name, value in sorted(env_kwargs.items())
               if name not in taken and not _is_default(value, defaults[name].default)}
@@ -206,7 +214,7 @@ def make_variant(
                          f"{sorted(env_kwargs)} it uses only {sorted(taken)}; leave the others unset")
     env_kwargs["visibility"] = check_float("visibility", visibility, 0.0, 1.0)
     if resample is None and "resample" in taken:
-        env_kwargs["resample"] = default_resample(particles, version)
+        env_kwargs["resample"] = default_resample(env_kwargs["particles"], version)
     device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
     variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})
     variant.device_name = device_name

@@ -6,14 +6,16 @@
 - ``update="device"``: the device's own likelihood (:class:`~interferometer_gym.devices.DeviceLikelihood`),
   an oracle reference for simulated devices (on ``device="ideal"`` it equals ``update="likelihood"``).
 
-**Particles.** ``learned`` and ``frequency`` use fixed particles, the calibration grid points inside
-the estimation box (:func:`~interferometer_gym.learned.table.grid_points_in_box`: FourArm
-``(N_phi / 2)^3 = 1000``, MZ ``[0, pi]`` grid 100, MZ ``[0, 2 pi)`` grid 200), with no resampling (the
-tables are defined on the grid); they take none of the env kwargs ``particles``, ``n_particles`` and
-``resample``, and passing one is an error (the builders' keyword-only parameters are the env kwargs
-they take, see :func:`~interferometer_gym.envs.variants.make_variant`). ``surrogate`` and ``device``
-take the particle kwargs as ``update="likelihood"`` does (default: 1000 random particles with Liu-West
-resampling).
+**Particles.** ``learned`` and ``frequency`` read a table over the calibration grid at each particle.
+``particles="calibration"`` (the default on ``-v0``, the paper): the particles are the grid points inside
+the estimation box (:func:`~interferometer_gym.learned.table.grid_points_in_box`: FourArm ``(N_phi / 2)^3 =
+1000``, MZ ``[0, pi]`` grid 100, MZ ``[0, 2 pi)`` grid 200), fixed, with no resampling; ``n_particles`` and
+``resample`` do not apply and passing one is an error. ``particles="random"`` (the default on ``-v1``) or
+``"grid"``: particles as for ``update="likelihood"`` (1000 drawn from the prior, resampled by the version's
+resampler), which read the table between grid points (``interpolation`` ``"linear"`` by default). Why v1
+moves the cloud: a fixed grid cannot hold a posterior narrower than its spacing, and the cloud that moves
+lets the robust resampler serve the learned updates too (docs/design.md §4). ``surrogate`` and ``device``
+take the particle kwargs as ``update="likelihood"`` does.
 
 **Where the data come from** (first that applies):
 
@@ -36,8 +38,9 @@ resampling).
 and interpolated, :class:`~interferometer_gym.learned.surrogate_table.TabulatedSurrogate`; the default for
 a surrogate trained on a periodic grid) or ``"network"`` (the network at every particle; the default
 otherwise, e.g. MZ on ``[0, pi]``).
-Other options: ``interpolation`` (``"nearest"``, the paper, or ``"linear"``) for ``learned`` and
-``frequency``; ``smoothing`` (additive alpha, default 0 = raw) for ``frequency``.
+Other options: ``interpolation`` (``"nearest"``, the paper's and the default on the calibration grid's
+points, or ``"linear"``, the default elsewhere) for ``learned`` and ``frequency``; ``smoothing`` (additive
+alpha, default 0 = raw) for ``frequency``.
 Loading is cached per process (:func:`functools.lru_cache`), so constructing envs stays cheap.
 """
 
@@ -56,7 +59,7 @@ from ..calibration import CalibrationData, GridSpec, RecordedDevice
 from ..devices import Device, DeviceLikelihood
 from ..families import Family, family_spec
 from ..validation import check_choice, check_non_negative_int
-from ..variant import Variant, particle_layout
+from ..variant import CALIBRATION, Variant, particle_layout
 from .frequency import frequency_likelihood
 from .nn_posterior import NNPosterior
 from .surrogate import SurrogateLikelihood
@@ -282,35 +285,54 @@ def _surrogate_source(family: Family, device: Device, options: dict[str, Any]) -
     return partial(_surrogate_fisher, family, device, data_options)
 
 
-# -- builders -------------------------------------------------------------------------------------
-def build_learned_update(family: Family, device: Device, options: dict[str, Any]) -> Variant:
-    """``update="learned"``: the paper's NN posterior (see the module docstring for the options).
+#: The updates that read a table over the calibration grid; ``particles=None`` is the env version's
+#: ``table_particles`` for them (``families.ENV_VERSIONS``).
+TABLE_UPDATES = ("learned", "frequency")
 
-    Takes no particle kwargs: its particles are the calibration grid, without resampling.
-    """
-    options = _options("learned", options, ("posterior", "data", "interpolation", "seed"))
-    source, posterior = _network(family, device, options, "posterior", NNPosterior, load_shipped_posterior, "nn")
-    interpolation = options.get("interpolation", "nearest")
-    fixed = _grid_particles(family, posterior.grid)
-    info = {"source": source, "interpolation": interpolation, "posterior": repr(posterior)}
-    return Variant(family, "learned", "", device, posterior.proxy(interpolation), len(fixed), fixed, None, info,
+
+# -- builders -------------------------------------------------------------------------------------
+def _table_variant(update: str, family: Family, device: Device, options: dict[str, Any], table_proxy: Any,
+                   grid: GridSpec, info: dict[str, Any], *, particles: str, n_particles: int,
+                   resample: bool | str) -> Variant:
+    """A table update's variant: on the calibration grid's points (``particles="calibration"``, fixed, no
+    resampling: the paper), or on particles laid out as for ``update="likelihood"`` (``"random"``: a cloud that
+    moves, resampled; ``"grid"``), which read the table between its points; ``particles`` is resolved by
+    :func:`~interferometer_gym.envs.variants.make_variant` (None: the env version's ``table_particles``).
+    ``table_proxy(interpolation)`` builds the proxy; the default interpolation is ``"nearest"`` on the
+    calibration grid (the paper) and ``"linear"`` elsewhere (a particle between grid points reads the table
+    there)."""
+    on_calibration = particles == CALIBRATION
+    interpolation = options.get("interpolation", "nearest" if on_calibration else "linear")
+    info = {**info, "particles": particles, "interpolation": interpolation}
+    if on_calibration:  # make_variant has refused n_particles and resample (they do not apply)
+        fixed = _grid_particles(family, grid)
+        n_particles, resampler = len(fixed), None
+    else:
+        n_particles, fixed, resampler = particle_layout(family, particles, n_particles, resample)
+    return Variant(family, update, "", device, table_proxy(interpolation), n_particles, fixed, resampler, info,
                    fisher_source=_surrogate_source(family, device, options))
 
 
-def build_frequency_update(family: Family, device: Device, options: dict[str, Any]) -> Variant:
-    """``update="frequency"``: the calibration frequencies, raw or smoothed (``smoothing`` alpha).
+def build_learned_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+                         n_particles: int, resample: bool | str) -> Variant:
+    """``update="learned"``: the paper's NN posterior (see the module docstring for the options and particles)."""
+    options = _options("learned", options, ("posterior", "data", "interpolation", "seed"))
+    source, posterior = _network(family, device, options, "posterior", NNPosterior, load_shipped_posterior, "nn")
+    return _table_variant("learned", family, device, options, posterior.proxy, posterior.grid,
+                          {"source": source, "posterior": repr(posterior)}, particles=particles,
+                          n_particles=n_particles, resample=resample)
 
-    Takes no particle kwargs: its particles are the calibration grid, without resampling.
-    """
+
+def build_frequency_update(family: Family, device: Device, options: dict[str, Any], *, particles: str,
+                           n_particles: int, resample: bool | str) -> Variant:
+    """``update="frequency"``: the calibration frequencies, raw or smoothed (``smoothing`` alpha)."""
     options = _options("frequency", options, ("data", "interpolation", "smoothing"))
     source, data, shipped = _data_source(family, device, options)
     data = load_shipped_data(shipped.name) if shipped else data
-    interpolation, smoothing = options.get("interpolation", "nearest"), options.get("smoothing", 0.0)
-    proxy = frequency_likelihood(data, smoothing, interpolation)
-    fixed = _grid_particles(family, data.grid)
-    info = {"source": source, "interpolation": interpolation, "smoothing": float(smoothing), "data": repr(data)}
-    return Variant(family, "frequency", "", device, proxy, len(fixed), fixed, None, info,
-                   fisher_source=_surrogate_source(family, device, options))
+    smoothing = options.get("smoothing", 0.0)
+    return _table_variant("frequency", family, device, options, partial(frequency_likelihood, data, smoothing),
+                          data.grid, {"source": source, "smoothing": float(smoothing), "data": repr(data)},
+                          particles=particles, n_particles=n_particles, resample=resample)
 
 
 def build_surrogate_update(family: Family, device: Device, options: dict[str, Any], *, particles: str | None,
