@@ -33,7 +33,7 @@ QUICK_SIZES = {"n_truths": 4, "repetitions": 2, "n_probes": 10}
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--agent", default="cem", help="agent name or path (as scripts/evaluate.py takes it)")
-    parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
     parser.add_argument("--runs", type=POSITIVE_INT, default=3)
     parser.add_argument("--num-workers", type=POSITIVE_INT, default=2)

@@ -41,7 +41,8 @@ from interferometer_gym.analysis.cli import (
     variant_kwargs,
 )
 from interferometer_gym.distributed import BACKENDS
-from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS, evaluate, save_results
+from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS, draw_truths, evaluate, save_results
+from interferometer_gym.families import family_of_env
 from interferometer_gym.files import check_output
 
 
@@ -56,7 +57,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="SB3 algorithm of a .zip agent (default: detected from the model's data)")
     parser.add_argument("--sampled", action="store_true",
                         help="outside agents (.zip, module:callable): sampled actions (predict(deterministic=False))")
-    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default="likelihood", help="update variant (likelihood, learned, frequency, ...)")
     parser.add_argument("--device", default="ideal", help="device name (ideal, imperfect, ...)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"],
@@ -66,7 +67,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--agent-seed", type=NON_NEGATIVE_INT, default=0, help="seed of a simple agent's own generator")
     parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
                         help=f"first evaluation seed (>= {EVALUATION_SEED})")
-    parser.add_argument("--n-truths", type=POSITIVE_INT, default=None, help="use only the first truths (quick check)")
+    parser.add_argument("--n-truths", type=POSITIVE_INT, default=None,
+                        help="use only the first truths (quick check); with --own-truths, how many (default 100)")
+    parser.add_argument("--own-truths", type=NON_NEGATIVE_INT, default=None, metavar="SEED",
+                        help="a truth set of your own choosing instead of the shipped one: truths uniform in the "
+                             "core box (0.3 rad inside) drawn from this generator seed")
     parser.add_argument("--repetitions", type=POSITIVE_INT, default=None, help="fewer repetitions (quick check)")
     parser.add_argument("--n-probes", type=POSITIVE_INT, default=None, help="fewer probes (quick check)")
     parser.add_argument("--batch-size", type=POSITIVE_INT, default=500, help="episodes stepped together")
@@ -90,9 +95,14 @@ def main(argv: list[str] | None = None) -> None:
     n_probes = args.n_probes or PROTOCOLS[args.protocol]["n_probes"]
     agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed, sb3_class=args.sb3_class,
                           n_probes=n_probes, deterministic=not args.sampled)
+    truths = None
+    if args.own_truths is not None:
+        family = family_of_env(args.env).at(variant.get("phase_range"))
+        truths = draw_truths(family, args.n_truths or PROTOCOLS[args.protocol]["n_truths"], args.own_truths)
     results = evaluate(
         agent, args.env, {**variant, **extra}, args.protocol, agent_name=name, seed=args.seed,
-        n_truths=args.n_truths, repetitions=args.repetitions, n_probes=args.n_probes,
+        n_truths=args.n_truths, repetitions=args.repetitions, n_probes=args.n_probes, truths=truths,
+        truths_seed=args.own_truths,
         batch_size=args.batch_size, progress=not args.no_progress, backend=args.backend, num_workers=args.num_workers,
     )
     save_results(results, out, overwrite=args.overwrite)

@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent", default="cem",
                         help="agent name (random, zero, fisher-greedy, bayes-risk, info-gain, cem, ppo) or path")
-    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default="likelihood", help="update variant of the env")
     parser.add_argument("--device", default="ideal", help="device (must be 'ideal': the model is needed)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"], help="MZ-v0 only")

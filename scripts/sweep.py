@@ -50,7 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--search", default="grid", choices=list(SEARCHES))
     parser.add_argument("--num-samples", type=POSITIVE_INT, default=8, help="random search: configs drawn")
     parser.add_argument("--sample-seed", type=NON_NEGATIVE_INT, default=0, help="random search: generator of the draws")
-    parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default="likelihood")
     parser.add_argument("--device", default="ideal")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")

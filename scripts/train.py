@@ -130,7 +130,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     defaults = Args(agent="cem", out=Path("runs/run"))
     parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
-    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")

@@ -32,6 +32,7 @@ def evaluate(
     batch_size: int = 500,
     progress: bool = False,
     truths: np.ndarray | None = None,
+    truths_seed: int | None = None,
     backend: str = "local",
     num_workers: int | None = None,
 ) -> dict[str, Any]:
@@ -44,6 +45,8 @@ def evaluate(
     ``backend="ray"`` with ``num_workers`` runs the episodes on Ray (same results; see :func:`rollout_info`).
     ``truths`` (shape ``(n, k)``) replaces the shipped truth set, e.g. for ``Interferometer-v0`` with a
     user model (see :func:`draw_truths`); the metrics need the model's bound (``quantum_fisher_information``).
+    ``truths_seed`` is the seed they were drawn from, recorded as ``seeds.truths`` (truths passed without it
+    record None; the shipped set records :data:`TRUTHS_SEED`).
     """
     check_policy(agent)  # before building the env
     check_backend(backend, num_workers)
@@ -65,7 +68,11 @@ def evaluate(
         raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "
                          f"the metrics against; implement it, or use rollout_qloss for the raw Qloss")
     check_agent_variant(agent, env_id, variant)
-    if truths is None:
+    shipped_truths = truths is None
+    if shipped_truths:
+        if truths_seed is not None:
+            raise ValueError("truths_seed records the seed of truths passed with truths=; the shipped set's is "
+                             f"TRUTHS_SEED = {TRUTHS_SEED}")
         truths = protocol_truths(env_id, protocol, variant["phase_range"])
     truths = truths[: sizes["n_truths"]]
 
@@ -84,7 +91,7 @@ def evaluate(
         "variant": {k: variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
         "protocol": protocol,
-        "seeds": {"truths": TRUTHS_SEED, "evaluation": int(seed)},
+        "seeds": {"truths": TRUTHS_SEED if shipped_truths else truths_seed, "evaluation": int(seed)},
         **sizes,
         "bound": variant["bound"],
         "outlier_factor": OUTLIER_FACTOR,

@@ -94,7 +94,7 @@ RESULTS_SCHEMA: dict[str, Any] = {
             "type": "object",
             "required": ["truths", "evaluation"],
             "additionalProperties": False,
-            "properties": {"truths": {"type": "integer"},
+            "properties": {"truths": {"type": ["integer", "null"]},
                            "evaluation": {"type": "integer", "minimum": EVALUATION_SEED}},
         },
         "n_truths": _POSITIVE_INT,
