@@ -201,7 +201,8 @@ reaching the session to the next control phases leaving it, per probe, median an
 simulated imperfect chip, a first session of 10 probes untimed). *In process*: `LabSession.record(outcome)`
 then `next_controls()`. *Socket*: one `record` request to the server over loopback TCP (JSON lines; its
 reply carries the next controls), server and client in one process on the same two cores. The likelihood
-update uses 1000 particles; the learned one the shipped NN posterior (its 1000 grid points). The paper's
+update uses 1000 particles; the learned one the shipped NN posterior, read by v1's cloud of 1000 particles
+that moves (linear interpolation between the calibration grid's points). The paper's
 approach is meant to choose each control online, between probes: these numbers are what that choice
 costs here; compare them with the time one probe takes on your device.
 
