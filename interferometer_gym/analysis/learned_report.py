@@ -32,12 +32,17 @@ __all__ = ["FOURARM_VARIANTS", "MZ_VARIANTS", "learned_report", "page_paths"]
 AGENT_SEED, EPISODE_SEED = 7, 500_000
 
 #: (label, env kwargs) per device; the first entry of each device is the reference likelihood.
+#: The table updates as ``-v1`` runs them (``families.ENV_VERSIONS``), on this page's ``-v0`` ids: 1000 particles
+#: drawn from the prior, read by linear interpolation, soft systematic Liu-West resampling.
+V1_CLOUD = {"update": "learned", "particles": "random", "resample": "soft_liu_west"}
+
 FOURARM_VARIANTS = {
     "ideal": [
         ("likelihood (true = ideal model)", {"update": "likelihood"}),
         ("likelihood, fixed 1000-point grid", {"update": "likelihood", "particles": "grid"}),
         ("NN posterior (nearest, paper)", {"update": "learned"}),
         ("NN posterior (linear)", {"update": "learned", "update_options": {"interpolation": "linear"}}),
+        ("NN posterior, moving cloud (v1's default)", V1_CLOUD),
         ("frequencies, raw (paper's approx)", {"update": "frequency"}),
         ("frequencies, smoothed (alpha = 1)", {"update": "frequency", "update_options": {"smoothing": 1.0}}),
         ("surrogate", {"update": "surrogate"}),
@@ -47,6 +52,7 @@ FOURARM_VARIANTS = {
         ("ideal-model likelihood (mismatched)", {"update": "likelihood"}),
         ("NN posterior (nearest, paper)", {"update": "learned"}),
         ("NN posterior (linear)", {"update": "learned", "update_options": {"interpolation": "linear"}}),
+        ("NN posterior, moving cloud (v1's default)", V1_CLOUD),
         ("frequencies, raw (paper's approx)", {"update": "frequency"}),
         ("frequencies, smoothed (alpha = 1)", {"update": "frequency", "update_options": {"smoothing": 1.0}}),
         ("surrogate", {"update": "surrogate"}),
@@ -227,8 +233,10 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
         f"x {reps} repetitions (the protocol's 30 repetitions are cut to {reps} to keep the run to a few minutes on a "
         f"shared 2-core CPU), {n_probes} probes, episode seeds from {EPISODE_SEED}. The learned updates use the "
         "data and networks shipped in the package (`scripts/make_package_data.py`): the NN posterior and the "
-        "frequencies on fixed particles, the calibration grid points in the box (FourArm 1000), the surrogate and "
-        "the likelihoods on 1000 random particles with Liu-West resampling."),
+        "frequencies on fixed particles, the calibration grid points in the box (FourArm 1000: the ``-v0`` default, "
+        "the paper), the surrogate and the likelihoods on 1000 random particles with Liu-West resampling; the row "
+        "*moving cloud (v1's default)* is the NN posterior as the ``-v1`` ids run it, on 1000 random particles "
+        "that read the table by linear interpolation, with soft systematic Liu-West resampling."),
         "",
         ("Metrics: the paper's (mean over truths of the median over repetitions) and the strict mean over all "
         "runs, both divided by the bound (2.5/N FourArm, 1/N MZ); outliers: runs with Qloss > 10 x bound."),
