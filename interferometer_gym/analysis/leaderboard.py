@@ -218,6 +218,11 @@ VARIANTS = [
     ("FourArm-v0", {"update": "likelihood", "device": "imperfect"}),  # the ideal model, mismatched to the chip
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}),
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "half"}),
+    # v1, the ids to benchmark on: the robust filter, and the learned updates on a moving cloud
+    ("FourArm-v1", {"update": "likelihood", "device": "ideal"}),
+    ("FourArm-v1", {"update": "learned", "device": "ideal"}),
+    ("FourArm-v1", {"update": "learned", "device": "imperfect"}),
+    ("MZ-v1", {"update": "likelihood", "device": "ideal", "phase_range": "full"}),
 ]
 #: Agent names, resolved by the agent factory (simple baselines and shipped trained agents).
 AGENTS = ["random", "zero", "fisher-greedy", "bayes-risk", "info-gain", "cem", "ppo"]
