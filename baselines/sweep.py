@@ -29,6 +29,7 @@ from interferometer_gym.evaluation import (
     CORE_MARGIN,
     EVALUATION_SEED,
     SUMMARY_PROBES,
+    draw_truths,
     jsonable,
     rollout_qloss,
     summarise_curves,
@@ -37,7 +38,7 @@ from interferometer_gym.families import family_spec
 from interferometer_gym.files import AtomicFile, atomic_files, check_output, write_text
 
 from .agents import Agent, variant_kwargs
-from .cem import CEMConfig, check_training_seed, train_cem, training_truths
+from .cem import CEMConfig, check_training_seed, train_cem
 from .ppo import PPOConfig, train_ppo
 
 __all__ = [
@@ -238,7 +239,7 @@ def validate_agent(agent: Agent, protocol: ValidationProtocol) -> dict[str, Any]
     """The agent's curves on the validation episodes, on the variant it was trained for (a JSON-ready dict)."""
     meta = agent.metadata
     family = family_spec(meta["family"]).at(meta["phase_range"])
-    truths = training_truths(family, np.random.default_rng(protocol.truth_seed), protocol.n_truths, CORE_MARGIN)
+    truths = draw_truths(family, protocol.n_truths, seed=protocol.truth_seed, margin=CORE_MARGIN)
     n_probes = int(meta["n_probes"])
     qloss = rollout_qloss(agent, meta["env_id"], variant_kwargs(meta), truths, protocol.repetitions, protocol.seed,
                           n_probes=n_probes)

@@ -259,10 +259,7 @@ def draw_truths(family: Family, n_truths: int, seed: int, margin: float = CORE_M
     The truths of any env (``env.unwrapped.variant.family``), a user model's included.
     """
     n_truths = check_positive_int("n_truths", n_truths)
-    margin = check_float("margin", margin, low=0.0)
-    low, high = family.low + margin, family.high - margin
-    if not np.all(low < high):
-        raise ValueError(f"margin {margin} leaves no room in the box [{family.low}, {family.high}]")
+    low, high = family.truth_box(margin, "margin")
     return low + (high - low) * np.random.default_rng(check_seed("seed", seed)).random((n_truths, family.n_phases))
 
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, check_model_probabilities
-from .validation import check_array, check_int, check_labels
+from .validation import check_array, check_float, check_int, check_labels
 
 __all__ = [
     "CORE_MARGIN",
@@ -185,6 +185,16 @@ class Family:
     def ideal_model(self, visibility: float = 1.0) -> InterferometerModel:
         """The family's model; ``visibility`` != 1 is passed on to factories that take it (the MZ)."""
         return self.model_factory() if visibility == 1.0 else self.model_factory(visibility=visibility)
+
+    def truth_box(self, margin: float, name: str = "truth_margin") -> tuple[np.ndarray, np.ndarray]:
+        """The box shrunk by ``margin`` on every side, ``(low, high)``: where truths drawn inside a margin lie
+        (the envs' ``truth_margin=``, ``interferometer_gym.evaluation.draw_truths``); ``ValueError`` naming
+        ``name`` for a negative margin or one that leaves no room."""
+        margin = check_float(name, margin, low=0.0)
+        low, high = self.low + margin, self.high - margin
+        if not np.all(low < high):
+            raise ValueError(f"{name} {margin} leaves no room in the box [{self.low}, {self.high}]")
+        return low, high
 
     @cached_property
     def bound(self) -> float:

@@ -29,7 +29,6 @@ import numpy as np
 import interferometer_gym  # noqa: F401 (registers the ids)
 from baselines import Agent, load_agent, make_agent
 from baselines.agents import env_metadata, variant_kwargs
-from baselines.cem import training_truths
 from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
 from interferometer_gym.evaluation import (
     CORE_MARGIN,
@@ -90,8 +89,8 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
         if meta["env_id"] != args.env or args.phase_range not in (None, meta["phase_range"]):
             parser.error(f"{path} was made for {meta['env_id']} (phase range {meta['phase_range']!r})")
         family = family_spec(meta["family"]).at(meta["phase_range"])
-        sets = {"validation": (training_truths(family, np.random.default_rng(args.truth_seed), args.truths,
-                                               CORE_MARGIN), args.repetitions, args.seed)}
+        sets = {"validation": (draw_truths(family, args.truths, seed=args.truth_seed, margin=CORE_MARGIN),
+                               args.repetitions, args.seed)}
         if args.report_core:
             sets["core"] = (protocol_truths(args.env, "core", meta["phase_range"]),
                             PROTOCOLS["core"]["repetitions"], EVALUATION_SEED)

@@ -1,6 +1,7 @@
 """The ``reward=``, ``observation=`` and ``truth_margin=`` env kwargs: both env checkers, what each reward
-telescopes to, the ``"log"`` observation's layout and bounds (also under adversarial actions and collapsed
-posteriors), where the truths are drawn, clear errors for bad names, and env cards that list every mode.
+telescopes to, the ``"log"`` and ``"log_clock"`` observations' layout and bounds (also under adversarial actions
+and collapsed posteriors), where the truths are drawn, clear errors for bad names, and env cards that list every
+mode.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from interferometer_gym.envs import FourArmEnv, InterferometerEnv, MZEnv
-from interferometer_gym.envs.engine import LOG_FLOOR, OBSERVATIONS, REWARDS, TRUTH_REWARDS
+from interferometer_gym.envs.engine import CLOCK_PERIODS, LOG_FLOOR, OBSERVATIONS, REWARDS, TRUTH_REWARDS
 from interferometer_gym.physics import MachZehnder
 
 #: One configuration per registered id (the user model's box is not symmetric, so widths differ per phase).
@@ -99,9 +100,10 @@ def test_truth_rewards_read_the_truth_and_the_others_do_not():
         assert (measure(engine) != first).all() == (reward in TRUTH_REWARDS), reward
 
 
+@pytest.mark.parametrize("observation", ["log", "log_clock"])
 @pytest.mark.parametrize("case", IDS, ids=ID_NAMES)
-def test_log_observation_layout_matches_the_belief(case):
-    env = make(case, observation="log", n_probes=SHORT)
+def test_log_observation_layout_matches_the_belief(case, observation):
+    env = make(case, observation=observation, n_probes=SHORT)
     belief = env.unwrapped.engine.belief
     family = env.unwrapped.variant.family
     k = family.n_phases
@@ -110,14 +112,18 @@ def test_log_observation_layout_matches_the_belief(case):
     rng = np.random.default_rng(5)
     for step in range(1, SHORT + 1):
         obs, _, _, _, _ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
-        assert obs.dtype == np.float32 and obs.shape == (k + 1 + k * (k + 1) // 2,)
+        clock = 2 * len(CLOCK_PERIODS) if observation == "log_clock" else 0
+        assert obs.dtype == np.float32 and obs.shape == (k + 1 + k * (k + 1) // 2 + clock,)
         assert env.observation_space.contains(obs)
         cov = belief.covariance[0]
         std = np.sqrt(np.diag(cov))
         np.testing.assert_allclose(obs[:k], belief.mean[0], rtol=1e-6, atol=1e-6)
         assert obs[k] == np.float32(step / SHORT)
         np.testing.assert_allclose(obs[k + 1:2 * k + 1], np.log(std), rtol=1e-6)
-        np.testing.assert_allclose(obs[2 * k + 1:], cov[i, j] / (std[i] * std[j]), atol=1e-6)
+        np.testing.assert_allclose(obs[2 * k + 1:obs.size - clock], cov[i, j] / (std[i] * std[j]), atol=1e-6)
+        if clock:  # cos, then sin, of 2 pi m / P for the probe index m = probes used
+            angle = 2 * np.pi * step / np.array(CLOCK_PERIODS)
+            np.testing.assert_allclose(obs[-clock:], np.concatenate([np.cos(angle), np.sin(angle)]), atol=1e-7)
 
 
 def test_log_observation_space_bounds_are_the_documented_ones():
@@ -127,6 +133,10 @@ def test_log_observation_space_bounds_are_the_documented_ones():
     four = gym.make("FourArm-v0", observation="log").observation_space
     np.testing.assert_array_equal(four.low[7:], -1.0)
     np.testing.assert_array_equal(four.high[7:], 1.0)
+    clock = gym.make("FourArm-v0", observation="log_clock").observation_space  # "log", then the clock in [-1, 1]
+    np.testing.assert_array_equal(clock.low[:10], four.low)
+    np.testing.assert_array_equal(clock.high[:10], four.high)
+    assert clock.shape == (16,) and (clock.low[10:] == -1.0).all() and (clock.high[10:] == 1.0).all()
 
 
 def test_a_collapsed_posterior_sits_at_the_floor_inside_the_space():
@@ -165,8 +175,8 @@ def test_log_observation_stays_inside_its_space_under_adversarial_actions(action
 @pytest.mark.parametrize(("kwarg", "value", "listed"), [
     ("reward", "log_cov", "'log_posterior_mse', 'log_qloss', 'log_trace', 'trace'"),
     ("reward", None, "'log_posterior_mse', 'log_qloss', 'log_trace', 'trace'"),
-    ("observation", "normalized", "'log', 'raw'"),
-    ("observation", 3, "'log', 'raw'"),
+    ("observation", "normalized", "'log', 'log_clock', 'raw'"),
+    ("observation", 3, "'log', 'log_clock', 'raw'"),
 ])
 def test_bad_mode_lists_the_valid_ones(cls, kwarg, value, listed):
     with pytest.raises(ValueError, match=f"unknown {kwarg} {value!r}; valid: \\[{listed}"):

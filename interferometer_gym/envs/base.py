@@ -18,6 +18,7 @@ from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
 from .engine import (
+    CLOCK_CARD,
     INFO_CARD,
     MAX_MEMORY_BYTES,
     REWARDS_CARD,
@@ -102,12 +103,12 @@ class _Spaces:
         ``{actions}`` :data:`~.actions.ACTIONS_CARD`, ``{truth_margin}`` :data:`~.engine.TRUTH_MARGIN_CARD`,
         ``{update}`` :data:`~.variants.UPDATE_CARD`, ``{resample}`` :data:`~.variants.RESAMPLE_CARD`, ``{info}``
         :data:`~.engine.INFO_CARD`, ``{versions}`` :data:`~.variants.VERSIONS_CARD`, ``{size}``
-        :data:`~.engine.SIZE_CARD`."""
+        :data:`~.engine.SIZE_CARD`, ``{clock}`` :data:`~.engine.CLOCK_CARD`."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{rewards}", REWARDS_CARD), ("{actions}", ACTIONS_CARD),
                                      ("{truth_margin}", TRUTH_MARGIN_CARD), ("{update}", UPDATE_CARD),
                                      ("{resample}", RESAMPLE_CARD), ("{info}", INFO_CARD),
-                                     ("{versions}", VERSIONS_CARD), ("{size}", SIZE_CARD)):
+                                     ("{versions}", VERSIONS_CARD), ("{size}", SIZE_CARD), ("{clock}", CLOCK_CARD)):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
 
@@ -169,8 +170,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``docs/own-interferometer.md`` for a worked example.
 
     ## Observation Space
-    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in both layouts, picked by ``observation=``; ``width_i`` is
-    ``high_i - low_i``. ``"raw"`` (default):
+    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in the ``"raw"`` and ``"log"`` layouts (6 more in ``"log_clock"``),
+    picked by ``observation=``; ``width_i`` is ``high_i - low_i``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -191,6 +192,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``
@@ -229,8 +232,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
+    - ``observation`` (``"raw"``): ``"raw"``, ``"log"`` or ``"log_clock"`` (see Observation Space; ``"log"``
+      or ``"log_clock"`` is recommended for training).
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
     - ``update`` (``"likelihood"``): the model's own likelihood (compiled kernels for the shipped models,

@@ -15,21 +15,35 @@ import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
 from ..families import Family
-from ..validation import check_array, check_choice, check_float, check_int, check_positive_int
+from ..validation import check_array, check_choice, check_int, check_positive_int
 from ..variant import Variant
 from .actions import ACTIONS, relative_controls_of_belief
 
-__all__ = ["INFO_CARD", "LOG_FLOOR", "MAX_MEMORY_BYTES", "MAX_PROBES", "OBSERVATIONS", "REWARDS", "REWARDS_CARD",
-           "SIZE_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS", "EstimationEngine", "check_engine_size", "engine_bytes",
-           "observation_bounds", "runs_outside_code", "truth_box"]
+__all__ = ["CLOCK_CARD", "CLOCK_PERIODS", "INFO_CARD", "LOG_FLOOR", "MAX_MEMORY_BYTES", "MAX_PROBES", "OBSERVATIONS",
+           "REWARDS", "REWARDS_CARD", "SIZE_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS", "EstimationEngine",
+           "check_engine_size", "engine_bytes", "observation_bounds", "runs_outside_code"]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
 #: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
 LOG_FLOOR = 1e-6
 
 #: Observation layouts: ``raw`` = ``[estimate (k), probes used / n_probes, covariance upper triangle]``;
-#: ``log`` = ``[estimate (k), probes used / n_probes, log std (k), correlations (upper triangle, i < j)]``.
-OBSERVATIONS = ("log", "raw")
+#: ``log`` = ``[estimate (k), probes used / n_probes, log std (k), correlations (upper triangle, i < j)]``;
+#: ``log_clock`` = ``log`` and a clock of the probe index (see :data:`CLOCK_CARD`).
+OBSERVATIONS = ("log", "log_clock", "raw")
+
+#: Periods (in probes) of the ``log_clock`` observation's clock.
+CLOCK_PERIODS = (2, 4, 8)
+_CLOCK_PERIODS = np.array(CLOCK_PERIODS, dtype=np.float64)
+_NO_CLOCK = np.zeros(0)
+
+#: The ``log_clock`` observation, as every env card's ``## Observation Space`` section says it (the cards'
+#: ``{clock}``).
+CLOCK_CARD = """``"log_clock"``: the ``"log"`` layout followed by a clock of the probe index ``m`` (the probes used),
+``cos(2 pi m / P)`` for ``P = 2, 4, 8`` and then ``sin(2 pi m / P)`` for the same periods (6 entries in
+``[-1, 1]``, ``CLOCK_PERIODS`` in ``interferometer_gym.envs.engine``). A policy of the belief alone is
+deterministic in it: while the estimate is steady it repeats one control, and probes at one setting cannot
+resolve an ambiguous posterior; the clock lets a policy cycle through settings."""
 
 
 def _trace(engine: EstimationEngine) -> np.ndarray:
@@ -170,11 +184,13 @@ def _absolute_controls(actions, control_low, half_range, controls):  # pragma: n
 
 
 @numba.njit(cache=True)
-def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor, obs, floored_std):  # pragma: no cover
+def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor, clock_periods, obs,
+                        floored_std):  # pragma: no cover
     """The float64 observation of every row (see :data:`OBSERVATIONS`) but the log layout's logs:
     ``[mean, probes_used / n_probes, Cov[i, j] for i <= j]``, or ``[mean, probes_used / n_probes, (logs),
-    Corr[i, j] for i < j]`` (a correlation with a phase of std 0 is 0) and ``floored_std[b, i] =
-    max(std_i, std_floor_i)``, whose logs the caller writes in the gap."""
+    Corr[i, j] for i < j, clock]`` (a correlation with a phase of std 0 is 0; the clock's ``cos`` and then
+    ``sin`` of ``2 pi probes_used / P`` for the periods ``clock_periods``, none for the ``log`` layout) and
+    ``floored_std[b, i] = max(std_i, std_floor_i)``, whose logs the caller writes in the gap."""
     k = mean.shape[1]
     for b in range(mean.shape[0]):
         for i in range(k):
@@ -196,6 +212,10 @@ def _observation_values(mean, probes_used, n_probes, cov, log_layout, std_floor,
                 scale = np.sqrt(cov[b, i, i]) * np.sqrt(cov[b, j, j])
                 obs[b, col] = cov[b, i, j] / scale if scale > 0 else 0.0
                 col += 1
+        n = clock_periods.size
+        for p in range(n):
+            angle = 2 * np.pi * probes_used[b] / clock_periods[p]
+            obs[b, col + p], obs[b, col + n + p] = np.cos(angle), np.sin(angle)
 
 
 @numba.njit(cache=True)
@@ -280,23 +300,13 @@ def box_text(low: np.ndarray, high: np.ndarray, high_excluded: bool = False) -> 
     return " x ".join(f"[{lo:.6g}, {hi:.6g}{close}" for lo, hi in zip(low, high, strict=True))
 
 
-def truth_box(variant: Variant, truth_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """The box ``(low, high)`` that truths drawn at reset come from: the estimation box shrunk by ``truth_margin``
-    on every side (see :data:`TRUTH_MARGIN_CARD`); ``ValueError`` for a negative margin or one that leaves no room."""
-    margin = check_float("truth_margin", truth_margin, low=0.0)
-    fam = variant.family
-    low, high = fam.low + margin, fam.high - margin
-    if not np.all(low < high):
-        raise ValueError(f"truth_margin {margin} leaves no room in the box [{fam.low}, {fam.high}]")
-    return low, high
-
-
 def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.ndarray, np.ndarray]:
     """Bounds of an observation in the layout ``observation`` (see :data:`OBSERVATIONS`).
 
     The posterior lives in the box, so each variance is at most ``width_i^2 / 4`` (a standard deviation
     at most ``width_i / 2``) and each covariance at most ``width_i width_j / 4`` in magnitude; ``log``
-    floors each standard deviation at ``LOG_FLOOR * width_i``; correlations lie in ``[-1, 1]``.
+    floors each standard deviation at ``LOG_FLOOR * width_i``; correlations (and ``log_clock``'s clock) lie in
+    ``[-1, 1]``.
     """
     check_choice("observation", observation, OBSERVATIONS)
     fam = variant.family
@@ -306,10 +316,10 @@ def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.n
         iu = np.triu_indices(k)
         cov_max = (np.outer(width, width) / 4.0)[iu]
         scale_low, scale_high = np.where(iu[0] == iu[1], 0.0, -cov_max), cov_max
-    else:
-        n_corr = k * (k - 1) // 2
-        scale_low = np.concatenate([np.log(LOG_FLOOR * width), np.full(n_corr, -1.0)])
-        scale_high = np.concatenate([np.log(width / 2.0), np.ones(n_corr)])
+    else:  # correlations and the clock lie in [-1, 1]
+        n_unit = k * (k - 1) // 2 + (2 * len(CLOCK_PERIODS) if observation == "log_clock" else 0)
+        scale_low = np.concatenate([np.log(LOG_FLOOR * width), np.full(n_unit, -1.0)])
+        scale_high = np.concatenate([np.log(width / 2.0), np.ones(n_unit)])
     low = np.concatenate([fam.low, [0.0], scale_low])
     high = np.concatenate([fam.high, [1.0], scale_high])
     return low.astype(np.float32), high.astype(np.float32)
@@ -319,7 +329,7 @@ class EstimationEngine:
     """``B`` estimation episodes stepped together: device, particle filter, reward, observations.
 
     ``reward`` names one of :data:`REWARDS`, ``observation`` one of :data:`OBSERVATIONS`, ``action`` one of
-    :data:`~.actions.ACTIONS`; truths drawn at reset lie ``truth_margin`` inside the box (:func:`truth_box`).
+    :data:`~.actions.ACTIONS`; truths drawn at reset lie ``truth_margin`` inside the box (``Family.truth_box``).
     Its size is checked against ``max_memory_bytes`` before anything is allocated (:func:`check_engine_size`).
     """
 
@@ -328,7 +338,7 @@ class EstimationEngine:
                  max_memory_bytes: int = MAX_MEMORY_BYTES):
         n_probes = check_int("n_probes", n_probes, low=1, high=MAX_PROBES)
         check_engine_size(n_envs, variant.n_particles, variant.family, max_memory_bytes)  # before allocating
-        self._truth_low, self._truth_high = truth_box(variant, truth_margin)
+        self._truth_low, self._truth_high = variant.family.truth_box(truth_margin)
         self.truth_margin = float(truth_margin)
         check_choice("reward", reward, REWARDS)
         check_choice("action", action, ACTIONS)
@@ -420,7 +430,7 @@ class EstimationEngine:
         self, rows: Sequence[int], rngs: Sequence[np.random.Generator], true_phases: Sequence[Any | None]
     ) -> None:
         """Start new episodes in ``rows``; row ``b`` draws with ``rngs[b]``; a ``None`` truth is drawn uniformly from
-        the box less ``truth_margin`` (:func:`truth_box`; the whole box, the prior, by default).
+        the box less ``truth_margin`` (``Family.truth_box``; the whole box, the prior, by default).
 
         Truths that are not None must have been checked (:meth:`check_true_phases`).
         """
@@ -512,9 +522,10 @@ class EstimationEngine:
     # -- outputs ----------------------------------------------------------------------------------
     def observations(self) -> np.ndarray:
         """The observation of every row in the layout ``self.observation`` (:data:`OBSERVATIONS`), float32."""
-        k, obs, log_layout = self.n_phases, self._obs, self.observation == "log"
+        k, obs, log_layout = self.n_phases, self._obs, self.observation != "raw"
+        clock_periods = _CLOCK_PERIODS if self.observation == "log_clock" else _NO_CLOCK
         _observation_values(self.belief.mean, self.probes_used, self.n_probes, self.belief.covariance, log_layout,
-                            self._std_floor, obs, self._floored_std)
+                            self._std_floor, clock_periods, obs, self._floored_std)
         if log_layout:  # NumPy's log (its own SIMD code, not the C library's), as always
             np.log(self._floored_std, out=obs[:, k + 1:2 * k + 1])
         # float32 rounding (and, for correlations, float64 rounding) may step a hair over a bound that

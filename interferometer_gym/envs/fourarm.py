@@ -28,7 +28,8 @@ class FourArmEnv(InterferometerEnv):
     twin ``-phi - 2c``, so a policy that holds ``theta`` close to a fixed point keeps a nearby twin).
 
     ## Observation Space
-    ``Box(float32, (10,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
+    ``Box(float32, (10,))`` in the ``"raw"`` and ``"log"`` layouts, ``(16,)`` in ``"log_clock"``, picked by
+    ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -53,6 +54,8 @@ class FourArmEnv(InterferometerEnv):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,
@@ -83,8 +86,8 @@ class FourArmEnv(InterferometerEnv):
     {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
+    - ``observation`` (``"raw"``): ``"raw"``, ``"log"`` or ``"log_clock"`` (see Observation Space; ``"log"``
+      or ``"log_clock"`` is recommended for training).
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
     {update}

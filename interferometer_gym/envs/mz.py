@@ -24,7 +24,8 @@ class MZEnv(InterferometerEnv):
     from ``2 pi - phi``; on ``[0, pi]`` ``c = 0`` is enough. The bound is the shot-noise limit ``1/N``.
 
     ## Observation Space
-    ``Box(float32, (3,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
+    ``Box(float32, (3,))`` in the ``"raw"`` and ``"log"`` layouts, ``(9,)`` in ``"log_clock"``, picked by
+    ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -46,6 +47,8 @@ class MZEnv(InterferometerEnv):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``
@@ -79,8 +82,8 @@ class MZEnv(InterferometerEnv):
     {truth_margin}
     - ``reward`` (``"trace"``): ``"trace"``, ``"log_trace"``, ``"log_qloss"`` or ``"log_posterior_mse"``
       (see Rewards; ``"log_trace"`` is recommended for training).
-    - ``observation`` (``"raw"``): ``"raw"`` or ``"log"`` (see Observation Space; ``"log"`` is recommended
-      for training).
+    - ``observation`` (``"raw"``): ``"raw"``, ``"log"`` or ``"log_clock"`` (see Observation Space; ``"log"``
+      or ``"log_clock"`` is recommended for training).
     - ``action`` (``"absolute"``): ``"absolute"`` or ``"relative"`` (see Action Space; ``"relative"`` is
       recommended for training).
     - ``phase_range`` (``"full"``): ``"full"`` = ``[0, 2 pi)`` (one period: ``2 pi`` is the phase 0 and lies
