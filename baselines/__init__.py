@@ -6,7 +6,7 @@ All agents share one interface (:class:`baselines.agents.Agent`): SB3-style ``pr
 
 ``import baselines`` imports no submodule: each public name is imported on first access (PEP 562), so
 the package costs nothing until it is used, and torch and stable-baselines3 load only with the PPO
-agent or the SB3 adapter (:func:`load_agent` imports the PPO module when it reads a saved PPO agent).
+agent (:func:`load_agent` imports the PPO module when it reads a saved PPO agent).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ if TYPE_CHECKING:  # imported lazily below; named here for type checkers and IDE
     from .greedy import FisherGreedyAgent
     from .ppo import PPOAgent, PPOConfig, train_ppo
     from .registry import list_pretrained, load_agent, make_agent
-    from .sb3_vec import SB3VecEnv, make_sb3_vec_env
 
 __version__ = "0.1.0"
 
@@ -43,8 +42,6 @@ LAZY_ATTRIBUTES = {
     "list_pretrained": ".registry",
     "load_agent": ".registry",
     "make_agent": ".registry",
-    "SB3VecEnv": ".sb3_vec",
-    "make_sb3_vec_env": ".sb3_vec",
 }
 #: Modules whose agent classes register in ``AGENT_CLASSES`` when imported (PPO registers on demand).
 _AGENT_MODULES = (".registry", ".cem")
@@ -60,12 +57,10 @@ __all__ = [
     "PPOAgent",
     "PPOConfig",
     "RandomAgent",
-    "SB3VecEnv",
     "ZeroAgent",
     "list_pretrained",
     "load_agent",
     "make_agent",
-    "make_sb3_vec_env",
     "train_cem",
     "train_ppo",
 ]

@@ -35,6 +35,7 @@ __all__ = [
     "RandomAgent",
     "ZeroAgent",
     "agent_class",
+    "check_public_inputs",
     "check_variant",
     "controls_from_actions",
     "env_metadata",
@@ -64,6 +65,22 @@ VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
 #: another observation or action mode (``interferometer_gym.evaluation.ACTING_MODES``); another reward mode
 #: (the one it was trained with) is warned about (``baselines.registry.mismatch_warning``).
 MODE_KEYS = (*ACTING_MODES, "reward")
+
+
+#: Network inputs and action maps of the policy networks before they acted on the env's own modes alone:
+#: metadata key -> the one value that meant "the env's observation / action as it is" (older saved agents
+#: record it; any other value names a retired private input).
+RETIRED_INPUTS = {"features": "raw", "action_map": "absolute"}
+
+
+def check_public_inputs(metadata: dict[str, Any]) -> None:
+    """``ValueError`` for an agent saved by an earlier version whose network read retired private inputs
+    (:data:`RETIRED_INPUTS`) instead of the env's ``observation=`` and ``action=`` modes."""
+    retired = {key: metadata[key] for key, public in RETIRED_INPUTS.items() if metadata.get(key, public) != public}
+    if retired:
+        raise ValueError(f"this agent was trained on retired private inputs {retired}; the policy networks now act "
+                         f"on the env's own modes: retrain it with env kwargs (e.g. observation='log_clock', "
+                         f"action='relative')")
 
 
 def native_env(env: Any) -> Any:

@@ -22,8 +22,8 @@ candidate that splits the twins scores better than one that keeps them.
 1. ``c = -estimate + s std`` for the offsets ``s`` in ``0, +a_1, -a_1, +a_2, -a_2, ...`` (``offsets``,
    in posterior standard deviations per phase), the sign of every ``a`` flipped on odd probes. The
    probe at ``theta = phi + c`` near zero carries the most Fisher information; an offset of the order
-   of the posterior width moves the estimate and the twins (see
-   :func:`baselines.features.relative_actions`). Both signs are candidates; the flip makes ties (a
+   of the posterior width moves the estimate and the twins (the env's ``action="relative"``,
+   :func:`interferometer_gym.envs.actions.relative_controls`). Both signs are candidates; the flip makes ties (a
    symmetric posterior) go to alternating signs, which moves the twins every probe.
 2. ``n_candidates`` controls uniform in the control range, drawn afresh for every probe from the
    agent's seeded generator (they keep a search that the structured ones would miss).

@@ -1,8 +1,6 @@
-"""PPO from stable-baselines3, on the native vector env through the project's adapter
-(:class:`~baselines.sb3_vec.SB3VecEnv`, the earlier shipped agent's recipe) or on the public interface
-alone with env kwargs: SB3's ``make_vec_env`` over ``gymnasium.make`` (``PPOConfig.vec_env =
-"make_vec_env"``) or ``gymnasium.make_vec`` through the public bridge
-:class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (``"make_vec"``).
+"""PPO from stable-baselines3 on the public interface alone, with env kwargs: ``gymnasium.make_vec``
+through the public bridge :class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (``PPOConfig.vec_env =
+"make_vec"``, the default) or SB3's ``make_vec_env`` over ``gymnasium.make`` (``"make_vec_env"``).
 
 ``gamma = 1``: the undiscounted return telescopes to ``Tr Cov_0 - Tr Cov_N``, the quantity the
 episode should minimise at its end. The trained SB3 policy is kept inside a :class:`PPOAgent`,
@@ -30,26 +28,22 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecMonitor
 
-from interferometer_gym.families import EVALUATION_SEED, FAMILIES
+from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
 from interferometer_gym.validation import check_bool, check_choice, check_float, check_positive_int
 
-from .agents import Agent, env_metadata, observation_dim, restore_rng, rng_state_array
-from .cem import check_training_seed, check_truth_margin
-from .features import FEATURES, check_action_map, dense_into, env_actions, policy_features
-from .sb3_vec import REWARDS, make_sb3_vec_env
+from .agents import Agent, check_public_inputs, env_metadata, observation_dim, restore_rng, rng_state_array
+from .cem import check_training_seed, dense_into
 
 __all__ = ["VEC_ENVS", "GaussianNetwork", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
 
-#: How PPO sees the env: ``adapter`` = the native vector env through :class:`~baselines.sb3_vec.SB3VecEnv`
-#: (which applies ``features``, ``action_map``, ``truth_margin`` and ``reward``); ``make_vec_env`` = SB3's
-#: ``make_vec_env(lambda: gymnasium.make(env_id, **env_kwargs))``, the env kwargs alone (``reward=``,
-#: ``observation=``, ``action=``), as any user of the registered envs trains; ``make_vec`` = the native
-#: vector env as a user makes it, ``gymnasium.make_vec(env_id, num_envs, vectorization_mode=
-#: "vector_entry_point", autoreset_mode="SameStep", **env_kwargs)``, through the public
-#: :class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (the same kwargs alone, one batched
-#: filter call per step: several times faster than ``make_vec_env``).
-VEC_ENVS = ("adapter", "make_vec", "make_vec_env")
+#: How PPO sees the env, through env kwargs alone (``reward=``, ``observation=``, ``action=``, ``truth_margin=``),
+#: as any user of the registered envs trains: ``make_vec`` = the native vector env as a user makes it,
+#: ``gymnasium.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point", autoreset_mode="SameStep",
+#: **env_kwargs)``, through the public :class:`~interferometer_gym.integrations.sb3.GymnasiumVecEnv` (one
+#: batched filter call per step); ``make_vec_env`` = SB3's ``make_vec_env(lambda: gymnasium.make(env_id,
+#: **env_kwargs))`` (several times slower).
+VEC_ENVS = ("make_vec", "make_vec_env")
 
 
 class PPOAgent(Agent):
@@ -70,23 +64,17 @@ class PPOAgent(Agent):
         self.policy = policy.to("cpu")
         self.policy.set_training_mode(False)
         self.network = GaussianNetwork(policy)
-        obs_dim = int(metadata["obs_dim"])  # the env's; the policy's input may hold extra features
+        check_public_inputs(metadata)
         stochastic = check_bool("stochastic", metadata.get("stochastic", True) if stochastic is None else stochastic)
-        meta = {"net_arch": list(metadata.get("net_arch", [])), "features": metadata.get("features", "raw"),
-                **metadata, "stochastic": stochastic}
-        super().__init__(obs_dim, policy.action_space.shape[0], meta)
-        self.features = self.metadata["features"]
-        self.action_map = self.metadata.get("action_map", "absolute")
-        self.family = FAMILIES[(self.metadata["family"], self.metadata["phase_range"])]
+        meta = {"net_arch": list(metadata.get("net_arch", [])), **metadata, "stochastic": stochastic}
+        super().__init__(int(metadata["obs_dim"]), policy.action_space.shape[0], meta)
         self.stochastic = stochastic
         self.rng = np.random.default_rng(self.metadata.get("seed"))
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        features = policy_features(obs, self.action_dim, self.features, self.metadata.get("n_probes"))
         noise = None if deterministic and not self.stochastic else \
-            self.rng.standard_normal((features.shape[0], self.action_dim))
-        outputs = self.network.actions(features, noise)
-        return env_actions(obs, outputs, self.action_map, self.family, self.metadata.get("n_probes"))
+            self.rng.standard_normal((obs.shape[0], self.action_dim))
+        return self.network.actions(obs, noise)
 
     def arrays(self) -> dict[str, np.ndarray]:
         state = {f"policy.{k}": v.detach().cpu().numpy() for k, v in self.policy.state_dict().items()}
@@ -204,15 +192,11 @@ class PPOConfig:
     gae_lambda: float = 0.95
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
-    features: str = "raw"  # policy input, see baselines.features
-    action_map: str = "absolute"  # "absolute" or "relative" (offsets from -estimate), see baselines.features
-    reward: str = "env"  # what the learner is paid: "env" or "log_cov", see baselines.sb3_vec
-    truth_margin: float = 0.0  # training truths this far inside the box (0: the prior), see baselines.cem
     log_std_init: float = 0.0  # SB3's initial log standard deviation of the Gaussian policy
     use_sde: bool = False  # generalised state-dependent exploration, noise drawn once per rollout (see below)
     total_timesteps: int = 200_000
     torch_threads: int = 1  # the networks are tiny: extra threads only contend with the env's kernels
-    vec_env: str = "adapter"  # see VEC_ENVS
+    vec_env: str = "make_vec"  # see VEC_ENVS
 
     def validate(self) -> None:
         """``TypeError``/``ValueError`` naming the first bad field."""
@@ -228,10 +212,7 @@ class PPOConfig:
             raise TypeError(f"net_arch must be a non-empty list of layer widths, got {self.net_arch!r}")
         for width in self.net_arch:
             check_positive_int("net_arch layer width", width)
-        check_choice("features", self.features, FEATURES)
-        check_action_map(self.action_map)
-        check_choice("reward", self.reward, REWARDS)
-        check_truth_margin(self.truth_margin)
+        check_choice("vec_env", self.vec_env, VEC_ENVS)
 
 
 class QlossCallback(BaseCallback):
@@ -291,32 +272,19 @@ def train_ppo(
     """
     config = config or PPOConfig()
     config.validate()
-    if config.vec_env not in VEC_ENVS:
-        raise ValueError(f"unknown vec_env {config.vec_env!r}; valid: {list(VEC_ENVS)}")
     seed = check_training_seed(seed)
     if seed + config.num_envs > EVALUATION_SEED:
         raise ValueError(f"seed + num_envs must stay below {EVALUATION_SEED} (the evaluation seeds), "
                          f"got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
     torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
-    if config.vec_env == "adapter":
-        vec_env = make_sb3_vec_env(env_id, config.num_envs, config.features, config.action_map, config.truth_margin,
-                                   config.reward, **env_kwargs)
-        native, monitored = vec_env.env, VecMonitor(vec_env)
+    if config.vec_env == "make_vec":
+        native = gym.make_vec(env_id, num_envs=config.num_envs, vectorization_mode="vector_entry_point",
+                              autoreset_mode="SameStep", **env_kwargs)
+        vec_env = monitored = VecMonitor(GymnasiumVecEnv(native))  # PPO seeds it: seeds seed + i
     else:
-        adapter_only = {"features": "raw", "action_map": "absolute", "truth_margin": 0.0, "reward": "env"}
-        changed = sorted(k for k, v in adapter_only.items() if getattr(config, k) != v)
-        if changed:
-            raise ValueError(f"vec_env={config.vec_env!r} takes env kwargs alone (reward=, observation=, action=); "
-                             f"{changed} apply to the adapter only")
-        if config.vec_env == "make_vec":
-            native = gym.make_vec(env_id, num_envs=config.num_envs, vectorization_mode="vector_entry_point",
-                                  autoreset_mode="SameStep", **env_kwargs)
-            vec_env = monitored = VecMonitor(GymnasiumVecEnv(native))  # PPO seeds it: seeds seed + i
-        else:
-            vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs,
-                                               seed=seed)
-            native = vec_env.envs[0]
+        vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs, seed=seed)
+        native = vec_env.envs[0]
     model = PPO("MlpPolicy", monitored, n_steps=config.n_steps, batch_size=config.batch_size,
                 n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
                 gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
@@ -329,7 +297,7 @@ def train_ppo(
                 callback=QlossCallback(native.unwrapped.bound, native.unwrapped.n_probes, callback))
     metadata = env_metadata(native, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
-                            features=config.features, action_map=config.action_map, use_sde=config.use_sde,
+                            use_sde=config.use_sde,
                             obs_dim=observation_dim(native),
                             wall_s=round(time.perf_counter() - start, 1))
     vec_env.close()

@@ -27,7 +27,7 @@ import matplotlib.pyplot as plt
 import interferometer_gym  # noqa: F401  (registers the env ids)
 from baselines import RandomAgent, load_agent
 from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
-from interferometer_gym.evaluation import EVALUATION_SEED, evaluate, protocol_truths
+from interferometer_gym.evaluation import EVALUATION_SEED, agent_env_kwargs, evaluate, protocol_truths
 from interferometer_gym.files import check_output, save_figure
 
 ENV_ID = "FourArm-v0"
@@ -35,8 +35,9 @@ SHOW_AT = (1, 10, 30, 100)
 
 
 def show_episode(agent: Any, truth: np.ndarray, seed: int) -> None:
-    """Run one episode with ``agent`` at a fixed truth and print the estimate as probes come in."""
-    env = gym.make(f"interferometer_gym:{ENV_ID}")
+    """Run one episode with ``agent`` at a fixed truth, in the modes it acts in, and print the estimate as probes
+    come in."""
+    env = gym.make(f"interferometer_gym:{ENV_ID}", **agent_env_kwargs(agent, ENV_ID))
     obs, info = env.reset(seed=seed, options={"true_phase": truth})
     print(f"One episode of {ENV_ID} with the shipped agent, truth phi = {np.round(truth, 3)}:")
     terminated = False

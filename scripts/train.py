@@ -3,8 +3,8 @@
     python scripts/train.py --agent cem --env FourArm-v0 --seed 1 --budget 2000000 --out runs/cem-fourarm/
     python scripts/train.py --agent ppo --env FourArm-v0 --budget 300000 --out runs/ppo-fourarm/
     python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
-    python scripts/train.py --agent ppo --preset shipped --seed 1 --out runs/ppo-shipped/   # the shipped recipe
-    python scripts/train.py --agent ppo --preset public --out runs/ppo-public/  # gym.make_vec + env kwargs alone
+    python scripts/train.py --agent cem --preset public --seed 1 --out runs/cem-public/   # the shipped recipes
+    python scripts/train.py --agent ppo --preset public --seed 1 --out runs/ppo-public/
 
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
 iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own scalars,
@@ -15,7 +15,9 @@ iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own 
 checked before training starts. Each of the package's files is written atomically (whole or not at
 all; the agent's pair both or neither); ``log.csv`` grows as ``.log.csv.<random>.tmp`` and is moved into
 place when training ends (a failed or interrupted run removes it). SB3's and TensorBoard's own files
-are written by those libraries as they go. ``--budget`` counts env steps (probes) for both agents.
+are written by those libraries as they go. ``--budget`` counts env steps (probes) for both agents. What the
+agent sees, does and is paid, and where its training truths lie, are the env's kwargs (``--env-kwargs``:
+``observation=``, ``action=``, ``reward=``, ``truth_margin=``; see the env cards).
 Training seeds stay below 10**6; evaluation uses seeds >= 10**6. ``--preset`` sets a recipe's values (flags
 given on the command line win); ``--torch-threads`` (1) sets torch's threads: the networks are tiny, and
 more threads only contend with the env's kernels (SB3 PPO runs about 5x faster with one thread than with
@@ -37,10 +39,8 @@ import torch
 from tqdm.auto import tqdm
 
 import interferometer_gym
-from baselines.cem import CEM_INITS, CEMConfig, train_cem
-from baselines.features import ACTION_MAPS, FEATURES, check_env_modes
+from baselines.cem import CEMConfig, train_cem
 from baselines.ppo import VEC_ENVS, PPOConfig, train_ppo
-from baselines.sb3_vec import REWARDS
 from baselines.sweep import CSVLog
 from interferometer_gym.analysis.cli import (
     FINITE_FLOAT,
@@ -52,7 +52,7 @@ from interferometer_gym.analysis.cli import (
     run_command,
 )
 from interferometer_gym.distributed import BACKENDS
-from interferometer_gym.families import CORE_MARGIN, EVALUATION_SEED
+from interferometer_gym.families import CORE_MARGIN, EVALUATION_SEED, unversioned_id
 from interferometer_gym.files import check_output, write_text
 
 
@@ -70,7 +70,7 @@ class Args:
     quick: bool = False
     overwrite: bool = False
     preset: str | None = None
-    env_kwargs: str = "{}"  # JSON: env kwargs beyond the variant, e.g. reward=, observation=, action=
+    env_kwargs: str = "{}"  # JSON: env kwargs beyond the variant: reward=, observation=, action=, truth_margin=
     torch_threads: int = 1
     backend: str = "local"
     num_workers: int | None = None
@@ -80,18 +80,12 @@ class Args:
     sigma0: float = 0.5
     episodes: int = 8
     extra_std: float = 0.0
-    features: str = "raw"
-    init: str = "zero"
-    # both
-    action_map: str = "absolute"
-    truth_margin: float = 0.0
     # PPO
     num_envs: int = 16
     learning_rate: float = 3e-4
-    reward: str = "env"
     log_std_init: float = 0.0
     use_sde: bool = False
-    vec_env: str = "adapter"
+    vec_env: str = "make_vec"
     sb3_log: str = "csv"  # SB3 logger formats, comma separated (stdout, csv, log, json, tensorboard)
 
 
@@ -101,26 +95,22 @@ QUICK = {"budget": 4_000, "n_probes": 10, "population": 20, "episodes": 2, "num_
 RUN_FILES = ("config.json", "log.csv", "sb3/progress.csv", "checkpoint.npz", "checkpoint.json", "agent.npz",
              "agent.json")
 
-#: The public-interface PPO recipe: ``gym.make_vec`` with env kwargs alone through the public SB3 bridge
-#: ``interferometer_gym.integrations.sb3.GymnasiumVecEnv``, no private adapter or input features.
+#: The public-interface recipes: env kwargs alone (``gym.make_vec``; PPO through the public SB3 bridge
+#: ``interferometer_gym.integrations.sb3.GymnasiumVecEnv``), truths 0.3 rad inside the box (the core protocol's).
+PUBLIC_CEM: dict[str, Any] = {
+    "episodes": 48,
+    "env_kwargs": json.dumps({"observation": "log_clock", "action": "relative", "truth_margin": CORE_MARGIN}),
+    "budget": 14_400_000,
+}
 PUBLIC_PPO: dict[str, Any] = {
-    "vec_env": "make_vec",
     "env_kwargs": json.dumps({"reward": "log_trace", "observation": "log", "action": "relative",
                               "truth_margin": CORE_MARGIN}),
     "log_std_init": -1.0, "use_sde": True, "num_envs": 64, "budget": 5_000_000,
 }
 
-#: ``--preset``: the recipes of the shipped agents (docs/agents.md; both shipped agents are seed 1; the
-#: shipped PPO is the public recipe) and the public-interface PPO. Each value replaces its default, not a
-#: value given on the command line.
-PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "shipped": {
-        "cem": {"episodes": 48, "features": "log_cov_clock", "action_map": "relative", "truth_margin": 0.3,
-                "budget": 14_400_000},
-        "ppo": PUBLIC_PPO,
-    },
-    "public": {"ppo": PUBLIC_PPO},
-}
+#: ``--preset``: the recipes of the shipped agents (docs/agents.md; the shipped agents are seed 1). Each value
+#: replaces its default, not a value given on the command line.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {"public": {"cem": PUBLIC_CEM, "ppo": PUBLIC_PPO}}
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -129,10 +119,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     defaults = Args(agent="cem", out=Path("runs/run"))
     parser.add_argument("--agent", required=True, choices=["cem", "ppo"])
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
-    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.ENV_IDS))
+    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
-    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
+    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ only")
     parser.add_argument("--seed", type=TRAINING_SEED_ARG, default=defaults.seed,
                         help=f"training seed in [0, {EVALUATION_SEED})")
     parser.add_argument("--budget", type=POSITIVE_INT, default=defaults.budget, help="env steps (probes) to train for")
@@ -140,9 +130,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
     parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
-                        help="a recipe: 'shipped' (the shipped agents'), 'public' (PPO on gym.make_vec + env kwargs)")
+                        help="a recipe: 'public' (the shipped agents': gym.make_vec + env kwargs alone)")
     parser.add_argument("--env-kwargs", default=defaults.env_kwargs,
-                        help='env kwargs beyond the variant as JSON, e.g. \'{"reward": "log_trace"}\'')
+                        help='env kwargs beyond the variant as JSON: what the agent sees, does and is paid, and '
+                             'where training truths lie, e.g. \'{"reward": "log_trace", "truth_margin": 0.3}\'')
     parser.add_argument("--torch-threads", type=POSITIVE_INT, default=defaults.torch_threads,
                         help="torch.set_num_threads (1: tiny networks; more threads contend with the env)")
     parser.add_argument("--backend", choices=BACKENDS, default=defaults.backend,
@@ -150,22 +141,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--num-workers", type=POSITIVE_INT, default=defaults.num_workers,
                         help="CEM with --backend ray: actors (default: one per CPU of the cluster)")
     parser.add_argument("--vec-env", default=defaults.vec_env, choices=list(VEC_ENVS),
-                        help="PPO: the project's adapter (features, action map, ...), gym.make_vec through the public "
-                             "integrations.sb3.GymnasiumVecEnv, or SB3's make_vec_env over gym.make (these two "
-                             "with --env-kwargs alone)")
+                        help="PPO: gym.make_vec through the public integrations.sb3.GymnasiumVecEnv, or SB3's "
+                             "make_vec_env over gym.make")
     parser.add_argument("--sb3-log", default=defaults.sb3_log,
                         help="PPO: SB3 logger formats into <out>/sb3, comma separated (stdout, csv, log, json, "
                              "tensorboard)")
-    parser.add_argument("--features", default=defaults.features, choices=list(FEATURES),
-                        help="policy input (baselines.features)")
-    parser.add_argument("--init", default=defaults.init, choices=list(CEM_INITS),
-                        help="CEM initial mean (baselines.cem.CEM_INITS)")
-    parser.add_argument("--action-map", default=defaults.action_map, choices=list(ACTION_MAPS),
-                        help="what the network's output is: the action, or an offset from -estimate")
-    parser.add_argument("--truth-margin", type=NON_NEGATIVE_FLOAT, default=defaults.truth_margin,
-                        help="training truths this far inside the box (0: the prior; the core protocol uses 0.3)")
-    parser.add_argument("--reward", default=defaults.reward, choices=list(REWARDS),
-                        help="PPO: the env's reward or the change of log Tr Cov (baselines.sb3_vec)")
     parser.add_argument("--use-sde", action="store_true",
                         help="PPO: state-dependent exploration noise, drawn once per rollout (whole episodes)")
     for name, kind in (("population", POSITIVE_INT), ("elite_fraction", POSITIVE_FLOAT), ("sigma0", POSITIVE_FLOAT),
@@ -191,8 +171,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
         for name, value in QUICK.items():
             if name not in given:
                 setattr(args, name, value)
-    if args.phase_range is not None and args.env != "MZ-v0":
-        parser.error("--phase-range applies to MZ-v0 only")
+    if args.phase_range is not None and unversioned_id(args.env) != "MZ":
+        parser.error("--phase-range applies to MZ only")
     return args
 
 
@@ -201,7 +181,6 @@ def env_kwargs(args: Args) -> dict[str, Any]:
     extra = parse_env_kwargs(args.env_kwargs)
     if "n_probes" in extra:
         raise ValueError("--env-kwargs must not set n_probes (use --n-probes)")
-    check_env_modes(args.features, args.action_map, extra)
     kwargs: dict[str, Any] = {"n_probes": args.n_probes, "update": args.update, "device": args.device, **extra}
     if args.phase_range is not None:
         kwargs["phase_range"] = args.phase_range
@@ -256,15 +235,12 @@ def main(argv: list[str] | None = None) -> Path:
         steps_per_iteration = args.population * args.episodes * args.n_probes
         iterations = max(1, args.budget // steps_per_iteration)
         config: Any = CEMConfig(population=args.population, elite_fraction=args.elite_fraction, sigma0=args.sigma0,
-                                episodes=args.episodes, iterations=iterations, extra_std=args.extra_std,
-                                features=args.features, init=args.init, action_map=args.action_map,
-                                truth_margin=args.truth_margin)
+                                episodes=args.episodes, iterations=iterations, extra_std=args.extra_std)
         total = iterations * steps_per_iteration
     else:
         steps_per_iteration = None
         config = PPOConfig(num_envs=args.num_envs, n_steps=args.n_probes, batch_size=args.num_envs * args.n_probes // 4,
-                           learning_rate=args.learning_rate, total_timesteps=args.budget, features=args.features,
-                           action_map=args.action_map, truth_margin=args.truth_margin, reward=args.reward,
+                           learning_rate=args.learning_rate, total_timesteps=args.budget,
                            log_std_init=args.log_std_init, use_sde=args.use_sde, torch_threads=args.torch_threads,
                            vec_env=args.vec_env)
         total = args.budget

@@ -1,5 +1,5 @@
-"""The ``action=`` env kwarg: both env checkers, the relative map against its formula and against the
-shipped agents' map (``baselines.features``), the default unchanged, and clear errors for bad names."""
+"""The ``action=`` env kwarg: both env checkers, the relative map against its formula, the default unchanged,
+and clear errors for bad names."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from baselines.features import relative_actions
 from interferometer_gym.envs import FourArmEnv, FourArmVectorEnv
 from interferometer_gym.envs.actions import ACTIONS, RELATIVE_CAP, RELATIVE_SCALE, relative_controls
 from interferometer_gym.families import FAMILIES
@@ -66,29 +65,6 @@ def test_relative_controls_follow_the_documented_formula(family, m, data):
     assert np.all(got >= fam.control_low) and np.all(got <= fam.control_high)
 
 
-@pytest.mark.parametrize("env_id,kwargs", [("FourArm-v0", {"n_particles": 300}), ("MZ-v0", {})])
-def test_the_env_map_equals_the_shipped_agents_map_on_random_states(env_id, kwargs):
-    """``action="relative"`` gives the controls that ``baselines.features.relative_actions`` gives an agent
-    on the ``absolute`` env (up to the float32 rounding of the observation it reads)."""
-    n_probes = 12
-    absolute = gym.make(env_id, n_probes=n_probes, **kwargs).unwrapped
-    relative = gym.make(env_id, n_probes=n_probes, action="relative", **kwargs).unwrapped
-    rng = np.random.default_rng(5)
-    k = absolute.action_space.shape[0]
-    fam = absolute.variant.family
-    obs, _ = absolute.reset(seed=9)
-    relative.reset(seed=9)
-    for _ in range(n_probes):
-        u = rng.uniform(-1, 1, k)
-        shipped = relative_actions(obs.astype(np.float64), u, fam, n_probes)
-        control_shipped = absolute.engine.controls_from_actions(shipped[None])[0]
-        control_env = relative.engine.controls_from_actions(u[None])[0]
-        np.testing.assert_allclose(control_env, control_shipped, atol=2e-5)
-        obs, *_ = absolute.step(shipped.astype(np.float32))  # both envs keep the same belief
-        relative.step(u.astype(np.float32))
-        np.testing.assert_allclose(relative.engine.belief.mean, absolute.engine.belief.mean, atol=1e-4)
-
-
 def test_zero_relative_action_probes_at_minus_the_estimate_and_the_default_is_absolute():
     env = FourArmEnv(n_probes=3, n_particles=200, action="relative")
     env.reset(seed=0)
@@ -119,25 +95,3 @@ def test_env_cards_describe_the_action_modes(env_id):
     assert "{actions}" not in doc
     for needle in ('``action`` (``"absolute"``)', '``"relative"``', "(-1)^m clip(4 std u, +-1 rad)"):
         assert needle in doc
-
-
-@pytest.mark.parametrize("family_key", [("FourArm", "half"), ("MZ", "full"), ("MZ", "half")])
-def test_the_shipped_agents_compiled_map_is_the_env_formula_bit_for_bit(family_key):
-    """``baselines.features.relative_actions`` (compiled) gives the actions of ``relative_controls`` exactly."""
-    fam = FAMILIES[family_key]
-    k, n_probes, n = fam.n_phases, 100, 2000
-    rng = np.random.default_rng(3)
-    estimate = rng.uniform(fam.low - 0.5, fam.high + 0.5, (n, k))
-    variances = np.exp(rng.uniform(-12, 1, (n, k)))
-    probes = rng.integers(0, n_probes + 1, n)
-    cov = np.zeros((n, k * (k + 1) // 2))
-    cov[:, [a * k - a * (a - 1) // 2 for a in range(k)]] = variances
-    obs = np.concatenate([estimate, probes[:, None] / n_probes, cov], axis=1).astype(np.float32).astype(np.float64)
-    u = rng.uniform(-1, 1, (n, k))
-    u[::7] = rng.choice([-1.0, 0.0, 1.0], u[::7].shape)
-    controls = relative_controls(obs[:, :k], np.sqrt(np.maximum(obs[:, k + 1:][:, [a * k - a * (a - 1) // 2
-                                                                                   for a in range(k)]], 0.0)),
-                                 np.rint(obs[:, k:k + 1] * n_probes), u, fam.control_low, fam.control_high)
-    low, high = fam.control_low, fam.control_high
-    expected = np.clip(2.0 * (controls - low) / (high - low) - 1.0, -1.0, 1.0)
-    np.testing.assert_array_equal(relative_actions(obs, u, fam, n_probes), expected)

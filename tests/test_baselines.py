@@ -25,21 +25,11 @@ from baselines import (
     ZeroAgent,
     load_agent,
     make_agent,
-    make_sb3_vec_env,
     train_cem,
     train_ppo,
 )
-from baselines.cem import MLPPolicy, anchor_weights, training_truths
-from baselines.features import (
-    ANCHOR_MARGIN,
-    RELATIVE_CAP,
-    RELATIVE_SCALE,
-    feature_dim,
-    policy_features,
-    relative_actions,
-)
+from baselines.cem import MLPPolicy
 from baselines.greedy import expected_variance, observation_moments
-from interferometer_gym.envs.variants import FAMILIES
 from interferometer_gym.families import EVALUATION_SEED
 
 SMALL = {"n_probes": 10, "n_particles": 200}
@@ -52,13 +42,12 @@ def fourarm():
 
 @pytest.fixture(scope="module")
 def cem_agent():
-    return train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2, features="log_cov"),
-                     seed=0)
+    return train_cem("FourArm-v0", SMALL, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
 
 
 @pytest.fixture(scope="module")
 def ppo_agent():
-    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov")
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200)
     return train_ppo("FourArm-v0", SMALL, config, seed=0)
 
 
@@ -126,44 +115,16 @@ def test_cem_policy_is_the_paper_network():
     np.testing.assert_allclose(policy.actions(params, obs)[0], manual)
 
 
-def test_log_cov_features_are_log_variances_and_correlations():
-    rng = np.random.default_rng(2)
-    a = rng.normal(size=(3, 3))
-    cov = a @ a.T
-    iu = np.triu_indices(3)
-    obs = np.concatenate([[1.0, 2.0, 3.0, 0.4], cov[iu]])
-    features = policy_features(obs[None], 3, "log_cov")[0]
-    corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
-    expected = np.where(iu[0] == iu[1], np.log10(np.diag(cov))[iu[0]], corr[iu])
-    np.testing.assert_allclose(features, np.concatenate([obs[:4], expected]))
-    np.testing.assert_array_equal(policy_features(obs, 3, "raw"), obs)
-    clock = policy_features(obs[None], 3, "log_cov_clock", n_probes=10)[0]  # probe index 4
-    np.testing.assert_allclose(clock[:10], features)
-    np.testing.assert_allclose(clock[10:], [1, 1, -1, 0, 0, 0], atol=1e-12)  # cos, sin of 2 pi 4 / (2, 4, 8)
-    with pytest.raises(ValueError, match="unknown features"):
-        MLPPolicy(10, 3, features="whitened")
-
-
-def test_anchor_features_give_the_action_of_minus_the_estimate():
-    obs = np.concatenate([[0.5, 1.5, 3.0, 0.4], np.eye(3)[np.triu_indices(3)]])
-    features = policy_features(obs[None], 3, "log_cov_clock_anchor", n_probes=10)[0]
-    np.testing.assert_allclose(features[:16], policy_features(obs[None], 3, "log_cov_clock", n_probes=10)[0])
-    assert features.size == feature_dim(10, "log_cov_clock_anchor") == 19
-    assert feature_dim(3, "log_cov_clock_anchor") == 10
-    action = 2 / (1 + np.exp(-features[16:])) - 1  # the network's output map, 2 sigmoid - 1
-    controls = (action - 1) * np.pi / 2  # FourArm's affine action -> control map onto [-pi, 0]
-    np.testing.assert_allclose(controls, -np.clip(obs[:3], ANCHOR_MARGIN, np.pi - ANCHOR_MARGIN))
-
-
-def test_anchor_init_starts_cem_at_minus_the_estimate():
-    policy = MLPPolicy(10, 3, features="log_cov_clock_anchor", n_probes=10)
-    obs = np.random.default_rng(3).uniform(0.2, 2.9, (1, 5, 10))
-    controls = (policy.actions(anchor_weights(policy)[None], obs)[0] - 1) * np.pi / 2
-    np.testing.assert_allclose(controls, -obs[0, :, :3])
-    with pytest.raises(ValueError, match="needs features='log_cov_clock_anchor'"):
-        CEMConfig(init="anchor", features="log_cov_clock").validate()
-    with pytest.raises(ValueError, match="unknown CEM init"):
-        CEMConfig(init="ones").validate()
+def test_agents_on_retired_private_inputs_are_refused_naming_them(cem_agent, ppo_agent):
+    for agent in (cem_agent, ppo_agent):
+        for key, value in (("features", "log_cov_clock"), ("action_map", "relative")):
+            with pytest.raises(ValueError, match=f"retired private inputs {{'{key}': '{value}'}}.*observation="):
+                type(agent).from_arrays({**agent.metadata, key: value}, agent.arrays())
+        # agents saved before the retirement record the public values: they load and act as they are
+        legacy, plain = (type(agent).from_arrays({**agent.metadata, **extra}, agent.arrays())
+                         for extra in ({"features": "raw", "action_map": "absolute"}, {}))
+        obs = np.full((2, agent.obs_dim), 0.1)
+        np.testing.assert_array_equal(legacy.predict(obs)[0], plain.predict(obs)[0])
 
 
 def test_ppo_agent_samples_from_its_own_generator(ppo_agent, fourarm):
@@ -196,7 +157,7 @@ def test_a_few_cem_iterations_beat_random_feedback():
 
 
 def test_cem_training_is_reproducible(cem_agent):
-    config = CEMConfig(population=20, episodes=2, iterations=2, features="log_cov")
+    config = CEMConfig(population=20, episodes=2, iterations=2)
     again = train_cem("FourArm-v0", SMALL, config, seed=0)
     np.testing.assert_array_equal(again.params, cem_agent.params)
     other = train_cem("FourArm-v0", SMALL, config, seed=1)
@@ -204,33 +165,12 @@ def test_cem_training_is_reproducible(cem_agent):
 
 
 def test_ppo_training_is_reproducible(ppo_agent):
-    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov")
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200)
     again = train_ppo("FourArm-v0", SMALL, config, seed=0)
     weights = {k: v for k, v in ppo_agent.arrays().items() if k.startswith("policy.")}
     assert weights
     for key, value in weights.items():
         np.testing.assert_array_equal(again.arrays()[key], value, err_msg=key)
-
-
-def test_sb3_adapter_resets_in_the_same_step_and_matches_the_native_env():
-    n, probes = 3, 4
-    adapter = make_sb3_vec_env("FourArm-v0", n, n_probes=probes, n_particles=100)
-    native = gym.make_vec("FourArm-v0", num_envs=n, vectorization_mode="vector_entry_point",
-                          n_probes=probes, n_particles=100)
-    adapter.seed(7)
-    np.testing.assert_array_equal(adapter.reset(), native.reset(seed=7)[0])
-    rng = np.random.default_rng(0)
-    for t in range(probes):
-        actions = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
-        obs, rewards, dones, infos = adapter.step(actions)
-        native_obs, native_rewards, terminated, _, _ = native.step(actions)
-        np.testing.assert_array_equal(rewards, native_rewards.astype(np.float32))
-        np.testing.assert_array_equal(dones, terminated)
-        if t < probes - 1:
-            np.testing.assert_array_equal(obs, native_obs)
-    for b in range(n):  # finished: the terminal observation is the native one, the new episode has begun
-        np.testing.assert_array_equal(infos[b]["terminal_observation"], native_obs[b])
-    assert np.all(obs[:, 3] == 0.0)  # probes used / n_probes of the fresh episodes
 
 
 @settings(max_examples=30, deadline=None)
@@ -331,104 +271,37 @@ def test_shipped_pretrained_agents_load_by_name_and_act():
     assert isinstance(load_agent("cem", "MZ-v0"), CEMAgent)  # MZ's default phase range is "full"
 
 
-# -- relative actions, training truths, the adapter's reward ------------------------------------------
-FOURARM = FAMILIES[("FourArm", "half")]
+# -- the public modes: the env's observation=, action=, reward= and truth_margin= -----------------------
+PUBLIC = {**SMALL, "observation": "log_clock", "action": "relative", "truth_margin": 0.3}
 
 
-def observation(estimate, variances, probes_used, n_probes=10):
-    """A FourArm observation with a diagonal covariance."""
-    cov = np.diag(variances)[np.triu_indices(3)]
-    return np.concatenate([estimate, [probes_used / n_probes], cov])[None]
+def test_cem_on_relative_actions_starts_at_minus_the_estimate():
+    """CEM's mu_0 = 0 gives u = 0 (sigmoid 1/2): on the env's ``action="relative"`` the control is ``-estimate``."""
+    env = gym.make("FourArm-v0", **PUBLIC)
+    policy = MLPPolicy(16, 3)
+    obs, _ = env.reset(seed=4)
+    for _ in range(3):
+        estimate = env.unwrapped.engine.belief.mean[0].copy()
+        action = policy.actions(np.zeros((1, policy.n_params)), obs[None, None])[0, 0]
+        np.testing.assert_array_equal(action, 0.0)
+        obs, _, _, _, info = env.step(action.astype(np.float32))
+        np.testing.assert_array_equal(info["control"], -estimate)
 
 
-def controls_of(actions, family=FOURARM):
-    return family.control_low + (actions + 1) * 0.5 * (family.control_high - family.control_low)
-
-
-def test_relative_actions_offset_minus_the_estimate_in_posterior_stds_with_alternating_sign():
-    est, var = np.array([0.4, 1.5, 2.7]), np.array([0.01, 0.04, 0.0025])
-    for probes_used, sign in ((0, 1.0), (1, -1.0), (6, 1.0)):
-        obs = observation(est, var, probes_used)
-        np.testing.assert_allclose(controls_of(relative_actions(obs, np.zeros((1, 3)), FOURARM, 10))[0], -est)
-        u = np.array([[0.5, -0.25, 1.0]])
-        expected = -est + sign * RELATIVE_SCALE * np.sqrt(var) * u[0]
-        np.testing.assert_allclose(controls_of(relative_actions(obs, u, FOURARM, 10))[0], expected)
-    wide = observation(est, [1.0, 1.0, 1.0], 0)  # 4 std = 4 rad: capped at RELATIVE_CAP
-    np.testing.assert_allclose(controls_of(relative_actions(wide, np.array([[1.0, -1.0, 0.0]]), FOURARM, 10))[0],
-                               np.clip(-est + [RELATIVE_CAP, -RELATIVE_CAP, 0.0], -np.pi, 0.0))
-    mz = FAMILIES[("MZ", "full")]  # a control range of the whole circle: -estimate is wrapped onto it
-    obs = np.array([[5.0, 0.0, 1e-4]])
-    np.testing.assert_allclose(controls_of(relative_actions(obs, np.zeros((1, 1)), mz, 10), mz)[0], [2 * np.pi - 5.0])
-
-
-@settings(max_examples=50, deadline=None)
-@given(st.lists(st.floats(0.0, np.pi), min_size=3, max_size=3), st.lists(st.floats(0.0, 3.0), min_size=3, max_size=3),
-       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.integers(0, 10))
-def test_relative_actions_stay_in_the_action_box(estimate, variances, u, probes_used):
-    actions = relative_actions(observation(estimate, variances, probes_used), np.array([u]), FOURARM, 10)
-    assert np.all(np.abs(actions) <= 1.0)
-
-
-def test_relative_cem_starts_at_minus_the_estimate():
-    policy = MLPPolicy(10, 3, features="log_cov_clock", n_probes=10, action_map="relative", family=FOURARM)
-    obs = observation([0.3, 1.0, 2.5], [0.1, 0.2, 0.3], 4)[None]
-    actions = policy.actions(np.zeros((1, policy.n_params)), obs)  # mu_0 = 0: sigmoid 1/2, u = 0
-    np.testing.assert_allclose(controls_of(actions[0, 0]), [-0.3, -1.0, -2.5])
-    with pytest.raises(ValueError, match="needs the env's family"):
-        MLPPolicy(10, 3, action_map="relative")
-    with pytest.raises(ValueError, match="unknown action map"):
-        CEMConfig(action_map="polar").validate()
-    with pytest.raises(ValueError, match="is for absolute actions"):
-        CEMConfig(init="anchor", features="log_cov_clock_anchor", action_map="relative").validate()
-
-
-def test_training_truths_stay_inside_the_margin():
-    rng = np.random.default_rng(0)
-    assert training_truths(FOURARM, rng, 5, 0.0) is None  # the prior
-    truths = training_truths(FOURARM, rng, 500, 0.3)
-    assert truths.shape == (500, 3) and truths.min() >= 0.3 and truths.max() <= np.pi - 0.3
-    for bad in (-0.1, np.pi / 2, "0.3", True):
-        with pytest.raises((TypeError, ValueError), match="truth_margin"):  # TypeError: not a number
-            CEMConfig(truth_margin=bad).validate()
-
-
-def test_sb3_adapter_draws_truths_in_the_margin_maps_relative_actions_and_pays_log_cov():
-    n, probes = 4, 3
-    adapter = make_sb3_vec_env("FourArm-v0", n, action_map="relative", truth_margin=0.5, reward="log_cov",
-                               n_probes=probes, n_particles=100)
-    adapter.seed(11)
-    adapter.reset()
-    engine = adapter.env.engine
-    rng = np.random.default_rng(1)
-    for _ in range(2 * probes):  # two episodes per row: the autoreset draws inside the margin too
-        assert np.all((engine.true_phase >= 0.5) & (engine.true_phase <= np.pi - 0.5))
-        before = engine.observations().astype(np.float64)
-        u = rng.uniform(-1, 1, (n, 3))
-        expected_actions = relative_actions(before, u, FOURARM, probes)
-        trace_before = np.trace(engine.belief.covariance, axis1=1, axis2=2)
-        adapter.step_async(u)
-        np.testing.assert_array_equal(adapter._actions, expected_actions)
-        _, rewards, dones, _ = adapter.step_wait()
-        for b in np.flatnonzero(~dones):  # finished rows have already started their next episode
-            trace_after = np.trace(engine.belief.covariance[b])
-            np.testing.assert_allclose(rewards[b], np.log(trace_before[b]) - np.log(trace_after), rtol=1e-5)
-    with pytest.raises(ValueError, match="unknown reward"):
-        make_sb3_vec_env("FourArm-v0", 1, reward="qloss", n_probes=2, n_particles=10)
-
-
-def test_relative_ppo_with_state_dependent_exploration_round_trips(tmp_path, fourarm):
-    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, features="log_cov_clock",
-                       action_map="relative", reward="log_cov", truth_margin=0.3, use_sde=True, log_std_init=-1.0)
-    agent = train_ppo("FourArm-v0", SMALL, config, seed=0)
-    assert agent.metadata["use_sde"] and agent.metadata["action_map"] == "relative"
+def test_cem_and_ppo_train_on_env_kwargs_alone_and_record_them(tmp_path, fourarm):
+    cem = train_cem("FourArm-v0", PUBLIC, CEMConfig(population=20, episodes=2, iterations=2), seed=0)
+    assert cem.obs_dim == 16 and cem.metadata["env_kwargs"] == PUBLIC
+    assert (cem.metadata["observation"], cem.metadata["action"]) == ("log_clock", "relative")
+    config = PPOConfig(num_envs=4, n_steps=10, batch_size=20, total_timesteps=200, use_sde=True, log_std_init=-1.0)
+    agent = train_ppo("FourArm-v0", {**PUBLIC, "reward": "log_trace"}, config, seed=0)
+    assert agent.metadata["use_sde"] and agent.metadata["reward"] == "log_trace" and agent.obs_dim == 16
     loaded = load_agent(agent.save(tmp_path / "ppo"), "FourArm-v0")
-    obs = np.stack([fourarm.reset(seed=s)[0] for s in range(3)])
+    env = gym.make("FourArm-v0", **PUBLIC)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(3)])
     np.testing.assert_array_equal(loaded.predict(obs)[0], agent.predict(obs)[0])
     mean_agent = type(agent)(agent.policy, agent.metadata, stochastic=False)
-    u = mean_agent.policy.get_distribution(torch.as_tensor(
-        policy_features(obs, 3, "log_cov_clock", 10), dtype=torch.float32)).distribution.mean.detach().numpy()
-    np.testing.assert_allclose(mean_agent.predict(obs)[0], relative_actions(obs.astype(float), np.clip(u, -1, 1),
-                                                                         FOURARM, 10), rtol=1e-6)
+    u = mean_agent.policy.get_distribution(torch.as_tensor(obs)).distribution.mean.detach().numpy()
+    np.testing.assert_allclose(mean_agent.predict(obs)[0], np.clip(u, -1, 1), rtol=1e-6)
 
 
 @pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)

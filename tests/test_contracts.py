@@ -34,7 +34,7 @@ def test_import_baselines_loads_neither_torch_nor_sb3():
         import baselines
         heavy = sorted(m for m in ("torch", "stable_baselines3") if m in sys.modules)
         assert not heavy, f"import baselines imported {heavy}"
-        baselines.SB3VecEnv  # first access imports the SB3 adapter
+        baselines.PPOConfig  # first access imports the PPO module, and SB3 with it
         assert "stable_baselines3" in sys.modules
     """)
     assert result.returncode == 0, result.stderr

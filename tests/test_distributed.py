@@ -195,8 +195,8 @@ def test_cem_sweep_end_to_end(ray_session, tmp_path):
 def test_bad_config_is_refused_before_any_trial(ray_session, tmp_path):
     """A config the CEM validators refuse stops the sweep before Tune starts (failures inside a running trial
     are reported per seed instead: tests/test_sweep.py ranks such rows last)."""
-    with pytest.raises(ValueError, match="no-such-features"):
-        run_sweep("cem", ENV, [{**TINY_CEM, "features": "no-such-features"}, TINY_CEM], [1], tmp_path, {"n_probes": 10},
+    with pytest.raises(ValueError, match="sigma0"):
+        run_sweep("cem", ENV, [{**TINY_CEM, "sigma0": -1.0}, TINY_CEM], [1], tmp_path, {"n_probes": 10},
                   TINY_VALIDATION)
     assert not (tmp_path / "summary.json").exists() and not (tmp_path / "runs").exists()
 

@@ -423,12 +423,15 @@ def test_agent_array_shapes_are_checked_against_the_metadata(agent_file):
 
 
 def test_agent_with_infinite_observation_bounds_loads(tmp_path):
-    """A PPO agent on the adapter's input features (unbounded log-covariances) saves infinite bounds."""
+    """A PPO agent on a policy of unbounded inputs (SB3 lets an observation space be infinite) saves infinite
+    bounds, and loads."""
     from baselines.ppo import PPOConfig, train_ppo
 
-    config = PPOConfig(num_envs=2, n_steps=4, batch_size=8, total_timesteps=8, features="log_cov")
-    saved = train_ppo("FourArm-v0", {"n_probes": 4, "n_particles": 16}, config, seed=0).save(tmp_path / "ppo")
-    agent = Agent.load(saved)
+    config = PPOConfig(num_envs=2, n_steps=4, batch_size=8, total_timesteps=8)
+    agent = train_ppo("FourArm-v0", {"n_probes": 4, "n_particles": 16}, config, seed=0)
+    space = agent.policy.observation_space
+    space.low[:], space.high[:] = -np.inf, np.inf
+    agent = Agent.load(agent.save(tmp_path / "ppo"))
     assert np.isinf(agent.policy.observation_space.low).all()
 
 

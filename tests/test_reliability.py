@@ -314,10 +314,10 @@ def test_draw_truths_checks_its_arguments():
 @pytest.mark.parametrize("config, name", [
     (CEMConfig(population=True), "population"), (CEMConfig(episodes=2.0), "episodes"),
     (CEMConfig(sigma0=float("nan")), "sigma0"), (CEMConfig(extra_std=-1.0), "extra_std"),
-    (CEMConfig(elite_fraction="0.1"), "elite_fraction"), (CEMConfig(features="bogus"), "features"),
+    (CEMConfig(elite_fraction="0.1"), "elite_fraction"), (CEMConfig(hidden=0), "hidden"),
     (PPOConfig(num_envs=0), "num_envs"), (PPOConfig(learning_rate=0.0), "learning_rate"),
     (PPOConfig(gamma=1.5), "gamma"), (PPOConfig(use_sde="no"), "use_sde"), (PPOConfig(net_arch=[64, 0]), "net_arch"),
-    (PPOConfig(reward="bogus"), "reward"), (PPOConfig(total_timesteps=-5), "total_timesteps"),
+    (PPOConfig(vec_env="adapter"), "vec_env"), (PPOConfig(total_timesteps=-5), "total_timesteps"),
 ])
 def test_baseline_configs_are_checked(config, name):
     with pytest.raises((TypeError, ValueError), match=name):

@@ -12,7 +12,6 @@ import sys
 import pytest
 from scripting import ROOT, assert_clean_error, run_script
 
-from baselines.features import check_env_modes
 from baselines.ppo import PPOConfig, train_ppo
 from interferometer_gym.evaluation import load_results
 
@@ -75,8 +74,8 @@ def load_train_script():
 
 def test_presets_fill_defaults_and_the_command_line_wins():
     train = load_train_script()
-    args = train.parse_args(["--agent", "ppo", "--preset", "shipped", "--out", "x", "--num-envs", "8"])
-    assert (args.vec_env, args.features, args.use_sde, args.budget) == ("make_vec", "raw", True, 5_000_000)
+    args = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--num-envs", "8"])
+    assert (args.vec_env, args.use_sde, args.budget) == ("make_vec", True, 5_000_000)
     assert json.loads(args.env_kwargs) == {"reward": "log_trace", "observation": "log", "action": "relative",
                                            "truth_margin": 0.3}  # the shipped PPO is the public recipe
     assert args.num_envs == 8 and args.torch_threads == 1
@@ -86,8 +85,9 @@ def test_presets_fill_defaults_and_the_command_line_wins():
     default_value = train.parse_args(["--agent", "ppo", "--preset", "public", "--out", "x", "--budget",
                                       str(train.Args(agent="ppo", out="x").budget)])
     assert default_value.budget == train.Args(agent="ppo", out="x").budget  # given, though it is the default
-    cem = train.parse_args(["--agent", "cem", "--preset", "shipped", "--out", "x"])
+    cem = train.parse_args(["--agent", "cem", "--preset", "public", "--out", "x"])
     assert (cem.episodes, cem.budget) == (48, 14_400_000)
+    assert json.loads(cem.env_kwargs) == {"observation": "log_clock", "action": "relative", "truth_margin": 0.3}
 
 
 @pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
@@ -112,18 +112,12 @@ def test_train_script_public_path_records_command_modes_and_sb3_scalars(tmp_path
                     "--out", tmp_path / "ok.json")
     assert ok.returncode == 0 and "UserWarning" not in ok.stderr, ok.stderr[-3000:]
     assert load_results(tmp_path / "ok.json")["agent"]["name"] == "ppo-public"
-    assert_clean_error(run_script("train.py", "--agent", "cem", "--preset", "public", "--out", tmp_path / "c"),
-                       "no recipe for --agent cem")
-    assert_clean_error(run_script("train.py", "--agent", "ppo", "--features", "log_cov", "--env-kwargs",
-                                  '{"observation": "log"}', "--quick", "--out", tmp_path / "d"),
-                       "reads the raw observation")
+    for retired in ("--features", "--action-map", "--truth-margin", "--reward"):  # one way: the env's kwargs
+        assert_clean_error(run_script("train.py", "--agent", "ppo", retired, "x", "--quick", "--out", tmp_path / "d"),
+                           "unrecognized arguments")
 
 
-def test_public_vec_env_refuses_adapter_options():
-    with pytest.raises(ValueError, match=r"env kwargs alone.*\['features'\]"):
-        train_ppo("FourArm-v0", {"n_probes": 5}, PPOConfig(vec_env="make_vec_env", features="log_cov"), seed=0)
-    with pytest.raises(ValueError, match="unknown vec_env"):
-        train_ppo("FourArm-v0", {"n_probes": 5}, PPOConfig(vec_env="subproc"), seed=0)
-    with pytest.raises(ValueError, match="action_map='relative' emits absolute actions"):
-        check_env_modes("raw", "relative", {"action": "relative"})
-    check_env_modes("raw", "absolute", {"observation": "log", "action": "relative"})  # the env's modes alone: fine
+def test_ppo_refuses_an_unknown_vec_env():
+    for retired in ("subproc", "adapter"):
+        with pytest.raises(ValueError, match="unknown vec_env"):
+            train_ppo("FourArm-v0", {"n_probes": 5}, PPOConfig(vec_env=retired), seed=0)

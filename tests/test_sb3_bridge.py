@@ -75,5 +75,3 @@ def test_ppo_trains_on_make_vec_through_the_bridge_seeded():
         "log", "relative", "log_trace")
     obs = np.zeros((2, first.metadata["obs_dim"]), dtype=np.float32)
     np.testing.assert_array_equal(first.act(obs, True), second.act(obs, True))  # seeded: the same agent twice
-    with pytest.raises(ValueError, match=r"vec_env='make_vec' takes env kwargs alone"):
-        train_ppo("FourArm-v0", KWARGS, PPOConfig(vec_env="make_vec", reward="log_cov"), seed=0)

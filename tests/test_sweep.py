@@ -27,12 +27,12 @@ def test_grid_is_every_combination_in_order(space):
 
 def test_random_search_draws_reproducibly_within_the_space():
     space = {"sigma0": {"uniform": [0.1, 0.9]}, "learning_rate": {"loguniform": [1e-4, 1e-2]},
-             "episodes": {"randint": [2, 4]}, "features": ["raw", "log_cov"]}
+             "episodes": {"randint": [2, 4]}, "extra_std": [0.0, 0.1]}
     configs = trial_configs(space, "random", num_samples=50, sample_seed=3)
     assert configs == trial_configs(space, "random", num_samples=50, sample_seed=3)
     assert configs != trial_configs(space, "random", num_samples=50, sample_seed=4)
     assert all(0.1 <= c["sigma0"] <= 0.9 and 1e-4 <= c["learning_rate"] <= 1e-2 for c in configs)
-    assert {c["episodes"] for c in configs} == {2, 3, 4} and {c["features"] for c in configs} == {"raw", "log_cov"}
+    assert {c["episodes"] for c in configs} == {2, 3, 4} and {c["extra_std"] for c in configs} == {0.0, 0.1}
 
 
 @pytest.mark.parametrize(("space", "search", "message"), [

@@ -2,8 +2,7 @@
 
 ``"absolute"`` (the paper's): the action is mapped affinely onto the control range. ``"relative"``: the
 action sets the control's offset from ``-estimate`` in units of the posterior standard deviation, with a
-sign that alternates from probe to probe (:func:`relative_controls`, the map the shipped agents learned
-with; ``baselines.features`` applies the same function to observations).
+sign that alternates from probe to probe (:func:`relative_controls`, the map the shipped agents act with).
 """
 
 from __future__ import annotations
