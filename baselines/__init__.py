@@ -6,8 +6,8 @@ All agents share one interface (:class:`baselines.agents.Agent`): SB3-style ``pr
 
 ``import baselines`` imports only the agent registry (``baselines.catalog``, which imports nothing): each
 other public name is imported on first access (PEP 562), so the package costs nothing until it is used, and
-torch and stable-baselines3 load only with the PPO agent or the SB3 adapter (:func:`load_agent` imports the
-PPO module when it reads a saved PPO agent). The agent classes among these names are the registry's.
+torch and stable-baselines3 load only with the PPO agent (:func:`load_agent` imports the PPO module when it
+reads a saved PPO agent). The agent classes among these names are the registry's.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ if TYPE_CHECKING:  # imported lazily below; named here for type checkers and IDE
     from .ppo import PPOAgent as PPOAgent
     from .ppo import PPOConfig, train_ppo
     from .registry import list_pretrained, load_agent, make_agent
-    from .sb3_vec import SB3VecEnv, make_sb3_vec_env
 
 __version__ = "0.1.0"
 
@@ -44,8 +43,6 @@ LAZY_ATTRIBUTES = {
     "list_pretrained": ".registry",
     "load_agent": ".registry",
     "make_agent": ".registry",
-    "SB3VecEnv": ".sb3_vec",
-    "make_sb3_vec_env": ".sb3_vec",
 }
 _AGENT_CLASSES = {entry.class_name: entry.module for entry in AGENTS.values()}
 LAZY_ATTRIBUTES.update(_AGENT_CLASSES)
@@ -56,11 +53,9 @@ __all__ = [
     "AgentEntry",
     "CEMConfig",
     "PPOConfig",
-    "SB3VecEnv",
     "list_pretrained",
     "load_agent",
     "make_agent",
-    "make_sb3_vec_env",
     "register_agent",
     "train_cem",
     "train_ppo",

@@ -18,7 +18,7 @@ from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
 from .config import USER_MODEL, EnvConfig, arguments_card, signature
-from .engine import INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
+from .engine import CLOCK_CARD, INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
 from .variants import VERSIONS_CARD, make_variant
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
@@ -104,12 +104,12 @@ class _Spaces:
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Fill the shared sections of an env card: ``{card_end}`` becomes :data:`CARD_END` (whose placeholders are
         filled next), ``{rewards}`` :data:`~.engine.REWARDS_CARD`, ``{actions}`` :data:`~.actions.ACTIONS_CARD`,
-        ``{info}`` :data:`~.engine.INFO_CARD`, ``{versions}`` :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the
-        env kwargs of the config (:func:`~.config.arguments_card`); and give the class the config's signature
-        (:func:`~.config.signature`)."""
+        ``{info}`` :data:`~.engine.INFO_CARD`, ``{clock}`` :data:`~.engine.CLOCK_CARD`, ``{versions}``
+        :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the env kwargs of the config
+        (:func:`~.config.arguments_card`); and give the class the config's signature (:func:`~.config.signature`)."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{card_end}", CARD_END), ("{rewards}", REWARDS_CARD),
-                                     ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD),
+                                     ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD), ("{clock}", CLOCK_CARD),
                                      ("{versions}", VERSIONS_CARD), ("{arguments}", arguments_card(cls.env_kind()))):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
@@ -177,8 +177,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     ``docs/own-interferometer.md`` for a worked example.
 
     ## Observation Space
-    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in both layouts, picked by ``observation=``; ``width_i`` is
-    ``high_i - low_i``. ``"raw"`` (default):
+    ``Box(float32, (k + 1 + k (k + 1) / 2,))`` in the ``"raw"`` and ``"log"`` layouts (6 more in ``"log_clock"``),
+    picked by ``observation=``; ``width_i`` is ``high_i - low_i``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -199,6 +199,8 @@ class InterferometerEnv(_Spaces, gym.Env):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (k,), float32)``, mapped affinely onto the control range ``[control_low, control_high]``

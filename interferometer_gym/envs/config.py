@@ -137,7 +137,8 @@ class EnvConfig:
                           "recommended for training).",
                           partial(check_choice, valid=REWARDS), agent_check="warn")
     observation: str = setting("raw", "acting", _one_of("raw", OBSERVATIONS)
-                               + " (see Observation Space; ``\"log\"`` is recommended for training).",
+                               + " (see Observation Space; ``\"log\"`` or ``\"log_clock\"`` is recommended for "
+                               "training).",
                                partial(check_choice, valid=OBSERVATIONS), agent_check="refuse")
     action: str = setting("absolute", "acting", _one_of("absolute", ACTIONS)
                           + " (see Action Space; ``\"relative\"`` is recommended for training).",

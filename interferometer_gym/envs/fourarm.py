@@ -23,7 +23,8 @@ class FourArmEnv(InterferometerEnv):
     twin ``-phi - 2c``, so a policy that holds ``theta`` close to a fixed point keeps a nearby twin).
 
     ## Observation Space
-    ``Box(float32, (10,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
+    ``Box(float32, (10,))`` in the ``"raw"`` and ``"log"`` layouts, ``(16,)`` in ``"log_clock"``, picked by
+    ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -48,6 +49,8 @@ class FourArmEnv(InterferometerEnv):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (3,), float32)``, mapped affinely onto ``c in [-pi, 0]^3`` (action -1 is ``c = -pi``,

@@ -18,7 +18,8 @@ class MZEnv(InterferometerEnv):
     from ``2 pi - phi``; on ``[0, pi]`` ``c = 0`` is enough. The bound is the shot-noise limit ``1/N``.
 
     ## Observation Space
-    ``Box(float32, (3,))`` in both layouts, picked by ``observation=``. ``"raw"`` (default):
+    ``Box(float32, (3,))`` in the ``"raw"`` and ``"log"`` layouts, ``(9,)`` in ``"log_clock"``, picked by
+    ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
@@ -40,6 +41,8 @@ class MZEnv(InterferometerEnv):
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is
     exactly 0 is 0. Values are rounded to float32 and kept within these bounds, as in ``"raw"``.
+
+    {clock}
 
     ## Action Space
     ``Box(-1, 1, (1,), float32)``, mapped affinely onto the control range ``c in [-pi, pi]``

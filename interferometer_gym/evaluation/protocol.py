@@ -29,7 +29,7 @@ import numpy as np
 
 from ..families import CORE_MARGIN, FAMILY_SPECS, Family, bare_env_id, family_of_env
 from ..loading import read_json
-from ..validation import check_choice, check_float, check_positive_int, check_seed
+from ..validation import check_choice, check_positive_int, check_seed
 
 #: Published seed of the shipped truths.
 TRUTHS_SEED = 20_240_531
@@ -134,8 +134,5 @@ def draw_truths(family: Family, n_truths: int, seed: int, margin: float = CORE_M
     The truths of any env (``env.unwrapped.variant.family``), a user model's included.
     """
     n_truths = check_positive_int("n_truths", n_truths)
-    margin = check_float("margin", margin, low=0.0)
-    low, high = family.low + margin, family.high - margin
-    if not np.all(low < high):
-        raise ValueError(f"margin {margin} leaves no room in the box [{family.low}, {family.high}]")
+    low, high = family.truth_box(margin, "margin")
     return low + (high - low) * np.random.default_rng(check_seed("seed", seed)).random((n_truths, family.n_phases))
