@@ -356,3 +356,21 @@ def test_learned_report_quick(tmp_path):
     assert result.returncode == 0, result.stderr
     page = (tmp_path / "learned-updates.md").read_text()
     assert "## Targets" in page and (tmp_path / "figures" / "learned-updates.png").is_file()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 12), on_points=st.booleans())
+def test_the_unrolled_three_phase_linear_read_is_the_generic_one_bit_for_bit(seed, n, on_points):
+    """v1's table updates read a moving cloud by the unrolled kernel: the same corners, weights and sums as the
+    generic multilinear read, so the same numbers, anywhere (several periods away, on and between grid points)."""
+    from interferometer_gym.learned.table import _linear_row, _linear_row3_periodic
+
+    rng = np.random.default_rng(seed)
+    row = rng.random(n**3)
+    pos = rng.uniform(-3 * n, 3 * n, (200, 3))
+    pos = np.round(pos) if on_points else pos
+    shift = rng.uniform(-n, n, 3)
+    generic, unrolled = np.empty(200), np.empty(200)
+    _linear_row(pos, shift, row, n, True, generic)
+    _linear_row3_periodic(pos, shift, row, n, unrolled)
+    assert np.array_equal(generic, unrolled)

@@ -55,7 +55,10 @@ RESAMPLE_CARD = f"""- ``resample`` (None): how the particle cloud is renewed whe
 #: The version history of every env card (``{versions}``); the ids of each version differ only in
 #: ``families.ENV_VERSIONS``.
 VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_west"`` for random particles (v0:
-  ``"liu_west"``); nothing else changed (spaces, physics, kwargs; agents of v0 act on v1 unchanged). Why: at
+  ``"liu_west"``), and ``particles=None`` means ``"random"`` for the table updates ``learned`` and
+  ``frequency`` (v0: ``"calibration"``, the calibration grid's points, fixed): their cloud of 1000 particles
+  moves, is resampled like the likelihood's and reads the table by linear interpolation between grid points.
+  Nothing else changed (spaces, physics, kwargs; agents of v0 act on v1 unchanged). Why: at
   N = 100 the v0 env's 1000-particle filter, not the policy, decides the strict mean Qloss: multinomial
   resampling now and then drops the mode that holds the truth, and those few runs dominate the mean
   (docs/loss-budget.md). ``MZ-v1``, ``FourArm-v1`` and ``Interferometer-v1`` are the ids to benchmark on.
@@ -76,6 +79,24 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   The paper truths fill the whole box (edges and corners, where twin modes sit just outside it), so even
   the reference errs there; of the CEM runs above 10x the bound, the data favour the truth over the v0
   estimate in 11 of 11 (the filter lost the truth), over the v1 estimate in 4 of 7.
+
+  The learned updates (the shipped CEM agents, trained on v0's grid, unchanged; ``scripts/evaluate.py --agent
+  cem --update learned [--device imperfect] --env FourArm-v0|FourArm-v1 [--own-truths S --repetitions 10]``;
+  strict mean Qloss over the bound at N = 100 with its standard error): a fixed grid cannot hold a posterior
+  narrower than its spacing (pi / 10), the moving cloud can.
+
+  | update, device, truths (episodes) | v0 (calibration grid) | v1 (moving cloud) | v1 likelihood (CEM) |
+  |---|---|---|---|
+  | learned, ideal, core (3000) | 2.002 +- 0.039 | 1.380 +- 0.026 | 1.324 +- 0.025 |
+  | learned, ideal, own truths seed 11 (1000) | 2.046 +- 0.072 | 1.450 +- 0.044 | 1.320 +- 0.044 |
+  | learned, ideal, own truths seed 12 (1000) | 2.180 +- 0.072 | 1.396 +- 0.046 | 1.369 +- 0.046 |
+  | learned, imperfect chip, core (3000) | 2.315 +- 0.140 | 1.681 +- 0.030 | |
+  | learned, imperfect chip, seed 11 (1000) | 2.271 +- 0.075 | 1.747 +- 0.056 | |
+  | learned, imperfect chip, seed 12 (1000) | 2.424 +- 0.113 | 1.877 +- 0.155 | |
+
+  The vector step (64 x 1000) of the learned update costs 2.9x v0's (1000 moving particles, each read by
+  linear interpolation from 8 table entries, and resampled, against the grid's one read; CPU time, medians of
+  15 blocks of 100 steps, both in one process).
 - v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
   ``update="surrogate"`` evaluated the network at every particle; on a periodic calibration grid it now
   reads the network's table by default (``update_options={"evaluation": "network"}`` for the network).

@@ -128,8 +128,36 @@ def _linear_row(pos, shift, row, n, periodic, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _linear_row3_periodic(pos, shift, row, n, out):  # pragma: no cover
+    """:func:`_linear_row` for three phases on a periodic grid, unrolled: the same corners in the same order,
+    each weight the same product ``(g0 g1) g2``, so the same numbers, without the per-axis loops and arrays
+    (the v1 table updates read 1000 moving particles this way at every step)."""
+    s0, s1, s2 = shift[0], shift[1], shift[2]
+    for m in range(pos.shape[0]):
+        u0, u1, u2 = pos[m, 0] + s0, pos[m, 1] + s1, pos[m, 2] + s2
+        i0, i1, i2 = int(np.floor(u0)), int(np.floor(u1)), int(np.floor(u2))
+        f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
+        a0, a1, a2 = _wrap(i0, n), _wrap(i1, n), _wrap(i2, n)
+        b0, b1, b2 = _wrap(i0 + 1, n), _wrap(i1 + 1, n), _wrap(i2 + 1, n)
+        e0, e1, e2 = 1.0 - f0, 1.0 - f1, 1.0 - f2
+        r00, r01, r10, r11 = (a0 * n + a1) * n, (a0 * n + b1) * n, (b0 * n + a1) * n, (b0 * n + b1) * n
+        value = 0.0
+        value += e0 * e1 * e2 * row[r00 + a2]
+        value += e0 * e1 * f2 * row[r00 + b2]
+        value += e0 * f1 * e2 * row[r01 + a2]
+        value += e0 * f1 * f2 * row[r01 + b2]
+        value += f0 * e1 * e2 * row[r10 + a2]
+        value += f0 * e1 * f2 * row[r10 + b2]
+        value += f0 * f1 * e2 * row[r11 + a2]
+        value += f0 * f1 * f2 * row[r11 + b2]
+        out[m] = value
+
+
+@numba.njit(cache=True)
 def _row(pos, shift, row, n, periodic, linear, out):  # pragma: no cover
-    if linear:
+    if linear and periodic and pos.shape[1] == 3:
+        _linear_row3_periodic(pos, shift, row, n, out)
+    elif linear:
         _linear_row(pos, shift, row, n, periodic, out)
     else:
         _nearest_row(pos, shift, row, n, periodic, out)
