@@ -132,10 +132,11 @@ def test_ray_evaluation_with_default_worker_count(ray_session, cem_agent):
 
 
 class UnpicklableAgent:
-    """An agent holding a lock, which cannot be pickled."""
+    """An agent holding a lock, which cannot be pickled (with the wrapped agent's metadata: the evaluator runs it
+    in the env modes the agent acts in)."""
 
     def __init__(self, agent):
-        self.agent, self.lock = agent, threading.Lock()
+        self.agent, self.lock, self.metadata = agent, threading.Lock(), agent.metadata
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         return self.agent.predict(obs, state, episode_start, deterministic)

@@ -8,6 +8,7 @@ import pytest
 
 import baselines
 from baselines.registry import pretrained_path, resolve_variant
+from interferometer_gym.evaluation import agent_env_kwargs
 
 
 @pytest.mark.parametrize("env_id", ["FourArm-v0", "MZ-v0"])
@@ -22,7 +23,7 @@ def test_prefixed_and_bare_ids_name_the_same_variant_and_file(env_id):
 def test_load_agent_with_the_gym_make_id_acts_like_the_bare_one():
     bare = baselines.load_agent("cem", "FourArm-v0")
     prefixed = baselines.load_agent("cem", "interferometer_gym:FourArm-v0", update="likelihood")
-    obs, _ = gym.make("interferometer_gym:FourArm-v0").reset(seed=2)
+    obs, _ = gym.make("interferometer_gym:FourArm-v0", **agent_env_kwargs(bare, "FourArm-v0")).reset(seed=2)
     np.testing.assert_array_equal(bare.predict(obs, deterministic=True)[0],
                                   prefixed.predict(obs, deterministic=True)[0])
 
