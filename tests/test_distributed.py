@@ -153,10 +153,11 @@ def test_unpicklable_agent_gets_a_clear_error(ray_session, cem_agent):
 @pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
 @pytest.mark.parametrize("num_workers", [3])  # 20 candidates in shares of 7, 7, 6
 def test_ray_cem_trains_the_local_agent(num_workers, ray_session):
-    config = CEMConfig(population=20, episodes=2, iterations=3, truth_margin=0.3)
+    config = CEMConfig(population=20, episodes=2, iterations=3)
+    env_kwargs = {"n_probes": 8, "observation": "log_clock", "action": "relative", "truth_margin": 0.3}
     rows_local, rows_ray = [], []
-    local = train_cem(ENV, {"n_probes": 8}, config, seed=5, callback=rows_local.append)
-    on_ray = train_cem(ENV, {"n_probes": 8}, config, seed=5, callback=rows_ray.append, backend="ray",
+    local = train_cem(ENV, env_kwargs, config, seed=5, callback=rows_local.append)
+    on_ray = train_cem(ENV, env_kwargs, config, seed=5, callback=rows_ray.append, backend="ray",
                        num_workers=num_workers)
     np.testing.assert_array_equal(on_ray.params, local.params)
     assert [{k: v for k, v in r.items() if k != "wall_s"} for r in rows_ray] == \
