@@ -114,6 +114,10 @@ PUBLIC_PPO: dict[str, Any] = {
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {"public": {"cem": PUBLIC_CEM, "ppo": PUBLIC_PPO}}
 
 
+#: The trained agents of the registry (``--agent`` choices) that this script has a training for.
+TRAINED_HERE = ("cem", "ppo")
+
+
 def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -166,6 +170,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
         for name, value in PRESETS[args.preset][args.agent].items():
             if name not in given:
                 setattr(args, name, value)
+    if args.agent not in TRAINED_HERE:  # a trained agent of the registry whose training lives elsewhere
+        parser.error(f"--agent {args.agent} is a registered trained agent, but this script trains only "
+                     f"{', '.join(TRAINED_HERE)}; train it with its own code")
     if args.backend != "local" and args.agent != "cem":
         parser.error(f"--backend {args.backend} applies to --agent cem only")
     if args.quick:  # a few seconds: the smallest run that exercises every step; values given are kept

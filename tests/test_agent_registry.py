@@ -26,16 +26,18 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"n_probes": 5, "n_particles": 100}
 
 
-def script_help(script: str, capsys: pytest.CaptureFixture) -> str:
-    """``scripts/<script> --help``, run in this process (so that it sees this process's registry)."""
+def script_help(script: str, capsys: pytest.CaptureFixture, *args: str) -> str:
+    """``scripts/<script> --help`` (or ``args``, which must exit), run in this process (so that it sees this
+    process's registry); its output, or the error for ``args``."""
     spec = importlib.util.spec_from_file_location(f"{Path(script).stem}_script", ROOT / "scripts" / script)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up while the class is built
     spec.loader.exec_module(module)
     capsys.readouterr()
     with pytest.raises(SystemExit):
-        module.parse_args(["--help"])
-    return " ".join(capsys.readouterr().out.split())  # argparse wraps the help text
+        module.parse_args(list(args) or ["--help"])
+    captured = capsys.readouterr()
+    return " ".join((captured.out + captured.err).split())  # argparse wraps the help text
 
 
 def test_adding_an_agent(tmp_path, capsys):
@@ -64,6 +66,9 @@ def test_training_scripts_take_the_trained_agents(script, capsys):
     register_agent(AgentEntry("toy", "toy_agent:ToyAgent", trained=True))
     try:
         assert "--agent {cem,ppo,toy}" in script_help(script, capsys)
+        if script == "train.py":  # offered, but this script has no training for it: a clear error, not PPO's
+            assert "--agent toy is a registered trained agent, but this script trains only cem, ppo" in \
+                script_help(script, capsys, "--agent", "toy", "--out", "/nonexistent/run")
     finally:
         unregister_agent("toy")
 
