@@ -243,6 +243,18 @@ def test_v1_is_v0_with_the_robust_resampler_and_nothing_else(family):
         is None  # a grid does not resample by default on any version
 
 
+@pytest.mark.parametrize("update", ["learned", "frequency"])
+def test_v1s_table_updates_are_v0s_on_a_moving_cloud(update):
+    """For the calibration-table updates v1 also changes what ``particles=None`` means: v0 with
+    ``particles="random", resample="soft_liu_west"`` is v1 bit for bit; v0 itself keeps the grid's points."""
+    actions = random_actions(gym.make("FourArm-v0").action_space, 40, 6)
+    v1 = rollout(gym.make("FourArm-v1", update=update, n_probes=30), actions, seed=2)
+    v0_cloud = rollout(gym.make("FourArm-v0", update=update, n_probes=30, particles="random",
+                                resample="soft_liu_west"), actions, seed=2)
+    assert_same(v1, v0_cloud)
+    assert gym.make("FourArm-v0", update=update).unwrapped.variant.fixed_particles is not None
+
+
 def test_log_evidence_info_is_the_log_normaliser_of_the_cloud_before_the_step():
     """A 6-particle MZ-v1 cloud: ``info["log_evidence"]`` is ``log sum_m w_m P(outcome | particle_m + control)``
     with the weights and particles the belief held before the step (resampling or not), computed here."""
