@@ -37,6 +37,8 @@ VARIANT_ROWS: dict[str, dict] = {
 VARIANT_ROWS["MZ likelihood, ideal"] = {"env_id": "MZ-v0"}
 #: The robust filter of the -v1 ids (soft systematic Liu-West), against the first row (v0's multinomial Liu-West).
 VARIANT_ROWS["FourArm-v1 likelihood, ideal"] = {"env_id": "FourArm-v1"}
+#: v1's learned update: the NN posterior read at a moving cloud of 1000 particles (v0: the calibration grid).
+VARIANT_ROWS["FourArm-v1 learned, ideal"] = {"env_id": "FourArm-v1", "update": "learned"}
 REFERENCE_ROW = next(iter(VARIANT_ROWS))
 
 #: What ``--quick`` measures of the rows above and of the agents: a smoke run of each code path kind in a few
