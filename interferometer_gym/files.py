@@ -30,6 +30,8 @@ from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
 __all__ = [
     "AtomicFile",
     "atomic_files",
@@ -39,6 +41,7 @@ __all__ = [
     "fsync_folder",
     "generated_line",
     "is_temporary",
+    "jsonable",
     "page_text",
     "save_figure",
     "save_npz",
@@ -419,3 +422,18 @@ def write_page(path: str | Path, title: str, body: str, command: str, overwrite:
     text = page_text(title, body, command, note)
     write_text(path, text, overwrite, create_parent=True)
     return text
+
+
+def jsonable(value: Any) -> Any:
+    """A JSON-serialisable, deterministic copy: numpy values become Python ones, objects their names."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return getattr(value, "name", None) or type(value).__name__

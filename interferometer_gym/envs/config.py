@@ -35,6 +35,7 @@ from ..families import (
     unversioned_id,
     versioned_id,
 )
+from ..files import jsonable
 from ..validation import check_array, check_choice, check_float, check_int, check_mapping, check_positive_int
 from ..variant import CALIBRATION, PARTICLES
 from .actions import ACTIONS
@@ -234,7 +235,7 @@ class EnvConfig:
             if f.name in self.IDENTITY or f.metadata["agent_check"] is None:
                 continue
             value = getattr(self, f.name)
-            described[f.name] = value if isinstance(value, str) or value is None else _jsonable(value)
+            described[f.name] = value if isinstance(value, str) or value is None else jsonable(value)
         if described["phase_range"] is None:
             one_range = CUSTOM_RANGE if self.kind == USER_MODEL else FAMILY_SPECS[self.kind].default_range
             described["phase_range"] = one_range
@@ -242,24 +243,12 @@ class EnvConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able record: the env id and every kwarg that differs from its default (objects by name)."""
-        return {"env_id": self.env_id, "env_kwargs": {name: _jsonable(value) for name, value in self.given().items()}}
+        return {"env_id": self.env_id, "env_kwargs": {name: jsonable(value) for name, value in self.given().items()}}
 
 
 def _same(value: Any, default: Any) -> bool:
     """``value`` is the default itself (same type and value: ``True`` is not 1)."""
     return value is default or (type(value) is type(default) and value == default)
-
-
-def _jsonable(value: Any) -> Any:
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return getattr(value, "name", None) or type(value).__name__
 
 
 def env_kind(env_id: str) -> str:

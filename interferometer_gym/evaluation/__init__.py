@@ -14,6 +14,7 @@ Library code: ``interferometer_gym`` never imports ``baselines``; an agent is an
 """
 
 from ..families import CORE_MARGIN, EVALUATION_SEED
+from ..files import jsonable
 from .compat import ACTING_MODES, agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
 from .evaluator import evaluate
 from .metrics import (
@@ -40,7 +41,6 @@ from .results import (
     RESULTS_SCHEMA,
     SCHEMA_VERSION,
     VARIANT_FIELDS,
-    jsonable,
     load_results,
     results_to_json,
     save_results,

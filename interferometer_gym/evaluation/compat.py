@@ -10,8 +10,8 @@ from gymnasium.envs.registration import load_env_creator
 
 from ..envs.config import ACTING_MODES, EnvConfig, check_agent_fits, env_kind
 from ..families import FAMILY_SPECS, bare_env_id
+from ..files import jsonable
 from ..validation import check_mapping
-from .results import jsonable
 
 
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:

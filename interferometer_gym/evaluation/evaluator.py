@@ -10,11 +10,12 @@ import numpy as np
 from .. import __version__
 from ..distributed import check_backend
 from ..families import EVALUATION_SEED, bare_env_id
+from ..files import jsonable
 from ..validation import check_array, check_choice, check_int
 from .compat import agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
 from .metrics import OUTLIER_FACTOR, curve_summary, summarise_curves
 from .protocol import PROTOCOLS, TRUTHS_SEED, protocol_truths
-from .results import SCHEMA_VERSION, VARIANT_FIELDS, jsonable
+from .results import SCHEMA_VERSION, VARIANT_FIELDS
 from .rollouts import Policy, check_policy, rollout_qloss
 
 

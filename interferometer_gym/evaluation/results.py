@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
-import numpy as np
 
 from .. import GENERAL_ENV_IDS
 from ..families import EVALUATION_SEED, FAMILY_SPECS
@@ -25,21 +24,6 @@ from .protocol import PROTOCOLS
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
 #: Version of the results JSON layout; 2 added the standard errors of the strict mean.
 SCHEMA_VERSION = 2
-
-
-def jsonable(value: Any) -> Any:
-    """A JSON-serialisable, deterministic copy: numpy values become Python ones, objects their names."""
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return getattr(value, "name", None) or type(value).__name__
 
 
 _NUMBER_LIST = re.compile(r"\[\s*((?:-?[0-9][0-9.eE+-]*,?\s*)+)\]")
