@@ -25,6 +25,7 @@ NN posterior, frequencies, surrogate) uses the same filter.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -209,13 +210,11 @@ def _covariance_root(cov):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _multinomial_ancestors(rng, w, ancestor):  # pragma: no cover
+def _multinomial_ancestors(spacings, w, ancestor, kept):  # pragma: no cover
     """Multinomial resampling in O(M) (``"liu_west"``): ``M`` sorted uniforms from the normalised partial sums of
-    ``M + 1`` exponentials (the order statistics of ``M`` uniforms), merged with the weights' CDF."""
+    the ``M + 1`` exponentials ``spacings`` (the order statistics of ``M`` uniforms), merged with the weights'
+    CDF; the weights end uniform."""
     n_particles = w.shape[0]
-    spacings = np.empty(n_particles + 1)
-    for m in range(n_particles + 1):
-        spacings[m] = rng.standard_exponential()
     scale = 1.0 / np.sum(spacings)
     total_weight = 0.0  # summed in the same order as the CDF below
     for m in range(n_particles):
@@ -228,10 +227,11 @@ def _multinomial_ancestors(rng, w, ancestor):  # pragma: no cover
             pick += 1
             cdf += w[pick]
         ancestor[m] = pick
+        kept[m] = 1.0 / n_particles
 
 
 @numba.njit(cache=True)
-def _soft_systematic_ancestors(rng, w, mix, ancestor, kept):  # pragma: no cover
+def _soft_systematic_ancestors(u, w, mix, ancestor, kept):  # pragma: no cover
     """Soft systematic resampling (``"soft_liu_west"``, docs/design.md §5.2): ancestors drawn by systematic
     resampling (one uniform ``u``, points ``(m + u) / M``) from ``q = (1 - mix) w / sum(w) + mix / M``; the drawn
     particles keep the weights ``kept[m] = w / q`` of their ancestors, normalised (importance weights of a draw
@@ -241,72 +241,89 @@ def _soft_systematic_ancestors(rng, w, mix, ancestor, kept):  # pragma: no cover
     for m in range(n_particles):
         total_weight += w[m]
     share, floor = (1.0 - mix) / total_weight, mix / n_particles
-    u = rng.random()
     q_pick = share * w[0] + floor
+    kept_pick = share * w[0] / q_pick  # the same for every copy of an ancestor: divided once per ancestor
     cdf, pick, total_kept = q_pick, 0, 0.0
     for m in range(n_particles):
         point = (m + u) / n_particles
-        while cdf <= point and pick < n_particles - 1:
-            pick += 1
-            q_pick = share * w[pick] + floor
-            cdf += q_pick
+        if cdf <= point and pick < n_particles - 1:
+            while cdf <= point and pick < n_particles - 1:
+                pick += 1
+                q_pick = share * w[pick] + floor
+                cdf += q_pick
+            kept_pick = share * w[pick] / q_pick
         ancestor[m] = pick
-        kept[m] = share * w[pick] / q_pick
-        total_kept += kept[m]
+        kept[m] = kept_pick
+        total_kept += kept_pick
     for m in range(n_particles):
         kept[m] /= total_kept
 
 
 @numba.njit(cache=True)
-def _liu_west_row(rng, w, x, mean, cov, a, low, high, max_redraws, soft_mix):  # pragma: no cover
-    """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
-    from the row's own generator ``rng`` in a fixed order: the resampler's draws (``soft_mix < 0``:
-    multinomial, ``M + 1`` exponentials, :func:`_multinomial_ancestors`; else soft systematic with that mix,
-    one uniform, :func:`_soft_systematic_ancestors`), ``M x k`` normals for the moves, then ``k`` normals per
-    redraw of a particle that left the box, round by round in particle order (numba's generator methods:
-    NumPy's algorithms on the same bit generator, the same numbers).
-
-    Each particle moves to ``centre + sqrt(1 - a^2) L z`` with ``centre = a x + (1 - a) mean`` and ``L`` the
-    root of the weighted covariance (:func:`_covariance_root`); a move that left the box is redrawn up to
-    ``max_redraws`` times, then takes ``centre``. Every ancestor is read before a particle is written. The
-    weights end uniform (multinomial) or the kept importance weights (soft) (docs/design.md §5.2).
-    """
+def _liu_west_start(w, x, mean, a, soft_mix, u, spacings, ancestor, kept, centre, todo):  # pragma: no cover
+    """The ancestors of one cloud (``soft_mix < 0``: multinomial from the ``M + 1`` exponentials ``spacings``;
+    else soft systematic with that mix from the uniform ``u``), their kept weights, each particle's shrunk
+    point ``centre = a x[ancestor] + (1 - a) mean`` (every ancestor read before a particle moves) and the list
+    of particles to move, all of them."""
     n_particles, k = x.shape
-    root = _covariance_root(cov)
-    ancestor = np.empty(n_particles, dtype=np.int64)
-    kept = np.empty(n_particles)
     if soft_mix < 0.0:
-        _multinomial_ancestors(rng, w, ancestor)
-        for m in range(n_particles):
-            kept[m] = 1.0 / n_particles
+        _multinomial_ancestors(spacings, w, ancestor, kept)
     else:
-        _soft_systematic_ancestors(rng, w, soft_mix, ancestor, kept)
-    normals = np.empty((n_particles, k))
-    for m in range(n_particles):
-        for j in range(k):
-            normals[m, j] = rng.standard_normal()
+        _soft_systematic_ancestors(u, w, soft_mix, ancestor, kept)
     shrunk_mean = np.empty(k)
     for j in range(k):
         shrunk_mean[j] = (1.0 - a) * mean[j]
-    centre = np.empty((n_particles, k))
     for m in range(n_particles):
         for j in range(k):
             centre[m, j] = a * x[ancestor[m], j] + shrunk_mean[j]
-    todo = np.arange(n_particles)
-    h = np.sqrt(1.0 - a * a)
+    for m in range(n_particles):
+        todo[m] = m
+
+
+@numba.njit(cache=True)
+def _liu_west_end(w, x, kept, centre, todo, n_todo):  # pragma: no cover
+    """Particles still outside after the last redraw take their shrunk point (inside the convex box); the
+    weights become the kept ones."""
+    for n in range(n_todo):
+        for j in range(x.shape[1]):
+            x[todo[n], j] = centre[todo[n], j]
+    for m in range(w.shape[0]):
+        w[m] = kept[m]
+
+
+def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                  a: float, low: np.ndarray, high: np.ndarray, max_redraws: int, soft_mix: float,
+                  work: tuple[np.ndarray, ...]) -> None:
+    """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
+    from the row's own generator ``rng`` in a fixed order: the resampler's draws (``soft_mix < 0``:
+    multinomial, ``M + 1`` exponentials; else soft systematic with that mix, one uniform), ``M x k`` normals
+    for the moves, then ``k`` normals per redraw of a particle that left the box, round by round in particle
+    order. NumPy draws them (a generator passed to a compiled function costs more to unbox than the whole
+    move); the compiled kernels do the rest. ``work``: the filter's scratch arrays (ancestor, kept, centre,
+    todo, normals, spacings).
+
+    Each particle moves to ``centre + sqrt(1 - a^2) L z`` with ``centre = a x + (1 - a) mean`` and ``L`` the
+    root of the weighted covariance (:func:`_covariance_root`); a move that left the box is redrawn up to
+    ``max_redraws`` times, then takes ``centre``. The weights end uniform (multinomial) or the kept importance
+    weights (soft) (docs/design.md §5.2).
+    """
+    ancestor, kept, centre, todo, normals, spacings = work
+    n_particles = x.shape[0]
+    u = 0.0
+    if soft_mix < 0.0:
+        rng.standard_exponential(out=spacings)
+    else:
+        u = rng.random()
+    rng.standard_normal(out=normals)
+    _liu_west_start(w, x, mean, a, soft_mix, u, spacings, ancestor, kept, centre, todo)
+    root, h = _covariance_root(cov), math.sqrt(1.0 - a * a)  # IEEE's sqrt: numba's, NumPy's, bit for bit
     n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_particles)
     for _ in range(max_redraws):
         if not n_todo:
             break
-        for n in range(n_todo):
-            for j in range(k):
-                normals[n, j] = rng.standard_normal()
+        rng.standard_normal(out=normals[:n_todo])
         n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_todo)
-    for n in range(n_todo):  # still outside after the last redraw: the shrunk point, inside the convex box
-        for j in range(k):
-            x[todo[n], j] = centre[todo[n], j]
-    for m in range(n_particles):
-        w[m] = kept[m]
+    _liu_west_end(w, x, kept, centre, todo, n_todo)
 
 
 @numba.njit(cache=True, inline="always")
@@ -442,12 +459,17 @@ class ParticleFilter:
         #: Each row's log predictive probability of its last outcome (0.0 after a reset: no data yet).
         self.log_evidence = np.zeros(self.n_envs)
         self._prepared = self.proxy.prepare(self.particles)
+        # rows whose particles moved since the proxy prepared them: prepared when an update next needs them
+        # (:attr:`prepared`), so that a resampling probe does not also pay for the next probe's preparation
+        self._stale = np.zeros(self.n_envs, dtype=bool)
+        self._any_stale = False
         # reused by every update: the likelihood buffer, every row active
         self._likelihood = np.empty((self.n_envs, self.n_particles))
         self._all_rows = np.ones(self.n_envs, dtype=bool)
         # what a checkpoint saved (see checkpoint); None when none is open
         self._saved: tuple[Any, ...] | None = None
         self._moved: list[tuple[np.ndarray, np.ndarray]] | None = None
+        self._work: tuple[np.ndarray, ...] | None = None  # the resampler's scratch arrays, made when first needed
 
     def view(self, family: Any) -> BeliefView:
         """A read-only :class:`BeliefView` of the clouds (``family``: the env's box and control range)."""
@@ -477,7 +499,7 @@ class ParticleFilter:
     # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
     #: The arrays that :meth:`update` and :meth:`reset` write in place for every row (a :meth:`checkpoint` saves them;
     #: the particles it saves row by row, as they move).
-    STATE = ("weights", "mean", "covariance", "ess", "log_evidence")
+    STATE = ("weights", "mean", "covariance", "ess", "log_evidence", "_stale")
 
     def checkpoint(self) -> None:
         """Remember what :meth:`update` and :meth:`reset` change, so that :meth:`rollback` restores it exactly: the
@@ -487,17 +509,16 @@ class ParticleFilter:
 
     def rollback(self) -> None:
         """Put back the state of the last :meth:`checkpoint` (in the same arrays, so views stay valid; the proxy
-        prepares the restored rows again) and close it."""
+        prepares the restored rows again, when next needed) and close it."""
         (arrays, prepared), moved = self._saved, self._moved
         self.commit()
-        for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
-            self.particles[rows] = particles
         for name, then in zip(self.STATE, arrays, strict=True):
             np.copyto(getattr(self, name), then)
+        for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
+            self.particles[rows] = particles
+            self._stale[rows] = True
         self._prepared = prepared
-        if moved:
-            rows = np.unique(np.concatenate([rows for rows, _ in moved]))
-            self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, rows)
+        self._any_stale = bool(self._stale.any())
 
     def commit(self) -> None:
         """Close the last :meth:`checkpoint`, keeping the state as it is."""
@@ -507,9 +528,26 @@ class ParticleFilter:
         if self._moved is not None:
             self._moved.append((rows, self.particles[rows]))
 
-    def _refresh(self, idx: np.ndarray) -> None:
-        self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
+    def _refresh(self, idx: np.ndarray, prepare: bool = True) -> None:
+        """After the particles of ``idx`` moved: their preparation (or, ``prepare=False``, a note that it waits
+        for the next update: a resampling's), then their moments."""
+        if prepare:
+            self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
+            self._stale[idx] = False
+        else:
+            self._stale[idx] = True
+            self._any_stale = True
         _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess)
+
+    @property
+    def prepared(self) -> Any:
+        """The proxy's preparation of every row's particles (:meth:`~.likelihoods.LikelihoodProxy.prepare`), as
+        :meth:`update` evaluates it; rows whose particles moved since are prepared first."""
+        if self._any_stale:
+            self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, np.flatnonzero(self._stale))
+            self._stale[:] = False
+            self._any_stale = False
+        return self._prepared
 
     def update(
         self,
@@ -532,7 +570,7 @@ class ParticleFilter:
         active = self._all_rows if active is None else np.ascontiguousarray(active, dtype=bool)
         if not checked:
             controls, outcomes = checked_probe(self.proxy, controls, outcomes, self.n_envs)
-        likelihood = self.proxy.evaluate_into(self._prepared, controls, outcomes, self._likelihood)
+        likelihood = self.proxy.evaluate_into(self.prepared, controls, outcomes, self._likelihood)
         fallback = np.zeros(self.n_envs, dtype=bool)
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
         min_ess = self.resample_threshold * self.n_particles
@@ -548,12 +586,16 @@ class ParticleFilter:
         return fallback
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Liu-West resample-and-move of ``rows`` with :attr:`resample`'s draw, each in one compiled call drawing
-        from its own generator ``rngs[b]`` (:func:`_liu_west_row`), then the proxy's preparation and the moments
-        of those rows."""
+        """Liu-West resample-and-move of ``rows`` with :attr:`resample`'s draw, each from its own generator
+        ``rngs[b]`` (:func:`_liu_west_row`), then the moments of those rows (their preparation waits for the next
+        update)."""
         mix = RESAMPLERS[self.resample]
         soft_mix = -1.0 if mix is None else mix
+        if self._work is None:  # scratch arrays, made once: ancestor, kept, centre, todo, normals, spacings
+            m, k = self.n_particles, self.n_phases
+            self._work = (np.empty(m, dtype=np.int64), np.empty(m), np.empty((m, k)), np.empty(m, dtype=np.int64),
+                          np.empty((m, k)), np.empty(m + 1))
         for b in rows:
             _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], self.covariance[b],
-                          self.liu_west_a, self.low, self.high, self.max_redraws, soft_mix)
-        self._refresh(rows)
+                          self.liu_west_a, self.low, self.high, self.max_redraws, soft_mix, self._work)
+        self._refresh(rows, prepare=False)

@@ -98,7 +98,7 @@ def kernel_rates(variants: dict[str, dict[str, Any]], n_envs: int = 64, n_partic
         env = make_vector_env(n_envs, n_particles, **kw)
         env.reset(seed=seed)
         engine = env.unwrapped.engine
-        family, proxy, prepared = engine.variant.family, engine.belief.proxy, engine.belief._prepared
+        family, proxy, prepared = engine.variant.family, engine.belief.proxy, engine.belief.prepared
         controls = family.control_low + (family.control_high - family.control_low) * rng.random(
             (n_envs, family.n_phases))
         outcomes = rng.integers(0, family.n_outcomes, n_envs)

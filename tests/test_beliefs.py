@@ -224,32 +224,16 @@ def test_compiled_kernel_rejects_bad_outcomes_and_shapes(model):
 
 
 @numba.njit
-def _numba_draws(rng, exponentials, normals):  # pragma: no cover
-    for m in range(exponentials.size):
-        exponentials[m] = rng.standard_exponential()
-    for m in range(normals.shape[0]):
-        for j in range(normals.shape[1]):
-            normals[m, j] = rng.standard_normal()
-
-
-@numba.njit
 def _numba_eigh(covariances, values, vectors):  # pragma: no cover
     for r in range(covariances.shape[0]):
         values[r], vectors[r] = np.linalg.eigh(covariances[r])
 
 
 @pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
-def test_compiled_liu_west_draws_and_roots_are_numpys():
-    """Liu-West runs compiled (beliefs._liu_west_row) on two facts checked here bit for bit: numba's generator
-    methods give the numbers NumPy's give on the same generator (and leave it in the same state), and numba's
-    np.linalg.eigh (its LAPACK) gives NumPy's eigenvalues and eigenvectors, singular covariances included."""
-    for seed in range(5):
-        ours, numpys = np.random.default_rng(seed), np.random.default_rng(seed)
-        exponentials, normals = np.empty(1001), np.empty((1000, 3))
-        _numba_draws(ours, exponentials, normals)
-        np.testing.assert_array_equal(exponentials, numpys.standard_exponential(1001))
-        np.testing.assert_array_equal(normals, numpys.standard_normal((1000, 3)))
-        assert ours.random() == numpys.random()
+def test_compiled_liu_west_roots_are_numpys():
+    """Liu-West's covariance root runs compiled (beliefs._covariance_root): numba's np.linalg.eigh (its LAPACK)
+    gives NumPy's eigenvalues and eigenvectors bit for bit, singular covariances included. (The draws are
+    NumPy's own: the generator's methods, called from Python.)"""
     rng = np.random.default_rng(3)
     factors = rng.normal(size=(3000, 3, 3)) * 10.0 ** rng.uniform(-8, 0, (3000, 1, 1))
     factors[:1000, :, 2] = 0.0  # rank 2

@@ -250,7 +250,7 @@ def test_every_array_a_call_writes_is_saved_by_a_checkpoint(mode):
                         n_particles=40, n_probes=2)
     engine = envs.unwrapped.engine
     owners = {"engine": (engine, set(engine.ROW_STATE) | {"_measure", "_obs", "_floored_std"}),
-              "belief": (engine.belief, set(engine.belief.STATE) | {"particles", "_likelihood"})}
+              "belief": (engine.belief, set(engine.belief.STATE) | {"particles", "_likelihood", "_work"})}
     before = {(who, name): value.copy() for who, (obj, _) in owners.items() for name, value in vars(obj).items()
               if isinstance(value, np.ndarray)}
     envs.reset(seed=0)

@@ -10,6 +10,7 @@ import inspect
 import math
 import tracemalloc
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -467,16 +468,20 @@ def test_the_size_estimate_bounds_what_an_env_allocates(num_envs, n_particles):
     class UserMZ(MachZehnder):
         pass
 
+    def run(env_id: str, particles: int, **kwargs: Any) -> None:
+        envs = gym.make_vec(env_id, num_envs=num_envs, n_particles=particles, vectorization_mode="vector_entry_point",
+                            **kwargs)
+        envs.reset(seed=0)
+        for _ in range(20):
+            envs.step(envs.action_space.sample())
+
     for env_id, kwargs, fam in ((FOURARM, {}, family_spec("FourArm").at()),
                                 ("Interferometer-v0", {"model": UserMZ(), "low": 0.0, "high": np.pi},
                                  family_spec("MZ").at())):
+        run(env_id, 50, **kwargs)  # untraced: the kernels' first compilation or cache load allocates, once
         tracemalloc.start()
         try:
-            envs = gym.make_vec(env_id, num_envs=num_envs, n_particles=n_particles,
-                                vectorization_mode="vector_entry_point", **kwargs)
-            envs.reset(seed=0)
-            for _ in range(20):
-                envs.step(envs.action_space.sample())
+            run(env_id, n_particles, **kwargs)
             peak = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()

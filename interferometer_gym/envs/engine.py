@@ -171,12 +171,13 @@ def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int) 
     and a particle, ``1 + k``), a NumPy model's evaluation (the settings, ``k``, and every outcome's
     probability, ``n_outcomes``) and the check of a user model's output (docs/design.md §9: a temporary of the
     probabilities' size and their sums, ``n_outcomes + 1``). Per env: its generator (:data:`GENERATOR_BYTES`),
-    moments, observation and bookkeeping (``k^2 + 8k + 8`` floats).
+    moments, observation and bookkeeping (``k^2 + 8k + 8`` floats). Once: the resampler's scratch arrays
+    (``2k + 4`` per particle: ancestor, kept weight, shrunk point, order, normals, spacing).
     """
     k = n_phases
     per_particle = 8 * (6 * k + 4 + 2 * n_outcomes)
     per_env = GENERATOR_BYTES + 8 * (k * k + 8 * k + 8)
-    return n_envs * (n_particles * per_particle + per_env)
+    return n_envs * (n_particles * per_particle + per_env) + 8 * n_particles * (2 * k + 4)
 
 
 def check_engine_size(n_envs: int, n_particles: int, family: Family, max_memory_bytes: int) -> int:
@@ -193,13 +194,21 @@ def check_engine_size(n_envs: int, n_particles: int, family: Family, max_memory_
 
 
 @numba.njit(cache=True)
-def _absolute_controls(actions, control_low, half_range, controls):  # pragma: no cover
-    """``controls = control_low + (actions + 1) half_range`` (the absolute map, the NumPy formula's rounding);
-    returns False, writing nothing, when an action lies outside ``[-1, 1]`` or is NaN."""
+def _in_action_box(actions):  # pragma: no cover
+    """Whether every action lies in ``[-1, 1]`` (False for NaN)."""
     for b in range(actions.shape[0]):
         for i in range(actions.shape[1]):
             if not abs(actions[b, i]) <= 1.0:
                 return False
+    return True
+
+
+@numba.njit(cache=True)
+def _absolute_controls(actions, control_low, half_range, controls):  # pragma: no cover
+    """``controls = control_low + (actions + 1) half_range`` (the absolute map, the NumPy formula's rounding);
+    returns False, writing nothing, when an action lies outside ``[-1, 1]`` or is NaN."""
+    if not _in_action_box(actions):
+        return False
     for b in range(actions.shape[0]):
         for i in range(actions.shape[1]):
             controls[b, i] = control_low[i] + (actions[b, i] + 1.0) * half_range[i]
@@ -441,7 +450,7 @@ class EstimationEngine:
             controls = np.empty(self._action_shape)
             if _absolute_controls(arr, self._control_low, self._control_half_range, controls):
                 return controls
-        elif (np.abs(arr) <= 1.0).all():
+        elif _in_action_box(arr):
             return relative_controls_of_belief(self.belief.mean, self.belief.covariance, self.probes_used, arr,
                                                self._control_low, self._control_high)
         if not np.isfinite(arr).all():

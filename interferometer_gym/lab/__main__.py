@@ -35,7 +35,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     serve.add_argument("--seed", type=NON_NEGATIVE_INT, default=None, help="seed of the env and the agent (0)")
     serve.add_argument("--agent-factory", default=None,
                        help=f"module:callable resolving --agent (default {DEFAULT_AGENT_FACTORY})")
-    serve.add_argument("--no-fsync", action="store_true", help="flush each log line without fsync")
+    serve.add_argument("--no-fsync", action="store_true", help="write each log line without fsync")
     serve.add_argument("--resume", action="store_true", help="continue the session of an existing --log")
     serve.add_argument("--repair", action="store_true", help="with --resume: drop a partial last log line")
     serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: loopback)")

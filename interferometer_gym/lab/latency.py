@@ -5,9 +5,10 @@ for the likelihood update) is fed outcomes of the simulated imperfect chip (``ma
 truths drawn in the core box). Timed per probe: in process, ``record(outcome)`` then ``next_controls()``;
 over the socket, one ``record`` request to a :class:`~interferometer_gym.lab.server.LabServer` on loopback
 (its reply carries the next controls), the server in a thread of the same process. The chip's draw is not
-timed. Sessions write their logs with ``fsync=False`` (each line flushed): the cost of ``os.fsync`` depends on
-the storage, not on the code, and is measured on its own, for the log folder, and added in its own row.
-Agents come from an *agent factory* (``baselines.registry.resolve_agent``'s signature, docs/design.md §8).
+timed. Sessions write their logs with ``fsync=False`` (each line written to the unbuffered file): the cost of
+``os.fsync`` depends on the storage, not on the code, and is measured on its own, for the log folder, and
+added in its own row. Agents come from an *agent factory* (``baselines.registry.resolve_agent``'s signature,
+docs/design.md §8).
 """
 
 from __future__ import annotations
@@ -105,15 +106,15 @@ def probe_times(agent_factory: Callable[..., Any], agent: str, update: str, n_pr
 
 
 def fsync_times(folder: Path, n: int = 200) -> np.ndarray:
-    """Seconds per ``write`` + ``flush`` + ``os.fsync`` of a log-sized line (400 bytes) in ``folder``."""
+    """Seconds per ``write`` + ``os.fsync`` of a log-sized line (400 bytes) to an unbuffered file in ``folder``, as
+    a session writes its log."""
     path = folder / "fsync-probe.jsonl"
     line = b"x" * 399 + b"\n"
     out = np.empty(n)
-    with open(path, "wb") as handle:
+    with open(path, "wb", buffering=0) as handle:
         for i in range(n):
             start = time.perf_counter()
             handle.write(line)
-            handle.flush()
             os.fsync(handle.fileno())
             out[i] = time.perf_counter() - start
     path.unlink()
@@ -206,10 +207,10 @@ that moves (linear interpolation between the calibration grid's points). The pap
 approach is meant to choose each control online, between probes: these numbers are what that choice
 costs here; compare them with the time one probe takes on your device.
 
-The logs are written with `fsync=False` here (each line flushed, so a crash of the process loses nothing);
-with `fsync=True`, the default, which also survives a crash of the machine, each probe costs one `os.fsync`
-more: the last row, measured in the benchmark's log folder (its cost is the storage's; point `--log-dir`
-at the lab's disk to measure it there).
+The logs are written with `fsync=False` here (each line written to the file at once, so a crash of the
+process loses nothing); with `fsync=True`, the default, which also survives a crash of the machine, each probe
+costs one `os.fsync` more: the last row, measured in the benchmark's log folder (its cost is the storage's;
+point `--log-dir` at the lab's disk to measure it there).
 
 ## Machine
 

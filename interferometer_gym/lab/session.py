@@ -8,10 +8,10 @@ engine (the same filter update, resampling and generator as the env's ``step``),
 ``gymnasium.make(env_id, **kwargs)`` stepped with the same agent, seed and outcomes.
 
 The log (JSON lines, :data:`LOG_FORMAT`) is self-describing: line 1 is the header (format, package version,
-env id, env kwargs, agent spec and its factory, seed), then one line per probe, written with write, flush
-and ``os.fsync`` before :meth:`LabSession.record` returns. :meth:`LabSession.resume` rebuilds the session
-from the header, re-runs the recorded outcomes and checks that each recorded control and estimate is the
-recomputed one; :func:`replay` re-runs the recorded controls and outcomes through another variant.
+env id, env kwargs, agent spec and its factory, seed), then one line per probe, written to the unbuffered
+file (one ``write``) and ``os.fsync``-ed before :meth:`LabSession.record` returns. :meth:`LabSession.resume`
+rebuilds the session from the header, re-runs the recorded outcomes and checks that each recorded control and
+estimate is the recomputed one; :func:`replay` re-runs the recorded controls and outcomes through another variant.
 """
 
 from __future__ import annotations
@@ -230,7 +230,7 @@ class LabDevice(Device):
     def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
         if self.pending is None:
             raise RuntimeError("the lab device was asked for an outcome the lab has not reported")
-        return np.full(len(rngs), self.pending, dtype=np.int64)
+        return np.array([self.pending] * len(rngs), dtype=np.int64)
 
 
 def check_env_id(env_id: Any) -> str:
@@ -351,8 +351,8 @@ class LabSession:
         ``agent`` is an agent spec as ``agent_factory`` takes it (for ``baselines.registry.resolve_agent``: a
         name such as ``"cem"``, a saved ``.npz``, an SB3 ``.zip`` or ``module:callable``), made for
         ``env_id`` (any registered id of this package) with ``env_kwargs`` (JSON values, objects as references,
-        :data:`REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only flushes each
-        line (it then survives a crash of the process, not of the machine).
+        :data:`REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only writes each
+        line to the file, unbuffered (it then survives a crash of the process, not of the machine).
         """
         if not isinstance(agent, str):
             raise TypeError(f"agent must be an agent spec string (a name, a path or module:callable) that the "
@@ -366,8 +366,8 @@ class LabSession:
         session = cls(header, path)
         # completed with the modes the agent acts in (strings)
         header["env_kwargs"] = {**encoded, **{k: v for k, v in session.env_kwargs.items() if k not in encoded}}
-        session._file = open(path, "x", encoding="utf-8")
-        session._write(header)
+        session._file = open(path, "xb", buffering=0)  # unbuffered: each line is one write to the file
+        session._write(_JSON_ENCODER.encode(header))
         if fsync:  # the new file's name, too
             folder = os.open(path.resolve().parent, os.O_RDONLY)
             try:
@@ -392,7 +392,7 @@ class LabSession:
             raise LogMismatchError(f"{path}: referenced file(s) {changed} changed since the log was started")
         session = cls(header, path)
         session._rerun(records, f"{path}")
-        session._file = open(path, "a", encoding="utf-8")
+        session._file = open(path, "ab", buffering=0)
         return session
 
     def _rerun(self, records: list[dict[str, Any]], source: str) -> None:
@@ -464,7 +464,7 @@ class LabSession:
                   "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
                   "log_evidence": _log_float(self._log_evidence), "time": time.time()}
         try:
-            self._write(record)
+            self._write(_JSON_ENCODER.encode(record))
         except (OSError, ValueError) as err:  # a full disk, a closed or vanished file
             self._broken = f"writing probe {record['probe']} to {self.log_path} failed ({err})"
             raise
@@ -483,9 +483,10 @@ class LabSession:
         self._log_evidence += float(engine.belief.log_evidence[0])  # the filter's record of its normaliser
         self._controls = None
 
-    def _write(self, record: dict[str, Any]) -> None:
-        self._file.write(_JSON_ENCODER.encode(record) + "\n")
-        self._file.flush()
+    def _write(self, line: str) -> None:
+        data = memoryview((line + "\n").encode())
+        while data:  # a write to a file may take part of the line (a full disk raises on the next)
+            data = data[self._file.write(data):]
         if self.fsync:
             os.fsync(self._file.fileno())
 
