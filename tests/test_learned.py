@@ -361,16 +361,22 @@ def test_learned_report_quick(tmp_path):
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(2, 12), on_points=st.booleans())
 def test_the_unrolled_three_phase_linear_read_is_the_generic_one_bit_for_bit(seed, n, on_points):
-    """v1's table updates read a moving cloud by the unrolled kernel: the same corners, weights and sums as the
-    generic multilinear read, so the same numbers, anywhere (several periods away, on and between grid points)."""
-    from interferometer_gym.learned.table import _linear_row, _linear_row3_periodic
+    """v1's table updates read a moving cloud by the unrolled kernels (one outcome's row; every outcome at once):
+    the same corners, weights and sums as the generic multilinear read, so the same numbers, anywhere (several
+    periods away, on and between grid points)."""
+    from interferometer_gym.learned.table import _linear_outcomes3_periodic, _linear_row, _linear_row3_periodic
 
     rng = np.random.default_rng(seed)
-    row = rng.random(n**3)
+    table = rng.random((4, n**3))
     pos = rng.uniform(-3 * n, 3 * n, (200, 3))
     pos = np.round(pos) if on_points else pos
     shift = rng.uniform(-n, n, 3)
     generic, unrolled = np.empty(200), np.empty(200)
-    _linear_row(pos, shift, row, n, True, generic)
-    _linear_row3_periodic(pos, shift, row, n, unrolled)
+    _linear_row(pos, shift, table[0], n, True, generic)
+    _linear_row3_periodic(pos, shift, table[0], n, unrolled)
     assert np.array_equal(generic, unrolled)
+    every_outcome = np.empty((4, 200))  # the Bayes-design agents' candidates: one lookup for all outcomes
+    _linear_outcomes3_periodic(pos, shift, np.ascontiguousarray(table.T), n, every_outcome)
+    for d in range(4):
+        _linear_row(pos, shift, table[d], n, True, generic)
+        assert np.array_equal(generic, every_outcome[d])

@@ -154,6 +154,38 @@ def _linear_row3_periodic(pos, shift, row, n, out):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _linear_outcomes3_periodic(pos, shift, table_t, n, out):  # pragma: no cover
+    """``out[d, m]``: :func:`_linear_row3_periodic` of every outcome's row ``d`` (read from the outcome-minor
+    table ``table_t[point, d]``), the corners and weights found once per particle for all outcomes: the same
+    products and sums in the same order, so the same numbers."""
+    s0, s1, s2 = shift[0], shift[1], shift[2]
+    n_outcomes = table_t.shape[1]
+    for m in range(pos.shape[0]):
+        u0, u1, u2 = pos[m, 0] + s0, pos[m, 1] + s1, pos[m, 2] + s2
+        i0, i1, i2 = int(np.floor(u0)), int(np.floor(u1)), int(np.floor(u2))
+        f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
+        a0, a1, a2 = _wrap(i0, n), _wrap(i1, n), _wrap(i2, n)
+        b0, b1, b2 = _wrap(i0 + 1, n), _wrap(i1 + 1, n), _wrap(i2 + 1, n)
+        e0, e1, e2 = 1.0 - f0, 1.0 - f1, 1.0 - f2
+        r00, r01, r10, r11 = (a0 * n + a1) * n, (a0 * n + b1) * n, (b0 * n + a1) * n, (b0 * n + b1) * n
+        w0, w1, w2, w3 = e0 * e1 * e2, e0 * e1 * f2, e0 * f1 * e2, e0 * f1 * f2
+        w4, w5, w6, w7 = f0 * e1 * e2, f0 * e1 * f2, f0 * f1 * e2, f0 * f1 * f2
+        p0, p1, p2, p3 = r00 + a2, r00 + b2, r01 + a2, r01 + b2
+        p4, p5, p6, p7 = r10 + a2, r10 + b2, r11 + a2, r11 + b2
+        for d in range(n_outcomes):
+            value = 0.0
+            value += w0 * table_t[p0, d]
+            value += w1 * table_t[p1, d]
+            value += w2 * table_t[p2, d]
+            value += w3 * table_t[p3, d]
+            value += w4 * table_t[p4, d]
+            value += w5 * table_t[p5, d]
+            value += w6 * table_t[p6, d]
+            value += w7 * table_t[p7, d]
+            out[d, m] = value
+
+
+@numba.njit(cache=True)
 def _row(pos, shift, row, n, periodic, linear, out):  # pragma: no cover
     if linear and periodic and pos.shape[1] == 3:
         _linear_row3_periodic(pos, shift, row, n, out)
@@ -186,7 +218,9 @@ def _candidates_row(pos, shifts, table, table_t, n, periodic, linear, out):  # p
     n_particles = pos.shape[0]
     n_outcomes = table.shape[0]
     for j in range(shifts.shape[0]):
-        if linear:
+        if linear and periodic and pos.shape[1] == 3:
+            _linear_outcomes3_periodic(pos, shifts[j], table_t, n, out[j])
+        elif linear:
             for d in range(n_outcomes):
                 _linear_row(pos, shifts[j], table[d], n, periodic, out[j, d])
         else:
