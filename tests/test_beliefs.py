@@ -246,6 +246,32 @@ def test_compiled_liu_west_roots_are_numpys():
     np.testing.assert_array_equal(vectors, expected_vectors)
 
 
+@pytest.mark.parametrize("resample", ["liu_west", "soft_liu_west"])
+def test_a_resampled_rows_preparation_waits_for_the_next_update_and_is_then_fresh(resample):
+    """After a resampling the moved rows are marked, not prepared; the next update prepares exactly them, so it
+    evaluates what a fresh preparation of the moved cloud gives, and rows that did not move keep theirs."""
+    model = FourArmInterferometer()
+    pf = ParticleFilter(ModelLikelihood(model), *box_of(model), n_envs=3, n_particles=300, resample=resample)
+    rng = np.random.default_rng(4)
+    pf.reset(np.arange(3), uniform_particles(rng, *box_of(model), 900).reshape(3, 300, 3))
+    assert not pf._stale.any()
+    rngs = [np.random.default_rng(b) for b in range(3)]
+    moved = False
+    for _ in range(30):
+        before = [array.copy() for array in pf._prepared]
+        pf.update(rng.uniform(-np.pi, 0.0, (3, 3)), rng.integers(0, model.n_outcomes, 3), rngs)
+        if pf._stale.any():
+            moved = True
+            for whole, then in zip(pf._prepared, before, strict=True):  # not prepared yet
+                np.testing.assert_array_equal(whole, then)
+            stale = pf._stale.copy()
+            fresh = pf.proxy.prepare(pf.particles)
+            for whole, new in zip(pf.prepared, fresh, strict=True):  # prepared on demand, as a fresh cloud's
+                np.testing.assert_array_equal(whole, new)
+            assert not pf._stale.any() and stale.sum() >= 1
+    assert moved, "no resampling happened: the check would be empty"
+
+
 def test_update_checks_what_it_is_not_told_is_checked():
     """The env engine passes checked=True (its controls and its device's outcomes); anyone else is checked."""
     model = FourArmInterferometer()
