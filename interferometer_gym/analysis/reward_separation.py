@@ -1,16 +1,18 @@
 """How well each ``reward=`` mode's episode return tells two policies apart.
 
-The analysis behind ``scripts/reward_separation.py`` and the reward numbers of
-``docs/rl-libraries.md``. Both policies play the same episodes (the same truths, uniform in the ``core``
-box, and the same episode seeds) once per reward mode; the separation is the difference of their mean
-returns in units of its standard error, ``(mean_a - mean_b) / sqrt(se_a^2 + se_b^2)``. A return that
-separates a good policy from random feedback by many standard errors over a few hundred episodes is a
-learning signal an RL library can climb; one that does not is mostly noise from the truth and the prior.
+The analysis behind ``scripts/reward_separation.py`` and its generated page ``docs/reward-separation.md``
+(:data:`PAGE_ENVS`), which ``docs/rl-libraries.md`` cites for its choice of reward. Both policies play the
+same episodes (the same truths, uniform in the ``core`` box, and the same episode seeds) once per reward
+mode; the separation is the difference of their mean returns in units of its standard error,
+``(mean_a - mean_b) / sqrt(se_a^2 + se_b^2)``. A return that separates a good policy from random feedback
+by many standard errors over a few hundred episodes is a learning signal an RL library can climb; one that
+does not is mostly noise from the truth and the prior.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,9 +20,24 @@ import numpy as np
 from ..envs.engine import REWARDS
 from ..evaluation import REWARD_KEY, Policy, draw_truths, rollout_info
 from ..families import EVALUATION_SEED, Family
+from ..files import write_page
 from ..validation import check_choice, check_positive_int
 
-__all__ = ["episode_returns", "format_table", "reward_separation"]
+__all__ = ["PAGE_ENVS", "episode_returns", "format_table", "page_body", "reward_separation",
+           "write_separation_page"]
+
+#: The envs of the generated page: the frozen paper env and the id to benchmark on (the same shipped agents).
+PAGE_ENVS = ("FourArm-v0", "FourArm-v1")
+PAGE_TITLE = "Reward separation: which return tells a good policy from random feedback"
+PAGE_INTRO = """The shipped CEM agent and random feedback play the same {n_episodes} episodes per truth seed
+(truths uniform in the `core` box, `draw_truths(family, {n_episodes}, seed=s)` for each truth seed `s`;
+episode seeds from {seed}; {n_probes} probes) once with each `reward=` mode. Each row gives both mean
+returns ± their standard errors and the separation: the difference of the mean returns in units of its
+standard error, `(mean_a - mean_b) / sqrt(se_a^2 + se_b^2)`. A return that separates the two by many
+standard errors is a learning signal an RL library can climb; `log_qloss` and `log_posterior_mse` read
+the true phase (simulation only). On `-v1` the agent is the same v0-trained CEM (an agent of one version
+acts on every other, docs/design.md §6.2); only the env's filter differs. Why the recommended reward is
+`log_trace`: [Use your own RL library](rl-libraries.md)."""
 
 
 def episode_returns(policy: Policy, env_id: str, env_kwargs: dict[str, Any], truths: np.ndarray, seed: int,
@@ -73,3 +90,21 @@ def format_table(rows: list[dict[str, Any]], names: Sequence[str]) -> str:
         lines.append(f"| {row['reward']} | {row['truth_seed']} | {a['mean']:.4f} ± {a['se']:.4f} | "
                      f"{b['mean']:.4f} ± {b['se']:.4f} | {row['separation_se']:.1f} |")
     return "\n".join(lines)
+
+
+def page_body(sections: Sequence[tuple[str, list[dict[str, Any]]]], names: Sequence[str], *, seed: int,
+              n_probes: int) -> str:
+    """The generated page below its title: the intro, then per env id a :func:`format_table` of its rows."""
+    if not sections:
+        raise ValueError("the reward-separation page needs at least one env's rows")
+    out = [PAGE_INTRO.format(n_episodes=sections[0][1][0]["n_episodes"], seed=seed, n_probes=n_probes)]
+    for env_id, rows in sections:
+        out += ["", f"## {env_id}", "", format_table(rows, names)]
+    return "\n".join(out) + "\n"
+
+
+def write_separation_page(path: str | Path, sections: Sequence[tuple[str, list[dict[str, Any]]]],
+                          names: Sequence[str], command: str, overwrite: bool = False, *, seed: int,
+                          n_probes: int) -> str:
+    """Write the page of :func:`page_body` to ``path`` (replacing a file only with ``overwrite``); returns it."""
+    return write_page(path, PAGE_TITLE, page_body(sections, names, seed=seed, n_probes=n_probes), command, overwrite)
