@@ -122,6 +122,61 @@ def test_history_log_likelihood_and_the_lost_truth_audit(budget):
         "runs": 0, "truth_favoured": 0, "median_log_ratio": None}
 
 
+def test_filter_health_and_its_page_row(budget):
+    """env ÷ reference, apart and the audit's split at the last N, from a result of known numbers."""
+    result = {"budget": {"10": {"env_filter": 3.0, "reference_filter": 2.0}, "100": {"env_filter": 2.06,
+                                                                                  "reference_filter": 2.0}},
+              "health": {"10": {}, "100": {"apart": 0.004}},
+              "lost_truth": {"runs": 5, "truth_favoured": 1, "median_log_ratio": -3.0}}
+    health = budget.filter_health(result)
+    assert health["n"] == 100 and health["env_over_reference"] == pytest.approx(1.03)
+    assert (health["apart"], health["audited"], health["filter_caused"], health["data_caused"]) == (0.004, 5, 1, 4)
+    assert budget.health_row("cem", result) == "| cem | 1.030 | 0.40% | 5 | 1 | 4 |"
+    del result["budget"]["100"]  # a protocol whose last N has no budget row: no ratio
+    assert budget.filter_health(result)["env_over_reference"] is None
+
+
+def test_page_entries_cover_v1_beside_v0_and_the_page_has_a_health_table_per_section(budget, tmp_path):
+    """Every v0 section of the page has its v1 twin with at least its agents; a small v0 and v1 run give a
+    page with a budget and a health table per section."""
+    import gymnasium as gym
+
+    entries = {(env_id, tuple(sorted(variant.items()))): agents for env_id, variant, agents in budget.PAGE_ENTRIES}
+    for (env_id, variant), agents in entries.items():
+        if env_id.endswith("-v0"):
+            assert set(agents) <= set(entries[env_id.replace("-v0", "-v1"), variant]), env_id
+    assert {"random", "cem", "ppo", "bayes-risk"} <= set(entries["FourArm-v1", (("device", "ideal"),
+                                                                                ("update", "likelihood"))])
+    results = []
+    for env_id in ("FourArm-v0", "FourArm-v1"):
+        agent = make_agent("random", gym.make(env_id), seed=0)
+        results.append(("random", budget.loss_budget(agent, env_id, {"update": "likelihood", "device": "ideal"},
+                                                     {"n_particles": 200}, n_truths=2, repetitions=2,
+                                                     reference_particles=300)))
+    assert [result["env"] for _, result in results] == ["FourArm-v0", "FourArm-v1"]
+    text = budget.page(results, "python scripts/loss_budget.py --page x.md")
+    assert text.count("Filter health at N = 100:") == 2 and "## FourArm-v1, update=likelihood" in text
+    for _, result in results:
+        assert budget.health_row("random", result) in text
+        health = budget.filter_health(result)
+        assert health["filter_caused"] + health["data_caused"] == health["audited"] <= 4
+    # saved with --out, read back with --results: the same page, and the command that makes it
+    saved = tmp_path / "page.json"
+    saved.write_text(budget.page_results_json(results))
+    assert budget.read_page_results(saved) == [(name, json.loads(json.dumps(r))) for name, r in results]
+    command = budget.page_command("x.md", budget.read_page_results(saved))
+    assert command == "python scripts/loss_budget.py --page x.md --n-truths 2 --repetitions 2 --reference-particles 300"
+    assert budget.page(budget.read_page_results(saved), command) == budget.page(results, command)
+    entry = json.loads(saved.read_text())
+    del entry[1]["lost_truth"]
+    saved.write_text(json.dumps(entry))
+    with pytest.raises(ValueError, match="result 1 lacks lost_truth"):
+        budget.read_page_results(saved)
+    saved.write_text("{}")
+    with pytest.raises(ValueError, match="non-empty list"):
+        budget.read_page_results(saved)
+
+
 def test_loss_budget_refuses_unknown_models_and_overwrites(budget, tmp_path):
     import gymnasium as gym
 
@@ -143,6 +198,7 @@ def test_loss_budget_script_refuses_existing_files_and_bad_arguments_before_runn
     assert out.read_text() == "{}"
     assert_clean_error(run_script("loss_budget.py", "--agent", "random", "--out", tmp_path / "missing" / "b.json"),
                        "does not exist")
+    assert_clean_error(run_script("loss_budget.py", "--results", out), "--results")  # without --page
     for args, match in ((["--n-truths", "0"], "--n-truths"), (["--env-kwargs", "{bad"], "not valid JSON"),
                         (["--phase-range", "half"], "MZ-v0 only"), (["--device", "imperfect"], "known model")):
         assert_clean_error(run_script("loss_budget.py", "--agent", "random", *args), match)
@@ -150,23 +206,42 @@ def test_loss_budget_script_refuses_existing_files_and_bad_arguments_before_runn
 
 def test_loss_budget_page_agrees_with_the_shipped_results():
     """The page's env-filter column replays the evaluator's episodes, so it must equal the results
-    files' strict mean / bound: a stale page (agent retrained, protocol changed) fails here."""
+    files' strict mean / bound: a stale page (agent retrained, protocol changed) fails here. Each section's
+    health table has a row per agent of its budget table, its env ÷ reference that of the N = 100 row."""
     import re
 
+    from interferometer_gym.analysis.cli import default_results_path
     from interferometer_gym.evaluation import load_results
 
-    root = ROOT
-    text = (root / "docs" / "loss-budget.md").read_text()
-    heading = re.compile(r"^## (\w+)-v0, update=(\w+), device=(\w+), phase range (\w+)$")
-    checked, variant = 0, None
+    text = (ROOT / "docs" / "loss-budget.md").read_text()
+    heading = re.compile(r"^## (\w+-v\d+), update=(\w+), device=(\w+), phase range (\w+)$")
+    checked, variant, envs, health_rows = 0, None, set(), {}
+    budget_rows: dict[tuple[str, str], float] = {}
     for line in text.splitlines():
         if match := heading.match(line):
-            env, update, device, phase_range = match.groups()
-            variant = [env.lower(), update, device] + ([phase_range] if env == "MZ" else [])
+            env_id, update, device, phase_range = match.groups()
+            variant = {"update": update, "device": device, **({"phase_range": phase_range}
+                                                               if env_id.startswith("MZ") else {})}
+            envs.add(env_id)
+        elif line.startswith("Filter health"):
+            variant, section = None, env_id + str(sorted(variant.items()))
         elif variant and re.match(r"^\| [a-z-]+ \| \d+ \|", line):
-            agent, n, env_filter = (cell.strip() for cell in line.strip("|").split("|")[:3])
-            name = "_".join([*variant, agent.replace("-", ""), "core"]) + ".json"
-            results = load_results(root / "results" / name)
-            assert float(env_filter) == pytest.approx(results["summary"][n]["strict_mean_over_bound"], abs=0.0051), name
+            agent, n, env_filter, reference = (cell.strip() for cell in line.strip("|").split("|")[:4])
+            results = load_results(default_results_path(env_id, variant, agent, "core", ROOT / "results"))
+            # The v1 learned results files do not replay exactly where the page was made (random at N = 30: 1.797
+            # in the file, 1.794 from evaluate.py and the page; the v0 learned rows differ from theirs by ~1e-8):
+            # the moving cloud resamples, so a tiny difference can change later draws. A stale page fails at 1%.
+            moving_table = env_id.endswith("-v1") and update != "likelihood"
+            expected = results["summary"][n]["strict_mean_over_bound"]
+            assert float(env_filter) == pytest.approx(expected, abs=0.0051, rel=0.01 if moving_table else 0), (
+                env_id, variant, agent)
+            if n == "100":
+                budget_rows[env_id + str(sorted(variant.items())), agent] = float(env_filter) / float(reference)
             checked += 1
-    assert checked >= 20
+        elif variant is None and re.match(r"^\| [a-z-]+ \| \d\.\d+ \|", line):
+            agent, ratio = (cell.strip() for cell in line.strip("|").split("|")[:2])
+            health_rows[section, agent] = float(ratio)
+    assert checked >= 45 and envs == {"FourArm-v0", "MZ-v0", "FourArm-v1", "MZ-v1"}
+    assert health_rows.keys() == budget_rows.keys()
+    for key, ratio in health_rows.items():  # the budget's cells are rounded to 0.01
+        assert ratio == pytest.approx(budget_rows[key], rel=0.01), key

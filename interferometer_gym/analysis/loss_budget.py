@@ -29,6 +29,7 @@ compares the learned update with the exact one on the same data). The env id may
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,6 +52,7 @@ from ..evaluation import (
 )
 from ..families import family_of_env
 from ..files import page_text, write_page
+from ..loading import FileFormatError, read_json
 from ..physics import InterferometerModel
 from ..validation import check_positive_int
 from .cli import AgentFactory
@@ -60,23 +62,35 @@ __all__ = [
     "COLUMNS",
     "LOST_FACTOR",
     "PAGE_ENTRIES",
+    "REFERENCE_PARTICLES",
+    "filter_health",
     "format_table",
     "history_log_likelihood",
     "loss_budget",
     "lost_truth_audit",
     "page",
+    "page_command",
     "page_results",
+    "page_results_json",
     "probe_information_bound",
+    "read_page_results",
     "reference_filter",
     "write_loss_budget_page",
 ]
 
-#: The rows of the generated page: (env id, variant kwargs, agent names).
+#: The sections of the generated page: (env id, variant kwargs, agent names). On ``-v1`` the agents are the
+#: shipped ones, trained on v0 (an agent of one version acts on every other, docs/design.md §6.2).
 PAGE_ENTRIES = [
     ("FourArm-v0", {"update": "likelihood", "device": "ideal"}, ["random", "zero", "fisher-greedy", "cem", "ppo"]),
     ("FourArm-v0", {"update": "learned", "device": "ideal"}, ["random", "cem"]),
     ("MZ-v0", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
+    ("FourArm-v1", {"update": "likelihood", "device": "ideal"},
+     ["random", "zero", "fisher-greedy", "bayes-risk", "cem", "ppo"]),
+    ("FourArm-v1", {"update": "learned", "device": "ideal"}, ["random", "cem"]),
+    ("MZ-v1", {"update": "likelihood", "device": "ideal", "phase_range": "full"}, ["random", "cem"]),
 ]
+#: The reference filter's particles unless told otherwise.
+REFERENCE_PARTICLES = 20_000
 COLUMNS = ("env_filter", "reference_filter", "reference_trace_cov", "probe_information")
 #: Env and reference estimates further apart than this (rad, Euclidean) count in ``health["apart"]``.
 APART = 0.2
@@ -157,7 +171,7 @@ def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, tru
 
 def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: dict[str, Any] | None = None,
                 protocol: str = "core", n_truths: int | None = None, repetitions: int | None = None,
-                reference_particles: int = 20_000, seed: int = EVALUATION_SEED) -> dict[str, Any]:
+                reference_particles: int = REFERENCE_PARTICLES, seed: int = EVALUATION_SEED) -> dict[str, Any]:
     """The four numbers of the module docstring at N = 10, 30, 100 (each over the bound), as a dict."""
     env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in
     described = describe_variant(env_id, {**variant, **env_kwargs})
@@ -218,6 +232,19 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     }
 
 
+def filter_health(result: dict[str, Any]) -> dict[str, Any]:
+    """The filter's health at the last N of a :func:`loss_budget` result: the env filter's strict mean over the
+    reference's (``env_over_reference``; None where the budget has no row at that N), the share of runs whose
+    estimates are more than :data:`APART` apart (``apart``), and the lost-truth audit's runs above
+    :data:`LOST_FACTOR` x the bound (``audited``), split into those whose data favour the truth
+    (``filter_caused``: the filter lost it) and the estimate (``data_caused``)."""
+    last = list(result["health"])[-1]
+    row, lost = result["budget"].get(last), result["lost_truth"]
+    return {"n": int(last), "env_over_reference": None if row is None else row["env_filter"] / row["reference_filter"],
+            "apart": result["health"][last]["apart"], "audited": lost["runs"], "filter_caused": lost["truth_favoured"],
+            "data_caused": lost["runs"] - lost["truth_favoured"], "median_log_ratio": lost["median_log_ratio"]}
+
+
 def format_table(result: dict[str, Any]) -> str:
     """The budget rows (each over the bound, strict means with their standard errors), then the filter's health."""
     lines = ["    N  env filter (SE)    reference filter (SE)  reference Tr Cov  probe information"]
@@ -227,12 +254,11 @@ def format_table(result: dict[str, Any]) -> str:
         lines.append(f"{int(n):5d}  {row['env_filter']:7.3f} {se['env_filter_se']:>9}  "
                      f"{row['reference_filter']:11.3f} {se['reference_filter_se']:>9}  "
                      f"{row['reference_trace_cov']:16.3f}  {row['probe_information']:17.3f}")
-    last = list(result["health"])[-1]
-    lost = result["lost_truth"]
-    lines.append(f"N = {last}: env and reference estimates more than {APART} rad apart in "
-                 f"{100 * result['health'][last]['apart']:.2f}% of runs; {lost['runs']} runs above "
-                 f"{LOST_FACTOR:g}x the bound, in {lost['truth_favoured']} of them the data favour the truth over "
-                 f"the estimate (median log-likelihood ratio {lost['median_log_ratio']})")
+    health = filter_health(result)
+    lines.append(f"N = {health['n']}: env and reference estimates more than {APART} rad apart in "
+                 f"{100 * health['apart']:.2f}% of runs; {health['audited']} runs above "
+                 f"{LOST_FACTOR:g}x the bound, in {health['filter_caused']} of them the data favour the truth over "
+                 f"the estimate (median log-likelihood ratio {health['median_log_ratio']})")
     return "\n".join(lines)
 
 
@@ -253,11 +279,25 @@ evaluation seeds from {seed}). Every number is a strict mean (over all runs) div
 Reading a row: env filter above reference filter is the cost of the env's filter; reference filter
 above probe information is what a Bayesian estimator loses on top of the probes' Fisher information
 at this N (the bounded prior helps at small N, so it can also be below); probe information above 1 is
-the policy's share. On MZ-v0 every probe carries unit Fisher information (V = 1), so that column is
+the policy's share. On MZ every probe carries unit Fisher information (V = 1), so that column is
 1 and the whole excess is the estimator's (the ambiguity of `[0, 2 pi)`). Zero control probes each run
 at `theta = phi` only: its mean is dominated by truths near the surface `theta_3 = theta_1 + theta_2`
-where the four-arm `F_C` is singular. Regenerate with `python scripts/loss_budget.py --page
-docs/loss-budget.md --overwrite` (about 20 minutes on 2 cores).
+where the four-arm `F_C` is singular.
+
+Below each section's table, the filter's health at N = {last}: **env ÷ reference**, the env filter's strict
+mean over the reference filter's (1 when the env's filter costs nothing on these data); **apart**, the share
+of runs whose final env and reference estimates are more than {apart} rad apart (the runs in which the env's
+filter, not the data, decides the error); and the lost-truth audit of the runs whose env Qloss is above
+{lost_factor:g}x the bound: in how many the whole history's log-likelihood favours the truth over the env's
+estimate (**filter-caused**: the data held the truth and the filter lost it) and in how many the estimate
+(**data-caused**: the data themselves point away from the truth). The estimate is the posterior mean: where
+the exact posterior is itself spread (a ridge or several modes), the mean can be less likely than the truth
+with no fault of the filter, so a filter-caused count is read beside env ÷ reference and apart, which set
+the env's filter against the reference on the same data. The `-v1` sections are the robust filter
+(soft systematic Liu-West resampling; for the learned update, a cloud that moves and reads the table by
+linear interpolation: docs/design.md §5.2, §6.2) with the shipped agents, which were trained on v0 and act
+on v1 unchanged. Regenerate with `python scripts/loss_budget.py --page docs/loss-budget.md --overwrite`
+(the loss budgets on this page took {minutes:.0f} minutes to compute, one agent after another).
 """
 
 
@@ -266,24 +306,48 @@ def page(results: Sequence[tuple[str, dict[str, Any]]], command: str) -> str:
     return page_text(PAGE_TITLE, page_body(results), command)
 
 
-def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
-    """The page below its title and generated-by line."""
-    first = results[0][1]
-    out = [PAGE_INTRO.format(**first).rstrip()]
-    current = None
+HEALTH_HEADER = ["| agent | env ÷ reference | apart | runs above {lost_factor:g}x the bound | filter-caused "
+                 "| data-caused |", "|---|---|---|---|---|---|"]
+Section = tuple[tuple[str, ...], list[tuple[str, dict[str, Any]]]]
+
+
+def page_sections(results: Sequence[tuple[str, dict[str, Any]]]) -> list[Section]:
+    """The results grouped by env variant (env id, update, device, phase range), in page order."""
+    sections: list[Section] = []
     for agent_name, result in results:
         variant = result["variant"]
         key = (result["env"], variant["update"], variant["device"], variant["phase_range"])
-        if key != current:
-            current = key
-            out += ["", f"## {key[0]}, update={key[1]}, device={key[2]}, phase range {key[3]}", "",
-                    "| agent | N | env filter | reference filter | reference Tr Cov | probe information |",
-                    "|---|---|---|---|---|---|"]
-        for n, row in result["budget"].items():
-            out.append(f"| {agent_name} | {n} | " + " | ".join(f"{row[c]:.2f}" for c in COLUMNS) + " |")
+        if not sections or sections[-1][0] != key:
+            sections.append((key, []))
+        sections[-1][1].append((agent_name, result))
+    return sections
+
+
+def health_row(agent_name: str, result: dict[str, Any]) -> str:
+    """One row of a section's health table (:func:`filter_health`)."""
+    health = filter_health(result)
+    ratio = "" if health["env_over_reference"] is None else f"{health['env_over_reference']:.3f}"
+    return (f"| {agent_name} | {ratio} | {100 * health['apart']:.2f}% | {health['audited']} | "
+            f"{health['filter_caused']} | {health['data_caused']} |")
+
+
+def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
+    """The page below its title and generated-by line: per env variant a budget table (a row per agent and N),
+    then a health table (a row per agent)."""
+    first = results[0][1]
+    out = [PAGE_INTRO.format(**first, last=filter_health(first)["n"], apart=APART, lost_factor=LOST_FACTOR,
+                             minutes=sum(result["wall_time_s"] for _, result in results) / 60).rstrip()]
+    for key, section in page_sections(results):
+        out += ["", f"## {key[0]}, update={key[1]}, device={key[2]}, phase range {key[3]}", "",
+                "| agent | N | env filter | reference filter | reference Tr Cov | probe information |",
+                "|---|---|---|---|---|---|"]
+        for agent_name, result in section:
+            for n, row in result["budget"].items():
+                out.append(f"| {agent_name} | {n} | " + " | ".join(f"{row[c]:.2f}" for c in COLUMNS) + " |")
+        out += ["", f"Filter health at N = {filter_health(section[0][1])['n']}:", "",
+                *(line.format(lost_factor=LOST_FACTOR) for line in HEALTH_HEADER)]
+        out += [health_row(agent_name, result) for agent_name, result in section]
     return "\n".join(out) + "\n"
-
-
 
 
 def page_results(agent_factory: AgentFactory, env_kwargs: dict[str, Any] | None = None, protocol: str = "core",
@@ -297,6 +361,48 @@ def page_results(agent_factory: AgentFactory, env_kwargs: dict[str, Any] | None 
             print(f"{env_id} {variant} {name} ({result['wall_time_s']:.0f} s)\n{format_table(result)}", flush=True)
             results.append((name, result))
     return results
+
+
+#: The keys a saved result needs for the page (:func:`read_page_results`).
+PAGE_RESULT_KEYS = ("agent_name", "env", "variant", "protocol", "n_truths", "repetitions", "seed",
+                    "reference_particles", "budget", "health", "lost_truth", "wall_time_s")
+
+
+def page_results_json(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
+    """The page's results as JSON (``scripts/loss_budget.py --page ... --out``): a list, each result with its
+    ``agent_name``; :func:`read_page_results` reads it back."""
+    return json.dumps([{"agent_name": name, **result} for name, result in results], indent=2) + "\n"
+
+
+def read_page_results(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
+    """The ``(agent name, result)`` pairs saved by :func:`page_results_json`, to write the page again without
+    running the agents (``--results``); a ``FileFormatError`` names what is missing."""
+    data = read_json(path, "loss-budget results")
+    if not isinstance(data, list) or not data:
+        raise FileFormatError(f"{path}: expected a non-empty list of loss-budget results (the --out of a --page run)")
+    pairs = []
+    for i, entry in enumerate(data):
+        missing = [key for key in PAGE_RESULT_KEYS if key not in entry] if isinstance(entry, dict) else ["a dict"]
+        if missing:
+            raise FileFormatError(f"{path}: result {i} lacks {', '.join(missing)}")
+        pairs.append((entry["agent_name"], {key: value for key, value in entry.items() if key != "agent_name"}))
+    return pairs
+
+
+def page_command(path: str | Path, results: Sequence[tuple[str, dict[str, Any]]]) -> str:
+    """The command that makes the page of ``results`` at ``path``: the sizes that differ from the defaults added."""
+    first = results[0][1]
+    sizes = PROTOCOLS[first["protocol"]]
+    command = f"python scripts/loss_budget.py --page {path}"
+    if first["protocol"] != "core":
+        command += f" --protocol {first['protocol']}"
+    if (first["n_truths"], first["repetitions"]) != (sizes["n_truths"], sizes["repetitions"]):
+        command += f" --n-truths {first['n_truths']} --repetitions {first['repetitions']}"
+    if first["reference_particles"] != REFERENCE_PARTICLES:
+        command += f" --reference-particles {first['reference_particles']}"
+    if first["seed"] != EVALUATION_SEED:
+        command += f" --seed {first['seed']}"
+    return command
 
 
 def write_loss_budget_page(path: str | Path, results: Sequence[tuple[str, dict[str, Any]]], command: str,
