@@ -65,8 +65,13 @@ def main(argv: list[str] | None = None) -> list[dict] | dict[str, list[dict]]:
         print(f"{env_id}\n{format_table(rows, list(policies))}", flush=True)
         sections[env_id] = rows
     if args.page is not None:
-        given = sys.argv[1:] if argv is None else [str(arg) for arg in argv]
-        command = " ".join(["python scripts/reward_separation.py", *(arg for arg in given if arg != "--overwrite")])
+        command = f"python scripts/reward_separation.py --page {args.page}"
+        for option in ("env_kwargs", "episodes", "truth_seeds", "seed", "n_probes"):  # those not at their default
+            value = getattr(args, option)
+            if value != parser.get_default(option):
+                values = value if isinstance(value, list) else [value]
+                shown = f"'{value}'" if isinstance(value, str) else " ".join(map(str, values))
+                command += f" --{option.replace('_', '-')} {shown}"
         write_separation_page(args.page, list(sections.items()), list(policies), command, args.overwrite,
                               seed=args.seed, n_probes=args.n_probes)
         print(f"wrote {args.page}")
