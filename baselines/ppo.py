@@ -30,6 +30,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
+from interferometer_gym.learned.torch_threads import torch_threads
 from interferometer_gym.validation import check_bool, check_choice, check_float, check_positive_int
 
 from .agents import Agent, check_public_inputs, env_metadata, observation_dim, restore_rng, rng_state_array
@@ -86,12 +87,13 @@ class PPOAgent(Agent):
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> PPOAgent:
         obs_space = spaces.Box(arrays["observation_low"], arrays["observation_high"], dtype=np.float32)
         action_space = spaces.Box(-1.0, 1.0, (int(metadata["action_dim"]),), dtype=np.float32)
-        policy = ActorCriticPolicy(obs_space, action_space, lambda _: 0.0, net_arch=list(metadata["net_arch"]),
-                                   use_sde=bool(metadata.get("use_sde", False)))
-        prefix = "policy."
-        policy.load_state_dict({k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
-                                if k.startswith(prefix)})
-        agent = cls(policy, metadata)
+        with torch_threads(1):  # no OpenMP workers left spinning beside the compiled actor's first probes
+            policy = ActorCriticPolicy(obs_space, action_space, lambda _: 0.0, net_arch=list(metadata["net_arch"]),
+                                       use_sde=bool(metadata.get("use_sde", False)))
+            prefix = "policy."
+            policy.load_state_dict({k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                                    if k.startswith(prefix)})
+            agent = cls(policy, metadata)
         restore_rng(agent.rng, arrays["rng_state"])
         return agent
 

@@ -65,7 +65,8 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   Measured on FourArm (``scripts/loss_budget.py --env-kwargs '{"resample": ...}'``, the shipped agents,
   trained on v0, unchanged; N = 100; strict mean Qloss over the bound with its standard error; the
   reference is a 20000-particle Liu-West filter fed the same controls and outcomes; "apart": final env and
-  reference estimates more than 0.2 rad apart). The v1 vector step (64 x 1000) costs 1.17x v0's (MZ 1.12x).
+  reference estimates more than 0.2 rad apart; the v1 sections of docs/loss-budget.md give these figures for
+  every shipped agent, generated). The cost of the v1 vector step (64 x 1000) against v0's: docs/performance.md.
 
   | agent, truths (episodes) | v0 env filter | v1 env filter | env / reference, v0 -> v1 | apart, v0 -> v1 |
   |---|---|---|---|---|

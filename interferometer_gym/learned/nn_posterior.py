@@ -35,6 +35,7 @@ from ..calibration import GridSpec, family_model
 from ..validation import check_non_negative_int, check_positive_int
 from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
+from .torch_threads import torch_threads
 
 __all__ = ["NNPosterior", "eigen_prior", "exact_posterior"]
 
@@ -143,9 +144,7 @@ class NNPosterior:
         bounds = np.linspace(0, n_events, batches_per_epoch + 1).astype(np.int64)
         rng = np.random.default_rng(seed)
 
-        previous_threads = torch.get_num_threads()
-        torch.set_num_threads(int(threads or 1))
-        try:
+        with torch_threads(threads) as used_threads:
             gen = torch.Generator().manual_seed(int(seed))
             sizes = (n_outcomes, *hidden, n_classes)
             layers = [torch.nn.Linear(a, b, dtype=torch.float32) for a, b in itertools.pairwise(sizes)]
@@ -174,9 +173,6 @@ class NNPosterior:
                     total += float(loss.detach()) * (hi - lo)
                 epoch_loss.append(total / n_events)
             seconds = time.perf_counter() - start
-            used_threads = torch.get_num_threads()
-        finally:
-            torch.set_num_threads(previous_threads)
 
         weights = [layer.weight.detach().numpy().copy() for layer in layers]
         biases = [layer.bias.detach().numpy().copy() for layer in layers]

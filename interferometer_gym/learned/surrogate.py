@@ -32,6 +32,7 @@ from ..calibration import family_model
 from ..likelihoods import LikelihoodProxy, probabilities_at_candidates
 from ..validation import check_non_negative_int, check_positive_int
 from .network_file import load_network, network_file_problems, save_network
+from .torch_threads import torch_threads
 
 __all__ = ["Features", "SurrogateLikelihood", "total_variation"]
 
@@ -131,9 +132,7 @@ class SurrogateLikelihood(LikelihoodProxy):
         check_positive_int("harmonics", harmonics)
         check_positive_int("steps", steps)
         counts = np.asarray(data.counts, dtype=float)
-        previous_threads = torch.get_num_threads()
-        torch.set_num_threads(int(threads or 1))
-        try:
+        with torch_threads(threads):
             gen = torch.Generator().manual_seed(int(seed))
             k, n_outcomes = data.n_phases, data.n_outcomes
             grid = data.grid
@@ -162,8 +161,6 @@ class SurrogateLikelihood(LikelihoodProxy):
                 schedule.step()
                 losses.append(float(loss.detach()))
             seconds = time.perf_counter() - start
-        finally:
-            torch.set_num_threads(previous_threads)
         metadata = {
             "family": data.metadata["family"],
             "outcome_labels": list(data.outcome_labels),
