@@ -62,11 +62,12 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   N = 100 the v0 env's 1000-particle filter, not the policy, decides the strict mean Qloss: multinomial
   resampling now and then drops the mode that holds the truth, and those few runs dominate the mean
   (docs/loss-budget.md). ``MZ-v1``, ``FourArm-v1`` and ``Interferometer-v1`` are the ids to benchmark on.
-  Measured on FourArm (``scripts/loss_budget.py --env-kwargs '{"resample": ...}'``, the shipped agents,
-  trained on v0, unchanged; N = 100; strict mean Qloss over the bound with its standard error; the
+  Measured on FourArm when v1 was introduced (``scripts/loss_budget.py --env-kwargs '{"resample": ...}'``,
+  the agents shipped then, trained on v0, unchanged: the CEM rows are of the CEM agent before its retraining
+  on env kwargs alone; N = 100; strict mean Qloss over the bound with its standard error; the
   reference is a 20000-particle Liu-West filter fed the same controls and outcomes; "apart": final env and
   reference estimates more than 0.2 rad apart; the v1 sections of docs/loss-budget.md give these figures for
-  every shipped agent, generated). The cost of the v1 vector step (64 x 1000) against v0's: docs/performance.md.
+  the agents shipped now, generated). The cost of the v1 vector step (64 x 1000) against v0's: docs/performance.md.
 
   | agent, truths (episodes) | v0 env filter | v1 env filter | env / reference, v0 -> v1 | apart, v0 -> v1 |
   |---|---|---|---|---|
