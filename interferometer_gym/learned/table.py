@@ -127,6 +127,23 @@ def _linear_row(pos, shift, row, n, periodic, out):  # pragma: no cover
         out[m] = value
 
 
+@numba.njit(inline="always")
+def _corners3_periodic(pos, m, s0, s1, s2, n):  # pragma: no cover
+    """The eight grid corners (flat indices) around ``pos[m] + shift`` on a periodic three-phase grid and their
+    multilinear weights, in :func:`_linear_row`'s corner order, each weight the same product ``(g0 g1) g2``."""
+    u0, u1, u2 = pos[m, 0] + s0, pos[m, 1] + s1, pos[m, 2] + s2
+    i0, i1, i2 = int(np.floor(u0)), int(np.floor(u1)), int(np.floor(u2))
+    f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
+    a0, a1, a2 = _wrap(i0, n), _wrap(i1, n), _wrap(i2, n)
+    b0, b1, b2 = _wrap(i0 + 1, n), _wrap(i1 + 1, n), _wrap(i2 + 1, n)
+    e0, e1, e2 = 1.0 - f0, 1.0 - f1, 1.0 - f2
+    r00, r01, r10, r11 = (a0 * n + a1) * n, (a0 * n + b1) * n, (b0 * n + a1) * n, (b0 * n + b1) * n
+    corners = (r00 + a2, r00 + b2, r01 + a2, r01 + b2, r10 + a2, r10 + b2, r11 + a2, r11 + b2)
+    weights = (e0 * e1 * e2, e0 * e1 * f2, e0 * f1 * e2, e0 * f1 * f2,
+               f0 * e1 * e2, f0 * e1 * f2, f0 * f1 * e2, f0 * f1 * f2)
+    return corners, weights
+
+
 @numba.njit(cache=True)
 def _linear_row3_periodic(pos, shift, row, n, out):  # pragma: no cover
     """:func:`_linear_row` for three phases on a periodic grid, unrolled: the same corners in the same order,
@@ -134,22 +151,17 @@ def _linear_row3_periodic(pos, shift, row, n, out):  # pragma: no cover
     (the v1 table updates read 1000 moving particles this way at every step)."""
     s0, s1, s2 = shift[0], shift[1], shift[2]
     for m in range(pos.shape[0]):
-        u0, u1, u2 = pos[m, 0] + s0, pos[m, 1] + s1, pos[m, 2] + s2
-        i0, i1, i2 = int(np.floor(u0)), int(np.floor(u1)), int(np.floor(u2))
-        f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
-        a0, a1, a2 = _wrap(i0, n), _wrap(i1, n), _wrap(i2, n)
-        b0, b1, b2 = _wrap(i0 + 1, n), _wrap(i1 + 1, n), _wrap(i2 + 1, n)
-        e0, e1, e2 = 1.0 - f0, 1.0 - f1, 1.0 - f2
-        r00, r01, r10, r11 = (a0 * n + a1) * n, (a0 * n + b1) * n, (b0 * n + a1) * n, (b0 * n + b1) * n
+        (p0, p1, p2, p3, p4, p5, p6, p7), (w0, w1, w2, w3, w4, w5, w6, w7) = _corners3_periodic(pos, m, s0, s1,
+                                                                                                 s2, n)
         value = 0.0
-        value += e0 * e1 * e2 * row[r00 + a2]
-        value += e0 * e1 * f2 * row[r00 + b2]
-        value += e0 * f1 * e2 * row[r01 + a2]
-        value += e0 * f1 * f2 * row[r01 + b2]
-        value += f0 * e1 * e2 * row[r10 + a2]
-        value += f0 * e1 * f2 * row[r10 + b2]
-        value += f0 * f1 * e2 * row[r11 + a2]
-        value += f0 * f1 * f2 * row[r11 + b2]
+        value += w0 * row[p0]
+        value += w1 * row[p1]
+        value += w2 * row[p2]
+        value += w3 * row[p3]
+        value += w4 * row[p4]
+        value += w5 * row[p5]
+        value += w6 * row[p6]
+        value += w7 * row[p7]
         out[m] = value
 
 
@@ -159,20 +171,10 @@ def _linear_outcomes3_periodic(pos, shift, table_t, n, out):  # pragma: no cover
     table ``table_t[point, d]``), the corners and weights found once per particle for all outcomes: the same
     products and sums in the same order, so the same numbers."""
     s0, s1, s2 = shift[0], shift[1], shift[2]
-    n_outcomes = table_t.shape[1]
     for m in range(pos.shape[0]):
-        u0, u1, u2 = pos[m, 0] + s0, pos[m, 1] + s1, pos[m, 2] + s2
-        i0, i1, i2 = int(np.floor(u0)), int(np.floor(u1)), int(np.floor(u2))
-        f0, f1, f2 = u0 - i0, u1 - i1, u2 - i2
-        a0, a1, a2 = _wrap(i0, n), _wrap(i1, n), _wrap(i2, n)
-        b0, b1, b2 = _wrap(i0 + 1, n), _wrap(i1 + 1, n), _wrap(i2 + 1, n)
-        e0, e1, e2 = 1.0 - f0, 1.0 - f1, 1.0 - f2
-        r00, r01, r10, r11 = (a0 * n + a1) * n, (a0 * n + b1) * n, (b0 * n + a1) * n, (b0 * n + b1) * n
-        w0, w1, w2, w3 = e0 * e1 * e2, e0 * e1 * f2, e0 * f1 * e2, e0 * f1 * f2
-        w4, w5, w6, w7 = f0 * e1 * e2, f0 * e1 * f2, f0 * f1 * e2, f0 * f1 * f2
-        p0, p1, p2, p3 = r00 + a2, r00 + b2, r01 + a2, r01 + b2
-        p4, p5, p6, p7 = r10 + a2, r10 + b2, r11 + a2, r11 + b2
-        for d in range(n_outcomes):
+        (p0, p1, p2, p3, p4, p5, p6, p7), (w0, w1, w2, w3, w4, w5, w6, w7) = _corners3_periodic(pos, m, s0, s1,
+                                                                                                 s2, n)
+        for d in range(table_t.shape[1]):
             value = 0.0
             value += w0 * table_t[p0, d]
             value += w1 * table_t[p1, d]
