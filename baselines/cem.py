@@ -31,11 +31,12 @@ import numpy as np
 
 from interferometer_gym.distributed import ActorPool, check_backend, init_ray, split_range, worker_count
 from interferometer_gym.families import EVALUATION_SEED
+from interferometer_gym.learned.dense import dense_into
 from interferometer_gym.validation import check_array, check_float, check_int, check_positive_int
 
 from .agents import Agent, check_public_inputs, env_metadata, observation_dim
 
-__all__ = ["CEMAgent", "CEMConfig", "MLPPolicy", "PopulationShare", "check_training_seed", "dense_into",
+__all__ = ["CEMAgent", "CEMConfig", "MLPPolicy", "PopulationShare", "check_training_seed",
            "ray_episode_returns", "train_cem"]
 
 
@@ -43,20 +44,6 @@ def check_training_seed(seed: int) -> int:
     """``seed`` as an int, or ``ValueError`` when it is outside ``[0, EVALUATION_SEED)``."""
     return check_int(f"training seed (evaluation seeds are >= {EVALUATION_SEED})", seed, low=0,
                      high=EVALUATION_SEED - 1)
-
-
-@numba.njit(cache=True)
-def dense_into(x: np.ndarray, weights: np.ndarray, bias: np.ndarray, out: np.ndarray) -> None:
-    """A dense layer of the policy networks (CEM's, PPO's compiled actor): ``out = x @ weights + bias`` for one
-    input ``x`` (``weights`` of shape ``(inputs, outputs)``), each sum running over the inputs in order (compiled,
-    vectorised over the outputs)."""
-    out[:] = 0.0
-    for i in range(x.size):
-        xi = x[i]
-        for j in range(out.size):
-            out[j] += xi * weights[i, j]
-    for j in range(out.size):
-        out[j] += bias[j]
 
 
 class MLPPolicy:

@@ -30,11 +30,12 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
+from interferometer_gym.learned.dense import dense_into
 from interferometer_gym.learned.torch_threads import torch_threads
 from interferometer_gym.validation import check_bool, check_choice, check_float, check_positive_int
 
 from .agents import Agent, check_public_inputs, env_metadata, observation_dim, restore_rng, rng_state_array
-from .cem import check_training_seed, dense_into
+from .cem import check_training_seed
 
 __all__ = ["VEC_ENVS", "GaussianNetwork", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import interferometer_gym  # noqa: F401  (registers the envs)
+import interferometer_gym  # registers the envs; its data folder holds the shipped networks
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect, regular_grid
 from interferometer_gym.devices import IdealDevice, make_chip
 from interferometer_gym.learned import (
@@ -380,3 +380,70 @@ def test_the_unrolled_three_phase_linear_read_is_the_generic_one_bit_for_bit(see
     for d in range(4):
         _linear_row(pos, shift, table[d], n, True, generic)
         assert np.array_equal(generic, every_outcome[d])
+
+
+# -- fixed-order dense layers ---------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(rows=st.integers(0, 5), inputs=st.integers(1, 9), outputs=st.integers(1, 12), seed=st.integers(0, 2**16),
+       float32=st.booleans())
+def test_dense_sums_each_output_in_input_order(rows, inputs, outputs, seed, float32):
+    """``dense`` is ``sum_i x_i w_ij`` accumulated for i = 0, 1, ... and then ``+ b``, bit for bit, in the
+    inputs' precision."""
+    from interferometer_gym.learned.dense import dense
+
+    dtype = np.float32 if float32 else np.float64
+    rng = np.random.default_rng(seed)
+    x, w, b = (rng.normal(size=shape).astype(dtype) for shape in ((2, rows, inputs), (inputs, outputs), (outputs,)))
+    expected = np.zeros((2, rows, outputs), dtype)
+    for i in range(inputs):
+        expected = expected + x[..., i, None] * w[i]
+    expected = expected + b
+    got = dense(x, w, b)
+    assert got.dtype == dtype
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(dense(x, w), dense(x, w, np.zeros(outputs, dtype)))  # no bias adds nothing
+
+
+def test_dense_refuses_mismatched_shapes():
+    from interferometer_gym.learned.dense import dense
+
+    with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 3\)"):
+        dense(np.ones((2, 4)), np.ones((3, 5)))
+    with pytest.raises(ValueError, match=r"bias must have shape \(5,\)"):
+        dense(np.ones((2, 3)), np.ones((3, 5)), np.ones(4))
+    with pytest.raises(ValueError, match="weights must have shape"):
+        dense(np.ones((2, 3)), np.ones(3))
+
+
+_THREAD_PROBE = """
+import hashlib, sys
+import numpy as np
+from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
+nn_path, surrogate_path = sys.argv[1:3]
+theta = np.random.default_rng(0).uniform(-3, 3, (3000, 3))
+surrogate = SurrogateLikelihood.load(surrogate_path)
+parts = [NNPosterior.load(nn_path).likelihood_table(), surrogate.probabilities(theta),
+         surrogate(theta, np.zeros(len(theta), int)), surrogate.probability_gradients(theta[:500])]
+print(hashlib.sha256(b"".join(np.ascontiguousarray(p).tobytes() for p in parts)).hexdigest())
+"""
+
+
+@pytest.mark.parametrize("device", ["ideal", "imperfect"])
+def test_shipped_networks_give_the_same_numbers_under_any_blas_thread_count(device):
+    """The FourArm NN table and the surrogate's outputs, run through BLAS, changed with ``OPENBLAS_NUM_THREADS``
+    (docs/design.md §4); through the fixed-order dense layer they are the same bits under 1, 2 and 4 threads."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    data = Path(interferometer_gym.__file__).parent / "data" / "learned"
+    paths = [str(data / f"fourarm-{device}.{kind}.npz") for kind in ("nn", "surrogate")]
+    digests = set()
+    for threads in ("1", "2", "4"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+        result = subprocess.run([sys.executable, "-c", _THREAD_PROBE, *paths], capture_output=True, text=True,
+                                env=env, check=False, timeout=300)
+        assert result.returncode == 0, result.stderr[-2000:]
+        digests.add(result.stdout.strip())
+    assert len(digests) == 1, digests

@@ -17,7 +17,8 @@ The prior over the grid solves ``p = K p`` with ``K[j, k] = sum_d P_NN(theta_j |
 ``q = F p`` the problem reduces to the ``D x D`` eigenproblem ``(F A^T) q = q`` and ``p = A^T q``,
 solved exactly (no ``M x M`` matrix).
 
-Inference needs only NumPy: the trained weights are kept as arrays and saved with the metadata in
+Inference needs only NumPy and a compiled dense layer (:mod:`.dense`, whose fixed summation order makes the
+table the same under any BLAS thread count): the trained weights are kept as arrays and saved with the metadata in
 one ``.npz`` file; torch is imported only to train.
 """
 
@@ -33,6 +34,7 @@ import numpy as np
 
 from ..calibration import GridSpec, family_model
 from ..validation import check_non_negative_int, check_positive_int
+from .dense import dense
 from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
 from .torch_threads import torch_threads
@@ -69,10 +71,10 @@ def exact_posterior(likelihood: np.ndarray) -> np.ndarray:
 
 
 def _forward(weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray) -> np.ndarray:
-    """Logits of the MLP (ReLU hidden layers, linear output)."""
+    """Logits of the MLP (ReLU hidden layers, linear output), in a fixed summation order (:func:`.dense.dense`)."""
     for w, b in zip(weights[:-1], biases[:-1], strict=False):
-        x = np.maximum(x @ w.T + b, 0.0)
-    return x @ weights[-1].T + biases[-1]
+        x = np.maximum(dense(x, w.T, b), 0.0)
+    return dense(x, weights[-1].T, biases[-1])
 
 
 def _softmax(logits: np.ndarray) -> np.ndarray:

@@ -13,8 +13,8 @@ Unlike the table proxies it is smooth and defined everywhere, so it works with f
 Liu-West resampling, and it offers :meth:`SurrogateLikelihood.probabilities`,
 :meth:`~SurrogateLikelihood.probability_gradients` (analytic, forward-mode through the layers) and
 :meth:`~SurrogateLikelihood.fisher_information` for Fisher-greedy agents. At env-step time it runs
-on NumPy with the exported weights (trained in float32; the filter's ``__call__`` runs in float32,
-everything else in float64); torch is imported only to train.
+on NumPy and the fixed-order dense layer of :mod:`.dense` with the exported weights (trained in float32;
+the filter's ``__call__`` runs in float32, everything else in float64); torch is imported only to train.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import numpy as np
 from ..calibration import family_model
 from ..likelihoods import LikelihoodProxy, probabilities_at_candidates
 from ..validation import check_non_negative_int, check_positive_int
+from .dense import dense
 from .network_file import load_network, network_file_problems, save_network
 from .torch_threads import torch_threads
 
@@ -199,8 +200,8 @@ class SurrogateLikelihood(LikelihoodProxy):
                 stop = min(start + CHUNK, row_start + row)
                 x = self.features(flat[start:stop]).astype(weights[0].dtype)
                 for w_t, b in zip(weights[:-1], biases[:-1], strict=False):
-                    x = np.tanh(x @ w_t + b)
-                logits = x @ weights[-1] + biases[-1]
+                    x = np.tanh(dense(x, w_t, b))
+                logits = dense(x, weights[-1], biases[-1])
                 logits -= logits.max(axis=-1, keepdims=True)
                 out[start:stop] = logits - np.log(np.exp(logits).sum(axis=-1, keepdims=True))
         return out.reshape((*theta.shape[:-1], self.n_outcomes))
@@ -230,14 +231,11 @@ class SurrogateLikelihood(LikelihoodProxy):
         # Jacobian product is one matrix product over all settings and phases.
         jac_t = np.swapaxes(self.features.jacobian(theta), -1, -2)
 
-        def times(jac: np.ndarray, w_t: np.ndarray) -> np.ndarray:
-            return (jac.reshape(-1, w_t.shape[0]) @ w_t).reshape((*jac.shape[:-1], w_t.shape[1]))
-
         for w_t, b in zip(self._weights_t[:-1], self.biases[:-1], strict=False):
-            x = np.tanh(x @ w_t + b)
-            jac_t = times(jac_t, w_t) * (1.0 - x * x)[..., None, :]
-        logits = x @ self._weights_t[-1] + self.biases[-1]
-        jac = np.swapaxes(times(jac_t, self._weights_t[-1]), -1, -2)  # (..., D, k)
+            x = np.tanh(dense(x, w_t, b))
+            jac_t = dense(jac_t, w_t) * (1.0 - x * x)[..., None, :]
+        logits = dense(x, self._weights_t[-1], self.biases[-1])
+        jac = np.swapaxes(dense(jac_t, self._weights_t[-1]), -1, -2)  # (..., D, k)
         probs = np.exp(logits - logits.max(axis=-1, keepdims=True))
         probs /= probs.sum(axis=-1, keepdims=True)
         # softmax Jacobian: dP_d = P_d (dz_d - sum_e P_e dz_e)
