@@ -23,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecMonitor
@@ -280,7 +280,6 @@ def train_ppo(
         raise ValueError(f"seed + num_envs must stay below {EVALUATION_SEED} (the evaluation seeds), "
                          f"got {seed + config.num_envs}")
     env_kwargs = dict(env_kwargs or {})
-    torch.set_num_threads(config.torch_threads)  # process-wide; see PPOConfig.torch_threads
     if config.vec_env == "make_vec":
         native = gym.make_vec(env_id, num_envs=config.num_envs, vectorization_mode="vector_entry_point",
                               autoreset_mode="SameStep", **env_kwargs)
@@ -288,16 +287,17 @@ def train_ppo(
     else:
         vec_env = monitored = make_vec_env(lambda: gym.make(env_id, **env_kwargs), n_envs=config.num_envs, seed=seed)
         native = vec_env.envs[0]
-    model = PPO("MlpPolicy", monitored, n_steps=config.n_steps, batch_size=config.batch_size,
-                n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
-                gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
-                policy_kwargs={"net_arch": config.net_arch, "log_std_init": config.log_std_init},
-                use_sde=config.use_sde, sde_sample_freq=-1, seed=seed, device="cpu", verbose=0)
-    if log_dir is not None:
-        model.set_logger(configure(log_dir, list(log_formats)))
-    start = time.perf_counter()
-    model.learn(total_timesteps=config.total_timesteps,
-                callback=QlossCallback(native.unwrapped.bound, native.unwrapped.n_probes, callback))
+    with torch_threads(config.torch_threads):  # see PPOConfig.torch_threads; the caller's setting comes back
+        model = PPO("MlpPolicy", monitored, n_steps=config.n_steps, batch_size=config.batch_size,
+                    n_epochs=config.n_epochs, learning_rate=config.learning_rate, gamma=config.gamma,
+                    gae_lambda=config.gae_lambda, ent_coef=config.ent_coef,
+                    policy_kwargs={"net_arch": config.net_arch, "log_std_init": config.log_std_init},
+                    use_sde=config.use_sde, sde_sample_freq=-1, seed=seed, device="cpu", verbose=0)
+        # Without a logger of its own SB3 makes an empty /tmp/SB3-<date> folder for every run.
+        model.set_logger(configure(log_dir, list(log_formats)) if log_dir is not None else Logger(None, []))
+        start = time.perf_counter()
+        model.learn(total_timesteps=config.total_timesteps,
+                    callback=QlossCallback(native.unwrapped.bound, native.unwrapped.n_probes, callback))
     metadata = env_metadata(native, seed=seed, budget={"env_steps": int(model.num_timesteps)},
                             env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
                             use_sde=config.use_sde,

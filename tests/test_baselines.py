@@ -173,6 +173,24 @@ def test_ppo_training_is_reproducible(ppo_agent):
         np.testing.assert_array_equal(again.arrays()[key], value, err_msg=key)
 
 
+def test_ppo_training_restores_torch_threads_and_leaves_no_temp_folder(tmp_path, monkeypatch):
+    """Training sets torch's thread count for its own work only, and without ``log_dir`` SB3 writes nothing
+    (its default logger made an empty ``SB3-<date>`` folder in the temp directory for every run)."""
+    import tempfile
+
+    import torch
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        train_ppo("FourArm-v0", SMALL, PPOConfig(num_envs=2, n_steps=10, batch_size=20, total_timesteps=20), seed=0)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert list(tmp_path.iterdir()) == []
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 3))
 def test_expected_variance_equals_the_inverse_formula(seed, k):
