@@ -106,6 +106,10 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   with the calibration-grid updates (it was ignored), a number as a one-phase ``true_phase`` and
   ``true_phase=[2 pi]`` on MZ's ``[0, 2 pi)``, and a user model's outputs that are not probabilities (they
   were checked once, at the box centre; now at every call). Valid runs are unchanged.
+  On 2026-12-18 (both versions) the networks of ``update="learned"`` and ``"surrogate"`` began to sum in a
+  fixed order instead of through BLAS, whose sums changed with the thread count (``OPENBLAS_NUM_THREADS``):
+  their tables moved in the last float32 bits, within the tolerance of the recorded rollouts across CPUs,
+  and the learned results were regenerated (docs/design.md §4). The likelihood updates are untouched.
 """
 
 __all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
