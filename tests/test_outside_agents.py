@@ -16,6 +16,7 @@ import pytest
 from scripting import ROOT, assert_clean_error, run_script
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
 
 from baselines import registry
 from baselines.agents import env_metadata
@@ -34,6 +35,7 @@ def sb3_run(tmp_path_factory):
     run.mkdir()
     vec_env = make_vec_env(lambda: gym.make("FourArm-v0", n_probes=10, n_particles=32, **MODES), n_envs=2, seed=0)
     model = PPO("MlpPolicy", vec_env, n_steps=50, batch_size=50, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(None, []))  # SB3's default logger leaves an empty SB3-<date> folder in the temp dir
     model.learn(total_timesteps=200)
     model.save(run / "model.zip")
     (run / "model.json").write_text(json.dumps(env_metadata(vec_env.envs[0], seed=0)))
