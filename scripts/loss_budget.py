@@ -2,9 +2,8 @@
 
     python scripts/loss_budget.py --agent cem --env FourArm-v0
     python scripts/loss_budget.py --agent random --n-truths 20 --repetitions 5 --out budget.json
-    python scripts/loss_budget.py --page docs/loss-budget.md --overwrite   # regenerate the docs page
-    python scripts/loss_budget.py --page docs/loss-budget.md --out page.json   # ... and keep its results
-    python scripts/loss_budget.py --page docs/loss-budget.md --results page.json --overwrite   # rewrite it from them
+    python scripts/loss_budget.py --page docs/loss-budget.md --out docs/loss-budget.json --overwrite  # page, results
+    python scripts/loss_budget.py --page docs/loss-budget.md --results docs/loss-budget.json --overwrite  # from them
 
 The agent plays the protocol's episodes (the evaluator's truths and seeds). At N = 10, 30 and 100 the
 script reports, each over the bound: the env filter's strict mean Qloss, a large reference filter's on
@@ -79,7 +78,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
             results = read_page_results(args.results)
         else:
             results = page_results(resolve_agent, env_kwargs, args.protocol, **sizes)
-        write_loss_budget_page(args.page, results, page_command(args.page, results), overwrite=args.overwrite)
+        saved = args.out if args.results is None else args.results
+        write_loss_budget_page(args.page, results, page_command(args.page, results, saved), overwrite=args.overwrite)
         print(f"wrote {args.page}")
         if args.out is not None:
             write_text(args.out, page_results_json(results), args.overwrite)

@@ -245,3 +245,16 @@ def test_loss_budget_page_agrees_with_the_shipped_results():
     assert health_rows.keys() == budget_rows.keys()
     for key, ratio in health_rows.items():  # the budget's cells are rounded to 0.01
         assert ratio == pytest.approx(budget_rows[key], rel=0.01), key
+
+
+def test_the_docs_page_is_written_from_its_saved_results(budget):
+    """``docs/loss-budget.json`` holds the docs page's results: the page written from them is the page, so a
+    section can be rerun and the page rewritten without running every agent again."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    results = budget.read_page_results(root / "docs" / "loss-budget.json")
+    listed = [(env_id, name) for env_id, _, agents in budget.PAGE_ENTRIES for name in agents]
+    assert [(result["env"], name) for name, result in results] == listed
+    command = budget.page_command("docs/loss-budget.md", results, "docs/loss-budget.json")
+    assert budget.page(results, command) == (root / "docs" / "loss-budget.md").read_text()

@@ -296,8 +296,10 @@ with no fault of the filter, so a filter-caused count is read beside env ÷ refe
 the env's filter against the reference on the same data. The `-v1` sections are the robust filter
 (soft systematic Liu-West resampling; for the learned update, a cloud that moves and reads the table by
 linear interpolation: docs/design.md §5.2, §6.2) with the shipped agents, which were trained on v0 and act
-on v1 unchanged. Regenerate with `python scripts/loss_budget.py --page docs/loss-budget.md --overwrite`
-(the loss budgets on this page took {minutes:.0f} minutes to compute, one agent after another).
+on v1 unchanged. Regenerate with `python scripts/loss_budget.py --page docs/loss-budget.md --out
+docs/loss-budget.json --overwrite` (the loss budgets on this page took {minutes:.0f} minutes to compute, one
+agent after another); `docs/loss-budget.json` holds every number of the page, and `--results
+docs/loss-budget.json` in place of `--out` writes the page from it without running the agents.
 """
 
 
@@ -389,11 +391,14 @@ def read_page_results(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
     return pairs
 
 
-def page_command(path: str | Path, results: Sequence[tuple[str, dict[str, Any]]]) -> str:
-    """The command that makes the page of ``results`` at ``path``: the sizes that differ from the defaults added."""
+def page_command(path: str | Path, results: Sequence[tuple[str, dict[str, Any]]],
+                 saved: str | Path | None = None) -> str:
+    """The command that makes the page of ``results`` at ``path``: the sizes that differ from the defaults added,
+    and ``--out saved`` where the results are kept beside the page (the docs page's are in ``docs/loss-budget.json``,
+    so that it can be rewritten with ``--results`` without the hour that running its agents takes)."""
     first = results[0][1]
     sizes = PROTOCOLS[first["protocol"]]
-    command = f"python scripts/loss_budget.py --page {path}"
+    command = f"python scripts/loss_budget.py --page {path}" + ("" if saved is None else f" --out {saved}")
     if first["protocol"] != "core":
         command += f" --protocol {first['protocol']}"
     if (first["n_truths"], first["repetitions"]) != (sizes["n_truths"], sizes["repetitions"]):
