@@ -27,6 +27,7 @@ from interferometer_gym.lab import LabSession, LogMismatchError, read_log, repla
 from interferometer_gym.lab.latency import measure, write_doc
 from interferometer_gym.lab.plot import plot_log
 from interferometer_gym.lab.server import MAX_LINE_BYTES, LabClient, LabServer, LabServerError
+from interferometer_gym.lab.session import record_line
 from interferometer_gym.learned import NNPosterior
 from interferometer_gym.loading import FileFormatError
 
@@ -193,6 +194,33 @@ def test_resume_refuses_a_cut_line_unless_repaired_and_an_edited_log(tmp_path):
     path.write_text(lines[0] + "\n" + "not json\n")
     with pytest.raises(FileFormatError, match="line 2"):
         LabSession.resume(path)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(k=st.integers(1, 4), data=st.data())
+def test_a_record_line_is_the_json_of_its_record_and_reads_back_bit_for_bit(k, data):
+    vector = st.lists(finite, min_size=k, max_size=k)
+    record = {"probe": data.draw(st.integers(1, 10**6)), "controls": data.draw(vector),
+              "outcome": data.draw(st.integers(0, 100)), "estimate": data.draw(vector),
+              "covariance": data.draw(st.lists(vector, min_size=k, max_size=k)),
+              "log_evidence": data.draw(st.none() | finite), "time": data.draw(finite)}
+    line = record_line(record)
+    read = json.loads(line)
+    assert read == record and list(read) == list(record) and "\n" not in line
+    for field in ("controls", "estimate", "covariance", "log_evidence", "time"):  # the same doubles, signed zeros too
+        if record[field] is not None:
+            assert np.array(read[field], float).tobytes() == np.array(record[field], float).tobytes()
+
+
+@pytest.mark.parametrize("field, value", [("estimate", [math.nan, 0.0]), ("controls", [0.0, math.inf]),
+                                          ("log_evidence", math.nan), ("time", -math.inf)])
+def test_a_record_line_refuses_a_number_json_cannot_hold(field, value):
+    record = {"probe": 1, "controls": [0.0, 1.0], "outcome": 0, "estimate": [0.5, 0.5],
+              "covariance": [[1.0, 0.0], [0.0, 1.0]], "log_evidence": None, "time": 1.0, field: value}
+    with pytest.raises(ValueError, match="probe 1: a non-finite number cannot be logged"):
+        record_line(record)
 
 
 def test_replay_reproduces_the_log_and_reruns_it_with_another_update(tmp_path):

@@ -17,8 +17,10 @@ estimate is the recomputed one; :func:`replay` re-runs the recorded controls and
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import importlib
+import itertools
 import json
 import math
 import os
@@ -42,7 +44,7 @@ from ..validation import check_bool, check_int, check_mapping, check_non_negativ
 
 __all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "REFERENCES", "LabDevice", "LabSession",
            "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory", "read_log",
-           "replay"]
+           "record_line", "replay"]
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
@@ -300,6 +302,34 @@ def _log_float(value: float) -> float | None:
     return None if value == -math.inf else float(value)
 
 
+@functools.lru_cache
+def _record_format(k: int) -> str:
+    """The ``%`` template of a probe's log line for ``k`` phases (:func:`record_line`)."""
+    floats = ", ".join(["%.17g"] * k)
+    matrix = ", ".join([f"[{floats}]"] * k)
+    return ('{"probe": %d, "controls": [' + floats + '], "outcome": %d, "estimate": [' + floats
+            + '], "covariance": [' + matrix + '], "log_evidence": %s, "time": %.17g}')
+
+
+def record_line(record: dict[str, Any]) -> str:
+    """A probe's record as its log line: the JSON that ``json`` writes for it (same keys, order and spacing),
+    each float with 17 significant digits (``%.17g``), which read back as the same double (IEEE 754; an
+    integral one is written as an integer, ``1`` for ``1.0``, except -0.0, for which the line is ``json``'s).
+    Formatting them costs about half of the shortest repr that ``json`` writes, which was a fifth of a probe's
+    decision time (docs/lab-latency.md). ``ValueError`` for a non-finite number, which JSON cannot hold."""
+    floats = [*record["controls"], *record["estimate"], *itertools.chain.from_iterable(record["covariance"])]
+    evidence = record["log_evidence"]
+    if not (all(map(math.isfinite, floats)) and math.isfinite(record["time"])
+            and (evidence is None or math.isfinite(evidence))):
+        raise ValueError(f"probe {record['probe']}: a non-finite number cannot be logged (JSON has none): {record}")
+    k = len(record["controls"])
+    line = _record_format(k) % (record["probe"], *floats[:k], record["outcome"], *floats[k:],
+                                "null" if evidence is None else f"{evidence:.17g}", record["time"])
+    if "-0," in line or "-0]" in line or "-0}" in line:  # -0.0 is written -0, which JSON reads as the integer 0
+        return _JSON_ENCODER.encode(record)
+    return line
+
+
 class LabSession:
     """One estimation run on a real device: ask :meth:`next_controls`, probe, :meth:`record` the outcome.
 
@@ -464,8 +494,8 @@ class LabSession:
                   "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
                   "log_evidence": _log_float(self._log_evidence), "time": time.time()}
         try:
-            self._write(_JSON_ENCODER.encode(record))
-        except (OSError, ValueError) as err:  # a full disk, a closed or vanished file
+            self._write(record_line(record))
+        except (OSError, ValueError) as err:  # a full disk, a closed or vanished file, a non-finite estimate
             self._broken = f"writing probe {record['probe']} to {self.log_path} failed ({err})"
             raise
         return record
