@@ -5,7 +5,7 @@ learned updates on FourArm-v0 (``interferometer_gym.lab.latency`` says exactly w
 table and the machine load, and writes ``docs/lab-latency.md`` (or ``--out``; an existing file only with
 ``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
 
-    python scripts/benchmark_latency.py --overwrite   # about two minutes, replaces docs/lab-latency.md
+    python scripts/benchmark_latency.py --overwrite   # about a minute, replaces docs/lab-latency.md
     python scripts/benchmark_latency.py --quick       # smoke test, prints only
 """
 
@@ -31,8 +31,10 @@ DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "lab-latency.md"
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="short smoke run; writes nothing unless --out is given")
-    parser.add_argument("--probes", type=POSITIVE_INT, default=None, 
-                        help="timed probes per row (default 300, quick 30)")
+    parser.add_argument("--probes", type=POSITIVE_INT, default=None,
+                        help="timed probes per row and round (default 300, quick 30)")
+    parser.add_argument("--rounds", type=POSITIVE_INT, default=None,
+                        help="rounds, each measuring every row in turn (default 3, quick 1)")
     parser.add_argument("--log-dir", type=Path, default=None, help="where the logs go and fsync is measured "
                         "(default: the system's temporary folder)")
     parser.add_argument("--out", type=Path, default=None, help=f"markdown page (default {DEFAULT_OUT})")
@@ -43,7 +45,8 @@ def main(argv: list[str] | None = None) -> None:
         check_output(out, args.overwrite, create_parent=True)
     n_probes = args.probes if args.probes is not None else (30 if args.quick else 300)
     start = time.perf_counter()
-    result = measure(resolve_agent, n_probes, args.log_dir)
+    rounds = args.rounds if args.rounds is not None else (1 if args.quick else 3)
+    result = measure(resolve_agent, n_probes, args.log_dir, rounds=rounds)
     elapsed = time.perf_counter() - start
     print()
     print(latency_table(result))

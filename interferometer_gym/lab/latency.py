@@ -130,47 +130,60 @@ def _stats(seconds: np.ndarray, cpu: np.ndarray | None = None) -> dict[str, floa
 
 
 def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Path | None = None,
-            agents: tuple[str, ...] = AGENTS, updates: tuple[str, ...] = UPDATES,
+            agents: tuple[str, ...] = AGENTS, updates: tuple[str, ...] = UPDATES, rounds: int = 3,
             progress: bool = True) -> dict[str, Any]:
-    """Every (agent, update, in process / socket) row's median and p99 in microseconds, and the fsync cost
-    of ``log_dir`` (default: a new temporary folder); also the load average before and after."""
-    rows: dict[tuple[str, str, str], dict[str, float]] = {}
+    """Every (agent, update, in process / socket) row's median and p99 in microseconds over ``rounds`` x
+    ``n_probes`` probes, and the fsync cost of ``log_dir`` (default: a new temporary folder); also the load
+    average before and after. Each round measures every row in turn (round ``r``: sessions seeded from ``r``),
+    so a burst of other jobs' load falls on one round of a row, not on all of it; ``round_medians`` keeps
+    each round's median."""
+    times: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     skipped: dict[tuple[str, str], str] = {}
     loads = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory(dir=log_dir) as name:
         folder = Path(name)
-        for agent in agents:
-            for update in updates:
-                for where in ("in process", "socket"):
-                    try:
-                        seconds, cpu = probe_times(agent_factory, agent, update, n_probes, where == "socket", folder)
-                    except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
-                        skipped[(agent, update)] = "no shipped agent"
+        for round_index in range(rounds):
+            (folder / f"round-{round_index}").mkdir()
+            for agent in agents:
+                for update in updates:
+                    if (agent, update) in skipped:
+                        continue
+                    for where in ("in process", "socket"):
+                        try:
+                            measured = probe_times(agent_factory, agent, update, n_probes, where == "socket",
+                                                   folder / f"round-{round_index}", seed=round_index)
+                        except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
+                            skipped[(agent, update)] = "no shipped agent"
+                            if progress:
+                                print(f"{agent:14s} {update:10s} skipped: {err}", flush=True)
+                            break
+                        times.setdefault((agent, update, where), []).append(measured)
                         if progress:
-                            print(f"{agent:14s} {update:10s} skipped: {err}", flush=True)
-                        break
-                    rows[(agent, update, where)] = _stats(seconds, cpu)
-                    if progress:
-                        s = rows[(agent, update, where)]
-                        print(f"{agent:14s} {update:10s} {where:10s} median {s['median']:9.1f} us  "
-                              f"p99 {s['p99']:9.1f} us", flush=True)
+                            s = _stats(*measured)
+                            print(f"round {round_index + 1}/{rounds} {agent:14s} {update:10s} {where:10s} median "
+                                  f"{s['median']:9.1f} us  p99 {s['p99']:9.1f} us", flush=True)
         fsync = _stats(fsync_times(folder))
     loads.append(os.getloadavg()[0])
+    rows = {key: {**_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
+                  "round_medians": [_stats(*m)["median"] for m in measured]}
+            for key, measured in times.items()}
     return {"rows": rows, "skipped": skipped, "fsync": fsync, "loads": loads, "n_probes": n_probes,
-            "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
+            "rounds": rounds, "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
 
 
 def latency_table(result: dict[str, Any]) -> str:
     """The Markdown table of :func:`measure`'s rows, and the fsync row."""
-    lines = ["| agent | update | where | median (us) | p99 (us) | CPU median (us) | CPU p99 (us) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| agent | update | where | median (us) | p99 (us) | CPU median (us) | CPU p99 (us) | "
+             "round medians (us) |", "|---|---|---|---|---|---|---|---|"]
     for (agent, update, where), s in result["rows"].items():
+        spread = " / ".join(f"{m:.0f}" for m in s["round_medians"])
         lines.append(f"| {agent} | {update} | {where} | {s['median']:.0f} | {s['p99']:.0f} | {s['cpu_median']:.0f} | "
-                     f"{s['cpu_p99']:.0f} |")
+                     f"{s['cpu_p99']:.0f} | {spread} |")
     for (agent, update), why in result["skipped"].items():
-        lines.append(f"| {agent} | {update} | - | {why} | | | |")
+        lines.append(f"| {agent} | {update} | - | {why} | | | | |")
     f = result["fsync"]
-    lines.append(f"| + fsync of each log line | | {result['fsync_folder']} | {f['median']:.0f} | {f['p99']:.0f} | | |")
+    lines.append(f"| + fsync of each log line | | {result['fsync_folder']} | {f['median']:.0f} | {f['p99']:.0f} "
+                 "| | | |")
     return "\n".join(lines)
 
 
@@ -198,8 +211,10 @@ def write_doc(path: str | Path, result: dict[str, Any], elapsed: float, command:
 
 What a probe's decision costs in the lab loop ([the lab loop](lab.md)): the time from the outcome
 reaching the session to the next control phases leaving it, per probe, median and 99th percentile over
-{result['n_probes']} probes per row (sessions of {SESSION_PROBES} probes on `{ENV_ID}`, outcomes from the
-simulated imperfect chip, a first session of 10 probes untimed). *In process*: `LabSession.record(outcome)`
+{result['rounds']} rounds of {result['n_probes']} probes per row (sessions of {SESSION_PROBES} probes on `{ENV_ID}`,
+outcomes from the simulated imperfect chip, a first session of 10 probes untimed; each round measures every
+row in turn, so that a burst of other jobs' load falls on one round of a row: the last column gives each
+round's median). *In process*: `LabSession.record(outcome)`
 then `next_controls()`. *Socket*: one `record` request to the server over loopback TCP (JSON lines; its
 reply carries the next controls), server and client in one process on the same two cores. The likelihood
 update uses 1000 particles; the learned one the shipped NN posterior, read by v1's cloud of 1000 particles
