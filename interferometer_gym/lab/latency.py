@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import textwrap
 import threading
 import time
 import warnings
@@ -31,8 +32,8 @@ from ..files import write_page
 from .server import LabClient, LabServer
 from .session import LabSession
 
-__all__ = ["AGENTS", "TARGETS", "UPDATES", "fsync_times", "latency_table", "measure", "probe_times", "targets_table",
-           "write_doc"]
+__all__ = ["AGENTS", "TARGETS", "UPDATES", "claim_text", "fsync_times", "latency_table", "measure", "probe_times",
+           "targets_table", "write_doc"]
 
 ENV_ID = "FourArm-v1"
 #: The agents measured (names for the agent factory) and the updates.
@@ -201,6 +202,30 @@ def targets_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def claim_text(result: dict[str, Any]) -> str:
+    """The paper's claim in the measured numbers: a trained policy's decision (CEM, PPO) against an adaptive
+    design that optimises the next control after every outcome on the same belief (Bayes-risk), in process,
+    median, per update; empty when the rows are not all measured."""
+    rows = result["rows"]
+    sentences = []
+    for update in UPDATES:
+        design = rows.get(("bayes_risk", update, "in process"))
+        trained = [(agent, rows[(agent, update, "in process")]["median"]) for agent in ("cem", "ppo")
+                   if (agent, update, "in process") in rows]
+        if design is None or not trained:
+            continue
+        policies = " and ".join(f"{agent.upper()} {median:.0f} us" for agent, median in trained)
+        ratios = " and ".join(f"{design['median'] / median:.1f}x" for _, median in trained)
+        sentences.append(f"with the {update} update, {policies} against {design['median']:.0f} us for Bayes-risk "
+                         f"({ratios} faster)")
+    if not sentences:
+        return ""
+    return textwrap.fill("The paper's point, in these numbers: a trained policy picks each control at once, while an "
+                         "adaptive protocol optimises it after every outcome. Median decision time per probe, in "
+                         "process: " + "; ".join(sentences) + ". Both include the same filter update and log line; "
+                         "the difference is the choice of the control.", 108, break_on_hyphens=False)
+
+
 def write_doc(path: str | Path, result: dict[str, Any], elapsed: float, command: str, overwrite: bool) -> str:
     """Write ``docs/lab-latency.md`` from :func:`measure`'s result (an existing page only with ``overwrite``)."""
     info = machine_info()
@@ -232,12 +257,15 @@ point `--log-dir` at the lab's disk to measure it there).
 {machine}
 - load average (1 min) before and after: {loads} (a shared machine: other jobs' load inflates wall times,
   their tails most; the CPU columns, this process's CPU time per probe, client and server threads
-  together, are what the code costs)
+  together, leave out the time spent waiting for a core, but not a core slowed by its neighbours (shared
+  caches, a virtual machine's host): the round medians show how much that moves)
 - measured in {elapsed:.0f} s
 
 ## Decision time per probe
 
 {latency_table(result)}
+
+{claim_text(result)}
 
 ## Targets
 
