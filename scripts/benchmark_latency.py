@@ -1,7 +1,7 @@
 """Latency of the lab loop: per-probe decision time (outcome in -> next control out), in process and over the socket.
 
 Measures median and p99 for the random, Fisher-greedy, Bayes-risk, CEM and PPO agents with the likelihood and
-learned updates on FourArm-v0 (``interferometer_gym.lab.latency`` says exactly what), prints the
+learned updates on FourArm-v1 (``interferometer_gym.lab.latency`` says exactly what), prints the
 table and the machine load, and writes ``docs/lab-latency.md`` (or ``--out``; an existing file only with
 ``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
 

@@ -415,6 +415,8 @@ def test_the_latency_benchmark_measures_and_writes_its_page(tmp_path):
     assert "| random | learned | socket |" in text and "| ppo | learned | - | no shipped agent |" in text
     assert "+ fsync of each log line" in text and "load average" in text
     assert claim_text(result) == "" and "The paper's point" not in text  # no Bayes-risk row to compare with
+    with pytest.raises(ValueError, match="rounds"):
+        measure(resolve_agent, 5, tmp_path, agents=("random",), rounds=0, progress=False)
     rows = {("bayes_risk", "likelihood", "in process"): {"median": 600.0},
             ("cem", "likelihood", "in process"): {"median": 100.0},
             ("ppo", "likelihood", "in process"): {"median": 150.0}}

@@ -29,6 +29,7 @@ from ..analysis.benchmark import machine_info
 from ..devices import CHIP_SEED, make_chip
 from ..families import CORE_MARGIN, family_of_env
 from ..files import write_page
+from ..validation import check_positive_int
 from .server import LabClient, LabServer
 from .session import LabSession
 
@@ -138,6 +139,7 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
     average before and after. Each round measures every row in turn (round ``r``: sessions seeded from ``r``),
     so a burst of other jobs' load falls on one round of a row, not on all of it; ``round_medians`` keeps
     each round's median."""
+    rounds = check_positive_int("rounds", rounds)
     times: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     skipped: dict[tuple[str, str], str] = {}
     loads = [os.getloadavg()[0]]
