@@ -146,7 +146,8 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
     with tempfile.TemporaryDirectory(dir=log_dir) as name:
         folder = Path(name)
         for round_index in range(rounds):
-            (folder / f"round-{round_index}").mkdir()
+            round_folder = folder / f"round-{round_index}"  # the rounds' sessions reuse the log names
+            round_folder.mkdir()
             for agent in agents:
                 for update in updates:
                     if (agent, update) in skipped:
@@ -154,7 +155,7 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
                     for where in ("in process", "socket"):
                         try:
                             measured = probe_times(agent_factory, agent, update, n_probes, where == "socket",
-                                                   folder / f"round-{round_index}", seed=round_index)
+                                                   round_folder, seed=round_index)
                         except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
                             skipped[(agent, update)] = "no shipped agent"
                             if progress:
