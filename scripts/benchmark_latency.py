@@ -2,10 +2,11 @@
 
 Measures median and p99 for the random, Fisher-greedy, Bayes-risk, CEM and PPO agents with the likelihood and
 learned updates on FourArm-v1 (``interferometer_gym.lab.latency`` says exactly what), prints the
-table and the machine load, and writes ``docs/lab-latency.md`` (or ``--out``; an existing file only with
-``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
+table and the machine load, and writes the lab loop's section of ``docs/performance.md`` (or ``--out``) and its
+results into ``docs/performance.json`` beside it, the page's other part taken from there (existing files only
+with ``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
 
-    python scripts/benchmark_latency.py --overwrite   # about a minute, replaces docs/lab-latency.md
+    python scripts/benchmark_latency.py --overwrite   # about a minute, rewrites docs/performance.md
     python scripts/benchmark_latency.py --quick       # smoke test, prints only
 """
 
@@ -21,11 +22,18 @@ import time
 from pathlib import Path
 
 from baselines.registry import resolve_agent
+from interferometer_gym.analysis.benchmark import machine_info
 from interferometer_gym.analysis.cli import POSITIVE_INT, run_command
-from interferometer_gym.files import check_output
-from interferometer_gym.lab.latency import latency_table, measure, targets_table, write_doc
+from interferometer_gym.lab.latency import (
+    check_performance_outputs,
+    latency_record,
+    latency_table,
+    measure,
+    targets_table,
+    write_performance_page,
+)
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "lab-latency.md"
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "docs" / "performance.md"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,12 +45,13 @@ def main(argv: list[str] | None = None) -> None:
                         help="rounds, each measuring every row in turn (default 3, quick 1)")
     parser.add_argument("--log-dir", type=Path, default=None, help="where the logs go and fsync is measured "
                         "(default: the system's temporary folder)")
-    parser.add_argument("--out", type=Path, default=None, help=f"markdown page (default {DEFAULT_OUT})")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"performance page (default {DEFAULT_OUT}); its results go beside it, .json")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing page")
     args = parser.parse_args(argv)
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     if out is not None:  # before measuring, not after
-        check_output(out, args.overwrite, create_parent=True)
+        check_performance_outputs(out, args.overwrite)
     n_probes = args.probes if args.probes is not None else (30 if args.quick else 300)
     start = time.perf_counter()
     rounds = args.rounds if args.rounds is not None else (1 if args.quick else 3)
@@ -55,7 +64,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\nload average (1 min) before and after: {result['loads'][0]:.2f}, {result['loads'][1]:.2f}; "
           f"{elapsed:.0f} s")
     if out is not None:
-        write_doc(out, result, elapsed, "python scripts/benchmark_latency.py --overwrite", args.overwrite)
+        write_performance_page(out, args.overwrite, latency=latency_record(result, elapsed, machine_info()))
         print(f"wrote {out}")
 
 

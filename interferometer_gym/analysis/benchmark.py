@@ -20,10 +20,11 @@ Measures, all in one run (numba compilation and warm-up excluded, medians of rep
 8. the per-stage profile of :data:`~interferometer_gym.profiling.PROFILED_VARIANTS`, and of the first row
    with one env, once.
 
-:func:`run` measures the whole set several times, :func:`write_doc` writes ``docs/performance.md``
-(``scripts/benchmark.py``). Set ``OPENBLAS_NUM_THREADS=1`` before NumPy is imported for the numbers of
-the page (the script does): on a shared 2-core machine OpenBLAS threads competing for the cores stall
-the small matmuls of the NumPy and QInfer references by milliseconds, which would flatter the ratios.
+:func:`run` measures the whole set several times; :func:`benchmark_record` keeps it and :func:`benchmark_body`
+renders it as the first sections of ``docs/performance.md`` (``scripts/benchmark.py``). Set
+``OPENBLAS_NUM_THREADS=1`` before NumPy is imported for the numbers of the page (the script does): on a
+shared 2-core machine OpenBLAS threads competing for the cores stall the small matmuls of the NumPy and
+QInfer references by milliseconds, which would flatter the ratios.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import datetime
 import os
 import platform
 from collections.abc import Callable
-from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numba
@@ -41,7 +42,6 @@ import numpy as np
 import interferometer_gym
 
 from .. import likelihoods
-from ..files import write_page
 from ..profiling import PROFILED_VARIANTS, one_env_stage_table, stage_table, vector_rates
 from .benchmark_workloads import (
     AGENT_PROTOCOL,
@@ -63,11 +63,14 @@ from .benchmark_workloads import (
 
 __all__ = [
     "AGENT_PROTOCOL",
+    "RECORD_KEYS",
     "TARGETS",
     "VARIANT_ROWS",
     "VARIANT_TARGETS",
     "agent_rates",
     "agents_table",
+    "benchmark_body",
+    "benchmark_record",
     "design_kernel_rates",
     "design_table",
     "fisher_kernel_rates",
@@ -81,7 +84,6 @@ __all__ = [
     "targets_table",
     "variant_rates",
     "variants_table",
-    "write_doc",
 ]
 
 
@@ -245,16 +247,25 @@ def targets_table(s: dict[str, float], targets: list[tuple[str, str, float]] = T
     return "\n".join(lines)
 
 
-def write_doc(path: Path, derived: list[dict[str, float]], info: dict[str, str], max_diff: float,
-              loads: list[str], profile: str, elapsed: float, overwrite: bool = False) -> str:
-    """Write the performance page (replacing a file only with ``overwrite``); returns its text."""
+#: The keys of a saved benchmark record (:func:`benchmark_record`), what :func:`benchmark_body` reads.
+RECORD_KEYS = ("derived", "machine", "max_diff", "loads", "profile", "elapsed_s")
+
+
+def benchmark_record(derived: list[dict[str, float]], info: dict[str, str], max_diff: float, loads: list[str],
+                     profile: str, elapsed: float) -> dict[str, Any]:
+    """What :func:`run` measured, with the machine (:func:`machine_info`) and the wall time, as the JSON-ready dict
+    that ``docs/performance.json`` keeps and :func:`benchmark_body` renders (the page is rewritten from it when
+    another section of the page is measured again, ``interferometer_gym.lab.latency.write_performance_page``)."""
+    return {"derived": derived, "machine": info, "max_diff": float(max_diff), "loads": list(loads),
+            "profile": profile, "elapsed_s": float(elapsed)}
+
+
+def benchmark_body(record: dict[str, Any]) -> str:
+    """The benchmark's sections of the performance page, from a :func:`benchmark_record`."""
+    derived, info, max_diff, loads, profile = (record[key] for key in RECORD_KEYS[:5])
     s, n_runs = summarise(derived), len(derived)
     machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
-    body = f"""Rerun with `python scripts/benchmark.py --overwrite`; `--quick` is a smoke test that writes nothing,
-`--out PATH` writes elsewhere, `--runs N` sets the number of measurement runs. The lab loop's
-per-probe decision time is on its own page, [lab latency](lab-latency.md) (`scripts/benchmark_latency.py`).
-
-## Machine
+    body = f"""## Machine
 
 {machine}
 - load average (1 min) at the start of each run: {', '.join(loads)}
@@ -374,8 +385,7 @@ share; checks run once at the env's boundary (docs/design.md §6.1).
   numba threads above it; on this shared 2-core machine starting the threads costs more than it saves
   at these sizes (and a busy core stalls a threaded call for a scheduler time slice).
 """
-    note = f"Measured on {info['date']}: every number below comes from that run ({elapsed:.0f} s)."
-    return write_page(path, "Performance", body, "python scripts/benchmark.py", overwrite, note=note)
+    return body
 
 
 def run(quick: bool, n_runs: int, seed: int,

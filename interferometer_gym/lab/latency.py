@@ -9,10 +9,14 @@ timed. Sessions write their logs with ``fsync=False`` (each line written to the 
 ``os.fsync`` depends on the storage, not on the code, and is measured on its own, for the log folder, and
 added in its own row. Agents come from an *agent factory* (``baselines.registry.resolve_agent``'s signature,
 docs/design.md §8).
+
+The results go into ``docs/performance.md``, the page that also holds the benchmark's
+(:func:`write_performance_page`), and are kept in ``docs/performance.json`` beside it (:func:`latency_record`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import textwrap
@@ -25,16 +29,18 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.benchmark import machine_info
+from ..analysis.benchmark import RECORD_KEYS, benchmark_body
 from ..devices import CHIP_SEED, make_chip
 from ..families import CORE_MARGIN, family_of_env
-from ..files import write_page
+from ..files import atomic_files, check_output, page_text
+from ..loading import FileFormatError, read_json
 from ..validation import check_positive_int
 from .server import LabClient, LabServer
 from .session import LabSession
 
-__all__ = ["AGENTS", "TARGETS", "UPDATES", "claim_text", "fsync_times", "latency_table", "measure", "probe_times",
-           "targets_table", "write_doc"]
+__all__ = ["AGENTS", "TARGETS", "UPDATES", "check_performance_outputs", "claim_text", "fsync_times", "latency_record",
+           "latency_result", "latency_section", "latency_table", "measure", "performance_results_path", "probe_times",
+           "read_performance_results", "targets_table", "write_performance_page"]
 
 ENV_ID = "FourArm-v1"
 #: The agents measured (names for the agent factory) and the updates.
@@ -137,8 +143,8 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
     """Every (agent, update, in process / socket) row's median and p99 in microseconds over ``rounds`` x
     ``n_probes`` probes, and the fsync cost of ``log_dir`` (default: a new temporary folder); also the load
     average before and after. Each round measures every row in turn (round ``r``: sessions seeded from ``r``),
-    so a burst of other jobs' load falls on one round of a row, not on all of it; ``round_medians`` keeps
-    each round's median."""
+    so a burst of other jobs' load falls on one round of a row, not on all of it; ``round_medians`` and
+    ``round_p99s`` keep each round's statistics."""
     rounds = check_positive_int("rounds", rounds)
     times: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     skipped: dict[tuple[str, str], str] = {}
@@ -169,7 +175,8 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
         fsync = _stats(fsync_times(folder))
     loads.append(os.getloadavg()[0])
     rows = {key: {**_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
-                  "round_medians": [_stats(*m)["median"] for m in measured]}
+                  "round_medians": [_stats(*m)["median"] for m in measured],
+                  "round_p99s": [_stats(*m)["p99"] for m in measured]}
             for key, measured in times.items()}
     return {"rows": rows, "skipped": skipped, "fsync": fsync, "loads": loads, "n_probes": n_probes,
             "rounds": rounds, "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
@@ -192,16 +199,19 @@ def latency_table(result: dict[str, Any]) -> str:
 
 
 def targets_table(result: dict[str, Any]) -> str:
-    """The issue's targets against the measured rows (fsync not included)."""
-    lines = ["| agent | update | where | statistic | required (us) | measured (us) | met |",
-             "|---|---|---|---|---|---|---|"]
+    """The issue's targets against the measured rows (fsync not included), judged on the statistic over all rounds;
+    beside it, the same statistic in the row's quietest round (lowest median): the code's cost with the least of
+    the shared machine's load on it, shown, not judged."""
+    lines = ["| agent | update | where | statistic | required (us) | measured (us) | met | quietest round (us) |",
+             "|---|---|---|---|---|---|---|---|"]
     for agent, update, where, stat, limit in TARGETS:
         row = result["rows"].get((agent, update, where))
         if row is None:
             continue
         value = row[stat]
+        quietest = int(np.argmin(row["round_medians"]))
         lines.append(f"| {agent} | {update} | {where} | {stat} | <= {limit:.0f} | {value:.0f} | "
-                     f"{'yes' if value <= limit else 'no'} |")
+                     f"{'yes' if value <= limit else 'no'} | {row[f'round_{stat}s'][quietest]:.0f} |")
     return "\n".join(lines)
 
 
@@ -229,13 +239,41 @@ def claim_text(result: dict[str, Any]) -> str:
                          "the difference is the choice of the control.", 108, break_on_hyphens=False)
 
 
-def write_doc(path: str | Path, result: dict[str, Any], elapsed: float, command: str, overwrite: bool) -> str:
-    """Write ``docs/lab-latency.md`` from :func:`measure`'s result (an existing page only with ``overwrite``)."""
-    info = machine_info()
-    machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
+#: The keys copied from :func:`measure`'s result into a :func:`latency_record` unchanged.
+_PLAIN_KEYS = ("fsync", "loads", "n_probes", "rounds", "fsync_folder")
+
+
+def latency_record(result: dict[str, Any], elapsed: float, info: dict[str, str]) -> dict[str, Any]:
+    """:func:`measure`'s result as the JSON-ready dict that ``docs/performance.json`` keeps (rows as a list, each
+    with its agent, update and where), with the machine (``machine_info``) and the wall time; :func:`latency_result`
+    turns it back."""
+    rows = [{"agent": agent, "update": update, "where": where, **stats}
+            for (agent, update, where), stats in result["rows"].items()]
+    skipped = [{"agent": agent, "update": update, "why": why} for (agent, update), why in result["skipped"].items()]
+    return {"machine": info, "elapsed_s": float(elapsed), "rows": rows, "skipped": skipped,
+            **{key: result[key] for key in _PLAIN_KEYS}}
+
+
+def latency_result(record: dict[str, Any]) -> dict[str, Any]:
+    """A :func:`latency_record` back in :func:`measure`'s form (rows keyed by ``(agent, update, where)``)."""
+    rows = {(row["agent"], row["update"], row["where"]): {key: value for key, value in row.items()
+                                                         if key not in ("agent", "update", "where")}
+            for row in record["rows"]}
+    skipped = {(entry["agent"], entry["update"]): entry["why"] for entry in record["skipped"]}
+    return {"rows": rows, "skipped": skipped, **{key: record[key] for key in _PLAIN_KEYS}}
+
+
+def latency_section(record: dict[str, Any]) -> str:
+    """The lab loop's section of the performance page, from a :func:`latency_record`."""
+    result = latency_result(record)
+    machine = "\n".join(f"- {key}: {value}" for key, value in record["machine"].items() if key != "date")
     loads = ", ".join(f"{load:.2f}" for load in result["loads"])
-    body = f"""Back to [performance](performance.md) and the [lab loop](lab.md). Rerun with
-`{command}` (under two minutes).
+    return f"""## Lab loop: decision time per probe
+
+Measured by `{LATENCY_COMMAND}` (under two minutes) on {record['machine']['date']}, in {record['elapsed_s']:.0f} s:
+
+{machine}
+- load average (1 min) before and after: {loads}
 
 What a probe's decision costs in the lab loop ([the lab loop](lab.md)): the time from the outcome
 reaching the session to the next control phases leaving it, per probe, median and 99th percentile over
@@ -255,25 +293,88 @@ process loses nothing); with `fsync=True`, the default, which also survives a cr
 costs one `os.fsync` more: the last row, measured in the benchmark's log folder (its cost is the storage's;
 point `--log-dir` at the lab's disk to measure it there).
 
-## Machine
-
-{machine}
-- load average (1 min) before and after: {loads} (a shared machine: other jobs' load inflates wall times,
-  their tails most; the CPU columns, this process's CPU time per probe, client and server threads
-  together, leave out the time spent waiting for a core, but not a core slowed by its neighbours (shared
-  caches, a virtual machine's host): the round medians show how much that moves)
-- measured in {elapsed:.0f} s
-
-## Decision time per probe
+The machine is shared: other jobs' load inflates wall times, their tails most. The CPU columns, this
+process's CPU time per probe (client and server threads together), leave out the time spent waiting for a
+core, but not a core slowed by its neighbours (shared caches, a virtual machine's host): the round medians
+show how much that moves.
 
 {latency_table(result)}
 
 {claim_text(result)}
 
-## Targets
-
-Judged without the fsync row.
+Targets, judged without the fsync row, on the statistics over all rounds (the last column, the row's quietest
+round, shows what the code costs when the least of other jobs' load falls on it; it is not what is judged):
 
 {targets_table(result)}
 """
-    return write_page(path, "Lab loop latency", body, command, overwrite)
+
+
+#: The commands that measure the performance page's two parts.
+BENCHMARK_COMMAND = "python scripts/benchmark.py --overwrite"
+LATENCY_COMMAND = "python scripts/benchmark_latency.py --overwrite"
+#: The parts of ``docs/performance.json``: what each holds (the record its script saves) and its renderer.
+PERFORMANCE_PARTS = {"benchmark": (RECORD_KEYS, benchmark_body),
+                     "latency": (("machine", "elapsed_s", "rows", "skipped", *_PLAIN_KEYS), latency_section)}
+
+
+def performance_results_path(page: str | Path) -> Path:
+    """Where the results of the performance page ``page`` are kept: beside it, ``.json`` for ``.md``."""
+    return Path(page).with_suffix(".json")
+
+
+def check_performance_outputs(page: str | Path, overwrite: bool) -> None:
+    """Refuse, before measuring, a page or results file that exists without ``overwrite`` (:func:`check_output`)."""
+    for path in (page, performance_results_path(page)):
+        check_output(path, overwrite, create_parent=True)
+
+
+def read_performance_results(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The saved parts of a performance page (``docs/performance.json``): ``{"benchmark": ..., "latency": ...}``,
+    either part absent where it was never measured; a ``FileFormatError`` names what is wrong."""
+    data = read_json(path, "performance results")
+    if not isinstance(data, dict) or not set(data) <= set(PERFORMANCE_PARTS):
+        raise FileFormatError(f"{path}: expected an object with the parts {sorted(PERFORMANCE_PARTS)}")
+    for part, record in data.items():
+        missing = [key for key in PERFORMANCE_PARTS[part][0] if key not in record] if isinstance(record, dict) \
+            else ["an object"]
+        if missing:
+            raise FileFormatError(f"{path}: the {part} results lack {', '.join(missing)}")
+    return data
+
+
+def write_performance_page(page: str | Path, overwrite: bool, **parts: dict[str, Any]) -> str:
+    """Write the performance page ``page`` and its results beside it (:func:`performance_results_path`), both
+    atomically and together, from the parts given (``benchmark=``, ``latency=``: what the two scripts measured)
+    and, for a part not given, the one saved beside the page; a part never measured is named as such. Either
+    file is replaced only with ``overwrite``. Returns the page's text.
+
+    The page lives here, in the lab layer, because it renders both the benchmark's part
+    (``analysis.benchmark``) and the lab loop's (this module), and the lab sits above analysis."""
+    unknown = set(parts) - set(PERFORMANCE_PARTS)
+    if unknown:
+        raise ValueError(f"unknown performance page parts {sorted(unknown)}; expected {sorted(PERFORMANCE_PARTS)}")
+    results_path = performance_results_path(page)
+    check_performance_outputs(page, overwrite)
+    results = read_performance_results(results_path) if results_path.exists() else {}
+    results.update(parts)
+    sections, dates = [], []
+    for part, (_, render) in PERFORMANCE_PARTS.items():
+        record = results.get(part)
+        command = BENCHMARK_COMMAND if part == "benchmark" else LATENCY_COMMAND
+        if record is None:
+            sections.append(f"*The {part} part was not measured for this page: run `{command}`.*")
+        else:
+            sections.append(render(record))
+            dates.append(f"the {part} part on {record['machine']['date']} ({record['elapsed_s']:.0f} s)")
+    intro = (f"Two scripts measure this page: `{BENCHMARK_COMMAND}` the update kernel, the envs, the agents and the "
+             "step's profile (`--quick` is a smoke test that writes nothing, `--out PATH` writes elsewhere, `--runs N` "
+             f"sets the number of measurement runs), and `{LATENCY_COMMAND}` the lab loop's decision time per probe "
+             f"(its last section). Each keeps what it measured in `{results_path.name}` beside the page and writes the "
+             f"page from that and the other's saved part.")
+    body = textwrap.fill(intro, 108, break_on_hyphens=False) + "\n\n" + "\n\n".join(s.strip() for s in sections)
+    note = "Measured: " + "; ".join(dates) + "." if dates else ""
+    text = page_text("Performance", body, f"{BENCHMARK_COMMAND}` and `{LATENCY_COMMAND}", note)
+    with atomic_files([results_path, page], overwrite, "w", create_parent=True) as (results_file, page_file):
+        results_file.write(json.dumps(results, indent=2) + "\n")
+        page_file.write(text)
+    return text

@@ -316,7 +316,7 @@ def record_line(record: dict[str, Any]) -> str:
     each float with 17 significant digits (``%.17g``), which read back as the same double (IEEE 754; an
     integral one is written as an integer, ``1`` for ``1.0``, except -0.0, for which the line is ``json``'s).
     Formatting them costs about half of the shortest repr that ``json`` writes, which was a fifth of a probe's
-    decision time (docs/lab-latency.md). ``ValueError`` for a non-finite number, which JSON cannot hold."""
+    decision time (docs/performance.md). ``ValueError`` for a non-finite number, which JSON cannot hold."""
     floats = [*record["controls"], *record["estimate"], *itertools.chain.from_iterable(record["covariance"])]
     evidence = record["log_evidence"]
     if not (all(map(math.isfinite, floats)) and math.isfinite(record["time"])

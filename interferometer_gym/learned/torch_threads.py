@@ -14,7 +14,7 @@ def torch_threads(threads: int | None = 1) -> Iterator[int]:
     """Run the block with ``threads`` torch threads (None: 1) and yield the count in force; the previous count is
     restored on exit. One thread suits the package's small networks: on a 2-core machine it measured faster
     than two, and a torch op run on several threads leaves OpenMP workers spinning for a while after it, which
-    takes a core from the compiled kernels that follow (a PPO agent's first lab probes, docs/lab-latency.md)."""
+    takes a core from the compiled kernels that follow (a PPO agent's first lab probes, docs/performance.md)."""
     import torch
 
     previous = torch.get_num_threads()
