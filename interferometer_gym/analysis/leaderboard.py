@@ -158,7 +158,15 @@ INTRO = """Columns: Qloss summed over the phases, divided by the quantum Cramér
 the strict figure at the largest N. *outliers*: fraction of runs with Qloss > 10 x bound. Every results
 file is validated against the results schema. The ± after the strict figure is its standard error over
 the repetitions with the truths held fixed (`se_repetitions_truths_fixed`: the truths are a shipped set);
-differences smaller than about two standard errors are not resolved. See [the protocol](protocol.md)."""
+differences smaller than about two standard errors are not resolved. See [the protocol](protocol.md).
+
+The bound is the ideal device's for every device. On `device="imperfect"`, the simulated chip, it bounds
+nothing: the chip detects only part of its bunched two-photon events (`bunched_efficiency` in
+`devices.make_chip`) and counts each detected event as one probe (post-selection: a lost pair costs no
+probe), so one of its probes can carry more information than the ideal quantum bound allows. An agent
+that probes where pairs are lost gains from that: Fisher-greedy, which reads the chip's Fisher information
+from its surrogate, leads the v1 learned chip section so. Those sections rank agents on the chip; their
+figures are not distances to a bound."""
 
 
 #: Above a group's table of entries evaluated on a reduced protocol.
