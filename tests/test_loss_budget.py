@@ -99,7 +99,7 @@ def test_loss_budget_small_run_and_its_page(budget, tmp_path):
     assert result["budget"]["100"]["probe_information"] > 1.2
     assert list(result["health"]) == ["10", "30", "100"]
     assert 0.0 <= result["health"]["100"]["apart"] <= 1.0 and result["health"]["10"]["env_filter_se"] > 0
-    assert set(result["lost_truth"]) == {"runs", "truth_favoured", "median_log_ratio"}
+    assert set(result["lost_truth"]) == {"runs", "truth_favoured", "reference_also_lost", "median_log_ratio"}
     text = budget.page([("random", result)], "python scripts/loss_budget.py --page x.md")
     assert "| random | 100 |" in text and "do not edit by hand" in text
     json.dumps(result)  # JSON-serialisable as written by --out
@@ -116,10 +116,12 @@ def test_history_log_likelihood_and_the_lost_truth_audit(budget):
     expected = np.log(np.where(outcomes == 0, p0, 1 - p0)).sum(axis=1)
     np.testing.assert_allclose(budget.history_log_likelihood(model, estimates, controls, outcomes), expected)
     qloss = ((estimates - truths) ** 2)[:, 0]
-    audit = budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, threshold=0.1)
-    assert audit["runs"] == 1 and audit["truth_favoured"] == 1 and audit["median_log_ratio"] > 5
-    assert budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, threshold=10.0) == {
-        "runs": 0, "truth_favoured": 0, "median_log_ratio": None}
+    for reference_qloss, shared in ((np.array([0.0, 0.0]), 0), (np.array([5.0, 0.0]), 1)):
+        audit = budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, 0.1, reference_qloss)
+        assert audit["runs"] == 1 and audit["truth_favoured"] == 1 and audit["median_log_ratio"] > 5
+        assert audit["reference_also_lost"] == shared  # the reference lost the same run, or it did not
+    assert budget.lost_truth_audit(model, truths, estimates, controls, outcomes, qloss, 10.0, qloss) == {
+        "runs": 0, "truth_favoured": 0, "reference_also_lost": 0, "median_log_ratio": None}
 
 
 def test_filter_health_and_its_page_row(budget):
@@ -127,11 +129,12 @@ def test_filter_health_and_its_page_row(budget):
     result = {"budget": {"10": {"env_filter": 3.0, "reference_filter": 2.0}, "100": {"env_filter": 2.06,
                                                                                   "reference_filter": 2.0}},
               "health": {"10": {}, "100": {"apart": 0.004}},
-              "lost_truth": {"runs": 5, "truth_favoured": 1, "median_log_ratio": -3.0}}
+              "lost_truth": {"runs": 5, "truth_favoured": 1, "reference_also_lost": 1, "median_log_ratio": -3.0}}
     health = budget.filter_health(result)
     assert health["n"] == 100 and health["env_over_reference"] == pytest.approx(1.03)
     assert (health["apart"], health["audited"], health["filter_caused"], health["data_caused"]) == (0.004, 5, 1, 4)
-    assert budget.health_row("cem", result) == "| cem | 1.030 | 0.40% | 5 | 1 | 4 |"
+    assert health["reference_also_lost"] == 1
+    assert budget.health_row("cem", result) == "| cem | 1.030 | 0.40% | 5 | 1 | 1 | 4 |"
     del result["budget"]["100"]  # a protocol whose last N has no budget row: no ratio
     assert budget.filter_health(result)["env_over_reference"] is None
 
@@ -160,6 +163,7 @@ def test_page_entries_cover_v1_beside_v0_and_the_page_has_a_health_table_per_sec
         assert budget.health_row("random", result) in text
         health = budget.filter_health(result)
         assert health["filter_caused"] + health["data_caused"] == health["audited"] <= 4
+        assert 0 <= health["reference_also_lost"] <= health["filter_caused"]
     # saved with --out, read back with --results: the same page, and the command that makes it
     saved = tmp_path / "page.json"
     saved.write_text(budget.page_results_json(results))
@@ -168,6 +172,11 @@ def test_page_entries_cover_v1_beside_v0_and_the_page_has_a_health_table_per_sec
     assert command == "python scripts/loss_budget.py --page x.md --n-truths 2 --repetitions 2 --reference-particles 300"
     assert budget.page(budget.read_page_results(saved), command) == budget.page(results, command)
     entry = json.loads(saved.read_text())
+    del entry[0]["lost_truth"]["reference_also_lost"]  # a result saved before the audit held it
+    saved.write_text(json.dumps(entry))
+    with pytest.raises(ValueError, match="result 0 lacks lost_truth's runs, truth_favoured, reference_also_lost"):
+        budget.read_page_results(saved)
+    entry[0]["lost_truth"]["reference_also_lost"] = 0
     del entry[1]["lost_truth"]
     saved.write_text(json.dumps(entry))
     with pytest.raises(ValueError, match="result 1 lacks lost_truth"):

@@ -109,16 +109,21 @@ def history_log_likelihood(model: InterferometerModel, phases: np.ndarray, contr
 
 
 def lost_truth_audit(model: InterferometerModel, truths: np.ndarray, estimates: np.ndarray, controls: np.ndarray,
-                     outcomes: np.ndarray, qloss: np.ndarray, threshold: float) -> dict[str, Any]:
+                     outcomes: np.ndarray, qloss: np.ndarray, threshold: float,
+                     reference_qloss: np.ndarray) -> dict[str, Any]:
     """For the runs with ``qloss > threshold``: how many there are, in how many the full history's log-likelihood
-    favours the truth over the estimate (``truth_favoured``: the filter lost the truth) and the median of
-    ``log L(truth) - log L(estimate)`` over them (``median_log_ratio``; None without such runs)."""
+    favours the truth over the estimate (``truth_favoured``: the filter lost the truth), of those how many the
+    reference filter lost as well (``reference_also_lost``: its Qloss on the same data, ``reference_qloss``, above
+    the threshold too: a loss a filter 20 times larger shares, not one of the env filter's size alone) and the
+    median of ``log L(truth) - log L(estimate)`` over them (``median_log_ratio``; None without such runs)."""
     lost = np.flatnonzero(qloss > threshold)
     if lost.size == 0:
-        return {"runs": 0, "truth_favoured": 0, "median_log_ratio": None}
+        return {"runs": 0, "truth_favoured": 0, "reference_also_lost": 0, "median_log_ratio": None}
     ratio = (history_log_likelihood(model, truths[lost], controls[lost], outcomes[lost])
              - history_log_likelihood(model, estimates[lost], controls[lost], outcomes[lost]))
-    return {"runs": int(lost.size), "truth_favoured": int(np.sum(ratio > 0)),
+    favoured = ratio > 0
+    return {"runs": int(lost.size), "truth_favoured": int(np.sum(favoured)),
+            "reference_also_lost": int(np.sum(favoured & (reference_qloss[lost] > threshold))),
             "median_log_ratio": float(np.median(ratio))}
 
 
@@ -214,7 +219,7 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
     health[str(last)] = {**health.get(str(last), {}),
                          "apart": float(np.mean(np.linalg.norm(env_estimates - ref_estimates, axis=1) > APART))}
     lost = lost_truth_audit(family.ideal_model(visibility), run_truths, env_estimates, controls, outcomes,
-                            env_qloss[:, -1], LOST_FACTOR * family.bound / last)
+                            env_qloss[:, -1], LOST_FACTOR * family.bound / last, ref_qloss[:, -1])
     return {
         "env": env_id,
         "variant": jsonable(described),
@@ -237,12 +242,14 @@ def filter_health(result: dict[str, Any]) -> dict[str, Any]:
     reference's (``env_over_reference``; None where the budget has no row at that N), the share of runs whose
     estimates are more than :data:`APART` apart (``apart``), and the lost-truth audit's runs above
     :data:`LOST_FACTOR` x the bound (``audited``), split into those whose data favour the truth
-    (``filter_caused``: the filter lost it) and the estimate (``data_caused``)."""
+    (``filter_caused``: the filter lost it; ``reference_also_lost`` of them the reference lost too) and the
+    estimate (``data_caused``)."""
     last = list(result["health"])[-1]
     row, lost = result["budget"].get(last), result["lost_truth"]
     return {"n": int(last), "env_over_reference": None if row is None else row["env_filter"] / row["reference_filter"],
             "apart": result["health"][last]["apart"], "audited": lost["runs"], "filter_caused": lost["truth_favoured"],
-            "data_caused": lost["runs"] - lost["truth_favoured"], "median_log_ratio": lost["median_log_ratio"]}
+            "reference_also_lost": lost["reference_also_lost"], "data_caused": lost["runs"] - lost["truth_favoured"],
+            "median_log_ratio": lost["median_log_ratio"]}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -258,7 +265,8 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append(f"N = {health['n']}: env and reference estimates more than {APART} rad apart in "
                  f"{100 * health['apart']:.2f}% of runs; {health['audited']} runs above "
                  f"{LOST_FACTOR:g}x the bound, in {health['filter_caused']} of them the data favour the truth over "
-                 f"the estimate (median log-likelihood ratio {health['median_log_ratio']})")
+                 f"the estimate ({health['reference_also_lost']} lost by the reference too; median log-likelihood "
+                 f"ratio {health['median_log_ratio']})")
     return "\n".join(lines)
 
 
@@ -289,8 +297,10 @@ mean over the reference filter's (1 when the env's filter costs nothing on these
 of runs whose final env and reference estimates are more than {apart} rad apart (the runs in which the env's
 filter, not the data, decides the error); and the lost-truth audit of the runs whose env Qloss is above
 {lost_factor:g}x the bound: in how many the whole history's log-likelihood favours the truth over the env's
-estimate (**filter-caused**: the data held the truth and the filter lost it) and in how many the estimate
-(**data-caused**: the data themselves point away from the truth). The estimate is the posterior mean: where
+estimate (**filter-caused**: the data held the truth and the filter lost it; **of which the reference lost too**:
+those in which the reference filter, fed the same data, is also above {lost_factor:g}x the bound, a loss that a
+filter of {reference_particles} particles shares) and in how many the estimate (**data-caused**: the data
+themselves point away from the truth). The estimate is the posterior mean: where
 the exact posterior is itself spread (a ridge or several modes), the mean can be less likely than the truth
 with no fault of the filter, so a filter-caused count is read beside env ÷ reference and apart, which set
 the env's filter against the reference on the same data. The `-v1` sections are the robust filter
@@ -309,7 +319,7 @@ def page(results: Sequence[tuple[str, dict[str, Any]]], command: str) -> str:
 
 
 HEALTH_HEADER = ["| agent | env ÷ reference | apart | runs above {lost_factor:g}x the bound | filter-caused "
-                 "| data-caused |", "|---|---|---|---|---|---|"]
+                 "| of which the reference lost too | data-caused |", "|---|---|---|---|---|---|---|"]
 Section = tuple[tuple[str, ...], list[tuple[str, dict[str, Any]]]]
 
 
@@ -330,7 +340,7 @@ def health_row(agent_name: str, result: dict[str, Any]) -> str:
     health = filter_health(result)
     ratio = "" if health["env_over_reference"] is None else f"{health['env_over_reference']:.3f}"
     return (f"| {agent_name} | {ratio} | {100 * health['apart']:.2f}% | {health['audited']} | "
-            f"{health['filter_caused']} | {health['data_caused']} |")
+            f"{health['filter_caused']} | {health['reference_also_lost']} | {health['data_caused']} |")
 
 
 def page_body(results: Sequence[tuple[str, dict[str, Any]]]) -> str:
@@ -365,6 +375,8 @@ def page_results(agent_factory: AgentFactory, env_kwargs: dict[str, Any] | None 
     return results
 
 
+#: What a saved result's lost-truth audit holds (:func:`lost_truth_audit`).
+AUDIT_KEYS = ("runs", "truth_favoured", "reference_also_lost", "median_log_ratio")
 #: The keys a saved result needs for the page (:func:`read_page_results`).
 PAGE_RESULT_KEYS = ("agent_name", "env", "variant", "protocol", "n_truths", "repetitions", "seed",
                     "reference_particles", "budget", "health", "lost_truth", "wall_time_s")
@@ -385,6 +397,8 @@ def read_page_results(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
     pairs = []
     for i, entry in enumerate(data):
         missing = [key for key in PAGE_RESULT_KEYS if key not in entry] if isinstance(entry, dict) else ["a dict"]
+        if not missing and not (isinstance(entry["lost_truth"], dict) and set(AUDIT_KEYS) <= set(entry["lost_truth"])):
+            missing = [f"lost_truth's {', '.join(AUDIT_KEYS)}"]
         if missing:
             raise FileFormatError(f"{path}: result {i} lacks {', '.join(missing)}")
         pairs.append((entry["agent_name"], {key: value for key, value in entry.items() if key != "agent_name"}))
