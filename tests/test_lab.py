@@ -443,7 +443,7 @@ def test_the_latency_benchmark_measures_and_writes_its_part_of_the_performance_p
     (tmp_path / "performance.json").write_text(json.dumps(saved))
     rendered = []  # the benchmark's renderer, given the saved part (its own test: tests/test_benchmark.py)
     monkeypatch.setitem(latency.PERFORMANCE_PARTS, "benchmark",
-                        (RECORD_KEYS, lambda r: rendered.append(r) or "## The benchmark"))
+                        (RECORD_KEYS, lambda r: rendered.append(r) or "## The benchmark", "python x.py"))
     text = write_performance_page(page, True, latency={**record, "elapsed_s": 2.0})
     assert rendered == [benchmark] and "## The benchmark" in text
     assert ("Measured: the benchmark part on 2026-12-21 01:00 UTC (9 s); the latency part on 2026-12-22 02:00 UTC "

@@ -262,7 +262,8 @@ def benchmark_record(derived: list[dict[str, float]], info: dict[str, str], max_
 
 def benchmark_body(record: dict[str, Any]) -> str:
     """The benchmark's sections of the performance page, from a :func:`benchmark_record`."""
-    derived, info, max_diff, loads, profile = (record[key] for key in RECORD_KEYS[:5])
+    derived, info, max_diff = record["derived"], record["machine"], record["max_diff"]
+    loads, profile = record["loads"], record["profile"]
     s, n_runs = summarise(derived), len(derived)
     machine = "\n".join(f"- {key}: {value}" for key, value in info.items())
     body = f"""## Machine

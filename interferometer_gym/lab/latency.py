@@ -174,10 +174,11 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
                                   f"{s['median']:9.1f} us  p99 {s['p99']:9.1f} us", flush=True)
         fsync = _stats(fsync_times(folder))
     loads.append(os.getloadavg()[0])
-    rows = {key: {**_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
-                  "round_medians": [_stats(*m)["median"] for m in measured],
-                  "round_p99s": [_stats(*m)["p99"] for m in measured]}
-            for key, measured in times.items()}
+    rows = {}
+    for key, measured in times.items():
+        per_round = [_stats(*m) for m in measured]
+        rows[key] = {**_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
+                     "round_medians": [s["median"] for s in per_round], "round_p99s": [s["p99"] for s in per_round]}
     return {"rows": rows, "skipped": skipped, "fsync": fsync, "loads": loads, "n_probes": n_probes,
             "rounds": rounds, "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
 
@@ -312,9 +313,11 @@ round, shows what the code costs when the least of other jobs' load falls on it;
 #: The commands that measure the performance page's two parts.
 BENCHMARK_COMMAND = "python scripts/benchmark.py --overwrite"
 LATENCY_COMMAND = "python scripts/benchmark_latency.py --overwrite"
-#: The parts of ``docs/performance.json``: what each holds (the record its script saves) and its renderer.
-PERFORMANCE_PARTS = {"benchmark": (RECORD_KEYS, benchmark_body),
-                     "latency": (("machine", "elapsed_s", "rows", "skipped", *_PLAIN_KEYS), latency_section)}
+#: The parts of ``docs/performance.json``: what each holds (the record its script saves), its renderer and the
+#: command that measures it.
+PERFORMANCE_PARTS = {"benchmark": (RECORD_KEYS, benchmark_body, BENCHMARK_COMMAND),
+                     "latency": (("machine", "elapsed_s", "rows", "skipped", *_PLAIN_KEYS), latency_section,
+                                 LATENCY_COMMAND)}
 
 
 def performance_results_path(page: str | Path) -> Path:
@@ -358,9 +361,8 @@ def write_performance_page(page: str | Path, overwrite: bool, **parts: dict[str,
     results = read_performance_results(results_path) if results_path.exists() else {}
     results.update(parts)
     sections, dates = [], []
-    for part, (_, render) in PERFORMANCE_PARTS.items():
+    for part, (_, render, command) in PERFORMANCE_PARTS.items():
         record = results.get(part)
-        command = BENCHMARK_COMMAND if part == "benchmark" else LATENCY_COMMAND
         if record is None:
             sections.append(f"*The {part} part was not measured for this page: run `{command}`.*")
         else:
