@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.registration import load_env_creator
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -198,6 +199,10 @@ def test_fuzzed_env_kwargs_build_a_working_env_or_are_refused_naming_the_kwarg(e
         if vector:  # the single env refuses the vector kwargs num_envs and autoreset_mode as unknown
             num_envs = kwargs.pop("num_envs", 2)
             env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
+        elif kwargs.get("render_mode") not in (None, "rgb_array"):
+            # gym.make handles render modes itself before the env sees them (HumanRendering for "human", its own
+            # AttributeError for a mode that is not a string), so the env's own check is fuzzed on the class
+            env = load_env_creator(gym.spec(env_id).entry_point)(**kwargs)
         else:
             env = gym.make(env_id, **kwargs)
     except (TypeError, ValueError) as error:

@@ -21,6 +21,7 @@ from scripting import assert_clean_error, run_script
 
 from baselines.cem import CEMConfig
 from baselines.ppo import PPOConfig
+from interferometer_gym.envs import FourArmEnv
 from interferometer_gym.envs.config import ENV_KINDS, EnvConfig
 from interferometer_gym.envs.engine import MAX_MEMORY_BYTES, check_engine_size, engine_bytes
 from interferometer_gym.envs.variants import make_variant
@@ -388,10 +389,24 @@ def test_vector_reset_type_errors_say_what_is_expected():
         envs.reset(options=[("true_phase", 0.5)])
 
 
-def test_human_rendering_is_refused_up_front_listing_the_modes():
-    for env_id in ("FourArm-v0", "MZ-v0"):
-        with pytest.raises(ValueError, match=r"unknown render_mode 'human'; valid: \['rgb_array'\]"):
-            gym.make(env_id, render_mode="human")
+def test_human_rendering_is_gymnasiums_wrapper_and_the_env_refuses_it_itself():
+    """gym.make gives "human" Gymnasium's HumanRendering over the env's "rgb_array" (as for any env without a window
+    of its own); without pygame the first reset says so. The env class itself refuses the mode, listing the valid
+    ones. (The class metadata is a plain dict, which Gymnasium before 1.3, RLlib's, requires of gym.make.)"""
+    from gymnasium.wrappers import HumanRendering
+
+    assert isinstance(FourArmEnv.metadata, dict)
+    for env_id in ("FourArm-v0", "MZ-v1"):
+        with pytest.warns(UserWarning, match="HumanRendering"):
+            env = gym.make(env_id, render_mode="human", n_probes=2)
+        assert isinstance(env, HumanRendering) and env.unwrapped.render_mode == "rgb_array"
+        try:
+            import pygame  # noqa: F401
+        except ImportError:
+            with pytest.raises(gym.error.DependencyNotInstalled, match="pygame"):
+                env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"unknown render_mode 'human'; valid: \['rgb_array'\]"):
+        FourArmEnv(render_mode="human")
     assert gym.make(FOURARM, render_mode="rgb_array").metadata["render_modes"] == ["rgb_array"]
 
 

@@ -99,6 +99,8 @@ class _Spaces:
 
     family_name: ClassVar[str | None] = None
     version: ClassVar[int] = 0
+    # A plain class dict: gym.make reads it from the class (Gymnasium before 1.3 refuses anything else), and for
+    # render_mode="human" wraps an "rgb_array" env in its HumanRendering (a pygame window), as for any such env.
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -222,17 +224,6 @@ class InterferometerEnv(_Spaces, gym.Env):
 
     def __init__(self, model: InterferometerModel | None = None, **kwargs: Any):
         self._init_single(self._configure(kwargs if model is None else {"model": model, **kwargs}))
-
-    # gym.make swaps render_mode="human" for "rgb_array" and wraps the env in HumanRendering (pygame) when
-    # the class metadata lists "rgb_array" but not "human"; it leaves metadata given as a property alone,
-    # so an unsupported mode reaches the constructor and is refused there, listing the valid modes.
-    @property
-    def metadata(self) -> dict[str, Any]:
-        return self.__dict__.get("_metadata", _Spaces.metadata)
-
-    @metadata.setter
-    def metadata(self, value: dict[str, Any]) -> None:
-        self._metadata = value
 
     #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
     CALL_STATE: ClassVar[tuple[str, ...]] = ("_np_random", "_np_random_seed", "_needs_reset")

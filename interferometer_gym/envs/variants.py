@@ -110,6 +110,11 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   fixed order instead of through BLAS, whose sums changed with the thread count (``OPENBLAS_NUM_THREADS``):
   their tables moved in the last float32 bits, within the tolerance of the recorded rollouts across CPUs,
   and the learned results were regenerated (docs/design.md §4). The likelihood updates are untouched.
+  On 2026-12-22 (both versions) the env classes' ``metadata`` became a plain class dict (it was a property, so
+  that ``gym.make`` would not wrap ``render_mode="human"``), which Gymnasium before 1.3 requires: ``gym.make`` of
+  every id had failed there, RLlib's Gymnasium 1.2 included. ``render_mode="human"`` through ``gym.make`` now
+  gets Gymnasium's ``HumanRendering`` window over ``"rgb_array"`` (it needs pygame; it was refused), as for any
+  env that renders arrays; the env classes themselves still refuse it. Valid runs are unchanged.
 """
 
 __all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
