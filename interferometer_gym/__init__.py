@@ -20,13 +20,16 @@ GENERAL_ENV_ID = "Interferometer-v0"
 VERSIONED_ENV_IDS = tuple(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)
 #: The general env's id at every version.
 GENERAL_ENV_IDS = tuple(versioned_id("Interferometer", version) for version in ENV_VERSIONS)
+#: The single-env class of every env id the package registers: the general env and the presets, at every version.
+_ENV_CLASSES = {versioned_id(name, version): env_class_name(name, version) for version in ENV_VERSIONS
+                for name in ("Interferometer", *FAMILY_SPECS)}
+#: Every env id the package registers with Gymnasium (``Interferometer-v0``, ``MZ-v0``, ..., ``FourArm-v1``).
+REGISTERED_ENV_IDS = tuple(_ENV_CLASSES)
 
-for _version in ENV_VERSIONS:
-    for _name in ("Interferometer", *FAMILY_SPECS):
-        _id, _cls = versioned_id(_name, _version), env_class_name(_name, _version)
-        if _id not in registry:
-            register(
-                id=_id,
-                entry_point=f"interferometer_gym.envs:{_cls}",
-                vector_entry_point=f"interferometer_gym.envs:{_cls.removesuffix('Env')}VectorEnv",
-            )
+for _id, _cls in _ENV_CLASSES.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point=f"interferometer_gym.envs:{_cls}",
+            vector_entry_point=f"interferometer_gym.envs:{_cls.removesuffix('Env')}VectorEnv",
+        )
