@@ -36,7 +36,7 @@ from interferometer_gym.lab.latency import (
 )
 from interferometer_gym.lab.plot import plot_log
 from interferometer_gym.lab.server import MAX_LINE_BYTES, LabClient, LabServer, LabServerError
-from interferometer_gym.lab.session import record_line
+from interferometer_gym.lab.session import RECORD_FIELDS, record_line
 from interferometer_gym.learned import NNPosterior
 from interferometer_gym.loading import FileFormatError
 
@@ -122,6 +122,7 @@ def test_next_controls_are_idempotent_and_bad_outcomes_change_nothing(tmp_path):
     header, records = read_log(path)
     assert header["agent"] == "random" and header["env_id"] == "FourArm-v0" and header["seed"] == 0
     assert [r["outcome"] for r in records] == [4, 0, 9] and records[0]["controls"] == first.tolist()
+    assert all(tuple(r) == RECORD_FIELDS for r in records)  # the keys, in the line's order
     with pytest.raises(FileExistsError):
         LabSession.start("random", "FourArm-v0", {"n_probes": 3}, log=path)
 

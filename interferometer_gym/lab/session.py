@@ -42,9 +42,9 @@ from ..files import check_output
 from ..loading import FileFormatError, parse_json, read_text
 from ..validation import check_bool, check_int, check_mapping, check_non_negative_int
 
-__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "REFERENCES", "LabDevice", "LabSession",
-           "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory", "read_log",
-           "record_line", "replay"]
+__all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "RECORD_FIELDS", "REFERENCES", "LabDevice",
+           "LabSession", "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory",
+           "read_log", "record_line", "replay"]
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
@@ -290,8 +290,7 @@ def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], li
     records = []
     for number, line in enumerate(lines[1:], start=2):
         record = parse_json(line, f"{path}: line {number}")
-        if not isinstance(record, dict) or record.get("probe") != number - 1 or not {
-                "controls", "outcome", "estimate", "covariance", "log_evidence", "time"} <= set(record):
+        if not isinstance(record, dict) or record.get("probe") != number - 1 or not set(RECORD_FIELDS) <= set(record):
             raise FileFormatError(f"{path}: line {number} is not the record of probe {number - 1}")
         records.append(record)
     return header, records
@@ -302,13 +301,18 @@ def _log_float(value: float) -> float | None:
     return None if value == -math.inf else float(value)
 
 
+#: The keys of a probe's log record, in the order of its line (:meth:`LabSession.record`, :func:`record_line`).
+RECORD_FIELDS = ("probe", "controls", "outcome", "estimate", "covariance", "log_evidence", "time")
+
+
 @functools.lru_cache
 def _record_format(k: int) -> str:
-    """The ``%`` template of a probe's log line for ``k`` phases (:func:`record_line`)."""
+    """The ``%`` template of a probe's log line for ``k`` phases (:func:`record_line`): ``json``'s layout of the
+    :data:`RECORD_FIELDS`."""
     floats = ", ".join(["%.17g"] * k)
-    matrix = ", ".join([f"[{floats}]"] * k)
-    return ('{"probe": %d, "controls": [' + floats + '], "outcome": %d, "estimate": [' + floats
-            + '], "covariance": [' + matrix + '], "log_evidence": %s, "time": %.17g}')
+    values = {"probe": "%d", "controls": f"[{floats}]", "outcome": "%d", "estimate": f"[{floats}]",
+              "covariance": "[" + ", ".join([f"[{floats}]"] * k) + "]", "log_evidence": "%s", "time": "%.17g"}
+    return "{" + ", ".join(f'"{key}": {values[key]}' for key in RECORD_FIELDS) + "}"
 
 
 def record_line(record: dict[str, Any]) -> str:
@@ -490,9 +494,9 @@ class LabSession:
         controls = self._controls
         self._update(outcome)
         belief = self.env.engine.belief
-        record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
-                  "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
-                  "log_evidence": _log_float(self._log_evidence), "time": time.time()}
+        record = dict(zip(RECORD_FIELDS, (self.probes_used, controls.tolist(), outcome, belief.mean[0].tolist(),
+                                          belief.covariance[0].tolist(), _log_float(self._log_evidence), time.time()),
+                          strict=True))
         try:
             self._write(record_line(record))
         except (OSError, ValueError) as err:  # a full disk, a closed or vanished file, a non-finite estimate
