@@ -101,6 +101,8 @@ def _put(ray: Any, value: Any, what: str) -> Any:
     """``ray.put(value)``, with a clear error when ``value`` cannot be pickled to ship to the workers."""
     try:
         return ray.put(value)
+    except ImportError:  # Ray's own dependencies (its serialiser imports pyarrow), not the value: as it is
+        raise
     except Exception as err:  # Ray raises TypeError or its own pickling errors, depending on the object
         raise TypeError(f"the {what} ({type(value).__name__}) cannot be pickled to ship to Ray workers: {err}; "
                         "use backend='local' or make it picklable") from err

@@ -20,7 +20,7 @@ from baselines import load_agent
 from baselines.agents import Agent
 from baselines.cem import CEMConfig, train_cem
 from baselines.sweep import ValidationProtocol, agent_config, run_sweep
-from interferometer_gym.distributed import check_backend, init_ray, split_range
+from interferometer_gym.distributed import _put, check_backend, init_ray, split_range
 from interferometer_gym.evaluation import evaluate, protocol_truths, rollout_info, rollout_qloss
 
 ENV = "FourArm-v0"
@@ -148,6 +148,23 @@ def test_unpicklable_agent_gets_a_clear_error(ray_session, cem_agent):
     rollout_qloss(agent, ENV, {}, truths, 1, SEED, n_probes=3)  # fine locally
     with pytest.raises(TypeError, match=r"agent \(UnpicklableAgent\) cannot be pickled to ship to Ray workers"):
         rollout_qloss(agent, ENV, {}, truths, 1, SEED, n_probes=3, backend="ray", num_workers=2)
+
+
+def test_a_broken_ray_install_is_not_called_an_unpicklable_value():
+    """Ray's serialiser imports its own dependencies (pyarrow, which may need another NumPy): their ImportError is
+    Ray's, not the value's, and passes through as it is; a pickling failure is named as such."""
+
+    class FailingRay:
+        def __init__(self, error: Exception):
+            self.error = error
+
+        def put(self, value):
+            raise self.error
+
+    with pytest.raises(ImportError, match=r"^pyarrow requires NumPy 2\.0 or newer, found 1\.26\.4$"):
+        _put(FailingRay(ImportError("pyarrow requires NumPy 2.0 or newer, found 1.26.4")), object(), "agent")
+    with pytest.raises(TypeError, match=r"the agent \(int\) cannot be pickled to ship to Ray workers: no;"):
+        _put(FailingRay(TypeError("no")), 1, "agent")
 
 
 @pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
