@@ -48,6 +48,8 @@ __all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "RECORD_FIE
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
+#: The keys of a probe's log record, in the order of its line (:meth:`LabSession.record`, :func:`record_line`).
+RECORD_FIELDS = ("probe", "controls", "outcome", "estimate", "covariance", "log_evidence", "time")
 #: The agent factory a session uses unless told otherwise, named ``module:callable`` so that the log can
 #: record it (the package never imports ``baselines``; the name is resolved when a session starts).
 DEFAULT_AGENT_FACTORY = "baselines.registry:resolve_agent"
@@ -299,10 +301,6 @@ def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], li
 def _log_float(value: float) -> float | None:
     """A float as the log writes it: None for -inf (an outcome that no particle allowed)."""
     return None if value == -math.inf else float(value)
-
-
-#: The keys of a probe's log record, in the order of its line (:meth:`LabSession.record`, :func:`record_line`).
-RECORD_FIELDS = ("probe", "controls", "outcome", "estimate", "covariance", "log_evidence", "time")
 
 
 @functools.lru_cache
