@@ -492,9 +492,10 @@ class LabSession:
         controls = self._controls
         self._update(outcome)
         belief = self.env.engine.belief
-        record = dict(zip(RECORD_FIELDS, (self.probes_used, controls.tolist(), outcome, belief.mean[0].tolist(),
-                                          belief.covariance[0].tolist(), _log_float(self._log_evidence), time.time()),
-                          strict=True))
+        # a dict display, the RECORD_FIELDS in order (tests/test_lab.py checks them): dict(zip(...)) costs 0.7 us more
+        record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
+                  "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
+                  "log_evidence": _log_float(self._log_evidence), "time": time.time()}
         try:
             self._write(record_line(record))
         except (OSError, ValueError) as err:  # a full disk, a closed or vanished file, a non-finite estimate
