@@ -54,6 +54,8 @@ class _LinalgWithOldSqrtm:
 
     @staticmethod
     def sqrtm(a: np.ndarray, disp: bool = True):
+        if not disp and not np.all(np.isfinite(a)):  # SciPy < 1.14 refuses such input, later ones return NaNs
+            return np.full(np.shape(a), np.nan), np.inf
         root = scipy.linalg.sqrtm(a)
         if disp:
             return root

@@ -30,9 +30,11 @@ def qinfer_model_for(model) -> QInferInterferometerModel:
 def test_fixes_leave_numpy_and_scipy_alone():
     assert import_qinfer() is qinfer
     assert not hasattr(np, "int") and not hasattr(np, "float")
-    if tuple(int(x) for x in scipy.__version__.split(".")[:2]) >= (1, 14):
+    if tuple(int(x) for x in scipy.__version__.split(".")[:2]) >= (1, 14):  # the alias was set for the import only
         assert not hasattr(scipy.integrate, "cumtrapz")
-    assert qinfer.distributions.cumtrapz is scipy.integrate.cumulative_trapezoid
+        assert qinfer.distributions.cumtrapz is scipy.integrate.cumulative_trapezoid
+    else:  # SciPy still has cumtrapz: no alias was set
+        assert qinfer.distributions.cumtrapz is scipy.integrate.cumtrapz
     assert qinfer.resamplers.la is not scipy.linalg
     assert scipy.linalg.sqrtm.__module__.startswith("scipy.")
 
