@@ -42,7 +42,10 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], bool]] = {
     "mz-learned-vector": ("MZ-v0", {"update": "learned", "autoreset_mode": "SameStep"}, True),
 }
 
-FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# data_too_large: the list strategies overrun Hypothesis's example buffer now and then (how often depends on its
+# version); an overrun example is dropped and another drawn, which is harmless here
+FUZZ = settings(max_examples=25, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
 def build(name: str) -> Any:
