@@ -122,8 +122,10 @@ def test_packages_ship_a_py_typed_marker(package: str):
 def repository_texts() -> dict[str, str]:
     """Tracked-style source and documentation files of the checkout (Python, Markdown, TOML), by relative path."""
     paths = [p for ext in ("py", "md", "toml") for p in ROOT.rglob(f"*.{ext}")]
-    skip = {".git", ".venv", "venv", "build", "runs"}
-    return {str(p.relative_to(ROOT)): p.read_text() for p in paths if not skip & set(p.relative_to(ROOT).parts)}
+    def ours(parts: tuple[str, ...]) -> bool:  # not git's, a build's, a run's or a virtual environment's
+        return not {".git", "venv", "build", "runs"} & set(parts) and not any(p.startswith(".venv") for p in parts)
+
+    return {str(p.relative_to(ROOT)): p.read_text() for p in paths if ours(p.relative_to(ROOT).parts)}
 
 
 def test_design_citations_point_to_sections_of_docs_design():
