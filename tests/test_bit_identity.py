@@ -14,7 +14,10 @@ two ulps per operation (measured on an AVX2 EPYC against the AVX-512 recording: 
 after 100 probes). Any change of algorithm moves these numbers by far more. The cases whose numbers pass
 through a float32 network (:data:`FLOAT32_UPDATES`: the NN posterior and the surrogate network, whose
 torch kernels also differ between CPUs) are compared in float32 ulps (at most 8 measured). Exact equality
-stays where both sides run on the same machine (``tests/test_vector_parity.py``, seeded reruns).
+stays where both sides run on the same machine (``tests/test_vector_parity.py``, seeded reruns). The recording
+holds on the numerical stack ``constraints.txt`` pins: a LAPACK that returns an eigenvector of the Liu-West move's
+covariance with the other sign (SciPy 1.10's, often) mirrors the move's noise, an equally distributed but
+different trajectory (docs/design.md §5.2), so CI runs pyproject's lower bounds without this file.
 Re-record only for a deliberate behaviour change, and say so in the commit; a new results file gets its
 entry with ``--add-missing``, a deliberately changed agent a new one with ``--replace-agent STEM``.
 """
