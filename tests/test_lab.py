@@ -36,7 +36,7 @@ from interferometer_gym.lab.latency import (
 )
 from interferometer_gym.lab.plot import plot_log
 from interferometer_gym.lab.server import MAX_LINE_BYTES, LabClient, LabServer, LabServerError
-from interferometer_gym.lab.session import RECORD_FIELDS, record_line
+from interferometer_gym.lab.session import RECORD_FIELDS, numerical_stack, record_line
 from interferometer_gym.learned import NNPosterior
 from interferometer_gym.loading import FileFormatError
 
@@ -203,6 +203,38 @@ def test_resume_refuses_a_cut_line_unless_repaired_and_an_edited_log(tmp_path):
         LabSession.resume(path)
     path.write_text(lines[0] + "\n" + "not json\n")
     with pytest.raises(FileFormatError, match="line 2"):
+        LabSession.resume(path)
+
+
+def test_the_header_records_the_numerical_stack_and_a_mismatch_names_what_differs(tmp_path):
+    path = tmp_path / "log.jsonl"
+    run_session(path, "random", "FourArm-v0", {"n_probes": 6}, [3, 1, 4, 1])
+    lines = path.read_text().splitlines()
+    header = json.loads(lines[0])
+    assert header["numerics"] == numerical_stack()
+    assert set(header["numerics"]) == {"numpy", "scipy", "numba", "torch", "cpu"}
+
+    def write(header, records):
+        path.write_text("\n".join([json.dumps(header), *records]) + "\n")
+
+    header["numerics"] = {**header["numerics"], "scipy": "0.0.1"}  # a version no machine has
+    write(header, lines[1:])
+    LabSession.resume(path).close()  # written elsewhere, but its numbers reproduce here: it resumes
+    edited = json.loads(lines[3])
+    edited["estimate"][0] += 1e-12
+    write(header, [lines[1], lines[2], json.dumps(edited), lines[4]])
+    with pytest.raises(LogMismatchError, match=r"probe 3: the recorded estimate .* written with scipy 0\.0\.1 "
+                                               r"\(here .*resume it there, or replay"):
+        LabSession.resume(path)
+    del header["numerics"]  # a log from before the stack was recorded
+    write(header, lines[1:])
+    LabSession.resume(path).close()
+    write(header, [lines[1], lines[2], json.dumps(edited), lines[4]])
+    with pytest.raises(LogMismatchError, match="written by package version"):
+        LabSession.resume(path)
+    header["numerics"] = ["numpy"]
+    write(header, lines[1:])
+    with pytest.raises(FileFormatError, match="numerics"):
         LabSession.resume(path)
 
 

@@ -8,10 +8,11 @@ engine (the same filter update, resampling and generator as the env's ``step``),
 ``gymnasium.make(env_id, **kwargs)`` stepped with the same agent, seed and outcomes.
 
 The log (JSON lines, :data:`LOG_FORMAT`) is self-describing: line 1 is the header (format, package version,
-env id, env kwargs, agent spec and its factory, seed), then one line per probe, written to the unbuffered
-file (one ``write``) and ``os.fsync``-ed before :meth:`LabSession.record` returns. :meth:`LabSession.resume`
-rebuilds the session from the header, re-runs the recorded outcomes and checks that each recorded control and
-estimate is the recomputed one; :func:`replay` re-runs the recorded controls and outcomes through another variant.
+env id, env kwargs, agent spec and its factory, seed, the numerical stack), then one line per probe, written to
+the unbuffered file (one ``write``) and ``os.fsync``-ed before :meth:`LabSession.record` returns.
+:meth:`LabSession.resume` rebuilds the session from the header, re-runs the recorded outcomes and checks that each
+recorded control and estimate is the recomputed one; :func:`replay` re-runs the recorded controls and outcomes
+through another variant.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import dataclasses
 import functools
 import hashlib
 import importlib
+import importlib.metadata
 import itertools
 import json
 import math
@@ -44,7 +46,7 @@ from ..validation import check_bool, check_int, check_mapping, check_non_negativ
 
 __all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "RECORD_FIELDS", "REFERENCES", "LabDevice",
            "LabSession", "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory",
-           "read_log", "record_line", "replay"]
+           "numerical_stack", "read_log", "record_line", "replay"]
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
@@ -99,7 +101,20 @@ FILE_REFERENCES = ("calibration_file", "posterior_file", "surrogate_file")
 
 
 class LogMismatchError(ValueError):
-    """A log that the code does not reproduce (another agent, variant, package version or an edited log)."""
+    """A log that the code does not reproduce (another agent, variant, package version, numerical stack or an
+    edited log)."""
+
+
+def numerical_stack() -> dict[str, str]:
+    """What a session's floats depend on besides the code and the log: the versions of NumPy, SciPy (the LAPACK
+    numba's ``eigh`` calls), numba and torch, and the processor numba compiles for. A log resumes bit for bit
+    where they are the same; elsewhere a LAPACK can sign an eigenvector of the filter's move the other way, or a
+    processor round differently, and the resampling takes another path (docs/design.md §5.2)."""
+    import llvmlite.binding
+    import numba
+
+    stack = {name: importlib.metadata.version(name) for name in ("numpy", "scipy", "numba", "torch")}
+    return {**stack, "cpu": numba.config.CPU_NAME or llvmlite.binding.get_host_cpu_name()}
 
 
 def _reference(value: Any) -> tuple[str, str] | None:
@@ -289,6 +304,9 @@ def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], li
                "files"} - set(header)
     if missing:
         raise FileFormatError(f"{path}: the header lacks {sorted(missing)}")
+    numerics = header.get("numerics")  # absent in logs written before it was recorded
+    if numerics is not None and not (isinstance(numerics, dict) and all(isinstance(v, str) for v in numerics.values())):
+        raise FileFormatError(f"{path}: the header's numerics must map library names to version strings")
     records = []
     for number, line in enumerate(lines[1:], start=2):
         record = parse_json(line, f"{path}: line {number}")
@@ -394,7 +412,7 @@ class LabSession:
         header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
                   "agent": agent, "agent_factory": _factory_spec(agent_factory),
                   "seed": check_non_negative_int("seed", seed), "fsync": check_bool("fsync", fsync),
-                  "files": _file_digests(encoded), "started": time.time()}
+                  "files": _file_digests(encoded), "numerics": numerical_stack(), "started": time.time()}
         session = cls(header, path)
         # completed with the modes the agent acts in (strings)
         header["env_kwargs"] = {**encoded, **{k: v for k, v in session.env_kwargs.items() if k not in encoded}}
@@ -440,8 +458,16 @@ class LabSession:
                 raise LogMismatchError(self._mismatch(source, record, "estimate", record["estimate"], self.estimate))
 
     def _mismatch(self, source: str, record: dict[str, Any], what: str, recorded: Any, recomputed: Any) -> str:
-        return (f"{source}: probe {record['probe']}: the recorded {what} {recorded} are not the recomputed "
-                f"{recomputed.tolist()}; the log was written by package version {self.header['package_version']} "
+        text = (f"{source}: probe {record['probe']}: the recorded {what} {recorded} are not the recomputed "
+                f"{recomputed.tolist()}")
+        written, here = self.header.get("numerics"), numerical_stack()
+        if written is not None and written != here:
+            differ = ", ".join(f"{name} {written.get(name)} (here {here[name]})" for name in here
+                               if written.get(name) != here[name])
+            return (f"{text}; the log was written with {differ}: a session resumes bit for bit only on the numerical "
+                    f"stack and processor that wrote it (another LAPACK or processor can round the filter's move "
+                    f"differently); resume it there, or replay() its recorded controls and outcomes here")
+        return (f"{text}; the log was written by package version {self.header['package_version']} "
                 f"(this is {__version__}) with agent {self.header['agent']!r}, or it was edited")
 
     # -- the loop -----------------------------------------------------------------------------------
