@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import llvmlite.binding
+import numba
 import numpy as np
 
 from .. import __version__
@@ -110,9 +112,6 @@ def numerical_stack() -> dict[str, str]:
     numba's ``eigh`` calls), numba and torch, and the processor numba compiles for. A log resumes bit for bit
     where they are the same; elsewhere a LAPACK can sign an eigenvector of the filter's move the other way, or a
     processor round differently, and the resampling takes another path (docs/design.md §5.2)."""
-    import llvmlite.binding
-    import numba
-
     stack = {name: importlib.metadata.version(name) for name in ("numpy", "scipy", "numba", "torch")}
     return {**stack, "cpu": numba.config.CPU_NAME or llvmlite.binding.get_host_cpu_name()}
 
