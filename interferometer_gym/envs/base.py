@@ -162,7 +162,61 @@ class _Spaces:
         return self.variant.family.bound
 
 
-class InterferometerEnv(_Spaces, gym.Env):
+class _SingleLoop:
+    """The single env's ``reset``/``step``/``render`` over ``self.engine``: any engine with the
+    :class:`~.engine.EstimationEngine` interface (``check_true_phases``, ``controls_from_actions``, ``reset_rows``,
+    ``step``, ``observations``, ``row_info``, ``batch_info``, the transactions and ``snapshot_steps``), so that every
+    env family shares one Gymnasium loop (docs/design.md §6.1)."""
+
+    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
+    CALL_STATE: ClassVar[tuple[str, ...]] = ("_np_random", "_np_random_seed", "_needs_reset")
+
+    def cut_short(self) -> None:
+        """After a step that raised half done (nothing to restore): refuse to step before a reset."""
+        self._needs_reset = True
+
+    def _init_single(self, family: Any) -> None:
+        self._setup(1, family)
+        self.observation_space = self._single_observation_space
+        self.action_space = self._single_action_space
+        self._needs_reset = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        seed = check_seed("seed", seed)  # every argument is checked before any state changes
+        options = check_mapping("options", options)
+        truth = options.pop("true_phase", None)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['true_phase']")
+        truth = None if truth is None else self.engine.check_true_phases(truth)
+        with _Atomic(self, [] if self._np_random is None else [self._np_random]):
+            super().reset(seed=seed)
+            self.engine.reset_rows([0], [self.np_random], [truth])
+            self._needs_reset = False
+            return self.engine.observations()[0], self.engine.row_info(0)
+
+    def step(self, action: Any):
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step(), and again after an episode ends")
+        action = check_array("action", action, finite=False)  # finiteness and range: engine.controls_from_actions
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        controls = self.engine.controls_from_actions(action[None])  # validate before touching any state
+        rngs = [self.np_random]
+        with _Atomic(self, rngs, self.engine.snapshot_steps):
+            rewards, terminated = self.engine.step(controls, rngs, validated=True)
+            self._needs_reset = bool(terminated[0])
+            return (self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False,
+                    self.engine.row_info(0))
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            from ..render import render_belief
+
+            return render_belief(self.engine, 0)
+        return None
+
+
+class InterferometerEnv(_Spaces, _SingleLoop, gym.Env):
     """
     ## Description
     Adaptive Bayesian estimation of the ``k`` unknown phases ``phi`` of any interferometer model: a
@@ -225,53 +279,6 @@ class InterferometerEnv(_Spaces, gym.Env):
     def __init__(self, model: InterferometerModel | None = None, **kwargs: Any):
         self._init_single(self._configure(kwargs if model is None else {"model": model, **kwargs}))
 
-    #: What reset() and step() change besides the engine and the generators' states (restored when they raise).
-    CALL_STATE: ClassVar[tuple[str, ...]] = ("_np_random", "_np_random_seed", "_needs_reset")
-
-    def cut_short(self) -> None:
-        """After a step that raised half done (nothing to restore): refuse to step before a reset."""
-        self._needs_reset = True
-
-    def _init_single(self, family: Family) -> None:
-        self._setup(1, family)
-        self.observation_space = self._single_observation_space
-        self.action_space = self._single_action_space
-        self._needs_reset = True
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        seed = check_seed("seed", seed)  # every argument is checked before any state changes
-        options = check_mapping("options", options)
-        truth = options.pop("true_phase", None)
-        if options:
-            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['true_phase']")
-        truth = None if truth is None else self.engine.check_true_phases(truth)
-        with _Atomic(self, [] if self._np_random is None else [self._np_random]):
-            super().reset(seed=seed)
-            self.engine.reset_rows([0], [self.np_random], [truth])
-            self._needs_reset = False
-            return self.engine.observations()[0], self.engine.row_info(0)
-
-    def step(self, action: Any):
-        if self._needs_reset:
-            raise RuntimeError("call reset() before step(), and again after an episode ends")
-        action = check_array("action", action, finite=False)  # finiteness and range: engine.controls_from_actions
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        controls = self.engine.controls_from_actions(action[None])  # validate before touching any state
-        rngs = [self.np_random]
-        with _Atomic(self, rngs, self.engine.snapshot_steps):
-            rewards, terminated = self.engine.step(controls, rngs, validated=True)
-            self._needs_reset = bool(terminated[0])
-            return (self.engine.observations()[0], float(rewards[0]), bool(terminated[0]), False,
-                    self.engine.row_info(0))
-
-    def render(self):
-        if self.render_mode == "rgb_array":
-            from ..render import render_belief
-
-            return render_belief(self.engine, 0)
-        return None
-
 
 #: Autoreset modes of the native vector env, by their ``AutoresetMode`` value.
 AUTORESET_MODES = {mode.value: mode for mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP,
@@ -333,17 +340,16 @@ def vector_card(single: type) -> str:
     return f"{vector_section(single)}\n\n# {single.__name__} (the single env)\n\n{card}"
 
 
-class InterferometerVectorEnv(_Spaces, VectorEnv):
-    __doc__ = vector_card(InterferometerEnv)
+class _VectorLoop:
+    """The native vector env's ``reset``/``step``/``render`` over ``self.engine`` (``num_envs`` rows), for any engine
+    with the :class:`~.engine.EstimationEngine` interface, as :class:`_SingleLoop` is for the single env."""
 
-    metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
-
-    def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *,
-                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
+    def _init_vector(self, num_envs: Any, autoreset_mode: Any, kwargs: dict[str, Any]) -> None:
+        """Check ``num_envs`` and ``autoreset_mode``, build the engine from the env kwargs, then the spaces."""
         self.num_envs = check_positive_int("num_envs", num_envs)
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self._setup(self.num_envs, self._configure(kwargs if model is None else {"model": model, **kwargs}))
+        self._setup(self.num_envs, self._configure(kwargs))
         self.single_observation_space = self._single_observation_space
         self.single_action_space = self._single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -447,6 +453,16 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
             return tuple(render_belief(self.engine, b) for b in range(self.num_envs))
         return None
+
+
+class InterferometerVectorEnv(_Spaces, _VectorLoop, VectorEnv):
+    __doc__ = vector_card(InterferometerEnv)
+
+    metadata: ClassVar[dict[str, Any]] = {**_Spaces.metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, model: InterferometerModel | None = None, *,
+                 autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **kwargs: Any):
+        self._init_vector(num_envs, autoreset_mode, kwargs if model is None else {"model": model, **kwargs})
 
 
 def vector_class(single: type) -> type:
