@@ -3,12 +3,14 @@
 Importing the package registers ``Interferometer-v0`` (any :class:`~interferometer_gym.physics.InterferometerModel`)
 and the presets of the family table, ``MZ-v0`` and ``FourArm-v0`` (``gymnasium.make("interferometer_gym:FourArm-v0")``
 imports it for you), each also at the later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
-filter, is the id to benchmark on; v0 is the paper's).
+filter, is the id to benchmark on; v0 is the paper's); and the resource families ``MultiPassMZ-v0`` and
+``Ramsey-v0``, whose probes choose how much resource they spend (``resource_families``).
 """
 
 from gymnasium.envs.registration import register, registry
 
 from .families import ENV_VERSIONS, FAMILY_SPECS, env_class_name, versioned_id
+from .resource_families import RESOURCE_FAMILY_SPECS
 
 __version__ = "0.1.0"
 
@@ -23,8 +25,12 @@ GENERAL_ENV_IDS = tuple(versioned_id("Interferometer", version) for version in E
 #: The single-env class of every env id the package registers: the general env and the presets, at every version.
 _ENV_CLASSES = {versioned_id(name, version): env_class_name(name, version) for version in ENV_VERSIONS
                 for name in ("Interferometer", *FAMILY_SPECS)}
-#: Every env id the package registers with Gymnasium (``Interferometer-v0``, ``MZ-v0``, ..., ``FourArm-v1``).
+#: Every probe-count env id the package registers with Gymnasium (``Interferometer-v0``, ``MZ-v0``, ...,
+#: ``FourArm-v1``).
 REGISTERED_ENV_IDS = tuple(_ENV_CLASSES)
+#: The env ids of the resource families (``MultiPassMZ-v0``, ``Ramsey-v0``: probes that choose their resource).
+RESOURCE_ENV_IDS = tuple(spec.env_id for spec in RESOURCE_FAMILY_SPECS.values())
+_ENV_CLASSES.update({spec.env_id: f"{spec.name}Env" for spec in RESOURCE_FAMILY_SPECS.values()})
 
 for _id, _cls in _ENV_CLASSES.items():
     if _id not in registry:

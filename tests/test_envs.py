@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from test_resource_envs import CASES as RESOURCE_CASES
 
 import interferometer_gym
 from interferometer_gym.physics import InterferometerModel, MachZehnder
@@ -103,9 +104,11 @@ def card_info_keys(env: gym.Env) -> set[str]:
 # -- registration and checkers ----------------------------------------------------------------------
 def test_every_registered_id_is_covered():
     ours = {env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("interferometer_gym")}
-    assert ours == {*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS}
+    resource = set(interferometer_gym.RESOURCE_ENV_IDS)  # covered by tests/test_resource_envs.py
+    assert ours == {*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS, *resource}
     assert {*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID} < ours  # v0, the paper's
-    assert ours <= {env_id for env_id, _ in ENV_CASES}
+    assert ours - resource <= {env_id for env_id, _ in ENV_CASES}
+    assert resource <= {env_id for env_id, _ in RESOURCE_CASES}
 
 
 def test_make_with_module_prefix_and_vector_entry_point():

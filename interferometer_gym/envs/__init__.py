@@ -2,12 +2,15 @@
 
 Each id exists at every env version (``families.ENV_VERSIONS``): ``FourArmEnv`` is ``FourArm-v0``, its subclass
 ``FourArmV1Env`` (which changes only the class attribute ``version``) ``FourArm-v1``; likewise the vector classes.
+The resource families (``resource_families.RESOURCE_FAMILY_SPECS``) start at v0: ``MultiPassMZEnv`` is
+``MultiPassMZ-v0``, ``RamseyEnv`` ``Ramsey-v0``.
 """
 
 from .base import InterferometerEnv, InterferometerV1Env, InterferometerV1VectorEnv, InterferometerVectorEnv
 from .fourarm import FourArmEnv, FourArmV1Env, FourArmV1VectorEnv, FourArmVectorEnv
 from .mz import MZEnv, MZV1Env, MZV1VectorEnv, MZVectorEnv
+from .resource_envs import MultiPassMZEnv, MultiPassMZVectorEnv, RamseyEnv, RamseyVectorEnv
 
 __all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv", "InterferometerEnv",
            "InterferometerV1Env", "InterferometerV1VectorEnv", "InterferometerVectorEnv", "MZEnv", "MZV1Env",
-           "MZV1VectorEnv", "MZVectorEnv"]
+           "MZV1VectorEnv", "MZVectorEnv", "MultiPassMZEnv", "MultiPassMZVectorEnv", "RamseyEnv", "RamseyVectorEnv"]

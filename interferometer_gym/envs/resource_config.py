@@ -1,0 +1,165 @@
+"""The config of a resource env (``MultiPassMZ-v0``, ``Ramsey-v0``): every kwarg once, with its default, check and
+card line (docs/design.md §17), as :class:`~.config.EnvConfig` is for the probe-count families.
+
+:meth:`ResourceConfig.of` refuses an unknown kwarg, one the family does not take, and a bad value, each error naming
+the kwarg; the env classes' signatures and the ``## Arguments`` section of their cards are generated from it.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import textwrap
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from functools import partial
+from typing import Any
+
+from ..resource_families import DECAYS, RESOURCE_FAMILY_SPECS, ResourceFamilySpec, resource_family_spec
+from ..validation import check_array, check_choice, check_float, check_int
+
+__all__ = ["RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card", "resource_signature"]
+
+#: Rewards of the resource envs: ``M_before - M_after`` of a measure ``M`` of the posterior.
+RESOURCE_REWARDS = ("log_spread",)
+
+MULTI_PASS = ("MultiPassMZ",)
+RAMSEY = ("Ramsey",)
+
+
+def _setting(default: Any, doc: str, check: Callable[[str, Any], Any] | None, only: tuple[str, ...] | None = None,
+             shown: str | None = None) -> Any:
+    return field(default=default, metadata={"doc": doc, "check": check, "only": only, "shown": shown})
+
+
+def _check_T2(name: str, value: Any) -> float:
+    """A dephasing time: a real number > 0; ``math.inf`` (no dephasing) is allowed."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == math.inf:
+        return math.inf
+    return check_float(name, value, low=0.0, low_open=True)
+
+
+def _check_range(name: str, value: Any) -> tuple[float, float]:
+    arr = check_array(name, value, shape=(2,))
+    if not arr[0] < arr[1]:
+        raise ValueError(f"{name} must be (low, high) with low < high, got {tuple(arr.tolist())}")
+    return float(arr[0]), float(arr[1])
+
+
+def _positive(name: str, value: Any) -> float:
+    return check_float(name, value, low=0.0, low_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResourceConfig:
+    """The kwargs of one resource env, checked, with every default filled in (those its family does not take are
+    None). Build it with :meth:`of`."""
+
+    kind: str
+    budget: float = _setting(None, "the resource an episode spends (passes, total evolution time with overheads, "
+                             "or shots), a number > 0 (an integer for passes and shots). The episode ends exactly "
+                             "when it is spent: a probe asking for more than is left is capped to what is left "
+                             "(``info[\"capped\"]``).", _positive, shown="1024")
+    resource: str = _setting(None, "what the budget counts: ``\"passes\"`` (MultiPassMZ), ``\"time\"`` (Ramsey's "
+                             "default: each shot costs its evolution time ``t`` plus ``overhead``) or ``\"shots\"`` "
+                             "(each shot costs 1, whatever its ``t``).", None, shown="the family's first")
+    reward: str = _setting("log_spread", "``\"log_spread\"``: ``M = log`` of the posterior's spread (the circular "
+                           "variance ``1 - |E e^{i phi}|`` on a circle, the variance on a box), floored at "
+                           "``1e-12``; each probe's reward is ``M_before - M_after``.",
+                           partial(check_choice, valid=RESOURCE_REWARDS))
+    max_passes: int = _setting(1024, "the most passes ``k`` one photon may make (``k`` in ``1..max_passes``).",
+                               partial(check_int, low=1, high=2**20), only=MULTI_PASS)
+    visibility: float = _setting(1.0, "fringe visibility ``V``, in ``(0, 1]``.",
+                                 partial(check_float, low=0.0, high=1.0, low_open=True), only=MULTI_PASS)
+    transmission: float = _setting(1.0, "probability that the photon survives one pass, in ``(0, 1]``; a lost photon "
+                                   "(outcome 2) spends its passes and carries no information.",
+                                   partial(check_float, low=0.0, high=1.0, low_open=True), only=MULTI_PASS)
+    omega_range: tuple[float, float] = _setting((0.0, 1.0), "the prior box ``(low, high)`` of the frequency "
+                                                "``omega`` (uniform).", _check_range, only=RAMSEY)
+    T2: float = _setting(math.inf, "the dephasing time, a number > 0 or ``math.inf`` (no dephasing).", _check_T2,
+                         only=RAMSEY, shown="``math.inf``")
+    decay: str = _setting("exponential", "the dephasing law ``exp(-(t / T2)^beta)``: ``\"exponential\"`` (beta = 1) "
+                          "or ``\"gaussian\"`` (beta = 2).", partial(check_choice, valid=DECAYS), only=RAMSEY)
+    t_min: float = _setting(0.01, "the shortest evolution time the action maps to, > 0.", _positive, only=RAMSEY)
+    t_max: float = _setting(1024.0, "the longest evolution time of one shot, > ``t_min``.", _positive, only=RAMSEY)
+    overhead: float = _setting(0.0, "time each shot costs besides its evolution (state preparation, read-out), "
+                               ">= 0; with ``resource=\"time\"`` only.", partial(check_float, low=0.0), only=RAMSEY)
+    n_grid: int | None = _setting(None, "points of the exact grid posterior; None: the smallest power of two with "
+                                  "at least 8 points per fringe of ``t_max`` over the prior box, at least 1024 "
+                                  "(docs/design.md §17).", partial(check_int, low=16, high=2**22), only=RAMSEY)
+
+    @classmethod
+    def settings(cls, kind: str) -> tuple[Any, ...]:
+        """The fields (env kwargs) an env of ``kind`` takes, in signature order."""
+        check_choice("resource family", kind, RESOURCE_FAMILY_SPECS)
+        return tuple(f for f in fields(cls) if f.name != "kind" and (f.metadata["only"] is None
+                                                                     or kind in f.metadata["only"]))
+
+    @classmethod
+    def of(cls, kind: str, *, owner: str | None = None, **kwargs: Any) -> ResourceConfig:
+        """The checked config of an env of ``kind`` built with ``kwargs``: ``TypeError`` for an unknown kwarg
+        (listing the valid ones), the field's error for a bad value, ``ValueError`` for kwargs that do not fit
+        together (``t_min >= t_max``, an ``overhead`` without a time budget, a fractional count)."""
+        spec = resource_family_spec(kind)
+        settings = cls.settings(kind)
+        valid = [f.name for f in settings]
+        unknown = sorted(set(kwargs) - set(valid))
+        if unknown:
+            raise TypeError(f"{owner or kind} got unknown kwarg(s) {unknown}; valid kwargs: {valid}")
+        values = {}
+        for f in settings:
+            value = kwargs.get(f.name, f.default)
+            check = f.metadata["check"]
+            if f.name in kwargs and check is not None and value is not None:
+                value = check(f.name, value)
+            values[f.name] = value
+        values["resource"] = check_choice("resource", values["resource"] or spec.resources[0], spec.resources)
+        values["budget"] = _check_budget(spec, values["resource"], kwargs.get("budget", spec.default_budget))
+        if kind == "Ramsey":
+            if not values["t_min"] < values["t_max"]:
+                raise ValueError(f"t_min must be below t_max, got t_min={values['t_min']}, t_max={values['t_max']}")
+            if values["overhead"] and values["resource"] != "time":
+                raise ValueError(f"overhead={values['overhead']} applies to resource='time' only (a shot budget "
+                                 f"counts shots, whatever they cost in time)")
+        others = {f.name: None for f in fields(cls) if f.name != "kind" and f.name not in values}
+        return cls(kind=kind, **values, **others)
+
+    @property
+    def spec(self) -> ResourceFamilySpec:
+        return resource_family_spec(self.kind)
+
+    @property
+    def env_id(self) -> str:
+        return self.spec.env_id
+
+    def kwargs(self) -> dict[str, Any]:
+        """The env kwargs of this config (every kwarg its family takes)."""
+        return {f.name: getattr(self, f.name) for f in self.settings(self.kind)}
+
+
+def _check_budget(spec: ResourceFamilySpec, resource: str, value: Any) -> float:
+    if resource in ("passes", "shots"):
+        return float(check_int("budget", value, low=1, high=2**40))
+    return check_float("budget", value, low=0.0, low_open=True)
+
+
+def resource_signature(kind: str, *, vector: bool = False) -> inspect.Signature:
+    """The signature of a resource env class of ``kind``: its kwargs, keyword-only, with their defaults."""
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    params = [inspect.Parameter("num_envs", inspect.Parameter.POSITIONAL_OR_KEYWORD, default=1)] if vector else []
+    params += [inspect.Parameter(f.name, keyword, default=f.default) for f in ResourceConfig.settings(kind)]
+    if vector:
+        from gymnasium.vector import AutoresetMode
+
+        params.append(inspect.Parameter("autoreset_mode", keyword, default=AutoresetMode.NEXT_STEP))
+    return inspect.Signature(params)
+
+
+def resource_arguments_card(kind: str) -> str:
+    """The ``## Arguments`` list of a resource env's card, from the config."""
+    lines = []
+    for f in ResourceConfig.settings(kind):
+        shown = f.metadata["shown"] or (f"``{f.default!r}``" if isinstance(f.default, str) else repr(f.default))
+        lines.append(textwrap.fill(f"- ``{f.name}`` ({shown.replace(chr(39), chr(34))}): {f.metadata['doc']}", 116,
+                                   subsequent_indent="  ", break_on_hyphens=False, break_long_words=False))
+    return "\n".join(lines)

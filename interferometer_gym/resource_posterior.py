@@ -1,0 +1,215 @@
+"""Exact posteriors of one parameter for the resource families (docs/design.md §17).
+
+Two representations, each exact or provably near it, never a particle cloud that cannot resolve ``2 pi / k``:
+
+- :class:`FourierPosterior`, for a phase on the full circle probed at integer multipliers (``MultiPassMZ``): every
+  likelihood ``a + b cos(k phi + c)`` is a trigonometric polynomial of degree ``k``, so from the uniform prior the
+  posterior after probes of total multiplier ``D`` is one of degree ``D``. It is kept as its circular moments
+  ``c_n = E e^{i n phi}``, ``n = 0..max_degree``, updated exactly by
+  ``c_n' = (a c_n + b/2 (e^{ic} c_{n+k} + e^{-ic} c_{n-k})) / Z`` with ``c_{-n} = conj(c_n)`` and the normaliser
+  ``Z = a + b Re(e^{ic} c_k)``, the predictive probability of the outcome. Only rounding separates it from the
+  posterior; every moment of every harmonic is one number away.
+- :class:`GridPosterior`, for a parameter on a box probed at real multipliers (``Ramsey``'s ``omega t``): the
+  posterior's weights at the ``N`` cell centres of the box (midpoint rule), dense enough to resolve the fastest
+  fringe the probes can make (docs/design.md §17 gives the rule and the check against a finer grid).
+
+Both are batched over ``B`` rows (one episode each) and updated by one compiled call per step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .circular import TWO_PI, into_period
+
+__all__ = ["FourierPosterior", "GridPosterior"]
+
+
+@numba.njit(cache=True)
+def _fourier_update(coef, degree, rows, multipliers, controls, a, b, scratch, evidence):  # pragma: no cover
+    """One Bayes update of the rows ``rows``: ``coef[b, n] = E e^{i n phi}`` (``n = 0..max``) times the likelihood
+    ``a[b] + b[b] cos(k phi + c)``, renormalised; ``degree[b]`` grows by ``k`` (capped at the array's end, where every
+    coefficient of a posterior from at most that many passes is zero). ``evidence[b]`` is the normaliser."""
+    top = coef.shape[1] - 1
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        k = multipliers[row]
+        phase = np.exp(1j * controls[row])
+        half_b = 0.5 * b[row]
+        z = a[row] + b[row] * (phase * coef[row, k]).real if k <= top else a[row]
+        evidence[row] = z
+        new_degree = min(degree[row] + k, top)
+        for n in range(new_degree + 1):
+            up = coef[row, n + k] if n + k <= top else 0.0j
+            m = n - k
+            down = coef[row, m] if m >= 0 else np.conj(coef[row, -m])
+            scratch[n] = (a[row] * coef[row, n] + half_b * (phase * up + np.conj(phase) * down)) / z
+        scratch[0] = 1.0  # exactly: the normaliser divides it out
+        for n in range(new_degree + 1):
+            coef[row, n] = scratch[n]
+        degree[row] = new_degree
+
+
+@numba.njit(cache=True)
+def _grid_update(weights, points, rows, multipliers, controls, a, b, evidence):  # pragma: no cover
+    """One Bayes update of the grid weights of ``rows`` by ``a + b cos(r x + c)``, renormalised to sum 1;
+    ``evidence[b]`` is the predictive probability ``sum_j w_j L_j``. A zero normaliser keeps the weights."""
+    n = weights.shape[1]
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        r, c, ar, br = multipliers[row], controls[row], a[row], b[row]
+        total = 0.0
+        for j in range(n):
+            v = weights[row, j] * (ar + br * math.cos(r * points[j] + c))
+            weights[row, j] = v
+            total += v
+        evidence[row] = total
+        if total > 0.0:
+            scale = 1.0 / total
+            for j in range(n):
+                weights[row, j] *= scale
+
+
+@numba.njit(cache=True)
+def _grid_moments(weights, points, multipliers, mean, variance, moments):  # pragma: no cover
+    """Per row: the mean and variance of the grid posterior and ``E e^{i r (x - mean)}`` for each ``r``."""
+    for row in range(weights.shape[0]):
+        m = 0.0
+        for j in range(weights.shape[1]):
+            m += weights[row, j] * points[j]
+        v = 0.0
+        for j in range(weights.shape[1]):
+            d = points[j] - m
+            v += weights[row, j] * d * d
+        mean[row], variance[row] = m, v
+        for q in range(multipliers.shape[0]):
+            re = 0.0
+            im = 0.0
+            for j in range(weights.shape[1]):
+                x = multipliers[q] * (points[j] - m)
+                re += weights[row, j] * math.cos(x)
+                im += weights[row, j] * math.sin(x)
+            moments[row, q] = re + 1j * im
+
+
+class FourierPosterior:
+    """The exact posterior of a phase on ``[low, low + 2 pi)`` from a uniform prior, as its circular moments
+    ``coef[b, n] = E e^{i n phi}`` for ``n = 0..max_degree`` (see the module docstring)."""
+
+    circular = True
+
+    def __init__(self, n_rows: int, max_degree: int, low: float = 0.0):
+        self.low = float(low)
+        self.coef = np.zeros((n_rows, max_degree + 1), dtype=np.complex128)
+        self.degree = np.zeros(n_rows, dtype=np.int64)
+        self.evidence = np.ones(n_rows)
+        self._scratch = np.zeros(max_degree + 1, dtype=np.complex128)
+
+    def reset(self, rows: np.ndarray) -> None:
+        """The uniform prior in ``rows``: ``c_0 = 1``, every other moment 0 (of a prior on ``[low, low + 2 pi)``,
+        ``E e^{i n phi}`` is 0 for every ``n != 0``)."""
+        self.coef[rows] = 0.0
+        self.coef[rows, 0] = 1.0
+        self.degree[rows] = 0
+        self.evidence[rows] = 1.0
+
+    def update(self, rows: np.ndarray, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray,
+               b: np.ndarray) -> None:
+        """Multiply the posterior of ``rows`` by ``a + b cos(k phi + c)`` (per row) and renormalise; the
+        multipliers are integers ``>= 0``."""
+        _fourier_update(self.coef, self.degree, rows, multipliers, controls, a, b, self._scratch, self.evidence)
+
+    def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``P(d | data) = a + b Re(e^{ic} c_k)`` of every row for likelihood coefficients ``a``, ``b`` of shape
+        ``(B, n_outcomes)``: the probability of each outcome of the probe ``(k, c)`` before it is sent."""
+        k = np.minimum(multipliers, self.coef.shape[1] - 1)
+        ck = np.where(multipliers < self.coef.shape[1], self.coef[np.arange(k.size), k], 0.0)
+        return a + b * (np.exp(1j * controls) * ck).real[:, None]
+
+    def moment(self, harmonic: int) -> np.ndarray:
+        """``E e^{i m phi}`` of every row (0 beyond the stored degree, as it is exactly)."""
+        if harmonic >= self.coef.shape[1]:
+            return np.zeros(self.coef.shape[0], dtype=np.complex128)
+        return self.coef[:, harmonic].copy()
+
+    def estimate(self) -> np.ndarray:
+        """The circular mean ``arg E e^{i phi}`` of every row, in ``[low, low + 2 pi)``."""
+        return into_period(np.angle(self.coef[:, 1]) if self.coef.shape[1] > 1 else np.zeros(len(self.coef)),
+                           self.low)
+
+    def spread(self) -> np.ndarray:
+        """The posterior's Holevo variance ``|E e^{i phi}|^-2 - 1`` (``inf`` while the first moment is 0)."""
+        r2 = np.abs(self.coef[:, 1]) ** 2
+        with np.errstate(divide="ignore"):
+            return np.where(r2 > 0, 1.0 / np.where(r2 > 0, r2, 1.0) - 1.0, np.inf)
+
+    def density(self, row: int, n_points: int) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior density of ``row`` at ``n_points`` equally spaced phases from ``low`` (by an inverse FFT of
+        its moments: ``p(phi) = (1 / 2 pi) sum_n c_n e^{-i n phi}``); ``n_points`` must exceed twice the degree for
+        the values to be exact. Returns ``(phases, density)``."""
+        degree = int(self.degree[row])
+        if n_points <= 2 * degree:
+            raise ValueError(f"n_points={n_points} must exceed twice the posterior's degree {degree}")
+        spectrum = np.zeros(n_points, dtype=np.complex128)
+        spectrum[:degree + 1] = self.coef[row, :degree + 1]
+        if degree:
+            spectrum[-degree:] = np.conj(self.coef[row, degree:0:-1])
+        phases = TWO_PI * np.arange(n_points) / n_points
+        # sum_n c_n e^{-i n phi_j}: the forward FFT of the spectrum
+        values = np.fft.fft(spectrum).real / TWO_PI
+        # phases relative to 0; moments are of phi itself, so the density is at phi = phases (mod 2 pi)
+        return into_period(phases, self.low), np.maximum(values, 0.0)
+
+    def sample(self, row: int, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` phases drawn from the posterior of ``row`` (its density on a grid of four times its degree, at least
+        1024 points, then uniformly within the chosen cell)."""
+        n_points = max(1024, 4 * int(self.degree[row]) + 4)
+        phases, density = self.density(row, n_points)
+        cells = rng.choice(n_points, size=n, p=density / density.sum())
+        return into_period(phases[cells] + (rng.random(n) - 0.5) * TWO_PI / n_points, self.low)
+
+
+class GridPosterior:
+    """A posterior on the box ``[low, high]`` as its weights at ``n_points`` cell centres (midpoint rule), from a
+    uniform prior."""
+
+    circular = False
+
+    def __init__(self, n_rows: int, n_points: int, low: float, high: float):
+        self.low, self.high = float(low), float(high)
+        self.points = low + (np.arange(n_points) + 0.5) * ((high - low) / n_points)
+        self.weights = np.full((n_rows, n_points), 1.0 / n_points)
+        self.evidence = np.ones(n_rows)
+
+    def reset(self, rows: np.ndarray) -> None:
+        self.weights[rows] = 1.0 / self.weights.shape[1]
+        self.evidence[rows] = 1.0
+
+    def update(self, rows: np.ndarray, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray,
+               b: np.ndarray) -> None:
+        """Multiply the posterior of ``rows`` by ``a + b cos(r x + c)`` (per row) and renormalise."""
+        _grid_update(self.weights, self.points, rows, multipliers, controls, a, b, self.evidence)
+
+    def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``P(d | data)`` of every row for the probe ``(r, c)`` (likelihood coefficients ``(B, n_outcomes)``)."""
+        fringe = np.einsum("bj,bj->b", self.weights, np.cos(multipliers[:, None] * self.points + controls[:, None]))
+        return a + b * fringe[:, None]
+
+    def moments(self, multipliers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(mean, variance, E e^{i r (x - mean)})`` of every row, the last for each ``r`` of ``multipliers``."""
+        n_rows = self.weights.shape[0]
+        mean, variance = np.empty(n_rows), np.empty(n_rows)
+        moments = np.empty((n_rows, multipliers.size), dtype=np.complex128)
+        _grid_moments(self.weights, self.points, np.ascontiguousarray(multipliers, dtype=np.float64), mean, variance,
+                      moments)
+        return mean, variance, moments
+
+    def sample(self, row: int, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` values drawn from the posterior of ``row`` (a cell by its weight, then uniformly within it)."""
+        w = self.weights[row]
+        cells = rng.choice(w.size, size=n, p=w / w.sum())
+        width = (self.high - self.low) / w.size
+        return self.points[cells] + (rng.random(n) - 0.5) * width
