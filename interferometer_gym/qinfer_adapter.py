@@ -33,6 +33,7 @@ import importlib
 import sys
 import warnings
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import scipy.integrate
@@ -227,3 +228,66 @@ def qinfer_updater(
             raise ValueError("weights must not all be zero")
         updater.particle_weights = weights / weights.sum()
     return updater
+
+
+class QInferResourceModel(qinfer.FiniteOutcomeModel):
+    """A resource model (:mod:`interferometer_gym.resource_families`) as a QInfer model in QInfer's inversion form:
+    experiment parameters ``t`` (the multiplier: passes or evolution time) and ``x_`` (the inversion hypothesis), the
+    likelihood ``a_d(t) + b_d(t) cos(t (phi - x_))``, i.e. the control phase ``c = -t x_`` (as QInfer's
+    ``SimpleInversionModel``). On a circle the distance between model parameters is the wrapped one."""
+
+    def __init__(self, resource_model: Any, low: float, high: float, circular: bool):
+        self.resource_model, self.low, self.high, self.circular = resource_model, low, high, circular
+        super().__init__()
+
+    @property
+    def n_modelparams(self) -> int:
+        return 1
+
+    @property
+    def expparams_dtype(self) -> list[tuple]:
+        return [("t", float), ("x_", float)]
+
+    @property
+    def is_n_outcomes_constant(self) -> bool:
+        return True
+
+    def n_outcomes(self, expparams: np.ndarray | None) -> int:
+        return self.resource_model.n_outcomes
+
+    def are_models_valid(self, modelparams: np.ndarray) -> np.ndarray:
+        modelparams = np.asarray(modelparams, dtype=float)
+        return np.all((modelparams >= self.low) & (modelparams <= self.high), axis=-1)
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        d = np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
+        if self.circular:
+            d = np.minimum(d, 2 * np.pi - np.mod(d, 2 * np.pi))
+        return np.sqrt(np.sum(d**2, axis=-1))
+
+    def likelihood(self, outcomes: np.ndarray, modelparams: np.ndarray, expparams: np.ndarray) -> np.ndarray:
+        """``L[i, j, e] = P(outcomes[i] | modelparams[j], expparams[e])`` (QInfer's layout)."""
+        super().likelihood(outcomes, modelparams, expparams)
+        phi = np.asarray(modelparams, dtype=float).reshape(-1)[None, :]
+        t = np.asarray(expparams["t"], dtype=float).reshape(-1, 1)
+        x_ = np.asarray(expparams["x_"], dtype=float).reshape(-1, 1)
+        probs = self.resource_model.probabilities(phi, t, -t * x_)  # (E, M, D)
+        return np.transpose(probs[..., np.atleast_1d(outcomes)], (2, 1, 0))
+
+
+class ResourceUpdater:
+    """One row of a resource env's exact posterior as the QInfer updater its heuristics read (``model``,
+    ``sample(n)``, ``data_record``), so that ``qinfer.PGH`` and ``qinfer.ExpSparseHeuristic`` run as they are on the
+    env's posterior: ``sample`` draws from it with ``rng`` (never NumPy's global state), ``data_record`` has one
+    entry per probe of the row's episode."""
+
+    def __init__(self, engine: Any, row: int, rng: np.random.Generator):
+        self.engine, self.row, self.rng = engine, row, rng
+        self.model = QInferResourceModel(engine.model, engine.low, engine.high, engine.circular)
+
+    def sample(self, n: int = 1) -> np.ndarray:
+        return self.engine.posterior.sample(self.row, n, self.rng)[:, None]
+
+    @property
+    def data_record(self) -> range:
+        return range(int(self.engine.probes_used[self.row]))

@@ -18,8 +18,6 @@ Both are batched over ``B`` rows (one episode each) and updated by one compiled 
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
@@ -56,16 +54,20 @@ def _fourier_update(coef, degree, rows, multipliers, controls, a, b, scratch, ev
 @numba.njit(cache=True)
 def _grid_update(weights, points, rows, multipliers, controls, a, b, evidence):  # pragma: no cover
     """One Bayes update of the grid weights of ``rows`` by ``a + b cos(r x + c)``, renormalised to sum 1;
-    ``evidence[b]`` is the predictive probability ``sum_j w_j L_j``. A zero normaliser keeps the weights."""
+    ``evidence[b]`` is the predictive probability ``sum_j w_j L_j``. A zero normaliser keeps the weights. The
+    equally spaced points let a phasor turn by ``e^{i r h}`` from point to point instead of a cosine per point."""
     n = weights.shape[1]
     for i in range(rows.shape[0]):
         row = rows[i]
-        r, c, ar, br = multipliers[row], controls[row], a[row], b[row]
+        r, ar, br = multipliers[row], a[row], b[row]
+        z = np.exp(1j * (r * points[0] + controls[row]))
+        turn = np.exp(1j * r * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
         total = 0.0
         for j in range(n):
-            v = weights[row, j] * (ar + br * math.cos(r * points[j] + c))
+            v = weights[row, j] * (ar + br * z.real)
             weights[row, j] = v
             total += v
+            z *= turn
         evidence[row] = total
         if total > 0.0:
             scale = 1.0 / total
@@ -86,13 +88,71 @@ def _grid_moments(weights, points, multipliers, mean, variance, moments):  # pra
             v += weights[row, j] * d * d
         mean[row], variance[row] = m, v
         for q in range(multipliers.shape[0]):
-            re = 0.0
-            im = 0.0
+            z = np.exp(1j * multipliers[q] * (points[0] - m))
+            turn = np.exp(1j * multipliers[q] * (points[1] - points[0])) if points.shape[0] > 1 else 1.0 + 0.0j
+            total = 0.0j
             for j in range(weights.shape[1]):
-                x = multipliers[q] * (points[j] - m)
-                re += weights[row, j] * math.cos(x)
-                im += weights[row, j] * math.sin(x)
-            moments[row, q] = re + 1j * im
+                total += weights[row, j] * z
+                z *= turn
+            moments[row, q] = total
+
+
+@numba.njit(cache=True)
+def _expected_sharpness(coef, multipliers, phases, a, b, out):  # pragma: no cover
+    """``out[i, j] = E_d |E[e^{i phi} | d]|`` after the probe ``(multipliers[i], phases[j])``: with the numerator
+    ``N_d = a_d c_1 + b_d / 2 (e^{ic} c_{1+k} + e^{-ic} c_{1-k})`` of the updated first moment, ``sum_d |N_d|`` (the
+    predictive probability ``Z_d`` cancels)."""
+    top = coef.shape[0] - 1
+    c1 = coef[1]
+    turns = np.exp(1j * phases)
+    for i in range(multipliers.shape[0]):
+        k = multipliers[i]
+        up = coef[k + 1] if k + 1 <= top else 0.0j
+        down = np.conj(coef[k - 1])
+        for j in range(phases.shape[0]):
+            e = turns[j]
+            wave = e * up + np.conj(e) * down
+            total = 0.0
+            for d in range(a.shape[1]):
+                total += abs(a[i, d] * c1 + 0.5 * b[i, d] * wave)
+            out[i, j] = total
+
+
+@numba.njit(cache=True)
+def _expected_variance(weights, points, multipliers, phases, a, b, out):  # pragma: no cover
+    """``out[i, j] = E_d Var(x | d)`` after the probe ``(multipliers[i], phases[j])`` of a grid posterior: from the
+    sums ``S_p = sum_j w_j x_j^p (a_d + b_d cos(r x_j + c))``, ``sum_d (S_2 - S_1^2 / S_0)``."""
+    n = weights.shape[0]
+    m0 = 0.0
+    m1 = 0.0
+    m2 = 0.0
+    for q in range(n):
+        m0 += weights[q]
+        m1 += weights[q] * points[q]
+        m2 += weights[q] * points[q] * points[q]
+    for i in range(multipliers.shape[0]):
+        f0 = 0.0j
+        f1 = 0.0j
+        f2 = 0.0j
+        z = np.exp(1j * multipliers[i] * points[0])
+        turn = np.exp(1j * multipliers[i] * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
+        for q in range(n):
+            wz = weights[q] * z
+            f0 += wz
+            f1 += wz * points[q]
+            f2 += wz * points[q] * points[q]
+            z *= turn
+        for j in range(phases.shape[0]):
+            e = np.exp(1j * phases[j])
+            g0, g1, g2 = (e * f0).real, (e * f1).real, (e * f2).real
+            total = 0.0
+            for d in range(a.shape[1]):
+                s0 = a[i, d] * m0 + b[i, d] * g0
+                if s0 > 0.0:
+                    s1 = a[i, d] * m1 + b[i, d] * g1
+                    s2 = a[i, d] * m2 + b[i, d] * g2
+                    total += s2 - s1 * s1 / s0
+            out[i, j] = total
 
 
 class FourierPosterior:
@@ -134,6 +194,15 @@ class FourierPosterior:
         if harmonic >= self.coef.shape[1]:
             return np.zeros(self.coef.shape[0], dtype=np.complex128)
         return self.coef[:, harmonic].copy()
+
+    def expected_sharpness(self, row: int, multipliers: np.ndarray, phases: np.ndarray, a: np.ndarray,
+                           b: np.ndarray) -> np.ndarray:
+        """``E_d |E e^{i phi}|`` after each candidate probe ``(multipliers[i], phases[j])`` of ``row`` (the likelihood
+        coefficients ``a``, ``b`` of shape ``(R, n_outcomes)``): the Bayes risk of the circular variance
+        ``1 - |E e^{i phi}|`` is one minus it. Shape ``(R, C)``; multipliers are integers in ``1..max_degree``."""
+        out = np.empty((multipliers.size, phases.size))
+        _expected_sharpness(self.coef[row], multipliers, phases, a, b, out)
+        return out
 
     def estimate(self) -> np.ndarray:
         """The circular mean ``arg E e^{i phi}`` of every row, in ``[low, low + 2 pi)``."""
@@ -197,6 +266,14 @@ class GridPosterior:
         """``P(d | data)`` of every row for the probe ``(r, c)`` (likelihood coefficients ``(B, n_outcomes)``)."""
         fringe = np.einsum("bj,bj->b", self.weights, np.cos(multipliers[:, None] * self.points + controls[:, None]))
         return a + b * fringe[:, None]
+
+    def expected_variance(self, row: int, multipliers: np.ndarray, phases: np.ndarray, a: np.ndarray,
+                          b: np.ndarray) -> np.ndarray:
+        """``E_d Var(x | d)`` after each candidate probe ``(multipliers[i], phases[j])`` of ``row``: the Bayes risk
+        of the squared error. Shape ``(R, C)``."""
+        out = np.empty((multipliers.size, phases.size))
+        _expected_variance(self.weights[row], self.points, multipliers, phases, a, b, out)
+        return out
 
     def moments(self, multipliers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(mean, variance, E e^{i r (x - mean)})`` of every row, the last for each ``r`` of ``multipliers``."""

@@ -26,7 +26,22 @@ NOTE = ("It is made from the env class docstring and the vector env section "
 #: The env ids with a card (every version), and the kwargs of the env its header describes (the presets: none).
 EXAMPLE_MODEL = {"model": MachZehnder(), "low": 0.0, "high": np.pi}
 CARDS = {**{env_id: {} for env_id in interferometer_gym.VERSIONED_ENV_IDS},
-         **{env_id: EXAMPLE_MODEL for env_id in interferometer_gym.GENERAL_ENV_IDS}}
+         **{env_id: EXAMPLE_MODEL for env_id in interferometer_gym.GENERAL_ENV_IDS},
+         **{env_id: {} for env_id in interferometer_gym.RESOURCE_ENV_IDS}}
+
+
+def _bound_row(env) -> str:
+    """The card header's row of the bound: per probe (``Tr F_Q^-1``), or a resource env's limits at its budget."""
+    if env_id_of(env) in interferometer_gym.RESOURCE_ENV_IDS:
+        budget = env.engine.budget
+        limits = env.limits(budget)
+        return (f"| RMSE limits at the default budget {budget:g} | Heisenberg pi/N {limits['heisenberg']:.4g}, "
+                f"SQL {limits['sql']:.4g}, best Fisher rate {limits['fisher_rate']:.4g} |\n")
+    return f"| Bound per probe (Tr F_Q^-1) | {env.bound:g} |\n"
+
+
+def env_id_of(env) -> str:
+    return env.spec.id if env.spec is not None else ""
 
 
 def env_card(env_id: str, kwargs: dict) -> str:
@@ -42,10 +57,10 @@ def env_card(env_id: str, kwargs: dict) -> str:
         f"`gymnasium.make_vec(\"interferometer_gym:{env_id}\", num_envs=n, "
         "vectorization_mode=\"vector_entry_point\")`.\n\n"
         f"| | |\n|---|---|\n"
-        f"| Observation space (both layouts) "
+        f"| Observation space{'' if env_id in interferometer_gym.RESOURCE_ENV_IDS else ' (both layouts)'} "
         f"| `Box({env.observation_space.dtype}, shape {env.observation_space.shape})` |\n"
         f"| Action space | `{env.action_space}` |\n"
-        f"| Bound per probe (Tr F_Q^-1) | {env.unwrapped.bound:g} |\n\n"
+        f"{_bound_row(env.unwrapped)}\n"
         f"{example}"
     )
     env.close()

@@ -7,7 +7,8 @@ One module per concern, every public name importable from here:
 - :mod:`.metrics`: the per-N metrics, both standard errors and the summary probe counts;
 - :mod:`.results`: the results JSON schema, its validation and the results files;
 - :mod:`.compat`: which envs the evaluator runs and whether an agent was made for one;
-- :mod:`.evaluator`: :func:`evaluate`, an agent through a protocol into a results dict.
+- :mod:`.evaluator`: :func:`evaluate`, an agent through a protocol into a results dict;
+- :mod:`.resource`: :func:`evaluate_resource`, an agent on a resource task (its RMSE after the budget).
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`
 (see :mod:`.rollouts`).
@@ -37,6 +38,7 @@ from .protocol import (
     truth_set_key,
     truths_path,
 )
+from .resource import evaluate_resource, resource_truths
 from .results import (
     RESULTS_SCHEMA,
     SCHEMA_VERSION,
@@ -71,11 +73,13 @@ __all__ = [
     "describe_variant",
     "draw_truths",
     "evaluate",
+    "evaluate_resource",
     "generate_truths",
     "jsonable",
     "load_results",
     "policy_actions",
     "protocol_truths",
+    "resource_truths",
     "results_to_json",
     "rollout_info",
     "rollout_qloss",
