@@ -26,6 +26,8 @@ CASES = [
     ("Ramsey-v0", {}),
     ("Ramsey-v0", {"T2": 10.0, "budget": 200.0, "overhead": 1.0, "t_max": 50.0}),
     ("Ramsey-v0", {"T2": 10.0, "resource": "shots", "budget": 24, "decay": "gaussian", "t_max": 64.0}),
+    ("MultiPassMZ-v0", {"budget": 100, "action": "relative"}),
+    ("Ramsey-v0", {"T2": 10.0, "t_max": 100.0, "action": "relative"}),
 ]
 IDS = [f"{env_id}-{i}" for i, (env_id, _) in enumerate(CASES)]
 
@@ -178,6 +180,7 @@ def test_estimate_is_the_circular_mean_across_the_ends_of_the_box():
     ("Ramsey-v0", {"decay": "linear"}, "decay"),
     ("Ramsey-v0", {"omega_range": (1.0, 0.0)}, "omega_range"),
     ("Ramsey-v0", {"max_passes": 3}, "max_passes"),
+    ("Ramsey-v0", {"action": "steepest"}, "action"),
 ])
 def test_bad_kwargs_are_refused_by_name(env_id, kwargs, match):
     with pytest.raises((TypeError, ValueError), match=match):
@@ -215,6 +218,19 @@ def test_limits_are_computed_per_task():
     assert math.isclose(limits["fisher_rate"] ** 2, 2 * math.e / (10.0 * 1024.0), rel_tol=1e-9)
     env = gym.make("MultiPassMZ-v0").unwrapped
     assert env.limits(1024)["heisenberg"] == math.pi / 1024
+
+
+def test_relative_action_probes_the_steepest_point_at_the_estimate():
+    env = gym.make("Ramsey-v0", T2=10.0, t_max=100.0, action="relative")
+    env.reset(seed=2)
+    for a0 in (-0.5, 0.0, 0.4):
+        estimate = env.unwrapped.engine.estimate()[0]
+        *_, info = env.step(np.array([a0, 0.0], dtype=np.float32))
+        t = info["multiplier"]
+        assert abs(np.angle(np.exp(1j * (info["control"] - (np.pi / 2 - t * estimate))))) < 1e-12
+    engine = env.unwrapped.engine
+    controls = engine.controls_from_actions(engine.actions_of([3.3], [-1.0]))
+    assert math.isclose(controls[0, 0], 3.3) and abs(np.angle(np.exp(1j * (controls[0, 1] + 1.0)))) < 1e-12
 
 
 def test_action_map_round_trips():

@@ -18,10 +18,13 @@ from typing import Any
 from ..resource_families import DECAYS, RESOURCE_FAMILY_SPECS, ResourceFamilySpec, resource_family_spec
 from ..validation import check_array, check_choice, check_float, check_int
 
-__all__ = ["RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card", "resource_signature"]
+__all__ = ["RESOURCE_ACTIONS", "RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card", "resource_signature"]
 
 #: Rewards of the resource envs: ``M_before - M_after`` of a measure ``M`` of the posterior.
 RESOURCE_REWARDS = ("log_spread",)
+#: How the action's second coordinate sets the control phase: ``c = pi a_1`` (``"absolute"``), or an offset from
+#: the fringe's steepest point at the estimate, ``c = pi / 2 - r estimate + pi a_1`` (``"relative"``).
+RESOURCE_ACTIONS = ("absolute", "relative")
 
 MULTI_PASS = ("MultiPassMZ",)
 RAMSEY = ("Ramsey",)
@@ -67,6 +70,10 @@ class ResourceConfig:
                            "variance ``1 - |E e^{i phi}|`` on a circle, the variance on a box), floored at "
                            "``1e-12``; each probe's reward is ``M_before - M_after``.",
                            partial(check_choice, valid=RESOURCE_REWARDS))
+    action: str = _setting("absolute", "``\"absolute\"``: ``c = pi a_1``; ``\"relative\"``: ``c = pi / 2 - r "
+                           "estimate + pi a_1``, an offset from the fringe's steepest point at the current estimate "
+                           "(what a policy of the observation alone can learn; recommended for training).",
+                           partial(check_choice, valid=RESOURCE_ACTIONS))
     max_passes: int = _setting(1024, "the most passes ``k`` one photon may make (``k`` in ``1..max_passes``).",
                                partial(check_int, low=1, high=2**20), only=MULTI_PASS)
     visibility: float = _setting(1.0, "fringe visibility ``V``, in ``(0, 1]``.",

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..circular import TWO_PI, wrapped_squared_error
+from ..circular import TWO_PI, wrap, wrapped_squared_error
 from ..resource_families import (
     MultiPassModel,
     RamseyModel,
@@ -90,6 +90,7 @@ class ResourceEngine:
         self.budget = float(config.budget)
         self.overhead = float(config.overhead or 0.0)
         self.counts_shots = config.resource == "shots"
+        self.relative = config.action == "relative"
         self.r_min, self.r_max = _multiplier_range(config)
         self.ladder = _ladder(self.r_min, self.r_max)
         if self.circular:
@@ -166,15 +167,21 @@ class ResourceEngine:
         r = self.r_min * (self.r_max / self.r_min) ** fraction
         if self.integer:
             r = np.clip(np.rint(r), self.r_min, self.r_max)  # rounding may step past an end by half a pass
-        return np.stack([r, np.pi * arr[:, 1]], axis=1)
+        c = np.pi * arr[:, 1]
+        if self.relative:
+            c = wrap(c + np.pi / 2 - r * self.estimate())
+        return np.stack([r, c], axis=1)
 
     def actions_of(self, multiplier: Any, control: Any) -> np.ndarray:
-        """The actions that give ``(r, c)`` (the inverse map; ``c`` wrapped into ``[-pi, pi]``): for agents that
-        choose a multiplier and a phase."""
+        """The actions that give ``(r, c)`` now (the inverse map, in either action mode; ``c`` wrapped into
+        ``[-pi, pi]``): for agents that choose a multiplier and a phase."""
         r = np.clip(np.asarray(multiplier, dtype=np.float64), self.r_min, self.r_max)
         a0 = 2.0 * np.log(r / self.r_min) / np.log(self.r_max / self.r_min) - 1.0 if self.r_max > self.r_min \
             else np.zeros_like(r)
-        c = np.mod(np.asarray(control, dtype=np.float64) + np.pi, TWO_PI) - np.pi
+        c = np.asarray(control, dtype=np.float64)
+        if self.relative:
+            c = c - (np.pi / 2 - r * self.estimate())
+        c = np.mod(c + np.pi, TWO_PI) - np.pi
         return np.stack([np.clip(a0, -1.0, 1.0), c / np.pi], axis=-1)
 
     # -- episode ----------------------------------------------------------------------------------------------------
@@ -227,7 +234,8 @@ class ResourceEngine:
         with np.errstate(divide="ignore"):
             self.log_evidence[rows] = np.log(self.posterior.evidence[rows])
         spent = np.where(over, left, self.cost(r))
-        self.resource_used[rows] += spent
+        # a capped probe spends the budget exactly (sums of times would round to a hair from it)
+        self.resource_used[rows] = np.where(over, self.budget, self.resource_used[rows] + spent)
         self.resource_left[rows] = np.where(over, 0.0, left - spent)
         self.probes_used[rows] += 1
         self.last_outcome[rows] = outcomes

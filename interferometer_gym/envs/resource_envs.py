@@ -53,8 +53,10 @@ naming the kwarg.
 
 #: What both cards say of the observation's ladder and the action.
 ACTION_CARD = """``Box(-1, 1, (2,), float32)``. ``a_0`` sets the multiplier on a log scale,
-``r = r_min (r_max / r_min)^((a_0 + 1) / 2)`` (rounded to a whole number of passes), ``a_1`` the control phase
-``c = pi a_1``. A NaN, infinite, out-of-range or wrongly shaped action raises ``ValueError``, one that is not real
+``r = r_min (r_max / r_min)^((a_0 + 1) / 2)`` (rounded to a whole number of passes), ``a_1`` the control phase:
+``c = pi a_1`` (``action="absolute"``, the default) or ``c = pi / 2 - r estimate + pi a_1`` wrapped into
+``(-pi, pi]`` (``action="relative"``: ``a_1 = 0`` probes the fringe's steepest point at the estimate). A NaN,
+infinite, out-of-range or wrongly shaped action raises ``ValueError``, one that is not real
 numbers ``TypeError``; nothing is clipped. ``env.unwrapped.engine.actions_of(r, c)`` is the inverse map."""
 
 
