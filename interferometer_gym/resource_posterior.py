@@ -76,9 +76,10 @@ def _grid_update(weights, points, rows, multipliers, controls, a, b, evidence): 
 
 
 @numba.njit(cache=True)
-def _grid_moments(weights, points, multipliers, mean, variance, moments):  # pragma: no cover
-    """Per row: the mean and variance of the grid posterior and ``E e^{i r (x - mean)}`` for each ``r``."""
-    for row in range(weights.shape[0]):
+def _grid_mean_variance(weights, points, rows, mean, variance):  # pragma: no cover
+    """The mean and variance (two passes) of the grid posterior of each row of ``rows``."""
+    for i in range(rows.shape[0]):
+        row = rows[i]
         m = 0.0
         for j in range(weights.shape[1]):
             m += weights[row, j] * points[j]
@@ -87,11 +88,29 @@ def _grid_moments(weights, points, multipliers, mean, variance, moments):  # pra
             d = points[j] - m
             v += weights[row, j] * d * d
         mean[row], variance[row] = m, v
+
+
+#: The moments' sums skip the ends of the grid where every weight is below this: together they weigh less than
+#: ``n_grid x 1e-20``, under the rounding of the sums.
+NEGLIGIBLE_WEIGHT = 1e-20
+
+
+@numba.njit(cache=True)
+def _grid_moments(weights, points, multipliers, mean, moments):  # pragma: no cover
+    """Per row: ``E e^{i r (x - mean)}`` for each ``r`` of ``multipliers`` (a phasor turned point to point), over
+    the span of points whose weight is not negligible (:data:`NEGLIGIBLE_WEIGHT`)."""
+    n = weights.shape[1]
+    for row in range(weights.shape[0]):
+        lo, hi = 0, n - 1
+        while lo < hi and weights[row, lo] < NEGLIGIBLE_WEIGHT:
+            lo += 1
+        while hi > lo and weights[row, hi] < NEGLIGIBLE_WEIGHT:
+            hi -= 1
         for q in range(multipliers.shape[0]):
-            z = np.exp(1j * multipliers[q] * (points[0] - m))
-            turn = np.exp(1j * multipliers[q] * (points[1] - points[0])) if points.shape[0] > 1 else 1.0 + 0.0j
+            z = np.exp(1j * multipliers[q] * (points[lo] - mean[row]))
+            turn = np.exp(1j * multipliers[q] * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
             total = 0.0j
-            for j in range(weights.shape[1]):
+            for j in range(lo, hi + 1):
                 total += weights[row, j] * z
                 z *= turn
             moments[row, q] = total
@@ -252,15 +271,23 @@ class GridPosterior:
         self.points = low + (np.arange(n_points) + 0.5) * ((high - low) / n_points)
         self.weights = np.full((n_rows, n_points), 1.0 / n_points)
         self.evidence = np.ones(n_rows)
+        #: Each row's posterior mean and variance, kept current by :meth:`reset` and :meth:`update`.
+        self.mean, self.variance = np.zeros(n_rows), np.zeros(n_rows)
+        self._refresh(np.arange(n_rows))
+
+    def _refresh(self, rows: np.ndarray) -> None:
+        _grid_mean_variance(self.weights, self.points, np.asarray(rows, dtype=np.int64), self.mean, self.variance)
 
     def reset(self, rows: np.ndarray) -> None:
         self.weights[rows] = 1.0 / self.weights.shape[1]
         self.evidence[rows] = 1.0
+        self._refresh(rows)
 
     def update(self, rows: np.ndarray, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray,
                b: np.ndarray) -> None:
         """Multiply the posterior of ``rows`` by ``a + b cos(r x + c)`` (per row) and renormalise."""
         _grid_update(self.weights, self.points, rows, multipliers, controls, a, b, self.evidence)
+        self._refresh(rows)
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``P(d | data)`` of every row for the probe ``(r, c)`` (likelihood coefficients ``(B, n_outcomes)``)."""
@@ -275,14 +302,12 @@ class GridPosterior:
         _expected_variance(self.weights[row], self.points, multipliers, phases, a, b, out)
         return out
 
-    def moments(self, multipliers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(mean, variance, E e^{i r (x - mean)})`` of every row, the last for each ``r`` of ``multipliers``."""
-        n_rows = self.weights.shape[0]
-        mean, variance = np.empty(n_rows), np.empty(n_rows)
-        moments = np.empty((n_rows, multipliers.size), dtype=np.complex128)
-        _grid_moments(self.weights, self.points, np.ascontiguousarray(multipliers, dtype=np.float64), mean, variance,
+    def moments(self, multipliers: np.ndarray) -> np.ndarray:
+        """``E e^{i r (x - mean)}`` of every row for each ``r`` of ``multipliers``, shape ``(B, R)``."""
+        moments = np.empty((self.weights.shape[0], multipliers.size), dtype=np.complex128)
+        _grid_moments(self.weights, self.points, np.ascontiguousarray(multipliers, dtype=np.float64), self.mean,
                       moments)
-        return mean, variance, moments
+        return moments
 
     def sample(self, row: int, n: int, rng: np.random.Generator) -> np.ndarray:
         """``n`` values drawn from the posterior of ``row`` (a cell by its weight, then uniformly within it)."""

@@ -142,6 +142,6 @@ def test_grid_posterior_against_a_four_times_finer_grid():
         for t, c, d in probes:
             a, b = model.fringe(np.array([t]))
             post.update(np.array([0]), np.array([t]), np.array([c]), a[:, d], b[:, d])
-        estimates.append(post.moments(np.array([]))[:2])
+        estimates.append((post.mean.copy(), post.variance.copy()))
     (m1, v1), (m2, v2) = estimates
     assert abs(m1[0] - m2[0]) < 1e-6 and abs(v1[0] - v2[0]) < 1e-6 * max(v2[0], 1e-6)

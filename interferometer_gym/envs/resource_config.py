@@ -18,13 +18,16 @@ from typing import Any
 from ..resource_families import DECAYS, RESOURCE_FAMILY_SPECS, ResourceFamilySpec, resource_family_spec
 from ..validation import check_array, check_choice, check_float, check_int
 
-__all__ = ["RESOURCE_ACTIONS", "RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card", "resource_signature"]
+__all__ = ["RESOURCE_ACTIONS", "RESOURCE_OBSERVATIONS", "RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card",
+           "resource_signature"]
 
 #: Rewards of the resource envs: ``M_before - M_after`` of a measure ``M`` of the posterior.
 RESOURCE_REWARDS = ("log_spread",)
 #: How the action's second coordinate sets the control phase: ``c = pi a_1`` (``"absolute"``), or an offset from
 #: the fringe's steepest point at the estimate, ``c = pi / 2 - r estimate + pi a_1`` (``"relative"``).
 RESOURCE_ACTIONS = ("absolute", "relative")
+#: Observation layouts of the resource envs (see the env cards).
+RESOURCE_OBSERVATIONS = ("moments", "log")
 
 MULTI_PASS = ("MultiPassMZ",)
 RAMSEY = ("Ramsey",)
@@ -74,6 +77,12 @@ class ResourceConfig:
                            "estimate + pi a_1``, an offset from the fringe's steepest point at the current estimate "
                            "(what a policy of the observation alone can learn; recommended for training).",
                            partial(check_choice, valid=RESOURCE_ACTIONS))
+    observation: str = _setting("moments", "``\"moments\"``: the real and imaginary parts of the posterior's "
+                                "moments at the ladder; ``\"log\"``: for each, ``log(1 - |moment|) / 27.6`` (its "
+                                "log circular variance over ``-log 1e-12``) and the cosine and sine of its phase "
+                                "relative to the mean's (``arg E e^{i m phi} - m arg E e^{i phi}``), which do not "
+                                "change when the truth and the controls rotate together (recommended for "
+                                "training). See Observation Space.", partial(check_choice, valid=RESOURCE_OBSERVATIONS))
     max_passes: int = _setting(1024, "the most passes ``k`` one photon may make (``k`` in ``1..max_passes``).",
                                partial(check_int, low=1, high=2**20), only=MULTI_PASS)
     visibility: float = _setting(1.0, "fringe visibility ``V``, in ``(0, 1]``.",

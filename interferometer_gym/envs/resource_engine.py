@@ -40,28 +40,37 @@ def default_grid_points(t_max: float, low: float, high: float) -> int:
     return int(max(1024, 2 ** int(np.ceil(np.log2(max(needed, 1.0))))))
 
 
-def _ladder(r_min: float, r_max: float) -> np.ndarray:
-    """The observation's multipliers: ``r_max / 2^l`` down to ``r_min`` (at most :data:`LADDER_LENGTH`), ascending."""
+def _ladder(r_min: float, r_max: float, integer: bool) -> np.ndarray:
+    """The observation's multipliers, ascending, at most :data:`LADDER_LENGTH` (the largest): the powers of two from 1
+    to ``r_max`` for whole multipliers, else ``r_max / 2^l`` down to ``r_min``."""
+    if integer:
+        values = [2.0**j for j in range(64) if 2.0**j <= r_max][-LADDER_LENGTH:]
+        return np.array(values)
     values = [r_max / 2.0**j for j in range(LADDER_LENGTH) if r_max / 2.0**j >= r_min]
     return np.array(values[::-1])
 
 
 def resource_observation_bounds(config: ResourceConfig) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of a resource env's observation (see the env cards): fractions in ``[0, 1]``, a scaled mean in
-    ``[-1, 1]``, a log spread, moments' real and imaginary parts in ``[-1, 1]``."""
-    n_moments = _ladder(*_multiplier_range(config)).size
+    ``[-1, 1]``, a log spread, then the moments: real and imaginary parts in ``[-1, 1]`` (``"moments"``), or scaled
+    log circular variances in ``[-1, 0]`` and the cosines and sines of relative phases (``"log"``)."""
+    n_moments = _ladder(*_multiplier_range(config), config.spec.integer).size
+    if config.observation == "log":  # log circular variances, cosines, sines
+        moments_low = np.full(3 * n_moments, -1.0)
+        moments_high = np.concatenate([np.zeros(n_moments), np.ones(2 * n_moments)])
+    else:  # real and imaginary parts
+        moments_low, moments_high = np.full(2 * n_moments, -1.0), np.ones(2 * n_moments)
     if config.spec.circular:
-        low = np.concatenate([[0.0, 0.0], np.full(2 * n_moments, -1.0)])
-        high = np.ones(low.size)
+        low, high = np.concatenate([[0.0, 0.0], moments_low]), np.concatenate([[1.0, 1.0], moments_high])
     else:
-        low = np.concatenate([[0.0, 0.0, -1.0, 0.5 * np.log(SPREAD_FLOOR)], np.full(2 * n_moments, -1.0)])
-        high = np.concatenate([[1.0, 1.0, 1.0, np.log(0.5)], np.ones(2 * n_moments)])
+        low = np.concatenate([[0.0, 0.0, -1.0, 0.5 * np.log(SPREAD_FLOOR)], moments_low])
+        high = np.concatenate([[1.0, 1.0, 1.0, np.log(0.5)], moments_high])
     return low.astype(np.float32), high.astype(np.float32)
 
 
 def _multiplier_range(config: ResourceConfig) -> tuple[float, float]:
-    if config.spec.integer:
-        return 1.0, float(min(config.max_passes, config.budget))
+    if config.spec.integer:  # whatever the budget, so that one policy acts at every budget (a probe is capped)
+        return 1.0, float(config.max_passes)
     return config.t_min, config.t_max
 
 
@@ -91,8 +100,9 @@ class ResourceEngine:
         self.overhead = float(config.overhead or 0.0)
         self.counts_shots = config.resource == "shots"
         self.relative = config.action == "relative"
+        self.log_layout = config.observation == "log"
         self.r_min, self.r_max = _multiplier_range(config)
-        self.ladder = _ladder(self.r_min, self.r_max)
+        self.ladder = _ladder(self.r_min, self.r_max, self.integer)
         if self.circular:
             size = self.n_envs * (int(self.budget) + 1) * 16
             what = f"budget={int(self.budget)}"
@@ -250,7 +260,7 @@ class ResourceEngine:
 
     def _posterior_arrays(self) -> tuple[np.ndarray, ...]:
         p = self.posterior
-        return (p.coef, p.degree, p.evidence) if self.circular else (p.weights, p.evidence)
+        return (p.coef, p.degree, p.evidence) if self.circular else (p.weights, p.evidence, p.mean, p.variance)
 
     def checkpoint(self, rngs: Sequence[np.random.Generator]) -> None:
         """Remember the state that :meth:`reset_rows` and :meth:`step` change (:meth:`rollback` restores it)."""
@@ -276,14 +286,14 @@ class ResourceEngine:
         """Each row's estimate: the circular mean on a circle, the posterior mean on a box."""
         if self.circular:
             return self.posterior.estimate()
-        return self.posterior.moments(self.ladder[:0])[0]
+        return self.posterior.mean.copy()
 
     def spread(self) -> np.ndarray:
         """Each row's posterior spread: the circular variance ``1 - |E e^{i phi}|`` on a circle, the variance on a
         box."""
         if self.circular:
             return 1.0 - np.abs(self.posterior.coef[:, 1])
-        return self.posterior.moments(self.ladder[:0])[1]
+        return self.posterior.variance.copy()
 
     def spread_measure(self) -> np.ndarray:
         return np.log(np.maximum(self.spread(), SPREAD_FLOOR))
@@ -305,10 +315,17 @@ class ResourceEngine:
             moments = np.stack([self.posterior.moment(int(m)) for m in self.ladder], axis=1)
             parts = [np.stack(fractions, axis=1)]
         else:
-            mean, variance, moments = self.posterior.moments(self.ladder)
+            mean, variance, moments = self.posterior.mean, self.posterior.variance, self.posterior.moments(self.ladder)
             std = np.sqrt(np.maximum(variance, SPREAD_FLOOR * self.width**2)) / self.width
             parts = [np.stack([*fractions, 2.0 * (mean - self.low) / self.width - 1.0, np.log(std)], axis=1)]
-        obs = np.concatenate([*parts, moments.real, moments.imag], axis=1).astype(np.float32)
+        if self.log_layout:  # rotation-invariant: how well each multiple is known, and its phase relative to the mean
+            relative = np.angle(moments) - (self.ladder * np.angle(moments[:, :1]) if self.circular else 0.0)
+            circular_variance = np.maximum(1.0 - np.abs(moments), SPREAD_FLOOR)
+            obs = np.concatenate([*parts, np.log(circular_variance) / -np.log(SPREAD_FLOOR), np.cos(relative),
+                                  np.sin(relative)], axis=1)
+        else:
+            obs = np.concatenate([*parts, moments.real, moments.imag], axis=1)
+        obs = obs.astype(np.float32)
         # float32 rounding may step a hair over a bound that the exact value respects
         return np.clip(obs, self._obs_low, self._obs_high)
 

@@ -135,12 +135,13 @@ class MultiPassMZEnv(ResourceEnv):
 
     ## Observation Space
     ``Box(float32, (2 + 2 L,))``: ``[resource used / budget, resource left / budget, Re E e^{i m phi} for each m of
-    the ladder, then Im E e^{i m phi} for each m]``, the ladder ``m = 1, 2, 4, ...`` up to ``min(max_passes,
-    budget)`` (at most 12 entries, the largest ones); every entry lies in ``[0, 1]`` or ``[-1, 1]``. The moment at
+    the ladder, then Im E e^{i m phi} for each m]``, the ladder ``m = 1, 2, 4, ...`` up to ``max_passes`` (at most 12
+    entries, the largest); every entry lies in ``[0, 1]`` or ``[-1, 1]``. The moment at
     ``m`` tells how well ``m phi`` is known: what a policy needs against aliasing.
 
     ## Action Space
-    {action} Here ``r_min = 1`` and ``r_max = min(max_passes, budget)``.
+    {action} Here ``r_min = 1`` and ``r_max = max_passes`` (whatever the budget: a probe
+    asking for more than is left is capped).
 
     ## Rewards
     ``reward="log_spread"`` (the one reward): ``M = log max(1 - |E e^{i phi}|, 1e-12)``, the log circular variance;

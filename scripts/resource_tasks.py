@@ -1,0 +1,84 @@
+"""Every agent on every resource task (docs/design.md §17): the page docs/resource-tasks.md, its figure and results.
+
+    python scripts/resource_tasks.py --overwrite                 # the whole run (minutes)
+    python scripts/resource_tasks.py --results docs/resource-tasks.json --overwrite   # the page from saved results
+    python scripts/resource_tasks.py --quick --out-dir /tmp/rt   # a small run, a few seconds
+
+Runs the field's agents (``baselines.resource_agents``) and the shipped learned policies
+(``baselines/pretrained/resource/cem-<task>.npz``) on the protocol's tasks at the protocol's seed (``--seed``,
+10**6) and at a check seed of its own (``--check-seed``), then the figure's budgets on the lossless multi-pass
+task. Writes ``resource-tasks.md``, ``resource-tasks.json`` and ``figures/resource-heisenberg.png`` under
+``--out-dir`` (docs/), all three or none, none replaced without ``--overwrite`` (checked before the run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from baselines.resource_agents import RESOURCE_AGENTS, make_resource_agent
+from baselines.resource_learning import RESOURCE_PRETRAINED_DIR, load_resource_policy
+from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
+from interferometer_gym.analysis.resource_tasks import (
+    FIGURE_BUDGETS,
+    TASKS,
+    evaluate_tasks,
+    figure,
+    figure_curves,
+    page_body,
+)
+from interferometer_gym.files import atomic_files, check_output, jsonable, page_text
+from interferometer_gym.loading import read_json
+
+COMMAND = "scripts/resource_tasks.py"
+LEARNED = ("cem",)
+
+
+def factory(name: str, env, seed: int, task: str):
+    """An agent for ``env``: a field's agent by name, or the shipped learned policy of ``task``."""
+    if name == "cem":
+        return load_resource_policy(RESOURCE_PRETRAINED_DIR / f"cem-{task}.npz")
+    return make_resource_agent(name, env, seed)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=POSITIVE_INT, default=500, help="episodes per agent and task (500)")
+    parser.add_argument("--figure-episodes", type=POSITIVE_INT, default=200, help="episodes per figure point (200)")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=10**6, help="the protocol's seed (10**6)")
+    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * 10**6, help="a second seed set")
+    parser.add_argument("--results", help="write the page from these saved results instead of running")
+    parser.add_argument("--quick", action="store_true", help="a small run (few episodes, small budgets)")
+    parser.add_argument("--out-dir", default=str(Path(__file__).resolve().parents[1] / "docs"),
+                        help="where the page, results and figure go (docs/)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    args = parser.parse_args()
+    out = Path(args.out_dir)
+    paths = [out / "resource-tasks.md", out / "resource-tasks.json", out / "figures" / "resource-heisenberg.png"]
+    for path in paths:
+        check_output(path, args.overwrite, create_parent=True)
+    if args.results:
+        saved = read_json(args.results)
+    else:
+        agents = [*RESOURCE_AGENTS, *LEARNED]
+        episodes, figure_episodes = (20, 10) if args.quick else (args.episodes, args.figure_episodes)
+        budgets = FIGURE_BUDGETS[:3] if args.quick else FIGURE_BUDGETS
+        tasks = sorted(TASKS)
+        saved = {"learned": list(LEARNED),
+                 "results": evaluate_tasks(factory, agents, LEARNED, tasks, episodes, args.seed),
+                 "check": evaluate_tasks(factory, agents, LEARNED, tasks, episodes, args.check_seed),
+                 "curves": figure_curves(factory, agents, LEARNED, budgets, figure_episodes, args.seed)}
+    text = page_text("Resource tasks: multi-pass and Ramsey against the Heisenberg limit", page_body(saved), COMMAND,
+                     "Results in `resource-tasks.json` (`--results` rewrites the page from them).")
+    fig = figure(saved["curves"])
+    with atomic_files(paths, args.overwrite, ["w", "w", "wb"], create_parent=True) as (page, results, png):
+        page.write(text)
+        results.write(json.dumps(jsonable(saved), indent=1, sort_keys=True) + "\n")
+        fig.savefig(png, format="png", dpi=120)
+    print(f"wrote {', '.join(map(str, paths))}")
+
+
+if __name__ == "__main__":
+    sys.exit(run_command(main))
