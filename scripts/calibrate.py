@@ -17,8 +17,10 @@ that family and phase range, ``interferometer_gym.learned.builders.SHIPPED_SETS`
 
 Files: ``OUT/NAME.calibration.npz``, ``OUT/NAME.nn.npz``, ``OUT/NAME.surrogate.npz`` (load them with
 ``CalibrationData.load``, ``NNPosterior.load``, ``SurrogateLikelihood.load``; pass them to the envs as
-``update_options``). Existing files are kept unless ``--overwrite``. ``--quick``: a tiny grid and a
-few training steps (for tests).
+``update_options``). Existing files are kept unless ``--overwrite``; the files are committed together
+(``interferometer_gym.files.all_or_none``): a run that fails while writing them (a full disk) leaves the
+previous set as it was, never a new grid beside networks trained on the old one. ``--quick``: a tiny grid
+and a few training steps (for tests).
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, named_device
 from interferometer_gym.families import FAMILY_SPECS, family_spec
-from interferometer_gym.files import check_output
+from interferometer_gym.files import all_or_none, check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
 from interferometer_gym.learned.builders import SHIPPED_SETS
-from interferometer_gym.learned.nn_posterior import cross_entropy
+from interferometer_gym.learned.nn_posterior import check_event_count, cross_entropy
+from interferometer_gym.loading import MAX_ARRAY_BYTES
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -59,7 +62,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--quick", action="store_true", help="tiny grid and short training (tests)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.held_out is not None and args.data is None:
+        parser.error("--held-out applies to --data only (a named --device draws its own held-out set)")
+    if args.data is not None and (args.points is not None or args.repetitions is not None or args.quick):
+        parser.error("--points, --repetitions and --quick apply to --device only (--data brings its own grid)")
+    if args.name is not None and (not args.name or Path(args.name).name != args.name or args.name.startswith(".")):
+        parser.error(f"--name must be a file stem without a folder or a leading dot, got {args.name!r}")
+    return args
+
+
+def check_size(grid: GridSpec, repetitions: int) -> None:
+    """Refuse, before collecting, a grid whose file could not be read back or whose events would not fit training.
+
+    The loaders read arrays of at most ``loading.MAX_ARRAY_BYTES`` (the settings are float64, ``k`` per
+    point); the NN posterior holds every event in memory (``nn_posterior.check_event_count``).
+    """
+    settings_bytes = grid.n_points * grid.n_phases * 8
+    if settings_bytes > MAX_ARRAY_BYTES:
+        raise ValueError(f"--points {grid.points_per_axis} makes {grid.n_points} settings ({settings_bytes} bytes), "
+                         f"more than a calibration file holds (loading.MAX_ARRAY_BYTES = {MAX_ARRAY_BYTES} bytes)")
+    check_event_count(grid.n_points * repetitions, f"--repetitions {repetitions} x {grid.n_points} settings")
 
 
 def grid_for(args: argparse.Namespace) -> tuple[GridSpec, int, str]:
@@ -85,6 +108,7 @@ def main(argv: list[str] | None = None) -> None:
     device, held_out = None, None
     if args.device:
         grid, reps, phase_range = grid_for(args)
+        check_size(grid, reps)
         name = args.name or f"{args.family.lower()}-{phase_range}-{args.device}"
     else:
         name = args.name or args.data.stem
@@ -140,10 +164,11 @@ def main(argv: list[str] | None = None) -> None:
                   f"random settings; raw frequencies {tv_freq:.4f} on the grid")
 
     args.out.mkdir(parents=True, exist_ok=True)
-    saved = [data.save(paths["calibration"], overwrite=args.overwrite),
-             posterior.save(paths["nn"], overwrite=args.overwrite)]
-    if surrogate is not None:
-        saved.append(surrogate.save(paths["surrogate"], overwrite=args.overwrite))
+    with all_or_none():  # the grid and the networks trained on it: all replaced, or none
+        saved = [data.save(paths["calibration"], overwrite=args.overwrite),
+                 posterior.save(paths["nn"], overwrite=args.overwrite)]
+        if surrogate is not None:
+            saved.append(surrogate.save(paths["surrogate"], overwrite=args.overwrite))
     print("saved " + ", ".join(str(p) for p in saved))
 
 

@@ -39,7 +39,19 @@ from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
 from .torch_threads import torch_threads
 
-__all__ = ["NNPosterior", "eigen_prior", "exact_posterior"]
+__all__ = ["MAX_EVENTS", "NNPosterior", "check_event_count", "eigen_prior", "exact_posterior"]
+
+#: Training holds every event of the data in memory, one int32 each: at most this many (1 GiB; the shipped
+#: FourArm grid has 8 * 10**6).
+MAX_EVENTS = 2**28
+
+
+def check_event_count(n_events: int, what: str = "the data") -> int:
+    """``n_events`` when training can hold them (:data:`MAX_EVENTS`), else ``ValueError`` naming ``what``."""
+    if n_events > MAX_EVENTS:
+        raise ValueError(f"{what} make {n_events} events; training the NN posterior holds every event in memory: "
+                         f"at most MAX_EVENTS = {MAX_EVENTS}")
+    return n_events
 
 FILE_KIND = "interferometer_gym.NNPosterior"
 
@@ -138,7 +150,7 @@ class NNPosterior:
             check_positive_int(name, value)
         counts = np.asarray(data.counts, dtype=np.int64)  # (M, D)
         n_classes, n_outcomes = counts.shape
-        n_events = int(counts.sum())
+        n_events = check_event_count(int(counts.sum()))
         if n_events < batches_per_epoch:
             raise ValueError(f"{n_events} events cannot fill {batches_per_epoch} minibatches")
         # Every event as its (outcome, class) pair index d * M + j.
