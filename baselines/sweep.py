@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from interferometer_gym.distributed import init_ray
@@ -49,6 +50,7 @@ __all__ = [
     "CSVLog",
     "ValidationProtocol",
     "agent_config",
+    "check_sweep",
     "rank_configs",
     "run_sweep",
     "summary_table",
@@ -268,6 +270,26 @@ def _trial(params: dict[str, Any], agent: str, env_id: str, env_kwargs: dict[str
     tune.report({"score": result["score"]["value"], "run": str(run)})
 
 
+def check_sweep(agent: str, env_id: str, configs: Sequence[Mapping[str, Any]], seeds: Sequence[int],
+                out: str | Path, env_kwargs: dict[str, Any], overwrite: bool = False) -> list[int]:
+    """Refuse a sweep :func:`run_sweep` could not finish, before Ray starts: returns the seeds, checked.
+
+    Every config's keys and values (:func:`agent_config`), distinct training seeds, the env and its kwargs
+    (one env is made), and the summary files (:func:`~interferometer_gym.files.check_output`).
+    """
+    if not configs:
+        raise ValueError("a sweep needs at least one config")
+    seeds = [check_training_seed(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"a sweep needs distinct training seeds, got {seeds!r}")
+    for config in configs:  # bad keys fail here, before any trial starts
+        agent_config(agent, config, env_kwargs.get("n_probes", 100))
+    gym.make(env_id, **env_kwargs).close()  # an unknown update or device fails here, not in every trial
+    for name in ("summary.json", "summary.md"):  # before any trial, not after them
+        check_output(Path(out) / name, overwrite, create_parent=True)
+    return seeds
+
+
 def run_sweep(
     agent: str,
     env_id: str,
@@ -289,16 +311,8 @@ def run_sweep(
     env_kwargs = {"n_probes": 100, **(env_kwargs or {})}
     validation = validation or ValidationProtocol()
     configs = [dict(c) for c in configs]
-    if not configs:
-        raise ValueError("a sweep needs at least one config")
-    seeds = [check_training_seed(s) for s in seeds]
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise ValueError(f"a sweep needs distinct training seeds, got {seeds!r}")
-    for config in configs:  # bad keys fail here, before any trial starts
-        agent_config(agent, config, env_kwargs["n_probes"])
+    seeds = check_sweep(agent, env_id, configs, seeds, out, env_kwargs, overwrite)
     out = Path(out).resolve()
-    for name in ("summary.json", "summary.md"):  # before any trial, not after them
-        check_output(out / name, overwrite, create_parent=True)
     if overwrite and (out / "tune").exists():
         import shutil
 

@@ -2,7 +2,8 @@
 
 Usage: ``python scripts/leaderboard.py [--results results] [--out docs/leaderboard.md]
 [--figure docs/figures/leaderboard.png] [--overwrite]``. Every results file is validated against the
-results schema; an invalid file stops the build with its name. An existing page or figure is replaced
+results schema and must agree with itself (its summary recomputed from its curves); an invalid file, or
+two files holding the same results, stop the build with their names. An existing page or figure is replaced
 only with ``--overwrite``. The page is built by ``interferometer_gym.analysis.leaderboard.build``.
 """
 
@@ -13,7 +14,7 @@ import sys
 from pathlib import Path
 
 from interferometer_gym.analysis.cli import run_command
-from interferometer_gym.analysis.leaderboard import build
+from interferometer_gym.analysis.leaderboard import build, check_results_folder
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -23,8 +24,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--figure", type=Path, default=Path("docs/figures/leaderboard.png"))
     parser.add_argument("--overwrite", action="store_true", help="replace an existing page and figure")
     args = parser.parse_args(argv)
-    if not args.results.is_dir():
-        raise FileNotFoundError(f"results folder {args.results} does not exist")
+    check_results_folder(args.results)
     _, figure = build(args.results, args.out, args.figure, overwrite=args.overwrite)
     print(f"wrote {args.out}" + (f" and {figure}" if figure else f" (no results in {args.results}: no figure)"))
 

@@ -41,7 +41,7 @@ from interferometer_gym.analysis.loss_budget import (
     write_loss_budget_page,
 )
 from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS
-from interferometer_gym.files import check_output, write_text
+from interferometer_gym.files import all_or_none, check_output, write_text
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict[str, Any]]]:
@@ -79,11 +79,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any] | list[tuple[str, dict
         else:
             results = page_results(resolve_agent, env_kwargs, args.protocol, **sizes)
         saved = args.out if args.results is None else args.results
-        write_loss_budget_page(args.page, results, page_command(args.page, results, saved), overwrite=args.overwrite)
-        print(f"wrote {args.page}")
-        if args.out is not None:
-            write_text(args.out, page_results_json(results), args.overwrite)
-            print(f"wrote {args.out}")
+        with all_or_none():  # the page and the results it is made from land together, or neither does
+            write_loss_budget_page(args.page, results, page_command(args.page, results, saved),
+                                   overwrite=args.overwrite)
+            if args.out is not None:
+                write_text(args.out, page_results_json(results), args.overwrite)
+        print(f"wrote {args.page}" + (f" and {args.out}" if args.out is not None else ""))
         return results
     variant = variant_kwargs(args.env, args.update, args.device, args.phase_range)
     agent = resolve_agent(args.agent, args.env, variant, env_kwargs)

@@ -3,7 +3,7 @@
 For every set in ``interferometer_gym.learned.builders.SHIPPED_SETS``: collect the calibration grid
 from the named device (``np.random.default_rng(set.seed)``), train the NN posterior and the surrogate
 likelihood on it (seed ``set.seed``), and save the three files. Existing files are kept unless
-``--overwrite`` is given.
+``--overwrite`` is given; a set's files are committed together (all or none).
 
     python scripts/make_package_data.py [--only fourarm-ideal ...] [--parts calibration nn surrogate] [--overwrite]
 """
@@ -20,7 +20,7 @@ from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.calibration import CalibrationData, collect
 from interferometer_gym.envs.variants import named_device
 from interferometer_gym.families import family_spec
-from interferometer_gym.files import check_output
+from interferometer_gym.files import all_or_none, check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood
 from interferometer_gym.learned.builders import DATA_DIR, SHIPPED_SETS, shipped_file
 
@@ -35,26 +35,29 @@ def main() -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     args = parser.parse_args()
     DATA_DIR.mkdir(parents=True, exist_ok=True)
-    for spec in SHIPPED_SETS:
-        if spec.name not in args.only:
-            continue
+    specs = [spec for spec in SHIPPED_SETS if spec.name in args.only]
+    for spec in specs:  # every set's files before the first is built, not after
+        for kind in args.parts:
+            check_output(shipped_file(spec.name, kind), args.overwrite)
+        if "calibration" not in args.parts:
+            CalibrationData.load(shipped_file(spec.name, "calibration"))  # the grid the networks are trained on
+    for spec in specs:
         paths = {kind: shipped_file(spec.name, kind) for kind in args.parts}
-        for path in paths.values():
-            check_output(path, args.overwrite)
-        if "calibration" in paths:
-            family = family_spec(spec.family).at(spec.phase_range)
-            device = named_device(family, spec.device)
-            data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
-                           progress=False, metadata={"seed": spec.seed})
-            data.save(paths["calibration"], overwrite=args.overwrite)
-        else:
-            data = CalibrationData.load(shipped_file(spec.name, "calibration"))
-        report = [f"{spec.name}: {data!r}"]
-        for kind, model in (("nn", NNPosterior), ("surrogate", SurrogateLikelihood)):
-            if kind in paths:
-                start = time.perf_counter()
-                model.train(data, seed=spec.seed).save(paths[kind], overwrite=args.overwrite)
-                report.append(f"{kind} trained in {time.perf_counter() - start:.1f} s")
+        with all_or_none():  # a set's grid and the networks trained on it land together, or none does
+            if "calibration" in paths:
+                family = family_spec(spec.family).at(spec.phase_range)
+                device = named_device(family, spec.device)
+                data = collect(device, spec.grid.settings(), spec.repetitions, np.random.default_rng(spec.seed),
+                               progress=False, metadata={"seed": spec.seed})
+                data.save(paths["calibration"], overwrite=args.overwrite)
+            else:
+                data = CalibrationData.load(shipped_file(spec.name, "calibration"))
+            report = [f"{spec.name}: {data!r}"]
+            for kind, model in (("nn", NNPosterior), ("surrogate", SurrogateLikelihood)):
+                if kind in paths:
+                    start = time.perf_counter()
+                    model.train(data, seed=spec.seed).save(paths[kind], overwrite=args.overwrite)
+                    report.append(f"{kind} trained in {time.perf_counter() - start:.1f} s")
         sizes = ", ".join(f"{kind} {p.stat().st_size / 1e6:.2f} MB" for kind, p in paths.items())
         print("; ".join(report) + f"; {sizes}")
     total = sum(p.stat().st_size for p in DATA_DIR.glob("*.npz"))

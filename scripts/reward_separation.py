@@ -37,7 +37,7 @@ from interferometer_gym.analysis.reward_separation import (
     write_separation_page,
 )
 from interferometer_gym.evaluation import EVALUATION_SEED, jsonable
-from interferometer_gym.files import check_output, write_text
+from interferometer_gym.files import all_or_none, check_output, write_text
 
 
 def main(argv: list[str] | None = None) -> list[dict] | dict[str, list[dict]]:
@@ -64,20 +64,23 @@ def main(argv: list[str] | None = None) -> list[dict] | dict[str, list[dict]]:
                                  n_episodes=args.episodes, seed=args.seed, n_probes=args.n_probes, env_kwargs=variant)
         print(f"{env_id}\n{format_table(rows, list(policies))}", flush=True)
         sections[env_id] = rows
-    if args.page is not None:
-        command = f"python scripts/reward_separation.py --page {args.page}"
-        for option in ("env_kwargs", "episodes", "truth_seeds", "seed", "n_probes"):  # those not at their default
-            value = getattr(args, option)
-            if value != parser.get_default(option):
-                values = value if isinstance(value, list) else [value]
-                shown = f"'{value}'" if isinstance(value, str) else " ".join(map(str, values))
-                command += f" --{option.replace('_', '-')} {shown}"
-        write_separation_page(args.page, list(sections.items()), list(policies), command, args.overwrite,
-                              seed=args.seed, n_probes=args.n_probes)
-        print(f"wrote {args.page}")
     result = sections if args.page is not None else sections[args.env]
-    if args.out is not None:
-        write_text(args.out, json.dumps(jsonable(result), indent=2), args.overwrite)
+    with all_or_none():  # the page and the rows land together, or neither does
+        if args.page is not None:
+            command = f"python scripts/reward_separation.py --page {args.page}"
+            for option in ("env_kwargs", "episodes", "truth_seeds", "seed", "n_probes"):  # those not at their default
+                value = getattr(args, option)
+                if value != parser.get_default(option):
+                    values = value if isinstance(value, list) else [value]
+                    shown = f"'{value}'" if isinstance(value, str) else " ".join(map(str, values))
+                    command += f" --{option.replace('_', '-')} {shown}"
+            write_separation_page(args.page, list(sections.items()), list(policies), command, args.overwrite,
+                                  seed=args.seed, n_probes=args.n_probes)
+        if args.out is not None:
+            write_text(args.out, json.dumps(jsonable(result), indent=2), args.overwrite)
+    written = [str(path) for path in (args.page, args.out) if path is not None]
+    if written:
+        print("wrote " + " and ".join(written))
     return result
 
 

@@ -16,12 +16,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import interferometer_gym
 from baselines.catalog import agent_names
-from baselines.sweep import SEARCHES, ValidationProtocol, run_sweep, trial_configs
-from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_FLOAT, POSITIVE_INT, TRAINING_SEED_ARG
+from baselines.sweep import SEARCHES, ValidationProtocol, check_sweep, run_sweep, trial_configs
+from interferometer_gym.analysis import cli
+from interferometer_gym.analysis.cli import (
+    NON_NEGATIVE_INT,
+    POSITIVE_FLOAT,
+    POSITIVE_INT,
+    TRAINING_SEED_ARG,
+    run_command,
+)
 from interferometer_gym.distributed import init_ray
 
 
@@ -53,7 +61,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default="likelihood")
     parser.add_argument("--device", default="ideal")
-    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
+    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ only")
     parser.add_argument("--n-probes", type=POSITIVE_INT, default=100)
     parser.add_argument("--val-truths", type=POSITIVE_INT, default=defaults.n_truths, help="validation truths")
     parser.add_argument("--val-repetitions", type=POSITIVE_INT, default=defaults.repetitions)
@@ -62,8 +70,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--cpus-per-trial", type=POSITIVE_FLOAT, default=1.0)
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep in --out")
     args = parser.parse_args(argv)
-    if args.phase_range is not None and args.env != "MZ-v0":
-        parser.error("--phase-range applies to MZ-v0 only")
+    cli.variant_kwargs(args.env, phase_range=args.phase_range)  # refuses a phase range the env does not have
     overlap = set(args.space) & set(args.fixed)
     if overlap:
         parser.error(f"keys both in --space and --fixed: {sorted(overlap)}")
@@ -75,8 +82,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     env_kwargs = {"n_probes": args.n_probes, "update": args.update, "device": args.device}
     if args.phase_range is not None:
         env_kwargs["phase_range"] = args.phase_range
-    configs = [{**args.fixed, **c} for c in trial_configs(args.space, args.search, args.num_samples, args.sample_seed)]
+    try:
+        configs = [{**args.fixed, **c} for c in trial_configs(args.space, args.search, args.num_samples,
+                                                              args.sample_seed)]
+    except ValueError as err:
+        raise ValueError(f"--space {json.dumps(args.space)}: {err}") from None
     validation = ValidationProtocol(n_truths=args.val_truths, repetitions=args.val_repetitions)
+    check_sweep(args.agent, args.env, configs, args.seeds, args.out, env_kwargs, args.overwrite)  # before Ray starts
     init_ray(num_cpus=args.num_cpus)
     rows = run_sweep(args.agent, args.env, configs, args.seeds, args.out, env_kwargs, validation,
                      cpus_per_trial=args.cpus_per_trial, overwrite=args.overwrite)
@@ -86,4 +98,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

@@ -26,9 +26,10 @@ import sys
 import gymnasium as gym
 import numpy as np
 
-import interferometer_gym  # noqa: F401 (registers the ids)
+import interferometer_gym  # registers the ids
 from baselines import Agent, load_agent, make_agent
 from baselines.agents import env_metadata, variant_kwargs
+from interferometer_gym.analysis import cli
 from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
 from interferometer_gym.evaluation import (
     CORE_MARGIN,
@@ -69,9 +70,10 @@ def load(path: str, env_id: str, phase_range: str | None) -> Agent:
 
 def main(argv: list[str] | None = None) -> dict[str, list[float]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("env", help="env id, e.g. FourArm-v0")
+    parser.add_argument("env", choices=interferometer_gym.VERSIONED_ENV_IDS, metavar="env",
+                        help=f"env id, one of {', '.join(interferometer_gym.VERSIONED_ENV_IDS)}")
     parser.add_argument("agents", nargs="+", help="saved agents (agent.npz), or 'random' (random feedback, seed 0)")
-    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ-v0 only")
+    parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ only")
     parser.add_argument("--truths", type=POSITIVE_INT, default=300)
     parser.add_argument("--repetitions", type=POSITIVE_INT, default=10)
     parser.add_argument("--truth-seed", type=NON_NEGATIVE_INT, default=123)
@@ -81,13 +83,15 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
     parser.add_argument("--report-own", type=own_set, action="append", default=[], metavar="T:S",
                         help="also score on 100 own truths (seed T) x 10 repetitions from evaluation seed S")
     args = parser.parse_args(argv)
+    cli.variant_kwargs(args.env, phase_range=args.phase_range)  # refuses a phase range the env does not have
     if args.seed + args.truths * args.repetitions > EVALUATION_SEED:
         parser.error(f"validation episode seeds must stay below {EVALUATION_SEED} (the evaluation seeds)")
-    results = {}
-    for path in args.agents:
-        meta = load(path, args.env, args.phase_range).metadata
+    metadata = {path: load(path, args.env, args.phase_range).metadata for path in args.agents}  # all, before any run
+    for path, meta in metadata.items():
         if meta["env_id"] != args.env or args.phase_range not in (None, meta["phase_range"]):
             parser.error(f"{path} was made for {meta['env_id']} (phase range {meta['phase_range']!r})")
+    results = {}
+    for path, meta in metadata.items():
         family = family_spec(meta["family"]).at(meta["phase_range"])
         sets = {"validation": (draw_truths(family, args.truths, seed=args.truth_seed, margin=CORE_MARGIN),
                                args.repetitions, args.seed)}

@@ -41,6 +41,7 @@ def calibrate(out: Path, *args: str, file_size_limit: int | None = None) -> subp
                           capture_output=True, text=True, timeout=300, preexec_fn=limit, check=False)
 
 
+@pytest.mark.slow  # over 5 s (two calibrations): runs in CI's slow step (.ci/run)
 def test_calibrate_overwrite_on_a_full_disk_keeps_the_previous_set_whole(tmp_path):
     """The grid (1 kB) and the NN (40 kB) fit under the limit, the surrogate (80 kB) does not: none is replaced.
 

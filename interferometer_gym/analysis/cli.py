@@ -53,7 +53,7 @@ def variant_kwargs(env_id: str, update: str = "likelihood", device: str = "ideal
     ranges = phase_ranges(env_id)
     if len(ranges) == 1:
         if phase_range is not None:
-            with_ranges = sorted(s.env_id for s in FAMILY_SPECS.values() if len(s.phase_ranges) > 1)
+            with_ranges = sorted(i for s in FAMILY_SPECS.values() if len(s.phase_ranges) > 1 for i in s.env_ids)
             raise ValueError(f"--phase-range applies to {', '.join(with_ranges)} only, not {env_id}")
         return {"update": update, "device": device}
     if phase_range is not None and phase_range not in ranges:

@@ -1,16 +1,18 @@
 """The leaderboard: its page and figure from ``results/*.json`` only, and the driver that fills ``results/``.
 
 :func:`build` writes ``docs/leaderboard.md`` and its figure (``scripts/leaderboard.py``). Every results
-file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``); an
-invalid file stops the build with its name. One table per env, variant and protocol (entries on a reduced
-protocol in a second table of their own), ranked by the
-strict mean Qloss over the bound at the largest N (the honest figure: the paper's median-based metric
-hides outliers); the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
+file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``) and must
+agree with itself (its summary recomputed from its curves); an invalid file stops the build with its
+name, and two files holding the same results stop it with both names. One table per env, variant and
+protocol (entries on a reduced protocol in a second table of their own), ranked by the strict mean Qloss
+over the bound at the largest N (the honest figure: the paper's median-based metric hides outliers);
+the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
 :func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -37,8 +39,8 @@ from ..files import atomic_files, check_output, page_text, write_text
 from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "entry_status", "is_reduced", "is_stale", "load_all",
-           "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "check_results_folder", "entry_status", "is_reduced",
+           "is_stale", "load_all", "make_results", "recorded_sizes"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -70,9 +72,32 @@ def rank_key(results: dict) -> tuple[float, str]:
     return results["summary"][largest_n(results)]["strict_mean_over_bound"], results["agent"]["name"]
 
 
+def check_results_folder(results_dir: str | Path) -> Path:
+    """``results_dir`` as a ``Path`` when it is a folder, else ``FileNotFoundError`` / ``NotADirectoryError``."""
+    results_dir = Path(results_dir)
+    if results_dir.exists() and not results_dir.is_dir():
+        raise NotADirectoryError(f"results folder {results_dir} is a file, not a folder")
+    if not results_dir.is_dir():
+        raise FileNotFoundError(f"results folder {results_dir} does not exist")
+    return results_dir
+
+
 def load_all(results_dir: Path) -> list[tuple[Path, dict]]:
-    """Every ``*.json`` in ``results_dir``, validated, sorted by file name."""
-    return [(path, load_results(path)) for path in sorted(results_dir.glob("*.json"))]
+    """Every ``*.json`` in ``results_dir``, validated (each summary recomputed from its curves), sorted by name.
+
+    Two files holding the same run (same env, variant, protocol, agent and curves: a copy, whatever its
+    name or layout) raise ``ValueError`` naming both, rather than being ranked as two entries.
+    """
+    entries, seen = [], {}
+    for path in sorted(results_dir.glob("*.json")):
+        results = load_results(path)
+        run = json.dumps([group_key(results), results["agent"], results["curves"]], sort_keys=True)
+        if run in seen:
+            raise ValueError(f"{seen[run]} and {path} hold the same results (agent {results['agent']['name']!r}, "
+                             "the same curves): remove one of them")
+        seen[run] = path
+        entries.append((path, results))
+    return entries
 
 
 def extra_settings(results: dict) -> str:
@@ -312,9 +337,12 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
     signature; an agent it cannot provide (``KeyError``, ``ValueError``, ``TypeError``,
     ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with the reason.
     """
-    results_dir = Path(results_dir)
-    if not results_dir.is_dir():
-        raise FileNotFoundError(f"results folder {results_dir} does not exist")
+    results_dir = check_results_folder(results_dir)
+    names = [default_results_path(env_id, variant, name, protocol, results_dir).name
+             for env_id, variant in VARIANTS for name in agents]
+    if only is not None and not any(only in name for name in names):
+        raise ValueError(f"--only {only!r} is in no entry's results file name (of {len(names)}, e.g. {names[0]}: "
+                         "<env>_<update>_<device>[_<phase range>]_<agent>_<protocol>.json)")
     unavailable, written, refused = [], [], []
     for env_id, variant in VARIANTS:
         for name in agents:

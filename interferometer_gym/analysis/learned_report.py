@@ -21,7 +21,7 @@ from ..calibration import collect
 from ..envs.variants import named_device
 from ..evaluation import protocol_truths, rollout_qloss, summarise_curves, summary_probes
 from ..families import family_spec
-from ..files import check_output, save_figure, write_page
+from ..files import all_or_none, check_output, save_figure, write_page
 from ..learned import NNPosterior, exact_posterior, total_variation
 from ..learned.builders import SHIPPED_SETS, load_shipped_data, load_shipped_posterior, load_shipped_surrogate
 from ..learned.nn_posterior import cross_entropy
@@ -189,12 +189,6 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
     mz = run_variants("MZ-v0", MZ_VARIANTS, "ideal", mz_truths, reps, n_probes,
                       lambda: agent_factory("zero", "MZ-v0", {"phase_range": "half"}, {}, 0), {"phase_range": "half"})
 
-    fourarm_bound = gym.make("FourArm-v0").unwrapped.bound
-    figure([("FourArm, ideal device, random feedback", fourarm["ideal"], fourarm_bound),
-            ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], fourarm_bound),
-            ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz,
-             gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
-           figure_path, overwrite)
 
     ideal, chip = fourarm["ideal"], fourarm["imperfect"]
     last = n_probes - 1
@@ -297,8 +291,15 @@ def learned_report(agent_factory: AgentFactory, out_dir: str | Path, quick: bool
         "",
     ]
     command = "python scripts/learned_report.py" + (" --quick" if quick else "")
-    write_page(page_path, "Learned updates: NN posterior, frequencies and surrogate", "\n".join(sections), command,
-               overwrite)
+    fourarm_bound = gym.make("FourArm-v0").unwrapped.bound
+    with all_or_none():  # the page and its figure land together, or neither does
+        figure([("FourArm, ideal device, random feedback", fourarm["ideal"], fourarm_bound),
+                ("FourArm, imperfect chip, random feedback", fourarm["imperfect"], fourarm_bound),
+                ("MZ on [0, pi], c = 0 (paper Fig. 2a), r = 10", mz,
+                 gym.make("MZ-v0", phase_range="half").unwrapped.bound)],
+               figure_path, overwrite)
+        write_page(page_path, "Learned updates: NN posterior, frequencies and surrogate", "\n".join(sections),
+                   command, overwrite)
     return page_path
 
 

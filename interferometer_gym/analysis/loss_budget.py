@@ -189,6 +189,9 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
         if value is not None:  # None: the protocol's
             check_positive_int(name, value)
     sizes = dict(PROTOCOLS[protocol])
+    if n_truths is not None and n_truths > sizes["n_truths"]:  # a slice would silently give fewer
+        raise ValueError(f"n_truths (--n-truths) must be at most the {protocol} protocol's {sizes['n_truths']} "
+                         f"truths, got {n_truths}")
     truths = protocol_truths(env_id, protocol, described["phase_range"])[: n_truths or sizes["n_truths"]]
     reps = repetitions or sizes["repetitions"]
     start = time.perf_counter()

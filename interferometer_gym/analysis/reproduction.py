@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..evaluation import EVALUATION_SEED, OUTLIER_FACTOR, PROTOCOLS, summary_probes
-from ..files import check_output, save_figure, write_page
+from ..files import all_or_none, check_output, save_figure, write_page
 from .cli import AgentFactory
 from .reproduction_runs import (
     DEFAULT_PARTICLES,
@@ -447,8 +447,9 @@ def reproduce(figure_names: list[str] | None, out_dir: Path, agent_factory: Agen
     available = figures(scale)
     names = list(available) if figure_names is None else figure_names
     unknown = [n for n in names if n not in available]
-    if unknown or not names:
-        raise ValueError(f"unknown figure(s) {unknown}; valid: {list(available)}")
+    if unknown or not names or len(set(names)) != len(names):
+        given = "no figure" if not names else f"unknown figure(s) {unknown}" if unknown else f"a figure twice {names}"
+        raise ValueError(f"--figures names {given}; valid: {','.join(available)} (comma-separated, each once)")
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     selected = [available[n] for n in names]
@@ -456,10 +457,12 @@ def reproduce(figure_names: list[str] | None, out_dir: Path, agent_factory: Agen
         check_output(path, overwrite, create_parent=True)
     start = time.perf_counter()
     repro = Reproduction(scale, seed, agent_factory, backend=backend, num_workers=num_workers)
-    for fig in selected:
-        print(f"{fig.title}", flush=True)
-        for curve in fig.curves:
-            repro.evaluate(curve.run)
-        fig.results = fig.claims(repro, fig)
-        plot_figure(repro, fig, figure_path(out_dir, fig), overwrite)
-    return write_doc(repro, selected, out_dir, command, time.perf_counter() - start, overwrite), selected
+    with all_or_none():  # the page and its figures land together, or none does
+        for fig in selected:
+            print(f"{fig.title}", flush=True)
+            for curve in fig.curves:
+                repro.evaluate(curve.run)
+            fig.results = fig.claims(repro, fig)
+            plot_figure(repro, fig, figure_path(out_dir, fig), overwrite)
+        page = write_doc(repro, selected, out_dir, command, time.perf_counter() - start, overwrite)
+    return page, selected

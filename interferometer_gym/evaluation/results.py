@@ -109,8 +109,8 @@ def validate_results(results: Any, source: str = "results") -> None:
     """Raise ``ValueError`` naming the first problem when ``results`` does not follow :data:`RESULTS_SCHEMA`.
 
     Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes``, every
-    number is finite and every curve value non-negative, and the summary holds exactly the probe counts of
-    :data:`SUMMARY_PROBES` up to ``n_probes``.
+    number is finite and every curve value non-negative, the summary holds exactly the probe counts of
+    :data:`SUMMARY_PROBES` up to ``n_probes``, and the file agrees with itself (:func:`check_consistent`).
     """
     version = results.get("schema_version", SCHEMA_VERSION) if isinstance(results, dict) else SCHEMA_VERSION
     if version != SCHEMA_VERSION:
@@ -139,6 +139,34 @@ def validate_results(results: Any, source: str = "results") -> None:
     expected = sorted(str(n) for n in summary_probes(n_probes))
     if sorted(results["summary"]) != expected:
         raise ValueError(f"{source}: summary must hold N = {expected}, got {sorted(results['summary'])}")
+    check_consistent(results, source)
+
+
+#: Each curve divided by the bound per probe (``bound / N``): the pairs :func:`check_consistent` compares.
+_OVER_BOUND = {"paper_metric": "paper_metric_over_bound", "strict_mean": "strict_mean_over_bound",
+               "strict_mean_se": "strict_mean_over_bound_se"}
+
+
+def check_consistent(results: dict[str, Any], source: str = "results") -> None:
+    """Raise ``ValueError`` naming the field where a results file disagrees with itself (an edited file).
+
+    The summary is recomputed from the curves (``summary[N][metric]`` is ``curves[metric][N - 1]``, exactly,
+    as :func:`~.metrics.curve_summary` writes it), and each ``*_over_bound`` curve from its own curve
+    (``value * N / bound``, to 1e-9 relative). A file holds the curves, not the runs behind them, so a file
+    whose curves were all edited consistently cannot be told from an honest one.
+    """
+    curves = results["curves"]
+    for n, row in results["summary"].items():
+        for metric, value in row.items():
+            if value != curves[metric][int(n) - 1]:
+                raise ValueError(f"{source}: summary/{n}/{metric} is {value}, but the file's own curves/{metric} "
+                                 f"give {curves[metric][int(n) - 1]} at N = {n}: the summary disagrees with the "
+                                 "curves (an edited file?); evaluate the agent again")
+    for metric, over in _OVER_BOUND.items():
+        for i, (value, scaled) in enumerate(zip(curves[metric], curves[over], strict=True)):
+            if not math.isclose(value * (i + 1) / results["bound"], scaled, rel_tol=1e-9, abs_tol=1e-300):
+                raise ValueError(f"{source}: curves/{over} is {scaled} at N = {i + 1}, but curves/{metric} "
+                                 f"x N / bound gives {value * (i + 1) / results['bound']} (an edited file?)")
 
 
 def _non_finite(value: Any, where: str = "") -> str | None:
