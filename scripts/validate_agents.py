@@ -88,6 +88,9 @@ def main(argv: list[str] | None = None) -> dict[str, list[float]]:
         parser.error(f"validation episode seeds must stay below {EVALUATION_SEED} (the evaluation seeds)")
     metadata = {path: load(path, args.env, args.phase_range).metadata for path in args.agents}  # all, before any run
     for path, meta in metadata.items():
+        missing = [key for key in ("env_id", "family", "phase_range", "n_probes") if key not in meta]
+        if missing:
+            parser.error(f"{path}: its metadata lacks {missing} (the agents baselines saves record them)")
         if meta["env_id"] != args.env or args.phase_range not in (None, meta["phase_range"]):
             parser.error(f"{path} was made for {meta['env_id']} (phase range {meta['phase_range']!r})")
     results = {}

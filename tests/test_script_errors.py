@@ -16,6 +16,7 @@ from interferometer_gym.analysis.leaderboard import load_all
 from interferometer_gym.evaluation import load_results
 
 FIXTURES = Path(__file__).parent / "fixtures"
+AGENT = Path(__file__).resolve().parents[1] / "baselines" / "pretrained" / "cem-MZ-v0-likelihood-ideal-full.npz"
 
 
 def results_folder(tmp_path: Path) -> Path:
@@ -126,6 +127,21 @@ def test_bad_arguments_get_one_line_naming_them_before_any_work(tmp_path, case):
     result = run_script(*[arg.replace("{tmp}", str(tmp_path)) for arg in args], timeout=120)
     assert_clean_error(result, match)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing written, no folder made
+
+
+def test_validate_agents_names_what_an_agents_metadata_lacks(tmp_path):
+    """Before: ``KeyError: 'env_id'`` and a traceback."""
+    shutil.copy(AGENT, tmp_path / "agent.npz")
+    metadata = json.loads(AGENT.with_suffix(".json").read_text())
+    del metadata["env_id"]
+    (tmp_path / "agent.json").write_text(json.dumps(metadata))
+    assert_clean_error(run_script("validate_agents.py", "MZ-v0", tmp_path / "agent.npz"),
+                       r"agent\.npz: its metadata lacks \['env_id'\]")
+
+
+def test_loss_budget_refuses_a_reference_filter_too_large_before_the_rollouts():
+    assert_clean_error(run_script("loss_budget.py", "--agent", "zero", "--reference-particles", "100000000000"),
+                       r"--reference-particles\): n_particles=100000000000 x num_envs=250 .* max_memory_bytes")
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, a folder no file can be created in")

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
+from ..envs.engine import MAX_MEMORY_BYTES, check_engine_size
 from ..envs.variants import make_variant
 from ..evaluation import (
     EVALUATION_SEED,
@@ -91,6 +92,8 @@ PAGE_ENTRIES = [
 ]
 #: The reference filter's particles unless told otherwise.
 REFERENCE_PARTICLES = 20_000
+#: Runs the reference filter replays at once (its memory is that of an env engine of this many envs).
+REFERENCE_BATCH = 250
 COLUMNS = ("env_filter", "reference_filter", "reference_trace_cov", "probe_information")
 #: Env and reference estimates further apart than this (rad, Euclidean) count in ``health["apart"]``.
 APART = 0.2
@@ -144,7 +147,7 @@ def probe_information_bound(model: InterferometerModel, truths: np.ndarray, cont
 
 
 def reference_filter(env_id: str, variant: dict[str, Any], n_particles: int, truths: np.ndarray,
-                     controls: np.ndarray, outcomes: np.ndarray, seed: int, batch_size: int = 250,
+                     controls: np.ndarray, outcomes: np.ndarray, seed: int, batch_size: int = REFERENCE_BATCH,
                      visibility: float = 1.0,
                      resample: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Replay controls and outcomes ``(R, N, ...)`` through a particle filter with the exact model.
@@ -194,6 +197,11 @@ def loss_budget(agent: Any, env_id: str, variant: dict[str, Any], env_kwargs: di
                          f"truths, got {n_truths}")
     truths = protocol_truths(env_id, protocol, described["phase_range"])[: n_truths or sizes["n_truths"]]
     reps = repetitions or sizes["repetitions"]
+    try:  # the reference filter's batches, before the agent's rollouts rather than after them
+        check_engine_size(min(REFERENCE_BATCH, truths.shape[0] * reps), reference_particles,
+                          family_of_env(env_id).at(described["phase_range"]), MAX_MEMORY_BYTES)
+    except ValueError as err:
+        raise ValueError(f"reference_particles (--reference-particles): {err}") from None
     start = time.perf_counter()
     record = rollout_info(agent, env_id, {**variant, **env_kwargs}, truths, reps, seed,
                           n_probes=sizes["n_probes"], keys=("qloss", "control", "outcome", "estimate"))
