@@ -52,6 +52,7 @@ __all__ = [
     "check_output",
     "clear_stale",
     "commit_together",
+    "figure_format",
     "fsync_folder",
     "generated_line",
     "is_temporary",
@@ -420,6 +421,22 @@ def save_figure(figure: Any, path: str | Path, overwrite: bool, *, create_parent
     with atomic_write(path, overwrite, "wb", create_parent=create_parent) as f:
         figure.savefig(f, **savefig_kwargs)
     return path
+
+
+def figure_format(path: str | Path) -> str:
+    """The format matplotlib saves a figure at ``path`` in: its suffix, lower case (``"png"``).
+
+    ``ValueError`` naming the path and the suffixes matplotlib writes when it has none of them, so that a
+    command checks its figure's name before the work, not when saving it.
+    """
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    supported = FigureCanvasBase.get_supported_filetypes()
+    suffix = Path(path).suffix
+    if suffix[1:].lower() not in supported:
+        raise ValueError(f"{path}: a figure's name ends in one of {', '.join('.' + f for f in sorted(supported))}, "
+                         f"got {suffix or 'no suffix'!r}")
+    return suffix[1:].lower()
 
 
 def commit_together(files: Sequence[AtomicFile]) -> list[Path]:

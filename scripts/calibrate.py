@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from interferometer_gym.analysis.cli import NON_NEGATIVE_INT, POSITIVE_INT, run_command
+from interferometer_gym.analysis.cli import POSITIVE_INT, run_command
 from interferometer_gym.calibration import CalibrationData, GridSpec, collect
 from interferometer_gym.envs.variants import DEVICE_BUILDERS, named_device
 from interferometer_gym.families import FAMILY_SPECS, family_spec
@@ -40,7 +40,16 @@ from interferometer_gym.files import all_or_none, check_output
 from interferometer_gym.learned import NNPosterior, SurrogateLikelihood, exact_posterior, total_variation
 from interferometer_gym.learned.builders import SHIPPED_SETS
 from interferometer_gym.learned.nn_posterior import check_event_count, cross_entropy
+from interferometer_gym.learned.torch_threads import TORCH_MAX_SEED
 from interferometer_gym.loading import MAX_ARRAY_BYTES
+from interferometer_gym.validation import check_int, cli_type
+
+
+def folder_arg(text: str) -> Path:
+    """``--out``: a folder's name; an empty one (an unset shell variable) is refused, not read as ``.``."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"must name a folder, got {text!r}")
+    return Path(text)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,11 +63,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="MZ grid: half = [0, pi] (N_phi 100, r 10), full = [0, 2 pi) (N_phi 200, r 1000)")
     parser.add_argument("--points", type=POSITIVE_INT, help="grid points per axis (default: the shipped grid)")
     parser.add_argument("--repetitions", type=POSITIVE_INT, help="probes per grid point (default: the shipped grid)")
-    parser.add_argument("--seed", type=NON_NEGATIVE_INT, default=0, help="collection and training seed")
+    parser.add_argument("--seed", type=cli_type(check_int, int, 0, TORCH_MAX_SEED), default=0,
+                        help="collection and training seed")
     parser.add_argument("--held-out", type=Path,
                         help="with --data: a second recording over the same grid (.npz, or .csv with --family)")
     parser.add_argument("--no-surrogate", action="store_true", help="train only the NN posterior")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--out", type=folder_arg, required=True, help="output folder")
     parser.add_argument("--name", help="file stem (default: FAMILY-DEVICE or the data file's stem)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     parser.add_argument("--quick", action="store_true", help="tiny grid and short training (tests)")

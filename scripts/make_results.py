@@ -28,9 +28,8 @@ from pathlib import Path
 from baselines.catalog import agent_names, cli_name
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import run_command
-from interferometer_gym.analysis.leaderboard import build, make_results
+from interferometer_gym.analysis.leaderboard import build, check_page_paths, make_results
 from interferometer_gym.evaluation import PROTOCOLS
-from interferometer_gym.files import check_output
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,8 +52,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--overwrite-page", action="store_true", help="replace an existing --out page and figure")
     args = parser.parse_args(argv)
     if args.out is not None:  # fail before hours of evaluation, not after
-        check_output(args.out, args.overwrite_page, create_parent=True)
-        check_output(args.figure, args.overwrite_page, create_parent=True)
+        check_page_paths(args.out, args.figure, args.overwrite_page)
 
     written, unavailable, refused = make_results(resolve_agent, args.results, args.protocol, args.only,
                                                  overwrite=args.overwrite, overwrite_stale=args.overwrite_stale,

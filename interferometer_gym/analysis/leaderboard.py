@@ -35,12 +35,12 @@ from ..evaluation import (
     save_results,
     validate_results,
 )
-from ..files import atomic_files, check_output, page_text, write_text
+from ..files import atomic_files, check_output, figure_format, page_text, write_text
 from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "check_results_folder", "entry_status", "is_reduced",
-           "is_stale", "load_all", "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "check_page_paths", "check_results_folder", "entry_status",
+           "is_reduced", "is_stale", "load_all", "make_results", "recorded_sizes"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -199,6 +199,18 @@ REDUCED_NOTE = ("Reduced protocol (quick checks with fewer truths, repetitions o
                 "not comparable with the full protocol's ranks.")
 
 
+def check_page_paths(out: Path, figure: Path | None, overwrite: bool) -> None:
+    """Refuse, before any work, a page and figure that could not be written: each through
+    :func:`~interferometer_gym.files.check_output`, the figure's suffix a format matplotlib writes
+    (:func:`~interferometer_gym.files.figure_format`), and not both the same file."""
+    check_output(out, overwrite, create_parent=True)
+    if figure is not None:
+        check_output(figure, overwrite, create_parent=True)
+        figure_format(figure)
+        if Path(figure).resolve() == Path(out).resolve():
+            raise ValueError(f"--figure and --out name the same file, {out}: give the figure its own name")
+
+
 def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -> tuple[str, Path | None]:
     """Write the leaderboard page and, when there are results, its figure; return the page text and the figure.
 
@@ -211,9 +223,7 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
     for path, res in load_all(Path(results_dir)):
         groups[group_key(res)].append((path, res))
     groups = dict(sorted(groups.items()))
-    check_output(out, overwrite, create_parent=True)
-    if groups:
-        check_output(figure, overwrite, create_parent=True)
+    check_page_paths(out, figure if groups else None, overwrite)
     lines = [INTRO, ""]
     if groups:
         lines += [f"![N x Qloss / bound against N]({Path(os.path.relpath(figure, out.parent)).as_posix()})", ""]
@@ -237,7 +247,7 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
         return text, None
     fig = plot(groups)
     with atomic_files([figure, out], overwrite, ["wb", "w"], create_parent=True) as (figure_file, page_file):
-        fig.savefig(figure_file, format=figure.suffix[1:].lower() or None)
+        fig.savefig(figure_file, format=figure_format(figure))
         page_file.write(text)
     return text, figure
 

@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 
 from ..calibration import GridSpec, family_model
-from ..validation import check_non_negative_int, check_positive_int
+from ..validation import check_int, check_positive_int
 from .dense import dense
 from .network_file import load_network, network_file_problems, save_network
 from .table import TableLikelihood
-from .torch_threads import torch_threads
+from .torch_threads import TORCH_MAX_SEED, torch_threads
 
 __all__ = ["MAX_EVENTS", "NNPosterior", "check_event_count", "eigen_prior", "exact_posterior"]
 
@@ -145,7 +145,7 @@ class NNPosterior:
         import torch
         from tqdm.auto import tqdm
 
-        check_non_negative_int("seed", seed)
+        check_int("seed", seed, 0, TORCH_MAX_SEED)
         for name, value in (("epochs", epochs), ("batches_per_epoch", batches_per_epoch)):
             check_positive_int(name, value)
         counts = np.asarray(data.counts, dtype=np.int64)  # (M, D)

@@ -30,10 +30,10 @@ import numpy as np
 
 from ..calibration import family_model
 from ..likelihoods import LikelihoodProxy, probabilities_at_candidates
-from ..validation import check_non_negative_int, check_positive_int
+from ..validation import check_int, check_positive_int
 from .dense import dense
 from .network_file import load_network, network_file_problems, save_network
-from .torch_threads import torch_threads
+from .torch_threads import TORCH_MAX_SEED, torch_threads
 
 __all__ = ["Features", "SurrogateLikelihood", "total_variation"]
 
@@ -129,7 +129,7 @@ class SurrogateLikelihood(LikelihoodProxy):
         import torch
         from tqdm.auto import tqdm
 
-        check_non_negative_int("seed", seed)
+        check_int("seed", seed, 0, TORCH_MAX_SEED)
         check_positive_int("harmonics", harmonics)
         check_positive_int("steps", steps)
         counts = np.asarray(data.counts, dtype=float)

@@ -1,12 +1,15 @@
-"""torch's intra-op thread count for a block of torch work, restored afterwards (torch is imported lazily: the
-package needs it only to train networks and to build an SB3 policy)."""
+"""torch's intra-op thread count for a block of torch work, restored afterwards, and the seeds torch takes (torch
+is imported lazily: the package needs it only to train networks and to build an SB3 policy)."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["torch_threads"]
+__all__ = ["TORCH_MAX_SEED", "torch_threads"]
+
+#: The largest seed ``torch.Generator.manual_seed`` takes: the networks' training seeds are 0 .. this.
+TORCH_MAX_SEED = 2**64 - 1
 
 
 @contextmanager
