@@ -27,7 +27,7 @@ from interferometer_gym.analysis.cli import (
     EVALUATION_SEED_ARG,
     NON_NEGATIVE_INT,
     POSITIVE_INT,
-    parse_env_kwargs,
+    parse_variant,
     run_command,
 )
 from interferometer_gym.analysis.reward_separation import (
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> list[dict] | dict[str, list[dict]]:
     for path in (args.out, args.page):  # before the run, not after it
         if path is not None:
             check_output(path, args.overwrite)
-    variant = parse_env_kwargs(args.env_kwargs)
+    variant = parse_variant(args.env_kwargs)
     sections: dict[str, Any] = {}
     for env_id in PAGE_ENVS if args.page is not None else [args.env]:
         env = gym.make(env_id, **variant)

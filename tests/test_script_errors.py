@@ -155,6 +155,18 @@ def test_loss_budget_refuses_a_reference_filter_too_large_before_the_rollouts():
                        r"--reference-particles\): n_particles=100000000000 x num_envs=250 .* max_memory_bytes")
 
 
+def test_reward_separation_takes_the_variant_its_help_shows(tmp_path):
+    """Before: every ``--env-kwargs`` was refused, the help's ``{"update": "learned"}`` too (no key could pass)."""
+    out = tmp_path / "rows.json"
+    result = run_script("reward_separation.py", "--env-kwargs", '{"update": "learned"}', "--episodes", "2",
+                        "--n-probes", "2", "--truth-seeds", "0", "--out", out)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(out.read_text())
+    assert_clean_error(run_script("reward_separation.py", "--env-kwargs", '{"n_probes": 3}'),
+                       r"--env-kwargs must be a JSON object of variant kwargs \['update', 'device', 'phase_range'\] "
+                       r"only, got \{\"n_probes\": 3\}")
+
+
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc, a folder no file can be created in")
 def test_a_folder_that_takes_no_file_is_named_not_the_temporary_file():
     """Before: ``No such file or directory: '/proc/.t.json.e37c47f4.tmp'``."""

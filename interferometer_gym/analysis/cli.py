@@ -18,7 +18,7 @@ from ..validation import check_float, check_int, check_non_negative_int, check_p
 
 __all__ = ["EVALUATION_SEED_ARG", "FINITE_FLOAT", "NON_NEGATIVE_FLOAT", "NON_NEGATIVE_INT", "POSITIVE_FLOAT",
            "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "default_results_path", "parse_env_kwargs",
-           "results_table", "run_command", "variant_kwargs"]
+           "parse_variant", "results_table", "run_command", "variant_kwargs"]
 
 # argparse ``type=`` of the scripts' numeric flags: a bad value exits 2 naming the flag and the rule
 # (``argument --repetitions: must be an integer >= 1, got 0``), before anything runs.
@@ -61,15 +61,28 @@ def variant_kwargs(env_id: str, update: str = "likelihood", device: str = "ideal
     return {"update": update, "device": device, "phase_range": phase_range or family_of_env(env_id).default_range}
 
 
+def _json_object(text: str, flag: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{flag} is not valid JSON: {err}") from None
+
+
 def parse_env_kwargs(text: str, variant: dict[str, Any] | None = None) -> dict[str, Any]:
     """``--env-kwargs`` JSON as a dict; it may not repeat the variant kwargs (they have their own flags)."""
-    try:
-        extra = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ValueError(f"--env-kwargs is not valid JSON: {err}") from None
+    extra = _json_object(text, "--env-kwargs")
     if not isinstance(extra, dict) or set(extra) & set(VARIANT_KEYS):
         raise ValueError("--env-kwargs must be a JSON object without update/device/phase_range (use the flags)")
     return extra
+
+
+def parse_variant(text: str, flag: str = "--env-kwargs") -> dict[str, Any]:
+    """A JSON object of variant kwargs only (``update``, ``device``, ``phase_range``): for a command without
+    flags of its own for them, which looks up the shipped agents of that variant."""
+    variant = _json_object(text, flag)
+    if not isinstance(variant, dict) or not set(variant) <= set(VARIANT_KEYS):
+        raise ValueError(f"{flag} must be a JSON object of variant kwargs {list(VARIANT_KEYS)} only, got {text}")
+    return variant
 
 
 def default_results_path(env_id: str, variant: dict[str, Any], agent_name: str, protocol: str,
