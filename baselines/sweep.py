@@ -319,7 +319,13 @@ def run_sweep(
         shutil.rmtree(out / "tune")  # Tune refuses to start an experiment over an old one
 
     init_ray()
+    import ray
     from ray import tune
+
+    cluster_cpus = ray.cluster_resources().get("CPU", 0)
+    if cpus_per_trial > cluster_cpus:  # Tune would wait for a free slot forever
+        raise ValueError(f"cpus_per_trial (--cpus-per-trial) is {cpus_per_trial:g}, more than the cluster's "
+                         f"{cluster_cpus:g} CPUs: no trial could start")
 
     trainable = tune.with_resources(
         tune.with_parameters(_trial, agent=agent, env_id=env_id, env_kwargs=env_kwargs, runs=out / "runs",

@@ -116,9 +116,22 @@ def is_temporary(path: str | Path) -> bool:
             and all(c in "0123456789abcdef" for c in parts[-2]))
 
 
+#: The longest file name most file systems take (bytes); a temporary name adds 14 characters to its file's.
+_NAME_MAX = 255
+
+
+def _temp_prefix(path: Path) -> str:
+    """``.<name>.``: how the temporary and backup files of ``path`` begin, ``name`` cut short where the whole
+    name (with ``<8 hex>.tmp``) would be longer than a file system takes."""
+    name = path.name
+    while len(f".{name}.01234567.tmp".encode(errors="surrogateescape")) > _NAME_MAX:
+        name = name[:-1]
+    return f".{name}."
+
+
 def _sibling(path: Path, tag: str) -> Path:
     """A fresh name ``.<name>.<8 hex digits>.<tag>`` in the folder of ``path``."""
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.{tag}")
+    return path.with_name(f"{_temp_prefix(path)}{secrets.token_hex(4)}.{tag}")
 
 
 def _remove(path: Path) -> None:
@@ -175,7 +188,7 @@ def clear_stale(path: str | Path) -> list[Path]:
     Every :class:`AtomicFile` calls this for its destination before writing.
     """
     path = Path(path)
-    prefix = f".{path.name}."
+    prefix = _temp_prefix(path)
     removed, reported = [], []
     with suppress(OSError):
         for entry in os.scandir(path.parent):

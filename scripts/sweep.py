@@ -71,6 +71,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep in --out")
     args = parser.parse_args(argv)
     cli.variant_kwargs(args.env, phase_range=args.phase_range)  # refuses a phase range the env does not have
+    if args.num_cpus is not None and args.cpus_per_trial > args.num_cpus:
+        parser.error(f"--cpus-per-trial {args.cpus_per_trial:g} is more than --num-cpus {args.num_cpus}: no trial "
+                     "could start")
     overlap = set(args.space) & set(args.fixed)
     if overlap:
         parser.error(f"keys both in --space and --fixed: {sorted(overlap)}")

@@ -164,3 +164,22 @@ def test_a_queued_file_cannot_be_committed_twice(tmp_path):
         file.commit()
         file.commit()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_file_whose_name_is_as_long_as_allowed_is_written(tmp_path):
+    """Before: ``File name too long``, as the temporary name adds 14 characters to a 255-byte name."""
+    target = tmp_path / ("x" * 250 + ".json")
+    write_text(target, "{}", False)
+    assert snapshot(tmp_path) == {target.name: b"{}"}
+    living = AtomicFile(target, overwrite=True)  # its temporary file is locked: kept
+    temp = living.temp
+    assert len(temp.name.encode()) <= 255 and is_temporary(temp)
+    files.STALE_AFTER_S, stale_after = 0.0, files.STALE_AFTER_S
+    try:
+        os.close(os.open(temp.with_name(temp.name[:-12] + "89abcdef.tmp"), os.O_CREAT | os.O_WRONLY))
+        assert len(clear_stale(target)) == 1  # a killed writer's, found by the same cut name
+        assert temp.exists()
+    finally:
+        files.STALE_AFTER_S = stale_after
+        living.discard()
+    assert snapshot(tmp_path) == {target.name: b"{}"}
