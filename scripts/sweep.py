@@ -56,8 +56,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=TRAINING_SEED_ARG, nargs="+", default=[1, 2, 3],
                         help="training seeds of every config")
     parser.add_argument("--search", default="grid", choices=list(SEARCHES))
-    parser.add_argument("--num-samples", type=POSITIVE_INT, default=8, help="random search: configs drawn")
-    parser.add_argument("--sample-seed", type=NON_NEGATIVE_INT, default=0, help="random search: generator of the draws")
+    parser.add_argument("--num-samples", type=POSITIVE_INT, default=None, help="random search: configs drawn (8)")
+    parser.add_argument("--sample-seed", type=NON_NEGATIVE_INT, default=None,
+                        help="random search: generator of the draws (0)")
     parser.add_argument("--env", default="FourArm-v0", choices=list(interferometer_gym.VERSIONED_ENV_IDS))
     parser.add_argument("--update", default="likelihood")
     parser.add_argument("--device", default="ideal")
@@ -71,6 +72,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier sweep in --out")
     args = parser.parse_args(argv)
     cli.variant_kwargs(args.env, phase_range=args.phase_range)  # refuses a phase range the env does not have
+    if args.search == "grid" and (args.num_samples is not None or args.sample_seed is not None):
+        parser.error("--num-samples and --sample-seed apply to --search random only (a grid runs every config)")
+    args.num_samples = 8 if args.num_samples is None else args.num_samples
+    args.sample_seed = 0 if args.sample_seed is None else args.sample_seed
     if args.num_cpus is not None and args.cpus_per_trial > args.num_cpus:
         parser.error(f"--cpus-per-trial {args.cpus_per_trial:g} is more than --num-cpus {args.num_cpus}: no trial "
                      "could start")

@@ -93,6 +93,8 @@ CASES = {
     "sweep more CPUs per trial than the cluster": (["sweep.py", "--agent", "cem", "--space", '{"sigma0": [0.3]}',
                                                     "--cpus-per-trial", "4", "--num-cpus", "2", "--out", "{tmp}/sweep"],
                                                    r"--cpus-per-trial 4 is more than --num-cpus 2"),
+    "sweep samples of a grid": (["sweep.py", "--agent", "cem", "--space", '{"sigma0": [0.3]}', "--num-samples", "3",
+                                 "--out", "{tmp}/sweep"], r"--num-samples and --sample-seed apply to --search random"),
     "calibrate held-out without data": (["calibrate.py", "--device", "ideal", "--held-out", "{tmp}/h.npz", "--quick",
                                          "--out", "{tmp}/cal"], r"--held-out applies to --data only"),
     "calibrate name with a folder": (["calibrate.py", "--device", "ideal", "--quick", "--name", "../../escape",
