@@ -257,9 +257,10 @@ class AtomicFile:
 
     ``path`` is checked first (:func:`check_output`: an existing file only with ``overwrite``; with
     ``create_parent`` its folder is created). Writes go to :attr:`handle` (a file object, text for ``mode="w"``,
-    binary for ``"wb"``), opened on ``.<name>.<random>.tmp`` beside ``path``. :meth:`commit` flushes, fsyncs
-    and closes it, moves it onto ``path`` (``os.replace`` with ``overwrite``; without, a hard link that
-    fails if a file appeared at ``path`` meanwhile) and fsyncs the folder. :meth:`discard`, and any failure
+    binary for ``"wb"``), opened on ``.<name>.<random>.tmp`` beside ``path`` (first removing those of killed
+    writers, :func:`clear_stale`) and locked while it is open. :meth:`commit` flushes and fsyncs it, moves it
+    onto ``path`` (``os.replace`` with ``overwrite``; without, a hard link that fails if a file appeared at
+    ``path`` meanwhile), closes it and fsyncs the folder. :meth:`discard`, and any failure
     of :meth:`commit`, remove the temporary file and leave ``path`` as it was. As a context manager: commit
     on a normal exit, discard on an exception (``KeyboardInterrupt`` included). The temporary file gets the
     mode a new file gets (``0o666`` less the umask); a replaced file's permission bits are kept.
