@@ -183,3 +183,17 @@ def test_a_file_whose_name_is_as_long_as_allowed_is_written(tmp_path):
         files.STALE_AFTER_S = stale_after
         living.discard()
     assert snapshot(tmp_path) == {target.name: b"{}"}
+
+
+def test_the_reproduction_page_and_its_figures_land_together(tmp_path, monkeypatch):
+    """Before: a page that failed to be written left its figures, new, beside the old page."""
+    from baselines.registry import resolve_agent
+    from interferometer_gym.analysis import reproduction
+
+    def no_page(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(reproduction, "write_doc", no_page)
+    with pytest.raises(OSError, match="No space"):
+        reproduction.reproduce(["2a"], tmp_path, resolve_agent, quick=True)
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]
