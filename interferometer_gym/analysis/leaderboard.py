@@ -1,16 +1,18 @@
 """The leaderboard: its page and figure from ``results/*.json`` only, and the driver that fills ``results/``.
 
 :func:`build` writes ``docs/leaderboard.md`` and its figure (``scripts/leaderboard.py``). Every results
-file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``); an
-invalid file stops the build with its name. One table per env, variant and protocol (entries on a reduced
-protocol in a second table of their own), ranked by the
-strict mean Qloss over the bound at the largest N (the honest figure: the paper's median-based metric
-hides outliers); the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
+file is validated against the results schema (``interferometer_gym.evaluation.RESULTS_SCHEMA``) and must
+agree with itself (its summary recomputed from its curves); an invalid file stops the build with its
+name, and two files holding the same results stop it with both names. One table per env, variant and
+protocol (entries on a reduced protocol in a second table of their own), ranked by the strict mean Qloss
+over the bound at the largest N (the honest figure: the paper's median-based metric hides outliers);
+the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
 :func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -33,12 +35,12 @@ from ..evaluation import (
     save_results,
     validate_results,
 )
-from ..files import atomic_files, check_output, page_text, write_text
+from ..files import atomic_files, check_output, figure_format, page_text, write_text
 from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "entry_status", "is_reduced", "is_stale", "load_all",
-           "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "check_page_paths", "check_results_folder", "entry_status",
+           "is_reduced", "is_stale", "load_all", "make_results", "recorded_sizes"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -70,9 +72,32 @@ def rank_key(results: dict) -> tuple[float, str]:
     return results["summary"][largest_n(results)]["strict_mean_over_bound"], results["agent"]["name"]
 
 
+def check_results_folder(results_dir: str | Path) -> Path:
+    """``results_dir`` as a ``Path`` when it is a folder, else ``FileNotFoundError`` / ``NotADirectoryError``."""
+    results_dir = Path(results_dir)
+    if results_dir.exists() and not results_dir.is_dir():
+        raise NotADirectoryError(f"results folder {results_dir} is a file, not a folder")
+    if not results_dir.is_dir():
+        raise FileNotFoundError(f"results folder {results_dir} does not exist")
+    return results_dir
+
+
 def load_all(results_dir: Path) -> list[tuple[Path, dict]]:
-    """Every ``*.json`` in ``results_dir``, validated, sorted by file name."""
-    return [(path, load_results(path)) for path in sorted(results_dir.glob("*.json"))]
+    """Every ``*.json`` in ``results_dir``, validated (each summary recomputed from its curves), sorted by name.
+
+    Two files holding the same run (same env, variant, protocol, agent and curves: a copy, whatever its
+    name or layout) raise ``ValueError`` naming both, rather than being ranked as two entries.
+    """
+    entries, seen = [], {}
+    for path in sorted(results_dir.glob("*.json")):
+        results = load_results(path)
+        run = json.dumps([group_key(results), results["agent"], results["curves"]], sort_keys=True)
+        if run in seen:
+            raise ValueError(f"{seen[run]} and {path} hold the same results (agent {results['agent']['name']!r}, "
+                             "the same curves): remove one of them")
+        seen[run] = path
+        entries.append((path, results))
+    return entries
 
 
 def extra_settings(results: dict) -> str:
@@ -174,6 +199,18 @@ REDUCED_NOTE = ("Reduced protocol (quick checks with fewer truths, repetitions o
                 "not comparable with the full protocol's ranks.")
 
 
+def check_page_paths(out: Path, figure: Path | None, overwrite: bool) -> None:
+    """Refuse, before any work, a page and figure that could not be written: each through
+    :func:`~interferometer_gym.files.check_output`, the figure's suffix a format matplotlib writes
+    (:func:`~interferometer_gym.files.figure_format`), and not both the same file."""
+    check_output(out, overwrite, create_parent=True)
+    if figure is not None:
+        check_output(figure, overwrite, create_parent=True)
+        figure_format(figure)
+        if Path(figure).resolve() == Path(out).resolve():
+            raise ValueError(f"--figure and --out name the same file, {out}: give the figure its own name")
+
+
 def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -> tuple[str, Path | None]:
     """Write the leaderboard page and, when there are results, its figure; return the page text and the figure.
 
@@ -186,9 +223,7 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
     for path, res in load_all(Path(results_dir)):
         groups[group_key(res)].append((path, res))
     groups = dict(sorted(groups.items()))
-    check_output(out, overwrite, create_parent=True)
-    if groups:
-        check_output(figure, overwrite, create_parent=True)
+    check_page_paths(out, figure if groups else None, overwrite)
     lines = [INTRO, ""]
     if groups:
         lines += [f"![N x Qloss / bound against N]({Path(os.path.relpath(figure, out.parent)).as_posix()})", ""]
@@ -212,7 +247,7 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
         return text, None
     fig = plot(groups)
     with atomic_files([figure, out], overwrite, ["wb", "w"], create_parent=True) as (figure_file, page_file):
-        fig.savefig(figure_file, format=figure.suffix[1:].lower() or None)
+        fig.savefig(figure_file, format=figure_format(figure))
         page_file.write(text)
     return text, figure
 
@@ -312,9 +347,12 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
     signature; an agent it cannot provide (``KeyError``, ``ValueError``, ``TypeError``,
     ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with the reason.
     """
-    results_dir = Path(results_dir)
-    if not results_dir.is_dir():
-        raise FileNotFoundError(f"results folder {results_dir} does not exist")
+    results_dir = check_results_folder(results_dir)
+    names = [default_results_path(env_id, variant, name, protocol, results_dir).name
+             for env_id, variant in VARIANTS for name in agents]
+    if only is not None and not any(only in name for name in names):
+        raise ValueError(f"--only {only!r} is in no entry's results file name (of {len(names)}, e.g. {names[0]}: "
+                         "<env>_<update>_<device>[_<phase range>]_<agent>_<protocol>.json)")
     unavailable, written, refused = [], [], []
     for env_id, variant in VARIANTS:
         for name in agents:
