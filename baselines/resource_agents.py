@@ -16,7 +16,7 @@ belief-aware ones read the env's exact posterior (``env.unwrapped.posterior``) a
   ``interferometer_gym.qinfer_adapter.ResourceUpdater`` (the exact posterior as a QInfer updater).
 - ``bayes_risk``: the greedy Bayes-risk rule: the ``(r, c)`` of a grid of multipliers and phases that most
   lowers the expected posterior spread per unit resource (circular variance ``1 - |E e^{i phi}|`` on a circle,
-  variance on a box).
+  variance on a box); on a circle only ``k <= 1 / sigma_H`` (:data:`REACH`).
 """
 
 from __future__ import annotations
@@ -26,15 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from interferometer_gym.validation import check_seed
+from interferometer_gym.validation import check_float, check_seed
 
-__all__ = ["RESOURCE_AGENTS", "BayesRiskAgent", "ExpSparseAgent", "HigginsBerryAgent", "PGHAgent", "RandomAgent",
+__all__ = ["REACH", "RESOURCE_AGENTS", "BayesRiskAgent", "ExpSparseAgent", "HigginsBerryAgent", "PGHAgent",
+           "RandomAgent",
            "ResourceAgent", "SigmaInverseAgent", "make_resource_agent", "schedule_of"]
 
 #: Phases per half turn the Bayes-risk rule tries (``c`` and ``c + pi`` swap the outcomes, so ``[0, pi)``).
 N_PHASES = 24
 #: Multipliers the Bayes-risk rule tries on Ramsey (log-spaced from ``t_min`` to ``t_max``).
 N_TIMES = 48
+#: On a circle the Bayes-risk rule tries only ``k <= REACH / sigma_H`` (the fringes its posterior spans): uncapped, the
+#: greedy rule's rare aliasing failures (about 1 episode in 300) dominate its RMSE on MultiPassMZ-v0 (1.88 +- 0.62 x
+#: pi/N against 1.18 +- 0.05 capped, 300 episodes at the protocol's seed).
+REACH = 1.0
 
 
 def _engine(env: Any) -> Any:
@@ -185,9 +190,10 @@ class BayesRiskAgent(ResourceAgent):
 
     name = "bayes_risk"
 
-    def __init__(self, env: Any, seed: int = 0):
+    def __init__(self, env: Any, seed: int = 0, reach: float | None = REACH):
         super().__init__(env, seed)
         e = self.engine
+        self.reach = None if reach is None else check_float("reach", reach, low=0.0, low_open=True)
         self.phases = np.pi * np.arange(N_PHASES) / N_PHASES
         if e.integer:
             self.multipliers = np.arange(1, int(e.r_max) + 1, dtype=np.float64)
@@ -203,6 +209,9 @@ class BayesRiskAgent(ResourceAgent):
         for row in range(e.n_envs):
             # the candidates that fit what is left (the multipliers ascend; at least the smallest)
             n = max(1, int(np.searchsorted(self._cost, e.resource_left[row], side="right")))
+            if self.reach is not None and e.circular:  # only multipliers whose fringe the posterior spans
+                sigma = math.sqrt(max(float(e.holevo_variance()[row]), 1e-300))
+                n = max(1, min(n, int(np.searchsorted(self.multipliers, self.reach / sigma, side="right"))))
             gain = self._expected_gain(row, n) / self._cost[:n, None]
             i, j = np.unravel_index(int(np.argmax(gain)), gain.shape)
             r[row], c[row] = self.multipliers[i], self.phases[j]

@@ -70,9 +70,11 @@ def load_resource_policy(path: str | Path) -> ResourcePolicyAgent:
     if not path.suffix and not path.exists():
         path = RESOURCE_PRETRAINED_DIR / f"{path.name}.npz"
     path = path.with_suffix(".npz")
-    metadata = read_json(path.with_suffix(".json"))
-    with open_npz(path) as arrays:
-        params = np.array(arrays["params"])
+    metadata = read_json(path.with_suffix(".json"), "resource policy metadata")
+    if not isinstance(metadata, dict) or not {"obs_dim", "hidden"} <= set(metadata):
+        raise ValueError(f"{path.with_suffix('.json')}: not a resource policy's metadata (needs obs_dim and hidden)")
+    with open_npz(path, "resource policy") as arrays:
+        params = arrays.read("params", shape=(None,))
     return ResourcePolicyAgent(params, metadata)
 
 

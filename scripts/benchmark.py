@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from baselines.registry import resolve_agent
+from baselines.resource_agents import make_resource_agent
 from interferometer_gym.analysis.benchmark import (
     agents_table,
     benchmark_record,
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         check_performance_outputs(out, args.overwrite)
 
     start = time.perf_counter()
-    derived, loads, max_diff, profile = run(args.quick, n_runs, args.seed, resolve_agent)
+    derived, loads, max_diff, profile = run(args.quick, n_runs, args.seed, resolve_agent, make_resource_agent)
     s = summarise(derived)
     print()
     print(targets_table(s))

@@ -36,10 +36,15 @@ COMMAND = "scripts/resource_tasks.py"
 LEARNED = ("cem",)
 
 
+def policy_path(name: str, task: str) -> Path:
+    """The shipped learned policy ``name`` of ``task``."""
+    return RESOURCE_PRETRAINED_DIR / f"{name}-{task}.npz"
+
+
 def factory(name: str, env, seed: int, task: str):
     """An agent for ``env``: a field's agent by name, or the shipped learned policy of ``task``."""
-    if name == "cem":
-        return load_resource_policy(RESOURCE_PRETRAINED_DIR / f"cem-{task}.npz")
+    if name in LEARNED:
+        return load_resource_policy(policy_path(name, task))
     return make_resource_agent(name, env, seed)
 
 
@@ -60,16 +65,17 @@ def main() -> None:
     for path in paths:
         check_output(path, args.overwrite, create_parent=True)
     if args.results:
-        saved = read_json(args.results)
+        saved = read_json(args.results, "resource tasks results")
     else:
-        agents = [*RESOURCE_AGENTS, *LEARNED]
+        # the field's agents on every task, a learned policy where one is shipped
+        agents = {task: [*RESOURCE_AGENTS, *(name for name in LEARNED if policy_path(name, task).exists())]
+                  for task in sorted(TASKS)}
         episodes, figure_episodes = (20, 10) if args.quick else (args.episodes, args.figure_episodes)
         budgets = FIGURE_BUDGETS[:3] if args.quick else FIGURE_BUDGETS
-        tasks = sorted(TASKS)
         saved = {"learned": list(LEARNED),
-                 "results": evaluate_tasks(factory, agents, LEARNED, tasks, episodes, args.seed),
-                 "check": evaluate_tasks(factory, agents, LEARNED, tasks, episodes, args.check_seed),
-                 "curves": figure_curves(factory, agents, LEARNED, budgets, figure_episodes, args.seed)}
+                 "results": evaluate_tasks(factory, agents, LEARNED, episodes, args.seed),
+                 "check": evaluate_tasks(factory, agents, LEARNED, episodes, args.check_seed),
+                 "curves": figure_curves(factory, agents["multipass"], LEARNED, budgets, figure_episodes, args.seed)}
     text = page_text("Resource tasks: multi-pass and Ramsey against the Heisenberg limit", page_body(saved), COMMAND,
                      "Results in `resource-tasks.json` (`--results` rewrites the page from them).")
     fig = figure(saved["curves"])

@@ -60,6 +60,7 @@ from .benchmark_workloads import (
     summarise,
     variant_rates,
 )
+from .resource_benchmark import RESOURCE_TARGETS, derive_resource, resource_rates
 
 __all__ = [
     "AGENT_PROTOCOL",
@@ -294,6 +295,14 @@ Per run:
 
 {runs_table(derived, VARIANT_TARGETS)}
 
+## Targets: resource tasks
+
+{targets_table(s, RESOURCE_TARGETS) if "vs_resource/MultiPassMZ-v0" in s else "Not measured in this run."}
+
+The vector env step of each resource task against ``MZ-v1``'s, 64 envs each, the same seeded random actions, passes
+interleaved (`interferometer_gym.analysis.resource_benchmark`); the decision of the greedy Bayes-risk agent on a
+single env over whole episodes.
+
 ## Results
 
 {results_table(s)}
@@ -389,11 +398,13 @@ share; checks run once at the env's boundary (docs/design.md §6.1).
     return body
 
 
-def run(quick: bool, n_runs: int, seed: int,
-        agent_factory: Callable[..., object]) -> tuple[list[dict[str, float]], list[str], float, str]:
+def run(quick: bool, n_runs: int, seed: int, agent_factory: Callable[..., object],
+        resource_factory: Callable[..., object] | None = None) -> tuple[list[dict[str, float]], list[str], float, str]:
     """Check the kernel against the NumPy reference, measure ``n_runs`` times, then profile the step once.
 
-    Returns (derived runs, loads, max diff, profile table); ``agent_factory`` as for :func:`agent_rates`.
+    Returns (derived runs, loads, max diff, profile table); ``agent_factory`` as for :func:`agent_rates`;
+    ``resource_factory`` (``factory(name, env, seed)``), when given, adds the resource tasks' rates
+    (:func:`~.resource_benchmark.resource_rates`) to every run.
     """
     max_diff = check_same_posterior(UpdateWorkload(8, 1000, seed))
     if max_diff > 1e-9:
@@ -402,7 +413,10 @@ def run(quick: bool, n_runs: int, seed: int,
     for i in range(n_runs):
         loads.append(f"{os.getloadavg()[0]:.2f}")
         print(f"run {i + 1}/{n_runs} ...", flush=True)
-        derived.append(derive(measure(quick, seed, agent_factory)))
+        measured = measure(quick, seed, agent_factory)
+        if resource_factory is not None:
+            measured.update(resource_rates(resource_factory, quick, seed))
+        derived.append({**derive(measured), **derive_resource(measured)})
     print("profile ...", flush=True)
     profile = step_profile(quick)
     return derived, loads, max_diff, profile

@@ -42,14 +42,14 @@ def task_kwargs(task: str, learned: bool = False) -> tuple[str, dict[str, Any]]:
     return env_id, {**kwargs, **(LEARNING_KWARGS if learned else {})}
 
 
-def evaluate_tasks(factory: Factory, agents: Sequence[str], learned: Sequence[str], tasks: Sequence[str],
-                   n_episodes: int, seed: int, batch: int = 50) -> dict[str, dict[str, Any]]:
-    """``{task: {agent: result}}`` of :func:`~interferometer_gym.evaluation.evaluate_resource` for every agent on
-    every task (the ``learned`` ones in their action mode), the same truths and seeds for all."""
+def evaluate_tasks(factory: Factory, agents: dict[str, Sequence[str]], learned: Sequence[str], n_episodes: int,
+                   seed: int, batch: int = 50) -> dict[str, dict[str, Any]]:
+    """``{task: {agent: result}}`` of :func:`~interferometer_gym.evaluation.evaluate_resource` for the agents of each
+    task (``agents``: task -> names; the ``learned`` ones in their action mode), the same truths and seeds for all."""
     out: dict[str, dict[str, Any]] = {}
-    for task in tasks:
+    for task, names in agents.items():
         out[task] = {}
-        for name in agents:
+        for name in names:
             env_id, kwargs = task_kwargs(task, learned=name in learned)
             result = evaluate_resource(lambda env, s, name=name, task=task: factory(name, env, s, task), env_id,
                                        kwargs, n_episodes=n_episodes, seed=seed, batch=batch)

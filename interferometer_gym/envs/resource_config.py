@@ -96,8 +96,8 @@ class ResourceConfig:
                          only=RAMSEY, shown="``math.inf``")
     decay: str = _setting("exponential", "the dephasing law ``exp(-(t / T2)^beta)``: ``\"exponential\"`` (beta = 1) "
                           "or ``\"gaussian\"`` (beta = 2).", partial(check_choice, valid=DECAYS), only=RAMSEY)
-    t_min: float = _setting(0.01, "the shortest evolution time the action maps to, > 0.", _positive, only=RAMSEY)
-    t_max: float = _setting(1024.0, "the longest evolution time of one shot, > ``t_min``.", _positive, only=RAMSEY)
+    t_min: float = _setting(1.0, "the shortest evolution time the action maps to, > 0.", _positive, only=RAMSEY)
+    t_max: float = _setting(100.0, "the longest evolution time of one shot, > ``t_min``.", _positive, only=RAMSEY)
     overhead: float = _setting(0.0, "time each shot costs besides its evolution (state preparation, read-out), "
                                ">= 0; with ``resource=\"time\"`` only.", partial(check_float, low=0.0), only=RAMSEY)
     n_grid: int | None = _setting(None, "points of the exact grid posterior; None: the smallest power of two with "
