@@ -81,7 +81,7 @@ def main() -> None:
     fig = figure(saved["curves"])
     with atomic_files(paths, args.overwrite, ["w", "w", "wb"], create_parent=True) as (page, results, png):
         page.write(text)
-        results.write(json.dumps(jsonable(saved), indent=1, sort_keys=True) + "\n")
+        results.write(json.dumps(jsonable(saved), indent=1) + "\n")  # in run order: the page's order
         fig.savefig(png, format="png", dpi=120)
     print(f"wrote {', '.join(map(str, paths))}")
 
