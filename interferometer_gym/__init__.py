@@ -2,13 +2,13 @@
 
 Importing the package registers ``Interferometer-v0`` (any :class:`~interferometer_gym.physics.InterferometerModel`)
 and the presets of the family table, ``MZ-v0`` and ``FourArm-v0`` (``gymnasium.make("interferometer_gym:FourArm-v0")``
-imports it for you), each also at the later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
-filter, is the id to benchmark on; v0 is the paper's).
+imports it for you), each also at its later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
+filter, is the id to benchmark on; v0 is the paper's; ``MZ-v2`` adds circular statistics on MZ's full range).
 """
 
 from gymnasium.envs.registration import register, registry
 
-from .families import ENV_VERSIONS, FAMILY_SPECS, env_class_name, versioned_id
+from .families import ENV_VERSIONS, FAMILY_SPECS, GENERAL_VERSIONS, env_class_name, versioned_id, versions_of
 
 __version__ = "0.1.0"
 
@@ -19,11 +19,13 @@ GENERAL_ENV_ID = "Interferometer-v0"
 #: The preset ids at every version (v0's first), e.g. for command-line choices.
 VERSIONED_ENV_IDS = tuple(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)
 #: The general env's id at every version.
-GENERAL_ENV_IDS = tuple(versioned_id("Interferometer", version) for version in ENV_VERSIONS)
-#: The single-env class of every env id the package registers: the general env and the presets, at every version.
+GENERAL_ENV_IDS = tuple(versioned_id("Interferometer", version) for version in GENERAL_VERSIONS)
+#: The single-env class of every env id the package registers: the general env and the presets, each at its
+#: versions (``families.versions_of``; ``MZ-v2`` alone at v2).
 _ENV_CLASSES = {versioned_id(name, version): env_class_name(name, version) for version in ENV_VERSIONS
-                for name in ("Interferometer", *FAMILY_SPECS)}
-#: Every env id the package registers with Gymnasium (``Interferometer-v0``, ``MZ-v0``, ..., ``FourArm-v1``).
+                for name in ("Interferometer", *FAMILY_SPECS) if version in versions_of(name)}
+#: Every env id the package registers with Gymnasium (``Interferometer-v0``, ``MZ-v0``, ..., ``FourArm-v1``,
+#: ``MZ-v2``).
 REGISTERED_ENV_IDS = tuple(_ENV_CLASSES)
 
 for _id, _cls in _ENV_CLASSES.items():

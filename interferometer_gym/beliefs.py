@@ -33,6 +33,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from .circular import period_point, row_circular_moments, wrapped
 from .likelihoods import LikelihoodProxy, checked_probe, use_parallel
 
 __all__ = ["RESAMPLERS", "SOFT_MIX", "BeliefView", "ParticleFilter", "check_resample", "grid_particles", "read_only",
@@ -123,11 +124,22 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
             cov[i, j] = cov[j, i]
 
 
+@numba.njit(cache=True, inline="always")
+def _row_moments_of(w, x, circle_low, mean, cov):  # pragma: no cover
+    """The moments of one cloud: Euclidean (:func:`_row_moments`), or circular on a box that is one period
+    starting at ``circle_low`` (``circle_low`` empty: not a circle; ``circular.row_circular_moments``)."""
+    if circle_low.size:
+        row_circular_moments(w, x, circle_low, mean, cov)
+    else:
+        _row_moments(w, x, mean, cov)
+
+
 @numba.njit(cache=True)
-def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
+def _row_bayes_update(w, likelihood, x, mean, cov, circle_low):  # pragma: no cover
     """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS, log evidence).
 
     The log evidence is ``log sum_m w_m likelihood_m`` (the normaliser), ``-inf`` for a fallback row.
+    The moments are circular when ``circle_low`` (the box's lower end) is given, Euclidean when it is empty.
 
     For three phases the new weights, their squares and the mean accumulate in one loop (independent
     sums, each in particle order as in :func:`_row_moments`: the same numbers, fewer passes).
@@ -139,7 +151,7 @@ def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
     fallback = not (total > 0.0 and np.isfinite(total))
     inv = 1.0 if fallback else 1.0 / total
     sq = 0.0
-    if x.shape[1] == 3:
+    if x.shape[1] == 3 and not circle_low.size:
         m0 = m1 = m2 = 0.0
         for m in range(n_particles):
             if not fallback:
@@ -155,7 +167,7 @@ def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
         if not fallback:
             w[m] = w[m] * likelihood[m] * inv
         sq += w[m] * w[m]
-    _row_moments(w, x, mean, cov)
+    _row_moments_of(w, x, circle_low, mean, cov)
     return fallback, 1.0 / sq, -np.inf if fallback else np.log(total)
 
 
@@ -163,36 +175,36 @@ def _row_bayes_update(w, likelihood, x, mean, cov):  # pragma: no cover
 # return how many active rows end with an ESS under ``min_ess`` (the rows to resample, if any).
 @numba.njit(cache=True)
 def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
-                         min_ess):  # pragma: no cover
+                         min_ess, circle_low):  # pragma: no cover
     degenerate = 0
     for b in range(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
-                                                                     mean[b], cov[b])
+                                                                     mean[b], cov[b], circle_low)
             degenerate += ess[b] < min_ess
     return degenerate
 
 
 @numba.njit(parallel=True, cache=True)
 def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
-                           min_ess):  # pragma: no cover
+                           min_ess, circle_low):  # pragma: no cover
     degenerate = 0
     for b in numba.prange(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
-                                                                     mean[b], cov[b])
+                                                                     mean[b], cov[b], circle_low)
             degenerate += ess[b] < min_ess
     return degenerate
 
 
 @numba.njit(cache=True)
-def _moments(weights, particles, rows, mean, cov, ess):  # pragma: no cover
+def _moments(weights, particles, rows, mean, cov, ess, circle_low):  # pragma: no cover
     for b in rows:
         sq = 0.0
         for m in range(weights.shape[1]):
             sq += weights[b, m] * weights[b, m]
         ess[b] = 1.0 / sq
-        _row_moments(weights[b], particles[b], mean[b], cov[b])
+        _row_moments_of(weights[b], particles[b], circle_low, mean[b], cov[b])
 
 
 @numba.njit(cache=True)
@@ -293,7 +305,7 @@ def _liu_west_end(w, x, kept, centre, todo, n_todo):  # pragma: no cover
 
 def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: np.ndarray, cov: np.ndarray,
                   a: float, low: np.ndarray, high: np.ndarray, max_redraws: int, soft_mix: float,
-                  work: tuple[np.ndarray, ...]) -> None:
+                  work: tuple[np.ndarray, ...], circular: bool = False) -> None:
     """Liu-West resample-and-move of one cloud (weights ``w``, particles ``x``, updated in place), drawing
     from the row's own generator ``rng`` in a fixed order: the resampler's draws (``soft_mix < 0``:
     multinomial, ``M + 1`` exponentials; else soft systematic with that mix, one uniform), ``M x k`` normals
@@ -305,7 +317,9 @@ def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: 
     Each particle moves to ``centre + sqrt(1 - a^2) L z`` with ``centre = a x + (1 - a) mean`` and ``L`` the
     root of the weighted covariance (:func:`_covariance_root`); a move that left the box is redrawn up to
     ``max_redraws`` times, then takes ``centre``. The weights end uniform (multinomial) or the kept importance
-    weights (soft) (docs/design.md §5.2).
+    weights (soft) (docs/design.md §5.2). On a ``circular`` box (one period, docs/design.md §16) the shrunk point is
+    ``mean + a wrap(x - mean)``, along the shorter arc, and a moved particle is taken modulo ``2 pi`` into the box
+    (:func:`_circular_round`): nothing leaves it, so there are no redraws.
     """
     ancestor, kept, centre, todo, normals, spacings = work
     n_particles = x.shape[0]
@@ -317,6 +331,10 @@ def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: 
     rng.standard_normal(out=normals)
     _liu_west_start(w, x, mean, a, soft_mix, u, spacings, ancestor, kept, centre, todo)
     root, h = _covariance_root(cov), math.sqrt(1.0 - a * a)  # IEEE's sqrt: numba's, NumPy's, bit for bit
+    if circular:
+        _circular_round(x, ancestor, mean, a, root, normals, h, low)
+        _liu_west_end(w, x, kept, centre, todo, 0)
+        return
     n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_particles)
     for _ in range(max_redraws):
         if not n_todo:
@@ -366,6 +384,24 @@ def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo):  # pragma: 
             todo[still] = m
             still += 1
     return still
+
+
+@numba.njit(cache=True)
+def _circular_round(x, ancestor, mean, a, root, z, h, low):  # pragma: no cover
+    """The Liu-West move on a box that is one period of every phase: particle ``m`` moves to
+    ``mean + a wrap(x[ancestor[m]] - mean) + h root z[m]`` (every ancestor read before a particle moves), taken
+    modulo ``2 pi`` into ``[low, low + 2 pi)``."""
+    n_particles, k = x.shape
+    start = np.empty((n_particles, k))
+    for m in range(n_particles):
+        for j in range(k):
+            start[m, j] = mean[j] + a * wrapped(x[ancestor[m], j] - mean[j])
+    for m in range(n_particles):
+        for r in range(k):
+            v = start[m, r]
+            for j in range(k):
+                v += h * root[r, j] * z[m, j]
+            x[m, r] = period_point(v, low[r])
 
 
 def uniform_particles(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
@@ -423,6 +459,9 @@ class ParticleFilter:
         liu_west_a: Liu-West shrinkage ``a``.
         resample_threshold: resample when ``ESS < resample_threshold * M``.
         max_redraws: redraws of a move that left the box (see the module docstring).
+        circular: the box is one period of every phase and its statistics are circular (docs/design.md §16): the
+            mean is the circular mean, the covariance that of the wrapped deviations from it, and the Liu-West move
+            wraps into the box.
     """
 
     def __init__(
@@ -436,6 +475,7 @@ class ParticleFilter:
         liu_west_a: float = 0.98,
         resample_threshold: float = 0.5,
         max_redraws: int = 10,
+        circular: bool = False,
     ):
         self.proxy = proxy
         self.low = np.asarray(low, dtype=float)
@@ -449,6 +489,12 @@ class ParticleFilter:
         #: The resampler's name (:data:`RESAMPLERS`), or None: no resampling.
         self.resample = None if resample is None else check_resample(resample)
         self.liu_west_a = float(liu_west_a)
+        self.circular = bool(circular)
+        if self.circular and not np.allclose(self.high - self.low, 2 * np.pi, rtol=0.0, atol=1e-12):
+            raise ValueError(f"circular statistics need a box of one period, high - low = 2 pi; got [{self.low}, "
+                             f"{self.high})")
+        # the moments' circle: the box's lower end, or empty (Euclidean moments)
+        self._circle_low = self.low.copy() if self.circular else np.zeros(0)
         self.resample_threshold, self.max_redraws = float(resample_threshold), int(max_redraws)
         k = self.n_phases
         self.particles = np.zeros((self.n_envs, self.n_particles, k))
@@ -537,7 +583,7 @@ class ParticleFilter:
         else:
             self._stale[idx] = True
             self._any_stale = True
-        _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess)
+        _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess, self._circle_low)
 
     @property
     def prepared(self) -> Any:
@@ -575,7 +621,7 @@ class ParticleFilter:
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
         min_ess = self.resample_threshold * self.n_particles
         degenerate = kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback,
-                            self.log_evidence, active, min_ess)
+                            self.log_evidence, active, min_ess, self._circle_low)
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")
@@ -597,5 +643,5 @@ class ParticleFilter:
                           np.empty((m, k)), np.empty(m + 1))
         for b in rows:
             _liu_west_row(rngs[b], self.weights[b], self.particles[b], self.mean[b], self.covariance[b],
-                          self.liu_west_a, self.low, self.high, self.max_redraws, soft_mix, self._work)
+                          self.liu_west_a, self.low, self.high, self.max_redraws, soft_mix, self._work, self.circular)
         self._refresh(rows, prepare=False)

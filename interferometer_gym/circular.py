@@ -6,17 +6,22 @@ A phase known on ``[low, low + 2 pi)`` is a point on the circle: its posterior's
 error are wrong: a posterior split between ``0.01`` and ``2 pi - 0.01`` is one narrow peak, whose Euclidean mean
 ``pi`` is as far from the truth as a point can be.
 
-Pure functions of arrays, vectorised over leading axes. This module is a leaf: it imports nothing from the package.
+Pure functions of arrays, vectorised over leading axes, and their compiled twins for the filter's and the engine's hot
+paths (``wrapped``, ``period_point``, ``row_circular_moments``, ``wrapped_squared_errors``: the same formulas, element by
+element; ``tests/test_circular.py`` compares them with the NumPy functions, which are the reference). This module is a
+leaf: it imports nothing from the package.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 
 __all__ = ["TWO_PI", "circular_mean", "circular_moment", "holevo_variance", "holevo_variance_of_errors",
-           "into_period", "wrap", "wrapped_squared_error"]
+           "into_period", "period_point", "row_circular_moments", "wrap", "wrapped", "wrapped_squared_error",
+           "wrapped_squared_errors", "wrapped_variance"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -57,6 +62,15 @@ def wrapped_squared_error(estimate: Any, truth: Any) -> np.ndarray:
     return wrap(np.asarray(estimate, dtype=np.float64) - np.asarray(truth, dtype=np.float64)) ** 2
 
 
+def wrapped_variance(weights: Any, phases: Any, centre: Any) -> np.ndarray:
+    """``E wrap(phi - centre)^2``, the mean squared wrapped distance of the phases to ``centre`` over the last axis
+    (at most ``pi^2``): about the circular mean, the posterior's expected wrapped squared error of its estimate, the
+    circular spread the envs observe (docs/design.md §16)."""
+    w = np.asarray(weights, dtype=np.float64)
+    d = wrap(np.asarray(phases, dtype=np.float64) - np.asarray(centre, dtype=np.float64)[..., None])
+    return np.sum(w * d * d, axis=-1) / np.sum(w, axis=-1)
+
+
 def holevo_variance(moment: Any) -> np.ndarray:
     """The Holevo variance ``|m|^-2 - 1`` of a first circular moment ``m = E e^{i phi}`` (``inf`` when ``m = 0``).
 
@@ -72,3 +86,55 @@ def holevo_variance_of_errors(estimates: Any, truths: Any) -> float:
     figure of merit reported beside the wrapped mean squared error)."""
     errors = np.asarray(estimates, dtype=np.float64) - np.asarray(truths, dtype=np.float64)
     return float(holevo_variance(np.mean(np.exp(1j * errors))))
+
+
+# -- compiled twins, element by element (the hot paths of beliefs.py and envs/engine.py) -----------------------------
+@numba.njit(cache=True, inline="always")
+def wrapped(x):  # pragma: no cover
+    """:func:`wrap` of one number: ``x`` modulo ``2 pi`` into ``(-pi, pi]``."""
+    y = x - TWO_PI * np.rint(x / TWO_PI)
+    return y + TWO_PI if y <= -np.pi else y
+
+
+@numba.njit(cache=True, inline="always")
+def period_point(x, low):  # pragma: no cover
+    """:func:`into_period` of one number: ``x`` modulo ``2 pi`` into ``[low, low + 2 pi)``."""
+    y = low + (x - low) % TWO_PI
+    return low if y >= low + TWO_PI else y
+
+
+@numba.njit(cache=True)
+def row_circular_moments(w, x, low, mean, cov):  # pragma: no cover
+    """The circular moments of one cloud (normalised weights ``w``, particles ``x`` of shape ``(M, k)``, each phase a
+    circle starting at ``low[i]``): ``mean[i]`` the circular mean ``arg sum_m w_m e^{i x_mi}`` put into
+    ``[low_i, low_i + 2 pi)``, ``cov[i, j] = sum_m w_m d_mi d_mj`` with ``d_mi = wrap(x_mi - mean_i)``: the
+    covariance of the wrapped deviations from it (for one phase :func:`wrapped_variance`)."""
+    n_particles, k = x.shape
+    for i in range(k):
+        c = s = 0.0
+        for m in range(n_particles):
+            c += w[m] * np.cos(x[m, i])
+            s += w[m] * np.sin(x[m, i])
+        mean[i] = period_point(np.arctan2(s, c), low[i])
+        for j in range(k):
+            cov[i, j] = 0.0
+    for m in range(n_particles):
+        for i in range(k):
+            di = wrapped(x[m, i] - mean[i])
+            for j in range(i, k):
+                cov[i, j] += w[m] * di * wrapped(x[m, j] - mean[j])
+    for i in range(k):
+        for j in range(i):
+            cov[i, j] = cov[j, i]
+
+
+@numba.njit(cache=True)
+def wrapped_squared_errors(estimate, truth, out):  # pragma: no cover
+    """``out[b] = sum_i wrap(estimate[b, i] - truth[b, i])^2`` (:func:`wrapped_squared_error`), summed left to
+    right."""
+    for b in range(estimate.shape[0]):
+        total = 0.0
+        for i in range(estimate.shape[1]):
+            d = wrapped(estimate[b, i] - truth[b, i])
+            total += d * d
+        out[b] = total

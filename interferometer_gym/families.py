@@ -33,6 +33,7 @@ __all__ = [
     "EnvVersion",
     "Family",
     "FamilySpec",
+    "GENERAL_VERSIONS",
     "PhaseRange",
     "bare_env_id",
     "bound_of",
@@ -42,6 +43,8 @@ __all__ = [
     "env_version",
     "family_of_env",
     "family_spec",
+    "uses_circle",
+    "versions_of",
     "unversioned_id",
     "versioned_id",
 ]
@@ -86,29 +89,61 @@ def bound_of(model: InterferometerModel) -> float:
 
 @dataclass(frozen=True)
 class EnvVersion:
-    """What an env version changes (docs/design.md §6.2): every id exists at every version, with the same spaces,
-    physics and kwargs; a version differs only in these defaults (a change of behaviour is a new version)."""
+    """What an env version changes (docs/design.md §6.2): the ids of one family at its versions have the same
+    spaces, physics and kwargs; a version differs only in these defaults (a change of behaviour is a new version).
+    A family lists the versions it is offered at (``FamilySpec.versions``): a version that changes nothing for a
+    family (v2 for a family without a periodic box) is not registered for it."""
 
     #: The resampler ``resample=None`` picks for particles drawn from the prior (``interferometer_gym.beliefs``).
     resample: str
     #: The particles ``particles=None`` picks for the calibration-grid table updates (``update="learned"``,
     #: ``"frequency"``): ``"calibration"``, the grid's points (fixed), or ``"random"``, a cloud that moves.
     table_particles: str
+    #: Circular statistics on a box that is one period of the phase (``Family.high_excluded``, docs/design.md §16):
+    #: the estimate is the posterior's circular mean, the loss the wrapped squared error, the spread the mean
+    #: squared wrapped distance to that mean, and the Liu-West move wraps. A box that is no circle is unchanged.
+    circular: bool = False
+    #: What ``particles=None`` means for the updates that draw particles (``update="likelihood"``, ``"surrogate"``,
+    #: ``"device"``) on a box where :attr:`circular` statistics apply: ``"grid"``, the exact posterior of one phase
+    #: (an even grid of ``N`` points gives its circular moments exactly after up to ``N - 2`` probes of a Mach-Zehnder,
+    #: docs/design.md §16), or ``"random"``.
+    circle_particles: str = "random"
 
 
 #: The env versions by number. v0: the paper's reproduction, frozen bit for bit (multinomial Liu-West; the table
 #: updates on the calibration grid's points); v1: the robust filter (soft systematic Liu-West, docs/design.md
-#: §5.2), which the table updates' cloud uses too: it moves, reading the table between grid points.
+#: §5.2), which the table updates' cloud uses too: it moves, reading the table between grid points; v2: circular
+#: statistics on a periodic box, where the filter is the exact grid posterior by default (docs/design.md §16).
 ENV_VERSIONS: dict[int, EnvVersion] = {
     0: EnvVersion(resample="liu_west", table_particles="calibration"),
     1: EnvVersion(resample="soft_liu_west", table_particles="random"),
+    2: EnvVersion(resample="soft_liu_west", table_particles="random", circular=True, circle_particles="grid"),
 }
+#: The versions of the general env (``Interferometer-v*``, a user model, whose box is never a circle: no v2).
+GENERAL_VERSIONS = (0, 1)
+
+
+def uses_circle(high_excluded: bool, version: int) -> bool:
+    """Whether circular statistics apply on a box that is (``high_excluded``) or is not one period of the phase, at
+    env ``version``: the one rule that the engine, the filter and the evaluator read (docs/design.md §16)."""
+    return bool(high_excluded) and ENV_VERSIONS[version].circular
+
+
+def versions_of(name: str) -> tuple[int, ...]:
+    """The env versions of ``name``: a shipped family's (``FamilySpec.versions``), else the general env's
+    (:data:`GENERAL_VERSIONS`)."""
+    spec = FAMILY_SPECS.get(name)
+    return GENERAL_VERSIONS if spec is None else spec.versions
 
 
 def versioned_id(name: str, version: int) -> str:
-    """The env id of ``name`` (``"FourArm"``, ``"Interferometer"``) at ``version``: ``"FourArm-v1"``."""
-    if version not in ENV_VERSIONS:
+    """The env id of ``name`` (``"FourArm"``, ``"Interferometer"``) at ``version``: ``"FourArm-v1"``; ``ValueError``
+    for a version that does not exist, or that ``name`` is not offered at (:func:`versions_of`)."""
+    if isinstance(version, bool) or version not in ENV_VERSIONS:
         raise ValueError(f"unknown env version {version!r}; valid: {sorted(ENV_VERSIONS)}")
+    if version not in versions_of(name):
+        raise ValueError(f"{name} has no env version {version} (its versions: {list(versions_of(name))}; v2 changes "
+                         f"only a box that is one period of the phase, MZ's full range)")
     return f"{name}-v{version}"
 
 
@@ -203,6 +238,12 @@ class Family:
             raise ValueError(f"{name} {margin} leaves no room in the box [{self.low}, {self.high}]")
         return low, high
 
+    def circular(self, version: int) -> bool:
+        """Whether circular statistics apply to this family at env ``version``: its box is one period of the phase
+        (:attr:`high_excluded`, a property of the family) and the version turns them on
+        (:attr:`EnvVersion.circular`; docs/design.md §16)."""
+        return uses_circle(self.high_excluded, version)
+
     @cached_property
     def bound(self) -> float:
         """``Tr F_Q^-1`` of the ideal model: the bound on the summed variances after N probes is ``bound / N``."""
@@ -220,11 +261,14 @@ class FamilySpec:
     default_range: str
     control_low: float
     control_high: float
+    #: The env versions the family is offered at (:data:`ENV_VERSIONS`), oldest first: a version that changes
+    #: nothing for the family is left out (v2, circular statistics, only for a family with a periodic box).
+    versions: tuple[int, ...] = (0, 1)
 
     @property
     def env_ids(self) -> tuple[str, ...]:
-        """The family's env id at every version (:data:`ENV_VERSIONS`): ``("FourArm-v0", "FourArm-v1")``."""
-        return tuple(versioned_id(self.name, version) for version in ENV_VERSIONS)
+        """The family's env id at each of its versions: ``("FourArm-v0", "FourArm-v1")``."""
+        return tuple(versioned_id(self.name, version) for version in self.versions)
 
     def at(self, phase_range: str | None = None) -> Family:
         """The family at ``phase_range`` (``None``: the default range)."""
@@ -248,7 +292,7 @@ FAMILY_SPECS: dict[str, FamilySpec] = {
                     # the paper's Fig. 2c range: the core margin
                     "full": PhaseRange(0.0, 2 * _PI, (CORE_MARGIN, 2 * _PI - CORE_MARGIN, "[)"), (4, 5),
                                        high_excluded=True)},
-                   "full", -_PI, _PI),
+                   "full", -_PI, _PI, versions=(0, 1, 2)),
         FamilySpec("FourArm", "FourArm-v0", FourArmInterferometer,
                    {"half": PhaseRange(0.0, _PI, (0.0, _PI, "(]"), (0, 1))}, "half", -_PI, 0.0),
     )

@@ -42,6 +42,9 @@ class Variant:
     #: For updates whose proxy has no Fisher information (the grid tables): builds the smooth model
     #: agents should use instead, on first use (e.g. the surrogate trained on the same calibration data).
     fisher_source: Callable[[], Any] | None = None
+    #: Circular statistics (docs/design.md §16): the family's box is one period of the phase and the env version
+    #: turns them on (``Family.circular(version)``, set by ``make_variant``); read by the filter and the engine.
+    circular: bool = False
 
     def fisher_information(self, theta: np.ndarray) -> np.ndarray:
         """Classical Fisher information ``(..., k, k)`` at ``theta`` for agents (e.g. Fisher-greedy).

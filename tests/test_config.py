@@ -22,7 +22,7 @@ from interferometer_gym.envs.config import (
     env_config_of_id,
 )
 from interferometer_gym.envs.engine import REWARDS, Reward, rewards_card
-from interferometer_gym.families import ENV_VERSIONS, env_class_name
+from interferometer_gym.families import env_class_name, versions_of
 
 #: One value per field that its check refuses, and the error type.
 BAD_VALUES = {
@@ -38,7 +38,7 @@ ENV_FIELDS = [f for f in fields(EnvConfig) if f.name not in EnvConfig.IDENTITY]
 
 
 def env_classes(kind):
-    for version in ENV_VERSIONS:
+    for version in versions_of(kind):
         for suffix in ("Env", "VectorEnv"):
             yield getattr(interferometer_gym.envs, env_class_name(kind, version).removesuffix("Env") + suffix)
 

@@ -1,4 +1,4 @@
-"""The env contract of MZ, FourArm and Interferometer at v0 and v1 (docs/design.md §6, issue 2): checkers,
+"""The env contract of MZ, FourArm and Interferometer at their versions (docs/design.md §6, issue 2): checkers,
 seeding, pickling, vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
 and a short estimation run against the bound.
 
@@ -48,6 +48,11 @@ ENV_CASES: list[tuple[str, dict]] = [
     ("MZ-v1", {}),
     ("FourArm-v1", {}),
     ("Interferometer-v1", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0]}),
+    # v2: circular statistics on MZ's full range, the exact grid posterior by default (docs/design.md §16); a
+    # cloud whose Liu-West move wraps; the half range, no circle, as on v1
+    ("MZ-v2", {}),
+    ("MZ-v2", {"particles": "random"}),
+    ("MZ-v2", {"phase_range": "half"}),
 ]
 
 CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]

@@ -194,8 +194,9 @@ def test_every_version_of_an_id_names_the_same_family_and_the_same_truths():
     from interferometer_gym.families import ENV_VERSIONS, env_class_name, env_version, unversioned_id, versioned_id
 
     for spec in FAMILY_SPECS.values():
-        assert spec.env_ids == tuple(f"{spec.name}-v{v}" for v in ENV_VERSIONS) and spec.env_ids[0] == spec.env_id
-        for version, env_id in enumerate(spec.env_ids):
+        assert spec.env_ids == tuple(f"{spec.name}-v{v}" for v in spec.versions) and spec.env_ids[0] == spec.env_id
+        assert set(spec.versions) <= set(ENV_VERSIONS) and spec.versions[:2] == (0, 1)
+        for version, env_id in zip(spec.versions, spec.env_ids, strict=True):
             assert family_of_env(env_id) is spec and env_version(f"interferometer_gym:{env_id}") == version
             assert unversioned_id(f"interferometer_gym:{env_id}") == spec.name == unversioned_id(env_id)
             assert type(gym.make(env_id).unwrapped).__name__ == env_class_name(spec.name, version)
@@ -206,6 +207,11 @@ def test_every_version_of_an_id_names_the_same_family_and_the_same_truths():
             env_version(bad)
     with pytest.raises(ValueError, match="unknown env version 7"):
         versioned_id("FourArm", 7)
+    # v2 changes only a box that is one period of the phase: MZ has it, FourArm and a user model do not
+    assert FAMILY_SPECS["MZ"].env_ids[-1] == "MZ-v2" and "FourArm-v2" not in gym.registry
+    for name in ("FourArm", "Interferometer"):
+        with pytest.raises(ValueError, match=f"{name} has no env version 2"):
+            versioned_id(name, 2)
     with pytest.raises(ValueError, match="unknown env version True"):
         make_variant("FourArm", version=True)
 

@@ -34,6 +34,9 @@ CASES = [
     ("FourArm-v0", {"n_particles": 300, "truth_margin": 0.3}),  # truths drawn inside the box
     ("MZ-v1", {}),  # the robust filter (soft systematic Liu-West)
     ("FourArm-v1", {"n_particles": 300}),
+    ("MZ-v2", {}),  # circular statistics, the exact grid posterior
+    ("MZ-v2", {"particles": "random", "n_particles": 100, "reward": "log_posterior_mse", "observation": "log"}),
+    ("MZ-v2", {"action": "relative", "reward": "log_qloss"}),
 ]
 CASE_IDS = [f"{env_id}-{kw.get('reward', 'trace')}-{kw.get('observation', 'raw')}-{kw.get('action', 'absolute')}"
             f"-{kw.get('truth_margin', 0)}" for env_id, kw in CASES]

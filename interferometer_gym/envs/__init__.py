@@ -1,13 +1,14 @@
 """Gymnasium environments of interferometer_gym, registered on ``import interferometer_gym``.
 
-Each id exists at every env version (``families.ENV_VERSIONS``): ``FourArmEnv`` is ``FourArm-v0``, its subclass
-``FourArmV1Env`` (which changes only the class attribute ``version``) ``FourArm-v1``; likewise the vector classes.
+Each id exists at each of its family's env versions (``families.ENV_VERSIONS``, ``FamilySpec.versions``):
+``FourArmEnv`` is ``FourArm-v0``, its subclass ``FourArmV1Env`` (which changes only the class attribute ``version``)
+``FourArm-v1``, ``MZV2Env`` ``MZ-v2``; likewise the vector classes.
 """
 
 from .base import InterferometerEnv, InterferometerV1Env, InterferometerV1VectorEnv, InterferometerVectorEnv
 from .fourarm import FourArmEnv, FourArmV1Env, FourArmV1VectorEnv, FourArmVectorEnv
-from .mz import MZEnv, MZV1Env, MZV1VectorEnv, MZVectorEnv
+from .mz import MZEnv, MZV1Env, MZV1VectorEnv, MZV2Env, MZV2VectorEnv, MZVectorEnv
 
 __all__ = ["FourArmEnv", "FourArmV1Env", "FourArmV1VectorEnv", "FourArmVectorEnv", "InterferometerEnv",
            "InterferometerV1Env", "InterferometerV1VectorEnv", "InterferometerVectorEnv", "MZEnv", "MZV1Env",
-           "MZV1VectorEnv", "MZVectorEnv"]
+           "MZV1VectorEnv", "MZV2Env", "MZV2VectorEnv", "MZVectorEnv"]

@@ -19,7 +19,7 @@ from ..validation import check_array, check_choice, check_mapping, check_positiv
 from .actions import ACTIONS_CARD
 from .config import USER_MODEL, EnvConfig, arguments_card, signature
 from .engine import CLOCK_CARD, INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
-from .variants import VERSIONS_CARD, make_variant
+from .variants import VERSIONS_CARD, make_variant, particles_default
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
            "InterferometerVectorEnv", "masked_info", "vector_card", "vector_class", "vector_section", "versioned_class"]
@@ -135,7 +135,7 @@ class _Spaces:
         self.render_mode = config.render_mode
         # a grid of n_particles is built with the variant: its size first; the engine checks the size of the
         # particles the variant has
-        if config.particles == "grid":
+        if particles_default(family, config.update, config.particles, self.version) == "grid":
             check_engine_size(n_envs, int(config.n_particles), family, config.max_memory_bytes)
         variant_kwargs = {name: getattr(config, name) for name in VARIANT_KWARGS if name in config.names(config.kind)}
         self.variant = make_variant(family, **variant_kwargs, version=self.version)

@@ -16,6 +16,7 @@ import numba
 import numpy as np
 
 from ..beliefs import ParticleFilter, uniform_particles
+from ..circular import wrapped_squared_errors
 from ..families import Family
 from ..validation import check_array, check_choice, check_int, check_positive_int
 from ..variant import Variant
@@ -384,8 +385,11 @@ class EstimationEngine:
         self._std_floor = LOG_FLOOR * width
         self.n_envs, self.n_probes, self.n_phases = int(n_envs), int(n_probes), fam.n_phases
         self.belief = ParticleFilter(
-            variant.proxy, fam.low, fam.high, n_envs, variant.n_particles, resample=variant.resample
+            variant.proxy, fam.low, fam.high, n_envs, variant.n_particles, resample=variant.resample,
+            circular=variant.circular,
         )
+        #: Circular statistics (docs/design.md §16): the loss of the estimate is the wrapped squared error.
+        self.circular = variant.circular
         self.true_phase = np.zeros((n_envs, fam.n_phases))
         self.probes_used = np.zeros(n_envs, dtype=np.int64)
         self.last_outcome = np.full(n_envs, -1, dtype=np.int64)
@@ -567,9 +571,10 @@ class EstimationEngine:
         return out
 
     def qloss(self) -> np.ndarray:
-        """Quadratic loss ``sum_i (estimate_i - true_i)^2`` per row."""
+        """Quadratic loss ``sum_i (estimate_i - true_i)^2`` per row; where the variant's statistics are circular
+        (docs/design.md §16), the wrapped squared error ``sum_i wrap(estimate_i - true_i)^2``."""
         out = np.empty(self.n_envs)
-        _squared_errors(self.belief.mean, self.true_phase, out)
+        (wrapped_squared_errors if self.circular else _squared_errors)(self.belief.mean, self.true_phase, out)
         return out
 
     def row_info(self, b: int) -> dict[str, Any]:

@@ -1,10 +1,10 @@
-"""``MZ-v0`` and ``MZ-v1``: adaptive single-phase estimation with a Mach-Zehnder interferometer."""
+"""``MZ-v0``, ``MZ-v1`` and ``MZ-v2``: adaptive single-phase estimation with a Mach-Zehnder interferometer."""
 
 from __future__ import annotations
 
 from .base import InterferometerEnv, vector_class, versioned_class
 
-__all__ = ["MZEnv", "MZV1Env", "MZV1VectorEnv", "MZVectorEnv"]
+__all__ = ["MZEnv", "MZV1Env", "MZV1VectorEnv", "MZV2Env", "MZV2VectorEnv", "MZVectorEnv"]
 
 
 class MZEnv(InterferometerEnv):
@@ -71,3 +71,5 @@ class MZEnv(InterferometerEnv):
 MZVectorEnv = vector_class(MZEnv)
 MZV1Env = versioned_class(MZEnv, 1)
 MZV1VectorEnv = versioned_class(MZVectorEnv, 1)
+MZV2Env = versioned_class(MZEnv, 2)
+MZV2VectorEnv = versioned_class(MZVectorEnv, 2)

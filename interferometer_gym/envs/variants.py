@@ -118,7 +118,7 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
 """
 
 __all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
-           "Variant", "env_kwargs_taken", "make_variant", "named_device"]
+           "Variant", "env_kwargs_taken", "make_variant", "named_device", "particles_default"]
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:
@@ -194,6 +194,18 @@ def _is_default(value: Any, default: Any) -> bool:
     return value is default or (type(value) is type(default) and value == default)
 
 
+def particles_default(family: Family, update: str, particles: str | None, version: int) -> str | None:
+    """What ``particles=None`` means for ``update`` on ``family`` at env ``version`` (``particles`` itself when it is
+    given): the version's ``table_particles`` for the table updates (``learned.builders.TABLE_UPDATES``), its
+    ``circle_particles`` (``"grid"`` on v2: the exact posterior) where circular statistics apply
+    (``Family.circular``), else None (the update's own layout, ``"random"``)."""
+    if particles is not None:
+        return particles
+    if update in _learned.TABLE_UPDATES:
+        return ENV_VERSIONS[version].table_particles
+    return ENV_VERSIONS[version].circle_particles if family.circular(version) else None
+
+
 def make_variant(
     family: Family | str,
     phase_range: str | None = None,
@@ -217,7 +229,9 @@ def make_variant(
     ``"random"`` where the update draws particles; for the table updates, ``learned.builders.TABLE_UPDATES``,
     the version's ``table_particles``: ``"calibration"``, the grid's points, on v0, ``"random"`` on v1).
     ``version`` is the env version (:data:`~interferometer_gym.families.ENV_VERSIONS`, not an env kwarg: the
-    id's): ``resample=None`` becomes its default (:func:`~interferometer_gym.variant.default_resample`).
+    id's): ``resample=None`` becomes its default (:func:`~interferometer_gym.variant.default_resample`), and where
+    its circular statistics apply (``Family.circular``, docs/design.md §16) the variant is ``circular`` and
+    ``particles=None`` is the version's ``circle_particles`` (:func:`particles_default`).
     """
     if isinstance(version, bool) or version not in ENV_VERSIONS:
         raise ValueError(f"unknown env version {version!r}; valid: {sorted(ENV_VERSIONS)}")
@@ -232,11 +246,10 @@ def make_variant(
     taken = set(env_kwargs_taken(builder))
     if isinstance(device, str) and device in DEVICE_BUILDERS:
         taken |= set(env_kwargs_taken(DEVICE_BUILDERS[device]))
-    if update in _learned.TABLE_UPDATES:
-        if particles is None:
-            env_kwargs["particles"] = particles = ENV_VERSIONS[version].table_particles
-        if particles == CALIBRATION:  # the grid's points: fixed, no resampling
-            taken -= {"n_particles", "resample"}
+    if "particles" in taken:
+        env_kwargs["particles"] = particles = particles_default(family, update, particles, version)
+    if update in _learned.TABLE_UPDATES and particles == CALIBRATION:  # the grid's points: fixed, no resampling
+        taken -= {"n_particles", "resample"}
     defaults = inspect.signature(make_variant).parameters
     unused = {name: value for name, value in sorted(env_kwargs.items())
               if name not in taken and not _is_default(value, defaults[name].default)}
@@ -250,4 +263,5 @@ def make_variant(
     device_name, device_obj = resolve_device(family, device, env_kwargs["visibility"])
     variant = builder(family, device_obj, options, **{name: env_kwargs[name] for name in env_kwargs_taken(builder)})
     variant.device_name = device_name
+    variant.circular = family.circular(version)
     return variant
