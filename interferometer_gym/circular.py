@@ -6,10 +6,10 @@ A phase known on ``[low, low + 2 pi)`` is a point on the circle: its posterior's
 error are wrong: a posterior split between ``0.01`` and ``2 pi - 0.01`` is one narrow peak, whose Euclidean mean
 ``pi`` is as far from the truth as a point can be.
 
-Pure functions of arrays, vectorised over leading axes, and their compiled twins for the filter's and the engine's hot
-paths (``wrapped``, ``period_point``, ``row_circular_moments``, ``wrapped_squared_errors``: the same formulas, element by
-element; ``tests/test_circular.py`` compares them with the NumPy functions, which are the reference). This module is a
-leaf: it imports nothing from the package.
+Pure functions of arrays, vectorised over leading axes, and their compiled twins for the filter's and the engine's
+hot paths (``wrapped``, ``period_point``, ``row_circular_moments``, ``wrapped_squared_errors``: the same formulas,
+element by element; ``tests/test_circular.py`` compares them with the NumPy functions, which are the reference). This
+module is a leaf: it imports nothing from the package.
 """
 
 from __future__ import annotations

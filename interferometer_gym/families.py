@@ -30,10 +30,10 @@ __all__ = [
     "EVALUATION_SEED",
     "FAMILIES",
     "FAMILY_SPECS",
+    "GENERAL_VERSIONS",
     "EnvVersion",
     "Family",
     "FamilySpec",
-    "GENERAL_VERSIONS",
     "PhaseRange",
     "bare_env_id",
     "bound_of",
@@ -43,10 +43,10 @@ __all__ = [
     "env_version",
     "family_of_env",
     "family_spec",
-    "uses_circle",
-    "versions_of",
     "unversioned_id",
+    "uses_circle",
     "versioned_id",
+    "versions_of",
 ]
 
 #: The seed boundary: evaluation episodes are seeded from here upwards, training stays below it.
