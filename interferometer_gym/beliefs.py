@@ -33,7 +33,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from .circular import period_point, row_circular_moments, wrapped
+from .circular import circular_move, row_circular_moments
 from .likelihoods import LikelihoodProxy, checked_probe, use_parallel
 
 __all__ = ["RESAMPLERS", "SOFT_MIX", "BeliefView", "ParticleFilter", "check_resample", "grid_particles", "read_only",
@@ -125,17 +125,18 @@ def _row_moments(w, x, mean, cov):  # pragma: no cover
 
 
 @numba.njit(cache=True, inline="always")
-def _row_moments_of(w, x, circle_low, mean, cov):  # pragma: no cover
+def _row_moments_of(w, x, circle_low, phasors, mean, cov):  # pragma: no cover
     """The moments of one cloud: Euclidean (:func:`_row_moments`), or circular on a box that is one period
-    starting at ``circle_low`` (``circle_low`` empty: not a circle; ``circular.row_circular_moments``)."""
+    starting at ``circle_low`` with the particles' ``phasors`` (``circle_low`` empty: not a circle;
+    ``circular.row_circular_moments``)."""
     if circle_low.size:
-        row_circular_moments(w, x, circle_low, mean, cov)
+        row_circular_moments(w, x, circle_low, phasors, mean, cov)
     else:
         _row_moments(w, x, mean, cov)
 
 
 @numba.njit(cache=True)
-def _row_bayes_update(w, likelihood, x, mean, cov, circle_low):  # pragma: no cover
+def _row_bayes_update(w, likelihood, x, mean, cov, circle_low, phasors):  # pragma: no cover
     """Multiply one row's weights by the likelihood and renormalise; returns (fallback, ESS, log evidence).
 
     The log evidence is ``log sum_m w_m likelihood_m`` (the normaliser), ``-inf`` for a fallback row.
@@ -167,7 +168,7 @@ def _row_bayes_update(w, likelihood, x, mean, cov, circle_low):  # pragma: no co
         if not fallback:
             w[m] = w[m] * likelihood[m] * inv
         sq += w[m] * w[m]
-    _row_moments_of(w, x, circle_low, mean, cov)
+    _row_moments_of(w, x, circle_low, phasors, mean, cov)
     return fallback, 1.0 / sq, -np.inf if fallback else np.log(total)
 
 
@@ -175,36 +176,36 @@ def _row_bayes_update(w, likelihood, x, mean, cov, circle_low):  # pragma: no co
 # return how many active rows end with an ESS under ``min_ess`` (the rows to resample, if any).
 @numba.njit(cache=True)
 def _bayes_update_serial(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
-                         min_ess, circle_low):  # pragma: no cover
+                         min_ess, circle_low, phasors):  # pragma: no cover
     degenerate = 0
     for b in range(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
-                                                                     mean[b], cov[b], circle_low)
+                                                                     mean[b], cov[b], circle_low, phasors[b])
             degenerate += ess[b] < min_ess
     return degenerate
 
 
 @numba.njit(parallel=True, cache=True)
 def _bayes_update_parallel(weights, likelihood, particles, mean, cov, ess, fallback, log_evidence, active,
-                           min_ess, circle_low):  # pragma: no cover
+                           min_ess, circle_low, phasors):  # pragma: no cover
     degenerate = 0
     for b in numba.prange(weights.shape[0]):
         if active[b]:
             fallback[b], ess[b], log_evidence[b] = _row_bayes_update(weights[b], likelihood[b], particles[b],
-                                                                     mean[b], cov[b], circle_low)
+                                                                     mean[b], cov[b], circle_low, phasors[b])
             degenerate += ess[b] < min_ess
     return degenerate
 
 
 @numba.njit(cache=True)
-def _moments(weights, particles, rows, mean, cov, ess, circle_low):  # pragma: no cover
+def _moments(weights, particles, rows, mean, cov, ess, circle_low, phasors):  # pragma: no cover
     for b in rows:
         sq = 0.0
         for m in range(weights.shape[1]):
             sq += weights[b, m] * weights[b, m]
         ess[b] = 1.0 / sq
-        _row_moments_of(weights[b], particles[b], circle_low, mean[b], cov[b])
+        _row_moments_of(weights[b], particles[b], circle_low, phasors[b], mean[b], cov[b])
 
 
 @numba.njit(cache=True)
@@ -319,7 +320,7 @@ def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: 
     ``max_redraws`` times, then takes ``centre``. The weights end uniform (multinomial) or the kept importance
     weights (soft) (docs/design.md §5.2). On a ``circular`` box (one period, docs/design.md §16) the shrunk point is
     ``mean + a wrap(x - mean)``, along the shorter arc, and a moved particle is taken modulo ``2 pi`` into the box
-    (:func:`_circular_round`): nothing leaves it, so there are no redraws.
+    (``circular.circular_move``): nothing leaves it, so there are no redraws.
     """
     ancestor, kept, centre, todo, normals, spacings = work
     n_particles = x.shape[0]
@@ -332,7 +333,7 @@ def _liu_west_row(rng: np.random.Generator, w: np.ndarray, x: np.ndarray, mean: 
     _liu_west_start(w, x, mean, a, soft_mix, u, spacings, ancestor, kept, centre, todo)
     root, h = _covariance_root(cov), math.sqrt(1.0 - a * a)  # IEEE's sqrt: numba's, NumPy's, bit for bit
     if circular:
-        _circular_round(x, ancestor, mean, a, root, normals, h, low)
+        circular_move(x, ancestor, mean, a, root, normals, h, low)
         _liu_west_end(w, x, kept, centre, todo, 0)
         return
     n_todo = _liu_west_round(x, centre, root, normals, h, low, high, todo, n_particles)
@@ -384,24 +385,6 @@ def _liu_west_round(x, centre, root, z, h, low, high, todo, n_todo):  # pragma: 
             todo[still] = m
             still += 1
     return still
-
-
-@numba.njit(cache=True)
-def _circular_round(x, ancestor, mean, a, root, z, h, low):  # pragma: no cover
-    """The Liu-West move on a box that is one period of every phase: particle ``m`` moves to
-    ``mean + a wrap(x[ancestor[m]] - mean) + h root z[m]`` (every ancestor read before a particle moves), taken
-    modulo ``2 pi`` into ``[low, low + 2 pi)``."""
-    n_particles, k = x.shape
-    start = np.empty((n_particles, k))
-    for m in range(n_particles):
-        for j in range(k):
-            start[m, j] = mean[j] + a * wrapped(x[ancestor[m], j] - mean[j])
-    for m in range(n_particles):
-        for r in range(k):
-            v = start[m, r]
-            for j in range(k):
-                v += h * root[r, j] * z[m, j]
-            x[m, r] = period_point(v, low[r])
 
 
 def uniform_particles(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
@@ -493,11 +476,13 @@ class ParticleFilter:
         if self.circular and not np.allclose(self.high - self.low, 2 * np.pi, rtol=0.0, atol=1e-12):
             raise ValueError(f"circular statistics need a box of one period, high - low = 2 pi; got [{self.low}, "
                              f"{self.high})")
-        # the moments' circle: the box's lower end, or empty (Euclidean moments)
+        # the moments' circle: the box's lower end, or empty (Euclidean moments); on a circle the particles' cos and
+        # sin, kept while they stay put (a grid never moves), so that an update costs no trigonometric function
         self._circle_low = self.low.copy() if self.circular else np.zeros(0)
         self.resample_threshold, self.max_redraws = float(resample_threshold), int(max_redraws)
         k = self.n_phases
         self.particles = np.zeros((self.n_envs, self.n_particles, k))
+        self._phasors = np.zeros((self.n_envs, self.n_particles if self.circular else 0, k, 2))
         self.weights = np.full((self.n_envs, self.n_particles), 1.0 / self.n_particles)
         self.mean = np.zeros((self.n_envs, k))
         self.covariance = np.zeros((self.n_envs, k, k))
@@ -563,6 +548,7 @@ class ParticleFilter:
         for rows, particles in reversed(moved):  # the first save of a row is its state at the checkpoint
             self.particles[rows] = particles
             self._stale[rows] = True
+            self._set_phasors(rows)
         self._prepared = prepared
         self._any_stale = bool(self._stale.any())
 
@@ -583,7 +569,14 @@ class ParticleFilter:
         else:
             self._stale[idx] = True
             self._any_stale = True
-        _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess, self._circle_low)
+        self._set_phasors(idx)
+        _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess, self._circle_low,
+                 self._phasors)
+
+    def _set_phasors(self, rows: np.ndarray) -> None:
+        if self.circular:
+            self._phasors[rows, :, :, 0], self._phasors[rows, :, :, 1] = (np.cos(self.particles[rows]),
+                                                                           np.sin(self.particles[rows]))
 
     @property
     def prepared(self) -> Any:
@@ -621,7 +614,7 @@ class ParticleFilter:
         kernel = _bayes_update_parallel if use_parallel(self.weights.size) else _bayes_update_serial
         min_ess = self.resample_threshold * self.n_particles
         degenerate = kernel(self.weights, likelihood, self.particles, self.mean, self.covariance, self.ess, fallback,
-                            self.log_evidence, active, min_ess, self._circle_low)
+                            self.log_evidence, active, min_ess, self._circle_low, self._phasors)
         if self.resample:
             if rngs is None:
                 raise ValueError("a resampling filter needs one random generator per env (rngs)")

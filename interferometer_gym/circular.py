@@ -7,9 +7,9 @@ error are wrong: a posterior split between ``0.01`` and ``2 pi - 0.01`` is one n
 ``pi`` is as far from the truth as a point can be.
 
 Pure functions of arrays, vectorised over leading axes, and their compiled twins for the filter's and the engine's
-hot paths (``wrapped``, ``period_point``, ``row_circular_moments``, ``wrapped_squared_errors``: the same formulas,
-element by element; ``tests/test_circular.py`` compares them with the NumPy functions, which are the reference). This
-module is a leaf: it imports nothing from the package.
+hot paths (``wrapped``, ``period_point``, ``row_circular_moments``, ``circular_move``, ``wrapped_squared_errors``: the
+same formulas, element by element; ``tests/test_mz_v2.py`` compares them with the NumPy functions, the reference).
+This module is a leaf: it imports nothing from the package.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from typing import Any
 import numba
 import numpy as np
 
-__all__ = ["TWO_PI", "circular_mean", "circular_moment", "holevo_variance", "holevo_variance_of_errors",
-           "into_period", "period_point", "row_circular_moments", "wrap", "wrapped", "wrapped_squared_error",
-           "wrapped_squared_errors", "wrapped_variance"]
+__all__ = ["TWO_PI", "circular_mean", "circular_moment", "circular_move", "holevo_variance",
+           "holevo_variance_of_errors", "into_period", "period_point", "row_circular_moments", "wrap", "wrapped",
+           "wrapped_squared_error", "wrapped_squared_errors", "wrapped_variance"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -104,17 +104,18 @@ def period_point(x, low):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def row_circular_moments(w, x, low, mean, cov):  # pragma: no cover
+def row_circular_moments(w, x, low, phasors, mean, cov):  # pragma: no cover
     """The circular moments of one cloud (normalised weights ``w``, particles ``x`` of shape ``(M, k)``, each phase a
-    circle starting at ``low[i]``): ``mean[i]`` the circular mean ``arg sum_m w_m e^{i x_mi}`` put into
-    ``[low_i, low_i + 2 pi)``, ``cov[i, j] = sum_m w_m d_mi d_mj`` with ``d_mi = wrap(x_mi - mean_i)``: the
-    covariance of the wrapped deviations from it (for one phase :func:`wrapped_variance`)."""
+    circle starting at ``low[i]``; ``phasors[m, i]`` = ``(cos x_mi, sin x_mi)``): ``mean[i]`` the circular mean
+    ``arg sum_m w_m e^{i x_mi}`` put into ``[low_i, low_i + 2 pi)``, ``cov[i, j] = sum_m w_m d_mi d_mj`` with
+    ``d_mi = wrap(x_mi - mean_i)``: the covariance of the wrapped deviations from it (for one phase
+    :func:`wrapped_variance`)."""
     n_particles, k = x.shape
     for i in range(k):
         c = s = 0.0
         for m in range(n_particles):
-            c += w[m] * np.cos(x[m, i])
-            s += w[m] * np.sin(x[m, i])
+            c += w[m] * phasors[m, i, 0]
+            s += w[m] * phasors[m, i, 1]
         mean[i] = period_point(np.arctan2(s, c), low[i])
         for j in range(k):
             cov[i, j] = 0.0
@@ -126,6 +127,24 @@ def row_circular_moments(w, x, low, mean, cov):  # pragma: no cover
     for i in range(k):
         for j in range(i):
             cov[i, j] = cov[j, i]
+
+
+@numba.njit(cache=True)
+def circular_move(x, ancestor, mean, a, root, z, h, low):  # pragma: no cover
+    """The Liu-West move on a box that is one period of every phase (``beliefs``, docs/design.md §5.2): particle
+    ``m`` moves to ``mean + a wrap(x[ancestor[m]] - mean) + h root z[m]`` (every ancestor read before a particle
+    moves), taken modulo ``2 pi`` into ``[low, low + 2 pi)``."""
+    n_particles, k = x.shape
+    start = np.empty((n_particles, k))
+    for m in range(n_particles):
+        for j in range(k):
+            start[m, j] = mean[j] + a * wrapped(x[ancestor[m], j] - mean[j])
+    for m in range(n_particles):
+        for r in range(k):
+            v = start[m, r]
+            for j in range(k):
+                v += h * root[r, j] * z[m, j]
+            x[m, r] = period_point(v, low[r])
 
 
 @numba.njit(cache=True)

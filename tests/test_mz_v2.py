@@ -44,7 +44,8 @@ def test_compiled_twins_equal_the_numpy_reference():
         w = rng.random(200)
         w /= w.sum()
         mean, cov = np.empty(1), np.empty((1, 1))
-        row_circular_moments(w, phases, np.zeros(1), mean, cov)
+        phasors = np.stack([np.cos(phases), np.sin(phases)], axis=-1)
+        row_circular_moments(w, phases, np.zeros(1), phasors, mean, cov)
         reference = circular_mean(w, phases[:, 0])
         assert abs(wrap(mean[0] - reference)) < 1e-12 and 0.0 <= mean[0] < TWO_PI
         assert cov[0, 0] == pytest.approx(wrapped_variance(w, phases[:, 0], mean[0]), rel=1e-12, abs=1e-15)
@@ -172,3 +173,32 @@ def test_bad_input_gets_a_clear_error():
         gym.make("FourArm-v2")
     with pytest.raises(ValueError, match="one period"):
         ParticleFilter(ModelLikelihood(MachZehnder()), [0.0], [np.pi], 1, 10, circular=True)
+
+
+def test_the_evaluation_of_mz_v2_reports_the_wrapped_qloss_and_the_holevo_variance(tmp_path):
+    from interferometer_gym.circular import holevo_variance_of_errors
+    from interferometer_gym.evaluation import (
+        CIRCULAR_CURVES,
+        evaluate,
+        load_results,
+        protocol_truths,
+        rollout_info,
+        save_results,
+    )
+
+    class Alternate:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.where(obs[:, 1:2] * 100 % 2 < 1, 0.5, -0.5).astype(np.float32), None
+
+    sizes = {"n_truths": 4, "repetitions": 3, "n_probes": 12}
+    results = evaluate(Alternate(), "MZ-v2", **sizes)
+    assert set(CIRCULAR_CURVES) <= set(results["curves"]) and results["env"] == "MZ-v2"
+    save_results(results, tmp_path / "v2.json")
+    assert load_results(tmp_path / "v2.json")["curves"]["holevo_variance"] == results["curves"]["holevo_variance"]
+    runs = rollout_info(Alternate(), "MZ-v2", {}, protocol_truths("MZ-v2", "core")[:4], 3, 10**6, n_probes=12,
+                        keys=("qloss", "estimate", "true_phase"))
+    error = runs["estimate"][..., -1, 0] - runs["true_phase"][..., -1, 0]
+    assert results["curves"]["strict_mean"][-1] == pytest.approx(np.mean(wrap(error) ** 2), rel=1e-12)
+    assert results["curves"]["holevo_variance"][-1] == pytest.approx(
+        holevo_variance_of_errors(runs["estimate"][..., -1, 0], runs["true_phase"][..., -1, 0]), rel=1e-9)
+    assert not set(CIRCULAR_CURVES) & set(evaluate(Alternate(), "MZ-v1", **sizes)["curves"])

@@ -13,13 +13,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..beliefs import BeliefView
-from ..families import Family, custom_family, family_spec
+from ..families import Family, custom_family, family_spec, versions_of
 from ..physics import InterferometerModel
 from ..validation import check_array, check_choice, check_mapping, check_positive_int, check_seed
 from .actions import ACTIONS_CARD
 from .config import USER_MODEL, EnvConfig, arguments_card, signature
 from .engine import CLOCK_CARD, INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
-from .variants import VERSIONS_CARD, make_variant, particles_default
+from .variants import make_variant, particles_default, versions_card
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
            "InterferometerVectorEnv", "masked_info", "vector_card", "vector_class", "vector_section", "versioned_class"]
@@ -107,12 +107,13 @@ class _Spaces:
         """Fill the shared sections of an env card: ``{card_end}`` becomes :data:`CARD_END` (whose placeholders are
         filled next), ``{rewards}`` :data:`~.engine.REWARDS_CARD`, ``{actions}`` :data:`~.actions.ACTIONS_CARD`,
         ``{info}`` :data:`~.engine.INFO_CARD`, ``{clock}`` :data:`~.engine.CLOCK_CARD`, ``{versions}``
-        :data:`~.variants.VERSIONS_CARD`, ``{arguments}`` the env kwargs of the config
+        :func:`~.variants.versions_card` of the family's versions, ``{arguments}`` the env kwargs of the config
         (:func:`~.config.arguments_card`); and give the class the config's signature (:func:`~.config.signature`)."""
         super().__init_subclass__(**kwargs)
         for placeholder, section in (("{card_end}", CARD_END), ("{rewards}", REWARDS_CARD),
                                      ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD), ("{clock}", CLOCK_CARD),
-                                     ("{versions}", VERSIONS_CARD), ("{arguments}", arguments_card(cls.env_kind()))):
+                                     ("{versions}", versions_card(versions_of(cls.env_kind()))),
+                                     ("{arguments}", arguments_card(cls.env_kind()))):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
         cls.__signature__ = signature(cls.env_kind(), vector=issubclass(cls, VectorEnv))
@@ -136,7 +137,8 @@ class _Spaces:
         # a grid of n_particles is built with the variant: its size first; the engine checks the size of the
         # particles the variant has
         if particles_default(family, config.update, config.particles, self.version) == "grid":
-            check_engine_size(n_envs, int(config.n_particles), family, config.max_memory_bytes)
+            check_engine_size(n_envs, int(config.n_particles), family, config.max_memory_bytes,
+                              family.circular(self.version))
         variant_kwargs = {name: getattr(config, name) for name in VARIANT_KWARGS if name in config.names(config.kind)}
         self.variant = make_variant(family, **variant_kwargs, version=self.version)
         self.engine = EstimationEngine(self.variant, n_envs, config.n_probes, config.reward, config.observation,

@@ -123,7 +123,8 @@ REWARDS_CARD = rewards_card(REWARDS)
 
 
 #: The info dict, as every env card's ``## Info`` section says it (the cards' ``{info}``).
-INFO_CARD = """``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``), ``outcome`` (-1 after
+INFO_CARD = """``true_phase``, ``estimate``, ``qloss`` (``sum_i (estimate_i - true_i)^2``; on a circle, ``MZ-v2``'s full
+range, the wrapped ``sum_i wrap(estimate_i - true_i)^2``, the difference in ``(-pi, pi]``), ``outcome`` (-1 after
 reset), ``probes_used``, ``control`` (the control phases of the last probe), ``belief_fallback``
 (True when the last outcome had zero likelihood at every particle and was ignored), ``log_evidence``
 (the filter's health: ``log sum_m w_m P(outcome | particle_m + control)`` with the weights before the
@@ -163,7 +164,7 @@ SIZE_CARD = """- ``max_memory_bytes`` (``2**32``, 4 GiB): the most memory the en
   ``n_probes`` is at most ``2**63 - 1`` (the probe counters are int64)."""
 
 
-def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int) -> int:
+def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int, circular: bool = False) -> int:
     """About the bytes an :class:`EstimationEngine` of ``n_envs`` rows of ``n_particles`` particles of ``n_phases``
     phases and ``n_outcomes`` outcomes allocates, counted before anything is (docs/design.md §6.5).
 
@@ -173,19 +174,22 @@ def engine_bytes(n_envs: int, n_particles: int, n_phases: int, n_outcomes: int) 
     probability, ``n_outcomes``) and the check of a user model's output (docs/design.md §9: a temporary of the
     probabilities' size and their sums, ``n_outcomes + 1``). Per env: its generator (:data:`GENERATOR_BYTES`),
     moments, observation and bookkeeping (``k^2 + 8k + 8`` floats). Once: the resampler's scratch arrays
-    (``2k + 4`` per particle: ancestor, kept weight, shrunk point, order, normals, spacing).
+    (``2k + 4`` per particle: ancestor, kept weight, shrunk point, order, normals, spacing). On a circle
+    (``circular``, docs/design.md §16) also the particles' cos and sin (``2k``) and the moved particles' start
+    (``k``, once).
     """
     k = n_phases
-    per_particle = 8 * (6 * k + 4 + 2 * n_outcomes)
+    per_particle = 8 * (6 * k + 4 + 2 * n_outcomes + (2 * k if circular else 0))
     per_env = GENERATOR_BYTES + 8 * (k * k + 8 * k + 8)
-    return n_envs * (n_particles * per_particle + per_env) + 8 * n_particles * (2 * k + 4)
+    return n_envs * (n_particles * per_particle + per_env) + 8 * n_particles * (3 * k + 4 if circular else 2 * k + 4)
 
 
-def check_engine_size(n_envs: int, n_particles: int, family: Family, max_memory_bytes: int) -> int:
+def check_engine_size(n_envs: int, n_particles: int, family: Family, max_memory_bytes: int,
+                      circular: bool = False) -> int:
     """``max_memory_bytes`` checked; ``ValueError`` naming ``n_particles``, ``num_envs`` and the bytes when the
-    engine's estimated size (:func:`engine_bytes`) exceeds it. Returns the limit."""
+    engine's estimated size (:func:`engine_bytes`, ``circular`` statistics or not) exceeds it. Returns the limit."""
     limit = check_positive_int("max_memory_bytes", max_memory_bytes)
-    size = engine_bytes(n_envs, n_particles, family.n_phases, family.n_outcomes)
+    size = engine_bytes(n_envs, n_particles, family.n_phases, family.n_outcomes, circular)
     if size > limit:
         raise ValueError(f"n_particles={n_particles} x num_envs={n_envs} particles of {family.n_phases} phase(s) and "
                          f"{family.n_outcomes} outcomes need about {size} bytes ({size / 2**30:.3g} GiB), more than "
@@ -370,7 +374,8 @@ class EstimationEngine:
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
                  max_memory_bytes: int = MAX_MEMORY_BYTES):
         n_probes = check_int("n_probes", n_probes, low=1, high=MAX_PROBES)
-        check_engine_size(n_envs, variant.n_particles, variant.family, max_memory_bytes)  # before allocating
+        check_engine_size(n_envs, variant.n_particles, variant.family, max_memory_bytes,  # before allocating
+                          variant.circular)
         self._truth_low, self._truth_high = variant.family.truth_box(truth_margin)
         self.truth_margin = float(truth_margin)
         check_choice("reward", reward, REWARDS)

@@ -17,15 +17,26 @@ class MZEnv(InterferometerEnv):
     ``[0, 2 pi)`` (default) the likelihood is not monotonic and feedback is needed to tell ``phi``
     from ``2 pi - phi``; on ``[0, pi]`` ``c = 0`` is enough. The bound is the shot-noise limit ``1/N``.
 
+    On ``MZ-v2`` the full range ``[0, 2 pi)`` is what it is, a circle (docs/design.md §16): the estimate is the
+    posterior's circular mean ``arg sum_m w_m e^{i phi_m}`` (put into the box), the loss (``qloss``, the log
+    rewards that read the truth, the evaluation) the wrapped squared error ``wrap(estimate - phi)^2`` with the
+    difference in ``(-pi, pi]``, the spread the posterior's mean squared wrapped distance to its circular mean
+    ``E wrap(phi - estimate)^2`` (where ``-v0``/``-v1`` have the variance), and the filter is by default the
+    exact posterior, an even grid of ``n_particles`` points (``particles="grid"``: the posterior after ``n``
+    probes is a trigonometric polynomial of degree ``n``, so the grid gives its circular mean exactly for
+    ``n <= n_particles - 2``); with ``particles="random"`` the Liu-West move wraps around the circle. The
+    evaluation reports the Holevo variance of the errors beside the Qloss. On ``[0, pi]`` (no circle) ``MZ-v2``
+    is ``MZ-v1``.
+
     ## Observation Space
     ``Box(float32, (3,))`` in the ``"raw"`` and ``"log"`` layouts, ``(9,)`` in ``"log_clock"``, picked by
     ``observation=``. ``"raw"`` (default):
 
     | index | observation | min | max |
     |---|---|---|---|
-    | 0 | estimate (posterior mean of phi) | box low | box high |
+    | 0 | estimate (posterior mean of phi; circular mean on ``MZ-v2``'s circle) | box low | box high |
     | 1 | probes used / n_probes | 0 | 1 |
-    | 2 | posterior variance of phi | 0 | width^2 / 4 |
+    | 2 | posterior variance of phi (``MZ-v2``'s circle: ``E wrap(phi - estimate)^2``) | 0 | width^2 / 4 |
 
     Values are rounded to float32 and kept within these bounds (a float32 rounding over a bound is
     clipped back to it; the float64 posterior itself always satisfies them).
@@ -34,9 +45,9 @@ class MZEnv(InterferometerEnv):
 
     | index | observation | min | max |
     |---|---|---|---|
-    | 0 | estimate (posterior mean of phi) | box low | box high |
+    | 0 | estimate (posterior mean of phi; circular mean on ``MZ-v2``'s circle) | box low | box high |
     | 1 | probes used / n_probes | 0 | 1 |
-    | 2 | log posterior standard deviation of phi | log(1e-6 width) | log(width / 2) |
+    | 2 | log posterior standard deviation of phi (its root, on the circle) | log(1e-6 width) | log(width / 2) |
 
     A standard deviation below ``LOG_FLOOR = 1e-6`` of the box width (``interferometer_gym.envs.engine``)
     is reported at that floor (clipped, so the log stays finite); a correlation with a phase whose variance is

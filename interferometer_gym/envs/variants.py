@@ -52,9 +52,15 @@ RESAMPLE_CARD = f"""- ``resample`` (None): how the particle cloud is renewed whe
   grid-table updates (``learned``, ``frequency``) never resample and take no ``resample``.
 """
 
-#: The version history of every env card (``{versions}``); the ids of each version differ only in
-#: ``families.ENV_VERSIONS``.
-VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_west"`` for random particles (v0:
+V2_CARD = """- v2: TODO
+"""
+
+#: The version history of the env cards (``{versions}``), one entry per env version: a card lists those of its
+#: family's versions (``families.versions_of``), newest first (:func:`versions_card`). The ids of each version differ
+#: only in ``families.ENV_VERSIONS``.
+VERSION_CARDS: dict[int, str] = {
+    2: V2_CARD,
+    1: """- v1: the robust filter. ``resample=None`` means ``"soft_liu_west"`` for random particles (v0:
   ``"liu_west"``), and ``particles=None`` means ``"random"`` for the table updates ``learned`` and
   ``frequency`` (v0: ``"calibration"``, the calibration grid's points, fixed): their cloud of 1000 particles
   moves, is resampled like the likelihood's and reads the table by linear interpolation between grid points.
@@ -99,7 +105,8 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   The vector step (64 x 1000) of the learned update costs 2.9x v0's (1000 moving particles, each read by
   linear interpolation from 8 table entries, and resampled, against the grid's one read; CPU time, medians of
   15 blocks of 100 steps, both in one process).
-- v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
+""",
+    0: """- v0: initial version, the paper's reproduction (frozen bit for bit). Before the first release,
   ``update="surrogate"`` evaluated the network at every particle; on a periodic calibration grid it now
   reads the network's table by default (``update_options={"evaluation": "network"}`` for the network).
   Also before it, inputs that were accepted are refused now, with an error naming them: ``particles="random"``
@@ -115,10 +122,18 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   every id had failed there, RLlib's Gymnasium 1.2 included. ``render_mode="human"`` through ``gym.make`` now
   gets Gymnasium's ``HumanRendering`` window over ``"rgb_array"`` (it needs pygame; it was refused), as for any
   env that renders arrays; the env classes themselves still refuse it. Valid runs are unchanged.
-"""
+""",
+}
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
-           "Variant", "env_kwargs_taken", "make_variant", "named_device", "particles_default"]
+
+def versions_card(versions: tuple[int, ...]) -> str:
+    """The ``## Version History`` of a card whose id exists at ``versions``: their entries, newest first."""
+    return "".join(VERSION_CARDS[v] for v in sorted(versions, reverse=True))
+
+
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSION_CARDS", "Family",
+           "Variant", "env_kwargs_taken", "make_variant", "named_device", "particles_default",
+           "versions_card"]
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:

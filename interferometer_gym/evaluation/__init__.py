@@ -18,9 +18,11 @@ from ..files import jsonable
 from .compat import ACTING_MODES, agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
 from .evaluator import evaluate
 from .metrics import (
+    CIRCULAR_CURVES,
     OUTLIER_FACTOR,
     SUMMARY_PROBES,
     curve_summary,
+    holevo_curves,
     se_over_truths,
     se_repetitions_truths_fixed,
     summarise_curves,
@@ -50,6 +52,7 @@ from .rollouts import REWARD_KEY, Policy, check_policy, policy_actions, rollout_
 
 __all__ = [
     "ACTING_MODES",
+    "CIRCULAR_CURVES",
     "CORE_MARGIN",
     "EVALUATION_SEED",
     "OUTLIER_FACTOR",
@@ -72,6 +75,7 @@ __all__ = [
     "draw_truths",
     "evaluate",
     "generate_truths",
+    "holevo_curves",
     "jsonable",
     "load_results",
     "policy_actions",

@@ -16,7 +16,8 @@ from ..validation import check_mapping
 
 def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """Build the env once and describe it: ``update``, ``device``, ``phase_range``, ``bound`` (None for a
-    model without quantum Fisher information), ``env_kwargs``, ``info`` (what the variant says about
+    model without quantum Fisher information), ``circular`` (circular statistics, docs/design.md §16),
+    ``env_kwargs``, ``info`` (what the variant says about
     itself, e.g. which learned model it loaded) and the :data:`ACTING_MODES` (``observation``, ``action``)."""
     check_interferometer_env(env_id)
     env_kwargs = dict(env_kwargs or {})
@@ -32,6 +33,7 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
             "device": variant.device_name,
             "phase_range": variant.family.phase_range,
             "bound": bound,
+            "circular": variant.circular,
             "env_kwargs": jsonable(env_kwargs),
             "info": jsonable(variant.info),
             **{mode: getattr(env.engine, mode) for mode in ACTING_MODES},

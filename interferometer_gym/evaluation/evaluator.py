@@ -13,10 +13,10 @@ from ..families import EVALUATION_SEED, bare_env_id
 from ..files import jsonable
 from ..validation import check_array, check_choice, check_int
 from .compat import agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
-from .metrics import OUTLIER_FACTOR, curve_summary, summarise_curves
+from .metrics import OUTLIER_FACTOR, curve_summary, holevo_curves, summarise_curves
 from .protocol import PROTOCOLS, TRUTHS_SEED, protocol_truths
 from .results import SCHEMA_VERSION, VARIANT_FIELDS
-from .rollouts import Policy, check_policy, rollout_qloss
+from .rollouts import Policy, check_policy, rollout_info
 
 
 def evaluate(
@@ -78,12 +78,15 @@ def evaluate(
     truths = truths[: sizes["n_truths"]]
 
     start = time.perf_counter()
-    qloss = rollout_qloss(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed,
-                          n_probes=sizes["n_probes"], batch_size=batch_size, progress=progress, backend=backend,
-                          num_workers=num_workers)
+    # on a circle (docs/design.md §16) the Qloss is the wrapped one, and the Holevo variance is reported beside it
+    keys = ("qloss", "estimate", "true_phase") if variant["circular"] else ("qloss",)
+    runs = rollout_info(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed, n_probes=sizes["n_probes"],
+                        batch_size=batch_size, progress=progress, keys=keys, backend=backend, num_workers=num_workers)
     wall_time = time.perf_counter() - start
 
-    curves = summarise_curves(qloss, variant["bound"])
+    curves = summarise_curves(runs["qloss"], variant["bound"])
+    if variant["circular"]:
+        curves.update(holevo_curves(runs["estimate"], runs["true_phase"], variant["bound"]))
     metadata = jsonable(getattr(agent, "metadata", None) or {})
     name = agent_name or metadata.get("name") or type(agent).__name__
     return {

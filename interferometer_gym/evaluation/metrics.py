@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..circular import holevo_variance
 from ..validation import check_float
 
 #: Probe counts at which the results summarise the curves (those up to a run's N: :func:`summary_probes`).
@@ -63,6 +64,20 @@ def summarise_curves(qloss: np.ndarray, bound: float) -> dict[str, np.ndarray]:
         "strict_mean_se": strict_se,
         "strict_mean_over_bound_se": strict_se / bound_n,
     }
+
+
+#: The curves an evaluation on a circle adds (docs/design.md §16): beside the wrapped Qloss, the Holevo variance of the
+#: errors and that over the bound, not ranked (the strict mean is).
+CIRCULAR_CURVES = ("holevo_variance", "holevo_variance_over_bound")
+
+
+def holevo_curves(estimate: np.ndarray, truth: np.ndarray, bound: float) -> dict[str, np.ndarray]:
+    """The Holevo variance of the errors per N, summed over the phases, ``sum_i |E e^{i (estimate_i - truth_i)}|^-2
+    - 1`` with the mean over every run, and it over ``bound / N`` (:data:`CIRCULAR_CURVES`); ``estimate`` and
+    ``truth`` of shape ``(n_truths, repetitions, n_probes, k)``."""
+    moment = np.exp(1j * (np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float))).mean(axis=(0, 1))
+    curve = holevo_variance(moment).sum(axis=-1)
+    return {"holevo_variance": curve, "holevo_variance_over_bound": curve * np.arange(1, curve.size + 1) / bound}
 
 
 def se_repetitions_truths_fixed(qloss: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from .. import GENERAL_ENV_IDS
 from ..families import EVALUATION_SEED, FAMILY_SPECS
 from ..files import check_output, write_text
 from ..loading import read_json
-from .metrics import METRICS, SUMMARY_PROBES, summary_probes
+from .metrics import CIRCULAR_CURVES, METRICS, SUMMARY_PROBES, summary_probes
 from .protocol import PROTOCOLS
 
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
@@ -91,7 +91,7 @@ RESULTS_SCHEMA: dict[str, Any] = {
             "required": ["n", *METRICS],
             "additionalProperties": False,
             "properties": {"n": {"type": "array", "items": _POSITIVE_INT, "minItems": 1},
-                           **{m: _NUMBERS for m in METRICS}},
+                           **{m: _NUMBERS for m in (*METRICS, *CIRCULAR_CURVES)}},
         },
         "summary": {
             "type": "object",
