@@ -17,6 +17,8 @@ NN posterior, frequencies, surrogate) uses the same filter.
   then the particle takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so
   particles never leave it and nothing is clipped. A compiled kernel does this per row with that env's
   own generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Circles.** On a box that is one period of the phase with circular statistics on (``circular=True``, ``MZ-v2``,
+  docs/design.md §16) the moments are circular and the move wraps into the box (:mod:`interferometer_gym.circular`).
 - **Evidence.** :attr:`ParticleFilter.log_evidence` holds each row's ``log sum_m w_m P(d | theta_m)`` of its
   last update, the log predictive probability of the outcome (QInfer's normalisation record).
 - **Checkpoints**: :meth:`ParticleFilter.checkpoint` / ``rollback`` / ``commit`` let the env engine undo an

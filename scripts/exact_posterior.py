@@ -9,8 +9,9 @@ An agent (default ``random``: random feedback) plays the protocol's episodes (th
 independently from each episode's controls and outcomes (``interferometer_gym.analysis.exact_posterior``), and both
 estimates are scored with the env version's loss (wrapped on ``MZ-v2``'s circle, Euclidean on ``-v0``/``-v1``). Each
 row: strict mean loss over the bound ``1 / N`` at N = 100 with its standard error, for the env's filter and for the
-exact posterior; the Holevo variance of the errors over the bound, env / exact; the runs whose two estimates lie more
-than 1e-3 rad apart. ``--card`` prints every row of the table in MZ-v2's card.
+exact posterior, and their difference on the same episodes (paired, with its standard error); the Holevo variance
+of the errors over the bound, env / exact; the runs whose two estimates lie more than 1e-3 rad apart. ``--card``
+prints every row of the table in MZ-v2's card.
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ CARD_ROWS = (
     ("MZ-v2", {}, "v2, exact grid posterior (the default)"),
     ("MZ-v2", {"particles": "random"}, "v2, 1000-particle cloud (wrapping move)"),
 )
-#: The truth sets of the card: the core protocol's (30 repetitions), and two of our own (10 repetitions).
-CARD_TRUTHS = ((None, 30), (11, 10), (12, 10))
+#: The truth sets of the card, (truths seed or None, repetitions, first evaluation seed): the core protocol's, and two
+#: of our own, with evaluation seeds of our own.
+CARD_TRUTHS = ((None, 30, EVALUATION_SEED), (11, 10, 2 * 10**6), (12, 10, 3 * 10**6))
 
 
 def run(agent_name: str, env_id: str, env_kwargs: dict, protocol: str, own_truths: int | None,
@@ -66,14 +68,15 @@ def main(argv: list[str] | None = None) -> None:
                         help=f"first evaluation seed (>= {EVALUATION_SEED})")
     parser.add_argument("--card", action="store_true", help="every row of MZ-v2's version-history table")
     args = parser.parse_args(argv)
-    print("| env filter, truths (runs) | env | exact posterior | Holevo env / exact | apart > 1e-3 rad |")
-    print("|---|---|---|---|---|")
-    jobs = ([(env_id, kwargs, label, own, reps) for own, reps in CARD_TRUTHS for env_id, kwargs, label in CARD_ROWS]
+    print("| env filter, truths (runs) | env | exact posterior | exact - env | Holevo env / exact | apart > 1e-3 rad |")
+    print("|---|---|---|---|---|---|")
+    jobs = ([(env_id, kwargs, label, own, reps, seed) for own, reps, seed in CARD_TRUTHS
+             for env_id, kwargs, label in CARD_ROWS]
             if args.card else [(args.env, parse_env_kwargs(args.env_kwargs), args.env, args.own_truths,
-                                args.repetitions)])
-    for env_id, kwargs, label, own, reps in jobs:
-        result = run(args.agent, env_id, kwargs, args.protocol, own, args.n_truths, reps, args.seed)
-        truths = args.protocol if own is None else f"own truths seed {own}"
+                                args.repetitions, args.seed)])
+    for env_id, kwargs, label, own, reps, seed in jobs:
+        result = run(args.agent, env_id, kwargs, args.protocol, own, args.n_truths, reps, seed)
+        truths = args.protocol if own is None else f"own truths seed {own}, seeds from {seed}"
         print(format_rows(f"{label}, {truths}", result), flush=True)
 
 

@@ -202,3 +202,22 @@ def test_the_evaluation_of_mz_v2_reports_the_wrapped_qloss_and_the_holevo_varian
     assert results["curves"]["holevo_variance"][-1] == pytest.approx(
         holevo_variance_of_errors(runs["estimate"][..., -1, 0], runs["true_phase"][..., -1, 0]), rel=1e-9)
     assert not set(CIRCULAR_CURVES) & set(evaluate(Alternate(), "MZ-v1", **sizes)["curves"])
+
+
+def test_exact_posterior_script_prints_the_a_b_and_refuses_what_it_cannot_compute():
+    from scripting import assert_clean_error, run_script
+
+    result = run_script("exact_posterior.py", "--env", "MZ-v2", "--n-truths", "2", "--repetitions", "2")
+    assert result.returncode == 0, result.stderr[-2000:]
+    row = result.stdout.strip().splitlines()[-1]
+    assert row.startswith("| MZ-v2, core (4) |") and row.endswith("| 0 (0.00%) |"), row  # the grid is exact
+    assert_clean_error(run_script("exact_posterior.py", "--env", "MZ-v2", "--env-kwargs", '{"particles": "sobol"}',
+                                  "--n-truths", "2", "--repetitions", "2"), "particles")
+    from interferometer_gym.analysis.exact_posterior import exact_posterior_ab
+
+    class Zero:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), 1), dtype=np.float32), None
+
+    with pytest.raises(ValueError, match="ideal Mach-Zehnder"):
+        exact_posterior_ab(Zero(), "MZ-v2", {"device": "imperfect"}, n_truths=2, repetitions=2)

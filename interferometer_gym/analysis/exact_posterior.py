@@ -60,8 +60,10 @@ def exact_posterior_ab(agent: Any, env_id: str, env_kwargs: dict[str, Any] | Non
 
     Returns, per summary probe count (``"10"``, ``"30"``, ``"100"``): ``env`` and ``exact``, each the strict mean loss
     over the bound ``1 / N`` with its standard error (truths held fixed), and its Holevo variance of the errors over
-    the bound (``|E e^{i (estimate - truth)}|^-2 - 1``); ``agree``: the share of runs whose two estimates lie within
-    :data:`AGREEMENT` rad (wrapped on a circle), and ``apart``: how many do not. ``truths`` default to the protocol's.
+    the bound (``|E e^{i (estimate - truth)}|^-2 - 1``); ``exact_minus_env``: the mean over the runs of the exact
+    posterior's loss less the env's, over the bound, with its standard error (paired: the same episodes);
+    ``agree``: the share of runs whose two estimates lie within :data:`AGREEMENT` rad (wrapped on a circle), and
+    ``apart``: how many do not. ``truths`` default to the protocol's.
     """
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
@@ -98,6 +100,9 @@ def exact_posterior_ab(agent: Any, env_id: str, env_kwargs: dict[str, Any] | Non
                            "se": float(se_repetitions_truths_fixed(q[..., None])[0] * per_n[n - 1]),
                            "holevo_over_bound": holevo_variance_of_errors(estimate[..., n - 1], truth[..., n - 1])
                            * per_n[n - 1]}
+        paired = (loss(exact) - loss(env_estimate))[..., n - 1]  # the same episodes: the difference's own spread
+        entry["exact_minus_env"] = {"mean_over_bound": float(paired.mean() * per_n[n - 1]),
+                                    "se": float(se_repetitions_truths_fixed(paired[..., None])[0] * per_n[n - 1])}
         apart = int((distance[..., n - 1] > AGREEMENT).sum())
         entry["apart"], entry["agree"] = apart, 1.0 - apart / distance[..., n - 1].size
         summary[str(n)] = entry
@@ -108,10 +113,11 @@ def exact_posterior_ab(agent: Any, env_id: str, env_kwargs: dict[str, Any] | Non
 
 def format_rows(label: str, result: dict[str, Any], n: int | None = None) -> str:
     """One markdown table row of a result at ``n`` probes (default the last summarised):
-    ``| label (runs) | env +- se | exact +- se | env / exact Holevo | apart |``."""
+    ``| label (runs) | env +- se | exact +- se | exact - env +- se | env / exact Holevo | apart |``."""
     key = str(n) if n is not None else max(result["summary"], key=int)
     entry, runs = result["summary"][key], result["n_truths"] * result["repetitions"]
-    env, exact = entry["env"], entry["exact"]
+    env, exact, paired = entry["env"], entry["exact"], entry["exact_minus_env"]
     return (f"| {label} ({runs}) | {env['strict_mean_over_bound']:.3f} +- {env['se']:.3f} | "
-            f"{exact['strict_mean_over_bound']:.3f} +- {exact['se']:.3f} | {env['holevo_over_bound']:.3f} / "
+            f"{exact['strict_mean_over_bound']:.3f} +- {exact['se']:.3f} | "
+            f"{paired['mean_over_bound']:+.3f} +- {paired['se']:.3f} | {env['holevo_over_bound']:.3f} / "
             f"{exact['holevo_over_bound']:.3f} | {entry['apart']} ({100 * (1 - entry['agree']):.2f}%) |")
