@@ -33,14 +33,14 @@ from interferometer_gym.families import family_of_env
 
 #: The rows of MZ-v2's version history: (env id, env kwargs, label).
 CARD_ROWS = (
-    ("MZ-v1", {}, "v1, 1000-particle cloud (soft Liu-West)"),
-    ("MZ-v1", {"particles": "grid"}, "v1, exact grid posterior (1000 points)"),
-    ("MZ-v2", {}, "v2, exact grid posterior (the default)"),
-    ("MZ-v2", {"particles": "random"}, "v2, 1000-particle cloud (wrapping move)"),
+    ("MZ-v1", {}, "v1 cloud"),  # the default: 1000 particles, soft Liu-West
+    ("MZ-v1", {"particles": "grid"}, "v1 grid"),  # the exact posterior on 1000 points, Euclidean
+    ("MZ-v2", {}, "v2 grid"),  # the default: the exact posterior on 1000 points, circular
+    ("MZ-v2", {"particles": "random"}, "v2 cloud"),  # 1000 particles, soft Liu-West with the wrapping move
 )
 #: The truth sets of the card, (truths seed or None, repetitions, first evaluation seed): the core protocol's, and two
 #: of our own, with evaluation seeds of our own.
-CARD_TRUTHS = ((None, 30, EVALUATION_SEED), (11, 10, 2 * 10**6), (12, 10, 3 * 10**6))
+CARD_TRUTHS = ((None, 30, EVALUATION_SEED), (11, 10, 2 * EVALUATION_SEED), (12, 10, 3 * EVALUATION_SEED))
 
 
 def run(agent_name: str, env_id: str, env_kwargs: dict, protocol: str, own_truths: int | None,
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
                         help=f"first evaluation seed (>= {EVALUATION_SEED})")
     parser.add_argument("--card", action="store_true", help="every row of MZ-v2's version-history table")
     args = parser.parse_args(argv)
-    print("| env filter, truths (runs) | env | exact posterior | exact - env | Holevo env / exact | apart > 1e-3 rad |")
+    print("| filter, truths (runs) | env | exact posterior | exact - env | Holevo env / exact | apart > 1e-3 rad |")
     print("|---|---|---|---|---|---|")
     jobs = ([(env_id, kwargs, label, own, reps, seed) for own, reps, seed in CARD_TRUTHS
              for env_id, kwargs, label in CARD_ROWS]
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
                                 args.repetitions, args.seed)])
     for env_id, kwargs, label, own, reps, seed in jobs:
         result = run(args.agent, env_id, kwargs, args.protocol, own, args.n_truths, reps, seed)
-        truths = args.protocol if own is None else f"own truths seed {own}, seeds from {seed}"
+        truths = args.protocol if own is None else f"own truths {own}"
         print(format_rows(f"{label}, {truths}", result), flush=True)
 
 

@@ -363,7 +363,7 @@ def test_interferometer_v0_without_truths_says_to_pass_truths():
     kwargs = {"model": MachZehnder(0.9), "low": 0.0, "high": np.pi}
     agent = RandomAgent(gym.make("Interferometer-v0", **kwargs).action_space, seed=0)
     with pytest.raises(ValueError, match=r"'Interferometer-v0' has no shipped truth set \(those exist for "
-                                         r"\['FourArm-v0', 'FourArm-v1', 'MZ-v0', 'MZ-v1'\]\); pass truths= "
+                                         r"\['FourArm-v0', 'FourArm-v1', 'MZ-v0', 'MZ-v1', 'MZ-v2'\]\); pass truths= "
                                          r"explicitly, e\.g\. truths=draw_truths\("):
         evaluate(agent, "Interferometer-v0", kwargs, repetitions=2, n_probes=3)
 

@@ -210,7 +210,7 @@ def test_exact_posterior_script_prints_the_a_b_and_refuses_what_it_cannot_comput
     result = run_script("exact_posterior.py", "--env", "MZ-v2", "--n-truths", "2", "--repetitions", "2")
     assert result.returncode == 0, result.stderr[-2000:]
     row = result.stdout.strip().splitlines()[-1]
-    assert row.startswith("| MZ-v2, core (4) |") and row.endswith("| 0 (0.00%) |"), row  # the grid is exact
+    assert row.startswith("| MZ-v2, core (4) |") and row.endswith("| 0 (0.0%) |"), row  # the grid is exact
     assert_clean_error(run_script("exact_posterior.py", "--env", "MZ-v2", "--env-kwargs", '{"particles": "sobol"}',
                                   "--n-truths", "2", "--repetitions", "2"), "particles")
     from interferometer_gym.analysis.exact_posterior import exact_posterior_ab

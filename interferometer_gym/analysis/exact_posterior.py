@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..circular import circular_mean, holevo_variance_of_errors, wrap, wrapped_squared_error
-from ..evaluation import protocol_truths, rollout_info, se_repetitions_truths_fixed, summary_probes
+from ..evaluation import EVALUATION_SEED, protocol_truths, rollout_info, se_repetitions_truths_fixed, summary_probes
 
 __all__ = ["AGREEMENT", "EXACT_GRID", "exact_estimates", "exact_posterior_ab", "format_rows"]
 
@@ -55,7 +55,7 @@ def exact_estimates(controls: np.ndarray, outcomes: np.ndarray, low: float, high
 
 def exact_posterior_ab(agent: Any, env_id: str, env_kwargs: dict[str, Any] | None = None, protocol: str = "core",
                        *, truths: np.ndarray | None = None, n_truths: int | None = None, repetitions: int = 30,
-                       seed: int = 10**6, n_probes: int = 100) -> dict[str, Any]:
+                       seed: int = EVALUATION_SEED, n_probes: int = 100) -> dict[str, Any]:
     """The env's filter against the exact posterior on the same episodes of ``agent`` (see the module docstring).
 
     Returns, per summary probe count (``"10"``, ``"30"``, ``"100"``): ``env`` and ``exact``, each the strict mean loss
@@ -120,4 +120,4 @@ def format_rows(label: str, result: dict[str, Any], n: int | None = None) -> str
     return (f"| {label} ({runs}) | {env['strict_mean_over_bound']:.3f} +- {env['se']:.3f} | "
             f"{exact['strict_mean_over_bound']:.3f} +- {exact['se']:.3f} | "
             f"{paired['mean_over_bound']:+.3f} +- {paired['se']:.3f} | {env['holevo_over_bound']:.3f} / "
-            f"{exact['holevo_over_bound']:.3f} | {entry['apart']} ({100 * (1 - entry['agree']):.2f}%) |")
+            f"{exact['holevo_over_bound']:.3f} | {entry['apart']} ({100 * (1 - entry['agree']):.1f}%) |")
