@@ -163,7 +163,8 @@ class EnvConfig:
                                     "grid of cell centres; or, for ``update=\"learned\"`` and ``\"frequency\"``, "
                                     "``\"calibration\"``, the calibration grid's points in the box, fixed. None: the "
                                     "update's own, ``\"random\"``, but for those two the version's (``\"calibration"
-                                    "\"`` on v0, the paper; ``\"random\"`` on v1).",
+                                    "\"`` on v0, the paper; ``\"random\"`` on v1 and v2), and for the others "
+                                    "``\"grid\"`` (the exact posterior) on ``MZ-v2``'s circle.",
                                     partial(_check_optional_choice, valid=(*PARTICLES, CALIBRATION)))
     resample: bool | str | None = setting(None, "variant", "", _check_resample, card=RESAMPLE_CARD)
     update_options: dict[str, Any] | None = setting(None, "variant", "extra options of the update variant.",

@@ -48,11 +48,56 @@ RESAMPLE_CARD = f"""- ``resample`` (None): how the particle cloud is renewed whe
   resampling to uniform weights, then the Liu-West move (``a = 0.98``); ``"soft_liu_west"``: systematic
   resampling from ``q = w / 2 + 1 / (2 M)``, keeping the weights ``w / q``, then the same move; ``True`` is
   ``"liu_west"``, ``False`` turns resampling off. None: the id's version's resampler for random particles
-  ({", ".join(f'``"{v.resample}"`` on ``-v{n}``' for n, v in ENV_VERSIONS.items())}), off for a grid. The
-  grid-table updates (``learned``, ``frequency``) never resample and take no ``resample``.
+  ({", ".join(f'``"{v.resample}"`` on ``-v{n}``' for n, v in ENV_VERSIONS.items())}), off for a grid (the
+  default on ``MZ-v2``'s circle). The grid-table updates (``learned``, ``frequency``) never resample and take no
+  ``resample``.
 """
 
-V2_CARD = """- v2: TODO
+#: The v2 entry of the version history (MZ only: the one family whose box is a circle).
+V2_CARD = """- v2 (``MZ-v2``; the one family with a box that is one period of the phase): circular statistics on MZ's
+  full range ``[0, 2 pi)`` (docs/design.md §16). The estimate is the posterior's circular mean, the loss
+  (``qloss``, the log rewards that read the truth, the evaluation) the wrapped squared error, the spread in the
+  observation ``E wrap(phi - estimate)^2``, the Liu-West move wraps around the circle, and ``particles=None``
+  means ``"grid"``: the exact posterior (1000 points, exact for up to 998 probes). The evaluation adds the Holevo
+  variance of the errors (``holevo_variance`` curves). Spaces, physics and kwargs are v1's (agents of v0 and v1
+  act on v2); on the half range ``[0, pi]``, no circle, v2 is v1. Why: on the full range v1's estimate and
+  loss are Euclidean, so a posterior whose mass lies at both ends of the box (``0 = 2 pi``) has its estimate
+  in the middle, as far from the truth as a point can be, and is scored at that distance: on the core truths
+  the exact posterior scores worse than a particle cloud. The metric was wrong, not the filter. The A/B (random
+  feedback, N = 100; strict mean loss over the bound ``1 / N`` with its standard error, for the env's filter and
+  for the exact posterior computed independently from the same episodes' controls and outcomes (4096 points),
+  each scored with the version's loss, and their paired difference; the Holevo variance of the errors over the
+  bound; the runs whose two estimates lie more than 1e-3 rad apart; ``python scripts/exact_posterior.py
+  --card``; own truths: 100 uniform in the core box from seed 11 (12), 10 repetitions seeded from
+  2 x (3 x) ``EVALUATION_SEED``; the rows of one truth set and filter layout share their episodes, a cloud's
+  and a grid's do not):
+
+  | filter, truths (runs) | env | exact posterior | exact - env | Holevo env / exact | apart > 1e-3 rad |
+  |---|---|---|---|---|---|
+  | v1 cloud, core (3000) | 1.118 +- 0.029 | 1.195 +- 0.087 | +0.077 +- 0.083 | 1.125 / 1.186 | 2761 (92.0%) |
+  | v1 grid, core (3000) | 1.522 +- 0.197 | 1.522 +- 0.197 | +0.000 +- 0.000 | 1.447 / 1.447 | 0 (0.0%) |
+  | v2 grid, core (3000) | 1.121 +- 0.030 | 1.121 +- 0.030 | +0.000 +- 0.000 | 1.127 / 1.127 | 0 (0.0%) |
+  | v2 cloud, core (3000) | 1.138 +- 0.031 | 1.121 +- 0.031 | -0.017 +- 0.004 | 1.144 / 1.127 | 2679 (89.3%) |
+  | v1 cloud, own truths 11 (1000) | 1.163 +- 0.052 | 1.144 +- 0.055 | -0.019 +- 0.033 | 1.168 / 1.150 | 911 (91.1%) |
+  | v1 grid, own truths 11 (1000) | 1.014 +- 0.047 | 1.014 +- 0.047 | +0.000 +- 0.000 | 1.019 / 1.019 | 0 (0.0%) |
+  | v2 grid, own truths 11 (1000) | 1.043 +- 0.048 | 1.043 +- 0.048 | +0.000 +- 0.000 | 1.048 / 1.048 | 0 (0.0%) |
+  | v2 cloud, own truths 11 (1000) | 1.144 +- 0.054 | 1.135 +- 0.054 | -0.009 +- 0.009 | 1.145 / 1.135 | 894 (89.4%) |
+  | v1 cloud, own truths 12 (1000) | 1.159 +- 0.054 | 1.099 +- 0.052 | -0.060 +- 0.019 | 1.166 / 1.105 | 907 (90.7%) |
+  | v1 grid, own truths 12 (1000) | 1.085 +- 0.047 | 1.085 +- 0.047 | +0.000 +- 0.000 | 1.087 / 1.087 | 0 (0.0%) |
+  | v2 grid, own truths 12 (1000) | 1.088 +- 0.047 | 1.088 +- 0.047 | +0.000 +- 0.000 | 1.091 / 1.091 | 0 (0.0%) |
+  | v2 cloud, own truths 12 (1000) | 1.134 +- 0.052 | 1.121 +- 0.052 | -0.012 +- 0.008 | 1.139 / 1.126 | 906 (90.6%) |
+
+  On v1 and the core truths the exact grid posterior scores 1.52 against the cloud's 1.12, with a standard error
+  six times the cloud's: a few runs, scored in the middle of the box, decide its mean (on our own truths,
+  without such runs, the grid is the better filter). On v2 the same grid scores 1.12 +- 0.03, its tail gone. On
+  our own truths, where no posterior reaches both ends, the two metrics nearly agree on the same episodes (v2
+  grid 1.043 against v1 grid 1.014, 1.088 against 1.085): the circular mean minimises the expected
+  ``1 - cos`` of the error, not its wrapped square, whose minimiser the Euclidean mean is when nothing wraps.
+  On v2 the exact posterior is at least as good as the cloud on the same episodes (the paired difference is
+  negative on every truth set, 4 standard errors on the core truths), and the env's default estimate is the
+  exact posterior's within 1e-3 rad in every run (0 of 5000; under 0.1% at 95% confidence on the core set's
+  3000 alone); a cloud's is not, in about 90% of runs (the Monte Carlo error of a 1000-particle mean is about
+  ``std / 30``, a few mrad at N = 100).
 """
 
 #: The version history of the env cards (``{versions}``), one entry per env version: a card lists those of its
