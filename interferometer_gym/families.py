@@ -44,7 +44,6 @@ __all__ = [
     "family_of_env",
     "family_spec",
     "unversioned_id",
-    "uses_circle",
     "versioned_id",
     "versions_of",
 ]
@@ -121,12 +120,6 @@ ENV_VERSIONS: dict[int, EnvVersion] = {
 }
 #: The versions of the general env (``Interferometer-v*``, a user model, whose box is never a circle: no v2).
 GENERAL_VERSIONS = (0, 1)
-
-
-def uses_circle(high_excluded: bool, version: int) -> bool:
-    """Whether circular statistics apply on a box that is (``high_excluded``) or is not one period of the phase, at
-    env ``version``: the one rule that the engine, the filter and the evaluator read (docs/design.md §16)."""
-    return bool(high_excluded) and ENV_VERSIONS[version].circular
 
 
 def versions_of(name: str) -> tuple[int, ...]:
@@ -241,8 +234,9 @@ class Family:
     def circular(self, version: int) -> bool:
         """Whether circular statistics apply to this family at env ``version``: its box is one period of the phase
         (:attr:`high_excluded`, a property of the family) and the version turns them on
-        (:attr:`EnvVersion.circular`; docs/design.md §16)."""
-        return uses_circle(self.high_excluded, version)
+        (:attr:`EnvVersion.circular`; docs/design.md §16): the one rule, which ``make_variant`` records as
+        ``Variant.circular`` for the filter, the engine and the evaluator."""
+        return bool(self.high_excluded) and ENV_VERSIONS[version].circular
 
     @cached_property
     def bound(self) -> float:
