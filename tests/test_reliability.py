@@ -483,8 +483,8 @@ def test_the_size_estimate_bounds_what_an_env_allocates(num_envs, n_particles):
     class UserMZ(MachZehnder):
         pass
 
-    def run(env_id: str, particles: int, **kwargs: Any) -> None:
-        envs = gym.make_vec(env_id, num_envs=num_envs, n_particles=particles, vectorization_mode="vector_entry_point",
+    def run(env_id: str, size: int, **kwargs: Any) -> None:
+        envs = gym.make_vec(env_id, num_envs=num_envs, n_particles=size, vectorization_mode="vector_entry_point",
                             **kwargs)
         envs.reset(seed=0)
         for _ in range(20):
@@ -492,7 +492,9 @@ def test_the_size_estimate_bounds_what_an_env_allocates(num_envs, n_particles):
 
     for env_id, kwargs, fam in ((FOURARM, {}, family_spec("FourArm").at()),
                                 ("Interferometer-v0", {"model": UserMZ(), "low": 0.0, "high": np.pi},
-                                 family_spec("MZ").at())):
+                                 family_spec("MZ").at()),
+                                ("MZ-v2", {}, family_spec("MZ").at()),  # the circle's grid
+                                ("MZ-v2", {"particles": "random"}, family_spec("MZ").at())):  # the wrapping move
         run(env_id, 50, **kwargs)  # untraced: the kernels' first compilation or cache load allocates, once
         tracemalloc.start()
         try:
@@ -500,4 +502,5 @@ def test_the_size_estimate_bounds_what_an_env_allocates(num_envs, n_particles):
             peak = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
-        assert peak <= engine_bytes(num_envs, n_particles, fam.n_phases, fam.n_outcomes), env_id
+        circular = env_id == "MZ-v2"
+        assert peak <= engine_bytes(num_envs, n_particles, fam.n_phases, fam.n_outcomes, circular), env_id
