@@ -1,4 +1,4 @@
-"""The env contract of MZ, FourArm and Interferometer at v0 and v1 (docs/design.md §6, issue 2): checkers,
+"""The env contract of MZ, FourArm and Interferometer at their versions (docs/design.md §6, issue 2): checkers,
 seeding, pickling, vector == single bit for bit, reward telescoping, input validation, observation layout, info keys,
 and a short estimation run against the bound.
 
@@ -20,6 +20,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from test_resource_envs import CASES as RESOURCE_CASES
 
 import interferometer_gym
+from interferometer_gym.circular import wrap
 from interferometer_gym.physics import InterferometerModel, MachZehnder
 
 
@@ -49,6 +50,11 @@ ENV_CASES: list[tuple[str, dict]] = [
     ("MZ-v1", {}),
     ("FourArm-v1", {}),
     ("Interferometer-v1", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0]}),
+    # v2: circular statistics on MZ's full range, the exact grid posterior by default (docs/design.md §16); a
+    # cloud whose Liu-West move wraps; the half range, no circle, as on v1
+    ("MZ-v2", {}),
+    ("MZ-v2", {"particles": "random"}),
+    ("MZ-v2", {"phase_range": "half"}),
 ]
 
 CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]
@@ -329,7 +335,10 @@ def test_info_has_the_keys_of_the_env_card(case):
     assert info["outcome"] == -1 and info["probes_used"] == 0
     _, _, _, _, info = env.step(env.action_space.sample())
     assert set(info) == card_keys
-    assert info["qloss"] == pytest.approx(np.sum((info["estimate"] - info["true_phase"]) ** 2))
+    error = info["estimate"] - info["true_phase"]
+    if env.unwrapped.variant.circular:  # the wrapped squared error (docs/design.md §16)
+        error = wrap(error)
+    assert info["qloss"] == pytest.approx(np.sum(error**2))
     assert 0 <= info["outcome"] < env.unwrapped.variant.family.n_outcomes
     assert info["probes_used"] == 1 and info["belief_fallback"] is False
 
