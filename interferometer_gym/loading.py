@@ -104,6 +104,14 @@ def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a JSON number")
 
 
+def _unique_object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out = dict(pairs)
+    if len(out) < len(pairs):
+        twice = sorted({key for key, _ in pairs if sum(k == key for k, _ in pairs) > 1})
+        raise ValueError(f"an object names the key(s) {twice} more than once")
+    return out
+
+
 def _finite_float(text: str) -> float:
     value = float(text)
     if not math.isfinite(value):
@@ -111,10 +119,13 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def parse_json(text: str, source: str) -> Any:
-    """Standard JSON with finite numbers (``NaN``, ``Infinity``, ``1e999`` refused); errors start with ``source``."""
+def parse_json(text: str, source: str, unique_keys: bool = False) -> Any:
+    """Standard JSON with finite numbers (``NaN``, ``Infinity``, ``1e999`` refused); errors start with ``source``.
+    ``unique_keys``: an object that names a key twice (``{"a": 5, "a": 1}``, which ``json`` reads as its last
+    value) is refused too."""
     try:
-        return json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float)
+        return json.loads(text, parse_constant=_refuse_constant, parse_float=_finite_float,
+                          object_pairs_hook=_unique_object if unique_keys else None)
     except RecursionError:
         raise FileFormatError(f"{source} is not valid JSON: nested too deeply") from None
     except ValueError as err:  # JSONDecodeError is a ValueError
