@@ -1,7 +1,9 @@
 """Latency of the lab loop: per-probe decision time (outcome in -> next control out), in process and over the socket.
 
 Measures median and p99 for the random, Fisher-greedy, Bayes-risk, CEM and PPO agents with the likelihood and
-learned updates on FourArm-v1 (``interferometer_gym.lab.latency`` says exactly what), prints the
+learned updates on FourArm-v1 (``interferometer_gym.lab.latency`` says exactly what), each on the default path
+(every log line synced, the logs in ``--log-dir``: name a folder on the disk your lab logs to; default the current
+folder) and compute only (no sync) side by side, with that disk's bare write + fsync cost, prints the
 table and the machine load, and writes the lab loop's section of ``docs/performance.md`` (or ``--out``) and its
 results into ``docs/performance.json`` beside it, the page's other part taken from there (existing files only
 with ``--overwrite``; ``--quick`` writes nothing unless ``--out`` is given).
@@ -43,12 +45,15 @@ def main(argv: list[str] | None = None) -> None:
                         help="timed probes per row and round (default 300, quick 30)")
     parser.add_argument("--rounds", type=POSITIVE_INT, default=None,
                         help="rounds, each measuring every row in turn (default 3, quick 1)")
-    parser.add_argument("--log-dir", type=Path, default=None, help="where the logs go and fsync is measured "
-                        "(default: the system's temporary folder)")
+    parser.add_argument("--log-dir", type=Path, default=Path.cwd(), help="an existing folder on the disk whose "
+                        "fsync to measure: the logs go to a temporary folder inside it (default: the current folder; "
+                        "not a tmpfs such as /dev/shm, which has no disk)")
     parser.add_argument("--out", type=Path, default=None,
                         help=f"performance page (default {DEFAULT_OUT}); its results go beside it, .json")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing page")
     args = parser.parse_args(argv)
+    if not args.log_dir.is_dir():
+        raise FileNotFoundError(f"--log-dir {args.log_dir} is not an existing folder")
     out = args.out if args.out is not None else (None if args.quick else DEFAULT_OUT)
     if out is not None:  # before measuring, not after
         check_performance_outputs(out, args.overwrite)
@@ -61,7 +66,8 @@ def main(argv: list[str] | None = None) -> None:
     print(latency_table(result))
     print()
     print(targets_table(result))
-    print(f"\nload average (1 min) before and after: {result['loads'][0]:.2f}, {result['loads'][1]:.2f}; "
+    print(f"\nlogs and fsync in {result['fsync_folder']} ({result['file_system']})")
+    print(f"load average (1 min) before and after: {result['loads'][0]:.2f}, {result['loads'][1]:.2f}; "
           f"{elapsed:.0f} s")
     if out is not None:
         write_performance_page(out, args.overwrite, latency=latency_record(result, elapsed, machine_info()))

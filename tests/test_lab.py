@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -161,7 +162,8 @@ def test_a_crash_at_any_probe_loses_nothing(tmp_path_factory, crash, seed):
         crashed.record(int(outcome))
     if crash < 12:
         crashed.next_controls()  # asked for, never recorded
-    del crashed  # no close: what a killed process leaves
+    del crashed  # no close: what a killed process leaves (the SIGKILL itself: tests/test_lab_durability.py)
+    gc.collect()  # its file closed, as the kill closes it
     resumed = LabSession.resume(folder / "crash.jsonl")
     assert resumed.probes_used == crash
     for t in range(crash, 12):
@@ -174,18 +176,20 @@ def test_a_crash_at_any_probe_loses_nothing(tmp_path_factory, crash, seed):
     assert strip == [{k: v for k, v in r.items() if k != "time"} for r in read_log(folder / "full.jsonl")[1]]
 
 
-def test_resume_refuses_a_cut_line_unless_repaired_and_an_edited_log(tmp_path):
+def test_resume_reports_and_removes_a_cut_line_and_refuses_an_edited_log(tmp_path):
     path = tmp_path / "log.jsonl"
     outcomes = [3, 1, 4, 1]
     _, estimates, _ = run_session(path, "random", "FourArm-v0", {"n_probes": 6}, outcomes)
     whole = path.read_text()
     with open(path, "a") as handle:
         handle.write('{"probe": 5, "controls": [-1.0')  # a crash mid-write
-    with pytest.raises(FileFormatError, match=r"cut short.*repair"):
-        LabSession.resume(path)
-    with pytest.warns(UserWarning, match="partial last line"):
-        session = LabSession.resume(path, repair=True)
+    with pytest.warns(UserWarning, match=r"left out a last line cut short by a crash \(30 bytes.*probe 5"):
+        assert len(read_log(path)[1]) == 4
+    assert path.read_text() != whole  # reading changes nothing
+    with pytest.warns(UserWarning, match="probe 5.*removed it"):
+        session = LabSession.resume(path)
     assert path.read_text() == whole and session.probes_used == 4
+    assert "after probe 4 of 6; removed a last line cut short by a crash (30 bytes)" in session.resume_note
     np.testing.assert_array_equal(session.estimate, estimates[-1])
     session.next_controls()
     session.record(2)  # the session stays usable
@@ -370,7 +374,8 @@ def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_
     log, n_probes, truth = tmp_path / "run.jsonl", 1000, np.array([0.6, 1.7, 2.5])
     chip, rng = make_chip(2024), np.random.default_rng(0)
     process, port = start_server("--agent", "cem", "--env", "FourArm-v0", "--env-kwargs",
-                                 json.dumps({"n_probes": n_probes}), "--seed", "4", "--log", str(log), "--no-fsync")
+                                 json.dumps({"n_probes": n_probes}), "--seed", "4", "--log", str(log),
+                                 "--durability", "none")
     outcomes, controls = [], []
     try:
         client = LabClient(port, timeout=30)
@@ -408,7 +413,7 @@ def test_a_chip_drives_the_server_over_loopback_through_a_kill_and_a_resume(tmp_
     recorded = read_log(log)[1]
     assert [r["outcome"] for r in recorded] == outcomes and [r["controls"] for r in recorded] == controls
     _, estimates, _ = run_session(tmp_path / "uninterrupted.jsonl", "cem", "FourArm-v0", {"n_probes": n_probes},
-                                  outcomes, seed=4, fsync=False)
+                                  outcomes, seed=4, durability="none")
     np.testing.assert_array_equal([r["estimate"] for r in recorded], estimates)
     assert np.sum((estimates[-1] - truth) ** 2) < 0.5  # the chip's phases are found, roughly
 
@@ -449,10 +454,15 @@ def test_the_latency_benchmark_measures_and_writes_its_part_of_the_performance_p
                      progress=False)
     assert set(result["rows"]) == {("random", "learned", "in process"), ("random", "learned", "socket")}
     assert result["skipped"] == {("ppo", "learned"): "no shipped agent"}
-    row = result["rows"][("random", "learned", "socket")]
-    assert row["n"] == 10 and 0 < row["median"] <= row["p99"] and row["cpu_median"] > 0
-    assert len(row["round_medians"]) == 2 and min(row["round_medians"]) <= row["p99"]
-    assert len(row["round_p99s"]) == 2 and all(map(float.__le__, row["round_medians"], row["round_p99s"]))
+    assert set(result["rows"][("random", "learned", "socket")]) == {"default", "compute"}  # side by side
+    for row in result["rows"][("random", "learned", "socket")].values():
+        assert row["n"] == 10 and 0 < row["median"] <= row["p99"] and row["cpu_median"] > 0
+        assert len(row["round_medians"]) == 2 and min(row["round_medians"]) <= row["p99"]
+        assert len(row["round_p99s"]) == 2 and all(map(float.__le__, row["round_medians"], row["round_p99s"]))
+    assert result["fsync"]["n"] == 400 and result["fsync_folder"] == str(tmp_path.resolve())
+    assert result["file_system"] == latency.file_system(tmp_path) != ""
+    assert {kind: stats["n"] for kind, stats in result["bare_syncs"].items()} == {"fdatasync": 400,
+                                                                                "fdatasync_preallocated": 400}
     record = latency_record(result, 1.0, {"date": "2026-12-22 02:00 UTC", "cpu": "a CPU"})
     assert latency_result(json.loads(json.dumps(record))) == result  # the saved record reads back
     page = tmp_path / "performance.md"
@@ -463,7 +473,7 @@ def test_the_latency_benchmark_measures_and_writes_its_part_of_the_performance_p
     assert "*The benchmark part was not measured for this page: run `python scripts/benchmark.py" in text
     assert "## Lab loop: decision time per probe" in text and "- cpu: a CPU" in text
     assert "| random | learned | socket |" in text and "| ppo | learned | - | no shipped agent |" in text
-    assert "+ fsync of each log line" in text and "load average" in text
+    assert "bare write + fsync of one log line" in text and "load average" in text and "met with fdatasync" in text
     assert claim_text(result) == "" and "The paper's point" not in text  # no Bayes-risk row to compare with
     assert read_performance_results(tmp_path / "performance.json") == {"latency": record}
     # the other part is kept from the saved results; nothing is replaced without overwrite
@@ -489,13 +499,15 @@ def test_the_latency_benchmark_measures_and_writes_its_part_of_the_performance_p
         measure(resolve_agent, 5, tmp_path, agents=("random",), rounds=0, progress=False)
     targeted = {"median": 120.0, "p99": 400.0, "round_medians": [130.0, 90.0], "round_p99s": [500.0, 280.0]}
     assert "| cem | likelihood | in process | p99 | <= 300 | 400 | no | 280 |" in targets_table(
-        {"rows": {("cem", "likelihood", "in process"): targeted}})  # judged on all rounds; the quietest shown
-    rows = {("bayes_risk", "likelihood", "in process"): {"median": 600.0},
-            ("cem", "likelihood", "in process"): {"median": 100.0},
-            ("ppo", "likelihood", "in process"): {"median": 150.0}}
+        {"rows": {("cem", "likelihood", "in process"): {"compute": targeted}}})  # all rounds judged; the quietest shown
+    assert latency.default_path_limit({"fsync": {"median": 200.0}}, {"compute": targeted}) == 230.0
+    assert latency.default_path_limit({"fsync": {"median": 50.0}}, {"compute": targeted}) == 150.0
+    rows = {("bayes_risk", "likelihood", "in process"): {"compute": {"median": 600.0}},
+            ("cem", "likelihood", "in process"): {"compute": {"median": 100.0}},
+            ("ppo", "likelihood", "in process"): {"compute": {"median": 150.0}}}
     assert ("with the likelihood update, CEM 100 us and PPO 150 us against 600 us for Bayes-risk (6.0x and 4.0x "
             "faster)") in " ".join(claim_text({"rows": rows}).split())
-    assert list(tmp_path.glob("*.jsonl")) == []  # the logs lived in a temporary folder
+    assert list(tmp_path.glob("*.jsonl")) == [] and list(tmp_path.glob(".benchmark-latency-*")) == []  # removed
     script = runpy.run_path(str(ROOT / "scripts" / "benchmark_latency.py"), run_name="benchmark_latency")
     with pytest.raises(FileExistsError, match=r"performance\.md exists"):  # refused before measuring
         script["main"](["--out", str(page)])
@@ -551,11 +563,11 @@ def test_a_failed_log_write_stops_the_session_and_resume_restores_the_logged_sta
             raise OSError(28, "No space left on device")
 
     path = tmp_path / "log.jsonl"
-    session = LabSession.start("random", "MZ-v0", {"n_probes": 5}, log=path, fsync=False)
+    session = LabSession.start("random", "MZ-v0", {"n_probes": 5}, log=path, durability="none")
     session.next_controls()
     session.record(1)
     logged, controls = session.estimate, session.next_controls()
-    session._file = FullDisk()
+    session._log.file = FullDisk()
     with pytest.raises(OSError, match="No space"):
         session.record(0)
     with pytest.raises(RuntimeError, match="stopped: writing probe 2"):

@@ -5,10 +5,12 @@ for the likelihood update) is fed outcomes of the simulated imperfect chip (``ma
 truths drawn in the core box). Timed per probe: in process, ``record(outcome)`` then ``next_controls()``;
 over the socket, one ``record`` request to a :class:`~interferometer_gym.lab.server.LabServer` on loopback
 (its reply carries the next controls), the server in a thread of the same process. The chip's draw is not
-timed. Sessions write their logs with ``fsync=False`` (each line written to the unbuffered file): the cost of
-``os.fsync`` depends on the storage, not on the code, and is measured on its own, for the log folder, and
-added in its own row. Agents come from an *agent factory* (``baselines.registry.resolve_agent``'s signature,
-docs/design.md §8).
+timed. Each row is measured twice, in turn: on the *default path* (``durability="record"``: each log line
+synced by a background thread beside the next decision, the logs in the folder the user names, on the disk
+the lab will use) and *compute only* (``durability="none"``: the code's own cost); beside them, that folder's
+bare ``write`` + ``os.fsync`` of one log line (:func:`fsync_times`), what a sync paid in series would add, by
+which the default path is judged (:data:`DEFAULT_PATH_SLACK_US`). Agents come from an *agent factory*
+(``baselines.registry.resolve_agent``'s signature, docs/design.md §8).
 
 The results go into ``docs/performance.md``, the page that also holds the benchmark's
 (:func:`write_performance_page`), and are kept in ``docs/performance.json`` beside it (:func:`latency_record`).
@@ -16,6 +18,7 @@ The results go into ``docs/performance.md``, the page that also holds the benchm
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import tempfile
@@ -38,8 +41,9 @@ from ..validation import check_positive_int
 from .server import LabClient, LabServer
 from .session import LabSession
 
-__all__ = ["AGENTS", "TARGETS", "UPDATES", "check_performance_outputs", "claim_text", "fsync_times", "latency_record",
-           "latency_result", "latency_section", "latency_table", "measure", "performance_results_path", "probe_times",
+__all__ = ["AGENTS", "BARE_SYNCS", "DEFAULT_PATH_SLACK_US", "MODES", "TARGETS", "UPDATES", "check_performance_outputs",
+           "claim_text", "default_path_limit", "file_system", "fsync_times", "latency_record", "latency_result",
+           "latency_section", "latency_table", "measure", "performance_results_path", "probe_times",
            "read_performance_results", "targets_table", "write_performance_page"]
 
 ENV_ID = "FourArm-v1"
@@ -52,6 +56,10 @@ SESSION_PROBES = 100
 TARGETS = [(agent, "likelihood", where, stat, limit) for agent in ("cem", "ppo")
            for where, stat, limit in (("in process", "median", 100.0), ("in process", "p99", 300.0),
                                       ("socket", "p99", 1000.0))]
+#: The two ways each row is measured: the durability of its sessions' logs.
+MODES = {"default": "record", "compute": "none"}
+#: The default path's target: median <= max(compute-only median, bare fsync median) + this (microseconds).
+DEFAULT_PATH_SLACK_US = 30.0
 
 
 def _truth(rng: np.random.Generator) -> np.ndarray:
@@ -60,22 +68,24 @@ def _truth(rng: np.random.Generator) -> np.ndarray:
 
 
 def probe_times(agent_factory: Callable[..., Any], agent: str, update: str, n_probes: int, socket: bool,
-                folder: Path, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                folder: Path, seed: int = 0, durability: str = "record") -> tuple[np.ndarray, np.ndarray]:
     """Seconds per probe (outcome in -> next controls out) over ``n_probes`` timed probes, in sessions of
-    :data:`SESSION_PROBES`, of wall time and of this process's CPU time (client and server threads; other
-    jobs on the machine do not dilute it); ``socket``: through a loopback server. A first session of 10
-    probes warms up, untimed."""
+    :data:`SESSION_PROBES` logging to ``folder`` with ``durability``, of wall time and of this process's CPU
+    time (client and server threads; other jobs on the machine do not dilute it; the sync thread's wait for the
+    disk is not CPU time); ``socket``: through a loopback server. A first session of 10 probes warms up,
+    untimed."""
     chip, rng = make_chip(CHIP_SEED), np.random.default_rng(seed)
     times: list[float] = []
     cpu: list[float] = []
     session_index = 0
     while len(times) < n_probes:
         warmup = session_index == 0
-        log = folder / f"{agent}-{update}-{'socket' if socket else 'local'}-{session_index}.jsonl"
+        log = folder / f"{agent}-{update}-{'socket' if socket else 'local'}-{durability}-{session_index}.jsonl"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # PPO was trained with another reward mode
             session = LabSession.start(agent, ENV_ID, {"update": update, "n_probes": SESSION_PROBES}, log=log,
-                                       seed=seed + session_index, agent_factory=agent_factory, fsync=False)
+                                       seed=seed + session_index, agent_factory=agent_factory,
+                                       durability=durability)
         truth = _truth(rng)
         probes = 10 if warmup else min(SESSION_PROBES, n_probes - len(times) + 1)
         if socket:
@@ -113,20 +123,53 @@ def probe_times(agent_factory: Callable[..., Any], agent: str, update: str, n_pr
     return np.array(times[:n_probes]), np.array(cpu[:n_probes])
 
 
-def fsync_times(folder: Path, n: int = 200) -> np.ndarray:
-    """Seconds per ``write`` + ``os.fsync`` of a log-sized line (400 bytes) to an unbuffered file in ``folder``, as
-    a session writes its log."""
+#: The bare syncs measured beside the rows, by name: whether the file is preallocated, the sync called after each
+#: line, and the pause (seconds, untimed) before the next line. ``"fsync"`` is the target's: a log line's
+#: ``write`` + ``os.fsync``, back to back. The log itself appends and calls ``fdatasync`` once per probe
+#: (``lab/logfile.py``), which on a journalling file system can cost far less with a probe's pause between the
+#: syncs than back to back: ``"fdatasync"`` pauses 100 us, about a decision. Databases preallocate their logs so
+#: that ``fdatasync`` need not update the file's size (the lab's logs do not: docs/design.md §15).
+BARE_SYNCS = {"fsync": (False, "fsync", 0.0), "fdatasync": (False, "fdatasync", 1e-4),
+              "fdatasync_preallocated": (True, "fdatasync", 1e-4)}
+
+
+def fsync_times(folder: Path, n: int = 200, kind: str = "fsync") -> np.ndarray:
+    """Seconds per ``write`` + sync of a log-sized line (400 bytes) appended to an unbuffered file in ``folder``,
+    the sync and the file as :data:`BARE_SYNCS` ``kind`` says: the bare cost of the disk."""
+    preallocated, name, pause = BARE_SYNCS[kind]
+    sync = getattr(os, name, os.fsync)
     path = folder / "fsync-probe.jsonl"
     line = b"x" * 399 + b"\n"
     out = np.empty(n)
     with open(path, "wb", buffering=0) as handle:
+        if preallocated and hasattr(os, "posix_fallocate"):
+            os.posix_fallocate(handle.fileno(), 0, n * len(line))
+            os.fsync(handle.fileno())
         for i in range(n):
             start = time.perf_counter()
             handle.write(line)
-            os.fsync(handle.fileno())
+            sync(handle.fileno())
             out[i] = time.perf_counter() - start
+            if pause:
+                time.sleep(pause)
     path.unlink()
     return out
+
+
+def file_system(folder: str | Path) -> str:
+    """The type of the file system that holds ``folder`` (``ext4``, ``tmpfs``, ...; from ``/proc/mounts``, so
+    "unknown" off Linux)."""
+    folder, best, kind = str(Path(folder).resolve()), "", "unknown"
+    try:
+        mounts = Path("/proc/mounts").read_text().splitlines()
+    except OSError:
+        return kind
+    for line in mounts:
+        fields = line.split()
+        point = fields[1].replace("\\040", " ")
+        if (folder == point or folder.startswith(point.rstrip("/") + "/")) and len(point) >= len(best):
+            best, kind = point, fields[2]
+    return kind
 
 
 def _stats(seconds: np.ndarray, cpu: np.ndarray | None = None) -> dict[str, float]:
@@ -141,66 +184,90 @@ def measure(agent_factory: Callable[..., Any], n_probes: int, log_dir: str | Pat
             agents: tuple[str, ...] = AGENTS, updates: tuple[str, ...] = UPDATES, rounds: int = 3,
             progress: bool = True) -> dict[str, Any]:
     """Every (agent, update, in process / socket) row's median and p99 in microseconds over ``rounds`` x
-    ``n_probes`` probes, and the fsync cost of ``log_dir`` (default: a new temporary folder); also the load
-    average before and after. Each round measures every row in turn (round ``r``: sessions seeded from ``r``),
-    so a burst of other jobs' load falls on one round of a row, not on all of it; ``round_medians`` and
-    ``round_p99s`` keep each round's statistics."""
+    ``n_probes`` probes, in each of :data:`MODES` (``row["default"]``, ``row["compute"]``), the logs in a new
+    folder inside ``log_dir`` (default: the current folder, on the disk the user works on), and the bare fsync
+    cost there; also the load average before and after. Each round measures every row in turn, each mode in
+    turn (round ``r``: sessions seeded from ``r``), so a burst of other jobs' load falls on one round of a row,
+    not on all of it; ``round_medians`` and ``round_p99s`` keep each round's statistics."""
     rounds = check_positive_int("rounds", rounds)
-    times: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
+    log_dir = Path.cwd() if log_dir is None else Path(log_dir)
+    times: dict[tuple[str, str, str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     skipped: dict[tuple[str, str], str] = {}
+    bare: dict[str, list[np.ndarray]] = {}
     loads = [os.getloadavg()[0]]
-    with tempfile.TemporaryDirectory(dir=log_dir) as name:
+    with tempfile.TemporaryDirectory(dir=log_dir, prefix=".benchmark-latency-") as name:
         folder = Path(name)
         for round_index in range(rounds):
             round_folder = folder / f"round-{round_index}"  # the rounds' sessions reuse the log names
             round_folder.mkdir()
-            for agent in agents:
-                for update in updates:
-                    if (agent, update) in skipped:
-                        continue
-                    for where in ("in process", "socket"):
-                        try:
-                            measured = probe_times(agent_factory, agent, update, n_probes, where == "socket",
-                                                   round_folder, seed=round_index)
-                        except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
-                            skipped[(agent, update)] = "no shipped agent"
-                            if progress:
-                                print(f"{agent:14s} {update:10s} skipped: {err}", flush=True)
-                            break
-                        times.setdefault((agent, update, where), []).append(measured)
-                        if progress:
-                            s = _stats(*measured)
-                            print(f"round {round_index + 1}/{rounds} {agent:14s} {update:10s} {where:10s} median "
-                                  f"{s['median']:9.1f} us  p99 {s['p99']:9.1f} us", flush=True)
-        fsync = _stats(fsync_times(folder))
+            for kind in BARE_SYNCS:
+                bare.setdefault(kind, []).append(fsync_times(round_folder, kind=kind))
+            for agent, update, where in itertools.product(agents, updates, ("in process", "socket")):
+                if (agent, update) in skipped:
+                    continue
+                try:
+                    for mode, durability in MODES.items():
+                        measured = probe_times(agent_factory, agent, update, n_probes, where == "socket",
+                                               round_folder, seed=round_index, durability=durability)
+                        times.setdefault((agent, update, where, mode), []).append(measured)
+                except FileNotFoundError as err:  # no shipped agent of this variant (PPO: likelihood only)
+                    skipped[(agent, update)] = "no shipped agent"
+                    if progress:
+                        print(f"{agent:14s} {update:10s} skipped: {err}", flush=True)
+                    continue
+                if progress:
+                    s = {mode: _stats(*times[(agent, update, where, mode)][-1]) for mode in MODES}
+                    print(f"round {round_index + 1}/{rounds} {agent:14s} {update:10s} {where:10s} median "
+                          f"{s['default']['median']:8.1f} us (compute only {s['compute']['median']:8.1f} us), "
+                          f"p99 {s['default']['p99']:8.1f} us", flush=True)
     loads.append(os.getloadavg()[0])
-    rows = {}
-    for key, measured in times.items():
+    rows: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for (agent, update, where, mode), measured in times.items():
         per_round = [_stats(*m) for m in measured]
-        rows[key] = {**_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
-                     "round_medians": [s["median"] for s in per_round], "round_p99s": [s["p99"] for s in per_round]}
-    return {"rows": rows, "skipped": skipped, "fsync": fsync, "loads": loads, "n_probes": n_probes,
-            "rounds": rounds, "fsync_folder": str(Path(log_dir or tempfile.gettempdir()).resolve())}
+        rows.setdefault((agent, update, where), {})[mode] = {
+            **_stats(*(np.concatenate(parts) for parts in zip(*measured, strict=True))),
+            "round_medians": [s["median"] for s in per_round], "round_p99s": [s["p99"] for s in per_round]}
+    syncs = {kind: _stats(np.concatenate(times)) for kind, times in bare.items()}
+    return {"rows": rows, "skipped": skipped, "fsync": syncs.pop("fsync"), "bare_syncs": syncs, "loads": loads,
+            "n_probes": n_probes, "rounds": rounds, "fsync_folder": str(log_dir.resolve()),
+            "file_system": file_system(log_dir)}
+
+
+def default_path_limit(result: dict[str, Any], row: dict[str, Any], sync: str = "fsync") -> float:
+    """The default path's target for ``row``: max(compute-only median, bare ``sync`` median) + slack (us); ``sync``
+    one of :data:`BARE_SYNCS` (the target's: ``"fsync"``)."""
+    bare = result["fsync"] if sync == "fsync" else result["bare_syncs"][sync]
+    return max(row["compute"]["median"], bare["median"]) + DEFAULT_PATH_SLACK_US
 
 
 def latency_table(result: dict[str, Any]) -> str:
-    """The Markdown table of :func:`measure`'s rows, and the fsync row."""
-    lines = ["| agent | update | where | median (us) | p99 (us) | CPU median (us) | CPU p99 (us) | "
-             "round medians (us) |", "|---|---|---|---|---|---|---|---|"]
-    for (agent, update, where), s in result["rows"].items():
+    """The Markdown table of :func:`measure`'s rows (default path, compute only, the default path's target), and
+    the bare fsync row."""
+    lines = ["| agent | update | where | median (us) | p99 (us) | compute only: median (us) | compute only: p99 (us) "
+             "| target: median <= (us) | met | met with fdatasync | CPU median (us) | round medians (us) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (agent, update, where), row in result["rows"].items():
+        s, c = row["default"], row["compute"]
+        limit, strict = default_path_limit(result, row), default_path_limit(result, row, "fdatasync")
         spread = " / ".join(f"{m:.0f}" for m in s["round_medians"])
-        lines.append(f"| {agent} | {update} | {where} | {s['median']:.0f} | {s['p99']:.0f} | {s['cpu_median']:.0f} | "
-                     f"{s['cpu_p99']:.0f} | {spread} |")
+        lines.append(f"| {agent} | {update} | {where} | {s['median']:.0f} | {s['p99']:.0f} | {c['median']:.0f} | "
+                     f"{c['p99']:.0f} | {limit:.0f} | {'yes' if s['median'] <= limit else 'no'} | "
+                     f"{'yes' if s['median'] <= strict else 'no'} (<= {strict:.0f}) | {s['cpu_median']:.0f} | "
+                     f"{spread} |")
     for (agent, update), why in result["skipped"].items():
-        lines.append(f"| {agent} | {update} | - | {why} | | | | |")
+        lines.append(f"| {agent} | {update} | - | {why} | | | | | | | | |")
     f = result["fsync"]
-    lines.append(f"| + fsync of each log line | | {result['fsync_folder']} | {f['median']:.0f} | {f['p99']:.0f} "
-                 "| | | |")
+    lines.append(f"| bare write + fsync of one log line | | {result['fsync_folder']} ({result['file_system']}) | "
+                 f"{f['median']:.0f} | {f['p99']:.0f} | | | | | | | |")
+    for kind, label in (("fdatasync", "write + fdatasync, 100 us apart (what the log calls, once a probe)"),
+                        ("fdatasync_preallocated", "write + fdatasync, 100 us apart, preallocated file")):
+        b = result["bare_syncs"][kind]
+        lines.append(f"| bare {label} | | | {b['median']:.0f} | {b['p99']:.0f} | | | | | | | |")
     return "\n".join(lines)
 
 
 def targets_table(result: dict[str, Any]) -> str:
-    """The issue's targets against the measured rows (fsync not included), judged on the statistic over all rounds;
+    """The issue's targets against the measured rows' compute-only times, judged on the statistic over all rounds;
     beside it, the same statistic in the row's quietest round (lowest median): the code's cost with the least of
     the shared machine's load on it, shown, not judged."""
     lines = ["| agent | update | where | statistic | required (us) | measured (us) | met | quietest round (us) |",
@@ -209,6 +276,7 @@ def targets_table(result: dict[str, Any]) -> str:
         row = result["rows"].get((agent, update, where))
         if row is None:
             continue
+        row = row["compute"]
         value = row[stat]
         quietest = int(np.argmin(row["round_medians"]))
         lines.append(f"| {agent} | {update} | {where} | {stat} | <= {limit:.0f} | {value:.0f} | "
@@ -223,8 +291,8 @@ def claim_text(result: dict[str, Any]) -> str:
     rows = result["rows"]
     sentences = []
     for update in UPDATES:
-        design = rows.get(("bayes_risk", update, "in process"))
-        trained = [(agent, rows[(agent, update, "in process")]["median"]) for agent in ("cem", "ppo")
+        design = rows.get(("bayes_risk", update, "in process"), {}).get("compute")
+        trained = [(agent, rows[(agent, update, "in process")]["compute"]["median"]) for agent in ("cem", "ppo")
                    if (agent, update, "in process") in rows]
         if design is None or not trained:
             continue
@@ -241,7 +309,7 @@ def claim_text(result: dict[str, Any]) -> str:
 
 
 #: The keys copied from :func:`measure`'s result into a :func:`latency_record` unchanged.
-_PLAIN_KEYS = ("fsync", "loads", "n_probes", "rounds", "fsync_folder")
+_PLAIN_KEYS = ("fsync", "bare_syncs", "loads", "n_probes", "rounds", "fsync_folder", "file_system")
 
 
 def latency_record(result: dict[str, Any], elapsed: float, info: dict[str, str]) -> dict[str, Any]:
@@ -289,10 +357,17 @@ that moves (linear interpolation between the calibration grid's points). The pap
 approach is meant to choose each control online, between probes: these numbers are what that choice
 costs here; compare them with the time one probe takes on your device.
 
-The logs are written with `fsync=False` here (each line written to the file at once, so a crash of the
-process loses nothing); with `fsync=True`, the default, which also survives a crash of the machine, each probe
-costs one `os.fsync` more: the last row, measured in the benchmark's log folder (its cost is the storage's;
-point `--log-dir` at the lab's disk to measure it there).
+Each row is measured on the *default path* (the first two columns): `durability="record"`, each log line
+synced to the disk by a background thread beside the next decision (a crash of the machine loses at most the
+last record), the logs in `{result['fsync_folder']}` ({result['file_system']}; `--log-dir` names the folder, on
+the lab's disk). Beside it, in the same round, *compute only*: `durability="none"` (each line written to the file,
+never synced: the code's own cost). The last rows are that folder's bare `write` + `os.fsync` of one log line,
+what a sync paid in series would add to each probe, back to back, and `fdatasync` (what the log's sync thread
+calls, once a probe) with a pause of 100 us between the syncs, as a decision makes (on a journalling file system
+back-to-back syncs can each wait for the last one's journal commit), on a plain and on a preallocated file.
+The target: default-path median <= max(compute-only median, bare fsync median) + {DEFAULT_PATH_SLACK_US:.0f} us,
+judged row by row on these side-by-side numbers; the column after it holds the default path to the stricter
+max(compute-only median, bare paced fdatasync median) + {DEFAULT_PATH_SLACK_US:.0f} us.
 
 The machine is shared: other jobs' load inflates wall times, their tails most. The CPU columns, this
 process's CPU time per probe (client and server threads together), leave out the time spent waiting for a
@@ -303,8 +378,9 @@ show how much that moves.
 
 {claim_text(result)}
 
-Targets, judged without the fsync row, on the statistics over all rounds (the last column, the row's quietest
-round, shows what the code costs when the least of other jobs' load falls on it; it is not what is judged):
+Targets of the code's own cost, judged on the compute-only statistics over all rounds (the last column, the
+row's quietest round, shows what the code costs when the least of other jobs' load falls on it; it is not
+what is judged):
 
 {targets_table(result)}
 """
@@ -331,12 +407,14 @@ def check_performance_outputs(page: str | Path, overwrite: bool) -> None:
         check_output(path, overwrite, create_parent=True)
 
 
-def read_performance_results(path: str | Path) -> dict[str, dict[str, Any]]:
+def read_performance_results(path: str | Path, replaced: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     """The saved parts of a performance page (``docs/performance.json``): ``{"benchmark": ..., "latency": ...}``,
-    either part absent where it was never measured; a ``FileFormatError`` names what is wrong."""
+    either part absent where it was never measured; a ``FileFormatError`` names what is wrong. The parts
+    ``replaced`` (about to be measured anew) are left out unchecked: an older record of one does not block it."""
     data = read_json(path, "performance results")
     if not isinstance(data, dict) or not set(data) <= set(PERFORMANCE_PARTS):
         raise FileFormatError(f"{path}: expected an object with the parts {sorted(PERFORMANCE_PARTS)}")
+    data = {part: record for part, record in data.items() if part not in replaced}
     for part, record in data.items():
         missing = [key for key in PERFORMANCE_PARTS[part][0] if key not in record] if isinstance(record, dict) \
             else ["an object"]
@@ -358,7 +436,7 @@ def write_performance_page(page: str | Path, overwrite: bool, **parts: dict[str,
         raise ValueError(f"unknown performance page parts {sorted(unknown)}; expected {sorted(PERFORMANCE_PARTS)}")
     results_path = performance_results_path(page)
     check_performance_outputs(page, overwrite)
-    results = read_performance_results(results_path) if results_path.exists() else {}
+    results = read_performance_results(results_path, tuple(parts)) if results_path.exists() else {}
     results.update(parts)
     sections, dates = [], []
     for part, (_, render, command) in PERFORMANCE_PARTS.items():

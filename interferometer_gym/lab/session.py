@@ -8,8 +8,9 @@ engine (the same filter update, resampling and generator as the env's ``step``),
 ``gymnasium.make(env_id, **kwargs)`` stepped with the same agent, seed and outcomes.
 
 The log (JSON lines, :data:`LOG_FORMAT`) is self-describing: line 1 is the header (format, package version,
-env id, env kwargs, agent spec and its factory, seed, the numerical stack), then one line per probe, written to
-the unbuffered file (one ``write``) and ``os.fsync``-ed before :meth:`LabSession.record` returns.
+env id, env kwargs, agent spec and its factory, seed, the numerical stack), then one line per probe, handed to the
+operating system (one ``write``) before :meth:`LabSession.record` returns and synced to the disk as the session's
+durability says (``lab/logfile.py``: by default beside the next decision, before the next record is written).
 :meth:`LabSession.resume` rebuilds the session from the header, re-runs the recorded outcomes and checks that each
 recorded control and estimate is the recomputed one; :func:`replay` re-runs the recorded controls and outcomes
 through another variant.
@@ -18,12 +19,10 @@ through another variant.
 from __future__ import annotations
 
 import dataclasses
-import functools
+import fcntl
 import hashlib
 import importlib
 import importlib.metadata
-import itertools
-import json
 import math
 import os
 import re
@@ -43,25 +42,33 @@ from ..devices import Device
 from ..evaluation import ACTING_MODES, agent_env_kwargs, check_agent_variant, check_policy
 from ..families import bare_env_id
 from ..files import check_output
-from ..loading import FileFormatError, parse_json, read_text
-from ..validation import check_bool, check_int, check_mapping, check_non_negative_int
+from ..loading import FileFormatError
+from ..validation import check_int, check_mapping, check_non_negative_int
+from .logfile import (
+    DEFAULT_DURABILITY,
+    JSON_ENCODER,
+    LOG_FORMAT,
+    RECORD_FIELDS,
+    LogWriter,
+    check_durability,
+    cut_message,
+    header_durability,
+    log_float,
+    loss_window,
+    read_log,
+    read_log_tail,
+    record_line,
+)
 
 __all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "RECORD_FIELDS", "REFERENCES", "LabDevice",
            "LabSession", "LogMismatchError", "check_env_id", "decode_env_kwargs", "encode_env_kwargs", "load_factory",
            "numerical_stack", "read_log", "record_line", "replay"]
 
-#: The format name in every log's header; a log of another format is refused.
-LOG_FORMAT = "interferometer_gym.lab/1"
-#: The keys of a probe's log record, in the order of its line (:meth:`LabSession.record`, :func:`record_line`).
-RECORD_FIELDS = ("probe", "controls", "outcome", "estimate", "covariance", "log_evidence", "time")
 #: The agent factory a session uses unless told otherwise, named ``module:callable`` so that the log can
 #: record it (the package never imports ``baselines``; the name is resolved when a session starts).
 DEFAULT_AGENT_FACTORY = "baselines.registry:resolve_agent"
 #: The variant kwargs an agent factory takes apart from the other env kwargs (``resolve_agent``'s ``variant``).
 _VARIANT_KEYS = ("update", "device", "phase_range")
-#: The JSON encoder of the log lines and the server's replies, made once (``json.dumps(record, allow_nan=False)``
-#: builds a new one on every call).
-_JSON_ENCODER = json.JSONEncoder(allow_nan=False)
 _CALLABLE = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*")
 
 
@@ -274,81 +281,6 @@ def _lab_env(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, LabDevice]:
     return env, lab
 
 
-def read_log(path: str | Path, repair: bool = False) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """The header and the probe records of a lab log; ``FileFormatError`` (a ``ValueError``) for a bad log.
-
-    A final line without its newline is what a crash in the middle of a write leaves: that outcome was never
-    acknowledged (``record`` had not returned). It is refused unless ``repair``, which drops it from the
-    file (with a ``UserWarning``); any other unreadable line is an error naming its line number.
-    """
-    path = Path(path)
-    text = read_text(path, "lab log")
-    if text and not text.endswith("\n"):
-        cut = text.rfind("\n") + 1
-        if not repair:
-            raise FileFormatError(f"{path}: the last line is cut short ({len(text) - cut} bytes without a newline, "
-                                  f"a crash in the middle of a write; its outcome was never acknowledged): resume "
-                                  f"with repair=True (--repair) to drop it")
-        warnings.warn(f"{path}: dropped a partial last line of {len(text) - cut} bytes (never acknowledged)",
-                      UserWarning, stacklevel=2)
-        os.truncate(path, len(text[:cut].encode()))
-        text = text[:cut]
-    lines = text.splitlines()
-    if not lines:
-        raise FileFormatError(f"{path}: an empty lab log (no header)")
-    header = parse_json(lines[0], f"{path}: line 1 (the header)")
-    if not isinstance(header, dict) or header.get("format") != LOG_FORMAT:
-        raise FileFormatError(f"{path}: line 1 is not a {LOG_FORMAT} header")
-    missing = {"package_version", "env_id", "env_kwargs", "agent", "agent_factory", "seed", "fsync",
-               "files"} - set(header)
-    if missing:
-        raise FileFormatError(f"{path}: the header lacks {sorted(missing)}")
-    numerics = header.get("numerics")  # absent in logs written before it was recorded
-    if numerics is not None and not (isinstance(numerics, dict) and all(isinstance(v, str) for v in numerics.values())):
-        raise FileFormatError(f"{path}: the header's numerics must map library names to version strings")
-    records = []
-    for number, line in enumerate(lines[1:], start=2):
-        record = parse_json(line, f"{path}: line {number}")
-        if not isinstance(record, dict) or record.get("probe") != number - 1 or not set(RECORD_FIELDS) <= set(record):
-            raise FileFormatError(f"{path}: line {number} is not the record of probe {number - 1}")
-        records.append(record)
-    return header, records
-
-
-def _log_float(value: float) -> float | None:
-    """A float as the log writes it: None for -inf (an outcome that no particle allowed)."""
-    return None if value == -math.inf else float(value)
-
-
-@functools.lru_cache
-def _record_format(k: int) -> str:
-    """The ``%`` template of a probe's log line for ``k`` phases (:func:`record_line`): ``json``'s layout of the
-    :data:`RECORD_FIELDS`."""
-    floats = ", ".join(["%.17g"] * k)
-    values = {"probe": "%d", "controls": f"[{floats}]", "outcome": "%d", "estimate": f"[{floats}]",
-              "covariance": "[" + ", ".join([f"[{floats}]"] * k) + "]", "log_evidence": "%s", "time": "%.17g"}
-    return "{" + ", ".join(f'"{key}": {values[key]}' for key in RECORD_FIELDS) + "}"
-
-
-def record_line(record: dict[str, Any]) -> str:
-    """A probe's record as its log line: the JSON that ``json`` writes for it (same keys, order and spacing),
-    each float with 17 significant digits (``%.17g``), which read back as the same double (IEEE 754; an
-    integral one is written as an integer, ``1`` for ``1.0``, except -0.0, for which the line is ``json``'s).
-    Formatting them costs about half of the shortest repr that ``json`` writes, which was a fifth of a probe's
-    decision time (docs/performance.md). ``ValueError`` for a non-finite number, which JSON cannot hold."""
-    floats = [*record["controls"], *record["estimate"], *itertools.chain.from_iterable(record["covariance"])]
-    evidence = record["log_evidence"]
-    if not (all(map(math.isfinite, floats)) and math.isfinite(record["time"])
-            and (evidence is None or math.isfinite(evidence))):
-        raise ValueError(f"probe {record['probe']}: a non-finite number cannot be logged (JSON has none): {record}")
-    k = len(record["controls"])
-    line = _record_format(k) % (record["probe"], *floats[:k], record["outcome"], *floats[k:],
-                                "null" if evidence is None else f"{evidence:.17g}", record["time"])
-    if "-0," in line or "-0]" in line or "-0}" in line:  # -0.0 is written -0, which JSON reads as the integer 0
-        return _JSON_ENCODER.encode(record)
-    return line
-
-
 class LabSession:
     """One estimation run on a real device: ask :meth:`next_controls`, probe, :meth:`record` the outcome.
 
@@ -365,7 +297,7 @@ class LabSession:
         if not isinstance(header["agent"], str):
             raise TypeError(f"the agent must be a spec string, got {header['agent']!r}")
         self.seed = check_non_negative_int("the header's seed", header["seed"])
-        self.fsync = check_bool("the header's fsync", header["fsync"])
+        self.durability = header_durability(header)
         env_kwargs = decode_env_kwargs(check_mapping("the header's env_kwargs", header["env_kwargs"]))
         factory = load_factory(header["agent_factory"])
         variant = {key: env_kwargs[key] for key in _VARIANT_KEYS if isinstance(env_kwargs.get(key), str)}
@@ -387,37 +319,47 @@ class LabSession:
         self._obs, _ = env.reset(seed=self.seed)
         self._controls: np.ndarray | None = None
         self._log_evidence = 0.0
-        self._file: Any = None
+        self._log: LogWriter | None = None
         self._broken: str | None = None
+        #: What :meth:`resume` found (records re-run, a cut-short line removed, the loss window); None after start.
+        self.resume_note: str | None = None
 
     # -- making a session ---------------------------------------------------------------------------
     @classmethod
     def start(cls, agent: str, env_id: str, env_kwargs: dict[str, Any] | None = None, *, log: str | Path,
               seed: int = 0, agent_factory: str | Callable[..., Any] = DEFAULT_AGENT_FACTORY,
-              fsync: bool = True) -> LabSession:
-        """A new session writing the new log ``log`` (an existing file is refused: ``FileExistsError``).
+              durability: str = DEFAULT_DURABILITY) -> LabSession:
+        """A new session writing the new log ``log`` (an existing file is refused: ``FileExistsError``; a log is
+        never replaced: resume it, or name a new one).
 
         ``agent`` is an agent spec as ``agent_factory`` takes it (for ``baselines.registry.resolve_agent``: a
         name such as ``"cem"``, a saved ``.npz``, an SB3 ``.zip`` or ``module:callable``), made for
         ``env_id`` (any registered id of this package) with ``env_kwargs`` (JSON values, objects as references,
-        :data:`REFERENCES`) and ``seed`` (the agent's and the env's). ``fsync=False`` only writes each
-        line to the file, unbuffered (it then survives a crash of the process, not of the machine).
+        :data:`REFERENCES`) and ``seed`` (the agent's and the env's). ``durability`` says when a record is
+        on the disk (``lab/logfile.py``, docs/lab.md): ``"record"`` (each one, synced beside the next decision;
+        a crash of the machine loses at most the last record), ``"<X>ms"`` (synced at most every X ms) or
+        ``"none"`` (never synced: it survives a crash of the process, not of the machine).
         """
         if not isinstance(agent, str):
             raise TypeError(f"agent must be an agent spec string (a name, a path or module:callable) that the "
                             f"log can record, got {type(agent).__name__}")
-        path = check_output(log, overwrite=False)
+        try:
+            path = check_output(log, overwrite=False)
+        except FileExistsError:
+            raise FileExistsError(f"the log {log} exists: a lab log is never replaced; resume its session "
+                                  f"(LabSession.resume, serve --resume) or name a new log") from None
         encoded = encode_env_kwargs(env_kwargs)
         header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
                   "agent": agent, "agent_factory": _factory_spec(agent_factory),
-                  "seed": check_non_negative_int("seed", seed), "fsync": check_bool("fsync", fsync),
+                  "seed": check_non_negative_int("seed", seed), "durability": check_durability(durability),
                   "files": _file_digests(encoded), "numerics": numerical_stack(), "started": time.time()}
         session = cls(header, path)
         # completed with the modes the agent acts in (strings)
         header["env_kwargs"] = {**encoded, **{k: v for k, v in session.env_kwargs.items() if k not in encoded}}
-        session._file = open(path, "xb", buffering=0)  # unbuffered: each line is one write to the file
-        session._write(_JSON_ENCODER.encode(header))
-        if fsync:  # the new file's name, too
+        session._open(open(path, "xb", buffering=0))  # unbuffered: each line is one write to the file
+        session._log.write(JSON_ENCODER.encode(header))
+        if durability != "none":  # the header and the new file's name are on the disk before the first probe
+            session._log.sync()
             folder = os.open(path.resolve().parent, os.O_RDONLY)
             try:
                 os.fsync(folder)
@@ -425,23 +367,51 @@ class LabSession:
                 os.close(folder)
         return session
 
+    def _open(self, file: Any) -> None:
+        """Take ``file`` as the log (locked: a second session on the same log is refused)."""
+        try:
+            fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            file.close()
+            raise BlockingIOError(f"the log {self.log_path} is open in another session (a server still "
+                                  f"running?); stop that one first: two writers would mix their records") from None
+        self._log = LogWriter(file, self.durability)
+
     @classmethod
-    def resume(cls, log: str | Path, repair: bool = False) -> LabSession:
-        """The session of ``log`` as it was after its last record, appending to the same log.
+    def resume(cls, log: str | Path) -> LabSession:
+        """The session of ``log`` as it was after its last record, appending to the same log, with the log's
+        durability.
 
         The recorded outcomes are re-run through a fresh session; a recorded control or estimate that
         differs from the recomputed one raises :class:`LogMismatchError` (the log was written by other code,
-        another agent or version, or edited), a referenced file whose SHA-256 changed too. ``repair``: see
-        :func:`read_log`.
+        another agent or edited), as do a log of another package version and a referenced file whose SHA-256
+        changed. A last line cut short by a crash is removed from the file, with a ``UserWarning``;
+        :attr:`resume_note` says what was resumed and what a crash can have lost.
         """
         path = Path(log)
-        header, records = read_log(path, repair=repair)
+        header, records, cut = read_log_tail(path)
+        if header["package_version"] != __version__:
+            raise LogMismatchError(f"{path}: the log was written by package version {header['package_version']} "
+                                   f"(this is {__version__}): resume it with that version, or replay() its "
+                                   f"recorded controls and outcomes here")
         changed = [p for p, digest in _file_digests(header["env_kwargs"]).items() if header["files"].get(p) != digest]
         if changed:
             raise LogMismatchError(f"{path}: referenced file(s) {changed} changed since the log was started")
         session = cls(header, path)
         session._rerun(records, f"{path}")
-        session._file = open(path, "ab", buffering=0)
+        session._open(open(path, "r+b", buffering=0))
+        end = session._log.file.seek(0, os.SEEK_END) - cut
+        note = f"resumed {path} after probe {len(records)} of {session.n_probes}"
+        if cut:
+            os.truncate(path, end)  # locked: no other session writes it
+            session._log.sync()
+            session._log.file.seek(end)
+            warnings.warn(cut_message(path, cut, records) + "; removed it", UserWarning, stacklevel=2)
+            note += f"; removed a last line cut short by a crash ({cut} bytes)"
+        session.resume_note = (f"{note}. Durability {session.durability!r}: a crash of the machine loses "
+                               f"{loss_window(session.durability)}, so a record acknowledged just before a crash "
+                               f"can be missing: if the lab holds an outcome for probe {len(records) + 1}, "
+                               f"record it again")
         return session
 
     def _rerun(self, records: list[dict[str, Any]], source: str) -> None:
@@ -498,14 +468,15 @@ class LabSession:
         write has failed (then it stopped: resume it from its log)."""
         if self._broken:
             raise RuntimeError(f"the session stopped: {self._broken}; resume it from its log")
-        if self._file is None:
+        if self._log is None:
             raise RuntimeError("the session is closed")
         if self.finished:
             raise RuntimeError(f"the session has used its {self.n_probes} probes; it is finished")
 
     def record(self, outcome: Any) -> dict[str, Any]:
         """Book the outcome of the probe at :meth:`next_controls`: update the belief and append the log line
-        (written, flushed and fsynced before this returns). Returns the line's record.
+        (written to the file before this returns; on the disk as :attr:`durability` says: by default, synced
+        beside the next decision, and before the next record is written). Returns the line's record.
 
         A bad outcome (:meth:`check_outcome`), a call before :meth:`next_controls` or after the last probe
         raises and changes nothing.
@@ -520,9 +491,9 @@ class LabSession:
         # a dict display, the RECORD_FIELDS in order (tests/test_lab.py checks them): dict(zip(...)) costs 0.7 us more
         record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
                   "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
-                  "log_evidence": _log_float(self._log_evidence), "time": time.time()}
+                  "log_evidence": log_float(self._log_evidence), "time": time.time()}
         try:
-            self._write(record_line(record))
+            self._log.write(record_line(record))
         except (OSError, ValueError) as err:  # a full disk, a closed or vanished file, a non-finite estimate
             self._broken = f"writing probe {record['probe']} to {self.log_path} failed ({err})"
             raise
@@ -541,18 +512,11 @@ class LabSession:
         self._log_evidence += float(engine.belief.log_evidence[0])  # the filter's record of its normaliser
         self._controls = None
 
-    def _write(self, line: str) -> None:
-        data = memoryview((line + "\n").encode())
-        while data:  # a write to a file may take part of the line (a full disk raises on the next)
-            data = data[self._file.write(data):]
-        if self.fsync:
-            os.fsync(self._file.fileno())
-
     def close(self) -> None:
-        """Close the log (the session's state stays readable)."""
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        """Sync the log (unless the durability is ``"none"``) and close it; the session's state stays readable."""
+        if self._log is not None:
+            log, self._log = self._log, None
+            log.close()
 
     def __enter__(self) -> LabSession:
         return self
