@@ -223,3 +223,16 @@ def test_close_waits_for_the_last_sync_and_a_dropped_session_stops_its_thread(tm
     gc.collect()
     time.sleep(0.2)
     assert threading.active_count() == before
+
+
+def test_a_log_line_or_header_that_names_a_key_twice_is_refused(tmp_path):
+    log = tmp_path / "log.jsonl"
+    run(log, OUTCOMES[:2], durability="none")
+    lines = log.read_text().splitlines()
+    edited = lines[2].replace('"outcome": ', '"outcome": 0, "outcome": ', 1)  # which json reads as the last
+    log.write_text("\n".join([*lines[:2], edited]) + "\n")
+    with pytest.raises(ValueError, match=r"line 3 is not valid JSON: an object names the key\(s\) \['outcome'\]"):
+        LabSession.resume(log)
+    log.write_text("\n".join([lines[0].replace('"seed": ', '"seed": 5, "seed": ', 1), *lines[1:]]) + "\n")
+    with pytest.raises(ValueError, match=r"line 1 \(the header\) is not valid JSON: .*\['seed'\]"):
+        read_log(log)
