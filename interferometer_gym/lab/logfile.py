@@ -197,32 +197,32 @@ _read, _write, _usleep, _clock_gettime = _syscalls()
 
 
 @numba.njit(nogil=True, cache=True)
-def _sync_loop(sync: Any, requests: int, done: int, fd: int, interval_us: int, clock: int) -> None:  # pragma: no cover
+def _sync_loop(sync: Any, requests: int, done: int, fd: int, interval_ns: int, clock: int) -> None:  # pragma: no cover
     """The sync thread's loop, compiled without the GIL: a Python thread would need the GIL to start each sync
     and wait for it while the main thread computes the next decision (up to the interpreter's switch interval,
     5 ms), so the sync would start only at the next write, in series after all. For each byte read from the pipe
     ``requests`` (one per written line; several at once are covered by one sync) it calls ``sync(fd)``, at least
-    ``interval_us`` microseconds after the previous one, and writes its result (0, or -1 for a failure) to the
+    ``interval_ns`` nanoseconds after the previous one, and writes its result (0, or -1 for a failure) to the
     pipe ``done`` as 8 bytes. It returns when ``requests`` is closed."""
     pending = np.zeros(512, np.uint8)
     result = np.zeros(1, np.int64)
     now = np.zeros(2, np.int64)  # struct timespec: seconds, nanoseconds
     last = np.int64(-(1 << 62))
     while _read(requests, pending.ctypes, 512) > 0:
-        if interval_us > 0:
+        if interval_ns > 0:
             _clock_gettime(clock, now.ctypes)
-            wait = last + interval_us - (now[0] * 1_000_000 + now[1] // 1000)
+            wait = last + interval_ns - (now[0] * 1_000_000_000 + now[1])
             if wait > 0:
-                _usleep(np.uint32(wait))
+                _usleep(np.uint32(wait // 1000))
             _clock_gettime(clock, now.ctypes)
-            last = now[0] * 1_000_000 + now[1] // 1000
+            last = now[0] * 1_000_000_000 + now[1]
         result[0] = sync(fd)
         _write(done, result.ctypes, 8)
 
 
-def _run_sync_loop(sync: Any, requests: int, done: int, fd: int, interval_us: int) -> None:
+def _run_sync_loop(sync: Any, requests: int, done: int, fd: int, interval_ns: int) -> None:
     try:
-        _sync_loop(sync, requests, done, fd, interval_us, time.CLOCK_MONOTONIC)
+        _sync_loop(sync, requests, done, fd, interval_ns, time.CLOCK_MONOTONIC)
     finally:
         for descriptor in (requests, done, fd):
             os.close(descriptor)
@@ -247,13 +247,13 @@ class LogWriter:
         self._pending = False
         self._thread: threading.Thread | None = None
         if durability != "none":  # the thread syncs its own descriptor: closing the file leaves it valid
-            interval_us = 0 if durability == "record" else round(float(durability[:-2]) * 1000)
+            interval_ns = 0 if durability == "record" else round(float(durability[:-2]) * 1e6)
             requests_read, self._requests = os.pipe()
             self._done, done_write = os.pipe()
             os.set_blocking(self._done, durability == "record")  # "<X>ms": read what is there, never wait
             self._thread = threading.Thread(target=_run_sync_loop, name="lab log sync", daemon=True,
                                             args=(_SYNC, requests_read, done_write, os.dup(file.fileno()),
-                                                  interval_us))
+                                                  interval_ns))
             self._thread.start()
             # a writer dropped without close(): closing the pipe ends its thread
             self._finalizer = weakref.finalize(self, _close, self._requests, self._done)
