@@ -5,10 +5,11 @@
     python scripts/resource_tasks.py --quick --out-dir /tmp/rt   # a small run, a few seconds
 
 Runs the field's agents (``baselines.resource_agents``) and the shipped learned policies
-(``baselines/pretrained/resource/cem-<task>.npz``) on the protocol's tasks at the protocol's seed (``--seed``,
-10**6) and at a check seed of its own (``--check-seed``), then the figure's budgets on the lossless multi-pass
-task. Writes ``resource-tasks.md``, ``resource-tasks.json`` and ``figures/resource-heisenberg.png`` under
-``--out-dir`` (docs/), all three or none, none replaced without ``--overwrite`` (checked before the run).
+(``baselines/pretrained/resource/cem-<task>.npz``) on the protocol's tasks at the protocol's seed
+(``--seed``, ``EVALUATION_SEED``) and at a check seed of its own (``--check-seed``), then the figure's budgets on
+the lossless multi-pass task. Writes ``resource-tasks.md``, ``resource-tasks.json`` and
+``figures/resource-heisenberg.png`` under ``--out-dir`` (docs/), all three or none, none replaced without
+``--overwrite`` (checked before the run).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from interferometer_gym.analysis.resource_tasks import (
     figure_curves,
     page_body,
 )
+from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import atomic_files, check_output, jsonable, page_text
 from interferometer_gym.loading import read_json
 
@@ -52,8 +54,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=POSITIVE_INT, default=500, help="episodes per agent and task (500)")
     parser.add_argument("--figure-episodes", type=POSITIVE_INT, default=200, help="episodes per figure point (200)")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=10**6, help="the protocol's seed (10**6)")
-    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * 10**6, help="a second seed set")
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help=f"the protocol's seed ({EVALUATION_SEED})")
+    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * EVALUATION_SEED,
+                        help=f"a second seed set ({3 * EVALUATION_SEED})")
     parser.add_argument("--results", help="write the page from these saved results instead of running")
     parser.add_argument("--quick", action="store_true", help="a small run (few episodes, small budgets)")
     parser.add_argument("--out-dir", default=str(Path(__file__).resolve().parents[1] / "docs"),

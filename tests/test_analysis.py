@@ -131,7 +131,7 @@ def test_variant_kwargs_and_default_results_path():
         "results/mz_likelihood_ideal_half_fishergreedy_core.json")
     assert default_results_path("FourArm-v0", variant_kwargs("FourArm-v0"), "runs/x/agent.npz", "paper", "r") == Path(
         "r/fourarm_likelihood_ideal_agent_paper.json")
-    with pytest.raises(ValueError, match="MZ-v0, MZ-v1 only, not FourArm-v0"):
+    with pytest.raises(ValueError, match="MZ-v0, MZ-v1, MZ-v2 only, not FourArm-v0"):
         variant_kwargs("FourArm-v0", phase_range="half")
     with pytest.raises(ValueError, match="unknown env id"):
         variant_kwargs("CartPole-v1")

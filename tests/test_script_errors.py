@@ -70,10 +70,11 @@ def test_leaderboard_names_a_results_path_that_is_a_file(tmp_path):
 # Each case: the script and its arguments, and what its one-line error must say. ``{tmp}`` is the test's folder.
 CASES = {
     "validate_agents unknown env id": (["validate_agents.py", "Nope-v1", "random"],
-                                       r"invalid choice: 'Nope-v1' \(choose from 'MZ-v0', 'MZ-v1', 'FourArm-v0'"),
+                                       r"invalid choice: 'Nope-v1' \(choose from 'MZ-v0', 'MZ-v1', 'MZ-v2', "
+                                       r"'FourArm-v0'"),
     "validate_agents CartPole": (["validate_agents.py", "CartPole-v1", "random"], r"invalid choice: 'CartPole-v1'"),
     "validate_agents phase range of FourArm": (["validate_agents.py", "FourArm-v1", "random", "--phase-range", "full"],
-                                               r"--phase-range applies to MZ-v0, MZ-v1 only, not FourArm-v1"),
+                                               r"--phase-range applies to MZ-v0, MZ-v1, MZ-v2 only, not FourArm-v1"),
     "validate_agents second agent missing": (["validate_agents.py", "FourArm-v1", "random", "{tmp}/missing.npz"],
                                              r"missing\.npz does not exist"),
     "sweep empty space": (["sweep.py", "--agent", "cem", "--space", "{}", "--out", "{tmp}/sweep"],

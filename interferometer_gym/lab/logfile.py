@@ -228,9 +228,13 @@ def _run_sync_loop(sync: Any, requests: int, done: int, fd: int, interval_ns: in
             os.close(descriptor)
 
 
-def _close(*descriptors: int) -> None:
-    for descriptor in descriptors:
+def _stop(requests: int, done: int, thread: threading.Thread) -> None:
+    """Close the sync thread's pipe and wait for it: it returns and closes its duplicate of the log's descriptor,
+    which holds the log's lock, so the lock is free once a dropped writer is collected (as after a kill)."""
+    for descriptor in (requests, done):
         os.close(descriptor)
+    if thread is not threading.current_thread():
+        thread.join()
 
 
 class LogWriter:
@@ -256,7 +260,7 @@ class LogWriter:
                                                   interval_ns))
             self._thread.start()
             # a writer dropped without close(): closing the pipe ends its thread
-            self._finalizer = weakref.finalize(self, _close, self._requests, self._done)
+            self._finalizer = weakref.finalize(self, _stop, self._requests, self._done, self._thread)
 
     def write(self, line: str) -> None:
         """Write ``line`` and a newline, then have it synced as the durability says."""
@@ -306,7 +310,6 @@ class LogWriter:
             self.sync()
         finally:
             if self._thread is not None:
-                self._finalizer()  # closes the pipe: the thread returns
-                self._thread.join()
+                self._finalizer()  # closes the pipe and waits for the thread to return
                 self._thread = None
             self.file.close()
