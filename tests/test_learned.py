@@ -338,7 +338,7 @@ def test_calibrate_script_quick(tmp_path):
     # lab data as CSV, with a CSV held-out recording
     csv = data.to_csv(tmp_path / "lab.csv")
     lab = subprocess.run([sys.executable, str(script), "--data", str(csv), "--held-out", str(csv), "--family", "MZ",
-                          "--quick", "--no-surrogate", "--out", str(tmp_path / "lab")],
+                          "--no-surrogate", "--out", str(tmp_path / "lab")],  # --quick is --device's alone
                          capture_output=True, text=True, timeout=120, check=False)
     assert lab.returncode == 0, lab.stderr
     assert "held-out" in lab.stdout and (tmp_path / "lab" / "lab.nn.npz").exists()

@@ -209,7 +209,8 @@ def test_loss_budget_script_refuses_existing_files_and_bad_arguments_before_runn
                        "does not exist")
     assert_clean_error(run_script("loss_budget.py", "--results", out), "--results")  # without --page
     for args, match in ((["--n-truths", "0"], "--n-truths"), (["--env-kwargs", "{bad"], "not valid JSON"),
-                        (["--phase-range", "half"], "MZ-v0 only"), (["--device", "imperfect"], "known model")):
+                        (["--phase-range", "half"], "applies to MZ-v0, MZ-v1, MZ-v2 only"),
+                        (["--device", "imperfect"], "known model")):
         assert_clean_error(run_script("loss_budget.py", "--agent", "random", *args), match)
 
 

@@ -39,7 +39,8 @@ def test_evaluate_script_writes_valid_results_and_keeps_existing_files(tmp_path)
     assert_clean_error(run_script("evaluate.py", *args), "entry.json exists; pass overwrite=True \\(--overwrite")
     assert out.read_text() == before
     assert run_script("evaluate.py", *args, "--overwrite").returncode == 0
-    for extra, match in ((["--phase-range", "half"], "MZ-v0 only"), (["--env-kwargs", "{x"], "not valid JSON"),
+    for extra, match in ((["--phase-range", "half"], "applies to MZ-v0, MZ-v1, MZ-v2 only"),
+                         (["--env-kwargs", "{x"], "not valid JSON"),
                          (["--env-kwargs", '{"update": "learned"}'], "use the flags"),
                          (["--agent", "nonsense"], "unknown agent")):
         assert_clean_error(run_script("evaluate.py", *args[:2], *TINY, *extra, "--out", tmp_path / "x.json"), match)
@@ -77,17 +78,17 @@ def test_make_results_writes_no_page_unless_named_and_checks_it_first(tmp_path):
     committed = (ROOT / "docs" / "leaderboard.md").read_bytes()
     results = tmp_path / "results"
     results.mkdir()
-    only = ["--results", results, "--only", "no-entry-has-this-name"]
-    result = run_script("make_results.py", *only)
-    assert result.returncode == 0, result.stderr[-3000:]
-    assert "not rebuilt" in result.stdout and (ROOT / "docs" / "leaderboard.md").read_bytes() == committed
+    only = ["--results", results, "--only", "no-entry-has-this-name"]  # refused: it names no entry
+    assert_clean_error(run_script("make_results.py", *only), "is in no entry's results file name")
+    assert (ROOT / "docs" / "leaderboard.md").read_bytes() == committed
     page = tmp_path / "lb.md"
     page.write_text("mine")
     result = run_script("make_results.py", "--results", results, "--out", page, "--figure", tmp_path / "lb.png")
     assert_clean_error(result, "lb.md exists; pass overwrite=True")
     assert "unavailable" not in result.stdout and page.read_text() == "mine"  # refused before any entry
     result = run_script("make_results.py", *only, "--out", page, "--figure", tmp_path / "lb.png", "--overwrite-page")
-    assert result.returncode == 0 and "No results yet." in page.read_text()
+    assert_clean_error(result, "is in no entry's results file name")  # --only is checked before the page is
+    assert page.read_text() == "mine"
 
 
 @pytest.mark.slow  # a fresh interpreter or minutes of CPU: runs in CI's slow step (.ci/run)
