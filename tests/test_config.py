@@ -114,7 +114,13 @@ def shown_value(text: str):
 def test_agent_mismatches_refuse_the_variant_and_modes_and_warn_on_the_episode():
     env = {"env_id": "FourArm-v1", "update": "likelihood", "device": "ideal", "phase_range": "half",
            "observation": "log", "action": "relative", "n_probes": 100, "reward": "log_trace"}
-    assert agent_mismatches({**env, "env_id": "interferometer_gym:FourArm-v0"}, env) == ([], [])
+    assert agent_mismatches({**env, "env_id": "interferometer_gym:FourArm-v1"}, env) == ([], [])
+    # another version of the id acts (the same spaces), with a warning: it was not trained on this env
+    assert agent_mismatches({**env, "env_id": "interferometer_gym:FourArm-v0"}, env) == (
+        [], ["env_id: made for 'FourArm-v0', env has 'FourArm-v1'"])
+    assert agent_mismatches(env, {**env, "env_id": "FourArm-v0"})[1] == ["env_id: made for 'FourArm-v1', env has "
+                                                                         "'FourArm-v0'"]
+    assert agent_mismatches({**env, "reward": "trace"}, env) == ([], [])  # the reward is not compared
     refused, warned = agent_mismatches({**env, "update": "learned", "observation": "raw", "n_probes": 30,
                                         "n_particles": 5}, env)
     assert refused == ["observation: made for 'raw', env has 'log'",

@@ -40,7 +40,7 @@ from ..validation import check_array, check_choice, check_float, check_int, chec
 from ..variant import CALIBRATION, PARTICLES
 from .actions import ACTIONS
 from .engine import MAX_MEMORY_BYTES, MAX_PROBES, OBSERVATIONS, REWARDS, SIZE_CARD, TRUTH_MARGIN_CARD
-from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD
+from .variants import DEVICE_BUILDERS, RESAMPLE_CARD, UPDATE_BUILDERS, UPDATE_CARD, VARIANT_DEFAULTS
 
 __all__ = ["ACTING_MODES", "AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "EnvConfig", "agent_mismatches",
            "arguments_card", "check_agent_fits", "env_config_of_id", "env_kind", "setting", "signature"]
@@ -49,7 +49,7 @@ __all__ = ["ACTING_MODES", "AGENT_CHECKS", "ENV_KINDS", "ROLES", "USER_MODEL", "
 ROLES = ("variant", "acting", "episode")
 #: What a difference between an agent's metadata and the env does, per field (``agent_check``): ``"refuse"``
 #: (the agent was made for another env: ``ValueError``), ``"warn"`` (it runs, with a ``UserWarning``), or None
-#: (not compared: the filter's size, the truths' margin, resources).
+#: (not compared: the reward, the filter's size, the truths' margin, resources).
 AGENT_CHECKS = ("refuse", "warn", None)
 #: The env kind of ``Interferometer-v*`` (a user model); the others are the shipped family names.
 USER_MODEL = "Interferometer"
@@ -136,7 +136,7 @@ class EnvConfig:
                                       agent_check="refuse")
     reward: str = setting("trace", "episode", _one_of("trace", REWARDS) + " (see Rewards; ``\"log_trace\"`` is "
                           "recommended for training).",
-                          partial(check_choice, valid=REWARDS), agent_check="warn")
+                          partial(check_choice, valid=REWARDS))  # not compared: the evaluation reads the Qloss
     observation: str = setting("raw", "acting", _one_of("raw", OBSERVATIONS)
                                + " (see Observation Space; ``\"log\"`` or ``\"log_clock\"`` is recommended for "
                                "training).",
@@ -145,20 +145,20 @@ class EnvConfig:
                           + " (see Action Space; ``\"relative\"`` is recommended for training).",
                           partial(check_choice, valid=ACTIONS), agent_check="refuse")
     truth_margin: float = setting(0.0, "episode", "", partial(check_float, low=0.0), card=TRUTH_MARGIN_CARD)
-    update: str = setting("likelihood", "variant", "", partial(check_choice, valid=UPDATE_BUILDERS),
+    update: str = setting(VARIANT_DEFAULTS["update"], "variant", "", partial(check_choice, valid=UPDATE_BUILDERS),
                           agent_check="refuse", card={None: UPDATE_CARD.split("\n- ``device``")[0], USER_MODEL: (
                               "- ``update`` (``\"likelihood\"``): the model's own likelihood (compiled kernels for "
                               "the shipped models,\n  the model's NumPy ``probabilities`` otherwise); ``\"device\"``: "
                               "the device's likelihood; the learned\n  updates need ``update_options={\"data\": "
                               "CalibrationData}`` recorded for the model's family name.")})
-    device: Any = setting("ideal", "variant", "", _check_device, agent_check="refuse", card={
+    device: Any = setting(VARIANT_DEFAULTS["device"], "variant", "", _check_device, agent_check="refuse", card={
         None: "- ``device``" + UPDATE_CARD.split("\n- ``device``")[1],
         USER_MODEL: "- ``device`` (``\"ideal\"``): outcomes from the model itself, or a ``Device`` object with the "
                     "model's\n  phases and outcomes (``\"imperfect\"`` exists only for the shipped families)."})
-    visibility: float = setting(1.0, "variant", "fringe visibility ``V`` of the ideal device and model.",
-                                partial(check_float, low=0.0, high=1.0), only=MZ_ONLY)
-    n_particles: int = setting(1000, "variant", "particles of the filter (at least 2; a cube for ``particles="
-                               "\"grid\"`` on more than one phase).", partial(check_int, low=2))
+    visibility: float = setting(VARIANT_DEFAULTS["visibility"], "variant", "fringe visibility ``V`` of the ideal "
+                                "device and model.", partial(check_float, low=0.0, high=1.0), only=MZ_ONLY)
+    n_particles: int = setting(VARIANT_DEFAULTS["n_particles"], "variant", "particles of the filter (at least 2; a "
+                               "cube for ``particles=\"grid\"`` on more than one phase).", partial(check_int, low=2))
     particles: str | None = setting(None, "variant", "``\"random\"``, drawn from the prior; ``\"grid\"``, a fixed "
                                     "grid of cell centres; or, for ``update=\"learned\"`` and ``\"frequency\"``, "
                                     "``\"calibration\"``, the calibration grid's points in the box, fixed. None: the "
@@ -315,10 +315,11 @@ def check_agent_fits(metadata: dict[str, Any], env: dict[str, Any], what: str = 
 def agent_mismatches(metadata: dict[str, Any], env: dict[str, Any]) -> tuple[list[str], list[str]]:
     """``(refused, warned)``: what differs between the env an agent's ``metadata`` records and ``env`` (the same
     keys, as the env resolves them: ``env_id``, ``update``, ``device`` by name, ``phase_range``, the acting modes,
-    ``n_probes``, ``reward``), each as ``"key: made for X, env has Y"``. A key is compared by its field's
-    ``agent_check``; the env id refuses, compared without prefix and version (the versions of an id share spaces,
-    physics and kwargs: an agent of ``FourArm-v0`` acts on ``FourArm-v1``). Keys missing from either side (or
-    None) are not compared: such an agent claims nothing about them."""
+    ``n_probes``), each as ``"key: made for X, env has Y"``. A key is compared by its field's ``agent_check``;
+    the env id refuses another id, compared without prefix and version, and warns on another version (the
+    versions of an id share spaces, physics and kwargs, so an agent of ``FourArm-v0`` acts on ``FourArm-v1``,
+    but their filters' defaults differ: it was not trained there). Keys missing from either side (or None) are
+    not compared: such an agent claims nothing about them."""
     checks = {"env_id": "refuse", **{f.name: f.metadata["agent_check"] for f in fields(EnvConfig)
                                      if f.name not in EnvConfig.IDENTITY}}
     refused: list[str] = []
@@ -327,8 +328,10 @@ def agent_mismatches(metadata: dict[str, Any], env: dict[str, Any]) -> tuple[lis
         have, want = metadata.get(key), env.get(key)
         if check is None or have is None or want is None:
             continue
-        same = unversioned_id(have) == unversioned_id(want) if key == "env_id" else have == want
-        if not same:
+        if key == "env_id" and unversioned_id(have) == unversioned_id(want):
+            check = "warn"  # another version of the same id: it acts there, but was not trained there
+            have, want = bare_env_id(have), bare_env_id(want)
+        if have != want:
             (refused if check == "refuse" else warned).append(f"{key}: made for {have!r}, env has {want!r}")
     return refused, warned
 
