@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # imported lazily below; named here for type checkers and IDE
     from .greedy import FisherGreedyAgent as FisherGreedyAgent
     from .ppo import PPOAgent as PPOAgent
     from .ppo import PPOConfig, train_ppo
-    from .registry import list_pretrained, load_agent, make_agent
+    from .registry import list_pretrained, load_agent, make_agent, save_sb3
 
 __version__ = "0.1.0"
 
@@ -43,6 +43,7 @@ LAZY_ATTRIBUTES = {
     "list_pretrained": ".registry",
     "load_agent": ".registry",
     "make_agent": ".registry",
+    "save_sb3": ".registry",
 }
 _AGENT_CLASSES = {entry.class_name: entry.module for entry in AGENTS.values()}
 LAZY_ATTRIBUTES.update(_AGENT_CLASSES)
@@ -57,6 +58,7 @@ __all__ = [
     "load_agent",
     "make_agent",
     "register_agent",
+    "save_sb3",
     "train_cem",
     "train_ppo",
     "unregister_agent",

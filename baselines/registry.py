@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import pickle
 import warnings
 import zipfile
 from pathlib import Path
@@ -19,8 +20,9 @@ import gymnasium as gym
 
 import interferometer_gym
 from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id, env_kind
-from interferometer_gym.evaluation import ACTING_MODES
+from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
+from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
 
 from .agents import Agent, agent_class, env_metadata
@@ -31,6 +33,7 @@ __all__ = [
     "SB3_CLASSES",
     "OutsidePolicy",
     "agent_label",
+    "check_known_modes",
     "list_pretrained",
     "load_agent",
     "load_callable",
@@ -40,7 +43,9 @@ __all__ = [
     "pretrained_path",
     "resolve_agent",
     "resolve_variant",
+    "save_sb3",
     "sb3_class_of",
+    "sb3_training_env",
 ]
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -168,11 +173,66 @@ def sb3_class_of(path: str | Path) -> str:
                      f"one of {list(SB3_CLASSES)})")
 
 
+def sb3_training_env(vec_env: Any) -> Any:
+    """The interferometer env under an SB3 ``VecEnv`` (through ``VecMonitor``, ``VecNormalize``, ... and the bridge
+    ``GymnasiumVecEnv``, or the first env of a ``DummyVecEnv``), for :func:`~baselines.agents.env_metadata`."""
+    while hasattr(vec_env, "venv"):  # SB3's VecEnvWrapper
+        vec_env = vec_env.venv
+    inner = getattr(vec_env, "envs", None)
+    if isinstance(inner, list) and inner:  # DummyVecEnv: every env is the same variant
+        return inner[0]
+    return vec_env if inner is None else inner  # the bridge holds the Gymnasium vector env
+
+
+def _vec_normalize_path(path: Path) -> Path:
+    """Where :func:`save_sb3` keeps a model's ``VecNormalize`` statistics: ``model.vecnormalize.pkl``."""
+    return path.with_suffix(".vecnormalize.pkl")
+
+
+def save_sb3(model: Any, path: str | Path, env: Any = None, overwrite: bool = False, **extra: Any) -> Path:
+    """Save the SB3 ``model`` as ``path`` (``.zip``) with the metadata of the env it was trained on beside it
+    (``.json``, :func:`~baselines.agents.env_metadata`: env id, variant, modes, ``n_probes``; ``extra`` entries
+    added), and its ``VecNormalize`` statistics when it trains through one (``.vecnormalize.pkl``); all land or
+    none does, and none replaces a file without ``overwrite``. Returns the ``.zip`` path.
+
+    ``env``: the env the model was trained on (a ``gym.make`` or ``gym.make_vec`` env); None: the model's own,
+    found under SB3's wrappers (:func:`sb3_training_env`). ``scripts/evaluate.py --agent path`` (and
+    :func:`resolve_agent`) then checks the env it is evaluated on and runs the episodes in the model's modes.
+    """
+    path = Path(path).with_suffix(".zip")
+    env = sb3_training_env(model.get_env()) if env is None else env
+    if env is None:
+        raise ValueError("the model has no env (loaded without one?): pass the env it was trained on, env=")
+    metadata = json.dumps(jsonable(env_metadata(env, sb3_class=type(model).__name__, **extra)), indent=2,
+                          sort_keys=True) + "\n"
+    normalize = model.get_vec_normalize_env()
+    paths = [path, *([_vec_normalize_path(path)] if normalize is not None else []), path.with_suffix(".json")]
+    with atomic_files(paths, overwrite, ["wb"] * (len(paths) - 1) + ["w"], create_parent=True) as files:
+        model.save(files[0])
+        if normalize is not None:
+            pickle.dump(normalize, files[1])  # SB3's own format (VecNormalize.save), without its env
+        files[-1].write(metadata)
+    return path
+
+
+class _NormalizedObservations:
+    """An SB3 model acting on observations normalised by the ``VecNormalize`` statistics it was trained with."""
+
+    def __init__(self, model: Any, normalize: Any):
+        self.model, self.normalize = model, normalize
+
+    def predict(self, obs: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        return self.model.predict(self.normalize.normalize_obs(obs), state=state, episode_start=episode_start,
+                                  deterministic=deterministic)
+
+
 def load_sb3(path: str | Path, sb3_class: str | None = None, deterministic: bool = True) -> OutsidePolicy:
     """An SB3 model saved as ``path`` (``.zip``), loaded by its algorithm ``sb3_class`` (detected when None).
 
     The metadata is the JSON file beside it with the same stem (``model.json`` for ``model.zip``, as
-    ``scripts/train.py`` writes it), or empty.
+    :func:`save_sb3` and ``scripts/train.py`` write it), or empty; ``VecNormalize`` statistics saved by
+    :func:`save_sb3` (``model.vecnormalize.pkl``) normalise the observations the model acts on.
+    A file SB3 cannot read raises ``ValueError`` naming it.
     """
     import stable_baselines3
 
@@ -182,12 +242,34 @@ def load_sb3(path: str | Path, sb3_class: str | None = None, deterministic: bool
     sb3_class = sb3_class or sb3_class_of(path)
     if sb3_class not in SB3_CLASSES:
         raise ValueError(f"unknown SB3 class {sb3_class!r}; valid: {list(SB3_CLASSES)}")
-    model = getattr(stable_baselines3, sb3_class).load(path, device="cpu")
+    try:
+        model = getattr(stable_baselines3, sb3_class).load(path, device="cpu")
+    except Exception as err:  # SB3 and torch raise many kinds on a damaged file; none names it
+        raise ValueError(f"cannot load {path} as an SB3 {sb3_class} model ({type(err).__name__}: {err})") from None
     sidecar = path.with_suffix(".json")
     metadata = read_json(sidecar, "agent metadata") if sidecar.is_file() else {}
     if not isinstance(metadata, dict):
         raise FileFormatError(f"{sidecar}: agent metadata must be a JSON object, got {type(metadata).__name__}")
-    return OutsidePolicy(model, {"sb3_class": sb3_class, **metadata}, deterministic=deterministic)
+    policy: Any = model
+    if _vec_normalize_path(path).is_file():
+        with open(_vec_normalize_path(path), "rb") as file:
+            # the user's own file, read as SB3's VecNormalize.load reads it
+            policy = _NormalizedObservations(model, pickle.load(file))
+        metadata = {**metadata, "vec_normalize": _vec_normalize_path(path).name}
+    return OutsidePolicy(policy, {"sb3_class": sb3_class, **metadata}, deterministic=deterministic)
+
+
+def check_known_modes(agent: OutsidePolicy, where: str, env_kwargs: dict[str, Any]) -> None:
+    """``ValueError`` when neither an SB3 model's metadata nor ``env_kwargs`` say which acting modes
+    (observation, action) it acts in: the env's defaults would score it in modes it never saw, without a word
+    (the observation has the same length in every mode)."""
+    unknown = [mode for mode in ACTING_MODES if agent.metadata.get(mode) is None and mode not in env_kwargs]
+    if unknown:
+        sidecar = Path(where).with_suffix(".json")
+        raise ValueError(f"{where}: nothing says which {' and '.join(unknown)} mode the model acts in ({sidecar} "
+                         f"is missing), and the env's defaults would score it wrongly without a word; save the model "
+                         f"with baselines.save_sb3(model, {where!r}) (it writes {sidecar.name} beside it), or give "
+                         f"its modes, e.g. --env-kwargs '{{\"observation\": \"log\", \"action\": \"relative\"}}'")
 
 
 def load_callable(spec: str, deterministic: bool = True) -> OutsidePolicy:
@@ -226,9 +308,9 @@ def mismatch_warning(metadata: dict[str, Any], env_id: str, env_kwargs: dict[str
                      n_probes: int | None = None) -> str | None:
     """What differs between the env an agent's ``metadata`` records and the env it is evaluated on, or None.
 
-    Compared: the variant (env id, update, device, phase range), ``n_probes`` and the modes
-    (observation, action, reward); ``env_kwargs`` are the evaluated env's kwargs (the env's defaults
-    fill the rest, and the acting modes the metadata records, which the evaluator runs the episodes in:
+    Compared: the variant (env id and its version, update, device, phase range), ``n_probes`` and the acting
+    modes (observation, action; the reward is not compared); ``env_kwargs`` are the evaluated env's kwargs (the
+    env's defaults fill the rest, and the acting modes the metadata records, which the evaluator runs the episodes in:
     ``interferometer_gym.evaluation.agent_env_kwargs``). Keys the metadata lacks are not compared.
     """
     # the evaluator runs the episodes in the acting modes the metadata records, unless env_kwargs set them
@@ -251,7 +333,8 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
 
     ``name_or_path`` is a simple agent (``random``, ``zero``, ``fisher-greedy``; ``-`` and ``_`` alike), built
     by :func:`make_agent` on ``gym.make(env_id, **variant, **env_kwargs)`` with ``seed``; an SB3 model
-    (a ``.zip``, :func:`load_sb3` with ``sb3_class`` and ``deterministic``); ``module:callable``
+    (a ``.zip``, :func:`load_sb3` with ``sb3_class`` and ``deterministic``; refused when neither its metadata nor
+    ``env_kwargs`` say which modes it acts in, :func:`check_known_modes`); ``module:callable``
     (:func:`load_callable`); otherwise a pretrained name or a path, loaded by :func:`load_agent` for
     ``env_id`` and the ``variant`` kwargs (``update``, ``device``, ``phase_range``) it must have been
     trained for. A trained or outside agent whose metadata names another ``n_probes``, variant or mode
@@ -264,6 +347,7 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
     if text.endswith(".zip"):
         agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)
+        check_known_modes(agent, text, env_kwargs)
     elif CALLABLE_PATTERN.fullmatch(text):
         agent = load_callable(text, deterministic=deterministic)
     else:

@@ -2,11 +2,10 @@
 
 Examples::
 
-    python scripts/evaluate.py --agent random --env FourArm-v0 --out results/fourarm_likelihood_random.json
-    python scripts/evaluate.py --agent ppo --env FourArm-v0 --update learned
-    python scripts/evaluate.py --agent runs/cem/agent.npz --env MZ-v0 --phase-range full --protocol paper
-    python scripts/evaluate.py --agent runs/ppo-public/model.zip \\
-        --env-kwargs '{"observation": "log", "action": "relative"}'
+    python scripts/evaluate.py --agent random                  # FourArm-v1, writes ./fourarmv1_..._random_core.json
+    python scripts/evaluate.py --agent cem --update learned --out results/fourarmv1_learned_ideal_cem_core.json
+    python scripts/evaluate.py --agent runs/cem/agent.npz --env MZ-v1 --phase-range full --protocol paper
+    python scripts/evaluate.py --agent runs/my-ppo/model.zip   # saved with baselines.save_sb3 (model.json beside)
     python scripts/evaluate.py --agent my_package.agents:make_policy --name mine
 
 ``--agent`` is a simple agent built for the env by ``baselines.make_agent`` (random, zero,
@@ -16,16 +15,22 @@ model (``.zip``, loaded by the SB3 class that saved it, or ``--sb3-class``) or `
 with no arguments, it returns an object with ``predict``); all are resolved by
 ``baselines.registry.resolve_agent``. An agent trained for another env or variant is refused; the
 episodes run in the observation and action modes its metadata records (another mode given with
-``--env-kwargs`` is refused); one whose metadata names another ``n_probes`` or reward mode is evaluated
-with a warning.
-The results entry is named after the agent's run folder unless ``--name`` is given. The protocol is
-documented in docs/protocol.md.
+``--env-kwargs`` is refused); one whose metadata names another ``n_probes`` or another version of the env id is
+evaluated with a warning. An SB3 model needs its metadata beside it (``model.json`` for ``model.zip``, written
+by ``baselines.save_sb3``), or the modes it acts in given with ``--env-kwargs``: without either its modes are
+unknown, and the env's defaults would score it wrongly without a word, so it is refused.
+The results entry is named after the agent's run folder unless ``--name`` is given. The results file goes into
+the current folder unless ``--out`` names another path (the leaderboard reads ``results/``: write there only on
+purpose); a reduced protocol's file name ends in ``_reduced``, an own truth set's in ``_own<seed>``. The protocol
+is documented in docs/protocol.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+from pathlib import Path
 
 import interferometer_gym
 from baselines.catalog import agent_names, cli_name
@@ -57,7 +62,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="SB3 algorithm of a .zip agent (default: detected from the model's data)")
     parser.add_argument("--sampled", action="store_true",
                         help="outside agents (.zip, module:callable): sampled actions (predict(deterministic=False))")
-    parser.add_argument("--env", default="FourArm-v0", choices=sorted(interferometer_gym.VERSIONED_ENV_IDS))
+    parser.add_argument("--env", default="FourArm-v1", choices=sorted(interferometer_gym.VERSIONED_ENV_IDS),
+                        help="env id (default: %(default)s; the -v1 ids are the recommended ones, -v0 the paper's)")
     parser.add_argument("--update", default="likelihood", help="update variant (likelihood, learned, frequency, ...)")
     parser.add_argument("--device", default="ideal", help="device name (ideal, imperfect, ...)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"],
@@ -75,7 +81,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repetitions", type=POSITIVE_INT, default=None, help="fewer repetitions (quick check)")
     parser.add_argument("--n-probes", type=POSITIVE_INT, default=None, help="fewer probes (quick check)")
     parser.add_argument("--batch-size", type=POSITIVE_INT, default=500, help="episodes stepped together")
-    parser.add_argument("--out", default=None, help="results JSON (default: results/<env>_<variant>_<agent>.json)")
+    parser.add_argument("--out", default=None, help="results JSON (default: <env>_<variant>_<agent>_<protocol>.json "
+                                                    "in the current folder; the leaderboard reads results/)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing results file")
     parser.add_argument("--backend", choices=BACKENDS, default="local",
                         help="run the episodes here or on Ray (the same curves; docs/scaling-out.md)")
@@ -85,13 +92,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def default_out(args: argparse.Namespace, variant: dict, name: str) -> Path:
+    """The results file in the current folder, named after env, variant, agent and protocol; a reduced protocol or
+    an own truth set says so in the name (it is not the official file of that entry)."""
+    path = default_results_path(args.env, variant, name, args.protocol, results_dir=".")
+    if args.own_truths is not None:
+        return path.with_name(f"{path.stem}_own{args.own_truths}.json")
+    if any(value is not None for value in (args.n_truths, args.repetitions, args.n_probes)):
+        return path.with_name(f"{path.stem}_reduced.json")
+    return path
+
+
+def check_writable(out: Path) -> None:
+    """``OSError`` naming ``out`` when its folder (if it exists yet) refuses a new file: before the evaluation, not
+    after it."""
+    if out.parent.is_dir():
+        try:
+            tempfile.TemporaryFile(dir=out.parent).close()
+        except OSError as err:
+            raise OSError(f"cannot write {out}: {err.strerror or err}") from None
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     variant = variant_kwargs(args.env, args.update, args.device, args.phase_range)
     extra = parse_env_kwargs(args.env_kwargs, variant)
     name = args.name or agent_label(args.agent)
-    out = check_output(args.out or default_results_path(args.env, variant, name, args.protocol), args.overwrite,
-                       create_parent=True)
+    out = check_output(args.out or default_out(args, variant, name), args.overwrite, create_parent=True)
+    check_writable(out)
     n_probes = args.n_probes or PROTOCOLS[args.protocol]["n_probes"]
     agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed, sb3_class=args.sb3_class,
                           n_probes=n_probes, deterministic=not args.sampled)
@@ -105,7 +133,10 @@ def main(argv: list[str] | None = None) -> None:
         truths_seed=args.own_truths,
         batch_size=args.batch_size, progress=not args.no_progress, backend=args.backend, num_workers=args.num_workers,
     )
-    save_results(results, out, overwrite=args.overwrite)
+    try:
+        save_results(results, out, overwrite=args.overwrite)
+    except OSError as err:  # name the file asked for, not the writer's temporary file beside it
+        raise OSError(f"cannot write {out}: {err.strerror or err}") from None
     print(results_table(results))
     print(f"wrote {out}")
 

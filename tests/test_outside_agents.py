@@ -33,7 +33,7 @@ def sb3_run(tmp_path_factory):
     """A run folder with a tiny SB3 PPO model (a few hundred steps) and its metadata beside it."""
     run = tmp_path_factory.mktemp("runs") / "ppo-tiny"
     run.mkdir()
-    vec_env = make_vec_env(lambda: gym.make("FourArm-v0", n_probes=10, n_particles=32, **MODES), n_envs=2, seed=0)
+    vec_env = make_vec_env(lambda: gym.make("FourArm-v1", n_probes=10, n_particles=32, **MODES), n_envs=2, seed=0)
     model = PPO("MlpPolicy", vec_env, n_steps=50, batch_size=50, n_epochs=1, seed=0, device="cpu")
     model.set_logger(Logger(None, []))  # SB3's default logger leaves an empty SB3-<date> folder in the temp dir
     model.learn(total_timesteps=200)
@@ -69,12 +69,12 @@ def test_the_warning_fires_when_the_metadata_names_another_env(sb3_run, tmp_path
     assert "UserWarning" in result.stderr and "n_probes: made for 10, env has 5" in result.stderr
     with pytest.warns(UserWarning, match=r"observation: made for 'log', env has 'raw'; action: made for 'relative', "
                                          r"env has 'absolute'"):
-        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {"update": "likelihood"},
+        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v1", {"update": "likelihood"},
                                {"observation": "raw", "action": "absolute"}, n_probes=10)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {}, MODES, n_probes=10)
-        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v0", {}, {}, n_probes=10)  # its modes are used
+        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v1", {}, MODES, n_probes=10)
+        registry.resolve_agent(str(sb3_run / "model.zip"), "FourArm-v1", {}, {}, n_probes=10)  # its modes are used
 
 
 def test_mismatch_warning_compares_variant_probes_and_modes():
@@ -84,7 +84,7 @@ def test_mismatch_warning_compares_variant_probes_and_modes():
     message = registry.mismatch_warning(meta, "interferometer_gym:FourArm-v0", {"device": "imperfect"}, 30)
     assert "device: made for 'ideal', env has 'imperfect'" in message
     assert "n_probes: made for 100, env has 30" in message
-    assert "reward: made for 'log_trace', env has 'trace'" in message
+    assert "reward" not in message  # the evaluation reads the Qloss, not the reward (docs/protocol.md)
     assert registry.mismatch_warning({}, "MZ-v0", {}, 100) is None  # nothing recorded, nothing compared
 
 
@@ -112,7 +112,7 @@ import numpy as np
 class Steady:
     """Always the action +1 (control 0 on FourArm); says it was made for 10-probe episodes."""
 
-    metadata = {"env_id": "FourArm-v0", "n_probes": 10}
+    metadata = {"env_id": "FourArm-v1", "n_probes": 10}
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         return np.ones((len(obs), 3), dtype=np.float32), state
@@ -177,7 +177,7 @@ def test_reduced_entries_are_ranked_in_their_own_table(tmp_path):
 
 
 def test_sampled_outside_agents_sample_whatever_the_caller_asks(sb3_run):
-    obs = gym.make("FourArm-v0", n_probes=10, n_particles=32, **MODES).reset(seed=0)[0][None].repeat(64, axis=0)
+    obs = gym.make("FourArm-v1", n_probes=10, n_particles=32, **MODES).reset(seed=0)[0][None].repeat(64, axis=0)
     mean = registry.load_sb3(sb3_run / "model.zip")
     sampled = registry.load_sb3(sb3_run / "model.zip", deterministic=False)
     assert np.all(mean.predict(obs, deterministic=False)[0] == mean.predict(obs)[0])  # rows: the same mean

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import inspect
 import textwrap
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 import gymnasium as gym
 import numpy as np
@@ -447,6 +447,16 @@ class InterferometerVectorEnv(_Spaces, VectorEnv):
 
             return tuple(render_belief(self.engine, b) for b in range(self.num_envs))
         return None
+
+    def _needs_the_sb3_bridge(self, *args: Any, **kwargs: Any) -> NoReturn:
+        raise TypeError(f"{type(self).__name__} is a Gymnasium vector env, not a stable-baselines3 VecEnv: wrap it in "
+                        f"interferometer_gym.integrations.sb3.GymnasiumVecEnv (make it with autoreset_mode='SameStep'),"
+                        f" e.g. VecMonitor(GymnasiumVecEnv(envs)) (docs/rl-libraries.md)")
+
+    # SB3's VecEnv methods, which its wrappers (VecMonitor, VecNormalize) call on the env they wrap when they are
+    # built (get_attr, env_is_wrapped) or step: without them a raw vector env is accepted there and fails at the
+    # first step with an AttributeError; with them it fails at once, naming the bridge
+    get_attr = env_is_wrapped = step_async = step_wait = _needs_the_sb3_bridge
 
 
 def vector_class(single: type) -> type:

@@ -10,12 +10,16 @@ bridge only reshapes the info dict into SB3's list of per-env dicts::
     from stable_baselines3.common.vec_env import VecMonitor
     from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
 
-    envs = gym.make_vec("interferometer_gym:FourArm-v0", num_envs=64, vectorization_mode="vector_entry_point",
-                        autoreset_mode="SameStep", reward="log_trace", observation="log", action="relative")
+    envs = gym.make_vec("interferometer_gym:FourArm-v1", num_envs=64, vectorization_mode="vector_entry_point",
+                        autoreset_mode="SameStep", reward="log_trace", observation="log", action="relative",
+                        truth_margin=0.3)
     model = PPO("MlpPolicy", VecMonitor(GymnasiumVecEnv(envs)), n_steps=100, gamma=1.0)
 
-Nothing here is specific to this project's envs; it works for any Gymnasium vector env in ``SameStep``
-mode. Importing this module imports stable-baselines3 (a dependency of the package).
+SB3's wrappers need the bridge: given the vector env itself, ``VecMonitor`` and ``VecNormalize`` raise a
+``TypeError`` naming it. ``baselines.save_sb3(model, path)`` saves the model with the metadata of the env it
+trained on, which ``scripts/evaluate.py`` reads. Nothing here is specific to this project's envs; it works for
+any Gymnasium vector env in ``SameStep`` mode. Importing this module imports stable-baselines3 (a dependency of
+the package).
 """
 
 from __future__ import annotations
