@@ -50,8 +50,8 @@ __all__ = [
 #: Metadata keys that say which env variant an agent was made for; loading checks them.
 VARIANT_KEYS = ("env_id", "update", "device", "phase_range")
 #: Metadata keys of the env's modes an agent acted in (env kwargs of the same names): the evaluator refuses
-#: another observation or action mode (``interferometer_gym.evaluation.ACTING_MODES``); another reward mode
-#: (the one it was trained with) is warned about (``baselines.registry.mismatch_warning``).
+#: another observation or action mode (``interferometer_gym.evaluation.ACTING_MODES``); the reward mode (the one
+#: it was trained with) is recorded but not compared (the evaluation reads the Qloss).
 MODE_KEYS = (*ACTING_MODES, "reward")
 
 
@@ -164,8 +164,8 @@ class Agent(ABC):
     #: Saved arrays that may hold infinities (e.g. unbounded observation bounds); NaN is never allowed.
     may_be_infinite: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, obs_dim: int, action_dim: int, metadata: dict[str, Any]):
-        self.obs_dim = int(obs_dim)
+    def __init__(self, obs_dim: int | None, action_dim: int, metadata: dict[str, Any]):
+        self.obs_dim = None if obs_dim is None else int(obs_dim)  # None: any observation length (random feedback)
         self.action_dim = int(action_dim)
         self.metadata = {"agent": self.name, "obs_dim": self.obs_dim, "action_dim": self.action_dim,
                          "package_version": interferometer_gym.__version__, **metadata}
@@ -182,7 +182,7 @@ class Agent(ABC):
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
-        if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
+        if batch.ndim != 2 or (self.obs_dim is not None and batch.shape[1] != self.obs_dim):
             raise ValueError(
                 f"{type(self).__name__} expects observations of shape ({self.obs_dim},) or (n, {self.obs_dim}), "
                 f"got {obs.shape}"
@@ -292,7 +292,8 @@ class RandomAgent(Agent):
 
     Draws from its own generator seeded by ``seed``; ``deterministic`` is ignored (the policy is the
     randomness). Saving records the generator state, so a loaded agent continues the same stream.
-    Not tied to an env: any env with this action space (pass ``obs_dim`` to check observations).
+    Not tied to an env: any env with this action space, in any observation mode (the observations are not read;
+    pass ``obs_dim`` to check their length).
     """
 
     name = "random"
@@ -300,10 +301,9 @@ class RandomAgent(Agent):
     def __init__(self, action_space: gym.spaces.Space, seed: int | None = None, obs_dim: int | None = None,
                  metadata: dict[str, Any] | None = None):
         k = _action_space_dims(action_space)
-        if obs_dim is None:  # estimate (k), probes used (1), covariance upper triangle
-            obs_dim = k + 1 + k * (k + 1) // 2
+        obs_dim = None if obs_dim is None else check_positive_int("obs_dim", obs_dim)
         seed = check_seed("seed", seed)
-        super().__init__(check_positive_int("obs_dim", obs_dim), k, {"seed": seed, "budget": 0, **(metadata or {})})
+        super().__init__(obs_dim, k, {"seed": seed, "budget": 0, **(metadata or {})})
         self.rng = np.random.default_rng(seed)
 
     def act(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
@@ -316,7 +316,7 @@ class RandomAgent(Agent):
     def from_arrays(cls, metadata: dict[str, Any], arrays: dict[str, np.ndarray], env: Any = None) -> RandomAgent:
         k = int(metadata["action_dim"])
         agent = cls(gym.spaces.Box(-1.0, 1.0, (k,), dtype=np.float32), metadata.get("seed"),
-                    obs_dim=int(metadata["obs_dim"]), metadata=metadata)
+                    obs_dim=metadata.get("obs_dim"), metadata=metadata)
         restore_rng(agent.rng, arrays["rng_state"])
         return agent
 

@@ -117,8 +117,12 @@ VERSIONS_CARD = """- v1: the robust filter. ``resample=None`` means ``"soft_liu_
   env that renders arrays; the env classes themselves still refuse it. Valid runs are unchanged.
 """
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSIONS_CARD", "Family",
-           "Variant", "env_kwargs_taken", "make_variant", "named_device"]
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VARIANT_DEFAULTS",
+           "VERSIONS_CARD", "Family", "Variant", "env_kwargs_taken", "make_variant", "named_device"]
+
+#: The defaults of the variant kwargs that are not None, declared once: :func:`make_variant` and the env config
+#: (``envs.config.EnvConfig``, which imports this module) read them.
+VARIANT_DEFAULTS: dict[str, Any] = {"update": "likelihood", "device": "ideal", "n_particles": 1000, "visibility": 1.0}
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:
@@ -197,12 +201,12 @@ def _is_default(value: Any, default: Any) -> bool:
 def make_variant(
     family: Family | str,
     phase_range: str | None = None,
-    update: str = "likelihood",
-    device: Any = "ideal",
-    n_particles: int = 1000,
+    update: str = VARIANT_DEFAULTS["update"],
+    device: Any = VARIANT_DEFAULTS["device"],
+    n_particles: int = VARIANT_DEFAULTS["n_particles"],
     particles: str | None = None,
     resample: bool | str | None = None,
-    visibility: float = 1.0,
+    visibility: float = VARIANT_DEFAULTS["visibility"],
     update_options: dict[str, Any] | None = None,
     version: int = 0,
 ) -> Variant:
