@@ -1,18 +1,23 @@
 """PPO in one file, cleanrl style, on the public interface: ``gym.make_vec`` with env kwargs alone.
 
-    python scripts/ppo_cleanrl.py --total-timesteps 2000000 --seed 1
-    python scripts/ppo_cleanrl.py --total-timesteps 20000 --num-envs 8 --n-probes 20   # a quick look
+    python scripts/ppo_cleanrl.py --seed 1 --out runs/ppo-cleanrl/agent.npz      # 1 M steps (the default)
+    python scripts/ppo_cleanrl.py --total-timesteps 20000 --num-envs 8 --n-probes 20 --out runs/look/agent.npz
 
-Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop,
-then a score on a reduced ``core`` protocol with ``interferometer_gym.evaluation.evaluate``. Every rollout
+Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop, the
+trained policy saved as a project agent (``--out``: ``agent.npz`` + ``agent.json``, a
+``baselines.PPOAgent`` with the env's metadata, which ``scripts/evaluate.py --agent runs/.../agent.npz``
+scores and the leaderboard ranks), then a score on a reduced ``core`` protocol with
+``interferometer_gym.evaluation.evaluate``, beside random feedback's on the same episodes. Every rollout
 logs the mean episode return and the final ``N Qloss / bound`` of the episodes that ended (1 is the
 quantum Cramér-Rao bound); to stdout, to ``--log-csv`` (written atomically; an existing file is replaced only
 with ``--overwrite``) and, when tensorboard is installed, to
 ``--tensorboard``. Adapted from cleanrl's ``ppo_continuous_action.py`` (MIT licence); only the env
-differs: the recommended modes (``reward="log_trace"``, ``observation="log"``, ``action="relative"``)
-and ``autoreset_mode="SameStep"`` (the step that ends an episode returns the next episode's first
+differs: the recommended modes (``reward="log_trace"``, ``observation="log"``, ``action="relative"``,
+training truths ``truth_margin=0.3`` inside the box, where the ``core`` protocol's lie) and
+``autoreset_mode="SameStep"`` (the step that ends an episode returns the next episode's first
 observation, the semantics cleanrl's loop assumes). Every episode has exactly ``n_probes`` steps, so
-all envs end their episodes together and nothing is truncated.
+all envs end their episodes together and nothing is truncated. Every argument is checked before training
+starts; a bad one exits with a one-line message.
 """
 
 from __future__ import annotations
@@ -20,28 +25,48 @@ from __future__ import annotations
 import argparse
 import csv
 import random
+import sys
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 from torch.distributions.normal import Normal
 
 import interferometer_gym  # noqa: F401 (registers the env ids)
+from baselines import RandomAgent
+from baselines.agents import env_metadata, metadata_path
+from baselines.ppo import PPOAgent
+from interferometer_gym.analysis.cli import (
+    FINITE_FLOAT,
+    NON_NEGATIVE_FLOAT,
+    NON_NEGATIVE_INT,
+    POSITIVE_FLOAT,
+    POSITIVE_INT,
+    TRAINING_SEED_ARG,
+    run_command,
+)
 from interferometer_gym.evaluation import EVALUATION_SEED, evaluate
+from interferometer_gym.families import CORE_MARGIN
 from interferometer_gym.files import AtomicFile, check_output
+from interferometer_gym.validation import check_float, cli_type
+
+UNIT_INTERVAL = cli_type(check_float, float, 0.0, 1.0)
 
 
 @dataclass
 class Args:
-    env_id: str = "FourArm-v0"
+    env_id: str = "FourArm-v1"
     seed: int = 1  # training seed; env i starts from seed + i, below the evaluation seeds
     n_probes: int = 100  # steps per episode
     n_particles: int = 1000
-    total_timesteps: int = 2_000_000
+    total_timesteps: int = 1_000_000
     num_envs: int = 32
     learning_rate: float = 3e-4
     gamma: float = 1.0  # the return telescopes to log Tr Cov_0 - log Tr Cov_N: no discount
@@ -56,28 +81,71 @@ class Args:
     torch_threads: int = 1  # tiny networks: one thread is several times faster than torch's default
     eval_truths: int = 20  # the score at the end: the first truths of the core protocol ...
     eval_repetitions: int = 5  # ... this many runs each (0 truths: no score)
+    out: str = "runs/ppo-cleanrl/agent.npz"  # the trained policy ("" for none)
     log_csv: str = ""  # a CSV file of the per-rollout log ("" for none)
-    overwrite: bool = False  # replace an existing --log-csv file
+    overwrite: bool = False  # replace an existing --out or --log-csv file
     tensorboard: str = ""  # a TensorBoard folder ("" for none; needs tensorboard installed)
+
+
+#: ``--help`` text and argparse ``type=`` (the shared validators: a bad value exits 2 naming the flag) per argument.
+HELP: dict[str, tuple[str, Any]] = {
+    "env_id": ("env id (the -v1 ids are the recommended ones)", str),
+    "seed": (f"training seed in [0, {EVALUATION_SEED}); env i starts from seed + i", TRAINING_SEED_ARG),
+    "n_probes": ("probes (steps) per episode", POSITIVE_INT),
+    "n_particles": ("particles of the filter", POSITIVE_INT),
+    "total_timesteps": ("env steps to train for (whole rollouts of num_envs x n_probes)", POSITIVE_INT),
+    "num_envs": ("episodes stepped together (one rollout: one episode each)", POSITIVE_INT),
+    "learning_rate": ("Adam's learning rate", POSITIVE_FLOAT),
+    "gamma": ("discount (1: the return telescopes)", UNIT_INTERVAL),
+    "gae_lambda": ("GAE's lambda", UNIT_INTERVAL),
+    "num_minibatches": ("minibatches per epoch (at most num_envs x n_probes)", POSITIVE_INT),
+    "update_epochs": ("epochs over each rollout", POSITIVE_INT),
+    "clip_coef": ("PPO's clip range", POSITIVE_FLOAT),
+    "ent_coef": ("entropy bonus", NON_NEGATIVE_FLOAT),
+    "vf_coef": ("value loss weight", NON_NEGATIVE_FLOAT),
+    "max_grad_norm": ("gradient norm clip", POSITIVE_FLOAT),
+    "init_logstd": ("initial log std of the Gaussian policy", FINITE_FLOAT),
+    "torch_threads": ("torch.set_num_threads", POSITIVE_INT),
+    "eval_truths": ("core truths of the final score (0: no score)", NON_NEGATIVE_INT),
+    "eval_repetitions": ("runs per truth of the final score", POSITIVE_INT),
+    "out": ("the trained policy, a project agent (.npz + .json; '' for none)", str),
+    "log_csv": ("CSV file of the per-rollout log ('' for none)", str),
+    "overwrite": ("replace an existing --out or --log-csv file", None),
+    "tensorboard": ("TensorBoard folder ('' for none)", str),
+}
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     for f in fields(Args):
+        text, kind = HELP[f.name]
         if isinstance(f.default, bool):
-            parser.add_argument("--" + f.name.replace("_", "-"), action="store_true")
+            parser.add_argument("--" + f.name.replace("_", "-"), action="store_true", help=text)
         else:
-            parser.add_argument("--" + f.name.replace("_", "-"), type=type(f.default), default=f.default)
+            parser.add_argument("--" + f.name.replace("_", "-"), type=kind, default=f.default, help=text)
     args = Args(**vars(parser.parse_args(argv)))
     if args.seed + args.num_envs > EVALUATION_SEED:
         parser.error(f"--seed + --num-envs must stay below {EVALUATION_SEED} (the evaluation seeds)")
-    if args.log_csv:
-        try:  # before training, not after it
-            check_output(args.log_csv, args.overwrite)
-        except OSError as err:
-            parser.error(f"--log-csv: {err}")
+    if args.num_minibatches > args.num_envs * args.n_probes:
+        parser.error(f"--num-minibatches {args.num_minibatches} is more than a rollout's "
+                     f"{args.num_envs * args.n_probes} steps (--num-envs x --n-probes)")
+    if args.eval_truths and args.eval_truths * args.eval_repetitions < 2:
+        parser.error("the final score needs at least two runs (--eval-truths x --eval-repetitions >= 2)")
+    outputs = {"--log-csv": [args.log_csv] if args.log_csv else [],
+               "--out": [agent_path(args), metadata_path(agent_path(args))] if args.out else []}
+    for flag, paths in outputs.items():
+        for path in paths:
+            try:  # before training, not after it
+                check_output(path, args.overwrite, create_parent=flag == "--out")
+            except OSError as err:
+                parser.error(f"{flag}: {err}")
     return args
+
+
+def agent_path(args: Args) -> Path:
+    """Where ``--out`` saves the agent's arrays (``.npz``; its ``.json`` metadata beside it)."""
+    return Path(args.out).with_suffix(".npz")
 
 
 def layer_init(layer: nn.Linear, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
@@ -116,6 +184,28 @@ class Agent(nn.Module):
         return np.clip(action.numpy(), -1.0, 1.0), state
 
 
+def as_project_agent(agent: Agent, envs: Any, args: Args, env_kwargs: dict[str, Any], env_steps: int,
+                     wall_s: float) -> PPOAgent:
+    """The trained actor-critic as a ``baselines.PPOAgent``: cleanrl's two 64-unit tanh MLPs and log std are SB3's
+    ``ActorCriticPolicy`` with ``net_arch=[64, 64]``, layer for layer, so the project's saving, loading, evaluation
+    and leaderboard take it. It samples its actions (``stochastic``), as the shipped PPO does."""
+    policy = ActorCriticPolicy(envs.single_observation_space, envs.single_action_space, lambda _: 0.0,
+                               net_arch=[64, 64])
+    mean, critic = agent.actor_mean, agent.critic
+    state = {"log_std": agent.actor_logstd[0], "action_net.weight": mean[4].weight, "action_net.bias": mean[4].bias,
+             "value_net.weight": critic[4].weight, "value_net.bias": critic[4].bias}
+    for net, layers in (("policy_net", mean), ("value_net", critic)):
+        for i in (0, 2):
+            state[f"mlp_extractor.{net}.{i}.weight"] = layers[i].weight
+            state[f"mlp_extractor.{net}.{i}.bias"] = layers[i].bias
+    policy.load_state_dict({key: value.detach().clone() for key, value in state.items()})
+    metadata = env_metadata(envs, seed=args.seed, budget={"env_steps": env_steps}, env_kwargs=env_kwargs,
+                            net_arch=[64, 64], use_sde=False, trainer="scripts/ppo_cleanrl.py",
+                            train_wall_s=round(wall_s, 1), obs_dim=envs.single_observation_space.shape[0],
+                            command=" ".join(["python", "scripts/ppo_cleanrl.py", *sys.argv[1:]]))
+    return PPOAgent(policy, metadata)
+
+
 class Sampled:
     """``agent`` acting with sampled actions even when asked for deterministic ones (the evaluator asks)."""
 
@@ -129,7 +219,7 @@ class Sampled:
 def main(argv: list[str] | None = None) -> dict[str, float]:
     args = parse_args(argv)
     env_kwargs = {"n_probes": args.n_probes, "n_particles": args.n_particles,
-                  "reward": "log_trace", "observation": "log", "action": "relative"}
+                  "reward": "log_trace", "observation": "log", "action": "relative", "truth_margin": CORE_MARGIN}
     batch_size = args.num_envs * args.n_probes  # one whole episode per env and rollout
     minibatch_size = batch_size // args.num_minibatches
     num_iterations = max(1, args.total_timesteps // batch_size)
@@ -237,21 +327,29 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             if writer is not None:
                 for key in ("return_mean", "qloss_over_bound", "steps_per_s"):
                     writer.add_scalar(f"charts/{key}", row[key], global_step)
+    wall_s = time.perf_counter() - start
+    if args.out:
+        saved = as_project_agent(agent, envs, args, env_kwargs, global_step, wall_s).save(agent_path(args),
+                                                                                          args.overwrite)
+        print(f"saved {saved} ({wall_s:.0f} s): python scripts/evaluate.py --agent {saved} --env {args.env_id}")
     envs.close()
     if writer is not None:
         writer.close()
 
     if args.eval_truths > 0:  # the score: strict mean N Qloss / bound on the first truths of the core protocol
-        env_modes = {k: v for k, v in env_kwargs.items() if k != "n_probes"}
-        for name, policy in (("mean action", agent), ("sampled", Sampled(agent))):
-            results = evaluate(policy, args.env_id, env_modes, "core", n_truths=args.eval_truths,
-                               repetitions=args.eval_repetitions, n_probes=args.n_probes)
+        reduced = {"n_truths": args.eval_truths, "repetitions": args.eval_repetitions, "n_probes": args.n_probes}
+        modes = {k: v for k, v in env_kwargs.items() if k not in ("n_probes", "truth_margin")}
+        random_feedback = RandomAgent(envs.single_action_space, seed=0)  # uniform controls: absolute actions
+        for name, policy, kwargs in (("mean action", agent, modes), ("sampled", Sampled(agent), modes),
+                                     ("random feedback", random_feedback, {"n_particles": args.n_particles})):
+            results = evaluate(policy, args.env_id, kwargs, "core", **reduced)
             score = results["curves"]["strict_mean_over_bound"][-1]  # at N = n_probes
+            se = results["curves"]["strict_mean_over_bound_se"][-1]
             row[f"eval_{name.replace(' ', '_')}"] = score
             print(f"core protocol, {args.eval_truths} truths x {args.eval_repetitions} runs, N = {args.n_probes}, "
-                  f"{name}: strict mean N Qloss / bound = {score:.3f}")
+                  f"{name}: strict mean N Qloss / bound = {score:.3f} ± {se:.3f}")
     return row
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_command(main))

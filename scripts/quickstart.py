@@ -1,12 +1,13 @@
-"""The README's main job: a shipped agent on FourArm-v0 against random feedback, in under a minute.
+"""The README's main job: a shipped agent on FourArm-v1 against random feedback, in under a minute.
 
 1. One episode with the shipped CEM agent: the estimate against the truth as probes come in.
 2. A short evaluation (the first truths of the ``core`` protocol, a few repetitions each) of the agent and
    of random feedback with ``interferometer_gym.evaluation.evaluate``; a table of Qloss over the bound.
 3. A plot of ``N x Qloss / bound`` against ``N`` (1 is the quantum Cramér-Rao bound), written to
-   ``quickstart.png`` (replaced if it exists; ``--out`` picks another path).
+   ``quickstart.png`` (``--out`` picks another path; an existing file is replaced only with ``--overwrite``).
 
-Usage: ``python scripts/quickstart.py [--truths 50] [--repetitions 10] [--agent cem] [--out quickstart.png]``
+Usage: ``python scripts/quickstart.py [--truths 50] [--repetitions 10] [--agent cem] [--out quickstart.png]
+[--overwrite]``
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, r
 from interferometer_gym.evaluation import EVALUATION_SEED, agent_env_kwargs, evaluate, protocol_truths
 from interferometer_gym.files import check_output, save_figure
 
-ENV_ID = "FourArm-v0"
+ENV_ID = "FourArm-v1"
 SHOW_AT = (1, 10, 30, 100)
 
 
@@ -66,7 +67,7 @@ def print_table(results: dict[str, dict[str, Any]]) -> None:
           " ± its standard error)")
 
 
-def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
+def plot(results: dict[str, dict[str, Any]], path: Path, overwrite: bool) -> None:
     """``N x Qloss / bound`` against ``N`` for each agent: median (solid) and mean (dashed)."""
     fig, ax = plt.subplots(figsize=(5.6, 3.8), dpi=110)
     for name, res in results.items():
@@ -83,7 +84,7 @@ def plot(results: dict[str, dict[str, Any]], path: Path) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     try:
-        save_figure(fig, path, overwrite=True)  # replaced by design (see --out), atomically
+        save_figure(fig, path, overwrite=overwrite)  # atomically
     finally:
         plt.close(fig)
 
@@ -97,10 +98,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="episodes per truth (default: 10, at most 30)")
     parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
                         help="evaluation seed (default: %(default)s)")
-    parser.add_argument("--out", type=Path, default=Path("quickstart.png"), help="plot path (replaced if it exists)")
+    parser.add_argument("--out", type=Path, default=Path("quickstart.png"), help="plot path (default: %(default)s)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     args = parser.parse_args(argv)
 
-    check_output(args.out, overwrite=True)  # replaced by design (see above), but a bad folder fails now
+    check_output(args.out, args.overwrite)  # before the work: an existing file or a bad folder fails now
     start = time.perf_counter()
     agent = load_agent(args.agent, ENV_ID)
     show_episode(agent, protocol_truths(ENV_ID, "core")[0], args.seed)
@@ -111,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         results[name] = evaluate(candidate, ENV_ID, protocol="core", agent_name=name, seed=args.seed,
                                  n_truths=args.truths, repetitions=args.repetitions)
     print_table(results)
-    plot(results, args.out)
+    plot(results, args.out, args.overwrite)
     print(f"\nwrote {args.out} in {time.perf_counter() - start:.0f} s")
     return 0
 

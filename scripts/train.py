@@ -1,10 +1,17 @@
 """Train a CEM (paper) or PPO (stable-baselines3) agent on an interferometer_gym env.
 
-    python scripts/train.py --agent cem --env FourArm-v0 --seed 1 --budget 2000000 --out runs/cem-fourarm/
-    python scripts/train.py --agent ppo --env FourArm-v0 --budget 300000 --out runs/ppo-fourarm/
-    python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
     python scripts/train.py --agent cem --preset public --seed 1 --out runs/cem-public/   # the shipped recipes
     python scripts/train.py --agent ppo --preset public --seed 1 --out runs/ppo-public/
+    python scripts/train.py --agent ppo --preset public --budget 1000000 --out runs/ppo-short/   # a short budget
+    python scripts/train.py --agent cem --quick --out runs/smoke/          # a few seconds
+    python scripts/train.py --agent cem --env MZ-v1 --seed 1 --budget 2000000 --out runs/cem-mz/
+
+The env is ``FourArm-v1`` unless ``--env`` names another. ``--preset public`` is the recommended recipe (the
+shipped agents', docs/agents.md): without it the agent trains on the env's default modes (``observation="raw"``,
+``action="absolute"``, ``reward="trace"``, truths anywhere in the box) unless ``--env-kwargs`` sets them, and
+PPO on 16 envs without gSDE (``--num-envs 16``, no ``--use-sde``, ``--log-std-init 0``) for 2 M steps, where the
+recipe has the recommended modes, 64 envs, gSDE with ``--log-std-init -1`` and 5 M steps (CEM: 8 episodes per
+candidate and 2 M steps, where the recipe has 48 and 14.4 M).
 
 Writes into ``--out``: ``config.json`` (every argument, before training), ``log.csv`` (one row per
 iteration: CEM generation or PPO rollout), ``sb3/progress.csv`` (PPO: SB3's own scalars,
@@ -61,7 +68,7 @@ from interferometer_gym.files import check_output, write_text
 class Args:
     agent: str
     out: Path
-    env: str = "FourArm-v0"
+    env: str = "FourArm-v1"
     update: str = "likelihood"
     device: str = "ideal"
     phase_range: str | None = None  # MZ only: "full" [0, 2 pi) or "half" [0, pi]
@@ -124,7 +131,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     defaults = Args(agent="cem", out=Path("runs/run"))
     parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
-    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.VERSIONED_ENV_IDS))
+    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.VERSIONED_ENV_IDS),
+                        help="env id (the -v1 ids are the recommended ones)")
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")
     parser.add_argument("--phase-range", default=None, choices=["full", "half"], help="MZ only")
@@ -135,7 +143,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--quick", action="store_true", help="smoke run: tiny budget, population and batch")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run folder's files")
     parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
-                        help="a recipe: 'public' (the shipped agents': gym.make_vec + env kwargs alone)")
+                        help="a recipe: 'public' (the shipped agents' and the recommended one: gym.make_vec + the "
+                             "recommended env kwargs; PPO: 64 envs, gSDE, 5 M steps; CEM: 48 episodes, 14.4 M steps)")
     parser.add_argument("--env-kwargs", default=defaults.env_kwargs,
                         help='env kwargs beyond the variant as JSON: what the agent sees, does and is paid, and '
                              'where training truths lie, e.g. \'{"reward": "log_trace", "truth_margin": 0.3}\'')

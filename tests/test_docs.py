@@ -130,6 +130,7 @@ def test_quickstart_script_small(tmp_path: Path):
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
     assert "random feedback" in result.stdout and "estimate" in result.stdout
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "Warning" not in result.stderr, result.stderr[-2000:]  # the recommended -v1 path warns of nothing
 
 
 @pytest.mark.slow

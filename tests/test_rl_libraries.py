@@ -51,14 +51,15 @@ def test_the_page_is_linked_from_the_readme_and_the_index():
 def test_cleanrl_script_learns_logs_and_scores(tmp_path):
     log = tmp_path / "log.csv"
     result = run_script("ppo_cleanrl.py", "--total-timesteps", "800", "--num-envs", "4", "--n-probes", "10",
-                        "--n-particles", "100", "--eval-truths", "2", "--eval-repetitions", "2", "--log-csv", log)
+                        "--n-particles", "100", "--eval-truths", "2", "--eval-repetitions", "2", "--log-csv", log,
+                        "--out", tmp_path / "agent.npz")
     assert result.returncode == 0, result.stderr[-3000:]
     with log.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 20 and {"return_mean", "qloss_over_bound", "steps_per_s"} <= set(rows[0])
     assert "mean action: strict mean N Qloss / bound" in result.stdout and "sampled:" in result.stdout
     again = run_script("ppo_cleanrl.py", "--total-timesteps", "800", "--num-envs", "4", "--n-probes", "10",
-                       "--n-particles", "100", "--eval-truths", "0", "--log-csv", tmp_path / "again.csv")
+                       "--n-particles", "100", "--eval-truths", "0", "--log-csv", tmp_path / "again.csv", "--out", "")
     assert again.returncode == 0, again.stderr[-3000:]
     with (tmp_path / "again.csv").open() as f:  # seeded: the same run twice
         assert [r["return_mean"] for r in csv.DictReader(f)] == [r["return_mean"] for r in rows]
