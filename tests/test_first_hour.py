@@ -68,7 +68,7 @@ def test_save_sb3_records_the_training_env_and_the_evaluator_runs_the_model_in_i
     by_hand = evaluate(model, "FourArm-v1", {"n_particles": 32, **MODES}, n_truths=2, repetitions=2, n_probes=10)
     assert scored["curves"]["strict_mean"] == by_hand["curves"]["strict_mean"]
     assert scored["variant"]["env_kwargs"]["observation"] == "log"  # the modes it acted in are on record
-    with pytest.raises(FileExistsError, match="model.zip"):
+    with pytest.raises(FileExistsError, match=r"model\.zip"):
         save_sb3(model, path)  # never replaced without overwrite
 
 
