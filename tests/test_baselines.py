@@ -72,6 +72,9 @@ def test_predict_single_and_batch_shapes(fourarm, cem_agent, ppo_agent):
         assert action.shape == (3,) and action.dtype == np.float32 and state is None, name
         batch, _ = agent.predict(np.stack([obs] * 4))
         assert batch.shape == (4, 3) and np.all(np.abs(batch) <= 1.0), name
+        if agent.obs_dim is None:  # random feedback reads no observation: any layout (test_first_hour.py)
+            assert agent.predict(np.zeros(7))[0].shape == (3,), name
+            continue
         with pytest.raises(ValueError, match="observations of shape"):
             agent.predict(np.zeros(7))
 
