@@ -1,6 +1,6 @@
 """PPO in one file, cleanrl style, on the public interface: ``gym.make_vec`` with env kwargs alone.
 
-    python scripts/ppo_cleanrl.py --seed 1 --out runs/ppo-cleanrl/agent.npz      # 1 M steps (the default)
+    python scripts/ppo_cleanrl.py --seed 1 --out runs/ppo-cleanrl/agent.npz      # 1 M steps, about 3 CPU minutes
     python scripts/ppo_cleanrl.py --total-timesteps 20000 --num-envs 8 --n-probes 20 --out runs/look/agent.npz
 
 Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop, the
