@@ -516,8 +516,11 @@ def make_alternating_policy() -> AlternatingPolicy:
 def test_outside_agents_an_sb3_zip_and_a_module_callable(tmp_path):
     from stable_baselines3 import PPO
 
+    from baselines import save_sb3
+
     env = gym.make("MZ-v0", n_probes=6)
-    PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu").save(tmp_path / "model.zip")
+    # saved with the metadata of its env: a .zip whose modes nothing records is refused (baselines.save_sb3)
+    save_sb3(PPO("MlpPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu"), tmp_path / "model.zip")
     for agent in (str(tmp_path / "model.zip"), "test_lab:make_alternating_policy"):
         log = tmp_path / f"{Path(agent).stem.replace(':', '-')}.jsonl"
         controls, estimates, _ = run_session(log, agent, "MZ-v0", {"n_probes": 6}, [0, 1, 1, 0, 1, 0])
