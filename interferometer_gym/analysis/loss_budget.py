@@ -308,9 +308,10 @@ the env's filter against the reference on the same data. The `-v1` sections are 
 (soft systematic Liu-West resampling; for the learned update, a cloud that moves and reads the table by
 linear interpolation: docs/design.md §5.2, §6.2) with the shipped agents, which were trained on v0 and act
 on v1 unchanged, but for the MZ-v1 CEM, trained on MZ-v1 (docs/agents.md). Regenerate with `python
-scripts/loss_budget.py --page docs/loss-budget.md --out docs/loss-budget.json --overwrite` (the loss budgets on this page took {minutes:.0f} minutes to compute, one
-agent after another); `docs/loss-budget.json` holds every number of the page, and `--results
-docs/loss-budget.json` in place of `--out` writes the page from it without running the agents.
+scripts/loss_budget.py --page docs/loss-budget.md --out docs/loss-budget.json --overwrite` (the loss budgets on
+this page took {minutes:.0f} minutes to compute, one agent after another); `docs/loss-budget.json` holds every
+number of the page, and `--results docs/loss-budget.json` in place of `--out` writes the page from it without
+running the agents.
 """
 
 
