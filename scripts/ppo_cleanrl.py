@@ -1,6 +1,6 @@
 """PPO in one file, cleanrl style, on the public interface: ``gym.make_vec`` with env kwargs alone.
 
-    python scripts/ppo_cleanrl.py --seed 1 --out runs/ppo-cleanrl/agent.npz      # 1 M steps, about 3 CPU minutes
+    python scripts/ppo_cleanrl.py --seed 1 --out runs/ppo-cleanrl/agent.npz      # about 1 M steps, 3 CPU minutes
     python scripts/ppo_cleanrl.py --total-timesteps 20000 --num-envs 8 --n-probes 20 --out runs/look/agent.npz
 
 Reads top to bottom: arguments, seeding, the native vector env, the agent, the rollout/update loop, the
@@ -66,7 +66,7 @@ class Args:
     seed: int = 1  # training seed; env i starts from seed + i, below the evaluation seeds
     n_probes: int = 100  # steps per episode
     n_particles: int = 1000
-    total_timesteps: int = 1_000_000
+    total_timesteps: int = 998_400  # about 1 M: 312 whole rollouts of 32 envs x 100 probes
     num_envs: int = 32
     learning_rate: float = 3e-4
     gamma: float = 1.0  # the return telescopes to log Tr Cov_0 - log Tr Cov_N: no discount

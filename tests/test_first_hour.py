@@ -157,7 +157,7 @@ def test_the_scripts_default_to_the_recommended_v1_ids():
         help_text = " ".join(run_script(script, "--help").stdout.split())
         assert "default: FourArm-v1" in help_text, script
     help_text = " ".join(run_script("ppo_cleanrl.py", "--help").stdout.split())
-    assert "(default: 1000000)" in help_text and "(default: 0.0003)" in help_text  # every default shown
+    assert "(default: 998400)" in help_text and "(default: 0.0003)" in help_text  # every default shown
 
 
 def test_ppo_cleanrl_refuses_bad_arguments_in_one_line(tmp_path):
