@@ -176,9 +176,13 @@ def versions_card(versions: tuple[int, ...]) -> str:
     return "".join(VERSION_CARDS[v] for v in sorted(versions, reverse=True))
 
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VERSION_CARDS", "Family",
-           "Variant", "env_kwargs_taken", "make_variant", "named_device", "particles_default",
-           "versions_card"]
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VARIANT_DEFAULTS",
+           "VERSION_CARDS", "Family", "Variant", "env_kwargs_taken", "make_variant", "named_device",
+           "particles_default", "versions_card"]
+
+#: The defaults of the variant kwargs that are not None, declared once: :func:`make_variant` and the env config
+#: (``envs.config.EnvConfig``, which imports this module) read them.
+VARIANT_DEFAULTS: dict[str, Any] = {"update": "likelihood", "device": "ideal", "n_particles": 1000, "visibility": 1.0}
 
 
 def build_ideal_device(family: Family, *, visibility: float) -> Device:
@@ -269,12 +273,12 @@ def particles_default(family: Family, update: str, particles: str | None, versio
 def make_variant(
     family: Family | str,
     phase_range: str | None = None,
-    update: str = "likelihood",
-    device: Any = "ideal",
-    n_particles: int = 1000,
+    update: str = VARIANT_DEFAULTS["update"],
+    device: Any = VARIANT_DEFAULTS["device"],
+    n_particles: int = VARIANT_DEFAULTS["n_particles"],
     particles: str | None = None,
     resample: bool | str | None = None,
-    visibility: float = 1.0,
+    visibility: float = VARIANT_DEFAULTS["visibility"],
     update_options: dict[str, Any] | None = None,
     version: int = 0,
 ) -> Variant:
