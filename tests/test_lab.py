@@ -508,6 +508,9 @@ def test_the_latency_benchmark_measures_and_writes_its_part_of_the_performance_p
     assert ("with the likelihood update, CEM 100 us and PPO 150 us against 600 us for Bayes-risk (6.0x and 4.0x "
             "faster)") in " ".join(claim_text({"rows": rows}).split())
     assert list(tmp_path.glob("*.jsonl")) == [] and list(tmp_path.glob(".benchmark-latency-*")) == []  # removed
+    # the script sets OPENBLAS_NUM_THREADS for its own run; monkeypatch restores it after this test, so that later
+    # tests' subprocesses inherit the suite's BLAS threads (another thread count signs an eigenvector otherwise)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     script = runpy.run_path(str(ROOT / "scripts" / "benchmark_latency.py"), run_name="benchmark_latency")
     with pytest.raises(FileExistsError, match=r"performance\.md exists"):  # refused before measuring
         script["main"](["--out", str(page)])
