@@ -61,6 +61,7 @@ def test_train_script_refuses_bad_input(tmp_path):
                        "overwrite")
 
 
+@pytest.mark.slow  # a fresh interpreter and every agent on every task: runs in CI's slow step (.ci/run)
 def test_page_script_quick_run_writes_all_three_files(tmp_path):
     result = run_script("resource_tasks.py", "--quick", "--out-dir", tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
