@@ -298,11 +298,13 @@ class ResourceEngine:
     def spread_measure(self) -> np.ndarray:
         return np.log(np.maximum(self.spread(), SPREAD_FLOOR))
 
-    def squared_error(self) -> np.ndarray:
-        """Each row's squared error of the estimate against the truth (wrapped on a circle)."""
+    def squared_error(self, estimate: np.ndarray | None = None) -> np.ndarray:
+        """Each row's squared error of the estimate (``estimate``, if already computed) against the truth (wrapped on
+        a circle)."""
+        estimate = self.estimate() if estimate is None else estimate
         if self.circular:
-            return wrapped_squared_error(self.estimate(), self.true_phase[:, 0])
-        return (self.estimate() - self.true_phase[:, 0]) ** 2
+            return wrapped_squared_error(estimate, self.true_phase[:, 0])
+        return (estimate - self.true_phase[:, 0]) ** 2
 
     def holevo_variance(self) -> np.ndarray:
         """The posterior's Holevo variance ``|E e^{i phi}|^-2 - 1`` (circular families; the variance on a box)."""
@@ -334,10 +336,11 @@ class ResourceEngine:
                 self.batch_info().items()}
 
     def batch_info(self) -> dict[str, np.ndarray]:
+        estimate = self.estimate()  # once per step: the info's estimate and its error
         return {
             "true_phase": self.true_phase.copy(),
-            "estimate": self.estimate()[:, None],
-            "squared_error": self.squared_error(),
+            "estimate": estimate[:, None],
+            "squared_error": self.squared_error(estimate),
             "holevo_variance": self.holevo_variance(),
             "outcome": self.last_outcome.copy(),
             "probes_used": self.probes_used.copy(),
