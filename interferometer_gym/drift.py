@@ -1,0 +1,157 @@
+"""Drifting phases: the Gaussian random walk of the truth and of the filter's belief (docs/design.md §18).
+
+A drift is the standard deviation of a Gaussian random walk of the true phases: per probe, or per unit resource
+where a probe has a resource (the resource families; a probe of resource ``r`` then moves each phase by
+``N(0, drift^2 r)``). After each probe the truth takes one step of the walk; on a circle (a box that is one period
+of the phase) it wraps, in a box it reflects at the edges. The filter diffuses its belief by the same walk
+(QInfer's ``RandomWalkModel``), or by ``filter_drift`` to model a mismatch.
+
+This module holds what every family shares: the check of a drift argument (:func:`check_drift`), the walk's
+boundary rules (:func:`reflect_into`, :func:`walk`) and the cell-to-cell kernel of a grid posterior
+(:func:`grid_kernel`, :func:`diffuse_grid`). It imports nothing from the package but
+:mod:`~interferometer_gym.validation`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numba
+import numpy as np
+from scipy.special import ndtr
+
+from .validation import check_array
+
+__all__ = ["DRIFT_CARD", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into", "walk"]
+
+#: What ``drift=`` and ``filter_drift=`` are, as the env cards' ``## Arguments`` section says it.
+DRIFT_CARD = """- ``drift`` (0.0): the standard deviation (radians) of a Gaussian random walk of the true phases
+  per probe, a number (every phase) or one per phase, ``>= 0``. After each probe the truth takes one step; on a
+  circle (``MZ``'s full range) it wraps, in a box it reflects at the edges. ``0`` keeps the truth still,
+  bit for bit as without the kwarg.
+- ``filter_drift`` (None): the walk the filter assumes between probes (QInfer's ``RandomWalkModel``): its
+  particles take a step of ``N(0, filter_drift^2)`` each (an exact grid posterior is convolved with the
+  walk's cell-to-cell kernel instead). None: ``drift``, the true walk; ``0``: a static filter, which
+  ignores the drift and loses lock on a drifting truth; another value models a mismatch."""
+
+
+def check_drift(name: str, value: Any, n_phases: int | None = None) -> np.ndarray:
+    """``value`` as a float64 array of standard deviations: a number or, for ``n_phases`` phases, a number or
+    one per phase (shape ``(n_phases,)``, returned as such), finite and ``>= 0``; ``TypeError`` or
+    ``ValueError`` naming ``name`` otherwise."""
+    arr = check_array(name, value, finite=False)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be >= 0 (a standard deviation), got {value!r}")
+    if n_phases is None:
+        if arr.ndim > 1:
+            raise ValueError(f"{name} must be a number or one number per phase, got shape {arr.shape}")
+        return arr
+    if arr.shape not in ((), (n_phases,)):
+        raise ValueError(f"{name} must be a number or one per phase, shape ({n_phases},); got shape {arr.shape}")
+    return np.broadcast_to(arr, (n_phases,)).astype(np.float64)
+
+
+def drift_std(drift: Any, filter_drift: Any, n_phases: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The walk of the truth and the filter's, each a ``(n_phases,)`` array or None where it is 0 (nothing moves,
+    nothing is drawn): ``filter_drift=None`` is ``drift``."""
+    truth = check_drift("drift", drift, n_phases)
+    belief = truth if filter_drift is None else check_drift("filter_drift", filter_drift, n_phases)
+    return (truth if truth.any() else None), (belief if belief.any() else None)
+
+
+@numba.njit(cache=True, inline="always")
+def _reflected(x, low, high):  # pragma: no cover
+    """``x`` reflected into ``[low, high]`` at its edges (as often as needed: a mirror, period ``2 (high - low)``)."""
+    width = high - low
+    y = (x - low) % (2.0 * width)
+    return low + (y if y <= width else 2.0 * width - y)
+
+
+@numba.njit(cache=True)
+def walk(x, std, normals, low, high, circular):  # pragma: no cover
+    """One step of the walk of every row of ``x`` (shape ``(B, k)``, in place): ``x += std * normals``, then wrapped
+    into ``[low, high)`` (``circular``) or reflected into ``[low, high]``."""
+    for b in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            v = x[b, i] + std[i] * normals[b, i]
+            if circular:
+                v = low[i] + (v - low[i]) % (high[i] - low[i])
+            elif v < low[i] or v > high[i]:
+                v = _reflected(v, low[i], high[i])
+            x[b, i] = v
+
+
+def reflect_into(x: Any, low: Any, high: Any) -> np.ndarray:
+    """``x`` reflected into ``[low, high]`` at the edges, as the walk of a box does (NumPy, for tests and tools)."""
+    x, low, high = np.asarray(x, dtype=float), np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    width = high - low
+    y = np.mod(x - low, 2 * width)
+    return low + np.where(y <= width, y, 2 * width - y)
+
+
+def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The walk's cell-to-cell kernel on an even grid of cell centres with ``spacing``: ``(offsets, probs)``, where
+    ``probs[i]`` is the probability that a phase spread uniformly over a cell lies ``offsets[i]`` cells away after
+    a step of ``N(0, std^2)`` on the line (truncated where it falls below ``1e-17`` of the whole; it sums to 1).
+    :func:`diffuse_grid` folds it onto a circle or reflects it at the edges of a box.
+
+    The cell-integrated Gaussian is used, so that a step smaller than a cell still diffuses (a grid of point
+    masses would keep it still)."""
+    if not std > 0:
+        return np.zeros(1, dtype=np.int64), np.ones(1)
+    reach = math.ceil(9 * std / spacing) + 1
+    offsets = np.arange(-reach, reach + 1)
+    s = spacing / std
+    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): a second difference of G = int Phi
+    t = np.arange(-reach - 1, reach + 2) * s
+    g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
+    probs = (g[2:] - 2 * g[1:-1] + g[:-2]) / s
+    probs = np.maximum(probs, 0.0)  # rounding in the far tail
+    keep = probs > 1e-17 * probs.sum()
+    offsets, probs = offsets[keep], probs[keep]
+    return offsets.astype(np.int64), probs / probs.sum()
+
+
+@numba.njit(cache=True)
+def _fold(index, n, circular):  # pragma: no cover
+    """Cell ``index`` of a line folded onto ``n`` cells: wrapped, or reflected at the edges (cell -1 is cell 0)."""
+    if circular:
+        return index % n
+    y = index % (2 * n)
+    return y if y < n else 2 * n - 1 - y
+
+
+@numba.njit(cache=True)
+def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pragma: no cover
+    """Convolve each row in ``rows`` of ``weights`` (shape ``(B, prod(shape))``, a grid of cell centres laid out
+    C-order over the axes of ``shape``) with the kernel ``(offsets[a], probs[a])`` of each axis ``a`` (the
+    padded arrays of :func:`grid_kernel`, zero-probability entries ignored), folded onto the circle or reflected
+    at the box's edges (``circular``), in place. ``scratch``: a float64 array of ``prod(shape)``."""
+    n_total = weights.shape[1]
+    for r in range(rows.size):
+        b = rows[r]
+        stride = n_total
+        for a in range(len(shape)):
+            n = shape[a]
+            stride //= n
+            for j in range(n_total):
+                scratch[j] = 0.0
+            for j in range(n_total):
+                w = weights[b, j]
+                if w == 0.0:
+                    continue
+                cell = (j // stride) % n
+                base = j - cell * stride
+                for t in range(offsets.shape[1]):
+                    p = probs[a, t]
+                    if p == 0.0:
+                        continue
+                    scratch[base + _fold(cell + offsets[a, t], n, circular) * stride] += w * p
+            total = 0.0
+            for j in range(n_total):
+                total += scratch[j]
+            for j in range(n_total):
+                weights[b, j] = scratch[j] / total
