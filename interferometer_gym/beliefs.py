@@ -1,28 +1,26 @@
 """Batched particle filters over the unknown phases (docs/design.md §5.2).
 
-:class:`ParticleFilter` holds ``B`` independent posteriors, one per environment, each a cloud of
-``M`` particles of ``k`` phases in an estimation box. It only ever talks to a
-:class:`~interferometer_gym.likelihoods.LikelihoodProxy`, so every update variant (exact model,
-NN posterior, frequencies, surrogate) uses the same filter.
+:class:`ParticleFilter` holds ``B`` independent posteriors, one per environment, each a cloud of ``M`` particles of
+``k`` phases in an estimation box. It only ever talks to a :class:`~interferometer_gym.likelihoods.LikelihoodProxy`,
+so every update variant (exact model, NN posterior, frequencies, surrogate) uses the same filter.
 
 - Weights are kept normalised (each row sums to 1) in float64; :attr:`log_weights` gives their logs.
-- **Fallback.** When an outcome has zero (or non-finite) likelihood at every particle of a row, the
-  Bayes update is undefined; that row ignores the outcome, keeps its weights and reports ``True`` in
-  the array returned by :meth:`ParticleFilter.update` (the envs put it in ``info["belief_fallback"]``).
-- **Resampling** (optional, when ``ESS < M / 2``; :data:`RESAMPLERS`): ``"liu_west"`` draws ancestors by
-  multinomial resampling and ends with uniform weights; ``"soft_liu_west"`` draws them by systematic
-  resampling from ``q = w / 2 + 1 / (2 M)`` and keeps the importance weights ``w / q`` (normalised).
-  Then each particle moves to ``a x + (1 - a) mean + sqrt(1 - a^2) L z`` (Liu-West, ``a = 0.98``) with
-  ``L L^T`` the weighted covariance. A move that leaves the box is redrawn up to ``max_redraws`` times,
-  then the particle takes the shrunk point ``a x + (1 - a) mean``, which lies in the (convex) box, so
-  particles never leave it and nothing is clipped. A compiled kernel does this per row with that env's
-  own generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
+- **Fallback.** When an outcome has zero (or non-finite) likelihood at every particle of a row, the Bayes update is
+  undefined; that row ignores the outcome, keeps its weights and reports ``True`` in the array returned by
+  :meth:`ParticleFilter.update` (the envs put it in ``info["belief_fallback"]``).
+- **Resampling** (optional, when ``ESS < M / 2``; :data:`RESAMPLERS`): ``"liu_west"`` draws ancestors by multinomial
+  resampling and ends with uniform weights; ``"soft_liu_west"`` draws them by systematic resampling from ``q = w / 2 +
+  1 / (2 M)`` and keeps the importance weights ``w / q`` (normalised). Then each particle moves to ``a x + (1 - a)
+  mean + sqrt(1 - a^2) L z`` (Liu-West, ``a = 0.98``) with ``L L^T`` the weighted covariance. A move that leaves the
+  box is redrawn up to ``max_redraws`` times, then the particle takes the shrunk point ``a x + (1 - a) mean``, which
+  lies in the (convex) box, so particles never leave it and nothing is clipped. A compiled kernel does this per row
+  with that env's own generator, in a fixed draw order, so a batch of envs resamples exactly as the single envs would.
 - **Circles.** On a box that is one period of the phase with circular statistics on (``circular=True``, ``MZ-v2``,
   docs/design.md §16) the moments are circular and the move wraps into the box (:mod:`interferometer_gym.circular`).
-- **Evidence.** :attr:`ParticleFilter.log_evidence` holds each row's ``log sum_m w_m P(d | theta_m)`` of its
-  last update, the log predictive probability of the outcome (QInfer's normalisation record).
-- **Checkpoints**: :meth:`ParticleFilter.checkpoint` / ``rollback`` / ``commit`` let the env engine undo an
-  update or a reset whose call raised (docs/design.md §6.5).
+- **Evidence.** :attr:`ParticleFilter.log_evidence` holds each row's ``log sum_m w_m P(d | theta_m)`` of its last
+  update, the log predictive probability of the outcome (QInfer's normalisation record).
+- **Checkpoints**: :meth:`ParticleFilter.checkpoint` / ``rollback`` / ``commit`` let the env engine undo an update or
+  a reset whose call raised (docs/design.md §6.5). **Drift**: :meth:`ParticleFilter.diffuse` (§18).
 """
 
 from __future__ import annotations
@@ -36,6 +34,7 @@ import numba
 import numpy as np
 
 from .circular import circular_move, row_circular_moments
+from .drift import BeliefWalk
 from .likelihoods import LikelihoodProxy, checked_probe, use_parallel
 
 __all__ = ["RESAMPLERS", "SOFT_MIX", "BeliefView", "ParticleFilter", "check_resample", "grid_particles", "read_only",
@@ -297,8 +296,7 @@ def _liu_west_start(w, x, mean, a, soft_mix, u, spacings, ancestor, kept, centre
 
 @numba.njit(cache=True)
 def _liu_west_end(w, x, kept, centre, todo, n_todo):  # pragma: no cover
-    """Particles still outside after the last redraw take their shrunk point (inside the convex box); the
-    weights become the kept ones."""
+    """Particles still outside after the last redraw take their shrunk point (in the box); weights: the kept."""
     for n in range(n_todo):
         for j in range(x.shape[1]):
             x[todo[n], j] = centre[todo[n], j]
@@ -417,11 +415,9 @@ def read_only(array: np.ndarray) -> np.ndarray:
 class BeliefView:
     """What an agent may read of an env's belief: the estimator's own state, never the truth.
 
-    ``particles`` ``(B, M, k)``, ``weights`` ``(B, M)`` (normalised), ``mean`` ``(B, k)`` and
-    ``covariance`` ``(B, k, k)`` are read-only views of the filter's arrays (the single env has
-    ``B = 1``), current as of the last step; ``proxy`` is the likelihood proxy the filter updates
-    with, and ``family`` holds the estimation box and the control range.
-    """
+    ``particles`` ``(B, M, k)``, ``weights`` ``(B, M)`` (normalised), ``mean`` ``(B, k)`` and ``covariance``
+    ``(B, k, k)`` are read-only views of the filter's arrays (the single env has ``B = 1``), current as of the
+    last step; ``proxy`` is the likelihood proxy the filter updates with, ``family`` the box and control range."""
 
     particles: np.ndarray
     weights: np.ndarray
@@ -449,19 +445,9 @@ class ParticleFilter:
             wraps into the box.
     """
 
-    def __init__(
-        self,
-        proxy: LikelihoodProxy,
-        low: Sequence[float],
-        high: Sequence[float],
-        n_envs: int,
-        n_particles: int,
-        resample: bool | str | None = True,
-        liu_west_a: float = 0.98,
-        resample_threshold: float = 0.5,
-        max_redraws: int = 10,
-        circular: bool = False,
-    ):
+    def __init__(self, proxy: LikelihoodProxy, low: Sequence[float], high: Sequence[float], n_envs: int,
+                 n_particles: int, resample: bool | str | None = True, liu_west_a: float = 0.98,
+                 resample_threshold: float = 0.5, max_redraws: int = 10, circular: bool = False):
         self.proxy = proxy
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
@@ -562,16 +548,17 @@ class ParticleFilter:
         if self._moved is not None:
             self._moved.append((rows, self.particles[rows]))
 
-    def _refresh(self, idx: np.ndarray, prepare: bool = True) -> None:
+    def _refresh(self, idx: np.ndarray, prepare: bool | None = True) -> None:
         """After the particles of ``idx`` moved: their preparation (or, ``prepare=False``, a note that it waits
-        for the next update: a resampling's), then their moments."""
+        for the next update: a resampling's; None: they stayed, only their weights changed), then their moments."""
         if prepare:
             self._prepared = self.proxy.prepare_rows(self._prepared, self.particles, idx)
             self._stale[idx] = False
-        else:
+        elif prepare is not None:
             self._stale[idx] = True
             self._any_stale = True
-        self._set_phasors(idx)
+        if prepare is not None:
+            self._set_phasors(idx)
         _moments(self.weights, self.particles, idx, self.mean, self.covariance, self.ess, self._circle_low,
                  self._phasors)
 
@@ -625,6 +612,19 @@ class ParticleFilter:
                 self._before_move(rows)
                 self._liu_west(rows, rngs)
         return fallback
+
+    def diffuse(self, walk: BeliefWalk, rngs: Sequence[np.random.Generator], active: np.ndarray | None = None,
+                scale: float = 1.0) -> None:
+        """One step of the random walk ``walk`` (std times ``scale``) of each active row's belief (docs/design.md
+        §18): a grid's weights are convolved with its kernel, a cloud's particles move (drawn from ``rngs[b]``)."""
+        rows = np.flatnonzero(self._all_rows if active is None else active)
+        if walk.grid_shape is None:
+            self._before_move(rows)
+            walk.move_particles(self.particles, rows, rngs, scale)
+            self._refresh(rows, prepare=False)
+        else:
+            walk.convolve(self.weights, rows, scale)
+            self._refresh(rows, prepare=None)
 
     def _liu_west(self, rows: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
         """Liu-West resample-and-move of ``rows`` with :attr:`resample`'s draw, each from its own generator

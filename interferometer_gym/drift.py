@@ -23,7 +23,8 @@ from scipy.special import ndtr
 
 from .validation import check_array
 
-__all__ = ["DRIFT_CARD", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into", "walk"]
+__all__ = ["DRIFT_CARD", "BeliefWalk", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into",
+           "walk"]
 
 #: What ``drift=`` and ``filter_drift=`` are, as the env cards' ``## Arguments`` section says it.
 DRIFT_CARD = """- ``drift`` (0.0): the standard deviation (radians) of a Gaussian random walk of the true phases
@@ -155,3 +156,45 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
                 total += scratch[j]
             for j in range(n_total):
                 weights[b, j] = scratch[j] / total
+
+
+class BeliefWalk:
+    """The walk a filter's belief takes between probes (docs/design.md §18): ``std`` per phase (shape ``(k,)``) in
+    the box ``[low, high]`` (a circle: ``[low, high)``, wrapped). ``grid_shape``: the belief is a fixed, even grid of
+    cell centres of that shape (last axis fastest), whose weights are convolved with the walk's kernel; None: a
+    particle cloud, whose particles each take a step of the walk, drawn from the row's own generator.
+
+    :meth:`~interferometer_gym.beliefs.ParticleFilter.diffuse` applies it; ``scale`` multiplies ``std`` (a lab's
+    walk per second takes ``sqrt(seconds)``)."""
+
+    def __init__(self, std: Any, low: Any, high: Any, circular: bool, grid_shape: tuple[int, ...] | None = None):
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self.std = check_drift("filter_drift", std, self.low.size)
+        self.circular, self.grid_shape = bool(circular), grid_shape
+        self._kernels: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._scratch = np.empty(0 if grid_shape is None else int(np.prod(grid_shape)))
+
+    def _kernel(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each axis's kernel at ``std * scale``, padded to one length (``(offsets, probs)``, shape ``(k, T)``);
+        the last scale's is kept (an env's walk has one)."""
+        if scale not in self._kernels:
+            spacing = (self.high - self.low) / np.asarray(self.grid_shape)
+            parts = [grid_kernel(s, d) for s, d in zip(self.std * scale, spacing, strict=True)]
+            width = max(o.size for o, _ in parts)
+            offsets, probs = np.zeros((len(parts), width), dtype=np.int64), np.zeros((len(parts), width))
+            for a, (o, p) in enumerate(parts):
+                offsets[a, :o.size], probs[a, :p.size] = o, p
+            self._kernels = {scale: (offsets, probs)}
+        return self._kernels[scale]
+
+    def move_particles(self, particles: np.ndarray, rows: np.ndarray, rngs: Any, scale: float = 1.0) -> None:
+        """One step of every particle of each row in ``rows`` (``particles``: ``(B, M, k)``, in place), with
+        ``rngs[b]``'s standard normals ``(M, k)``, wrapped or reflected like the truth."""
+        std = self.std * scale
+        for b in rows:
+            walk(particles[b], std, rngs[b].standard_normal(particles.shape[1:]), self.low, self.high, self.circular)
+
+    def convolve(self, weights: np.ndarray, rows: np.ndarray, scale: float = 1.0) -> None:
+        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place."""
+        offsets, probs = self._kernel(scale)
+        diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
