@@ -5,12 +5,21 @@ and the presets of the family table, ``MZ-v0`` and ``FourArm-v0`` (``gymnasium.m
 imports it for you), each also at its later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
 filter, is the id to benchmark on; v0 is the paper's; ``MZ-v2`` adds circular statistics on MZ's full range); and the
 resource families ``MultiPassMZ-v0`` and ``Ramsey-v0``, whose probes choose how much resource they spend
-(``resource_families``).
+(``resource_families``); and the tracking tasks ``MZTrack-v0`` and ``FourArmTrack-v0``, whose truth drifts
+(``families.TRACKING_TASKS``).
 """
 
 from gymnasium.envs.registration import register, registry
 
-from .families import ENV_VERSIONS, FAMILY_SPECS, GENERAL_VERSIONS, env_class_name, versioned_id, versions_of
+from .families import (
+    ENV_VERSIONS,
+    FAMILY_SPECS,
+    GENERAL_VERSIONS,
+    TRACKING_TASKS,
+    env_class_name,
+    versioned_id,
+    versions_of,
+)
 from .resource_families import RESOURCE_FAMILY_SPECS
 
 __version__ = "0.1.0"
@@ -33,6 +42,9 @@ REGISTERED_ENV_IDS = tuple(_ENV_CLASSES)
 #: The env ids of the resource families (``MultiPassMZ-v0``, ``Ramsey-v0``: probes that choose their resource).
 RESOURCE_ENV_IDS = tuple(spec.env_id for spec in RESOURCE_FAMILY_SPECS.values())
 _ENV_CLASSES.update({spec.env_id: f"{spec.name}Env" for spec in RESOURCE_FAMILY_SPECS.values()})
+#: The env ids of the tracking tasks (``MZTrack-v0``, ``FourArmTrack-v0``: a drifting truth, docs/design.md §18).
+TRACKING_ENV_IDS = tuple(task.env_id for task in TRACKING_TASKS.values())
+_ENV_CLASSES.update({task.env_id: f"{task.name}Env" for task in TRACKING_TASKS.values()})
 
 for _id, _cls in _ENV_CLASSES.items():
     if _id not in registry:

@@ -172,7 +172,9 @@ class BeliefWalk:
         self.std = check_drift("filter_drift", std, self.low.size)
         self.circular, self.grid_shape = bool(circular), grid_shape
         self._kernels: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._spectrum: tuple[float, np.ndarray] | None = None  # a circle's kernel's FFT, at the last scale
         self._scratch = np.empty(0 if grid_shape is None else int(np.prod(grid_shape)))
+        self._normals = np.empty((0, self.low.size))
 
     def _kernel(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """Each axis's kernel at ``std * scale``, padded to one length (``(offsets, probs)``, shape ``(k, T)``);
@@ -191,10 +193,26 @@ class BeliefWalk:
         """One step of every particle of each row in ``rows`` (``particles``: ``(B, M, k)``, in place), with
         ``rngs[b]``'s standard normals ``(M, k)``, wrapped or reflected like the truth."""
         std = self.std * scale
+        if self._normals.shape != particles.shape[1:]:
+            self._normals = np.empty(particles.shape[1:])
         for b in rows:
-            walk(particles[b], std, rngs[b].standard_normal(particles.shape[1:]), self.low, self.high, self.circular)
+            rngs[b].standard_normal(out=self._normals)
+            walk(particles[b], std, self._normals, self.low, self.high, self.circular)
 
     def convolve(self, weights: np.ndarray, rows: np.ndarray, scale: float = 1.0) -> None:
-        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place."""
+        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place.
+
+        On a circle of one phase the kernel is circulant, applied by FFT (``O(M log M)``: the rounding, about
+        ``1e-16`` of the largest weight, can leave a weight below 0, set to 0); otherwise directly, axis by axis."""
         offsets, probs = self._kernel(scale)
-        diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
+        if not (self.circular and len(self.grid_shape) == 1):
+            diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
+            return
+        n = self.grid_shape[0]
+        if self._spectrum is None or self._spectrum[0] != scale:
+            column = np.zeros(n)
+            np.add.at(column, np.mod(offsets[0], n), probs[0])
+            self._spectrum = (scale, np.fft.rfft(column))
+        moved = np.fft.irfft(np.fft.rfft(weights[rows], axis=1) * self._spectrum[1], n, axis=1)
+        np.maximum(moved, 0.0, out=moved)
+        weights[rows] = moved / moved.sum(axis=1, keepdims=True)

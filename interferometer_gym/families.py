@@ -22,31 +22,10 @@ import numpy as np
 from .physics import FourArmInterferometer, InterferometerModel, MachZehnder, check_model_probabilities
 from .validation import check_array, check_float, check_int, check_labels
 
-__all__ = [
-    "CORE_MARGIN",
-    "CUSTOM_RANGE",
-    "ENV_ID_PREFIX",
-    "ENV_VERSIONS",
-    "EVALUATION_SEED",
-    "FAMILIES",
-    "FAMILY_SPECS",
-    "GENERAL_VERSIONS",
-    "EnvVersion",
-    "Family",
-    "FamilySpec",
-    "PhaseRange",
-    "bare_env_id",
-    "bound_of",
-    "check_model",
-    "custom_family",
-    "env_class_name",
-    "env_version",
-    "family_of_env",
-    "family_spec",
-    "unversioned_id",
-    "versioned_id",
-    "versions_of",
-]
+__all__ = ["CORE_MARGIN", "CUSTOM_RANGE", "ENV_ID_PREFIX", "ENV_VERSIONS", "EVALUATION_SEED", "FAMILIES",
+           "FAMILY_SPECS", "GENERAL_VERSIONS", "TRACKING_TASKS", "EnvVersion", "Family", "FamilySpec", "PhaseRange",
+           "TrackingTask", "bare_env_id", "bound_of", "check_model", "custom_family", "env_class_name", "env_version",
+           "family_of_env", "family_spec", "tracking_task", "unversioned_id", "versioned_id", "versions_of"]
 
 #: The seed boundary: evaluation episodes are seeded from here upwards, training stays below it.
 EVALUATION_SEED = 10**6
@@ -316,13 +295,60 @@ def bare_env_id(env_id: str) -> str:
 
 
 def family_of_env(env_id: str) -> FamilySpec:
-    """The table record of a shipped env id at any version (``"MZ-v0"``, ``"FourArm-v1"``;
-    a ``"interferometer_gym:"`` prefix is allowed)."""
+    """The table record of a shipped env id at any version (``"MZ-v0"``, ``"FourArm-v1"``; a tracking task's id, the
+    family it runs on: ``"MZTrack-v0"`` -> MZ; a ``"interferometer_gym:"`` prefix is allowed)."""
     bare = bare_env_id(env_id)
+    task = tracking_task(bare)
+    if task is not None:
+        return FAMILY_SPECS[task.family]
     for spec in FAMILY_SPECS.values():
         if bare in spec.env_ids:
             return spec
-    raise ValueError(f"unknown env id {env_id!r}; valid: {sorted(i for s in FAMILY_SPECS.values() for i in s.env_ids)}")
+    valid = sorted([*(i for s in FAMILY_SPECS.values() for i in s.env_ids),
+                    *(t.env_id for t in TRACKING_TASKS.values())])
+    raise ValueError(f"unknown env id {env_id!r}; valid: {valid}")
+
+
+@dataclass(frozen=True)
+class TrackingTask:
+    """A registered tracking task (docs/design.md §18): a shipped ``family`` at one of its env ``version`` s whose
+    truth drifts by ``drift`` per probe, in episodes of ``n_probes``; the tracking loss is the mean squared error of
+    the estimate against the moving truth over the probes after ``burn_in``. Its id is ``name-v0``; its env kwargs
+    and their checks are the family's, with these defaults."""
+
+    name: str
+    family: str
+    version: int
+    n_probes: int
+    drift: float
+    burn_in: int
+
+    @property
+    def env_id(self) -> str:
+        """``"MZTrack-v0"``."""
+        return f"{self.name}-v0"
+
+    def defaults(self) -> dict[str, Any]:
+        """The env kwargs whose defaults the task changes."""
+        return {"n_probes": self.n_probes, "drift": self.drift}
+
+
+#: The tracking tasks: drifting truths on the shipped families (docs/design.md §18). ``MZTrack`` runs on ``MZ-v2``
+#: (the full range's circle, the exact grid posterior), ``FourArmTrack`` on ``FourArm-v1`` (the robust filter).
+TRACKING_TASKS: dict[str, TrackingTask] = {
+    task.name: task for task in (
+        TrackingTask("MZTrack", "MZ", 2, n_probes=1000, drift=0.03, burn_in=200),
+        TrackingTask("FourArmTrack", "FourArm", 1, n_probes=1000, drift=0.01, burn_in=200),
+    )
+}
+
+
+def tracking_task(env_id: str) -> TrackingTask | None:
+    """The tracking task of ``env_id`` (with or without prefix, at v0, its one version), or None for any other id."""
+    bare = bare_env_id(env_id)
+    name, _, version = bare.rpartition("-v")
+    task = TRACKING_TASKS.get(name)
+    return task if task is not None and version == "0" else None
 
 
 def _per_phase(name: str, value: Any, k: int) -> np.ndarray:

@@ -27,7 +27,8 @@ NOTE = ("It is made from the env class docstring and the vector env section "
 EXAMPLE_MODEL = {"model": MachZehnder(), "low": 0.0, "high": np.pi}
 CARDS = {**{env_id: {} for env_id in interferometer_gym.VERSIONED_ENV_IDS},
          **{env_id: EXAMPLE_MODEL for env_id in interferometer_gym.GENERAL_ENV_IDS},
-         **{env_id: {} for env_id in interferometer_gym.RESOURCE_ENV_IDS}}
+         **{env_id: {} for env_id in interferometer_gym.RESOURCE_ENV_IDS},
+         **{env_id: {} for env_id in interferometer_gym.TRACKING_ENV_IDS}}
 
 
 def _bound_row(env) -> str:

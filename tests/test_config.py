@@ -33,6 +33,7 @@ BAD_VALUES = {
     "update": ("magic", ValueError), "device": (3, ValueError), "visibility": (1.5, ValueError),
     "n_particles": (1, ValueError), "particles": ("sobol", ValueError), "resample": ("no", ValueError),
     "update_options": ("abc", TypeError), "max_memory_bytes": (0, ValueError), "render_mode": ("human", ValueError),
+    "drift": (-0.1, ValueError), "filter_drift": (float("nan"), ValueError),
 }
 ENV_FIELDS = [f for f in fields(EnvConfig) if f.name not in EnvConfig.IDENTITY]
 

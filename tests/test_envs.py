@@ -55,6 +55,15 @@ ENV_CASES: list[tuple[str, dict]] = [
     ("MZ-v2", {}),
     ("MZ-v2", {"particles": "random"}),
     ("MZ-v2", {"phase_range": "half"}),
+    # drift (docs/design.md §18): the tracking tasks (a circle's exact grid, a cloud, a box's grid), a walk on a
+    # family's own id and on a user model's box, one std per phase
+    ("MZTrack-v0", {}),
+    ("MZTrack-v0", {"particles": "random"}),
+    ("FourArmTrack-v0", {}),
+    ("FourArmTrack-v0", {"particles": "grid", "n_particles": 512, "drift": 0.05}),
+    ("MZ-v1", {"drift": 0.05, "phase_range": "half"}),
+    ("Interferometer-v1", {"model": TwoMZ(), "low": 0.0, "high": [np.pi, 2.0], "drift": [0.05, 0.01],
+                           "filter_drift": 0.02}),
 ]
 
 CASE_IDS = [f"{env_id}-{'-'.join(f'{k}={v}' for k, v in kw.items()) or 'default'}" for env_id, kw in ENV_CASES]
@@ -111,7 +120,9 @@ def card_info_keys(env: gym.Env) -> set[str]:
 def test_every_registered_id_is_covered():
     ours = {env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("interferometer_gym")}
     resource = set(interferometer_gym.RESOURCE_ENV_IDS)  # covered by tests/test_resource_envs.py
-    assert ours == {*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS, *resource}
+    assert ours == {*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.GENERAL_ENV_IDS, *resource,
+                    *interferometer_gym.TRACKING_ENV_IDS}
+    assert {case[0] for case in ENV_CASES} >= set(interferometer_gym.TRACKING_ENV_IDS)
     assert {*interferometer_gym.ENV_IDS, interferometer_gym.GENERAL_ENV_ID} < ours  # v0, the paper's
     assert ours - resource <= {env_id for env_id, _ in ENV_CASES}
     assert resource <= {env_id for env_id, _ in RESOURCE_CASES}
@@ -444,9 +455,14 @@ def test_true_phase_option_fixes_the_truth(case):
     truth = np.linspace(0.4, 1.2, k)
     _, info = env.reset(seed=1, options={"true_phase": truth})
     np.testing.assert_array_equal(info["true_phase"], truth)
+    drift = env.unwrapped.engine.drift  # a drifting truth starts there and walks (docs/design.md §18)
     for action in random_actions(env.action_space, 3, 0):
+        before = info["true_phase"]
         _, _, _, _, info = env.step(action)
-        np.testing.assert_array_equal(info["true_phase"], truth)
+        if drift is None:
+            np.testing.assert_array_equal(info["true_phase"], truth)
+        else:
+            assert np.all(info["true_phase"] != before) and np.all(np.abs(info["true_phase"] - before) < 8 * drift)
     _, info = env.reset(seed=1)  # without the option the truth is drawn again
     assert not np.array_equal(info["true_phase"], truth)
 

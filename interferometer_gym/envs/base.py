@@ -19,7 +19,7 @@ from ..validation import check_array, check_choice, check_mapping, check_positiv
 from .actions import ACTIONS_CARD
 from .config import USER_MODEL, EnvConfig, arguments_card, signature
 from .engine import CLOCK_CARD, INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
-from .variants import make_variant, particles_default, versions_card
+from .variants import TRACKING_VERSION_CARD, make_variant, particles_default, versions_card
 
 __all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
            "InterferometerVectorEnv", "masked_info", "vector_card", "vector_class", "vector_section", "versioned_class"]
@@ -97,8 +97,11 @@ class _Spaces:
     (``families.ENV_VERSIONS``; the ``V1`` classes of the ``-v1`` ids set 1): it sets the defaults.
     """
 
+    card_template: ClassVar[str] = ""
     family_name: ClassVar[str | None] = None
     version: ClassVar[int] = 0
+    #: The tracking task (``families.TRACKING_TASKS``) of a tracking class (``MZTrackEnv``), or None.
+    task: ClassVar[str | None] = None
     # A plain class dict: gym.make reads it from the class (Gymnasium before 1.3 refuses anything else), and for
     # render_mode="human" wraps an "rgb_array" env in its HumanRendering (a pygame window), as for any such env.
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
@@ -110,13 +113,16 @@ class _Spaces:
         :func:`~.variants.versions_card` of the family's versions, ``{arguments}`` the env kwargs of the config
         (:func:`~.config.arguments_card`); and give the class the config's signature (:func:`~.config.signature`)."""
         super().__init_subclass__(**kwargs)
+        if cls.__doc__ and "{card_end}" in cls.__doc__:
+            cls.card_template = cls.__doc__  # unfilled: a tracking task's card is built on its family's
+        versions = versions_card(versions_of(cls.env_kind())) if cls.task is None else TRACKING_VERSION_CARD
         for placeholder, section in (("{card_end}", CARD_END), ("{rewards}", REWARDS_CARD),
                                      ("{actions}", ACTIONS_CARD), ("{info}", INFO_CARD), ("{clock}", CLOCK_CARD),
-                                     ("{versions}", versions_card(versions_of(cls.env_kind()))),
-                                     ("{arguments}", arguments_card(cls.env_kind()))):
+                                     ("{versions}", versions),
+                                     ("{arguments}", arguments_card(cls.env_kind(), cls.task))):
             if cls.__doc__ and placeholder in cls.__doc__:
                 cls.__doc__ = cls.__doc__.replace(placeholder, textwrap.indent(section.rstrip(), "    ").lstrip())
-        cls.__signature__ = signature(cls.env_kind(), vector=issubclass(cls, VectorEnv))
+        cls.__signature__ = signature(cls.env_kind(), vector=issubclass(cls, VectorEnv), task=cls.task)
 
     @classmethod
     def env_kind(cls) -> str:
@@ -125,7 +131,8 @@ class _Spaces:
 
     def _configure(self, kwargs: dict[str, Any]) -> Family:
         """Check the env kwargs into ``self.config`` (:class:`~.config.EnvConfig`) and return the env's family."""
-        self.config = config = EnvConfig.of(self.env_kind(), self.version, owner=type(self).__name__, **kwargs)
+        self.config = config = EnvConfig.of(self.env_kind(), self.version, owner=type(self).__name__, task=self.task,
+                                            **kwargs)
         if self.family_name is None:
             return user_family(config.model, config.low, config.high, config.control_low, config.control_high)
         return family_spec(self.family_name).at(config.phase_range)
@@ -142,7 +149,8 @@ class _Spaces:
         variant_kwargs = {name: getattr(config, name) for name in VARIANT_KWARGS if name in config.names(config.kind)}
         self.variant = make_variant(family, **variant_kwargs, version=self.version)
         self.engine = EstimationEngine(self.variant, n_envs, config.n_probes, config.reward, config.observation,
-                                       config.action, config.truth_margin, config.max_memory_bytes)
+                                       config.action, config.truth_margin, config.max_memory_bytes, config.drift,
+                                       config.filter_drift)
         self.n_probes = int(config.n_probes)
         k = self.variant.family.n_phases
         low, high = observation_bounds(self.variant, config.observation)

@@ -16,6 +16,7 @@ an agent acts in the modes it was trained in) and ``"episode"`` (length, reward,
 from __future__ import annotations
 
 import inspect
+import re
 import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -25,13 +26,16 @@ from typing import Any, ClassVar
 from ..beliefs import check_resample
 from ..calibration import CalibrationData
 from ..devices import Device
+from ..drift import DRIFT_CARD, check_drift
 from ..families import (
     CUSTOM_RANGE,
     FAMILY_SPECS,
+    TRACKING_TASKS,
     bare_env_id,
     check_model,
     env_version,
     family_of_env,
+    tracking_task,
     unversioned_id,
     versioned_id,
 )
@@ -90,6 +94,12 @@ def _check_resample(name: str, value: Any) -> Any:
     return check_resample(value)
 
 
+def _check_drift(name: str, value: Any) -> Any:
+    """A number or one per phase (the shape against the phases is checked when the engine is built)."""
+    check_drift(name, value)
+    return value
+
+
 def _one_of(default: str, names: Any) -> str:
     """``"default"``, ``"a"`` or ``"b"``: how a card lists the values of a kwarg (its default first)."""
     quoted = [f"``\"{name}\"``" for name in (default, *sorted(set(names) - {default}))]
@@ -112,6 +122,8 @@ class EnvConfig:
 
     kind: str
     version: int = 0
+    #: The tracking task (``families.TRACKING_TASKS``) whose id this env has, or None: the family's own id.
+    task: str | None = None
 
     model: Any = setting(None, "variant", "an instance of an ``InterferometerModel`` subclass; its class attributes "
                          "are checked when the env is built (``n_phases >= 1``, ``n_outcomes >= 2``, "
@@ -170,12 +182,16 @@ class EnvConfig:
     update_options: dict[str, Any] | None = setting(None, "variant", "extra options of the update variant.",
                                                     check_mapping)
     max_memory_bytes: int = setting(MAX_MEMORY_BYTES, "episode", "", check_positive_int, card=SIZE_CARD)
+    drift: Any = setting(0.0, "episode", "", _check_drift, agent_check="warn",
+                         card=DRIFT_CARD.split("\n- ``filter_drift``")[0])
+    filter_drift: Any = setting(None, "variant", "", _check_drift,
+                                card="- ``filter_drift``" + DRIFT_CARD.split("\n- ``filter_drift``")[1])
     render_mode: str | None = setting(None, "episode", "``None`` or ``\"rgb_array\"`` (the posterior's marginals, "
                                       "the estimate and the truth).",
                                       partial(_check_optional_choice, valid=("rgb_array",)))
 
     #: The fields that are not env kwargs.
-    IDENTITY: ClassVar[tuple[str, ...]] = ("kind", "version")
+    IDENTITY: ClassVar[tuple[str, ...]] = ("kind", "version", "task")
 
     @classmethod
     def settings(cls, kind: str) -> tuple[Any, ...]:
@@ -190,16 +206,23 @@ class EnvConfig:
         return [f.name for f in cls.settings(kind)]
 
     @classmethod
-    def defaults(cls, kind: str) -> dict[str, Any]:
-        """Every env kwarg of ``kind`` with its default."""
-        return {f.name: f.default for f in cls.settings(kind)}
+    def defaults(cls, kind: str, task: str | None = None) -> dict[str, Any]:
+        """Every env kwarg of ``kind`` with its default (a tracking ``task``'s where it sets one)."""
+        defaults = {f.name: f.default for f in cls.settings(kind)}
+        return defaults if task is None else defaults | TRACKING_TASKS[task].defaults()
 
     @classmethod
-    def of(cls, kind: str, version: int = 0, *, owner: str | None = None, **kwargs: Any) -> EnvConfig:
+    def of(cls, kind: str, version: int = 0, *, owner: str | None = None, task: str | None = None,
+           **kwargs: Any) -> EnvConfig:
         """The config of an env of ``kind`` at ``version`` built with ``kwargs``: an unknown kwarg raises
         ``TypeError`` listing the valid ones (``owner`` names the class in the message), a bad value the error of
-        its field's check, naming it."""
+        its field's check, naming it. ``task``: a tracking task on ``kind`` at ``version``
+        (``families.TRACKING_TASKS``), whose defaults replace the fields' (docs/design.md §18)."""
         versioned_id(kind, version)  # a known version
+        if task is not None and (TRACKING_TASKS[task].family, TRACKING_TASKS[task].version) != (kind, version):
+            raise ValueError(f"tracking task {task!r} runs on {TRACKING_TASKS[task].family} "
+                             f"v{TRACKING_TASKS[task].version}, not {kind} v{version}")
+        defaults = cls.defaults(kind, task)
         settings = cls.settings(kind)
         valid = [f.name for f in settings]
         unknown = sorted(set(kwargs) - set(valid))
@@ -209,14 +232,14 @@ class EnvConfig:
             check = f.metadata["check"]
             if f.name in kwargs and check is not None and not (kwargs[f.name] is None and f.default is None):
                 check(f.name, kwargs[f.name])
-        taken = {f.name: kwargs.get(f.name, f.default) for f in settings}
+        taken = {f.name: kwargs.get(f.name, defaults[f.name]) for f in settings}
         others = {f.name: None for f in fields(cls) if f.name not in cls.IDENTITY and f.name not in taken}
-        return cls(kind=kind, version=version, **taken, **others)
+        return cls(kind=kind, version=version, task=task, **taken, **others)
 
     @property
     def env_id(self) -> str:
-        """The env id of this config: ``"FourArm-v1"``."""
-        return versioned_id(self.kind, self.version)
+        """The env id of this config: ``"FourArm-v1"``, a tracking task's ``"MZTrack-v0"``."""
+        return versioned_id(self.kind, self.version) if self.task is None else TRACKING_TASKS[self.task].env_id
 
     def kwargs(self) -> dict[str, Any]:
         """The env kwargs of this config (every kwarg its kind takes)."""
@@ -224,7 +247,7 @@ class EnvConfig:
 
     def given(self) -> dict[str, Any]:
         """The env kwargs that differ from their defaults (what a user passed to rebuild this env)."""
-        defaults = self.defaults(self.kind)
+        defaults = self.defaults(self.kind, self.task)
         return {name: value for name, value in self.kwargs().items() if not _same(value, defaults[name])}
 
     def description(self) -> dict[str, Any]:
@@ -260,19 +283,23 @@ def env_kind(env_id: str) -> str:
 
 def env_config_of_id(env_id: str, **kwargs: Any) -> EnvConfig:
     """The config of ``gymnasium.make(env_id, **kwargs)`` without building the env (``env_id`` with or without
-    the ``"interferometer_gym:"`` prefix)."""
+    the ``"interferometer_gym:"`` prefix; a tracking task's, on its family and version)."""
+    task = tracking_task(env_id)
+    if task is not None:
+        return EnvConfig.of(task.family, task.version, task=task.name, **kwargs)
     return EnvConfig.of(env_kind(env_id), env_version(env_id), **kwargs)
 
 
-def signature(kind: str, *, vector: bool = False) -> inspect.Signature:
+def signature(kind: str, *, vector: bool = False, task: str | None = None) -> inspect.Signature:
     """The signature of an env class of ``kind`` (its ``__init__`` takes ``**kwargs``; this shows the config):
     keyword-only kwargs with their defaults; the user model's ``model`` may be passed by position, after
     ``num_envs`` for a vector env."""
     keyword = inspect.Parameter.KEYWORD_ONLY
     positional = inspect.Parameter.POSITIONAL_OR_KEYWORD
     params = [inspect.Parameter("num_envs", positional, default=1)] if vector else []
+    defaults = EnvConfig.defaults(kind, task)
     for f in EnvConfig.settings(kind):
-        params.append(inspect.Parameter(f.name, positional if f.name == "model" else keyword, default=f.default))
+        params.append(inspect.Parameter(f.name, positional if f.name == "model" else keyword, default=defaults[f.name]))
     if vector:
         from gymnasium.vector import AutoresetMode
 
@@ -280,17 +307,23 @@ def signature(kind: str, *, vector: bool = False) -> inspect.Signature:
     return inspect.Signature(params)
 
 
-def arguments_card(kind: str) -> str:
-    """The list of env kwargs in the ``## Arguments`` section of the card of an env of ``kind``, from the config."""
+def arguments_card(kind: str, task: str | None = None) -> str:
+    """The list of env kwargs in the ``## Arguments`` section of the card of an env of ``kind`` (with a tracking
+    ``task``'s defaults), from the config."""
     lines = []
+    changed = {} if task is None else TRACKING_TASKS[task].defaults()
     for f in EnvConfig.settings(kind):
         card = f.metadata["card"]
         if isinstance(card, dict):
             card = card.get(kind, card[None])
         if card is not None:
+            if f.name in changed:  # the card's own line, with the task's default
+                card = re.sub(rf"^- ``{f.name}`` \([^)]*\)", f"- ``{f.name}`` ({changed[f.name]!r})", card)
             lines.append(card.rstrip())
             continue
-        shown = f.metadata["shown"] or (f"``{f.default!r}``" if isinstance(f.default, str) else repr(f.default))
+        default = changed.get(f.name, f.default)
+        shown = (f.metadata["shown"] if f.name not in changed else None) or \
+            (f"``{default!r}``" if isinstance(default, str) else repr(default))
         shown = shown.replace("'", '"')
         lines.append(textwrap.fill(f"- ``{f.name}`` ({shown}): {f.metadata['doc']}", 116,
                                    subsequent_indent="  ", break_on_hyphens=False, break_long_words=False))

@@ -15,8 +15,9 @@ from typing import Any
 import numba
 import numpy as np
 
-from ..beliefs import ParticleFilter, uniform_particles
+from ..beliefs import ParticleFilter, grid_particles, uniform_particles
 from ..circular import wrapped_squared_errors
+from ..drift import BeliefWalk, drift_std, walk
 from ..families import Family
 from ..validation import check_array, check_choice, check_int, check_positive_int
 from ..variant import Variant
@@ -78,6 +79,8 @@ class Reward:
     measure: Callable[[EstimationEngine], np.ndarray]
     card: str
     reads_truth: bool = False
+    #: The reward of a probe is ``-M`` after it (a loss per probe, the tracking tasks'), not the drop of ``M``.
+    per_probe: bool = False
 
 
 #: Rewards by name, in the order the cards list them (see :data:`REWARDS_CARD`).
@@ -94,6 +97,10 @@ REWARDS: dict[str, Reward] = {
                                 "punishes a confidently wrong posterior like ``log_qloss`` with less variance (the "
                                 "``Tr Cov`` term keeps a lucky, tiny error from dominating the return).",
                                 reads_truth=True),
+    "tracking": Reward(lambda engine: engine.qloss(), "each probe's reward is ``-Qloss`` after it, minus the "
+                       "squared (wrapped, on a circle) error of the estimate against the truth as it is now: the "
+                       "return is minus the summed tracking loss of the episode, for a drifting truth (``drift=``, "
+                       "docs/design.md §18).", reads_truth=True, per_probe=True),
 }
 #: Rewards that read the true phase: for training in simulation only (a lab experiment has no truth).
 TRUTH_REWARDS = tuple(name for name, reward in REWARDS.items() if reward.reads_truth)
@@ -337,6 +344,21 @@ def box_text(low: np.ndarray, high: np.ndarray, high_excluded: bool = False) -> 
     return " x ".join(f"[{lo:.6g}, {hi:.6g}{close}" for lo, hi in zip(low, high, strict=True))
 
 
+def _grid_shape(variant: Variant) -> tuple[int, ...] | None:
+    """The shape of a filter whose particles are a fixed, even grid of cell centres (never resampled), whose belief
+    diffuses by convolution; None for particles that move; ``ValueError`` for fixed particles of another layout
+    (the table updates' calibration points), where a filter's walk has no meaning."""
+    fixed, fam = variant.fixed_particles, variant.family
+    if fixed is None or variant.resample is not None:
+        return None
+    per_axis = round(fixed.shape[0] ** (1.0 / fam.n_phases))
+    if per_axis**fam.n_phases == fixed.shape[0] and np.array_equal(fixed, grid_particles(fam.low, fam.high, per_axis)):
+        return (per_axis,) * fam.n_phases
+    raise ValueError("filter_drift needs a belief that can follow a walk: particles that move (particles=\"random\") "
+                     "or an even grid (particles=\"grid\"); this filter's particles are fixed points of another "
+                     "layout (the calibration grid's); pass particles=\"random\" or filter_drift=0")
+
+
 def observation_bounds(variant: Variant, observation: str = "raw") -> tuple[np.ndarray, np.ndarray]:
     """Bounds of an observation in the layout ``observation`` (see :data:`OBSERVATIONS`).
 
@@ -372,7 +394,7 @@ class EstimationEngine:
 
     def __init__(self, variant: Variant, n_envs: int, n_probes: int, reward: str = "trace",
                  observation: str = "raw", action: str = "absolute", truth_margin: float = 0.0,
-                 max_memory_bytes: int = MAX_MEMORY_BYTES):
+                 max_memory_bytes: int = MAX_MEMORY_BYTES, drift: Any = 0.0, filter_drift: Any = None):
         n_probes = check_int("n_probes", n_probes, low=1, high=MAX_PROBES)
         check_engine_size(n_envs, variant.n_particles, variant.family, max_memory_bytes,  # before allocating
                           variant.circular)
@@ -413,6 +435,11 @@ class EstimationEngine:
         #: (docs/design.md §6.5).
         self.snapshot_steps = runs_outside_code(variant)
         self._saved: tuple[Any, ...] | None = None
+        #: The truth's walk per probe (``(k,)``, docs/design.md §18), or None: the truth stands still.
+        self.drift, belief_drift = drift_std(drift, filter_drift, fam.n_phases)
+        #: The walk the belief takes after each probe (:class:`~.drift.BeliefWalk`), or None: a static filter.
+        self.belief_walk = None if belief_drift is None else BeliefWalk(belief_drift, fam.low, fam.high,
+                                                                        fam.high_excluded, _grid_shape(variant))
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:
@@ -525,13 +552,27 @@ class EstimationEngine:
                 outcomes[rows] = self.variant.device.draw(settings[rows], [rngs[b] for b in rows])
         measure_before = self._measure
         fallback = self.belief.update(controls, outcomes, rngs, active=active, checked=True)
-        self._measure = REWARDS[self.reward].measure(self)
-        change = measure_before - self._measure
+        if self.drift is not None:  # the truth moves after the probe, then the belief follows (docs/design.md §18)
+            self._walk_truths(rngs, active)
+        if self.belief_walk is not None:
+            self.belief.diffuse(self.belief_walk, rngs, active)
+        reward = REWARDS[self.reward]
+        self._measure = reward.measure(self)
+        change = -self._measure if reward.per_probe else measure_before - self._measure
         rewards = change if every_row else np.where(active, change, 0.0)
         finished = np.empty(self.n_envs, dtype=bool)
         _record_probe(active, outcomes, fallback, controls, self.n_probes, self.probes_used, self.last_outcome,
                       self.last_fallback, self.control, finished)
         return rewards, finished
+
+    def _walk_truths(self, rngs: Sequence[np.random.Generator], active: np.ndarray) -> None:
+        """One step of the truth's walk in every active row, ``k`` standard normals from the row's generator; wrapped
+        on a circle (``Family.high_excluded``), reflected in a box."""
+        fam = self.variant.family
+        normals = np.zeros(self.true_phase.shape)
+        for b in np.flatnonzero(active):
+            normals[b] = rngs[b].standard_normal(fam.n_phases)
+        walk(self.true_phase, self.drift, normals, fam.low, fam.high, fam.high_excluded)
 
     # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
     #: The per-row arrays that :meth:`reset_rows` and :meth:`step` write in place (a :meth:`checkpoint` saves them).

@@ -171,14 +171,21 @@ VERSION_CARDS: dict[int, str] = {
 }
 
 
+#: The ``## Version History`` of a tracking task's card (``families.TRACKING_TASKS``, docs/design.md §18).
+TRACKING_VERSION_CARD = """- v0: the first version. The family's physics, spaces and filter at the env version the task
+  runs on, a truth that drifts by ``drift`` per probe (the filter following it by ``filter_drift``, the same
+  walk by default), and long episodes whose metric is the tracking loss after the burn-in.
+"""
+
+
 def versions_card(versions: tuple[int, ...]) -> str:
     """The ``## Version History`` of a card whose id exists at ``versions``: their entries, newest first."""
     return "".join(VERSION_CARDS[v] for v in sorted(versions, reverse=True))
 
 
-__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "UPDATE_BUILDERS", "UPDATE_CARD", "VARIANT_DEFAULTS",
-           "VERSION_CARDS", "Family", "Variant", "env_kwargs_taken", "make_variant", "named_device",
-           "particles_default", "versions_card"]
+__all__ = ["DEVICE_BUILDERS", "FAMILIES", "RESAMPLE_CARD", "TRACKING_VERSION_CARD", "UPDATE_BUILDERS", "UPDATE_CARD",
+           "VARIANT_DEFAULTS", "VERSION_CARDS", "Family", "Variant", "env_kwargs_taken", "make_variant",
+           "named_device", "particles_default", "versions_card"]
 
 #: The defaults of the variant kwargs that are not None, declared once: :func:`make_variant` and the env config
 #: (``envs.config.EnvConfig``, which imports this module) read them.
