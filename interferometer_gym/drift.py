@@ -104,13 +104,16 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     if not std > 0:
         return np.zeros(1, dtype=np.int64), np.ones(1)
     reach = math.ceil(9 * std / spacing) + 1
-    offsets = np.arange(-reach, reach + 1)
     s = spacing / std
-    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): a second difference of G = int Phi
-    t = np.arange(-reach - 1, reach + 2) * s
+    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): the second difference of G = int Phi,
+    # G(t) = t Phi(t) + phi(t); P(-d) = P(d), and for d >= 0 it is taken at -t (G(t) = t + G(-t)), where G is small
+    # and accurate
+    t = -np.arange(-1, reach + 2) * s
     g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
-    probs = (g[2:] - 2 * g[1:-1] + g[:-2]) / s
-    probs = np.maximum(probs, 0.0)  # rounding in the far tail
+    half = (g[2:] - 2 * g[1:-1] + g[:-2]) / s  # d = 0 .. reach, with G(s) = s + G(-s) at d = 0
+    half[0] = (s + 2 * g[2] - 2 * g[1]) / s
+    probs = np.maximum(np.concatenate([half[:0:-1], half]), 0.0)  # rounding in the far tail
+    offsets = np.arange(-reach, reach + 1)
     keep = probs > 1e-17 * probs.sum()
     offsets, probs = offsets[keep], probs[keep]
     return offsets.astype(np.int64), probs / probs.sum()

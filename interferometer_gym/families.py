@@ -338,7 +338,7 @@ class TrackingTask:
 TRACKING_TASKS: dict[str, TrackingTask] = {
     task.name: task for task in (
         TrackingTask("MZTrack", "MZ", 2, n_probes=1000, drift=0.03, burn_in=200),
-        TrackingTask("FourArmTrack", "FourArm", 1, n_probes=1000, drift=0.01, burn_in=200),
+        TrackingTask("FourArmTrack", "FourArm", 1, n_probes=1000, drift=0.02, burn_in=200),
     )
 }
 
