@@ -57,8 +57,9 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     the resolved ``env_id`` is the bare one (what agents' metadata records).
     """
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
-    if env_id not in interferometer_gym.VERSIONED_ENV_IDS:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {list(interferometer_gym.VERSIONED_ENV_IDS)} "
+    known = (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS)
+    if env_id not in known:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {list(known)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:

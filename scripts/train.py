@@ -131,7 +131,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     defaults = Args(agent="cem", out=Path("runs/run"))
     parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
-    parser.add_argument("--env", default=defaults.env, choices=list(interferometer_gym.VERSIONED_ENV_IDS),
+    parser.add_argument("--env", default=defaults.env,
+                        choices=[*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS],
                         help="env id (the -v1 ids are the recommended ones)")
     parser.add_argument("--update", default=defaults.update, help="update variant (env kwarg update=)")
     parser.add_argument("--device", default=defaults.device, help="device name (env kwarg device=)")

@@ -61,6 +61,7 @@ from .benchmark_workloads import (
     variant_rates,
 )
 from .resource_benchmark import RESOURCE_TARGETS, derive_resource, resource_rates
+from .tracking_benchmark import TRACKING_TARGETS, derive_tracking, tracking_rates
 
 __all__ = [
     "AGENT_PROTOCOL",
@@ -303,6 +304,14 @@ The vector env step of each resource task against ``MZ-v1``'s, 64 envs each, the
 interleaved (`interferometer_gym.analysis.resource_benchmark`); the decision of the greedy Bayes-risk agent on a
 single env over whole episodes.
 
+## Targets: tracking tasks
+
+{targets_table(s, TRACKING_TARGETS) if TRACKING_TARGETS[0][0] in s else "Not measured in this run."}
+
+The vector env step of each tracking task against the same task with ``drift=0`` (a still truth, a filter that does
+not diffuse), 64 envs each, the same seeded random actions, passes interleaved
+(`interferometer_gym.analysis.tracking_benchmark`).
+
 ## Results
 
 {results_table(s)}
@@ -404,7 +413,8 @@ def run(quick: bool, n_runs: int, seed: int, agent_factory: Callable[..., object
 
     Returns (derived runs, loads, max diff, profile table); ``agent_factory`` as for :func:`agent_rates`;
     ``resource_factory`` (``factory(name, env, seed)``), when given, adds the resource tasks' rates
-    (:func:`~.resource_benchmark.resource_rates`) to every run.
+    (:func:`~.resource_benchmark.resource_rates`) and the tracking tasks' (:func:`~.tracking_benchmark.tracking_rates`)
+    to every run.
     """
     max_diff = check_same_posterior(UpdateWorkload(8, 1000, seed))
     if max_diff > 1e-9:
@@ -416,7 +426,8 @@ def run(quick: bool, n_runs: int, seed: int, agent_factory: Callable[..., object
         measured = measure(quick, seed, agent_factory)
         if resource_factory is not None:
             measured.update(resource_rates(resource_factory, quick, seed))
-        derived.append({**derive(measured), **derive_resource(measured)})
+            measured.update(tracking_rates(quick, seed))
+        derived.append({**derive(measured), **derive_resource(measured), **derive_tracking(measured)})
     print("profile ...", flush=True)
     profile = step_profile(quick)
     return derived, loads, max_diff, profile
