@@ -64,9 +64,10 @@ def expected_return(reward: str, first: dict, last: dict, floor: float) -> float
     }[reward]
 
 
-@pytest.mark.parametrize("reward", sorted(REWARDS))
+@pytest.mark.parametrize("reward", sorted(name for name, r in REWARDS.items() if not r.per_probe))
 @pytest.mark.parametrize("case", IDS, ids=ID_NAMES)
 def test_each_reward_telescopes_to_the_drop_of_its_measure(case, reward):
+    """(The per-probe loss, ``"tracking"``, does not telescope: tests/test_drift.py checks it.)"""
     env = make(case, reward=reward, n_probes=SHORT)
     engine = env.unwrapped.engine
     env.reset(seed=3)
