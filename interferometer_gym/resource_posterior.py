@@ -13,15 +13,22 @@ Two representations, each exact or provably near it, never a particle cloud that
   posterior's weights at the ``N`` cell centres of the box (midpoint rule), dense enough to resolve the fastest
   fringe the probes can make (docs/design.md §17 gives the rule and the check against a finer grid).
 
-Both are batched over ``B`` rows (one episode each) and updated by one compiled call per step.
+Both are batched over ``B`` rows (one episode each) and updated by one compiled call per step. With drift
+(docs/design.md §18) each row is then diffused by its own Gaussian step: :meth:`FourierPosterior.diffuse` exactly (a
+wrapped Gaussian multiplies ``c_n`` by ``exp(-n^2 s^2 / 2)``: the posterior keeps its degree),
+:meth:`GridPosterior.diffuse` by the walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's
+edges.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numba
 import numpy as np
 
 from .circular import TWO_PI, into_period
+from .drift import diffuse_grid, grid_kernel
 
 __all__ = ["FourierPosterior", "GridPosterior"]
 
@@ -49,6 +56,31 @@ def _fourier_update(coef, degree, rows, multipliers, controls, a, b, scratch, ev
         for n in range(new_degree + 1):
             coef[row, n] = scratch[n]
         degree[row] = new_degree
+
+
+#: Below this a moment's diffusion factor ``exp(-n^2 s^2 / 2)`` is taken as 0 (with every higher one): the moments
+#: are at most 1 in modulus, so this changes none by more than it, and no subnormal number is ever formed.
+NEGLIGIBLE_FACTOR = 1e-300
+
+
+@numba.njit(cache=True)
+def _fourier_diffuse(coef, degree, rows, stds):  # pragma: no cover
+    """``coef[row, n] *= exp(-n^2 s^2 / 2)`` for ``n = 1..degree[row]`` (``s = stds[i]`` of ``rows[i]``), the
+    characteristic function of a wrapped Gaussian step. The factor ``q^(n^2)``, ``q = exp(-s^2 / 2)``, is built by
+    the recurrence ``f_n = f_(n-1) g_n``, ``g_n = g_(n-1) q^2`` (one exponential per row, rounding ``n`` ulps)."""
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        q = np.exp(-0.5 * stds[i] * stds[i])
+        q2 = q * q
+        factor, ratio = 1.0, q
+        for n in range(1, degree[row] + 1):
+            factor *= ratio
+            ratio *= q2
+            if factor < NEGLIGIBLE_FACTOR:
+                for m in range(n, degree[row] + 1):
+                    coef[row, m] = 0.0
+                break
+            coef[row, n] *= factor
 
 
 @numba.njit(cache=True)
@@ -201,6 +233,11 @@ class FourierPosterior:
         multipliers are integers ``>= 0``."""
         _fourier_update(self.coef, self.degree, rows, multipliers, controls, a, b, self._scratch, self.evidence)
 
+    def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
+        """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]`` on the
+        circle (exactly: ``c_n *= exp(-n^2 s^2 / 2)``, the degree unchanged)."""
+        _fourier_diffuse(self.coef, self.degree, rows, np.ascontiguousarray(stds, dtype=np.float64))
+
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``P(d | data) = a + b Re(e^{ic} c_k)`` of every row for likelihood coefficients ``a``, ``b`` of shape
         ``(B, n_outcomes)``: the probability of each outcome of the probe ``(k, c)`` before it is sent."""
@@ -274,6 +311,7 @@ class GridPosterior:
         #: Each row's posterior mean and variance, kept current by :meth:`reset` and :meth:`update`.
         self.mean, self.variance = np.zeros(n_rows), np.zeros(n_rows)
         self._refresh(np.arange(n_rows))
+        self._scratch = np.zeros(n_points)
 
     def _refresh(self, rows: np.ndarray) -> None:
         _grid_mean_variance(self.weights, self.points, np.asarray(rows, dtype=np.int64), self.mean, self.variance)
@@ -287,6 +325,18 @@ class GridPosterior:
                b: np.ndarray) -> None:
         """Multiply the posterior of ``rows`` by ``a + b cos(r x + c)`` (per row) and renormalise."""
         _grid_update(self.weights, self.points, rows, multipliers, controls, a, b, self.evidence)
+        self._refresh(rows)
+
+    def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
+        """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]``: the
+        walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's edges; rows with equal
+        steps share one kernel. The mean and variance are recomputed."""
+        rows, stds = np.asarray(rows, dtype=np.int64), np.asarray(stds, dtype=np.float64)
+        spacing = (self.high - self.low) / self.weights.shape[1]
+        for std in np.unique(stds):
+            offsets, probs = _kernel(float(std), spacing)
+            diffuse_grid(self.weights, rows[stds == std], (self.weights.shape[1],), offsets, probs, False,
+                         self._scratch)
         self._refresh(rows)
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -315,3 +365,13 @@ class GridPosterior:
         cells = rng.choice(w.size, size=n, p=w / w.sum())
         width = (self.high - self.low) / w.size
         return self.points[cells] + (rng.random(n) - 0.5) * width
+
+
+@lru_cache(maxsize=256)
+def _kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~.drift.grid_kernel` as :func:`~.drift.diffuse_grid`'s one-axis arrays (read-only: they are cached, since
+    a shot budget, a schedule or a grid of candidate times repeats the same step)."""
+    offsets, probs = grid_kernel(std, spacing)
+    offsets, probs = offsets[None].copy(), probs[None].copy()
+    offsets.flags.writeable = probs.flags.writeable = False
+    return offsets, probs

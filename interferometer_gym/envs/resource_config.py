@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, fields
 from functools import partial
 from typing import Any
 
+from ..drift import check_drift
 from ..resource_families import DECAYS, RESOURCE_FAMILY_SPECS, ResourceFamilySpec, resource_family_spec
 from ..validation import check_array, check_choice, check_float, check_int
 
@@ -50,6 +51,11 @@ def _check_range(name: str, value: Any) -> tuple[float, float]:
     if not arr[0] < arr[1]:
         raise ValueError(f"{name} must be (low, high) with low < high, got {tuple(arr.tolist())}")
     return float(arr[0]), float(arr[1])
+
+
+def _check_drift(name: str, value: Any) -> float:
+    """A drift of the one parameter: a number or shape ``(1,)``, finite, ``>= 0`` (:func:`~..drift.check_drift`)."""
+    return float(check_drift(name, value, 1)[0])
 
 
 def _positive(name: str, value: Any) -> float:
@@ -103,6 +109,21 @@ class ResourceConfig:
     n_grid: int | None = _setting(None, "points of the exact grid posterior; None: the smallest power of two with "
                                   "at least 8 points per fringe of ``t_max`` over the prior box, at least 1024 "
                                   "(docs/design.md §17).", partial(check_int, low=16, high=2**22), only=RAMSEY)
+    drift: float = _setting(0.0, "the standard deviation of a Gaussian random walk of the parameter (``phi``, or "
+                            "``omega``) **per unit resource**: a probe of resource ``r`` (what the budget is charged "
+                            "for it: its passes, its evolution time plus ``overhead``, or 1 per shot) moves it by "
+                            "``N(0, drift^2 r)``, after the posterior's update, with the row's own generator; a "
+                            "number or shape ``(1,)``, ``>= 0``. On MultiPassMZ's circle it wraps, in Ramsey's box "
+                            "it reflects at the edges; ``info[\"true_phase\"]`` and the error are the moved truth's. "
+                            "``0`` keeps the truth still, bit for bit as without the kwarg (docs/design.md §18).",
+                            _check_drift)
+    filter_drift: float | None = _setting(None, "the walk the exact posterior assumes (per unit resource, as "
+                                          "``drift``): after each probe it is diffused by ``N(0, filter_drift^2 r)`` "
+                                          "(exactly on the circle, ``c_n *= exp(-n^2 s^2 / 2)``; by the walk's "
+                                          "cell-to-cell kernel on Ramsey's grid). None: ``drift``, the true walk; "
+                                          "``0``: a static filter, which ignores the drift and loses lock; another "
+                                          "value models a mismatch. The observation, the reward's ``M_after`` and the "
+                                          "estimate are the diffused posterior's.", _check_drift)
 
     @classmethod
     def settings(cls, kind: str) -> tuple[Any, ...]:

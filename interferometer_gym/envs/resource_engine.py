@@ -2,7 +2,8 @@
 
 It has :class:`~.engine.EstimationEngine`'s interface, so the single and vector envs share the Gymnasium loops of
 ``envs/base.py`` (``_SingleLoop``, ``_VectorLoop``): reset draws the truth with the row's generator, a step draws
-one uniform per active row for the outcome, and every row is independent, so ``vector == single`` holds bit for bit.
+one uniform per active row for the outcome (then, with ``drift``, one normal for the truth's walk), and every row is
+independent, so ``vector == single`` holds bit for bit.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..circular import TWO_PI, wrap, wrapped_squared_error
+from ..drift import drift_std, walk
 from ..resource_families import (
     MultiPassModel,
     RamseyModel,
@@ -113,6 +115,9 @@ class ResourceEngine:
         if size > max_memory_bytes:
             raise ValueError(f"{what} x num_envs={self.n_envs} needs about {size} bytes, more than "
                              f"max_memory_bytes={max_memory_bytes}; use a smaller budget, grid or fewer envs")
+        #: The walk of the truth and the filter's per unit resource, shape ``(1,)``, or None where nothing moves.
+        self.truth_drift, self.filter_drift = drift_std(config.drift, config.filter_drift, 1)
+        self._box = np.array([self.low]), np.array([self.high])
         self.posterior = (FourierPosterior(self.n_envs, int(self.budget), self.low) if self.circular
                           else GridPosterior(self.n_envs, n_grid, self.low, self.high))
         self.true_phase = np.zeros((self.n_envs, 1))
@@ -244,6 +249,7 @@ class ResourceEngine:
         with np.errstate(divide="ignore"):
             self.log_evidence[rows] = np.log(self.posterior.evidence[rows])
         spent = np.where(over, left, self.cost(r))
+        self._drift(rows, rngs, spent)
         # a capped probe spends the budget exactly (sums of times would round to a hair from it)
         self.resource_used[rows] = np.where(over, self.budget, self.resource_used[rows] + spent)
         self.resource_left[rows] = np.where(over, 0.0, left - spent)
@@ -253,6 +259,18 @@ class ResourceEngine:
         self._measure = self.spread_measure()
         rewards = np.where(active, measure_before - self._measure, 0.0)
         return rewards, active & self.finished()
+
+    def _drift(self, rows: np.ndarray, rngs: Sequence[np.random.Generator], spent: np.ndarray) -> None:
+        """After a probe that spent ``spent`` (docs/design.md §18): the truth walks by ``N(0, drift^2 spent)`` (one
+        normal from each row's generator; wrapped on the circle, reflected in the box), then the posterior diffuses
+        by ``N(0, filter_drift^2 spent)``. Without drift nothing is drawn."""
+        if self.truth_drift is not None:
+            normals = np.array([rngs[i].standard_normal() for i in rows]) * np.sqrt(spent)
+            moved = self.true_phase[rows]
+            walk(moved, self.truth_drift, normals[:, None], *self._box, self.circular)
+            self.true_phase[rows] = moved
+        if self.filter_drift is not None:
+            self.posterior.diffuse(rows, self.filter_drift[0] * np.sqrt(spent))
 
     # -- transactions (docs/design.md §6.5) -------------------------------------------------------------------------
     ROW_STATE = ("true_phase", "resource_used", "resource_left", "probes_used", "last_outcome", "multiplier",

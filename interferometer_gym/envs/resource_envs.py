@@ -27,12 +27,13 @@ RESOURCE_CARD_END = """## Episode End
 an ``overhead``, when what is left buys no shot); ``truncated`` is always False.
 
 ## Info
-``true_phase`` (shape ``(1,)``: the parameter), ``estimate`` (shape ``(1,)``), ``squared_error`` (of the estimate,
-wrapped into ``(-pi, pi]`` on a circle), ``holevo_variance`` (the posterior's ``|E e^{i phi}|^-2 - 1`` on a circle,
-``inf`` for the uniform prior; its variance on a box), ``outcome`` (-1 after reset), ``probes_used``,
-``resource_used``, ``resource_left``, ``multiplier`` and ``control`` (the last probe's ``r`` and ``c``, after any
-cap), ``capped`` (the last probe asked for more than was left and was cut to it), ``log_evidence`` (the log
-predictive probability of the last outcome: summed over an episode, the log evidence of the data).
+``true_phase`` (shape ``(1,)``: the parameter, where the walk has moved it with ``drift``), ``estimate`` (shape
+``(1,)``), ``squared_error`` (of the estimate against that truth, wrapped into ``(-pi, pi]`` on a circle),
+``holevo_variance`` (the posterior's ``|E e^{i phi}|^-2 - 1`` on a circle, ``inf`` for the uniform prior; its
+variance on a box), ``outcome`` (-1 after reset), ``probes_used``, ``resource_used``, ``resource_left``,
+``multiplier`` and ``control`` (the last probe's ``r`` and ``c``, after any cap), ``capped`` (the last probe asked
+for more than was left and was cut to it), ``log_evidence`` (the log predictive probability of the last outcome:
+summed over an episode, the log evidence of the data).
 
 ## Limits
 ``env.unwrapped.limits(total)`` gives the RMSE limits after spending ``total`` (computed by code,
@@ -49,7 +50,9 @@ naming the kwarg.
 {arguments}
 
 ## Version History
-- v0 (2026-12-24): the first version."""
+- v0 (2026-12-24): the first version.
+- v0 (2026-12-25): ``drift`` and ``filter_drift`` (a parameter that walks, per unit resource; docs/design.md §18);
+  without them every number is as before."""
 
 #: What both cards say of the observation's ladder and the action.
 ACTION_CARD = """``Box(-1, 1, (2,), float32)``. ``a_0`` sets the multiplier on a log scale,
