@@ -137,13 +137,29 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
         for a in range(len(shape)):
             n = shape[a]
             stride //= n
+            # the kernel's reach: a cell at least this far from both edges needs no folding (the same sums, in
+            # the same order, without the modulo of the fold on every tap)
+            first, last = 0, 0
+            for t in range(offsets.shape[1]):
+                if probs[a, t] != 0.0:
+                    first, last = min(first, offsets[a, t]), max(last, offsets[a, t])
             for j in range(n_total):
                 scratch[j] = 0.0
+            cell, within = 0, -1  # (j // stride) % n and j % stride, counted rather than divided
             for j in range(n_total):
+                within += 1
+                if within == stride:
+                    within = 0
+                    cell = cell + 1 if cell + 1 < n else 0
                 w = weights[b, j]
                 if w == 0.0:
                     continue
-                cell = (j // stride) % n
+                if cell + first >= 0 and cell + last < n:
+                    for t in range(offsets.shape[1]):
+                        p = probs[a, t]
+                        if p != 0.0:
+                            scratch[j + offsets[a, t] * stride] += w * p
+                    continue
                 base = j - cell * stride
                 for t in range(offsets.shape[1]):
                     p = probs[a, t]

@@ -24,7 +24,7 @@ from test_vector_parity import assert_identical
 
 import interferometer_gym  # noqa: F401  (registers the ids)
 from interferometer_gym.circular import TWO_PI, wrap
-from interferometer_gym.drift import reflect_into
+from interferometer_gym.drift import diffuse_grid, grid_kernel, reflect_into
 from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.envs.resource_engine import ResourceEngine
 from interferometer_gym.resource_posterior import FourierPosterior
@@ -192,6 +192,40 @@ def test_the_grid_diffusion_agrees_with_a_finer_grid():
     assert np.max(np.abs(mean - mean8) / np.sqrt(var8)) < 0.01
     assert np.max(np.abs(var / var8 - 1)) < 0.01
     assert np.max(np.abs(var4 / var8 - 1)) < np.max(np.abs(var / var8 - 1)) / 4  # converging
+
+
+@pytest.mark.parametrize("circular", [False, True], ids=["box", "circle"])
+def test_diffuse_grid_equals_the_plain_fold_of_every_tap(circular):
+    """``drift.diffuse_grid`` (which skips the fold away from the edges) against the same sums written plainly:
+    every tap folded (reflected or wrapped), in the same order, so equal bit for bit; on grids smaller and larger
+    than the kernel, over two axes."""
+    rng = np.random.default_rng(6)
+    shape = (6, 40)
+    weights = rng.random((3, 240))
+    weights[:, ::5] = 0.0
+    weights /= weights.sum(axis=1, keepdims=True)
+    kernels = [grid_kernel(1.7, 1.0), grid_kernel(0.4, 1.0)]
+    width = max(k[0].size for k in kernels)
+    offsets, probs = np.zeros((2, width), dtype=np.int64), np.zeros((2, width))
+    for a, (o, p) in enumerate(kernels):
+        offsets[a, :o.size], probs[a, :p.size] = o, p
+    expected = weights.copy()
+    for b in (0, 2):
+        grid = expected[b].reshape(shape)
+        for a, n in enumerate(shape):
+            moved = np.zeros_like(grid)
+            for index in np.ndindex(*shape):
+                for o, p in zip(offsets[a], probs[a], strict=True):
+                    if p == 0.0 or grid[index] == 0.0:
+                        continue
+                    y = index[a] + o
+                    target = list(index)
+                    target[a] = y % n if circular else (y % (2 * n) if y % (2 * n) < n else 2 * n - 1 - y % (2 * n))
+                    moved[tuple(target)] += grid[index] * p
+            grid = moved / np.cumsum(moved.ravel())[-1]  # summed in order, as the kernel does
+        expected[b] = grid.ravel()
+    diffuse_grid(weights, np.array([0, 2]), shape, offsets, probs, circular, np.zeros(240))
+    np.testing.assert_array_equal(weights, expected)
 
 
 # -- the env contract with drift --
