@@ -63,24 +63,62 @@ def _fourier_update(coef, degree, rows, multipliers, controls, a, b, scratch, ev
 NEGLIGIBLE_FACTOR = 1e-300
 
 
+#: The diffusion's recurrence restarts from exponentials every this many moments (bounding its rounding to about
+#: ``(BLOCK / 4)^2`` ulps, ``1e-12``).
+BLOCK = 256
+
+
 @numba.njit(cache=True)
-def _fourier_diffuse(coef, degree, rows, stds):  # pragma: no cover
-    """``coef[row, n] *= exp(-n^2 s^2 / 2)`` for ``n = 1..degree[row]`` (``s = stds[i]`` of ``rows[i]``), the
-    characteristic function of a wrapped Gaussian step. The factor ``q^(n^2)``, ``q = exp(-s^2 / 2)``, is built by
-    the recurrence ``f_n = f_(n-1) g_n``, ``g_n = g_(n-1) q^2`` (one exponential per row, rounding ``n`` ulps)."""
+def _fourier_diffuse(parts, degree, rows, stds):  # pragma: no cover
+    """``c_n *= exp(-n^2 s^2 / 2)`` for ``n = 1..degree[row]`` (``s = stds[i]`` of ``rows[i]``; ``parts`` is the
+    moments' float64 view, ``c_n`` at ``2n, 2n + 1``), the characteristic function of a wrapped Gaussian step.
+
+    The factor ``f_n = q^(n^2)``, ``q = exp(-s^2 / 2)``, comes from a recurrence on four interleaved chains, ``f_(n+4)
+    = f_n r_n`` with ``r_n = q^(8 n + 16)``, ``r_(n+4) = r_n q^32``, so that the multiplications do not wait on one
+    another; each block of :data:`BLOCK` moments starts from two exponentials (``q^(a^2)``, ``q^a``)."""
     for i in range(rows.shape[0]):
         row = rows[i]
-        q = np.exp(-0.5 * stds[i] * stds[i])
+        h = 0.5 * stds[i] * stds[i]
+        top = degree[row]
+        q = np.exp(-h)
         q2 = q * q
-        factor, ratio = 1.0, q
-        for n in range(1, degree[row] + 1):
-            factor *= ratio
-            ratio *= q2
-            if factor < NEGLIGIBLE_FACTOR:
-                for m in range(n, degree[row] + 1):
-                    coef[row, m] = 0.0
+        q8 = q2 * q2 * q2 * q2
+        q16 = q8 * q8
+        turn = q16 * q16
+        for start in range(1, top + 1, BLOCK):
+            f1 = np.exp(-h * start * start)
+            if f1 < NEGLIGIBLE_FACTOR:  # and every later one
+                for m in range(2 * start, 2 * top + 2):
+                    parts[row, m] = 0.0
                 break
-            coef[row, n] *= factor
+            qa = np.exp(-h * start)
+            step = qa * qa * q  # f_(a+1) / f_a = q^(2a + 1), then times q^2 for each next one
+            f2 = f1 * step
+            f3 = f2 * step * q2
+            f4 = f3 * step * q2 * q2
+            qa8 = qa * qa
+            qa8 = qa8 * qa8
+            qa8 = qa8 * qa8
+            r1 = qa8 * q16
+            r2, r3, r4 = r1 * q8, r1 * q8 * q8, r1 * q8 * q8 * q8
+            stop = min(start + BLOCK, top + 1)
+            n = start
+            while n + 3 < stop:
+                parts[row, 2 * n] *= f1
+                parts[row, 2 * n + 1] *= f1
+                parts[row, 2 * n + 2] *= f2
+                parts[row, 2 * n + 3] *= f2
+                parts[row, 2 * n + 4] *= f3
+                parts[row, 2 * n + 5] *= f3
+                parts[row, 2 * n + 6] *= f4
+                parts[row, 2 * n + 7] *= f4
+                f1, f2, f3, f4 = f1 * r1, f2 * r2, f3 * r3, f4 * r4
+                r1, r2, r3, r4 = r1 * turn, r2 * turn, r3 * turn, r4 * turn
+                n += 4
+            for m in range(n, stop):  # the block's last few
+                factor = np.exp(-h * m * m)
+                parts[row, 2 * m] *= factor
+                parts[row, 2 * m + 1] *= factor
 
 
 @numba.njit(cache=True)
@@ -236,7 +274,8 @@ class FourierPosterior:
     def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
         """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]`` on the
         circle (exactly: ``c_n *= exp(-n^2 s^2 / 2)``, the degree unchanged)."""
-        _fourier_diffuse(self.coef, self.degree, rows, np.ascontiguousarray(stds, dtype=np.float64))
+        _fourier_diffuse(self.coef.view(np.float64), self.degree, np.asarray(rows, dtype=np.int64),
+                         np.ascontiguousarray(stds, dtype=np.float64))
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``P(d | data) = a + b Re(e^{ic} c_k)`` of every row for likelihood coefficients ``a``, ``b`` of shape
