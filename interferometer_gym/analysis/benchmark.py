@@ -299,9 +299,9 @@ Per run:
 
 {targets_table(s, RESOURCE_TARGETS) if "vs_resource/MultiPassMZ-v0" in s else "Not measured in this run."}
 
-The vector env step of each resource task against ``MZ-v1``'s, 64 envs each, the same seeded random actions, passes
-interleaved (`interferometer_gym.analysis.resource_benchmark`); the decision of the greedy Bayes-risk agent on a
-single env over whole episodes.
+The vector env step of each resource task against ``MZ-v1``'s, and with drift against without, 64 envs each, the same
+seeded random actions, passes interleaved (`interferometer_gym.analysis.resource_benchmark`); the decision of the
+greedy Bayes-risk agent on a single env over whole episodes.
 
 ## Results
 
