@@ -75,7 +75,8 @@ def recorded() -> dict[str, np.ndarray]:
 def test_no_drift_equals_the_runs_recorded_before_drift(recorded, case, mode, zero):
     label, env_id, kwargs, steps = case
     for key, value in rollout(env_id, {**kwargs, **zero}, steps, mode == "vector").items():
-        assert_recorded(value, recorded[f"{label}/{mode}/{key}"], False, f"{label} {mode} {key}")
+        with np.errstate(invalid="ignore"):  # inf - inf: the uniform prior's Holevo variance, recorded as inf
+            assert_recorded(value, recorded[f"{label}/{mode}/{key}"], False, f"{label} {mode} {key}")
 
 
 # -- the walk of the truth --
