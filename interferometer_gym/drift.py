@@ -80,6 +80,8 @@ def walk(x, std, normals, low, high, circular):  # pragma: no cover
             v = x[b, i] + std[i] * normals[b, i]
             if circular:
                 v = low[i] + (v - low[i]) % (high[i] - low[i])
+                if v >= high[i]:  # a hair below low rounds up to high, the same point as low
+                    v = low[i]
             elif v < low[i] or v > high[i]:
                 v = _reflected(v, low[i], high[i])
             x[b, i] = v

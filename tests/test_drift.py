@@ -40,6 +40,9 @@ def test_the_walk_has_the_stated_increments_and_boundaries():
     x = np.array([[TWO_PI - 0.1], [0.05]])
     walk(x, np.array([1.0]), np.array([[0.3], [-0.2]]), np.zeros(1), np.full(1, TWO_PI), True)
     np.testing.assert_allclose(x[:, 0], [0.2, TWO_PI - 0.15])
+    x = np.array([[1e-17]])  # a step a hair below 0 stays in [0, 2 pi): (-tiny) % 2 pi rounds to 2 pi itself
+    walk(x, np.array([1.0]), np.array([[-2e-17]]), np.zeros(1), np.full(1, TWO_PI), True)
+    assert 0.0 <= x[0, 0] < TWO_PI
     x = np.array([[np.pi - 0.1], [0.05]])
     walk(x, np.array([1.0]), np.array([[0.3], [-0.2]]), np.zeros(1), np.full(1, np.pi), False)
     np.testing.assert_allclose(x[:, 0], [np.pi - 0.2, 0.15])
