@@ -19,7 +19,6 @@ from typing import Any
 
 import numba
 import numpy as np
-from scipy.special import ndtr
 
 from .validation import check_array
 
@@ -102,23 +101,36 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     :func:`diffuse_grid` folds it onto a circle or reflects it at the edges of a box.
 
     The cell-integrated Gaussian is used, so that a step smaller than a cell still diffuses (a grid of point
-    masses would keep it still)."""
+    masses would keep it still). Compiled (:func:`_half_kernel`): a resource family's probes each take a step of
+    their own."""
     if not std > 0:
         return np.zeros(1, dtype=np.int64), np.ones(1)
     reach = math.ceil(9 * std / spacing) + 1
-    s = spacing / std
-    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): the second difference of G = int Phi,
-    # G(t) = t Phi(t) + phi(t); P(-d) = P(d), and for d >= 0 it is taken at -t (G(t) = t + G(-t)), where G is small
-    # and accurate
-    t = -np.arange(-1, reach + 2) * s
-    g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
-    half = (g[2:] - 2 * g[1:-1] + g[:-2]) / s  # d = 0 .. reach, with G(s) = s + G(-s) at d = 0
-    half[0] = (s + 2 * g[2] - 2 * g[1]) / s
-    probs = np.maximum(np.concatenate([half[:0:-1], half]), 0.0)  # rounding in the far tail
+    half = np.empty(reach + 1)
+    _half_kernel(std, spacing, half)
+    probs = np.concatenate([half[:0:-1], half])
     offsets = np.arange(-reach, reach + 1)
     keep = probs > 1e-17 * probs.sum()
     offsets, probs = offsets[keep], probs[keep]
     return offsets.astype(np.int64), probs / probs.sum()
+
+
+@numba.njit(cache=True)
+def _half_kernel(std, spacing, half):  # pragma: no cover
+    """``half[d]`` for ``d = 0 .. len - 1``: ``P(d) = E_u P(d s <= u + z < (d + 1) s)`` with ``s = spacing / std``,
+    ``u ~ U[0, s)``, ``z ~ N(0, 1)``, the second difference of ``G(t) = t Phi(t) + phi(t)`` (the integral of Phi);
+    ``P(-d) = P(d)``, and for ``d >= 0`` it is taken at ``-t`` (``G(t) = t + G(-t)``), where ``G`` is small and
+    accurate. Rounding in the far tail below 0 is set to 0."""
+    s = spacing / std
+    norm = 1.0 / math.sqrt(2.0 * math.pi)
+    g_prev = s * 0.5 * math.erfc(-s / math.sqrt(2.0)) + math.exp(-0.5 * s * s) * norm  # G(s), for d = 0 only
+    g_here = norm  # G(0)
+    for d in range(half.size):
+        t = -(d + 1) * s
+        g_next = t * 0.5 * math.erfc(-t / math.sqrt(2.0)) + math.exp(-0.5 * t * t) * norm
+        value = (s + 2.0 * g_next - 2.0 * g_here) / s if d == 0 else (g_next - 2.0 * g_here + g_prev) / s
+        half[d] = value if value > 0.0 else 0.0
+        g_prev, g_here = g_here, g_next
 
 
 @numba.njit(cache=True)
