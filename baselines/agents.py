@@ -28,7 +28,7 @@ from interferometer_gym.loading import FileFormatError, open_npz, read_json
 from interferometer_gym.validation import check_positive_int, check_seed
 from interferometer_gym.variant import Variant
 
-from .catalog import agent_entry
+from .catalog import PROBE, agent_entry
 
 __all__ = [
     "MODE_KEYS",
@@ -142,12 +142,16 @@ def metadata_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def agent_class(name: str) -> type[Agent]:
-    """The class of the registered agent ``name`` (``baselines.catalog.AGENTS``), its module imported on first use."""
-    entry = agent_entry(name)
+def agent_class(name: str, serves: str = PROBE) -> type:
+    """The class of the registered agent ``name`` of the envs ``serves`` names (``baselines.catalog``), its module
+    imported on first use: an :class:`Agent` subclass on the probe-count envs (saved and loaded by one mechanism);
+    on the resource envs, any class with ``name`` and ``predict``."""
+    entry = agent_entry(name, serves)
     cls = getattr(importlib.import_module(entry.module), entry.class_name)
-    if not (isinstance(cls, type) and issubclass(cls, Agent) and cls.__dict__.get("name") == name):
-        raise RuntimeError(f"agent {name!r} is registered as {entry.target}, which is not an Agent subclass "
+    base = Agent if serves == PROBE else object
+    if not (isinstance(cls, type) and issubclass(cls, base) and cls.__dict__.get("name") == name):
+        kind = "an Agent subclass" if serves == PROBE else "a class"
+        raise RuntimeError(f"agent {name!r} is registered as {entry.target}, which is not {kind} "
                            f"with name = {name!r}")
     return cls
 

@@ -2,11 +2,17 @@
 
 An entry names the agent (its key here, the ``"agent"`` of its saved metadata and the ``name`` of its class;
 command lines also take ``-`` for ``_``), where its class lives (``"module:Class"``, imported only when the
-agent is used, so ``import baselines`` stays light and torch loads only with PPO) and how it is had: a
-*simple* agent is built for an env (``make_agent``), a *trained* one is trained by ``scripts/train.py`` or
-``scripts/sweep.py`` and shipped as files (``load_agent``). ``make_agent``, ``load_agent``, ``Agent.load``,
-the agent classes among ``baselines``' lazy names and the ``--agent`` choices of the scripts all read
-:data:`AGENTS`. This module imports nothing, so that ``import baselines`` can read it.
+agent is used, so ``import baselines`` stays light and torch loads only with PPO), how it is had (a *simple*
+agent is built for an env, ``make_agent``; a *trained* one is trained by ``scripts/train.py`` or
+``scripts/sweep.py`` and shipped as files, ``load_agent``) and which envs it serves (``serves``): the
+probe-count envs (:data:`PROBE`: the families' presets, ``Interferometer-v*``, the tracking tasks), whose agents
+are :data:`AGENTS`, or the resource envs (:data:`RESOURCE`: ``MultiPassMZ-v0``, ``Ramsey-v0``, docs/design.md
+§17), whose agents are :data:`RESOURCE_AGENTS`. A name is unique among the agents of one kind of env:
+``bayes_risk`` is one agent on the probe-count envs and another on the resource envs, and ``make_agent``,
+``load_agent`` and ``resolve_agent`` pick the entry of the env's kind (``baselines.registry.env_tier``) and
+refuse an agent that does not serve it, naming those that do. ``Agent.load``, the agent classes among
+``baselines``' lazy names and the ``--agent`` choices of the scripts read the tables too. This module imports
+nothing, so that ``import baselines`` can read it.
 """
 
 from __future__ import annotations
@@ -19,7 +25,12 @@ from typing import Any
 
 __all__ = [
     "AGENTS",
+    "AGENT_TABLES",
     "CALLABLE_PATTERN",
+    "PROBE",
+    "RESOURCE",
+    "RESOURCE_AGENTS",
+    "TIERS",
     "AgentEntry",
     "agent_entry",
     "agent_names",
@@ -33,19 +44,27 @@ CALLABLE_PATTERN = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")
 #: An agent's name: lower-case letters, digits and ``_``, starting with a letter.
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 
+#: The kinds of env an agent serves (an entry's ``serves``): the probe-count envs, whose probes all cost one, and
+#: the resource envs, whose probes choose the resource they spend.
+PROBE, RESOURCE = "probe", "resource"
+#: Each kind, as errors name it.
+TIERS = {PROBE: "the probe-count envs", RESOURCE: "the resource envs"}
+
 #: ``build(cls, env, seed) -> agent``: how ``make_agent`` builds a simple agent from its imported class.
 Builder = Callable[[type, Any, int], Any]
 
 
 @dataclass(frozen=True)
 class AgentEntry:
-    """One agent: ``name``, ``target`` (``"module:Class"``), ``trained`` (trained and shipped as files) and,
-    for a simple agent, ``build`` (None: ``cls(env, seed=seed)``)."""
+    """One agent: ``name``, ``target`` (``"module:Class"``), ``trained`` (trained and shipped as files),
+    for a simple agent ``build`` (None: ``cls(env, seed=seed)``), and the kind of env it ``serves``
+    (:data:`PROBE` or :data:`RESOURCE`)."""
 
     name: str
     target: str
     trained: bool = False
     build: Builder | None = None
+    serves: str = PROBE
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not NAME_PATTERN.fullmatch(self.name):
@@ -59,6 +78,8 @@ class AgentEntry:
             raise TypeError(f"agent {self.name!r}: build must be callable(cls, env, seed), got {self.build!r}")
         if self.trained and self.build is not None:
             raise ValueError(f"agent {self.name!r}: a trained agent is loaded from its files, not built; give no build")
+        if self.serves not in TIERS:
+            raise ValueError(f"agent {self.name!r}: serves must be one of {list(TIERS)}, got {self.serves!r}")
 
     @property
     def module(self) -> str:
@@ -71,42 +92,59 @@ class AgentEntry:
         return self.target.partition(":")[2]
 
 
-_ENTRIES: dict[str, AgentEntry] = {}
-#: Every registered agent by name, in registration order (a read-only view; :func:`register_agent` adds).
-AGENTS = MappingProxyType(_ENTRIES)
+_TABLES: dict[str, dict[str, AgentEntry]] = {tier: {} for tier in TIERS}
+#: The agents of each kind of env by name, in registration order (read-only views; :func:`register_agent` adds).
+AGENT_TABLES = MappingProxyType({tier: MappingProxyType(table) for tier, table in _TABLES.items()})
+#: The agents of the probe-count envs.
+AGENTS = AGENT_TABLES[PROBE]
+#: The agents of the resource envs (``baselines.resource_agents``, ``baselines.resource_learning``).
+RESOURCE_AGENTS = AGENT_TABLES[RESOURCE]
 
 
 def register_agent(entry: AgentEntry) -> AgentEntry:
-    """Add ``entry`` to :data:`AGENTS`; ``ValueError`` when its name or class is registered already."""
+    """Add ``entry`` to the agents of the envs it serves; ``ValueError`` when its name is registered already for
+    those envs, or its class under any name."""
     if not isinstance(entry, AgentEntry):
         raise TypeError(f"register_agent takes an AgentEntry, got {type(entry).__name__}")
-    if entry.name in _ENTRIES:
-        raise ValueError(f"agent {entry.name!r} is registered already (as {_ENTRIES[entry.name].target}); "
+    table = _TABLES[entry.serves]
+    if entry.name in table:
+        raise ValueError(f"agent {entry.name!r} is registered already (as {table[entry.name].target}); "
                          f"unregister_agent({entry.name!r}) first")
-    same_class = [e.name for e in _ENTRIES.values() if e.target == entry.target]
+    same_class = [e.name for t in _TABLES.values() for e in t.values() if e.target == entry.target]
     if same_class:
         raise ValueError(f"{entry.target} is registered already as agent {same_class[0]!r}")
-    _ENTRIES[entry.name] = entry
+    table[entry.name] = entry
     return entry
 
 
-def unregister_agent(name: str) -> AgentEntry:
-    """Remove the agent ``name`` from :data:`AGENTS` and return its entry."""
-    entry = agent_entry(name)
-    del _ENTRIES[name]
+def unregister_agent(name: str, serves: str = PROBE) -> AgentEntry:
+    """Remove the agent ``name`` of the envs ``serves`` names and return its entry."""
+    entry = agent_entry(name, serves)
+    del _TABLES[serves][name]
     return entry
 
 
-def agent_entry(name: str) -> AgentEntry:
-    """The entry of the registered agent ``name``; ``ValueError`` naming the known agents otherwise."""
-    if name not in _ENTRIES:
-        raise ValueError(f"unknown agent {name!r}; known agents: {sorted(_ENTRIES)}")
-    return _ENTRIES[name]
+def agent_entry(name: str, serves: str = PROBE) -> AgentEntry:
+    """The entry of the agent ``name`` of the envs ``serves`` names; ``ValueError`` naming the agents that serve
+    them otherwise (and, for an agent of the other kind of env, which envs it serves)."""
+    if serves not in TIERS:
+        raise ValueError(f"serves must be one of {list(TIERS)}, got {serves!r}")
+    table = _TABLES[serves]
+    if name in table:
+        return table[name]
+    elsewhere = [tier for tier, other in _TABLES.items() if name in other]
+    if elsewhere:
+        raise ValueError(f"agent {name!r} serves {TIERS[elsewhere[0]]}, not {TIERS[serves]}; the agents of "
+                         f"{TIERS[serves]}: {sorted(table)}")
+    raise ValueError(f"unknown agent {name!r}; known agents: {sorted(table)}")
 
 
-def agent_names(trained: bool | None = None) -> list[str]:
-    """Registered agent names in registration order: all, or only the trained (True) or simple (False) ones."""
-    return [name for name, entry in _ENTRIES.items() if trained is None or entry.trained == trained]
+def agent_names(trained: bool | None = None, serves: str | None = None) -> list[str]:
+    """Registered agent names in registration order: all, or only the trained (True) or simple (False) ones; of the
+    envs ``serves`` names, or of every kind (the probe-count envs' first, each name once)."""
+    tables = [_TABLES[serves]] if serves is not None else list(_TABLES.values())
+    names = [name for table in tables for name, entry in table.items() if trained is None or entry.trained == trained]
+    return list(dict.fromkeys(names))
 
 
 def cli_name(name: str) -> str:
@@ -125,3 +163,12 @@ register_agent(AgentEntry("bayes_risk", "baselines.bayes_design:BayesRiskAgent")
 register_agent(AgentEntry("info_gain", "baselines.bayes_design:InfoGainAgent"))
 register_agent(AgentEntry("cem", "baselines.cem:CEMAgent", trained=True))
 register_agent(AgentEntry("ppo", "baselines.ppo:PPOAgent", trained=True))
+
+# -- the resource envs' agents (docs/resource-tasks.md; docs/design.md §17) -------------------------------------
+register_agent(AgentEntry("random", "baselines.resource_agents:RandomAgent", serves=RESOURCE))
+register_agent(AgentEntry("higgins_berry", "baselines.resource_agents:HigginsBerryAgent", serves=RESOURCE))
+register_agent(AgentEntry("sigma_inverse", "baselines.resource_agents:SigmaInverseAgent", serves=RESOURCE))
+register_agent(AgentEntry("pgh", "baselines.resource_agents:PGHAgent", serves=RESOURCE))
+register_agent(AgentEntry("exp_sparse", "baselines.resource_agents:ExpSparseAgent", serves=RESOURCE))
+register_agent(AgentEntry("bayes_risk", "baselines.resource_agents:BayesRiskAgent", serves=RESOURCE))
+register_agent(AgentEntry("cem", "baselines.resource_learning:ResourcePolicyAgent", trained=True, serves=RESOURCE))

@@ -1,5 +1,5 @@
 """Finding agents: saved files by path, shipped pretrained agents by name, simple agents by name (the names are
-those of the agent registry, ``baselines.catalog.AGENTS``).
+those of the agent registry, ``baselines.catalog``: an env's kind, :func:`env_tier`, picks its table).
 
 Pretrained agents live in ``baselines/pretrained/`` as ``<agent>-<env id>-<update>-<device>-<phase range>.npz``
 plus the ``.json`` metadata written by :meth:`Agent.save` (``scripts/train.py`` produced them; the
@@ -13,6 +13,7 @@ import json
 import pickle
 import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,20 +21,24 @@ import gymnasium as gym
 
 import interferometer_gym
 from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id, env_kind
+from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
 
 from .agents import Agent, agent_class, env_metadata
-from .catalog import AGENTS, CALLABLE_PATTERN, agent_entry, agent_names
+from .catalog import CALLABLE_PATTERN, PROBE, RESOURCE, AgentEntry, agent_entry, agent_names
 
 __all__ = [
     "PRETRAINED_DIR",
     "SB3_CLASSES",
     "OutsidePolicy",
+    "agent_for",
     "agent_label",
     "check_known_modes",
+    "env_id_of",
+    "env_tier",
     "list_pretrained",
     "load_agent",
     "load_callable",
@@ -42,6 +47,7 @@ __all__ = [
     "mismatch_warning",
     "pretrained_path",
     "resolve_agent",
+    "resolve_resource_agent",
     "resolve_variant",
     "save_sb3",
     "sb3_class_of",
@@ -49,6 +55,30 @@ __all__ = [
 ]
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+
+
+def env_tier(env_id: str) -> str:
+    """The kind of env ``env_id`` is (with or without the ``"interferometer_gym:"`` prefix): ``catalog.RESOURCE``
+    for a resource env (``interferometer_gym.RESOURCE_ENV_IDS``), else ``catalog.PROBE``."""
+    return RESOURCE if bare_env_id(env_id) in interferometer_gym.RESOURCE_ENV_IDS else PROBE
+
+
+def env_id_of(env: Any) -> str:
+    """The bare env id of ``env`` (made by ``gymnasium.make`` or ``make_vec``; through wrappers)."""
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    if isinstance(config, ResourceConfig):
+        return config.env_id
+    return bare_env_id(env_metadata(env)["env_id"])
+
+
+def agent_for(name: str, env_id: str) -> AgentEntry:
+    """The entry of the agent ``name`` that serves ``env_id``; ``ValueError`` naming the env and the agents that
+    serve it when ``name`` serves the other kind of env or none."""
+    try:
+        return agent_entry(name, env_tier(env_id))
+    except ValueError as err:
+        raise ValueError(f"{bare_env_id(env_id)}: {err}") from None
+
 
 def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     """``env_id``, ``update``, ``device``, ``phase_range`` with the env's own defaults filled in.
@@ -96,10 +126,14 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
     ``load_agent("cem", "FourArm-v0")`` (or ``"interferometer_gym:FourArm-v0"``, as for ``gymnasium.make``),
     ``load_agent("cem", "FourArm-v0", update="learned")``,
     ``load_agent("runs/cem/agent.npz", "FourArm-v0")``. With ``env_id`` (and variant kwargs), a
-    saved agent made for another env or variant raises ``ValueError``.
+    saved agent made for another env or variant raises ``ValueError``. On a resource env
+    (``load_agent("cem", "MultiPassMZ-v0")``) the shipped policy of ``baselines/pretrained/resource/`` trained on
+    it (the variant kwarg ``task`` names a protocol task where several are shipped), or a saved one by path.
     """
     text = str(name_or_path)
-    trained, simple = agent_names(trained=True), agent_names(trained=False)
+    if env_id is not None and env_tier(env_id) == RESOURCE:
+        return _load_resource_agent(text, bare_env_id(env_id), **variant)
+    trained, simple = agent_names(trained=True, serves=PROBE), agent_names(trained=False)
     if text in trained:
         if env_id is None:
             raise ValueError(f"load_agent({text!r}) needs an env id, e.g. load_agent({text!r}, 'FourArm-v0')")
@@ -120,17 +154,106 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
     return agent
 
 
-def make_agent(name: str, env: Any, seed: int = 0) -> Agent:
-    """Any registered agent by name for ``env``: a simple one built for it (random, zero, fisher_greedy,
-    bayes_risk, info_gain, ...: the entry's ``build``, else ``cls(env, seed=seed)``) or the shipped trained one
-    of the env's variant."""
-    entry = agent_entry(name)
+def _load_resource_agent(text: str, env_id: str, **variant: Any) -> Any:
+    """``load_agent`` on the resource env ``env_id``: the shipped trained agent ``text`` (of the protocol task
+    ``task``, where several are shipped) or a saved policy by path."""
+    from .resource_learning import load_resource_policy, shipped_resource_policy
+
+    if set(variant) - {"task"}:
+        raise TypeError(f"unknown variant kwarg(s) {sorted(set(variant) - {'task'})} for the resource env {env_id}; "
+                        "valid: ['task']")
+    if text in agent_names(trained=True, serves=RESOURCE):
+        return shipped_resource_policy(text, env_id, variant.get("task"))
+    if not Path(text).suffix and Path(text).parent == Path("."):  # a name, not a path
+        agent_for(text, env_id)  # an unknown name, or one of the other envs: the error names those of env_id
+        raise ValueError(f"{text!r} needs no training and has no file; use make_agent({text!r}, env)")
+    policy = load_resource_policy(text)
+    if policy.metadata.get("env_id") != env_id:
+        raise ValueError(f"agent {text} was made for env_id={policy.metadata.get('env_id')!r}, not {env_id!r}")
+    return policy
+
+
+def make_agent(name: str, env: Any, seed: int = 0) -> Any:
+    """Any registered agent by name for ``env``, from the agents of its kind (:func:`agent_for`): a simple one built
+    for it (random, zero, fisher_greedy, bayes_risk, info_gain, ...; on a resource env random, higgins_berry,
+    sigma_inverse, pgh, exp_sparse, bayes_risk: the entry's ``build``, else ``cls(env, seed=seed)``) or the
+    shipped trained one of the env's variant (on a resource env, of its task)."""
+    env_id = env_id_of(env)
+    entry = agent_for(name, env_id)
+    if entry.trained and entry.serves == RESOURCE:
+        return _shipped_policy_for(name, env)
     if entry.trained:
         meta = env_metadata(env)
         return load_agent(name, meta["env_id"], env=env, update=meta["update"], device=meta["device"],
                           phase_range=meta["phase_range"])
-    cls = agent_class(name)
+    cls = agent_class(name, entry.serves)
     return entry.build(cls, env, seed) if entry.build is not None else cls(env, seed=seed)
+
+
+def _resource_policy(text: str, config: ResourceConfig) -> Any:
+    """The trained resource policy ``text`` names for an env of ``config``: the shipped one of its protocol task,
+    else the one of its env id (a policy acts at any budget through its observation), or a saved one by path."""
+    from interferometer_gym.analysis.resource_tasks import task_of
+
+    try:
+        return load_agent(text, config.env_id, task=task_of(config))
+    except FileNotFoundError:
+        if text not in agent_names(trained=True, serves=RESOURCE):
+            raise
+        return load_agent(text, config.env_id)
+
+
+def _acting_modes(policy: Any) -> dict[str, Any]:
+    """The acting modes (``action``, ``observation``, ``reward``) a resource policy was trained in."""
+    from interferometer_gym.analysis.resource_tasks import ACTING_KWARGS
+
+    return {key: value for key, value in policy.metadata.get("env_kwargs", {}).items() if key in ACTING_KWARGS}
+
+
+def _shipped_policy_for(name: str, env: Any) -> Any:
+    """The shipped resource policy ``name`` for ``env`` (:func:`_resource_policy`); ``ValueError`` when ``env`` acts
+    in other modes than the policy was trained in."""
+    config = env.unwrapped.config
+    policy = _resource_policy(name, config)
+    trained_in = _acting_modes(policy)
+    differ = {key: getattr(config, key) for key, value in trained_in.items() if getattr(config, key) != value}
+    if differ:
+        raise ValueError(f"the shipped {name!r} of {config.env_id} acts with {trained_in}, this env has {differ}: "
+                         f"make the env with {trained_in}")
+    space = getattr(env, "single_observation_space", env.observation_space)
+    if space.shape[-1] != policy.metadata["obs_dim"]:
+        raise ValueError(f"the shipped {name!r} of {config.env_id} reads {policy.metadata['obs_dim']} observation "
+                         f"entries, this env has {space.shape[-1]} (its max_passes, t_min or t_max set the ladder): "
+                         f"it was trained with {policy.metadata['env_kwargs']}")
+    return policy
+
+
+def resolve_resource_agent(name_or_path: str | Path, env_id: str, env_kwargs: dict[str, Any] | None = None
+                           ) -> tuple[Callable[[Any, int], Any], dict[str, Any], dict[str, Any]]:
+    """What a command line names on a resource env, for ``evaluate_resource``: ``(factory, metadata, env_kwargs)``.
+
+    ``factory(env, seed)`` builds a simple agent (:func:`make_agent`; ``-`` and ``_`` alike) on each batch's
+    vector env (the belief-aware agents read that env's posterior), or returns the trained policy: shipped (of the
+    env's protocol task, else of its env id) or saved (a path to its ``.npz``). ``metadata`` is the trained
+    policy's, ``{"agent": name}`` for a simple agent; ``env_kwargs`` are those given with the acting modes the
+    policy was trained in filled in (another mode given is refused: it would score the policy wrongly).
+    """
+    from interferometer_gym.analysis.resource_tasks import resource_config
+
+    env_kwargs, text = dict(env_kwargs or {}), str(name_or_path)
+    name = text.replace("-", "_")
+    if name in agent_names() and not agent_for(name, env_id).trained:
+        return (lambda env, seed: make_agent(name, env, seed)), {"agent": name}, env_kwargs
+    if text.endswith(".zip") or CALLABLE_PATTERN.fullmatch(text):
+        raise ValueError(f"{bare_env_id(env_id)} is a resource env: give a registered agent "
+                         f"({agent_names(serves=RESOURCE)}) or a saved resource policy (.npz); SB3 models and "
+                         "module:callable agents are evaluated on the probe-count envs only")
+    policy = _resource_policy(name if name in agent_names() else text, resource_config(env_id, env_kwargs))
+    trained_in = _acting_modes(policy)
+    clash = {key: env_kwargs[key] for key in trained_in if key in env_kwargs and env_kwargs[key] != trained_in[key]}
+    if clash:
+        raise ValueError(f"{text} acts with {trained_in}; --env-kwargs sets {clash}, which would score it wrongly")
+    return (lambda env, seed: policy), policy.metadata, {**env_kwargs, **trained_in}
 
 
 #: stable-baselines3 algorithms whose saved models :func:`load_sb3` loads (DDPG models load as TD3).
@@ -343,8 +466,11 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
     """
     variant, env_kwargs = dict(variant or {}), dict(env_kwargs or {})
     text = str(name_or_path)
+    if env_tier(env_id) == RESOURCE:
+        raise ValueError(f"{bare_env_id(env_id)} is a resource env, whose agents are built on the evaluator's own "
+                         "vector env: use resolve_resource_agent")
     simple = text.replace("-", "_")
-    if simple in AGENTS and not AGENTS[simple].trained:
+    if simple in agent_names() and not agent_for(simple, env_id).trained:  # the error names the env's agents
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
     if text.endswith(".zip"):
         agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)

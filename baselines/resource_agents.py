@@ -1,4 +1,6 @@
-"""The field's agents on the resource tasks (``MultiPassMZ-v0``, ``Ramsey-v0``; docs/design.md §17).
+"""The field's agents on the resource tasks (``MultiPassMZ-v0``, ``Ramsey-v0``; docs/design.md §17), registered
+in the agent registry as the resource envs' agents (``baselines.catalog.RESOURCE_AGENTS``): ``make_agent(name, env)``
+builds them.
 
 Every agent answers SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``
 for the env it was built on (single or native vector; through wrappers), one row of actions per env row. The
@@ -28,9 +30,8 @@ import numpy as np
 
 from interferometer_gym.validation import check_float, check_seed
 
-__all__ = ["REACH", "RESOURCE_AGENTS", "BayesRiskAgent", "ExpSparseAgent", "HigginsBerryAgent", "PGHAgent",
-           "RandomAgent",
-           "ResourceAgent", "SigmaInverseAgent", "make_resource_agent", "schedule_of"]
+__all__ = ["REACH", "BayesRiskAgent", "ExpSparseAgent", "HigginsBerryAgent", "PGHAgent", "RandomAgent",
+           "ResourceAgent", "SigmaInverseAgent", "schedule_of"]
 
 #: Phases per half turn the Bayes-risk rule tries (``c`` and ``c + pi`` swap the outcomes, so ``[0, pi)``).
 N_PHASES = 24
@@ -226,15 +227,3 @@ class BayesRiskAgent(ResourceAgent):
         w, x = post.weights[row], post.points
         variance = float(np.sum(w * x * x) - np.sum(w * x) ** 2)
         return variance - post.expected_variance(row, self.multipliers[:n], self.phases, a, b)
-
-
-#: The resource agents by name (``make_resource_agent``, ``scripts/evaluate_resource.py``).
-RESOURCE_AGENTS: dict[str, type] = {cls.name: cls for cls in (RandomAgent, HigginsBerryAgent, SigmaInverseAgent,
-                                                               PGHAgent, ExpSparseAgent, BayesRiskAgent)}
-
-
-def make_resource_agent(name: str, env: Any, seed: int = 0) -> ResourceAgent:
-    """The resource agent ``name`` (:data:`RESOURCE_AGENTS`) bound to ``env``; ``ValueError`` listing the names."""
-    if name not in RESOURCE_AGENTS:
-        raise ValueError(f"unknown resource agent {name!r}; valid: {sorted(RESOURCE_AGENTS)}")
-    return RESOURCE_AGENTS[name](env, seed=seed)

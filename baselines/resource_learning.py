@@ -28,7 +28,8 @@ from interferometer_gym.validation import check_float, check_int, check_positive
 
 from .cem import MLPPolicy, check_training_seed
 
-__all__ = ["RESOURCE_PRETRAINED_DIR", "ResourcePolicyAgent", "load_resource_policy", "train_resource_cem"]
+__all__ = ["RESOURCE_PRETRAINED_DIR", "ResourcePolicyAgent", "load_resource_policy", "shipped_resource_policy",
+           "train_resource_cem"]
 
 #: Where the shipped resource policies live: ``<agent>-<task>.npz`` beside its ``.json`` metadata.
 RESOURCE_PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained" / "resource"
@@ -76,6 +77,23 @@ def load_resource_policy(path: str | Path) -> ResourcePolicyAgent:
     with open_npz(path, "resource policy") as arrays:
         params = arrays.read("params", shape=(None,))
     return ResourcePolicyAgent(params, metadata)
+
+
+def shipped_resource_policy(name: str, env_id: str, task: str | None = None) -> ResourcePolicyAgent:
+    """The shipped policy ``name`` trained on ``env_id`` (its metadata's ``env_id``) and, when given, on the protocol
+    task ``task``; ``FileNotFoundError`` listing the shipped ones when there is none, ``ValueError`` when several
+    fit and no ``task`` picks one."""
+    shipped = {path: read_json(path, "resource policy metadata")
+               for path in sorted(RESOURCE_PRETRAINED_DIR.glob(f"{name}-*.json"))}
+    fits = [path for path, meta in shipped.items()
+            if meta.get("env_id") == env_id and (task is None or meta.get("task") == task)]
+    if not fits:
+        raise FileNotFoundError(f"no pretrained {name!r} agent for {env_id}" + (f", task {task!r}" if task else "")
+                                + f"; shipped resource policies: {[path.stem for path in shipped]}")
+    if len(fits) > 1:
+        raise ValueError(f"several pretrained {name!r} agents for {env_id}: {[p.stem for p in fits]}; name the "
+                         f"task (task=...) of one: {[shipped[p].get('task') for p in fits]}")
+    return load_resource_policy(fits[0].with_suffix(".npz"))
 
 
 def _fitness(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) -> np.ndarray:

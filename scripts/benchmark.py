@@ -28,8 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from baselines.registry import resolve_agent
-from baselines.resource_agents import make_resource_agent
+from baselines.registry import make_agent, resolve_agent
 from interferometer_gym.analysis.benchmark import (
     agents_table,
     benchmark_record,
@@ -63,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         check_performance_outputs(out, args.overwrite)
 
     start = time.perf_counter()
-    derived, loads, max_diff, profile = run(args.quick, n_runs, args.seed, resolve_agent, make_resource_agent)
+    derived, loads, max_diff, profile = run(args.quick, n_runs, args.seed, resolve_agent, make_agent)
     s = summarise(derived)
     print()
     print(targets_table(s))

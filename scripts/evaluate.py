@@ -33,7 +33,7 @@ import tempfile
 from pathlib import Path
 
 import interferometer_gym
-from baselines.catalog import agent_names, cli_name
+from baselines.catalog import PROBE, agent_names, cli_name
 from baselines.registry import SB3_CLASSES, agent_label, resolve_agent
 from interferometer_gym.analysis.cli import (
     EVALUATION_SEED_ARG,
@@ -54,8 +54,8 @@ from interferometer_gym.files import check_output
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agent", required=True,
-                        help=f"agent name ({', '.join(map(cli_name, agent_names()))}), a path (.npz, SB3 .zip) or "
-                             "module:callable")
+                        help=f"agent name ({', '.join(map(cli_name, agent_names(serves=PROBE)))}), a path (.npz, "
+                             "SB3 .zip) or module:callable")
     parser.add_argument("--name", default=None,
                         help="agent name shown on the leaderboard (default: --agent, or its run folder for a path)")
     parser.add_argument("--sb3-class", default=None, choices=list(SB3_CLASSES),

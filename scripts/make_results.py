@@ -25,7 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from baselines.catalog import agent_names, cli_name
+from baselines.catalog import PROBE, agent_names, cli_name
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.analysis.leaderboard import build, check_page_paths, make_results
@@ -35,7 +35,7 @@ from interferometer_gym.evaluation import PROTOCOLS
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
-    registered = [cli_name(name) for name in agent_names()]
+    registered = [cli_name(name) for name in agent_names(serves=PROBE)]
     parser.add_argument("--agents", nargs="+", default=registered, choices=registered, metavar="AGENT",
                         help=f"the agents to evaluate (default: every registered agent, {', '.join(registered)})")
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")

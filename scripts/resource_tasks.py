@@ -4,7 +4,7 @@
     python scripts/resource_tasks.py --results docs/resource-tasks.json --overwrite   # the page from saved results
     python scripts/resource_tasks.py --quick --out-dir /tmp/rt   # a small run, a few seconds
 
-Runs the field's agents (``baselines.resource_agents``) and the shipped learned policies
+Runs the field's agents (the registry's resource agents, ``baselines.resource_agents``) and the shipped learned policies
 (``baselines/pretrained/resource/cem-<task>.npz``) on the protocol's tasks at the protocol's seed
 (``--seed``, ``EVALUATION_SEED``) and at a check seed of its own (``--check-seed``), then the figure's budgets on
 the lossless multi-pass task. Writes ``resource-tasks.md``, ``resource-tasks.json`` and
@@ -19,8 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-from baselines.resource_agents import RESOURCE_AGENTS, make_resource_agent
-from baselines.resource_learning import RESOURCE_PRETRAINED_DIR, load_resource_policy
+from baselines.catalog import RESOURCE, agent_names
+from baselines.registry import env_id_of, load_agent, make_agent
+from baselines.resource_learning import RESOURCE_PRETRAINED_DIR
 from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
 from interferometer_gym.analysis.resource_tasks import (
     FIGURE_BUDGETS,
@@ -46,8 +47,8 @@ def policy_path(name: str, task: str) -> Path:
 def factory(name: str, env, seed: int, task: str):
     """An agent for ``env``: a field's agent by name, or the shipped learned policy of ``task``."""
     if name in LEARNED:
-        return load_resource_policy(policy_path(name, task))
-    return make_resource_agent(name, env, seed)
+        return load_agent(name, env_id_of(env), task=task)
+    return make_agent(name, env, seed)
 
 
 def main() -> None:
@@ -72,7 +73,8 @@ def main() -> None:
         saved = read_json(args.results, "resource tasks results")
     else:
         # the field's agents on every task, a learned policy where one is shipped
-        agents = {task: [*RESOURCE_AGENTS, *(name for name in LEARNED if policy_path(name, task).exists())]
+        simple = agent_names(trained=False, serves=RESOURCE)
+        agents = {task: [*simple, *(name for name in LEARNED if policy_path(name, task).exists())]
                   for task in sorted(TASKS)}
         episodes, figure_episodes = (20, 10) if args.quick else (args.episodes, args.figure_episodes)
         budgets = FIGURE_BUDGETS[:3] if args.quick else FIGURE_BUDGETS

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 import interferometer_gym
-from baselines.catalog import agent_names
+from baselines.catalog import PROBE, agent_names
 from baselines.sweep import SEARCHES, ValidationProtocol, check_sweep, run_sweep, trial_configs
 from interferometer_gym.analysis import cli
 from interferometer_gym.analysis.cli import (
@@ -47,7 +47,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     defaults = ValidationProtocol()
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
+    parser.add_argument("--agent", required=True, choices=agent_names(trained=True, serves=PROBE))
     parser.add_argument("--out", required=True, type=Path, help="sweep folder (runs/, tune/, summary.md)")
     parser.add_argument("--space", required=True, type=json_object,
                         help='search space: key -> list of values (grid or random) or {"uniform"|"loguniform"|'

@@ -46,7 +46,7 @@ import torch
 from tqdm.auto import tqdm
 
 import interferometer_gym
-from baselines.catalog import agent_names
+from baselines.catalog import PROBE, agent_names
 from baselines.cem import CEMConfig, train_cem
 from baselines.ppo import VEC_ENVS, PPOConfig, train_ppo
 from baselines.sweep import CSVLog
@@ -129,7 +129,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     defaults = Args(agent="cem", out=Path("runs/run"))
-    parser.add_argument("--agent", required=True, choices=agent_names(trained=True))
+    parser.add_argument("--agent", required=True, choices=agent_names(trained=True, serves=PROBE))
     parser.add_argument("--out", required=True, type=Path, help="run folder (config, log, agent)")
     parser.add_argument("--env", default=defaults.env,
                         choices=[*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS],

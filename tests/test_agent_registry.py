@@ -15,7 +15,7 @@ from toy_agent import ToyAgent
 import baselines
 from baselines import AGENTS, Agent, AgentEntry, load_agent, make_agent, register_agent, unregister_agent
 from baselines.agents import agent_class
-from baselines.catalog import agent_names, cli_name
+from baselines.catalog import PROBE, agent_names, cli_name
 from baselines.registry import resolve_agent
 from baselines.sweep import AGENT_CONFIGS
 from interferometer_gym.analysis import benchmark_workloads, leaderboard
@@ -74,10 +74,10 @@ def test_training_scripts_take_the_trained_agents(script, capsys):
 
 
 def test_every_trained_agent_has_a_sweep_config():
-    assert list(AGENT_CONFIGS) == agent_names(trained=True)
+    assert list(AGENT_CONFIGS) == agent_names(trained=True, serves=PROBE)
 
 
-@pytest.mark.parametrize("name", agent_names(trained=False))
+@pytest.mark.parametrize("name", agent_names(trained=False, serves=PROBE))
 def test_every_simple_agent_is_built_for_an_env_and_round_trips(name, tmp_path):
     env = gym.make("FourArm-v1", **SMALL)
     agent = make_agent(name, env, seed=1)

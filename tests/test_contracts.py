@@ -16,7 +16,7 @@ import pytest
 
 import baselines
 from baselines.agents import Agent, RandomAgent, agent_class
-from baselines.catalog import AGENTS
+from baselines.catalog import AGENT_TABLES, AGENTS
 from interferometer_gym.evaluation import Policy, evaluate, rollout_info, rollout_qloss
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,9 +62,10 @@ def test_every_public_name_of_baselines_resolves():
 
 
 def test_registry_entries_name_the_agent_classes():
-    for name, entry in AGENTS.items():
-        cls = agent_class(name)
-        assert cls.name == name and f"{cls.__module__}:{cls.__name__}" == entry.target
+    for tier, table in AGENT_TABLES.items():
+        for name, entry in table.items():
+            cls = agent_class(name, tier)
+            assert entry.serves == tier and cls.name == name and f"{cls.__module__}:{cls.__name__}" == entry.target
     with pytest.raises(ValueError, match=r"unknown agent 'nope'; known agents: \[.*'ppo'"):
         agent_class("nope")
 

@@ -9,7 +9,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from baselines.resource_agents import RESOURCE_AGENTS, HigginsBerryAgent, make_resource_agent, schedule_of
+from baselines import make_agent
+from baselines.catalog import RESOURCE, agent_names
+from baselines.resource_agents import HigginsBerryAgent, schedule_of
 from interferometer_gym.evaluation.resource import evaluate_resource
 
 SMALL = {"MultiPassMZ-v0": {"budget": 128, "max_passes": 64}, "Ramsey-v0": {"T2": 10.0, "budget": 512.0, "t_max": 64.0}}
@@ -20,13 +22,16 @@ NOT_COMPARED = {("sigma_inverse", "Ramsey-v0"), ("pgh", "Ramsey-v0")}
 
 
 def _squared_errors(name, env_id, n=100):
-    result = evaluate_resource(lambda env, s: make_resource_agent(name, env, s), env_id, SMALL[env_id],
+    result = evaluate_resource(lambda env, s: make_agent(name, env, s), env_id, SMALL[env_id],
                                n_episodes=n, batch=50)
     return np.array(result["squared_errors"])
 
 
+SIMPLE = agent_names(trained=False, serves=RESOURCE)
+
+
 @pytest.mark.parametrize("name, env_id", [(name, env_id) for env_id in sorted(SMALL)
-                                           for name in sorted(set(RESOURCE_AGENTS) - {"random"})
+                                           for name in sorted(set(SIMPLE) - {"random"})
                                            if (name, env_id) not in NOT_COMPARED])
 def test_every_agent_beats_random_on_a_small_instance(name, env_id):
     """Paired on the same truths and seeds: the agent's mean squared error below random's by 2 standard errors."""
@@ -38,7 +43,7 @@ def test_every_agent_beats_random_on_a_small_instance(name, env_id):
 def test_sigma_inverse_sets_one_over_sigma():
     env = gym.make("Ramsey-v0", T2=10.0, t_max=64.0)
     env.reset(seed=0)
-    agent = make_resource_agent("sigma_inverse", env)
+    agent = make_agent("sigma_inverse", env)
     for _ in range(5):
         r, c = agent.controls()
         sigma = math.sqrt(env.unwrapped.engine.spread()[0])
@@ -62,7 +67,7 @@ def test_the_schedule_fits_its_budget_and_uses_powers_of_two():
 
 
 def test_bayes_risk_reaches_the_heisenberg_scaling_regime():
-    result = evaluate_resource(lambda env, s: make_resource_agent("bayes_risk", env, s), "MultiPassMZ-v0",
+    result = evaluate_resource(lambda env, s: make_agent("bayes_risk", env, s), "MultiPassMZ-v0",
                                {"budget": 256}, n_episodes=40, batch=40)
     assert result["rmse_over_heisenberg"] < 2.0, result["rmse_over_heisenberg"]
     assert result["rmse"] < result["limits"]["sql"] / 3
@@ -74,19 +79,19 @@ def test_qinfer_heuristics_run_from_the_qinfer_package():
     env = gym.make_vec("Ramsey-v0", num_envs=2, vectorization_mode="vector_entry_point", budget=20.0, t_max=10.0)
     obs, _ = env.reset(seed=0)
     for name, cls in (("pgh", qinfer.PGH), ("exp_sparse", qinfer.ExpSparseHeuristic)):
-        agent = make_resource_agent(name, env)
+        agent = make_agent(name, env)
         assert all(isinstance(h, cls) for h in agent.heuristics)
         actions, _ = agent.predict(obs)
         assert actions.shape == (2, 2) and np.all(np.abs(actions) <= 1)
     # ExpSparse: t_n = A b^n
-    agent = make_resource_agent("exp_sparse", env)
+    agent = make_agent("exp_sparse", env)
     env.step(np.zeros((2, 2), dtype=np.float32))
     r, _ = agent.controls()
     assert math.isclose(r[0], env.unwrapped.engine.r_min * 9 / 8)
 
 
 def test_unknown_agent_and_wrong_env_are_refused():
-    with pytest.raises(ValueError, match="unknown resource agent"):
-        make_resource_agent("nope", gym.make("Ramsey-v0"))
-    with pytest.raises(TypeError, match="resource env"):
-        make_resource_agent("bayes_risk", gym.make("MZ-v1"))
+    with pytest.raises(ValueError, match="Ramsey-v0: unknown agent 'nope'; known agents: \\['bayes_risk', 'cem'"):
+        make_agent("nope", gym.make("Ramsey-v0"))
+    with pytest.raises(TypeError, match="resource env"):  # built on another env without the registry
+        HigginsBerryAgent(gym.make("MZ-v1"))

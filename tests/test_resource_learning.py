@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scripting import assert_clean_error, run_script
 
-from baselines.resource_agents import make_resource_agent
+from baselines import make_agent
 from baselines.resource_learning import ResourcePolicyAgent, load_resource_policy, train_resource_cem
 from interferometer_gym.evaluation.resource import evaluate_resource
 
@@ -22,7 +22,7 @@ def test_a_few_cem_iterations_beat_random():
     agent = train_resource_cem(env_id, kwargs, population=12, episodes=4, iterations=4, seed=3, log=rows.append)
     assert len(rows) == 4 and rows[-1]["fitness_elite"] >= rows[0]["fitness_mean"]
     trained = evaluate_resource(lambda env, s: agent, env_id, kwargs, n_episodes=100, batch=50)
-    random = evaluate_resource(lambda env, s: make_resource_agent("random", env, s), env_id, kwargs,
+    random = evaluate_resource(lambda env, s: make_agent("random", env, s), env_id, kwargs,
                                n_episodes=100, batch=50)
     difference = np.array(trained["squared_errors"]) - np.array(random["squared_errors"])
     assert difference.mean() < -2 * difference.std(ddof=1) / np.sqrt(difference.size)

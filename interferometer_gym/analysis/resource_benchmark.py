@@ -3,7 +3,7 @@
 Side by side in one run: the native vector env step (``gymnasium.make_vec``, 64 envs, the default kwargs and
 autoreset, every env fed the same seeded random actions) of ``MZ-v1``, ``MultiPassMZ-v0`` and ``Ramsey-v0``,
 passes interleaved; and the greedy Bayes-risk agent's decision (``predict`` on a single env, over whole episodes).
-The agent comes from a factory ``factory(name, env, seed)`` (``baselines.resource_agents.make_resource_agent``), so
+The agent comes from a factory ``factory(name, env, seed)`` (``baselines.make_agent``), so
 the package never imports ``baselines``.
 """
 
