@@ -23,6 +23,7 @@ import interferometer_gym
 from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id, env_kind
 from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
+from interferometer_gym.evaluation.resource import ACTING_KWARGS, resource_config, task_of
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
@@ -193,8 +194,6 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Any:
 def _resource_policy(text: str, config: ResourceConfig) -> Any:
     """The trained resource policy ``text`` names for an env of ``config``: the shipped one of its protocol task,
     else the one of its env id (a policy acts at any budget through its observation), or a saved one by path."""
-    from interferometer_gym.analysis.resource_tasks import task_of
-
     try:
         return load_agent(text, config.env_id, task=task_of(config))
     except FileNotFoundError:
@@ -205,8 +204,6 @@ def _resource_policy(text: str, config: ResourceConfig) -> Any:
 
 def _acting_modes(policy: Any) -> dict[str, Any]:
     """The acting modes (``action``, ``observation``, ``reward``) a resource policy was trained in."""
-    from interferometer_gym.analysis.resource_tasks import ACTING_KWARGS
-
     return {key: value for key, value in policy.metadata.get("env_kwargs", {}).items() if key in ACTING_KWARGS}
 
 
@@ -238,8 +235,6 @@ def resolve_resource_agent(name_or_path: str | Path, env_id: str, env_kwargs: di
     policy's, ``{"agent": name}`` for a simple agent; ``env_kwargs`` are those given with the acting modes the
     policy was trained in filled in (another mode given is refused: it would score the policy wrongly).
     """
-    from interferometer_gym.analysis.resource_tasks import resource_config
-
     env_kwargs, text = dict(env_kwargs or {}), str(name_or_path)
     name = text.replace("-", "_")
     if name in agent_names() and not agent_for(name, env_id).trained:

@@ -50,7 +50,7 @@ def test_adding_an_agent(tmp_path, capsys):
         assert np.array_equal(load_agent(saved).action, agent.action)  # Agent.load finds the class by name
         assert isinstance(resolve_agent("toy", "FourArm-v1", {}, SMALL), ToyAgent)  # evaluate.py --agent toy
         assert "toy" in agent_names(trained=False) and "toy" not in agent_names(trained=True)
-        assert "agent name (random, zero, fisher-greedy, bayes-risk, info-gain, cem, ppo, toy)" in \
+        assert "agent name (random, zero, fisher-greedy, bayes-risk, info-gain, cem, ppo, toy;" in \
             script_help("evaluate.py", capsys)
     finally:
         unregister_agent("toy")

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .. import RESOURCE_ENV_IDS
 from ..families import EVALUATION_SEED, FAMILY_SPECS, family_of_env
 from ..validation import check_float, check_int, check_non_negative_int, check_positive_int, cli_type
 
@@ -93,7 +94,16 @@ def default_results_path(env_id: str, variant: dict[str, Any], agent_name: str, 
 
 
 def results_table(results: dict[str, Any]) -> str:
-    """A results file's summary as a text table (the strict mean's ± SE has the truths held fixed)."""
+    """A results file's summary as a text table (the strict mean's ± SE has the truths held fixed); a resource env's
+    results as their RMSE against the limits."""
+    if results["env"] in RESOURCE_ENV_IDS:
+        r, limits = results, results["limits"]
+        return "\n".join([
+            f"{r['agent']['name']} on {r['env']} (task {r['task'] or '-'}, {r['env_kwargs']}), protocol "
+            f"{r['protocol']} ({r['n_episodes']} episodes), {r['wall_time_s']:.1f} s",
+            f"RMSE {r['rmse']:.4g} ± {r['rmse_se']:.2g}; RMSE x N / pi {r['rmse_over_heisenberg']:.3f} ± "
+            f"{r['rmse_over_heisenberg_se']:.3f}; limits at N = {r['budget']:g}: pi/N {limits['heisenberg']:.4g}, "
+            f"1/sqrt(N) {limits['sql']:.4g}, 1/sqrt(N F*) {limits['fisher_rate']:.4g}"])
     lines = [
         (f"{results['agent']['name']} on {results['env']} {results['variant']['update']}/"
          f"{results['variant']['device']}/{results['variant']['phase_range']}, protocol {results['protocol']} "

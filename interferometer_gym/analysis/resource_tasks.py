@@ -1,40 +1,25 @@
 """The resource tasks' protocol, page and figure (docs/design.md §17): every agent on every task against the limits.
 
-:data:`TASKS` names the protocol's tasks (an env id and its kwargs); :data:`FIGURE_BUDGETS` the budgets of the
-field's figure, ``RMSE x N_total / pi`` against ``N_total`` on the lossless multi-pass task. Agents come from an
-*agent factory* ``factory(name, env, seed)`` (``baselines.make_agent`` and the shipped
-learned policies), so the package still never imports ``baselines``.
+:data:`TASKS` names the protocol's tasks (an env id and its kwargs; ``evaluation.resource`` holds them);
+:data:`FIGURE_BUDGETS` the budgets of the field's figure, ``RMSE x N_total / pi`` against ``N_total`` on the
+lossless multi-pass task. Agents come from an *agent factory* ``factory(name, env, seed)`` (``baselines.make_agent``
+and the shipped learned policies), so the package still never imports ``baselines``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..envs.resource_config import ResourceConfig
-from ..evaluation.resource import evaluate_resource
-from ..families import bare_env_id
-from ..resource_families import RESOURCE_FAMILY_SPECS
+from ..evaluation.resource import TASKS, evaluate_resource
 
-__all__ = ["ACTING_KWARGS", "FIGURE_BUDGETS", "LEARNING_KWARGS", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks",
-           "figure", "figure_curves", "page_body", "resource_config", "sql_ratio", "targets_text", "task_kwargs",
-           "task_of"]
+__all__ = ["FIGURE_BUDGETS", "LEARNING_KWARGS", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks", "figure",
+           "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
 
-#: The protocol's tasks: name -> (env id, env kwargs). ``multipass``: the lossless multi-pass phase, budget 1024
-#: passes; ``multipass-lossy``: 1 % loss per pass; ``ramsey-T2-10``: a qubit with ``1/T2 = 0.1`` on a total
-#: evolution time of 1024 (``t`` from 1 to 100, ten times T2).
-TASKS: dict[str, tuple[str, dict[str, Any]]] = {
-    "multipass": ("MultiPassMZ-v0", {"budget": 1024}),
-    "multipass-lossy": ("MultiPassMZ-v0", {"budget": 1024, "transmission": 0.99}),
-    "ramsey-T2-10": ("Ramsey-v0", {"T2": 10.0, "budget": 1024.0, "t_min": 1.0, "t_max": 100.0}),
-}
 #: What the learned policies add to a task's kwargs: the relative action (``a_1 = 0`` probes the fringe's steepest
 #: point at the estimate) and the rotation-invariant observation.
 LEARNING_KWARGS = {"action": "relative", "observation": "log"}
-#: The env kwargs that say how an agent acts and is paid, not which task it is on.
-ACTING_KWARGS = ("action", "observation", "reward")
 #: The budgets of the figure (``2^4 .. 2^12`` passes).
 FIGURE_BUDGETS = tuple(2**j for j in range(4, 13))
 
@@ -47,25 +32,6 @@ def task_kwargs(task: str, learned: bool = False) -> tuple[str, dict[str, Any]]:
         raise ValueError(f"unknown resource task {task!r}; valid: {sorted(TASKS)}")
     env_id, kwargs = TASKS[task]
     return env_id, {**kwargs, **(LEARNING_KWARGS if learned else {})}
-
-
-def resource_config(env_id: str, env_kwargs: dict[str, Any] | None = None) -> ResourceConfig:
-    """The checked config of ``gymnasium.make(env_id, **env_kwargs)`` for a resource env, without building it."""
-    families = {spec.env_id: spec.name for spec in RESOURCE_FAMILY_SPECS.values()}
-    bare = bare_env_id(env_id)
-    if bare not in families:
-        raise ValueError(f"{env_id!r} is not a resource env; valid: {sorted(families)}")
-    return ResourceConfig.of(families[bare], owner=bare, **(env_kwargs or {}))
-
-
-def task_of(config: ResourceConfig) -> str | None:
-    """The protocol task (:data:`TASKS`) an env of ``config`` (:func:`resource_config`, or a resource env's
-    ``unwrapped.config``) is, the acting modes (:data:`ACTING_KWARGS`) aside; None when it is none of them."""
-    def settings(config: ResourceConfig) -> ResourceConfig:
-        return dataclasses.replace(config, **{key: None for key in ACTING_KWARGS})
-
-    return next((task for task, (env_id, kwargs) in TASKS.items()
-                 if env_id == config.env_id and settings(resource_config(env_id, kwargs)) == settings(config)), None)
 
 
 def evaluate_tasks(factory: Factory, agents: dict[str, Sequence[str]], learned: Sequence[str], n_episodes: int,

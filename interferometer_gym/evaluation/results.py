@@ -2,6 +2,8 @@
 
 Results of any env the evaluator runs validate: the shipped presets (their phase ranges as the family
 table names them) and ``Interferometer-v0`` with a user model (any phase range name, e.g. ``"custom"``).
+A resource env's results (``MultiPassMZ-v0``, ``Ramsey-v0``: ``resource.resource_results``) have a layout of their
+own, :data:`~.resource.RESOURCE_RESULTS_SCHEMA`; :func:`validate_results` tells them apart by their env.
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ from typing import Any
 
 import jsonschema
 
-from .. import GENERAL_ENV_IDS
+from .. import GENERAL_ENV_IDS, RESOURCE_ENV_IDS
 from ..families import EVALUATION_SEED, FAMILY_SPECS
 from ..files import check_output, write_text
 from ..loading import read_json
 from .metrics import CIRCULAR_CURVES, METRICS, SUMMARY_PROBES, summary_probes
 from .protocol import PROTOCOLS
+from .resource import validate_resource_results
 
 VARIANT_FIELDS = ("update", "device", "phase_range", "env_kwargs", "info")
 #: Version of the results JSON layout; 2 added the standard errors of the strict mean.
@@ -111,7 +114,11 @@ def validate_results(results: Any, source: str = "results") -> None:
     Beyond the schema: every curve has ``n_probes`` entries, ``curves["n"]`` is ``1..n_probes``, every
     number is finite and every curve value non-negative, the summary holds exactly the probe counts of
     :data:`SUMMARY_PROBES` up to ``n_probes``, and the file agrees with itself (:func:`check_consistent`).
+    A resource env's results are checked by :func:`~.resource.validate_resource_results`.
     """
+    if isinstance(results, dict) and results.get("env") in RESOURCE_ENV_IDS:
+        validate_resource_results(results, source)
+        return
     version = results.get("schema_version", SCHEMA_VERSION) if isinstance(results, dict) else SCHEMA_VERSION
     if version != SCHEMA_VERSION:
         # checked first: an older file fails many fields, and its version says why
