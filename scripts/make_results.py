@@ -1,9 +1,11 @@
-"""Evaluate every shipped agent and baseline on every leaderboard variant, then rebuild the leaderboard.
+"""Evaluate every shipped agent and baseline on every leaderboard variant and resource task; rebuild the leaderboard.
 
 Usage: ``python scripts/make_results.py [--overwrite | --overwrite-stale] [--only SUBSTRING] [--protocol core]
 [--out docs/leaderboard.md --figure docs/figures/leaderboard.png [--overwrite-page]]``.
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the evaluator of
-``scripts/evaluate.py``) for every entry that has no file yet and, when ``--out`` names a page, rebuilds
+``scripts/evaluate.py``), and ``results/<task>_<agent>_resource.json`` for the registry's resource agents on every
+resource task (the ``resource`` protocol, ``docs/protocol.md``), for every entry that has no file yet and, when
+``--out`` names a page, rebuilds
 the leaderboard there (an existing page and figure are replaced only with ``--overwrite-page``). No
 existing results file is replaced without being asked. A current one (valid, made with the agent's
 metadata and the variant's description of now) is kept, so the driver can be rerun to fill in agents
@@ -25,8 +27,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from baselines.catalog import PROBE, agent_names, cli_name
-from baselines.registry import resolve_agent
+from baselines.catalog import PROBE, RESOURCE, agent_names, cli_name
+from baselines.registry import resolve_agent, resolve_resource_agent
 from interferometer_gym.analysis.cli import run_command
 from interferometer_gym.analysis.leaderboard import build, check_page_paths, make_results
 from interferometer_gym.evaluation import PROTOCOLS
@@ -35,9 +37,11 @@ from interferometer_gym.evaluation import PROTOCOLS
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default="core", choices=sorted(PROTOCOLS))
-    registered = [cli_name(name) for name in agent_names(serves=PROBE)]
+    probe, resource = ([cli_name(name) for name in agent_names(serves=tier)] for tier in (PROBE, RESOURCE))
+    registered = list(dict.fromkeys(probe + resource))
     parser.add_argument("--agents", nargs="+", default=registered, choices=registered, metavar="AGENT",
-                        help=f"the agents to evaluate (default: every registered agent, {', '.join(registered)})")
+                        help=f"the agents to evaluate (default: every registered agent: {', '.join(probe)} on the "
+                             f"variants, {', '.join(resource)} on the resource tasks)")
     parser.add_argument("--only", default=None, help="run only entries whose results file name contains this")
     replace = parser.add_mutually_exclusive_group()
     replace.add_argument("--overwrite", action="store_true",
@@ -54,9 +58,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.out is not None:  # fail before hours of evaluation, not after
         check_page_paths(args.out, args.figure, args.overwrite_page)
 
-    written, unavailable, refused = make_results(resolve_agent, args.results, args.protocol, args.only,
-                                                 overwrite=args.overwrite, overwrite_stale=args.overwrite_stale,
-                                                 agents=args.agents)
+    written, unavailable, refused = make_results(
+        resolve_agent, args.results, args.protocol, args.only, overwrite=args.overwrite,
+        overwrite_stale=args.overwrite_stale, agents=[name for name in args.agents if name in probe],
+        resource_factory=resolve_resource_agent, resource_agents=[name for name in args.agents if name in resource])
     if refused:
         print("leaderboard page not rebuilt: results files were not replaced (below)")
     elif args.out is not None:

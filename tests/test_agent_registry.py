@@ -15,7 +15,7 @@ from toy_agent import ToyAgent
 import baselines
 from baselines import AGENTS, Agent, AgentEntry, load_agent, make_agent, register_agent, unregister_agent
 from baselines.agents import agent_class
-from baselines.catalog import PROBE, agent_names, cli_name
+from baselines.catalog import PROBE, RESOURCE, agent_names, cli_name
 from baselines.registry import resolve_agent
 from baselines.sweep import AGENT_CONFIGS
 from interferometer_gym.analysis import benchmark_workloads, leaderboard
@@ -97,9 +97,10 @@ def test_the_package_names_the_registered_agent_classes():
 
 def test_the_analyses_name_registered_agents():
     """The package's own agent lists (it cannot import baselines) spell registered agents."""
-    registered = {cli_name(name) for name in agent_names()}
+    registered = {cli_name(name) for name in agent_names(serves=PROBE)}
     for names in (leaderboard.AGENTS, benchmark_workloads.QUICK_AGENTS, latency.AGENTS):
         assert {cli_name(name) for name in names} <= registered, names
+    assert leaderboard.RESOURCE_AGENTS == [cli_name(name) for name in agent_names(serves=RESOURCE)]
 
 
 @pytest.mark.parametrize(("entry", "error", "match"), [

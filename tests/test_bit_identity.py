@@ -66,10 +66,13 @@ N_PROBES = 10  # short episodes, so that the rollouts cross episode ends and aut
 NUM_ENVS = 3
 
 def agent_cases() -> list[tuple[str, str, dict[str, Any], str]]:
-    """One case per shipped results file: its env, variant kwargs and agent."""
+    """One case per shipped results file of a probe-count env: its env, variant kwargs and agent (a resource task's
+    file, ``<task>_<agent>_resource.json``, has no core-protocol episodes to replay)."""
     cases = []
     for path in sorted(RESULTS.glob("*.json")):
         data = json.loads(path.read_text())
+        if "variant" not in data:  # a resource env's results (evaluation.resource.RESOURCE_RESULTS_SCHEMA)
+            continue
         name = data["agent"]["name"].replace("-", "_")
         cases.append((path.stem, data["env"], dict(data["variant"]["env_kwargs"]), name))
     return cases

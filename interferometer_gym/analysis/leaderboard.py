@@ -6,8 +6,11 @@ agree with itself (its summary recomputed from its curves); an invalid file stop
 name, and two files holding the same results stop it with both names. One table per env, variant and
 protocol (entries on a reduced protocol in a second table of their own), ranked by the strict mean Qloss
 over the bound at the largest N (the honest figure: the paper's median-based metric hides outliers);
-the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`.
-:func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``).
+the ± is :func:`~interferometer_gym.evaluation.se_repetitions_truths_fixed`. A resource env's results
+(``MultiPassMZ-v0``, ``Ramsey-v0``) go to a section per protocol task (``evaluation.resource.TASKS``) with the task's
+limits, computed by ``env.unwrapped.limits(N)``, ranked by RMSE.
+:func:`make_results` evaluates every leaderboard entry (``scripts/make_results.py``): :data:`VARIANTS` x
+:data:`AGENTS`, and :data:`RESOURCE_AGENTS` on every resource task.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import os
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import gymnasium as gym
 import numpy as np
 
+from .. import RESOURCE_ENV_IDS
 from ..evaluation import (
     PROTOCOLS,
     SUMMARY_PROBES,
@@ -35,12 +40,14 @@ from ..evaluation import (
     save_results,
     validate_results,
 )
+from ..evaluation.resource import ACTING_KWARGS, RESOURCE_PROTOCOLS, TASKS, resource_results
 from ..files import atomic_files, check_output, figure_format, page_text, write_text
 from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "VARIANTS", "Refused", "build", "check_page_paths", "check_results_folder", "entry_status",
-           "is_reduced", "is_stale", "load_all", "make_results", "recorded_sizes"]
+__all__ = ["AGENTS", "RESOURCE_AGENTS", "VARIANTS", "Refused", "ResourceAgentFactory", "build", "check_page_paths",
+           "check_results_folder", "entry_status", "is_reduced", "is_stale", "load_all", "make_results",
+           "recorded_sizes", "resource_entry_status", "task_limits"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -52,7 +59,9 @@ SUBMIT = """## How to submit an entry
 2. Evaluate it with the full protocol (see [the protocol](protocol.md)), for example
    `python scripts/evaluate.py --agent path/to/agent --env FourArm-v0 --update likelihood --protocol core
    --out results/<your_name>.json`. Do not shrink the protocol (`--n-truths`, `--repetitions`,
-   `--n-probes`) for a submission: the table shows the sizes used.
+   `--n-probes`) for a submission: the table shows the sizes used. On a resource task, e.g.
+   `python scripts/evaluate.py --env MultiPassMZ-v0 --agent path/to/policy.npz --out results/<your_name>.json`
+   (the `resource` protocol; the file records the task its env kwargs make).
 3. Run `python scripts/leaderboard.py --overwrite` to rebuild this page and the figure, and open a pull request with
    the results JSON, the regenerated page and figure, and a pointer to the agent (code or weights).
    Never edit this page by hand: it is generated from `results/*.json`.
@@ -91,13 +100,20 @@ def load_all(results_dir: Path) -> list[tuple[Path, dict]]:
     entries, seen = [], {}
     for path in sorted(results_dir.glob("*.json")):
         results = load_results(path)
-        run = json.dumps([group_key(results), results["agent"], results["curves"]], sort_keys=True)
+        run = json.dumps([group_key(results), results["agent"], results["curves"]] if not is_resource(results) else
+                         [results["env"], results["env_kwargs"], results["agent"], results["squared_errors"]],
+                         sort_keys=True)
         if run in seen:
             raise ValueError(f"{seen[run]} and {path} hold the same results (agent {results['agent']['name']!r}, "
                              "the same curves): remove one of them")
         seen[run] = path
         entries.append((path, results))
     return entries
+
+
+def is_resource(results: dict) -> bool:
+    """Whether ``results`` are a resource env's (``evaluation.resource.resource_results``)."""
+    return results["env"] in RESOURCE_ENV_IDS
 
 
 def extra_settings(results: dict) -> str:
@@ -107,7 +123,10 @@ def extra_settings(results: dict) -> str:
 
 
 def is_reduced(results: dict) -> bool:
-    """Whether ``results`` used fewer truths, repetitions or probes than its protocol (a quick check)."""
+    """Whether ``results`` used fewer truths, repetitions or probes (a resource env's: episodes) than its protocol
+    (a quick check)."""
+    if is_resource(results):
+        return results["n_episodes"] != RESOURCE_PROTOCOLS[results["protocol"]]["n_episodes"]
     full = PROTOCOLS[results["protocol"]]
     return any(results[key] != full[key] for key in ("n_truths", "repetitions", "n_probes"))
 
@@ -135,8 +154,103 @@ def table(entries: list[tuple[Path, dict]], out_dir: Path) -> list[str]:
         cells += [fmt(summary.get(str(n)), "paper_metric_over_bound") for n in SUMMARY_PROBES]
         cells += [fmt(summary.get(str(n)), "strict_mean_over_bound", with_se=True) for n in SUMMARY_PROBES]
         cells += [fmt(summary[largest_n(res)], "outlier_rate"), protocol_size(res), f"{res['wall_time_s']:.1f}",
-                  f"[{path.name}]({Path(os.path.relpath(path, out_dir)).as_posix()})"]
+                  link(path, out_dir)]
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def link(path: Path, out_dir: Path) -> str:
+    """A results file's link from the page in ``out_dir``."""
+    return f"[{path.name}]({Path(os.path.relpath(path, out_dir)).as_posix()})"
+
+
+# -- the resource tasks' sections ------------------------------------------------------------------------------
+RESOURCE_INTRO = """## Resource tasks
+
+The resource envs' probes choose how much resource they spend, passes through the phase or a qubit's
+evolution time, up to a budget N ([the resource tasks](resource-tasks.md); [the resource
+protocol](protocol.md#the-resource-protocol)). One section per task, with the task's limits at its budget,
+computed by `env.unwrapped.limits(N)`: the pi-corrected Heisenberg limit `pi / N`, the standard quantum limit
+`1 / sqrt(N)` and `1 / sqrt(N F*)`, the asymptotic bound of the best Fisher information per unit resource
+(asymptotic: at a finite budget an estimate that also uses the prior may come below it). Columns: the RMSE
+of the final estimate (wrapped on a circle) ± its standard error (delta method, over the episodes), and the
+RMSE over `pi / N` and over `1 / sqrt(N F*)`; ranked by RMSE. *settings*: the acting modes the agent ran in,
+and the task a learned policy was trained on where it is another."""
+
+
+def resource_limits(env_id: str, env_kwargs: dict[str, Any]) -> tuple[float, dict[str, float]]:
+    """``(budget, limits)`` of the resource env ``gymnasium.make(env_id, **env_kwargs)``, computed by the env."""
+    env = gym.make(env_id, **env_kwargs)
+    budget = float(env.unwrapped.engine.budget)
+    limits = {key: float(value) for key, value in env.unwrapped.limits(budget).items()}
+    env.close()
+    return budget, limits
+
+
+def task_limits(task: str) -> tuple[float, dict[str, float]]:
+    """``(budget, limits)`` of the protocol task ``task`` (``evaluation.resource.TASKS``)."""
+    return resource_limits(*TASKS[task])
+
+
+def _task_settings(results: dict) -> dict[str, Any]:
+    """The env kwargs of a resource results file that say which task it is (its acting modes aside)."""
+    return {k: v for k, v in results["env_kwargs"].items() if k not in ACTING_KWARGS}
+
+
+def resource_group_key(results: dict) -> tuple[int, str]:
+    """A resource results file's section: its protocol task (in :data:`TASKS` order), else its env and kwargs."""
+    if results["task"] is not None:
+        return 0, f"{list(TASKS).index(results['task']):03d} {results['task']}"
+    return 1, f"{results['env']} {json.dumps(_task_settings(results), sort_keys=True)}"
+
+
+def resource_table(entries: list[tuple[Path, dict]], out_dir: Path) -> list[str]:
+    """One resource section's table, ranked by RMSE."""
+    header = ["rank", "agent", "settings", "RMSE ± SE", "RMSE x N / pi ± SE", "RMSE / Fisher-rate limit",
+              "probes per episode", "episodes", "wall time (s)", "results"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    ranked = sorted(entries, key=lambda e: (e[1]["rmse"], e[1]["agent"]["name"]))
+    for rank, (path, res) in enumerate(ranked, start=1):
+        settings = [f"{k}={v}" for k, v in sorted(res["env_kwargs"].items()) if k in ACTING_KWARGS]
+        trained_on = res["agent"]["metadata"].get("task")
+        if trained_on is not None and trained_on != res["task"]:
+            settings.append(f"trained on {trained_on}")
+        episodes = f"{res['n_episodes']}" + (" (reduced)" if is_reduced(res) else "")
+        cells = [str(rank), res["agent"]["name"], ", ".join(settings) or "-",
+                 f"{res['rmse']:.4g} ± {res['rmse_se']:.2g}",
+                 f"{res['rmse_over_heisenberg']:.3f} ± {res['rmse_over_heisenberg_se']:.3f}",
+                 f"{res['rmse'] / res['limits']['fisher_rate']:.3f}", f"{res['mean_probes']:.1f}", episodes,
+                 f"{res['wall_time_s']:.1f}", link(path, out_dir)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def resource_sections(groups: dict[tuple[int, str], list[tuple[Path, dict]]], out_dir: Path) -> list[str]:
+    """The resource sections of the page: per task its limits (computed now; a file whose recorded limits differ
+    is refused, naming it) and its tables (a reduced run's on their own)."""
+    lines = [RESOURCE_INTRO, ""] if groups else []
+    for _, entries in sorted(groups.items()):
+        first = entries[0][1]
+        env_id, task = first["env"], first["task"]
+        kwargs = TASKS[task][1] if task is not None else _task_settings(first)
+        budget, limits = resource_limits(env_id, kwargs)
+        for path, res in entries:
+            recorded = res["limits"]
+            if res["budget"] != budget or any(not np.isclose(recorded[k], v, rtol=1e-9, atol=0) for k, v in
+                                              limits.items()):
+                raise ValueError(f"{path}: its budget and limits ({res['budget']:g}, {recorded}) are not those the "
+                                 f"env computes now ({budget:g}, {limits}): re-evaluate it "
+                                 "(scripts/make_results.py --overwrite-stale)")
+        title = f"### Resource task `{task}`: {env_id}" if task is not None else f"### {env_id}"
+        lines += [f"{title} `{kwargs}`, protocol `{first['protocol']}`", "",
+                  f"Limits at N = {budget:g} (`env.unwrapped.limits(N)`): `pi / N` = {limits['heisenberg']:.4g}, "
+                  f"`1 / sqrt(N)` = {limits['sql']:.4g}, `1 / sqrt(N F*)` = {limits['fisher_rate']:.4g}.", ""]
+        full = [entry for entry in entries if not is_reduced(entry[1])]
+        reduced = [entry for entry in entries if is_reduced(entry[1])]
+        if full:
+            lines += [*resource_table(full, out_dir), ""]
+        if reduced:
+            lines += [REDUCED_NOTE, "", *resource_table(reduced, out_dir), ""]
     return lines
 
 
@@ -220,14 +334,18 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
     """
     out, figure = Path(out), Path(figure)
     groups: dict[tuple, list[tuple[Path, dict]]] = defaultdict(list)
+    resource_groups: dict[tuple[int, str], list[tuple[Path, dict]]] = defaultdict(list)
     for path, res in load_all(Path(results_dir)):
-        groups[group_key(res)].append((path, res))
+        if is_resource(res):
+            resource_groups[resource_group_key(res)].append((path, res))
+        else:
+            groups[group_key(res)].append((path, res))
     groups = dict(sorted(groups.items()))
     check_page_paths(out, figure if groups else None, overwrite)
     lines = [INTRO, ""]
     if groups:
         lines += [f"![N x Qloss / bound against N]({Path(os.path.relpath(figure, out.parent)).as_posix()})", ""]
-    else:
+    elif not resource_groups:
         lines += ["No results yet.", ""]
     for key, entries in groups.items():
         env, update, device, phase_range, protocol = key
@@ -239,6 +357,7 @@ def build(results_dir: Path, out: Path, figure: Path, overwrite: bool = False) -
             lines += [*table(full, out.parent), ""]
         if reduced:  # fewer truths, repetitions or probes: not comparable with the full protocol's ranks
             lines += [REDUCED_NOTE, "", *table(reduced, out.parent), ""]
+    lines += resource_sections(resource_groups, out.parent)
     lines.append(SUBMIT)
     text = page_text("Leaderboard", "\n".join(lines), "scripts/leaderboard.py",
                      note="Built from `results/*.json` only.")
@@ -269,10 +388,29 @@ VARIANTS = [
 ]
 #: Agent names, resolved by the agent factory (simple baselines and shipped trained agents).
 AGENTS = ["random", "zero", "fisher-greedy", "bayes-risk", "info-gain", "cem", "ppo"]
+#: The resource envs' agents, evaluated on every protocol task (``evaluation.resource.TASKS``).
+RESOURCE_AGENTS = ["random", "higgins-berry", "sigma-inverse", "pgh", "exp-sparse", "bayes-risk", "cem"]
+#: ``factory(name, env_id, env_kwargs) -> (agent factory, agent metadata, env kwargs)``: the signature of
+#: ``baselines.registry.resolve_resource_agent`` (the package never imports ``baselines``).
+ResourceAgentFactory = Callable[[str, str, dict[str, Any]], tuple[Callable[[Any, int], Any], dict, dict]]
 
 
 #: What :func:`entry_status` says of an existing results file: keep it, or why it would be replaced.
 CURRENT, STALE, INVALID, UNREADABLE = "current", "stale", "invalid", "unreadable"
+
+
+def _file_status(path: Path) -> tuple[str, str, Any]:
+    """``(status, why, data)`` of a results file as a file: :data:`UNREADABLE` or :data:`INVALID` with the error,
+    else :data:`CURRENT` and its data (whose entry decides whether it is stale)."""
+    try:
+        data = read_json(path, "results")
+    except (OSError, ValueError) as err:
+        return UNREADABLE, str(err), None
+    try:
+        validate_results(data, source=str(path))
+    except ValueError as err:
+        return INVALID, str(err), None
+    return CURRENT, "", data
 
 
 def entry_status(path: Path, agent: object, env_id: str, variant: dict) -> tuple[str, str]:
@@ -280,20 +418,32 @@ def entry_status(path: Path, agent: object, env_id: str, variant: dict) -> tuple
     :data:`STALE` (valid, but made with another agent's metadata or another build of the variant: ``why``
     says which), :data:`INVALID` (JSON, but not a valid results file, e.g. an older ``schema_version``:
     the validation error) or :data:`UNREADABLE` (not readable as JSON: the read or parse error)."""
-    try:
-        data = read_json(path, "results")
-    except (OSError, ValueError) as err:
-        return UNREADABLE, str(err)
-    try:
-        validate_results(data, source=str(path))
-    except ValueError as err:
-        return INVALID, str(err)
+    status, why, data = _file_status(path)
+    if status != CURRENT:
+        return status, why
     if data["agent"]["metadata"] != jsonable(getattr(agent, "metadata", None) or {}):
         return STALE, "made with another agent (its metadata differ from the agent's now)"
     described = describe_variant(env_id, agent_env_kwargs(agent, env_id, variant))  # as evaluate() records it
     changed = [k for k in VARIANT_FIELDS if data["variant"][k] != described[k]]
     if changed:
         return STALE, f"made with another build of the variant ({', '.join(f'variant/{k}' for k in changed)} differ)"
+    return CURRENT, ""
+
+
+def resource_entry_status(path: Path, metadata: dict, env_id: str, env_kwargs: dict) -> tuple[str, str]:
+    """:func:`entry_status` of a resource entry: stale when made with another agent's ``metadata``, other env
+    kwargs, or where the env computes another budget or other limits now."""
+    status, why, data = _file_status(path)
+    if status != CURRENT:
+        return status, why
+    if data["agent"]["metadata"] != jsonable(metadata):
+        return STALE, "made with another agent (its metadata differ from the agent's now)"
+    if data["env_kwargs"] != jsonable(env_kwargs):
+        return STALE, f"made with other env kwargs ({data['env_kwargs']}, not {jsonable(env_kwargs)})"
+    budget, limits = resource_limits(env_id, env_kwargs)
+    if data["budget"] != budget or any(not np.isclose(data["limits"][k], v, rtol=1e-9, atol=0)
+                                       for k, v in limits.items()):
+        return STALE, "the env computes another budget or other limits now"
     return CURRENT, ""
 
 
@@ -311,14 +461,15 @@ def is_stale(path: Path, agent: object, env_id: str, variant: dict) -> bool:
 
 
 def recorded_sizes(path: Path) -> dict[str, int]:
-    """``n_truths``, ``repetitions``, ``n_probes`` of a results file of any schema version ({} if unreadable)."""
+    """``n_truths``, ``repetitions``, ``n_probes`` (a resource env's: ``n_episodes``) of a results file of any schema
+    version ({} if unreadable)."""
     try:
         data = read_json(path, "results")
     except (OSError, ValueError):
         return {}
     if not isinstance(data, dict):
         return {}
-    return {k: data[k] for k in ("n_truths", "repetitions", "n_probes") if isinstance(data.get(k), int)}
+    return {k: data[k] for k in ("n_truths", "repetitions", "n_probes", "n_episodes") if isinstance(data.get(k), int)}
 
 
 class Refused(NamedTuple):
@@ -332,56 +483,96 @@ class Refused(NamedTuple):
         return f"{self.path}: {self.status}: {self.why}"
 
 
+class _Entry(NamedTuple):
+    """One leaderboard entry for :func:`make_results`: its results file, how its agent is had (raising when it
+    cannot be), whether a file is current for that agent, and how it is evaluated at given sizes."""
+
+    out: Path
+    agent: Callable[[], Any]
+    status: Callable[[Path, Any], tuple[str, str]]
+    run: Callable[[Any, dict[str, int]], dict[str, Any]]
+
+
+def _probe_entries(agent_factory: AgentFactory, results_dir: Path, protocol: str,
+                   agents: Sequence[str]) -> list[_Entry]:
+    def entry(env_id: str, variant: dict, name: str) -> _Entry:
+        return _Entry(default_results_path(env_id, variant, name, protocol, results_dir),
+                      lambda: agent_factory(name, env_id, variant, {}, 0),
+                      lambda out, agent: entry_status(out, agent, env_id, variant),
+                      lambda agent, sizes: evaluate(agent, env_id, variant, protocol, agent_name=name,
+                                                    progress=sys.stderr.isatty(), **sizes))
+
+    return [entry(env_id, variant, name) for env_id, variant in VARIANTS for name in agents]
+
+
+def _resource_entries(resource_factory: ResourceAgentFactory, results_dir: Path,
+                      agents: Sequence[str]) -> list[_Entry]:
+    def entry(task: str, name: str) -> _Entry:
+        env_id, kwargs = TASKS[task]
+        return _Entry(default_results_path(task, {}, name, "resource", results_dir),
+                      lambda: resource_factory(name, env_id, kwargs),
+                      lambda out, agent: resource_entry_status(out, agent[1], env_id, agent[2]),
+                      lambda agent, sizes: resource_results(agent[0], env_id, agent[2], agent_name=name,
+                                                            agent_metadata=agent[1], **sizes))
+
+    return [entry(task, name) for task in TASKS for name in agents]
+
+
 def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,
-                 overwrite: bool = False, overwrite_stale: bool = False, agents: Sequence[str] = tuple(AGENTS)
-                 ) -> tuple[list[Path], list[str], list[Refused]]:
+                 overwrite: bool = False, overwrite_stale: bool = False, agents: Sequence[str] = tuple(AGENTS),
+                 resource_factory: ResourceAgentFactory | None = None, resource_agents: Sequence[str] = tuple(
+                     RESOURCE_AGENTS)) -> tuple[list[Path], list[str], list[Refused]]:
     """Evaluate every :data:`VARIANTS` x ``agents`` entry into ``results_dir`` (``scripts/make_results.py`` passes
-    the agents of the ``baselines`` registry); return ``(written, unavailable, refused)``.
+    the agents of the ``baselines`` registry) and, given a ``resource_factory``, every resource task
+    (``evaluation.resource.TASKS``) x ``resource_agents`` entry with the ``resource`` protocol
+    (``<task>_<agent>_resource.json``); return ``(written, unavailable, refused)``.
 
     A missing file is evaluated and written. An existing file is never replaced unless asked: a current one
-    (:func:`entry_status`) is kept; a stale, invalid or unreadable one is kept too and listed in ``refused``
-    (path, status, why). With ``overwrite_stale`` those are re-evaluated at the sizes they recorded (a
-    reduced entry stays reduced; an unreadable file records none: the full protocol) and replaced; with
+    (:func:`entry_status`, :func:`resource_entry_status`) is kept; a stale, invalid or unreadable one is kept too
+    and listed in ``refused`` (path, status, why). With ``overwrite_stale`` those are re-evaluated at the sizes they
+    recorded (a reduced entry stays reduced; an unreadable file records none: the full protocol) and replaced; with
     ``overwrite`` every existing file is re-evaluated with the full protocol and replaced. Every file is
     written atomically (``save_results``). ``agent_factory`` is ``baselines.registry.resolve_agent``'s
-    signature; an agent it cannot provide (``KeyError``, ``ValueError``, ``TypeError``,
-    ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with the reason.
+    signature, ``resource_factory`` ``resolve_resource_agent``'s; an agent they cannot provide (``KeyError``,
+    ``ValueError``, ``TypeError``, ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with
+    the reason.
     """
     results_dir = check_results_folder(results_dir)
-    names = [default_results_path(env_id, variant, name, protocol, results_dir).name
-             for env_id, variant in VARIANTS for name in agents]
+    entries = _probe_entries(agent_factory, results_dir, protocol, agents)
+    if resource_factory is not None:
+        entries += _resource_entries(resource_factory, results_dir, resource_agents)
+    names = [entry.out.name for entry in entries]
     if only is not None and not any(only in name for name in names):
         raise ValueError(f"--only {only!r} is in no entry's results file name (of {len(names)}, e.g. {names[0]}: "
-                         "<env>_<update>_<device>[_<phase range>]_<agent>_<protocol>.json)")
+                         "<env>_<update>_<device>[_<phase range>]_<agent>_<protocol>.json, "
+                         "<task>_<agent>_resource.json)")
     unavailable, written, refused = [], [], []
-    for env_id, variant in VARIANTS:
-        for name in agents:
-            out = default_results_path(env_id, variant, name, protocol, results_dir)
-            if only and only not in out.name:
+    for entry in entries:
+        out = entry.out
+        if only and only not in out.name:
+            continue
+        try:
+            agent = entry.agent()
+        except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
+            unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
+            print(f"unavailable {out.name}: {err}")
+            continue
+        sizes: dict[str, int] = {}
+        exists = os.path.lexists(out)
+        if exists and not overwrite:
+            status, why = entry.status(out, agent)
+            if status == CURRENT:
+                print(f"keep {out}")
                 continue
-            try:
-                agent = agent_factory(name, env_id, variant, {}, 0)
-            except (KeyError, ValueError, TypeError, FileNotFoundError, NotImplementedError) as err:
-                unavailable.append(f"{out.name}: {type(err).__name__}: {err}")
-                print(f"unavailable {out.name}: {err}")
+            if not overwrite_stale:
+                refused.append(Refused(out, status, why))
+                print(f"not replaced ({status}; --overwrite-stale or --overwrite to replace): {out}: {why}")
                 continue
-            sizes: dict[str, int] = {}
-            exists = os.path.lexists(out)
-            if exists and not overwrite:
-                status, why = entry_status(out, agent, env_id, variant)
-                if status == CURRENT:
-                    print(f"keep {out}")
-                    continue
-                if not overwrite_stale:
-                    refused.append(Refused(out, status, why))
-                    print(f"not replaced ({status}; --overwrite-stale or --overwrite to replace): {out}: {why}")
-                    continue
-                sizes = recorded_sizes(out)  # a reduced entry stays reduced
-            start = time.perf_counter()
-            results = evaluate(agent, env_id, variant, protocol, agent_name=name, progress=sys.stderr.isatty(),
-                               **sizes)
-            save_results(results, out, overwrite=exists)  # an existing file only when asked (above)
-            print(results_table(results))
-            print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
-            written.append(out)
+            sizes = recorded_sizes(out)  # a reduced entry stays reduced
+        start = time.perf_counter()
+        results = entry.run(agent, sizes)
+        save_results(results, out, overwrite=exists)  # an existing file only when asked (above)
+        print(results_table(results))
+        print(f"wrote {out} ({time.perf_counter() - start:.0f} s)\n")
+        written.append(out)
     return written, unavailable, refused
