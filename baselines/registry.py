@@ -65,11 +65,14 @@ def env_tier(env_id: str) -> str:
 
 
 def env_id_of(env: Any) -> str:
-    """The bare env id of ``env`` (made by ``gymnasium.make`` or ``make_vec``; through wrappers)."""
-    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    """The bare env id of ``env`` (single or vector; through wrappers): a resource env's from its config, another's
+    from its Gymnasium spec, or for an env made without Gymnasium its class name (which names no resource env)."""
+    inner = getattr(env, "unwrapped", env)
+    config = getattr(inner, "config", None)
     if isinstance(config, ResourceConfig):
         return config.env_id
-    return bare_env_id(env_metadata(env)["env_id"])
+    spec = getattr(inner, "spec", None) or getattr(env, "spec", None)
+    return bare_env_id(spec.id) if spec is not None else type(inner).__name__
 
 
 def agent_for(name: str, env_id: str) -> AgentEntry:

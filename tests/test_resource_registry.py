@@ -21,7 +21,7 @@ from baselines.catalog import (
     register_agent,
     unregister_agent,
 )
-from baselines.registry import env_tier, load_agent, resolve_agent, resolve_resource_agent
+from baselines.registry import env_id_of, env_tier, load_agent, resolve_agent, resolve_resource_agent
 from baselines.resource_agents import BayesRiskAgent, HigginsBerryAgent
 from baselines.resource_learning import ResourcePolicyAgent
 
@@ -130,3 +130,13 @@ def test_one_name_per_kind_of_env():
         unregister_agent("pgh")
     assert agent_entry("pgh", RESOURCE).target == "baselines.resource_agents:PGHAgent"
     assert BayesRiskAgent.name == "bayes_risk"
+
+
+def test_the_kind_of_an_env_made_without_gymnasium_is_its_classs():
+    from interferometer_gym.envs import FourArmEnv, MultiPassMZEnv
+
+    assert env_id_of(MultiPassMZEnv()) == "MultiPassMZ-v0" and env_id_of(FourArmEnv(n_probes=3)) == "FourArmEnv"
+    assert type(make_agent("bayes_risk", MultiPassMZEnv())) is BayesRiskAgent
+    assert type(make_agent("random", FourArmEnv(n_probes=3))).__module__ == "baselines.agents"
+    with pytest.raises(ValueError, match="FourArmEnv: agent 'pgh' serves the resource envs"):
+        make_agent("pgh", FourArmEnv(n_probes=3))
