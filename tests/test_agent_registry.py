@@ -15,7 +15,7 @@ from toy_agent import ToyAgent
 import baselines
 from baselines import AGENTS, Agent, AgentEntry, load_agent, make_agent, register_agent, unregister_agent
 from baselines.agents import agent_class
-from baselines.catalog import agent_names, cli_name
+from baselines.catalog import PROBE, RESOURCE, agent_names, cli_name
 from baselines.registry import resolve_agent
 from baselines.sweep import AGENT_CONFIGS
 from interferometer_gym.analysis import benchmark_workloads, leaderboard
@@ -50,7 +50,7 @@ def test_adding_an_agent(tmp_path, capsys):
         assert np.array_equal(load_agent(saved).action, agent.action)  # Agent.load finds the class by name
         assert isinstance(resolve_agent("toy", "FourArm-v1", {}, SMALL), ToyAgent)  # evaluate.py --agent toy
         assert "toy" in agent_names(trained=False) and "toy" not in agent_names(trained=True)
-        assert "agent name (random, zero, fisher-greedy, bayes-risk, info-gain, cem, ppo, toy)" in \
+        assert "agent name (random, zero, fisher-greedy, bayes-risk, info-gain, cem, ppo, toy;" in \
             script_help("evaluate.py", capsys)
     finally:
         unregister_agent("toy")
@@ -74,10 +74,10 @@ def test_training_scripts_take_the_trained_agents(script, capsys):
 
 
 def test_every_trained_agent_has_a_sweep_config():
-    assert list(AGENT_CONFIGS) == agent_names(trained=True)
+    assert list(AGENT_CONFIGS) == agent_names(trained=True, serves=PROBE)
 
 
-@pytest.mark.parametrize("name", agent_names(trained=False))
+@pytest.mark.parametrize("name", agent_names(trained=False, serves=PROBE))
 def test_every_simple_agent_is_built_for_an_env_and_round_trips(name, tmp_path):
     env = gym.make("FourArm-v1", **SMALL)
     agent = make_agent(name, env, seed=1)
@@ -97,9 +97,10 @@ def test_the_package_names_the_registered_agent_classes():
 
 def test_the_analyses_name_registered_agents():
     """The package's own agent lists (it cannot import baselines) spell registered agents."""
-    registered = {cli_name(name) for name in agent_names()}
+    registered = {cli_name(name) for name in agent_names(serves=PROBE)}
     for names in (leaderboard.AGENTS, benchmark_workloads.QUICK_AGENTS, latency.AGENTS):
         assert {cli_name(name) for name in names} <= registered, names
+    assert leaderboard.RESOURCE_AGENTS == [cli_name(name) for name in agent_names(serves=RESOURCE)]
 
 
 @pytest.mark.parametrize(("entry", "error", "match"), [

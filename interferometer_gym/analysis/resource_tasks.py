@@ -1,9 +1,9 @@
 """The resource tasks' protocol, page and figure (docs/design.md §17): every agent on every task against the limits.
 
-:data:`TASKS` names the protocol's tasks (an env id and its kwargs); :data:`FIGURE_BUDGETS` the budgets of the
-field's figure, ``RMSE x N_total / pi`` against ``N_total`` on the lossless multi-pass task. Agents come from an
-*agent factory* ``factory(name, env, seed)`` (``baselines.resource_agents.make_resource_agent`` and the shipped
-learned policies), so the package still never imports ``baselines``.
+:data:`TASKS` names the protocol's tasks (an env id and its kwargs; ``evaluation.resource`` holds them);
+:data:`FIGURE_BUDGETS` the budgets of the field's figure, ``RMSE x N_total / pi`` against ``N_total`` on the
+lossless multi-pass task. Agents come from an *agent factory* ``factory(name, env, seed)`` (``baselines.make_agent``
+and the shipped learned policies), so the package still never imports ``baselines``.
 """
 
 from __future__ import annotations
@@ -12,19 +12,11 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..evaluation.resource import evaluate_resource
+from ..evaluation.resource import TASKS, evaluate_resource
 
 __all__ = ["FIGURE_BUDGETS", "LEARNING_KWARGS", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks", "figure",
            "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
 
-#: The protocol's tasks: name -> (env id, env kwargs). ``multipass``: the lossless multi-pass phase, budget 1024
-#: passes; ``multipass-lossy``: 1 % loss per pass; ``ramsey-T2-10``: a qubit with ``1/T2 = 0.1`` on a total
-#: evolution time of 1024 (``t`` from 1 to 100, ten times T2).
-TASKS: dict[str, tuple[str, dict[str, Any]]] = {
-    "multipass": ("MultiPassMZ-v0", {"budget": 1024}),
-    "multipass-lossy": ("MultiPassMZ-v0", {"budget": 1024, "transmission": 0.99}),
-    "ramsey-T2-10": ("Ramsey-v0", {"T2": 10.0, "budget": 1024.0, "t_min": 1.0, "t_max": 100.0}),
-}
 #: What the learned policies add to a task's kwargs: the relative action (``a_1 = 0`` probes the fringe's steepest
 #: point at the estimate) and the rotation-invariant observation.
 LEARNING_KWARGS = {"action": "relative", "observation": "log"}
