@@ -213,3 +213,27 @@ def test_the_tracking_ids_are_their_tasks():
         np.testing.assert_array_equal(env.unwrapped.engine.drift, task.drift)
         assert interferometer_gym.envs.config.env_config_of_id(task.env_id) == config
         assert config.to_dict() == {"env_id": task.env_id, "env_kwargs": {}}
+
+
+@pytest.mark.parametrize("env_id", sorted(interferometer_gym.TRACKING_ENV_IDS))
+def test_every_simple_agent_acts_on_a_tracking_task_unchanged(env_id):
+    """The greedy and Bayesian agents read the belief (the diffused one), so they act on a drifting truth as they
+    are; the shipped learned ones were trained there."""
+    from baselines import load_agent, make_agent
+    from baselines.catalog import PROBE, agent_names
+
+    env = gym.make(env_id, n_probes=6)
+    for name in agent_names(trained=False, serves=PROBE):
+        agent = make_agent(name, env, 0)
+        obs, _ = env.reset(seed=1)
+        for _ in range(3):
+            action, _ = agent.predict(obs, deterministic=True)
+            obs, _, _, _, info = env.step(action)
+        assert np.isfinite(info["qloss"])
+    for name in ("cem", "ppo"):
+        agent = load_agent(name, env_id)
+        acting = {key: agent.metadata[key] for key in ("observation", "action")}
+        env = gym.make(env_id, n_probes=6, **acting)
+        obs, _ = env.reset(seed=1)
+        action, _ = agent.predict(obs, deterministic=True)
+        assert env.action_space.contains(action)
