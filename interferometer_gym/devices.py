@@ -7,17 +7,20 @@ would). Estimators never look inside a device: they see outcomes, or a calibrati
 
 from __future__ import annotations
 
+import math
+import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from .chip_kernels import FourArmChipLikelihood, MZChipLikelihood
+from .drift import check_drift, walk
 from .families import family_spec
 from .likelihoods import LikelihoodProxy, ModelLikelihood, inverse_cdf, probabilities_at_candidates, row_uniforms
 from .physics import FOURARM_OUTCOME_PAIRS, FourArmInterferometer, InterferometerModel, MachZehnder, as_settings
-from .validation import check_non_negative_int
+from .validation import check_array, check_non_negative_int
 
 __all__ = [
     "CHIPS",
@@ -25,6 +28,7 @@ __all__ = [
     "CompiledDevice",
     "Device",
     "DeviceLikelihood",
+    "DriftingChip",
     "IdealDevice",
     "ImperfectChip",
     "ImperfectMZ",
@@ -183,7 +187,98 @@ def _check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.nda
     return value
 
 
-class ImperfectChip(CompiledDevice):
+class DriftingChip(CompiledDevice):
+    """A simulated chip whose true phases can drift (docs/design.md §18; the lab's stand-in for a chip that wanders
+    with temperature): ``drift`` is the standard deviation (radians) of a Gaussian random walk of its phases per
+    probe, ``drift_per_second`` per square root of a second of ``clock`` (default ``time.time``, the clock of the
+    lab log's timestamps) between probes; each a number or one per phase, ``>= 0`` (``drift.check_drift``).
+
+    A drifting chip holds its own true phases, as a real one does: :meth:`set_phases` sets them (in the family's
+    box at ``phase_range``), :meth:`probe` sends one probe at ``controls`` and returns the outcome. At each probe the
+    phases first take the step of the time since the last probe (or since :meth:`set_phases`), the outcome is drawn
+    at those phases (:attr:`probed_phases`) plus the controls, then they take the step of the probe; on the MZ's
+    circle a step wraps, in a box it reflects at the edges (``drift.walk``). Everything is drawn from the
+    generator the probe draws its outcome with: the per-second normals, the outcome's uniform, the per-probe
+    normals, in this order. A clock that did not move (or moved back) gives no per-second step.
+
+    Without drift (both 0, the default) the chip is the static device it always was, bit for bit; a drifting one
+    refuses :meth:`draw` (settings ``phi + c`` from a truth held outside: an env's truth drifts by the env's
+    ``drift=``, not the device's)."""
+
+    drift: np.ndarray
+    drift_per_second: np.ndarray
+
+    def _init_drift(self, drift: Any, drift_per_second: Any, clock: Callable[[], float]) -> None:
+        self.drift = check_drift("drift", drift, self.n_phases)
+        self.drift_per_second = check_drift("drift_per_second", drift_per_second, self.n_phases)
+        if not callable(clock):
+            raise TypeError(f"clock must be a callable returning seconds (e.g. time.time), got {clock!r}")
+        self.clock = clock
+        #: The phases of the last probe's draw (None before the first).
+        self.probed_phases: np.ndarray | None = None
+        self._phases: np.ndarray | None = None  # (1, k), the walk's layout
+        self._box: tuple[np.ndarray, np.ndarray, bool] | None = None
+        self._last_time = 0.0
+
+    @property
+    def drifting(self) -> bool:
+        """Whether the phases move (a drift per probe or per second that is not 0)."""
+        return bool(self.drift.any() or self.drift_per_second.any())
+
+    @property
+    def phases(self) -> np.ndarray | None:
+        """The chip's true phases now (after the last probe's step), shape ``(k,)``; None before :meth:`set_phases`."""
+        return None if self._phases is None else self._phases[0].copy()
+
+    def _drift_params(self) -> dict:
+        return {"drift": self.drift.tolist(), "drift_per_second": self.drift_per_second.tolist()} \
+            if self.drifting else {}
+
+    def draw(self, theta: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        if self.drifting:
+            raise TypeError(f"{self!r} drifts: it holds its own true phases, so probe it with set_phases(phases) and "
+                            f"probe(controls, rng); an env's truth drifts with the env's drift= kwarg, a device of "
+                            f"an env must not drift (give drift=0)")
+        return super().draw(theta, rngs)
+
+    def set_phases(self, phases: Any, phase_range: str | None = None) -> None:
+        """Set the chip's true phases (shape ``(k,)``, in the family's box at ``phase_range``, its upper end left
+        out on a circle) and start its clock; ``ValueError`` naming the box otherwise, nothing changed."""
+        family = family_spec(self.family).at(phase_range)
+        arr = check_array("phases", phases)
+        if arr.shape != (self.n_phases,):
+            raise ValueError(f"phases must have shape ({self.n_phases},), got {arr.shape}")
+        above = arr >= family.high if family.high_excluded else arr > family.high
+        if np.any((arr < family.low) | above):
+            raise ValueError(f"phases {arr} lie outside the box [{family.low}, {family.high}"
+                             f"{')' if family.high_excluded else ']'} of {self.family} at {family.phase_range!r}")
+        self._phases, self.probed_phases = arr.astype(np.float64).reshape(1, -1), None
+        self._box = (family.low, family.high, bool(family.high_excluded))
+        self._last_time = float(self.clock())
+
+    def probe(self, controls: Any, rng: np.random.Generator) -> int:
+        """One outcome at the chip's phases plus ``controls`` (shape ``(k,)``), drawn with ``rng``, the phases
+        walking as the class docstring says."""
+        if self._phases is None:
+            raise RuntimeError("set the chip's true phases first: set_phases(phases)")
+        controls = check_array("controls", controls)
+        if controls.shape != (self.n_phases,):
+            raise ValueError(f"controls must have shape ({self.n_phases},), got {controls.shape}")
+        low, high, circular = self._box
+        if self.drift_per_second.any():
+            now = float(self.clock())
+            elapsed, self._last_time = now - self._last_time, now
+            if elapsed > 0:
+                walk(self._phases, self.drift_per_second * math.sqrt(elapsed),
+                     rng.standard_normal(self._phases.shape), low, high, circular)
+        self.probed_phases = self._phases[0].copy()
+        outcome = int(super().draw(self._phases + controls, [rng])[0])
+        if self.drift.any():
+            walk(self._phases, self.drift, rng.standard_normal(self._phases.shape), low, high, circular)
+        return outcome
+
+
+class ImperfectChip(DriftingChip):
     """A four-arm chip whose true likelihood differs from the ideal model (docs/design.md §3.4).
 
     ``U(theta) = Q2 diag(exp(i (0, theta_eff))) Q1`` with each quarter from :func:`quarter_unitary`
@@ -198,7 +293,8 @@ class ImperfectChip(CompiledDevice):
     - ``crosstalk`` (3, 3) [identity]: ``M = I + small off-diagonal``;
     - ``bunched_efficiency`` [1]: probability that a bunched event ``k == l`` is detected (threshold
       detectors with probabilistic photon-number resolution: 0.5); probabilities are renormalised over
-      detected events.
+      detected events;
+    - ``drift`` [0], ``drift_per_second`` [0], ``clock``: the walk of the chip's true phases (:class:`DriftingChip`).
     """
 
     family = FourArmInterferometer.name
@@ -209,7 +305,8 @@ class ImperfectChip(CompiledDevice):
     def __init__(self, etas: np.ndarray | None = None, quarter_offsets: np.ndarray | None = None,
                  arm_offsets: np.ndarray | None = None, indistinguishability: float = 1.0,
                  crosstalk: np.ndarray | None = None, bunched_efficiency: float = 1.0, seed: int | None = None,
-                 name: str = "imperfect"):
+                 name: str = "imperfect", drift: Any = 0.0, drift_per_second: Any = 0.0,
+                 clock: Callable[[], float] = time.time):
         """Knobs left None take their ideal values."""
         etas = np.full((2, 4), 0.5) if etas is None else etas
         self.etas = _check_range("etas", _check_shape("etas", etas, (2, 4)), 0.0, 1.0).copy()
@@ -220,6 +317,7 @@ class ImperfectChip(CompiledDevice):
         self.crosstalk = _check_shape("crosstalk", np.eye(3) if crosstalk is None else crosstalk, (3, 3)).copy()
         self.bunched_efficiency = float(_check_range("bunched_efficiency", bunched_efficiency, 0.0, 1.0))
         self.seed, self.name = seed, name
+        self._init_drift(drift, drift_per_second, clock)
         self.quarters = [quarter_unitary(self.etas[q], self.quarter_offsets[q]) for q in range(2)]
         pairs = np.array(FOURARM_OUTCOME_PAIRS)
         self._first_mode, self._second_mode = pairs[:, 0], pairs[:, 1]
@@ -235,7 +333,7 @@ class ImperfectChip(CompiledDevice):
             "family": self.family, "seed": self.seed, "etas": self.etas.tolist(),
             "quarter_offsets": self.quarter_offsets.tolist(), "arm_offsets": self.arm_offsets.tolist(),
             "indistinguishability": self.indistinguishability, "crosstalk": self.crosstalk.tolist(),
-            "bunched_efficiency": self.bunched_efficiency,
+            "bunched_efficiency": self.bunched_efficiency, **self._drift_params(),
         }
 
     def _probabilities_unitary(self, theta: np.ndarray) -> np.ndarray:
@@ -263,10 +361,11 @@ class ImperfectChip(CompiledDevice):
         return f"ImperfectChip(seed={self.seed})" if self.seed is not None else "ImperfectChip(custom knobs)"
 
 
-class ImperfectMZ(CompiledDevice):
+class ImperfectMZ(DriftingChip):
     """A Mach-Zehnder chip: ``P(0 | theta) = (1 + V cos(gain theta + offset)) / 2`` (ideal V = 1, gain 1, offset 0).
 
-    ``gain`` is a heater calibration error (the one-phase analogue of crosstalk).
+    ``gain`` is a heater calibration error (the one-phase analogue of crosstalk). ``drift``, ``drift_per_second``,
+    ``clock``: the walk of the chip's true phase (:class:`DriftingChip`), wrapped on the circle.
     """
 
     family = MachZehnder.name
@@ -275,11 +374,13 @@ class ImperfectMZ(CompiledDevice):
     outcome_labels = MachZehnder.outcome_labels
 
     def __init__(self, visibility: float = 1.0, phase_offset: float = 0.0, control_gain: float = 1.0,
-                 seed: int | None = None, name: str = "imperfect"):
+                 seed: int | None = None, name: str = "imperfect", drift: Any = 0.0, drift_per_second: Any = 0.0,
+                 clock: Callable[[], float] = time.time):
         self.visibility = float(_check_range("visibility", visibility, 0.0, 1.0, True))
         self.phase_offset = float(_check_shape("phase_offset", phase_offset, ()))
         self.control_gain = float(_check_shape("control_gain", control_gain, ()))
         self.seed, self.name = seed, name
+        self._init_drift(drift, drift_per_second, clock)
         #: The compiled likelihood (chip_kernels): the chip's probabilities and the update="device" kernels.
         self.likelihood = MZChipLikelihood(self.visibility, self.control_gain, self.phase_offset)
 
@@ -287,7 +388,7 @@ class ImperfectMZ(CompiledDevice):
     def params(self) -> dict:
         """The knobs, JSON-serialisable."""
         return {"family": self.family, "seed": self.seed, "visibility": self.visibility,
-                "phase_offset": self.phase_offset, "control_gain": self.control_gain}
+                "phase_offset": self.phase_offset, "control_gain": self.control_gain, **self._drift_params()}
 
     def __repr__(self) -> str:
         return f"ImperfectMZ(seed={self.seed})" if self.seed is not None else "ImperfectMZ(custom knobs)"
@@ -318,7 +419,8 @@ def _draw_mz_knobs(rng: np.random.Generator) -> dict:
 CHIPS = {ImperfectChip.family: (_draw_fourarm_knobs, ImperfectChip), ImperfectMZ.family: (_draw_mz_knobs, ImperfectMZ)}
 
 
-def make_chip(seed: int, family: str = ImperfectChip.family, **overrides) -> ImperfectChip | ImperfectMZ:
+def make_chip(seed: int, family: str = ImperfectChip.family, *, drift: Any = 0.0, drift_per_second: Any = 0.0,
+              clock: Callable[[], float] = time.time, **overrides) -> ImperfectChip | ImperfectMZ:
     """An imperfect chip with every knob drawn reproducibly from ``np.random.default_rng(seed)``.
 
     FourArm: ``etas ~ 0.5 + N(0, 0.03)`` (8 couplers), ``quarter_offsets ~ N(0, 0.1)`` (2 x 4),
@@ -326,6 +428,8 @@ def make_chip(seed: int, family: str = ImperfectChip.family, **overrides) -> Imp
     off the diagonal, ``bunched_efficiency = 0.5``. MZ: ``visibility ~ U(0.9, 0.97)``,
     ``phase_offset ~ N(0, 0.1)``, ``control_gain ~ 1 + N(0, 0.03)``. All knobs are drawn in this
     order whatever the overrides, so ``overrides`` (knob name -> value) change only the knobs named.
+    ``drift``, ``drift_per_second`` and ``clock`` (drawn from nothing) make the chip's true phases walk
+    (:class:`DriftingChip`); 0, the default, keeps the chip static, bit for bit as without them.
     """
     check_non_negative_int("seed", seed)
     family_spec(family)  # an unknown family name is an error naming the families
@@ -336,4 +440,5 @@ def make_chip(seed: int, family: str = ImperfectChip.family, **overrides) -> Imp
     unknown = sorted(set(overrides) - set(knobs))
     if unknown:
         raise ValueError(f"unknown {family} chip knobs {unknown}; valid: {sorted(knobs)}")
-    return chip_class(**{**knobs, **overrides}, seed=int(seed))
+    return chip_class(**{**knobs, **overrides}, seed=int(seed), drift=drift, drift_per_second=drift_per_second,
+                      clock=clock)

@@ -25,11 +25,12 @@ OUTCOMES = np.random.default_rng(11).integers(0, 10, 40).tolist()
 
 #: A session run by a child process: it prints "acked N" once record() returned for probe N.
 CHILD = """
-import sys, time, warnings
+import json, sys, time, warnings
 warnings.simplefilter("ignore")
 from interferometer_gym.lab import LabSession
 log, durability, outcomes = sys.argv[1], sys.argv[2], [int(o) for o in sys.argv[3].split(",")]
-session = LabSession.start("cem", "FourArm-v1", {"n_probes": 40}, log=log, seed=2, durability=durability)
+drift = json.loads(sys.argv[4])
+session = LabSession.start("cem", "FourArm-v1", {"n_probes": 40}, log=log, seed=2, durability=durability, **drift)
 for outcome in outcomes:
     session.next_controls()
     record = session.record(outcome)
@@ -38,10 +39,11 @@ for outcome in outcomes:
 """
 
 
-def run(log: Path, outcomes: list[int], durability: str = "record") -> tuple[list, list]:
+def run(log: Path, outcomes: list[int], durability: str = "record", **drift) -> tuple[list, list]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        session = LabSession.start("cem", "FourArm-v1", {"n_probes": 40}, log=log, seed=2, durability=durability)
+        session = LabSession.start("cem", "FourArm-v1", {"n_probes": 40}, log=log, seed=2, durability=durability,
+                                   **drift)
     controls, estimates = [], []
     for outcome in outcomes:
         controls.append(session.next_controls().tolist())
@@ -51,14 +53,20 @@ def run(log: Path, outcomes: list[int], durability: str = "record") -> tuple[lis
     return controls, estimates
 
 
-@pytest.mark.parametrize("durability, kill_after", [("record", 1), ("record", 17), ("20ms", 9), ("none", 25)])
+@pytest.mark.parametrize("durability, kill_after, drift", [
+    ("record", 1, {}), ("record", 17, {}), ("20ms", 9, {}), ("none", 25, {}),
+    ("record", 12, {"drift_per_probe": 0.02}),  # a drifting session: its belief walks before each update
+    ("record", 5, {"drift_per_probe": 0.01, "drift_per_second": 0.3}),  # ... by the time between its records
+])
 def test_sigkill_at_a_probe_loses_nothing_acknowledged_and_resume_goes_on_bit_for_bit(tmp_path, durability,
-                                                                                       kill_after):
+                                                                                       kill_after, drift):
     """A crash of the process: every record whose record() returned is in the log, whatever the durability (each
     line is handed to the system before record() returns; the durability bounds what a crash of the machine
-    loses); the resumed session continues as one that never stopped."""
+    loses); the resumed session continues as one that never stopped (with a drift per second, as one whose
+    records came at the same times: the log's)."""
     log = tmp_path / "killed.jsonl"
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(log), durability, ",".join(map(str, OUTCOMES))],
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(log), durability, ",".join(map(str, OUTCOMES)),
+                              json.dumps(drift)],
                              cwd=ROOT, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
         acked = 0
@@ -78,8 +86,12 @@ def test_sigkill_at_a_probe_loses_nothing_acknowledged_and_resume_goes_on_bit_fo
         resumed.next_controls()
         resumed.record(outcome)
     resumed.close()
-    controls, estimates = run(tmp_path / "whole.jsonl", OUTCOMES, durability)
     records = read_log(log)[1]
+    assert [r["probe"] for r in records] == list(range(1, len(OUTCOMES) + 1))
+    if drift.get("drift_per_second"):  # the walk follows the log's times: the whole log resumes bit for bit
+        LabSession.resume(log).close()
+        return
+    controls, estimates = run(tmp_path / "whole.jsonl", OUTCOMES, durability, **drift)
     assert [r["controls"] for r in records] == controls and [r["estimate"] for r in records] == estimates
 
 

@@ -42,7 +42,7 @@ from numba import types
 from ..loading import FileFormatError, parse_json, read_text
 
 __all__ = ["DEFAULT_DURABILITY", "DURABILITY", "LOG_FORMAT", "RECORD_FIELDS", "LogWriter", "check_durability",
-           "loss_window", "read_log", "record_line"]
+           "loss_window", "read_log", "record_line", "record_time"]
 
 #: The format name in every log's header; a log of another format is refused.
 LOG_FORMAT = "interferometer_gym.lab/1"
@@ -148,6 +148,15 @@ def read_log_tail(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]
             raise FileFormatError(f"{path}: line {number} is not the record of probe {number - 1}")
         records.append(record)
     return header, records, len(data) - len(body)
+
+
+def record_time(record: dict[str, Any], source: str) -> float:
+    """A record's timestamp (Unix seconds, finite: the log's JSON has no other), ``FileFormatError`` if it is not
+    a number."""
+    value = record["time"]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise FileFormatError(f"{source}: probe {record['probe']}: time must be a number, got {value!r}")
+    return float(value)
 
 
 def log_float(value: float) -> float | None:

@@ -44,6 +44,7 @@ from ..families import bare_env_id
 from ..files import check_output
 from ..loading import FileFormatError
 from ..validation import check_int, check_mapping, check_non_negative_int
+from .drift import DRIFT_ARGUMENTS, LabDrift, check_lab_drift
 from .logfile import (
     DEFAULT_DURABILITY,
     JSON_ENCODER,
@@ -58,6 +59,7 @@ from .logfile import (
     read_log,
     read_log_tail,
     record_line,
+    record_time,
 )
 
 __all__ = ["DEFAULT_AGENT_FACTORY", "FILE_REFERENCES", "LOG_FORMAT", "RECORD_FIELDS", "REFERENCES", "LabDevice",
@@ -313,6 +315,8 @@ class LabSession:
             **{mode: getattr(env.engine, mode) for mode in ACTING_MODES}})
         if callable(getattr(self.agent, "bind", None)):  # belief-aware agents read the session's belief
             self.agent.bind(env)
+        #: The walk of the belief between records (``lab/drift.py``): the header's drift.
+        self.drift = LabDrift(header.get("drift"), env.variant)
         self.n_probes = env.n_probes
         self.n_phases = env.variant.family.n_phases
         self.n_outcomes = env.variant.proxy.n_outcomes
@@ -328,7 +332,8 @@ class LabSession:
     @classmethod
     def start(cls, agent: str, env_id: str, env_kwargs: dict[str, Any] | None = None, *, log: str | Path,
               seed: int = 0, agent_factory: str | Callable[..., Any] = DEFAULT_AGENT_FACTORY,
-              durability: str = DEFAULT_DURABILITY) -> LabSession:
+              durability: str = DEFAULT_DURABILITY, drift_per_probe: Any = 0.0,
+              drift_per_second: Any = 0.0) -> LabSession:
         """A new session writing the new log ``log`` (an existing file is refused: ``FileExistsError``; a log is
         never replaced: resume it, or name a new one).
 
@@ -339,6 +344,9 @@ class LabSession:
         on the disk (``lab/logfile.py``, docs/lab.md): ``"record"`` (each one, synced beside the next decision;
         a crash of the machine loses at most the last record), ``"<X>ms"`` (synced at most every X ms) or
         ``"none"`` (never synced: it survives a crash of the process, not of the machine).
+        ``drift_per_probe`` and ``drift_per_second`` (radians per probe and per square root of a second, a
+        number or one per phase, ``>= 0``) are the walk the belief takes between records, timed by the
+        records' timestamps (``lab/drift.py``, docs/lab.md); 0 (the default): the phases stand still.
         """
         if not isinstance(agent, str):
             raise TypeError(f"agent must be an agent spec string (a name, a path or module:callable) that the "
@@ -348,11 +356,17 @@ class LabSession:
         except FileExistsError:
             raise FileExistsError(f"the log {log} exists: a lab log is never replaced; resume its session "
                                   f"(LabSession.resume, serve --resume) or name a new log") from None
+        drift = check_lab_drift(drift_per_probe, drift_per_second)
+        taken = sorted({"drift", "filter_drift"} & set(env_kwargs or {}))
+        if taken:
+            raise ValueError(f"env_kwargs {taken}: a lab has no truth for the env to move; give the walk of the "
+                             f"session's belief as drift_per_probe= and drift_per_second= instead")
         encoded = encode_env_kwargs(env_kwargs)
         header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
                   "agent": agent, "agent_factory": _factory_spec(agent_factory),
                   "seed": check_non_negative_int("seed", seed), "durability": check_durability(durability),
-                  "files": _file_digests(encoded), "numerics": numerical_stack(), "started": time.time()}
+                  "files": _file_digests(encoded), "numerics": numerical_stack(), "drift": drift,
+                  "started": time.time()}
         session = cls(header, path)
         # completed with the modes the agent acts in (strings)
         header["env_kwargs"] = {**encoded, **{k: v for k, v in session.env_kwargs.items() if k not in encoded}}
@@ -421,8 +435,9 @@ class LabSession:
             controls = self.next_controls()
             if controls.tolist() != record["controls"]:
                 raise LogMismatchError(self._mismatch(source, record, "controls", record["controls"], controls))
-            self._update(check_int(f"{source}: probe {record['probe']}: outcome", record["outcome"], low=0,
-                                   high=self.n_outcomes - 1))
+            outcome = check_int(f"{source}: probe {record['probe']}: outcome", record["outcome"], low=0,
+                                high=self.n_outcomes - 1)
+            self._update(outcome, record_time(record, source))
             if self.estimate.tolist() != record["estimate"]:
                 raise LogMismatchError(self._mismatch(source, record, "estimate", record["estimate"], self.estimate))
 
@@ -485,13 +500,13 @@ class LabSession:
         outcome = self.check_outcome(outcome)
         if self._controls is None:
             raise RuntimeError("record() before next_controls(): ask for the controls, set them, then probe")
-        controls = self._controls
-        self._update(outcome)
+        controls, now = self._controls, time.time()
+        self._update(outcome, now)
         belief = self.env.engine.belief
         # a dict display, the RECORD_FIELDS in order (tests/test_lab.py checks them): dict(zip(...)) costs 0.7 us more
         record = {"probe": self.probes_used, "controls": controls.tolist(), "outcome": outcome,
                   "estimate": belief.mean[0].tolist(), "covariance": belief.covariance[0].tolist(),
-                  "log_evidence": log_float(self._log_evidence), "time": time.time()}
+                  "log_evidence": log_float(self._log_evidence), "time": now}
         try:
             self._log.write(record_line(record))
         except (OSError, ValueError) as err:  # a full disk, a closed or vanished file, a non-finite estimate
@@ -499,10 +514,12 @@ class LabSession:
             raise
         return record
 
-    def _update(self, outcome: int) -> None:
-        """The env engine's step at the pending controls with the lab's outcome (the env's own step: the same
-        filter update and generator); the log evidence grows by the log of the filter's normaliser."""
+    def _update(self, outcome: int, timestamp: float) -> None:
+        """The belief's walk since the last record (:attr:`drift`, to the record's ``timestamp``), then the env
+        engine's step at the pending controls with the lab's outcome (the env's own step: the same filter update
+        and generator); the log evidence grows by the log of the filter's normaliser."""
         engine = self.env.engine
+        self.drift.step(engine.belief, self.env.np_random, timestamp)
         self._lab.pending = outcome
         try:  # what the env's step does with these controls, without mapping the action a second time
             engine.step(self._controls[None], [self.env.np_random], validated=True)
@@ -551,7 +568,9 @@ class LabSession:
 
 def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
     """Re-run a log's recorded controls and outcomes offline through the env its header names, with env
-    kwargs ``overrides`` (e.g. ``update="learned"``; JSON values or file references).
+    kwargs ``overrides`` (e.g. ``update="learned"``; JSON values or file references) and the header's drift
+    (``lab/drift.py``: the belief's walk between records, timed by their timestamps), unless ``overrides``
+    name ``drift_per_probe`` or ``drift_per_second`` (e.g. 0: the static filter on the same probes).
 
     Returns arrays over the probes: ``controls`` ``(N, k)``, ``outcomes`` ``(N,)``, ``estimate`` ``(N, k)``,
     ``covariance`` ``(N, k, k)`` and ``log_evidence`` ``(N,)`` (cumulative) of the replay, and
@@ -559,8 +578,12 @@ def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
     No agent is needed: the controls are the recorded ones.
     """
     header, records = read_log(log)
+    drift = header.get("drift") or check_lab_drift(0.0, 0.0)
+    given = {key: overrides.pop(name) for key, name in DRIFT_ARGUMENTS.items() if name in overrides}
+    drift = check_lab_drift(*(given.get(key, drift[key]) for key in DRIFT_ARGUMENTS))
     env_kwargs = decode_env_kwargs({**header["env_kwargs"], **encode_env_kwargs(overrides, "overrides")})
     env, lab = _lab_env(header["env_id"], env_kwargs)
+    walk = LabDrift(drift, env.variant)
     env.reset(seed=header["seed"])
     engine, belief = env.engine, env.engine.belief
     k = env.variant.family.n_phases
@@ -574,6 +597,7 @@ def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
         if controls.shape != (k,) or not np.isfinite(controls).all():
             raise FileFormatError(f"{log}: probe {t + 1}: controls must be {k} finite numbers")
         outcome = check_int(f"probe {t + 1} outcome", record["outcome"], low=0, high=belief.proxy.n_outcomes - 1)
+        walk.step(belief, env.np_random, record_time(record, str(log)))
         lab.pending = outcome
         engine.step(controls[None], [env.np_random], validated=True)
         total += float(belief.log_evidence[0])
