@@ -440,7 +440,7 @@ def test_the_command_line_refuses_a_bad_serve_and_plots_a_log(tmp_path, capsys):
 def test_lab_page_runs(tmp_path, monkeypatch):
     """docs/lab.md, all its Python blocks as one script, as printed."""
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "lab.md").read_text(), re.DOTALL)
-    assert len(blocks) == 4
+    assert len(blocks) == 5
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
     namespace: dict = {}

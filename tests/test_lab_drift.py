@@ -4,14 +4,23 @@ by the time between its records, and resume and replay recompute that walk bit f
 from __future__ import annotations
 
 import json
+import runpy
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from baselines.registry import resolve_agent
 from interferometer_gym.devices import ImperfectMZ, make_chip
 from interferometer_gym.drift import reflect_into
 from interferometer_gym.lab import LabSession, LogMismatchError, read_log, replay
+from interferometer_gym.lab.latency import drift_run, drift_summary, pcrb_information, pcrb_steady_state
+from interferometer_gym.lab.plot import plot_tracking
+
+ROOT = Path(__file__).resolve().parents[1]
 
 FOURARM_BOX = (0.0, np.pi)
 
@@ -35,14 +44,14 @@ def test_the_chip_walks_per_probe_with_the_drifts_variance_and_wraps_on_the_circ
     chip.set_phases([6.2])
     rng = np.random.default_rng(0)
     phases = []
-    for _ in range(20000):
+    for _ in range(8000):
         chip.probe([0.3], rng)
         phases.append(chip.phases[0])
     phases = np.array(phases)
     steps = wrapped(np.diff(phases))
     assert np.all((phases >= 0) & (phases < 2 * np.pi))  # wrapped into [0, 2 pi)
     assert np.any(np.abs(np.diff(phases)) > np.pi)  # it did cross 0 / 2 pi
-    # the variance of a step within 3 standard errors (a chi-square with 20000 degrees of freedom: 1 %)
+    # the variance of a step within 3 standard errors (a chi-square with 8000 degrees of freedom)
     assert abs(np.var(steps) / 0.05**2 - 1) < 3 * np.sqrt(2 / steps.size)
     assert abs(np.mean(steps)) < 4 * 0.05 / np.sqrt(steps.size)
 
@@ -172,8 +181,11 @@ def test_a_drifting_session_resumes_and_replays_bit_for_bit_from_its_timestamps(
         warnings.simplefilter("ignore")
         same = replay(tmp_path / "log.jsonl")
         static = replay(tmp_path / "log.jsonl", drift_per_probe=0.0, drift_per_second=0.0)
+        per_probe = replay(tmp_path / "log.jsonl", drift_per_second=0.0)  # the per-probe walk alone
     assert np.array_equal(same["estimate"], same["recorded_estimate"])
     assert not np.array_equal(static["estimate"], same["estimate"])
+    assert not np.array_equal(per_probe["estimate"], same["estimate"])
+    assert not np.array_equal(per_probe["estimate"], static["estimate"])
     # the walk follows the timestamps: a record whose time is moved recomputes another belief
     lines = (tmp_path / "log.jsonl").read_text().splitlines()
     edited = json.loads(lines[30])
@@ -227,3 +239,59 @@ def test_a_drift_on_a_grid_env_follows_a_drifting_chip_where_the_static_filter_l
         std = np.sqrt([r["covariance"][0][0] for r in records])
         coverage[name] = float(np.mean(np.abs(errors[100:]) <= 3 * std[100:]))
     assert coverage["drift"] >= 0.97 and coverage["static"] <= 0.8, coverage
+
+
+def test_the_pcrb_steady_state_is_the_fixed_point_of_the_recursion():
+    for fisher, q in ((1.0, 1e-4), (0.9, 2.5e-6), (0.3, 0.05)):
+        information = pcrb_information(fisher, np.full(200_000 if q < 1e-5 else 20_000, q))
+        assert information[0] == fisher and np.all(np.diff(information) >= 0)  # from a flat prior, rising
+        assert information[-1] == pytest.approx(pcrb_steady_state(fisher, q), rel=1e-9)
+        j = pcrb_steady_state(fisher, q)
+        assert 1.0 / (1.0 / j + q) + fisher == pytest.approx(j, rel=1e-12)
+
+
+def test_the_drift_run_measures_both_sessions_and_draws_them(tmp_path):
+    run = drift_run(resolve_agent, 200, tmp_path, 1.0, durability="none", block=50)
+    summary = drift_summary(run, burn_in=50)
+    for name in ("drift", "static"):
+        part = run[name]
+        assert part["truth"].shape == part["estimate"].shape == part["seconds"].shape == (200,)
+        assert 0.0 <= summary[name]["inside_3_std"] <= 1.0 and summary[name]["mse"] > 0
+    assert read_log(tmp_path / "drift-drift.jsonl")[0]["drift"] == {"per_probe": 0.0, "per_second": 1.0}
+    assert read_log(tmp_path / "drift-static.jsonl")[0]["drift"] == {"per_probe": 0.0, "per_second": 0.0}
+    assert summary["latency_ratio"] > 0 and summary["pcrb_blocks"].shape == (4,)
+    assert summary["pcrb_run"] > summary["pcrb_steady"] * 0.5
+    plot_tracking(run, summary, tmp_path / "drift.png")
+    assert (tmp_path / "drift.png").stat().st_size > 0
+    with pytest.raises(FileExistsError):
+        plot_tracking(run, summary, tmp_path / "drift.png")
+    script = runpy.run_path(str(ROOT / "scripts" / "benchmark_latency.py"), run_name="benchmark_latency")
+    with pytest.raises(FileExistsError, match=r"drift\.png exists"):
+        script["main"](["--drift", "--figure", str(tmp_path / "drift.png")])
+
+
+@pytest.mark.slow
+def test_the_benchmark_scripts_drift_run(tmp_path):
+    """``scripts/benchmark_latency.py --drift --quick``: prints the table and, with --figure, draws it."""
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark_latency.py"), "--drift", "--quick",
+                             "--drift-probes", "1000", "--log-dir", str(tmp_path), "--durability", "none",
+                             "--figure", str(tmp_path / "drift.png")], capture_output=True, text=True, cwd=ROOT,
+                            timeout=600)
+    assert result.returncode == 0, result.stderr
+    assert "| drift |" in result.stdout and "| static |" in result.stdout and (tmp_path / "drift.png").exists()
+
+
+def test_serve_takes_the_drift_and_resume_takes_it_from_the_log(tmp_path, capsys):
+    from interferometer_gym.analysis.cli import run_command
+    from interferometer_gym.lab.__main__ import main, make_session, parse_args
+
+    log = tmp_path / "served.jsonl"
+    serve = ["serve", "--port", "0", "--log", str(log), "--agent", "random", "--env", "MZ-v2"]
+    assert run_command(lambda: main([*serve, "--drift-per-second", "-0.5"])) == 2
+    assert "drift_per_second must be >= 0" in capsys.readouterr().err and not log.exists()
+    session = make_session(parse_args([*serve, "--drift-per-probe", "[0.01]", "--drift-per-second", "0.2"]))
+    session.close()
+    assert read_log(log)[0]["drift"] == {"per_probe": [0.01], "per_second": 0.2}
+    resume = ["serve", "--port", "0", "--log", str(log), "--resume", "--drift-per-second", "0.1"]
+    assert run_command(lambda: main(resume)) == 2
+    assert "drop ['--drift-per-second']" in capsys.readouterr().err

@@ -45,6 +45,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                        help=f"when a record is on the disk: 'record' (each, synced beside the next decision; "
                             f"default {DEFAULT_DURABILITY!r}), '<X>ms' (synced at most every X ms) or 'none' "
                             f"(docs/lab.md)")
+    for unit in ("probe", "second"):
+        serve.add_argument(f"--drift-per-{unit}", default=None,
+                           help=f"the walk of the belief per {unit if unit == 'probe' else 'sqrt(second)'} "
+                                f"(radians; a number or a JSON list, one per phase; default 0: docs/lab.md)")
     serve.add_argument("--resume", action="store_true", help="continue the session of an existing --log")
     serve.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: loopback)")
     serve.add_argument("--port", type=PORT, required=True, help="TCP port (0: any free port)")
@@ -65,7 +69,8 @@ def make_session(args: argparse.Namespace) -> LabSession:
     if args.resume:
         settings = (("--agent", args.agent), ("--env", args.env), ("--env-kwargs", args.env_kwargs),
                     ("--seed", args.seed), ("--agent-factory", args.agent_factory),
-                    ("--durability", args.durability))
+                    ("--durability", args.durability), ("--drift-per-probe", args.drift_per_probe),
+                    ("--drift-per-second", args.drift_per_second))
         given = [flag for flag, value in settings if value is not None]
         if given:
             raise ValueError(f"--resume takes the session's settings from the log; drop {given}")
@@ -75,9 +80,12 @@ def make_session(args: argparse.Namespace) -> LabSession:
     env_kwargs = parse_json(args.env_kwargs or "{}", "--env-kwargs")
     if not isinstance(env_kwargs, dict):
         raise ValueError("--env-kwargs must be a JSON object")
+    drift = {name: 0.0 if text is None else parse_json(text, flag) for name, flag, text in (
+        ("drift_per_probe", "--drift-per-probe", args.drift_per_probe),
+        ("drift_per_second", "--drift-per-second", args.drift_per_second))}
     return LabSession.start(args.agent, args.env, env_kwargs, log=args.log, seed=args.seed or 0,
                             agent_factory=args.agent_factory or DEFAULT_AGENT_FACTORY,
-                            durability=args.durability or DEFAULT_DURABILITY)
+                            durability=args.durability or DEFAULT_DURABILITY, **drift)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import tempfile
 import textwrap
@@ -39,12 +40,37 @@ from ..files import atomic_files, check_output, page_text
 from ..loading import FileFormatError, read_json
 from ..validation import check_positive_int
 from .server import LabClient, LabServer
-from .session import LabSession
+from .session import LabSession, read_log
 
-__all__ = ["AGENTS", "BARE_SYNCS", "DEFAULT_PATH_SLACK_US", "MODES", "TARGETS", "UPDATES", "check_performance_outputs",
-           "claim_text", "default_path_limit", "file_system", "fsync_times", "latency_record", "latency_result",
-           "latency_section", "latency_table", "measure", "performance_results_path", "probe_times",
-           "read_performance_results", "targets_table", "write_performance_page"]
+__all__ = [
+    "AGENTS",
+    "BARE_SYNCS",
+    "DEFAULT_PATH_SLACK_US",
+    "DRIFT_CHECKPOINTS",
+    "DRIFT_ENV_ID",
+    "MODES",
+    "TARGETS",
+    "UPDATES",
+    "check_performance_outputs",
+    "claim_text",
+    "default_path_limit",
+    "drift_run",
+    "drift_summary",
+    "file_system",
+    "fsync_times",
+    "latency_record",
+    "latency_result",
+    "latency_section",
+    "latency_table",
+    "measure",
+    "pcrb_information",
+    "pcrb_steady_state",
+    "performance_results_path",
+    "probe_times",
+    "read_performance_results",
+    "targets_table",
+    "write_performance_page",
+]
 
 ENV_ID = "FourArm-v1"
 #: The agents measured (names for the agent factory) and the updates.
@@ -121,6 +147,127 @@ def probe_times(agent_factory: Callable[..., Any], agent: str, update: str, n_pr
             session.close()
         session_index += 1
     return np.array(times[:n_probes]), np.array(cpu[:n_probes])
+
+
+#: The drift run (:func:`drift_run`): the env (the exact grid posterior on the MZ's circle), its agent, and the probe
+#: counts at which the log's size is read.
+DRIFT_ENV_ID, DRIFT_AGENT = "MZ-v2", "fisher_greedy"
+DRIFT_CHECKPOINTS = (10_000, 50_000, 100_000)
+#: Probes per block of the drift run: the drifting and the static session take turns, a block each.
+DRIFT_BLOCK = 1000
+
+
+def drift_run(agent_factory: Callable[..., Any], n_probes: int, folder: Path, drift_per_second: float,
+              durability: str = "record", block: int = DRIFT_BLOCK, seed: int = 0) -> dict[str, Any]:
+    """Two sessions of ``n_probes`` on :data:`DRIFT_ENV_ID` side by side, logging to ``folder`` with ``durability``,
+    each against its own simulated MZ chip (``make_chip(CHIP_SEED, "MZ")`` with its visibility, no phase offset or
+    gain error, so that the env's likelihood is the chip's) whose phase walks by ``drift_per_second`` (radians per
+    square root of a second of ``time.time``, the clock of the log's timestamps): ``"drift"``, whose belief walks
+    by the same drift (``LabSession.start(drift_per_second=...)``), and ``"static"``, whose belief stands still.
+    They take turns, ``block`` probes each, so that the machine's load falls on both alike. Per session: seconds
+    per probe (``record`` then ``next_controls``, the chip's draw untimed), the chip's phase at each probe's draw,
+    the recorded estimates, posterior variances and times, the log's size at :data:`DRIFT_CHECKPOINTS`, and the
+    block of each probe."""
+    n_probes, block = check_positive_int("n_probes", n_probes), check_positive_int("block", block)
+    runs: dict[str, dict[str, Any]] = {}
+    for name, belief_drift in (("drift", drift_per_second), ("static", 0.0)):
+        chip = make_chip(CHIP_SEED, "MZ", phase_offset=0.0, control_gain=1.0, drift_per_second=drift_per_second)
+        chip.set_phases([1.0])
+        log = folder / f"drift-{name}.jsonl"
+        session = LabSession.start(DRIFT_AGENT, DRIFT_ENV_ID, {"n_probes": n_probes, "visibility": chip.visibility},
+                                   log=log, seed=seed, agent_factory=agent_factory, durability=durability,
+                                   drift_per_second=belief_drift)
+        runs[name] = {"session": session, "chip": chip, "log": log, "rng": np.random.default_rng(seed + 1),
+                      "controls": session.next_controls(), "seconds": np.empty(n_probes),
+                      "truth": np.empty(n_probes), "sizes": {}}
+    for start in range(0, n_probes, block):
+        for run in runs.values():
+            session, chip, rng = run["session"], run["chip"], run["rng"]
+            for t in range(start, min(start + block, n_probes)):
+                outcome = chip.probe(run["controls"], rng)
+                run["truth"][t] = chip.probed_phases[0]
+                began = time.perf_counter()
+                session.record(outcome)
+                if not session.finished:
+                    run["controls"] = session.next_controls()
+                run["seconds"][t] = time.perf_counter() - began
+                if t + 1 in DRIFT_CHECKPOINTS:
+                    run["sizes"][t + 1] = run["log"].stat().st_size
+    out: dict[str, Any] = {"n_probes": n_probes, "block": block, "drift_per_second": float(drift_per_second),
+                           "durability": durability, "visibility": runs["drift"]["chip"].visibility}
+    for name, run in runs.items():
+        run["session"].close()
+        _, records = read_log(run["log"])
+        with open(run["log"], "rb") as file:
+            header_bytes = len(file.readline())
+        out[name] = {"seconds": run["seconds"], "truth": run["truth"], "sizes": run["sizes"],
+                     "header_bytes": header_bytes,
+                     "estimate": np.array([r["estimate"][0] for r in records]),
+                     "variance": np.array([r["covariance"][0][0] for r in records]),
+                     "time": np.array([r["time"] for r in records], dtype=float)}
+    return out
+
+
+def drift_summary(run: dict[str, Any], burn_in: int = 1000) -> dict[str, Any]:
+    """What :func:`drift_run` measured, per session: the fraction of probes whose truth lies within 3 posterior
+    standard deviations of the estimate (wrapped on the circle), the mean squared error after ``burn_in``
+    probes, each with the standard error of the mean of its blocks' values (the probes of a block are correlated,
+    the blocks nearly not); the median seconds per probe; the log's bytes per record at each checkpoint. Beside
+    them, the bound (:func:`pcrb_information` over the drifting log's intervals: its mean after ``burn_in``, and per
+    block; :func:`pcrb_steady_state` at the median interval), and the ratio of the drifting session's time per probe
+    to the static one's: of the means of their blocks' medians (the blocks in turn), its standard error a bootstrap
+    over the pairs of blocks."""
+    block, out = run["block"], {}
+    medians = {}
+    for name in ("drift", "static"):
+        part = run[name]
+        error = (part["estimate"] - part["truth"] + np.pi) % (2 * np.pi) - np.pi
+        inside = np.abs(error) <= 3 * np.sqrt(part["variance"])
+        n = error.size
+        blocks = [slice(i, min(i + block, n)) for i in range(0, n, block)]
+        medians[name] = np.array([np.median(part["seconds"][b]) for b in blocks])
+        late = [slice(max(b.start, burn_in), b.stop) for b in blocks if b.stop > burn_in]
+        squared = np.array([np.mean(error[b] ** 2) for b in late])
+        coverage = np.array([np.mean(inside[b]) for b in blocks])
+        out[name] = {"inside_3_std": float(np.mean(inside)), "inside_3_std_se": _block_se(coverage),
+                     "mse": float(np.mean(error[burn_in:] ** 2)), "mse_se": _block_se(squared),
+                     "median_us": float(np.median(part["seconds"]) * 1e6),
+                     "bytes_per_record": {n: (size - part["header_bytes"]) / n for n, size in part["sizes"].items()}}
+    out["latency_ratio"] = float(np.mean(medians["drift"]) / np.mean(medians["static"]))
+    pairs = np.random.default_rng(0).integers(0, medians["drift"].size, (1000, medians["drift"].size))
+    out["latency_ratio_se"] = float(np.std(medians["drift"][pairs].mean(1) / medians["static"][pairs].mean(1)))
+    # the bound: F the chip's best Fisher information per probe (V^2, at mid-fringe), q per probe the truth's
+    # variance over the time between records, from the drifting session's log
+    fisher = run["visibility"] ** 2
+    q = run["drift_per_second"] ** 2 * np.diff(run["drift"]["time"])
+    out["fisher"], out["median_dt_s"] = fisher, float(np.median(np.diff(run["drift"]["time"])))
+    out["pcrb_steady"] = 1.0 / pcrb_steady_state(fisher, run["drift_per_second"] ** 2 * out["median_dt_s"])
+    bound = 1.0 / pcrb_information(fisher, q)
+    out["pcrb_run"] = float(np.mean(bound[burn_in:]))
+    starts = np.arange(0, bound.size, block)
+    out["pcrb_blocks"] = np.add.reduceat(bound, starts) / np.diff(np.append(starts, bound.size))
+    return out
+
+
+def pcrb_steady_state(fisher: float, q: float) -> float:
+    """The steady state of the posterior Cramer-Rao recursion of one phase (Tichavsky et al. 1998) for a random walk
+    of variance ``q`` per probe and Fisher information ``fisher`` per probe: ``J = (F + sqrt(F^2 + 4 F / q)) / 2``,
+    the bound on the MSE ``1 / J``. (Local until ``interferometer_gym.pcrb`` holds it.)"""
+    return 0.5 * (fisher + math.sqrt(fisher * fisher + 4.0 * fisher / q))
+
+
+def pcrb_information(fisher: float, q: np.ndarray) -> np.ndarray:
+    """The recursion ``J_1 = F``, ``J_{n+1} = 1 / (1 / J_n + q_n) + F`` over the probes' walk variances ``q``
+    (one per interval between probes): the bound on the MSE of probe ``n`` is ``1 / J_n`` (a flat prior)."""
+    out = np.empty(q.size + 1)
+    out[0] = fisher
+    for n, step in enumerate(q):
+        out[n + 1] = 1.0 / (1.0 / out[n] + step) + fisher
+    return out
+
+
+def _block_se(values: np.ndarray) -> float:
+    return float(np.std(values, ddof=1) / np.sqrt(values.size)) if values.size > 1 else float("nan")
 
 
 #: The bare syncs measured beside the rows, by name: whether the file is preallocated, the sync called after each

@@ -13,7 +13,7 @@ from ..files import check_output
 from ..validation import check_array, check_float
 from .session import decode_env_kwargs, read_log
 
-__all__ = ["log_arrays", "plot_log"]
+__all__ = ["log_arrays", "plot_log", "plot_tracking"]
 
 
 def log_arrays(path: str | Path) -> dict[str, np.ndarray]:
@@ -66,6 +66,51 @@ def plot_log(path: str | Path, out: str | Path, truth: Any = None, bound: float 
     right.axhline(bound, color="k", linestyle="--", label=f"bound {bound:g}")
     right.set(xlabel="probe N", ylabel="N x loss", yscale="log", title="loss x N against the bound")
     right.legend(loc="best")
+    fig.tight_layout()
+    fig.savefig(out)
+    return fig
+
+
+def plot_tracking(run: dict[str, Any], summary: dict[str, Any], out: str | Path, overwrite: bool = False,
+                  points: int = 4000) -> Figure:
+    """Plot a drift run (``latency.drift_run`` and its ``drift_summary``) into the image ``out``: for the session
+    whose belief walks and for the static one, the chip's phase and the estimate +- 3 posterior standard deviations
+    against the probe number (both unwrapped, the estimate from the truth's branch; at most ``points`` probes
+    drawn); right, each session's squared error per block of probes against the
+    posterior Cramer-Rao bound of the run (its recursion over the log's intervals, per block) and its steady state
+    at the median interval. Returns the figure."""
+    out = check_output(out, overwrite)
+    n, block = run["n_probes"], run["block"]
+    probes = np.arange(1, n + 1)
+    shown = slice(None, None, max(1, n // points))
+    fig = Figure(figsize=(15.0, 4.2), dpi=100)
+    axes = fig.subplots(1, 3)
+    starts = np.arange(0, n, block)
+    for ax, name, title in ((axes[0], "drift", "belief walks by the log's intervals"),
+                            (axes[1], "static", "static belief (no walk)")):
+        part, stats = run[name], summary[name]
+        truth, estimate = np.unwrap(part["truth"]), np.unwrap(part["estimate"])
+        estimate += 2 * np.pi * np.round((truth[0] - estimate[0]) / (2 * np.pi))  # the truth's branch at the start
+        error = (part["estimate"] - part["truth"] + np.pi) % (2 * np.pi) - np.pi
+        band = 3 * np.sqrt(part["variance"])
+        ax.plot(probes[shown], truth[shown], color="k", linewidth=1, label="chip's phase")
+        ax.plot(probes[shown], estimate[shown], color="C0", linewidth=0.8, label="estimate")
+        ax.fill_between(probes[shown], (estimate - band)[shown], (estimate + band)[shown], color="C0", alpha=0.25,
+                        label="± 3 posterior std")
+        low, high = min(truth.min(), estimate.min()), max(truth.max(), estimate.max())
+        ax.set(xlabel="probe", ylabel="phase (rad, unwrapped)", ylim=(low - 0.5, high + 0.5),
+               title=f"{title}:\ntruth within 3 std in {100 * stats['inside_3_std']:.1f}% of probes")
+        ax.legend(loc="best", fontsize=8)
+        blocks = np.add.reduceat(error ** 2, starts) / np.diff(np.append(starts, n))
+        middles = starts + 0.5 * np.diff(np.append(starts, n))
+        axes[2].plot(middles, blocks, marker=".", label=f"{name}: squared error per block of {block}",
+                     color="C0" if name == "drift" else "C3")
+    axes[2].plot(middles, summary["pcrb_blocks"], color="k", label="PCRB of the run (per block)")
+    axes[2].axhline(summary["pcrb_steady"], color="k", linestyle="--",
+                    label="PCRB steady state, F = V^2, q at the median interval")
+    axes[2].set(xlabel="probe", ylabel="mean squared error (rad^2)", yscale="log",
+                title="error against the bound\n(posterior Cramer-Rao, one phase)")
+    axes[2].legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(out)
     return fig

@@ -578,9 +578,12 @@ def replay(log: str | Path, **overrides: Any) -> dict[str, np.ndarray]:
     No agent is needed: the controls are the recorded ones.
     """
     header, records = read_log(log)
-    drift = header.get("drift") or check_lab_drift(0.0, 0.0)
+    drift = header.get("drift")  # checked by LabDrift; an older log's (None) is static
     given = {key: overrides.pop(name) for key, name in DRIFT_ARGUMENTS.items() if name in overrides}
-    drift = check_lab_drift(*(given.get(key, drift[key]) for key in DRIFT_ARGUMENTS))
+    if given:
+        checked = check_lab_drift(*(given.get(key, 0.0) for key in DRIFT_ARGUMENTS))
+        drift = {**(drift if isinstance(drift, dict) else check_lab_drift(0.0, 0.0)),
+                 **{key: checked[key] for key in given}}
     env_kwargs = decode_env_kwargs({**header["env_kwargs"], **encode_env_kwargs(overrides, "overrides")})
     env, lab = _lab_env(header["env_id"], env_kwargs)
     walk = LabDrift(drift, env.variant)
