@@ -80,6 +80,8 @@ def walk(x, std, normals, low, high, circular):  # pragma: no cover
             v = x[b, i] + std[i] * normals[b, i]
             if circular:
                 v = low[i] + (v - low[i]) % (high[i] - low[i])
+                if v >= high[i]:  # a hair below low rounds up to high, the same point as low
+                    v = low[i]
             elif v < low[i] or v > high[i]:
                 v = _reflected(v, low[i], high[i])
             x[b, i] = v
@@ -104,13 +106,16 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     if not std > 0:
         return np.zeros(1, dtype=np.int64), np.ones(1)
     reach = math.ceil(9 * std / spacing) + 1
-    offsets = np.arange(-reach, reach + 1)
     s = spacing / std
-    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): a second difference of G = int Phi
-    t = np.arange(-reach - 1, reach + 2) * s
+    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): the second difference of G = int Phi,
+    # G(t) = t Phi(t) + phi(t); P(-d) = P(d), and for d >= 0 it is taken at -t (G(t) = t + G(-t)), where G is small
+    # and accurate
+    t = -np.arange(-1, reach + 2) * s
     g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
-    probs = (g[2:] - 2 * g[1:-1] + g[:-2]) / s
-    probs = np.maximum(probs, 0.0)  # rounding in the far tail
+    half = (g[2:] - 2 * g[1:-1] + g[:-2]) / s  # d = 0 .. reach, with G(s) = s + G(-s) at d = 0
+    half[0] = (s + 2 * g[2] - 2 * g[1]) / s
+    probs = np.maximum(np.concatenate([half[:0:-1], half]), 0.0)  # rounding in the far tail
+    offsets = np.arange(-reach, reach + 1)
     keep = probs > 1e-17 * probs.sum()
     offsets, probs = offsets[keep], probs[keep]
     return offsets.astype(np.int64), probs / probs.sum()
@@ -138,13 +143,29 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
         for a in range(len(shape)):
             n = shape[a]
             stride //= n
+            # the kernel's reach: a cell at least this far from both edges needs no folding (the same sums, in
+            # the same order, without the modulo of the fold on every tap)
+            first, last = 0, 0
+            for t in range(offsets.shape[1]):
+                if probs[a, t] != 0.0:
+                    first, last = min(first, offsets[a, t]), max(last, offsets[a, t])
             for j in range(n_total):
                 scratch[j] = 0.0
+            cell, within = 0, -1  # (j // stride) % n and j % stride, counted rather than divided
             for j in range(n_total):
+                within += 1
+                if within == stride:
+                    within = 0
+                    cell = cell + 1 if cell + 1 < n else 0
                 w = weights[b, j]
                 if w == 0.0:
                     continue
-                cell = (j // stride) % n
+                if cell + first >= 0 and cell + last < n:
+                    for t in range(offsets.shape[1]):
+                        p = probs[a, t]
+                        if p != 0.0:
+                            scratch[j + offsets[a, t] * stride] += w * p
+                    continue
                 base = j - cell * stride
                 for t in range(offsets.shape[1]):
                     p = probs[a, t]
@@ -172,7 +193,9 @@ class BeliefWalk:
         self.std = check_drift("filter_drift", std, self.low.size)
         self.circular, self.grid_shape = bool(circular), grid_shape
         self._kernels: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._spectrum: tuple[float, np.ndarray] | None = None  # a circle's kernel's FFT, at the last scale
         self._scratch = np.empty(0 if grid_shape is None else int(np.prod(grid_shape)))
+        self._normals = np.empty((0, self.low.size))
 
     def _kernel(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """Each axis's kernel at ``std * scale``, padded to one length (``(offsets, probs)``, shape ``(k, T)``);
@@ -191,10 +214,26 @@ class BeliefWalk:
         """One step of every particle of each row in ``rows`` (``particles``: ``(B, M, k)``, in place), with
         ``rngs[b]``'s standard normals ``(M, k)``, wrapped or reflected like the truth."""
         std = self.std * scale
+        if self._normals.shape != particles.shape[1:]:
+            self._normals = np.empty(particles.shape[1:])
         for b in rows:
-            walk(particles[b], std, rngs[b].standard_normal(particles.shape[1:]), self.low, self.high, self.circular)
+            rngs[b].standard_normal(out=self._normals)
+            walk(particles[b], std, self._normals, self.low, self.high, self.circular)
 
     def convolve(self, weights: np.ndarray, rows: np.ndarray, scale: float = 1.0) -> None:
-        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place."""
+        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place.
+
+        On a circle of one phase the kernel is circulant, applied by FFT (``O(M log M)``: the rounding, about
+        ``1e-16`` of the largest weight, can leave a weight below 0, set to 0); otherwise directly, axis by axis."""
         offsets, probs = self._kernel(scale)
-        diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
+        if not (self.circular and len(self.grid_shape) == 1):
+            diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
+            return
+        n = self.grid_shape[0]
+        if self._spectrum is None or self._spectrum[0] != scale:
+            column = np.zeros(n)
+            np.add.at(column, np.mod(offsets[0], n), probs[0])
+            self._spectrum = (scale, np.fft.rfft(column))
+        moved = np.fft.irfft(np.fft.rfft(weights[rows], axis=1) * self._spectrum[1], n, axis=1)
+        np.maximum(moved, 0.0, out=moved)
+        weights[rows] = moved / moved.sum(axis=1, keepdims=True)
