@@ -295,3 +295,16 @@ def test_serve_takes_the_drift_and_resume_takes_it_from_the_log(tmp_path, capsys
     resume = ["serve", "--port", "0", "--log", str(log), "--resume", "--drift-per-second", "0.1"]
     assert run_command(lambda: main(resume)) == 2
     assert "drop ['--drift-per-second']" in capsys.readouterr().err
+
+
+def test_a_tracking_ids_env_drift_does_not_apply_in_the_lab_only_the_sessions(tmp_path):
+    """MZTrack-v0's truth drifts in simulation; a lab has no truth, and its belief walks by the session's drift."""
+    static = LabSession.start("random", "MZTrack-v0", {"n_probes": 5}, log=tmp_path / "static.jsonl")
+    assert static.env.engine.drift is None and static.env.engine.belief_walk is None and not static.drift.drifting
+    static.close()
+    with pytest.raises(ValueError, match=r"env_kwargs \['filter_drift'\]"):
+        replay(tmp_path / "static.jsonl", filter_drift=0.01)
+    walking = LabSession.start("random", "MZTrack-v0", {"n_probes": 5}, log=tmp_path / "walking.jsonl",
+                               drift_per_probe=0.01)
+    assert walking.env.engine.belief_walk is None and walking.drift.drifting
+    walking.close()

@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from ..beliefs import ParticleFilter, grid_particles
+from ..beliefs import ParticleFilter
 from ..drift import BeliefWalk, check_drift
+from ..envs.engine import _grid_shape as grid_shape
 from ..loading import FileFormatError
 from ..variant import Variant
 
@@ -43,20 +44,18 @@ def check_lab_drift(per_probe: Any, per_second: Any) -> dict[str, Any]:
 
 
 def belief_walk(variant: Variant, std: np.ndarray, name: str) -> BeliefWalk:
-    """The walk ``std`` (per phase) of the belief of ``variant``: of a moving cloud, or of an even grid of cell
-    centres (``particles="grid"``), wrapped on a box that is one period of the phase, reflected in any other;
-    ``ValueError`` naming ``name`` for a belief fixed at other points."""
+    """The walk ``std`` (per phase) of the belief of ``variant``, as the env engine's filter walks
+    (``envs.engine._grid_shape``): of a moving cloud, or of an even grid of cell centres (``particles="grid"``),
+    wrapped on a box that is one period of the phase, reflected in any other; ``ValueError`` naming ``name`` for a
+    belief fixed at other points."""
     family = variant.family
-    circular = bool(family.high_excluded)
-    if variant.fixed_particles is None:
-        return BeliefWalk(std, family.low, family.high, circular)
-    k = family.n_phases
-    per_axis = round(variant.n_particles ** (1.0 / k))
-    if per_axis ** k == variant.n_particles and np.array_equal(variant.fixed_particles,
-                                                               grid_particles(family.low, family.high, per_axis)):
-        return BeliefWalk(std, family.low, family.high, circular, (per_axis,) * k)
-    raise ValueError(f"{name}: the {variant.update!r} update's belief is fixed at its calibration grid's points, "
-                     f"which cannot follow a drift; use a moving cloud (a -v1 id) or an exact grid (particles='grid')")
+    try:
+        shape = grid_shape(variant)
+    except ValueError:
+        raise ValueError(f"{name}: the {variant.update!r} update's belief is fixed at its calibration grid's points, "
+                         f"which cannot follow a drift; use a moving cloud (a -v1 id) or an exact grid "
+                         f"(particles='grid')") from None
+    return BeliefWalk(std, family.low, family.high, bool(family.high_excluded), shape)
 
 
 class LabDrift:

@@ -274,9 +274,19 @@ def check_env_id(env_id: Any) -> str:
     return env_id
 
 
+#: The env kwargs of a lab's env: a lab has no truth for the env to move, and its belief walks by the session's
+#: drift (``lab/drift.py``), not after each probe by the env's (a tracking id's default drift does not apply).
+LAB_ENV_DRIFT = {"drift": 0.0, "filter_drift": 0.0}
+
+
 def _lab_env(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, LabDevice]:
-    """``gymnasium.make(env_id, **env_kwargs)`` (unwrapped) with the lab as its device."""
-    env = gym.make(check_env_id(env_id), **env_kwargs).unwrapped
+    """``gymnasium.make(env_id, **env_kwargs, **LAB_ENV_DRIFT)`` (unwrapped) with the lab as its device; env
+    kwargs that name a drift are refused (``ValueError``)."""
+    taken = sorted(set(LAB_ENV_DRIFT) & set(env_kwargs))
+    if taken:
+        raise ValueError(f"env_kwargs {taken}: a lab has no truth for the env to move; give the walk of the "
+                         f"session's belief as drift_per_probe= and drift_per_second= instead")
+    env = gym.make(check_env_id(env_id), **env_kwargs, **LAB_ENV_DRIFT).unwrapped
     lab = LabDevice(env.variant.device)
     env.variant = dataclasses.replace(env.variant, device=lab)  # the update keeps the proxy the kwargs built
     env.engine.variant = env.variant
@@ -357,10 +367,6 @@ class LabSession:
             raise FileExistsError(f"the log {log} exists: a lab log is never replaced; resume its session "
                                   f"(LabSession.resume, serve --resume) or name a new log") from None
         drift = check_lab_drift(drift_per_probe, drift_per_second)
-        taken = sorted({"drift", "filter_drift"} & set(env_kwargs or {}))
-        if taken:
-            raise ValueError(f"env_kwargs {taken}: a lab has no truth for the env to move; give the walk of the "
-                             f"session's belief as drift_per_probe= and drift_per_second= instead")
         encoded = encode_env_kwargs(env_kwargs)
         header = {"format": LOG_FORMAT, "package_version": __version__, "env_id": env_id, "env_kwargs": encoded,
                   "agent": agent, "agent_factory": _factory_spec(agent_factory),
