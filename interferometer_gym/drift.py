@@ -191,6 +191,10 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
                 weights[b, j] = scratch[j] / total
 
 
+#: The widest kernel (in cells) that :meth:`BeliefWalk.convolve` applies directly on a circle; a wider one by FFT.
+DIRECT_TAPS = 24
+
+
 class BeliefWalk:
     """The walk a filter's belief takes between probes (docs/design.md §18): ``std`` per phase (shape ``(k,)``) in
     the box ``[low, high]`` (a circle: ``[low, high)``, wrapped). ``grid_shape``: the belief is a fixed, even grid of
@@ -235,10 +239,11 @@ class BeliefWalk:
     def convolve(self, weights: np.ndarray, rows: np.ndarray, scale: float = 1.0) -> None:
         """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place.
 
-        On a circle of one phase the kernel is circulant, applied by FFT (``O(M log M)``: the rounding, about
-        ``1e-16`` of the largest weight, can leave a weight below 0, set to 0); otherwise directly, axis by axis."""
+        On a circle of one phase a kernel of more than :data:`DIRECT_TAPS` cells is circulant, applied by FFT
+        (``O(M log M)``: the rounding, about ``1e-16`` of the largest weight, can leave a weight below 0, set to 0);
+        otherwise directly, axis by axis (a lab's short steps between records: a few taps)."""
         offsets, probs = self._kernel(scale)
-        if not (self.circular and len(self.grid_shape) == 1):
+        if not (self.circular and len(self.grid_shape) == 1) or offsets.shape[1] <= DIRECT_TAPS:
             diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
             return
         n = self.grid_shape[0]

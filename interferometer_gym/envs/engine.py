@@ -25,7 +25,7 @@ from .actions import ACTIONS, relative_controls_of_belief
 
 __all__ = ["CLOCK_CARD", "CLOCK_PERIODS", "INFO_CARD", "LOG_FLOOR", "MAX_MEMORY_BYTES", "MAX_PROBES", "OBSERVATIONS",
            "REWARDS", "REWARDS_CARD", "SIZE_CARD", "TRUTH_MARGIN_CARD", "TRUTH_REWARDS", "EstimationEngine", "Reward",
-           "check_engine_size", "engine_bytes", "observation_bounds", "runs_outside_code"]
+           "check_engine_size", "engine_bytes", "grid_shape", "observation_bounds", "runs_outside_code"]
 
 #: The log observations and log rewards floor a standard deviation (or the root of a squared error) at
 #: this fraction of the box width, so that a posterior collapsed onto one particle gives a finite log.
@@ -344,7 +344,7 @@ def box_text(low: np.ndarray, high: np.ndarray, high_excluded: bool = False) -> 
     return " x ".join(f"[{lo:.6g}, {hi:.6g}{close}" for lo, hi in zip(low, high, strict=True))
 
 
-def _grid_shape(variant: Variant) -> tuple[int, ...] | None:
+def grid_shape(variant: Variant) -> tuple[int, ...] | None:
     """The shape of a filter whose particles are a fixed, even grid of cell centres (never resampled), whose belief
     diffuses by convolution; None for particles that move; ``ValueError`` for fixed particles of another layout
     (the table updates' calibration points), where a filter's walk has no meaning."""
@@ -439,7 +439,7 @@ class EstimationEngine:
         self.drift, belief_drift = drift_std(drift, filter_drift, fam.n_phases)
         #: The walk the belief takes after each probe (:class:`~.drift.BeliefWalk`), or None: a static filter.
         self.belief_walk = None if belief_drift is None else BeliefWalk(belief_drift, fam.low, fam.high,
-                                                                        fam.high_excluded, _grid_shape(variant))
+                                                                        fam.high_excluded, grid_shape(variant))
 
     # -- inputs -----------------------------------------------------------------------------------
     def check_true_phases(self, true_phase: Any, n_rows: int | None = None) -> np.ndarray:

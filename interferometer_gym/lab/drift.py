@@ -25,7 +25,7 @@ import numpy as np
 
 from ..beliefs import ParticleFilter
 from ..drift import BeliefWalk, check_drift
-from ..envs.engine import _grid_shape as grid_shape
+from ..envs.engine import grid_shape
 from ..loading import FileFormatError
 from ..variant import Variant
 
@@ -45,7 +45,7 @@ def check_lab_drift(per_probe: Any, per_second: Any) -> dict[str, Any]:
 
 def belief_walk(variant: Variant, std: np.ndarray, name: str) -> BeliefWalk:
     """The walk ``std`` (per phase) of the belief of ``variant``, as the env engine's filter walks
-    (``envs.engine._grid_shape``): of a moving cloud, or of an even grid of cell centres (``particles="grid"``),
+    (``envs.engine.grid_shape``): of a moving cloud, or of an even grid of cell centres (``particles="grid"``),
     wrapped on a box that is one period of the phase, reflected in any other; ``ValueError`` naming ``name`` for a
     belief fixed at other points."""
     family = variant.family
