@@ -23,7 +23,8 @@ from scipy.special import ndtr
 
 from .validation import check_array
 
-__all__ = ["DRIFT_CARD", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into", "walk"]
+__all__ = ["DRIFT_CARD", "BeliefWalk", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into",
+           "walk"]
 
 #: What ``drift=`` and ``filter_drift=`` are, as the env cards' ``## Arguments`` section says it.
 DRIFT_CARD = """- ``drift`` (0.0): the standard deviation (radians) of a Gaussian random walk of the true phases
@@ -103,13 +104,16 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     if not std > 0:
         return np.zeros(1, dtype=np.int64), np.ones(1)
     reach = math.ceil(9 * std / spacing) + 1
-    offsets = np.arange(-reach, reach + 1)
     s = spacing / std
-    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): a second difference of G = int Phi
-    t = np.arange(-reach - 1, reach + 2) * s
+    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): the second difference of G = int Phi,
+    # G(t) = t Phi(t) + phi(t); P(-d) = P(d), and for d >= 0 it is taken at -t (G(t) = t + G(-t)), where G is small
+    # and accurate
+    t = -np.arange(-1, reach + 2) * s
     g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
-    probs = (g[2:] - 2 * g[1:-1] + g[:-2]) / s
-    probs = np.maximum(probs, 0.0)  # rounding in the far tail
+    half = (g[2:] - 2 * g[1:-1] + g[:-2]) / s  # d = 0 .. reach, with G(s) = s + G(-s) at d = 0
+    half[0] = (s + 2 * g[2] - 2 * g[1]) / s
+    probs = np.maximum(np.concatenate([half[:0:-1], half]), 0.0)  # rounding in the far tail
+    offsets = np.arange(-reach, reach + 1)
     keep = probs > 1e-17 * probs.sum()
     offsets, probs = offsets[keep], probs[keep]
     return offsets.astype(np.int64), probs / probs.sum()
@@ -155,3 +159,63 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
                 total += scratch[j]
             for j in range(n_total):
                 weights[b, j] = scratch[j] / total
+
+
+class BeliefWalk:
+    """The walk a filter's belief takes between probes (docs/design.md §18): ``std`` per phase (shape ``(k,)``) in
+    the box ``[low, high]`` (a circle: ``[low, high)``, wrapped). ``grid_shape``: the belief is a fixed, even grid of
+    cell centres of that shape (last axis fastest), whose weights are convolved with the walk's kernel; None: a
+    particle cloud, whose particles each take a step of the walk, drawn from the row's own generator.
+
+    :meth:`~interferometer_gym.beliefs.ParticleFilter.diffuse` applies it; ``scale`` multiplies ``std`` (a lab's
+    walk per second takes ``sqrt(seconds)``)."""
+
+    def __init__(self, std: Any, low: Any, high: Any, circular: bool, grid_shape: tuple[int, ...] | None = None):
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self.std = check_drift("filter_drift", std, self.low.size)
+        self.circular, self.grid_shape = bool(circular), grid_shape
+        self._kernels: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._spectrum: tuple[float, np.ndarray] | None = None  # a circle's kernel's FFT, at the last scale
+        self._scratch = np.empty(0 if grid_shape is None else int(np.prod(grid_shape)))
+        self._normals = np.empty((0, self.low.size))
+
+    def _kernel(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each axis's kernel at ``std * scale``, padded to one length (``(offsets, probs)``, shape ``(k, T)``);
+        the last scale's is kept (an env's walk has one)."""
+        if scale not in self._kernels:
+            spacing = (self.high - self.low) / np.asarray(self.grid_shape)
+            parts = [grid_kernel(s, d) for s, d in zip(self.std * scale, spacing, strict=True)]
+            width = max(o.size for o, _ in parts)
+            offsets, probs = np.zeros((len(parts), width), dtype=np.int64), np.zeros((len(parts), width))
+            for a, (o, p) in enumerate(parts):
+                offsets[a, :o.size], probs[a, :p.size] = o, p
+            self._kernels = {scale: (offsets, probs)}
+        return self._kernels[scale]
+
+    def move_particles(self, particles: np.ndarray, rows: np.ndarray, rngs: Any, scale: float = 1.0) -> None:
+        """One step of every particle of each row in ``rows`` (``particles``: ``(B, M, k)``, in place), with
+        ``rngs[b]``'s standard normals ``(M, k)``, wrapped or reflected like the truth."""
+        std = self.std * scale
+        if self._normals.shape != particles.shape[1:]:
+            self._normals = np.empty(particles.shape[1:])
+        for b in rows:
+            rngs[b].standard_normal(out=self._normals)
+            walk(particles[b], std, self._normals, self.low, self.high, self.circular)
+
+    def convolve(self, weights: np.ndarray, rows: np.ndarray, scale: float = 1.0) -> None:
+        """The weights of each grid row in ``rows`` (``weights``: ``(B, M)``) after one step of the walk, in place.
+
+        On a circle of one phase the kernel is circulant, applied by FFT (``O(M log M)``: the rounding, about
+        ``1e-16`` of the largest weight, can leave a weight below 0, set to 0); otherwise directly, axis by axis."""
+        offsets, probs = self._kernel(scale)
+        if not (self.circular and len(self.grid_shape) == 1):
+            diffuse_grid(weights, rows, self.grid_shape, offsets, probs, self.circular, self._scratch)
+            return
+        n = self.grid_shape[0]
+        if self._spectrum is None or self._spectrum[0] != scale:
+            column = np.zeros(n)
+            np.add.at(column, np.mod(offsets[0], n), probs[0])
+            self._spectrum = (scale, np.fft.rfft(column))
+        moved = np.fft.irfft(np.fft.rfft(weights[rows], axis=1) * self._spectrum[1], n, axis=1)
+        np.maximum(moved, 0.0, out=moved)
+        weights[rows] = moved / moved.sum(axis=1, keepdims=True)
