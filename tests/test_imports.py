@@ -144,7 +144,7 @@ def test_the_lab_is_the_packages_top_layer():
 
 #: The modules of ``interferometer_gym.evaluation`` in import order (docs/design.md §2): each imports only those before
 #: it, none the package's ``__init__`` (which re-exports them all).
-EVALUATION_LAYERS = ("protocol", "metrics", "results", "compat", "rollouts", "evaluator", "resource")
+EVALUATION_LAYERS = ("protocol", "metrics", "results", "compat", "rollouts", "evaluator", "resource", "tracking")
 
 
 def test_the_evaluation_modules_import_only_those_before_them():

@@ -8,7 +8,8 @@ One module per concern, every public name importable from here:
 - :mod:`.results`: the results JSON schema, its validation and the results files;
 - :mod:`.compat`: which envs the evaluator runs and whether an agent was made for one;
 - :mod:`.evaluator`: :func:`evaluate`, an agent through a protocol into a results dict;
-- :mod:`.resource`: :func:`evaluate_resource`, an agent on a resource task (its RMSE after the budget).
+- :mod:`.resource`: :func:`evaluate_resource`, an agent on a resource task (its RMSE after the budget);
+- :mod:`.tracking`: :func:`evaluate_tracking`, an agent on a tracking task (its MSE against a drifting truth).
 
 Library code: ``interferometer_gym`` never imports ``baselines``; an agent is any :class:`Policy`
 (see :mod:`.rollouts`).
@@ -51,6 +52,7 @@ from .results import (
     validate_results,
 )
 from .rollouts import REWARD_KEY, Policy, check_policy, policy_actions, rollout_info, rollout_qloss
+from .tracking import TrackingResult, evaluate_tracking, tracking_truths
 
 __all__ = [
     "ACTING_MODES",
@@ -67,6 +69,7 @@ __all__ = [
     "TRUTH_SETS",
     "VARIANT_FIELDS",
     "Policy",
+    "TrackingResult",
     "TruthSet",
     "agent_env_kwargs",
     "check_agent_variant",
@@ -77,6 +80,7 @@ __all__ = [
     "draw_truths",
     "evaluate",
     "evaluate_resource",
+    "evaluate_tracking",
     "generate_truths",
     "holevo_curves",
     "jsonable",
@@ -92,6 +96,7 @@ __all__ = [
     "se_repetitions_truths_fixed",
     "summarise_curves",
     "summary_probes",
+    "tracking_truths",
     "truth_set_key",
     "truths_path",
     "validate_results",

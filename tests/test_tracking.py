@@ -1,0 +1,116 @@
+"""The tracking evaluator (interferometer_gym/evaluation/tracking.py, docs/design.md §18): its per-probe curve and
+steady-state tracking MSE from the rollouts' Qloss, their standard errors over episodes, the PCRB beside them,
+determinism with a seed, and bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from interferometer_gym.evaluation import (
+    EVALUATION_SEED,
+    evaluate_tracking,
+    rollout_qloss,
+    tracking_truths,
+)
+from interferometer_gym.families import FAMILY_SPECS, TRACKING_TASKS, tracking_task
+from interferometer_gym.pcrb import qfi_recursion, qfi_steady_state
+
+
+class SweepAgent:
+    """Controls that sweep the fringe: probe ``t``'s action ``(t * 0.37 mod 2) - 1`` on every phase, whatever the
+    belief (enough to track a phase; the test is of the evaluator, not of the agent)."""
+
+    def __init__(self, n_phases=1):
+        self.n_phases, self.t = n_phases, 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        if episode_start is not None and np.all(episode_start):
+            self.t = 0
+        self.t += 1
+        action = (self.t * 0.37) % 2.0 - 1.0
+        return np.full((obs.shape[0], self.n_phases), action, dtype=np.float32), state
+
+
+def _static(env_id="MZ-v2", **options):
+    options = {"n_episodes": 6, "n_probes": 40, "burn_in": 10, **options}
+    return evaluate_tracking(SweepAgent(), env_id, **options)
+
+
+def test_the_curves_and_the_steady_state_are_the_rollouts_qloss():
+    result = _static()
+    family = FAMILY_SPECS["MZ"].at("full")
+    truths = tracking_truths(family, 6, EVALUATION_SEED)
+    qloss = rollout_qloss(SweepAgent(), "MZ-v2", None, truths, 1, EVALUATION_SEED, n_probes=40)[:, 0, :]
+    assert result.mse_curve.shape == result.mse_curve_se.shape == result.pcrb_curve.shape == (40,)
+    np.testing.assert_array_equal(result.mse_curve, qloss.mean(axis=0))
+    np.testing.assert_allclose(result.mse_curve_se, qloss.std(axis=0, ddof=1) / math.sqrt(6), rtol=1e-12)
+    per_episode = qloss[:, 10:].mean(axis=1)  # probes 11..40 of each episode
+    assert result.steady_mse == pytest.approx(per_episode.mean(), rel=1e-12)
+    # the standard error over episodes, by hand
+    deviations = per_episode - per_episode.mean()
+    assert result.steady_mse_se == pytest.approx(math.sqrt((deviations**2).sum() / 5 / 6), rel=1e-12)
+
+
+def test_a_static_env_has_the_static_bound_and_no_steady_state():
+    result = _static()
+    family = FAMILY_SPECS["MZ"].at("full")
+    np.testing.assert_array_equal(result.pcrb_curve, qfi_recursion(family, 0.0, 40).predicted)
+    assert result.pcrb_curve[-1] == pytest.approx(family.bound / 40, rel=0.1)
+    assert result.pcrb_steady is None and result.ratio is None and result.ratio_se is None
+    assert result.drift == [0.0] and result.filter_drift == [0.0]
+    assert result.mse_curve[-1] < result.mse_curve[0] / 4  # a still phase is learnt
+
+
+def test_the_result_is_deterministic_with_its_seed():
+    first, again = _static(), _static()
+    np.testing.assert_array_equal(first.mse_curve, again.mse_curve)
+    assert first.steady_mse == again.steady_mse
+    other = _static(seed=EVALUATION_SEED + 100)
+    assert other.steady_mse != first.steady_mse
+    assert _static(batch_size=4).steady_mse == first.steady_mse  # batching changes nothing
+
+
+def test_to_dict_is_json():
+    record = json.loads(json.dumps(_static().to_dict()))
+    assert record["env_id"] == "MZ-v2" and len(record["mse_curve"]) == 40 and record["burn_in"] == 10
+    assert record["agent"] == "SweepAgent"
+
+
+@pytest.mark.parametrize("task", sorted(t.env_id for t in TRACKING_TASKS.values()))
+def test_a_tracking_task_reports_its_pcrb(task):
+    env = gym.make(task).unwrapped
+    family, drift = env.variant.family, env.config.drift
+    env.close()
+    agent = SweepAgent(family.n_phases)
+    result = evaluate_tracking(agent, task, n_episodes=3, n_probes=30, burn_in=10)
+    steady = qfi_steady_state(family, drift)
+    assert result.pcrb_steady == steady.predicted
+    assert result.ratio == pytest.approx(result.steady_mse / steady.predicted, rel=1e-14)
+    assert result.ratio_se == pytest.approx(result.steady_mse_se / steady.predicted, rel=1e-14)
+    assert result.burn_in == 10
+    burn_in = tracking_task(task).burn_in  # burn_in=None: the task's
+    assert evaluate_tracking(agent, task, n_episodes=2, n_probes=burn_in + 1).burn_in == burn_in
+
+
+@pytest.mark.parametrize("options, error, message", [
+    ({"n_episodes": 1}, ValueError, "n_episodes"),
+    ({"burn_in": 40}, ValueError, "burn_in must be below n_probes"),
+    ({"burn_in": -1}, ValueError, "burn_in"),
+    ({"burn_in": None}, ValueError, "give burn_in="),
+    ({"seed": 3}, ValueError, "seed"),
+    ({"env_kwargs": {"n_probes": 5}}, ValueError, "n_probes"),
+    ({"n_probes": 0}, ValueError, "n_probes"),
+])
+def test_bad_input_is_refused(options, error, message):
+    with pytest.raises(error, match=message):
+        _static(**options)
+
+
+def test_an_agent_without_predict_is_refused():
+    with pytest.raises(TypeError, match="predict"):
+        evaluate_tracking(object(), "MZ-v2", n_episodes=2, burn_in=0)
