@@ -15,13 +15,19 @@ the lossless multi-pass task. Writes ``resource-tasks.md``, ``resource-tasks.jso
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from baselines.resource_agents import RESOURCE_AGENTS, make_resource_agent
 from baselines.resource_learning import RESOURCE_PRETRAINED_DIR, load_resource_policy
-from interferometer_gym.analysis.cli import EVALUATION_SEED_ARG, POSITIVE_INT, run_command
+from interferometer_gym.analysis.cli import (
+    EVALUATION_SEED_ARG,
+    POSITIVE_INT,
+    add_page_set_arguments,
+    page_set_paths,
+    run_command,
+    write_page_set,
+)
 from interferometer_gym.analysis.resource_tasks import (
     FIGURE_BUDGETS,
     TASKS,
@@ -31,7 +37,7 @@ from interferometer_gym.analysis.resource_tasks import (
     page_body,
 )
 from interferometer_gym.families import EVALUATION_SEED
-from interferometer_gym.files import atomic_files, check_output, jsonable, page_text
+from interferometer_gym.files import page_text
 from interferometer_gym.loading import read_json
 
 COMMAND = "scripts/resource_tasks.py"
@@ -58,16 +64,10 @@ def main() -> None:
                         help=f"the protocol's seed ({EVALUATION_SEED})")
     parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * EVALUATION_SEED,
                         help=f"a second seed set ({3 * EVALUATION_SEED})")
-    parser.add_argument("--results", help="write the page from these saved results instead of running")
-    parser.add_argument("--quick", action="store_true", help="a small run (few episodes, small budgets)")
-    parser.add_argument("--out-dir", default=str(Path(__file__).resolve().parents[1] / "docs"),
-                        help="where the page, results and figure go (docs/)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+    add_page_set_arguments(parser, Path(__file__).resolve().parents[1] / "docs",
+                           "a small run (few episodes, small budgets)")
     args = parser.parse_args()
-    out = Path(args.out_dir)
-    paths = [out / "resource-tasks.md", out / "resource-tasks.json", out / "figures" / "resource-heisenberg.png"]
-    for path in paths:
-        check_output(path, args.overwrite, create_parent=True)
+    paths = page_set_paths(args, ["resource-tasks.md", "resource-tasks.json", "figures/resource-heisenberg.png"])
     if args.results:
         saved = read_json(args.results, "resource tasks results")
     else:
@@ -82,12 +82,7 @@ def main() -> None:
                  "curves": figure_curves(factory, agents["multipass"], LEARNED, budgets, figure_episodes, args.seed)}
     text = page_text("Resource tasks: multi-pass and Ramsey against the Heisenberg limit", page_body(saved), COMMAND,
                      "Results in `resource-tasks.json` (`--results` rewrites the page from them).")
-    fig = figure(saved["curves"])
-    with atomic_files(paths, args.overwrite, ["w", "w", "wb"], create_parent=True) as (page, results, png):
-        page.write(text)
-        results.write(json.dumps(jsonable(saved), indent=1) + "\n")  # in run order: the page's order
-        fig.savefig(png, format="png", dpi=120)
-    print(f"wrote {', '.join(map(str, paths))}")
+    write_page_set(paths, args.overwrite, text, saved, figure(saved["curves"]))
 
 
 if __name__ == "__main__":

@@ -10,7 +10,9 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from scripting import assert_clean_error, run_script
 
+from interferometer_gym.analysis.tracking_tasks import static_ratio
 from interferometer_gym.evaluation import (
     EVALUATION_SEED,
     evaluate_tracking,
@@ -114,3 +116,36 @@ def test_bad_input_is_refused(options, error, message):
 def test_an_agent_without_predict_is_refused():
     with pytest.raises(TypeError, match="predict"):
         evaluate_tracking(object(), "MZ-v2", n_episodes=2, burn_in=0)
+
+
+def test_the_static_ratio_and_its_delta_method_se():
+    ratio, se = static_ratio({"steady_mse": 0.3, "steady_mse_se": 0.03}, {"steady_mse": 0.1, "steady_mse_se": 0.005})
+    assert ratio == pytest.approx(3.0, rel=1e-14)
+    assert se == pytest.approx(3.0 * math.sqrt(0.1**2 + 0.05**2), rel=1e-14)
+
+
+@pytest.mark.slow  # a fresh interpreter and every agent on both tasks: runs in CI's slow step (.ci/run)
+def test_page_script_quick_run_writes_all_three_files(tmp_path):
+    result = run_script("tracking_tasks.py", "--quick", "--out-dir", tmp_path, "--agents", "random", "fisher_greedy",
+                        "--sweep", "MZTrack-v0:0.05")
+    assert result.returncode == 0, result.stderr[-3000:]
+    page = (tmp_path / "tracking.md").read_text()
+    assert "## Targets" in page and "static filter (`" in page and "at other drifts" in page
+    assert (tmp_path / "figures" / "tracking.png").stat().st_size > 0
+    saved = json.loads((tmp_path / "tracking.json").read_text())
+    assert set(saved["results"]) == set(saved["check"]) == {t.env_id for t in TRACKING_TASKS.values()}
+    entry = saved["results"]["MZTrack-v0"]
+    assert set(entry["agents"]) == {"random", "fisher_greedy"} and entry["static"]["env_kwargs"] == {
+        "filter_drift": 0.0}
+    assert "mse_curve" in entry["agents"][entry["best"]] and saved["sweeps"]["MZTrack-v0"][0]["drift"] == 0.05
+    again = run_script("tracking_tasks.py", "--results", tmp_path / "tracking.json", "--out-dir", tmp_path,
+                       "--overwrite")
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert (tmp_path / "tracking.md").read_text() == page
+    assert_clean_error(run_script("tracking_tasks.py", "--quick", "--out-dir", tmp_path), "overwrite")
+
+
+def test_page_script_refuses_a_bad_sweep(tmp_path):
+    assert_clean_error(run_script("tracking_tasks.py", "--sweep", "MZ-v0:0.1", "--out-dir", tmp_path), "--sweep")
+    assert_clean_error(run_script("tracking_tasks.py", "--sweep", "MZTrack-v0:-1", "--out-dir", tmp_path), "drift")
+    assert not list(tmp_path.iterdir())

@@ -7,18 +7,21 @@ here turn those flags into the kwargs that the env, the evaluator and ``baseline
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from ..families import EVALUATION_SEED, FAMILY_SPECS, family_of_env
+from ..files import atomic_files, check_output, jsonable
 from ..validation import check_float, check_int, check_non_negative_int, check_positive_int, cli_type
 
 __all__ = ["EVALUATION_SEED_ARG", "FINITE_FLOAT", "NON_NEGATIVE_FLOAT", "NON_NEGATIVE_INT", "POSITIVE_FLOAT",
-           "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "default_results_path", "parse_env_kwargs",
-           "parse_variant", "results_table", "run_command", "variant_kwargs"]
+           "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "add_page_set_arguments", "default_results_path",
+           "page_set_paths", "parse_env_kwargs", "parse_variant", "results_table", "run_command", "variant_kwargs",
+           "write_page_set"]
 
 # argparse ``type=`` of the scripts' numeric flags: a bad value exits 2 naming the flag and the rule
 # (``argument --repetitions: must be an integer >= 1, got 0``), before anything runs.
@@ -104,6 +107,35 @@ def results_table(results: dict[str, Any]) -> str:
         lines.append(f"{n:>5} {row['paper_metric_over_bound']:12.3f} {row['strict_mean_over_bound']:13.3f} "
                      f"{row['strict_mean_over_bound_se']:7.3f} {row['outlier_rate']:9.3f}")
     return "\n".join(lines)
+
+
+def add_page_set_arguments(parser: argparse.ArgumentParser, docs: Path, quick_help: str) -> None:
+    """The flags of a script that writes a *page set*, a generated page, its results JSON and its figure:
+    ``--results`` (the page from saved results), ``--quick``, ``--out-dir`` (``docs``) and ``--overwrite``."""
+    parser.add_argument("--results", help="write the page from these saved results instead of running")
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--out-dir", default=str(docs), help="where the page, results and figure go (docs/)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing files")
+
+
+def page_set_paths(args: argparse.Namespace, names: Sequence[str]) -> list[Path]:
+    """The page set's files ``names`` (page, results, figure) under ``--out-dir``, each checked before the run
+    (:func:`~interferometer_gym.files.check_output`), so that an existing file without ``--overwrite`` fails before
+    any work."""
+    paths = [Path(args.out_dir) / name for name in names]
+    for path in paths:
+        check_output(path, args.overwrite, create_parent=True)
+    return paths
+
+
+def write_page_set(paths: Sequence[Path], overwrite: bool, text: str, saved: dict[str, Any], fig: Any) -> None:
+    """Write the page ``text``, the results ``saved`` (JSON, in run order: the page's order) and the figure ``fig``
+    (PNG) to ``paths``, all three or none (:func:`~interferometer_gym.files.atomic_files`)."""
+    with atomic_files(paths, overwrite, ["w", "w", "wb"], create_parent=True) as (page, results, png):
+        page.write(text)
+        results.write(json.dumps(jsonable(saved), indent=1) + "\n")
+        fig.savefig(png, format="png", dpi=120)
+    print(f"wrote {', '.join(map(str, paths))}")
 
 
 def run_command(main: Callable[[], Any]) -> int:
