@@ -19,7 +19,6 @@ from typing import Any
 
 import numba
 import numpy as np
-from scipy.special import ndtr
 
 from .validation import check_array
 
@@ -80,6 +79,8 @@ def walk(x, std, normals, low, high, circular):  # pragma: no cover
             v = x[b, i] + std[i] * normals[b, i]
             if circular:
                 v = low[i] + (v - low[i]) % (high[i] - low[i])
+                if v >= high[i]:  # a hair below low rounds up to high, the same point as low
+                    v = low[i]
             elif v < low[i] or v > high[i]:
                 v = _reflected(v, low[i], high[i])
             x[b, i] = v
@@ -100,23 +101,36 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     :func:`diffuse_grid` folds it onto a circle or reflects it at the edges of a box.
 
     The cell-integrated Gaussian is used, so that a step smaller than a cell still diffuses (a grid of point
-    masses would keep it still)."""
+    masses would keep it still). Compiled (:func:`_half_kernel`): a resource family's probes each take a step of
+    their own."""
     if not std > 0:
         return np.zeros(1, dtype=np.int64), np.ones(1)
     reach = math.ceil(9 * std / spacing) + 1
-    s = spacing / std
-    # P(d) = E_u P(d s <= u + z < (d + 1) s), u ~ U[0, s), z ~ N(0, 1): the second difference of G = int Phi,
-    # G(t) = t Phi(t) + phi(t); P(-d) = P(d), and for d >= 0 it is taken at -t (G(t) = t + G(-t)), where G is small
-    # and accurate
-    t = -np.arange(-1, reach + 2) * s
-    g = t * ndtr(t) + np.exp(-0.5 * t * t) / math.sqrt(2 * math.pi)
-    half = (g[2:] - 2 * g[1:-1] + g[:-2]) / s  # d = 0 .. reach, with G(s) = s + G(-s) at d = 0
-    half[0] = (s + 2 * g[2] - 2 * g[1]) / s
-    probs = np.maximum(np.concatenate([half[:0:-1], half]), 0.0)  # rounding in the far tail
+    half = np.empty(reach + 1)
+    _half_kernel(std, spacing, half)
+    probs = np.concatenate([half[:0:-1], half])
     offsets = np.arange(-reach, reach + 1)
     keep = probs > 1e-17 * probs.sum()
     offsets, probs = offsets[keep], probs[keep]
     return offsets.astype(np.int64), probs / probs.sum()
+
+
+@numba.njit(cache=True)
+def _half_kernel(std, spacing, half):  # pragma: no cover
+    """``half[d]`` for ``d = 0 .. len - 1``: ``P(d) = E_u P(d s <= u + z < (d + 1) s)`` with ``s = spacing / std``,
+    ``u ~ U[0, s)``, ``z ~ N(0, 1)``, the second difference of ``G(t) = t Phi(t) + phi(t)`` (the integral of Phi);
+    ``P(-d) = P(d)``, and for ``d >= 0`` it is taken at ``-t`` (``G(t) = t + G(-t)``), where ``G`` is small and
+    accurate. Rounding in the far tail below 0 is set to 0."""
+    s = spacing / std
+    norm = 1.0 / math.sqrt(2.0 * math.pi)
+    g_prev = s * 0.5 * math.erfc(-s / math.sqrt(2.0)) + math.exp(-0.5 * s * s) * norm  # G(s), for d = 0 only
+    g_here = norm  # G(0)
+    for d in range(half.size):
+        t = -(d + 1) * s
+        g_next = t * 0.5 * math.erfc(-t / math.sqrt(2.0)) + math.exp(-0.5 * t * t) * norm
+        value = (s + 2.0 * g_next - 2.0 * g_here) / s if d == 0 else (g_next - 2.0 * g_here + g_prev) / s
+        half[d] = value if value > 0.0 else 0.0
+        g_prev, g_here = g_here, g_next
 
 
 @numba.njit(cache=True)
@@ -141,13 +155,29 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
         for a in range(len(shape)):
             n = shape[a]
             stride //= n
+            # the kernel's reach: a cell at least this far from both edges needs no folding (the same sums, in
+            # the same order, without the modulo of the fold on every tap)
+            first, last = 0, 0
+            for t in range(offsets.shape[1]):
+                if probs[a, t] != 0.0:
+                    first, last = min(first, offsets[a, t]), max(last, offsets[a, t])
             for j in range(n_total):
                 scratch[j] = 0.0
+            cell, within = 0, -1  # (j // stride) % n and j % stride, counted rather than divided
             for j in range(n_total):
+                within += 1
+                if within == stride:
+                    within = 0
+                    cell = cell + 1 if cell + 1 < n else 0
                 w = weights[b, j]
                 if w == 0.0:
                     continue
-                cell = (j // stride) % n
+                if cell + first >= 0 and cell + last < n:
+                    for t in range(offsets.shape[1]):
+                        p = probs[a, t]
+                        if p != 0.0:
+                            scratch[j + offsets[a, t] * stride] += w * p
+                    continue
                 base = j - cell * stride
                 for t in range(offsets.shape[1]):
                     p = probs[a, t]

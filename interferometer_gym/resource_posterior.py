@@ -13,15 +13,22 @@ Two representations, each exact or provably near it, never a particle cloud that
   posterior's weights at the ``N`` cell centres of the box (midpoint rule), dense enough to resolve the fastest
   fringe the probes can make (docs/design.md §17 gives the rule and the check against a finer grid).
 
-Both are batched over ``B`` rows (one episode each) and updated by one compiled call per step.
+Both are batched over ``B`` rows (one episode each) and updated by one compiled call per step. With drift
+(docs/design.md §18) each row is then diffused by its own Gaussian step: :meth:`FourierPosterior.diffuse` exactly (a
+wrapped Gaussian multiplies ``c_n`` by ``exp(-n^2 s^2 / 2)``: the posterior keeps its degree),
+:meth:`GridPosterior.diffuse` by the walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's
+edges.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numba
 import numpy as np
 
 from .circular import TWO_PI, into_period
+from .drift import diffuse_grid, grid_kernel
 
 __all__ = ["FourierPosterior", "GridPosterior"]
 
@@ -49,6 +56,69 @@ def _fourier_update(coef, degree, rows, multipliers, controls, a, b, scratch, ev
         for n in range(new_degree + 1):
             coef[row, n] = scratch[n]
         degree[row] = new_degree
+
+
+#: Below this a moment's diffusion factor ``exp(-n^2 s^2 / 2)`` is taken as 0 (with every higher one): the moments
+#: are at most 1 in modulus, so this changes none by more than it, and no subnormal number is ever formed.
+NEGLIGIBLE_FACTOR = 1e-300
+
+
+#: The diffusion's recurrence restarts from exponentials every this many moments (bounding its rounding to about
+#: ``(BLOCK / 4)^2`` ulps, ``1e-12``).
+BLOCK = 256
+
+
+@numba.njit(cache=True)
+def _fourier_diffuse(parts, degree, rows, stds):  # pragma: no cover
+    """``c_n *= exp(-n^2 s^2 / 2)`` for ``n = 1..degree[row]`` (``s = stds[i]`` of ``rows[i]``; ``parts`` is the
+    moments' float64 view, ``c_n`` at ``2n, 2n + 1``), the characteristic function of a wrapped Gaussian step.
+
+    The factor ``f_n = q^(n^2)``, ``q = exp(-s^2 / 2)``, comes from a recurrence on four interleaved chains, ``f_(n+4)
+    = f_n r_n`` with ``r_n = q^(8 n + 16)``, ``r_(n+4) = r_n q^32``, so that the multiplications do not wait on one
+    another; each block of :data:`BLOCK` moments starts from two exponentials (``q^(a^2)``, ``q^a``)."""
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        h = 0.5 * stds[i] * stds[i]
+        top = degree[row]
+        q = np.exp(-h)
+        q2 = q * q
+        q8 = q2 * q2 * q2 * q2
+        q16 = q8 * q8
+        turn = q16 * q16
+        for start in range(1, top + 1, BLOCK):
+            f1 = np.exp(-h * start * start)
+            if f1 < NEGLIGIBLE_FACTOR:  # and every later one
+                for m in range(2 * start, 2 * top + 2):
+                    parts[row, m] = 0.0
+                break
+            qa = np.exp(-h * start)
+            step = qa * qa * q  # f_(a+1) / f_a = q^(2a + 1), then times q^2 for each next one
+            f2 = f1 * step
+            f3 = f2 * step * q2
+            f4 = f3 * step * q2 * q2
+            qa8 = qa * qa
+            qa8 = qa8 * qa8
+            qa8 = qa8 * qa8
+            r1 = qa8 * q16
+            r2, r3, r4 = r1 * q8, r1 * q8 * q8, r1 * q8 * q8 * q8
+            stop = min(start + BLOCK, top + 1)
+            n = start
+            while n + 3 < stop:
+                parts[row, 2 * n] *= f1
+                parts[row, 2 * n + 1] *= f1
+                parts[row, 2 * n + 2] *= f2
+                parts[row, 2 * n + 3] *= f2
+                parts[row, 2 * n + 4] *= f3
+                parts[row, 2 * n + 5] *= f3
+                parts[row, 2 * n + 6] *= f4
+                parts[row, 2 * n + 7] *= f4
+                f1, f2, f3, f4 = f1 * r1, f2 * r2, f3 * r3, f4 * r4
+                r1, r2, r3, r4 = r1 * turn, r2 * turn, r3 * turn, r4 * turn
+                n += 4
+            for m in range(n, stop):  # the block's last few
+                factor = np.exp(-h * m * m)
+                parts[row, 2 * m] *= factor
+                parts[row, 2 * m + 1] *= factor
 
 
 @numba.njit(cache=True)
@@ -201,6 +271,12 @@ class FourierPosterior:
         multipliers are integers ``>= 0``."""
         _fourier_update(self.coef, self.degree, rows, multipliers, controls, a, b, self._scratch, self.evidence)
 
+    def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
+        """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]`` on the
+        circle (exactly: ``c_n *= exp(-n^2 s^2 / 2)``, the degree unchanged)."""
+        _fourier_diffuse(self.coef.view(np.float64), self.degree, np.asarray(rows, dtype=np.int64),
+                         np.ascontiguousarray(stds, dtype=np.float64))
+
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``P(d | data) = a + b Re(e^{ic} c_k)`` of every row for likelihood coefficients ``a``, ``b`` of shape
         ``(B, n_outcomes)``: the probability of each outcome of the probe ``(k, c)`` before it is sent."""
@@ -274,6 +350,7 @@ class GridPosterior:
         #: Each row's posterior mean and variance, kept current by :meth:`reset` and :meth:`update`.
         self.mean, self.variance = np.zeros(n_rows), np.zeros(n_rows)
         self._refresh(np.arange(n_rows))
+        self._scratch = np.zeros(n_points)
 
     def _refresh(self, rows: np.ndarray) -> None:
         _grid_mean_variance(self.weights, self.points, np.asarray(rows, dtype=np.int64), self.mean, self.variance)
@@ -287,6 +364,18 @@ class GridPosterior:
                b: np.ndarray) -> None:
         """Multiply the posterior of ``rows`` by ``a + b cos(r x + c)`` (per row) and renormalise."""
         _grid_update(self.weights, self.points, rows, multipliers, controls, a, b, self.evidence)
+        self._refresh(rows)
+
+    def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
+        """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]``: the
+        walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's edges; rows with equal
+        steps share one kernel. The mean and variance are recomputed."""
+        rows, stds = np.asarray(rows, dtype=np.int64), np.asarray(stds, dtype=np.float64)
+        spacing = (self.high - self.low) / self.weights.shape[1]
+        for std in np.unique(stds):
+            offsets, probs = _kernel(float(std), spacing)
+            diffuse_grid(self.weights, rows[stds == std], (self.weights.shape[1],), offsets, probs, False,
+                         self._scratch)
         self._refresh(rows)
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -315,3 +404,13 @@ class GridPosterior:
         cells = rng.choice(w.size, size=n, p=w / w.sum())
         width = (self.high - self.low) / w.size
         return self.points[cells] + (rng.random(n) - 0.5) * width
+
+
+@lru_cache(maxsize=256)
+def _kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~.drift.grid_kernel` as :func:`~.drift.diffuse_grid`'s one-axis arrays (read-only: they are cached, since
+    a shot budget, a schedule or a grid of candidate times repeats the same step)."""
+    offsets, probs = grid_kernel(std, spacing)
+    offsets, probs = offsets[None].copy(), probs[None].copy()
+    offsets.flags.writeable = probs.flags.writeable = False
+    return offsets, probs
