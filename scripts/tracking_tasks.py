@@ -1,15 +1,16 @@
-"""The agents that read the belief on the tracking tasks (docs/design.md §18): docs/tracking.md, its figure and results.
+"""The agents on the tracking tasks (docs/design.md §18): docs/tracking.md, its figure and results.
 
     python scripts/tracking_tasks.py --overwrite                       # the whole run (tens of minutes)
     python scripts/tracking_tasks.py --results docs/tracking.json --overwrite   # the page from saved results
     python scripts/tracking_tasks.py --quick --out-dir /tmp/tt          # a small run, seconds
     python scripts/tracking_tasks.py --sweep FourArmTrack-v0:0.005,0.02 --overwrite   # and the best agent at drifts
 
-Runs ``baselines``' agents that read the belief (``--agents``) on every tracking task with the tracking filter at
-the protocol's seed (``--seed``, ``EVALUATION_SEED``) and at a check seed (``--check-seed``), the best of them
-with the static filter (``filter_drift=0``) beside it, and, for ``--sweep TASK:DRIFT,...``, the best agent at those
-drifts with both filters. Writes ``tracking.md``, ``tracking.json`` and ``figures/tracking.png`` under
-``--out-dir`` (docs/), all three or none, none replaced without ``--overwrite`` (checked before the run).
+Runs ``baselines``' agents that read the belief and the shipped ``cem`` and ``ppo`` (``--agents``) on every
+tracking task with the tracking filter at the protocol's seed (``--seed``, ``EVALUATION_SEED``) and at a check
+seed (``--check-seed``), the best of them with the static filter (``filter_drift=0``) beside it, and, for
+``--sweep TASK:DRIFT,...``, the best agent at those drifts with both filters. Writes ``tracking.md``,
+``tracking.json`` and ``figures/tracking.png`` under ``--out-dir`` (docs/), all three or none, none replaced
+without ``--overwrite`` (checked before the run).
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ from interferometer_gym.loading import read_json
 from interferometer_gym.validation import check_float
 
 COMMAND = "scripts/tracking_tasks.py"
-#: The agents that read the belief (random reads nothing: the floor of the table).
-AGENTS = ("random", "fisher_greedy", "bayes_risk", "info_gain")
+#: The rows: the agents that read the belief (random reads nothing: the floor of the table) and the trained agents
+#: shipped for the tracking tasks (``baselines/pretrained``).
+AGENTS = ("random", "fisher_greedy", "bayes_risk", "info_gain", "cem", "ppo")
 
 
 def sweep_arg(text: str) -> tuple[str, list[float]]:
@@ -52,7 +54,7 @@ def sweep_arg(text: str) -> tuple[str, list[float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=POSITIVE_INT, default=100, help="episodes per agent and task (100)")
+    parser.add_argument("--episodes", type=POSITIVE_INT, default=50, help="episodes per agent and task (50)")
     parser.add_argument("--agents", nargs="+", choices=AGENTS, default=list(AGENTS), help="the agents (all)")
     parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
                         help=f"the protocol's seed ({EVALUATION_SEED})")

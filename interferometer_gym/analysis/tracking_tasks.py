@@ -1,5 +1,5 @@
-"""The tracking tasks' page and figure (docs/design.md §18): the agents that read the belief on each tracking task,
-the best of them with a static filter beside it, against the posterior Cramer-Rao bound of the walk.
+"""The tracking tasks' page and figure (docs/design.md §18): agents on each tracking task, the best of them with a
+static filter beside it, against the posterior Cramer-Rao bound of the walk.
 
 Agents come from an *agent factory* (:data:`~.cli.AgentFactory`, the script passes
 ``baselines.registry.resolve_agent``), so the package still never imports ``baselines``. Every agent plays the same
@@ -110,8 +110,10 @@ follows it by the same walk ([docs/design.md §18](design.md)). The tracking MSE
 on MZ's circle) error of the estimate against the truth as it then is, averaged over the probes after the burn-in,
 then over the episodes (± its standard error over episodes). Its limit is the posterior Cramer-Rao bound of the walk
 with the quantum Fisher information per probe (`interferometer_gym/pcrb.py`), in its steady state and against the
-truth after its step (`Tr (J^-1 + Q)`, §18.1). The agents read the belief; the **static filter** row is the best
-of them with `filter_drift=0`: the truth drifts, the filter assumes it stands still.""", "", "## Tasks", "",
+truth after its step (`Tr (J^-1 + Q)`, §18.1). The agents are `baselines`' (docs/agents.md): random feedback, those
+that read the belief (Fisher-greedy, Bayes risk, information gain) and the policies trained on each task (CEM, PPO);
+all see the same episodes. The **static filter** row is the best of them with `filter_drift=0`: the truth drifts,
+the filter assumes it stands still.""", "", "## Tasks", "",
              "| task | drift per probe | probes | burn-in | PCRB steady state |", "|---|---|---|---|---|"]
     for task, entry in results.items():
         best = entry["agents"][entry["best"]]
