@@ -34,7 +34,8 @@ from .physics import check_quantum_fisher_information
 from .validation import check_array, check_positive_int
 
 __all__ = ["PCRBCurve", "PCRBSteadyState", "box_information", "check_information", "pcrb_recursion",
-           "pcrb_steady_state", "qfi_recursion", "qfi_steady_state", "scalar_steady_state", "walk_covariance"]
+           "pcrb_steady_state", "qfi_recursion", "qfi_steady_state", "scalar_recursion", "scalar_steady_state",
+           "walk_covariance"]
 
 #: A matrix is taken as symmetric when it is within this fraction of its largest entry of its transpose.
 SYMMETRY_TOLERANCE = 1e-9
@@ -134,6 +135,17 @@ def scalar_steady_state(fisher: float, variance: float) -> float:
     if not (fisher > 0 and variance > 0 and math.isfinite(fisher) and math.isfinite(variance)):
         raise ValueError(f"the closed form needs F > 0 and q > 0, both finite; got F = {fisher!r}, q = {variance!r}")
     return (fisher + math.sqrt(fisher * fisher + 4.0 * fisher / variance)) / 2.0
+
+
+def scalar_recursion(fisher: float, variances: np.ndarray) -> np.ndarray:
+    """The recursion of one phase over walks of varying variance (a lab's probes, irregular in time):
+    ``J_1 = F``, ``J_{n+1} = 1 / (1 / J_n + q_n) + F`` for the variances ``q_n`` of the intervals between probes
+    (``len(variances) + 1`` probes); the bound on the MSE at probe ``n`` is ``1 / J_n`` (no prior information)."""
+    out = np.empty(len(variances) + 1)
+    out[0] = fisher
+    for n, step in enumerate(variances):
+        out[n + 1] = 1.0 / (1.0 / out[n] + step) + fisher
+    return out
 
 
 def pcrb_steady_state(fisher: Any, walk_cov: Any) -> PCRBSteadyState:

@@ -17,8 +17,10 @@ from baselines.registry import resolve_agent
 from interferometer_gym.devices import ImperfectMZ, make_chip
 from interferometer_gym.drift import reflect_into
 from interferometer_gym.lab import LabSession, LogMismatchError, read_log, replay
-from interferometer_gym.lab.latency import drift_run, drift_summary, pcrb_information, pcrb_steady_state
+from interferometer_gym.lab.latency import drift_run, drift_summary
 from interferometer_gym.lab.plot import plot_tracking
+from interferometer_gym.pcrb import scalar_recursion as pcrb_information
+from interferometer_gym.pcrb import scalar_steady_state as pcrb_steady_state
 
 ROOT = Path(__file__).resolve().parents[1]
 

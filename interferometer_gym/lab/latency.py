@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import os
 import tempfile
 import textwrap
@@ -38,6 +37,7 @@ from ..devices import CHIP_SEED, make_chip
 from ..families import CORE_MARGIN, family_of_env
 from ..files import atomic_files, check_output, page_text
 from ..loading import FileFormatError, read_json
+from ..pcrb import scalar_recursion, scalar_steady_state
 from ..validation import check_positive_int
 from .server import LabClient, LabServer
 from .session import LabSession, read_log
@@ -63,8 +63,6 @@ __all__ = [
     "latency_section",
     "latency_table",
     "measure",
-    "pcrb_information",
-    "pcrb_steady_state",
     "performance_results_path",
     "probe_times",
     "read_performance_results",
@@ -213,8 +211,8 @@ def drift_summary(run: dict[str, Any], burn_in: int = 1000) -> dict[str, Any]:
     standard deviations of the estimate (wrapped on the circle), the mean squared error after ``burn_in``
     probes, each with the standard error of the mean of its blocks' values (the probes of a block are correlated,
     the blocks nearly not); the median seconds per probe; the log's bytes per record at each checkpoint. Beside
-    them, the bound (:func:`pcrb_information` over the drifting log's intervals: its mean after ``burn_in``, and per
-    block; :func:`pcrb_steady_state` at the median interval), and the ratio of the drifting session's time per probe
+    them, the bound (``pcrb.scalar_recursion`` over the drifting log's intervals: its mean after ``burn_in``, and per
+    block; ``pcrb.scalar_steady_state`` at the median interval), and the ratio of the drifting session's time per probe
     to the static one's: of the means of their blocks' medians (the blocks in turn), its standard error a bootstrap
     over the pairs of blocks."""
     block, out = run["block"], {}
@@ -241,28 +239,11 @@ def drift_summary(run: dict[str, Any], burn_in: int = 1000) -> dict[str, Any]:
     fisher = run["visibility"] ** 2
     q = run["drift_per_second"] ** 2 * np.diff(run["drift"]["time"])
     out["fisher"], out["median_dt_s"] = fisher, float(np.median(np.diff(run["drift"]["time"])))
-    out["pcrb_steady"] = 1.0 / pcrb_steady_state(fisher, run["drift_per_second"] ** 2 * out["median_dt_s"])
-    bound = 1.0 / pcrb_information(fisher, q)
+    out["pcrb_steady"] = 1.0 / scalar_steady_state(fisher, run["drift_per_second"] ** 2 * out["median_dt_s"])
+    bound = 1.0 / scalar_recursion(fisher, q)
     out["pcrb_run"] = float(np.mean(bound[burn_in:]))
     starts = np.arange(0, bound.size, block)
     out["pcrb_blocks"] = np.add.reduceat(bound, starts) / np.diff(np.append(starts, bound.size))
-    return out
-
-
-def pcrb_steady_state(fisher: float, q: float) -> float:
-    """The steady state of the posterior Cramer-Rao recursion of one phase (Tichavsky et al. 1998) for a random walk
-    of variance ``q`` per probe and Fisher information ``fisher`` per probe: ``J = (F + sqrt(F^2 + 4 F / q)) / 2``,
-    the bound on the MSE ``1 / J``. (Local until ``interferometer_gym.pcrb`` holds it.)"""
-    return 0.5 * (fisher + math.sqrt(fisher * fisher + 4.0 * fisher / q))
-
-
-def pcrb_information(fisher: float, q: np.ndarray) -> np.ndarray:
-    """The recursion ``J_1 = F``, ``J_{n+1} = 1 / (1 / J_n + q_n) + F`` over the probes' walk variances ``q``
-    (one per interval between probes): the bound on the MSE of probe ``n`` is ``1 / J_n`` (a flat prior)."""
-    out = np.empty(q.size + 1)
-    out[0] = fisher
-    for n, step in enumerate(q):
-        out[n + 1] = 1.0 / (1.0 / out[n] + step) + fisher
     return out
 
 
