@@ -7,7 +7,8 @@ defaults and card are the task's; the physics, the spaces and the filter are the
 
 from __future__ import annotations
 
-from ..families import TRACKING_TASKS
+from ..families import FAMILY_SPECS, TRACKING_TASKS
+from ..pcrb import qfi_steady_state
 from .base import vector_card
 from .fourarm import FourArmEnv, FourArmV1Env, FourArmV1VectorEnv
 from .mz import MZEnv, MZV2Env, MZV2VectorEnv
@@ -20,6 +21,7 @@ def tracking_card(task_name: str, family_class: type) -> str:
     its arguments' defaults and its version history)."""
     task = TRACKING_TASKS[task_name]
     base = f"{task.family}-v{task.version}"
+    limit = qfi_steady_state(FAMILY_SPECS[task.family].at(None), task.drift)
     return f"""
     ## Tracking task
     ``{task.env_id}`` is ``{base}`` with a truth that drifts: after each probe every true phase takes a step of a
@@ -30,8 +32,11 @@ def tracking_card(task_name: str, family_class: type) -> str:
     estimate against the current truth. Its limit is the steady state of the posterior Cramer-Rao bound of a random
     walk (Tichavsky, Muravchik, Nehorai, IEEE TSP 46, 1386 (1998)), ``J = (J^-1 + Q)^-1 + F`` with ``Q`` the walk's
     covariance and ``F`` the per-probe quantum Fisher information; for one phase ``J = (F + sqrt(F^2 + 4 F / q)) / 2``.
-    ``filter_drift=0`` is the static filter, which ignores the drift and loses lock. ``reward="tracking"`` gives
-    each probe minus its tracking loss. Everything below is ``{base}``'s card.
+    The error is measured after the truth's step, so the limit is ``Tr J^-1 + Tr Q``: at the default drift
+    ``{limit.predicted:.4g}`` rad^2 (``Tr J^-1 = {limit.bound:.4g}``; ``interferometer_gym.pcrb.qfi_steady_state``,
+    docs/tracking.md for the agents against it). ``filter_drift=0`` is the static filter, which ignores the drift
+    and loses lock. ``reward="tracking"`` gives each probe minus its tracking loss. Everything below is
+    ``{base}``'s card.
     {family_class.card_template}"""
 
 
