@@ -171,4 +171,8 @@ register_agent(AgentEntry("sigma_inverse", "baselines.resource_agents:SigmaInver
 register_agent(AgentEntry("pgh", "baselines.resource_agents:PGHAgent", serves=RESOURCE))
 register_agent(AgentEntry("exp_sparse", "baselines.resource_agents:ExpSparseAgent", serves=RESOURCE))
 register_agent(AgentEntry("bayes_risk", "baselines.resource_agents:BayesRiskAgent", serves=RESOURCE))
+register_agent(AgentEntry("info_gain", "baselines.resource_agents:InfoGainAgent", serves=RESOURCE))
+register_agent(AgentEntry("static_schedule", "baselines.resource_learning:StaticScheduleAgent", serves=RESOURCE,
+                          # trained offline, but built on the env (it counts its probes) from its shipped parameters
+                          build=lambda cls, env, seed: cls.shipped(env, seed)))
 register_agent(AgentEntry("cem", "baselines.resource_learning:ResourcePolicyAgent", trained=True, serves=RESOURCE))

@@ -27,9 +27,11 @@ from interferometer_gym.loading import open_npz, read_json
 from interferometer_gym.validation import check_float, check_int, check_positive_int
 
 from .cem import MLPPolicy, check_training_seed
+from .resource_agents import SCHEDULE_PARAMS, ResourceAgent, static_schedule_of
 
-__all__ = ["RESOURCE_PRETRAINED_DIR", "ResourcePolicyAgent", "load_resource_policy", "shipped_resource_policy",
-           "train_resource_cem"]
+__all__ = ["RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "ResourcePolicyAgent", "StaticScheduleAgent",
+           "load_resource_policy", "save_static_schedule", "schedule_params", "shipped_resource_policy",
+           "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
 
 #: Where the shipped resource policies live: ``<agent>-<task>.npz`` beside its ``.json`` metadata.
 RESOURCE_PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained" / "resource"
@@ -96,20 +98,67 @@ def shipped_resource_policy(name: str, env_id: str, task: str | None = None) -> 
     return load_resource_policy(fits[0].with_suffix(".npz"))
 
 
-def _fitness(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) -> np.ndarray:
-    """Minus the log mean final spread of each candidate over the episodes ``seeds`` (see the module docstring)."""
-    n_cand, n_ep = params.shape[0], len(seeds)
+def _mean_final_spread(act: Any, env: Any, n_cand: int, seeds: list[int]) -> np.ndarray:
+    """The mean final posterior spread of each of ``n_cand`` candidates over the episodes ``seeds`` (see the module
+    docstring): ``act(obs, probes_used)`` gives the actions of every row, candidate by candidate."""
+    n_ep = len(seeds)
     obs, _ = env.reset(seed=[s for _ in range(n_cand) for s in seeds])
     spread0 = float(env.unwrapped.engine.spread_measure()[0])
     total = np.zeros(n_cand * n_ep)
     done = np.zeros(n_cand * n_ep, dtype=bool)
+    used = np.zeros(n_cand * n_ep, dtype=np.int64)
     while not done.all():
-        actions = policy.actions(params, obs.reshape(n_cand, n_ep, -1))
-        obs, rewards, terminated, _, _ = env.step(actions.reshape(n_cand * n_ep, -1).astype(np.float32))
+        obs, rewards, terminated, _, info = env.step(act(obs, used).astype(np.float32))
         total += np.where(done, 0.0, rewards)  # a row's later episodes (autoreset) do not count
         done |= terminated
-    final_spread = np.exp(spread0 - total).reshape(n_cand, n_ep)
-    return -np.log(final_spread.mean(axis=1))
+        used = info["probes_used"]
+    return np.exp(spread0 - total).reshape(n_cand, n_ep).mean(axis=1)
+
+
+def _fitness(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) -> np.ndarray:
+    """Minus the log mean final spread of each candidate network over the episodes ``seeds``."""
+    n_cand, n_ep = params.shape[0], len(seeds)
+
+    def act(obs: np.ndarray, used: np.ndarray) -> np.ndarray:
+        return policy.actions(params, obs.reshape(n_cand, n_ep, -1)).reshape(n_cand * n_ep, -1)
+
+    return -np.log(_mean_final_spread(act, env, n_cand, seeds))
+
+
+def _cross_entropy(env_id: str, env_kwargs: dict[str, Any], n_params: int, score: Any, *, population: int,
+                   episodes: int, iterations: int, elite_fraction: float, sigma0: float, extra_std: float, seed: int,
+                   log: Any) -> tuple[np.ndarray, dict[str, Any]]:
+    """The cross-entropy method both trainers share, on a vector env of ``population x episodes`` rows of ``env_id``:
+    each iteration draws ``population`` candidates of ``n_params`` coordinates and episode seeds below
+    :data:`~interferometer_gym.families.EVALUATION_SEED` (everything from ``numpy.random.default_rng(seed)``), scores
+    them by ``score(env, candidates, seeds)`` and refits to the elite. Returns the final mean and the metadata of the
+    run (its sizes, seed and wall time); the env is made before anything is drawn, so ``score`` may check it first."""
+    population, episodes = check_int("population", population, low=4), check_positive_int("episodes", episodes)
+    iterations = check_positive_int("iterations", iterations)
+    elite_fraction = check_float("elite_fraction", elite_fraction, low=0.0, high=1.0, low_open=True)
+    n_elite = max(2, round(elite_fraction * population))
+    seed = check_training_seed(seed)
+    env = gym.make_vec(env_id, num_envs=population * episodes, vectorization_mode="vector_entry_point", **env_kwargs)
+    n_params = n_params(env) if callable(n_params) else n_params
+    rng = np.random.default_rng(seed)
+    mu, sigma = np.zeros(n_params), np.full(n_params, check_float("sigma0", sigma0, low=0.0))
+    start = time.perf_counter()
+    for iteration in range(iterations):
+        params = mu + sigma * rng.standard_normal((population, n_params))
+        first = int(rng.integers(0, EVALUATION_SEED - episodes))
+        fitness = score(env, params, list(range(first, first + episodes)))
+        elite = params[np.argsort(fitness)[::-1][:n_elite]]
+        mu, sigma = elite.mean(axis=0), elite.std(axis=0) + extra_std
+        if log is not None:
+            log({"iteration": iteration, "fitness_mean": float(fitness.mean()),
+                 "fitness_elite": float(np.sort(fitness)[-n_elite:].mean()), "wall_s": time.perf_counter() - start})
+    env.close()
+    return mu, {"env_id": env_id, "env_kwargs": env_kwargs, "seed": seed,
+                "package_version": interferometer_gym.__version__,
+                "config": {"population": population, "episodes": episodes, "iterations": iterations,
+                           "elite_fraction": elite_fraction, "sigma0": sigma0, "extra_std": extra_std},
+                "budget": {"episodes": population * episodes * iterations},
+                "wall_s": round(time.perf_counter() - start, 1)}
 
 
 def train_resource_cem(env_id: str, env_kwargs: dict[str, Any] | None = None, *, population: int = 40,
@@ -119,33 +168,129 @@ def train_resource_cem(env_id: str, env_kwargs: dict[str, Any] | None = None, *,
     """Train a CEM policy on ``env_id`` (a resource task) with ``env_kwargs``; ``log(row)`` gets one dict per
     iteration. Everything is drawn from ``numpy.random.default_rng(seed)``; episode seeds stay below
     :data:`~interferometer_gym.families.EVALUATION_SEED`."""
-    population, episodes = check_int("population", population, low=4), check_positive_int("episodes", episodes)
-    iterations = check_positive_int("iterations", iterations)
-    elite_fraction = check_float("elite_fraction", elite_fraction, low=0.0, high=1.0, low_open=True)
-    n_elite = max(2, round(elite_fraction * population))
-    seed = check_training_seed(seed)
-    env_kwargs = dict(env_kwargs or {})
-    env = gym.make_vec(env_id, num_envs=population * episodes, vectorization_mode="vector_entry_point", **env_kwargs)
-    policy = MLPPolicy(env.single_observation_space.shape[0], 2, hidden)
-    rng = np.random.default_rng(seed)
-    mu, sigma = np.zeros(policy.n_params), np.full(policy.n_params, check_float("sigma0", sigma0, low=0.0))
-    start = time.perf_counter()
-    best = -np.inf
-    for iteration in range(iterations):
-        params = mu + sigma * rng.standard_normal((population, policy.n_params))
-        first = int(rng.integers(0, EVALUATION_SEED - episodes))
-        fitness = _fitness(policy, params, env, list(range(first, first + episodes)))
-        elite = params[np.argsort(fitness)[::-1][:n_elite]]
-        mu, sigma = elite.mean(axis=0), elite.std(axis=0) + extra_std
-        best = max(best, float(fitness.max()))
-        if log is not None:
-            log({"iteration": iteration, "fitness_mean": float(fitness.mean()),
-                 "fitness_elite": float(np.sort(fitness)[-n_elite:].mean()), "wall_s": time.perf_counter() - start})
-    env.close()
-    metadata = {"agent": "cem", "env_id": env_id, "env_kwargs": env_kwargs, "obs_dim": policy.obs_dim,
-                "hidden": hidden, "seed": seed, "package_version": interferometer_gym.__version__,
-                "config": {"population": population, "episodes": episodes, "iterations": iterations,
-                           "elite_fraction": elite_fraction, "sigma0": sigma0, "extra_std": extra_std},
-                "budget": {"episodes": population * episodes * iterations},
-                "wall_s": round(time.perf_counter() - start, 1)}
+    policies: list[MLPPolicy] = []
+
+    def n_params(env: Any) -> int:
+        policies.append(MLPPolicy(env.single_observation_space.shape[0], 2, hidden))
+        return policies[0].n_params
+
+    mu, run = _cross_entropy(env_id, dict(env_kwargs or {}), n_params,
+                             lambda env, params, seeds: _fitness(policies[0], params, env, seeds),
+                             population=population, episodes=episodes, iterations=iterations,
+                             elite_fraction=elite_fraction, sigma0=sigma0, extra_std=extra_std, seed=seed, log=log)
+    metadata = {"agent": "cem", "env_id": run["env_id"], "env_kwargs": run["env_kwargs"],
+                "obs_dim": policies[0].obs_dim, "hidden": hidden, **run}
     return ResourcePolicyAgent(mu, metadata)
+
+
+#: The training's search space of a static schedule: each parameter of ``resource_agents.SCHEDULE_PARAMS`` from an
+#: unbounded coordinate ``z`` (``first`` and ``last`` on the log scale of the multipliers ``r_min .. r_max``).
+SCHEDULE_SEARCH = {"growth": (1.2, 4.0), "g": (1.0, 12.0), "f": (0.0, 6.0)}
+
+
+def schedule_params(z: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
+    """The static schedule's parameters of the search coordinates ``z`` (shape ``(5,)``, :data:`SCHEDULE_SEARCH`):
+    ``first`` and ``last`` at the fractions ``sigmoid(z)`` of the log range (``last`` of what lies above ``first``),
+    the others at ``low + (high - low) sigmoid(z)``."""
+    u = 1.0 / (1.0 + np.exp(-np.asarray(z, dtype=np.float64)))
+    first = r_min * (r_max / r_min) ** u[0]
+    last = first * (r_max / first) ** u[1]
+    rest = {key: low + (high - low) * float(v) for (key, (low, high)), v in zip(SCHEDULE_SEARCH.items(), u[2:],
+                                                                                  strict=True)}
+    return {"first": float(first), "last": float(last), **rest}
+
+
+def train_static_schedule(env_id: str, env_kwargs: dict[str, Any] | None = None, *, population: int = 32,
+                          episodes: int = 32, iterations: int = 20, elite_fraction: float = 0.25,
+                          sigma0: float = 1.5, extra_std: float = 0.05, seed: int = 0,
+                          log: Any = None) -> dict[str, Any]:
+    """Optimise a static schedule (``resource_agents.static_schedule_of``) for ``env_id`` with ``env_kwargs`` by the
+    cross-entropy method over its parameters (:func:`schedule_params`), each candidate scored as the CEM policies
+    are (minus the log mean final posterior spread, common episode seeds per iteration, below
+    :data:`~interferometer_gym.families.EVALUATION_SEED`). Returns ``{"params": ..., "metadata": ...}``, what
+    :func:`save_static_schedule` writes."""
+    engines: list[Any] = []
+
+    def n_params(env: Any) -> int:
+        engines.append(env.unwrapped.engine)
+        if engines[0].relative:
+            raise ValueError("a static schedule acts with absolute actions (action='absolute'): a relative action "
+                             "reads the estimate")
+        return len(SCHEDULE_PARAMS)
+
+    def score(env: Any, z: np.ndarray, seeds: list[int]) -> np.ndarray:
+        e, tables = engines[0], []
+        for row in z:
+            schedule = static_schedule_of(schedule_params(row, e.r_min, e.r_max), e.budget, e.r_min, e.r_max, e.cost,
+                                          e.integer)
+            tables.append(e.actions_of(np.array([r for r, _ in schedule]), np.array([c for _, c in schedule])))
+
+        def act(obs: np.ndarray, used: np.ndarray) -> np.ndarray:  # each row's probe of its candidate's schedule
+            rows = np.array_split(used, len(tables))
+            return np.concatenate([t[np.minimum(u, len(t) - 1)] for t, u in zip(tables, rows, strict=True)])
+
+        return -np.log(_mean_final_spread(act, env, len(tables), seeds))
+
+    mu, run = _cross_entropy(env_id, dict(env_kwargs or {}), n_params, score, population=population,
+                             episodes=episodes, iterations=iterations, elite_fraction=elite_fraction, sigma0=sigma0,
+                             extra_std=extra_std, seed=seed, log=log)
+    e = engines[0]
+    return {"params": schedule_params(mu, e.r_min, e.r_max), "metadata": {"agent": "static_schedule", **run}}
+
+
+def save_static_schedule(trained: dict[str, Any], path: str | Path, overwrite: bool = False) -> Path:
+    """Write a trained static schedule (:func:`train_static_schedule`) as one ``.json``, through the overwrite
+    guard."""
+    path = Path(path).with_suffix(".json")
+    with atomic_files([path], overwrite, ["w"], create_parent=True) as (out,):
+        out.write(json.dumps(jsonable({**trained["metadata"], "params": trained["params"]}), indent=2,
+                             sort_keys=True) + "\n")
+    return path
+
+
+def shipped_schedule_params(config: Any) -> dict[str, float]:
+    """The shipped static schedule's parameters for an env of ``config`` (a resource env's ``unwrapped.config``):
+    those of its protocol task, else the one shipped for its env id; ``FileNotFoundError`` listing the shipped ones
+    when none fits, ``ValueError`` when several do and no task picks one."""
+    from interferometer_gym.evaluation.resource import task_of
+
+    shipped = {path: read_json(path, "static schedule") for path in
+               sorted(RESOURCE_PRETRAINED_DIR.glob("static_schedule-*.json"))}
+    task = task_of(config)
+    fits = [p for p, meta in shipped.items() if meta.get("env_id") == config.env_id and meta.get("task") == task] or \
+        [p for p, meta in shipped.items() if meta.get("env_id") == config.env_id]
+    if not fits:
+        raise FileNotFoundError(f"no shipped static schedule for {config.env_id}; shipped: "
+                                f"{[p.stem for p in shipped]}")
+    if len(fits) > 1:
+        raise ValueError(f"several shipped static schedules for {config.env_id} ({[p.stem for p in fits]}) and the "
+                         f"env is none of their tasks")
+    params = shipped[fits[0]].get("params")
+    if not isinstance(params, dict):
+        raise ValueError(f"{fits[0]}: a static schedule's file needs its params")
+    return params
+
+
+class StaticScheduleAgent(ResourceAgent):
+    """A trained static schedule (:func:`static_schedule_of`; its parameters optimised offline on simulated episodes
+    by :func:`train_static_schedule`, shipped in ``baselines/pretrained/resource/``):
+    non-adaptive, its probe ``n`` is the ``n``-th of the schedule whatever the outcomes (past its end, its last)."""
+
+    name = "static_schedule"
+
+    def __init__(self, env: Any, params: dict[str, float], seed: int = 0):
+        super().__init__(env, seed)
+        e = self.engine
+        self.params = {key: float(params[key]) for key in params}
+        self.schedule = static_schedule_of(self.params, e.budget, e.r_min, e.r_max, e.cost, e.integer)
+        self._r = np.array([r for r, _ in self.schedule])
+        self._c = np.array([c for _, c in self.schedule])
+
+    @classmethod
+    def shipped(cls, env: Any, seed: int = 0) -> StaticScheduleAgent:
+        """The agent with the shipped parameters of ``env``'s protocol task, else of its env id."""
+        return cls(env, shipped_schedule_params(env.unwrapped.config), seed)
+
+    def controls(self) -> tuple[np.ndarray, np.ndarray]:
+        n = np.minimum(self.engine.probes_used, self._r.size - 1)
+        return self._r[n], self._c[n]

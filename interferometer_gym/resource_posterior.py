@@ -244,6 +244,93 @@ def _expected_variance(weights, points, multipliers, phases, a, b, out):  # prag
             out[i, j] = total
 
 
+@numba.njit(cache=True)
+def _entropy(p):  # pragma: no cover
+    """``-sum_d p_d log p_d`` (``0 log 0 = 0``)."""
+    total = 0.0
+    for d in range(p.shape[0]):
+        if p[d] > 0.0:
+            total -= p[d] * np.log(p[d])
+    return total
+
+
+@numba.njit(cache=True)
+def _information(i, first, moments, count, phases, a, b, h, out):  # pragma: no cover
+    """``out[i, j]``, the mutual information of the probe ``i`` at ``phases[j]`` given its moments
+    ``moments[m] = E e^{i m r x}`` (``m = 0..count``): ``H(a + b Re(e^{ic} E e^{i r x})) - E h(r x + c)`` with
+    ``E h(r x + c) = h_0 + 2 sum_m h_m Re(e^{imc} moments[m])``."""
+    p = np.empty(a.shape[1])
+    for j in range(phases.shape[0]):
+        e = np.exp(1j * phases[j])
+        fringe = (e * first).real
+        for d in range(a.shape[1]):
+            p[d] = a[i, d] + b[i, d] * fringe
+        conditional = h[i, 0]
+        turn = e
+        for m in range(1, count + 1):
+            conditional += 2.0 * h[i, m] * (turn * moments[m]).real
+            turn *= e
+        out[i, j] = _entropy(p) - conditional
+
+
+@numba.njit(cache=True)
+def _fourier_information(coef, degree, multipliers, phases, a, b, h, counts, out):  # pragma: no cover
+    """:func:`_information` of each candidate ``(multipliers[i], phases[j])`` of a Fourier posterior of degree
+    ``degree``: the moments of ``k phi`` are ``c_{mk}``, zero beyond the degree, so the sum is exact up to
+    ``min(counts[i], degree // k)``."""
+    top = coef.shape[0] - 1
+    moments = np.zeros(top + 1, dtype=np.complex128)
+    for i in range(multipliers.shape[0]):
+        k = multipliers[i]
+        count = min(counts[i], degree // k, top // k)
+        for m in range(count + 1):
+            moments[m] = coef[m * k]
+        first = coef[k] if k <= top else 0.0j
+        _information(i, first, moments, count, phases, a, b, h, out)
+
+
+@numba.njit(cache=True)
+def _grid_information(weights, points, multipliers, phases, a, b, h, counts, out):  # pragma: no cover
+    """:func:`_information` of each candidate of a grid posterior: the moments ``E e^{i m r x}``, ``m = 0..counts[i]``,
+    over the span of points whose weight is not negligible (:data:`NEGLIGIBLE_WEIGHT`). Each harmonic turns every
+    point's phasor once more (the points independent of one another, summed in two interleaved halves)."""
+    n = weights.shape[0]
+    lo, hi = 0, n - 1
+    while lo < hi and weights[lo] < NEGLIGIBLE_WEIGHT:
+        lo += 1
+    while hi > lo and weights[hi] < NEGLIGIBLE_WEIGHT:
+        hi -= 1
+    span = hi - lo + 1
+    moments = np.zeros(h.shape[1], dtype=np.complex128)
+    turns = np.empty(span, dtype=np.complex128)
+    powers = np.empty(span, dtype=np.complex128)
+    total = 0.0
+    for q in range(span):
+        total += weights[lo + q]
+    for i in range(multipliers.shape[0]):
+        count = counts[i]
+        z = np.exp(1j * multipliers[i] * points[lo])
+        step = np.exp(1j * multipliers[i] * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
+        for q in range(span):
+            turns[q] = z
+            powers[q] = weights[lo + q]
+            z *= step
+        moments[0] = total
+        for m in range(1, count + 1):
+            even = 0.0j
+            odd = 0.0j
+            for q in range(0, span - 1, 2):
+                powers[q] *= turns[q]
+                powers[q + 1] *= turns[q + 1]
+                even += powers[q]
+                odd += powers[q + 1]
+            if span % 2:
+                powers[span - 1] *= turns[span - 1]
+                even += powers[span - 1]
+            moments[m] = even + odd
+        _information(i, moments[1] if count >= 1 else 0.0j, moments, count, phases, a, b, h, out)
+
+
 class FourierPosterior:
     """The exact posterior of a phase on ``[low, low + 2 pi)`` from a uniform prior, as its circular moments
     ``coef[b, n] = E e^{i n phi}`` for ``n = 0..max_degree`` (see the module docstring)."""
@@ -297,6 +384,16 @@ class FourierPosterior:
         ``1 - |E e^{i phi}|`` is one minus it. Shape ``(R, C)``; multipliers are integers in ``1..max_degree``."""
         out = np.empty((multipliers.size, phases.size))
         _expected_sharpness(self.coef[row], multipliers, phases, a, b, out)
+        return out
+
+    def expected_information(self, row: int, multipliers: np.ndarray, phases: np.ndarray, a: np.ndarray,
+                             b: np.ndarray, h: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """The mutual information between the outcome and the phase of each candidate probe ``(multipliers[i],
+        phases[j])`` of ``row``, shape ``(R, C)``: ``h[i, m]`` are the cosine coefficients of the outcome's entropy
+        ``-sum_d p_d log p_d`` as a function of ``theta = k phi + c`` (``p_d = a_d + b_d cos theta``), used up to
+        ``counts[i]``; the posterior's degree ends the sum, so it is exact when ``counts`` reach it."""
+        out = np.empty((multipliers.size, phases.size))
+        _fourier_information(self.coef[row], int(self.degree[row]), multipliers, phases, a, b, h, counts, out)
         return out
 
     def estimate(self) -> np.ndarray:
@@ -389,6 +486,14 @@ class GridPosterior:
         of the squared error. Shape ``(R, C)``."""
         out = np.empty((multipliers.size, phases.size))
         _expected_variance(self.weights[row], self.points, multipliers, phases, a, b, out)
+        return out
+
+    def expected_information(self, row: int, multipliers: np.ndarray, phases: np.ndarray, a: np.ndarray,
+                             b: np.ndarray, h: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """As :meth:`FourierPosterior.expected_information`, the entropy's series cut at ``counts[i]`` harmonics
+        (its tail is the error); shape ``(R, C)``."""
+        out = np.empty((multipliers.size, phases.size))
+        _grid_information(self.weights[row], self.points, multipliers, phases, a, b, h, counts, out)
         return out
 
     def moments(self, multipliers: np.ndarray) -> np.ndarray:

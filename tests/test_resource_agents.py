@@ -91,7 +91,8 @@ def test_qinfer_heuristics_run_from_the_qinfer_package():
 
 
 def test_unknown_agent_and_wrong_env_are_refused():
-    with pytest.raises(ValueError, match="Ramsey-v0: unknown agent 'nope'; known agents: \\['bayes_risk', 'cem'"):
+    with pytest.raises(ValueError, match="Ramsey-v0: unknown agent 'nope'; known agents: \\['bayes_risk', 'cem', "
+                                         "'exp_sparse', 'higgins_berry', 'info_gain'"):
         make_agent("nope", gym.make("Ramsey-v0"))
     with pytest.raises(TypeError, match="resource env"):  # built on another env without the registry
         HigginsBerryAgent(gym.make("MZ-v1"))

@@ -3,7 +3,7 @@
 Side by side in one run: the native vector env step (``gymnasium.make_vec``, 64 envs, the default kwargs and
 autoreset, every env fed the same seeded random actions) of ``MZ-v1``, ``MultiPassMZ-v0`` and ``Ramsey-v0``, and of each
 resource env with drift (:data:`DRIFT_KWARGS`, docs/design.md §18, fed its family's actions), passes interleaved; and
-the greedy Bayes-risk agent's decision (``predict`` on a single env, over whole episodes).
+the greedy Bayes-risk and information-gain agents' decisions (``predict`` on a single env, over whole episodes).
 The agent comes from a factory ``factory(name, env, seed)`` (``baselines.make_agent``), so
 the package never imports ``baselines``.
 """
@@ -26,7 +26,8 @@ RESOURCE_ENVS = ("MZ-v1", "MultiPassMZ-v0", "Ramsey-v0")
 #: ``pi / 1024``, so that a static filter loses lock.
 DRIFT_KWARGS = {"MultiPassMZ-v0": {"drift": 1e-3}, "Ramsey-v0": {"drift": 3e-4}}
 #: The targets: a resource env's vector step costs at most twice MZ-v1's (its rate at least half), a step with drift
-#: at most 1.2 times one without (issue 34), a Bayes-risk decision at most 1 ms (at least 1000 per second).
+#: at most 1.2 times one without (issue 34), a Bayes-risk decision at most 1 ms (at least 1000 per second), and an
+#: information-gain decision on MultiPassMZ-v0 too (on Ramsey-v0 its entropy series against a grid costs more).
 RESOURCE_TARGETS = [
     ("vs_resource/MultiPassMZ-v0", "MultiPassMZ-v0 / MZ-v1 vector env-steps/s (64 envs)", 0.5),
     ("vs_resource/Ramsey-v0", "Ramsey-v0 / MZ-v1 vector env-steps/s (64 envs)", 0.5),
@@ -34,6 +35,7 @@ RESOURCE_TARGETS = [
        1 / 1.2) for env_id, kwargs in DRIFT_KWARGS.items()),
     ("decision/MultiPassMZ-v0", "Bayes-risk decisions/s, MultiPassMZ-v0", 1000.0),
     ("decision/Ramsey-v0", "Bayes-risk decisions/s, Ramsey-v0", 1000.0),
+    ("info_gain_decision/MultiPassMZ-v0", "information-gain decisions/s, MultiPassMZ-v0", 1000.0),
 ]
 
 
@@ -44,9 +46,10 @@ def _vector_seconds(env: Any, actions: np.ndarray) -> float:
     return (time.perf_counter() - start) / len(actions)
 
 
-def _decision_rate(factory: Callable[[str, Any, int], Any], env_id: str, episodes: int, seed: int) -> float:
+def _decision_rate(factory: Callable[[str, Any, int], Any], name: str, env_id: str, episodes: int,
+                   seed: int) -> float:
     env = gym.make(env_id)
-    agent = factory("bayes_risk", env, 0)
+    agent = factory(name, env, 0)
     times = []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
@@ -62,7 +65,7 @@ def _decision_rate(factory: Callable[[str, Any, int], Any], env_id: str, episode
 
 def resource_rates(factory: Callable[[str, Any, int], Any], quick: bool, seed: int) -> dict[str, float]:
     """``resource_vector/<id>`` (env-steps per second, median over interleaved passes; ``<id>+drift`` with
-    :data:`DRIFT_KWARGS`) and ``decision/<id>``."""
+    :data:`DRIFT_KWARGS`), ``decision/<id>`` (Bayes-risk) and ``info_gain_decision/<id>``."""
     n_envs, n_steps, passes = 64, 20 if quick else 200, 1 if quick else 5
     cases = {**{env_id: (env_id, {}) for env_id in RESOURCE_ENVS},
              **{f"{env_id}+drift": (env_id, kwargs) for env_id, kwargs in DRIFT_KWARGS.items()}}
@@ -79,7 +82,8 @@ def resource_rates(factory: Callable[[str, Any, int], Any], quick: bool, seed: i
             seconds[name].append(_vector_seconds(env, actions[cases[name][0]][3:]))
     out = {f"resource_vector/{name}": n_envs / float(np.median(s)) for name, s in seconds.items()}
     for env_id in RESOURCE_ENVS[1:]:
-        out[f"decision/{env_id}"] = _decision_rate(factory, env_id, 1 if quick else 4, seed)
+        out[f"decision/{env_id}"] = _decision_rate(factory, "bayes_risk", env_id, 1 if quick else 4, seed)
+        out[f"info_gain_decision/{env_id}"] = _decision_rate(factory, "info_gain", env_id, 1 if quick else 4, seed)
     return out
 
 
