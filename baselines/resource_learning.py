@@ -250,24 +250,22 @@ def save_static_schedule(trained: dict[str, Any], path: str | Path, overwrite: b
 
 def shipped_schedule_params(config: Any) -> dict[str, float]:
     """The shipped static schedule's parameters for an env of ``config`` (a resource env's ``unwrapped.config``):
-    those of its protocol task, else the one shipped for its env id; ``FileNotFoundError`` listing the shipped ones
-    when none fits, ``ValueError`` when several do and no task picks one."""
-    from interferometer_gym.evaluation.resource import task_of
+    those of its protocol task, else those of the first protocol task of its env id (in ``TASKS`` order: the
+    lossless ``multipass`` for ``MultiPassMZ-v0``) that has one; the schedule's form adapts to any budget.
+    ``FileNotFoundError`` listing the shipped ones when none fits."""
+    from interferometer_gym.evaluation.resource import TASKS, task_of
 
     shipped = {path: read_json(path, "static schedule") for path in
                sorted(RESOURCE_PRETRAINED_DIR.glob("static_schedule-*.json"))}
-    task = task_of(config)
-    fits = [p for p, meta in shipped.items() if meta.get("env_id") == config.env_id and meta.get("task") == task] or \
-        [p for p, meta in shipped.items() if meta.get("env_id") == config.env_id]
-    if not fits:
+    by_task = {meta.get("task"): path for path, meta in shipped.items() if meta.get("env_id") == config.env_id}
+    order = [task_of(config), *(task for task, (env_id, _) in TASKS.items() if env_id == config.env_id)]
+    path = next((by_task[task] for task in order if task in by_task), None)
+    if path is None:
         raise FileNotFoundError(f"no shipped static schedule for {config.env_id}; shipped: "
                                 f"{[p.stem for p in shipped]}")
-    if len(fits) > 1:
-        raise ValueError(f"several shipped static schedules for {config.env_id} ({[p.stem for p in fits]}) and the "
-                         f"env is none of their tasks")
-    params = shipped[fits[0]].get("params")
+    params = shipped[path].get("params")
     if not isinstance(params, dict):
-        raise ValueError(f"{fits[0]}: a static schedule's file needs its params")
+        raise ValueError(f"{path}: a static schedule's file needs its params")
     return params
 
 

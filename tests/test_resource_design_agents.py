@@ -20,6 +20,7 @@ from baselines.resource_learning import (
     shipped_schedule_params,
     train_static_schedule,
 )
+from interferometer_gym.evaluation.resource import TASKS
 from interferometer_gym.loading import read_json
 
 CASES = [("MultiPassMZ-v0", {"budget": 256, "max_passes": 64}),
@@ -125,12 +126,15 @@ def test_the_schedule_of_its_parameters():
         static_schedule_of({"first": 1.0, "f": 1.0}, 200.0, 1.0, 64.0, lambda r: r)
 
 
-@pytest.mark.parametrize(("env_id", "task"), [("MultiPassMZ-v0", "multipass"), ("Ramsey-v0", "ramsey-T2-10")])
-def test_the_shipped_schedules_are_the_registrys(env_id, task):
+@pytest.mark.parametrize(("task", "kwargs"), [("multipass", {"budget": 64}), ("multipass-lossy", {}),
+                                              ("ramsey-T2-10", {"budget": 64.0})])
+def test_the_shipped_schedules_are_the_registrys(task, kwargs):
+    """The schedule of an env's protocol task, else of the first task of its env id (another budget: the same)."""
+    env_id, task_kwargs = TASKS[task]
     shipped = read_json(RESOURCE_PRETRAINED_DIR / f"static_schedule-{task}.json", "static schedule")
     assert shipped["task"] == task and shipped["env_id"] == env_id
     assert shipped["command"].startswith("python scripts/train_resource.py --agent static_schedule")
-    env = gym.make(env_id)  # not a protocol task: the schedule shipped for its env id
+    env = gym.make(env_id, **{**task_kwargs, **kwargs})
     agent = make_agent("static_schedule", env)
     assert isinstance(agent, StaticScheduleAgent) and agent.params == shipped["params"]
     factory, metadata, _ = resolve_resource_agent("static-schedule", env_id)

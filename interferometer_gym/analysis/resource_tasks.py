@@ -14,8 +14,8 @@ from typing import Any
 
 from ..evaluation.resource import TASKS, evaluate_resource
 
-__all__ = ["FIGURE_BUDGETS", "LEARNING_KWARGS", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks", "figure",
-           "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
+__all__ = ["FIGURE_BUDGETS", "LEARNING_KWARGS", "NON_ADAPTIVE", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks",
+           "figure", "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
 
 #: What the learned policies add to a task's kwargs: the relative action (``a_1 = 0`` probes the fringe's steepest
 #: point at the estimate) and the rotation-invariant observation.
@@ -74,6 +74,8 @@ def sql_ratio(budget: float) -> float:
 
 #: The heuristics the Ramsey target compares a learned policy with (the issue's "best of PGH, sigma^-1, ExpSparse").
 RAMSEY_HEURISTICS = ("pgh", "sigma_inverse", "exp_sparse")
+#: The non-adaptive schedules the multi-pass target reports beside the best agent.
+NON_ADAPTIVE = ("higgins_berry", "static_schedule")
 
 
 def _row(name: str, r: dict[str, Any], multipass: bool) -> str:
@@ -90,10 +92,11 @@ def targets_text(results: dict[str, dict[str, Any]], learned: Sequence[str], lab
     if multipass:
         best = min(multipass, key=lambda n: multipass[n]["rmse"])
         b = multipass[best]
+        beside = "; ".join(f"`{name}` at {multipass[name]['rmse_over_heisenberg']:.3f} ± "
+                           f"{multipass[name]['rmse_over_heisenberg_se']:.3f}" for name in NON_ADAPTIVE
+                           if name in multipass)
         lines.append(f"- {label}, `multipass`: the best agent, `{best}`, at {b['rmse_over_heisenberg']:.3f} ± "
-                     f"{b['rmse_over_heisenberg_se']:.3f} x pi/N (target: <= 1.42); `higgins_berry` at "
-                     f"{multipass['higgins_berry']['rmse_over_heisenberg']:.3f} ± "
-                     f"{multipass['higgins_berry']['rmse_over_heisenberg_se']:.3f}.")
+                     f"{b['rmse_over_heisenberg_se']:.3f} x pi/N (target: <= 1.42); {beside}.")
         for name in learned:
             if name in multipass:
                 g = multipass["bayes_risk"]
@@ -110,9 +113,10 @@ def targets_text(results: dict[str, dict[str, Any]], learned: Sequence[str], lab
                 ratio = (ramsey[name]["rmse"] / ramsey[best]["rmse"]) ** 2
                 se = 2 * ratio * math.hypot(ramsey[name]["rmse_se"] / ramsey[name]["rmse"],
                                             ramsey[best]["rmse_se"] / ramsey[best]["rmse"])
+                beside = ", ".join(f"`{other}` {(ramsey[other]['rmse'] / ramsey[best]['rmse']) ** 2:.3f}"
+                                   for other in ("bayes_risk", "static_schedule") if other in ramsey)
                 lines.append(f"- {label}, `ramsey-T2-10`: `{name}` MSE / best heuristic (`{best}`) MSE = "
-                             f"{ratio:.3f} ± {se:.3f} (target: <= 0.7); `bayes_risk` "
-                             f"{(ramsey['bayes_risk']['rmse'] / ramsey[best]['rmse']) ** 2:.3f}.")
+                             f"{ratio:.3f} ± {se:.3f} (target: <= 0.7); {beside}.")
     return lines
 
 
@@ -122,8 +126,9 @@ def page_body(saved: dict[str, Any]) -> str:
     results, check, learned = saved["results"], saved["check"], saved["learned"]
     parts = ["""The resource tasks: each probe chooses how much resource it spends, passes through the phase
 (`MultiPassMZ-v0`) or a qubit's evolution time (`Ramsey-v0`), up to a budget. Their posteriors are exact and
-their limits computed ([docs/design.md §17](design.md)); the agents are the field's heuristics beside a learned
-policy (`baselines/resource_agents.py`, `baselines/resource_learning.py`). RMSE is the root mean squared error
+their limits computed ([docs/design.md §17](design.md)); the agents are the field's heuristics, the greedy
+Bayes-risk and information-gain rules and a trained static schedule beside a learned policy
+(`baselines/resource_agents.py`, `baselines/resource_learning.py`). RMSE is the root mean squared error
 of the final estimate (wrapped on the circle), with its standard error; `x pi/N` divides it by the
 pi-corrected Heisenberg limit `pi / N_total`.""", "", "## Tasks and their limits", "",
              "| task | env | kwargs | Heisenberg `pi/N` | SQL `1/sqrt(N)` | best Fisher rate `1/sqrt(N F*)` |",
