@@ -30,6 +30,11 @@ from interferometer_gym.envs.resource_engine import ResourceEngine
 from interferometer_gym.resource_posterior import FourierPosterior
 
 FIXTURE = Path(__file__).parent / "fixtures" / "resource_rollouts.npz"
+#: How far a float may lie from the recording, in ulps of the array's largest value. The rewards (drops of the log of
+#: a posterior's spread, with cancellation) came out up to about 50 ulps apart on one machine between one process and
+#: another after the whole suite had filled numba's on-disk cache (the compiled kernels' rounding depended on which
+#: calls compiled them); a drift, of any size, moves them by many orders of magnitude more.
+RECORDED_ULPS = 256
 #: (label, env id, kwargs, steps): seeded rollouts under random actions, crossing episode ends.
 ROLLOUT_CASES: list[tuple[str, str, dict[str, Any], int]] = [
     ("multipass", "MultiPassMZ-v0", {"budget": 64, "max_passes": 16, "transmission": 0.9}, 40),
@@ -73,10 +78,23 @@ def recorded() -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("mode", ["single", "vector"])
 @pytest.mark.parametrize("case", ROLLOUT_CASES, ids=[c[0] for c in ROLLOUT_CASES])
 def test_no_drift_equals_the_runs_recorded_before_drift(recorded, case, mode, zero):
+    """Within :data:`RECORDED_ULPS` of the recording, and bit for bit the run without the kwargs in this process."""
     label, env_id, kwargs, steps = case
-    for key, value in rollout(env_id, {**kwargs, **zero}, steps, mode == "vector").items():
+    run = rollout(env_id, {**kwargs, **zero}, steps, mode == "vector")
+    if zero:
+        assert_identical(run, rollout(env_id, kwargs, steps, mode == "vector"))
+    for key, value in run.items():
+        desired = recorded[f"{label}/{mode}/{key}"]
+        if desired.dtype.kind != "f":
+            assert_recorded(value, desired, False, f"{label} {mode} {key}")
+            continue
         with np.errstate(invalid="ignore"):  # inf - inf: the uniform prior's Holevo variance, recorded as inf
-            assert_recorded(value, recorded[f"{label}/{mode}/{key}"], False, f"{label} {mode} {key}")
+            np.testing.assert_array_equal(np.isinf(value), np.isinf(desired))
+            finite = np.isfinite(desired)
+            scale = float(np.abs(desired[finite]).max(initial=0.0)) or 1.0
+            error = float(np.abs(np.asarray(value, dtype=np.float64)[finite] - desired[finite]).max(initial=0.0))
+        ulps = error / (np.finfo(desired.dtype).eps * scale)
+        assert ulps <= RECORDED_ULPS, f"{label} {mode} {key}: {ulps:.1f} ulps (> {RECORDED_ULPS}) of {scale}"
 
 
 # -- the walk of the truth --
