@@ -23,9 +23,12 @@ from ..families import EVALUATION_SEED, Family
 from ..files import write_page
 from ..validation import check_choice, check_positive_int
 
-__all__ = ["PAGE_ENVS", "episode_returns", "format_table", "page_body", "reward_separation",
+__all__ = ["PAGE_ENVS", "STATIC_REWARDS", "episode_returns", "format_table", "page_body", "reward_separation",
            "write_separation_page"]
 
+#: The rewards compared by default: the drops of a measure of the belief; the per-probe tracking loss
+#: (``"tracking"``) is the drifting tasks' (docs/design.md §18), where a truth that stands still has no use for it.
+STATIC_REWARDS = tuple(sorted(name for name, reward in REWARDS.items() if not reward.per_probe))
 #: The envs of the generated page: the frozen paper env and the id to benchmark on (the same shipped agents).
 PAGE_ENVS = ("FourArm-v0", "FourArm-v1")
 PAGE_TITLE = "Reward separation: which return tells a good policy from random feedback"
@@ -48,7 +51,7 @@ def episode_returns(policy: Policy, env_id: str, env_kwargs: dict[str, Any], tru
 
 
 def reward_separation(policies: dict[str, Policy], env_id: str, family: Family, *,
-                      rewards: Sequence[str] = tuple(sorted(REWARDS)), truth_seeds: Sequence[int] = (0, 1),
+                      rewards: Sequence[str] = STATIC_REWARDS, truth_seeds: Sequence[int] = (0, 1),
                       n_episodes: int = 300, seed: int = EVALUATION_SEED, n_probes: int = 100,
                       env_kwargs: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """One row per reward mode and truth seed: each policy's mean return and its standard error, and the
