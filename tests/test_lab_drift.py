@@ -4,6 +4,7 @@ by the time between its records, and resume and replay recompute that walk bit f
 from __future__ import annotations
 
 import json
+import os
 import runpy
 import subprocess
 import sys
@@ -252,7 +253,7 @@ def test_the_pcrb_steady_state_is_the_fixed_point_of_the_recursion():
         assert 1.0 / (1.0 / j + q) + fisher == pytest.approx(j, rel=1e-12)
 
 
-def test_the_drift_run_measures_both_sessions_and_draws_them(tmp_path):
+def test_the_drift_run_measures_both_sessions_and_draws_them(tmp_path, monkeypatch):
     run = drift_run(resolve_agent, 200, tmp_path, 1.0, durability="none", block=50)
     summary = drift_summary(run, burn_in=50)
     for name in ("drift", "static"):
@@ -267,6 +268,9 @@ def test_the_drift_run_measures_both_sessions_and_draws_them(tmp_path):
     assert (tmp_path / "drift.png").stat().st_size > 0
     with pytest.raises(FileExistsError):
         plot_tracking(run, summary, tmp_path / "drift.png")
+    # the script sets OPENBLAS_NUM_THREADS for its own run; restored after this test, so that later tests'
+    # subprocesses inherit the suite's BLAS threads (as in test_lab.py)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     script = runpy.run_path(str(ROOT / "scripts" / "benchmark_latency.py"), run_name="benchmark_latency")
     with pytest.raises(FileExistsError, match=r"drift\.png exists"):
         script["main"](["--drift", "--figure", str(tmp_path / "drift.png")])
