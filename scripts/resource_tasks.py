@@ -22,9 +22,9 @@ from baselines.catalog import RESOURCE, agent_names
 from baselines.registry import env_id_of, load_agent, make_agent
 from baselines.resource_learning import RESOURCE_PRETRAINED_DIR
 from interferometer_gym.analysis.cli import (
-    EVALUATION_SEED_ARG,
     POSITIVE_INT,
     add_page_set_arguments,
+    add_seed_arguments,
     page_set_paths,
     run_command,
     write_page_set,
@@ -37,7 +37,6 @@ from interferometer_gym.analysis.resource_tasks import (
     figure_curves,
     page_body,
 )
-from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import page_text
 from interferometer_gym.loading import read_json
 
@@ -61,10 +60,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=POSITIVE_INT, default=500, help="episodes per agent and task (500)")
     parser.add_argument("--figure-episodes", type=POSITIVE_INT, default=200, help="episodes per figure point (200)")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
-                        help=f"the protocol's seed ({EVALUATION_SEED})")
-    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * EVALUATION_SEED,
-                        help=f"a second seed set ({3 * EVALUATION_SEED})")
+    add_seed_arguments(parser)
     add_page_set_arguments(parser, Path(__file__).resolve().parents[1] / "docs",
                            "a small run (few episodes, small budgets)")
     args = parser.parse_args()

@@ -21,15 +21,15 @@ from pathlib import Path
 
 from baselines.registry import resolve_agent
 from interferometer_gym.analysis.cli import (
-    EVALUATION_SEED_ARG,
     POSITIVE_INT,
     add_page_set_arguments,
+    add_seed_arguments,
     page_set_paths,
     run_command,
     write_page_set,
 )
 from interferometer_gym.analysis.tracking_tasks import TASK_IDS, drift_sweep, evaluate_tasks, figure, page_body
-from interferometer_gym.families import EVALUATION_SEED, tracking_task
+from interferometer_gym.families import tracking_task
 from interferometer_gym.files import page_text
 from interferometer_gym.loading import read_json
 from interferometer_gym.validation import check_float
@@ -56,10 +56,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=POSITIVE_INT, default=50, help="episodes per agent and task (50)")
     parser.add_argument("--agents", nargs="+", choices=AGENTS, default=list(AGENTS), help="the agents (all)")
-    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
-                        help=f"the protocol's seed ({EVALUATION_SEED})")
-    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * EVALUATION_SEED,
-                        help=f"a second seed ({3 * EVALUATION_SEED})")
+    add_seed_arguments(parser)
     parser.add_argument("--sweep", type=sweep_arg, action="append", default=[],
                         help="TASK:DRIFT,...: the best agent at these drifts too (repeatable)")
     add_page_set_arguments(parser, Path(__file__).resolve().parents[1] / "docs",

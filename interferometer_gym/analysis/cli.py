@@ -20,7 +20,8 @@ from ..files import atomic_files, check_output, jsonable
 from ..validation import check_float, check_int, check_non_negative_int, check_positive_int, cli_type
 
 __all__ = ["EVALUATION_SEED_ARG", "FINITE_FLOAT", "NON_NEGATIVE_FLOAT", "NON_NEGATIVE_INT", "POSITIVE_FLOAT",
-           "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "add_page_set_arguments", "default_results_path",
+           "POSITIVE_INT", "TRAINING_SEED_ARG", "AgentFactory", "add_page_set_arguments", "add_seed_arguments",
+           "default_results_path",
            "page_set_paths", "parse_env_kwargs", "parse_variant", "results_table", "run_command", "variant_kwargs",
            "write_page_set"]
 
@@ -117,6 +118,15 @@ def results_table(results: dict[str, Any]) -> str:
         lines.append(f"{n:>5} {row['paper_metric_over_bound']:12.3f} {row['strict_mean_over_bound']:13.3f} "
                      f"{row['strict_mean_over_bound_se']:7.3f} {row['outlier_rate']:9.3f}")
     return "\n".join(lines)
+
+
+def add_seed_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--seed`` (the protocol's, :data:`~interferometer_gym.families.EVALUATION_SEED`) and ``--check-seed`` (a
+    second set, three times it): a page's figures on the official seed and on one of its own."""
+    parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
+                        help=f"the protocol's seed ({EVALUATION_SEED})")
+    parser.add_argument("--check-seed", type=EVALUATION_SEED_ARG, default=3 * EVALUATION_SEED,
+                        help=f"a second seed set ({3 * EVALUATION_SEED})")
 
 
 def add_page_set_arguments(parser: argparse.ArgumentParser, docs: Path, quick_help: str) -> None:
