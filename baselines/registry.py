@@ -20,7 +20,7 @@ from typing import Any
 import gymnasium as gym
 
 import interferometer_gym
-from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id, env_kind
+from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id
 from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.evaluation.resource import ACTING_KWARGS, resource_config, task_of
@@ -28,7 +28,7 @@ from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version,
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
 
-from .agents import Agent, agent_class, env_metadata
+from .agents import Agent, agent_class, env_metadata, native_env
 from .catalog import CALLABLE_PATTERN, PROBE, RESOURCE, AgentEntry, agent_entry, agent_names
 
 __all__ = [
@@ -88,18 +88,23 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     """``env_id``, ``update``, ``device``, ``phase_range`` with the env's own defaults filled in.
 
     ``env_id`` is spelled as for ``gymnasium.make``: ``"FourArm-v0"`` or ``"interferometer_gym:FourArm-v0"``;
-    the resolved ``env_id`` is the bare one (what agents' metadata records).
+    the resolved ``env_id`` is the bare one (what agents' metadata records). The id is parsed once, into its config.
     """
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
     known = (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS)
     if env_id not in known:
         raise ValueError(f"unknown env id {env_id!r}; valid: {list(known)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")
+    return _variant_of(env_config_of_id(env_id), **variant)
+
+
+def _variant_of(config: EnvConfig, **variant: Any) -> dict[str, Any]:
+    """:func:`resolve_variant` of an env id already resolved into its ``config`` (``variant`` set on it)."""
     unknown = set(variant) - {"update", "device", "phase_range"}
     if unknown:
         raise TypeError(f"unknown variant kwarg(s) {sorted(unknown)}; valid: ['device', 'phase_range', 'update']")
-    taken = EnvConfig.names(env_kind(env_id))
-    config = env_config_of_id(env_id, **{key: value for key, value in variant.items() if key in taken})
+    taken = {key: value for key, value in variant.items() if key in EnvConfig.names(config.kind)}
+    config = config.updated(**taken) if taken else config
     resolved = {key: config.description()[key] for key in ("env_id", "update", "device", "phase_range")}
     resolved.update(variant)  # a phase_range given to a family with one range names no shipped file
     if not isinstance(resolved["device"], str):
@@ -112,10 +117,14 @@ def pretrained_path(agent: str, env_id: str, **variant: Any) -> Path:
     version of the id, else on the latest earlier version that has one (the versions of an id share spaces,
     physics and kwargs, so an agent trained on ``FourArm-v0`` acts on ``FourArm-v1``; its metadata names the
     version it was trained on)."""
-    v = resolve_variant(env_id, **variant)
-    name, version = unversioned_id(v["env_id"]), env_version(v["env_id"])
-    paths = [PRETRAINED_DIR / f"{agent}-{name}-v{n}-{v['update']}-{v['device']}-{v['phase_range']}.npz"
-             for n in range(version, -1, -1)]
+    return _pretrained_path(agent, resolve_variant(env_id, **variant))
+
+
+def _pretrained_path(agent: str, resolved: dict[str, Any]) -> Path:
+    """:func:`pretrained_path` of a variant already resolved (:func:`resolve_variant`)."""
+    name, version = unversioned_id(resolved["env_id"]), env_version(resolved["env_id"])
+    paths = [PRETRAINED_DIR / f"{agent}-{name}-v{n}-{resolved['update']}-{resolved['device']}-"
+                              f"{resolved['phase_range']}.npz" for n in range(version, -1, -1)]
     return next((path for path in paths if path.is_file()), paths[0])
 
 
@@ -137,14 +146,20 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
     text = str(name_or_path)
     if env_id is not None and env_tier(env_id) == RESOURCE:
         return _load_resource_agent(text, bare_env_id(env_id), **variant)
+    # the id and variant resolved once: the shipped file's name and the agent's check read it
+    return _load_probe_agent(text, None if env_id is None else resolve_variant(env_id, **variant), env)
+
+
+def _load_probe_agent(text: str, resolved: dict[str, Any] | None, env: Any) -> Agent:
+    """:func:`load_agent` on a probe-count env whose variant is ``resolved`` (:func:`resolve_variant`; None: no env
+    id, no check)."""
     trained, simple = agent_names(trained=True, serves=PROBE), agent_names(trained=False)
     if text in trained:
-        if env_id is None:
+        if resolved is None:
             raise ValueError(f"load_agent({text!r}) needs an env id, e.g. load_agent({text!r}, 'FourArm-v0')")
-        path = pretrained_path(text, env_id, **variant)
+        path = _pretrained_path(text, resolved)
         if not path.is_file():
-            raise FileNotFoundError(f"no pretrained {text!r} agent for {resolve_variant(env_id, **variant)}; "
-                                    f"shipped: {list_pretrained()}")
+            raise FileNotFoundError(f"no pretrained {text!r} agent for {resolved}; shipped: {list_pretrained()}")
     elif text in simple:
         raise ValueError(f"{text!r} needs no training and has no file; use make_agent({text!r}, env)")
     elif Path(text).suffix or Path(text).parent != Path(".") or Path(text).with_suffix(".npz").exists():
@@ -153,8 +168,8 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
         raise ValueError(f"unknown agent {text!r}: give a path to a saved agent (.npz), a pretrained agent "
                          f"{trained} with an env id, or see make_agent for {simple}")
     agent = Agent.load(path, env=env)
-    if env_id is not None:
-        check_agent_fits(agent.metadata, resolve_variant(env_id, **variant), what=f"agent {path}")
+    if resolved is not None:
+        check_agent_fits(agent.metadata, resolved, what=f"agent {path}")
     return agent
 
 
@@ -186,10 +201,8 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Any:
     entry = agent_for(name, env_id)
     if entry.trained and entry.serves == RESOURCE:
         return _shipped_policy_for(name, env)
-    if entry.trained:
-        meta = env_metadata(env)
-        return load_agent(name, meta["env_id"], env=env, update=meta["update"], device=meta["device"],
-                          phase_range=meta["phase_range"])
+    if entry.trained:  # the variant of the env's own config: its id is not parsed again
+        return _load_probe_agent(name, _variant_of(native_env(env).config), env)
     cls = agent_class(name, entry.serves)
     return entry.build(cls, env, seed) if entry.build is not None else cls(env, seed=seed)
 

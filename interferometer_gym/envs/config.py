@@ -241,6 +241,11 @@ class EnvConfig:
         """The env id of this config: ``"FourArm-v1"``, a tracking task's ``"MZTrack-v0"``."""
         return versioned_id(self.kind, self.version) if self.task is None else TRACKING_TASKS[self.task].env_id
 
+    def updated(self, **kwargs: Any) -> EnvConfig:
+        """This config with ``kwargs`` set, each checked as :meth:`of` checks it (its kind, version and task are
+        kept: no env id is parsed again)."""
+        return EnvConfig.of(self.kind, self.version, task=self.task, **{**self.given(), **kwargs})
+
     def kwargs(self) -> dict[str, Any]:
         """The env kwargs of this config (every kwarg its kind takes)."""
         return {name: getattr(self, name) for name in self.names(self.kind)}

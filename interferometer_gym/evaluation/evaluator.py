@@ -9,10 +9,10 @@ import numpy as np
 
 from .. import __version__
 from ..distributed import check_backend
-from ..families import EVALUATION_SEED, bare_env_id
+from ..families import EVALUATION_SEED
 from ..files import jsonable
 from ..validation import check_array, check_choice, check_int
-from .compat import agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
+from .compat import check_agent_variant, describe_variant, resolve_env
 from .metrics import OUTLIER_FACTOR, curve_summary, holevo_curves, summarise_curves
 from .protocol import PROTOCOLS, TRUTHS_SEED, protocol_truths
 from .results import SCHEMA_VERSION, VARIANT_FIELDS
@@ -51,7 +51,8 @@ def evaluate(
     """
     check_policy(agent)  # before building the env
     check_backend(backend, num_workers)
-    check_interferometer_env(env_id)
+    # the id and kwargs resolved once; the truths, the variant, the agent check and the rollouts read the config
+    config, env_kwargs = resolve_env(agent, env_id, env_kwargs)  # with the modes the agent acts in (ACTING_MODES)
     check_int("seed (evaluation seeds; training uses smaller ones)", seed, low=EVALUATION_SEED)
     sizes = dict(PROTOCOLS[check_choice("protocol", protocol, PROTOCOLS)])
     if truths is not None:
@@ -63,24 +64,23 @@ def evaluate(
     if sizes["n_truths"] * sizes["repetitions"] < 2:
         raise ValueError("the protocol needs at least two runs (n_truths x repetitions >= 2): "
                          "a single run has no standard error to report")
-    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
-    variant = describe_variant(env_id, env_kwargs)
+    variant = describe_variant(config)
     if variant["bound"] is None:
         raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "
                          f"the metrics against; implement it, or use rollout_qloss for the raw Qloss")
-    check_agent_variant(agent, env_id, variant)
+    check_agent_variant(agent, config, variant)
     shipped_truths = truths is None
     if shipped_truths:
         if truths_seed is not None:
             raise ValueError("truths_seed records the seed of truths passed with truths=; the shipped set's is "
                              f"TRUTHS_SEED = {TRUTHS_SEED}")
-        truths = protocol_truths(env_id, protocol, variant["phase_range"])
+        truths = protocol_truths(config, protocol, variant["phase_range"])
     truths = truths[: sizes["n_truths"]]
 
     start = time.perf_counter()
     # on a circle (docs/design.md §16) the Qloss is the wrapped one, and the Holevo variance is reported beside it
     keys = ("qloss", "estimate", "true_phase") if variant["circular"] else ("qloss",)
-    runs = rollout_info(agent, env_id, env_kwargs, truths, sizes["repetitions"], seed, n_probes=sizes["n_probes"],
+    runs = rollout_info(agent, config, None, truths, sizes["repetitions"], seed, n_probes=sizes["n_probes"],
                         batch_size=batch_size, progress=progress, keys=keys, backend=backend, num_workers=num_workers)
     wall_time = time.perf_counter() - start
 
@@ -91,8 +91,8 @@ def evaluate(
     name = agent_name or metadata.get("name") or type(agent).__name__
     return {
         "schema_version": SCHEMA_VERSION,
-        "env": bare_env_id(env_id),
-        "variant": {k: variant[k] for k in VARIANT_FIELDS},
+        "env": config.env_id,
+        "variant": {k: jsonable(env_kwargs) if k == "env_kwargs" else variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
         "protocol": protocol,
         "seeds": {"truths": TRUTHS_SEED if shipped_truths else truths_seed, "evaluation": int(seed)},

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..families import CORE_MARGIN, FAMILY_SPECS, Family, bare_env_id, family_of_env
+from ..envs.config import EnvConfig
+from ..families import CORE_MARGIN, FAMILY_SPECS, Family, FamilySpec, bare_env_id, family_of_env
 from ..loading import read_json
 from ..validation import check_choice, check_positive_int, check_seed
 
@@ -64,20 +65,30 @@ class TruthSet:
         return family_of_env(self.env_id).at(self.phase_range).n_phases
 
 
-def truth_set_key(env_id: str, protocol: str, phase_range: str | None = None) -> str:
+def truth_set_key(env: str | EnvConfig, protocol: str, phase_range: str | None = None) -> str:
     """Key of a truth set, ``"<env_id>/<phase_range>/<protocol>"``; ``None`` means the env's default range.
 
+    ``env`` is an env id or a resolved :class:`~interferometer_gym.envs.config.EnvConfig` (read, not parsed again).
     Every version of a preset id shares its truths (``FourArm-v1``'s are ``FourArm-v0``'s). An env without shipped
-    truths (``Interferometer-v0``, any other id) raises ``ValueError`` saying to pass truths.
+    truths (``Interferometer-v0``, a tracking task, any other id) raises ``ValueError`` saying to pass truths.
     """
-    shipped = sorted(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)
-    if not isinstance(env_id, str) or bare_env_id(env_id) not in shipped:
-        raise ValueError(f"{env_id!r} has no shipped truth set (those exist for {shipped}); pass truths= explicitly, "
-                         f"e.g. truths=draw_truths(env.unwrapped.variant.family, 100, seed=0) (uniform in the box "
-                         f"less the core margin)")
-    spec = family_of_env(env_id)
+    spec = _shipped_family(env)
     check_choice("protocol", protocol, PROTOCOLS)
     return f"{spec.env_id}/{spec.at(phase_range).phase_range}/{protocol}"
+
+
+def _shipped_family(env: str | EnvConfig) -> FamilySpec:
+    """The family whose truth sets ``env`` (an id or a config) shares; ``ValueError`` for an env without any."""
+    if isinstance(env, EnvConfig):
+        if env.task is None and env.kind in FAMILY_SPECS:
+            return FAMILY_SPECS[env.kind]
+        env = env.env_id
+    shipped = sorted(env_id for spec in FAMILY_SPECS.values() for env_id in spec.env_ids)
+    if not isinstance(env, str) or bare_env_id(env) not in shipped:
+        raise ValueError(f"{env!r} has no shipped truth set (those exist for {shipped}); pass truths= explicitly, "
+                         f"e.g. truths=draw_truths(env.unwrapped.variant.family, 100, seed=0) (uniform in the box "
+                         f"less the core margin)")
+    return family_of_env(env)
 
 
 def _truth_sets() -> dict[str, TruthSet]:
@@ -119,9 +130,9 @@ def _shipped_truths() -> dict[str, Any]:
     return read_json(path, "truths")
 
 
-def protocol_truths(env_id: str, protocol: str, phase_range: str | None = None) -> np.ndarray:
-    """The shipped truths of a protocol, shape ``(100, k)`` (a fresh copy)."""
-    key = truth_set_key(env_id, protocol, phase_range)
+def protocol_truths(env: str | EnvConfig, protocol: str, phase_range: str | None = None) -> np.ndarray:
+    """The shipped truths of a protocol, shape ``(100, k)`` (a fresh copy); ``env`` as for :func:`truth_set_key`."""
+    key = truth_set_key(env, protocol, phase_range)
     data = _shipped_truths()
     if key not in data["sets"]:
         raise ValueError(f"truth set {key!r} is not in the shipped file {truths_path()}")

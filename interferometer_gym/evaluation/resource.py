@@ -85,17 +85,26 @@ def evaluate_resource(factory: AgentFactory, env_id: str, env_kwargs: dict[str, 
                       agent_seed: int = 0) -> dict[str, Any]:
     """Run ``n_episodes`` episodes of ``env_id`` (kwargs ``env_kwargs``) in batches of ``batch`` rows with the agent
     ``factory`` builds for each batch's vector env; return the RMSE, its SE, ``RMSE x N / pi``, the RMSE over the
-    limits, the Holevo variance of the errors, the mean probes per episode, the final errors and the wall time."""
+    limits, the Holevo variance of the errors, the mean probes per episode, the final errors and the wall time.
+    ``env_id`` and ``env_kwargs`` are resolved once, into their :class:`ResourceConfig` (:func:`resource_config`:
+    another env or a bad kwarg is refused before any env is built)."""
+    env_kwargs = dict(env_kwargs or {})
+    return _run_resource(factory, resource_config(env_id, env_kwargs), env_kwargs, n_episodes, seed, batch, agent_seed)
+
+
+def _run_resource(factory: AgentFactory, config: ResourceConfig, env_kwargs: dict[str, Any], n_episodes: int,
+                  seed: int, batch: int, agent_seed: int) -> dict[str, Any]:
+    """:func:`evaluate_resource` of an env already resolved into ``config`` from ``env_kwargs``: each batch's env
+    is ``gymnasium.make_vec(config.env_id, **env_kwargs)``."""
     n_episodes = check_positive_int("n_episodes", n_episodes)
     batch = min(check_positive_int("batch", batch), n_episodes)
     seed = check_int("seed", seed, low=0)
-    env_kwargs = dict(env_kwargs or {})
     errors, probes, squared = [], [], []
     start = time.perf_counter()
     done_episodes, limits, budget, circular = 0, None, None, None
     while done_episodes < n_episodes:
         rows = min(batch, n_episodes - done_episodes)
-        envs = gym.make_vec(env_id, num_envs=rows, vectorization_mode="vector_entry_point", **env_kwargs)
+        envs = gym.make_vec(config.env_id, num_envs=rows, vectorization_mode="vector_entry_point", **env_kwargs)
         engine = envs.unwrapped.engine
         budget, circular = engine.budget, engine.circular
         limits = envs.unwrapped.limits(budget)
@@ -124,7 +133,7 @@ def evaluate_resource(factory: AgentFactory, env_id: str, env_kwargs: dict[str, 
     se = se_mse / (2 * rmse) if rmse > 0 else math.nan
     heisenberg = float(limits["heisenberg"])
     return {
-        "env_id": env_id, "env_kwargs": env_kwargs, "n_episodes": n_episodes, "seed": seed, "budget": budget,
+        "env_id": config.env_id, "env_kwargs": env_kwargs, "n_episodes": n_episodes, "seed": seed, "budget": budget,
         "rmse": rmse, "rmse_se": se, "rmse_over_heisenberg": rmse / heisenberg,
         "rmse_over_heisenberg_se": se / heisenberg,
         "limits": {key: float(value) for key, value in limits.items()},
@@ -145,11 +154,11 @@ def resource_results(factory: AgentFactory, env_id: str, env_kwargs: dict[str, A
     sizes = RESOURCE_PROTOCOLS[check_choice("protocol", protocol, RESOURCE_PROTOCOLS)]
     n_episodes = sizes["n_episodes"] if n_episodes is None else check_int("n_episodes", n_episodes, low=2)
     env_kwargs = dict(env_kwargs or {})
-    run = evaluate_resource(factory, env_id, env_kwargs, n_episodes=n_episodes, seed=seed,
-                            batch=sizes["batch"], agent_seed=agent_seed)
+    config = resource_config(env_id, env_kwargs)  # resolved once: the runs and the record read it
+    run = _run_resource(factory, config, env_kwargs, n_episodes, seed, sizes["batch"], agent_seed)
     return jsonable({
-        "schema_version": RESOURCE_SCHEMA_VERSION, "env": bare_env_id(env_id),
-        "task": task_of(resource_config(env_id, env_kwargs)), "env_kwargs": env_kwargs,
+        "schema_version": RESOURCE_SCHEMA_VERSION, "env": config.env_id, "task": task_of(config),
+        "env_kwargs": env_kwargs,
         "agent": {"name": agent_name, "metadata": dict(agent_metadata or {})}, "protocol": protocol,
         "seeds": {"evaluation": seed, "agent": agent_seed}, "n_episodes": run["n_episodes"], "batch": sizes["batch"],
         **{key: run[key] for key in ("budget", "rmse", "rmse_se", "rmse_over_heisenberg", "rmse_over_heisenberg_se",

@@ -18,8 +18,9 @@ import gymnasium as gym
 import numpy as np
 
 from ..distributed import check_backend
+from ..envs.config import EnvConfig
 from ..validation import check_array, check_bool, check_non_negative_int, check_positive_int
-from .compat import agent_env_kwargs, check_interferometer_env
+from .compat import resolve_env
 
 
 @runtime_checkable
@@ -68,14 +69,15 @@ def check_policy(agent: Any) -> None:
 REWARD_KEY = "reward"
 
 
-def _make_vector_env(env_id: str, num_envs: int, n_probes: int, env_kwargs: dict[str, Any]) -> gym.vector.VectorEnv:
-    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                        n_probes=n_probes, **env_kwargs)
+def _make_vector_env(config: EnvConfig, num_envs: int, n_probes: int) -> gym.vector.VectorEnv:
+    """The native vector env of ``config``, in episodes of ``n_probes``."""
+    return gym.make_vec(config.env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                        **{**config.given(), "n_probes": n_probes})
 
 
 def rollout_info(
     agent: Policy,
-    env_id: str,
+    env_id: str | EnvConfig,
     env_kwargs: dict[str, Any] | None,
     truths: np.ndarray,
     repetitions: int,
@@ -96,17 +98,16 @@ def rollout_info(
     ``info[key]`` after probe ``t + 1`` (e.g. ``"control"``, ``"outcome"``, ``"estimate"``); the key
     ``"reward"`` (:data:`REWARD_KEY`, not an info entry) records the step's reward instead.
 
+    ``env_id`` with ``env_kwargs`` is resolved once, with the modes the agent acts in (:func:`~.compat.resolve_env`);
+    a resolved :class:`~interferometer_gym.envs.config.EnvConfig` instead (``env_kwargs`` None) is run as it is.
+
     ``backend="ray"`` runs chunks of truths as ``num_workers`` Ray tasks (``None``: one per CPU of the
     cluster), each episode with its own seed, so the arrays are the local ones bit for bit
     (:func:`interferometer_gym.distributed.rollout_on_ray`); the agent must be picklable.
     """
     check_policy(agent)
     check_backend(backend, num_workers)
-    check_interferometer_env(env_id)
-    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
-    for reserved in ("n_probes", "render_mode"):
-        if reserved in env_kwargs:
-            raise ValueError(f"env_kwargs must not set {reserved!r}; the evaluator sets it (use n_probes=)")
+    config = resolve_env(agent, env_id, env_kwargs)[0]
     truths = check_array("truths", truths)
     if truths.ndim == 1:
         truths = truths[:, None]
@@ -123,7 +124,7 @@ def rollout_info(
     if backend == "ray":
         from ..distributed import rollout_on_ray
 
-        return rollout_on_ray(rollout_info, agent, env_id, env_kwargs, truths, repetitions, seed, num_workers,
+        return rollout_on_ray(rollout_info, agent, config, None, truths, repetitions, seed, num_workers,
                               progress=progress, n_probes=n_probes, batch_size=batch_size, keys=keys)
 
     n_truths = truths.shape[0]
@@ -135,13 +136,13 @@ def rollout_info(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n_episodes * n_probes, unit="probe", unit_scale=True, desc=f"{env_id} rollouts")
+        bar = tqdm(total=n_episodes * n_probes, unit="probe", unit_scale=True, desc=f"{config.env_id} rollouts")
     try:
         for start in starts:
             episodes = np.arange(start, min(start + batch_size, n_episodes))
             size = episodes.size
             if size not in envs:
-                envs[size] = _make_vector_env(env_id, size, n_probes, env_kwargs)
+                envs[size] = _make_vector_env(config, size, n_probes)
             env = envs[size]
             if callable(getattr(agent, "bind", None)):  # belief-aware agents read the env they act in
                 agent.bind(env)
@@ -172,7 +173,7 @@ def rollout_info(
     return {key: value.reshape(n_truths, repetitions, *value.shape[1:]) for key, value in records.items()}
 
 
-def rollout_qloss(agent: Policy, env_id: str, env_kwargs: dict[str, Any] | None, truths: np.ndarray,
+def rollout_qloss(agent: Policy, env_id: str | EnvConfig, env_kwargs: dict[str, Any] | None, truths: np.ndarray,
                   repetitions: int, seed: int, **options: Any) -> np.ndarray:
     """:func:`rollout_info`'s Qloss alone, shape ``(n_truths, repetitions, n_probes)``: ``qloss[..., t]`` is
     ``info["qloss"]`` after probe ``t + 1``. ``options`` are :func:`rollout_info`'s keyword arguments

@@ -18,15 +18,15 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from ..drift import check_drift
-from ..families import EVALUATION_SEED, TRACKING_TASKS, Family, bare_env_id, tracking_task
+from ..envs.config import EnvConfig
+from ..families import EVALUATION_SEED, TRACKING_TASKS, Family
 from ..files import jsonable
 from ..pcrb import qfi_recursion, qfi_steady_state
 from ..validation import check_int, check_non_negative_int, check_positive_int
-from .compat import agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
+from .compat import built_variant, check_agent_variant, resolve_env
 from .rollouts import Policy, check_policy, rollout_qloss
 
 __all__ = ["TRACKING_TRUTHS_STREAM", "TrackingResult", "evaluate_tracking", "tracking_truths"]
@@ -77,13 +77,12 @@ def tracking_truths(family: Family, n: int, seed: int) -> np.ndarray:
     return family.low + (family.high - family.low) * rng.random((n, family.n_phases))
 
 
-def _default_burn_in(env_id: str) -> int:
-    task = tracking_task(env_id)
-    if task is None:
-        raise ValueError(f"burn_in=None takes the tracking task's burn-in, and {bare_env_id(env_id)!r} is none of "
+def _default_burn_in(config: EnvConfig) -> int:
+    if config.task is None:
+        raise ValueError(f"burn_in=None takes the tracking task's burn-in, and {config.env_id!r} is none of "
                          f"{sorted(t.env_id for t in TRACKING_TASKS.values())}; give burn_in= (the probes before "
                          f"the tracking loss counts)")
-    return task.burn_in
+    return TRACKING_TASKS[config.task].burn_in
 
 
 def evaluate_tracking(agent: Policy, env_id: str, *, n_episodes: int, seed: int = EVALUATION_SEED,
@@ -95,21 +94,13 @@ def evaluate_tracking(agent: Policy, env_id: str, *, n_episodes: int, seed: int 
     the number of probes left out of the steady state, ``0 <= burn_in < n_probes``. The agent is checked against
     the env as :func:`~.evaluator.evaluate` checks it; an agent with ``bind(env)`` is bound to each vector env."""
     check_policy(agent)
-    check_interferometer_env(env_id)
     n_episodes = check_int("n_episodes (a standard error needs two)", n_episodes, low=2)
     seed = check_int("seed (evaluation seeds; training uses smaller ones)", seed, low=EVALUATION_SEED)
-    env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)
-    if "n_probes" in env_kwargs:
-        raise ValueError("env_kwargs must not set 'n_probes'; use n_probes=")
-    variant = describe_variant(env_id, env_kwargs)
-    check_agent_variant(agent, env_id, variant)
-    env = gym.make(env_id, **env_kwargs).unwrapped
-    try:
-        config, family = env.config, env.variant.family
-    finally:
-        env.close()
+    config, env_kwargs = resolve_env(agent, env_id, env_kwargs)  # resolved once: the config travels
+    variant, family = built_variant(config, env_kwargs)
+    check_agent_variant(agent, config, variant)
     n_probes = config.n_probes if n_probes is None else check_positive_int("n_probes", n_probes)
-    burn_in = _default_burn_in(env_id) if burn_in is None else check_non_negative_int("burn_in", burn_in)
+    burn_in = _default_burn_in(config) if burn_in is None else check_non_negative_int("burn_in", burn_in)
     if burn_in >= n_probes:
         raise ValueError(f"burn_in must be below n_probes ({n_probes}), got {burn_in}: no probe would count")
     drift = check_drift("drift", config.drift, family.n_phases)
@@ -118,7 +109,7 @@ def evaluate_tracking(agent: Policy, env_id: str, *, n_episodes: int, seed: int 
 
     start = time.perf_counter()
     truths = tracking_truths(family, n_episodes, seed)
-    qloss = rollout_qloss(agent, env_id, env_kwargs, truths, 1, seed, n_probes=n_probes,
+    qloss = rollout_qloss(agent, config, None, truths, 1, seed, n_probes=n_probes,
                           batch_size=batch_size)[:, 0, :]
     wall_s = time.perf_counter() - start
 
@@ -128,7 +119,7 @@ def evaluate_tracking(agent: Policy, env_id: str, *, n_episodes: int, seed: int 
     pcrb_steady = qfi_steady_state(family, drift).predicted if drift.all() else None
     metadata = getattr(agent, "metadata", None) or {}
     return TrackingResult(
-        env_id=bare_env_id(env_id), env_kwargs=jsonable(env_kwargs),
+        env_id=config.env_id, env_kwargs=jsonable(env_kwargs),
         agent=str(agent_name or metadata.get("name") or type(agent).__name__), n_episodes=n_episodes,
         n_probes=n_probes, burn_in=burn_in, seed=seed, drift=drift.tolist(), filter_drift=filter_drift.tolist(),
         mse_curve=qloss.mean(axis=0), mse_curve_se=qloss.std(axis=0, ddof=1) / math.sqrt(n_episodes),
