@@ -6,7 +6,8 @@ One module per concern, every public name importable from here:
 - :mod:`.rollouts`: the :class:`Policy` protocol and the seeded batched rollouts (local or on Ray);
 - :mod:`.metrics`: the per-N metrics, both standard errors and the summary probe counts;
 - :mod:`.results`: the results JSON schema, its validation and the results files;
-- :mod:`.compat`: which envs the evaluator runs and whether an agent was made for one;
+- :mod:`.compat`: an env id resolved once into the config that travels, which envs the evaluator runs and whether
+  an agent was made for one;
 - :mod:`.evaluator`: :func:`evaluate`, an agent through a protocol into a results dict;
 - :mod:`.resource`: :func:`evaluate_resource`, an agent on a resource task (its RMSE after the budget);
 - :mod:`.tracking`: :func:`evaluate_tracking`, an agent on a tracking task (its MSE against a drifting truth).
@@ -17,7 +18,16 @@ Library code: ``interferometer_gym`` never imports ``baselines``; an agent is an
 
 from ..families import CORE_MARGIN, EVALUATION_SEED
 from ..files import jsonable
-from .compat import ACTING_MODES, agent_env_kwargs, check_agent_variant, check_interferometer_env, describe_variant
+from .compat import (
+    ACTING_MODES,
+    EVALUATOR_KWARGS,
+    agent_env_kwargs,
+    built_variant,
+    check_agent_variant,
+    check_interferometer_env,
+    describe_variant,
+    resolve_env,
+)
 from .evaluator import evaluate
 from .metrics import (
     CIRCULAR_CURVES,
@@ -59,6 +69,7 @@ __all__ = [
     "CIRCULAR_CURVES",
     "CORE_MARGIN",
     "EVALUATION_SEED",
+    "EVALUATOR_KWARGS",
     "OUTLIER_FACTOR",
     "PROTOCOLS",
     "RESULTS_SCHEMA",
@@ -72,6 +83,7 @@ __all__ = [
     "TrackingResult",
     "TruthSet",
     "agent_env_kwargs",
+    "built_variant",
     "check_agent_variant",
     "check_interferometer_env",
     "check_policy",
@@ -87,6 +99,7 @@ __all__ = [
     "load_results",
     "policy_actions",
     "protocol_truths",
+    "resolve_env",
     "resource_truths",
     "results_to_json",
     "rollout_info",
