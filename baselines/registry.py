@@ -248,13 +248,17 @@ def resolve_resource_agent(name_or_path: str | Path, env_id: str, env_kwargs: di
     ``factory(env, seed)`` builds a simple agent (:func:`make_agent`; ``-`` and ``_`` alike) on each batch's
     vector env (the belief-aware agents read that env's posterior), or returns the trained policy: shipped (of the
     env's protocol task, else of its env id) or saved (a path to its ``.npz``). ``metadata`` is the trained
-    policy's, ``{"agent": name}`` for a simple agent; ``env_kwargs`` are those given with the acting modes the
-    policy was trained in filled in (another mode given is refused: it would score the policy wrongly).
+    policy's, ``{"agent": name}`` for a simple agent, with what a class that has ``built_from(config)`` says it is
+    built from on the env (the static schedule: its shipped schedule), so that a result made from other shipped
+    parameters is stale; ``env_kwargs`` are those given with the acting modes the policy was trained in filled in
+    (another mode given is refused: it would score the policy wrongly).
     """
     env_kwargs, text = dict(env_kwargs or {}), str(name_or_path)
     name = text.replace("-", "_")
     if name in agent_names() and not agent_for(name, env_id).trained:
-        return (lambda env, seed: make_agent(name, env, seed)), {"agent": name}, env_kwargs
+        built_from = getattr(agent_class(name, RESOURCE), "built_from", None)
+        metadata = {"agent": name, **(built_from(resource_config(env_id, env_kwargs)) if built_from else {})}
+        return (lambda env, seed: make_agent(name, env, seed)), metadata, env_kwargs
     if text.endswith(".zip") or CALLABLE_PATTERN.fullmatch(text):
         raise ValueError(f"{bare_env_id(env_id)} is a resource env: give a registered agent "
                          f"({agent_names(serves=RESOURCE)}) or a saved resource policy (.npz); SB3 models and "

@@ -31,7 +31,7 @@ from .resource_agents import SCHEDULE_PARAMS, ResourceAgent, static_schedule_of
 
 __all__ = ["RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "ResourcePolicyAgent", "StaticScheduleAgent",
            "load_resource_policy", "save_static_schedule", "schedule_params", "shipped_resource_policy",
-           "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
+           "shipped_schedule", "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
 
 #: Where the shipped resource policies live: ``<agent>-<task>.npz`` beside its ``.json`` metadata.
 RESOURCE_PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained" / "resource"
@@ -249,10 +249,15 @@ def save_static_schedule(trained: dict[str, Any], path: str | Path, overwrite: b
 
 
 def shipped_schedule_params(config: Any) -> dict[str, float]:
-    """The shipped static schedule's parameters for an env of ``config`` (a resource env's ``unwrapped.config``):
-    those of its protocol task, else those of the first protocol task of its env id (in ``TASKS`` order: the
-    lossless ``multipass`` for ``MultiPassMZ-v0``) that has one; the schedule's form adapts to any budget.
-    ``FileNotFoundError`` listing the shipped ones when none fits."""
+    """The shipped static schedule's parameters for an env of ``config`` (:func:`shipped_schedule`)."""
+    return shipped_schedule(config)["params"]
+
+
+def shipped_schedule(config: Any) -> dict[str, Any]:
+    """The shipped static schedule for an env of ``config`` (a resource env's ``unwrapped.config``), its file's
+    content (``params`` and the training's metadata): that of its protocol task, else that of the first protocol
+    task of its env id (in ``TASKS`` order: the lossless ``multipass`` for ``MultiPassMZ-v0``) that has one; the
+    schedule's form adapts to any budget. ``FileNotFoundError`` listing the shipped ones when none fits."""
     from interferometer_gym.evaluation.resource import TASKS, task_of
 
     shipped = {path: read_json(path, "static schedule") for path in
@@ -263,10 +268,9 @@ def shipped_schedule_params(config: Any) -> dict[str, float]:
     if path is None:
         raise FileNotFoundError(f"no shipped static schedule for {config.env_id}; shipped: "
                                 f"{[p.stem for p in shipped]}")
-    params = shipped[path].get("params")
-    if not isinstance(params, dict):
+    if not isinstance(shipped[path].get("params"), dict):
         raise ValueError(f"{path}: a static schedule's file needs its params")
-    return params
+    return shipped[path]
 
 
 class StaticScheduleAgent(ResourceAgent):
@@ -288,6 +292,12 @@ class StaticScheduleAgent(ResourceAgent):
     def shipped(cls, env: Any, seed: int = 0) -> StaticScheduleAgent:
         """The agent with the shipped parameters of ``env``'s protocol task, else of its env id."""
         return cls(env, shipped_schedule_params(env.unwrapped.config), seed)
+
+    @classmethod
+    def built_from(cls, config: Any) -> dict[str, Any]:
+        """What the agent is built from on an env of ``config``, which its results record as its metadata: the
+        shipped schedule (its parameters and training metadata), so that a result of another schedule is stale."""
+        return {"schedule": shipped_schedule(config)}
 
     def controls(self) -> tuple[np.ndarray, np.ndarray]:
         n = np.minimum(self.engine.probes_used, self._r.size - 1)

@@ -137,8 +137,8 @@ def test_the_shipped_schedules_are_the_registrys(task, kwargs):
     env = gym.make(env_id, **{**task_kwargs, **kwargs})
     agent = make_agent("static_schedule", env)
     assert isinstance(agent, StaticScheduleAgent) and agent.params == shipped["params"]
-    factory, metadata, _ = resolve_resource_agent("static-schedule", env_id)
-    assert metadata == {"agent": "static_schedule"} and factory(env, 0).params == shipped["params"]
+    factory, metadata, _ = resolve_resource_agent("static-schedule", env_id, {**task_kwargs, **kwargs})
+    assert metadata == {"agent": "static_schedule", "schedule": shipped} and factory(env, 0).params == shipped["params"]
 
 
 def test_training_a_schedule_and_its_errors(tmp_path, monkeypatch):
