@@ -12,7 +12,7 @@ from ..distributed import check_backend
 from ..families import EVALUATION_SEED
 from ..files import jsonable
 from ..validation import check_array, check_choice, check_int
-from .compat import check_agent_variant, describe_variant, resolve_env
+from .compat import built_variant, check_agent_variant, resolve_env
 from .metrics import OUTLIER_FACTOR, curve_summary, holevo_curves, summarise_curves
 from .protocol import PROTOCOLS, TRUTHS_SEED, protocol_truths
 from .results import SCHEMA_VERSION, VARIANT_FIELDS
@@ -64,7 +64,7 @@ def evaluate(
     if sizes["n_truths"] * sizes["repetitions"] < 2:
         raise ValueError("the protocol needs at least two runs (n_truths x repetitions >= 2): "
                          "a single run has no standard error to report")
-    variant = describe_variant(config)
+    variant, _ = built_variant(config, env_kwargs)  # the env built once, to describe it (describe_variant)
     if variant["bound"] is None:
         raise ValueError(f"{env_id}: the model has no quantum_fisher_information(), so there is no bound to report "
                          f"the metrics against; implement it, or use rollout_qloss for the raw Qloss")
@@ -92,7 +92,7 @@ def evaluate(
     return {
         "schema_version": SCHEMA_VERSION,
         "env": config.env_id,
-        "variant": {k: jsonable(env_kwargs) if k == "env_kwargs" else variant[k] for k in VARIANT_FIELDS},
+        "variant": {k: variant[k] for k in VARIANT_FIELDS},
         "agent": {"name": str(name), "metadata": metadata},
         "protocol": protocol,
         "seeds": {"truths": TRUTHS_SEED if shipped_truths else truths_seed, "evaluation": int(seed)},
