@@ -135,6 +135,7 @@ def check_agent_variant(agent: Any, env_id: str | EnvConfig, variant: dict[str, 
     ``FourArm-v0`` acts on ``FourArm-v1``, whose spaces, physics and kwargs are the same; only the filter's
     defaults differ). Keys missing from the metadata (or set to None) are not checked: such an agent claims no
     training variant. A mode missing from ``variant`` (a description without modes) is not checked either.
+    ``env_id`` is an id or a resolved :class:`EnvConfig` (its ``env_id``).
     """
     env_id = env_id.env_id if isinstance(env_id, EnvConfig) else env_id
     described = {"env_id": env_id, **{key: variant.get(key) for key in ("update", "device", "phase_range",
