@@ -75,11 +75,12 @@ def env_id_of(env: Any) -> str:
     return bare_env_id(spec.id) if spec is not None else type(inner).__name__
 
 
-def agent_for(name: str, env_id: str) -> AgentEntry:
-    """The entry of the agent ``name`` that serves ``env_id``; ``ValueError`` naming the env and the agents that
-    serve it when ``name`` serves the other kind of env or none."""
+def agent_for(name: str, env_id: str, tier: str | None = None) -> AgentEntry:
+    """The entry of the agent ``name`` that serves ``env_id`` (of the kind ``tier``, by default its id's: an
+    ``Interferometer-v1`` env of a user's ``ResourceModel`` is a resource env); ``ValueError`` naming the env and the
+    agents that serve it when ``name`` serves the other kind of env or none."""
     try:
-        return agent_entry(name, env_tier(env_id))
+        return agent_entry(name, tier or env_tier(env_id))
     except ValueError as err:
         raise ValueError(f"{bare_env_id(env_id)}: {err}") from None
 
@@ -183,7 +184,8 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Any:
     sigma_inverse, pgh, exp_sparse, bayes_risk: the entry's ``build``, else ``cls(env, seed=seed)``) or the
     shipped trained one of the env's variant (on a resource env, of its task)."""
     env_id = env_id_of(env)
-    entry = agent_for(name, env_id)
+    resource = isinstance(getattr(getattr(env, "unwrapped", env), "config", None), ResourceConfig)
+    entry = agent_for(name, env_id, RESOURCE if resource else None)
     if entry.trained and entry.serves == RESOURCE:
         return _shipped_policy_for(name, env)
     if entry.trained:
@@ -197,6 +199,9 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Any:
 def _resource_policy(text: str, config: ResourceConfig) -> Any:
     """The trained resource policy ``text`` names for an env of ``config``: the shipped one of its protocol task,
     else the one of its env id (a policy acts at any budget through its observation), or a saved one by path."""
+    from .resource_learning import check_shipped_for
+
+    check_shipped_for(config, text)
     try:
         return load_agent(text, config.env_id, task=task_of(config))
     except FileNotFoundError:

@@ -1,6 +1,6 @@
-"""The field's agents on the resource tasks (``MultiPassMZ-v0``, ``Ramsey-v0``; docs/design.md §17), registered
-in the agent registry as the resource envs' agents (``baselines.catalog.RESOURCE_AGENTS``): ``make_agent(name, env)``
-builds them.
+"""The field's agents on the resource envs (``MultiPassMZ-v0``, ``Ramsey-v0``, and ``Interferometer-v1`` with a
+user's ``ResourceModel``; docs/design.md §17), registered in the agent registry as the resource envs' agents
+(``baselines.catalog.RESOURCE_AGENTS``): ``make_agent(name, env)`` builds them.
 
 Every agent answers SB3's ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, state)``
 for the env it was built on (single or native vector; through wrappers), one row of actions per env row. The
@@ -56,7 +56,8 @@ REACH = 1.0
 def _engine(env: Any) -> Any:
     engine = getattr(getattr(env, "unwrapped", env), "engine", None)
     if engine is None or not hasattr(engine, "posterior"):
-        raise TypeError(f"expected a resource env (MultiPassMZ-v0, Ramsey-v0), got {env!r}")
+        raise TypeError(f"expected a resource env (MultiPassMZ-v0, Ramsey-v0, Interferometer-v1 with a ResourceModel), "
+                        f"got {env!r}")
     return engine
 
 
@@ -245,10 +246,10 @@ class _GreedyDesignAgent(ResourceAgent):
         self.reach = None if reach is None else check_float("reach", reach, low=0.0, low_open=True)
         self.phases = np.pi * np.arange(N_PHASES) / N_PHASES
         if e.integer:
-            self.multipliers = np.arange(1, int(e.r_max) + 1, dtype=np.float64)
+            self.multipliers = np.arange(int(e.r_min), int(e.r_max) + 1, dtype=np.float64)
         else:
             self.multipliers = np.geomspace(e.r_min, e.r_max, N_TIMES)
-        self._a, self._b = e.model.fringe(self.multipliers)  # (R, D)
+        self._a, self._b = e.fringe(self.multipliers)  # (R, D)
         self._k = self.multipliers.astype(np.int64)
         self._cost = e.cost(self.multipliers)
 

@@ -24,6 +24,7 @@ import interferometer_gym
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.files import atomic_files, jsonable
 from interferometer_gym.loading import open_npz, read_json
+from interferometer_gym.resource_families import RESOURCE_FAMILY_SPECS
 from interferometer_gym.validation import check_float, check_int, check_positive_int
 
 from .cem import MLPPolicy, check_training_seed
@@ -248,6 +249,17 @@ def save_static_schedule(trained: dict[str, Any], path: str | Path, overwrite: b
     return path
 
 
+def check_shipped_for(config: Any, name: str) -> None:
+    """``ValueError`` when the env of ``config`` is a user's ``ResourceModel`` (``Interferometer-v1``), for which no
+    trained agent ``name`` is shipped: those are trained on the protocol tasks of the shipped families."""
+    if config.kind not in RESOURCE_FAMILY_SPECS:
+        raise ValueError(f"no {name!r} is shipped for {config.env_id} with a user's ResourceModel "
+                         f"({type(config.model).__name__}): the shipped trained agents serve "
+                         f"{interferometer_gym.RESOURCE_ENV_IDS}; "
+                         f"use the untrained resource agents (random, higgins_berry, sigma_inverse, bayes_risk, "
+                         f"info_gain, ...) or train one on this env")
+
+
 def shipped_schedule_params(config: Any) -> dict[str, float]:
     """The shipped static schedule's parameters for an env of ``config`` (a resource env's ``unwrapped.config``):
     those of its protocol task, else those of the first protocol task of its env id (in ``TASKS`` order: the
@@ -255,6 +267,7 @@ def shipped_schedule_params(config: Any) -> dict[str, float]:
     ``FileNotFoundError`` listing the shipped ones when none fits."""
     from interferometer_gym.evaluation.resource import TASKS, task_of
 
+    check_shipped_for(config, "static_schedule")
     shipped = {path: read_json(path, "static schedule") for path in
                sorted(RESOURCE_PRETRAINED_DIR.glob("static_schedule-*.json"))}
     by_task = {meta.get("task"): path for path, meta in shipped.items() if meta.get("env_id") == config.env_id}

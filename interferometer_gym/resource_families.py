@@ -10,7 +10,10 @@ The limits are computed here, never typed in (:func:`heisenberg_limit`, :func:`s
 model's :meth:`ResourceModel.fisher_rate`, the best Fisher information per unit resource, whose inverse is the
 asymptotic bound with loss or dephasing).
 
-This module imports only NumPy, SciPy and the package's leaves (``validation``, ``circular``).
+A user's own device is a subclass of :class:`ResourceModel` (:func:`check_resource_model` checks what it declares,
+:func:`checked_fringe` what its :meth:`~ResourceModel.fringe` returns, wherever its numbers enter).
+
+This module imports only NumPy, SciPy and the package's leaves (``validation``, ``circular``, ``physics``).
 """
 
 from __future__ import annotations
@@ -24,10 +27,12 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from .circular import TWO_PI
+from .physics import PROBABILITY_NEGATIVE_TOLERANCE, PROBABILITY_SUM_TOLERANCE
+from .validation import check_bool, check_float, check_int, check_labels
 
 __all__ = ["DECAYS", "RAMSEY_PRESETS", "RESOURCES", "RESOURCE_FAMILY_SPECS", "MultiPassModel", "RamseyModel",
-           "ResourceFamilySpec", "ResourceModel", "heisenberg_limit", "resource_family_spec",
-           "standard_quantum_limit"]
+           "ResourceFamilySpec", "ResourceModel", "check_resource_model", "checked_fringe", "heisenberg_limit",
+           "is_shipped", "resource_family_spec", "standard_quantum_limit"]
 
 #: The resources a probe can spend: a photon's passes through the phase, a qubit's evolution time (plus the
 #: per-shot overhead), or one shot whatever its time.
@@ -49,15 +54,38 @@ def standard_quantum_limit(total_resource: Any) -> np.ndarray:
 
 
 class ResourceModel(ABC):
-    """``P(d | phi, r, c)`` of a probe spending resource ``r`` at control phase ``c`` (docs/design.md §17).
+    """``P(d | phi, r, c)`` of a probe spending resource ``r`` at control phase ``c`` (docs/design.md §17): subclass
+    it to make your own device an env (``gymnasium.make("interferometer_gym:Interferometer-v1", model=...)``).
 
-    ``outcome_labels`` name the outcomes; ``lost`` is the index of the outcome that carries no information about
-    the parameter (a lost photon), or None. :meth:`visibility_of` is the fringe visibility at resource ``r``
-    (dephasing, loss): ``P(d | x) = a_d(r) + b_d(r) cos x`` with ``x = r phi + c``.
+    A model implements :meth:`fringe` and declares, as class attributes (or instance attributes or properties where
+    they depend on its settings; :func:`check_resource_model` checks them):
+
+    - ``outcome_labels``: one distinct non-empty name per outcome, at least two;
+    - ``lost``: the index of the outcome that carries no information about the parameter (a lost photon), or None;
+    - ``resources``: what a budget may count, its default first, from :data:`RESOURCES`: ``"passes"`` (each probe
+      costs its multiplier, a whole number), ``"time"`` (its multiplier plus the env's ``overhead``; a real
+      multiplier) or ``"shots"`` (1 whatever its multiplier);
+    - ``integer``: the multiplier is a whole number (rounded from the action);
+    - ``circular``: the parameter is a phase on the circle ``[low, low + 2 pi)`` (its exact posterior is the Fourier
+      series, its estimate the circular mean; it needs whole multipliers and a ``"passes"`` budget), else it lies in
+      the box ``[low, high]`` (an exact grid posterior);
+    - ``low``, ``high``: the prior box (uniform);
+    - ``r_min``, ``r_max``: the multipliers the action maps to (a probe asking for more than is left of the budget
+      is cut to what is left, so :meth:`fringe` must hold for every ``r`` in ``(0, r_max]``).
+
+    The fringe's coefficients carry the physics (dephasing, loss): ``P(d | x) = a_d(r) + b_d(r) cos x`` with
+    ``x = r phi + c``.
     """
 
     outcome_labels: tuple[str, ...]
     lost: int | None = None
+    resources: tuple[str, ...] = ()
+    integer: bool = False
+    circular: bool = False
+    low: float
+    high: float
+    r_min: float
+    r_max: float
 
     @property
     def n_outcomes(self) -> int:
@@ -106,9 +134,17 @@ class MultiPassModel(ResourceModel):
 
     visibility: float = 1.0
     transmission: float = 1.0
+    max_passes: int = 1024
 
     outcome_labels = ("0", "1", "lost")
     lost = 2
+    resources = ("passes",)
+    integer = circular = True
+    low, high, r_min = 0.0, TWO_PI, 1.0
+
+    @property
+    def r_max(self) -> float:  # whatever the budget, so that one policy acts at every budget (a probe is capped)
+        return float(self.max_passes)
 
     def fringe(self, r: Any) -> tuple[np.ndarray, np.ndarray]:
         r = np.asarray(r, dtype=np.float64)
@@ -122,12 +158,33 @@ class MultiPassModel(ResourceModel):
 @dataclass(frozen=True)
 class RamseyModel(ResourceModel):
     """A Ramsey sequence of a dephasing qubit: ``P(0 | omega, t, c) = (1 + exp(-(t / T2)^beta) cos(omega t + c)) / 2``
-    (``beta`` from :data:`DECAYS`; ``T2 = inf``: no dephasing)."""
+    (``beta`` from :data:`DECAYS`; ``T2 = inf``: no dephasing), ``omega`` in ``omega_range``, ``t`` from ``t_min`` to
+    ``t_max``."""
 
     T2: float = math.inf
     decay: str = "exponential"
+    omega_range: tuple[float, float] = (0.0, 1.0)
+    t_min: float = 1.0
+    t_max: float = 100.0
 
     outcome_labels = ("0", "1")
+    resources = ("time", "shots")
+
+    @property
+    def low(self) -> float:
+        return self.omega_range[0]
+
+    @property
+    def high(self) -> float:
+        return self.omega_range[1]
+
+    @property
+    def r_min(self) -> float:
+        return self.t_min
+
+    @property
+    def r_max(self) -> float:
+        return self.t_max
 
     def fringe(self, r: Any) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(r, dtype=np.float64)
@@ -166,27 +223,24 @@ def fisher_rate(model: ResourceModel, cost: Any, r_min: float, r_max: float, int
 
 @dataclass(frozen=True)
 class ResourceFamilySpec:
-    """The family-table record of a resource task (docs/design.md §17).
-
-    ``low``/``high``: the parameter's prior box (uniform); ``circular``: the box is one period of the phase, so the
-    estimate is the circular mean and the loss the wrapped squared error (docs/design.md §16); ``resources``: the
-    resources a probe can spend in this family (its default first); ``integer``: the resource is counted in whole
-    units (passes). ``multiplier_name`` is what the action's first coordinate sets (``"passes"``, ``"time"``).
-    """
+    """The family-table record of a resource task (docs/design.md §17): its ``name`` (the env id's), its
+    ``model_class`` (a :class:`ResourceModel`, which declares the prior box or circle, the resources, whether the
+    multiplier is whole), the env kwargs that build its model (``model_kwargs``, the model's fields of the same
+    names: :meth:`build`) and its ``default_budget``. A user model takes the same path
+    (``Interferometer-v1``, ``model=``): the env reads everything from the model."""
 
     name: str
-    model_class: type
-    low: float
-    high: float
-    circular: bool
-    resources: tuple[str, ...]
-    integer: bool
-    multiplier_name: str
+    model_class: type[ResourceModel]
+    model_kwargs: tuple[str, ...]
     default_budget: float
 
     @property
     def env_id(self) -> str:
         return f"{self.name}-v0"
+
+    def build(self, kwargs: dict[str, Any]) -> ResourceModel:
+        """The family's model with the physics kwargs ``model_kwargs`` taken from the env kwargs ``kwargs``."""
+        return self.model_class(**{name: kwargs[name] for name in self.model_kwargs})
 
 
 #: The resource families. MultiPassMZ: a phase on the full circle, probed by photons that pass it k times;
@@ -194,8 +248,8 @@ class ResourceFamilySpec:
 RESOURCE_FAMILY_SPECS: dict[str, ResourceFamilySpec] = {
     spec.name: spec
     for spec in (
-        ResourceFamilySpec("MultiPassMZ", MultiPassModel, 0.0, TWO_PI, True, ("passes",), True, "passes", 1024),
-        ResourceFamilySpec("Ramsey", RamseyModel, 0.0, 1.0, False, ("time", "shots"), False, "time", 1024.0),
+        ResourceFamilySpec("MultiPassMZ", MultiPassModel, ("visibility", "transmission", "max_passes"), 1024),
+        ResourceFamilySpec("Ramsey", RamseyModel, ("T2", "decay", "omega_range", "t_min", "t_max"), 1024.0),
     )
 }
 
@@ -208,6 +262,97 @@ RAMSEY_PRESETS: dict[str, dict[str, Any]] = {
     for resource, budgets in (("shots", (24, 128, 512)), ("time", (128, 1024, 2560)))
     for budget in budgets for inv in (0.0, 0.01, 0.1)
 }
+
+
+#: The most multipliers a whole-multiplier model may offer (``r_max``), as ``max_passes`` of MultiPassMZ.
+MAX_WHOLE_MULTIPLIER = 2**20
+
+
+def is_shipped(model: ResourceModel) -> bool:
+    """Whether ``model`` is exactly a shipped family's model (not a subclass): trusted, its numbers unchecked."""
+    return any(type(model) is spec.model_class for spec in RESOURCE_FAMILY_SPECS.values())
+
+
+def check_resource_model(model: Any) -> ResourceModel:
+    """``model`` when it is a usable :class:`ResourceModel`, else ``TypeError`` / ``ValueError`` naming the class
+    attribute (or the method) and what works: its declarations (see :class:`ResourceModel`) and its fringe at the
+    multipliers it offers (:func:`checked_fringe`: every integer from ``r_min`` to ``r_max``, at most 4097 of them,
+    or 257 log-spaced ones from ``r_min / 1000`` (a probe cut to what is left of the budget)). A shipped family's
+    model is trusted."""
+    if not isinstance(model, ResourceModel):
+        raise TypeError(f"model must be an instance of a subclass of interferometer_gym.resource_families."
+                        f"ResourceModel, got {type(model).__name__}")
+    if is_shipped(model):
+        return model
+    name = type(model).__name__
+    labels = check_labels(f"{name}.outcome_labels", getattr(model, "outcome_labels", None))
+    if len(labels) < 2:
+        raise ValueError(f"{name}.outcome_labels must name at least two outcomes, got {labels!r}")
+    if model.lost is not None:
+        check_int(f"{name}.lost", model.lost, low=0, high=len(labels) - 1)
+    resources = model.resources
+    if not (isinstance(resources, tuple) and resources and set(resources) <= set(RESOURCES)
+            and len(set(resources)) == len(resources)):
+        raise ValueError(f"{name}.resources must declare what a probe spends: a tuple of distinct names from "
+                         f"{RESOURCES}, the default first (e.g. resources = (\"time\", \"shots\")), got {resources!r}")
+    integer, circular = (check_bool(f"{name}.{attr}", getattr(model, attr)) for attr in ("integer", "circular"))
+    if "passes" in resources and not integer:
+        raise ValueError(f"{name} spends 'passes', which are whole: it needs integer = True")
+    if "time" in resources and integer:
+        raise ValueError(f"{name} spends 'time', a real multiplier (a probe cut to what is left takes what is left): "
+                         f"it needs integer = False")
+    low, high, r_min, r_max = (check_float(f"{name}.{attr}", getattr(model, attr, None), **bounds) for attr, bounds in
+                               (("low", {}), ("high", {}), ("r_min", {"low": 0.0, "low_open": True}),
+                                ("r_max", {"low": 0.0, "low_open": True})))
+    if not low < high:
+        raise ValueError(f"{name}: the prior box needs low < high, got low={low}, high={high}")
+    if circular and not (integer and resources == ("passes",) and math.isclose(high - low, TWO_PI, abs_tol=1e-12)):
+        raise ValueError(f"{name}.circular = True needs a phase on one period, high = low + 2 pi, whole multipliers "
+                         f"(integer = True) and resources = ('passes',) (the exact Fourier posterior's degree is the "
+                         f"passes spent); got low={low}, high={high}, integer={integer}, resources={resources}")
+    if not r_min <= r_max:
+        raise ValueError(f"{name}: the multipliers need r_min <= r_max, got r_min={r_min}, r_max={r_max}")
+    if integer:
+        if not (r_min.is_integer() and r_max.is_integer() and r_min >= 1 and r_max <= MAX_WHOLE_MULTIPLIER):
+            raise ValueError(f"{name}: whole multipliers (integer = True) need whole numbers 1 <= r_min <= r_max <= "
+                             f"{MAX_WHOLE_MULTIPLIER}, got r_min={r_min}, r_max={r_max}")
+        rs = (np.arange(r_min, r_max + 1.0) if r_max - r_min <= 4096
+              else np.unique(np.rint(np.geomspace(r_min, r_max, 257))))
+    else:
+        rs = np.geomspace(r_min / 1000.0, r_max, 257)
+    checked_fringe(model, rs)
+    return model
+
+
+def checked_fringe(model: ResourceModel, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``model.fringe(r)`` (``r`` of shape ``(n,)``), checked for a user model: ``a`` and ``b`` real arrays of shape
+    ``(n, n_outcomes)``, finite, the probabilities ``a_d +- b_d`` within ``[0, 1]`` (down to ``-1e-12``, rounding)
+    and summing to 1 at every ``x`` (``sum a = 1``, ``sum b = 0``, within ``1e-6``), the lost outcome's ``b`` 0;
+    else ``ValueError`` naming the class, ``fringe`` and the first bad ``r``. A shipped family's model is trusted."""
+    a, b = model.fringe(r)
+    if is_shipped(model):
+        return a, b
+    where = f"{type(model).__name__}.fringe"
+    shape = (r.shape[0], model.n_outcomes)
+    for what, value in (("a", a), ("b", b)):
+        if not (isinstance(value, np.ndarray) and value.shape == shape and value.dtype.kind in "fiu"):
+            raise ValueError(f"{where} must return (a, b), real arrays of shape (len(r), n_outcomes) = {shape}; got "
+                             f"{what} = {type(value).__name__} of shape {getattr(value, 'shape', None)}")
+    tol, sum_tol = PROBABILITY_NEGATIVE_TOLERANCE, PROBABILITY_SUM_TOLERANCE
+    problems = {
+        "NaN or infinite values": ~(np.isfinite(a) & np.isfinite(b)).all(axis=1),
+        "a probability a_d +- b_d outside [0, 1]": ((a - np.abs(b) < -tol) | (a + np.abs(b) > 1 + tol)).any(axis=1),
+        "probabilities that do not sum to 1 (sum a != 1 or sum b != 0)":
+            (np.abs(a.sum(axis=1) - 1.0) > sum_tol) | (np.abs(b.sum(axis=1)) > sum_tol),
+    }
+    if model.lost is not None:
+        problems["a lost outcome that depends on the phase (b_lost != 0)"] = b[:, model.lost] != 0.0
+    for problem, bad in problems.items():
+        if bad.any():
+            first = int(np.argmax(bad))
+            raise ValueError(f"{where} returned {problem} at r = {float(r[first])!r} (a = {a[first].tolist()}, b = "
+                             f"{b[first].tolist()})")
+    return a, b
 
 
 def resource_family_spec(name: str) -> ResourceFamilySpec:

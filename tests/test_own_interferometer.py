@@ -32,7 +32,8 @@ PYTHON_BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
 @pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
 def test_the_docs_page_runs_end_to_end():
     """Every python block of docs/own-interferometer.md, in order, in one namespace; the page asserts that
-    random feedback comes within 3x the bound at N = 100 (strict mean Qloss)."""
+    random feedback comes within 3x the bound at N = 100 (strict mean Qloss), and in its section 6 that a user's
+    ResourceModel makes a resource env whose Bayes-risk agent beats random."""
     blocks = PYTHON_BLOCK.findall(PAGE.read_text())
     assert len(blocks) >= 5
     namespace: dict = {}
@@ -40,6 +41,8 @@ def test_the_docs_page_runs_end_to_end():
     results = namespace["results"]
     assert results["random"]["summary"]["100"]["strict_mean_over_bound"] < 3
     assert results["random"]["bound"] == 3.0 and results["random"]["env"] == "Interferometer-v0"
+    assert type(namespace["qubit_env"].unwrapped).__name__ == "UserResourceEnv"
+    assert namespace["qubit_runs"]["bayes_risk"]["rmse"] < namespace["qubit_runs"]["random"]["rmse"]
 
 
 class Halves(InterferometerModel):

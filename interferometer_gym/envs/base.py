@@ -21,8 +21,8 @@ from .config import USER_MODEL, EnvConfig, arguments_card, signature
 from .engine import CLOCK_CARD, INFO_CARD, REWARDS_CARD, EstimationEngine, check_engine_size, observation_bounds
 from .variants import TRACKING_VERSION_CARD, make_variant, particles_default, versions_card
 
-__all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerV1Env", "InterferometerV1VectorEnv",
-           "InterferometerVectorEnv", "masked_info", "vector_card", "vector_class", "vector_section", "versioned_class"]
+__all__ = ["AUTORESET_MODES", "InterferometerEnv", "InterferometerVectorEnv", "masked_info", "vector_card",
+           "vector_class", "vector_section", "versioned_class"]
 
 
 def user_family(model: InterferometerModel | None, low: Any, high: Any, control_low: Any, control_high: Any) -> Family:
@@ -500,7 +500,3 @@ def versioned_class(cls: type, version: int) -> type:
     suffix = "VectorEnv" if issubclass(cls, VectorEnv) else "Env"
     name = f"{cls.__name__.removesuffix(suffix)}V{version}{suffix}"
     return type(name, (cls,), {"version": version, "__doc__": cls.__doc__, "__module__": cls.__module__})
-
-
-InterferometerV1Env = versioned_class(InterferometerEnv, 1)
-InterferometerV1VectorEnv = versioned_class(InterferometerVectorEnv, 1)

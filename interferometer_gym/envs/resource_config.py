@@ -1,5 +1,6 @@
-"""The config of a resource env (``MultiPassMZ-v0``, ``Ramsey-v0``): every kwarg once, with its default, check and
-card line (docs/design.md §17), as :class:`~.config.EnvConfig` is for the probe-count families.
+"""The config of a resource env (``MultiPassMZ-v0``, ``Ramsey-v0``, and ``Interferometer-v1`` with a user's
+:class:`~interferometer_gym.resource_families.ResourceModel`): every kwarg once, with its default, check and card
+line (docs/design.md §17), as :class:`~.config.EnvConfig` is for the probe-count families.
 
 :meth:`ResourceConfig.of` refuses an unknown kwarg, one the family does not take, and a bad value, each error naming
 the kwarg; the env classes' signatures and the ``## Arguments`` section of their cards are generated from it.
@@ -12,15 +13,23 @@ import math
 import textwrap
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from functools import partial
+from functools import cached_property, partial
 from typing import Any
 
 from ..drift import check_drift
-from ..resource_families import DECAYS, RESOURCE_FAMILY_SPECS, ResourceFamilySpec, resource_family_spec
+from ..resource_families import (
+    DECAYS,
+    RESOURCE_FAMILY_SPECS,
+    ResourceFamilySpec,
+    ResourceModel,
+    check_resource_model,
+    resource_family_spec,
+)
 from ..validation import check_array, check_choice, check_float, check_int
+from .config import USER_MODEL
 
-__all__ = ["RESOURCE_ACTIONS", "RESOURCE_OBSERVATIONS", "RESOURCE_REWARDS", "ResourceConfig", "resource_arguments_card",
-           "resource_signature"]
+__all__ = ["RESOURCE_ACTIONS", "RESOURCE_KINDS", "RESOURCE_OBSERVATIONS", "RESOURCE_REWARDS", "USER_RESOURCE_ENV_ID",
+           "ResourceConfig", "resource_arguments_card", "resource_signature"]
 
 #: Rewards of the resource envs: ``M_before - M_after`` of a measure ``M`` of the posterior.
 RESOURCE_REWARDS = ("log_spread",)
@@ -32,6 +41,11 @@ RESOURCE_OBSERVATIONS = ("moments", "log")
 
 MULTI_PASS = ("MultiPassMZ",)
 RAMSEY = ("Ramsey",)
+#: The kinds of resource env: the shipped families and a user's model (:data:`~.config.USER_MODEL`).
+RESOURCE_KINDS = (*RESOURCE_FAMILY_SPECS, USER_MODEL)
+#: The id that makes a user's ``ResourceModel`` an env (``model=``), and its default budget.
+USER_RESOURCE_ENV_ID = "Interferometer-v1"
+USER_DEFAULT_BUDGET = 1024
 
 
 def _setting(default: Any, doc: str, check: Callable[[str, Any], Any] | None, only: tuple[str, ...] | None = None,
@@ -58,6 +72,10 @@ def _check_drift(name: str, value: Any) -> float:
     return float(check_drift(name, value, 1)[0])
 
 
+def _check_model(name: str, value: Any) -> ResourceModel:
+    return check_resource_model(value)
+
+
 def _positive(name: str, value: Any) -> float:
     return check_float(name, value, low=0.0, low_open=True)
 
@@ -68,13 +86,20 @@ class ResourceConfig:
     None). Build it with :meth:`of`."""
 
     kind: str
+    # a field like the others (a default of None, the check and the card line): not a mutable default
+    model: Any = _setting(None, "an instance of a ``ResourceModel`` subclass (docs/own-interferometer.md §6): its "  # noqa: RUF009
+                          "declarations (outcomes, lost outcome, resources, whole multipliers, box or circle, "
+                          "multiplier range) and its ``fringe`` are checked when the env is built, its fringe again "
+                          "wherever it enters.", _check_model, only=(USER_MODEL,),
+                          shown="required")
     budget: float = _setting(None, "the resource an episode spends (passes, total evolution time with overheads, "
                              "or shots), a number > 0 (an integer for passes and shots). The episode ends exactly "
                              "when it is spent: a probe asking for more than is left is capped to what is left "
-                             "(``info[\"capped\"]``).", _positive, shown="1024")
+                             "(``info[\"capped\"]``).", _positive, shown=str(USER_DEFAULT_BUDGET))
     resource: str = _setting(None, "what the budget counts: ``\"passes\"`` (MultiPassMZ), ``\"time\"`` (Ramsey's "
                              "default: each shot costs its evolution time ``t`` plus ``overhead``) or ``\"shots\"`` "
-                             "(each shot costs 1, whatever its ``t``).", None, shown="the family's first")
+                             "(each shot costs 1, whatever its ``t``); one of the model's ``resources``.", None,
+                             shown="``resources[0]`` of the model")
     reward: str = _setting("log_spread", "``\"log_spread\"``: ``M = log`` of the posterior's spread (the circular "
                            "variance ``1 - |E e^{i phi}|`` on a circle, the variance on a box), floored at "
                            "``1e-12``; each probe's reward is ``M_before - M_after``.",
@@ -105,10 +130,12 @@ class ResourceConfig:
     t_min: float = _setting(1.0, "the shortest evolution time the action maps to, > 0.", _positive, only=RAMSEY)
     t_max: float = _setting(100.0, "the longest evolution time of one shot, > ``t_min``.", _positive, only=RAMSEY)
     overhead: float = _setting(0.0, "time each shot costs besides its evolution (state preparation, read-out), "
-                               ">= 0; with ``resource=\"time\"`` only.", partial(check_float, low=0.0), only=RAMSEY)
+                               ">= 0; with ``resource=\"time\"`` only.", partial(check_float, low=0.0),
+                               only=(*RAMSEY, USER_MODEL))
     n_grid: int | None = _setting(None, "points of the exact grid posterior; None: the smallest power of two with "
-                                  "at least 8 points per fringe of ``t_max`` over the prior box, at least 1024 "
-                                  "(docs/design.md §17).", partial(check_int, low=16, high=2**22), only=RAMSEY)
+                                  "at least 8 points per fringe of ``t_max`` (a user model's ``r_max``) over the "
+                                  "prior box, at least 1024 (docs/design.md §17); a parameter on a box only.",
+                                  partial(check_int, low=16, high=2**22), only=(*RAMSEY, USER_MODEL))
     drift: float = _setting(0.0, "the standard deviation of a Gaussian random walk of the parameter (``phi``, or "
                             "``omega``) **per unit resource**: a probe of resource ``r`` (what the budget is charged "
                             "for it: its passes, its evolution time plus ``overhead``, or 1 per shot) moves it by "
@@ -128,7 +155,7 @@ class ResourceConfig:
     @classmethod
     def settings(cls, kind: str) -> tuple[Any, ...]:
         """The fields (env kwargs) an env of ``kind`` takes, in signature order."""
-        check_choice("resource family", kind, RESOURCE_FAMILY_SPECS)
+        check_choice("resource env kind", kind, RESOURCE_KINDS)
         return tuple(f for f in fields(cls) if f.name != "kind" and (f.metadata["only"] is None
                                                                      or kind in f.metadata["only"]))
 
@@ -136,8 +163,8 @@ class ResourceConfig:
     def of(cls, kind: str, *, owner: str | None = None, **kwargs: Any) -> ResourceConfig:
         """The checked config of an env of ``kind`` built with ``kwargs``: ``TypeError`` for an unknown kwarg
         (listing the valid ones), the field's error for a bad value, ``ValueError`` for kwargs that do not fit
-        together (``t_min >= t_max``, an ``overhead`` without a time budget, a fractional count)."""
-        spec = resource_family_spec(kind)
+        together (``t_min >= t_max``, an ``overhead`` without a time budget, a fractional count, ``n_grid`` for a
+        model on a circle)."""
         settings = cls.settings(kind)
         valid = [f.name for f in settings]
         unknown = sorted(set(kwargs) - set(valid))
@@ -150,31 +177,46 @@ class ResourceConfig:
             if f.name in kwargs and check is not None and value is not None:
                 value = check(f.name, value)
             values[f.name] = value
-        values["resource"] = check_choice("resource", values["resource"] or spec.resources[0], spec.resources)
-        values["budget"] = _check_budget(spec, values["resource"], kwargs.get("budget", spec.default_budget))
-        if kind == "Ramsey":
-            if not values["t_min"] < values["t_max"]:
-                raise ValueError(f"t_min must be below t_max, got t_min={values['t_min']}, t_max={values['t_max']}")
-            if values["overhead"] and values["resource"] != "time":
-                raise ValueError(f"overhead={values['overhead']} applies to resource='time' only (a shot budget "
-                                 f"counts shots, whatever they cost in time)")
+        model = values["model"] if kind == USER_MODEL else resource_family_spec(kind).build(values)
+        if model is None:
+            raise TypeError(f"{owner or kind} needs model=, an instance of a ResourceModel subclass")
+        default_budget = USER_DEFAULT_BUDGET if kind == USER_MODEL else resource_family_spec(kind).default_budget
+        values["resource"] = check_choice("resource", values["resource"] or model.resources[0], model.resources)
+        values["budget"] = _check_budget(values["resource"], kwargs.get("budget", default_budget))
+        if kind == USER_MODEL and model.circular and values["n_grid"] is not None:
+            raise ValueError(f"n_grid applies to a parameter on a box; {type(model).__name__} is circular (its exact "
+                             f"posterior is the Fourier series of the passes spent)")
+        if kind == "Ramsey" and not values["t_min"] < values["t_max"]:
+            raise ValueError(f"t_min must be below t_max, got t_min={values['t_min']}, t_max={values['t_max']}")
+        if values.get("overhead") and values["resource"] != "time":
+            raise ValueError(f"overhead={values['overhead']} applies to resource='time' only (a shot budget "
+                             f"counts shots, whatever they cost in time)")
         others = {f.name: None for f in fields(cls) if f.name != "kind" and f.name not in values}
-        return cls(kind=kind, **values, **others)
+        config = cls(kind=kind, **values, **others)
+        config.__dict__["resource_model"] = model  # built once (cached_property's slot)
+        return config
+
+    @cached_property
+    def resource_model(self) -> ResourceModel:
+        """The env's model: the user's (``model=``), or the family's built from its physics kwargs
+        (:meth:`~interferometer_gym.resource_families.ResourceFamilySpec.build`)."""
+        return self.model if self.kind == USER_MODEL else self.spec.build(self.kwargs())
 
     @property
     def spec(self) -> ResourceFamilySpec:
+        """The family-table record of a shipped family (a user model has none: ``ValueError``)."""
         return resource_family_spec(self.kind)
 
     @property
     def env_id(self) -> str:
-        return self.spec.env_id
+        return USER_RESOURCE_ENV_ID if self.kind == USER_MODEL else self.spec.env_id
 
     def kwargs(self) -> dict[str, Any]:
         """The env kwargs of this config (every kwarg its family takes)."""
         return {f.name: getattr(self, f.name) for f in self.settings(self.kind)}
 
 
-def _check_budget(spec: ResourceFamilySpec, resource: str, value: Any) -> float:
+def _check_budget(resource: str, value: Any) -> float:
     if resource in ("passes", "shots"):
         return float(check_int("budget", value, low=1, high=2**40))
     return check_float("budget", value, low=0.0, low_open=True)

@@ -15,14 +15,7 @@ import numpy as np
 
 from ..circular import TWO_PI, wrap, wrapped_squared_error
 from ..drift import drift_std, walk
-from ..resource_families import (
-    MultiPassModel,
-    RamseyModel,
-    ResourceModel,
-    fisher_rate,
-    heisenberg_limit,
-    standard_quantum_limit,
-)
+from ..resource_families import checked_fringe, fisher_rate, heisenberg_limit, is_shipped, standard_quantum_limit
 from ..resource_posterior import FourierPosterior, GridPosterior
 from ..validation import check_array
 from .engine import MAX_MEMORY_BYTES, _in_action_box, box_text
@@ -56,13 +49,14 @@ def resource_observation_bounds(config: ResourceConfig) -> tuple[np.ndarray, np.
     """Bounds of a resource env's observation (see the env cards): fractions in ``[0, 1]``, a scaled mean in
     ``[-1, 1]``, a log spread, then the moments: real and imaginary parts in ``[-1, 1]`` (``"moments"``), or scaled
     log circular variances in ``[-1, 0]`` and the cosines and sines of relative phases (``"log"``)."""
-    n_moments = _ladder(*_multiplier_range(config), config.spec.integer).size
+    model = config.resource_model
+    n_moments = _ladder(model.r_min, model.r_max, model.integer).size
     if config.observation == "log":  # log circular variances, cosines, sines
         moments_low = np.full(3 * n_moments, -1.0)
         moments_high = np.concatenate([np.zeros(n_moments), np.ones(2 * n_moments)])
     else:  # real and imaginary parts
         moments_low, moments_high = np.full(2 * n_moments, -1.0), np.ones(2 * n_moments)
-    if config.spec.circular:
+    if model.circular:
         low, high = np.concatenate([[0.0, 0.0], moments_low]), np.concatenate([[1.0, 1.0], moments_high])
     else:
         low = np.concatenate([[0.0, 0.0, -1.0, 0.5 * np.log(SPREAD_FLOOR)], moments_low])
@@ -70,40 +64,29 @@ def resource_observation_bounds(config: ResourceConfig) -> tuple[np.ndarray, np.
     return low.astype(np.float32), high.astype(np.float32)
 
 
-def _multiplier_range(config: ResourceConfig) -> tuple[float, float]:
-    if config.spec.integer:  # whatever the budget, so that one policy acts at every budget (a probe is capped)
-        return 1.0, float(config.max_passes)
-    return config.t_min, config.t_max
-
-
-def build_model(config: ResourceConfig) -> ResourceModel:
-    """The family's model with the config's physics kwargs."""
-    if config.kind == "MultiPassMZ":
-        return MultiPassModel(config.visibility, config.transmission)
-    return RamseyModel(config.T2, config.decay)
-
-
 class ResourceEngine:
     """``B`` episodes of a resource family stepped together: truth, outcome, exact posterior, budget, reward.
 
     A control is ``(r, c)``: the multiplier ``r`` (passes ``k`` or evolution time ``t``) and the control phase ``c``.
+    Everything about the family is read from its model (``config.resource_model``, a shipped family's or a user's):
+    the prior box or circle, whether the multiplier is whole, its range, the fringe.
     """
 
-    snapshot_steps = False  # the package's own code raises nothing once the inputs are checked (docs/design.md §6.5)
-
     def __init__(self, config: ResourceConfig, n_envs: int, max_memory_bytes: int = MAX_MEMORY_BYTES):
-        spec = self.spec = config.spec
         self.config, self.n_envs, self.n_phases = config, int(n_envs), 1
-        self.model = build_model(config)
-        self.low, self.high = (spec.low, spec.high) if config.kind != "Ramsey" else config.omega_range
+        model = self.model = config.resource_model
+        # a step saves the state only for a user model, whose fringe may raise mid-step: the package's own code raises
+        # nothing once the inputs are checked (docs/design.md §6.5)
+        self.snapshot_steps = not is_shipped(model)
+        self.low, self.high = float(model.low), float(model.high)
         self.width = self.high - self.low
-        self.circular, self.integer = spec.circular, spec.integer
+        self.circular, self.integer = bool(model.circular), bool(model.integer)
         self.budget = float(config.budget)
         self.overhead = float(config.overhead or 0.0)
         self.counts_shots = config.resource == "shots"
         self.relative = config.action == "relative"
         self.log_layout = config.observation == "log"
-        self.r_min, self.r_max = _multiplier_range(config)
+        self.r_min, self.r_max = float(model.r_min), float(model.r_max)
         self.ladder = _ladder(self.r_min, self.r_max, self.integer)
         if self.circular:
             size = self.n_envs * (int(self.budget) + 1) * 16
@@ -133,6 +116,11 @@ class ResourceEngine:
         self._all_active = np.ones(self.n_envs, dtype=bool)
         self._obs_low, self._obs_high = resource_observation_bounds(config)
         self._saved: tuple[Any, ...] | None = None
+
+    def fringe(self, multiplier: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The model's fringe ``(a, b)`` at the multipliers ``multiplier`` (shape ``(n,)``), checked for a user model
+        (:func:`~interferometer_gym.resource_families.checked_fringe`): what the step and the agents read."""
+        return checked_fringe(self.model, multiplier)
 
     # -- limits -----------------------------------------------------------------------------------------------------
     def cost(self, multiplier: Any) -> np.ndarray:
@@ -234,7 +222,7 @@ class ResourceEngine:
         over = self.cost(r) > left
         # a probe asking for more than is left spends exactly what is left (passes are whole: left is an integer)
         r[over] = left[over] - self.overhead
-        a, b = self.model.fringe(r)
+        a, b = self.fringe(r)
         probs = a + b * np.cos(r * self.true_phase[rows, 0] + c)[:, None]
         uniforms = np.array([rngs[i].random() for i in rows])
         outcomes = np.minimum((uniforms[:, None] >= np.cumsum(probs, axis=1)).sum(axis=1), probs.shape[1] - 1)

@@ -1,4 +1,5 @@
-"""``MultiPassMZ-v0`` and ``Ramsey-v0``: probes that choose their resource (docs/design.md §17).
+"""``MultiPassMZ-v0`` and ``Ramsey-v0``: probes that choose their resource (docs/design.md §17); and
+``Interferometer-v1`` with a user's ``ResourceModel`` (``UserResourceEnv``, which ``InterferometerV1Env`` makes).
 
 The classes share the Gymnasium loops of every env (``envs/base.py``: ``_SingleLoop``, ``_VectorLoop``) over a
 :class:`~.resource_engine.ResourceEngine`; their kwargs are :class:`~.resource_config.ResourceConfig`'s.
@@ -16,10 +17,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from ..resource_posterior import FourierPosterior, GridPosterior
 from .base import _SingleLoop, _VectorLoop, vector_card
-from .resource_config import ResourceConfig, resource_arguments_card, resource_signature
+from .config import USER_MODEL
+from .resource_config import USER_RESOURCE_ENV_ID, ResourceConfig, resource_arguments_card, resource_signature
 from .resource_engine import ResourceEngine, resource_observation_bounds
 
-__all__ = ["MultiPassMZEnv", "MultiPassMZVectorEnv", "RamseyEnv", "RamseyVectorEnv", "ResourceEnv"]
+__all__ = ["MultiPassMZEnv", "MultiPassMZVectorEnv", "RamseyEnv", "RamseyVectorEnv", "ResourceEnv", "UserResourceEnv",
+           "UserResourceVectorEnv"]
 
 #: The sections every resource env card ends with.
 RESOURCE_CARD_END = """## Episode End
@@ -81,7 +84,9 @@ class _ResourceSpaces:
         cls.__signature__ = resource_signature(cls.family_name, vector=issubclass(cls, VectorEnv))
 
     def _configure(self, kwargs: dict[str, Any]) -> ResourceConfig:
-        self.config = ResourceConfig.of(self.family_name, owner=type(self).__name__, **kwargs)
+        user = self.family_name == USER_MODEL
+        owner = f"{USER_RESOURCE_ENV_ID} with a ResourceModel" if user else type(self).__name__
+        self.config = ResourceConfig.of(self.family_name, owner=owner, **kwargs)
         return self.config
 
     def _setup(self, n_envs: int, config: ResourceConfig) -> None:
@@ -197,6 +202,20 @@ class RamseyEnv(ResourceEnv):
     family_name = "Ramsey"
 
 
+class UserResourceEnv(ResourceEnv):
+    """``gymnasium.make("interferometer_gym:Interferometer-v1", model=M)`` for ``M`` an instance of a user subclass of
+    ``interferometer_gym.resource_families.ResourceModel``: the resource env of that model, as ``MultiPassMZ-v0`` and
+    ``Ramsey-v0`` are of theirs (the same engine, exact posterior, observation, action, rewards, info, limits and
+    agents; docs/design.md §17, docs/own-interferometer.md §6). Its card is ``Interferometer-v1``'s
+    (docs/envs/Interferometer-v1.md, section "A model that chooses its resource").
+
+    ## Arguments
+    {arguments}
+    """
+
+    family_name = USER_MODEL
+
+
 def _vector_class(single: type) -> type:
     name = single.__name__.removesuffix("Env") + "VectorEnv"
     card = vector_card(single).replace("one particle-filter call per step", "one compiled posterior update per step")
@@ -206,3 +225,4 @@ def _vector_class(single: type) -> type:
 
 MultiPassMZVectorEnv = _vector_class(MultiPassMZEnv)
 RamseyVectorEnv = _vector_class(RamseyEnv)
+UserResourceVectorEnv = _vector_class(UserResourceEnv)

@@ -27,10 +27,11 @@ import jsonschema
 import numpy as np
 
 from ..circular import holevo_variance_of_errors, wrap
-from ..envs.resource_config import ResourceConfig
+from ..envs.config import USER_MODEL
+from ..envs.resource_config import USER_RESOURCE_ENV_ID, ResourceConfig
 from ..families import EVALUATION_SEED, bare_env_id
 from ..files import jsonable
-from ..resource_families import RESOURCE_FAMILY_SPECS
+from ..resource_families import RESOURCE_FAMILY_SPECS, ResourceModel
 from ..validation import check_choice, check_int, check_positive_int
 
 __all__ = ["ACTING_KWARGS", "RESOURCE_PROTOCOLS", "RESOURCE_RESULTS_SCHEMA", "TASKS", "AgentFactory",
@@ -56,12 +57,16 @@ AgentFactory = Callable[[Any, int], Any]
 
 
 def resource_config(env_id: str, env_kwargs: dict[str, Any] | None = None) -> ResourceConfig:
-    """The checked config of ``gymnasium.make(env_id, **env_kwargs)`` for a resource env, without building it."""
+    """The checked config of ``gymnasium.make(env_id, **env_kwargs)`` for a resource env, without building it
+    (``Interferometer-v1`` with ``model=`` a ``ResourceModel`` is one)."""
     families = {spec.env_id: spec.name for spec in RESOURCE_FAMILY_SPECS.values()}
-    bare = bare_env_id(env_id)
+    bare, env_kwargs = bare_env_id(env_id), env_kwargs or {}
+    if bare == USER_RESOURCE_ENV_ID and isinstance(env_kwargs.get("model"), ResourceModel):
+        return ResourceConfig.of(USER_MODEL, owner=f"{bare} with a ResourceModel", **env_kwargs)
     if bare not in families:
-        raise ValueError(f"{env_id!r} is not a resource env; valid: {sorted(families)}")
-    return ResourceConfig.of(families[bare], owner=bare, **(env_kwargs or {}))
+        raise ValueError(f"{env_id!r} is not a resource env; valid: {sorted(families)}, or {USER_RESOURCE_ENV_ID} "
+                         f"with model= a ResourceModel")
+    return ResourceConfig.of(families[bare], owner=bare, **env_kwargs)
 
 
 def task_of(config: ResourceConfig) -> str | None:
@@ -143,13 +148,18 @@ def resource_results(factory: AgentFactory, env_id: str, env_kwargs: dict[str, A
     from .. import __version__
 
     sizes = RESOURCE_PROTOCOLS[check_choice("protocol", protocol, RESOURCE_PROTOCOLS)]
-    n_episodes = sizes["n_episodes"] if n_episodes is None else check_int("n_episodes", n_episodes, low=2)
     env_kwargs = dict(env_kwargs or {})
+    config = resource_config(env_id, env_kwargs)
+    if config.kind == USER_MODEL:
+        raise ValueError(f"a results file is of a shipped resource env "
+                         f"({sorted(spec.env_id for spec in RESOURCE_FAMILY_SPECS.values())}), for the "
+                         f"leaderboard; for {config.env_id} with a user's ResourceModel call evaluate_resource")
+    n_episodes = sizes["n_episodes"] if n_episodes is None else check_int("n_episodes", n_episodes, low=2)
     run = evaluate_resource(factory, env_id, env_kwargs, n_episodes=n_episodes, seed=seed,
                             batch=sizes["batch"], agent_seed=agent_seed)
     return jsonable({
         "schema_version": RESOURCE_SCHEMA_VERSION, "env": bare_env_id(env_id),
-        "task": task_of(resource_config(env_id, env_kwargs)), "env_kwargs": env_kwargs,
+        "task": task_of(config), "env_kwargs": env_kwargs,
         "agent": {"name": agent_name, "metadata": dict(agent_metadata or {})}, "protocol": protocol,
         "seeds": {"evaluation": seed, "agent": agent_seed}, "n_episodes": run["n_episodes"], "batch": sizes["batch"],
         **{key: run[key] for key in ("budget", "rmse", "rmse_se", "rmse_over_heisenberg", "rmse_over_heisenberg_se",
