@@ -113,8 +113,10 @@ class ResourceModel(ABC):
         return terms.sum(axis=-1)
 
     def best_fisher(self, r: Any) -> np.ndarray:
-        """The most Fisher information a probe at resource ``r`` gives, over the control phase: ``r^2 V(r)^2 s(r)``
-        with the survival ``s`` and the fringe visibility ``V`` (at ``cos x = 0``)."""
+        """The most Fisher information a probe at resource ``r`` gives, over the control phase: for a shipped family's
+        fringe (symmetric: the best phase is ``cos x = 0``) ``r^2 V(r)^2 s(r)`` with the survival ``s`` and the fringe
+        visibility ``V``; for a user's, the larger of that and the maximum over ``x`` of ``r^2 sum_d b_d^2 sin^2 x /
+        (a_d + b_d cos x)`` (:func:`_best_over_phase`: an asymmetric fringe, a read-out error, may peak elsewhere)."""
         r = np.asarray(r, dtype=np.float64)
         a, b = self.fringe(r)
         informative = np.ones(self.n_outcomes, dtype=bool)
@@ -123,7 +125,40 @@ class ResourceModel(ABC):
         # at cos x = 0 every informative P_d = a_d, and (dP_d/dphi)^2 = b_d^2 r^2
         with np.errstate(divide="ignore", invalid="ignore"):
             terms = np.where(a > 0, b * b / np.where(a > 0, a, 1.0), 0.0)
-        return r * r * terms[..., informative].sum(axis=-1)
+        at_quadrature = r * r * terms[..., informative].sum(axis=-1)
+        if is_shipped(self):
+            return at_quadrature
+        flat = _best_over_phase(a.reshape(-1, self.n_outcomes), b.reshape(-1, self.n_outcomes))
+        return np.maximum(at_quadrature, r * r * flat.reshape(r.shape))
+
+
+def _phase_fisher(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``sum_d b_d^2 sin^2 x / (a_d + b_d cos x)`` (the Fisher information over ``r^2``) for rows ``a``, ``b`` of shape
+    ``(n, D)`` at phases ``x`` of shape ``(n, K)``; an outcome of probability 0 adds nothing."""
+    p = a[:, None, :] + b[:, None, :] * np.cos(x)[..., None]
+    numerator = b[:, None, :] ** 2 * (np.sin(x) ** 2)[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(p > 0, numerator / np.where(p > 0, p, 1.0), 0.0).sum(axis=-1)
+
+
+def _best_over_phase(a: np.ndarray, b: np.ndarray, n_phases: int = 257, chunk: int = 2048) -> np.ndarray:
+    """The maximum over ``x`` of :func:`_phase_fisher` per row: on ``n_phases`` phases in ``(0, pi)`` (the
+    information is even in ``x``), refined by one parabolic step through the best one and its neighbours."""
+    h = np.pi / (n_phases + 1)
+    grid = h * np.arange(1, n_phases + 1)
+    best = np.empty(a.shape[0])
+    for start in range(0, a.shape[0], chunk):
+        rows = slice(start, start + chunk)
+        values = _phase_fisher(a[rows], b[rows], np.broadcast_to(grid, (a[rows].shape[0], n_phases)))
+        i = np.clip(np.argmax(values, axis=1), 1, n_phases - 2)
+        left, mid, right = (np.take_along_axis(values, (i + k)[:, None], axis=1)[:, 0] for k in (-1, 0, 1))
+        curvature = left - 2.0 * mid + right
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(curvature < 0, 0.5 * (left - right) / curvature, 0.0)
+        vertex = grid[i] + h * np.clip(step, -1.0, 1.0)
+        refined = _phase_fisher(a[rows], b[rows], vertex[:, None])[:, 0]
+        best[rows] = np.maximum(values.max(axis=1), refined)
+    return best
 
 
 @dataclass(frozen=True)

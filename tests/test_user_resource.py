@@ -280,3 +280,28 @@ def test_a_fringe_wrong_where_a_probe_enters_is_caught_and_the_failed_step_chang
     ok = np.array([0.2, 0.2], dtype=np.float32)
     assert_identical(env.step(ok), twin.step(ok))
     assert isinstance(RamseyModel(), ResourceModel)
+
+
+class SkewedQubit(Qubit):
+    """Read-out errors of 0 % and 30 %: the fringe is asymmetric, its information peaks away from ``cos x = 0``."""
+
+    def fringe(self, t):
+        b0 = 0.7 * np.exp(-t / 12.0) / 2
+        a0 = np.full_like(t, 0.3 + 0.35)
+        return np.stack([a0, 1.0 - a0], axis=-1), np.stack([b0, -b0], axis=-1)
+
+
+def test_a_user_models_best_fisher_is_the_maximum_over_the_control_phase():
+    model, r = SkewedQubit(), np.array([0.7, 3.0, 12.0])
+    a, b = model.fringe(r)
+    x = np.linspace(1e-9, np.pi - 1e-9, 400001)
+    p = a[:, None, :] + b[:, None, :] * np.cos(x)[None, :, None]
+    brute = r**2 * ((b[:, None, :] * np.sin(x)[None, :, None]) ** 2 / p).sum(axis=-1).max(axis=1)
+    quadrature = r**2 * (b**2 / a).sum(axis=-1)
+    assert np.all(brute > quadrature * (1 + 1e-3))  # the quadrature point is not the best here
+    assert np.allclose(model.best_fisher(r), brute, rtol=1e-8, atol=0)
+    ts = np.geomspace(0.5, 40.0, 2001)  # a time budget: a probe costs its t
+    a, b = model.fringe(ts)
+    quadrature_rate = (ts * (b**2 / a).sum(axis=-1)).max()
+    bound = make_user(model=model, budget=100.0).unwrapped.limits(100.0)["fisher_rate"]
+    assert bound < 1.0 / math.sqrt(100.0 * quadrature_rate) * (1 - 1e-3)  # the limit reads the best phase

@@ -60,14 +60,14 @@ def _resource_env_of(model: Any, kwargs: dict[str, Any]) -> bool:
                         f"ResourceModel (a probe that chooses its resource, a budget per episode), got "
                         f"{type(model).__name__}")
     resource = isinstance(model, ResourceModel)
-    mine, theirs = ResourceConfig.settings(USER_MODEL), EnvConfig.settings(USER_MODEL)
-    mine, theirs = ({f.name for f in settings} for settings in ((mine, theirs) if resource else (theirs, mine)))
+    resource_kwargs = {f.name for f in ResourceConfig.settings(USER_MODEL)}
+    probe_kwargs = set(EnvConfig.names(USER_MODEL))
+    mine, theirs = (resource_kwargs, probe_kwargs) if resource else (probe_kwargs, resource_kwargs)
     other = sorted((set(kwargs) & theirs) - mine)
     if other:
-        kind, others = ("a ResourceModel", "an InterferometerModel") if resource else \
-            ("an InterferometerModel", "a ResourceModel")
+        kind, other_kind = ("a ResourceModel", "an InterferometerModel")[::1 if resource else -1]
         raise TypeError(f"Interferometer-v1 with {kind} ({type(model).__name__}) takes no {other}: they are kwargs "
-                        f"of {others}; valid kwargs: {sorted(mine)}")
+                        f"of {other_kind}; valid kwargs: {sorted(mine)}")
     return resource
 
 

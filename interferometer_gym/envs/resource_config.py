@@ -192,14 +192,12 @@ class ResourceConfig:
             raise ValueError(f"overhead={values['overhead']} applies to resource='time' only (a shot budget "
                              f"counts shots, whatever they cost in time)")
         others = {f.name: None for f in fields(cls) if f.name != "kind" and f.name not in values}
-        config = cls(kind=kind, **values, **others)
-        config.__dict__["resource_model"] = model  # built once (cached_property's slot)
-        return config
+        return cls(kind=kind, **values, **others)
 
     @cached_property
     def resource_model(self) -> ResourceModel:
         """The env's model: the user's (``model=``), or the family's built from its physics kwargs
-        (:meth:`~interferometer_gym.resource_families.ResourceFamilySpec.build`)."""
+        (:meth:`~interferometer_gym.resource_families.ResourceFamilySpec.build`), once."""
         return self.model if self.kind == USER_MODEL else self.spec.build(self.kwargs())
 
     @property
