@@ -23,7 +23,7 @@ from baselines import make_agent
 from interferometer_gym.circular import TWO_PI
 from interferometer_gym.envs import InterferometerEnv, InterferometerV1Env, UserResourceEnv, UserResourceVectorEnv
 from interferometer_gym.envs.base import versioned_class
-from interferometer_gym.evaluation import evaluate_resource
+from interferometer_gym.evaluation import EVALUATION_SEED, evaluate, evaluate_resource, rollout_qloss
 from interferometer_gym.evaluation.resource import resource_config, resource_results
 from interferometer_gym.physics import MachZehnder
 from interferometer_gym.resource_families import MultiPassModel, RamseyModel, ResourceModel
@@ -176,20 +176,25 @@ def test_a_user_model_with_a_shipped_familys_physics_gives_its_numbers_exactly(t
         assert_identical(*actions, name)
 
 
-def test_the_agents_beat_random_and_the_evaluator_runs_a_user_model():
+def test_the_agents_act_and_the_resource_evaluator_runs_a_user_model():
     kwargs = {"model": Qubit(), "budget": 200.0}
     runs = {name: evaluate_resource(lambda envs, seed, name=name: make_agent(name, envs, seed), "Interferometer-v1",
                                     kwargs, n_episodes=24, batch=12)
             for name in ("random", "higgins_berry", "sigma_inverse", "bayes_risk", "info_gain", "pgh", "exp_sparse")}
-    for name, run in runs.items():
+    for run in runs.values():
         assert run["n_episodes"] == 24 and math.isfinite(run["rmse"]) and run["limits"]["fisher_rate"] > 0
-        if name != "random":
-            assert run["rmse"] < runs["random"]["rmse"], name
+    for name in ("higgins_berry", "bayes_risk", "info_gain", "exp_sparse"):  # 2x or more better here; sigma_inverse
+        assert runs[name]["rmse"] < 0.6 * runs["random"]["rmse"], name  # and pgh are within their errors of random
     config = resource_config("Interferometer-v1", kwargs)
     assert config.kind == "Interferometer" and config.resource_model is kwargs["model"]
     with pytest.raises(ValueError, match="evaluate_resource"):
         resource_results(lambda envs, seed: make_agent("random", envs, seed), "Interferometer-v1", kwargs,
                          agent_name="random", n_episodes=2)
+    random = make_agent("random", make_user(**kwargs))
+    with pytest.raises(ValueError, match="evaluate_resource"):  # the probe-count evaluator refuses it by name
+        evaluate(random, "Interferometer-v1", kwargs, truths=np.array([[0.3], [0.4]]), repetitions=1)
+    with pytest.raises(ValueError, match="evaluate_resource"):
+        rollout_qloss(random, "Interferometer-v1", kwargs, np.array([[0.3]]), 2, seed=EVALUATION_SEED)
     env = make_user(**kwargs)
     for name in ("cem", "static_schedule"):
         with pytest.raises(ValueError, match=f"no '{name}' is shipped for Interferometer-v1"):

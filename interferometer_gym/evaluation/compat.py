@@ -19,7 +19,7 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
     model without quantum Fisher information), ``circular`` (circular statistics, docs/design.md §16),
     ``env_kwargs``, ``info`` (what the variant says about
     itself, e.g. which learned model it loaded) and the :data:`ACTING_MODES` (``observation``, ``action``)."""
-    check_interferometer_env(env_id)
+    check_interferometer_env(env_id, env_kwargs)
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs).unwrapped
     try:
@@ -42,12 +42,18 @@ def describe_variant(env_id: str, env_kwargs: dict[str, Any] | None = None) -> d
         env.close()
 
 
-def check_interferometer_env(env_id: str) -> None:
+def check_interferometer_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> None:
     """Raise ``ValueError`` unless ``env_id`` (with or without the ``"interferometer_gym:"`` prefix) is registered
-    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run;
-    checked before any env is built. An id that is not registered raises Gymnasium's own error naming it."""
+    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run,
+    and ``env_kwargs`` do not make it a resource env (``Interferometer-v1`` with a ``ResourceModel``: that is
+    ``evaluate_resource``'s); checked before any env is built. An id that is not registered raises Gymnasium's own
+    error naming it."""
     from ..envs.base import InterferometerEnv
+    from ..resource_families import ResourceModel
 
+    if isinstance((env_kwargs or {}).get("model"), ResourceModel):
+        raise ValueError(f"{env_id!r} with a ResourceModel is a resource env (its probes choose their resource): "
+                         f"evaluate it with interferometer_gym.evaluation.evaluate_resource")
     if not isinstance(env_id, str):
         raise TypeError(f"env_id must be a string, got {env_id!r} ({type(env_id).__name__})")
     entry_point = gym.spec(bare_env_id(env_id)).entry_point

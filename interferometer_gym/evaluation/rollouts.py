@@ -102,7 +102,7 @@ def rollout_info(
     """
     check_policy(agent)
     check_backend(backend, num_workers)
-    check_interferometer_env(env_id)
+    check_interferometer_env(env_id, env_kwargs)
     env_kwargs = agent_env_kwargs(agent, env_id, env_kwargs)  # the modes the agent acts in (ACTING_MODES)
     for reserved in ("n_probes", "render_mode"):
         if reserved in env_kwargs:
