@@ -6,8 +6,8 @@ A *resource model* gives ``P(d | phi, r, c)``: the outcome probabilities of one 
 scaling possible and aliasing the danger. :data:`RESOURCE_FAMILY_SPECS` is the family table of these tasks, one
 :class:`ResourceFamilySpec` per family, read by the env, its exact grid posterior, the agents and the evaluator.
 
-The limits are computed here, never typed in (:func:`heisenberg_limit`, :func:`standard_quantum_limit` and a
-model's :meth:`ResourceModel.fisher_rate`, the best Fisher information per unit resource, whose inverse is the
+The limits are computed here, never typed in (:func:`heisenberg_limit`, :func:`standard_quantum_limit` and
+:func:`fisher_rate` of a model, the best Fisher information per unit resource, whose inverse is the
 asymptotic bound with loss or dephasing).
 
 A user's own device is a subclass of :class:`ResourceModel` (:func:`check_resource_model` checks what it declares,

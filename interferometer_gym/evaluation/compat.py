@@ -3,6 +3,7 @@ agent's ``metadata`` records, and the check that an agent was made for the env i
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -51,7 +52,7 @@ def check_interferometer_env(env_id: str, env_kwargs: dict[str, Any] | None = No
     from ..envs.base import InterferometerEnv
     from ..resource_families import ResourceModel
 
-    if isinstance((env_kwargs or {}).get("model"), ResourceModel):
+    if isinstance(env_kwargs, Mapping) and isinstance(env_kwargs.get("model"), ResourceModel):  # else checked later
         raise ValueError(f"{env_id!r} with a ResourceModel is a resource env (its probes choose their resource): "
                          f"evaluate it with interferometer_gym.evaluation.evaluate_resource")
     if not isinstance(env_id, str):
