@@ -5,7 +5,8 @@ and the presets of the family table, ``MZ-v0`` and ``FourArm-v0`` (``gymnasium.m
 imports it for you), each also at its later env versions (``families.ENV_VERSIONS``: ``FourArm-v1``, the robust
 filter, is the id to benchmark on; v0 is the paper's; ``MZ-v2`` adds circular statistics on MZ's full range); and the
 resource families ``MultiPassMZ-v0`` and ``Ramsey-v0``, whose probes choose how much resource they spend
-(``resource_families``); and the tracking tasks ``MZTrack-v0`` and ``FourArmTrack-v0``, whose truth drifts
+(``resource_families``; ``Interferometer-v1`` makes the resource env of a user's ``ResourceModel``); and the
+tracking tasks ``MZTrack-v0`` and ``FourArmTrack-v0``, whose truth drifts
 (``families.TRACKING_TASKS``).
 """
 

@@ -60,6 +60,13 @@ class Qubit(ResourceModel):
         return np.stack([a0, a0], axis=-1), np.stack([b0, -b0], axis=-1)
 
 
+class BoxPasses(TwoPassLossy):
+    """Up to 8 passes through a phase known to lie in [0.5, 1.5] (a box: the exact grid posterior)."""
+
+    circular = False
+    low, high, r_max = 0.5, 1.5, 8.0
+
+
 class MyMultiPass(ResourceModel):
     """``MultiPassModel``'s physics (``P(0) = T^k (1 + V cos x) / 2``, lost ``1 - T^k``) in a user's own code."""
 
@@ -97,8 +104,9 @@ USER_CASES = [
     ({"model": TwoPassLossy(), "budget": 40}),
     ({"model": Qubit(), "budget": 120.0, "overhead": 0.5}),
     ({"model": Qubit(), "resource": "shots", "budget": 16, "action": "relative", "observation": "log"}),
+    ({"model": BoxPasses(), "budget": 30, "n_grid": 256}),
 ]
-USER_IDS = ["two_pass", "qubit_time", "qubit_shots"]
+USER_IDS = ["two_pass", "qubit_time", "qubit_shots", "box_passes"]
 #: A user model with a shipped family's physics, and that family's env: the same numbers.
 TWINS = [
     (MyMultiPass(0.95, 0.9, 16), "MultiPassMZ-v0", {"visibility": 0.95, "transmission": 0.9, "max_passes": 16},
