@@ -374,9 +374,14 @@ def checked_fringe(model: ResourceModel, r: np.ndarray) -> tuple[np.ndarray, np.
             raise ValueError(f"{where} must return (a, b), real arrays of shape (len(r), n_outcomes) = {shape}; got "
                              f"{what} = {type(value).__name__} of shape {getattr(value, 'shape', None)}")
     tol, sum_tol = PROBABILITY_NEGATIVE_TOLERANCE, PROBABILITY_SUM_TOLERANCE
+    size = np.abs(b)
+    low, high = a - size, a + size  # the probabilities' range over x (NaN compares False: refused below)
+    if (low.min() >= -tol and high.max() <= 1.0 + tol and np.abs(a.sum(axis=1) - 1.0).max() <= sum_tol
+            and np.abs(b.sum(axis=1)).max() <= sum_tol and (model.lost is None or not b[:, model.lost].any())):
+        return a, b  # the usual case, in few array passes; otherwise find the first bad r and say what is wrong
     problems = {
         "NaN or infinite values": ~(np.isfinite(a) & np.isfinite(b)).all(axis=1),
-        "a probability a_d +- b_d outside [0, 1]": ((a - np.abs(b) < -tol) | (a + np.abs(b) > 1 + tol)).any(axis=1),
+        "a probability a_d +- b_d outside [0, 1]": ((low < -tol) | (high > 1 + tol)).any(axis=1),
         "probabilities that do not sum to 1 (sum a != 1 or sum b != 0)":
             (np.abs(a.sum(axis=1) - 1.0) > sum_tol) | (np.abs(b.sum(axis=1)) > sum_tol),
     }
@@ -387,7 +392,7 @@ def checked_fringe(model: ResourceModel, r: np.ndarray) -> tuple[np.ndarray, np.
             first = int(np.argmax(bad))
             raise ValueError(f"{where} returned {problem} at r = {float(r[first])!r} (a = {a[first].tolist()}, b = "
                              f"{b[first].tolist()})")
-    return a, b
+    raise ValueError(f"{where} returned values that are not probabilities (a = {a.tolist()}, b = {b.tolist()})")
 
 
 def resource_family_spec(name: str) -> ResourceFamilySpec:
