@@ -5,7 +5,7 @@ evaluated on."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -58,7 +58,7 @@ def _config_of(env: str | EnvConfig, env_kwargs: dict[str, Any] | None) -> EnvCo
             raise ValueError(f"a resolved EnvConfig takes no env_kwargs (got {sorted(env_kwargs)}); set them with "
                              f"config.updated(...)")
         return env
-    check_interferometer_env(env)
+    check_interferometer_env(env, env_kwargs)
     return env_config_of_id(env, **check_mapping("env_kwargs", env_kwargs))
 
 
@@ -86,12 +86,18 @@ def built_variant(config: EnvConfig, env_kwargs: dict[str, Any]) -> tuple[dict[s
         env.close()
 
 
-def check_interferometer_env(env_id: str) -> None:
+def check_interferometer_env(env_id: str, env_kwargs: dict[str, Any] | None = None) -> None:
     """Raise ``ValueError`` unless ``env_id`` (with or without the ``"interferometer_gym:"`` prefix) is registered
-    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run;
-    checked before any env is built. An id that is not registered raises Gymnasium's own error naming it."""
+    for an interferometer_gym env (its entry point an ``InterferometerEnv``), the only envs the evaluator can run,
+    and ``env_kwargs`` do not make it a resource env (``Interferometer-v1`` with a ``ResourceModel``: that is
+    ``evaluate_resource``'s); checked before any env is built. An id that is not registered raises Gymnasium's own
+    error naming it."""
     from ..envs.base import InterferometerEnv
+    from ..resource_families import ResourceModel
 
+    if isinstance(env_kwargs, Mapping) and isinstance(env_kwargs.get("model"), ResourceModel):  # else checked later
+        raise ValueError(f"{env_id!r} with a ResourceModel is a resource env (its probes choose their resource): "
+                         f"evaluate it with interferometer_gym.evaluation.evaluate_resource")
     if not isinstance(env_id, str):
         raise TypeError(f"env_id must be a string, got {env_id!r} ({type(env_id).__name__})")
     entry_point = gym.spec(bare_env_id(env_id)).entry_point
