@@ -8,6 +8,11 @@ the log of the mean final posterior spread over its episodes, read from the publ
 posterior is the Bayes risk, the mean squared error of its estimate (circular variance on a circle). Every candidate
 plays the same episode seeds within an iteration (common random numbers); episodes of different lengths are
 masked, each row's first episode alone counting.
+
+The search may start warm (:func:`imitate_teacher`): a network fitted by regression (:func:`fit_policy`) to a
+greedy rule's actions (:data:`TEACHERS`), the teacher reading the env's posterior, the network only the observation,
+with rounds of DAgger; CEM then fine-tunes it, or continues a saved policy's search (``warm_start``). The shipped
+MultiPassMZ policy is made so (its ``.json`` records the commands).
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ from interferometer_gym.loading import open_npz, read_json
 from interferometer_gym.validation import check_float, check_int, check_positive_int
 
 from .cem import MLPPolicy, check_training_seed
-from .resource_agents import SCHEDULE_PARAMS, ResourceAgent, static_schedule_of
+from .resource_agents import SCHEDULE_PARAMS, BayesRiskAgent, InfoGainAgent, ResourceAgent, static_schedule_of
 
-__all__ = ["RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "ResourcePolicyAgent", "StaticScheduleAgent",
-           "load_resource_policy", "save_static_schedule", "schedule_params", "shipped_resource_policy",
-           "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
+__all__ = ["RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "TEACHERS", "ResourcePolicyAgent", "StaticScheduleAgent",
+           "fit_policy", "imitate_teacher", "load_resource_policy", "save_static_schedule", "schedule_params",
+           "shipped_resource_policy", "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
 
+#: The agents a network may imitate (:func:`imitate_teacher`): the greedy design rules, by name.
+TEACHERS = {cls.name: cls for cls in (InfoGainAgent, BayesRiskAgent)}
 #: Where the shipped resource policies live: ``<agent>-<task>.npz`` beside its ``.json`` metadata.
 RESOURCE_PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained" / "resource"
 
@@ -127,12 +134,13 @@ def _fitness(policy: MLPPolicy, params: np.ndarray, env: Any, seeds: list[int]) 
 
 def _cross_entropy(env_id: str, env_kwargs: dict[str, Any], n_params: int, score: Any, *, population: int,
                    episodes: int, iterations: int, elite_fraction: float, sigma0: float, extra_std: float, seed: int,
-                   log: Any) -> tuple[np.ndarray, dict[str, Any]]:
+                   log: Any, init: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """The cross-entropy method both trainers share, on a vector env of ``population x episodes`` rows of ``env_id``:
-    each iteration draws ``population`` candidates of ``n_params`` coordinates and episode seeds below
-    :data:`~interferometer_gym.families.EVALUATION_SEED` (everything from ``numpy.random.default_rng(seed)``), scores
-    them by ``score(env, candidates, seeds)`` and refits to the elite. Returns the final mean and the metadata of the
-    run (its sizes, seed and wall time); the env is made before anything is drawn, so ``score`` may check it first."""
+    each iteration draws ``population`` candidates of ``n_params`` coordinates around the mean (``init``, else 0)
+    and episode seeds below :data:`~interferometer_gym.families.EVALUATION_SEED` (everything from
+    ``numpy.random.default_rng(seed)``), scores them by ``score(env, candidates, seeds)`` and refits to the elite.
+    Returns the final mean and the metadata of the run (its sizes, seed and wall time); the env is made before
+    anything is drawn, so ``score`` may check it first."""
     population, episodes = check_int("population", population, low=4), check_positive_int("episodes", episodes)
     iterations = check_positive_int("iterations", iterations)
     elite_fraction = check_float("elite_fraction", elite_fraction, low=0.0, high=1.0, low_open=True)
@@ -141,7 +149,11 @@ def _cross_entropy(env_id: str, env_kwargs: dict[str, Any], n_params: int, score
     env = gym.make_vec(env_id, num_envs=population * episodes, vectorization_mode="vector_entry_point", **env_kwargs)
     n_params = n_params(env) if callable(n_params) else n_params
     rng = np.random.default_rng(seed)
-    mu, sigma = np.zeros(n_params), np.full(n_params, check_float("sigma0", sigma0, low=0.0))
+    mu = np.zeros(n_params) if init is None else np.array(init, dtype=np.float64)
+    if mu.shape != (n_params,):
+        raise ValueError(f"the initial parameters have shape {mu.shape}, the network needs ({n_params},)")
+    sigma = np.full(n_params, check_float("sigma0", sigma0, low=0.0))
+    extra_std = check_float("extra_std", extra_std, low=0.0)
     start = time.perf_counter()
     for iteration in range(iterations):
         params = mu + sigma * rng.standard_normal((population, n_params))
@@ -161,25 +173,140 @@ def _cross_entropy(env_id: str, env_kwargs: dict[str, Any], n_params: int, score
                 "wall_s": round(time.perf_counter() - start, 1)}
 
 
+def _teacher_rollouts(env: Any, teacher: Any, policy: MLPPolicy | None, params: np.ndarray | None,
+                      seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The observations of one episode per row of ``env`` (seeded ``seed + row``) and the teacher's actions there,
+    the episodes played by the teacher (``policy`` None) or by the network ``params`` (DAgger's rounds: the states
+    the learner visits, labelled by the teacher)."""
+    obs, _ = env.reset(seed=seed)
+    done = np.zeros(env.num_envs, dtype=bool)
+    seen, labels = [], []
+    while not done.all():
+        taught = np.asarray(teacher.predict(obs, deterministic=True)[0], dtype=np.float64)
+        seen.append(obs[~done].astype(np.float64))
+        labels.append(taught[~done])
+        acting = taught if policy is None else policy.actions(params[None], obs[None])[0]
+        obs, _, terminated, _, _ = env.step(acting.astype(np.float32))
+        done |= terminated
+    return np.concatenate(seen), np.concatenate(labels)
+
+
+def _phase_branch(actions: np.ndarray) -> np.ndarray:
+    """The teacher's actions with ``a_1`` on one branch, ``[-0.25, 0.75)``: ``c`` and ``c + pi`` swap the outcomes
+    (the same probe), and the branch keeps both of a greedy rule's clusters (the steepest point, ``a_1 = 0``, and
+    the fringe's top, ``a_1 = 0.5``) away from its cut, so the regression does not average across it."""
+    return np.stack([actions[:, 0], np.mod(actions[:, 1] + 0.25, 1.0) - 0.25], axis=1)
+
+
+def fit_policy(obs: np.ndarray, actions: np.ndarray, hidden: int, epochs: int, seed: int,
+               init: np.ndarray | None = None, batch: int = 2048, lr: float = 3e-3) -> np.ndarray:
+    """The weights (``MLPPolicy``'s layout) of the network that regresses ``actions`` on ``obs``: the squared error
+    of its outputs, the multiplier's coordinate weighted 4 times (a step of 0.1 there multiplies ``k`` by 1.4 at
+    ``max_passes = 1024``), by Adam on minibatches of ``batch``, from ``init`` or a random start."""
+    rng = np.random.default_rng(seed)
+    policy = MLPPolicy(obs.shape[1], actions.shape[1], hidden)
+    if init is None:
+        init = np.concatenate([(rng.standard_normal((policy.obs_dim, hidden)) / np.sqrt(policy.obs_dim)).ravel(),
+                               np.zeros(hidden), 0.1 * (rng.standard_normal((hidden, policy.action_dim))
+                                                        / np.sqrt(hidden)).ravel(), np.zeros(policy.action_dim)])
+    params = np.array(init, dtype=np.float64)
+    w1, b1, w2, b2 = (part[0] for part in policy.unpack(params[None]))  # views into params
+    weight = np.array([4.0, 1.0])
+    moment, second, t = np.zeros_like(params), np.zeros_like(params), 0
+    for _ in range(epochs):
+        for chosen in np.array_split(rng.permutation(len(obs)), max(1, len(obs) // batch)):
+            x, y = obs[chosen], actions[chosen]
+            pre = x @ w1 + b1
+            units = np.maximum(pre, 0.0)
+            squashed = 1.0 / (1.0 + np.exp(-(units @ w2 + b2)))
+            g_z = 4.0 * (2.0 * squashed - 1.0 - y) * weight * squashed * (1.0 - squashed) / len(chosen)
+            g_pre = (g_z @ w2.T) * (pre > 0)
+            grad = np.concatenate([(x.T @ g_pre).ravel(), g_pre.sum(0), (units.T @ g_z).ravel(), g_z.sum(0)])
+            t += 1
+            moment = 0.9 * moment + 0.1 * grad
+            second = 0.999 * second + 0.001 * grad * grad
+            params -= lr * (moment / (1 - 0.9**t)) / (np.sqrt(second / (1 - 0.999**t)) + 1e-8)
+    return params
+
+
+def imitate_teacher(env_id: str, env_kwargs: dict[str, Any], teacher: str, *, episodes: int = 4000,
+                    rounds: int = 2, epochs: int = 60, hidden: int = 16, seed: int = 0,
+                    log: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """A warm start: the network that imitates the agent ``teacher`` (:data:`TEACHERS`: ``"info_gain"``, which reads
+    the env's posterior; the network sees the observation alone) by regression (:func:`fit_policy`) on its actions
+    (:func:`_phase_branch`) along ``episodes`` episodes it plays, then ``rounds - 1`` rounds of DAgger (Ross et al.,
+    AISTATS 2011): ``episodes`` more played by the network fitted so far, labelled by the teacher, and the fit again
+    on everything. Episode seeds are drawn below :data:`~interferometer_gym.families.EVALUATION_SEED`. Returns the
+    weights and the run's metadata."""
+    if teacher not in TEACHERS:
+        raise ValueError(f"unknown teacher {teacher!r}; valid: {sorted(TEACHERS)}")
+    episodes, rounds = check_positive_int("episodes", episodes), check_positive_int("rounds", rounds)
+    epochs = check_positive_int("epochs", epochs)
+    rng = np.random.default_rng(check_training_seed(seed))
+    rows = min(episodes, 100)
+    env = gym.make_vec(env_id, num_envs=rows, vectorization_mode="vector_entry_point", **env_kwargs)
+    policy = MLPPolicy(env.single_observation_space.shape[0], 2, hidden)
+    agent = TEACHERS[teacher](env, seed=seed)
+    start = time.perf_counter()
+    seen: list[np.ndarray] = []
+    labels: list[np.ndarray] = []
+    params = None
+    for round_ in range(rounds):
+        for _ in range(-(-episodes // rows)):
+            obs, taught = _teacher_rollouts(env, agent, None if round_ == 0 else policy, params,
+                                            int(rng.integers(0, EVALUATION_SEED - rows)))
+            seen.append(obs)
+            labels.append(_phase_branch(taught))
+        params = fit_policy(np.concatenate(seen), np.concatenate(labels), hidden, epochs,
+                            int(rng.integers(2**31)), init=params)
+        if log is not None:
+            x, y = np.concatenate(seen), np.concatenate(labels)
+            error = ((policy.actions(params[None], x[None])[0] - y) ** 2).mean(axis=0)
+            log({"imitation_round": round_, "samples": len(x), "mse_multiplier": float(error[0]),
+                 "mse_phase": float(error[1]), "wall_s": time.perf_counter() - start})
+    env.close()
+    return params, {"teacher": teacher, "episodes": episodes, "rounds": rounds, "epochs": epochs,
+                    "wall_s": round(time.perf_counter() - start, 1)}
+
+
 def train_resource_cem(env_id: str, env_kwargs: dict[str, Any] | None = None, *, population: int = 40,
                        episodes: int = 12, iterations: int = 30, elite_fraction: float = 0.2, sigma0: float = 0.5,
-                       extra_std: float = 0.02, hidden: int = 16, seed: int = 0,
-                       log: Any = None) -> ResourcePolicyAgent:
+                       extra_std: float = 0.02, hidden: int = 16, seed: int = 0, imitate: dict[str, Any] | None = None,
+                       warm_start: ResourcePolicyAgent | None = None, log: Any = None) -> ResourcePolicyAgent:
     """Train a CEM policy on ``env_id`` (a resource task) with ``env_kwargs``; ``log(row)`` gets one dict per
-    iteration. Everything is drawn from ``numpy.random.default_rng(seed)``; episode seeds stay below
-    :data:`~interferometer_gym.families.EVALUATION_SEED`."""
+    iteration. The search starts at 0, or at :func:`imitate_teacher`'s network (``imitate``: its keyword arguments,
+    ``teacher`` among them), or at a saved policy's weights (``warm_start``, a search continued; its metadata is
+    kept); then ``sigma0`` is the fine-tuning's step. Everything is drawn from ``numpy.random.default_rng(seed)``;
+    episode seeds stay below :data:`~interferometer_gym.families.EVALUATION_SEED`."""
     policies: list[MLPPolicy] = []
+    env_kwargs = dict(env_kwargs or {})
+    init, warm = None, None
+    if imitate is not None and warm_start is not None:
+        raise ValueError("give imitate or warm_start, not both")
+    if imitate is not None:
+        init, warm = imitate_teacher(env_id, env_kwargs, **{"hidden": hidden, "seed": seed, "log": log, **imitate})
+    if warm_start is not None:
+        if warm_start.policy.hidden != hidden or warm_start.metadata.get("env_kwargs") != env_kwargs:
+            raise ValueError(f"warm_start was trained with hidden={warm_start.policy.hidden} on "
+                             f"{warm_start.metadata.get('env_kwargs')}, this search has hidden={hidden} on "
+                             f"{env_kwargs}")
+        init = warm_start.params
 
     def n_params(env: Any) -> int:
         policies.append(MLPPolicy(env.single_observation_space.shape[0], 2, hidden))
         return policies[0].n_params
 
-    mu, run = _cross_entropy(env_id, dict(env_kwargs or {}), n_params,
+    mu, run = _cross_entropy(env_id, env_kwargs, n_params,
                              lambda env, params, seeds: _fitness(policies[0], params, env, seeds),
                              population=population, episodes=episodes, iterations=iterations,
-                             elite_fraction=elite_fraction, sigma0=sigma0, extra_std=extra_std, seed=seed, log=log)
+                             elite_fraction=elite_fraction, sigma0=sigma0, extra_std=extra_std, seed=seed, log=log,
+                             init=init)
     metadata = {"agent": "cem", "env_id": run["env_id"], "env_kwargs": run["env_kwargs"],
                 "obs_dim": policies[0].obs_dim, "hidden": hidden, **run}
+    if warm is not None:
+        metadata.update(imitation=warm, wall_s=round(run["wall_s"] + warm["wall_s"], 1))
+    if warm_start is not None:
+        metadata["warm_start"] = warm_start.metadata
     return ResourcePolicyAgent(mu, metadata)
 
 

@@ -2,15 +2,24 @@
 
     python scripts/train_resource.py --task ramsey-T2-10 --out baselines/pretrained/resource/cem-ramsey-T2-10.npz
     python scripts/train_resource.py --task multipass --iterations 40 --seed 2 --out runs/cem-multipass.npz
+    python scripts/train_resource.py --task multipass --imitate info_gain --imitation-rounds 3 \
+        --imitation-episodes 3000 --hidden 32 --population 16 --episodes 200 --iterations 12 --sigma0 0.02 \
+        --extra-std 0 --elite-fraction 0.25 --seed 1 --out runs/cem-multipass-a.npz
+    python scripts/train_resource.py --task multipass --warm-start runs/cem-multipass-a.npz --hidden 32 \
+        --population 16 --episodes 200 --iterations 12 --sigma0 0.015 --extra-std 0 --elite-fraction 0.25 \
+        --seed 2 --out runs/cem-multipass.npz
     python scripts/train_resource.py --agent static_schedule --task multipass \
         --out baselines/pretrained/resource/static_schedule-multipass.json
 
 ``--agent cem`` (the default): the task's env kwargs (``interferometer_gym.analysis.resource_tasks.TASKS``) plus
-``action="relative"``; the policy sees the observation alone. Writes the ``.npz`` and its ``.json`` metadata (the
-command included) together. ``--agent static_schedule``: the schedule's parameters
-(``baselines.resource_learning.train_static_schedule``, by the cross-entropy method on the task's env kwargs as
-they are) in one ``.json`` with its metadata. Nothing is replaced without ``--overwrite``, checked before training
-starts. Prints one line per iteration.
+``action="relative"``; the policy sees the observation alone. ``--imitate info_gain``: the search starts from a
+network fitted to that agent's actions (``baselines.resource_learning.imitate_teacher``: regression, then rounds of
+DAgger; the teacher reads the env's posterior, the network only its observation), ``--sigma0`` then its step;
+``--warm-start`` continues the search from a saved policy (its metadata, command included, is kept in the new one).
+Writes the ``.npz`` and its ``.json`` metadata (the command included) together. ``--agent static_schedule``: the
+schedule's parameters (``baselines.resource_learning.train_static_schedule``, by the cross-entropy method on the
+task's env kwargs as they are) in one ``.json`` with its metadata. Nothing is replaced without ``--overwrite``,
+checked before training starts. Prints one line per iteration.
 """
 
 from __future__ import annotations
@@ -20,7 +29,13 @@ import shlex
 import sys
 from pathlib import Path
 
-from baselines.resource_learning import save_static_schedule, train_resource_cem, train_static_schedule
+from baselines.resource_learning import (
+    TEACHERS,
+    load_resource_policy,
+    save_static_schedule,
+    train_resource_cem,
+    train_static_schedule,
+)
 from interferometer_gym.analysis.cli import POSITIVE_INT, TRAINING_SEED_ARG, run_command
 from interferometer_gym.analysis.resource_tasks import TASKS, task_kwargs
 from interferometer_gym.files import check_output
@@ -34,12 +49,30 @@ def main() -> None:
     parser.add_argument("--population", type=POSITIVE_INT,
                         help="candidates per iteration (default 40; static_schedule 32)")
     parser.add_argument("--episodes", type=POSITIVE_INT, help="episodes per candidate (default 12; static_schedule 32)")
+    parser.add_argument("--hidden", type=POSITIVE_INT, help="cem: hidden units of the network (default 16)")
+    parser.add_argument("--sigma0", type=float, help="cem: the search's initial step (default 0.5)")
+    parser.add_argument("--elite-fraction", type=float, help="cem: the fraction refitted to (default 0.2)")
+    parser.add_argument("--extra-std", type=float, help="cem: noise added to the step each iteration (default 0.02)")
+    parser.add_argument("--imitate", choices=sorted(TEACHERS),
+                        help="cem: start from a network that imitates this agent (imitation and DAgger), then search")
+    parser.add_argument("--imitation-episodes", type=POSITIVE_INT, help="episodes per imitation round (default 4000)")
+    parser.add_argument("--imitation-rounds", type=POSITIVE_INT, help="imitation rounds, DAgger's after the first "
+                        "(default 2)")
+    parser.add_argument("--warm-start", help="cem: continue the search from this saved policy (.npz)")
     parser.add_argument("--seed", type=TRAINING_SEED_ARG, default=0, help="training seed, < 10**6 (default 0)")
     parser.add_argument("--out", required=True, help="the policy's .npz path (its .json lies beside it)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing files")
     args = parser.parse_args()
     if args.population is not None and args.population < 4:
         parser.error(f"--population must be at least 4, got {args.population}")
+    cem_only = [f"--{key.replace('_', '-')}" for key in ("hidden", "sigma0", "elite_fraction", "extra_std",
+                                                          "imitate", "imitation_episodes", "imitation_rounds",
+                                                          "warm_start")
+                if getattr(args, key) is not None]
+    if args.agent == "static_schedule" and cem_only:
+        parser.error(f"{', '.join(cem_only)} apply to --agent cem only")
+    if args.agent == "cem" and not args.imitate and {"--imitation-episodes", "--imitation-rounds"} & set(cem_only):
+        parser.error("--imitation-episodes and --imitation-rounds need --imitate")
     sizes = {key: getattr(args, key) for key in ("iterations", "population", "episodes")
              if getattr(args, key) is not None}
 
@@ -57,6 +90,13 @@ def main() -> None:
     out = check_output(args.out, args.overwrite, create_parent=True)
     check_output(out.with_suffix(".json"), args.overwrite, create_parent=True)
     env_id, kwargs = task_kwargs(args.task, learned=True)
+    sizes.update({key: getattr(args, key) for key in ("hidden", "sigma0", "elite_fraction", "extra_std")
+                  if getattr(args, key) is not None})
+    if args.imitate:
+        imitation = {"episodes": args.imitation_episodes, "rounds": args.imitation_rounds}
+        sizes["imitate"] = {"teacher": args.imitate, **{key: v for key, v in imitation.items() if v is not None}}
+    if args.warm_start:
+        sizes["warm_start"] = load_resource_policy(args.warm_start)
     agent = train_resource_cem(env_id, kwargs, **sizes, seed=args.seed, log=log)
     agent.metadata.update(task=args.task, command=command)
     print(f"wrote {agent.save(out, overwrite=args.overwrite)}")

@@ -14,8 +14,8 @@ from typing import Any
 
 from ..evaluation.resource import TASKS, evaluate_resource
 
-__all__ = ["FIGURE_BUDGETS", "LEARNING_KWARGS", "NON_ADAPTIVE", "RAMSEY_HEURISTICS", "TASKS", "evaluate_tasks",
-           "figure", "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
+__all__ = ["FIGURE_BUDGETS", "GREEDY_RULES", "LEARNING_KWARGS", "NON_ADAPTIVE", "RAMSEY_HEURISTICS", "TASKS",
+           "evaluate_tasks", "figure", "figure_curves", "page_body", "sql_ratio", "targets_text", "task_kwargs"]
 
 #: What the learned policies add to a task's kwargs: the relative action (``a_1 = 0`` probes the fringe's steepest
 #: point at the estimate) and the rotation-invariant observation.
@@ -74,6 +74,8 @@ def sql_ratio(budget: float) -> float:
 
 #: The heuristics the Ramsey target compares a learned policy with (the issue's "best of PGH, sigma^-1, ExpSparse").
 RAMSEY_HEURISTICS = ("pgh", "sigma_inverse", "exp_sparse")
+#: The greedy rules the multi-pass target compares a learned policy with (the issue's "best greedy rule").
+GREEDY_RULES = ("bayes_risk", "info_gain")
 #: The non-adaptive schedules the multi-pass target reports beside the best agent.
 NON_ADAPTIVE = ("higgins_berry", "static_schedule")
 
@@ -97,13 +99,14 @@ def targets_text(results: dict[str, dict[str, Any]], learned: Sequence[str], lab
                            if name in multipass)
         lines.append(f"- {label}, `multipass`: the best agent, `{best}`, at {b['rmse_over_heisenberg']:.3f} ± "
                      f"{b['rmse_over_heisenberg_se']:.3f} x pi/N (target: <= 1.42); {beside}.")
+        greedy = min((n for n in GREEDY_RULES if n in multipass), key=lambda n: multipass[n]["rmse"], default=None)
         for name in learned:
-            if name in multipass:
-                g = multipass["bayes_risk"]
+            if name in multipass and greedy is not None:
+                g = multipass[greedy]
                 ratio = multipass[name]["rmse"] / g["rmse"]
                 se = ratio * math.hypot(multipass[name]["rmse_se"] / multipass[name]["rmse"], g["rmse_se"] / g["rmse"])
-                lines.append(f"- {label}, `multipass`: `{name}` RMSE / `bayes_risk` RMSE = {ratio:.3f} ± {se:.3f} "
-                             f"(target: <= 1.1).")
+                lines.append(f"- {label}, `multipass`: `{name}` RMSE / best greedy rule (`{greedy}`) RMSE = "
+                             f"{ratio:.3f} ± {se:.3f} (target: <= 1.1).")
     ramsey = results.get("ramsey-T2-10")
     if ramsey:
         heuristics = [n for n in RAMSEY_HEURISTICS if n in ramsey]
