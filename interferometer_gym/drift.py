@@ -22,8 +22,8 @@ import numpy as np
 
 from .validation import check_array
 
-__all__ = ["DRIFT_CARD", "BeliefWalk", "check_drift", "diffuse_grid", "drift_std", "grid_kernel", "reflect_into",
-           "walk"]
+__all__ = ["DRIFT_CARD", "BeliefWalk", "check_drift", "diffuse_grid", "diffuse_rows", "drift_std", "grid_kernel",
+           "kernel_reach", "kernel_taps", "reflect_into", "walk"]
 
 #: What ``drift=`` and ``filter_drift=`` are, as the env cards' ``## Arguments`` section says it.
 DRIFT_CARD = """- ``drift`` (0.0): the standard deviation (radians) of a Gaussian random walk of the true phases
@@ -101,18 +101,103 @@ def grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     :func:`diffuse_grid` folds it onto a circle or reflects it at the edges of a box.
 
     The cell-integrated Gaussian is used, so that a step smaller than a cell still diffuses (a grid of point
-    masses would keep it still). Compiled (:func:`_half_kernel`): a resource family's probes each take a step of
+    masses would keep it still). Compiled (:func:`kernel_taps`): a resource family's probes each take a step of
     their own."""
+    size = 2 * kernel_reach(std, spacing) + 1
+    offsets, probs = np.empty(size, dtype=np.int64), np.empty(size)
+    count = kernel_taps(std, spacing, offsets, probs)
+    return offsets[:count].copy(), probs[:count].copy()
+
+
+@numba.njit(cache=True)
+def kernel_reach(std, spacing):  # pragma: no cover
+    """How many cells :func:`grid_kernel` looks either way (0 for no step): ``ceil(9 std / spacing) + 1``."""
+    return math.ceil(9 * std / spacing) + 1 if std > 0 else 0
+
+
+@numba.njit(cache=True)
+def kernel_taps(std, spacing, offsets, probs):  # pragma: no cover
+    """:func:`grid_kernel` into ``offsets[:count]`` (ascending) and ``probs[:count]``, each at least
+    ``2 kernel_reach + 1`` long; returns ``count``. Its sums are NumPy's (:func:`_pairwise_sum`)."""
     if not std > 0:
-        return np.zeros(1, dtype=np.int64), np.ones(1)
-    reach = math.ceil(9 * std / spacing) + 1
+        offsets[0], probs[0] = 0, 1.0
+        return 1
+    reach = kernel_reach(std, spacing)
     half = np.empty(reach + 1)
     _half_kernel(std, spacing, half)
-    probs = np.concatenate([half[:0:-1], half])
-    offsets = np.arange(-reach, reach + 1)
-    keep = probs > 1e-17 * probs.sum()
-    offsets, probs = offsets[keep], probs[keep]
-    return offsets.astype(np.int64), probs / probs.sum()
+    line = np.empty(2 * reach + 1)  # P(-reach) .. P(reach)
+    for d in range(reach + 1):
+        line[reach - d] = line[reach + d] = half[d]
+    threshold = 1e-17 * _pairwise_sum(line, 0, line.size)
+    count = 0
+    for i in range(line.size):
+        if line[i] > threshold:
+            offsets[count], probs[count] = i - reach, line[i]
+            count += 1
+    total = _pairwise_sum(probs, 0, count)
+    for i in range(count):
+        probs[i] /= total
+    return count
+
+
+@numba.njit(cache=True)
+def _pairwise_sum(a, start, n):  # pragma: no cover
+    """``a[start:start + n].sum()`` as NumPy adds a contiguous float64 array, so that a compiled kernel equals the one
+    NumPy computed bit for bit: its pairwise summation, a block of at most 128 in eight interleaved sums
+    (:func:`_block_sum`), a longer run halved at a multiple of 8 and its halves' sums added. The halving is walked with
+    a stack rather than recursion (a recursive function does not survive numba's on-disk cache)."""
+    # frames: the run (first, length), then its left half's sum once known (stage 1: waiting for the right half)
+    first, length = np.empty(64, dtype=np.int64), np.empty(64, dtype=np.int64)
+    left, stage = np.empty(64), np.zeros(64, dtype=np.int64)
+    depth, first[0], length[0], value = 0, start, n, 0.0
+    while True:
+        if stage[depth] == 0 and length[depth] > 128:  # split: the left half first
+            stage[depth] = 1
+            first[depth + 1], length[depth + 1], stage[depth + 1] = first[depth], _left_length(length[depth]), 0
+            depth += 1
+            continue
+        if stage[depth] == 0:
+            value = _block_sum(a, first[depth], length[depth])
+        elif stage[depth] == 1:  # the left half's sum is value: now the right half
+            left[depth], stage[depth] = value, 2
+            half = _left_length(length[depth])
+            first[depth + 1], length[depth + 1], stage[depth + 1] = first[depth] + half, length[depth] - half, 0
+            depth += 1
+            continue
+        else:
+            value = left[depth] + value
+        if depth == 0:
+            return value
+        depth -= 1
+
+
+@numba.njit(cache=True, inline="always")
+def _left_length(n):  # pragma: no cover
+    half = n // 2
+    return half - half % 8
+
+
+@numba.njit(cache=True, inline="always")
+def _block_sum(a, start, n):  # pragma: no cover
+    """NumPy's sum of at most 128 contiguous float64: below 8 in order, else eight interleaved sums, paired, then the
+    rest in order."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    while i < n - n % 8:
+        j = start + i
+        r0, r1, r2, r3 = r0 + a[j], r1 + a[j + 1], r2 + a[j + 2], r3 + a[j + 3]
+        r4, r5, r6, r7 = r4 + a[j + 4], r5 + a[j + 5], r6 + a[j + 6], r7 + a[j + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(start + i, start + n):
+        total += a[j]
+    return total
 
 
 @numba.njit(cache=True)
@@ -189,6 +274,63 @@ def diffuse_grid(weights, rows, shape, offsets, probs, circular, scratch):  # pr
                 total += scratch[j]
             for j in range(n_total):
                 weights[b, j] = scratch[j] / total
+
+
+@numba.njit(cache=True)
+def diffuse_rows(weights, rows, stds, spacing, circular, scratch):  # pragma: no cover
+    """:func:`diffuse_grid` of a one-axis grid (``weights``: ``(B, n)``) with a step of its own for each row:
+    ``rows[i]`` by :func:`grid_kernel` ``(stds[i], spacing)``, equal to it bit for bit (the kernel is built compiled,
+    :func:`kernel_taps`, and :func:`_convolve_line` adds the same terms in the same order)."""
+    offsets, probs = np.empty(0, dtype=np.int64), np.empty(0)
+    for i in range(rows.size):
+        size = 2 * kernel_reach(stds[i], spacing) + 1
+        if size > probs.size:
+            offsets, probs = np.empty(size, dtype=np.int64), np.empty(size)
+        count = kernel_taps(stds[i], spacing, offsets, probs)
+        _convolve_line(weights, rows[i], offsets, probs, count, circular, scratch)
+
+
+@numba.njit(cache=True)
+def _convolve_line(weights, b, offsets, probs, count, circular, scratch):  # pragma: no cover
+    """Row ``b`` of ``weights`` convolved with the taps ``offsets[:count]`` (ascending), ``probs[:count]``, folded
+    (:func:`_fold`) and renormalised, in place: :func:`diffuse_grid`'s sums of one axis, each cell's terms added in its
+    order (by source cell, then tap). A cell at least the kernel's reach from both edges receives no folded term, so
+    its terms are gathered tap by tap (source ascending is offset descending) over all such cells at once, a loop the
+    compiler vectorises; the cells near the edges are scattered from their sources as :func:`diffuse_grid` does."""
+    n = weights.shape[1]
+    reach = 0
+    for t in range(count):
+        if probs[t] != 0.0:
+            reach = max(reach, abs(offsets[t]))
+    inner_lo, inner_hi = min(reach, n), max(n - reach, min(reach, n))  # the cells with no folded term
+    for j in range(n):
+        scratch[j] = 0.0
+    inner = scratch[inner_lo:inner_hi]
+    for t in range(count - 1, -1, -1):
+        p, o = probs[t], offsets[t]
+        if p != 0.0:
+            source = weights[b, inner_lo - o:inner_hi - o]
+            for k in range(inner.size):
+                inner[k] += source[k] * p
+    near_lo = min(inner_lo + reach, n)  # sources of the edge cells: [0, near_lo) and [near_hi, n)
+    near_hi = max(inner_hi - reach, near_lo)
+    for j in range(n):
+        if near_lo <= j < near_hi:
+            continue
+        w = weights[b, j]
+        if w == 0.0:
+            continue
+        for t in range(count):
+            p = probs[t]
+            if p != 0.0:
+                k = _fold(j + offsets[t], n, circular)
+                if k < inner_lo or k >= inner_hi:
+                    scratch[k] += w * p
+    total = 0.0
+    for j in range(n):
+        total += scratch[j]
+    for j in range(n):
+        weights[b, j] = scratch[j] / total
 
 
 #: The widest kernel (in cells) that :meth:`BeliefWalk.convolve` applies directly on a circle; a wider one by FFT.

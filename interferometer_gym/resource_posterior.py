@@ -22,13 +22,11 @@ edges.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numba
 import numpy as np
 
 from .circular import TWO_PI, into_period
-from .drift import diffuse_grid, grid_kernel
+from .drift import diffuse_rows
 
 __all__ = ["FourierPosterior", "GridPosterior"]
 
@@ -165,25 +163,48 @@ def _grid_mean_variance(weights, points, rows, mean, variance):  # pragma: no co
 NEGLIGIBLE_WEIGHT = 1e-20
 
 
+#: The multipliers whose phasors :func:`_grid_moments` turns together: a compile-time trip count, with every lane's
+#: state at a fixed offset in one array, lets the compiler prove the lanes independent and use vector registers (on
+#: AVX-512, 16 did and 8 or 12 did not); a ladder of at most :data:`~.envs.resource_engine.LADDER_LENGTH` is one pass.
+MOMENT_LANES = 16
+
+
 @numba.njit(cache=True)
 def _grid_moments(weights, points, multipliers, mean, moments):  # pragma: no cover
     """Per row: ``E e^{i r (x - mean)}`` for each ``r`` of ``multipliers`` (a phasor turned point to point), over
-    the span of points whose weight is not negligible (:data:`NEGLIGIBLE_WEIGHT`)."""
-    n = weights.shape[1]
+    the span of points whose weight is not negligible (:data:`NEGLIGIBLE_WEIGHT`).
+
+    :data:`MOMENT_LANES` multipliers' phasors turn in the same pass over the points, in real and imaginary parts side
+    by side (unused lanes turn a zero phasor): each is the same complex arithmetic in the same order as one multiplier
+    at a time (``w z``, ``z e^{i r h}``), so only the speed differs."""
+    n, count, lanes = weights.shape[1], multipliers.shape[0], MOMENT_LANES
+    # z (real, imaginary), the sum (real, imaginary), the turn e^{i r h} (real, imaginary): lanes each
+    state = np.zeros(6 * lanes)
     for row in range(weights.shape[0]):
         lo, hi = 0, n - 1
         while lo < hi and weights[row, lo] < NEGLIGIBLE_WEIGHT:
             lo += 1
         while hi > lo and weights[row, hi] < NEGLIGIBLE_WEIGHT:
             hi -= 1
-        for q in range(multipliers.shape[0]):
-            z = np.exp(1j * multipliers[q] * (points[lo] - mean[row]))
-            turn = np.exp(1j * multipliers[q] * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
-            total = 0.0j
+        for start in range(0, count, lanes):
+            for q in range(lanes):
+                z, turn = 0.0j, 1.0 + 0.0j
+                if start + q < count:
+                    r = multipliers[start + q]
+                    z = np.exp(1j * r * (points[lo] - mean[row]))
+                    turn = np.exp(1j * r * (points[1] - points[0])) if n > 1 else turn
+                state[q], state[lanes + q], state[2 * lanes + q], state[3 * lanes + q] = z.real, z.imag, 0.0, 0.0
+                state[4 * lanes + q], state[5 * lanes + q] = turn.real, turn.imag
             for j in range(lo, hi + 1):
-                total += weights[row, j] * z
-                z *= turn
-            moments[row, q] = total
+                w = weights[row, j]
+                for q in range(lanes):
+                    re, im = state[q], state[lanes + q]
+                    state[2 * lanes + q] += w * re
+                    state[3 * lanes + q] += w * im
+                    state[q] = re * state[4 * lanes + q] - im * state[5 * lanes + q]
+                    state[lanes + q] = re * state[5 * lanes + q] + im * state[4 * lanes + q]
+            for q in range(min(lanes, count - start)):
+                moments[row, start + q] = complex(state[2 * lanes + q], state[3 * lanes + q])
 
 
 @numba.njit(cache=True)
@@ -465,14 +486,11 @@ class GridPosterior:
 
     def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
         """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]``: the
-        walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's edges; rows with equal
-        steps share one kernel. The mean and variance are recomputed."""
-        rows, stds = np.asarray(rows, dtype=np.int64), np.asarray(stds, dtype=np.float64)
-        spacing = (self.high - self.low) / self.weights.shape[1]
-        for std in np.unique(stds):
-            offsets, probs = _kernel(float(std), spacing)
-            diffuse_grid(self.weights, rows[stds == std], (self.weights.shape[1],), offsets, probs, False,
-                         self._scratch)
+        walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's edges, each row's built and
+        applied in one compiled call (:func:`~.drift.diffuse_rows`). The mean and variance are recomputed."""
+        rows = np.asarray(rows, dtype=np.int64)
+        diffuse_rows(self.weights, rows, np.ascontiguousarray(stds, dtype=np.float64),
+                     (self.high - self.low) / self.weights.shape[1], False, self._scratch)
         self._refresh(rows)
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -509,13 +527,3 @@ class GridPosterior:
         cells = rng.choice(w.size, size=n, p=w / w.sum())
         width = (self.high - self.low) / w.size
         return self.points[cells] + (rng.random(n) - 0.5) * width
-
-
-@lru_cache(maxsize=256)
-def _kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~.drift.grid_kernel` as :func:`~.drift.diffuse_grid`'s one-axis arrays (read-only: they are cached, since
-    a shot budget, a schedule or a grid of candidate times repeats the same step)."""
-    offsets, probs = grid_kernel(std, spacing)
-    offsets, probs = offsets[None].copy(), probs[None].copy()
-    offsets.flags.writeable = probs.flags.writeable = False
-    return offsets, probs
