@@ -220,7 +220,14 @@ def _half_kernel(std, spacing, half):  # pragma: no cover
 
 @numba.njit(cache=True)
 def _fold(index, n, circular):  # pragma: no cover
-    """Cell ``index`` of a line folded onto ``n`` cells: wrapped, or reflected at the edges (cell -1 is cell 0)."""
+    """Cell ``index`` of a line folded onto ``n`` cells: wrapped, or reflected at the edges (cell -1 is cell 0). Within
+    one length of the line, the usual case, without the division of the modulo."""
+    if 0 <= index < n:
+        return index
+    if -n <= index < 0:
+        return index + n if circular else -index - 1
+    if n <= index < 2 * n:
+        return index - n if circular else 2 * n - 1 - index
     if circular:
         return index % n
     y = index % (2 * n)
@@ -314,23 +321,43 @@ def _convolve_line(weights, b, offsets, probs, count, circular, scratch):  # pra
                 inner[k] += source[k] * p
     near_lo = min(inner_lo + reach, n)  # sources of the edge cells: [0, near_lo) and [near_hi, n)
     near_hi = max(inner_hi - reach, near_lo)
-    for j in range(n):
-        if near_lo <= j < near_hi:
-            continue
-        w = weights[b, j]
-        if w == 0.0:
-            continue
-        for t in range(count):
-            p = probs[t]
-            if p != 0.0:
-                k = _fold(j + offsets[t], n, circular)
-                if k < inner_lo or k >= inner_hi:
-                    scratch[k] += w * p
+    for j in range(near_lo):
+        _scatter_to_edges(weights, b, j, offsets, probs, count, circular, inner_lo, inner_hi, scratch)
+    for j in range(near_hi, n):
+        _scatter_to_edges(weights, b, j, offsets, probs, count, circular, inner_lo, inner_hi, scratch)
     total = 0.0
     for j in range(n):
         total += scratch[j]
     for j in range(n):
         weights[b, j] = scratch[j] / total
+
+
+@numba.njit(cache=True, inline="always")
+def _scatter_to_edges(weights, b, j, offsets, probs, count, circular, inner_lo, inner_hi, scratch):  # pragma: no cover
+    """The terms of source cell ``j`` of :func:`_convolve_line` that land outside ``[inner_lo, inner_hi)``, folded,
+    by tap. Only the taps that can land there are visited: of a source whose every tap past ``inner_lo`` (or before
+    ``inner_hi``) lands inside, those are skipped (the offsets ascend; consecutive ones, the usual kernel, are found
+    by subtraction)."""
+    w = weights[b, j]
+    if w == 0.0:
+        return
+    n, reach = weights.shape[1], max(offsets[count - 1], -offsets[0])
+    consecutive = offsets[count - 1] - offsets[0] == count - 1
+    t_first, t_stop = 0, count
+    if j + reach < inner_hi and j < inner_lo + reach:
+        t_stop = min(max(inner_lo - j - offsets[0], 0), count) if consecutive else count
+        while t_stop > 0 and j + offsets[t_stop - 1] >= inner_lo:
+            t_stop -= 1
+    elif j - reach >= inner_lo:
+        t_first = min(max(inner_hi - j - offsets[0], 0), count) if consecutive else 0
+        while t_first < count and j + offsets[t_first] < inner_hi:
+            t_first += 1
+    for t in range(t_first, t_stop):
+        p = probs[t]
+        if p != 0.0:
+            k = _fold(j + offsets[t], n, circular)
+            if k < inner_lo or k >= inner_hi:
+                scratch[k] += w * p
 
 
 #: The widest kernel (in cells) that :meth:`BeliefWalk.convolve` applies directly on a circle; a wider one by FFT.

@@ -465,33 +465,48 @@ class GridPosterior:
         self.points = low + (np.arange(n_points) + 0.5) * ((high - low) / n_points)
         self.weights = np.full((n_rows, n_points), 1.0 / n_points)
         self.evidence = np.ones(n_rows)
-        #: Each row's posterior mean and variance, kept current by :meth:`reset` and :meth:`update`.
-        self.mean, self.variance = np.zeros(n_rows), np.zeros(n_rows)
-        self._refresh(np.arange(n_rows))
+        self._mean, self._variance = np.zeros(n_rows), np.zeros(n_rows)
+        # the rows whose weights changed since their mean and variance were computed: a step's update and diffusion
+        # are followed by one computation, when they are read
+        self._stale = np.ones(n_rows, dtype=bool)
         self._scratch = np.zeros(n_points)
 
-    def _refresh(self, rows: np.ndarray) -> None:
-        _grid_mean_variance(self.weights, self.points, np.asarray(rows, dtype=np.int64), self.mean, self.variance)
+    @property
+    def mean(self) -> np.ndarray:
+        """Each row's posterior mean (recomputed, where the weights changed, when read)."""
+        self._refresh()
+        return self._mean
+
+    @property
+    def variance(self) -> np.ndarray:
+        """Each row's posterior variance (recomputed, where the weights changed, when read)."""
+        self._refresh()
+        return self._variance
+
+    def _refresh(self) -> None:
+        if self._stale.any():
+            _grid_mean_variance(self.weights, self.points, np.flatnonzero(self._stale), self._mean, self._variance)
+            self._stale[:] = False
 
     def reset(self, rows: np.ndarray) -> None:
         self.weights[rows] = 1.0 / self.weights.shape[1]
         self.evidence[rows] = 1.0
-        self._refresh(rows)
+        self._stale[rows] = True
 
     def update(self, rows: np.ndarray, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray,
                b: np.ndarray) -> None:
         """Multiply the posterior of ``rows`` by ``a + b cos(r x + c)`` (per row) and renormalise."""
         _grid_update(self.weights, self.points, rows, multipliers, controls, a, b, self.evidence)
-        self._refresh(rows)
+        self._stale[rows] = True
 
     def diffuse(self, rows: np.ndarray, stds: np.ndarray) -> None:
         """Diffuse the posterior of each row ``rows[i]`` by a Gaussian step of standard deviation ``stds[i]``: the
         walk's cell-to-cell kernel (:func:`~.drift.grid_kernel`), reflected at the box's edges, each row's built and
-        applied in one compiled call (:func:`~.drift.diffuse_rows`). The mean and variance are recomputed."""
+        applied in one compiled call (:func:`~.drift.diffuse_rows`)."""
         rows = np.asarray(rows, dtype=np.int64)
         diffuse_rows(self.weights, rows, np.ascontiguousarray(stds, dtype=np.float64),
                      (self.high - self.low) / self.weights.shape[1], False, self._scratch)
-        self._refresh(rows)
+        self._stale[rows] = True
 
     def predictive(self, multipliers: np.ndarray, controls: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``P(d | data)`` of every row for the probe ``(r, c)`` (likelihood coefficients ``(B, n_outcomes)``)."""
