@@ -304,32 +304,78 @@ def _convolve_line(weights, b, offsets, probs, count, circular, scratch):  # pra
     order (by source cell, then tap). A cell at least the kernel's reach from both edges receives no folded term, so
     its terms are gathered tap by tap (source ascending is offset descending) over all such cells at once, a loop the
     compiler vectorises; the cells near the edges are scattered from their sources as :func:`diffuse_grid` does."""
-    n = weights.shape[1]
-    reach = 0
-    for t in range(count):
-        if probs[t] != 0.0:
-            reach = max(reach, abs(offsets[t]))
+    n, reach = weights.shape[1], max(offsets[count - 1], -offsets[0], 0)
     inner_lo, inner_hi = min(reach, n), max(n - reach, min(reach, n))  # the cells with no folded term
     for j in range(n):
         scratch[j] = 0.0
     inner = scratch[inner_lo:inner_hi]
-    for t in range(count - 1, -1, -1):
-        p, o = probs[t], offsets[t]
-        if p != 0.0:
-            source = weights[b, inner_lo - o:inner_hi - o]
-            for k in range(inner.size):
-                inner[k] += source[k] * p
+    # four taps per pass over the cells, added in their order (a tap of probability 0 adds +0 to a sum >= 0: nothing)
+    t = count - 1
+    while t >= 3:
+        p0, p1, p2, p3 = probs[t], probs[t - 1], probs[t - 2], probs[t - 3]
+        s0 = weights[b, inner_lo - offsets[t]:inner_hi - offsets[t]]
+        s1 = weights[b, inner_lo - offsets[t - 1]:inner_hi - offsets[t - 1]]
+        s2 = weights[b, inner_lo - offsets[t - 2]:inner_hi - offsets[t - 2]]
+        s3 = weights[b, inner_lo - offsets[t - 3]:inner_hi - offsets[t - 3]]
+        for k in range(inner.size):
+            inner[k] = (((inner[k] + s0[k] * p0) + s1[k] * p1) + s2[k] * p2) + s3[k] * p3
+        t -= 4
+    while t >= 0:
+        p, source = probs[t], weights[b, inner_lo - offsets[t]:inner_hi - offsets[t]]
+        for k in range(inner.size):
+            inner[k] += source[k] * p
+        t -= 1
+    if not circular and n > 2 * reach and offsets[count - 1] - offsets[0] == count - 1:
+        _gather_box_edges(weights, b, offsets[0], probs, count, inner_lo, inner_hi, scratch)
+        return _normalise(weights, b, scratch)
     near_lo = min(inner_lo + reach, n)  # sources of the edge cells: [0, near_lo) and [near_hi, n)
     near_hi = max(inner_hi - reach, near_lo)
     for j in range(near_lo):
         _scatter_to_edges(weights, b, j, offsets, probs, count, circular, inner_lo, inner_hi, scratch)
     for j in range(near_hi, n):
         _scatter_to_edges(weights, b, j, offsets, probs, count, circular, inner_lo, inner_hi, scratch)
+    _normalise(weights, b, scratch)
+
+
+@numba.njit(cache=True, inline="always")
+def _normalise(weights, b, scratch):  # pragma: no cover
     total = 0.0
-    for j in range(n):
+    for j in range(weights.shape[1]):
         total += scratch[j]
-    for j in range(n):
+    for j in range(weights.shape[1]):
         weights[b, j] = scratch[j] / total
+
+
+@numba.njit(cache=True)
+def _gather_box_edges(weights, b, first, probs, count, inner_lo, inner_hi, scratch):  # pragma: no cover
+    """The edge cells of :func:`_convolve_line` on a box (reflected) with consecutive taps ``first ..``, on a line
+    longer than twice the reach, each summed from its sources in the scatter's order: by source ascending, and within
+    a source by tap (a term reflected at the low edge, offset ``-k - 1 - j``, comes before the direct one ``k - j``;
+    at the high edge the direct one before the reflected, ``2 n - 1 - k - j``)."""
+    n, last = weights.shape[1], first + count - 1
+    for k in range(inner_lo):
+        total = 0.0
+        for j in range(max(0, min(k - last, -k - 1 - last)), min(n - 1, max(k - first, -k - 1 - first)) + 1):
+            w = weights[b, j]
+            o = -k - 1 - j
+            if first <= o <= last:
+                total += w * probs[o - first]
+            o = k - j
+            if first <= o <= last:
+                total += w * probs[o - first]
+        scratch[k] = total
+    for k in range(inner_hi, n):
+        total = 0.0
+        mirror = 2 * n - 1 - k
+        for j in range(max(0, min(k - last, mirror - last)), min(n - 1, max(k - first, mirror - first)) + 1):
+            w = weights[b, j]
+            o = k - j
+            if first <= o <= last:
+                total += w * probs[o - first]
+            o = mirror - j
+            if first <= o <= last:
+                total += w * probs[o - first]
+        scratch[k] = total
 
 
 @numba.njit(cache=True, inline="always")
