@@ -10,7 +10,17 @@ from hypothesis import strategies as st
 from scipy.special import ndtr
 
 import interferometer_gym
-from interferometer_gym.drift import BeliefWalk, check_drift, diffuse_grid, grid_kernel, reflect_into, walk
+from interferometer_gym.drift import (
+    BeliefWalk,
+    _half_kernel,
+    _pairwise_sum,
+    check_drift,
+    diffuse_grid,
+    diffuse_rows,
+    grid_kernel,
+    reflect_into,
+    walk,
+)
 from interferometer_gym.families import TRACKING_TASKS
 
 TWO_PI = 2 * np.pi
@@ -71,6 +81,55 @@ def test_the_grid_kernel_is_a_distribution_with_the_walk_s_variance(std, n_cells
     np.testing.assert_allclose(probs, direct, rtol=0, atol=1e-6)  # the quadrature's error
     if std > spacing:  # then about the walk's variance and the cell's (a uniform difference: spacing^2 / 6)
         np.testing.assert_allclose((offsets**2 * probs).sum() * spacing**2, std**2 + spacing**2 / 6, rtol=1e-3)
+
+
+def test_the_compiled_sum_is_numpy_s_bit_for_bit():
+    """``_pairwise_sum`` (what the compiled kernel normalises by) against ``ndarray.sum`` on every length through
+    several of NumPy's pairwise splits, at an offset too, with magnitudes that make the order of additions matter."""
+    rng = np.random.default_rng(8)
+    for n in [*range(0, 300), 511, 1000, 4099]:
+        a = rng.random(n + 3) * 10.0 ** rng.integers(-20, 20, n + 3)
+        assert _pairwise_sum(a, 3, n) == a[3:].sum(), n
+
+
+def _numpy_grid_kernel(std: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel as NumPy built it before it was compiled (the reference of the test below)."""
+    if not std > 0:
+        return np.zeros(1, dtype=np.int64), np.ones(1)
+    reach = int(np.ceil(9 * std / spacing)) + 1
+    half = np.empty(reach + 1)
+    _half_kernel(std, spacing, half)
+    probs, offsets = np.concatenate([half[:0:-1], half]), np.arange(-reach, reach + 1)
+    keep = probs > 1e-17 * probs.sum()
+    return offsets[keep].astype(np.int64), probs[keep] / probs[keep].sum()
+
+
+@pytest.mark.parametrize("spacing", [1 / 1024, 0.37, TWO_PI / 128])
+def test_the_compiled_grid_kernel_equals_numpy_s_bit_for_bit(spacing):
+    for std in [0.0, 1e-9, 0.3 * spacing, spacing, 2.7 * spacing, 40 * spacing, 3e-4, 3e-3]:
+        offsets, probs = grid_kernel(std, spacing)
+        expected_offsets, expected_probs = _numpy_grid_kernel(std, spacing)
+        np.testing.assert_array_equal(offsets, expected_offsets)
+        np.testing.assert_array_equal(probs, expected_probs)
+
+
+@pytest.mark.parametrize("circular", [False, True], ids=["box", "circle"])
+@pytest.mark.parametrize("n", [3, 9, 64, 1024])
+def test_diffuse_rows_equals_diffuse_grid_with_each_row_s_kernel_bit_for_bit(circular, n):
+    """A step of its own per row (the resource families' probes), in one call: the same sums as ``diffuse_grid`` with
+    that row's ``grid_kernel``, on grids narrower and wider than the kernels, with zero weights and a row left out."""
+    rng = np.random.default_rng(n)
+    weights = rng.random((4, n)) ** 6
+    weights[:, rng.random(n) < 0.2] = 0.0
+    weights[:, 0] += 1e-3  # no row all zero
+    weights /= weights.sum(axis=1, keepdims=True)
+    rows, stds = np.array([0, 1, 3]), np.array([0.4, 3.0, 25.0]) / n
+    expected = weights.copy()
+    for row, std in zip(rows, stds, strict=True):
+        offsets, probs = grid_kernel(std, 1.0 / n)
+        diffuse_grid(expected, np.array([row]), (n,), offsets[None], probs[None], circular, np.zeros(n))
+    diffuse_rows(weights, rows, stds, 1.0 / n, circular, np.zeros(n))
+    np.testing.assert_array_equal(weights, expected)
 
 
 def test_the_circle_s_fft_convolution_equals_the_direct_one():

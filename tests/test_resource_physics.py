@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,7 +19,7 @@ from interferometer_gym.resource_families import (
     heisenberg_limit,
     standard_quantum_limit,
 )
-from interferometer_gym.resource_posterior import FourierPosterior, GridPosterior
+from interferometer_gym.resource_posterior import MOMENT_LANES, NEGLIGIBLE_WEIGHT, FourierPosterior, GridPosterior
 
 unit = st.floats(0.05, 1.0)
 
@@ -145,3 +146,40 @@ def test_grid_posterior_against_a_four_times_finer_grid():
         estimates.append((post.mean.copy(), post.variance.copy()))
     (m1, v1), (m2, v2) = estimates
     assert abs(m1[0] - m2[0]) < 1e-6 and abs(v1[0] - v2[0]) < 1e-6 * max(v2[0], 1e-6)
+
+
+@numba.njit
+def _moments_one_multiplier_at_a_time(weights, points, multipliers, mean, moments):  # pragma: no cover
+    """The ladder's moments as they were computed before the lanes: one multiplier's phasor turned over the span at a
+    time (the reference of the test below)."""
+    n = weights.shape[1]
+    for row in range(weights.shape[0]):
+        lo, hi = 0, n - 1
+        while lo < hi and weights[row, lo] < NEGLIGIBLE_WEIGHT:
+            lo += 1
+        while hi > lo and weights[row, hi] < NEGLIGIBLE_WEIGHT:
+            hi -= 1
+        for q in range(multipliers.shape[0]):
+            z = np.exp(1j * multipliers[q] * (points[lo] - mean[row]))
+            turn = np.exp(1j * multipliers[q] * (points[1] - points[0])) if n > 1 else 1.0 + 0.0j
+            total = 0.0j
+            for j in range(lo, hi + 1):
+                total += weights[row, j] * z
+                z *= turn
+            moments[row, q] = total
+
+
+@pytest.mark.parametrize("n_multipliers", [1, 12, 16, 21])
+def test_the_grid_moments_lanes_equal_one_multiplier_at_a_time_bit_for_bit(n_multipliers):
+    """The moments of several multipliers turned side by side (``MOMENT_LANES`` at a time) are the same arithmetic in
+    the same order as one multiplier at a time: equal bit for bit, over spans trimmed at negligible ends."""
+    rng = np.random.default_rng(11)
+    post = GridPosterior(5, 1024, 0.0, 1.0)
+    for t, c in zip(rng.uniform(1, 100, 12), rng.uniform(-3, 3, 12), strict=True):
+        post.update(np.arange(5), np.full(5, t), np.full(5, c), np.full(5, 0.5), np.full(5, 0.45))
+    post.weights[3, :300] = 0.0  # a trimmed span
+    multipliers = 100.0 / 2.0 ** np.arange(n_multipliers)[::-1] * rng.uniform(0.5, 1.0)
+    expected = np.empty((5, n_multipliers), dtype=np.complex128)
+    _moments_one_multiplier_at_a_time(post.weights, post.points, multipliers, post.mean, expected)
+    np.testing.assert_array_equal(post.moments(multipliers), expected)
+    assert MOMENT_LANES >= 12  # a ladder of at most 12 is one pass
