@@ -123,16 +123,15 @@ def kernel_taps(std, spacing, offsets, probs):  # pragma: no cover
         offsets[0], probs[0] = 0, 1.0
         return 1
     reach = kernel_reach(std, spacing)
-    half = np.empty(reach + 1)
-    _half_kernel(std, spacing, half)
-    line = np.empty(2 * reach + 1)  # P(-reach) .. P(reach)
-    for d in range(reach + 1):
-        line[reach - d] = line[reach + d] = half[d]
-    threshold = 1e-17 * _pairwise_sum(line, 0, line.size)
+    size = 2 * reach + 1
+    _half_kernel(std, spacing, probs[reach:size])  # P(0) .. P(reach), then mirrored: P(-reach) .. P(reach)
+    for d in range(1, reach + 1):
+        probs[reach - d] = probs[reach + d]
+    threshold = 1e-17 * _pairwise_sum(probs, 0, size)
     count = 0
-    for i in range(line.size):
-        if line[i] > threshold:
-            offsets[count], probs[count] = i - reach, line[i]
+    for i in range(size):  # the kept taps moved to the front (never past the one read)
+        if probs[i] > threshold:
+            offsets[count], probs[count] = i - reach, probs[i]
             count += 1
     total = _pairwise_sum(probs, 0, count)
     for i in range(count):
