@@ -348,33 +348,28 @@ def _normalise(weights, b, scratch):  # pragma: no cover
 @numba.njit(cache=True)
 def _gather_box_edges(weights, b, first, probs, count, inner_lo, inner_hi, scratch):  # pragma: no cover
     """The edge cells of :func:`_convolve_line` on a box (reflected) with consecutive taps ``first ..``, on a line
-    longer than twice the reach, each summed from its sources in the scatter's order: by source ascending, and within
-    a source by tap (a term reflected at the low edge, offset ``-k - 1 - j``, comes before the direct one ``k - j``;
-    at the high edge the direct one before the reflected, ``2 n - 1 - k - j``)."""
-    n, last = weights.shape[1], first + count - 1
+    longer than twice the reach: cell ``k`` receives source ``j`` directly, offset ``k - j``, and reflected at the
+    near edge, offset ``m - j`` with the mirror ``m = -k - 1`` (low) or ``2 n - 1 - k`` (high)."""
+    n = weights.shape[1]
     for k in range(inner_lo):
-        total = 0.0
-        for j in range(max(0, min(k - last, -k - 1 - last)), min(n - 1, max(k - first, -k - 1 - first)) + 1):
-            w = weights[b, j]
-            o = -k - 1 - j
-            if first <= o <= last:
-                total += w * probs[o - first]
-            o = k - j
-            if first <= o <= last:
-                total += w * probs[o - first]
-        scratch[k] = total
+        scratch[k] = _edge_cell(weights, b, k, -k - 1, first, probs, count)
     for k in range(inner_hi, n):
-        total = 0.0
-        mirror = 2 * n - 1 - k
-        for j in range(max(0, min(k - last, mirror - last)), min(n - 1, max(k - first, mirror - first)) + 1):
-            w = weights[b, j]
-            o = k - j
-            if first <= o <= last:
-                total += w * probs[o - first]
-            o = mirror - j
-            if first <= o <= last:
-                total += w * probs[o - first]
-        scratch[k] = total
+        scratch[k] = _edge_cell(weights, b, k, 2 * n - 1 - k, first, probs, count)
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_cell(weights, b, k, mirror, first, probs, count):  # pragma: no cover
+    """Edge cell ``k``'s sum from its sources in the scatter's order: by source ascending, and within a source by
+    offset (of ``k - j`` and ``mirror - j``, the smaller first)."""
+    near, far, last = min(k, mirror), max(k, mirror), first + count - 1
+    total = 0.0
+    for j in range(max(0, near - last), min(weights.shape[1] - 1, far - first) + 1):
+        w = weights[b, j]
+        if first <= near - j <= last:
+            total += w * probs[near - j - first]
+        if first <= far - j <= last:
+            total += w * probs[far - j - first]
+    return total
 
 
 @numba.njit(cache=True, inline="always")
