@@ -116,8 +116,8 @@ def variant_kwargs(metadata: dict[str, Any]) -> dict[str, Any]:
 
 
 def observation_dim(env: Any) -> int:
-    """Length of one observation of ``env`` (single or vector env)."""
-    inner = native_env(env)
+    """Length of one observation of ``env`` (single or vector env; an interferometer env of either kind)."""
+    inner = getattr(env, "unwrapped", env)
     space = getattr(inner, "single_observation_space", inner.observation_space)
     return int(space.shape[0])
 

@@ -103,14 +103,16 @@ RESOURCE_AGENTS = AGENT_TABLES[RESOURCE]
 
 def register_agent(entry: AgentEntry) -> AgentEntry:
     """Add ``entry`` to the agents of the envs it serves; ``ValueError`` when its name is registered already for
-    those envs, or its class under any name."""
+    those envs, or its class under another name (one class may serve both kinds of env under its one name, as PPO
+    does: saved files name the class by its name)."""
     if not isinstance(entry, AgentEntry):
         raise TypeError(f"register_agent takes an AgentEntry, got {type(entry).__name__}")
     table = _TABLES[entry.serves]
     if entry.name in table:
         raise ValueError(f"agent {entry.name!r} is registered already (as {table[entry.name].target}); "
                          f"unregister_agent({entry.name!r}) first")
-    same_class = [e.name for t in _TABLES.values() for e in t.values() if e.target == entry.target]
+    same_class = [e.name for t in _TABLES.values() for e in t.values()
+                  if e.target == entry.target and e.name != entry.name]
     if same_class:
         raise ValueError(f"{entry.target} is registered already as agent {same_class[0]!r}")
     table[entry.name] = entry
@@ -176,3 +178,5 @@ register_agent(AgentEntry("static_schedule", "baselines.resource_learning:Static
                           # trained offline, but built on the env (it counts its probes) from its shipped parameters
                           build=lambda cls, env, seed: cls.shipped(env, seed)))
 register_agent(AgentEntry("cem", "baselines.resource_learning:ResourcePolicyAgent", trained=True, serves=RESOURCE))
+# the probe-count envs' PPO agent, trained on a resource task by baselines.resource_learning.train_resource_ppo
+register_agent(AgentEntry("ppo", "baselines.ppo:PPOAgent", trained=True, serves=RESOURCE))

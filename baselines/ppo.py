@@ -5,6 +5,8 @@ through the public bridge :class:`~interferometer_gym.integrations.sb3.Gymnasium
 ``gamma = 1``: the undiscounted return telescopes to ``Tr Cov_0 - Tr Cov_N``, the quantity the
 episode should minimise at its end. The trained SB3 policy is kept inside a :class:`PPOAgent`,
 saved with the common mechanism (its ``state_dict`` as arrays, its architecture in the metadata).
+The same training runs on the resource envs (docs/design.md §17), whose return telescopes to ``M_0 - M_N``
+(``M`` the log posterior spread) and whose episodes end on their budget (``baselines.resource_learning``).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecMonitor
 
+import interferometer_gym
+from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.families import EVALUATION_SEED
 from interferometer_gym.integrations.sb3 import GymnasiumVecEnv
 from interferometer_gym.learned.dense import dense_into
@@ -37,7 +41,7 @@ from interferometer_gym.validation import check_bool, check_choice, check_float,
 from .agents import Agent, check_public_inputs, env_metadata, observation_dim, restore_rng, rng_state_array
 from .cem import check_training_seed
 
-__all__ = ["VEC_ENVS", "GaussianNetwork", "PPOAgent", "PPOConfig", "QlossCallback", "train_ppo"]
+__all__ = ["VEC_ENVS", "GaussianNetwork", "PPOAgent", "PPOConfig", "QlossCallback", "episode_figure", "train_ppo"]
 
 #: How PPO sees the env, through env kwargs alone (``reward=``, ``observation=``, ``action=``, ``truth_margin=``),
 #: as any user of the registered envs trains: ``make_vec`` = the native vector env as a user makes it,
@@ -218,22 +222,37 @@ class PPOConfig:
         check_choice("vec_env", self.vec_env, VEC_ENVS)
 
 
-class QlossCallback(BaseCallback):
-    """Records the final Qloss of the episodes that ended in each rollout on SB3's logger.
+def episode_figure(env: Any) -> tuple[str, str, Callable[[float], float]]:
+    """What :class:`QlossCallback` records of ``env``'s episodes: ``(info key of the final loss, the figure's name,
+    the figure of the mean final loss)``. A probe-count env: the final Qloss and ``N Qloss / bound``
+    (``qloss_over_bound``, the leaderboard's figure at the episode length ``N``: 1 is the quantum Cramér-Rao bound);
+    a resource env: the final squared error and ``RMSE x N_total / pi`` (``rmse_over_heisenberg``, 1 at the
+    pi-corrected Heisenberg limit of its budget)."""
+    inner = env.unwrapped
+    if isinstance(getattr(inner, "config", None), ResourceConfig):
+        heisenberg = float(inner.limits(inner.engine.budget)["heisenberg"])
+        return "squared_error", "rmse_over_heisenberg", lambda mse: float(np.sqrt(mse)) / heisenberg
+    bound, n_probes = float(inner.bound), int(inner.n_probes)
+    return "qloss", "qloss_over_bound", lambda qloss: n_probes * qloss / bound
 
-    ``rollout/qloss_mean`` and ``rollout/qloss_over_bound`` (``N Qloss / bound``, the leaderboard's
-    figure at the episode length ``N``: 1 is the quantum Cramér-Rao bound) appear beside SB3's
-    ``rollout/ep_rew_mean`` in every format the logger writes (stdout, csv, TensorBoard). The final Qloss
-    is ``info["qloss"]`` of an episode's last step, which SB3 marks with ``info["episode"]`` (a
-    ``Monitor`` or ``VecMonitor``). ``callback`` (optional) gets the same numbers as one dict per rollout.
+
+class QlossCallback(BaseCallback):
+    """Records the final loss of the episodes that ended in each rollout on SB3's logger.
+
+    ``rollout/<loss>_mean`` and ``rollout/<figure>`` (:func:`episode_figure`: ``qloss_mean`` and
+    ``qloss_over_bound`` on a probe-count env, ``squared_error_mean`` and ``rmse_over_heisenberg`` on a resource
+    env) appear beside SB3's ``rollout/ep_rew_mean`` in every format the logger writes (stdout, csv,
+    TensorBoard). The final loss is the info of an episode's last step, which SB3 marks with
+    ``info["episode"]`` (a ``Monitor`` or ``VecMonitor``). ``callback`` (optional) gets the same numbers as one
+    dict per rollout.
     """
 
-    def __init__(self, bound: float, n_probes: int, callback: Callable[[dict[str, Any]], None] | None = None):
+    def __init__(self, env: Any, callback: Callable[[dict[str, Any]], None] | None = None):
         super().__init__()
-        self.bound, self.n_probes = float(bound), int(n_probes)
+        self.loss_key, self.figure_name, self.figure = episode_figure(env)
         self.user_callback = callback
         self.returns: list[float] = []
-        self.qloss: list[float] = []
+        self.losses: list[float] = []
         self.start = time.perf_counter()
         self.rollout = 0
 
@@ -241,21 +260,21 @@ class QlossCallback(BaseCallback):
         for info in self.locals["infos"]:
             if "episode" in info:
                 self.returns.append(float(info["episode"]["r"]))
-                self.qloss.append(float(info["qloss"]))
+                self.losses.append(float(info[self.loss_key]))
         return True
 
     def _on_rollout_end(self) -> None:
-        if self.qloss:
-            qloss = float(np.mean(self.qloss))
-            self.logger.record("rollout/qloss_mean", qloss)
-            self.logger.record("rollout/qloss_over_bound", self.n_probes * qloss / self.bound)
+        if self.losses:
+            loss = float(np.mean(self.losses))
+            self.logger.record(f"rollout/{self.loss_key}_mean", loss)
+            self.logger.record(f"rollout/{self.figure_name}", self.figure(loss))
             if self.user_callback is not None:
                 self.user_callback({"iteration": self.rollout, "env_steps": int(self.num_timesteps),
-                                    "return_mean": float(np.mean(self.returns)), "qloss_mean": qloss,
-                                    "qloss_over_bound": self.n_probes * qloss / self.bound,
+                                    "return_mean": float(np.mean(self.returns)), f"{self.loss_key}_mean": loss,
+                                    self.figure_name: self.figure(loss),
                                     "wall_s": time.perf_counter() - self.start})
         self.rollout += 1
-        self.returns, self.qloss = [], []
+        self.returns, self.losses = [], []
 
 
 def train_ppo(
@@ -297,11 +316,14 @@ def train_ppo(
         model.set_logger(configure(log_dir, list(log_formats)) if log_dir is not None else Logger(None, []))
         start = time.perf_counter()
         model.learn(total_timesteps=config.total_timesteps,
-                    callback=QlossCallback(native.unwrapped.bound, native.unwrapped.n_probes, callback))
-    metadata = env_metadata(native, seed=seed, budget={"env_steps": int(model.num_timesteps)},
-                            env_kwargs=env_kwargs, config=asdict(config), net_arch=config.net_arch,
-                            use_sde=config.use_sde,
-                            obs_dim=observation_dim(native),
-                            wall_s=round(time.perf_counter() - start, 1))
+                    callback=QlossCallback(native, callback))
+    config_of = getattr(native.unwrapped, "config", None)
+    # a resource env has no probe-count variant: its id and the kwargs given name it (as the resource CEM's)
+    described = {"env_id": config_of.env_id, "package_version": interferometer_gym.__version__} \
+        if isinstance(config_of, ResourceConfig) else env_metadata(native)
+    metadata = {**described, "seed": seed, "budget": {"env_steps": int(model.num_timesteps)},
+                "env_kwargs": env_kwargs, "config": asdict(config), "net_arch": config.net_arch,
+                "use_sde": config.use_sde, "obs_dim": observation_dim(native),
+                "wall_s": round(time.perf_counter() - start, 1)}
     vec_env.close()
     return PPOAgent(model.policy, metadata)

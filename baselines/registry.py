@@ -171,10 +171,7 @@ def _load_resource_agent(text: str, env_id: str, **variant: Any) -> Any:
     if not Path(text).suffix and Path(text).parent == Path("."):  # a name, not a path
         agent_for(text, env_id)  # an unknown name, or one of the other envs: the error names those of env_id
         raise ValueError(f"{text!r} needs no training and has no file; use make_agent({text!r}, env)")
-    policy = load_resource_policy(text)
-    if policy.metadata.get("env_id") != env_id:
-        raise ValueError(f"agent {text} was made for env_id={policy.metadata.get('env_id')!r}, not {env_id!r}")
-    return policy
+    return load_resource_policy(text, env_id)
 
 
 def make_agent(name: str, env: Any, seed: int = 0) -> Any:

@@ -1,4 +1,4 @@
-"""Learned policies on the resource tasks (docs/design.md §17): CEM on the public interface.
+"""Learned policies on the resource tasks (docs/design.md §17): CEM and PPO on the public interface.
 
 The policy is the paper's network (``baselines.cem.MLPPolicy``: ``obs -> 16 ReLU -> 2``, sigmoid outputs mapped to
 ``[-1, 1]``) acting on the env's observation alone; train it with ``action="relative"`` so that ``a_1 = 0`` probes
@@ -26,12 +26,15 @@ from interferometer_gym.files import atomic_files, jsonable
 from interferometer_gym.loading import open_npz, read_json
 from interferometer_gym.validation import check_float, check_int, check_positive_int
 
+from .agents import agent_class
+from .catalog import RESOURCE, agent_names
 from .cem import MLPPolicy, check_training_seed
 from .resource_agents import SCHEDULE_PARAMS, ResourceAgent, static_schedule_of
 
-__all__ = ["RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "ResourcePolicyAgent", "StaticScheduleAgent",
-           "load_resource_policy", "save_static_schedule", "schedule_params", "shipped_resource_policy",
-           "shipped_schedule_params", "train_resource_cem", "train_static_schedule"]
+__all__ = ["RESOURCE_PPO_SETTINGS", "RESOURCE_PRETRAINED_DIR", "SCHEDULE_SEARCH", "ResourcePolicyAgent",
+           "StaticScheduleAgent", "load_resource_policy", "save_static_schedule", "schedule_params",
+           "shipped_resource_policy", "shipped_schedule_params", "train_resource_cem", "train_resource_ppo",
+           "train_static_schedule"]
 
 #: Where the shipped resource policies live: ``<agent>-<task>.npz`` beside its ``.json`` metadata.
 RESOURCE_PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained" / "resource"
@@ -66,22 +69,40 @@ class ResourcePolicyAgent:
             meta.write(json.dumps(jsonable(self.metadata), indent=2, sort_keys=True) + "\n")
         return path
 
+    @classmethod
+    def load(cls, path: str | Path) -> ResourcePolicyAgent:
+        """A policy saved by :meth:`save` (its ``.npz`` path)."""
+        path = Path(path).with_suffix(".npz")
+        metadata = read_json(path.with_suffix(".json"), "resource policy metadata")
+        if not isinstance(metadata, dict) or not {"obs_dim", "hidden"} <= set(metadata):
+            raise ValueError(f"{path.with_suffix('.json')}: not a resource CEM policy's metadata (needs obs_dim and "
+                             "hidden)")
+        with open_npz(path, "resource policy") as arrays:
+            params = arrays.read("params", shape=(None,))
+        return cls(params, metadata)
 
-def load_resource_policy(path: str | Path) -> ResourcePolicyAgent:
-    """A policy saved by :meth:`ResourcePolicyAgent.save` (a name in :data:`RESOURCE_PRETRAINED_DIR` or a path)."""
+
+def load_resource_policy(path: str | Path, env_id: str | None = None) -> Any:
+    """A trained resource policy (a name in :data:`RESOURCE_PRETRAINED_DIR` or a path), loaded by the class of the
+    resource agent its metadata names (the registry's: :meth:`ResourcePolicyAgent.load` for ``cem``, the common
+    ``Agent.load`` for ``ppo``); with ``env_id``, ``ValueError`` before anything else is read when it was trained
+    on another env."""
     path = Path(path)
     if not path.suffix and not path.exists():
         path = RESOURCE_PRETRAINED_DIR / f"{path.name}.npz"
     path = path.with_suffix(".npz")
     metadata = read_json(path.with_suffix(".json"), "resource policy metadata")
-    if not isinstance(metadata, dict) or not {"obs_dim", "hidden"} <= set(metadata):
-        raise ValueError(f"{path.with_suffix('.json')}: not a resource policy's metadata (needs obs_dim and hidden)")
-    with open_npz(path, "resource policy") as arrays:
-        params = arrays.read("params", shape=(None,))
-    return ResourcePolicyAgent(params, metadata)
+    trained = agent_names(trained=True, serves=RESOURCE)
+    if not isinstance(metadata, dict) or metadata.get("agent") not in trained:
+        agent = metadata.get("agent") if isinstance(metadata, dict) else None
+        raise ValueError(f"{path.with_suffix('.json')}: not a resource policy's metadata (its agent {agent!r} is "
+                         f"none of the resource envs' trained agents {trained})")
+    if env_id is not None and metadata.get("env_id") != env_id:
+        raise ValueError(f"agent {path} was made for env_id={metadata.get('env_id')!r}, not {env_id!r}")
+    return agent_class(metadata["agent"], RESOURCE).load(path)
 
 
-def shipped_resource_policy(name: str, env_id: str, task: str | None = None) -> ResourcePolicyAgent:
+def shipped_resource_policy(name: str, env_id: str, task: str | None = None) -> Any:
     """The shipped policy ``name`` trained on ``env_id`` (its metadata's ``env_id``) and, when given, on the protocol
     task ``task``; ``FileNotFoundError`` listing the shipped ones when there is none, ``ValueError`` when several
     fit and no ``task`` picks one."""
@@ -95,7 +116,7 @@ def shipped_resource_policy(name: str, env_id: str, task: str | None = None) -> 
     if len(fits) > 1:
         raise ValueError(f"several pretrained {name!r} agents for {env_id}: {[p.stem for p in fits]}; name the "
                          f"task (task=...) of one: {[shipped[p].get('task') for p in fits]}")
-    return load_resource_policy(fits[0].with_suffix(".npz"))
+    return load_resource_policy(fits[0].with_suffix(".npz"), env_id)
 
 
 def _mean_final_spread(act: Any, env: Any, n_cand: int, seeds: list[int]) -> np.ndarray:
@@ -181,6 +202,24 @@ def train_resource_cem(env_id: str, env_kwargs: dict[str, Any] | None = None, *,
     metadata = {"agent": "cem", "env_id": run["env_id"], "env_kwargs": run["env_kwargs"],
                 "obs_dim": policies[0].obs_dim, "hidden": hidden, **run}
     return ResourcePolicyAgent(mu, metadata)
+
+
+#: PPO's settings on the resource tasks (``baselines.ppo.PPOConfig`` fields; the others its defaults, ``gamma = 1``
+#: among them): rollouts of 256 probes per env, a whole episode of the longest (about 250 probes) at least.
+RESOURCE_PPO_SETTINGS: dict[str, Any] = {"n_steps": 256, "batch_size": 512, "total_timesteps": 1_000_000}
+
+
+def train_resource_ppo(env_id: str, env_kwargs: dict[str, Any] | None = None, *, seed: int = 0, log: Any = None,
+                       **settings: Any) -> Any:
+    """Train SB3 PPO on ``env_id`` (a resource task) with ``env_kwargs`` through the public interface
+    (``baselines.ppo.train_ppo``: ``gymnasium.make_vec`` and the SB3 bridge), with :data:`RESOURCE_PPO_SETTINGS`
+    and ``settings`` (``PPOConfig`` fields; an unknown one is a ``TypeError`` naming it); ``log(row)`` gets one
+    dict per rollout. Returns the ``PPOAgent``, saved by the common mechanism, acting with its mean action
+    (``stochastic=False``), which scored better than its sampled actions on validation episodes (docs/agents.md)."""
+    from .ppo import PPOAgent, PPOConfig, train_ppo  # torch loads only here
+
+    agent = train_ppo(env_id, env_kwargs, PPOConfig(**{**RESOURCE_PPO_SETTINGS, **settings}), seed=seed, callback=log)
+    return PPOAgent(agent.policy, agent.metadata, stochastic=False)
 
 
 #: The training's search space of a static schedule: each parameter of ``resource_agents.SCHEDULE_PARAMS`` from an

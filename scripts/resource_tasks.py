@@ -5,7 +5,7 @@
     python scripts/resource_tasks.py --quick --out-dir /tmp/rt   # a small run, a few seconds
 
 Runs the field's agents (the registry's resource agents, ``baselines.resource_agents``) and the shipped learned policies
-(``baselines/pretrained/resource/cem-<task>.npz``) on the protocol's tasks at the protocol's seed
+(``baselines/pretrained/resource/<cem|ppo>-<task>.npz``) on the protocol's tasks at the protocol's seed
 (``--seed``, ``EVALUATION_SEED``) and at a check seed of its own (``--check-seed``), then the figure's budgets on
 the lossless multi-pass task. Writes ``resource-tasks.md``, ``resource-tasks.json`` and
 ``figures/resource-heisenberg.png`` under ``--out-dir`` (docs/), all three or none, none replaced without
@@ -41,7 +41,8 @@ from interferometer_gym.files import page_text
 from interferometer_gym.loading import read_json
 
 COMMAND = "scripts/resource_tasks.py"
-LEARNED = ("cem",)
+#: The learned policies: the registry's trained resource agents, each where its policy of the task is shipped.
+LEARNED = tuple(agent_names(trained=True, serves=RESOURCE))
 
 
 def policy_path(name: str, task: str) -> Path:

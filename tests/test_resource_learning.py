@@ -56,6 +56,10 @@ def test_train_script_refuses_bad_input(tmp_path):
     assert_clean_error(run_script("train_resource.py", "--task", "nope", "--out", tmp_path / "a.npz"), "task")
     assert_clean_error(run_script("train_resource.py", "--task", "multipass", "--population", "2",
                                   "--out", tmp_path / "a.npz"), "population")
+    assert_clean_error(run_script("train_resource.py", "--task", "multipass", "--timesteps", "100",
+                                  "--out", tmp_path / "a.npz"), "--timesteps applies to --agent ppo, not cem")
+    assert_clean_error(run_script("train_resource.py", "--agent", "ppo", "--task", "multipass", "--iterations", "3",
+                                  "--out", tmp_path / "a.npz"), "--iterations applies to --agent cem or static_sch")
     (tmp_path / "a.npz").write_text("")
     assert_clean_error(run_script("train_resource.py", "--task", "multipass", "--out", tmp_path / "a.npz"),
                        "overwrite")

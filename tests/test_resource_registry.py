@@ -33,10 +33,11 @@ SIMPLE = agent_names(trained=False, serves=RESOURCE)
 def test_the_resource_agents_are_the_registrys():
     assert SIMPLE == ["random", "higgins_berry", "sigma_inverse", "pgh", "exp_sparse", "bayes_risk", "info_gain",
                       "static_schedule"]
-    assert agent_names(trained=True, serves=RESOURCE) == ["cem"]
+    assert agent_names(trained=True, serves=RESOURCE) == ["cem", "ppo"]
+    assert agent_entry("ppo", RESOURCE).target == agent_entry("ppo").target  # one PPO class serves both kinds
     assert agent_entry("bayes_risk", RESOURCE).target == "baselines.resource_agents:BayesRiskAgent"
     assert agent_entry("bayes_risk").target == "baselines.bayes_design:BayesRiskAgent"  # the probe-count envs'
-    assert set(RESOURCE_AGENTS) & set(AGENTS) == {"random", "bayes_risk", "info_gain", "cem"}
+    assert set(RESOURCE_AGENTS) & set(AGENTS) == {"random", "bayes_risk", "info_gain", "cem", "ppo"}
     assert env_tier("MultiPassMZ-v0") == env_tier("interferometer_gym:Ramsey-v0") == RESOURCE
     assert env_tier("FourArm-v1") == env_tier("MZTrack-v0") == PROBE
 
@@ -72,8 +73,8 @@ def test_the_shipped_resource_cem_loads_by_name(env_id, task):
      "probe-count envs: ['bayes_risk', 'cem', 'fisher_greedy', 'info_gain', 'ppo', 'random', 'zero']"),
     (lambda: make_agent("zero", gym.make("Ramsey-v0")),
      "Ramsey-v0: agent 'zero' serves the probe-count envs, not the resource envs; the agents of the resource "
-     "envs: ['bayes_risk', 'cem', 'exp_sparse', 'higgins_berry', 'info_gain', 'pgh', 'random', 'sigma_inverse', "
-     "'static_schedule']"),
+     "envs: ['bayes_risk', 'cem', 'exp_sparse', 'higgins_berry', 'info_gain', 'pgh', 'ppo', 'random', "
+     "'sigma_inverse', 'static_schedule']"),
     (lambda: resolve_agent("sigma-inverse", "MZ-v2", {}), "MZ-v2: agent 'sigma_inverse' serves the resource envs"),
     (lambda: resolve_resource_agent("fisher-greedy", "MultiPassMZ-v0"),
      "MultiPassMZ-v0: agent 'fisher_greedy' serves the probe-count envs"),

@@ -390,7 +390,7 @@ VARIANTS = [
 AGENTS = ["random", "zero", "fisher-greedy", "bayes-risk", "info-gain", "cem", "ppo"]
 #: The resource envs' agents, evaluated on every protocol task (``evaluation.resource.TASKS``).
 RESOURCE_AGENTS = ["random", "higgins-berry", "sigma-inverse", "pgh", "exp-sparse", "bayes-risk", "info-gain",
-                   "static-schedule", "cem"]
+                   "static-schedule", "cem", "ppo"]
 #: ``factory(name, env_id, env_kwargs) -> (agent factory, agent metadata, env kwargs)``: the signature of
 #: ``baselines.registry.resolve_resource_agent`` (the package never imports ``baselines``).
 ResourceAgentFactory = Callable[[str, str, dict[str, Any]], tuple[Callable[[Any, int], Any], dict, dict]]
