@@ -206,7 +206,7 @@ def train_resource_cem(env_id: str, env_kwargs: dict[str, Any] | None = None, *,
 
 #: PPO's settings on the resource tasks (``baselines.ppo.PPOConfig`` fields; the others its defaults, ``gamma = 1``
 #: among them): rollouts of 256 probes per env, a whole episode of the longest (about 250 probes) at least.
-RESOURCE_PPO_SETTINGS: dict[str, Any] = {"n_steps": 256, "batch_size": 512, "total_timesteps": 1_000_000}
+RESOURCE_PPO_SETTINGS: dict[str, Any] = {"n_steps": 256, "batch_size": 512, "total_timesteps": 3_000_000}
 
 
 def train_resource_ppo(env_id: str, env_kwargs: dict[str, Any] | None = None, *, seed: int = 0, log: Any = None,

@@ -48,7 +48,7 @@ def main() -> None:
     parser.add_argument("--population", type=POSITIVE_INT,
                         help="candidates per iteration (default 40; static_schedule 32)")
     parser.add_argument("--episodes", type=POSITIVE_INT, help="episodes per candidate (default 12; static_schedule 32)")
-    parser.add_argument("--timesteps", type=POSITIVE_INT, help="PPO's env steps (default 1000000)")
+    parser.add_argument("--timesteps", type=POSITIVE_INT, help="PPO's env steps (default 3000000)")
     parser.add_argument("--num-envs", type=POSITIVE_INT, help="PPO's envs stepped together (default 16)")
     parser.add_argument("--seed", type=TRAINING_SEED_ARG, default=0, help="training seed, < 10**6 (default 0)")
     parser.add_argument("--out", required=True, help="the policy's .npz path (its .json lies beside it)")
