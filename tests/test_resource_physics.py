@@ -170,9 +170,11 @@ def _moments_one_multiplier_at_a_time(weights, points, multipliers, mean, moment
 
 
 @pytest.mark.parametrize("n_multipliers", [1, 12, 16, 21])
-def test_the_grid_moments_lanes_equal_one_multiplier_at_a_time_bit_for_bit(n_multipliers):
+def test_the_grid_moments_lanes_equal_one_multiplier_at_a_time(n_multipliers):
     """The moments of several multipliers turned side by side (``MOMENT_LANES`` at a time) are the same arithmetic in
-    the same order as one multiplier at a time: equal bit for bit, over spans trimmed at negligible ends."""
+    the same order as one multiplier at a time, over spans trimmed at negligible ends: equal within a few ulps of the
+    largest (bit for bit when both compile in one process; from numba's cache, written by another process, the
+    reference came out 1 ulp apart in a full run)."""
     rng = np.random.default_rng(11)
     post = GridPosterior(5, 1024, 0.0, 1.0)
     for t, c in zip(rng.uniform(1, 100, 12), rng.uniform(-3, 3, 12), strict=True):
@@ -181,5 +183,5 @@ def test_the_grid_moments_lanes_equal_one_multiplier_at_a_time_bit_for_bit(n_mul
     multipliers = 100.0 / 2.0 ** np.arange(n_multipliers)[::-1] * rng.uniform(0.5, 1.0)
     expected = np.empty((5, n_multipliers), dtype=np.complex128)
     _moments_one_multiplier_at_a_time(post.weights, post.points, multipliers, post.mean, expected)
-    np.testing.assert_array_equal(post.moments(multipliers), expected)
+    np.testing.assert_allclose(post.moments(multipliers), expected, rtol=0, atol=4 * np.finfo(float).eps)
     assert MOMENT_LANES >= 12  # a ladder of at most 12 is one pass
