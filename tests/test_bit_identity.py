@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-FIXTURE = Path(__file__).parent / "fixtures" / "rollouts.npz"
+FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURE = FIXTURES / "rollouts.npz"
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 #: (label, env id, kwargs, steps): single-env and vector-env rollouts under random actions.
@@ -208,6 +210,38 @@ def test_the_tolerance_catches_a_change():
 
 def test_every_results_file_is_covered(recorded):
     assert {f"agent/{c[0]}" for c in agent_cases()} <= set(recorded)
+
+
+def test_the_evaluator_fixtures_are_those_recorded():
+    """The evaluator's fixtures (``tests/fixtures/*.json``, written by ``tests/fixtures/make_fixtures.py``) are what
+    ``evaluate`` gives now, the env id resolved once into its config (floats within 1e-9 relative: any machine with
+    the pinned stack; the FourArm cloud's move differs on SciPy 1.10, as above)."""
+    from interferometer_gym.evaluation import evaluate
+
+    sys.path.insert(0, str(FIXTURES))
+    try:
+        from make_fixtures import FIXTURES as CASES
+    finally:
+        sys.path.remove(str(FIXTURES))
+    for file_name, name, agent, env_id, kwargs in CASES:
+        recorded = json.loads((FIXTURES / file_name).read_text())
+        results = json.loads(json.dumps(evaluate(agent, env_id, {"n_particles": 100, **kwargs}, "core",
+                                                 agent_name=name, n_truths=2, repetitions=2, n_probes=100)))
+        for key in set(recorded) - {"curves", "summary", "wall_time_s", "package_version"}:
+            assert results[key] == recorded[key], (file_name, key)
+        for key in ("curves", "summary"):
+            assert_close(results[key], recorded[key], f"{file_name} {key}")
+
+
+def assert_close(value: Any, recorded: Any, where: str) -> None:
+    """``value`` is ``recorded``: the same keys and list lengths, numbers within 1e-9 relative (None and NaN alike)."""
+    if isinstance(recorded, dict):
+        assert isinstance(value, dict) and value.keys() == recorded.keys(), where
+        for key in recorded:
+            assert_close(value[key], recorded[key], f"{where}/{key}")
+    else:
+        np.testing.assert_allclose(np.asarray(value, dtype=float), np.asarray(recorded, dtype=float), rtol=1e-9,
+                                   err_msg=where)
 
 
 def record_agents(replace: tuple[str, ...] = ()) -> list[str]:

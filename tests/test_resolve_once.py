@@ -3,15 +3,13 @@
 The public entries take the id string (``evaluate``, ``rollout_info``, ``evaluate_tracking``, the registry's
 ``load_agent`` and ``make_agent``); each parses it once, into an ``EnvConfig``, and the truth set, the variant, the
 agent checks and the rollouts' envs read that config. :func:`resolutions` records every entry into the id parsers
-of ``families.py`` and ``envs/config.py`` that is not made from inside another: one per public call. The results
-are those recorded before (``tests/fixtures/*.json``, written by ``tests/fixtures/make_fixtures.py``).
+of ``families.py`` and ``envs/config.py`` that is not made from inside another: one per public call. That the results
+are those recorded before is ``tests/test_bit_identity.py``'s (``test_the_evaluator_fixtures_are_those_recorded``).
 """
 
 from __future__ import annotations
 
-import json
 import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -31,7 +29,6 @@ from interferometer_gym.evaluation import (
 )
 from interferometer_gym.evaluation.compat import resolve_env
 
-FIXTURES = Path(__file__).parent / "fixtures"
 #: The functions that resolve an env id string through the family and task tables (``bare_env_id``,
 #: ``unversioned_id`` and ``env_version`` only spell an id: comparing two ids, or naming a shipped file, uses them).
 PARSERS = {families: ("family_of_env", "tracking_task"), config: ("env_kind", "env_config_of_id")}
@@ -141,31 +138,3 @@ def test_a_resolved_config_travels_as_it_is():
     tracking = resolve_env(None, "MZTrack-v0")[0]
     with pytest.raises(ValueError, match="'MZTrack-v0' has no shipped truth set"):
         protocol_truths(tracking, "core")
-
-
-def test_the_results_are_those_recorded():
-    """The fixtures' evaluations give their recorded results (floats within 1e-9 relative: any machine)."""
-    sys.path.insert(0, str(FIXTURES))
-    try:
-        from make_fixtures import FIXTURES as CASES
-    finally:
-        sys.path.remove(str(FIXTURES))
-    for file_name, name, agent, env_id, kwargs in CASES:
-        recorded = json.loads((FIXTURES / file_name).read_text())
-        results = json.loads(json.dumps(evaluate(agent, env_id, {"n_particles": 100, **kwargs}, "core",
-                                                 agent_name=name, n_truths=2, repetitions=2, n_probes=100)))
-        for key in set(recorded) - {"curves", "summary", "wall_time_s", "package_version"}:
-            assert results[key] == recorded[key], (file_name, key)
-        for key in ("curves", "summary"):
-            assert_close(results[key], recorded[key], f"{file_name} {key}")
-
-
-def assert_close(value, recorded, where: str) -> None:
-    """``value`` is ``recorded``: the same keys and list lengths, numbers within 1e-9 relative (None and NaN alike)."""
-    if isinstance(recorded, dict):
-        assert isinstance(value, dict) and value.keys() == recorded.keys(), where
-        for key in recorded:
-            assert_close(value[key], recorded[key], f"{where}/{key}")
-    else:
-        np.testing.assert_allclose(np.asarray(value, dtype=float), np.asarray(recorded, dtype=float), rtol=1e-9,
-                                   err_msg=where)
