@@ -84,7 +84,9 @@ def first_bad_row(probs: np.ndarray, sum_tolerance: float, negative_tolerance: f
     """The first row of ``probs`` (``(R, D)``) with a value below ``-negative_tolerance`` (or NaN) or a sum off 1 by
     more than ``sum_tolerance`` (or not finite); -1 when every row is good, -2 when every row is good but some value
     lies below 0 (within the tolerance)."""
-    good = (probs >= -negative_tolerance).all(axis=1) & (np.abs(probs.sum(axis=1) - 1.0) <= sum_tolerance)
+    with np.errstate(over="ignore"):  # huge finite values sum to inf, which is read as "not 1"
+        sums = probs.sum(axis=1)
+    good = (probs >= -negative_tolerance).all(axis=1) & (np.abs(sums - 1.0) <= sum_tolerance)
     if not good.all():
         return int(np.argmin(good))
     return -2 if (probs < 0.0).any() else -1
@@ -147,7 +149,9 @@ def check_model_probabilities(model: InterferometerModel, probs: Any, theta: np.
         elif values.min() < -PROBABILITY_NEGATIVE_TOLERANCE:
             problem = f"a negative probability ({values.min():.6g})"
         else:
-            problem = f"probabilities summing to {values.sum():.12g}, not 1 (tolerance {PROBABILITY_SUM_TOLERANCE:g})"
+            with np.errstate(over="ignore"):  # huge finite values sum to inf: said as such
+                total = values.sum()
+            problem = f"probabilities summing to {total:.12g}, not 1 (tolerance {PROBABILITY_SUM_TOLERANCE:g})"
         raise ValueError(f"{name} returned {problem} at {where}: {values.tolist()}; outcome probabilities must be "
                          f"finite, >= 0 and sum to 1 at every setting")
     return probs

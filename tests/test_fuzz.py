@@ -253,6 +253,21 @@ def test_model_probabilities_are_accepted_as_probabilities_or_refused_naming_the
     assert np.abs(probs.sum(-1) - 1).max() <= PROBABILITY_SUM_TOLERANCE
 
 
+@pytest.mark.parametrize("rows", [[[6e307, 6e307, 6e307]], [[1.7e308, 1.7e308, -1.0]]])
+def test_huge_finite_probabilities_are_refused_without_an_overflow_warning(rows):
+    """The sum of huge finite values overflows to inf: read as a sum off 1, not raised as a RuntimeWarning
+    (a case hypothesis found on the oldest stack)."""
+    from interferometer_gym.likelihoods import check_model_probabilities
+    from interferometer_gym.physics import first_bad_row
+
+    probs = np.array(rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert first_bad_row(probs, 1e-9, 1e-12) == 0
+        with pytest.raises(ValueError, match=r"^ThreeOutcomes\.probabilities returned "):
+            check_model_probabilities(ThreeOutcomes(), probs, np.zeros((1, 2)))
+
+
 @settings(max_examples=200, deadline=None)
 @given(returned=st.one_of(arrays(np.float64, st.sampled_from([(2, 2), (1, 1), (3, 3), (2,), ()]),
                                  elements=st.one_of(st.floats(-2, 2), st.sampled_from([np.nan, np.inf, 0.0]))),
