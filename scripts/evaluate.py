@@ -9,6 +9,7 @@ Examples::
     python scripts/evaluate.py --agent my_package.agents:make_policy --name mine
     python scripts/evaluate.py --env MultiPassMZ-v0 --agent bayes-risk   # ./multipass_bayesrisk_resource.json
     python scripts/evaluate.py --env Ramsey-v0 --env-kwargs '{"T2": 10}' --agent cem   # its task ramsey-T2-10
+    python scripts/evaluate.py --env MZTrack-v0 --agent cem               # ./mztrack_cem_tracking.json
 
 ``--agent`` is a simple agent built for the env by ``baselines.make_agent`` (random, zero,
 fisher-greedy, ...), a shipped trained agent (cem, ppo; the names are the agent registry's,
@@ -33,11 +34,19 @@ protocol is ``resource`` (``evaluate_resource``: the RMSE after the budget, ``RM
 ``--n-truths`` gives fewer episodes, a reduced run), and the file is named after the task the env is
 (``<task>_<agent>_resource.json``), or after the env when it is none of the protocol's tasks. Flags of the
 probe-count envs (``--update``, ``--device``, ``--phase-range``, ``--repetitions``, ``--n-probes``, ...) are refused.
+
+On a tracking env (``MZTrack-v0``, ``FourArmTrack-v0``, whose truth drifts) ``--agent`` is resolved as on the
+probe-count envs and the protocol is ``tracking`` (``evaluate_tracking``, as docs/tracking.md runs it: the
+steady-state tracking MSE after the task's burn-in, against the posterior Cramer-Rao bound of the walk;
+``--n-truths`` episodes, default ``TRACKING_EPISODES``). The file is the result's ``to_dict()`` (the entries of
+docs/tracking.json), named ``<task>_<agent>_tracking.json``; ``--n-truths``, ``--n-probes`` or ``--env-kwargs``
+make it ``_reduced``. ``--own-truths``, ``--repetitions`` and the Ray backend are refused there.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -58,8 +67,9 @@ from interferometer_gym.analysis.cli import (
 from interferometer_gym.distributed import BACKENDS
 from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS, draw_truths, evaluate, save_results
 from interferometer_gym.evaluation.resource import RESOURCE_PROTOCOLS, resource_config, resource_results, task_of
+from interferometer_gym.evaluation.tracking import TRACKING_EPISODES, evaluate_tracking
 from interferometer_gym.families import family_of_env
-from interferometer_gym.files import check_output
+from interferometer_gym.files import check_output, jsonable, write_text
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -75,17 +85,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sampled", action="store_true",
                         help="outside agents (.zip, module:callable): sampled actions (predict(deterministic=False))")
     parser.add_argument("--env", default="FourArm-v1",
-                        choices=sorted([*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.RESOURCE_ENV_IDS]),
+                        choices=sorted([*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.RESOURCE_ENV_IDS,
+                                        *interferometer_gym.TRACKING_ENV_IDS]),
                         help="env id (default: %(default)s; the -v1 ids are the recommended ones, -v0 the paper's; "
-                             "MultiPassMZ-v0 and Ramsey-v0 are the resource envs)")
+                             "MultiPassMZ-v0 and Ramsey-v0 are the resource envs, MZTrack-v0 and FourArmTrack-v0 "
+                             "the tracking envs)")
     parser.add_argument("--update", default=None,
                         help="update variant (likelihood, the default, learned, frequency, ...)")
     parser.add_argument("--device", default=None, help="device name (ideal, the default, imperfect, ...)")
     parser.add_argument("--phase-range", default=None, choices=["half", "full"],
                         help="MZ only: 'full' [0, 2 pi) (the env default) or 'half' [0, pi]")
     parser.add_argument("--env-kwargs", default="{}", help='extra env kwargs as JSON, e.g. \'{"n_particles": 2000}\'')
-    parser.add_argument("--protocol", default=None, choices=sorted([*PROTOCOLS, *RESOURCE_PROTOCOLS]),
-                        help="core (the default) or paper; resource on a resource env (its only one)")
+    parser.add_argument("--protocol", default=None, choices=sorted([*PROTOCOLS, *RESOURCE_PROTOCOLS, TRACKING]),
+                        help="core (the default) or paper; resource on a resource env, tracking on a tracking env "
+                             "(their only ones)")
     parser.add_argument("--agent-seed", type=NON_NEGATIVE_INT, default=0, help="seed of a simple agent's own generator")
     parser.add_argument("--seed", type=EVALUATION_SEED_ARG, default=EVALUATION_SEED,
                         help=f"first evaluation seed (>= {EVALUATION_SEED})")
@@ -135,9 +148,12 @@ def main(argv: list[str] | None = None) -> None:
     if env_tier(args.env) == RESOURCE:
         evaluate_resource_env(args)
         return
+    if args.env in interferometer_gym.TRACKING_ENV_IDS:
+        evaluate_tracking_env(args)
+        return
     protocol = args.protocol or "core"
     if protocol not in PROTOCOLS:
-        raise ValueError(f"--protocol {protocol} is the resource envs'; {args.env} takes {sorted(PROTOCOLS)}")
+        raise ValueError(f"--protocol {protocol} is not the probe-count envs'; {args.env} takes {sorted(PROTOCOLS)}")
     variant = variant_kwargs(args.env, args.update or "likelihood", args.device or "ideal", args.phase_range)
     extra = parse_env_kwargs(args.env_kwargs, variant)
     name = args.name or agent_label(args.agent)
@@ -185,6 +201,43 @@ def evaluate_resource_env(args: argparse.Namespace) -> None:
     results = resource_results(factory, args.env, env_kwargs, agent_name=name, agent_metadata=metadata,
                                protocol=protocol, n_episodes=args.n_truths, seed=args.seed, agent_seed=args.agent_seed)
     write(results, out, args.overwrite)
+
+
+#: The tracking envs' only protocol, and the flags it refuses (its truths are drawn per episode, one repetition each).
+TRACKING, TRACKING_REFUSED = "tracking", ("own_truths", "repetitions", "num_workers")
+
+
+def evaluate_tracking_env(args: argparse.Namespace) -> None:
+    """``--env MZTrack-v0`` or ``FourArmTrack-v0``: the tracking protocol (see the module docstring)."""
+    given = [f"--{key.replace('_', '-')}" for key in TRACKING_REFUSED if getattr(args, key) is not None]
+    given += ["--backend"] if args.backend != "local" else []
+    if given:
+        raise ValueError(f"{', '.join(given)}: not for the tracking env {args.env}, whose protocol draws each "
+                         f"episode's truth (--n-truths gives the number of episodes) and runs here")
+    if (args.protocol or TRACKING) != TRACKING:
+        raise ValueError(f"--protocol {args.protocol} is not the tracking envs'; {args.env} takes ['{TRACKING}']")
+    variant = variant_kwargs(args.env, args.update or "likelihood", args.device or "ideal", args.phase_range)
+    extra = parse_env_kwargs(args.env_kwargs, variant)
+    name = args.name or agent_label(args.agent)
+    path = default_results_path(args.env, {}, name, TRACKING, ".")
+    reduced = args.n_truths is not None or args.n_probes is not None or extra
+    out = check_output(args.out or (path.with_name(f"{path.stem}_reduced.json") if reduced else path),
+                       args.overwrite, create_parent=True)
+    check_writable(out)
+    agent = resolve_agent(args.agent, args.env, variant, extra, seed=args.agent_seed, sb3_class=args.sb3_class,
+                          n_probes=args.n_probes, deterministic=not args.sampled)
+    result = evaluate_tracking(agent, args.env, n_episodes=args.n_truths or TRACKING_EPISODES, seed=args.seed,
+                               env_kwargs={**variant, **extra}, n_probes=args.n_probes,
+                               batch_size=args.batch_size or 100, agent_name=name)
+    try:
+        write_text(out, json.dumps(jsonable(result.to_dict()), indent=1, allow_nan=False) + "\n", args.overwrite,
+                   create_parent=True)
+    except OSError as err:
+        raise OSError(f"cannot write {out}: {err.strerror or err}") from None
+    ratio = "" if result.ratio is None else f"; over the PCRB steady state {result.ratio:.3f} ± {result.ratio_se:.3f}"
+    print(f"{name} on {args.env} ({result.n_episodes} episodes x {result.n_probes} probes, burn-in {result.burn_in}): "
+          f"steady-state tracking MSE {result.steady_mse:.4g} ± {result.steady_mse_se:.2g}{ratio}")
+    print(f"wrote {out}")
 
 
 def write(results: dict, out: Path, overwrite: bool) -> None:

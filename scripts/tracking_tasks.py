@@ -29,6 +29,7 @@ from interferometer_gym.analysis.cli import (
     write_page_set,
 )
 from interferometer_gym.analysis.tracking_tasks import TASK_IDS, drift_sweep, evaluate_tasks, figure, page_body
+from interferometer_gym.evaluation.tracking import TRACKING_EPISODES
 from interferometer_gym.families import tracking_task
 from interferometer_gym.files import page_text
 from interferometer_gym.loading import read_json
@@ -54,7 +55,8 @@ def sweep_arg(text: str) -> tuple[str, list[float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=POSITIVE_INT, default=50, help="episodes per agent and task (50)")
+    parser.add_argument("--episodes", type=POSITIVE_INT, default=TRACKING_EPISODES,
+                        help="episodes per agent and task (%(default)s)")
     parser.add_argument("--agents", nargs="+", choices=AGENTS, default=list(AGENTS), help="the agents (all)")
     add_seed_arguments(parser)
     parser.add_argument("--sweep", type=sweep_arg, action="append", default=[],

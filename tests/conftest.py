@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from interferometer_gym.physics import FourArmInterferometer, InterferometerModel, MachZehnder
+
+# Hypothesis draws the same examples on every run, as every other test is seeded: a run that passed here passes
+# in CI. HYPOTHESIS_PROFILE=explore draws fresh examples each run, the search for new failures (docs/design.md §14).
+settings.register_profile("reproducible", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "reproducible"))
 
 
 @pytest.fixture(params=["MZ", "FourArm"])

@@ -47,6 +47,17 @@ def test_checkers_without_warnings(case):
         sb3_check_env(gym.make(env_id, **kwargs), warn=True)
 
 
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_a_config_kwargs_build_the_same_env_again(case):
+    """``config.kwargs()`` (every kwarg, defaults filled in) is a valid set of kwargs of the same config: a count
+    budget stays an int (it was 1024.0, which the count's integer check refuses)."""
+    env_id, kwargs = case
+    config = gym.make(env_id, **kwargs).unwrapped.config
+    again = gym.make(env_id, **config.kwargs()).unwrapped.config
+    assert again == config
+    assert type(config.budget) is (float if config.resource == "time" else int)
+
+
 def _episode(env, seed, actions_seed=0):
     rng = np.random.default_rng(actions_seed)
     out = [env.reset(seed=seed)]

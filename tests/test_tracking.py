@@ -149,3 +149,30 @@ def test_page_script_refuses_a_bad_sweep(tmp_path):
     assert_clean_error(run_script("tracking_tasks.py", "--sweep", "MZ-v0:0.1", "--out-dir", tmp_path), "--sweep")
     assert_clean_error(run_script("tracking_tasks.py", "--sweep", "MZTrack-v0:-1", "--out-dir", tmp_path), "drift")
     assert not list(tmp_path.iterdir())
+
+
+def test_evaluate_script_runs_the_tracking_protocol_and_writes_its_result(tmp_path):
+    """``scripts/evaluate.py --env MZTrack-v0``: the result ``evaluate_tracking`` gives for the same agent, episodes
+    and seed, written once (no overwrite without asking); the probe-count flags it cannot honour are refused."""
+    from baselines.registry import resolve_agent
+
+    out = tmp_path / "track.json"
+    args = ("--env", "MZTrack-v0", "--agent", "fisher-greedy", "--n-truths", "2", "--n-probes", "205", "--out", out)
+    result = run_script("evaluate.py", *args)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "steady-state tracking MSE" in result.stdout
+    saved = json.loads(out.read_text())
+    variant = {"update": "likelihood", "device": "ideal", "phase_range": "full"}
+    agent = resolve_agent("fisher-greedy", "MZTrack-v0", variant, {}, seed=0, n_probes=205)
+    expected = evaluate_tracking(agent, "MZTrack-v0", n_episodes=2, env_kwargs=variant, n_probes=205,
+                                 agent_name="fisher-greedy").to_dict()
+    for key in ("env_id", "env_kwargs", "n_episodes", "n_probes", "burn_in", "seed", "drift", "agent"):
+        assert saved[key] == expected[key], key
+    np.testing.assert_allclose(saved["mse_curve"], expected["mse_curve"], rtol=1e-12)
+    assert saved["steady_mse"] == pytest.approx(expected["steady_mse"], rel=1e-12)
+    assert saved["ratio"] == pytest.approx(expected["ratio"], rel=1e-12)
+    before = out.read_bytes()
+    assert_clean_error(run_script("evaluate.py", *args), "overwrite")
+    assert_clean_error(run_script("evaluate.py", *args[:4], "--own-truths", "3", "--out", tmp_path / "b.json"),
+                       "--own-truths")
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["track.json"]

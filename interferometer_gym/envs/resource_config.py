@@ -92,7 +92,7 @@ class ResourceConfig:
                           "multiplier range) and its ``fringe`` are checked when the env is built, its fringe again "
                           "wherever it enters.", _check_model, only=(USER_MODEL,),
                           shown="required")
-    budget: float = _setting(None, "the resource an episode spends (passes, total evolution time with overheads, "
+    budget: int | float = _setting(None, "the resource an episode spends (passes, total evolution time with overheads, "
                              "or shots), a number > 0 (an integer for passes and shots). The episode ends exactly "
                              "when it is spent: a probe asking for more than is left is capped to what is left "
                              "(``info[\"capped\"]``).", _positive, shown=str(USER_DEFAULT_BUDGET))
@@ -214,9 +214,10 @@ class ResourceConfig:
         return {f.name: getattr(self, f.name) for f in self.settings(self.kind)}
 
 
-def _check_budget(resource: str, value: Any) -> float:
+def _check_budget(resource: str, value: Any) -> int | float:
+    """A count (passes, shots) stays an ``int``, so that a config's ``kwargs()`` build the same env again."""
     if resource in ("passes", "shots"):
-        return float(check_int("budget", value, low=1, high=2**40))
+        return check_int("budget", value, low=1, high=2**40)
     return check_float("budget", value, low=0.0, low_open=True)
 
 

@@ -29,11 +29,13 @@ from ..validation import check_int, check_non_negative_int, check_positive_int
 from .compat import built_variant, check_agent_variant, resolve_env
 from .rollouts import Policy, check_policy, rollout_qloss
 
-__all__ = ["TRACKING_TRUTHS_STREAM", "TrackingResult", "evaluate_tracking", "tracking_truths"]
+__all__ = ["TRACKING_EPISODES", "TRACKING_TRUTHS_STREAM", "TrackingResult", "evaluate_tracking", "tracking_truths"]
 
 #: The truths' generator is ``np.random.default_rng([TRACKING_TRUTHS_STREAM, seed])``: a stream of its own, apart
 #: from the episodes' (``seed + e``), so the truths do not replay an episode's outcomes.
 TRACKING_TRUTHS_STREAM = 34
+#: Episodes per agent and task of the tracking page (docs/tracking.md) and of ``scripts/evaluate.py --env MZTrack-v0``.
+TRACKING_EPISODES = 50
 
 
 @dataclass(frozen=True)
