@@ -1,6 +1,6 @@
 """Evaluate every shipped agent and baseline on every leaderboard variant and resource task; rebuild the leaderboard.
 
-Usage: ``python scripts/make_results.py [--overwrite | --overwrite-stale] [--only SUBSTRING] [--protocol core]
+Usage: ``python scripts/make_results.py [--overwrite | --overwrite-stale | --check] [--only SUBSTRING] [--protocol core]
 [--out docs/leaderboard.md --figure docs/figures/leaderboard.png [--overwrite-page]]``.
 Writes ``results/<env>_<variant>_<agent>_<protocol>.json`` with the full protocol (the evaluator of
 ``scripts/evaluate.py``), and ``results/<task>_<agent>_resource.json`` for the registry's resource agents on every
@@ -18,7 +18,8 @@ so); ``--overwrite`` re-evaluates every entry with the full protocol. An agent t
 provide for a variant (not trained yet, or not applicable, e.g. Fisher-greedy without a Fisher
 information) is listed as unavailable with the reason, and skipped. Every file is written atomically (a
 failed write leaves the old file). The work is done by ``interferometer_gym.analysis.leaderboard.make_results``
-and ``build``.
+and ``build``. ``--check`` evaluates and writes nothing: it lists every entry that is not current (stale, invalid,
+unreadable or missing) and exits with status 2 if there is one.
 """
 
 from __future__ import annotations
@@ -49,19 +50,33 @@ def main(argv: list[str] | None = None) -> None:
     replace.add_argument("--overwrite-stale", action="store_true",
                          help="re-run only the entries whose file is stale, invalid or unreadable, at the sizes "
                               "each recorded")
+    replace.add_argument("--check", action="store_true",
+                         help="evaluate nothing: list the entries that are stale, invalid, unreadable or missing "
+                              "(exit status 2 if any)")
     parser.add_argument("--results", type=Path, default=Path("results"))
     parser.add_argument("--out", type=Path, default=None, help="rebuild the leaderboard page here (default: not)")
     parser.add_argument("--figure", type=Path, default=Path("docs/figures/leaderboard.png"),
                         help="the leaderboard figure, with --out")
     parser.add_argument("--overwrite-page", action="store_true", help="replace an existing --out page and figure")
     args = parser.parse_args(argv)
+    if args.check and args.out is not None:
+        raise ValueError("--check writes nothing; it does not go with --out")
     if args.out is not None:  # fail before hours of evaluation, not after
         check_page_paths(args.out, args.figure, args.overwrite_page)
 
     written, unavailable, refused = make_results(
         resolve_agent, args.results, args.protocol, args.only, overwrite=args.overwrite,
         overwrite_stale=args.overwrite_stale, agents=[name for name in args.agents if name in probe],
-        resource_factory=resolve_resource_agent, resource_agents=[name for name in args.agents if name in resource])
+        resource_factory=resolve_resource_agent, resource_agents=[name for name in args.agents if name in resource],
+        check_only=args.check)
+    if args.check:
+        print(f"{len(refused)} entries not current; {len(unavailable)} unavailable")
+        for entry in refused:
+            print(f"  {entry}")
+        if refused:
+            raise FileExistsError(f"{len(refused)} results file(s) stale, invalid, unreadable or missing (listed "
+                                  "above); scripts/make_results.py --overwrite-stale re-evaluates them")
+        return
     if refused:
         print("leaderboard page not rebuilt: results files were not replaced (below)")
     elif args.out is not None:

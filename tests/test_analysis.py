@@ -15,7 +15,7 @@ from hypothesis.extra.numpy import arrays
 
 from baselines import registry
 from interferometer_gym.analysis.cli import default_results_path, parse_env_kwargs, results_table, variant_kwargs
-from interferometer_gym.analysis.leaderboard import build, recorded_sizes
+from interferometer_gym.analysis.leaderboard import MISSING, UNREADABLE, build, make_results, recorded_sizes
 from interferometer_gym.evaluation import (
     load_results,
     save_results,
@@ -25,6 +25,7 @@ from interferometer_gym.evaluation import (
 )
 from interferometer_gym.files import check_output, generated_line, page_text, write_page
 
+ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"
 
 
@@ -178,6 +179,19 @@ def test_leaderboard_builds_from_fixture_results(tmp_path):
             build(FIXTURES, out if existing is figure else tmp_path / "other.md", figure)
         assert existing.read_bytes() == before
     assert build(FIXTURES, out, figure, overwrite=True)[0] == text
+
+
+def test_check_only_lists_what_is_not_current_and_writes_nothing(tmp_path):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "mz_likelihood_ideal_full_zero_core.json").write_text("{not json")
+    written, _, refused = make_results(registry.resolve_agent, results, only="mz_likelihood_ideal_full_",
+                                       agents=["zero", "random"], check_only=True)
+    assert written == [] and sorted(p.name for p in results.iterdir()) == ["mz_likelihood_ideal_full_zero_core.json"]
+    assert {(r.path.name, r.status) for r in refused} == {("mz_likelihood_ideal_full_zero_core.json", UNREADABLE),
+                                                         ("mz_likelihood_ideal_full_random_core.json", MISSING)}
+    with pytest.raises(ValueError, match="check_only"):
+        make_results(registry.resolve_agent, results, check_only=True, overwrite_stale=True)
 
 
 def test_leaderboard_without_results_writes_no_figure(tmp_path):

@@ -45,9 +45,9 @@ from ..files import atomic_files, check_output, figure_format, page_text, write_
 from ..loading import FileFormatError, read_json
 from .cli import AgentFactory, default_results_path, results_table
 
-__all__ = ["AGENTS", "RESOURCE_AGENTS", "VARIANTS", "Refused", "ResourceAgentFactory", "build", "check_page_paths",
-           "check_results_folder", "entry_status", "is_reduced", "is_stale", "load_all", "make_results",
-           "recorded_sizes", "resource_entry_status", "task_limits"]
+__all__ = ["AGENTS", "MISSING", "RESOURCE_AGENTS", "VARIANTS", "Refused", "ResourceAgentFactory", "build",
+           "check_page_paths", "check_results_folder", "entry_status", "is_reduced", "is_stale", "load_all",
+           "make_results", "recorded_sizes", "resource_entry_status", "task_limits"]
 
 VARIANT_KEYS = ("update", "device", "phase_range")
 
@@ -398,6 +398,8 @@ ResourceAgentFactory = Callable[[str, str, dict[str, Any]], tuple[Callable[[Any,
 
 #: What :func:`entry_status` says of an existing results file: keep it, or why it would be replaced.
 CURRENT, STALE, INVALID, UNREADABLE = "current", "stale", "invalid", "unreadable"
+#: The status :func:`make_results` with ``check_only`` gives an entry whose agent is available and has no file yet.
+MISSING = "missing"
 
 
 def _file_status(path: Path) -> tuple[str, str, Any]:
@@ -522,7 +524,7 @@ def _resource_entries(resource_factory: ResourceAgentFactory, results_dir: Path,
 def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str = "core", only: str | None = None,
                  overwrite: bool = False, overwrite_stale: bool = False, agents: Sequence[str] = tuple(AGENTS),
                  resource_factory: ResourceAgentFactory | None = None, resource_agents: Sequence[str] = tuple(
-                     RESOURCE_AGENTS)) -> tuple[list[Path], list[str], list[Refused]]:
+                     RESOURCE_AGENTS), check_only: bool = False) -> tuple[list[Path], list[str], list[Refused]]:
     """Evaluate every :data:`VARIANTS` x ``agents`` entry into ``results_dir`` (``scripts/make_results.py`` passes
     the agents of the ``baselines`` registry) and, given a ``resource_factory``, every resource task
     (``evaluation.resource.TASKS``) x ``resource_agents`` entry with the ``resource`` protocol
@@ -536,8 +538,12 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
     written atomically (``save_results``). ``agent_factory`` is ``baselines.registry.resolve_agent``'s
     signature, ``resource_factory`` ``resolve_resource_agent``'s; an agent they cannot provide (``KeyError``,
     ``ValueError``, ``TypeError``, ``FileNotFoundError``, ``NotImplementedError``) is listed as unavailable with
-    the reason.
+    the reason. With ``check_only`` nothing is evaluated or written: every entry that is not current is listed in
+    ``refused``, a missing file as :data:`MISSING` (``scripts/make_results.py --check``; a test holds the shipped
+    ``results/`` to it).
     """
+    if check_only and (overwrite or overwrite_stale):
+        raise ValueError("check_only evaluates nothing; it does not go with overwrite or overwrite_stale")
     results_dir = check_results_folder(results_dir)
     entries = _probe_entries(agent_factory, results_dir, protocol, agents)
     if resource_factory is not None:
@@ -560,12 +566,16 @@ def make_results(agent_factory: AgentFactory, results_dir: Path, protocol: str =
             continue
         sizes: dict[str, int] = {}
         exists = os.path.lexists(out)
+        if check_only and not exists:
+            refused.append(Refused(out, MISSING, "no results file yet"))
+            print(f"missing: {out}")
+            continue
         if exists and not overwrite:
             status, why = entry.status(out, agent)
             if status == CURRENT:
                 print(f"keep {out}")
                 continue
-            if not overwrite_stale:
+            if not overwrite_stale:  # check_only comes here too
                 refused.append(Refused(out, status, why))
                 print(f"not replaced ({status}; --overwrite-stale or --overwrite to replace): {out}: {why}")
                 continue
