@@ -91,12 +91,17 @@ def resolve_variant(env_id: str, **variant: Any) -> dict[str, Any]:
     ``env_id`` is spelled as for ``gymnasium.make``: ``"FourArm-v0"`` or ``"interferometer_gym:FourArm-v0"``;
     the resolved ``env_id`` is the bare one (what agents' metadata records). The id is parsed once, into its config.
     """
+    return _variant_of(env_config_of_id(_known_env_id(env_id)), **variant)
+
+
+def _known_env_id(env_id: Any) -> str:
+    """The bare ``env_id`` of an env with shipped agents (the versioned and tracking ids), else ``ValueError``."""
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
     known = (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS)
     if env_id not in known:
         raise ValueError(f"unknown env id {env_id!r}; valid: {list(known)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")
-    return _variant_of(env_config_of_id(env_id), **variant)
+    return env_id
 
 
 def _variant_of(config: EnvConfig, **variant: Any) -> dict[str, Any]:
@@ -454,10 +459,16 @@ def mismatch_warning(metadata: dict[str, Any], env_id: str, env_kwargs: dict[str
     env's defaults fill the rest, and the acting modes the metadata records, which the evaluator runs the episodes in:
     ``interferometer_gym.evaluation.agent_env_kwargs``). Keys the metadata lacks are not compared.
     """
+    return _config_mismatch(metadata, env_config_of_id(env_id, **env_kwargs), env_kwargs, n_probes)
+
+
+def _config_mismatch(metadata: dict[str, Any], config: EnvConfig, env_kwargs: dict[str, Any],
+                     n_probes: int | None) -> str | None:
+    """:func:`mismatch_warning` of an env already resolved into its ``config`` (made with ``env_kwargs``)."""
     # the evaluator runs the episodes in the acting modes the metadata records, unless env_kwargs set them
     acting = {mode: metadata[mode] for mode in ACTING_MODES
               if metadata.get(mode) is not None and mode not in env_kwargs}
-    evaluated = env_config_of_id(env_id, **env_kwargs, **acting).description()
+    evaluated = (config.updated(**acting) if acting else config).description()
     if n_probes is not None:
         evaluated["n_probes"] = n_probes
     refused, warned = agent_mismatches(metadata, evaluated)
@@ -489,14 +500,17 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
     simple = text.replace("-", "_")
     if simple in agent_names() and not agent_for(simple, env_id).trained:  # the error names the env's agents
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
+    trained = not text.endswith(".zip") and not CALLABLE_PATTERN.fullmatch(text)
+    # the id resolved once, into the evaluated env's config: the shipped file, the agent's check and the warning
+    config = env_config_of_id(_known_env_id(env_id) if trained else env_id, **variant, **env_kwargs)
     if text.endswith(".zip"):
         agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)
         check_known_modes(agent, text, env_kwargs)
-    elif CALLABLE_PATTERN.fullmatch(text):
+    elif not trained:
         agent = load_callable(text, deterministic=deterministic)
     else:
-        agent = load_agent(name_or_path, env_id=env_id, **variant)
-    message = mismatch_warning(getattr(agent, "metadata", None) or {}, env_id, {**variant, **env_kwargs}, n_probes)
+        agent = _load_probe_agent(text, _variant_of(config, **variant), None)
+    message = _config_mismatch(getattr(agent, "metadata", None) or {}, config, {**variant, **env_kwargs}, n_probes)
     if message:
         warnings.warn(f"{text}: {message}", UserWarning, stacklevel=2)
     return agent

@@ -1,7 +1,7 @@
 """An env id is resolved once, into its config, and that config travels (issue 33, item 8).
 
 The public entries take the id string (``evaluate``, ``rollout_info``, ``evaluate_tracking``, the registry's
-``load_agent`` and ``make_agent``); each parses it once, into an ``EnvConfig``, and the truth set, the variant, the
+``load_agent``, ``make_agent`` and ``resolve_agent``); each parses it once, into an ``EnvConfig``, and the truth set, the variant, the
 agent checks and the rollouts' envs read that config. :func:`resolutions` records every entry into the id parsers
 of ``families.py`` and ``envs/config.py`` that is not made from inside another: one per public call. That the results
 are those recorded before is ``tests/test_bit_identity.py``'s (``test_the_evaluator_fixtures_are_those_recorded``).
@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from baselines.registry import load_agent, make_agent
+from baselines.registry import load_agent, make_agent, resolve_agent
 from interferometer_gym import families
 from interferometer_gym.envs import config
 from interferometer_gym.evaluation import (
@@ -108,6 +108,14 @@ def test_the_registry_resolves_the_id_once(resolutions):
     resolutions.clear()
     make_agent("cem", env)  # the env's own config: no id is parsed
     assert resolutions == []
+
+
+def test_resolve_agent_resolves_the_id_once(resolutions):
+    """The command lines' entry: the shipped file, the agent's check and the mismatch warning read one config."""
+    variant = {"update": "likelihood", "device": "ideal"}
+    with pytest.warns(UserWarning, match="n_probes: made for 100, env has 12"):
+        resolve_agent("cem", ENV_ID, variant, {"n_particles": 64}, n_probes=12)
+    assert resolutions == ["env_config_of_id"]
 
 
 def test_a_resource_results_file_resolves_the_id_once(monkeypatch):
