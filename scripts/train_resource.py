@@ -7,7 +7,13 @@
         --extra-std 0 --elite-fraction 0.25 --seed 1 --out runs/cem-multipass-a.npz
     python scripts/train_resource.py --task multipass --warm-start runs/cem-multipass-a.npz --hidden 32 \\
         --population 16 --episodes 200 --iterations 12 --sigma0 0.015 --extra-std 0 --elite-fraction 0.25 \\
-        --seed 2 --out runs/cem-multipass.npz
+        --seed 2 --out runs/cem-multipass-b.npz
+    python scripts/train_resource.py --task multipass --warm-start runs/cem-multipass-b.npz --hidden 32 \\
+        --population 24 --episodes 200 --iterations 24 --sigma0 0.005 --extra-std 0 --elite-fraction 0.25 \\
+        --seed 3 --out runs/cem-multipass-c.npz
+    python scripts/train_resource.py --task multipass --warm-start runs/cem-multipass-c.npz --hidden 32 \\
+        --population 8 --episodes 1000 --iterations 6 --sigma0 0.003 --extra-std 0 --elite-fraction 0.25 \\
+        --seed 4 --out runs/cem-multipass.npz
     python scripts/train_resource.py --agent ppo --task multipass --timesteps 3000000 --seed 1 \\
         --out baselines/pretrained/resource/ppo-multipass.npz
     python scripts/train_resource.py --agent static_schedule --task multipass \\
