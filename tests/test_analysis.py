@@ -147,10 +147,11 @@ def test_resolve_agent_builds_simple_agents_and_loads_trained_ones(monkeypatch):
                                    {"n_particles": 50}, seed=3)
     assert type(agent).__name__ == "FisherGreedyAgent"
     requests = []
-    monkeypatch.setattr(registry, "load_agent", lambda name, env_id=None, **variant: requests.append(
-        (name, env_id, variant)) or "loaded")
+    monkeypatch.setattr(registry, "_load_probe_agent", lambda name, resolved, env: requests.append(
+        (name, resolved)) or "loaded")
     assert registry.resolve_agent("cem", "FourArm-v0", {"update": "learned"}, {"n_particles": 9}) == "loaded"
-    assert requests == [("cem", "FourArm-v0", {"update": "learned"})]
+    assert requests == [("cem", {"env_id": "FourArm-v0", "update": "learned", "device": "ideal",
+                                 "phase_range": "half"})]
 
 
 # -- leaderboard ----------------------------------------------------------------------------------

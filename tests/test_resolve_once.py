@@ -1,10 +1,11 @@
 """An env id is resolved once, into its config, and that config travels (issue 33, item 8).
 
 The public entries take the id string (``evaluate``, ``rollout_info``, ``evaluate_tracking``, the registry's
-``load_agent``, ``make_agent`` and ``resolve_agent``); each parses it once, into an ``EnvConfig``, and the truth set, the variant, the
-agent checks and the rollouts' envs read that config. :func:`resolutions` records every entry into the id parsers
-of ``families.py`` and ``envs/config.py`` that is not made from inside another: one per public call. That the results
-are those recorded before is ``tests/test_bit_identity.py``'s (``test_the_evaluator_fixtures_are_those_recorded``).
+``load_agent``, ``make_agent`` and ``resolve_agent``); each parses it once, into an ``EnvConfig``, and the truth set,
+the variant, the agent checks and the rollouts' envs read that config. :func:`resolutions` records every entry into
+the id parsers of ``families.py`` and ``envs/config.py`` that is not made from inside another: one per public call.
+That the results are those recorded before is ``tests/test_bit_identity.py``'s
+(``test_the_evaluator_fixtures_are_those_recorded``).
 """
 
 from __future__ import annotations
