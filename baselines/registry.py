@@ -501,16 +501,19 @@ def resolve_agent(name_or_path: str | Path, env_id: str, variant: dict[str, Any]
     if simple in agent_names() and not agent_for(simple, env_id).trained:  # the error names the env's agents
         return make_agent(simple, gym.make(env_id, **{**variant, **env_kwargs}), seed=seed)
     trained = not text.endswith(".zip") and not CALLABLE_PATTERN.fullmatch(text)
-    # the id resolved once, into the evaluated env's config: the shipped file, the agent's check and the warning
-    config = env_config_of_id(_known_env_id(env_id) if trained else env_id, **variant, **env_kwargs)
+    # The id resolved once; the agent is the variant's (a shipped file is named by it), the env it is evaluated on
+    # may differ (env_kwargs: e.g. another device), which the warning compares.
+    base = env_config_of_id(_known_env_id(env_id) if trained else env_id)
+    evaluated = {**variant, **env_kwargs}  # an env kwarg may repeat a variant kwarg (the last one counts)
+    config = base.updated(**evaluated) if evaluated else base
     if text.endswith(".zip"):
         agent: Any = load_sb3(text, sb3_class, deterministic=deterministic)
         check_known_modes(agent, text, env_kwargs)
     elif not trained:
         agent = load_callable(text, deterministic=deterministic)
     else:
-        agent = _load_probe_agent(text, _variant_of(config, **variant), None)
-    message = _config_mismatch(getattr(agent, "metadata", None) or {}, config, {**variant, **env_kwargs}, n_probes)
+        agent = _load_probe_agent(text, _variant_of(base, **variant), None)
+    message = _config_mismatch(getattr(agent, "metadata", None) or {}, config, evaluated, n_probes)
     if message:
         warnings.warn(f"{text}: {message}", UserWarning, stacklevel=2)
     return agent

@@ -119,6 +119,21 @@ def test_resolve_agent_resolves_the_id_once(resolutions):
     assert resolutions == ["env_config_of_id"]
 
 
+def test_resolve_agent_takes_an_env_kwarg_that_repeats_a_variant_kwarg():
+    """``scripts/reproduce_paper.py`` names the phase range in both; the env kwarg counts, as in the env."""
+    variant = {"update": "likelihood", "device": "ideal", "phase_range": "full"}
+    agent = resolve_agent("cem", "MZ-v0", variant, {"phase_range": "full"})
+    assert agent.metadata["env_id"] == "MZ-v0"
+
+
+def test_resolve_agent_loads_the_variants_agent_for_an_env_of_another_device():
+    """The agent is the variant's (the shipped file is named by it); the env kwargs make the evaluated env, which
+    the warning compares (``reproduce_paper.py`` runs the ideal device's CEM on the imperfect device)."""
+    with pytest.warns(UserWarning, match="device"):
+        agent = resolve_agent("cem", "FourArm-v0", {"update": "likelihood"}, {"device": "imperfect"})
+    assert agent.metadata["device"] == "ideal"
+
+
 def test_a_resource_results_file_resolves_the_id_once(monkeypatch):
     """The resource evaluation resolves the id it is given once, into its ResourceConfig (the protocol's tasks are
     resolved from their own table entries)."""
