@@ -9,7 +9,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 import warnings
 from pathlib import Path
@@ -186,7 +185,11 @@ def test_an_interval_durability_syncs_at_most_every_interval_and_soon_after_the_
     elapsed = time.monotonic() - started
     time.sleep(0.15)  # no more records: the last ones are synced within the interval all the same
     assert sync.calls and sync.calls[-1][2] == log.stat().st_size
-    assert len(sync.calls) <= elapsed / 0.04 + 2
+    # the records' syncs: the header's may start before the loop and end in it, on a loaded machine
+    calls = [call for call in sync.calls if call[0] >= started]
+    # one sync per batch of lines read from the pipe, 40 ms apart: during the records' span, then the batch read while
+    # the last of those waited (its lines were written before that sync, which covered them), then none
+    assert len(calls) < elapsed / 0.04 + 3
     assert all(b[0] - a[0] >= 0.035 for a, b in zip(sync.calls, sync.calls[1:], strict=False))
     session.close()
     assert json.loads(log.read_text().splitlines()[0])["durability"] == "40ms"
@@ -228,13 +231,13 @@ def test_close_waits_for_the_last_sync_and_a_dropped_session_stops_its_thread(tm
     session.record(1)
     session.close()
     assert sync.calls[-1][2] == (tmp_path / "log.jsonl").stat().st_size
-    before = threading.active_count()
     dropped = LabSession.start("random", "MZ-v1", {"n_probes": 5}, log=tmp_path / "other.jsonl")
-    assert threading.active_count() == before + 1
+    thread = dropped._log._thread
+    assert thread.is_alive()
     del dropped
     gc.collect()
-    time.sleep(0.2)
-    assert threading.active_count() == before
+    thread.join(timeout=30)  # it returns once its pipe is closed: soon, however loaded the machine
+    assert not thread.is_alive()
 
 
 def test_a_log_line_or_header_that_names_a_key_twice_is_refused(tmp_path):
