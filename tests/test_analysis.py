@@ -182,6 +182,15 @@ def test_leaderboard_builds_from_fixture_results(tmp_path):
     assert build(FIXTURES, out, figure, overwrite=True)[0] == text
 
 
+def test_every_shipped_results_file_is_current_with_the_shipped_agents():
+    """``make_results(check_only=True)`` on the shipped ``results/``: no entry is stale (a retrained agent, an agent
+    whose metadata changed), invalid, unreadable or missing, so the leaderboard shows what the agents do now and
+    ``scripts/make_results.py`` rebuilds it without a flag."""
+    written, _, refused = make_results(registry.resolve_agent, ROOT / "results", check_only=True,
+                                       resource_factory=registry.resolve_resource_agent)
+    assert written == [] and refused == [], "\n".join(map(str, refused))
+
+
 def test_check_only_lists_what_is_not_current_and_writes_nothing(tmp_path):
     results = tmp_path / "results"
     results.mkdir()
