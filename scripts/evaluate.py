@@ -69,7 +69,7 @@ from interferometer_gym.evaluation import EVALUATION_SEED, PROTOCOLS, draw_truth
 from interferometer_gym.evaluation.resource import RESOURCE_PROTOCOLS, resource_config, resource_results, task_of
 from interferometer_gym.evaluation.tracking import TRACKING_EPISODES, evaluate_tracking
 from interferometer_gym.families import family_of_env
-from interferometer_gym.files import check_output, jsonable, write_text
+from interferometer_gym.files import check_output, write_text
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -230,7 +230,7 @@ def evaluate_tracking_env(args: argparse.Namespace) -> None:
                                env_kwargs={**variant, **extra}, n_probes=args.n_probes,
                                batch_size=args.batch_size or 100, agent_name=name)
     try:
-        write_text(out, json.dumps(jsonable(result.to_dict()), indent=1, allow_nan=False) + "\n", args.overwrite,
+        write_text(out, json.dumps(result.to_dict(), indent=1, allow_nan=False) + "\n", args.overwrite,
                    create_parent=True)
     except OSError as err:
         raise OSError(f"cannot write {out}: {err.strerror or err}") from None
