@@ -19,11 +19,22 @@ from typing import Any
 import numba
 import numpy as np
 
-__all__ = ["TWO_PI", "circular_mean", "circular_moment", "circular_move", "holevo_variance",
+__all__ = ["TWO_PI", "angle", "circular_mean", "circular_moment", "circular_move", "holevo_variance",
            "holevo_variance_of_errors", "into_period", "period_point", "row_circular_moments", "wrap", "wrapped",
            "wrapped_squared_error", "wrapped_squared_errors", "wrapped_variance"]
 
 TWO_PI = 2.0 * np.pi
+
+
+def angle(z: Any) -> np.ndarray:
+    """``np.angle(z)``, the argument of complex ``z`` in ``(-pi, pi]``, the same value wherever ``z`` lies in memory.
+
+    It is ``arctan2`` of contiguous copies of the parts. NumPy 1.x on AVX-512 (SVML) computes ``arctan2`` of a
+    strided input with libm instead when the new output lands within the input's stride span, which for ``z.imag``
+    runs past the array's end; the two differ by an ulp in about a third of the values, so ``np.angle`` of one
+    posterior gave one of two answers from run to run (docs/design.md §5.3)."""
+    z = np.asarray(z)
+    return np.arctan2(np.array(z.imag, order="C"), np.array(z.real, order="C"))  # copies, 0-d kept
 
 
 def wrap(x: Any) -> np.ndarray:
@@ -54,7 +65,7 @@ def circular_mean(weights: Any, phases: Any, low: Any = 0.0) -> np.ndarray:
     A posterior whose first moment is exactly 0 (e.g. uniform on an even grid) has no circular mean: its argument is
     taken as ``arg 0 = 0`` by NumPy's convention, i.e. the phase ``0`` put into the box.
     """
-    return into_period(np.angle(circular_moment(weights, phases)), low)
+    return into_period(angle(circular_moment(weights, phases)), low)
 
 
 def wrapped_squared_error(estimate: Any, truth: Any) -> np.ndarray:

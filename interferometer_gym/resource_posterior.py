@@ -25,7 +25,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .circular import TWO_PI, into_period
+from .circular import TWO_PI, angle, into_period
 from .drift import diffuse_rows
 
 __all__ = ["FourierPosterior", "GridPosterior"]
@@ -419,7 +419,7 @@ class FourierPosterior:
 
     def estimate(self) -> np.ndarray:
         """The circular mean ``arg E e^{i phi}`` of every row, in ``[low, low + 2 pi)``."""
-        return into_period(np.angle(self.coef[:, 1]) if self.coef.shape[1] > 1 else np.zeros(len(self.coef)),
+        return into_period(angle(self.coef[:, 1]) if self.coef.shape[1] > 1 else np.zeros(len(self.coef)),
                            self.low)
 
     def spread(self) -> np.ndarray:

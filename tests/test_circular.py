@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from interferometer_gym.circular import (
     TWO_PI,
+    angle,
     circular_mean,
     circular_moment,
     holevo_variance,
@@ -82,3 +83,38 @@ def test_holevo_variance_against_the_wrapped_normal_closed_form():
     assert abs(holevo_variance(np.exp(-s**2 / 2)) - np.expm1(s**2)) < 1e-14
     assert holevo_variance(0.0) == np.inf
     assert holevo_variance(1.0) == 0.0
+
+
+def _strided_views_with_room_after(n_values: int, seed: int = 0):
+    """Complex views like a Fourier posterior's first moment (``coef[:, 1]`` of one row), each followed in memory by a
+    free slot, with the values to put in them."""
+    buffer = np.zeros(65 + 8, dtype=np.complex128)
+    view, after = buffer[:65].reshape(1, 65)[:, 1], buffer[65:]
+    rng = np.random.default_rng(seed)
+    return view, after, rng.normal(size=(n_values, 2)) @ np.array([1.0, 1j]) * 10.0 ** rng.uniform(-3, 3, n_values)
+
+
+def test_angle_is_numpys_angle_for_every_shape():
+    z = np.random.default_rng(1).normal(size=(3, 4, 2)) @ np.array([1.0, 1j])
+    for value in (z, z[:, 1], z.T, z[0, 0], np.complex128(-1.0), np.array(0j), np.arange(3.0)):
+        ours = angle(value)
+        assert ours.shape == np.shape(value)
+        np.testing.assert_allclose(ours, np.angle(value), rtol=0, atol=4e-16)
+
+
+def test_angle_of_a_strided_view_is_that_of_its_contiguous_copy_wherever_numpys_output_lands():
+    """NumPy 1.x on AVX-512 takes libm's ``arctan2`` instead of SVML's when the output lands within the input's stride
+    span (seen with the output right after the view below); :func:`angle` computes on contiguous copies, so it gives
+    the copies' value, bit for bit, either way (docs/design.md §5.3)."""
+    view, after, values = _strided_views_with_room_after(300)
+    placed_apart = 0
+    for value in values:
+        view[0] = value
+        copy = view.copy()
+        expected = np.arctan2(np.array(copy.imag), np.array(copy.real))
+        assert angle(view)[0] == expected[0]
+        after[0] = 0.0
+        next_to_it = np.arctan2(view.imag, view.real, out=after.real[:1])[0]
+        placed_apart += next_to_it != expected[0]
+    # on NumPy 2 the placement never matters; where it does, it changes a share of the values by an ulp
+    assert placed_apart == 0 or np.lib.NumpyVersion(np.__version__) < "2.0.0"

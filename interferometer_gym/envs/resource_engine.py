@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..circular import TWO_PI, wrap, wrapped_squared_error
+from ..circular import TWO_PI, angle, wrap, wrapped_squared_error
 from ..drift import drift_std, walk
 from ..resource_families import checked_fringe, fisher_rate, heisenberg_limit, is_shipped, standard_quantum_limit
 from ..resource_posterior import FourierPosterior, GridPosterior
@@ -327,7 +327,7 @@ class ResourceEngine:
             std = np.sqrt(np.maximum(variance, SPREAD_FLOOR * self.width**2)) / self.width
             parts = [np.stack([*fractions, 2.0 * (mean - self.low) / self.width - 1.0, np.log(std)], axis=1)]
         if self.log_layout:  # rotation-invariant: how well each multiple is known, and its phase relative to the mean
-            relative = np.angle(moments) - (self.ladder * np.angle(moments[:, :1]) if self.circular else 0.0)
+            relative = angle(moments) - (self.ladder * angle(moments[:, :1]) if self.circular else 0.0)
             circular_variance = np.maximum(1.0 - np.abs(moments), SPREAD_FLOOR)
             obs = np.concatenate([*parts, np.log(circular_variance) / -np.log(SPREAD_FLOOR), np.cos(relative),
                                   np.sin(relative)], axis=1)
