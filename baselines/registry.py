@@ -27,6 +27,7 @@ from interferometer_gym.evaluation.resource import ACTING_KWARGS, resource_confi
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
+from interferometer_gym.resource_families import RESOURCE_FAMILY_SPECS
 
 from .agents import Agent, agent_class, env_metadata, native_env
 from .catalog import CALLABLE_PATTERN, PROBE, RESOURCE, AgentEntry, agent_entry, agent_names
@@ -213,10 +214,18 @@ def make_agent(name: str, env: Any, seed: int = 0) -> Any:
 
 def _resource_policy(text: str, config: ResourceConfig) -> Any:
     """The trained resource policy ``text`` names for an env of ``config``: the shipped one of its protocol task,
-    else the one of its env id (a policy acts at any budget through its observation), or a saved one by path."""
-    from .resource_learning import check_shipped_for
+    else the one of its env id (a policy acts at any budget through its observation), or a saved one by path (on a
+    user's ``ResourceModel``, only a saved one, trained on a model of that class)."""
+    from .resource_learning import check_shipped_for, load_resource_policy
 
-    check_shipped_for(config, text)
+    if text in agent_names(trained=True, serves=RESOURCE):
+        check_shipped_for(config, text)
+    elif config.kind not in RESOURCE_FAMILY_SPECS:  # a user's model
+        policy = load_resource_policy(text, config.env_id)
+        trained_on, model = policy.metadata.get("env_kwargs", {}).get("model"), type(config.model).__name__
+        if trained_on != model:
+            raise ValueError(f"{text} was trained on the model {trained_on!r}, this env's model is {model!r}")
+        return policy
     try:
         return load_agent(text, config.env_id, task=task_of(config))
     except FileNotFoundError:

@@ -423,7 +423,8 @@ def check_shipped_for(config: Any, name: str) -> None:
                          f"({type(config.model).__name__}): the shipped trained agents serve "
                          f"{interferometer_gym.RESOURCE_ENV_IDS}; "
                          f"use the untrained resource agents (random, higgins_berry, sigma_inverse, bayes_risk, "
-                         f"info_gain, ...) or train one on this env")
+                         f"info_gain, ...) or train one on this env (train_resource_cem, train_static_schedule) "
+                         f"and give its saved path")
 
 
 def shipped_schedule_params(config: Any) -> dict[str, float]:

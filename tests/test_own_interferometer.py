@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -30,12 +31,14 @@ PYTHON_BLOCK = re.compile(r"```python\n(.*?)```", re.DOTALL)
 
 
 @pytest.mark.slow  # over 5 s: runs in CI's slow step (.ci/run)
-def test_the_docs_page_runs_end_to_end():
-    """Every python block of docs/own-interferometer.md, in order, in one namespace; the page asserts that
-    random feedback comes within 3x the bound at N = 100 (strict mean Qloss), and in its section 6 that a user's
-    ResourceModel makes a resource env whose Bayes-risk agent beats random."""
+def test_the_docs_page_runs_end_to_end(tmp_path, monkeypatch):
+    """Every python block of docs/own-interferometer.md, in order, in one namespace (in a fresh folder: it saves a
+    policy); the page asserts that random feedback comes within 3x the bound at N = 100 (strict mean Qloss), and in
+    its section 6 that a user's ResourceModel makes a resource env whose Bayes-risk agent beats random, and that a
+    policy trained on it comes back by path."""
     blocks = PYTHON_BLOCK.findall(PAGE.read_text())
     assert len(blocks) >= 5
+    monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     exec(compile("\n".join(blocks), str(PAGE), "exec"), namespace)
     results = namespace["results"]
@@ -43,6 +46,7 @@ def test_the_docs_page_runs_end_to_end():
     assert results["random"]["bound"] == 3.0 and results["random"]["env"] == "Interferometer-v0"
     assert type(namespace["qubit_env"].unwrapped).__name__ == "UserResourceEnv"
     assert namespace["qubit_runs"]["bayes_risk"]["rmse"] < namespace["qubit_runs"]["random"]["rmse"]
+    assert json.loads((tmp_path / "qubit_cem.json").read_text())["env_kwargs"]["model"] == "NoisyQubit"
 
 
 class Halves(InterferometerModel):

@@ -5,6 +5,7 @@ family's numbers exactly; the probe-count path of the id is unchanged; bad model
 
 from __future__ import annotations
 
+import json
 import math
 import pickle
 import warnings
@@ -20,6 +21,8 @@ from test_vector_parity import assert_identical
 
 import interferometer_gym  # noqa: F401  (registers the ids)
 from baselines import make_agent
+from baselines.registry import resolve_resource_agent
+from baselines.resource_learning import StaticScheduleAgent, train_resource_cem, train_static_schedule
 from interferometer_gym.circular import TWO_PI
 from interferometer_gym.envs import InterferometerEnv, InterferometerV1Env, UserResourceEnv, UserResourceVectorEnv
 from interferometer_gym.envs.base import versioned_class
@@ -207,6 +210,35 @@ def test_the_agents_act_and_the_resource_evaluator_runs_a_user_model():
     for name in ("cem", "static_schedule"):
         with pytest.raises(ValueError, match=f"no '{name}' is shipped for Interferometer-v1"):
             make_agent(name, env)
+
+
+def _paired_gain(agent_factory, other_factory, kwargs, n_episodes=60) -> tuple[float, float]:
+    """Mean and standard error of the paired difference of squared errors (the same truths) of two agents."""
+    mine, theirs = (evaluate_resource(factory, "Interferometer-v1", kwargs, n_episodes=n_episodes, batch=20)
+                    for factory in (agent_factory, other_factory))
+    difference = np.array(mine["squared_errors"]) - np.array(theirs["squared_errors"])
+    return difference.mean(), difference.std(ddof=1) / np.sqrt(difference.size)
+
+
+def test_agents_trained_on_a_user_model_beat_random_and_come_back_by_path(tmp_path):
+    """A few CEM iterations and a static schedule trained on a user's model, through the public functions, beat
+    random; the saved policy records its model's class and comes back by path through the command lines' resolver,
+    which refuses it on a model of another class."""
+    kwargs = {"model": Qubit(), "budget": 120.0}
+    policy = train_resource_cem("Interferometer-v1", kwargs, population=12, iterations=4, episodes=6, seed=1)
+    schedule = train_static_schedule("Interferometer-v1", kwargs, population=12, iterations=4, episodes=6, seed=1)
+    random = lambda envs, seed: make_agent("random", envs, seed)  # noqa: E731
+    for factory in (lambda envs, seed: policy, lambda envs, seed: StaticScheduleAgent(envs, schedule["params"], seed)):
+        gain, se = _paired_gain(factory, random, kwargs)
+        assert gain < -2 * se
+    path = policy.save(tmp_path / "qubit_cem")
+    assert json.loads(path.with_suffix(".json").read_text())["env_kwargs"]["model"] == "Qubit"
+    factory, metadata, env_kwargs = resolve_resource_agent(str(path), "Interferometer-v1", kwargs)
+    again = factory(None, 0)
+    assert np.array_equal(again.params, policy.params) and metadata["agent"] == "cem"
+    assert env_kwargs["model"] is kwargs["model"]
+    with pytest.raises(ValueError, match="trained on the model 'Qubit', this env's model is 'TwoPassLossy'"):
+        resolve_resource_agent(str(path), "Interferometer-v1", {"model": TwoPassLossy(), "budget": 40})
 
 
 def test_an_interferometer_model_on_v1_is_unchanged():
