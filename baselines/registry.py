@@ -99,6 +99,10 @@ def _known_env_id(env_id: Any) -> str:
     """The bare ``env_id`` of an env with shipped agents (the versioned and tracking ids), else ``ValueError``."""
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
     known = (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS)
+    if env_id in interferometer_gym.REGISTERED_ENV_IDS and env_id not in known:  # a user's model: nothing shipped
+        raise ValueError(f"{env_id} (a user's model) has no shipped agents to check a saved one against; give no env "
+                         f"id: load_agent(path) for a probe-count agent, baselines.resource_learning."
+                         f"load_resource_policy(path) for a policy trained on a ResourceModel")
     if env_id not in known:
         raise ValueError(f"unknown env id {env_id!r}; valid: {list(known)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")

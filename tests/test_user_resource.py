@@ -20,9 +20,14 @@ from test_resource_envs import _episode, _script
 from test_vector_parity import assert_identical
 
 import interferometer_gym  # noqa: F401  (registers the ids)
-from baselines import make_agent
+from baselines import load_agent, make_agent
 from baselines.registry import resolve_resource_agent
-from baselines.resource_learning import StaticScheduleAgent, train_resource_cem, train_static_schedule
+from baselines.resource_learning import (
+    StaticScheduleAgent,
+    load_resource_policy,
+    train_resource_cem,
+    train_static_schedule,
+)
 from interferometer_gym.circular import TWO_PI
 from interferometer_gym.envs import InterferometerEnv, InterferometerV1Env, UserResourceEnv, UserResourceVectorEnv
 from interferometer_gym.envs.base import versioned_class
@@ -239,6 +244,9 @@ def test_agents_trained_on_a_user_model_beat_random_and_come_back_by_path(tmp_pa
     assert env_kwargs["model"] is kwargs["model"]
     with pytest.raises(ValueError, match="trained on the model 'Qubit', this env's model is 'TwoPassLossy'"):
         resolve_resource_agent(str(path), "Interferometer-v1", {"model": TwoPassLossy(), "budget": 40})
+    assert np.array_equal(load_resource_policy(path).params, policy.params)
+    with pytest.raises(ValueError, match=r"a user's model.*load_resource_policy"):  # not "unknown env id"
+        load_agent(str(path), "Interferometer-v1")
 
 
 def test_an_interferometer_model_on_v1_is_unchanged():
