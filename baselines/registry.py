@@ -152,9 +152,13 @@ def load_agent(name_or_path: str | Path, env_id: str | None = None, env: Any = N
     ``load_agent("runs/cem/agent.npz", "FourArm-v0")``. With ``env_id`` (and variant kwargs), a
     saved agent made for another env or variant raises ``ValueError``. On a resource env
     (``load_agent("cem", "MultiPassMZ-v0")``) the shipped policy of ``baselines/pretrained/resource/`` trained on
-    it (the variant kwarg ``task`` names a protocol task where several are shipped), or a saved one by path.
+    it (the variant kwarg ``task`` names a protocol task where several are shipped), or a saved one by path; with
+    ``env`` a resource env (a user's ``ResourceModel`` included), the one for that env (:func:`_resource_policy`).
     """
     text = str(name_or_path)
+    config = getattr(getattr(env, "unwrapped", env), "config", None)
+    if env_id is None and not variant and isinstance(config, ResourceConfig):
+        return _resource_policy(text, config)
     if env_id is not None and env_tier(env_id) == RESOURCE:
         return _load_resource_agent(text, bare_env_id(env_id), **variant)
     # the id and variant resolved once: the shipped file's name and the agent's check read it

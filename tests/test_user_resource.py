@@ -247,6 +247,11 @@ def test_agents_trained_on_a_user_model_beat_random_and_come_back_by_path(tmp_pa
     assert np.array_equal(load_resource_policy(path).params, policy.params)
     with pytest.raises(ValueError, match=r"a user's model.*load_resource_policy"):  # not "unknown env id"
         load_agent(str(path), "Interferometer-v1")
+    assert np.array_equal(load_agent(str(path), env=make_user(**kwargs)).params, policy.params)  # by its env
+    with pytest.raises(ValueError, match="trained on the model 'Qubit'"):
+        load_agent(str(path), env=make_user(model=TwoPassLossy(), budget=40))
+    shipped = load_agent("cem", env=gym.make("MultiPassMZ-v0"))  # a shipped family's env: its shipped policy
+    assert np.array_equal(shipped.params, load_agent("cem", "MultiPassMZ-v0").params)
 
 
 def test_an_interferometer_model_on_v1_is_unchanged():
