@@ -20,14 +20,19 @@ from typing import Any
 import gymnasium as gym
 
 import interferometer_gym
-from interferometer_gym.envs.config import EnvConfig, agent_mismatches, check_agent_fits, env_config_of_id
+from interferometer_gym.envs.config import (
+    USER_MODEL,
+    EnvConfig,
+    agent_mismatches,
+    check_agent_fits,
+    env_config_of_id,
+)
 from interferometer_gym.envs.resource_config import ResourceConfig
 from interferometer_gym.evaluation import ACTING_MODES, jsonable
 from interferometer_gym.evaluation.resource import ACTING_KWARGS, resource_config, task_of
 from interferometer_gym.families import ENV_ID_PREFIX, bare_env_id, env_version, unversioned_id
 from interferometer_gym.files import atomic_files
 from interferometer_gym.loading import FileFormatError, read_json
-from interferometer_gym.resource_families import RESOURCE_FAMILY_SPECS
 
 from .agents import Agent, agent_class, env_metadata, native_env
 from .catalog import CALLABLE_PATTERN, PROBE, RESOURCE, AgentEntry, agent_entry, agent_names
@@ -100,9 +105,10 @@ def _known_env_id(env_id: Any) -> str:
     env_id = bare_env_id(env_id) if isinstance(env_id, str) else env_id
     known = (*interferometer_gym.VERSIONED_ENV_IDS, *interferometer_gym.TRACKING_ENV_IDS)
     if env_id in interferometer_gym.REGISTERED_ENV_IDS and env_id not in known:  # a user's model: nothing shipped
-        raise ValueError(f"{env_id} (a user's model) has no shipped agents to check a saved one against; give no env "
-                         f"id: load_agent(path) for a probe-count agent, baselines.resource_learning."
-                         f"load_resource_policy(path) for a policy trained on a ResourceModel")
+        raise ValueError(f"{env_id} (a user's model) has no shipped agents to check a saved one against; give the env "
+                         f"instead, load_agent(path, env=env), or no env id: load_agent(path) for a probe-count agent, "
+                         f"baselines.resource_learning.load_resource_policy(path) for a policy trained on a "
+                         f"ResourceModel")
     if env_id not in known:
         raise ValueError(f"unknown env id {env_id!r}; valid: {list(known)} "
                          f"(or with the prefix {ENV_ID_PREFIX!r})")
@@ -228,7 +234,7 @@ def _resource_policy(text: str, config: ResourceConfig) -> Any:
 
     if text in agent_names(trained=True, serves=RESOURCE):
         check_shipped_for(config, text)
-    elif config.kind not in RESOURCE_FAMILY_SPECS:  # a user's model
+    elif config.kind == USER_MODEL:
         policy = load_resource_policy(text, config.env_id)
         trained_on, model = policy.metadata.get("env_kwargs", {}).get("model"), type(config.model).__name__
         if trained_on != model:
